@@ -1,0 +1,23 @@
+//! The contract between the `dataflow` runtime and every operator.
+//!
+//! * [`frame`]: the wire frame every message travels in, on every transport and in recordings.
+//! * [`message`]: the [`Message`]/[`Encode`]/[`Decode`] traits and the registry of message kinds.
+//! * [`messages`]: the message types (sensor tensors, poses, grids, tasks, candidates, VLM traffic).
+//! * [`operator`]: the [`Operator`] trait, typed ports and the operator registry.
+//!
+//! Nothing here does I/O: the runtime moves frames, operators turn frames into frames.
+//! The byte layouts are specified in `docs/wire-format.md` and pinned by golden vectors
+//! (`operators/api/tests/golden/`) that the Python side checks too.
+
+pub mod frame;
+pub mod geometry;
+pub mod message;
+pub mod messages;
+pub mod operator;
+
+pub use frame::{FrameHeader, FRAME_HEADER_LEN};
+pub use message::{Body, Decode, DecodeError, Encode, KindInfo, Message, View, BodyEncoding};
+pub use operator::{
+    Context, Flow, Operator, OperatorDescriptor, OperatorError, Outputs, PortSpec, Ports, Received,
+    Registry, SendError,
+};
