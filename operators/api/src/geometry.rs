@@ -1,3 +1,268 @@
-//! Frame conversions in one place: world <-> grid cell <-> egocentric local map, and camera
-//! projection / back-projection. Owned by the perception work (issue 4); every operator uses
-//! these rather than re-deriving them.
+//! Frame conversions in one place: world <-> grid cell <-> egocentric local map, rigid
+//! transforms, and camera projection / back-projection. Every operator uses these rather than
+//! re-deriving them.
+//!
+//! Conventions (DESIGN.md section 8): metres, radians, right-handed, z up in world and base.
+//! The camera frame is the optical frame (x right, y down, z forward). Continuous pixel
+//! coordinates: pixel (i, j) covers `[i, i+1) x [j, j+1)`, its centre is `(i + 0.5, j + 0.5)`,
+//! and a camera point projects to `u = fx x / z + cx`, `v = fy y / z + cy`.
+
+use crate::messages::sensor::{CameraInfo, OccupancyGrid, Pose2, Pose3};
+
+// ---------------------------------------------------------------- rigid transforms
+
+impl Pose3 {
+    /// `a_from_c = a_from_b * b_from_c`.
+    pub fn compose(&self, b_from_c: &Pose3) -> Pose3 {
+        let t = self.transform_point(b_from_c.translation);
+        let q = quat_mul(normalized(self.rotation_xyzw), normalized(b_from_c.rotation_xyzw));
+        Pose3 { translation: t, rotation_xyzw: q }
+    }
+
+    /// `b_from_a` for `self = a_from_b`.
+    pub fn inverse(&self) -> Pose3 {
+        let [x, y, z, w] = normalized(self.rotation_xyzw);
+        let inv = Pose3 { translation: [0.0; 3], rotation_xyzw: [-x, -y, -z, w] };
+        let t = inv.transform_point(self.translation);
+        Pose3 { translation: [-t[0], -t[1], -t[2]], rotation_xyzw: inv.rotation_xyzw }
+    }
+
+    /// Rotates a direction (no translation).
+    pub fn rotate_vector(&self, v: [f64; 3]) -> [f64; 3] {
+        let r = self.rotation_matrix();
+        [
+            r[0][0] * v[0] + r[0][1] * v[1] + r[0][2] * v[2],
+            r[1][0] * v[0] + r[1][1] * v[1] + r[1][2] * v[2],
+            r[2][0] * v[0] + r[2][1] * v[1] + r[2][2] * v[2],
+        ]
+    }
+
+    /// A rotation about z by `yaw` with a translation.
+    pub fn from_translation_yaw(translation: [f64; 3], yaw: f64) -> Pose3 {
+        Pose3 { translation, rotation_xyzw: [0.0, 0.0, (yaw / 2.0).sin(), (yaw / 2.0).cos()] }
+    }
+}
+
+impl Pose2 {
+    /// The planar pose as a 3-D `world_from_base` transform (base on the floor, z = 0).
+    pub fn to_pose3(&self) -> Pose3 {
+        Pose3::from_planar(self.x, self.y, self.yaw)
+    }
+    pub fn is_finite(&self) -> bool {
+        self.x.is_finite() && self.y.is_finite() && self.yaw.is_finite()
+    }
+}
+
+fn normalized(q: [f64; 4]) -> [f64; 4] {
+    let n = q.iter().map(|c| c * c).sum::<f64>().sqrt();
+    [q[0] / n, q[1] / n, q[2] / n, q[3] / n]
+}
+
+fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    let [ax, ay, az, aw] = a;
+    let [bx, by, bz, bw] = b;
+    [
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ]
+}
+
+/// Wraps an angle to `(-pi, pi]`.
+pub fn wrap_angle(a: f64) -> f64 {
+    let two_pi = std::f64::consts::TAU;
+    let mut r = a.rem_euclid(two_pi);
+    if r > std::f64::consts::PI {
+        r -= two_pi;
+    }
+    r
+}
+
+// ---------------------------------------------------------------- grids
+
+/// The georeference of a world-aligned grid (the global occupancy map, X_free).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GridFrame {
+    pub width: u32,
+    pub height: u32,
+    pub resolution: f64,
+    /// World coordinates of the outer corner of cell (0, 0).
+    pub origin_x: f64,
+    pub origin_y: f64,
+}
+
+/// A grid cell: column (x index) and row (y index).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Cell {
+    pub col: u32,
+    pub row: u32,
+}
+
+impl GridFrame {
+    pub fn of(grid: &OccupancyGrid) -> GridFrame {
+        GridFrame {
+            width: grid.width,
+            height: grid.height,
+            resolution: grid.resolution as f64,
+            origin_x: grid.origin_x,
+            origin_y: grid.origin_y,
+        }
+    }
+
+    /// The cell containing a world point, or `None` outside the grid (or for NaN).
+    pub fn cell_of(&self, x: f64, y: f64) -> Option<Cell> {
+        let (c, r) = self.cell_coords(x, y);
+        if c >= 0 && r >= 0 && (c as u64) < self.width as u64 && (r as u64) < self.height as u64 {
+            Some(Cell { col: c as u32, row: r as u32 })
+        } else {
+            None
+        }
+    }
+
+    /// Integer cell coordinates of a world point, possibly outside the grid. NaN maps to
+    /// `i64::MIN` (outside every grid).
+    pub fn cell_coords(&self, x: f64, y: f64) -> (i64, i64) {
+        let c = ((x - self.origin_x) / self.resolution).floor();
+        let r = ((y - self.origin_y) / self.resolution).floor();
+        let to_i = |v: f64| if v.is_finite() { v.clamp(i64::MIN as f64, i64::MAX as f64) as i64 } else { i64::MIN };
+        (to_i(c), to_i(r))
+    }
+
+    /// World coordinates of a cell's centre.
+    pub fn cell_center(&self, cell: Cell) -> [f64; 2] {
+        [
+            self.origin_x + (cell.col as f64 + 0.5) * self.resolution,
+            self.origin_y + (cell.row as f64 + 0.5) * self.resolution,
+        ]
+    }
+
+    /// Row-major index of a cell.
+    pub fn index(&self, cell: Cell) -> usize {
+        cell.row as usize * self.width as usize + cell.col as usize
+    }
+
+    /// The cell of a row-major index.
+    pub fn cell_at(&self, index: usize) -> Cell {
+        Cell { col: (index % self.width as usize) as u32, row: (index / self.width as usize) as u32 }
+    }
+
+    pub fn len(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+// ---------------------------------------------------------------- egocentric local map
+
+/// A point in the robot's egocentric frame: x forward along the base heading, y to the left.
+pub fn local_from_world(world_from_base: &Pose2, point_in_world: [f64; 2]) -> [f64; 2] {
+    let (dx, dy) = (point_in_world[0] - world_from_base.x, point_in_world[1] - world_from_base.y);
+    let (s, c) = world_from_base.yaw.sin_cos();
+    [c * dx + s * dy, -s * dx + c * dy]
+}
+
+/// Inverse of [`local_from_world`].
+pub fn world_from_local(world_from_base: &Pose2, point_in_local: [f64; 2]) -> [f64; 2] {
+    let (s, c) = world_from_base.yaw.sin_cos();
+    let [lx, ly] = point_in_local;
+    [world_from_base.x + c * lx - s * ly, world_from_base.y + s * lx + c * ly]
+}
+
+// ---------------------------------------------------------------- camera
+
+impl CameraInfo {
+    /// `world_from_camera = world_from_base * base_from_camera`.
+    pub fn world_from_camera(&self) -> Pose3 {
+        self.world_from_base.compose(&self.base_from_camera)
+    }
+
+    /// Camera-frame point of pixel (u, v) (integer pixel, its centre) at depth `depth`.
+    pub fn back_project_pixel(&self, u: u32, v: u32, depth: f64) -> [f64; 3] {
+        self.back_project(u as f64 + 0.5, v as f64 + 0.5, depth)
+    }
+
+    /// Camera-frame point at continuous pixel coordinates (u, v) and depth (optical z).
+    pub fn back_project(&self, u: f64, v: f64, depth: f64) -> [f64; 3] {
+        [(u - self.cx) * depth / self.fx, (v - self.cy) * depth / self.fy, depth]
+    }
+
+    /// Continuous pixel coordinates of a camera-frame point, `None` behind the camera
+    /// (z <= 0) or non-finite. The result may lie outside the image.
+    pub fn project(&self, point_in_camera: [f64; 3]) -> Option<[f64; 2]> {
+        let [x, y, z] = point_in_camera;
+        if !(z > 0.0) || !x.is_finite() || !y.is_finite() || !z.is_finite() {
+            return None;
+        }
+        Some([self.fx * x / z + self.cx, self.fy * y / z + self.cy])
+    }
+
+    /// Whether continuous pixel coordinates fall inside the image.
+    pub fn in_image(&self, uv: [f64; 2]) -> bool {
+        uv[0] >= 0.0 && uv[1] >= 0.0 && uv[0] < self.width as f64 && uv[1] < self.height as f64
+    }
+
+    /// Whether a depth is a valid measurement for this camera.
+    pub fn depth_is_valid(&self, depth: f32) -> bool {
+        depth.is_finite() && depth > 0.0 && (depth as f64) >= self.depth_min && (depth as f64) <= self.depth_max
+    }
+
+    /// Whether the intrinsics are usable (finite, positive focal lengths, non-empty image).
+    pub fn is_valid(&self) -> bool {
+        self.fx.is_finite() && self.fy.is_finite() && self.fx > 0.0 && self.fy > 0.0
+            && self.cx.is_finite() && self.cy.is_finite() && self.width > 0 && self.height > 0
+            && self.base_from_camera.is_valid() && self.world_from_base.is_valid()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: &[f64], b: &[f64]) -> bool {
+        a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-9)
+    }
+
+    #[test]
+    fn compose_and_inverse_agree_with_points() {
+        let a_from_b = Pose3 { translation: [1.0, 2.0, 3.0], rotation_xyzw: [0.1, -0.3, 0.2, 0.9] };
+        let b_from_c = Pose3::from_translation_yaw([0.5, 0.0, -1.0], 0.7);
+        let p = [0.3, -0.2, 1.5];
+        let via = a_from_b.transform_point(b_from_c.transform_point(p));
+        assert!(close(&a_from_b.compose(&b_from_c).transform_point(p), &via));
+        let back = a_from_b.inverse().transform_point(a_from_b.transform_point(p));
+        assert!(close(&back, &p));
+    }
+
+    #[test]
+    fn grid_cells_and_local_frame() {
+        let g = GridFrame { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0 };
+        assert_eq!(g.cell_of(-5.0, -5.0), Some(Cell { col: 0, row: 0 }));
+        assert_eq!(g.cell_of(4.999, 0.0), Some(Cell { col: 199, row: 100 }));
+        assert_eq!(g.cell_of(5.0, 0.0), None);
+        assert_eq!(g.cell_of(f64::NAN, 0.0), None);
+        assert!(close(&g.cell_center(Cell { col: 0, row: 0 }), &[-4.975, -4.975]));
+        let base = Pose2 { x: 1.0, y: 2.0, yaw: std::f64::consts::FRAC_PI_2 };
+        let l = local_from_world(&base, [1.0, 3.0]);
+        assert!(close(&l, &[1.0, 0.0]), "a point 1 m along the heading is straight ahead: {l:?}");
+        assert!(close(&world_from_local(&base, l), &[1.0, 3.0]));
+    }
+
+    #[test]
+    fn projection_inverts_back_projection() {
+        let cam = CameraInfo {
+            width: 640, height: 480, fx: 500.0, fy: 500.0, cx: 320.0, cy: 240.0,
+            depth_min: 0.1, depth_max: 10.0,
+            base_from_camera: Pose3::IDENTITY, world_from_base: Pose3::IDENTITY,
+        };
+        let p = cam.back_project_pixel(100, 50, 2.0);
+        let uv = cam.project(p).unwrap();
+        assert!(close(&uv, &[100.5, 50.5]));
+        assert!(cam.project([0.0, 0.0, -1.0]).is_none());
+        assert!(!cam.depth_is_valid(f32::NAN) && !cam.depth_is_valid(0.0) && !cam.depth_is_valid(11.0));
+        assert_eq!(wrap_angle(3.0 * std::f64::consts::PI), std::f64::consts::PI);
+    }
+}
