@@ -7,6 +7,10 @@
 //! coordinates: pixel (i, j) covers `[i, i+1) x [j, j+1)`, its centre is `(i + 0.5, j + 0.5)`,
 //! and a camera point projects to `u = fx x / z + cx`, `v = fy y / z + cy`.
 
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
 use crate::messages::sensor::{CameraInfo, OccupancyGrid, Pose2, Pose3};
 
 // ---------------------------------------------------------------- rigid transforms
@@ -81,8 +85,9 @@ pub fn wrap_angle(a: f64) -> f64 {
 
 // ---------------------------------------------------------------- grids
 
-/// The georeference of a world-aligned grid (the global occupancy map, X_free).
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// The georeference of a world-aligned grid (the global occupancy map, X_free, footprints).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
 pub struct GridFrame {
     pub width: u32,
     pub height: u32,
@@ -154,6 +159,11 @@ impl GridFrame {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
+
+    /// Whether the georeference is usable: finite origin, finite positive resolution.
+    pub fn is_valid(&self) -> bool {
+        self.resolution.is_finite() && self.resolution > 0.0 && self.origin_x.is_finite() && self.origin_y.is_finite()
+    }
 }
 
 // ---------------------------------------------------------------- egocentric local map
@@ -172,12 +182,113 @@ pub fn world_from_local(world_from_base: &Pose2, point_in_local: [f64; 2]) -> [f
     [world_from_base.x + c * lx - s * ly, world_from_base.y + s * lx + c * ly]
 }
 
+/// The georeference of an egocentric, heading-aligned grid (M_local), centred on the base.
+///
+/// Layout, chosen so that the grid drawn as an image (row 0 at the top) shows "forward" up
+/// and the robot's left on the left: row index increases *backwards* (row 0 is the farthest
+/// ahead), column index increases to the robot's *right*. The base sits at the centre of the
+/// grid, continuous pixel coordinates `(width / 2, height / 2)` (a cell corner when the size
+/// is even). Continuous pixel coordinates follow the camera convention: cell (col, row)
+/// covers `[col, col+1) x [row, row+1)`, its centre is `(col + 0.5, row + 0.5)`.
+///
+/// In the egocentric frame of [`local_from_world`] (x forward, y left):
+/// `u = width/2 - y / resolution`, `v = height/2 - x / resolution`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LocalGridFrame {
+    pub width: u32,
+    pub height: u32,
+    /// Metres per cell.
+    pub resolution: f64,
+    /// The base pose the grid is centred on and aligned with (world frame).
+    pub world_from_base: Pose2,
+}
+
+impl LocalGridFrame {
+    /// Continuous pixel coordinates `[u, v]` of a point in the egocentric frame.
+    pub fn pixel_of_local(&self, point_in_local: [f64; 2]) -> [f64; 2] {
+        [
+            self.width as f64 / 2.0 - point_in_local[1] / self.resolution,
+            self.height as f64 / 2.0 - point_in_local[0] / self.resolution,
+        ]
+    }
+
+    /// Inverse of [`LocalGridFrame::pixel_of_local`].
+    pub fn local_of_pixel(&self, uv: [f64; 2]) -> [f64; 2] {
+        [
+            (self.height as f64 / 2.0 - uv[1]) * self.resolution,
+            (self.width as f64 / 2.0 - uv[0]) * self.resolution,
+        ]
+    }
+
+    /// Continuous pixel coordinates of a world point (possibly outside the grid).
+    pub fn pixel_of_world(&self, point_in_world: [f64; 2]) -> [f64; 2] {
+        self.pixel_of_local(local_from_world(&self.world_from_base, point_in_world))
+    }
+
+    /// World point at continuous pixel coordinates.
+    pub fn world_of_pixel(&self, uv: [f64; 2]) -> [f64; 2] {
+        world_from_local(&self.world_from_base, self.local_of_pixel(uv))
+    }
+
+    /// The cell containing a world point, `None` outside the grid or for NaN.
+    pub fn cell_of_world(&self, point_in_world: [f64; 2]) -> Option<Cell> {
+        let [u, v] = self.pixel_of_world(point_in_world);
+        let (c, r) = (u.floor(), v.floor());
+        (c >= 0.0 && r >= 0.0 && c < self.width as f64 && r < self.height as f64)
+            .then(|| Cell { col: c as u32, row: r as u32 })
+    }
+
+    /// World coordinates of a cell's centre.
+    pub fn cell_center_world(&self, cell: Cell) -> [f64; 2] {
+        self.world_of_pixel([cell.col as f64 + 0.5, cell.row as f64 + 0.5])
+    }
+
+    /// Egocentric coordinates of a cell's centre.
+    pub fn cell_center_local(&self, cell: Cell) -> [f64; 2] {
+        self.local_of_pixel([cell.col as f64 + 0.5, cell.row as f64 + 0.5])
+    }
+
+    /// Row-major index of a cell.
+    pub fn index(&self, cell: Cell) -> usize {
+        cell.row as usize * self.width as usize + cell.col as usize
+    }
+
+    pub fn len(&self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Whether the georeference is usable: finite positive resolution, finite base pose.
+    pub fn is_valid(&self) -> bool {
+        self.resolution.is_finite() && self.resolution > 0.0 && self.world_from_base.is_finite()
+    }
+}
+
 // ---------------------------------------------------------------- camera
+
+/// A camera info that cannot be used, naming the field and why.
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error("camera info field `{field}` = {value}: {why}")]
+pub struct InvalidCamera {
+    pub field: &'static str,
+    pub value: f64,
+    pub why: &'static str,
+}
 
 impl CameraInfo {
     /// `world_from_camera = world_from_base * base_from_camera`.
     pub fn world_from_camera(&self) -> Pose3 {
         self.world_from_base.compose(&self.base_from_camera)
+    }
+
+    /// The ray of pixel (u, v) through its centre as `[x / z, y / z]` in the optical frame:
+    /// `point_in_camera = depth * [ray[0], ray[1], 1]`.
+    pub fn ray_of_pixel(&self, u: u32, v: u32) -> [f64; 2] {
+        [(u as f64 + 0.5 - self.cx) / self.fx, (v as f64 + 0.5 - self.cy) / self.fy]
     }
 
     /// Camera-frame point of pixel (u, v) (integer pixel, its centre) at depth `depth`.
@@ -210,11 +321,62 @@ impl CameraInfo {
         depth.is_finite() && depth > 0.0 && (depth as f64) >= self.depth_min && (depth as f64) <= self.depth_max
     }
 
-    /// Whether the intrinsics are usable (finite, positive focal lengths, non-empty image).
+    /// The valid depth range as f32 bounds `[lo, hi]` such that, for every f32 `d`,
+    /// `d >= lo && d <= hi` equals [`CameraInfo::depth_is_valid`]`(d)` (NaN fails both
+    /// comparisons; 0 and infinities are excluded). Lets hot loops compare in f32.
+    pub fn depth_bounds_f32(&self) -> (f32, f32) {
+        // Smallest f32 >= depth_min that is also > 0.
+        let mut lo = (self.depth_min as f32).max(f32::from_bits(1));
+        if (lo as f64) < self.depth_min {
+            lo = lo.next_up();
+        }
+        // Largest finite f32 <= depth_max.
+        let mut hi = if self.depth_max >= f32::MAX as f64 { f32::MAX } else { self.depth_max as f32 };
+        if (hi as f64) > self.depth_max {
+            hi = hi.next_down();
+        }
+        (lo, hi)
+    }
+
+    /// Checks that the camera info is usable: non-empty image, finite positive focal lengths,
+    /// finite principal point, depth range `0 <= depth_min < depth_max` (depth_max may be
+    /// +inf), finite poses with usable quaternions. Names the first bad field.
+    pub fn check(&self) -> Result<(), InvalidCamera> {
+        let bad = |field, value: f64, why| Err(InvalidCamera { field, value, why });
+        if self.width == 0 {
+            return bad("width", 0.0, "image is empty");
+        }
+        if self.height == 0 {
+            return bad("height", 0.0, "image is empty");
+        }
+        for (field, value) in [("fx", self.fx), ("fy", self.fy)] {
+            if !(value.is_finite() && value > 0.0) {
+                return bad(field, value, "focal length must be finite and > 0");
+            }
+        }
+        for (field, value) in [("cx", self.cx), ("cy", self.cy)] {
+            if !value.is_finite() {
+                return bad(field, value, "principal point must be finite");
+            }
+        }
+        if !(self.depth_min.is_finite() && self.depth_min >= 0.0) {
+            return bad("depth_min", self.depth_min, "must be finite and >= 0");
+        }
+        if !(self.depth_max > self.depth_min) {
+            return bad("depth_max", self.depth_max, "must be > depth_min");
+        }
+        for (field, pose) in [("base_from_camera", &self.base_from_camera), ("world_from_base", &self.world_from_base)] {
+            if !pose.is_valid() {
+                let value = pose.translation.iter().chain(&pose.rotation_xyzw).copied().find(|c| !c.is_finite()).unwrap_or(0.0);
+                return bad(field, value, "pose must be finite with a non-zero quaternion");
+            }
+        }
+        Ok(())
+    }
+
+    /// Whether the camera info is usable; see [`CameraInfo::check`].
     pub fn is_valid(&self) -> bool {
-        self.fx.is_finite() && self.fy.is_finite() && self.fx > 0.0 && self.fy > 0.0
-            && self.cx.is_finite() && self.cy.is_finite() && self.width > 0 && self.height > 0
-            && self.base_from_camera.is_valid() && self.world_from_base.is_valid()
+        self.check().is_ok()
     }
 }
 
@@ -264,5 +426,72 @@ mod tests {
         assert!(cam.project([0.0, 0.0, -1.0]).is_none());
         assert!(!cam.depth_is_valid(f32::NAN) && !cam.depth_is_valid(0.0) && !cam.depth_is_valid(11.0));
         assert_eq!(wrap_angle(3.0 * std::f64::consts::PI), std::f64::consts::PI);
+        let ray = cam.ray_of_pixel(100, 50);
+        assert!(close(&[ray[0] * 2.0, ray[1] * 2.0, 2.0], &p));
+    }
+
+    fn camera(depth_min: f64, depth_max: f64) -> CameraInfo {
+        CameraInfo {
+            width: 4, height: 3, fx: 2.0, fy: 2.0, cx: 2.0, cy: 1.5, depth_min, depth_max,
+            base_from_camera: Pose3::IDENTITY, world_from_base: Pose3::IDENTITY,
+        }
+    }
+
+    #[test]
+    fn f32_depth_bounds_agree_with_depth_is_valid() {
+        let probes = [
+            0.0f32, -0.0, 1e-30, 0.1, 0.099_999_99, 0.100_000_01, 0.3, 0.5, 1.0, 9.999_999, 10.0, 10.000_001,
+            f32::MAX, f32::INFINITY, f32::NEG_INFINITY, f32::NAN, -1.0,
+        ];
+        for (lo_f64, hi_f64) in [(0.1, 10.0), (0.0, f64::INFINITY), (0.3, 0.5), (1e-40, 1e40)] {
+            let cam = camera(lo_f64, hi_f64);
+            let (lo, hi) = cam.depth_bounds_f32();
+            for d in probes.iter().copied().chain([lo, hi, lo.next_down(), hi.next_up()]) {
+                assert_eq!(d >= lo && d <= hi, cam.depth_is_valid(d), "range [{lo_f64}, {hi_f64}], depth {d:e}");
+            }
+        }
+    }
+
+    #[test]
+    fn camera_check_names_the_bad_field() {
+        let table: [(&str, fn(&mut CameraInfo)); 7] = [
+            ("width", |c| c.width = 0),
+            ("fx", |c| c.fx = f64::NAN),
+            ("fy", |c| c.fy = -1.0),
+            ("cy", |c| c.cy = f64::INFINITY),
+            ("depth_min", |c| c.depth_min = f64::NAN),
+            ("depth_max", |c| c.depth_max = 0.0),
+            ("world_from_base", |c| c.world_from_base.translation[1] = f64::NAN),
+        ];
+        assert_eq!(camera(0.1, 10.0).check(), Ok(()));
+        for (field, spoil) in table {
+            let mut cam = camera(0.1, 10.0);
+            spoil(&mut cam);
+            assert_eq!(cam.check().unwrap_err().field, field);
+            assert!(!cam.is_valid());
+        }
+    }
+
+    #[test]
+    fn local_grid_is_heading_up_and_centred_on_the_base() {
+        let frame = LocalGridFrame {
+            width: 100, height: 80, resolution: 0.05,
+            world_from_base: Pose2 { x: 1.0, y: 2.0, yaw: std::f64::consts::FRAC_PI_2 },
+        };
+        // The base is the grid centre.
+        assert!(close(&frame.pixel_of_world([1.0, 2.0]), &[50.0, 40.0]));
+        // 1 m ahead (world +y for yaw 90 deg) is 20 cells up.
+        assert!(close(&frame.pixel_of_world([1.0, 3.0]), &[50.0, 20.0]));
+        // 1 m to the robot's left (world -x) is 20 cells left.
+        assert!(close(&frame.pixel_of_world([0.0, 2.0]), &[30.0, 40.0]));
+        let cell = frame.cell_of_world([1.0 + 0.01, 3.0 + 0.01]).unwrap();
+        assert_eq!(cell, Cell { col: 50, row: 19 });
+        let c = frame.cell_center_world(cell);
+        assert!(close(&c, &[1.025, 3.025]), "{c:?}");
+        assert_eq!(frame.cell_of_world([f64::NAN, 0.0]), None);
+        assert_eq!(frame.cell_of_world([1.0, 5.1]), None);
+        for uv in [[0.0, 0.0], [12.25, 70.5], [99.9, 1.0]] {
+            assert!(close(&frame.pixel_of_world(frame.world_of_pixel(uv)), &uv));
+        }
     }
 }
