@@ -41,6 +41,26 @@ impl Pose3 {
         ]
     }
 
+    /// A transform from a row-major rotation matrix (assumed orthonormal, det +1) and a
+    /// translation. Uses Shepperd's method (the largest of w, x, y, z first) for stability.
+    pub fn from_rotation_matrix(r: [[f64; 3]; 3], translation: [f64; 3]) -> Pose3 {
+        let trace = r[0][0] + r[1][1] + r[2][2];
+        let q = if trace > 0.0 {
+            let s = (trace + 1.0).sqrt() * 2.0;
+            [(r[2][1] - r[1][2]) / s, (r[0][2] - r[2][0]) / s, (r[1][0] - r[0][1]) / s, 0.25 * s]
+        } else if r[0][0] > r[1][1] && r[0][0] > r[2][2] {
+            let s = (1.0 + r[0][0] - r[1][1] - r[2][2]).sqrt() * 2.0;
+            [0.25 * s, (r[0][1] + r[1][0]) / s, (r[0][2] + r[2][0]) / s, (r[2][1] - r[1][2]) / s]
+        } else if r[1][1] > r[2][2] {
+            let s = (1.0 + r[1][1] - r[0][0] - r[2][2]).sqrt() * 2.0;
+            [(r[0][1] + r[1][0]) / s, 0.25 * s, (r[1][2] + r[2][1]) / s, (r[0][2] - r[2][0]) / s]
+        } else {
+            let s = (1.0 + r[2][2] - r[0][0] - r[1][1]).sqrt() * 2.0;
+            [(r[0][2] + r[2][0]) / s, (r[1][2] + r[2][1]) / s, 0.25 * s, (r[1][0] - r[0][1]) / s]
+        };
+        Pose3 { translation, rotation_xyzw: normalized(q) }
+    }
+
     /// A rotation about z by `yaw` with a translation.
     pub fn from_translation_yaw(translation: [f64; 3], yaw: f64) -> Pose3 {
         Pose3 { translation, rotation_xyzw: [0.0, 0.0, (yaw / 2.0).sin(), (yaw / 2.0).cos()] }
@@ -397,6 +417,12 @@ mod tests {
         assert!(close(&a_from_b.compose(&b_from_c).transform_point(p), &via));
         let back = a_from_b.inverse().transform_point(a_from_b.transform_point(p));
         assert!(close(&back, &p));
+        // Rotation matrix -> quaternion -> rotation matrix, for each branch of Shepperd's method.
+        for q in [[0.1, -0.3, 0.2, 0.9], [0.9, 0.1, -0.2, 0.05], [0.1, 0.95, 0.2, -0.05], [0.0, 0.1, 0.99, 0.02]] {
+            let pose = Pose3 { translation: [1.0, 2.0, 3.0], rotation_xyzw: q };
+            let again = Pose3::from_rotation_matrix(pose.rotation_matrix(), pose.translation);
+            assert!(close(&again.transform_point(p), &pose.transform_point(p)), "{q:?}");
+        }
     }
 
     #[test]

@@ -1,4 +1,7 @@
-//! perception operators (being built; see the issue tracker).
+//! Perception operators (being built).
+
+pub mod backproject;
+pub mod synthetic;
 
 use dataflow_api::Registry;
 

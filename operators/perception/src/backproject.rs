@@ -1,0 +1,530 @@
+//! Depth back-projection: depth pixels -> camera -> base -> world, and the object footprint
+//! R_t with its centroid c_t on the global map grid.
+//!
+//! A pixel (u, v) with a valid depth d becomes `point_in_world = world_from_camera *
+//! (d * [ray_x(u), ray_y(v), 1])` with the pixel-centre rays of
+//! [`CameraInfo::ray_of_pixel`] and `world_from_camera = world_from_base * base_from_camera`
+//! (both from the [`CameraInfo`]). Depths that are 0, NaN, infinite or outside
+//! `[depth_min, depth_max]` are skipped and counted ([`CameraInfo::depth_is_valid`]).
+//!
+//! Speed: the rays are separable (x depends only on u, y only on v), so the ray table is two
+//! short arrays, rebuilt only when the intrinsics change. Per frame the rotation is folded
+//! into them (`R * [rx, ry, 1] = rx * R_col0 + (ry * R_col1 + R_col2)`), so a pixel costs
+//! one load, two compares and three multiply-adds in f32. Output buffers are kept and reused,
+//! so steady-state calls do not allocate. Depth is read in place from the [`DepthView`].
+
+use dataflow_api::geometry::{Cell, GridFrame, InvalidCamera};
+use dataflow_api::messages::perception::Footprint;
+use dataflow_api::messages::sensor::{CameraInfo, DepthView, MaskView};
+use thiserror::Error;
+
+/// Why a back-projection could not be done. Every variant names the cause.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum BackprojectError {
+    #[error("invalid camera info: {0}")]
+    Camera(#[from] InvalidCamera),
+    #[error("depth image is {depth_width}x{depth_height} but the camera info says {camera_width}x{camera_height}")]
+    DepthSizeMismatch { depth_width: u32, depth_height: u32, camera_width: u32, camera_height: u32 },
+    #[error("mask is {mask_width}x{mask_height} but the depth image is {depth_width}x{depth_height}")]
+    MaskSizeMismatch { mask_width: u32, mask_height: u32, depth_width: u32, depth_height: u32 },
+    #[error("the mask of `{object}` is empty: no pixel to back-project")]
+    EmptyMask { object: String },
+    #[error("all {masked} masked pixels of `{object}` have invalid depth (0, NaN, inf or outside [{depth_min}, {depth_max}] m)")]
+    AllDepthInvalid { object: String, masked: u32, depth_min: f64, depth_max: f64 },
+    #[error("all {pixels} depth pixels are invalid (0, NaN, inf or outside [{depth_min}, {depth_max}] m)")]
+    FrameDepthInvalid { pixels: u32, depth_min: f64, depth_max: f64 },
+    #[error("all {points} points of `{object}` fall outside the map ({width}x{height} cells of {resolution} m from ({origin_x}, {origin_y})); nearest point ({x:.3}, {y:.3})")]
+    ObjectOutsideMap {
+        object: String,
+        points: u32,
+        width: u32,
+        height: u32,
+        resolution: f64,
+        origin_x: f64,
+        origin_y: f64,
+        x: f64,
+        y: f64,
+    },
+    #[error("map georeference is unusable: resolution {resolution}, origin ({origin_x}, {origin_y})")]
+    InvalidGrid { resolution: f64, origin_x: f64, origin_y: f64 },
+    #[error("the map is empty (0 cells)")]
+    EmptyGrid,
+}
+
+/// World points of a full frame, borrowed from the [`Backprojector`]'s reused buffer.
+#[derive(Debug)]
+pub struct FullFrame<'a> {
+    /// Valid pixels' world points, in row-major pixel order.
+    pub points: &'a [[f32; 3]],
+    /// Pixels skipped for invalid depth.
+    pub invalid_count: u32,
+}
+
+/// The object: its world points and its footprint on the map.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObjectProjection {
+    /// World points of the masked pixels with valid depth that fall inside the map, in
+    /// row-major pixel order.
+    pub points: Vec<[f32; 3]>,
+    pub footprint: Footprint,
+}
+
+/// Cached separable pixel rays for one set of intrinsics.
+#[derive(Debug, Default)]
+struct Rays {
+    /// `(width, height, fx, fy, cx, cy)` bits the table was built for.
+    key: Option<(u32, u32, u64, u64, u64, u64)>,
+    /// `(u + 0.5 - cx) / fx` per column.
+    x: Vec<f32>,
+    /// `(v + 0.5 - cy) / fy` per row.
+    y: Vec<f32>,
+}
+
+/// The rigid part folded into the rays for one frame (f32).
+#[derive(Debug, Clone, Copy)]
+struct FrameTransform {
+    /// Columns of world_from_camera's rotation.
+    col: [[f32; 3]; 3],
+    t: [f32; 3],
+}
+
+/// Back-projects depth images. Keeps its ray table and buffers between calls.
+#[derive(Debug, Default)]
+pub struct Backprojector {
+    rays: Rays,
+    /// Per column: `ray_x(u) * R_col0`, rebuilt per frame.
+    column_dirs: Vec<[f32; 3]>,
+    /// Full-frame output, `width * height` long once used; the valid prefix is returned.
+    frame_points: Vec<[f32; 3]>,
+    /// Per map cell: the call generation that last marked it (so no clearing per call).
+    cell_marks: Vec<u32>,
+    generation: u32,
+}
+
+impl Backprojector {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    fn prepare(&mut self, depth: &DepthView<'_>, camera: &CameraInfo) -> Result<FrameTransform, BackprojectError> {
+        camera.check()?;
+        if depth.width != camera.width || depth.height != camera.height {
+            return Err(BackprojectError::DepthSizeMismatch {
+                depth_width: depth.width,
+                depth_height: depth.height,
+                camera_width: camera.width,
+                camera_height: camera.height,
+            });
+        }
+        let key = (camera.width, camera.height, camera.fx.to_bits(), camera.fy.to_bits(), camera.cx.to_bits(), camera.cy.to_bits());
+        if self.rays.key != Some(key) {
+            self.rays.x = (0..camera.width).map(|u| camera.ray_of_pixel(u, 0)[0] as f32).collect();
+            self.rays.y = (0..camera.height).map(|v| camera.ray_of_pixel(0, v)[1] as f32).collect();
+            self.rays.key = Some(key);
+        }
+        let world_from_camera = camera.world_from_camera();
+        let r = world_from_camera.rotation_matrix();
+        let col = [0, 1, 2].map(|j| [r[0][j] as f32, r[1][j] as f32, r[2][j] as f32]);
+        let t = world_from_camera.translation.map(|c| c as f32);
+        let c0 = col[0];
+        self.column_dirs.clear();
+        self.column_dirs.extend(self.rays.x.iter().map(|&rx| [rx * c0[0], rx * c0[1], rx * c0[2]]));
+        Ok(FrameTransform { col, t })
+    }
+
+    /// `R * [0, ry, 1]` for row v: the part of the world ray shared by the whole row.
+    #[inline]
+    fn row_dir(&self, tf: &FrameTransform, v: usize) -> [f32; 3] {
+        let ry = self.rays.y[v];
+        let [_, c1, c2] = tf.col;
+        [ry * c1[0] + c2[0], ry * c1[1] + c2[1], ry * c1[2] + c2[2]]
+    }
+
+    /// Back-projects every pixel of a frame to the world frame (the full-frame path).
+    pub fn full_frame(&mut self, depth: &DepthView<'_>, camera: &CameraInfo) -> Result<FullFrame<'_>, BackprojectError> {
+        let tf = self.prepare(depth, camera)?;
+        let (w, h) = (depth.width as usize, depth.height as usize);
+        let (lo, hi) = camera.depth_bounds_f32();
+        if self.frame_points.len() < w * h {
+            self.frame_points.resize(w * h, [0.0; 3]);
+        }
+        let t = tf.t;
+        let mut n = 0usize;
+        for v in 0..h {
+            let r = self.row_dir(&tf, v);
+            let row = &depth.bytes[v * w * 4..(v + 1) * w * 4];
+            // Branch-free compaction: every pixel's point is written at `n`, and `n` moves on
+            // only for a valid depth, so an invalid point is overwritten by the next one.
+            // (NaN arithmetic is harmless here.) `n <= v * w + u < w * h` keeps the index in range.
+            let out = &mut self.frame_points[..];
+            for (b, c) in row.chunks_exact(4).zip(&self.column_dirs) {
+                let d = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+                let valid = d >= lo && d <= hi;
+                out[n] = [
+                    d.mul_add(c[0] + r[0], t[0]),
+                    d.mul_add(c[1] + r[1], t[1]),
+                    d.mul_add(c[2] + r[2], t[2]),
+                ];
+                n += valid as usize;
+            }
+        }
+        let invalid_count = (w * h - n) as u32;
+        if n == 0 {
+            return Err(BackprojectError::FrameDepthInvalid { pixels: (w * h) as u32, depth_min: camera.depth_min, depth_max: camera.depth_max });
+        }
+        Ok(FullFrame { points: &self.frame_points[..n], invalid_count })
+    }
+
+    /// Back-projects the masked pixels (the masked path) and discretises the points onto the
+    /// map grid: the footprint R_t (cells with at least one point) and its centroid c_t (mean
+    /// of the footprint cells' centres, see [`Footprint`]).
+    ///
+    /// Points whose (x, y) falls outside the grid are dropped and counted in
+    /// `outside_map_count`; it is an error only when every valid point does.
+    pub fn object(
+        &mut self,
+        object: &str,
+        depth: &DepthView<'_>,
+        mask: &MaskView<'_>,
+        camera: &CameraInfo,
+        grid: &GridFrame,
+    ) -> Result<ObjectProjection, BackprojectError> {
+        if !grid.is_valid() {
+            return Err(BackprojectError::InvalidGrid { resolution: grid.resolution, origin_x: grid.origin_x, origin_y: grid.origin_y });
+        }
+        if grid.is_empty() {
+            return Err(BackprojectError::EmptyGrid);
+        }
+        let tf = self.prepare(depth, camera)?;
+        if mask.width != depth.width || mask.height != depth.height {
+            return Err(BackprojectError::MaskSizeMismatch {
+                mask_width: mask.width,
+                mask_height: mask.height,
+                depth_width: depth.width,
+                depth_height: depth.height,
+            });
+        }
+        let (w, h) = (depth.width as usize, depth.height as usize);
+        let (lo, hi) = camera.depth_bounds_f32();
+        if self.cell_marks.len() != grid.len() {
+            self.cell_marks = vec![0; grid.len()];
+            self.generation = 0;
+        }
+        self.generation = self.generation.wrapping_add(1);
+        if self.generation == 0 {
+            // Wrapped: stale marks could collide with the new generation.
+            self.cell_marks.fill(0);
+            self.generation = 1;
+        }
+        let generation = self.generation;
+
+        let mut points = Vec::new();
+        let mut cells: Vec<u32> = Vec::new();
+        let (mut masked, mut invalid, mut outside) = (0u32, 0u32, 0u32);
+        let mut sum = [0.0f64; 3];
+        let mut nearest_outside: Option<(f64, [f64; 2])> = None;
+        let centre = grid_centre(grid);
+        let t = tf.t;
+        for v in 0..h {
+            let mask_row = &mask.data[v * w..(v + 1) * w];
+            if mask_row.iter().all(|&m| m == 0) {
+                continue;
+            }
+            let r = self.row_dir(&tf, v);
+            for (u, _) in mask_row.iter().enumerate().filter(|(_, m)| **m != 0) {
+                masked += 1;
+                let d = depth.at(v * w + u);
+                if !(d >= lo && d <= hi) {
+                    invalid += 1;
+                    continue;
+                }
+                let c = self.column_dirs[u];
+                let p = [d.mul_add(c[0] + r[0], t[0]), d.mul_add(c[1] + r[1], t[1]), d.mul_add(c[2] + r[2], t[2])];
+                // Discretise the published (f32) point, so re-gridding the points gives R_t.
+                let (x, y) = (p[0] as f64, p[1] as f64);
+                match grid.cell_of(x, y) {
+                    Some(cell) => {
+                        let i = grid.index(cell);
+                        if self.cell_marks[i] != generation {
+                            self.cell_marks[i] = generation;
+                            cells.push(i as u32);
+                        }
+                        for k in 0..3 {
+                            sum[k] += p[k] as f64;
+                        }
+                        points.push(p);
+                    }
+                    None => {
+                        outside += 1;
+                        let d2 = (x - centre[0]).powi(2) + (y - centre[1]).powi(2);
+                        if nearest_outside.is_none_or(|(best, _)| d2 < best) {
+                            nearest_outside = Some((d2, [x, y]));
+                        }
+                    }
+                }
+            }
+        }
+        if masked == 0 {
+            return Err(BackprojectError::EmptyMask { object: object.to_string() });
+        }
+        if points.is_empty() && invalid == masked {
+            return Err(BackprojectError::AllDepthInvalid {
+                object: object.to_string(),
+                masked,
+                depth_min: camera.depth_min,
+                depth_max: camera.depth_max,
+            });
+        }
+        if points.is_empty() {
+            let [x, y] = nearest_outside.map(|(_, p)| p).unwrap_or([f64::NAN; 2]);
+            return Err(BackprojectError::ObjectOutsideMap {
+                object: object.to_string(),
+                points: outside,
+                width: grid.width,
+                height: grid.height,
+                resolution: grid.resolution,
+                origin_x: grid.origin_x,
+                origin_y: grid.origin_y,
+                x,
+                y,
+            });
+        }
+        cells.sort_unstable();
+        let footprint_cells: Vec<Cell> = cells.iter().map(|&i| grid.cell_at(i as usize)).collect();
+        let centroid = footprint_centroid(grid, &footprint_cells);
+        let n = points.len() as f64;
+        let footprint = Footprint {
+            object: object.to_string(),
+            grid: *grid,
+            cells: footprint_cells.iter().map(|c| [c.col, c.row]).collect(),
+            centroid,
+            points_mean: [sum[0] / n, sum[1] / n, sum[2] / n],
+            masked_pixel_count: masked,
+            point_count: points.len() as u32,
+            invalid_count: invalid,
+            outside_map_count: outside,
+        };
+        Ok(ObjectProjection { points, footprint })
+    }
+}
+
+/// c_t: the mean of the cells' centres (world metres), summed in the given order.
+/// `[NaN, NaN]` for no cells.
+pub fn footprint_centroid(grid: &GridFrame, cells: &[Cell]) -> [f64; 2] {
+    let mut s = [0.0; 2];
+    for &c in cells {
+        let [x, y] = grid.cell_center(c);
+        s[0] += x;
+        s[1] += y;
+    }
+    let n = cells.len() as f64;
+    [s[0] / n, s[1] / n]
+}
+
+fn grid_centre(grid: &GridFrame) -> [f64; 2] {
+    [
+        grid.origin_x + grid.width as f64 * grid.resolution / 2.0,
+        grid.origin_y + grid.height as f64 * grid.resolution / 2.0,
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synthetic::{Scene, Shape};
+    use dataflow_api::messages::sensor::{DepthImage, Mask, Pose3};
+
+    const GRID: GridFrame = GridFrame { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0 };
+    const BOX_MIN: [f64; 3] = [1.512, -0.188, 0.0];
+    const BOX_MAX: [f64; 3] = [1.838, 0.237, 0.27];
+
+    fn depth_view(d: &DepthImage) -> (Vec<u8>, u32, u32) {
+        (d.data.iter().flat_map(|v| v.to_le_bytes()).collect(), d.width, d.height)
+    }
+
+    fn view<'a>(bytes: &'a [u8], w: u32, h: u32) -> DepthView<'a> {
+        DepthView { width: w, height: h, bytes }
+    }
+
+    fn mask_view(m: &Mask) -> MaskView<'_> {
+        MaskView { width: m.width, height: m.height, pixel_count: m.pixel_count(), bbox: m.bbox(), data: &m.data }
+    }
+
+    fn dist(a: [f32; 3], b: [f64; 3]) -> f64 {
+        (0..3).map(|k| (a[k] as f64 - b[k]).powi(2)).sum::<f64>().sqrt()
+    }
+
+    fn scene_with_box() -> Scene {
+        let mut scene = Scene::looking_down(640, 480, 0.8);
+        scene.shapes.push(Shape::Floor);
+        scene.shapes.push(Shape::Box { min: BOX_MIN, max: BOX_MAX });
+        scene
+    }
+
+    #[test]
+    fn plane_points_are_within_a_millimetre_of_the_analytic_hits() {
+        // A tilted plane at a known pose (normal n, offset c: n . p = c) filling the view.
+        let n = {
+            let v = [-0.8f64, 0.1, 0.3];
+            let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            [v[0] / l, v[1] / l, v[2] / l]
+        };
+        let mut scene = Scene::looking_down(320, 240, 0.5);
+        scene.shapes.push(Shape::Plane { normal: n, offset: n[0] * 2.5 + n[2] * 0.2 });
+        let (depth, truth) = scene.render();
+        let (bytes, w, h) = depth_view(&depth);
+        let mut bp = Backprojector::new();
+        let frame = bp.full_frame(&view(&bytes, w, h), &scene.camera).unwrap();
+        let hits: Vec<[f64; 3]> = truth.iter().filter_map(|t| t.map(|t| t.point)).collect();
+        assert!(hits.len() > 50_000, "the plane fills most of the view: {}", hits.len());
+        assert_eq!(frame.points.len(), hits.len());
+        assert_eq!(frame.invalid_count as usize, (w * h) as usize - hits.len());
+        let worst = frame.points.iter().zip(&hits).map(|(p, q)| dist(*p, *q)).fold(0.0, f64::max);
+        assert!(worst < 1e-3, "worst point error {worst} m");
+        let off_plane = frame.points.iter().map(|p| (n[0] * p[0] as f64 + n[1] * p[1] as f64 + n[2] * p[2] as f64 - (n[0] * 2.5 + n[2] * 0.2)).abs()).fold(0.0, f64::max);
+        assert!(off_plane < 1e-3, "{off_plane}");
+    }
+
+    #[test]
+    fn box_footprint_is_exactly_the_box_cells_with_an_exact_centroid() {
+        let scene = scene_with_box();
+        let (depth, truth) = scene.render();
+        let (bytes, w, h) = depth_view(&depth);
+        let mask = Mask { width: w, height: h, data: truth.iter().map(|t| matches!(t, Some(t) if t.shape == 1) as u8).collect() };
+        let mut bp = Backprojector::new();
+        let out = bp.object("box", &view(&bytes, w, h), &mask_view(&mask), &scene.camera, &GRID).unwrap();
+
+        // Points: every masked pixel, within 1 mm of its analytic hit on the box.
+        let hits: Vec<[f64; 3]> = truth.iter().filter_map(|t| t.filter(|t| t.shape == 1).map(|t| t.point)).collect();
+        assert_eq!(out.points.len(), hits.len());
+        assert!(hits.len() > 5_000, "the box is well sampled: {}", hits.len());
+        let worst = out.points.iter().zip(&hits).map(|(p, q)| dist(*p, *q)).fold(0.0, f64::max);
+        assert!(worst < 1e-3, "worst point error {worst} m");
+
+        // Footprint: exactly the cells the box's (x, y) extent overlaps.
+        let (c0, r0) = GRID.cell_coords(BOX_MIN[0], BOX_MIN[1]);
+        let (c1, r1) = GRID.cell_coords(BOX_MAX[0], BOX_MAX[1]);
+        let expected: Vec<Cell> = (r0..=r1)
+            .flat_map(|r| (c0..=c1).map(move |c| Cell { col: c as u32, row: r as u32 }))
+            .collect();
+        assert_eq!(out.footprint.cells().collect::<Vec<_>>(), expected);
+        assert_eq!(expected.len(), 7 * 9);
+
+        // Centroid: the mean of those cells' centres, exactly (same cells, same order).
+        assert_eq!(out.footprint.centroid, footprint_centroid(&GRID, &expected));
+        // And, computed independently, the centre of the covered cell block.
+        let mid = [
+            GRID.origin_x + (c0 + c1 + 1) as f64 / 2.0 * GRID.resolution,
+            GRID.origin_y + (r0 + r1 + 1) as f64 / 2.0 * GRID.resolution,
+        ];
+        assert!((out.footprint.centroid[0] - mid[0]).abs() < 1e-12 && (out.footprint.centroid[1] - mid[1]).abs() < 1e-12);
+        assert_eq!(out.footprint.point_count as usize, hits.len());
+        assert_eq!(out.footprint.masked_pixel_count as usize, hits.len());
+        assert_eq!((out.footprint.invalid_count, out.footprint.outside_map_count), (0, 0));
+    }
+
+    #[test]
+    fn invalid_depths_in_the_mask_are_skipped_and_counted() {
+        let scene = scene_with_box();
+        let (mut depth, truth) = scene.render();
+        let box_pixels: Vec<usize> = truth.iter().enumerate().filter(|(_, t)| matches!(t, Some(t) if t.shape == 1)).map(|(i, _)| i).collect();
+        let spoilers = [0.0f32, f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -1.0, 0.05, 50.0];
+        for (k, &i) in box_pixels.iter().step_by(97).enumerate() {
+            depth.data[i] = spoilers[k % spoilers.len()];
+        }
+        let spoiled = box_pixels.iter().step_by(97).count() as u32;
+        let (bytes, w, h) = depth_view(&depth);
+        let mask = Mask { width: w, height: h, data: truth.iter().map(|t| matches!(t, Some(t) if t.shape == 1) as u8).collect() };
+        let mut cam = scene.camera.clone();
+        cam.depth_min = 0.1;
+        cam.depth_max = 10.0;
+        let out = Backprojector::new().object("box", &view(&bytes, w, h), &mask_view(&mask), &cam, &GRID).unwrap();
+        assert_eq!(out.footprint.invalid_count, spoiled);
+        assert_eq!(out.footprint.point_count as usize, box_pixels.len() - spoiled as usize);
+        assert!(out.points.iter().all(|p| p.iter().all(|c| c.is_finite())));
+    }
+
+    #[test]
+    fn full_frame_agrees_with_the_per_pixel_reference() {
+        let mut scene = scene_with_box();
+        scene.camera.world_from_base = Pose3::from_translation_yaw([0.4, -0.3, 0.0], 0.35);
+        let (depth, _) = scene.render();
+        let (bytes, w, h) = depth_view(&depth);
+        let cam = &scene.camera;
+        let mut bp = Backprojector::new();
+        let frame = bp.full_frame(&view(&bytes, w, h), cam).unwrap();
+        let wfc = cam.world_from_camera();
+        let reference: Vec<[f64; 3]> = (0..h)
+            .flat_map(|v| (0..w).map(move |u| (u, v)))
+            .filter(|&(u, v)| cam.depth_is_valid(depth.get(u, v)))
+            .map(|(u, v)| wfc.transform_point(cam.back_project_pixel(u, v, depth.get(u, v) as f64)))
+            .collect();
+        assert_eq!(frame.points.len(), reference.len());
+        let worst = frame.points.iter().zip(&reference).map(|(p, q)| dist(*p, *q)).fold(0.0, f64::max);
+        assert!(worst < 1e-5, "{worst}");
+        // The ray table is rebuilt when the intrinsics change.
+        let mut wide = cam.clone();
+        wide.fx *= 2.0;
+        wide.cx += 3.0;
+        let again = bp.full_frame(&view(&bytes, w, h), &wide).unwrap();
+        let wfc = wide.world_from_camera();
+        let (u, v) = (0..h).flat_map(|v| (0..w).map(move |u| (u, v))).find(|&(u, v)| wide.depth_is_valid(depth.get(u, v))).unwrap();
+        let first = wfc.transform_point(wide.back_project_pixel(u, v, depth.get(u, v) as f64));
+        assert!(dist(again.points[0], first) < 1e-5);
+    }
+
+    #[test]
+    fn bad_inputs_are_typed_errors_naming_the_cause() {
+        let scene = scene_with_box();
+        let (depth, truth) = scene.render();
+        let (bytes, w, h) = depth_view(&depth);
+        let box_mask = Mask { width: w, height: h, data: truth.iter().map(|t| matches!(t, Some(t) if t.shape == 1) as u8).collect() };
+        let empty = Mask { width: w, height: h, data: vec![0; (w * h) as usize] };
+        let small_mask = Mask { width: w - 1, height: h, data: vec![1; ((w - 1) * h) as usize] };
+        let invalid_depth: Vec<u8> = (0..w * h).flat_map(|i| [0.0f32, f32::NAN, f32::INFINITY][i as usize % 3].to_le_bytes()).collect();
+        let far_grid = GridFrame { origin_x: 100.0, ..GRID };
+        let nan_grid = GridFrame { resolution: f64::NAN, ..GRID };
+        let mut nan_cam = scene.camera.clone();
+        nan_cam.fx = f64::NAN;
+        let mut small_cam = scene.camera.clone();
+        small_cam.width = w + 1;
+
+        type Case<'a> = (&'a str, &'a [u8], &'a Mask, &'a CameraInfo, &'a GridFrame, fn(&BackprojectError) -> bool);
+        let cases: [Case; 7] = [
+            ("empty mask", &bytes, &empty, &scene.camera, &GRID, |e| matches!(e, BackprojectError::EmptyMask { .. })),
+            ("all invalid depth", &invalid_depth, &box_mask, &scene.camera, &GRID, |e| matches!(e, BackprojectError::AllDepthInvalid { masked, .. } if *masked > 0)),
+            ("object outside the map", &bytes, &box_mask, &scene.camera, &far_grid, |e| matches!(e, BackprojectError::ObjectOutsideMap { points, .. } if *points > 0)),
+            ("mask size", &bytes, &small_mask, &scene.camera, &GRID, |e| matches!(e, BackprojectError::MaskSizeMismatch { .. })),
+            ("depth size", &bytes, &box_mask, &small_cam, &GRID, |e| matches!(e, BackprojectError::DepthSizeMismatch { .. })),
+            ("NaN camera info", &bytes, &box_mask, &nan_cam, &GRID, |e| matches!(e, BackprojectError::Camera(c) if c.field == "fx")),
+            ("NaN grid", &bytes, &box_mask, &scene.camera, &nan_grid, |e| matches!(e, BackprojectError::InvalidGrid { .. })),
+        ];
+        let mut bp = Backprojector::new();
+        for (name, depth_bytes, mask, cam, grid, expect) in cases {
+            let err = bp.object("box", &view(depth_bytes, w, h), &mask_view(mask), cam, grid).unwrap_err();
+            assert!(expect(&err), "{name}: got {err:?}");
+            assert!(!err.to_string().is_empty());
+        }
+        let err = bp.full_frame(&view(&invalid_depth, w, h), &scene.camera).unwrap_err();
+        assert!(matches!(err, BackprojectError::FrameDepthInvalid { .. }), "{err:?}");
+        assert!(err.to_string().contains("invalid"));
+        // The error names the object and the map.
+        let err = bp.object("dishwasher", &view(&bytes, w, h), &mask_view(&box_mask), &scene.camera, &far_grid).unwrap_err();
+        assert!(err.to_string().contains("dishwasher") && err.to_string().contains("outside the map"), "{err}");
+    }
+
+    #[test]
+    fn points_partly_outside_the_map_are_dropped_and_counted() {
+        let scene = scene_with_box();
+        let (depth, truth) = scene.render();
+        let (bytes, w, h) = depth_view(&depth);
+        let mask = Mask { width: w, height: h, data: truth.iter().map(|t| matches!(t, Some(t) if t.shape == 1) as u8).collect() };
+        // The map ends at x = 1.70: the box's far part is off the map.
+        let grid = GridFrame { width: 134, ..GRID };
+        let out = Backprojector::new().object("box", &view(&bytes, w, h), &mask_view(&mask), &scene.camera, &grid).unwrap();
+        assert!(out.footprint.outside_map_count > 0);
+        assert_eq!(out.footprint.point_count + out.footprint.outside_map_count, out.footprint.masked_pixel_count);
+        assert!(out.footprint.cells().all(|c| c.col < 134));
+        assert!(out.points.iter().all(|p| (p[0] as f64) < 1.70));
+    }
+}
