@@ -1,6 +1,13 @@
-//! planner operators (being built; see the issue tracker).
+//! Base placement planning (placeholder docs; completed below).
 
 use dataflow_api::Registry;
+
+pub mod error;
+pub mod grid;
+pub mod math;
+pub mod sampler;
+#[cfg(test)]
+mod testutil;
 
 /// Registers this crate's built-in operators.
 pub fn register(_registry: &mut Registry) {}

@@ -1,0 +1,842 @@
+//! The coarse-to-fine base placement sampler: Algorithm 1 of the paper's appendix, as a pure
+//! state machine. [`Sampler::start`] returns round 1's candidate set; every
+//! [`Sampler::on_ranking`] returns the round's [`RoundRecord`] and either the next round's
+//! set or the final [`BasePlacement`]. No transport, no clock: the same seed gives the same
+//! placement.
+//!
+//! Every choice where the paper is ambiguous is made here, in [`SamplerConfig`], and listed in
+//! the crate docs ("Choices where the paper is ambiguous").
+
+use dataflow_api::messages::planning::{
+    BasePlacement, Candidate, CandidateRanking, CandidateSet, FallbackReason, PlacementFallback, PlacementMethod,
+    PlacementOutcome, Placed, PromptImages, RoundRecord,
+};
+use dataflow_api::messages::sensor::{OccupancyGrid, Pose2};
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{PlannerError, finite};
+use crate::grid::FreeSpace;
+use crate::math::{alpha_sigmoid, ln_phi_window, sigma_s_decay};
+
+/// How alpha_t (the geometric weight) is chosen per round.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum AlphaSchedule {
+    /// The paper's `alpha_t = alpha_max / (1 + exp(-gamma (t - T/2)))`.
+    Sigmoid { alpha_max: f64, gamma: f64 },
+    /// A constant alpha (the paper's ablation: 0, 0.5, 1).
+    Fixed(f64),
+}
+
+/// The sampler's parameters. `Default` = the paper's hyper-parameter table; every field can be
+/// overridden from the node's `config:` in YAML (unknown fields are errors).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SamplerConfig {
+    /// N: candidates *accepted* per round (within r_max and in X_free). Default 1000.
+    pub candidates: usize,
+    /// Gaussian draws allowed per round to reach N accepted; the round goes on with fewer than
+    /// N (and says so in the record) when the budget ends. Default 200 000.
+    pub max_draws: u64,
+    /// N_sample: candidates resampled (without replacement) and shown to the VLM. Default 20.
+    pub shown: usize,
+    /// T: rounds. Default 4.
+    pub rounds: u32,
+    /// r_max: truncation radius around g, metres. Default 1.2.
+    pub r_max: f64,
+    /// r*: preferred distance from g, metres. Default 0.7.
+    pub r_star: f64,
+    /// sigma_sample: standard deviation of the candidate Gaussian around g, metres. Default 1.0.
+    pub sigma_sample: f64,
+    /// sigma_g: standard deviation of the geometric window, metres. Default 0.1.
+    pub sigma_g: f64,
+    /// sigma_s(t) = sigma_s0 * sigma_s_decay^t, metres. Defaults 0.2 and 0.8.
+    pub sigma_s0: f64,
+    pub sigma_s_decay: f64,
+    /// delta: half-width of the CDF window Phi, metres. Default 0.05.
+    pub delta: f64,
+    /// The alpha_t schedule. Default sigmoid with alpha_max 0.6, gamma 2.
+    pub alpha: AlphaSchedule,
+    /// The t fed to alpha_t and sigma_s(t) in round 1 (then +1 per round). Default 1: Algorithm 1
+    /// counts `t = 1..T`, and the table's `0.8^t * 0.2` is evaluated at that same t.
+    pub round_index_origin: u32,
+    /// K: VLM picks averaged into mu in rounds t < T. Default 3.
+    pub top_k: usize,
+    /// Final round: the VLM's top `final_top` (5), of which the `final_drop` (2) farthest from
+    /// their mean are dropped and the rest averaged.
+    pub final_top: usize,
+    pub final_drop: usize,
+    /// The images the ranker shows (the paper: Obstacle Map+ with the Affordance RGB).
+    pub images: PromptImages,
+    /// Label for the recording; default derived from the alpha schedule.
+    pub label: Option<String>,
+}
+
+impl Default for SamplerConfig {
+    fn default() -> Self {
+        SamplerConfig {
+            candidates: 1000,
+            max_draws: 200_000,
+            shown: 20,
+            rounds: 4,
+            r_max: 1.2,
+            r_star: 0.7,
+            sigma_sample: 1.0,
+            sigma_g: 0.1,
+            sigma_s0: 0.2,
+            sigma_s_decay: 0.8,
+            delta: 0.05,
+            alpha: AlphaSchedule::Sigmoid { alpha_max: 0.6, gamma: 2.0 },
+            round_index_origin: 1,
+            top_k: 3,
+            final_top: 5,
+            final_drop: 2,
+            images: PromptImages::MapAndAffordanceRgb,
+            label: None,
+        }
+    }
+}
+
+impl SamplerConfig {
+    /// The paper's ablation variant with a fixed alpha (0, 0.5 or 1 in the paper).
+    pub fn fixed_alpha(alpha: f64) -> SamplerConfig {
+        SamplerConfig { alpha: AlphaSchedule::Fixed(alpha), ..SamplerConfig::default() }
+    }
+
+    /// Checks every parameter's range.
+    pub fn validate(&self) -> Result<(), PlannerError> {
+        let bad = |m: String| Err(PlannerError::InvalidConfig(m));
+        let positive = [
+            ("r_max", self.r_max),
+            ("sigma_sample", self.sigma_sample),
+            ("sigma_g", self.sigma_g),
+            ("sigma_s0", self.sigma_s0),
+            ("sigma_s_decay", self.sigma_s_decay),
+            ("delta", self.delta),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(format!("{name} = {v} must be finite and > 0"));
+            }
+        }
+        if !(self.r_star.is_finite() && self.r_star >= 0.0) {
+            return bad(format!("r_star = {} must be finite and >= 0", self.r_star));
+        }
+        if self.candidates == 0 || self.shown == 0 || self.rounds == 0 || self.top_k == 0 || self.max_draws == 0 {
+            return bad("candidates, max_draws, shown, rounds and top_k must be >= 1".into());
+        }
+        if self.final_top <= self.final_drop {
+            return bad(format!("final_top = {} must exceed final_drop = {}", self.final_top, self.final_drop));
+        }
+        match self.alpha {
+            AlphaSchedule::Fixed(a) if !(0.0..=1.0).contains(&a) => return bad(format!("fixed alpha {a} must be in [0, 1]")),
+            AlphaSchedule::Sigmoid { alpha_max, gamma }
+                if !((0.0..=1.0).contains(&alpha_max) && gamma.is_finite()) =>
+            {
+                return bad(format!("sigmoid alpha_max {alpha_max} must be in [0, 1], gamma {gamma} finite"));
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// The schedule index t of round `round` (1-based).
+    pub fn schedule_t(&self, round: u32) -> f64 {
+        (round - 1 + self.round_index_origin) as f64
+    }
+
+    /// alpha_t of a round.
+    pub fn alpha_at(&self, round: u32) -> f64 {
+        match self.alpha {
+            AlphaSchedule::Sigmoid { alpha_max, gamma } => alpha_sigmoid(self.schedule_t(round), self.rounds as f64, alpha_max, gamma),
+            AlphaSchedule::Fixed(a) => a,
+        }
+    }
+
+    /// sigma_s of a round.
+    pub fn sigma_s_at(&self, round: u32) -> f64 {
+        sigma_s_decay(self.schedule_t(round), self.sigma_s0, self.sigma_s_decay)
+    }
+
+    /// The label written into messages.
+    pub fn label(&self) -> String {
+        self.label.clone().unwrap_or_else(|| match self.alpha {
+            AlphaSchedule::Sigmoid { .. } => "alpha=sigmoid".to_string(),
+            AlphaSchedule::Fixed(a) => format!("alpha={a}"),
+        })
+    }
+}
+
+/// What follows an answered round.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Next {
+    Round(CandidateSet),
+    Done(BasePlacement),
+}
+
+/// An answered round: its record and what follows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    pub record: RoundRecord,
+    pub next: Next,
+}
+
+/// Gaussian candidates around a centre, truncated to a radius and restricted to X_free.
+pub(crate) struct Draws {
+    pub points: Vec<[f64; 2]>,
+    pub drawn: u64,
+}
+
+/// Draws from `N(mean, diag(std^2))` until `wanted` points are accepted or `max_draws` are
+/// spent. A point is accepted when it is within `radius` of `centre` (if given) and in X_free.
+pub(crate) fn draw_in_free_space(
+    rng: &mut StdRng,
+    free: &FreeSpace,
+    mean: [f64; 2],
+    std: [f64; 2],
+    truncation: Option<([f64; 2], f64)>,
+    wanted: usize,
+    max_draws: u64,
+) -> Draws {
+    let mut points = Vec::with_capacity(wanted);
+    let mut drawn = 0;
+    while points.len() < wanted && drawn < max_draws {
+        drawn += 1;
+        let zx: f64 = rng.sample(StandardNormal);
+        let zy: f64 = rng.sample(StandardNormal);
+        let p = [mean[0] + std[0] * zx, mean[1] + std[1] * zy];
+        if let Some((c, r)) = truncation {
+            let (dx, dy) = (p[0] - c[0], p[1] - c[1]);
+            if dx * dx + dy * dy > r * r {
+                continue;
+            }
+        }
+        if free.contains(p[0], p[1]) {
+            points.push(p);
+        }
+    }
+    Draws { points, drawn }
+}
+
+/// Indices of `k` items drawn without replacement with probabilities proportional to
+/// `exp(ln_weights)`, in draw order (Gumbel-top-k, equivalent to sequential draws without
+/// replacement). Items of weight zero (`-inf`) are never drawn.
+pub(crate) fn sample_without_replacement(rng: &mut StdRng, ln_weights: &[f64], k: usize) -> Vec<usize> {
+    let mut keyed: Vec<(f64, usize)> = ln_weights
+        .iter()
+        .enumerate()
+        .filter(|(_, lw)| **lw > f64::NEG_INFINITY)
+        .map(|(i, &lw)| {
+            // u in (0, 1]: -ln(-ln u) is a standard Gumbel draw.
+            let u: f64 = 1.0 - rng.random::<f64>();
+            let u = u.max(f64::MIN_POSITIVE);
+            (lw - (-u.ln()).max(f64::MIN_POSITIVE).ln(), i)
+        })
+        .collect();
+    keyed.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+    keyed.into_iter().take(k).map(|(_, i)| i).collect()
+}
+
+/// `ln sum exp(values)`.
+pub(crate) fn log_sum_exp(values: &[f64]) -> f64 {
+    let m = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if m == f64::NEG_INFINITY {
+        return m;
+    }
+    m + values.iter().map(|v| (v - m).exp()).sum::<f64>().ln()
+}
+
+/// The paper's final rule: of the top picks, drop the `drop` farthest from their mean and
+/// average the rest. Returns (average, kept positions, dropped positions) with positions into
+/// `points`. Distance ties are broken by rank: the lower-ranked pick is dropped first.
+pub fn final_rule(points: &[[f64; 2]], drop: usize) -> ([f64; 2], Vec<usize>, Vec<usize>) {
+    let mean = mean_of(points.iter().copied());
+    let mut by_distance: Vec<(f64, usize)> =
+        points.iter().enumerate().map(|(i, p)| ((p[0] - mean[0]).hypot(p[1] - mean[1]), i)).collect();
+    // Farthest first; on equal distance the later (lower-ranked) pick first.
+    by_distance.sort_by(|a, b| b.0.total_cmp(&a.0).then(b.1.cmp(&a.1)));
+    let drop = drop.min(points.len().saturating_sub(1));
+    let mut dropped: Vec<usize> = by_distance[..drop].iter().map(|&(_, i)| i).collect();
+    let mut kept: Vec<usize> = by_distance[drop..].iter().map(|&(_, i)| i).collect();
+    kept.sort_unstable();
+    dropped.sort_unstable();
+    let average = mean_of(kept.iter().map(|&i| points[i]));
+    (average, kept, dropped)
+}
+
+pub(crate) fn mean_of(points: impl Iterator<Item = [f64; 2]>) -> [f64; 2] {
+    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+    for p in points {
+        sx += p[0];
+        sy += p[1];
+        n += 1;
+    }
+    [sx / n as f64, sy / n as f64]
+}
+
+/// The pose at `at` facing `g`.
+pub(crate) fn facing(at: [f64; 2], g: [f64; 2]) -> Result<Pose2, PlannerError> {
+    let (dx, dy) = (g[0] - at[0], g[1] - at[1]);
+    if dx.hypot(dy) < 1e-9 {
+        return Err(PlannerError::DegenerateHeading { at });
+    }
+    Ok(Pose2 { x: at[0], y: at[1], yaw: dy.atan2(dx) })
+}
+
+/// Validates a ranking against the set it answers and returns the candidates' positions
+/// (0-based) of its first `needed` indices.
+pub(crate) fn validate_ranking(set: &CandidateSet, ranking: &CandidateRanking) -> Result<Vec<usize>, PlannerError> {
+    if ranking.optimisation != set.optimisation || ranking.round != set.round {
+        return Err(PlannerError::RankingOutOfOrder {
+            expected_optimisation: set.optimisation,
+            expected_round: set.round,
+            got_optimisation: ranking.optimisation,
+            got_round: ranking.round,
+        });
+    }
+    let max = set.candidates.len();
+    let mut seen = vec![false; max];
+    for &index in &ranking.ranked {
+        if index == 0 || index as usize > max {
+            return Err(PlannerError::RankingUnknownIndex { round: set.round, index, max });
+        }
+        let slot = &mut seen[index as usize - 1];
+        if *slot {
+            return Err(PlannerError::RankingDuplicateIndex { round: set.round, index });
+        }
+        *slot = true;
+    }
+    let needed = set.ranking_size as usize;
+    if ranking.ranked.len() < needed {
+        return Err(PlannerError::RankingTooShort { round: set.round, got: ranking.ranked.len(), needed });
+    }
+    Ok(ranking.ranked[..needed].iter().map(|&i| i as usize - 1).collect())
+}
+
+/// One running optimisation.
+struct Running {
+    g: [f64; 2],
+    free: FreeSpace,
+    rng: StdRng,
+    /// mu after the last answered round (`None` before the first ranking).
+    mu: Option<[f64; 2]>,
+    set: CandidateSet,
+    drawn: u64,
+    scored: Vec<[f64; 3]>,
+}
+
+/// The coarse-to-fine sampler (Algorithm 1) as a state machine.
+pub struct Sampler {
+    config: SamplerConfig,
+    label: String,
+    optimisations: u64,
+    running: Option<Running>,
+}
+
+impl Sampler {
+    pub fn new(config: SamplerConfig) -> Result<Sampler, PlannerError> {
+        config.validate()?;
+        let label = config.label();
+        Ok(Sampler { config, label, optimisations: 0, running: None })
+    }
+
+    pub fn config(&self) -> &SamplerConfig {
+        &self.config
+    }
+
+    /// Whether an optimisation is waiting for a ranking.
+    pub fn in_flight(&self) -> bool {
+        self.running.is_some()
+    }
+
+    /// The id of the optimisation in flight.
+    pub fn current_optimisation(&self) -> Option<u64> {
+        self.running.as_ref().map(|r| r.set.optimisation)
+    }
+
+    /// The id the next `start` will use (ids count from 1).
+    pub fn next_optimisation(&self) -> u64 {
+        self.optimisations + 1
+    }
+
+    /// Abandons the optimisation in flight, if any; returns its id.
+    pub fn abort(&mut self) -> Option<u64> {
+        self.running.take().map(|r| r.set.optimisation)
+    }
+
+    /// Starts an optimisation around the affordance point `g` (world x, y) in `x_free`
+    /// (0 = in X_free) and returns round 1's candidates. An optimisation in flight is abandoned.
+    pub fn start(&mut self, g: [f64; 2], x_free: &OccupancyGrid, seed: u64) -> Result<CandidateSet, PlannerError> {
+        self.running = None;
+        finite("affordance point g", &g)?;
+        let free = FreeSpace::from_grid(x_free)?;
+        if !free.any_free_within(g, self.config.r_max) {
+            return Err(PlannerError::NoFreeCellWithinRadius { g, r_max: self.config.r_max });
+        }
+        self.optimisations += 1;
+        let mut running = Running {
+            g,
+            free,
+            rng: StdRng::seed_from_u64(seed),
+            mu: None,
+            set: CandidateSet {
+                optimisation: self.optimisations,
+                method: PlacementMethod::CoarseToFine,
+                label: self.label.clone(),
+                round: 0,
+                rounds: self.config.rounds,
+                final_round: false,
+                ranking_size: 0,
+                images: self.config.images,
+                affordance_point: g,
+                alpha: None,
+                sigma_s: None,
+                semantic_centre: None,
+                sampling_mean: g,
+                sampling_std: [self.config.sigma_sample; 2],
+                candidates: Vec::new(),
+            },
+            drawn: 0,
+            scored: Vec::new(),
+        };
+        self.run_round(&mut running, 1)?;
+        let set = running.set.clone();
+        self.running = Some(running);
+        Ok(set)
+    }
+
+    /// Sampling and scoring of round `round` (Algorithm 1, lines 3-8).
+    fn run_round(&self, r: &mut Running, round: u32) -> Result<(), PlannerError> {
+        let c = &self.config;
+        let alpha = c.alpha_at(round);
+        let sigma_s = c.sigma_s_at(round);
+        let draws = draw_in_free_space(&mut r.rng, &r.free, r.g, [c.sigma_sample; 2], Some((r.g, c.r_max)), c.candidates, c.max_draws);
+        if draws.points.is_empty() {
+            return Err(PlannerError::NoCandidateAccepted { centre: r.g, drawn: draws.drawn });
+        }
+        // ln w = alpha ln w_geo + (1 - alpha) ln w_sem, w_sem = 1 before mu exists.
+        let ln_w: Vec<f64> = draws
+            .points
+            .iter()
+            .map(|p| {
+                let d_g = (p[0] - r.g[0]).hypot(p[1] - r.g[1]);
+                let ln_geo = ln_phi_window(d_g, c.r_star, c.sigma_g, c.delta);
+                let ln_sem = match r.mu {
+                    Some(mu) => ln_phi_window((p[0] - mu[0]).hypot(p[1] - mu[1]), 0.0, sigma_s, c.delta),
+                    None => 0.0,
+                };
+                // 0 * ln(w) = 0 even for fixed alpha 0 or 1.
+                let geo = if alpha == 0.0 { 0.0 } else { alpha * ln_geo };
+                let sem = if alpha == 1.0 { 0.0 } else { (1.0 - alpha) * ln_sem };
+                geo + sem
+            })
+            .collect();
+        let ln_total = log_sum_exp(&ln_w);
+        let picked = sample_without_replacement(&mut r.rng, &ln_w, c.shown);
+        let candidates: Vec<Candidate> = picked
+            .iter()
+            .enumerate()
+            .map(|(label, &i)| Candidate {
+                index: label as u32 + 1,
+                x: draws.points[i][0],
+                y: draws.points[i][1],
+                weight: ln_w[i].exp(),
+                probability: (ln_w[i] - ln_total).exp(),
+            })
+            .collect();
+        let final_round = round == c.rounds;
+        let wanted = if final_round { c.final_top } else { c.top_k };
+        r.scored = draws.points.iter().zip(&ln_w).map(|(p, lw)| [p[0], p[1], lw.exp()]).collect();
+        r.drawn = draws.drawn;
+        r.set.round = round;
+        r.set.final_round = final_round;
+        r.set.ranking_size = wanted.min(candidates.len()) as u32;
+        r.set.alpha = Some(alpha);
+        r.set.sigma_s = Some(sigma_s);
+        r.set.semantic_centre = r.mu;
+        r.set.candidates = candidates;
+        Ok(())
+    }
+
+    /// Consumes the VLM's ranking of the current round. A ranking that fails validation leaves
+    /// the optimisation in flight unchanged (a corrected ranking may follow, or the caller
+    /// aborts); a sampling failure of the next round ends it.
+    pub fn on_ranking(&mut self, ranking: &CandidateRanking) -> Result<Step, PlannerError> {
+        let running = self.running.as_ref().ok_or(PlannerError::NotInFlight)?;
+        let picks = validate_ranking(&running.set, ranking)?;
+        let mut r = self.running.take().expect("checked above");
+        let positions: Vec<[f64; 2]> = picks.iter().map(|&i| [r.set.candidates[i].x, r.set.candidates[i].y]).collect();
+        let mut record = RoundRecord {
+            optimisation: r.set.optimisation,
+            method: PlacementMethod::CoarseToFine,
+            label: self.label.clone(),
+            round: r.set.round,
+            rounds: r.set.rounds,
+            affordance_point: r.g,
+            alpha: r.set.alpha,
+            sigma_s: r.set.sigma_s,
+            semantic_centre_before: r.mu,
+            semantic_centre_after: None,
+            sampling_mean: r.set.sampling_mean,
+            sampling_std: r.set.sampling_std,
+            drawn: r.drawn,
+            accepted: r.scored.len() as u32,
+            scored: std::mem::take(&mut r.scored),
+            candidates: r.set.candidates.clone(),
+            ranked: ranking.ranked.clone(),
+            backend: ranking.backend.clone(),
+        };
+        if !r.set.final_round {
+            // Rounds t < T: mu_t = mean of the top K; sigma_s decays with t (sigma_s_at).
+            let mu = mean_of(positions.iter().copied());
+            record.semantic_centre_after = Some(mu);
+            r.mu = Some(mu);
+            let next_round = r.set.round + 1;
+            self.run_round(&mut r, next_round)?;
+            let set = r.set.clone();
+            self.running = Some(r);
+            return Ok(Step { record, next: Next::Round(set) });
+        }
+        // Round T: top 5, drop the 2 farthest from their mean, average the other 3.
+        let (average, kept, dropped) = final_rule(&positions, self.config.final_drop);
+        let label_of = |pos: usize| r.set.candidates[picks[pos]].index;
+        let (at, fallback) = if r.free.contains(average[0], average[1]) {
+            (average, None)
+        } else {
+            let reason = if r.free.frame.cell_of(average[0], average[1]).is_some() {
+                FallbackReason::AverageNotInXFree
+            } else {
+                FallbackReason::AverageOutsideMap
+            };
+            // The nearest kept candidate; every candidate was drawn inside X_free.
+            let nearest = kept
+                .iter()
+                .copied()
+                .min_by(|&a, &b| {
+                    let da = (positions[a][0] - average[0]).hypot(positions[a][1] - average[1]);
+                    let db = (positions[b][0] - average[0]).hypot(positions[b][1] - average[1]);
+                    da.total_cmp(&db)
+                })
+                .unwrap_or(0);
+            (positions[nearest], Some(PlacementFallback { reason, rejected: average, candidate_index: label_of(nearest) }))
+        };
+        let outcome = match facing(at, r.g) {
+            Ok(pose) => PlacementOutcome::Placed(Placed {
+                pose,
+                kept: kept.iter().map(|&k| label_of(k)).collect(),
+                dropped: dropped.iter().map(|&k| label_of(k)).collect(),
+                fallback,
+                affordance_point_in_x_free: r.free.contains(r.g[0], r.g[1]),
+            }),
+            Err(e) => PlacementOutcome::Failed(e.to_failure()),
+        };
+        let placement = BasePlacement {
+            optimisation: r.set.optimisation,
+            method: PlacementMethod::CoarseToFine,
+            label: self.label.clone(),
+            affordance_point: r.g,
+            rounds_done: r.set.round,
+            outcome,
+        };
+        Ok(Step { record, next: Next::Done(placement) })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::phi_window;
+    use crate::testutil::{grid_from, rank_by, rank_randomly, random_x_free};
+
+    /// Runs a whole optimisation with a ranker; returns the records and the placement.
+    fn run(
+        sampler: &mut Sampler,
+        g: [f64; 2],
+        x_free: &OccupancyGrid,
+        seed: u64,
+        mut ranker: impl FnMut(&CandidateSet) -> CandidateRanking,
+    ) -> (Vec<CandidateSet>, Vec<RoundRecord>, BasePlacement) {
+        let mut set = sampler.start(g, x_free, seed).expect("start");
+        let (mut sets, mut records) = (vec![], vec![]);
+        loop {
+            sets.push(set.clone());
+            let step = sampler.on_ranking(&ranker(&set)).expect("ranking accepted");
+            records.push(step.record);
+            match step.next {
+                Next::Round(s) => set = s,
+                Next::Done(p) => return (sets, records, p),
+            }
+        }
+    }
+
+    fn placed(p: &BasePlacement) -> &Placed {
+        match &p.outcome {
+            PlacementOutcome::Placed(placed) => placed,
+            PlacementOutcome::Failed(f) => panic!("expected a placement, got {f:?}"),
+        }
+    }
+
+    #[test]
+    fn properties_hold_over_random_maps_and_seeds() {
+        let config = SamplerConfig::default();
+        let mut sampler = Sampler::new(config.clone()).unwrap();
+        let g = [0.25, 0.0]; // on the object's edge
+        let mut ranker_rng = StdRng::seed_from_u64(99);
+        let mut maps = 0;
+        for map_seed in 0..30u64 {
+            let x_free = random_x_free(map_seed, 8);
+            let free = FreeSpace::from_grid(&x_free).unwrap();
+            if !free.any_free_within(g, config.r_max) {
+                continue;
+            }
+            maps += 1;
+            for seed in 0..2u64 {
+                let (sets, records, placement) = run(&mut sampler, g, &x_free, seed * 1000 + map_seed, |s| rank_randomly(s, &mut ranker_rng));
+                assert_eq!(sets.len(), 4);
+                for (set, record) in sets.iter().zip(&records) {
+                    let t = set.round as f64;
+                    assert_eq!(set.alpha, Some(0.6 / (1.0 + (-2.0 * (t - 2.0)).exp())), "alpha_t closed form");
+                    assert_eq!(set.sigma_s, Some(0.2 * 0.8f64.powf(t)), "sigma_s closed form");
+                    assert_eq!(set.final_round, set.round == 4);
+                    assert_eq!(set.ranking_size as usize, if set.final_round { 5 } else { 3 }.min(set.candidates.len()));
+                    // Shown candidates: distinct, labelled 1..n, in X_free and within r_max.
+                    let labels: Vec<u32> = set.candidates.iter().map(|c| c.index).collect();
+                    assert_eq!(labels, (1..=set.candidates.len() as u32).collect::<Vec<_>>());
+                    for c in &set.candidates {
+                        assert!((c.x - g[0]).hypot(c.y - g[1]) <= config.r_max);
+                        assert!(free.contains(c.x, c.y));
+                        assert!(c.weight.is_finite() && c.weight >= 0.0 && c.probability.is_finite() && c.probability >= 0.0);
+                    }
+                    let mut seen = set.candidates.iter().map(|c| (c.x.to_bits(), c.y.to_bits())).collect::<Vec<_>>();
+                    seen.sort_unstable();
+                    seen.dedup();
+                    assert_eq!(seen.len(), set.candidates.len(), "resampling is without replacement");
+                    // Every scored candidate, and its weight against the closed form.
+                    let total: f64 = record.scored.iter().map(|s| s[2]).sum();
+                    for &[x, y, w] in &record.scored {
+                        assert!((x - g[0]).hypot(y - g[1]) <= config.r_max && free.contains(x, y));
+                        assert!(w.is_finite() && w >= 0.0);
+                        let a = set.alpha.unwrap();
+                        let w_geo = phi_window((x - g[0]).hypot(y - g[1]), 0.7, 0.1, 0.05);
+                        let w_sem = set.semantic_centre.map_or(1.0, |mu| phi_window((x - mu[0]).hypot(y - mu[1]), 0.0, set.sigma_s.unwrap(), 0.05));
+                        let closed = w_geo.powf(a) * w_sem.powf(1.0 - a);
+                        assert!((w - closed).abs() <= 1e-12 + 1e-9 * closed, "w({x}, {y}) = {w}, closed form {closed}");
+                    }
+                    for c in &set.candidates {
+                        assert!((c.probability - c.weight / total).abs() <= 1e-9 * c.probability.max(1e-300) + 1e-15);
+                    }
+                    assert!(record.accepted as usize <= config.candidates && record.drawn >= record.accepted as u64);
+                }
+                // mu_t = mean of the top K after every round t < T.
+                for (set, record) in sets.iter().zip(&records).take(3) {
+                    let picks: Vec<&Candidate> = record.ranked.iter().take(3).map(|&i| &set.candidates[i as usize - 1]).collect();
+                    let mu = [picks.iter().map(|c| c.x).sum::<f64>() / 3.0, picks.iter().map(|c| c.y).sum::<f64>() / 3.0];
+                    assert_eq!(record.semantic_centre_after, Some(mu));
+                }
+                let p = placed(&placement);
+                assert_eq!((p.kept.len(), p.dropped.len()), (3, 2));
+                assert!(free.contains(p.pose.x, p.pose.y), "the placement is in X_free (fallback if needed)");
+                let yaw_to_g = (g[1] - p.pose.y).atan2(g[0] - p.pose.x);
+                assert!((p.pose.yaw - yaw_to_g).abs() < 1e-12, "faces g");
+                assert!(!p.affordance_point_in_x_free);
+            }
+        }
+        assert!(maps >= 20, "most random maps leave free space near g ({maps})");
+    }
+
+    #[test]
+    fn final_rule_on_hand_made_inputs() {
+        // (top 5 best first, expected kept positions, expected average)
+        let cases: [(&[[f64; 2]], &[usize], [f64; 2]); 3] = [
+            (&[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [10.0, 10.0], [-5.0, 0.0]], &[0, 1, 2], [1.0 / 3.0, 1.0 / 3.0]),
+            (&[[9.0, 9.0], [0.0, 0.0], [0.2, 0.0], [0.0, 0.2], [8.0, 8.0]], &[1, 2, 3], [0.2 / 3.0, 0.2 / 3.0]),
+            // Symmetric: four corners and the centre; distances tie, the lowest-ranked go first.
+            (&[[0.0, 0.0], [1.0, 1.0], [-1.0, -1.0], [1.0, -1.0], [-1.0, 1.0]], &[0, 1, 2], [0.0, 0.0]),
+        ];
+        for (points, kept_want, avg_want) in cases {
+            let (avg, kept, dropped) = final_rule(points, 2);
+            assert_eq!(kept, kept_want, "{points:?}");
+            assert_eq!(dropped.len(), 2);
+            assert!((avg[0] - avg_want[0]).abs() < 1e-12 && (avg[1] - avg_want[1]).abs() < 1e-12, "{avg:?} vs {avg_want:?}");
+        }
+        // Fewer picks than 5: never drop everything.
+        let (avg, kept, _) = final_rule(&[[1.0, 2.0]], 2);
+        assert_eq!((avg, kept), ([1.0, 2.0], vec![0]));
+    }
+
+    #[test]
+    fn final_rule_is_applied_to_the_vlm_top_five_with_their_labels() {
+        let x_free = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| x.hypot(y) > 0.3);
+        let mut sampler = Sampler::new(SamplerConfig::default()).unwrap();
+        let (sets, _, placement) = run(&mut sampler, [0.0, 0.0], &x_free, 5, |s| rank_by(s, |x, _| x));
+        let last = sets.last().unwrap();
+        let top5 = rank_by(last, |x, _| x).ranked;
+        let pts: Vec<[f64; 2]> = top5.iter().map(|&i| [last.candidates[i as usize - 1].x, last.candidates[i as usize - 1].y]).collect();
+        let (avg, kept, _) = final_rule(&pts, 2);
+        let p = placed(&placement);
+        assert_eq!(p.kept, kept.iter().map(|&k| top5[k]).collect::<Vec<_>>());
+        assert!(p.fallback.is_none());
+        assert_eq!([p.pose.x, p.pose.y], avg);
+    }
+
+    #[test]
+    fn a_one_sided_ranker_pulls_mu_to_its_side_within_t_rounds() {
+        // Open space around the object; the ranker always prefers the +y side (the "handle").
+        let x_free = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| x.hypot(y) > 0.3);
+        for seed in 0..10 {
+            let mut sampler = Sampler::new(SamplerConfig::default()).unwrap();
+            let (sets, records, placement) = run(&mut sampler, [0.0, 0.0], &x_free, seed, |s| rank_by(s, |_, y| y));
+            let mu = records[2].semantic_centre_after.unwrap();
+            assert!(mu[1] > 0.5 && mu[0].abs() < 0.4, "seed {seed}: mu after round T-1 is {mu:?}");
+            let last = sets.last().unwrap();
+            let on_side = last.candidates.iter().filter(|c| c.y > 0.2).count();
+            assert!(on_side * 10 >= last.candidates.len() * 8, "seed {seed}: {on_side}/{} final candidates on +y", last.candidates.len());
+            let p = placed(&placement);
+            let bearing = p.pose.y.atan2(p.pose.x).to_degrees();
+            assert!((bearing - 90.0).abs() < 30.0, "seed {seed}: placement bearing {bearing} deg");
+        }
+    }
+
+    #[test]
+    fn with_alpha_one_samples_concentrate_on_the_r_star_ring() {
+        let x_free = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| x.hypot(y) > 0.3);
+        let near_ring_fraction = |alpha: f64| {
+            let (mut near, mut all) = (0, 0);
+            for seed in 0..10 {
+                let set = Sampler::new(SamplerConfig::fixed_alpha(alpha)).unwrap().start([0.0, 0.0], &x_free, seed).unwrap();
+                assert_eq!(set.alpha, Some(alpha));
+                near += set.candidates.iter().filter(|c| (c.x.hypot(c.y) - 0.7).abs() < 0.2).count();
+                all += set.candidates.len();
+            }
+            near as f64 / all as f64
+        };
+        let ring = near_ring_fraction(1.0);
+        assert!(ring >= 0.9, "alpha 1: {ring} of the shown candidates within 0.2 m of r*");
+        // Without the geometric term (alpha 0, round 1: w = 1) the same draws are not concentrated.
+        let flat = near_ring_fraction(0.0);
+        assert!(flat < 0.6, "alpha 0: {flat}");
+    }
+
+    #[test]
+    fn fixed_alpha_variants_run_and_record_their_alpha() {
+        let x_free = random_x_free(7, 5);
+        for a in [0.0, 0.5, 1.0] {
+            let mut sampler = Sampler::new(SamplerConfig::fixed_alpha(a)).unwrap();
+            let (sets, records, placement) = run(&mut sampler, [0.25, 0.0], &x_free, 1, |s| rank_by(s, |x, y| x - y));
+            assert!(sets.iter().all(|s| s.alpha == Some(a)));
+            assert!(records.iter().all(|r| r.scored.iter().all(|s| s[2].is_finite() && s[2] >= 0.0)));
+            assert_eq!(placement.label, format!("alpha={a}"));
+            placed(&placement);
+        }
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_placement() {
+        let x_free = random_x_free(3, 6);
+        let go = |seed| {
+            let mut s = Sampler::new(SamplerConfig::default()).unwrap();
+            run(&mut s, [0.25, 0.0], &x_free, seed, |s| rank_by(s, |x, y| x + 0.3 * y)).2
+        };
+        assert_eq!(go(11), go(11));
+        assert_ne!(placed(&go(11)).pose, placed(&go(12)).pose);
+    }
+
+    #[test]
+    fn an_average_outside_x_free_falls_back_to_the_nearest_kept_candidate() {
+        // X_free is a thin ring at r*: the average of three picks spread round it is in the hole.
+        // alpha = 1 keeps the candidates spread round the whole ring in every round.
+        let x_free = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| (x.hypot(y) - 0.7).abs() < 0.08);
+        let mut sampler = Sampler::new(SamplerConfig::fixed_alpha(1.0)).unwrap();
+        // Picks the candidates nearest to `n` directions spread evenly round g.
+        let spread = |s: &CandidateSet, n: usize| {
+            let mut ranked = vec![];
+            for k in 0..n {
+                let a = (k as f64 * 360.0 / n as f64).to_radians();
+                let best = s
+                    .candidates
+                    .iter()
+                    .filter(|c| !ranked.contains(&c.index))
+                    .min_by(|p, q| (p.x - a.cos()).hypot(p.y - a.sin()).total_cmp(&(q.x - a.cos()).hypot(q.y - a.sin())))
+                    .unwrap();
+                ranked.push(best.index);
+            }
+            CandidateRanking { optimisation: s.optimisation, round: s.round, ranked, backend: None }
+        };
+        // Rounds t < T: three picks 120 deg apart keep mu near g; round T: five picks 72 deg apart.
+        let (_, _, placement) = run(&mut sampler, [0.0, 0.0], &x_free, 2, |s| spread(s, if s.final_round { 5 } else { 3 }));
+        let p = placed(&placement);
+        let fb = p.fallback.as_ref().expect("fallback used");
+        assert_eq!(fb.reason, FallbackReason::AverageNotInXFree);
+        assert!(fb.rejected[0].hypot(fb.rejected[1]) < 0.6, "rejected average {:?} is in the hole", fb.rejected);
+        assert!(p.kept.contains(&fb.candidate_index));
+        assert!(((p.pose.x.hypot(p.pose.y)) - 0.7).abs() < 0.1, "placed on the ring");
+    }
+
+    #[test]
+    fn bad_inputs_give_typed_errors() {
+        let open = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| x.hypot(y) > 0.3);
+        let mut sampler = Sampler::new(SamplerConfig::default()).unwrap();
+        // No free cell within r_max: g deep inside a large obstacle.
+        let walled = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| x.hypot(y) > 1.5);
+        assert_eq!(sampler.start([0.0, 0.0], &walled, 1), Err(PlannerError::NoFreeCellWithinRadius { g: [0.0, 0.0], r_max: 1.2 }));
+        // g inside a small obstacle is the normal case: candidates avoid it, and it is reported.
+        let set = sampler.start([0.0, 0.0], &open, 1).unwrap();
+        assert!(set.candidates.iter().all(|c| c.x.hypot(c.y) > 0.3 - 0.05));
+        // g outside the X_free grid and far from it.
+        assert!(matches!(sampler.start([50.0, 0.0], &open, 1), Err(PlannerError::NoFreeCellWithinRadius { .. })));
+        assert_eq!(sampler.start([f64::NAN, 0.0], &open, 1), Err(PlannerError::NonFinite { what: "affordance point g" }));
+        assert!(!sampler.in_flight(), "a failed start leaves nothing in flight");
+        let empty = OccupancyGrid { width: 0, height: 0, resolution: 0.05, origin_x: 0.0, origin_y: 0.0, cells: vec![] };
+        assert!(matches!(sampler.start([0.0, 0.0], &empty, 1), Err(PlannerError::EmptyMap { .. })));
+
+        // Rankings: not in flight, too short, unknown, duplicate, out of order.
+        let ranking = |opt, round, ranked: Vec<u32>| CandidateRanking { optimisation: opt, round, ranked, backend: None };
+        assert_eq!(sampler.on_ranking(&ranking(1, 1, vec![1, 2, 3])), Err(PlannerError::NotInFlight));
+        let set = sampler.start([0.0, 0.0], &open, 1).unwrap();
+        let opt = set.optimisation;
+        assert_eq!(sampler.on_ranking(&ranking(opt, 1, vec![4, 2])), Err(PlannerError::RankingTooShort { round: 1, got: 2, needed: 3 }));
+        assert_eq!(sampler.on_ranking(&ranking(opt, 1, vec![4, 2, 21])), Err(PlannerError::RankingUnknownIndex { round: 1, index: 21, max: 20 }));
+        assert_eq!(sampler.on_ranking(&ranking(opt, 1, vec![0, 2, 3])), Err(PlannerError::RankingUnknownIndex { round: 1, index: 0, max: 20 }));
+        assert_eq!(sampler.on_ranking(&ranking(opt, 1, vec![4, 2, 4])), Err(PlannerError::RankingDuplicateIndex { round: 1, index: 4 }));
+        assert!(matches!(sampler.on_ranking(&ranking(opt, 2, vec![1, 2, 3])), Err(PlannerError::RankingOutOfOrder { .. })));
+        assert!(matches!(sampler.on_ranking(&ranking(opt + 1, 1, vec![1, 2, 3])), Err(PlannerError::RankingOutOfOrder { .. })));
+        // The optimisation survives bad answers: a valid one continues it.
+        let step = sampler.on_ranking(&ranking(opt, 1, vec![4, 2, 3, 9])).unwrap();
+        assert!(matches!(step.next, Next::Round(ref s) if s.round == 2));
+        assert_eq!(step.record.ranked, vec![4, 2, 3, 9]);
+
+        // Bad configs.
+        for bad in [
+            SamplerConfig { r_max: -1.0, ..SamplerConfig::default() },
+            SamplerConfig { sigma_g: f64::NAN, ..SamplerConfig::default() },
+            SamplerConfig { final_top: 2, final_drop: 2, ..SamplerConfig::default() },
+            SamplerConfig::fixed_alpha(1.5),
+            SamplerConfig { candidates: 0, ..SamplerConfig::default() },
+        ] {
+            assert!(matches!(Sampler::new(bad), Err(PlannerError::InvalidConfig(_))));
+        }
+    }
+
+    #[test]
+    fn a_tiny_free_space_ends_the_draw_budget_with_a_typed_error() {
+        // One free cell just inside r_max: reachable in principle, rarely hit by the Gaussian.
+        let one_cell = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| (x - 1.175).abs() < 0.025 && (y - 0.025).abs() < 0.025);
+        let config = SamplerConfig { max_draws: 50, ..SamplerConfig::default() };
+        let err = Sampler::new(config).unwrap().start([0.0, 0.0], &one_cell, 1).unwrap_err();
+        assert_eq!(err, PlannerError::NoCandidateAccepted { centre: [0.0, 0.0], drawn: 50 });
+        assert_eq!(err.kind(), dataflow_api::messages::planning::PlanningFailureKind::NoCandidateAccepted);
+    }
+
+    #[test]
+    fn config_parses_from_yaml_shaped_json_with_paper_defaults() {
+        let c: SamplerConfig = serde_json::from_value(serde_json::json!({"alpha": {"fixed": 0.5}, "rounds": 3})).unwrap();
+        assert_eq!((c.alpha, c.rounds, c.candidates, c.r_star), (AlphaSchedule::Fixed(0.5), 3, 1000, 0.7));
+        assert!(serde_json::from_value::<SamplerConfig>(serde_json::json!({"roundz": 3})).is_err());
+        let d = SamplerConfig::default();
+        assert_eq!((d.candidates, d.shown, d.rounds, d.r_max, d.sigma_sample, d.sigma_g, d.delta, d.top_k), (1000, 20, 4, 1.2, 1.0, 0.1, 0.05, 3));
+        assert_eq!(d.alpha, AlphaSchedule::Sigmoid { alpha_max: 0.6, gamma: 2.0 });
+    }
+}
