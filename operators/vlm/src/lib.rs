@@ -1,6 +1,88 @@
-//! vlm operators (being built; see the issue tracker).
+//! The VLM ranker: the paper's three VLM questions (approach direction, affordance point,
+//! base-placement ranking) and instruction parsing, over pluggable backends.
+//!
+//! * [`prompts`]: our own prompt templates (`prompts/*.txt`) and each answer's JSON schema.
+//! * [`answer`]: JSON extraction and strict validation of replies.
+//! * [`vote`]: the 3-vote direction majority.
+//! * [`backend`]: `openai` (any OpenAI-compatible chat-completions server), `simulated` (a
+//!   noise model over ground truth, **not a VLM**), `replay` (recorded answers).
+//! * [`decision`]: building queries and asking them concurrently (5 VLM latencies per decision
+//!   on the critical path, not 8).
+//! * [`instruction`]: instruction -> ordered (object, sub-instruction), backends `scene` and
+//!   `openai`.
+//! * [`operator`]: the `vlm-ranker` operator; [`bench`]: the `vlm` benchmark; [`mock`]: a local
+//!   chat-completions server for tests and the benchmark.
+//!
+//! # Operator `vlm-ranker`
+//!
+//! Config: [`operator::VlmRankerConfig`] (`backend: simulated | openai | replay`, default
+//! simulated). Ports (inputs depend on the config):
+//!
+//! | input | kind | when | what |
+//! |---|---|---|---|
+//! | `task` | Task | always | the trial's task; its instruction is parsed into steps |
+//! | `ground_truth` | GroundTruth | backend `simulated` | the truth the simulated VLM answers from |
+//! | `direction_request` | DirectionRequest | `queries.direction` | step + the 12 arrows as drawn |
+//! | `direction_image` | EncodedImage (PNG) | `queries.direction` | RGB with the 12 numbered arrows, one per request, same order |
+//! | `point_request` | PointRequest | `queries.affordance_point` | step + the numbered keypoints (world x, y, z) |
+//! | `keypoint_image` | EncodedImage (PNG) | `queries.affordance_point` | annotated keypoint image, one per request |
+//! | `ranking_request` | RankingRequest | `queries.ranking` | step, round, K, the numbered candidates (world x, y) |
+//! | `affordance_rgb` | EncodedImage (PNG) | `affordance_rgb` in `ranking_images` | Affordance RGB with "A": at least once per step, before or with round 1; later rounds reuse it unless a newer one arrives |
+//! | `obstacle_map` | EncodedImage (PNG) | `obstacle_map_plus` in `ranking_images` | Obstacle Map+ with the request's candidates, one per request, same order |
+//! | `ranking_rgb` | EncodedImage (PNG) | `plain_rgb` in `ranking_images` | plain RGB with candidates (PIVOT(I)), one per request |
+//!
+//! | output | kind | what |
+//! |---|---|---|
+//! | `steps` | ParsedInstruction | the task's ordered (object, sub-instruction) steps |
+//! | `queries` | VlmQuery | every query, with its prompt and images (for the recording) |
+//! | `answers` | VlmAnswer | every answer (each direction vote separately), `simulated` flag, failures |
+//! | `direction` | DirectionDecision | the majority arrow "A" and its world yaw, or none with `skip_trial` |
+//! | `affordance_point` | PointChoice | the keypoint chosen as g |
+//! | `ranking` | Ranking | the round's top K, best first (for the sampler) |
+//! | `decisions` | DecisionSummary | per step, after the final round or when the step is skipped |
+//!
+//! With `concurrent_direction_and_point` (default) the node waits until both the direction and
+//! the point request (with images) of a step are in, then asks the three votes and the point at
+//! once. Without a direction majority (no majority, or -1) the paper discards the selection and
+//! skips the trial: the `direction` output says `skip_trial: true` and a `DecisionSummary` with
+//! `skipped` is sent at once.
+//!
+//! In the sampler <-> VLM cycle the ranker is the server: it does not finish on
+//! `on_upstream_closed`; it ends when its inputs end. A failed VLM query (after retries and the
+//! one re-ask) is not a crash: it is published as an answer with `failure`, and the `Ranking` /
+//! `PointChoice` carry the failure for the consumer to act on. A malformed request (duplicate
+//! indices, NaN positions, a non-PNG image, an unknown step) is an operator error naming it.
 
-use dataflow_api::Registry;
+pub mod answer;
+pub mod backend;
+pub mod bench;
+pub mod decision;
+pub mod instruction;
+pub mod mock;
+pub mod operator;
+pub mod prompts;
+pub mod rng;
+pub mod vote;
 
-/// Registers this crate's built-in operators.
-pub fn register(_registry: &mut Registry) {}
+use dataflow_api::operator::{ConfigError, OperatorDescriptor, parse_config};
+use dataflow_api::{Operator, Ports, Registry};
+
+pub use operator::{RecordingReader, VlmRanker, VlmRankerConfig, set_recording_reader};
+
+fn ports(config: &serde_json::Value) -> Result<Ports, ConfigError> {
+    parse_config::<VlmRankerConfig>(config)?.ports()
+}
+
+fn build(config: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
+    Ok(Box::new(VlmRanker::new(parse_config::<VlmRankerConfig>(config)?)?))
+}
+
+/// Registers `vlm-ranker`.
+pub fn register(registry: &mut Registry) {
+    registry.add(OperatorDescriptor {
+        name: "vlm-ranker",
+        summary: "Asks a VLM (openai / simulated / replay) the approach direction (3-vote majority), the affordance point and the per-round top-K base candidates",
+        ports,
+        build,
+    });
+}

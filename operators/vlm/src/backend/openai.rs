@@ -1,0 +1,485 @@
+//! Backend `openai`: any OpenAI-compatible `/v1/chat/completions` server (OpenAI GPT-4o, vLLM,
+//! Ollama). Blocking HTTP (ureq, rustls with ring: no system OpenSSL); concurrency comes from
+//! the caller's threads, which share one connection pool.
+//!
+//! * Images go as `data:image/png;base64,...` URLs in `image_url` content parts, all in the one
+//!   user message after the prompt text (`images: one_message`, default), or each in its own
+//!   user message (`images: message_per_image`, for servers such as some Ollama models that
+//!   accept one image per message).
+//! * `response_format: json_schema` (default) sends the answer's schema as a strict JSON-schema
+//!   response format; `json_object` asks for any JSON object; `none` sends nothing and the JSON
+//!   is extracted from the text (bare or in a Markdown fence). The schema is in the prompt in
+//!   every case.
+//! * Every answer is validated ([`crate::answer`]); an invalid one gets exactly one re-ask that
+//!   says what was wrong, then a typed [`VlmError::InvalidAnswer`].
+//! * HTTP 429, 5xx, timeouts and connection failures are retried `max_retries` times with
+//!   exponential backoff (`Retry-After` honoured up to `max_backoff_ms`); other statuses fail
+//!   at once. Each request has a global timeout, so nothing hangs.
+//! * The API key is read from the environment variable *named* in the config when the client
+//!   is built. It is sent only in the `Authorization` header: it is never stored in a message,
+//!   an answer, an error or a log line, and the client's `Debug` output redacts it. Any text
+//!   that leaves the client (errors, the server's replies) is scrubbed of it too, in case a
+//!   server echoes it back.
+
+use std::time::Duration;
+
+use base64::Engine as _;
+use dataflow_api::messages::sim::StepTruth;
+use dataflow_api::messages::vlm::{QueryKind, VlmAnswer, VlmQuery};
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+
+use super::{QueryFailure, VlmBackend, VlmError};
+use crate::answer::{Expected, Parsed, parse_answer};
+
+/// How the answer's JSON is requested from the server.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ResponseFormat {
+    /// `response_format: {type: json_schema, json_schema: {strict: true, schema}}`.
+    JsonSchema,
+    /// `response_format: {type: json_object}`.
+    JsonObject,
+    /// No `response_format`; JSON is extracted from the reply text.
+    None,
+}
+
+/// Where the images go in the request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImageLayout {
+    /// The prompt and every image in one user message.
+    OneMessage,
+    /// The prompt with the first image, then one user message per further image.
+    MessagePerImage,
+}
+
+/// Config of the `openai` backend.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OpenAiConfig {
+    /// Server root, e.g. `https://api.openai.com`, `http://127.0.0.1:8000` (vLLM) or
+    /// `http://127.0.0.1:11434` (Ollama). Requests go to `<base_url>/v1/chat/completions`;
+    /// a base URL that already ends in `/v1` gets `/chat/completions` only.
+    pub base_url: String,
+    /// Model name, e.g. "gpt-4o" (the paper's).
+    pub model: String,
+    /// Sampling temperature. Not 0: the three direction votes are only worth taking if they
+    /// can differ.
+    pub temperature: f64,
+    pub max_tokens: u32,
+    /// Per-request timeout (connect, send, wait, read), milliseconds.
+    pub timeout_ms: u64,
+    /// Retries after the first request on 429 / 5xx / timeout / connection failure.
+    pub max_retries: u32,
+    /// First backoff; doubles per retry.
+    pub backoff_ms: u64,
+    pub max_backoff_ms: u64,
+    /// *Name* of the environment variable holding the API key; `null` for servers without
+    /// authentication (a local vLLM or Ollama).
+    pub api_key_env: Option<String>,
+    pub response_format: ResponseFormat,
+    pub images: ImageLayout,
+}
+
+impl Default for OpenAiConfig {
+    fn default() -> Self {
+        OpenAiConfig {
+            base_url: "https://api.openai.com".into(),
+            model: "gpt-4o".into(),
+            temperature: 0.5,
+            max_tokens: 1024,
+            timeout_ms: 60_000,
+            max_retries: 3,
+            backoff_ms: 500,
+            max_backoff_ms: 8_000,
+            api_key_env: Some("OPENAI_API_KEY".into()),
+            response_format: ResponseFormat::JsonSchema,
+            images: ImageLayout::OneMessage,
+        }
+    }
+}
+
+/// The API key. Its `Debug` prints nothing of it and it has no `Display`.
+struct ApiKey(String);
+
+impl std::fmt::Debug for ApiKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ApiKey(<redacted>)")
+    }
+}
+
+/// An OpenAI-compatible chat-completions client.
+pub struct OpenAiClient {
+    config: OpenAiConfig,
+    url: String,
+    key: Option<ApiKey>,
+    agent: ureq::Agent,
+}
+
+impl std::fmt::Debug for OpenAiClient {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OpenAiClient")
+            .field("url", &self.url)
+            .field("model", &self.config.model)
+            .field("key", &self.key)
+            .finish()
+    }
+}
+
+/// The chat-completions URL for a base URL.
+pub fn completions_url(base_url: &str) -> String {
+    let base = base_url.trim_end_matches('/');
+    if base.ends_with("/v1") { format!("{base}/chat/completions") } else { format!("{base}/v1/chat/completions") }
+}
+
+/// What one conversation produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChatOutcome {
+    pub parsed: Parsed,
+    pub attempts: u32,
+    pub reasked: bool,
+    pub errors: Vec<String>,
+    pub raw_replies: Vec<String>,
+}
+
+impl OpenAiClient {
+    /// Builds the client, reading the key from the environment variable named in the config.
+    pub fn new(config: OpenAiConfig) -> Result<Self, VlmError> {
+        Self::with_key_lookup(config, |name| std::env::var(name).ok())
+    }
+
+    /// Builds the client with `lookup` standing in for the environment (tests).
+    pub fn with_key_lookup(config: OpenAiConfig, lookup: impl Fn(&str) -> Option<String>) -> Result<Self, VlmError> {
+        if config.model.trim().is_empty() {
+            return Err(VlmError::Config("`model` is empty".into()));
+        }
+        if !(config.temperature.is_finite() && (0.0..=2.0).contains(&config.temperature)) {
+            return Err(VlmError::Config(format!("`temperature` {} is not in [0, 2]", config.temperature)));
+        }
+        if config.timeout_ms == 0 {
+            return Err(VlmError::Config("`timeout_ms` must be > 0".into()));
+        }
+        if !(config.base_url.starts_with("http://") || config.base_url.starts_with("https://")) {
+            return Err(VlmError::Config(format!("`base_url` `{}` is not an http(s) URL", config.base_url)));
+        }
+        let key = match &config.api_key_env {
+            None => None,
+            Some(var) => match lookup(var) {
+                Some(k) if !k.trim().is_empty() => Some(ApiKey(k.trim().to_string())),
+                _ => return Err(VlmError::MissingApiKey { var: var.clone() }),
+            },
+        };
+        // ring rather than aws-lc-rs: no CMake/NASM build. rustls deprecates ring's provider
+        // only for lacking post-quantum key exchange, which chat-completion calls do not need.
+        #[allow(deprecated)]
+        let provider = rustls::crypto::ring::default_provider();
+        let tls = ureq::tls::TlsConfig::builder()
+            .provider(ureq::tls::TlsProvider::Rustls)
+            .unversioned_rustls_crypto_provider(std::sync::Arc::new(provider))
+            .build();
+        let agent: ureq::Agent = ureq::Agent::config_builder()
+            .timeout_global(Some(Duration::from_millis(config.timeout_ms)))
+            .http_status_as_error(false)
+            .max_redirects(0)
+            .tls_config(tls)
+            .build()
+            .into();
+        let url = completions_url(&config.base_url);
+        Ok(OpenAiClient { config, url, key, agent })
+    }
+
+    pub fn config(&self) -> &OpenAiConfig {
+        &self.config
+    }
+
+    /// Removes the key from a text that leaves the client.
+    fn redact(&self, text: &str) -> String {
+        match &self.key {
+            Some(ApiKey(k)) if !k.is_empty() => text.replace(k.as_str(), "<redacted>"),
+            _ => text.to_string(),
+        }
+    }
+
+    fn redact_error(&self, e: VlmError) -> VlmError {
+        match e {
+            VlmError::Http { status, url, body } => VlmError::Http { status, url: self.redact(&url), body: self.redact(&body) },
+            VlmError::Connection { url, reason } => VlmError::Connection { url: self.redact(&url), reason: self.redact(&reason) },
+            VlmError::BadResponse(s) => VlmError::BadResponse(self.redact(&s)),
+            VlmError::Timeout { url, timeout_ms } => VlmError::Timeout { url: self.redact(&url), timeout_ms },
+            other => other,
+        }
+    }
+
+    /// One HTTP request: the reply's text content, or an error (with `Retry-After`, if any).
+    fn post_once(&self, body: &[u8]) -> Result<String, (VlmError, Option<Duration>)> {
+        let mut req = self.agent.post(&self.url).header("Content-Type", "application/json");
+        if let Some(ApiKey(k)) = &self.key {
+            req = req.header("Authorization", &format!("Bearer {k}"));
+        }
+        let mut resp = req.send(body).map_err(|e| (self.map_transport(e), None))?;
+        let status = resp.status().as_u16();
+        let retry_after = resp
+            .headers()
+            .get("retry-after")
+            .and_then(|v| v.to_str().ok())
+            .and_then(|s| s.trim().parse::<u64>().ok())
+            .map(Duration::from_secs);
+        let text = resp
+            .body_mut()
+            .with_config()
+            .limit(16 * 1024 * 1024)
+            .read_to_string()
+            .map_err(|e| (self.map_transport(e), None))?;
+        if status != 200 {
+            let excerpt: String = text.chars().take(300).collect();
+            return Err((VlmError::Http { status, url: self.url.clone(), body: self.redact(&excerpt) }, retry_after));
+        }
+        reply_content(&text).map_err(|e| (self.redact_error(e), None))
+    }
+
+    fn map_transport(&self, e: ureq::Error) -> VlmError {
+        let url = self.url.clone();
+        let timeout = VlmError::Timeout { url: url.clone(), timeout_ms: self.config.timeout_ms };
+        match e {
+            ureq::Error::Timeout(_) => timeout,
+            ureq::Error::Io(io) if matches!(io.kind(), std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock) => timeout,
+            other => VlmError::Connection { url, reason: self.redact(&other.to_string()) },
+        }
+    }
+
+    /// One request with bounded retries; counts every request in `attempts`.
+    fn post_with_retries(&self, body: &[u8], attempts: &mut u32, errors: &mut Vec<String>) -> Result<String, VlmError> {
+        let mut retry = 0;
+        loop {
+            *attempts += 1;
+            match self.post_once(body) {
+                Ok(text) => return Ok(text),
+                Err((e, retry_after)) if e.is_retryable() && retry < self.config.max_retries => {
+                    errors.push(e.to_string());
+                    let backoff = self.config.backoff_ms.saturating_mul(1 << retry.min(20)).min(self.config.max_backoff_ms);
+                    let wait = retry_after
+                        .map(|d| d.max(Duration::from_millis(backoff)))
+                        .unwrap_or(Duration::from_millis(backoff))
+                        .min(Duration::from_millis(self.config.max_backoff_ms));
+                    std::thread::sleep(wait);
+                    retry += 1;
+                }
+                Err((e, _)) if e.is_retryable() => {
+                    return Err(VlmError::RetriesExhausted { attempts: retry + 1, last: Box::new(e) });
+                }
+                Err((e, _)) => return Err(e),
+            }
+        }
+    }
+
+    fn request_body(&self, messages: &[Value], schema_name: &str, schema: &Value) -> Vec<u8> {
+        let mut body = json!({
+            "model": self.config.model,
+            "temperature": self.config.temperature,
+            "max_tokens": self.config.max_tokens,
+            "messages": messages,
+        });
+        match self.config.response_format {
+            ResponseFormat::JsonSchema => {
+                body["response_format"] = json!({
+                    "type": "json_schema",
+                    "json_schema": {"name": schema_name, "strict": true, "schema": schema}
+                });
+            }
+            ResponseFormat::JsonObject => body["response_format"] = json!({"type": "json_object"}),
+            ResponseFormat::None => {}
+        }
+        serde_json::to_vec(&body).expect("a JSON value serialises")
+    }
+
+    /// Runs a conversation: the request, and one re-ask if the answer is invalid.
+    pub fn chat(&self, mut messages: Vec<Value>, schema_name: &str, schema: &Value, expected: &Expected) -> Result<ChatOutcome, QueryFailure> {
+        let mut attempts = 0;
+        let mut errors = Vec::new();
+        let mut raw_replies: Vec<String> = Vec::new();
+        for ask in 0..2 {
+            let body = self.request_body(&messages, schema_name, schema);
+            let reply = match self.post_with_retries(&body, &mut attempts, &mut errors) {
+                Ok(r) => self.redact(&r),
+                Err(error) => return Err(QueryFailure { error: self.redact_error(error), attempts, errors, raw_replies }),
+            };
+            raw_replies.push(reply.clone());
+            match parse_answer(&reply, expected) {
+                Ok(parsed) => return Ok(ChatOutcome { parsed, attempts, reasked: ask == 1, errors, raw_replies }),
+                Err(problem) if ask == 0 => {
+                    errors.push(format!("invalid answer, re-asked: {problem}"));
+                    messages.push(json!({"role": "assistant", "content": reply}));
+                    messages.push(json!({"role": "user", "content": format!(
+                        "Your previous answer was not valid: {problem}. Answer again with JSON only, following the JSON schema given above."
+                    )}));
+                }
+                Err(problem) => {
+                    let error = VlmError::InvalidAnswer { problem, reasked: true };
+                    return Err(QueryFailure { error, attempts, errors, raw_replies });
+                }
+            }
+        }
+        unreachable!("the loop returns on its second pass")
+    }
+
+    /// The chat messages of a query: text, then its images per the configured layout.
+    pub fn query_messages(&self, query: &VlmQuery) -> Vec<Value> {
+        let image_part = |b64: &str| json!({"type": "image_url", "image_url": {"url": format!("data:image/png;base64,{b64}")}});
+        let label = |i: usize, role| json!({"type": "text", "text": format!("Image {}: {}", i + 1, role_name(role))});
+        match self.config.images {
+            ImageLayout::OneMessage => {
+                let mut content = vec![json!({"type": "text", "text": query.prompt})];
+                for (i, img) in query.images.iter().enumerate() {
+                    content.push(label(i, img.role));
+                    content.push(image_part(&img.png_base64));
+                }
+                vec![json!({"role": "user", "content": content})]
+            }
+            ImageLayout::MessagePerImage => {
+                let mut out = Vec::new();
+                let mut first = vec![json!({"type": "text", "text": query.prompt})];
+                let mut images = query.images.iter().enumerate();
+                if let Some((i, img)) = images.next() {
+                    first.push(label(i, img.role));
+                    first.push(image_part(&img.png_base64));
+                }
+                out.push(json!({"role": "user", "content": first}));
+                for (i, img) in images {
+                    out.push(json!({"role": "user", "content": [label(i, img.role), image_part(&img.png_base64)]}));
+                }
+                out
+            }
+        }
+    }
+}
+
+/// How an image is named to the model, matching the prompts' wording.
+fn role_name(role: dataflow_api::messages::vlm::ImageRole) -> &'static str {
+    use dataflow_api::messages::vlm::ImageRole::*;
+    match role {
+        DirectionRgb => "camera view with the 12 numbered arrows",
+        KeypointRgb => "camera view with the numbered candidate points",
+        AffordanceRgb => "Affordance RGB",
+        ObstacleMapPlus => "Obstacle Map+",
+        PlainRgb => "camera view with the numbered candidates",
+    }
+}
+
+/// The assistant's text from a chat-completions response body.
+pub fn reply_content(body: &str) -> Result<String, VlmError> {
+    let v: Value = serde_json::from_str(body).map_err(|e| VlmError::BadResponse(format!("body is not JSON ({e})")))?;
+    let message = v
+        .get("choices")
+        .and_then(|c| c.get(0))
+        .and_then(|c| c.get("message"))
+        .ok_or_else(|| VlmError::BadResponse("no `choices[0].message`".into()))?;
+    match message.get("content") {
+        Some(Value::String(s)) => Ok(s.clone()),
+        // Some servers send content as a list of parts.
+        Some(Value::Array(parts)) => Ok(parts.iter().filter_map(|p| p.get("text").and_then(Value::as_str)).collect::<Vec<_>>().join("")),
+        // A refusal or an empty message: no JSON, which the re-ask handles.
+        Some(Value::Null) | None => Ok(message.get("refusal").and_then(Value::as_str).unwrap_or("").to_string()),
+        Some(other) => Err(VlmError::BadResponse(format!("`content` is {other}"))),
+    }
+}
+
+/// The validation rule of a query.
+pub fn expected_of(query: &VlmQuery) -> Expected {
+    let allowed = match query.id.kind {
+        QueryKind::Direction => query.arrows.iter().map(|a| a.index).collect(),
+        _ => query.candidates.iter().map(|c| c.index).collect(),
+    };
+    Expected { kind: query.id.kind, allowed, count: query.answer_count as usize }
+}
+
+/// The answer message of a successful conversation.
+pub fn answer_message(query: &VlmQuery, backend: &str, simulated: bool, model: &str, out: ChatOutcome) -> VlmAnswer {
+    let mut answer = VlmAnswer {
+        id: query.id.clone(),
+        backend: backend.to_string(),
+        simulated,
+        model: model.to_string(),
+        raw_replies: out.raw_replies,
+        direction: None,
+        indices: vec![],
+        steps: vec![],
+        attempts: out.attempts,
+        reasked: out.reasked,
+        errors: out.errors,
+        failure: None,
+    };
+    match out.parsed {
+        Parsed::Direction(d) => answer.direction = Some(d),
+        Parsed::Point(i) => answer.indices = vec![i],
+        Parsed::Ranking(r) => answer.indices = r,
+        Parsed::Steps(s) => answer.steps = s,
+    }
+    answer
+}
+
+impl VlmBackend for OpenAiClient {
+    fn name(&self) -> &'static str {
+        "openai"
+    }
+    fn simulated(&self) -> bool {
+        false
+    }
+    fn model(&self) -> String {
+        self.config.model.clone()
+    }
+    fn ask(&self, query: &VlmQuery, _truth: Option<&StepTruth>) -> Result<VlmAnswer, QueryFailure> {
+        for img in &query.images {
+            let ok = base64::engine::general_purpose::STANDARD
+                .decode(&img.png_base64)
+                .map(|b| b.starts_with(b"\x89PNG\r\n\x1a\n"))
+                .unwrap_or(false);
+            if !ok {
+                return Err(QueryFailure::new(VlmError::BadQuery(format!("image {:?} is not base64 PNG", img.role))));
+            }
+        }
+        let name = match query.id.kind {
+            QueryKind::Direction => "direction_answer",
+            QueryKind::AffordancePoint => "affordance_point_answer",
+            QueryKind::Ranking => "ranking_answer",
+            QueryKind::Instruction => "instruction_answer",
+        };
+        let out = self.chat(self.query_messages(query), name, &query.answer_schema, &expected_of(query))?;
+        Ok(answer_message(query, "openai", false, &self.config.model, out))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn urls_and_content() {
+        assert_eq!(completions_url("http://h:1"), "http://h:1/v1/chat/completions");
+        assert_eq!(completions_url("http://h:1/v1/"), "http://h:1/v1/chat/completions");
+        assert_eq!(reply_content(r#"{"choices":[{"message":{"content":"hi"}}]}"#).unwrap(), "hi");
+        assert_eq!(reply_content(r#"{"choices":[{"message":{"content":[{"type":"text","text":"a"},{"text":"b"}]}}]}"#).unwrap(), "ab");
+        assert!(matches!(reply_content("<html>"), Err(VlmError::BadResponse(_))));
+        assert!(matches!(reply_content(r#"{"error":"x"}"#), Err(VlmError::BadResponse(_))));
+    }
+
+    #[test]
+    fn config_errors_are_typed() {
+        let lookup = |_: &str| None;
+        let e = OpenAiClient::with_key_lookup(OpenAiConfig::default(), lookup).unwrap_err();
+        assert_eq!(e, VlmError::MissingApiKey { var: "OPENAI_API_KEY".into() });
+        let bad = OpenAiConfig { temperature: f64::NAN, api_key_env: None, ..Default::default() };
+        assert!(matches!(OpenAiClient::with_key_lookup(bad, lookup), Err(VlmError::Config(_))));
+        let bad = OpenAiConfig { base_url: "ftp://x".into(), api_key_env: None, ..Default::default() };
+        assert!(matches!(OpenAiClient::with_key_lookup(bad, lookup), Err(VlmError::Config(_))));
+    }
+
+    #[test]
+    fn debug_output_redacts_the_key() {
+        let cfg = OpenAiConfig { api_key_env: Some("K".into()), ..Default::default() };
+        let c = OpenAiClient::with_key_lookup(cfg, |_| Some("sk-very-secret-123".into())).unwrap();
+        let dbg = format!("{c:?}");
+        assert!(!dbg.contains("sk-very-secret-123") && dbg.contains("redacted"), "{dbg}");
+        assert_eq!(c.redact("echo sk-very-secret-123!"), "echo <redacted>!");
+    }
+}

@@ -1,0 +1,648 @@
+//! Operator `vlm-ranker`: a thin wrapper that joins requests with their images, asks the
+//! backend (concurrently where [`crate::decision`] says), and publishes every query, answer and
+//! result. The ports are documented in the crate docs.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::path::PathBuf;
+use std::sync::{Arc, OnceLock};
+
+use dataflow_api::message::Message;
+use dataflow_api::messages::sensor::{EncodedImage, ImageFormat};
+use dataflow_api::messages::sim::{GroundTruth, StepTruth, Task};
+use dataflow_api::messages::vlm::{
+    DecisionSummary, DirectionDecision, DirectionOutcome, DirectionRequest, ImageRole, InstructionStep,
+    ParsedInstruction, PointChoice, PointRequest, Ranking, RankingRequest, VlmAnswer, VlmQuery,
+};
+use dataflow_api::operator::ConfigError;
+use dataflow_api::{Context, Flow, Operator, OperatorError, PortSpec, Ports, Received};
+use serde::{Deserialize, Serialize};
+
+use crate::backend::openai::{OpenAiClient, OpenAiConfig};
+use crate::backend::replay::ReplayVlm;
+use crate::backend::simulated::{SimulatedVlm, SimulatedVlmParams};
+use crate::backend::{VlmBackend, VlmError};
+use crate::decision::{self, Asked, StepContext};
+use crate::instruction::{self, InstructionParser};
+use crate::prompts::Templates;
+use crate::vote;
+
+/// Which VLM answers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BackendKind {
+    /// The simulated VLM (noise model over ground truth); needs the `ground_truth` input.
+    #[default]
+    Simulated,
+    /// An OpenAI-compatible server (`openai:` settings).
+    Openai,
+    /// Answers from a recording (`replay.recording`).
+    Replay,
+}
+
+/// Settings of the `replay` backend.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReplayConfig {
+    /// The recording to take answers from, read by the runtime's recording reader
+    /// ([`set_recording_reader`]).
+    pub recording: Option<PathBuf>,
+}
+
+/// Which queries the node serves (a baseline graph may use only some).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct QuerySet {
+    pub direction: bool,
+    pub affordance_point: bool,
+    pub ranking: bool,
+}
+
+impl Default for QuerySet {
+    fn default() -> Self {
+        QuerySet { direction: true, affordance_point: true, ranking: true }
+    }
+}
+
+/// Config of `vlm-ranker` (`config:` in YAML). Defaults: the paper's method with the simulated
+/// VLM and the scene's own instruction decomposition.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VlmRankerConfig {
+    pub backend: BackendKind,
+    /// Noise model of the simulated VLM (its defaults are documented on the type).
+    pub simulated: SimulatedVlmParams,
+    /// Server, model and request settings of the `openai` backend (also used by the
+    /// `openai` instruction parser).
+    pub openai: OpenAiConfig,
+    pub replay: ReplayConfig,
+    pub instruction_parser: InstructionParser,
+    /// Direction votes per step (the paper: 3, majority vote).
+    pub direction_votes: u32,
+    pub queries: QuerySet,
+    /// Images of a ranking query, in the order they are shown. The method (and PIVOT(M+,
+    /// I_aff)): `[affordance_rgb, obstacle_map_plus]`; PIVOT(I) / no projection: `[plain_rgb]`.
+    pub ranking_images: Vec<ImageRole>,
+    /// Ask the affordance-point query at the same time as the direction votes (waits until both
+    /// requests are in). Only takes effect when both queries are enabled.
+    pub concurrent_direction_and_point: bool,
+    /// A directory with replacement prompt templates (the five file names of `prompts/`).
+    pub prompt_dir: Option<PathBuf>,
+}
+
+impl Default for VlmRankerConfig {
+    fn default() -> Self {
+        VlmRankerConfig {
+            backend: BackendKind::Simulated,
+            simulated: SimulatedVlmParams::default(),
+            openai: OpenAiConfig::default(),
+            replay: ReplayConfig::default(),
+            instruction_parser: InstructionParser::Scene,
+            direction_votes: 3,
+            queries: QuerySet::default(),
+            ranking_images: vec![ImageRole::AffordanceRgb, ImageRole::ObstacleMapPlus],
+            concurrent_direction_and_point: true,
+            prompt_dir: None,
+        }
+    }
+}
+
+/// Reads `(kind id, body)` frames out of a recording file; set by the runtime, which owns the
+/// recording format.
+pub type RecordingReader = fn(&std::path::Path) -> Result<Vec<(u16, Vec<u8>)>, String>;
+
+static RECORDING_READER: OnceLock<RecordingReader> = OnceLock::new();
+
+/// Installs the reader the `replay` backend uses to open `replay.recording`. Returns false if
+/// one was already installed.
+pub fn set_recording_reader(reader: RecordingReader) -> bool {
+    RECORDING_READER.set(reader).is_ok()
+}
+
+/// The input port that carries ranking images of `role`.
+fn ranking_image_port(role: ImageRole) -> Result<&'static str, ConfigError> {
+    match role {
+        ImageRole::AffordanceRgb => Ok("affordance_rgb"),
+        ImageRole::ObstacleMapPlus => Ok("obstacle_map"),
+        ImageRole::PlainRgb => Ok("ranking_rgb"),
+        other => Err(ConfigError(format!("`ranking_images`: {other:?} is not a ranking image (use affordance_rgb, obstacle_map_plus, plain_rgb)"))),
+    }
+}
+
+impl VlmRankerConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.simulated.validate().map_err(|e| ConfigError(e.to_string()))?;
+        if self.direction_votes == 0 {
+            return Err(ConfigError("`direction_votes` must be >= 1".into()));
+        }
+        if self.queries.ranking {
+            if self.ranking_images.is_empty() {
+                return Err(ConfigError("`ranking_images` is empty".into()));
+            }
+            let mut ports: Vec<&str> = self.ranking_images.iter().map(|r| ranking_image_port(*r)).collect::<Result<_, _>>()?;
+            ports.sort();
+            ports.dedup();
+            if ports.len() != self.ranking_images.len() {
+                return Err(ConfigError("`ranking_images` names an image twice".into()));
+            }
+        }
+        if !(self.queries.direction || self.queries.affordance_point || self.queries.ranking) {
+            return Err(ConfigError("`queries` enables no query".into()));
+        }
+        Ok(())
+    }
+
+    /// The node's ports for this config.
+    pub fn ports(&self) -> Result<Ports, ConfigError> {
+        self.validate()?;
+        let image = &EncodedImage::KIND;
+        let mut inputs = vec![PortSpec::new("task", &Task::KIND)];
+        if self.backend == BackendKind::Simulated {
+            inputs.push(PortSpec::new("ground_truth", &GroundTruth::KIND));
+        }
+        if self.queries.direction {
+            inputs.push(PortSpec::new("direction_request", &DirectionRequest::KIND));
+            inputs.push(PortSpec::new("direction_image", image));
+        }
+        if self.queries.affordance_point {
+            inputs.push(PortSpec::new("point_request", &PointRequest::KIND));
+            inputs.push(PortSpec::new("keypoint_image", image));
+        }
+        if self.queries.ranking {
+            inputs.push(PortSpec::new("ranking_request", &RankingRequest::KIND));
+            for role in &self.ranking_images {
+                inputs.push(PortSpec::new(ranking_image_port(*role)?, image));
+            }
+        }
+        let outputs = vec![
+            PortSpec::new("steps", &ParsedInstruction::KIND),
+            PortSpec::new("queries", &VlmQuery::KIND),
+            PortSpec::new("answers", &VlmAnswer::KIND),
+            PortSpec::new("direction", &DirectionDecision::KIND),
+            PortSpec::new("affordance_point", &PointChoice::KIND),
+            PortSpec::new("ranking", &Ranking::KIND),
+            PortSpec::new("decisions", &DecisionSummary::KIND),
+        ];
+        Ok(Ports { inputs, outputs })
+    }
+}
+
+/// Builds the configured backend. `seed` seeds the simulated VLM (the node seed).
+pub fn build_backend(config: &VlmRankerConfig, seed: u64) -> Result<Arc<dyn VlmBackend>, VlmError> {
+    Ok(match config.backend {
+        BackendKind::Simulated => Arc::new(SimulatedVlm::new(config.simulated.clone(), seed)?),
+        BackendKind::Openai => Arc::new(OpenAiClient::new(config.openai.clone())?),
+        BackendKind::Replay => {
+            let path = config.replay.recording.as_ref().ok_or_else(|| VlmError::Config("backend `replay` needs `replay.recording`".into()))?;
+            let reader = RECORDING_READER.get().ok_or_else(|| {
+                VlmError::Config("backend `replay`: no recording reader installed (the runtime installs one with dataflow_vlm::set_recording_reader)".into())
+            })?;
+            let frames = reader(path).map_err(|e| VlmError::ReplayRecording(format!("{}: {e}", path.display())))?;
+            Arc::new(ReplayVlm::from_frames(frames.iter().map(|(k, b)| (*k, b.as_slice())))?)
+        }
+    })
+}
+
+/// What the node has decided so far for one step.
+#[derive(Debug, Default)]
+struct StepState {
+    direction: Option<DirectionDecision>,
+    point: Option<PointChoice>,
+    rankings: Vec<Ranking>,
+    calls_total: u32,
+    calls_on_critical_path: u32,
+    skipped: Option<String>,
+    last_round: Option<u32>,
+}
+
+/// The `vlm-ranker` operator.
+pub struct VlmRanker {
+    config: VlmRankerConfig,
+    templates: Templates,
+    /// Built in `on_start` (the simulated VLM needs the node seed) unless given.
+    backend: Option<Arc<dyn VlmBackend>>,
+    llm: Option<Arc<dyn VlmBackend>>,
+    task: Option<Task>,
+    steps: Vec<InstructionStep>,
+    truth: Option<GroundTruth>,
+    direction_requests: VecDeque<DirectionRequest>,
+    direction_images: VecDeque<Vec<u8>>,
+    point_requests: VecDeque<PointRequest>,
+    keypoint_images: VecDeque<Vec<u8>>,
+    ranking_requests: VecDeque<RankingRequest>,
+    /// Queued ranking images per port name.
+    ranking_images: BTreeMap<&'static str, VecDeque<Vec<u8>>>,
+    /// The Affordance RGB in use for the current optimisation.
+    current_affordance_rgb: Option<Vec<u8>>,
+    states: BTreeMap<u32, StepState>,
+    /// Every log line (also written to stderr), for tests.
+    pub log_lines: Vec<String>,
+}
+
+impl std::fmt::Debug for VlmRanker {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("VlmRanker").field("backend", &self.config.backend).finish_non_exhaustive()
+    }
+}
+
+fn png_of(img: EncodedImage, input: &str) -> Result<Vec<u8>, OperatorError> {
+    if img.format != ImageFormat::Png {
+        return Err(OperatorError::failed(format!("input `{input}`: the VLM takes PNG images, got {}", img.format.name())));
+    }
+    Ok(img.data)
+}
+
+fn failed(e: VlmError) -> OperatorError {
+    OperatorError::failed(e.to_string())
+}
+
+impl VlmRanker {
+    /// A ranker whose backend is built in `on_start` from the config.
+    pub fn new(config: VlmRankerConfig) -> Result<Self, ConfigError> {
+        config.validate()?;
+        let templates = match &config.prompt_dir {
+            Some(dir) => Templates::from_dir(dir).map_err(|e| ConfigError(e.to_string()))?,
+            None => Templates::default(),
+        };
+        let ranking_images = config.ranking_images.iter().map(|r| (ranking_image_port(*r).expect("validated"), VecDeque::new())).collect();
+        Ok(VlmRanker {
+            config,
+            templates,
+            backend: None,
+            llm: None,
+            task: None,
+            steps: vec![],
+            truth: None,
+            direction_requests: VecDeque::new(),
+            direction_images: VecDeque::new(),
+            point_requests: VecDeque::new(),
+            keypoint_images: VecDeque::new(),
+            ranking_requests: VecDeque::new(),
+            ranking_images,
+            current_affordance_rgb: None,
+            states: BTreeMap::new(),
+            log_lines: vec![],
+        })
+    }
+
+    /// A ranker with a given backend (replay from a recording the runtime has opened, tests).
+    pub fn with_backend(config: VlmRankerConfig, backend: Arc<dyn VlmBackend>) -> Result<Self, ConfigError> {
+        let mut r = Self::new(config)?;
+        r.backend = Some(backend);
+        Ok(r)
+    }
+
+    fn log(&mut self, line: String) {
+        eprintln!("[vlm-ranker] {line}");
+        self.log_lines.push(line);
+    }
+
+    fn backend(&self) -> Result<Arc<dyn VlmBackend>, OperatorError> {
+        self.backend.clone().ok_or_else(|| OperatorError::failed("vlm-ranker: backend not started"))
+    }
+
+    fn step_context(&self, step: u32) -> Option<StepContext> {
+        let task = self.task.as_ref()?;
+        let s = self.steps.get(step as usize)?;
+        Some(StepContext { task: task.task.clone(), trial: task.trial, step, object: s.object.clone(), sub_instruction: s.sub_instruction.clone() })
+    }
+
+    /// The step's ground truth, if it belongs to the current trial.
+    fn step_truth(&self, step: u32) -> Option<StepTruth> {
+        let (task, truth) = (self.task.as_ref()?, self.truth.as_ref()?);
+        if truth.task != task.task || truth.trial != task.trial {
+            return None;
+        }
+        truth.steps.get(step as usize).cloned()
+    }
+
+    /// Whether a step's queries can be asked now: the task is known (and for the simulated
+    /// backend, the truth of the trial). Requests for an unknown step are an error.
+    fn step_ready(&self, step: u32) -> Result<bool, OperatorError> {
+        let Some(task) = &self.task else { return Ok(false) };
+        if step as usize >= self.steps.len() {
+            return Err(OperatorError::failed(format!("request for step {step}, but task `{}` has {} steps", task.task, self.steps.len())));
+        }
+        let needs_truth = self.backend.as_ref().is_some_and(|b| b.name() == "simulated");
+        Ok(!needs_truth || self.step_truth(step).is_some())
+    }
+
+    fn publish(&mut self, asked: &Asked, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        ctx.send("queries", &asked.query)?;
+        ctx.send("answers", &asked.answer)?;
+        if let Some(f) = &asked.failure {
+            self.log(format!("query {} failed: {}", asked.query.id, f.error));
+        }
+        Ok(())
+    }
+
+    fn on_task(&mut self, task: Task, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let pending = self.direction_requests.len() + self.point_requests.len() + self.ranking_requests.len();
+        if pending > 0 {
+            self.log(format!("new task `{}` trial {}: dropping {pending} unanswered requests of the previous one", task.task, task.trial));
+        }
+        self.direction_requests.clear();
+        self.direction_images.clear();
+        self.point_requests.clear();
+        self.keypoint_images.clear();
+        self.ranking_requests.clear();
+        self.ranking_images.values_mut().for_each(VecDeque::clear);
+        self.current_affordance_rgb = None;
+        self.states.clear();
+        let parsed = match self.config.instruction_parser {
+            InstructionParser::Scene => instruction::parse_scene(&task).map_err(failed)?,
+            InstructionParser::Openai => {
+                let llm = self.llm.clone().ok_or_else(|| OperatorError::failed("vlm-ranker: instruction LLM not started"))?;
+                let (asked, parsed) = instruction::parse_with_llm(llm.as_ref(), &task, &self.templates).map_err(failed)?;
+                self.publish(&asked, ctx)?;
+                parsed
+            }
+        };
+        self.steps = parsed.steps.clone();
+        ctx.send("steps", &parsed)?;
+        self.task = Some(task);
+        Ok(())
+    }
+
+    /// Asks whatever has become answerable.
+    fn pump(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        loop {
+            let progressed = self.pump_direction_and_point(ctx)? | self.pump_ranking(ctx)?;
+            if !progressed {
+                return Ok(());
+            }
+        }
+    }
+
+    fn pump_direction_and_point(&mut self, ctx: &mut Context<'_>) -> Result<bool, OperatorError> {
+        let dir_ready = match (self.direction_requests.front(), self.direction_images.is_empty()) {
+            (Some(r), false) => self.step_ready(r.step)?,
+            _ => false,
+        };
+        let point_ready = match (self.point_requests.front(), self.keypoint_images.is_empty()) {
+            (Some(r), false) => self.step_ready(r.step)?,
+            _ => false,
+        };
+        let together = self.config.concurrent_direction_and_point && self.config.queries.direction && self.config.queries.affordance_point;
+        let (take_dir, take_point) = if together { (dir_ready && point_ready, dir_ready && point_ready) } else { (dir_ready, point_ready) };
+        if !take_dir && !take_point {
+            return Ok(false);
+        }
+        let backend = self.backend()?;
+        let mut queries = Vec::new();
+        let mut dir_step = None;
+        let mut point_req = None;
+        if take_dir {
+            let req = self.direction_requests.pop_front().expect("ready");
+            let png = self.direction_images.pop_front().expect("ready");
+            let sc = self.step_context(req.step).expect("step checked");
+            for vote in 1..=self.config.direction_votes {
+                queries.push(decision::direction_query(&sc, vote, &req.arrows, &png, &self.templates).map_err(failed)?);
+            }
+            dir_step = Some((req.step, req.arrows));
+        }
+        if take_point {
+            let req = self.point_requests.pop_front().expect("ready");
+            let png = self.keypoint_images.pop_front().expect("ready");
+            let sc = self.step_context(req.step).expect("step checked");
+            queries.push(decision::point_query(&sc, &req.keypoints, &png, &self.templates).map_err(failed)?);
+            point_req = Some(req);
+        }
+        // One truth per step; the direction and point requests may be for different steps.
+        let dir_truth = dir_step.as_ref().and_then(|(s, _)| self.step_truth(*s));
+        let point_truth = point_req.as_ref().and_then(|r| self.step_truth(r.step));
+        let asked = if dir_step.is_some() && point_req.is_some() && dir_step.as_ref().map(|d| d.0) != point_req.as_ref().map(|p| p.step) {
+            // Different steps: still concurrent, each with its own truth.
+            let point_q = queries.pop().expect("point query");
+            let (dir_asked, point_asked) = std::thread::scope(|s| {
+                let b = backend.as_ref();
+                let pt = point_truth.as_ref();
+                let h = s.spawn(move || decision::ask(b, point_q, pt));
+                let d = decision::ask_concurrently(b, queries, dir_truth.as_ref());
+                (d, h.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+            });
+            let mut all = dir_asked;
+            all.push(point_asked);
+            all
+        } else {
+            let truth = dir_truth.or(point_truth);
+            decision::ask_concurrently(backend.as_ref(), queries, truth.as_ref())
+        };
+        let critical = decision::critical_attempts(&asked);
+        let mut batch_calls: BTreeMap<u32, u32> = BTreeMap::new();
+        for a in &asked {
+            *batch_calls.entry(a.query.id.step).or_default() += a.attempts();
+        }
+        for a in &asked {
+            self.publish(a, ctx)?;
+        }
+        let simulated = backend.simulated();
+        let mut asked = asked.into_iter();
+        let mut steps_touched = Vec::new();
+        if let Some((step, arrows)) = dir_step {
+            let votes: Vec<Asked> = asked.by_ref().take(self.config.direction_votes as usize).collect();
+            let vote_values: Vec<Option<i32>> = votes.iter().map(|a| a.answer.direction).collect();
+            let result = vote::majority(&vote_values);
+            let world_yaw = result.arrow.and_then(|i| arrows.iter().find(|a| a.index == i)).map(|a| a.world_yaw);
+            let decision = DirectionDecision {
+                step,
+                votes: vote_values.clone(),
+                outcome: result.outcome,
+                arrow: result.arrow,
+                world_yaw,
+                skip_trial: result.arrow.is_none(),
+                simulated,
+            };
+            ctx.send("direction", &decision)?;
+            let state = self.states.entry(step).or_default();
+            state.direction = Some(decision);
+            if result.arrow.is_none() {
+                let why = match result.outcome {
+                    DirectionOutcome::Uncertain => "the majority answered -1 (uncertain)",
+                    _ => "the votes have no majority",
+                };
+                state.skipped = Some(format!("no direction: {why} (votes {vote_values:?}); the trial is skipped, as in the paper"));
+            }
+            steps_touched.push(step);
+        }
+        if let Some(req) = point_req {
+            let a = asked.next().expect("point answered");
+            let index = a.answer.indices.first().copied();
+            let point_in_world = index
+                .and_then(|i| req.keypoints.iter().find(|k| k.index == i))
+                .map(|k| [k.x, k.y, k.z.unwrap_or(0.0)]);
+            let choice = PointChoice { step: req.step, index, point_in_world, failure: a.answer.failure.clone(), simulated };
+            ctx.send("affordance_point", &choice)?;
+            let state = self.states.entry(req.step).or_default();
+            if choice.failure.is_some() && state.skipped.is_none() {
+                state.skipped = Some(format!("no affordance point: {}", choice.failure.clone().unwrap_or_default()));
+            }
+            state.point = Some(choice);
+            steps_touched.push(req.step);
+        }
+        // Concurrent queries share one stretch of the critical path; each step is charged it.
+        for (step, calls) in batch_calls {
+            let state = self.states.entry(step).or_default();
+            state.calls_total += calls;
+            state.calls_on_critical_path += critical;
+        }
+        steps_touched.dedup();
+        for step in steps_touched {
+            if self.states.get(&step).is_some_and(|s| s.skipped.is_some()) {
+                self.log(self.states[&step].skipped.clone().unwrap_or_default());
+                self.send_summary(step, ctx)?;
+            }
+        }
+        Ok(true)
+    }
+
+    fn pump_ranking(&mut self, ctx: &mut Context<'_>) -> Result<bool, OperatorError> {
+        let Some(req) = self.ranking_requests.front() else { return Ok(false) };
+        if !self.step_ready(req.step)? {
+            return Ok(false);
+        }
+        // A new optimisation (new step, or a round number that does not go forward) needs a
+        // fresh Affordance RGB; later rounds reuse it unless a newer one is queued.
+        let state_round = self.states.get(&req.step).and_then(|s| s.last_round);
+        let fresh_needed = state_round.is_none_or(|r| req.round <= r);
+        let mut images: Vec<(ImageRole, Vec<u8>)> = Vec::new();
+        for role in self.config.ranking_images.clone() {
+            let port = ranking_image_port(role).expect("validated");
+            let queue = self.ranking_images.get_mut(port).expect("port queue");
+            if role == ImageRole::AffordanceRgb {
+                if let Some(newest) = queue.drain(..).last() {
+                    self.current_affordance_rgb = Some(newest);
+                } else if fresh_needed {
+                    self.current_affordance_rgb = None;
+                }
+                match &self.current_affordance_rgb {
+                    Some(img) => images.push((role, img.clone())),
+                    None => return Ok(false),
+                }
+            } else {
+                match queue.front() {
+                    Some(img) => images.push((role, img.clone())),
+                    None => return Ok(false),
+                }
+            }
+        }
+        // Everything is here: consume the per-request images and the request.
+        for role in &self.config.ranking_images {
+            if *role != ImageRole::AffordanceRgb {
+                self.ranking_images.get_mut(ranking_image_port(*role).expect("validated")).expect("queue").pop_front();
+            }
+        }
+        let req = self.ranking_requests.pop_front().expect("front exists");
+        let sc = self.step_context(req.step).expect("step checked");
+        let image_refs: Vec<(ImageRole, &[u8])> = images.iter().map(|(r, b)| (*r, b.as_slice())).collect();
+        let query = decision::ranking_query(&sc, req.round, req.k, &req.candidates, &image_refs, &self.templates).map_err(failed)?;
+        let backend = self.backend()?;
+        let truth = self.step_truth(req.step);
+        let asked = decision::ask(backend.as_ref(), query, truth.as_ref());
+        self.publish(&asked, ctx)?;
+        let ranking = Ranking {
+            step: req.step,
+            round: req.round,
+            final_round: req.final_round,
+            k: req.k,
+            indices: asked.answer.indices.clone(),
+            failure: asked.answer.failure.clone(),
+            simulated: backend.simulated(),
+        };
+        ctx.send("ranking", &ranking)?;
+        let state = self.states.entry(req.step).or_default();
+        state.calls_total += asked.attempts();
+        state.calls_on_critical_path += asked.attempts();
+        state.last_round = Some(req.round);
+        if let Some(f) = &ranking.failure
+            && state.skipped.is_none()
+        {
+            state.skipped = Some(format!("ranking of round {} failed: {f}", req.round));
+        }
+        state.rankings.push(ranking);
+        if req.final_round {
+            self.send_summary(req.step, ctx)?;
+        }
+        Ok(true)
+    }
+
+    fn send_summary(&mut self, step: u32, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let backend = self.backend()?;
+        let (task, trial) = self.task.as_ref().map(|t| (t.task.clone(), t.trial)).unwrap_or_default();
+        let object = self.steps.get(step as usize).map(|s| s.object.clone()).unwrap_or_default();
+        let state = self.states.remove(&step).unwrap_or_default();
+        let summary = DecisionSummary {
+            task,
+            trial,
+            step,
+            object,
+            backend: backend.name().to_string(),
+            simulated: backend.simulated(),
+            direction: state.direction,
+            point: state.point,
+            rankings: state.rankings,
+            calls_total: state.calls_total,
+            calls_on_critical_path: state.calls_on_critical_path,
+            skipped: state.skipped,
+        };
+        ctx.send("decisions", &summary)?;
+        Ok(())
+    }
+}
+
+impl Operator for VlmRanker {
+    fn on_start(&mut self, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        if self.backend.is_none() {
+            self.backend = Some(build_backend(&self.config, ctx.node_seed()).map_err(failed)?);
+        }
+        if self.config.instruction_parser == InstructionParser::Openai && self.llm.is_none() {
+            self.llm = Some(Arc::new(OpenAiClient::new(self.config.openai.clone()).map_err(failed)?));
+        }
+        let backend = self.backend()?;
+        let line = match backend.name() {
+            "simulated" => format!(
+                "backend: SIMULATED VLM (a noise model over the simulator's ground truth, not a VLM); every answer is marked simulated; params {:?}",
+                self.config.simulated
+            ),
+            "openai" => format!("backend: openai, model `{}` at {}", self.config.openai.model, self.config.openai.base_url),
+            name => format!("backend: {name} (recorded answers{})", if backend.simulated() { ", which were SIMULATED" } else { "" }),
+        };
+        self.log(line);
+        Ok(Flow::Continue)
+    }
+
+    fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        match msg.input {
+            "task" => {
+                let task: Task = msg.decode()?;
+                self.on_task(task, ctx)?;
+            }
+            "ground_truth" => self.truth = Some(msg.decode()?),
+            "direction_request" => self.direction_requests.push_back(msg.decode()?),
+            "direction_image" => self.direction_images.push_back(png_of(msg.decode()?, msg.input)?),
+            "point_request" => self.point_requests.push_back(msg.decode()?),
+            "keypoint_image" => self.keypoint_images.push_back(png_of(msg.decode()?, msg.input)?),
+            "ranking_request" => self.ranking_requests.push_back(msg.decode()?),
+            port @ ("affordance_rgb" | "obstacle_map" | "ranking_rgb") => {
+                let png = png_of(msg.decode()?, port)?;
+                let queue = self
+                    .ranking_images
+                    .get_mut(port)
+                    .ok_or_else(|| OperatorError::failed(format!("input `{port}` is not configured (see `ranking_images`)")))?;
+                queue.push_back(png);
+            }
+            other => return Err(OperatorError::failed(format!("vlm-ranker has no input `{other}`"))),
+        }
+        self.pump(ctx)?;
+        Ok(Flow::Continue)
+    }
+
+    /// A server in the sampler <-> VLM cycle: it never finishes by itself; it ends when its
+    /// inputs end.
+    fn on_upstream_closed(&mut self, _ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        let pending = self.direction_requests.len() + self.point_requests.len() + self.ranking_requests.len();
+        if pending > 0 {
+            self.log(format!("upstream closed with {pending} requests still waiting for their images or task"));
+        }
+        Ok(Flow::Continue)
+    }
+}

@@ -1,0 +1,69 @@
+//! A small seeded generator (SplitMix64) for the simulated VLM. Written out here rather than
+//! taken from `rand` so a recorded run's answers stay reproducible across dependency upgrades:
+//! the stream is fixed by this file alone.
+
+use dataflow_api::operator::mix_seed;
+
+/// SplitMix64 (Steele, Lea, Flood 2014).
+#[derive(Debug, Clone)]
+pub struct SplitMix64 {
+    state: u64,
+}
+
+impl SplitMix64 {
+    pub fn new(seed: u64) -> Self {
+        SplitMix64 { state: seed }
+    }
+    /// A generator for one query: the node seed mixed with the query's identity, so an answer
+    /// does not depend on which other queries ran before it or in parallel.
+    pub fn for_query(seed: u64, query_identity: &str) -> Self {
+        SplitMix64::new(mix_seed(seed, query_identity))
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.state = self.state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+    /// Uniform integer in 0..n (n > 0); Lemire's multiply-shift, bias below 2^-32 for our n.
+    pub fn below(&mut self, n: usize) -> usize {
+        debug_assert!(n > 0);
+        ((self.next_u64() as u128 * n as u128) >> 64) as usize
+    }
+    /// Standard normal (Box-Muller).
+    pub fn normal(&mut self) -> f64 {
+        let u1 = 1.0 - self.uniform(); // (0, 1]
+        let u2 = self.uniform();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn moments_and_reproducibility() {
+        let mut r = SplitMix64::new(7);
+        let n = 100_000;
+        let xs: Vec<f64> = (0..n).map(|_| r.normal()).collect();
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
+        assert!(mean.abs() < 0.02 && (var - 1.0).abs() < 0.02, "{mean} {var}");
+        let mut counts = [0usize; 5];
+        for _ in 0..n {
+            counts[r.below(5)] += 1;
+        }
+        assert!(counts.iter().all(|&c| (c as f64 / n as f64 - 0.2).abs() < 0.01), "{counts:?}");
+        let a: Vec<u64> = { let mut g = SplitMix64::for_query(1, "q"); (0..4).map(|_| g.next_u64()).collect() };
+        let b: Vec<u64> = { let mut g = SplitMix64::for_query(1, "q"); (0..4).map(|_| g.next_u64()).collect() };
+        let c: Vec<u64> = { let mut g = SplitMix64::for_query(1, "q2"); (0..4).map(|_| g.next_u64()).collect() };
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+    }
+}
