@@ -5,6 +5,10 @@ use dataflow_api::Registry;
 pub mod error;
 pub mod grid;
 pub mod math;
+pub mod navigation;
+pub mod pivot;
+pub mod astar;
+pub mod rrt_star;
 pub mod sampler;
 #[cfg(test)]
 mod testutil;

@@ -1,0 +1,235 @@
+//! RRT* (Karaman & Frazzoli 2011) in the plane on a [`NavGrid`]: uniform samples over the
+//! grid (with a goal bias towards goal cells), steering by at most `step` metres, choose-parent
+//! and rewiring within the shrinking radius `min(gamma sqrt(ln n / n), step)`. Seeded; bounded
+//! by an iteration count and a wall-clock budget (which bound ended the search is reported:
+//! only the iteration bound is reproducible across machines).
+
+use std::time::{Duration, Instant};
+
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use crate::astar::Goal;
+use crate::error::{PlannerError, finite};
+use crate::grid::NavGrid;
+
+/// RRT* parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RrtStarConfig {
+    /// Iterations (samples) to run. Default 3000.
+    pub max_iterations: u32,
+    /// Wall-clock budget, milliseconds. Default 500.
+    pub max_time_ms: u64,
+    /// Largest extension per iteration and largest rewiring radius, metres. Default 1.0.
+    pub step: f64,
+    /// Probability of sampling a goal cell instead of a uniform point. Default 0.05.
+    pub goal_bias: f64,
+    /// Multiplier of the theoretical lower bound on gamma (2 (1 + 1/d)^(1/d) (area/pi)^(1/d)
+    /// for d = 2, with area = the traversable area). Default 1.5.
+    pub gamma_factor: f64,
+}
+
+impl Default for RrtStarConfig {
+    fn default() -> Self {
+        RrtStarConfig { max_iterations: 3000, max_time_ms: 500, step: 1.0, goal_bias: 0.05, gamma_factor: 1.5 }
+    }
+}
+
+impl RrtStarConfig {
+    pub fn validate(&self) -> Result<(), PlannerError> {
+        if self.max_iterations == 0 || !(self.step.is_finite() && self.step > 0.0) || !(0.0..=1.0).contains(&self.goal_bias)
+            || !(self.gamma_factor.is_finite() && self.gamma_factor > 0.0)
+        {
+            return Err(PlannerError::InvalidConfig(format!("rrt_star: {self:?} (iterations >= 1, step > 0, goal_bias in [0, 1], gamma_factor > 0)")));
+        }
+        Ok(())
+    }
+}
+
+/// A continuous path found by RRT*.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TreePath {
+    pub waypoints: Vec<[f64; 2]>,
+    pub cost: f64,
+    pub iterations: u64,
+    pub stopped_by_time: bool,
+    pub nodes: usize,
+}
+
+struct Node {
+    p: [f64; 2],
+    parent: usize,
+    cost: f64,
+    children: Vec<usize>,
+}
+
+fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+/// Plans from `start` (world x, y) to the cheapest reachable node in a goal cell.
+pub fn rrt_star(nav: &NavGrid, start: [f64; 2], goal: &Goal, config: &RrtStarConfig, seed: u64) -> Result<TreePath, PlannerError> {
+    config.validate()?;
+    finite("RRT* start", &start)?;
+    if !nav.point_is_free(start[0], start[1]) {
+        return Err(PlannerError::StartNotFree { start, why: "outside the map, in an obstacle or within the robot radius of one" });
+    }
+    let f = nav.frame;
+    let mut rng = StdRng::seed_from_u64(seed);
+    let goal_cells: Vec<usize> = (0..f.len()).filter(|&i| goal.mask[i]).collect();
+    let free_cells = nav.blocked.iter().filter(|b| !**b).count();
+    let area = free_cells as f64 * f.resolution * f.resolution;
+    let gamma = config.gamma_factor * 2.0 * 1.5f64.sqrt() * (area / std::f64::consts::PI).sqrt();
+    let (w, h) = (f.width as f64 * f.resolution, f.height as f64 * f.resolution);
+    let started = Instant::now();
+    let budget = Duration::from_millis(config.max_time_ms);
+
+    let mut nodes = vec![Node { p: start, parent: usize::MAX, cost: 0.0, children: Vec::new() }];
+    let in_goal = |p: [f64; 2]| f.cell_of(p[0], p[1]).is_some_and(|c| goal.contains(nav, c));
+    let mut best: Option<usize> = in_goal(start).then_some(0);
+    let mut iterations = 0u64;
+    let mut stopped_by_time = false;
+    let mut near: Vec<usize> = Vec::new();
+    while iterations < config.max_iterations as u64 {
+        if iterations % 64 == 0 && started.elapsed() > budget {
+            stopped_by_time = true;
+            break;
+        }
+        iterations += 1;
+        let sample = if rng.random::<f64>() < config.goal_bias {
+            f.cell_center(f.cell_at(goal_cells[rng.random_range(0..goal_cells.len())]))
+        } else {
+            [f.origin_x + rng.random::<f64>() * w, f.origin_y + rng.random::<f64>() * h]
+        };
+        let nearest = (0..nodes.len()).min_by(|&a, &b| dist(nodes[a].p, sample).total_cmp(&dist(nodes[b].p, sample))).unwrap_or(0);
+        let from = nodes[nearest].p;
+        let d = dist(from, sample);
+        let new = if d <= config.step { sample } else { [from[0] + (sample[0] - from[0]) * config.step / d, from[1] + (sample[1] - from[1]) * config.step / d] };
+        if !nav.segment_is_free(from, new) {
+            continue;
+        }
+        let n = nodes.len() as f64 + 1.0;
+        let radius = (gamma * (n.ln() / n).sqrt()).min(config.step);
+        near.clear();
+        near.extend((0..nodes.len()).filter(|&i| dist(nodes[i].p, new) <= radius));
+        // Choose the parent that gives the cheapest collision-free connection.
+        let mut parent = nearest;
+        let mut cost = nodes[nearest].cost + dist(from, new);
+        for &i in &near {
+            let c = nodes[i].cost + dist(nodes[i].p, new);
+            if c < cost && nav.segment_is_free(nodes[i].p, new) {
+                parent = i;
+                cost = c;
+            }
+        }
+        let id = nodes.len();
+        nodes.push(Node { p: new, parent, cost, children: Vec::new() });
+        nodes[parent].children.push(id);
+        // Rewire: route neighbours through the new node where that is cheaper.
+        for &i in &near {
+            let c = cost + dist(new, nodes[i].p);
+            if c < nodes[i].cost && nav.segment_is_free(new, nodes[i].p) {
+                let delta = nodes[i].cost - c;
+                let old = nodes[i].parent;
+                nodes[old].children.retain(|&k| k != i);
+                nodes[i].parent = id;
+                nodes[id].children.push(i);
+                nodes[i].cost = c;
+                propagate_cost_decrease(&mut nodes, i, delta);
+            }
+        }
+        if in_goal(new) && best.is_none_or(|b| cost < nodes[b].cost) {
+            best = Some(id);
+        }
+        // A rewired node in the goal may now beat the best.
+        if let Some(b) = best {
+            for &i in &near {
+                if nodes[i].cost < nodes[b].cost && in_goal(nodes[i].p) {
+                    best = Some(i);
+                }
+            }
+        }
+    }
+    let Some(b) = best else {
+        return Err(PlannerError::GoalUnreachable {
+            searched: format!("RRT*: {iterations} iterations, {} nodes, {} goal cells, stopped by {}", nodes.len(), goal.count, if stopped_by_time { "time" } else { "iterations" }),
+        });
+    };
+    let mut waypoints = vec![nodes[b].p];
+    let mut at = b;
+    while nodes[at].parent != usize::MAX {
+        at = nodes[at].parent;
+        waypoints.push(nodes[at].p);
+    }
+    waypoints.reverse();
+    Ok(TreePath { waypoints, cost: nodes[b].cost, iterations, stopped_by_time, nodes: nodes.len() })
+}
+
+/// After node `root`'s cost dropped by `delta`, lowers every descendant's cost by the same.
+fn propagate_cost_decrease(nodes: &mut [Node], root: usize, delta: f64) {
+    let mut stack = nodes[root].children.clone();
+    while let Some(i) = stack.pop() {
+        nodes[i].cost -= delta;
+        stack.extend_from_slice(&nodes[i].children);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::astar::GoalShape;
+    use dataflow_api::geometry::GridFrame;
+
+    fn empty(width: u32, height: u32) -> NavGrid {
+        let frame = GridFrame { width, height, resolution: 0.1, origin_x: 0.0, origin_y: 0.0 };
+        NavGrid::from_blocked(frame, vec![false; frame.len()])
+    }
+
+    #[test]
+    fn on_an_empty_map_rrt_star_is_within_five_percent_of_the_straight_line() {
+        let nav = empty(100, 100);
+        let goal = Goal::new(&nav, GoalShape::Annulus { centre: [9.0, 8.0], r_in: 0.0, r_out: 0.15 }, None).unwrap();
+        let config = RrtStarConfig { max_time_ms: 60_000, ..RrtStarConfig::default() };
+        for seed in 0..3 {
+            let path = rrt_star(&nav, [1.0, 1.5], &goal, &config, seed).unwrap();
+            let end = *path.waypoints.last().unwrap();
+            let straight = dist([1.0, 1.5], end);
+            assert!(dist(end, [9.0, 8.0]) <= 0.15 + 0.08, "ends in the goal: {end:?}");
+            assert!(path.cost <= 1.05 * straight, "seed {seed}: cost {} vs straight {straight}", path.cost);
+            let polyline: f64 = path.waypoints.windows(2).map(|w| dist(w[0], w[1])).sum();
+            assert!((polyline - path.cost).abs() < 1e-9, "tree costs stay consistent after rewiring");
+            assert!(!path.stopped_by_time && path.iterations == 3000);
+        }
+    }
+
+    #[test]
+    fn rrt_star_is_seeded_and_avoids_obstacles() {
+        let frame = GridFrame { width: 60, height: 60, resolution: 0.1, origin_x: 0.0, origin_y: 0.0 };
+        // A wall at x in [2.8, 3.2) with a gap at y in [4.5, 5.5).
+        let blocked: Vec<bool> = (0..frame.len())
+            .map(|i| {
+                let p = frame.cell_center(frame.cell_at(i));
+                (2.8..3.2).contains(&p[0]) && !(4.5..5.5).contains(&p[1])
+            })
+            .collect();
+        let nav = NavGrid::from_blocked(frame, blocked);
+        let goal = Goal::new(&nav, GoalShape::Annulus { centre: [5.0, 1.0], r_in: 0.0, r_out: 0.2 }, None).unwrap();
+        let config = RrtStarConfig { max_time_ms: 60_000, ..RrtStarConfig::default() };
+        let a = rrt_star(&nav, [1.0, 1.0], &goal, &config, 7).unwrap();
+        let b = rrt_star(&nav, [1.0, 1.0], &goal, &config, 7).unwrap();
+        assert_eq!(a, b, "same seed, same path");
+        assert!(a.waypoints.windows(2).all(|w| nav.segment_is_free(w[0], w[1])));
+        assert!(a.cost > 8.0, "must detour through the gap: {}", a.cost);
+        // The time bound ends the search and says so.
+        let quick = RrtStarConfig { max_time_ms: 0, max_iterations: 1_000_000, ..RrtStarConfig::default() };
+        match rrt_star(&nav, [1.0, 1.0], &goal, &quick, 7) {
+            Ok(p) => assert!(p.stopped_by_time),
+            Err(PlannerError::GoalUnreachable { searched }) => assert!(searched.contains("time"), "{searched}"),
+            Err(e) => panic!("{e}"),
+        }
+        assert!(matches!(rrt_star(&nav, [3.0, 1.0], &goal, &config, 7), Err(PlannerError::StartNotFree { .. })));
+        assert!(matches!(rrt_star(&nav, [f64::NAN, 1.0], &goal, &config, 7), Err(PlannerError::NonFinite { .. })));
+    }
+}
