@@ -10,7 +10,8 @@
 //! Speed: the rays are separable (x depends only on u, y only on v), so the ray table is two
 //! short arrays, rebuilt only when the intrinsics change. Per frame the rotation is folded
 //! into them (`R * [rx, ry, 1] = rx * R_col0 + (ry * R_col1 + R_col2)`), so a pixel costs
-//! one load, two compares and three multiply-adds in f32. Output buffers are kept and reused,
+//! one load, two compares and three multiply-adds in f32 (plain `a * b + c`: `mul_add`
+//! without a hardware FMA target feature is a slow library call). Output buffers are kept and reused,
 //! so steady-state calls do not allocate. Depth is read in place from the [`DepthView`].
 
 use dataflow_api::geometry::{Cell, GridFrame, InvalidCamera};
@@ -161,9 +162,9 @@ impl Backprojector {
                 let d = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
                 let valid = d >= lo && d <= hi;
                 out[n] = [
-                    d.mul_add(c[0] + r[0], t[0]),
-                    d.mul_add(c[1] + r[1], t[1]),
-                    d.mul_add(c[2] + r[2], t[2]),
+                    d * (c[0] + r[0]) + t[0],
+                    d * (c[1] + r[1]) + t[1],
+                    d * (c[2] + r[2]) + t[2],
                 ];
                 n += valid as usize;
             }
@@ -239,7 +240,7 @@ impl Backprojector {
                     continue;
                 }
                 let c = self.column_dirs[u];
-                let p = [d.mul_add(c[0] + r[0], t[0]), d.mul_add(c[1] + r[1], t[1]), d.mul_add(c[2] + r[2], t[2])];
+                let p = [d * (c[0] + r[0]) + t[0], d * (c[1] + r[1]) + t[1], d * (c[2] + r[2]) + t[2]];
                 // Discretise the published (f32) point, so re-gridding the points gives R_t.
                 let (x, y) = (p[0] as f64, p[1] as f64);
                 match grid.cell_of(x, y) {

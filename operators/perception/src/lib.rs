@@ -1,6 +1,8 @@
 //! Perception operators (being built).
 
 pub mod backproject;
+pub mod bench;
+pub mod local_map;
 pub mod synthetic;
 
 use dataflow_api::Registry;

@@ -1,0 +1,177 @@
+//! Benchmark programs (`dataflow bench <name>`, or `cargo run --release -p dataflow-perception
+//! --example bench_<name>`). Each returns a JSON summary; the caller writes it to
+//! `target/bench/<name>.json`.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use dataflow_api::messages::sensor::DepthView;
+use serde_json::json;
+
+use crate::backproject::Backprojector;
+use crate::synthetic::{Scene, Shape};
+
+/// Options of [`bench_backproject`].
+#[derive(Debug, Clone)]
+pub struct BackprojectBench {
+    pub width: u32,
+    pub height: u32,
+    /// Timed repetitions of each implementation.
+    pub repetitions: usize,
+    /// The Python interpreter with numpy. `None`: `$DATAFLOW_PYTHON`, else the workspace's
+    /// `.venv/bin/python`; an error if neither exists.
+    pub python: Option<PathBuf>,
+}
+
+impl Default for BackprojectBench {
+    fn default() -> Self {
+        BackprojectBench { width: 1280, height: 720, repetitions: 200, python: None }
+    }
+}
+
+/// The numpy peer script, shipped in this crate.
+pub fn numpy_script() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/backproject_numpy.py")
+}
+
+fn find_python(explicit: &Option<PathBuf>) -> Result<PathBuf, String> {
+    if let Some(p) = explicit {
+        return Ok(p.clone());
+    }
+    if let Some(p) = std::env::var_os("DATAFLOW_PYTHON") {
+        return Ok(PathBuf::from(p));
+    }
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python");
+    if venv.exists() {
+        return Ok(venv);
+    }
+    Err(format!("no Python for the numpy peer: set DATAFLOW_PYTHON or create {}", venv.display()))
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 }
+}
+
+/// The benchmark frame: floor, a box and a wall seen from a tilted head camera; the upper rows
+/// see nothing (depth 0) and every 101st pixel is NaN, so validity checks are exercised.
+pub fn benchmark_scene(width: u32, height: u32) -> (Scene, Vec<f32>) {
+    let mut scene = Scene::looking_down(width, height, 0.35);
+    scene.camera.world_from_base = dataflow_api::messages::sensor::Pose3::from_translation_yaw([0.4, -0.3, 0.0], 0.3);
+    scene.shapes.push(Shape::Floor);
+    scene.shapes.push(Shape::Box { min: [2.0, -0.5, 0.0], max: [2.6, 0.3, 0.8] });
+    scene.shapes.push(Shape::Plane { normal: [-1.0, 0.0, 0.0], offset: -4.5 });
+    let (mut depth, _) = scene.render();
+    for (i, d) in depth.data.iter_mut().enumerate() {
+        if i % 101 == 0 {
+            *d = f32::NAN;
+        }
+        if (i / width as usize) < height as usize / 8 {
+            *d = 0.0;
+        }
+    }
+    (scene, depth.data)
+}
+
+/// Times back-projection of a full frame (every valid pixel to the world frame) by our
+/// [`Backprojector::full_frame`] and by a vectorised numpy implementation of the same maths
+/// (`bench/backproject_numpy.py`), in the same run on the same depth and camera, and checks
+/// that both give the same points within 1e-4 m.
+///
+/// JSON: `ours_p50_ms`, `numpy_p50_ms`, `ratio` (numpy / ours), sample counts, the frame size,
+/// valid / invalid counts, the largest difference between the two point sets, and the targets.
+pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, String> {
+    let python = find_python(&opts.python)?;
+    let (scene, depth) = benchmark_scene(opts.width, opts.height);
+    let cam = &scene.camera;
+    let bytes: Vec<u8> = depth.iter().flat_map(|d| d.to_le_bytes()).collect();
+    let view = DepthView { width: opts.width, height: opts.height, bytes: &bytes };
+
+    // Ours.
+    let mut bp = Backprojector::new();
+    bp.full_frame(&view, cam).map_err(|e| e.to_string())?; // warm-up: ray table, buffers
+    let mut ours_ms = Vec::with_capacity(opts.repetitions);
+    for _ in 0..opts.repetitions {
+        let t0 = Instant::now();
+        let frame = bp.full_frame(&view, cam).map_err(|e| e.to_string())?;
+        std::hint::black_box(frame.points.len());
+        ours_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    let frame = bp.full_frame(&view, cam).map_err(|e| e.to_string())?;
+    let (ours_points, ours_invalid) = (frame.points.to_vec(), frame.invalid_count);
+
+    // numpy, in a child process, on the same frame.
+    let dir = std::env::temp_dir().join(format!("bench_backproject_{}_{}", std::process::id(), Instant::now().elapsed().as_nanos()));
+    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let result = (|| {
+        let world_from_camera = cam.world_from_camera();
+        let (lo, hi) = cam.depth_bounds_f32();
+        let cam_json = json!({
+            "width": cam.width, "height": cam.height, "fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy,
+            "depth_lo_f32": lo, "depth_hi_f32": hi,
+            "rotation": world_from_camera.rotation_matrix(), "translation": world_from_camera.translation,
+        });
+        let (cam_path, depth_path, out_path) = (dir.join("camera.json"), dir.join("depth.f32"), dir.join("points.f32"));
+        std::fs::write(&cam_path, cam_json.to_string()).map_err(|e| e.to_string())?;
+        std::fs::write(&depth_path, &bytes).map_err(|e| e.to_string())?;
+        let out = Command::new(&python)
+            .arg(numpy_script())
+            .args([&cam_path, &depth_path, &out_path])
+            .arg(opts.repetitions.to_string())
+            .output()
+            .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
+        if !out.status.success() {
+            return Err(format!("numpy peer failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr)));
+        }
+        let peer: serde_json::Value = serde_json::from_slice(&out.stdout)
+            .map_err(|e| format!("numpy peer printed no JSON ({e}): {}", String::from_utf8_lossy(&out.stdout)))?;
+        let numpy_points: Vec<f32> = std::fs::read(&out_path)
+            .map_err(|e| e.to_string())?
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        Ok((peer, numpy_points))
+    })();
+    let _ = std::fs::remove_dir_all(&dir);
+    let (peer, numpy_points) = result?;
+
+    if numpy_points.len() != ours_points.len() * 3 {
+        return Err(format!("numpy gave {} points, ours {}", numpy_points.len() / 3, ours_points.len()));
+    }
+    let max_abs_diff = ours_points
+        .iter()
+        .flatten()
+        .zip(&numpy_points)
+        .map(|(a, b)| (a - b).abs() as f64)
+        .fold(0.0, f64::max);
+    if !(max_abs_diff <= 1e-4) {
+        return Err(format!("ours and numpy disagree: largest coordinate difference {max_abs_diff} m > 1e-4 m"));
+    }
+    let numpy_p50 = peer["numpy_p50_ms"].as_f64().ok_or("numpy peer JSON lacks numpy_p50_ms")?;
+    let ours_p50 = median(ours_ms.clone());
+    let ours_min = ours_ms.iter().copied().fold(f64::INFINITY, f64::min);
+    let ratio = numpy_p50 / ours_p50;
+    Ok(json!({
+        "benchmark": "backproject",
+        "what": "full-frame depth back-projection to world points (validity check, rays, rotation, translation, compaction)",
+        "width": opts.width,
+        "height": opts.height,
+        "ours_p50_ms": ours_p50,
+        "ours_min_ms": ours_min,
+        "ours_samples": ours_ms.len(),
+        "ours_threads": 1,
+        "numpy_p50_ms": numpy_p50,
+        "numpy_min_ms": peer["numpy_min_ms"],
+        "numpy_samples": peer["numpy_samples"],
+        "numpy_version": peer["numpy_version"],
+        "ratio": ratio,
+        "valid_points": ours_points.len(),
+        "invalid_pixels": ours_invalid,
+        "max_abs_diff_m": max_abs_diff,
+        "target": { "ours_p50_ms_max": 2.0, "ratio_min": 3.0 },
+        "meets_target": ours_p50 <= 2.0 && ratio >= 3.0,
+        "profile": if cfg!(debug_assertions) { "debug" } else { "release" },
+    }))
+}
