@@ -1,17 +1,128 @@
-//! Base placement planning (placeholder docs; completed below).
+//! Base placement planning: the paper's coarse-to-fine sampler (Algorithm 1 and its appendix
+//! hyper-parameters), coarse navigation (A*), and the baselines it is compared with
+//! (Object Center / Affordance Point + A* / RRT*, PIVOT(I), PIVOT(M+, I_aff)).
+//!
+//! Pure cores (no transport, no clock except RRT*'s optional time bound):
+//! * [`sampler`]: [`sampler::Sampler`], a state machine: `start(g, x_free, seed)` gives round
+//!   1's [`CandidateSet`](dataflow_api::messages::planning::CandidateSet);
+//!   `on_ranking(ranking)` gives the round's record and `Next::Round(set)` or
+//!   `Next::Done(placement)`. [`sampler::SamplerConfig`] holds every parameter, defaults = the
+//!   paper's table; `SamplerConfig::fixed_alpha(a)` gives the ablation variants (a = 0, 0.5, 1).
+//! * [`pivot`]: the PIVOT baselines as the same kind of state machine.
+//! * [`astar`], [`rrt_star`], [`navigation`]: grid A* (8-connected, octile heuristic for a cell,
+//!   distance-to-annulus for goal regions; no corner cutting), RRT* (rewiring, seeded, bounded in
+//!   iterations and wall-clock time), coarse navigation and the fixed-distance baselines.
+//! * [`math`]: Phi, alpha_t, sigma_s in closed form (tail-safe log of Phi); [`grid`]: X_free
+//!   and the inflated global map.
+//!
+//! # Choices where the paper is ambiguous (all in [`sampler::SamplerConfig`])
+//! * **N accepted vs drawn**: N = 1000 candidates are *accepted* (within r_max of g and in
+//!   X_free); draws continue until N are accepted or `max_draws` (200 000) are spent. With fewer
+//!   than N the round goes on and the record says how many were drawn and accepted; with none the
+//!   result is `NoCandidateAccepted`. "No free cell within r_max" is checked first, exactly
+//!   (cell squares intersecting the disk), and is its own error.
+//! * **Fresh candidates every round**: Algorithm 1 samples N candidates inside the loop, so every
+//!   round draws a new set from N(g, sigma_sample^2 I); only mu and sigma_s carry over.
+//! * **Resampling "without replacement"**: N_sample = 20 distinct candidates are drawn with
+//!   probability proportional to w by the Gumbel-top-k trick (equivalent to 20 sequential draws
+//!   without replacement, renormalising after each). Weights are handled as logarithms, so a
+//!   round whose weights all underflow in linear scale still resamples correctly.
+//! * **Round index base**: rounds are `t = 1..=T` as in Algorithm 1, and both
+//!   `alpha_t = alpha_max / (1 + exp(-gamma (t - T/2)))` and `sigma_s(t) = 0.2 * 0.8^t` are
+//!   evaluated at that t for the round being scored (round 2 uses mu_1 with sigma_s = 0.128).
+//!   `round_index_origin: 0` shifts both to `t - 1`.
+//! * **Final rule**: the top 5 of round T; the 2 farthest from the mean of those 5 are dropped in
+//!   one pass (ties: the lower-ranked first); the mean of the other 3 is x*. If x* is not in
+//!   X_free the nearest of the 3 kept candidates is used and the placement says so
+//!   (`fallback`, with the reason and the rejected point). The pose faces g.
+//! * **Fewer candidates than asked**: the set's `ranking_size` is `min(K or 5, shown)`.
+//! * **A ranking that fails validation** (too short, unknown or duplicate index, wrong round)
+//!   leaves the core's optimisation in flight; the operator then fails the placement with the
+//!   typed cause (the VLM ranker owns retries).
+//!
+//! # Operators
+//!
+//! ## `coarse-to-fine-sampler` (config [`operators::SamplerNodeConfig`]: `sampler:` + `wiring:`)
+//! and `pivot-sampler` (config [`operators::PivotNodeConfig`]: `pivot:` + `wiring:`)
+//!
+//! | input | kind | what |
+//! |---|---|---|
+//! | `affordance_point` | PointChoice (default) or Points (`wiring.point_input: points`) | g; its (x, y) is used |
+//! | `x_free` | OccupancyGrid | X_free, world-aligned, 0 = in X_free |
+//! | `ranking` | Ranking (default, the `vlm-ranker`'s) or CandidateRanking (`wiring.ranking_input`) | the round's picks, best first |
+//! | `camera` | CameraInfo | PIVOT(I) only (`images: rgb`): which candidates are visible in the RGB image |
+//!
+//! | output | kind | what |
+//! |---|---|---|
+//! | `candidates` | CandidateSet | each round: t, indices, world x, y, w, p, alpha_t, sigma_s, mu, images to show |
+//! | `ranking_request` | RankingRequest | the same round as the `vlm-ranker` asks for it (K = `ranking_size`) |
+//! | `rounds` | RoundRecord | each answered round: all scored candidates, the shown ones, the picks (heat maps) |
+//! | `placement` | BasePlacement | the final pose facing g, or a typed failure |
+//!
+//! A new g while an optimisation is in flight supersedes it (a `superseded` failure is published
+//! for the old one). In the sampler <-> VLM cycle this node decides when the loop is done: it
+//! returns `Flow::Finish` from `on_upstream_closed` (or, later, after the placement) once no
+//! optimisation is in flight. Seeds: `wiring.seed` or the node seed, mixed with the
+//! optimisation id.
+//!
+//! ## `coarse-navigation` (config [`operators::CoarseNavigationConfig`])
+//! Inputs `map` (OccupancyGrid: 0 free, 100 occupied, 255 unknown), `base_pose` (Pose2), and
+//! `task` (Task; `steps[step].position` = p_t) or `target` (Points). Outputs `plan`
+//! (NavigationPlan: path, length, or a typed failure) and `goal` (Pose2, only on success): a
+//! waypoint within `reach_m` = 1.5 m of p_t facing it, planned by A* (default) or RRT* on the
+//! map inflated by `planning.robot_radius` (0.3 m).
+//!
+//! ## `fixed-distance-placement` (config [`operators::FixedDistanceConfig`])
+//! The Object Center / Affordance Point + A* / RRT* baselines: inputs `map`, `base_pose`,
+//! `target` (Points: c_t or g; or PointChoice) and `x_free`; the planner reaches the nearest
+//! traversable cell at r* = 0.7 m (+- 0.05 m) from the target inside X_free; outputs
+//! `placement` (BasePlacement), `plan` and `goal`.
+//!
+//! Benchmark: [`bench::bench_planner`] (`cargo run --release -p dataflow-planner --example bench_planner`).
 
 use dataflow_api::Registry;
+use dataflow_api::operator::OperatorDescriptor;
 
+pub mod astar;
+pub mod bench;
 pub mod error;
 pub mod grid;
 pub mod math;
 pub mod navigation;
+pub mod operators;
 pub mod pivot;
-pub mod astar;
 pub mod rrt_star;
 pub mod sampler;
 #[cfg(test)]
 mod testutil;
 
-/// Registers this crate's built-in operators.
-pub fn register(_registry: &mut Registry) {}
+pub use error::PlannerError;
+
+/// Registers `coarse-to-fine-sampler`, `pivot-sampler`, `coarse-navigation` and
+/// `fixed-distance-placement`.
+pub fn register(registry: &mut Registry) {
+    registry.add(OperatorDescriptor {
+        name: "coarse-to-fine-sampler",
+        summary: "The paper's coarse-to-fine base placement optimisation (Algorithm 1) in a loop with the VLM ranker",
+        ports: operators::sampler_ports,
+        build: operators::sampler_build,
+    });
+    registry.add(OperatorDescriptor {
+        name: "pivot-sampler",
+        summary: "PIVOT baselines: iterative visual prompting with Gaussian refits, candidates restricted to X_free",
+        ports: operators::pivot_ports,
+        build: operators::pivot_build,
+    });
+    registry.add(OperatorDescriptor {
+        name: "coarse-navigation",
+        summary: "A* (or RRT*) on the inflated global map to a waypoint within 1.5 m of the object, facing it",
+        ports: operators::navigation_ports,
+        build: operators::navigation_build,
+    });
+    registry.add(OperatorDescriptor {
+        name: "fixed-distance-placement",
+        summary: "Object Center / Affordance Point + A* / RRT* baselines: a free pose at r* from the target, reached by the planner",
+        ports: operators::fixed_distance_ports,
+        build: operators::fixed_distance_build,
+    });
+}

@@ -118,6 +118,10 @@ impl Pivot {
         Ok(Pivot { config, label, optimisations: 0, running: None })
     }
 
+    pub fn config(&self) -> &PivotConfig {
+        &self.config
+    }
+
     pub fn in_flight(&self) -> bool {
         self.running.is_some()
     }
@@ -126,8 +130,9 @@ impl Pivot {
         self.running.as_ref().map(|r| r.set.optimisation)
     }
 
-    pub fn next_optimisation(&self) -> u64 {
-        self.optimisations + 1
+    /// The id of the latest `start` (ids count from 1; 0 before any start).
+    pub fn last_optimisation(&self) -> u64 {
+        self.optimisations
     }
 
     pub fn abort(&mut self) -> Option<u64> {
@@ -137,6 +142,8 @@ impl Pivot {
     /// Starts around the target point (world x, y) and returns round 1's candidates.
     pub fn start(&mut self, target: [f64; 2], x_free: &OccupancyGrid, seed: u64) -> Result<CandidateSet, PlannerError> {
         self.running = None;
+        // Every attempt gets an id, so a failed start can be reported under its own id.
+        self.optimisations += 1;
         finite("PIVOT target point", &target)?;
         let free = FreeSpace::from_grid(x_free)?;
         if let Some(r) = self.config.max_radius
@@ -144,7 +151,6 @@ impl Pivot {
         {
             return Err(PlannerError::NoFreeCellWithinRadius { g: target, r_max: r });
         }
-        self.optimisations += 1;
         let mut running = Running {
             target,
             free,
@@ -251,7 +257,7 @@ impl Pivot {
             optimisation: r.set.optimisation,
             method: PlacementMethod::Pivot,
             label: self.label.clone(),
-            affordance_point: r.target,
+            affordance_point: Some(r.target),
             rounds_done: r.set.round,
             outcome,
         };

@@ -357,9 +357,9 @@ impl Sampler {
         self.running.as_ref().map(|r| r.set.optimisation)
     }
 
-    /// The id the next `start` will use (ids count from 1).
-    pub fn next_optimisation(&self) -> u64 {
-        self.optimisations + 1
+    /// The id of the latest `start` (ids count from 1; 0 before any start).
+    pub fn last_optimisation(&self) -> u64 {
+        self.optimisations
     }
 
     /// Abandons the optimisation in flight, if any; returns its id.
@@ -371,12 +371,13 @@ impl Sampler {
     /// (0 = in X_free) and returns round 1's candidates. An optimisation in flight is abandoned.
     pub fn start(&mut self, g: [f64; 2], x_free: &OccupancyGrid, seed: u64) -> Result<CandidateSet, PlannerError> {
         self.running = None;
+        // Every attempt gets an id, so a failed start can be reported under its own id.
+        self.optimisations += 1;
         finite("affordance point g", &g)?;
         let free = FreeSpace::from_grid(x_free)?;
         if !free.any_free_within(g, self.config.r_max) {
             return Err(PlannerError::NoFreeCellWithinRadius { g, r_max: self.config.r_max });
         }
-        self.optimisations += 1;
         let mut running = Running {
             g,
             free,
@@ -537,7 +538,7 @@ impl Sampler {
             optimisation: r.set.optimisation,
             method: PlacementMethod::CoarseToFine,
             label: self.label.clone(),
-            affordance_point: r.g,
+            affordance_point: Some(r.g),
             rounds_done: r.set.round,
             outcome,
         };

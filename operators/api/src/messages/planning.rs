@@ -137,6 +137,8 @@ pub enum PlanningFailureKind {
     RankingDuplicateIndex,
     /// The ranking answers another round or optimisation.
     RankingOutOfOrder,
+    /// The VLM ranker reported a failed query instead of a ranking.
+    VlmFailure,
     /// The start pose is outside the map or not in free space (after inflation).
     StartNotFree,
     /// No free cell satisfies the goal (e.g. none within 1.5 m of the object).
@@ -211,8 +213,8 @@ pub struct BasePlacement {
     pub optimisation: u64,
     pub method: PlacementMethod,
     pub label: String,
-    /// g (or the target point), world x, y.
-    pub affordance_point: [f64; 2],
+    /// g (or the target point), world x, y; `None` when it never arrived.
+    pub affordance_point: Option<[f64; 2]>,
     /// Rounds answered by the VLM.
     pub rounds_done: u32,
     pub outcome: PlacementOutcome,
@@ -294,7 +296,8 @@ pub struct NavigationPlan {
     pub request: u64,
     pub planner: PathPlanner,
     pub label: String,
-    pub start: Pose2,
+    /// The start pose; `None` when it never arrived.
+    pub start: Option<Pose2>,
     /// The point the goal region is defined around (p_t, c_t or g), world x, y.
     pub target: [f64; 2],
     pub outcome: NavigationOutcome,
@@ -312,7 +315,7 @@ mod tests {
             optimisation: 3,
             method: PlacementMethod::CoarseToFine,
             label: "alpha=sigmoid".into(),
-            affordance_point: [1.0, 2.0],
+            affordance_point: Some([1.0, 2.0]),
             rounds_done: 4,
             outcome: PlacementOutcome::Placed(Placed {
                 pose: Pose2 { x: 0.3, y: 2.0, yaw: 0.0 },

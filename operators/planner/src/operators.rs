@@ -1,0 +1,719 @@
+//! The thin `Operator` wrappers: they decode inputs, call the pure cores, and send what the
+//! cores return. Ports and behaviour are documented in the crate docs.
+
+use dataflow_api::message::Message;
+use dataflow_api::messages::planning::{
+    BasePlacement, CandidateRanking, CandidateSet, NavigationOutcome, NavigationPlan, PathPlanner, PlacementMethod,
+    PlacementOutcome, PlannedPath, PlanningFailure, PlanningFailureKind, PromptImages, RoundRecord,
+};
+use dataflow_api::messages::sensor::{CameraInfo, OCCUPANCY_GRID, OccupancyGrid, POINTS, PointFrame, Points, Pose2};
+use dataflow_api::messages::sim::Task;
+use dataflow_api::messages::vlm::{CandidatePoint, ImageRole, PointChoice, Ranking, RankingRequest};
+use dataflow_api::operator::{ConfigError, mix_seed, parse_config};
+use dataflow_api::{Context, Flow, Operator, OperatorError, PortSpec, Ports, Received};
+use serde::{Deserialize, Serialize};
+
+use crate::error::PlannerError;
+use crate::navigation::{PlannerSettings, coarse_navigation, fixed_distance_placement};
+use crate::pivot::{Pivot, PivotConfig};
+use crate::sampler::{Next, Sampler, SamplerConfig, Step};
+
+// ---------------------------------------------------------------- shared input handling
+
+/// The message kind carrying a target point (g, c_t or p_t).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PointInput {
+    /// The VLM ranker's `PointChoice` (its `point_in_world`; a failed choice fails the problem).
+    PointChoice,
+    /// `Points` in the world frame; the first point is used.
+    Points,
+}
+
+/// The message kind carrying rankings.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RankingInput {
+    /// The VLM ranker's `Ranking` (matched by step and round).
+    VlmRanking,
+    /// This crate's `CandidateRanking` (matched by optimisation and round).
+    CandidateRanking,
+}
+
+fn point_kind(input: PointInput) -> &'static dataflow_api::message::KindInfo {
+    match input {
+        PointInput::PointChoice => &<PointChoice as Message>::KIND,
+        PointInput::Points => &POINTS,
+    }
+}
+
+/// A target point from a message: `Ok(Ok((step, xy)))`, `Ok(Err(failure))` for a failed choice
+/// upstream (a trial-level failure, published), `Err` for malformed input (an operator error).
+fn read_point(msg: &Received<'_>, input: PointInput) -> Result<Result<(u32, [f64; 2]), PlanningFailure>, OperatorError> {
+    match input {
+        PointInput::PointChoice => {
+            let choice: PointChoice = msg.decode()?;
+            Ok(match (choice.point_in_world, choice.failure) {
+                (Some(p), None) => Ok((choice.step, [p[0], p[1]])),
+                (_, failure) => Err(PlanningFailure {
+                    kind: PlanningFailureKind::MissingInput,
+                    detail: format!("step {}: no affordance point: {}", choice.step, failure.unwrap_or_else(|| "point_in_world absent".into())),
+                }),
+            })
+        }
+        PointInput::Points => {
+            let points: Points = msg.decode()?;
+            if points.frame != PointFrame::World {
+                return Err(OperatorError::failed(format!("input `{}`: points in the {:?} frame, expected world", msg.input, points.frame)));
+            }
+            Ok(match points.points.first() {
+                Some(p) => Ok((0, [p[0] as f64, p[1] as f64])),
+                None => Err(PlanningFailure { kind: PlanningFailureKind::MissingInput, detail: format!("input `{}`: empty point set", msg.input) }),
+            })
+        }
+    }
+}
+
+fn missing(detail: impl Into<String>) -> PlanningFailure {
+    PlanningFailure { kind: PlanningFailureKind::MissingInput, detail: detail.into() }
+}
+
+// ---------------------------------------------------------------- the ranked loop (sampler, PIVOT)
+
+/// What the loop operator needs from a core (the sampler or PIVOT).
+pub trait LoopCore: Send {
+    fn start(&mut self, g: [f64; 2], x_free: &OccupancyGrid, seed: u64) -> Result<CandidateSet, PlannerError>;
+    fn on_ranking(&mut self, ranking: &CandidateRanking) -> Result<Step, PlannerError>;
+    fn abort(&mut self) -> Option<u64>;
+    fn current(&self) -> Option<u64>;
+    fn last_optimisation(&self) -> u64;
+    fn method(&self) -> PlacementMethod;
+    fn label(&self) -> String;
+}
+
+impl LoopCore for Sampler {
+    fn start(&mut self, g: [f64; 2], x_free: &OccupancyGrid, seed: u64) -> Result<CandidateSet, PlannerError> {
+        Sampler::start(self, g, x_free, seed)
+    }
+    fn on_ranking(&mut self, ranking: &CandidateRanking) -> Result<Step, PlannerError> {
+        Sampler::on_ranking(self, ranking)
+    }
+    fn abort(&mut self) -> Option<u64> {
+        Sampler::abort(self)
+    }
+    fn current(&self) -> Option<u64> {
+        self.current_optimisation()
+    }
+    fn last_optimisation(&self) -> u64 {
+        Sampler::last_optimisation(self)
+    }
+    fn method(&self) -> PlacementMethod {
+        PlacementMethod::CoarseToFine
+    }
+    fn label(&self) -> String {
+        self.config().label()
+    }
+}
+
+impl LoopCore for Pivot {
+    fn start(&mut self, g: [f64; 2], x_free: &OccupancyGrid, seed: u64) -> Result<CandidateSet, PlannerError> {
+        Pivot::start(self, g, x_free, seed)
+    }
+    fn on_ranking(&mut self, ranking: &CandidateRanking) -> Result<Step, PlannerError> {
+        Pivot::on_ranking(self, ranking)
+    }
+    fn abort(&mut self) -> Option<u64> {
+        Pivot::abort(self)
+    }
+    fn current(&self) -> Option<u64> {
+        self.current_optimisation()
+    }
+    fn last_optimisation(&self) -> u64 {
+        Pivot::last_optimisation(self)
+    }
+    fn method(&self) -> PlacementMethod {
+        PlacementMethod::Pivot
+    }
+    fn label(&self) -> String {
+        self.config().label()
+    }
+}
+
+/// Wiring options shared by the two loop operators.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LoopWiring {
+    /// Kind of the `affordance_point` input. Default `point_choice`.
+    pub point_input: PointInput,
+    /// Kind of the `ranking` input. Default `vlm_ranking`.
+    pub ranking_input: RankingInput,
+    /// Seed of the node's draws; default: the run's seed mixed with the node id.
+    pub seed: Option<u64>,
+}
+
+impl Default for LoopWiring {
+    fn default() -> Self {
+        LoopWiring { point_input: PointInput::PointChoice, ranking_input: RankingInput::VlmRanking, seed: None }
+    }
+}
+
+impl LoopWiring {
+    fn ports(&self, images: PromptImages) -> Ports {
+        let mut inputs = vec![
+            PortSpec { name: "affordance_point".into(), kind: Some(point_kind(self.point_input)) },
+            PortSpec::new("x_free", &OCCUPANCY_GRID),
+            PortSpec::new(
+                "ranking",
+                match self.ranking_input {
+                    RankingInput::VlmRanking => &<Ranking as Message>::KIND,
+                    RankingInput::CandidateRanking => &<CandidateRanking as Message>::KIND,
+                },
+            ),
+        ];
+        if images == PromptImages::Rgb {
+            inputs.push(PortSpec::new("camera", &<CameraInfo as Message>::KIND));
+        }
+        Ports {
+            inputs,
+            outputs: vec![
+                PortSpec::new("candidates", &<CandidateSet as Message>::KIND),
+                PortSpec::new("ranking_request", &<RankingRequest as Message>::KIND),
+                PortSpec::new("placement", &<BasePlacement as Message>::KIND),
+                PortSpec::new("rounds", &<RoundRecord as Message>::KIND),
+            ],
+        }
+    }
+}
+
+/// Config of `coarse-to-fine-sampler`: `sampler` = Algorithm 1's parameters (paper defaults).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SamplerNodeConfig {
+    pub sampler: SamplerConfig,
+    pub wiring: LoopWiring,
+}
+
+/// Config of `pivot-sampler`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PivotNodeConfig {
+    pub pivot: PivotConfig,
+    pub wiring: LoopWiring,
+}
+
+/// The operator around a [`LoopCore`]: starts an optimisation when g and X_free are known,
+/// forwards each round to the ranker, and publishes the records and the placement.
+pub struct LoopOperator<C: LoopCore> {
+    core: C,
+    images: PromptImages,
+    wiring: LoopWiring,
+    x_free: Option<OccupancyGrid>,
+    camera: Option<CameraInfo>,
+    /// A target waiting for X_free (or, for PIVOT(I), the camera).
+    pending: Option<(u32, [f64; 2])>,
+    /// (step, g) of the optimisation in flight.
+    current: Option<(u32, [f64; 2])>,
+    upstream_closed: bool,
+}
+
+impl<C: LoopCore> LoopOperator<C> {
+    pub fn new(core: C, images: PromptImages, wiring: LoopWiring) -> Self {
+        LoopOperator { core, images, wiring, x_free: None, camera: None, pending: None, current: None, upstream_closed: false }
+    }
+
+    fn placement_failure(&self, optimisation: u64, g: Option<[f64; 2]>, failure: PlanningFailure) -> BasePlacement {
+        BasePlacement {
+            optimisation,
+            method: self.core.method(),
+            label: self.core.label(),
+            affordance_point: g,
+            rounds_done: 0,
+            outcome: PlacementOutcome::Failed(failure),
+        }
+    }
+
+    fn fail_current(&mut self, failure: PlanningFailure, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        if let (Some(id), Some((_, g))) = (self.core.abort(), self.current.take()) {
+            ctx.send("placement", &self.placement_failure(id, Some(g), failure))?;
+        }
+        Ok(())
+    }
+
+    fn ready(&self) -> bool {
+        self.x_free.is_some() && (self.images != PromptImages::Rgb || self.camera.is_some())
+    }
+
+    fn try_start(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        if !self.ready() {
+            return Ok(());
+        }
+        let Some((step, g)) = self.pending.take() else { return Ok(()) };
+        if self.core.current().is_some() {
+            let detail = format!("a new affordance point (step {step}) arrived before the placement was done");
+            self.fail_current(PlanningFailure { kind: PlanningFailureKind::Superseded, detail }, ctx)?;
+        }
+        let base = self.wiring.seed.unwrap_or_else(|| ctx.node_seed());
+        let seed = mix_seed(base, &format!("optimisation-{}", self.core.last_optimisation() + 1));
+        let x_free = self.x_free.as_ref().expect("ready() checked X_free");
+        match self.core.start(g, x_free, seed) {
+            Ok(set) => {
+                self.current = Some((step, g));
+                self.send_round(&set, step, ctx)?;
+            }
+            Err(e) => {
+                let id = self.core.last_optimisation();
+                ctx.send("placement", &self.placement_failure(id, Some(g), e.to_failure()))?;
+            }
+        }
+        Ok(())
+    }
+
+    fn send_round(&self, set: &CandidateSet, step: u32, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        ctx.send("candidates", set)?;
+        let request = RankingRequest {
+            step,
+            round: set.round,
+            final_round: set.final_round,
+            k: set.ranking_size,
+            candidates: set
+                .candidates
+                .iter()
+                .map(|c| CandidatePoint { index: c.index, x: c.x, y: c.y, z: None, visible_in: self.visible_in(c.x, c.y) })
+                .collect(),
+        };
+        ctx.send("ranking_request", &request)?;
+        Ok(())
+    }
+
+    /// The images a candidate is visible in. On the Obstacle Map+ every candidate is drawn (the
+    /// map covers X_free); in the RGB image only those whose floor point projects inside it.
+    fn visible_in(&self, x: f64, y: f64) -> Vec<ImageRole> {
+        match self.images {
+            PromptImages::MapAndAffordanceRgb => vec![ImageRole::ObstacleMapPlus],
+            PromptImages::Rgb => {
+                let Some(camera) = &self.camera else { return vec![] };
+                let point_in_camera = camera.world_from_camera().inverse().transform_point([x, y, 0.0]);
+                match camera.project(point_in_camera) {
+                    Some(uv) if camera.in_image(uv) => vec![ImageRole::PlainRgb],
+                    _ => vec![],
+                }
+            }
+        }
+    }
+
+    fn on_ranking_msg(&mut self, ranking: CandidateRanking, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        match self.core.on_ranking(&ranking) {
+            Ok(Step { record, next }) => {
+                ctx.send("rounds", &record)?;
+                match next {
+                    Next::Round(set) => {
+                        let step = self.current.map_or(0, |(s, _)| s);
+                        self.send_round(&set, step, ctx)?;
+                    }
+                    Next::Done(placement) => {
+                        self.current = None;
+                        ctx.send("placement", &placement)?;
+                        // A target that arrived meanwhile has superseded nothing: start it now.
+                        self.try_start(ctx)?;
+                    }
+                }
+            }
+            Err(e) => self.fail_current(e.to_failure(), ctx)?,
+        }
+        Ok(self.flow())
+    }
+
+    fn flow(&self) -> Flow {
+        if self.upstream_closed && self.core.current().is_none() && self.pending.is_none() { Flow::Finish } else { Flow::Continue }
+    }
+}
+
+impl<C: LoopCore> Operator for LoopOperator<C> {
+    fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        match msg.input {
+            "x_free" => {
+                self.x_free = Some(msg.decode()?);
+                self.try_start(ctx)?;
+            }
+            "camera" => {
+                self.camera = Some(msg.decode()?);
+                self.try_start(ctx)?;
+            }
+            "affordance_point" => match read_point(&msg, self.wiring.point_input)? {
+                Ok(target) => {
+                    self.pending = Some(target);
+                    self.try_start(ctx)?;
+                }
+                Err(failure) => {
+                    // Report under a fresh id so the trial's outcome is recorded.
+                    let failed = self.placement_failure(self.core.last_optimisation() + 1, None, failure);
+                    ctx.send("placement", &failed)?;
+                }
+            },
+            "ranking" => {
+                let ranking = match self.wiring.ranking_input {
+                    RankingInput::CandidateRanking => {
+                        let r: CandidateRanking = msg.decode()?;
+                        if Some(r.optimisation) != self.core.current() {
+                            // An answer to a superseded or failed optimisation: nothing waits for it.
+                            return Ok(self.flow());
+                        }
+                        r
+                    }
+                    RankingInput::VlmRanking => {
+                        let r: Ranking = msg.decode()?;
+                        let (Some(id), Some((step, _))) = (self.core.current(), self.current) else { return Ok(self.flow()) };
+                        if r.step != step {
+                            return Ok(self.flow());
+                        }
+                        if let Some(failure) = r.failure {
+                            let detail = format!("step {} round {}: {failure}", r.step, r.round);
+                            self.fail_current(PlanningFailure { kind: PlanningFailureKind::VlmFailure, detail }, ctx)?;
+                            return Ok(self.flow());
+                        }
+                        let backend = Some(if r.simulated { "simulated".to_string() } else { "vlm".to_string() });
+                        CandidateRanking { optimisation: id, round: r.round, ranked: r.indices, backend }
+                    }
+                };
+                return self.on_ranking_msg(ranking, ctx);
+            }
+            other => return Err(OperatorError::failed(format!("unexpected input `{other}`"))),
+        }
+        Ok(self.flow())
+    }
+
+    fn on_upstream_closed(&mut self, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        self.upstream_closed = true;
+        if let Some((_, g)) = self.pending.take() {
+            let what = if self.x_free.is_none() { "X_free" } else { "the camera info" };
+            let failed = self.placement_failure(self.core.last_optimisation() + 1, Some(g), missing(format!("{what} never arrived")));
+            ctx.send("placement", &failed)?;
+        }
+        Ok(self.flow())
+    }
+
+    fn on_input_closed(&mut self, input: &str, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        if input == "ranking" && self.core.current().is_some() {
+            self.fail_current(missing("the ranking input ended while a round was waiting for its answer"), ctx)?;
+        }
+        Ok(self.flow())
+    }
+}
+
+// ---------------------------------------------------------------- navigation and fixed distance
+
+/// Where the navigation target comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TargetInput {
+    /// The `Task` message: `steps[step].position` (p_t).
+    Task,
+    /// `Points` in the world frame (first point).
+    Points,
+}
+
+/// Config of `coarse-navigation`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CoarseNavigationConfig {
+    /// Goal: a waypoint within this distance of p_t, metres. Default 1.5 (the paper).
+    pub reach_m: f64,
+    /// Default `task`.
+    pub target_input: TargetInput,
+    /// Task step whose object is approached. Default 0.
+    pub step: usize,
+    pub planning: PlannerSettings,
+    pub seed: Option<u64>,
+    pub label: Option<String>,
+}
+
+impl Default for CoarseNavigationConfig {
+    fn default() -> Self {
+        CoarseNavigationConfig { reach_m: 1.5, target_input: TargetInput::Task, step: 0, planning: PlannerSettings::default(), seed: None, label: None }
+    }
+}
+
+/// Config of `fixed-distance-placement` (Object Center / Affordance Point + A* / RRT*).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FixedDistanceConfig {
+    /// Preferred distance from the target, metres. Default 0.7 (the paper's r*).
+    pub r_star: f64,
+    /// Accepted deviation from r*, metres. Default 0.05 (one X_free cell).
+    pub tolerance: f64,
+    /// Restrict the placement to X_free (input `x_free`). Default true (the paper).
+    pub use_x_free: bool,
+    /// Kind of the `target` input (c_t or g). Default `points`.
+    pub target_input: PointInput,
+    pub planning: PlannerSettings,
+    pub seed: Option<u64>,
+    /// Default "object_center+astar" style labels are the graph's business: e.g.
+    /// "affordance_point+rrt_star".
+    pub label: Option<String>,
+}
+
+impl Default for FixedDistanceConfig {
+    fn default() -> Self {
+        FixedDistanceConfig {
+            r_star: 0.7,
+            tolerance: 0.05,
+            use_x_free: true,
+            target_input: PointInput::Points,
+            planning: PlannerSettings::default(),
+            seed: None,
+            label: None,
+        }
+    }
+}
+
+fn planner_name(p: PathPlanner) -> &'static str {
+    match p {
+        PathPlanner::Astar => "astar",
+        PathPlanner::RrtStar => "rrt_star",
+    }
+}
+
+/// `coarse-navigation`: A* (or RRT*) on the inflated global map to within reach of p_t.
+pub struct CoarseNavigation {
+    config: CoarseNavigationConfig,
+    map: Option<OccupancyGrid>,
+    pose: Option<Pose2>,
+    pending: Option<[f64; 2]>,
+    requests: u64,
+}
+
+impl CoarseNavigation {
+    pub fn new(config: CoarseNavigationConfig) -> Result<Self, ConfigError> {
+        if !(config.reach_m.is_finite() && config.reach_m > 0.0) {
+            return Err(ConfigError(format!("reach_m = {} must be finite and > 0", config.reach_m)));
+        }
+        config.planning.rrt_star.validate().map_err(|e| ConfigError(e.to_string()))?;
+        Ok(CoarseNavigation { config, map: None, pose: None, pending: None, requests: 0 })
+    }
+
+    fn ports(config: &CoarseNavigationConfig) -> Ports {
+        let target = match config.target_input {
+            TargetInput::Task => PortSpec::new("task", &<Task as Message>::KIND),
+            TargetInput::Points => PortSpec::new("target", &POINTS),
+        };
+        Ports {
+            inputs: vec![PortSpec::new("map", &OCCUPANCY_GRID), PortSpec::new("base_pose", &<Pose2 as Message>::KIND), target],
+            outputs: vec![PortSpec::new("plan", &<NavigationPlan as Message>::KIND), PortSpec::new("goal", &<Pose2 as Message>::KIND)],
+        }
+    }
+
+    fn try_plan(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let (Some(map), Some(pose)) = (&self.map, self.pose) else { return Ok(()) };
+        let Some(target) = self.pending.take() else { return Ok(()) };
+        self.requests += 1;
+        let seed = mix_seed(self.config.seed.unwrap_or_else(|| ctx.node_seed()), &format!("request-{}", self.requests));
+        let result = coarse_navigation(map, &pose, target, self.config.reach_m, &self.config.planning, seed);
+        send_plan(ctx, self.requests, &self.config.planning, self.config.label.clone().unwrap_or_else(|| "coarse_navigation".into()), Some(pose), target, result.as_ref().map_err(|e| e.to_failure()))
+    }
+}
+
+fn send_plan(
+    ctx: &mut Context<'_>,
+    request: u64,
+    planning: &PlannerSettings,
+    label: String,
+    start: Option<Pose2>,
+    target: [f64; 2],
+    result: Result<&PlannedPath, PlanningFailure>,
+) -> Result<(), OperatorError> {
+    let outcome = match result {
+        Ok(path) => NavigationOutcome::Reached(path.clone()),
+        Err(f) => NavigationOutcome::Failed(f),
+    };
+    let plan = NavigationPlan { request, planner: planning.planner, label, start, target, outcome };
+    ctx.send("plan", &plan)?;
+    if let NavigationOutcome::Reached(path) = &plan.outcome {
+        ctx.send("goal", &path.goal)?;
+    }
+    Ok(())
+}
+
+impl Operator for CoarseNavigation {
+    fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        match msg.input {
+            "map" => self.map = Some(msg.decode()?),
+            "base_pose" => self.pose = Some(msg.decode()?),
+            "task" => {
+                let task: Task = msg.decode()?;
+                let Some(step) = task.steps.get(self.config.step) else {
+                    return Err(OperatorError::failed(format!("task `{}` has {} steps, config asks for step {}", task.task, task.steps.len(), self.config.step)));
+                };
+                self.pending = Some(step.position);
+            }
+            "target" => {
+                let points: Points = msg.decode()?;
+                let Some(p) = points.points.first().filter(|_| points.frame == PointFrame::World) else {
+                    return Err(OperatorError::failed("input `target`: expected at least one point in the world frame"));
+                };
+                self.pending = Some([p[0] as f64, p[1] as f64]);
+            }
+            other => return Err(OperatorError::failed(format!("unexpected input `{other}`"))),
+        }
+        self.try_plan(ctx)?;
+        Ok(Flow::Continue)
+    }
+
+    fn on_upstream_closed(&mut self, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        if let Some(target) = self.pending.take() {
+            self.requests += 1;
+            let what = if self.map.is_none() { "the global map" } else { "the base pose" };
+            let failure = missing(format!("{what} never arrived"));
+            send_plan(ctx, self.requests, &self.config.planning, "coarse_navigation".into(), self.pose, target, Err(failure))?;
+        }
+        Ok(Flow::Finish)
+    }
+}
+
+/// `fixed-distance-placement`: the Object Center / Affordance Point + A* / RRT* baselines.
+pub struct FixedDistancePlacement {
+    config: FixedDistanceConfig,
+    map: Option<OccupancyGrid>,
+    x_free: Option<OccupancyGrid>,
+    pose: Option<Pose2>,
+    pending: Option<[f64; 2]>,
+    requests: u64,
+}
+
+impl FixedDistancePlacement {
+    pub fn new(config: FixedDistanceConfig) -> Result<Self, ConfigError> {
+        if !(config.r_star.is_finite() && config.r_star > 0.0 && config.tolerance.is_finite() && config.tolerance > 0.0) {
+            return Err(ConfigError(format!("r_star {} and tolerance {} must be finite and > 0", config.r_star, config.tolerance)));
+        }
+        config.planning.rrt_star.validate().map_err(|e| ConfigError(e.to_string()))?;
+        Ok(FixedDistancePlacement { config, map: None, x_free: None, pose: None, pending: None, requests: 0 })
+    }
+
+    fn ports(config: &FixedDistanceConfig) -> Ports {
+        let mut inputs = vec![
+            PortSpec::new("map", &OCCUPANCY_GRID),
+            PortSpec::new("base_pose", &<Pose2 as Message>::KIND),
+            PortSpec { name: "target".into(), kind: Some(point_kind(config.target_input)) },
+        ];
+        if config.use_x_free {
+            inputs.push(PortSpec::new("x_free", &OCCUPANCY_GRID));
+        }
+        Ports {
+            inputs,
+            outputs: vec![
+                PortSpec::new("placement", &<BasePlacement as Message>::KIND),
+                PortSpec::new("plan", &<NavigationPlan as Message>::KIND),
+                PortSpec::new("goal", &<Pose2 as Message>::KIND),
+            ],
+        }
+    }
+
+    fn label(&self) -> String {
+        self.config.label.clone().unwrap_or_else(|| format!("fixed_distance+{}", planner_name(self.config.planning.planner)))
+    }
+
+    fn send_failure(&mut self, target: Option<[f64; 2]>, failure: PlanningFailure, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let placement = BasePlacement {
+            optimisation: self.requests,
+            method: PlacementMethod::FixedDistance,
+            label: self.label(),
+            affordance_point: target,
+            rounds_done: 0,
+            outcome: PlacementOutcome::Failed(failure),
+        };
+        ctx.send("placement", &placement)?;
+        Ok(())
+    }
+
+    fn try_plan(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let ready = self.map.is_some() && self.pose.is_some() && (!self.config.use_x_free || self.x_free.is_some());
+        if !ready {
+            return Ok(());
+        }
+        let Some(target) = self.pending.take() else { return Ok(()) };
+        let (map, pose) = (self.map.as_ref().expect("ready"), self.pose.expect("ready"));
+        self.requests += 1;
+        let seed = mix_seed(self.config.seed.unwrap_or_else(|| ctx.node_seed()), &format!("request-{}", self.requests));
+        let c = &self.config;
+        let result = fixed_distance_placement(map, self.x_free.as_ref().filter(|_| c.use_x_free), &pose, target, c.r_star, c.tolerance, &c.planning, seed);
+        send_plan(ctx, self.requests, &c.planning, self.label(), Some(pose), target, result.as_ref().map_err(|e| e.to_failure()))?;
+        let outcome = match result {
+            Ok(path) => {
+                let in_free = self.x_free.as_ref().and_then(|g| crate::grid::FreeSpace::from_grid(g).ok()).is_some_and(|fs| fs.contains(target[0], target[1]));
+                PlacementOutcome::Placed(dataflow_api::messages::planning::Placed {
+                    pose: path.goal,
+                    kept: vec![],
+                    dropped: vec![],
+                    fallback: None,
+                    affordance_point_in_x_free: in_free,
+                })
+            }
+            Err(e) => PlacementOutcome::Failed(e.to_failure()),
+        };
+        let placement = BasePlacement { optimisation: self.requests, method: PlacementMethod::FixedDistance, label: self.label(), affordance_point: Some(target), rounds_done: 0, outcome };
+        ctx.send("placement", &placement)?;
+        Ok(())
+    }
+}
+
+impl Operator for FixedDistancePlacement {
+    fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        match msg.input {
+            "map" => self.map = Some(msg.decode()?),
+            "x_free" => self.x_free = Some(msg.decode()?),
+            "base_pose" => self.pose = Some(msg.decode()?),
+            "target" => match read_point(&msg, self.config.target_input)? {
+                Ok((_, p)) => self.pending = Some(p),
+                Err(failure) => {
+                    self.requests += 1;
+                    self.send_failure(None, failure, ctx)?;
+                }
+            },
+            other => return Err(OperatorError::failed(format!("unexpected input `{other}`"))),
+        }
+        self.try_plan(ctx)?;
+        Ok(Flow::Continue)
+    }
+
+    fn on_upstream_closed(&mut self, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        if let Some(target) = self.pending.take() {
+            self.requests += 1;
+            self.send_failure(Some(target), missing("the map, the base pose or X_free never arrived"), ctx)?;
+        }
+        Ok(Flow::Finish)
+    }
+}
+
+// ---------------------------------------------------------------- descriptors
+
+pub(crate) fn sampler_ports(value: &serde_json::Value) -> Result<Ports, ConfigError> {
+    let c: SamplerNodeConfig = parse_config(value)?;
+    Ok(c.wiring.ports(c.sampler.images))
+}
+pub(crate) fn sampler_build(value: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
+    let c: SamplerNodeConfig = parse_config(value)?;
+    let images = c.sampler.images;
+    let core = Sampler::new(c.sampler).map_err(|e| ConfigError(e.to_string()))?;
+    Ok(Box::new(LoopOperator::new(core, images, c.wiring)))
+}
+pub(crate) fn pivot_ports(value: &serde_json::Value) -> Result<Ports, ConfigError> {
+    let c: PivotNodeConfig = parse_config(value)?;
+    Ok(c.wiring.ports(c.pivot.images))
+}
+pub(crate) fn pivot_build(value: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
+    let c: PivotNodeConfig = parse_config(value)?;
+    let images = c.pivot.images;
+    let core = Pivot::new(c.pivot).map_err(|e| ConfigError(e.to_string()))?;
+    Ok(Box::new(LoopOperator::new(core, images, c.wiring)))
+}
+pub(crate) fn navigation_ports(value: &serde_json::Value) -> Result<Ports, ConfigError> {
+    Ok(CoarseNavigation::ports(&parse_config(value)?))
+}
+pub(crate) fn navigation_build(value: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
+    Ok(Box::new(CoarseNavigation::new(parse_config(value)?)?))
+}
+pub(crate) fn fixed_distance_ports(value: &serde_json::Value) -> Result<Ports, ConfigError> {
+    Ok(FixedDistancePlacement::ports(&parse_config(value)?))
+}
+pub(crate) fn fixed_distance_build(value: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
+    Ok(Box::new(FixedDistancePlacement::new(parse_config(value)?)?))
+}
