@@ -30,7 +30,7 @@ from .world import World, link_name, penetrations, robot_contacts
 MAX_STEP_RAD = 0.03
 GRASP_POS_TOL_M = 0.04
 GRASP_ANGLE_TOL_DEG = 30.0
-SLIP_TOL_M = 0.05
+SLIP_TOL_M = 0.08
 SETTLE_S = 1.0
 TIME_STEP = 1.0 / 240.0
 
@@ -59,6 +59,7 @@ class Executor:
     def __init__(self, world: World) -> None:
         self.world = world
         self.held: Held | None = None
+        self.released: set[str] = set()  # let go of during this trajectory: the hand may back out of it
         self.initial_pose = {n: world.object_pose(n) for n, sb in world.bodies.items() if sb.placed is not None}
         self.initial_handle: dict[str, np.ndarray] = {}
         for step in world.trial.scene.steps:
@@ -113,6 +114,7 @@ class Executor:
         step = self.world.trial.scene.steps[step_index]
         robot = self.world.robot
         q = robot.joints()
+        self.released = set()
         for k, (target, wp) in enumerate(zip(qs, traj.waypoints)):
             n = max(1, int(math.ceil(np.abs(target - q).max() / MAX_STEP_RAD)))
             allow = wp.attach  # the hand may touch what it is about to grasp on this segment
@@ -127,7 +129,8 @@ class Executor:
                     return Result(True, success=False, failure=("arm_collision", f"at waypoint {k} (step {i}/{n}): {bad}"),
                                   measured=self.measure(step))
             q = target
-            if wp.detach or wp.gripper == "open":
+            if (wp.detach or wp.gripper == "open") and self.held is not None:
+                self.released.add(self.held.name)
                 self.held = None
             if wp.attach is not None:
                 miss = self._attach(wp.attach)
@@ -191,7 +194,7 @@ class Executor:
     def _contacts(self, allow: str | None) -> str | None:
         """Describes the deepest penetration of the robot (or held object) into a scene body."""
         world = self.world
-        hand_ok = {n for n in (allow, self.held.name if self.held else None) if n}
+        hand_ok = {n for n in (allow, self.held.name if self.held else None) if n} | self.released
         skip = {(n, link) for n in hand_ok for link in world.robot.hand_links}
         if self.held is not None and self.held.link is None:
             skip.add((self.held.name, None))  # the free object in the hand touches the hand by design

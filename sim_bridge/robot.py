@@ -4,7 +4,7 @@ Trap (DESIGN.md section 6): the URDF as shipped has 129 links and pybullet's ``g
 fails on it; ``URDF_MERGE_FIXED_LINKS`` would merge the grasp frames into ``arm_left_7_link``.
 We instead strip the Hey5 finger links and joints (passive/mimic joints we do not simulate:
 grasping is an attachment, see :mod:`sim_bridge.executor`) and fix the wheels, casters and
-suspension, which leaves 57 joints with every frame (``hand_left_grasping_frame``, the
+suspension and drop the collision box of the virtual ``*_safety_box`` links, which leaves 57 joints with every frame (``hand_left_grasping_frame``, the
 ``xtion`` optical frames) available. ``package://`` mesh paths are resolved to absolute paths.
 """
 
@@ -24,7 +24,7 @@ import pybullet as pb
 
 ARM_JOINTS: tuple[str, ...] = ("torso_lift_joint",) + tuple(f"arm_left_{i}_joint" for i in range(1, 8))
 # A tucked pose for both arms (TIAGo's "home"), torso half up, head tilted down at the workspace.
-HOME_ARM = (0.2, -1.34, -0.2, 1.94, -1.57, 1.37, 0.0)
+HOME_ARM = (0.2, -1.17, -0.2, 1.94, -1.57, 1.37, 0.0)  # TIAGo home, arm_2 clipped to its limit
 HOME_TORSO = 0.15
 HEAD_TILT = -0.4
 GRASP_LINK = "hand_left_grasping_frame"
@@ -59,6 +59,11 @@ def prepare_urdf() -> Path:
         for el in list(root.findall(tag)):
             if _FINGER.match(el.get("name", "")):
                 root.remove(el)
+    for link in root.findall("link"):
+        if link.get("name", "").endswith("_safety_box"):
+            # A virtual planning volume around the (unsimulated) fingers, not a physical body.
+            for col in link.findall("collision"):
+                link.remove(col)
     for j in root.findall("joint"):
         name = j.get("name", "")
         if j.get("type") in ("continuous", "prismatic", "revolute") and not name.startswith(("arm_", "torso_lift", "head_")):

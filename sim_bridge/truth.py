@@ -53,8 +53,15 @@ def place_pose(world: World, step: StepSpec, object_from_grasp: np.ndarray) -> n
     the hand reaches in along the target's -front direction."""
     motion = step.motion
     target = world.object_pose(step.object)
-    point = target @ np.array([*motion["point"], 1.0])
-    front = target[:3, 0]
+    if motion.get("frame") == "support":
+        # Offset in the frame of what the target stands on (e.g. towards the table's front).
+        support_name = world.bodies[step.object].placed.spec.on  # type: ignore[union-attr]
+        support = world.object_pose(support_name)
+        point = np.append(target[:3, 3] + support[:3, :3] @ np.array(motion["point"]), 1.0)
+        front = support[:3, 0]
+    else:
+        point = target @ np.array([*motion["point"], 1.0])
+        front = target[:3, 0]
     approach = object_from_grasp[:3, 2]
     ref = approach if math.hypot(approach[0], approach[1]) > 0.5 else object_from_grasp[:3, 0]
     theta = math.atan2(-front[1], -front[0]) - math.atan2(ref[1], ref[0])

@@ -1,0 +1,134 @@
+//! Golden byte vectors shared with the Python side (`sim_bridge/tests/test_wire.py`).
+//!
+//! For a handful of small deterministic messages this test encodes each one and compares the
+//! body with the committed `tests/golden/<name>.bin`, then decodes the file back. Binary
+//! bodies must match byte for byte; JSON bodies are compared as parsed JSON values (key
+//! order may differ between languages). Regenerate with `GOLDEN_REGENERATE=1 cargo test -p
+//! dataflow-api --test golden` after an intended format change, and say so in the commit.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use dataflow_api::messages::sensor::{
+    CameraInfo, DepthImage, Image, OccupancyGrid, PixelEncoding, Pose2, Pose3, Segmentation,
+};
+use dataflow_api::messages::sim::{
+    ArmTrajectory, ArmWaypoint, Failure, GripperAction, GroundTruth, Outcome, SimCommand, StepTruth, Task, TaskStep,
+};
+use dataflow_api::{Decode, Encode};
+
+fn golden_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests").join("golden")
+}
+
+fn regenerate() -> bool {
+    std::env::var_os("GOLDEN_REGENERATE").is_some_and(|v| v == "1")
+}
+
+fn read_or_write(name: &str, body: &[u8]) -> Vec<u8> {
+    let path = golden_dir().join(format!("{name}.bin"));
+    if regenerate() {
+        std::fs::create_dir_all(golden_dir()).unwrap();
+        std::fs::write(&path, body).unwrap();
+    }
+    std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e} (run with GOLDEN_REGENERATE=1 to create it)", path.display()))
+}
+
+/// Binary bodies: exact bytes, and the file decodes back to the message.
+fn check_binary<T: Encode + Decode + PartialEq + std::fmt::Debug>(name: &str, msg: &T) {
+    let body = msg.encode_body().unwrap().to_vec();
+    let file = read_or_write(name, &body);
+    assert_eq!(body, file, "{name}: encoded bytes differ from the golden file");
+    let back = T::decode_body(&file).unwrap();
+    assert_eq!(&back, msg, "{name}: golden file decodes to a different message");
+}
+
+/// JSON bodies: equal as JSON values, and the file decodes back to the message. Values are
+/// chosen to round-trip exactly through serde_json (its default float parsing is not exact).
+fn check_json<T: Encode + Decode + PartialEq + std::fmt::Debug>(name: &str, msg: &T) {
+    let body = msg.encode_body().unwrap().to_vec();
+    let file = read_or_write(name, &body);
+    let ours: serde_json::Value = serde_json::from_slice(&body).unwrap();
+    let theirs: serde_json::Value = serde_json::from_slice(&file).unwrap();
+    assert_eq!(ours, theirs, "{name}: encoded JSON differs from the golden file");
+    let back = T::decode_body(&file).unwrap();
+    assert_eq!(&back, msg, "{name}: golden file decodes to a different message");
+}
+
+fn pose3() -> Pose3 {
+    Pose3 { translation: [0.5, -0.25, 1.125], rotation_xyzw: [0.0, 0.0, 0.6, 0.8] }
+}
+
+fn arm_trajectory() -> ArmTrajectory {
+    ArmTrajectory {
+        joint_names: vec!["torso_lift_joint".into(), "arm_left_1_joint".into()],
+        waypoints: vec![
+            ArmWaypoint { positions: vec![0.15, 0.2], gripper: None, attach: None, detach: false },
+            ArmWaypoint { positions: vec![0.25, -0.5], gripper: Some(GripperAction::Close), attach: Some("can".into()), detach: false },
+            ArmWaypoint { positions: vec![0.3, 0.0], gripper: Some(GripperAction::Open), attach: None, detach: true },
+        ],
+    }
+}
+
+#[test]
+fn binary_goldens() {
+    check_binary("image_rgb8_3x2", &Image { width: 3, height: 2, encoding: PixelEncoding::Rgb8, data: (0u8..18).collect() });
+    // NaN != NaN, so compare the depth through its bytes and decode separately.
+    let depth = DepthImage { width: 3, height: 2, data: vec![1.0, f32::NAN, 0.0, 2.5, f32::INFINITY, 0.25] };
+    let body = depth.encode_body().unwrap().to_vec();
+    let file = read_or_write("depth_3x2", &body);
+    assert_eq!(body, file, "depth_3x2: encoded bytes differ from the golden file");
+    let back = DepthImage::decode_body(&file).unwrap();
+    assert_eq!(back.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), depth.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+    let names: BTreeMap<String, u32> = [("table".to_string(), 1), ("can".to_string(), 2)].into_iter().collect();
+    check_binary("segmentation_3x2", &Segmentation { width: 3, height: 2, ids: vec![0, 1, 1, 2, 2, 0], names });
+    check_binary("occupancy_4x3", &OccupancyGrid {
+        width: 4, height: 3, resolution: 0.05, origin_x: -5.0, origin_y: -2.5,
+        cells: vec![0, 0, 100, 255, 0, 100, 100, 0, 255, 0, 0, 100],
+    });
+}
+
+#[test]
+fn json_goldens() {
+    check_json("camera_info", &CameraInfo {
+        width: 1280, height: 720, fx: 869.25, fy: 869.25, cx: 640.0, cy: 360.0, depth_min: 0.1, depth_max: 8.0,
+        base_from_camera: pose3(), world_from_base: Pose3 { translation: [1.0, -2.0, 0.0], rotation_xyzw: [0.0, 0.0, 0.28, 0.96] },
+    });
+    check_json("pose2", &Pose2 { x: 1.5, y: -0.25, yaw: 3.0 });
+    check_json("task", &Task {
+        task: "open_cabinet".into(), trial: 3, seed: 2026, instruction: "open the cabinet".into(),
+        steps: vec![TaskStep { object: "cabinet".into(), sub_instruction: "grasp the cabinet handle and pull the door open".into(), position: [0.25, 1.5] }],
+    });
+    check_json("ground_truth", &GroundTruth {
+        task: "open_cabinet".into(), trial: 3,
+        steps: vec![StepTruth {
+            object: "cabinet".into(), part: "handle".into(), primitive: "open_revolute".into(), approach_yaw: -1.5,
+            affordance_point: [0.5, 1.25, 0.7], grasps: vec![pose3()], motion: vec![pose3(), Pose3::IDENTITY], free_axis_rotation: false,
+        }],
+    });
+    check_json("sim_command_reset", &SimCommand::Reset { request_id: 1, task: "throw_can".into(), trial: 7 });
+    check_json("sim_command_move_base", &SimCommand::MoveBase { request_id: 2, pose: Pose2 { x: 0.5, y: -1.0, yaw: 1.25 } });
+    check_json("sim_command_execute", &SimCommand::Execute { request_id: 3, step: 1, trajectory: arm_trajectory() });
+    check_json("sim_command_observe", &SimCommand::Observe { request_id: 4 });
+    check_json("sim_command_shutdown", &SimCommand::Shutdown { request_id: 5 });
+    check_json("outcome", &Outcome {
+        request_id: 3, command: "execute".into(), ok: true, success: Some(false),
+        failure: Some(Failure { kind: "arm_collision".into(), detail: "at waypoint 2 (step 3/10): robot link arm_left_4_link penetrates table (body) by 0.009 m".into() }),
+        measured: [("lift_height_m".to_string(), 0.0), ("opening_m".to_string(), 0.375)].into_iter().collect(),
+    });
+}
+
+#[test]
+fn golden_files_have_no_strays() {
+    let expected = [
+        "camera_info", "depth_3x2", "ground_truth", "image_rgb8_3x2", "occupancy_4x3", "outcome", "pose2", "segmentation_3x2",
+        "sim_command_execute", "sim_command_move_base", "sim_command_observe", "sim_command_reset", "sim_command_shutdown", "task",
+    ];
+    let mut found: Vec<String> = std::fs::read_dir(golden_dir())
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter_map(|n| n.strip_suffix(".bin").map(str::to_string))
+        .collect();
+    found.sort();
+    assert_eq!(found, expected, "tests/golden/ holds exactly the vectors this test and the Python test check");
+}

@@ -1,0 +1,157 @@
+"""Scripted reference (test-only): drive the base to a hand-picked pose relative to the step's
+affordance point and execute the primitive with pybullet's own IK, through the same commands
+the graph sends. Proves every task is solvable; bad poses show the judge's failure reasons.
+
+Reference base pose: facing the object's front (yaw = approach_yaw + pi) with the affordance
+point at ``(reach_m, lateral_m)`` in the base frame (``reference_base`` of the scene step;
+positive lateral = to the robot's left, the arm's side).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any
+
+import numpy as np
+import pybullet as pb
+
+from . import truth, wire
+from .bridge import Bridge
+from .robot import ARM_JOINTS, HAND_FROM_GRASP_ROT, TOOL_OFFSET, quat_of
+from .world import World
+
+IK_POS_TOL_M = 0.01
+IK_RESTARTS = 6
+
+
+def base_for(world: World, step_index: int, kind: str = "good") -> tuple[float, float, float]:
+    step = world.trial.scene.steps[step_index]
+    gt = truth.ground_truth(world)["steps"][step_index]
+    point = np.array(gt["affordance_point"])
+    yaw = gt["approach_yaw"] + math.pi
+    reach, lateral = step.reference_base.get("reach_m", 0.62), step.reference_base.get("lateral_m", 0.2)
+    if kind == "too_far":
+        reach = 1.6
+    if kind == "beside_hinge":
+        # On the hinge side of the door, level with its front, facing the hinge.
+        obj = world.object_pose(step.object)
+        art = world.bodies[step.object].placed.spec.articulation  # type: ignore[union-attr]
+        side = 1.0 if art.origin[1] >= 0 else -1.0
+        spot = obj @ np.array([art.origin[0] + 0.25, art.origin[1] + side * 0.55, 0, 1.0])
+        hinge_pt = obj @ np.array([*art.origin, 1.0])
+        return float(spot[0]), float(spot[1]), math.atan2(hinge_pt[1] - spot[1], hinge_pt[0] - spot[0])
+    c, s = math.cos(yaw), math.sin(yaw)
+    return (float(point[0] - c * reach + s * lateral), float(point[1] - s * reach - c * lateral),
+            math.atan2(math.sin(yaw), math.cos(yaw)))
+
+
+def hand_target(world_from_grasp: np.ndarray) -> np.ndarray:
+    """world_from_hand_grasping_frame for a message-convention grasp frame."""
+    local = np.eye(4)
+    local[:3, :3] = HAND_FROM_GRASP_ROT
+    local[:3, 3] = TOOL_OFFSET
+    return world_from_grasp @ np.linalg.inv(local)
+
+
+def solve_ik(world: World, world_from_grasp: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """Torso + left arm joints reaching the grasp pose (best of a few restarts) and the position error."""
+    robot = world.robot
+    target = hand_target(world_from_grasp)
+    pos, orn = target[:3, 3].tolist(), list(quat_of(target))
+    movable = [n for n in robot.lower]
+    lo = [robot.lower[n] for n in movable]
+    hi = [robot.upper[n] for n in movable]
+    seed = robot.joints()
+    best = (math.inf, seed)
+    for attempt in range(IK_RESTARTS):
+        start = seed if attempt == 0 else np.array([rng.uniform(robot.lower[n], robot.upper[n]) for n in ARM_JOINTS])
+        robot.set_joints(ARM_JOINTS, start)
+        for _ in range(8):
+            sol = pb.calculateInverseKinematics(robot.body, robot.grasp_link, pos, orn, lowerLimits=lo, upperLimits=hi,
+                                                jointRanges=[h - l for l, h in zip(lo, hi)],
+                                                restPoses=[float(v) for v in robot.joints(tuple(movable))],
+                                                maxNumIterations=200, residualThreshold=1e-5,
+                                                physicsClientId=world.client)
+            q = np.array([sol[movable.index(n)] for n in ARM_JOINTS])
+            q = np.clip(q, [robot.lower[n] for n in ARM_JOINTS], [robot.upper[n] for n in ARM_JOINTS])
+            robot.set_joints(ARM_JOINTS, q)
+            now = robot.world_from_grasp()
+            err = float(np.linalg.norm(now[:3, 3] - world_from_grasp[:3, 3]))
+            ang = math.degrees(math.acos(np.clip(now[:3, 2] @ world_from_grasp[:3, 2], -1, 1)))
+            score = err + ang / 100.0
+            if score < best[0]:
+                best = (score, q.copy())
+            if err < 0.005 and ang < 3:
+                break
+        if best[0] < 0.02:
+            break
+    robot.set_joints(ARM_JOINTS, seed)
+    return best[1], best[0]
+
+
+def _command(bridge: Bridge, value: dict[str, Any]) -> dict[str, Any]:
+    out = bridge.handle(wire.encode_json(value))
+    return json.loads(out[-1][2])
+
+
+def _shift(m: np.ndarray, along: np.ndarray) -> np.ndarray:
+    out = m.copy()
+    out[:3, 3] += along
+    return out
+
+
+def run_step(bridge: Bridge, step_index: int, kind: str, rng: np.random.Generator, request_id: int) -> list[dict[str, Any]]:
+    world = bridge.world
+    assert world is not None and bridge.executor is not None
+    step = world.trial.scene.steps[step_index]
+    x, y, yaw = base_for(world, step_index, kind)
+    outcomes = [_command(bridge, {"type": "move_base", "request_id": request_id, "pose": wire.pose2(x, y, yaw)})]
+    if not outcomes[-1]["ok"]:
+        return outcomes
+    forward = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    targets: list[tuple[np.ndarray, dict[str, Any]]] = []
+    if step.grasps:
+        grasps = truth.world_grasps(world, step)
+        # The grasp whose approach (or, for top grasps, whose up axis) best matches the heading.
+        g = max(grasps, key=lambda m: (m[:3, 2] @ forward) if abs(m[2, 2]) < 0.7 else (m[:3, 0] @ forward))
+        pre = _shift(g, -0.12 * g[:3, 2])
+        targets = [(_shift(pre, np.array([0, 0, 0.15])), {}), (pre, {}), (g, {"gripper": "close", "attach": step.object})]
+        ofg = np.linalg.inv(world.object_pose(step.object)) @ g
+        targets += [(m, {}) for m in truth.step_motion(world, step, g, ofg)]
+    else:
+        held = bridge.executor.held
+        if held is None or held.hand_from_object is None:
+            return outcomes + [{"command": "execute", "ok": False, "failure": {"kind": "not_held", "detail": "nothing in the hand"}}]
+        ofg = np.linalg.inv(held.hand_from_object)
+        motion = truth.step_motion(world, step, np.eye(4), ofg)
+        targets = [(_shift(motion[1], np.array([0, 0, 0.2])), {}), (motion[0], {}), (motion[1], {"gripper": "open", "detach": True}),
+                   (_shift(motion[1], -0.12 * motion[1][:3, 2] + np.array([0, 0, 0.05])), {})]
+    waypoints = []
+    for pose, extra in targets:
+        q, _ = solve_ik(world, pose, rng)
+        world.robot.set_joints(ARM_JOINTS, q)  # seed the next solve from this one
+        waypoints.append({"positions": [float(v) for v in q], **extra})
+    # Restore the arm to where it was: the bridge executes from its own state.
+    world.robot.set_joints(ARM_JOINTS, np.array(bridge.executor_start_q))  # type: ignore[attr-defined]
+    outcomes.append(_command(bridge, {"type": "execute", "request_id": request_id + 1, "step": step_index,
+                                      "trajectory": {"joint_names": list(ARM_JOINTS), "waypoints": waypoints}}))
+    return outcomes
+
+
+def run_demo(bridge: Bridge, task: str, trial: int, kind: str = "good", steps: int | None = None) -> list[dict[str, Any]]:
+    """Resets to (task, trial) and runs each step from a reference base pose of ``kind``
+    ("good", "too_far", "beside_hinge"). Stops at the first failed step."""
+    outcomes = [_command(bridge, {"type": "reset", "request_id": 1, "task": task, "trial": trial})]
+    if not outcomes[-1]["ok"]:
+        return outcomes
+    assert bridge.world is not None
+    rng = np.random.default_rng(trial)
+    n = len(bridge.world.trial.scene.steps) if steps is None else steps
+    for i in range(n):
+        bridge.executor_start_q = bridge.robot.joints()  # type: ignore[attr-defined]
+        result = run_step(bridge, i, kind, rng, 10 * (i + 1))
+        outcomes += result
+        if not result[-1].get("ok") or result[-1].get("success") is False:
+            break
+    return outcomes

@@ -1,0 +1,99 @@
+"""The Python encoder against the golden vectors written by operators/api/tests/golden.rs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim_bridge import wire
+
+GOLDEN = Path(__file__).resolve().parents[2] / "operators" / "api" / "tests" / "golden"
+
+
+def golden(name: str) -> bytes:
+    return (GOLDEN / f"{name}.bin").read_bytes()
+
+
+def test_image() -> None:
+    rgb = np.arange(18, dtype=np.uint8).reshape(2, 3, 3)
+    assert wire.encode_image(rgb) == golden("image_rgb8_3x2")
+    back, enc = wire.decode_image(golden("image_rgb8_3x2"))
+    assert enc == "rgb8" and np.array_equal(back, rgb)
+
+
+def test_depth_with_nan_and_zero() -> None:
+    nan = np.frombuffer(np.uint32(0x7FC00000).tobytes(), np.float32)[0]  # Rust's f32::NAN bits
+    depth = np.array([[1.0, nan, 0.0], [2.5, np.inf, 0.25]], np.float32)
+    assert wire.encode_depth(depth) == golden("depth_3x2")
+    back = wire.decode_depth(golden("depth_3x2"))
+    assert np.array_equal(back.view(np.uint32), depth.view(np.uint32))
+
+
+def test_segmentation() -> None:
+    ids = np.array([[0, 1, 1], [2, 2, 0]], np.uint32)
+    assert wire.encode_segmentation(ids, {"table": 1, "can": 2}) == golden("segmentation_3x2")
+    back, table = wire.decode_segmentation(golden("segmentation_3x2"))
+    assert np.array_equal(back, ids) and table == {"can": 2, "table": 1}
+
+
+def test_occupancy_grid() -> None:
+    cells = np.array([0, 0, 100, 255, 0, 100, 100, 0, 255, 0, 0, 100], np.uint8).reshape(3, 4)
+    grid = wire.Grid(cells, 0.05, -5.0, -2.5)
+    assert wire.encode_grid(grid) == golden("occupancy_4x3")
+    back = wire.decode_grid(golden("occupancy_4x3"))
+    assert np.array_equal(back.cells, cells) and back.origin_x == -5.0 and back.origin_y == -2.5
+    assert abs(back.resolution - 0.05) < 1e-7
+
+
+POSE3 = wire.pose3([0.5, -0.25, 1.125], [0.0, 0.0, 0.6, 0.8])
+JSON_CASES = {
+    "camera_info": {"width": 1280, "height": 720, "fx": 869.25, "fy": 869.25, "cx": 640.0, "cy": 360.0,
+                    "depth_min": 0.1, "depth_max": 8.0, "base_from_camera": POSE3,
+                    "world_from_base": wire.pose3([1.0, -2.0, 0.0], [0.0, 0.0, 0.28, 0.96])},
+    "pose2": wire.pose2(1.5, -0.25, 3.0),
+    "task": {"task": "open_cabinet", "trial": 3, "seed": 2026, "instruction": "open the cabinet",
+             "steps": [{"object": "cabinet", "sub_instruction": "grasp the cabinet handle and pull the door open",
+                        "position": [0.25, 1.5]}]},
+    "ground_truth": {"task": "open_cabinet", "trial": 3, "steps": [{
+        "object": "cabinet", "part": "handle", "primitive": "open_revolute", "approach_yaw": -1.5,
+        "affordance_point": [0.5, 1.25, 0.7], "grasps": [POSE3],
+        "motion": [POSE3, wire.pose3([0, 0, 0], [0, 0, 0, 1])], "free_axis_rotation": False}]},
+    "sim_command_reset": wire.command_json(wire.Command("reset", 1, task="throw_can", trial=7)),
+    "sim_command_move_base": wire.command_json(wire.Command("move_base", 2, pose=(0.5, -1.0, 1.25))),
+    "sim_command_execute": wire.command_json(wire.Command("execute", 3, step=1, trajectory=wire.Trajectory(
+        ("torso_lift_joint", "arm_left_1_joint"),
+        (wire.Waypoint((0.15, 0.2)), wire.Waypoint((0.25, -0.5), "close", "can"), wire.Waypoint((0.3, 0.0), "open", None, True))))),
+    "sim_command_observe": wire.command_json(wire.Command("observe", 4)),
+    "sim_command_shutdown": wire.command_json(wire.Command("shutdown", 5)),
+    "outcome": wire.outcome(3, "execute", True, False, ("arm_collision",
+                            "at waypoint 2 (step 3/10): robot link arm_left_4_link penetrates table (body) by 0.009 m"),
+                            {"opening_m": 0.375, "lift_height_m": 0.0}),
+}
+
+
+@pytest.mark.parametrize("name", sorted(JSON_CASES))
+def test_json_messages_equal_the_rust_goldens(name: str) -> None:
+    ours = wire.encode_json(JSON_CASES[name])
+    assert json.loads(ours) == json.loads(golden(name))
+
+
+@pytest.mark.parametrize("name", [n for n in JSON_CASES if n.startswith("sim_command")])
+def test_commands_parse_back(name: str) -> None:
+    cmd = wire.parse_command(golden(name))
+    assert wire.command_json(cmd) == json.loads(golden(name))
+
+
+def test_encoders_refuse_bad_input() -> None:
+    with pytest.raises(wire.WireError):
+        wire.encode_image(np.zeros((2, 2, 3), np.float32))
+    with pytest.raises(wire.WireError):
+        wire.encode_json({"x": float("nan")})
+    with pytest.raises(wire.WireError):
+        wire.encode_grid(wire.Grid(np.zeros((2, 2), np.uint8), float("nan"), 0, 0))
+    with pytest.raises(wire.WireError, match="truncated"):
+        wire.decode_depth(b"\x05\x00\x00\x00\x05\x00\x00\x00" + b"\x00" * 8)
+    with pytest.raises(wire.WireError):
+        wire.decode_segmentation(golden("segmentation_3x2")[:-1])
