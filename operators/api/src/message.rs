@@ -153,6 +153,7 @@ pub fn kinds() -> Vec<&'static KindInfo> {
         .chain(crate::messages::sim::KINDS)
         .chain(crate::messages::perception::KINDS)
         .chain(crate::messages::planning::KINDS)
+        .chain(crate::messages::projection::KINDS)
         .chain(crate::messages::vlm::KINDS)
         .chain(crate::messages::kinematics::KINDS)
         .chain(crate::messages::test::KINDS)

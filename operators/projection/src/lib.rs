@@ -1,4 +1,25 @@
-//! projection operators (being built; see the issue tracker).
+//! Affordance guidance projection (paper section "Affordance Guidance Projection", appendix B-C):
+//!
+//! * [`arrows`]: the 12 direction arrows on the floor around c_t, their fixed colours and their
+//!   clipping to free space; the numbering convention is in
+//!   [`dataflow_api::messages::projection`] (clock face, robot heading at 12).
+//! * [`affordance_rgb`]: the arrows projected into the camera image with depth occlusion (I_aff).
+//! * [`obstacle_map`]: the heading-aligned Obstacle Map+ (M_local^+) with R_t, the robot, the
+//!   arrows, "A", the fan F_t and numbered candidates.
+//! * [`keypoints`]: the keypoint clusterer (per-pixel features, cosine k-means, pruning).
+//! * [`operators`]: the `arrow-renderer` and `keypoint-clusterer` operators.
+//!
+//! Everything draws with the embedded bitmap [`font`] on a plain RGB [`canvas`] and is
+//! encoded to PNG; no system font, no GPU.
+
+pub mod affordance_rgb;
+pub mod arrows;
+pub mod canvas;
+pub mod error;
+pub mod font;
+pub mod obstacle_map;
+
+pub use error::ProjectionError;
 
 use dataflow_api::Registry;
 

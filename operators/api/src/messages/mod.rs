@@ -4,6 +4,7 @@
 pub mod kinematics;
 pub mod perception;
 pub mod planning;
+pub mod projection;
 pub mod sensor;
 pub mod sim;
 pub mod test;
