@@ -717,3 +717,224 @@ pub(crate) fn fixed_distance_ports(value: &serde_json::Value) -> Result<Ports, C
 pub(crate) fn fixed_distance_build(value: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
     Ok(Box::new(FixedDistancePlacement::new(parse_config(value)?)?))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::grid_from;
+    use dataflow_api::message::{Encode, KindInfo};
+    use dataflow_api::messages::sim::TaskStep;
+    use dataflow_api::operator::testing::{Captured, received};
+    use dataflow_api::Registry;
+
+    fn feed<M: Encode>(op: &mut dyn Operator, input: &str, msg: &M, out: &mut Captured) -> Flow {
+        let body = msg.encode_body().unwrap().to_vec();
+        let kind: &KindInfo = &M::KIND;
+        let mut ctx = Context::new("planner-under-test", 7, out);
+        op.on_input(received(input, kind, &body), &mut ctx).unwrap()
+    }
+
+    fn open_x_free() -> OccupancyGrid {
+        grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| x.hypot(y) > 0.3)
+    }
+
+    fn choice(step: u32, p: Option<[f64; 3]>) -> PointChoice {
+        PointChoice { step, index: p.map(|_| 4), point_in_world: p, failure: p.is_none().then(|| "the VLM gave no keypoint".into()), simulated: true }
+    }
+
+    /// Answers every ranking request with the candidates closest to +y.
+    fn answer(req: &RankingRequest) -> Ranking {
+        let mut c = req.candidates.clone();
+        c.sort_by(|a, b| b.y.total_cmp(&a.y));
+        Ranking { step: req.step, round: req.round, final_round: req.final_round, k: req.k, indices: c.iter().take(req.k as usize).map(|c| c.index).collect(), failure: None, simulated: true }
+    }
+
+    fn sampler_op() -> Box<dyn Operator> {
+        sampler_build(&serde_json::Value::Null).unwrap()
+    }
+
+    #[test]
+    fn the_sampler_operator_runs_the_loop_with_the_vlm_ranker_and_finishes() {
+        let mut op = sampler_op();
+        let mut out = Captured::default();
+        assert_eq!(feed(op.as_mut(), "affordance_point", &choice(2, Some([0.0, 0.0, 0.8])), &mut out), Flow::Continue);
+        assert!(out.sent.is_empty(), "waits for X_free");
+        feed(op.as_mut(), "x_free", &open_x_free(), &mut out);
+        {
+            let mut ctx = Context::new("planner-under-test", 7, &mut out);
+            assert_eq!(op.on_upstream_closed(&mut ctx).unwrap(), Flow::Continue, "an optimisation is in flight");
+        }
+        let mut flow = Flow::Continue;
+        for round in 1..=4 {
+            let requests: Vec<RankingRequest> = out.decoded("ranking_request");
+            let req = requests.last().unwrap().clone();
+            assert_eq!((req.step, req.round, req.k), (2, round, if round == 4 { 5 } else { 3 }));
+            assert!(req.candidates.iter().all(|c| c.visible_in == vec![ImageRole::ObstacleMapPlus]));
+            flow = feed(op.as_mut(), "ranking", &answer(&req), &mut out);
+        }
+        assert_eq!(flow, Flow::Finish, "done and upstream closed");
+        assert_eq!(out.decoded::<CandidateSet>("candidates").len(), 4);
+        let records: Vec<RoundRecord> = out.decoded("rounds");
+        assert_eq!(records.len(), 4);
+        assert_eq!(records[0].backend.as_deref(), Some("simulated"));
+        let placements: Vec<BasePlacement> = out.decoded("placement");
+        let PlacementOutcome::Placed(p) = &placements[0].outcome else { panic!("{:?}", placements[0]) };
+        assert!(p.pose.y > 0.3, "the +y preference wins: {:?}", p.pose);
+    }
+
+    #[test]
+    fn bad_answers_and_missing_inputs_become_typed_failures() {
+        // A VLM answer with fewer than K indices.
+        let mut op = sampler_op();
+        let mut out = Captured::default();
+        feed(op.as_mut(), "x_free", &open_x_free(), &mut out);
+        feed(op.as_mut(), "affordance_point", &choice(0, Some([0.0, 0.0, 0.8])), &mut out);
+        let req = out.decoded::<RankingRequest>("ranking_request")[0].clone();
+        let mut short = answer(&req);
+        short.indices.truncate(2);
+        feed(op.as_mut(), "ranking", &short, &mut out);
+        let failed = &out.decoded::<BasePlacement>("placement")[0];
+        assert!(matches!(&failed.outcome, PlacementOutcome::Failed(f) if f.kind == PlanningFailureKind::RankingTooShort), "{failed:?}");
+        // A late answer to the failed optimisation is ignored.
+        feed(op.as_mut(), "ranking", &answer(&req), &mut out);
+        assert_eq!(out.decoded::<BasePlacement>("placement").len(), 1);
+
+        // A VLM failure, a failed point choice, no free cell near g.
+        let mut out = Captured::default();
+        feed(op.as_mut(), "affordance_point", &choice(1, Some([0.0, 0.0, 0.8])), &mut out);
+        let req = out.decoded::<RankingRequest>("ranking_request")[0].clone();
+        let mut vlm_failed = answer(&req);
+        vlm_failed.indices.clear();
+        vlm_failed.failure = Some("HTTP 500 after 3 retries".into());
+        feed(op.as_mut(), "ranking", &vlm_failed, &mut out);
+        feed(op.as_mut(), "affordance_point", &choice(2, None), &mut out);
+        feed(op.as_mut(), "affordance_point", &choice(3, Some([40.0, 0.0, 0.8])), &mut out);
+        let kinds: Vec<PlanningFailureKind> = out
+            .decoded::<BasePlacement>("placement")
+            .iter()
+            .map(|p| match &p.outcome {
+                PlacementOutcome::Failed(f) => f.kind,
+                other => panic!("{other:?}"),
+            })
+            .collect();
+        assert_eq!(kinds, [PlanningFailureKind::VlmFailure, PlanningFailureKind::MissingInput, PlanningFailureKind::NoFreeCellWithinRadius]);
+
+        // g arrives, X_free never does.
+        let mut op = sampler_op();
+        let mut out = Captured::default();
+        feed(op.as_mut(), "affordance_point", &choice(0, Some([0.0, 0.0, 0.8])), &mut out);
+        let mut ctx = Context::new("planner-under-test", 7, &mut out);
+        assert_eq!(op.on_upstream_closed(&mut ctx).unwrap(), Flow::Finish);
+        let failed = &out.decoded::<BasePlacement>("placement")[0];
+        assert!(matches!(&failed.outcome, PlacementOutcome::Failed(f) if f.kind == PlanningFailureKind::MissingInput && f.detail.contains("X_free")));
+    }
+
+    #[test]
+    fn the_same_run_seed_gives_the_same_messages() {
+        let run = || {
+            let mut op = sampler_op();
+            let mut out = Captured::default();
+            feed(op.as_mut(), "x_free", &open_x_free(), &mut out);
+            feed(op.as_mut(), "affordance_point", &choice(0, Some([0.0, 0.0, 0.8])), &mut out);
+            for _ in 0..4 {
+                let req = out.decoded::<RankingRequest>("ranking_request").last().unwrap().clone();
+                feed(op.as_mut(), "ranking", &answer(&req), &mut out);
+            }
+            out.sent
+        };
+        assert_eq!(run(), run());
+    }
+
+    #[test]
+    fn pivot_rgb_needs_the_camera_and_marks_off_screen_candidates() {
+        let config = serde_json::json!({"pivot": {"images": "rgb"}, "wiring": {"point_input": "points", "ranking_input": "candidate_ranking"}});
+        let ports = pivot_ports(&config).unwrap();
+        assert!(ports.inputs.iter().any(|p| p.name == "camera"));
+        let mut op = pivot_build(&config).unwrap();
+        let mut out = Captured::default();
+        feed(op.as_mut(), "x_free", &open_x_free(), &mut out);
+        feed(op.as_mut(), "affordance_point", &Points { frame: PointFrame::World, invalid_count: 0, points: vec![[0.0, 0.0, 0.5]] }, &mut out);
+        assert!(out.sent.is_empty(), "waits for the camera");
+        // A camera at (-2, 0, 1) looking along +x (optical z = world x, optical x = -world y,
+        // optical y = -world z): candidates behind it (x < -2) are off-screen.
+        let world_from_base = dataflow_api::messages::sensor::Pose3::from_planar(-2.0, 0.0, 0.0);
+        let base_from_camera = dataflow_api::messages::sensor::Pose3 { translation: [0.0, 0.0, 1.0], rotation_xyzw: [-0.5, 0.5, -0.5, 0.5] };
+        let camera = CameraInfo { width: 640, height: 480, fx: 300.0, fy: 300.0, cx: 320.0, cy: 240.0, depth_min: 0.1, depth_max: 10.0, base_from_camera, world_from_base };
+        feed(op.as_mut(), "camera", &camera, &mut out);
+        let req = out.decoded::<RankingRequest>("ranking_request")[0].clone();
+        assert_eq!(req.candidates.len(), 10);
+        let mut seen = 0;
+        for c in &req.candidates {
+            // Independently: optical (x, y, z) = (-world y, 1 - world z, world x + 2).
+            let z = c.x + 2.0;
+            let (u, v) = (300.0 * -c.y / z + 320.0, 300.0 * 1.0 / z + 240.0);
+            let visible = z > 0.0 && (0.0..640.0).contains(&u) && (0.0..480.0).contains(&v);
+            assert_eq!(c.visible_in == vec![ImageRole::PlainRgb], visible, "{c:?}");
+            seen += visible as usize;
+        }
+        assert!(seen > 0 && seen < req.candidates.len(), "both cases exercised: {seen} visible");
+        let set = out.decoded::<CandidateSet>("candidates")[0].clone();
+        assert_eq!((set.images, set.method), (PromptImages::Rgb, PlacementMethod::Pivot));
+    }
+
+    #[test]
+    fn coarse_navigation_and_fixed_distance_operators_plan_or_fail_typed() {
+        let map = grid_from(120, 120, 0.05, [0.0, 0.0], |x, y| (0.1..5.9).contains(&x) && (0.1..5.9).contains(&y) && !((x - 3.0).abs() < 0.5 && (y - 4.0).abs() < 0.3));
+        let task = Task {
+            task: "open_dishwasher".into(),
+            trial: 0,
+            seed: 1,
+            instruction: "open the dishwasher".into(),
+            steps: vec![TaskStep { object: "dishwasher".into(), sub_instruction: "pull the handle".into(), position: [3.0, 4.0] }],
+        };
+        let mut nav = navigation_build(&serde_json::Value::Null).unwrap();
+        let mut out = Captured::default();
+        feed(nav.as_mut(), "task", &task, &mut out);
+        feed(nav.as_mut(), "map", &map, &mut out);
+        assert!(out.sent.is_empty(), "waits for the base pose");
+        feed(nav.as_mut(), "base_pose", &Pose2 { x: 1.0, y: 1.0, yaw: 0.0 }, &mut out);
+        let plan = &out.decoded::<NavigationPlan>("plan")[0];
+        let NavigationOutcome::Reached(path) = &plan.outcome else { panic!("{plan:?}") };
+        assert!((path.goal.x - 3.0).hypot(path.goal.y - 4.0) <= 1.5);
+        assert_eq!(out.decoded::<Pose2>("goal"), vec![path.goal]);
+        // Unreachable: the object walled in.
+        let walled = grid_from(120, 120, 0.05, [0.0, 0.0], |x, y| ((x - 3.0).hypot(y - 4.0) - 1.8).abs() > 0.1);
+        feed(nav.as_mut(), "map", &walled, &mut out);
+        feed(nav.as_mut(), "task", &task, &mut out);
+        let plans = out.decoded::<NavigationPlan>("plan");
+        assert!(matches!(&plans[1].outcome, NavigationOutcome::Failed(f) if f.kind == PlanningFailureKind::GoalUnreachable), "{:?}", plans[1]);
+        assert_eq!(out.decoded::<Pose2>("goal").len(), 1, "no goal for a failed plan");
+
+        for planner in ["astar", "rrt_star"] {
+            let config = serde_json::json!({"planning": {"planner": planner}});
+            let mut fixed = fixed_distance_build(&config).unwrap();
+            let mut out = Captured::default();
+            feed(fixed.as_mut(), "map", &map, &mut out);
+            feed(fixed.as_mut(), "x_free", &grid_from(120, 120, 0.05, [0.0, 0.0], |_, y| y < 3.6), &mut out);
+            feed(fixed.as_mut(), "base_pose", &Pose2 { x: 1.0, y: 1.0, yaw: 0.0 }, &mut out);
+            feed(fixed.as_mut(), "target", &Points { frame: PointFrame::World, invalid_count: 0, points: vec![[3.0, 3.7, 0.5]] }, &mut out);
+            let placement = &out.decoded::<BasePlacement>("placement")[0];
+            let PlacementOutcome::Placed(p) = &placement.outcome else { panic!("{planner}: {placement:?}") };
+            assert!(((p.pose.x - 3.0).hypot(p.pose.y - 3.7) - 0.7).abs() < 0.1, "{planner}: {:?}", p.pose);
+            assert_eq!(placement.label, format!("fixed_distance+{planner}"));
+        }
+    }
+
+    #[test]
+    fn registration_ports_and_config_errors() {
+        let mut registry = Registry::new();
+        crate::register(&mut registry);
+        let names: Vec<&str> = registry.names().collect();
+        assert_eq!(names, ["coarse-navigation", "coarse-to-fine-sampler", "fixed-distance-placement", "pivot-sampler"]);
+        for name in names {
+            let d = registry.get(name).unwrap();
+            let ports = (d.ports)(&serde_json::Value::Null).unwrap();
+            assert!(!ports.inputs.is_empty() && !ports.outputs.is_empty());
+            assert!((d.build)(&serde_json::json!({"no_such_field": 1})).is_err(), "{name}: unknown fields are errors");
+        }
+        let ablation = serde_json::json!({"sampler": {"alpha": {"fixed": 0.5}}});
+        assert!(sampler_build(&ablation).is_ok());
+        let bad = serde_json::json!({"sampler": {"r_max": -1.0}});
+        assert!(sampler_build(&bad).err().unwrap().0.contains("r_max"));
+    }
+}
