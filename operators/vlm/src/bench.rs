@@ -8,6 +8,7 @@
 use std::time::{Duration, Instant};
 
 use dataflow_api::message::{Encode, Message};
+use dataflow_api::messages::planning::{Candidate, CandidateSet, PlacementMethod, PromptImages};
 use dataflow_api::messages::sensor::{EncodedImage, ImageFormat};
 use dataflow_api::messages::sim::{GroundTruth, StepTruth, Task, TaskStep};
 use dataflow_api::messages::vlm::{Arrow, CandidatePoint, DecisionSummary, DirectionRequest, ImageRole, PointRequest, RankingRequest};
@@ -77,6 +78,31 @@ pub fn candidates(round: u32) -> Vec<CandidatePoint> {
         .collect()
 }
 
+/// The sampler's candidate set of `round` (labels 1..=20, as the sampler numbers them).
+pub fn candidate_set(round: u32, rounds: u32) -> CandidateSet {
+    let last = round == rounds;
+    CandidateSet {
+        optimisation: 1,
+        method: PlacementMethod::CoarseToFine,
+        label: "alpha=sigmoid".into(),
+        round,
+        rounds,
+        final_round: last,
+        ranking_size: if last { 5 } else { 3 },
+        images: PromptImages::MapAndAffordanceRgb,
+        affordance_point: [1.7, 0.0],
+        alpha: None,
+        sigma_s: None,
+        semantic_centre: None,
+        sampling_mean: [1.7, 0.0],
+        sampling_std: [1.0, 1.0],
+        candidates: candidates(round)
+            .into_iter()
+            .map(|c| Candidate { index: c.index + 1, x: c.x, y: c.y, weight: 1.0, probability: 0.05 })
+            .collect(),
+    }
+}
+
 fn encoded(png: &[u8]) -> Vec<u8> {
     EncodedImage { format: ImageFormat::Png, data: png.to_vec() }.encode_body().expect("encodes").to_vec()
 }
@@ -86,8 +112,9 @@ fn body<M: Encode>(m: &M) -> Vec<u8> {
 }
 
 /// Feeds one whole decision of [`example_task`] to `op` (ground truth included when
-/// `with_truth`), T = `rounds`, images of `width` x `height`.
-pub fn drive_decision(op: &mut VlmRanker, out: &mut Captured, seed: u64, with_truth: bool, rounds: u32, png: &[u8]) -> Result<(), String> {
+/// `with_truth`), T = `rounds` rounds asked as the sampler's `CandidateSet`s (or as our
+/// `RankingRequest`s), every image `png`.
+pub fn drive_decision(op: &mut VlmRanker, out: &mut Captured, seed: u64, with_truth: bool, use_candidate_set: bool, rounds: u32, png: &[u8]) -> Result<(), String> {
     let mut ctx = Context::new("vlm", seed, out);
     let e = |e: dataflow_api::OperatorError| e.to_string();
     op.on_start(&mut ctx).map_err(e)?;
@@ -107,8 +134,13 @@ pub fn drive_decision(op: &mut VlmRanker, out: &mut Captured, seed: u64, with_tr
     op.on_input(received("affordance_rgb", &EncodedImage::KIND, &img), &mut ctx).map_err(e)?;
     for round in 1..=rounds {
         let last = round == rounds;
-        let req = body(&RankingRequest { step: 0, round, final_round: last, k: if last { 5 } else { 3 }, candidates: candidates(round) });
-        op.on_input(received("ranking_request", &RankingRequest::KIND, &req), &mut ctx).map_err(e)?;
+        if use_candidate_set {
+            let set = body(&candidate_set(round, rounds));
+            op.on_input(received("candidate_set", &CandidateSet::KIND, &set), &mut ctx).map_err(e)?;
+        } else {
+            let req = body(&RankingRequest { step: 0, round, final_round: last, k: if last { 5 } else { 3 }, candidates: candidates(round) });
+            op.on_input(received("ranking_request", &RankingRequest::KIND, &req), &mut ctx).map_err(e)?;
+        }
         op.on_input(received("obstacle_map", &EncodedImage::KIND, &img), &mut ctx).map_err(e)?;
     }
     Ok(())
@@ -134,7 +166,7 @@ pub fn bench_vlm(latency_ms: u64, repeats: usize) -> Result<serde_json::Value, S
         let mut op = VlmRanker::new(config.clone()).map_err(|e| e.to_string())?;
         let mut out = Captured::default();
         let t0 = Instant::now();
-        drive_decision(&mut op, &mut out, 1, false, rounds, &png)?;
+        drive_decision(&mut op, &mut out, 1, false, true, rounds, &png)?;
         walls.push(t0.elapsed().as_secs_f64() * 1e3);
         let s = out.decoded::<DecisionSummary>("decisions");
         summary = Some(s.into_iter().next().ok_or("the decision produced no summary")?);

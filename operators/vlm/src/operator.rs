@@ -7,10 +7,11 @@ use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
 
 use dataflow_api::message::Message;
-use dataflow_api::messages::sensor::{EncodedImage, ImageFormat};
+use dataflow_api::messages::planning::{CandidateRanking, CandidateSet, PromptImages};
+use dataflow_api::messages::sensor::{CameraInfo, EncodedImage, ImageFormat};
 use dataflow_api::messages::sim::{GroundTruth, StepTruth, Task};
 use dataflow_api::messages::vlm::{
-    DecisionSummary, DirectionDecision, DirectionOutcome, DirectionRequest, ImageRole, InstructionStep,
+    CandidatePoint, DecisionSummary, DirectionDecision, DirectionOutcome, DirectionRequest, ImageRole, InstructionStep,
     ParsedInstruction, PointChoice, PointRequest, Ranking, RankingRequest, VlmAnswer, VlmQuery,
 };
 use dataflow_api::operator::ConfigError;
@@ -48,6 +49,19 @@ pub struct ReplayConfig {
     pub recording: Option<PathBuf>,
 }
 
+/// Which message asks for a ranking.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RankingInput {
+    /// The sampler's `CandidateSet` on input `candidate_set`, answered with a
+    /// `CandidateRanking` on output `candidate_ranking` (and a `Ranking` on `ranking`). The
+    /// step is the one of the latest direction / point request.
+    #[default]
+    CandidateSet,
+    /// Our `RankingRequest` on input `ranking_request` (it names its step), answered on `ranking`.
+    RankingRequest,
+}
+
 /// Which queries the node serves (a baseline graph may use only some).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -79,6 +93,7 @@ pub struct VlmRankerConfig {
     /// Direction votes per step (the paper: 3, majority vote).
     pub direction_votes: u32,
     pub queries: QuerySet,
+    pub ranking_input: RankingInput,
     /// Images of a ranking query, in the order they are shown. The method (and PIVOT(M+,
     /// I_aff)): `[affordance_rgb, obstacle_map_plus]`; PIVOT(I) / no projection: `[plain_rgb]`.
     pub ranking_images: Vec<ImageRole>,
@@ -99,6 +114,7 @@ impl Default for VlmRankerConfig {
             instruction_parser: InstructionParser::Scene,
             direction_votes: 3,
             queries: QuerySet::default(),
+            ranking_input: RankingInput::CandidateSet,
             ranking_images: vec![ImageRole::AffordanceRgb, ImageRole::ObstacleMapPlus],
             concurrent_direction_and_point: true,
             prompt_dir: None,
@@ -168,9 +184,16 @@ impl VlmRankerConfig {
             inputs.push(PortSpec::new("keypoint_image", image));
         }
         if self.queries.ranking {
-            inputs.push(PortSpec::new("ranking_request", &RankingRequest::KIND));
+            match self.ranking_input {
+                RankingInput::CandidateSet => inputs.push(PortSpec::new("candidate_set", &CandidateSet::KIND)),
+                RankingInput::RankingRequest => inputs.push(PortSpec::new("ranking_request", &RankingRequest::KIND)),
+            }
             for role in &self.ranking_images {
                 inputs.push(PortSpec::new(ranking_image_port(*role)?, image));
+            }
+            if self.ranking_input == RankingInput::CandidateSet && self.ranking_images.contains(&ImageRole::PlainRgb) {
+                // To tell which candidates of a CandidateSet are inside the RGB image.
+                inputs.push(PortSpec::new("camera_info", &CameraInfo::KIND));
             }
         }
         let outputs = vec![
@@ -180,6 +203,7 @@ impl VlmRankerConfig {
             PortSpec::new("direction", &DirectionDecision::KIND),
             PortSpec::new("affordance_point", &PointChoice::KIND),
             PortSpec::new("ranking", &Ranking::KIND),
+            PortSpec::new("candidate_ranking", &CandidateRanking::KIND),
             PortSpec::new("decisions", &DecisionSummary::KIND),
         ];
         Ok(Ports { inputs, outputs })
@@ -212,6 +236,36 @@ struct StepState {
     calls_on_critical_path: u32,
     skipped: Option<String>,
     last_round: Option<u32>,
+    /// The backend named by the answers (a replay reproduces the recorded name).
+    answered_by: Option<String>,
+    simulated: Option<bool>,
+}
+
+/// A ranking to ask, from either request message.
+#[derive(Debug, Clone)]
+struct PendingRanking {
+    step: u32,
+    round: u32,
+    final_round: bool,
+    k: u32,
+    candidates: Vec<CandidatePoint>,
+    /// The sampler's optimisation id, when the request was a CandidateSet.
+    optimisation: Option<u64>,
+    /// CandidateSet only: whether the candidates' RGB visibility still needs the camera.
+    needs_camera: bool,
+}
+
+impl From<RankingRequest> for PendingRanking {
+    fn from(r: RankingRequest) -> Self {
+        PendingRanking { step: r.step, round: r.round, final_round: r.final_round, k: r.k, candidates: r.candidates, optimisation: None, needs_camera: false }
+    }
+}
+
+/// Whether a floor point (world x, y, z = 0) projects inside the camera image. Occlusion is
+/// not checked: the point is drawn on the image if it falls inside it.
+fn floor_point_in_image(camera: &CameraInfo, x: f64, y: f64) -> bool {
+    let camera_from_world = camera.world_from_camera().inverse();
+    camera.project(camera_from_world.transform_point([x, y, 0.0])).is_some_and(|uv| camera.in_image(uv))
 }
 
 /// The `vlm-ranker` operator.
@@ -228,11 +282,16 @@ pub struct VlmRanker {
     direction_images: VecDeque<Vec<u8>>,
     point_requests: VecDeque<PointRequest>,
     keypoint_images: VecDeque<Vec<u8>>,
-    ranking_requests: VecDeque<RankingRequest>,
+    ranking_requests: VecDeque<PendingRanking>,
+    camera: Option<CameraInfo>,
+    /// The step of the latest direction / point request (the step a CandidateSet is for).
+    current_step: u32,
     /// Queued ranking images per port name.
     ranking_images: BTreeMap<&'static str, VecDeque<Vec<u8>>>,
-    /// The Affordance RGB in use for the current optimisation.
+    /// The Affordance RGB in use for the current optimisation, and whether no ranking has
+    /// used it yet (a new optimisation needs one that is fresh).
     current_affordance_rgb: Option<Vec<u8>>,
+    affordance_rgb_fresh: bool,
     states: BTreeMap<u32, StepState>,
     /// Every log line (also written to stderr), for tests.
     pub log_lines: Vec<String>,
@@ -277,8 +336,11 @@ impl VlmRanker {
             point_requests: VecDeque::new(),
             keypoint_images: VecDeque::new(),
             ranking_requests: VecDeque::new(),
+            camera: None,
+            current_step: 0,
             ranking_images,
             current_affordance_rgb: None,
+            affordance_rgb_fresh: false,
             states: BTreeMap::new(),
             log_lines: vec![],
         })
@@ -327,6 +389,11 @@ impl VlmRanker {
     }
 
     fn publish(&mut self, asked: &Asked, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        if asked.query.id.kind != dataflow_api::messages::vlm::QueryKind::Instruction {
+            let state = self.states.entry(asked.query.id.step).or_default();
+            state.answered_by = Some(asked.answer.backend.clone());
+            state.simulated = Some(asked.answer.simulated);
+        }
         ctx.send("queries", &asked.query)?;
         ctx.send("answers", &asked.answer)?;
         if let Some(f) = &asked.failure {
@@ -347,6 +414,8 @@ impl VlmRanker {
         self.ranking_requests.clear();
         self.ranking_images.values_mut().for_each(VecDeque::clear);
         self.current_affordance_rgb = None;
+        self.affordance_rgb_fresh = false;
+        self.current_step = 0;
         self.states.clear();
         let parsed = match self.config.instruction_parser {
             InstructionParser::Scene => instruction::parse_scene(&task).map_err(failed)?,
@@ -435,7 +504,7 @@ impl VlmRanker {
         for a in &asked {
             self.publish(a, ctx)?;
         }
-        let simulated = backend.simulated();
+        let simulated = asked.iter().any(|a| a.answer.simulated);
         let mut asked = asked.into_iter();
         let mut steps_touched = Vec::new();
         if let Some((step, arrows)) = dir_step {
@@ -497,7 +566,7 @@ impl VlmRanker {
 
     fn pump_ranking(&mut self, ctx: &mut Context<'_>) -> Result<bool, OperatorError> {
         let Some(req) = self.ranking_requests.front() else { return Ok(false) };
-        if !self.step_ready(req.step)? {
+        if !self.step_ready(req.step)? || (req.needs_camera && self.camera.is_none()) {
             return Ok(false);
         }
         // A new optimisation (new step, or a round number that does not go forward) needs a
@@ -511,12 +580,11 @@ impl VlmRanker {
             if role == ImageRole::AffordanceRgb {
                 if let Some(newest) = queue.drain(..).last() {
                     self.current_affordance_rgb = Some(newest);
-                } else if fresh_needed {
-                    self.current_affordance_rgb = None;
+                    self.affordance_rgb_fresh = true;
                 }
                 match &self.current_affordance_rgb {
-                    Some(img) => images.push((role, img.clone())),
-                    None => return Ok(false),
+                    Some(img) if self.affordance_rgb_fresh || !fresh_needed => images.push((role, img.clone())),
+                    _ => return Ok(false),
                 }
             } else {
                 match queue.front() {
@@ -531,7 +599,18 @@ impl VlmRanker {
                 self.ranking_images.get_mut(ranking_image_port(*role).expect("validated")).expect("queue").pop_front();
             }
         }
-        let req = self.ranking_requests.pop_front().expect("front exists");
+        let mut req = self.ranking_requests.pop_front().expect("front exists");
+        if self.config.ranking_images.contains(&ImageRole::AffordanceRgb) {
+            self.affordance_rgb_fresh = false;
+        }
+        if req.needs_camera {
+            let camera = self.camera.as_ref().expect("checked");
+            for c in &mut req.candidates {
+                if floor_point_in_image(camera, c.x, c.y) {
+                    c.visible_in = vec![ImageRole::PlainRgb];
+                }
+            }
+        }
         let sc = self.step_context(req.step).expect("step checked");
         let image_refs: Vec<(ImageRole, &[u8])> = images.iter().map(|(r, b)| (*r, b.as_slice())).collect();
         let query = decision::ranking_query(&sc, req.round, req.k, &req.candidates, &image_refs, &self.templates).map_err(failed)?;
@@ -546,9 +625,13 @@ impl VlmRanker {
             k: req.k,
             indices: asked.answer.indices.clone(),
             failure: asked.answer.failure.clone(),
-            simulated: backend.simulated(),
+            simulated: asked.answer.simulated,
         };
         ctx.send("ranking", &ranking)?;
+        if let Some(optimisation) = req.optimisation {
+            let answer = CandidateRanking { optimisation, round: req.round, ranked: ranking.indices.clone(), backend: Some(asked.answer.backend.clone()) };
+            ctx.send("candidate_ranking", &answer)?;
+        }
         let state = self.states.entry(req.step).or_default();
         state.calls_total += asked.attempts();
         state.calls_on_critical_path += asked.attempts();
@@ -565,6 +648,37 @@ impl VlmRanker {
         Ok(true)
     }
 
+    /// A CandidateSet as a ranking request of the current step. Its candidates are drawn on
+    /// the Obstacle Map+ (visible there) or on the RGB image (visible where they project inside
+    /// it, decided once the camera info is in).
+    fn from_candidate_set(&self, set: CandidateSet) -> Result<PendingRanking, OperatorError> {
+        let (role, needs_camera) = match set.images {
+            PromptImages::MapAndAffordanceRgb => (ImageRole::ObstacleMapPlus, false),
+            PromptImages::Rgb => (ImageRole::PlainRgb, true),
+        };
+        if !self.config.ranking_images.contains(&role) {
+            return Err(OperatorError::failed(format!(
+                "candidate set of optimisation {} wants {:?} images, but `ranking_images` is {:?}",
+                set.optimisation, set.images, self.config.ranking_images
+            )));
+        }
+        let visible_in = if needs_camera { vec![] } else { vec![role] };
+        let candidates = set
+            .candidates
+            .iter()
+            .map(|c| CandidatePoint { index: c.index, x: c.x, y: c.y, z: None, visible_in: visible_in.clone() })
+            .collect();
+        Ok(PendingRanking {
+            step: self.current_step,
+            round: set.round,
+            final_round: set.final_round,
+            k: set.ranking_size,
+            candidates,
+            optimisation: Some(set.optimisation),
+            needs_camera,
+        })
+    }
+
     fn send_summary(&mut self, step: u32, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         let backend = self.backend()?;
         let (task, trial) = self.task.as_ref().map(|t| (t.task.clone(), t.trial)).unwrap_or_default();
@@ -575,8 +689,8 @@ impl VlmRanker {
             trial,
             step,
             object,
-            backend: backend.name().to_string(),
-            simulated: backend.simulated(),
+            backend: state.answered_by.unwrap_or_else(|| backend.name().to_string()),
+            simulated: state.simulated.unwrap_or(backend.simulated()),
             direction: state.direction,
             point: state.point,
             rankings: state.rankings,
@@ -617,11 +731,25 @@ impl Operator for VlmRanker {
                 self.on_task(task, ctx)?;
             }
             "ground_truth" => self.truth = Some(msg.decode()?),
-            "direction_request" => self.direction_requests.push_back(msg.decode()?),
+            "direction_request" => {
+                let r: DirectionRequest = msg.decode()?;
+                self.current_step = r.step;
+                self.direction_requests.push_back(r);
+            }
             "direction_image" => self.direction_images.push_back(png_of(msg.decode()?, msg.input)?),
-            "point_request" => self.point_requests.push_back(msg.decode()?),
+            "point_request" => {
+                let r: PointRequest = msg.decode()?;
+                self.current_step = r.step;
+                self.point_requests.push_back(r);
+            }
             "keypoint_image" => self.keypoint_images.push_back(png_of(msg.decode()?, msg.input)?),
-            "ranking_request" => self.ranking_requests.push_back(msg.decode()?),
+            "ranking_request" => self.ranking_requests.push_back(msg.decode::<RankingRequest>()?.into()),
+            "candidate_set" => {
+                let set: CandidateSet = msg.decode()?;
+                let pending = self.from_candidate_set(set)?;
+                self.ranking_requests.push_back(pending);
+            }
+            "camera_info" => self.camera = Some(msg.decode()?),
             port @ ("affordance_rgb" | "obstacle_map" | "ranking_rgb") => {
                 let png = png_of(msg.decode()?, port)?;
                 let queue = self

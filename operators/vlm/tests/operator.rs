@@ -1,0 +1,338 @@
+//! The `vlm-ranker` operator: a whole decision with the simulated VLM, reproducibility, replay,
+//! the no-direction path, failures, concurrency accounting and bad input.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use dataflow_api::message::{Encode, Message};
+use dataflow_api::messages::planning::CandidateRanking;
+use dataflow_api::messages::sensor::{EncodedImage, ImageFormat};
+use dataflow_api::messages::sim::Task;
+use dataflow_api::messages::vlm::{
+    DecisionSummary, DirectionDecision, DirectionOutcome, DirectionRequest, PointChoice, QueryKind, Ranking, RankingRequest, VlmAnswer, VlmQuery,
+};
+use dataflow_api::operator::testing::{Captured, received};
+use dataflow_api::{Context, Flow, Operator, Registry};
+use dataflow_vlm::backend::openai::OpenAiConfig;
+use dataflow_vlm::backend::replay::ReplayVlm;
+use dataflow_vlm::backend::simulated::SimulatedVlmParams;
+use dataflow_vlm::bench::{arrows12, candidates, drive_decision, example_task};
+use dataflow_vlm::mock::{MockReply, MockServer, synthetic_png, valid_answers};
+use dataflow_vlm::operator::{BackendKind, RankingInput, VlmRanker, VlmRankerConfig};
+use serde_json::json;
+
+fn png() -> Vec<u8> {
+    synthetic_png(24, 16, 40)
+}
+
+fn run_simulated(seed: u64, params: SimulatedVlmParams) -> (VlmRanker, Captured) {
+    let mut op = VlmRanker::new(VlmRankerConfig { simulated: params, ..Default::default() }).unwrap();
+    let mut out = Captured::default();
+    drive_decision(&mut op, &mut out, seed, true, true, 4, &png()).unwrap();
+    (op, out)
+}
+
+#[test]
+fn a_whole_simulated_decision() {
+    let (op, out) = run_simulated(11, SimulatedVlmParams::default());
+    let answers = out.decoded::<VlmAnswer>("answers");
+    let queries = out.decoded::<VlmQuery>("queries");
+    assert_eq!(queries.len(), 3 + 1 + 4);
+    assert_eq!(answers.len(), 8);
+    assert!(answers.iter().all(|a| a.simulated && a.backend == "simulated" && a.model == "simulated-vlm"));
+    assert_eq!(answers.iter().filter(|a| a.id.kind == QueryKind::Direction).count(), 3);
+    // Every query carries its images.
+    assert!(queries.iter().all(|q| !q.images.is_empty()));
+    assert_eq!(queries.iter().filter(|q| q.id.kind == QueryKind::Ranking).map(|q| q.images.len()).collect::<Vec<_>>(), vec![2; 4]);
+    let dir = &out.decoded::<DirectionDecision>("direction")[0];
+    assert!(dir.simulated && dir.votes.len() == 3);
+    let point = &out.decoded::<PointChoice>("affordance_point")[0];
+    assert!(point.index.is_some() && point.point_in_world.is_some());
+    let rankings = out.decoded::<Ranking>("ranking");
+    assert_eq!(rankings.iter().map(|r| r.indices.len()).collect::<Vec<_>>(), vec![3, 3, 3, 5]);
+    let cr = out.decoded::<CandidateRanking>("candidate_ranking");
+    assert_eq!(cr.len(), 4);
+    assert!(cr.iter().all(|c| c.optimisation == 1 && c.backend.as_deref() == Some("simulated")));
+    // Labels are the sampler's (1..=20).
+    assert!(cr.iter().flat_map(|c| c.ranked.iter()).all(|i| (1..=20).contains(i)));
+    let summary = &out.decoded::<DecisionSummary>("decisions")[0];
+    assert_eq!((summary.calls_total, summary.calls_on_critical_path), (8, 5));
+    assert!(summary.simulated);
+    assert!(op.log_lines.iter().any(|l| l.contains("SIMULATED")), "{:?}", op.log_lines);
+}
+
+#[test]
+fn simulated_answers_are_reproducible_for_a_seed() {
+    let (_, a) = run_simulated(5, SimulatedVlmParams::default());
+    let (_, b) = run_simulated(5, SimulatedVlmParams::default());
+    assert_eq!(a.sent, b.sent, "same seed, same bytes");
+    let rankings = |c: &Captured| c.decoded::<Ranking>("ranking").into_iter().map(|r| r.indices).collect::<Vec<_>>();
+    let differs = (6..12).any(|seed| rankings(&run_simulated(seed, SimulatedVlmParams::default()).1) != rankings(&a));
+    assert!(differs, "other seeds give other answers");
+}
+
+#[test]
+fn a_recorded_decision_replays_to_identical_outputs() {
+    let (_, recorded) = run_simulated(21, SimulatedVlmParams::default());
+    let frames: Vec<(u16, &[u8])> = recorded.sent.iter().map(|(_, k, b)| (*k, b.as_slice())).collect();
+    let replay = ReplayVlm::from_frames(frames).unwrap();
+    assert_eq!(replay.len(), 8);
+    let mut op = VlmRanker::with_backend(VlmRankerConfig { backend: BackendKind::Replay, ..Default::default() }, Arc::new(replay)).unwrap();
+    let mut out = Captured::default();
+    // No ground truth is needed to replay.
+    drive_decision(&mut op, &mut out, 999, false, true, 4, &png()).unwrap();
+    assert_eq!(out.sent, recorded.sent, "every output byte-identical");
+}
+
+#[test]
+fn replay_refuses_a_changed_query() {
+    let (_, recorded) = run_simulated(21, SimulatedVlmParams::default());
+    let frames: Vec<(u16, &[u8])> = recorded.sent.iter().map(|(_, k, b)| (*k, b.as_slice())).collect();
+    let mut op = VlmRanker::with_backend(VlmRankerConfig::default(), Arc::new(ReplayVlm::from_frames(frames).unwrap())).unwrap();
+    let mut out = Captured::default();
+    // Other images than recorded: every answer fails with a mismatch naming the field.
+    drive_decision(&mut op, &mut out, 1, false, true, 4, &synthetic_png(24, 16, 41)).unwrap();
+    let answers = out.decoded::<VlmAnswer>("answers");
+    assert!(answers.iter().all(|a| a.failure.as_deref().is_some_and(|f| f.contains("differs from the recorded one in `images`"))), "{answers:?}");
+}
+
+#[test]
+fn uncertain_majority_skips_the_trial() {
+    let params = SimulatedVlmParams { direction_uncertain_rate: 1.0, direction_error_rate: 0.0, ..Default::default() };
+    let mut op = VlmRanker::new(VlmRankerConfig { simulated: params, ..Default::default() }).unwrap();
+    let mut out = Captured::default();
+    drive_decision(&mut op, &mut out, 3, true, true, 0, &png()).unwrap();
+    let dir = &out.decoded::<DirectionDecision>("direction")[0];
+    assert_eq!(dir.votes, vec![Some(-1); 3]);
+    assert_eq!((dir.outcome, dir.arrow, dir.skip_trial), (DirectionOutcome::Uncertain, None, true));
+    let summary = &out.decoded::<DecisionSummary>("decisions")[0];
+    assert!(summary.skipped.as_deref().is_some_and(|s| s.contains("-1") && s.contains("skipped")), "{summary:?}");
+    assert!(op.log_lines.iter().any(|l| l.contains("no direction")));
+}
+
+fn openai_config(server: &MockServer) -> VlmRankerConfig {
+    VlmRankerConfig {
+        backend: BackendKind::Openai,
+        openai: OpenAiConfig { base_url: server.base_url(), api_key_env: None, model: "m".into(), max_retries: 1, backoff_ms: 5, max_backoff_ms: 10, timeout_ms: 3000, ..Default::default() },
+        ..Default::default()
+    }
+}
+
+#[test]
+fn all_different_votes_have_no_majority() {
+    // Direction votes answer 1, 2, 3 by request order; the point query answers validly.
+    let counter = std::sync::atomic::AtomicI64::new(0);
+    let server = MockServer::start(move |req, _| {
+        let body = req.json();
+        if body["response_format"]["json_schema"]["name"] == "direction_answer" {
+            let v = counter.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
+            MockReply::content(&json!({"part": "handle", "reasoning": "", "direction": v}).to_string())
+        } else {
+            valid_answers(Duration::ZERO)(req, 0)
+        }
+    })
+    .unwrap();
+    let mut op = VlmRanker::new(openai_config(&server)).unwrap();
+    let mut out = Captured::default();
+    drive_decision(&mut op, &mut out, 0, false, true, 0, &png()).unwrap();
+    let dir = &out.decoded::<DirectionDecision>("direction")[0];
+    let mut votes: Vec<i32> = dir.votes.iter().map(|v| v.unwrap()).collect();
+    votes.sort();
+    assert_eq!(votes, vec![1, 2, 3]);
+    assert_eq!((dir.outcome, dir.skip_trial), (DirectionOutcome::NoMajority, true));
+    assert!(out.decoded::<DecisionSummary>("decisions")[0].skipped.as_deref().unwrap().contains("no majority"));
+}
+
+#[test]
+fn openai_decision_counts_five_calls_on_the_critical_path() {
+    let server = MockServer::start(valid_answers(Duration::from_millis(20))).unwrap();
+    let mut op = VlmRanker::new(openai_config(&server)).unwrap();
+    let mut out = Captured::default();
+    drive_decision(&mut op, &mut out, 0, false, true, 4, &png()).unwrap();
+    let s = &out.decoded::<DecisionSummary>("decisions")[0];
+    assert_eq!((s.calls_total, s.calls_on_critical_path, s.simulated, s.backend.as_str()), (8, 5, false, "openai"));
+    assert_eq!(s.direction.as_ref().unwrap().arrow, Some(1));
+    assert_eq!(server.requests().len(), 8);
+}
+
+#[test]
+fn a_failed_ranking_is_reported_not_crashed() {
+    // Rankings get HTTP 500 forever; direction and point answer.
+    let server = MockServer::start(|req, i| {
+        if req.json()["response_format"]["json_schema"]["name"] == "ranking_answer" {
+            MockReply::status(500, "{}")
+        } else {
+            valid_answers(Duration::ZERO)(req, i)
+        }
+    })
+    .unwrap();
+    let mut op = VlmRanker::new(openai_config(&server)).unwrap();
+    let mut out = Captured::default();
+    drive_decision(&mut op, &mut out, 0, false, true, 1, &png()).unwrap();
+    let r = &out.decoded::<Ranking>("ranking")[0];
+    assert!(r.indices.is_empty() && r.failure.as_deref().unwrap().contains("HTTP 500"), "{r:?}");
+    assert!(out.decoded::<CandidateRanking>("candidate_ranking")[0].ranked.is_empty());
+    let s = &out.decoded::<DecisionSummary>("decisions")[0];
+    assert!(s.skipped.as_deref().unwrap().contains("ranking of round 1 failed"));
+    assert_eq!(s.calls_total, 4 + 2, "3 votes + point + a ranking tried twice");
+}
+
+fn body<M: Encode>(m: &M) -> Vec<u8> {
+    m.encode_body().unwrap().to_vec()
+}
+
+/// Starts an operator with our own RankingRequest input and feeds it the task and truth.
+fn started(config: VlmRankerConfig) -> (VlmRanker, Captured) {
+    let mut op = VlmRanker::new(config).unwrap();
+    let mut out = Captured::default();
+    {
+        let mut ctx = Context::new("vlm", 1, &mut out);
+        op.on_start(&mut ctx).unwrap();
+        let task = body(&example_task());
+        op.on_input(received("task", &Task::KIND, &task), &mut ctx).unwrap();
+        let truth = body(&dataflow_vlm::bench::example_truth());
+        op.on_input(received("ground_truth", &dataflow_api::messages::sim::GroundTruth::KIND, &truth), &mut ctx).unwrap();
+    }
+    (op, out)
+}
+
+#[test]
+fn bad_input_is_a_typed_error_naming_the_cause() {
+    let rr = VlmRankerConfig { ranking_input: RankingInput::RankingRequest, ..Default::default() };
+    let img = body(&EncodedImage { format: ImageFormat::Png, data: png() });
+    let cases: Vec<(&str, Vec<(&str, &'static dataflow_api::KindInfo, Vec<u8>)>, &str)> = vec![
+        (
+            "duplicate candidate",
+            vec![
+                ("affordance_rgb", &EncodedImage::KIND, img.clone()),
+                ("obstacle_map", &EncodedImage::KIND, img.clone()),
+                ("ranking_request", &RankingRequest::KIND, body(&RankingRequest { step: 0, round: 1, final_round: false, k: 3, candidates: { let mut c = candidates(1); c[1].index = 0; c } })),
+            ],
+            "appears twice",
+        ),
+        (
+            "NaN candidate",
+            vec![
+                ("affordance_rgb", &EncodedImage::KIND, img.clone()),
+                ("obstacle_map", &EncodedImage::KIND, img.clone()),
+                ("ranking_request", &RankingRequest::KIND, body(&RankingRequest { step: 0, round: 1, final_round: false, k: 3, candidates: { let mut c = candidates(1); c[4].x = f64::NAN; c } })),
+            ],
+            "expected f64",
+        ),
+        (
+            "k too large",
+            vec![
+                ("affordance_rgb", &EncodedImage::KIND, img.clone()),
+                ("obstacle_map", &EncodedImage::KIND, img.clone()),
+                ("ranking_request", &RankingRequest::KIND, body(&RankingRequest { step: 0, round: 1, final_round: false, k: 30, candidates: candidates(1) })),
+            ],
+            "top 30 of 20",
+        ),
+        (
+            "unknown step",
+            vec![("ranking_request", &RankingRequest::KIND, body(&RankingRequest { step: 4, round: 1, final_round: false, k: 3, candidates: candidates(1) }))],
+            "step 4",
+        ),
+        (
+            "not a PNG",
+            vec![
+                ("direction_request", &DirectionRequest::KIND, body(&DirectionRequest { step: 0, arrows: arrows12() })),
+                ("direction_image", &EncodedImage::KIND, body(&EncodedImage { format: ImageFormat::Png, data: b"garbage".to_vec() })),
+                ("point_request", &dataflow_api::messages::vlm::PointRequest::KIND, body(&dataflow_api::messages::vlm::PointRequest { step: 0, keypoints: dataflow_vlm::bench::keypoints() })),
+                ("keypoint_image", &EncodedImage::KIND, img.clone()),
+            ],
+            "not a PNG",
+        ),
+        ("a JPEG", vec![("direction_image", &EncodedImage::KIND, body(&EncodedImage { format: ImageFormat::Jpeg, data: vec![1, 2] }))], "got jpeg"),
+        ("malformed JSON", vec![("ranking_request", &RankingRequest::KIND, b"{\"step\": ".to_vec())], "ranking_request"),
+        ("repeated arrow", vec![
+                ("direction_request", &DirectionRequest::KIND, body(&DirectionRequest { step: 0, arrows: { let mut a = arrows12(); a[2].index = 2; a } })),
+                ("direction_image", &EncodedImage::KIND, img.clone()),
+                ("point_request", &dataflow_api::messages::vlm::PointRequest::KIND, body(&dataflow_api::messages::vlm::PointRequest { step: 0, keypoints: dataflow_vlm::bench::keypoints() })),
+                ("keypoint_image", &EncodedImage::KIND, img.clone()),
+            ], "repeated"),
+    ];
+    for (name, inputs, expected) in cases {
+        let (mut op, mut out) = started(rr.clone());
+        let mut ctx = Context::new("vlm", 1, &mut out);
+        let mut error = None;
+        for (port, kind, bytes) in &inputs {
+            if let Err(e) = op.on_input(received(port, kind, bytes), &mut ctx) {
+                error = Some(e.to_string());
+                break;
+            }
+        }
+        let e = error.unwrap_or_else(|| panic!("{name}: no error"));
+        assert!(e.contains(expected), "{name}: `{e}` lacks `{expected}`");
+    }
+}
+
+#[test]
+fn the_ranker_is_a_server_in_the_cycle() {
+    let (mut op, mut out) = started(VlmRankerConfig::default());
+    let mut ctx = Context::new("vlm", 1, &mut out);
+    assert_eq!(op.on_upstream_closed(&mut ctx).unwrap(), Flow::Continue);
+}
+
+#[test]
+fn ports_follow_the_config_and_the_descriptor_is_registered() {
+    let mut reg = Registry::new();
+    dataflow_vlm::register(&mut reg);
+    let d = reg.get("vlm-ranker").unwrap();
+    let ports = (d.ports)(&serde_json::Value::Null).unwrap();
+    let names = |v: &[dataflow_api::PortSpec]| v.iter().map(|p| p.name.clone()).collect::<Vec<_>>();
+    assert_eq!(
+        names(&ports.inputs),
+        ["task", "ground_truth", "direction_request", "direction_image", "point_request", "keypoint_image", "candidate_set", "affordance_rgb", "obstacle_map"]
+    );
+    assert_eq!(names(&ports.outputs), ["steps", "queries", "answers", "direction", "affordance_point", "ranking", "candidate_ranking", "decisions"]);
+    let pivot = (d.ports)(&json!({"backend": "openai", "ranking_images": ["plain_rgb"], "queries": {"direction": false, "affordance_point": false}})).unwrap();
+    assert_eq!(names(&pivot.inputs), ["task", "candidate_set", "ranking_rgb", "camera_info"]);
+    assert!((d.ports)(&json!({"backend": "gpt"})).is_err());
+    assert!((d.ports)(&json!({"simulated": {"direction_eror_rate": 0.1}})).is_err(), "typos are errors");
+    assert!((d.ports)(&json!({"ranking_images": ["keypoint_rgb"]})).is_err());
+    assert!((d.build)(&json!({"direction_votes": 0})).is_err());
+    assert!((d.build)(&serde_json::Value::Null).is_ok());
+}
+
+#[test]
+fn missing_api_key_fails_at_start_with_the_variable_name() {
+    let cfg = VlmRankerConfig {
+        backend: BackendKind::Openai,
+        openai: OpenAiConfig { api_key_env: Some("DATAFLOW_VLM_SURELY_UNSET_KEY_VAR".into()), ..Default::default() },
+        ..Default::default()
+    };
+    let mut op = VlmRanker::new(cfg).unwrap();
+    let mut out = Captured::default();
+    let e = op.on_start(&mut Context::new("vlm", 0, &mut out)).unwrap_err().to_string();
+    assert!(e.contains("DATAFLOW_VLM_SURELY_UNSET_KEY_VAR"), "{e}");
+}
+
+#[test]
+fn replay_without_a_reader_is_a_clear_error() {
+    let cfg = VlmRankerConfig { backend: BackendKind::Replay, replay: dataflow_vlm::operator::ReplayConfig { recording: Some("x.mcap".into()) }, ..Default::default() };
+    let mut op = VlmRanker::new(cfg).unwrap();
+    let mut out = Captured::default();
+    let e = op.on_start(&mut Context::new("vlm", 0, &mut out)).unwrap_err().to_string();
+    assert!(e.contains("set_recording_reader"), "{e}");
+}
+
+/// Over many seeds, the 3-vote majority is right as often as the per-vote rates predict:
+/// P(>= 2 of 3 right) with p = 1 - error - uncertain = 0.8 is 0.896.
+#[test]
+fn the_majority_over_seeds_matches_the_vote_model() {
+    let n = 600;
+    let mut right = 0;
+    for seed in 0..n {
+        let mut op = VlmRanker::new(VlmRankerConfig::default()).unwrap();
+        let mut out = Captured::default();
+        drive_decision(&mut op, &mut out, seed, true, true, 0, &png()).unwrap();
+        // The example truth's approach yaw is pi: arrow 7.
+        if out.decoded::<DirectionDecision>("direction")[0].arrow == Some(7) {
+            right += 1;
+        }
+    }
+    let p = right as f64 / n as f64;
+    let tol = 4.5 * (0.896f64 * 0.104 / n as f64).sqrt();
+    assert!((p - 0.896).abs() < tol, "majority right in {p} of decisions");
+}
