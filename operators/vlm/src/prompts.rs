@@ -212,3 +212,23 @@ mod tests {
         assert_eq!(d["properties"]["direction"]["enum"], json!([-1, 1, 2]));
     }
 }
+
+#[cfg(test)]
+mod dir_tests {
+    use super::*;
+
+    #[test]
+    fn templates_load_from_a_directory_and_a_missing_file_is_named() {
+        let dir = std::env::temp_dir().join(format!("vlm-prompts-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for name in ["direction.txt", "affordance_point.txt", "ranking.txt", "ranking_rgb_only.txt"] {
+            std::fs::write(dir.join(name), format!("custom {name} {{{{instruction}}}}")).unwrap();
+        }
+        let err = Templates::from_dir(&dir).unwrap_err();
+        assert!(matches!(&err, PromptError::Io { path, .. } if path.ends_with("instruction.txt")), "{err}");
+        std::fs::write(dir.join("instruction.txt"), "i {{instruction}}").unwrap();
+        let t = Templates::from_dir(&dir).unwrap();
+        assert_eq!(render("r", &t.ranking, &[("instruction", "x")]).unwrap(), "custom ranking.txt x");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -336,3 +336,78 @@ fn the_majority_over_seeds_matches_the_vote_model() {
     let tol = 4.5 * (0.896f64 * 0.104 / n as f64).sqrt();
     assert!((p - 0.896).abs() < tol, "majority right in {p} of decisions");
 }
+
+/// PIVOT(I): candidates of a CandidateSet drawn on the plain RGB count as visible only where
+/// they project into the camera image (from `camera_info`).
+#[test]
+fn rgb_only_candidates_are_visible_where_they_project_into_the_image() {
+    use dataflow_api::messages::planning::{CandidateSet, PromptImages};
+    use dataflow_api::messages::sensor::{CameraInfo, Pose3};
+    let cfg = VlmRankerConfig { ranking_images: vec![dataflow_api::messages::vlm::ImageRole::PlainRgb], ..Default::default() };
+    let (mut op, mut out) = started(cfg);
+    // Camera 1.2 m up at the origin, looking along world +x (optical z), image 64 x 48.
+    let r = [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]];
+    let camera = CameraInfo {
+        width: 64,
+        height: 48,
+        fx: 40.0,
+        fy: 40.0,
+        cx: 32.0,
+        cy: 24.0,
+        depth_min: 0.1,
+        depth_max: 10.0,
+        base_from_camera: Pose3::from_rotation_matrix(r, [0.0, 0.0, 1.2]),
+        world_from_base: Pose3::IDENTITY,
+    };
+    let mut set = dataflow_vlm::bench::candidate_set(1, 4);
+    set.images = PromptImages::Rgb;
+    set.candidates[0].x = 3.0; // in front, on the floor: in the image
+    set.candidates[0].y = 0.0;
+    set.candidates[1].x = -2.0; // behind the camera
+    set.candidates[2].x = 3.0; // far to the side: outside the image
+    set.candidates[2].y = 30.0;
+    let img = body(&EncodedImage { format: ImageFormat::Png, data: png() });
+    {
+        let mut ctx = Context::new("vlm", 1, &mut out);
+        op.on_input(received("candidate_set", &CandidateSet::KIND, &body(&set)), &mut ctx).unwrap();
+        op.on_input(received("ranking_rgb", &EncodedImage::KIND, &img), &mut ctx).unwrap();
+    }
+    assert!(out.decoded::<Ranking>("ranking").is_empty(), "waits for the camera info");
+    let mut ctx = Context::new("vlm", 1, &mut out);
+    op.on_input(received("camera_info", &CameraInfo::KIND, &body(&camera)), &mut ctx).unwrap();
+    drop(ctx);
+    let q = out.decoded::<VlmQuery>("queries").into_iter().find(|q| q.id.kind == QueryKind::Ranking).unwrap();
+    assert_eq!(q.images.len(), 1);
+    assert!(q.prompt.contains("camera view"), "the RGB-only prompt");
+    let vis = |label: u32| !q.candidates.iter().find(|c| c.index == label).unwrap().visible_in.is_empty();
+    assert!(vis(set.candidates[0].index));
+    assert!(!vis(set.candidates[1].index));
+    assert!(!vis(set.candidates[2].index));
+    assert_eq!(out.decoded::<CandidateRanking>("candidate_ranking")[0].ranked.len(), 3);
+}
+
+#[test]
+fn the_openai_instruction_parser_decomposes_the_instruction() {
+    let server = MockServer::start(|_, _| {
+        MockReply::content(r#"{"steps": [{"object": "mug", "sub_instruction": "pick up the mug."}, {"object": "shelf", "sub_instruction": "put the mug on the shelf."}]}"#)
+    })
+    .unwrap();
+    let mut cfg = openai_config(&server);
+    cfg.backend = BackendKind::Simulated;
+    cfg.instruction_parser = dataflow_vlm::instruction::InstructionParser::Openai;
+    let mut op = VlmRanker::new(cfg).unwrap();
+    let mut out = Captured::default();
+    let mut ctx = Context::new("vlm", 1, &mut out);
+    op.on_start(&mut ctx).unwrap();
+    let mut task = example_task();
+    task.instruction = "put the mug on the shelf".into();
+    op.on_input(received("task", &Task::KIND, &body(&task)), &mut ctx).unwrap();
+    drop(ctx);
+    let parsed = &out.decoded::<dataflow_api::messages::vlm::ParsedInstruction>("steps")[0];
+    assert_eq!(parsed.backend, "openai");
+    assert_eq!(parsed.steps.iter().map(|s| (s.object.as_str(), s.sub_instruction.as_str())).collect::<Vec<_>>(), [("mug", "pick up the mug."), ("shelf", "put the mug on the shelf.")]);
+    let q = &out.decoded::<VlmQuery>("queries")[0];
+    assert_eq!(q.id.kind, QueryKind::Instruction);
+    assert!(q.prompt.contains("put the mug on the shelf") && server.requests()[0].json()["messages"][0]["content"][0]["text"] == q.prompt);
+    assert_eq!(out.decoded::<VlmAnswer>("answers")[0].steps.len(), 2);
+}
