@@ -27,13 +27,14 @@ pub struct RrtStarConfig {
     /// Probability of sampling a goal cell instead of a uniform point. Default 0.05.
     pub goal_bias: f64,
     /// Multiplier of the theoretical lower bound on gamma (2 (1 + 1/d)^(1/d) (area/pi)^(1/d)
-    /// for d = 2, with area = the traversable area). Default 1.5.
+    /// for d = 2, with area = the traversable area); must exceed 1 for asymptotic optimality.
+    /// Default 1.1.
     pub gamma_factor: f64,
 }
 
 impl Default for RrtStarConfig {
     fn default() -> Self {
-        RrtStarConfig { max_iterations: 3000, max_time_ms: 500, step: 1.0, goal_bias: 0.05, gamma_factor: 1.5 }
+        RrtStarConfig { max_iterations: 3000, max_time_ms: 500, step: 1.0, goal_bias: 0.05, gamma_factor: 1.1 }
     }
 }
 
@@ -65,6 +66,77 @@ struct Node {
     children: Vec<usize>,
 }
 
+/// Nodes bucketed in square cells of side `size` for nearest and radius queries.
+struct Buckets {
+    origin: [f64; 2],
+    size: f64,
+    cols: i64,
+    rows: i64,
+    cells: Vec<Vec<usize>>,
+}
+
+impl Buckets {
+    fn new(origin: [f64; 2], extent: [f64; 2], size: f64) -> Buckets {
+        let cols = ((extent[0] / size).ceil() as i64).max(1);
+        let rows = ((extent[1] / size).ceil() as i64).max(1);
+        Buckets { origin, size, cols, rows, cells: vec![Vec::new(); (cols * rows) as usize] }
+    }
+    fn coords(&self, p: [f64; 2]) -> (i64, i64) {
+        let c = (((p[0] - self.origin[0]) / self.size).floor() as i64).clamp(0, self.cols - 1);
+        let r = (((p[1] - self.origin[1]) / self.size).floor() as i64).clamp(0, self.rows - 1);
+        (c, r)
+    }
+    fn insert(&mut self, p: [f64; 2], id: usize) {
+        let (c, r) = self.coords(p);
+        self.cells[(r * self.cols + c) as usize].push(id);
+    }
+    /// Node ids in the buckets of ring `k` (Chebyshev distance k) around `p`'s bucket.
+    fn ring(&self, p: [f64; 2], k: i64, out: &mut Vec<usize>) {
+        let (c0, r0) = self.coords(p);
+        for r in (r0 - k)..=(r0 + k) {
+            for c in (c0 - k)..=(c0 + k) {
+                if (r - r0).abs() != k && (c - c0).abs() != k {
+                    continue;
+                }
+                if c >= 0 && r >= 0 && c < self.cols && r < self.rows {
+                    out.extend_from_slice(&self.cells[(r * self.cols + c) as usize]);
+                }
+            }
+        }
+    }
+    /// The nearest node to `p` (ties: the lowest id).
+    fn nearest(&self, nodes: &[Node], p: [f64; 2]) -> usize {
+        let mut best: Option<(f64, usize)> = None;
+        let mut ids = Vec::new();
+        let max_ring = self.cols.max(self.rows);
+        for k in 0..=max_ring {
+            // Every node in ring k is at least (k - 1) * size away.
+            if let Some((d, _)) = best
+                && d < (k - 1) as f64 * self.size
+            {
+                break;
+            }
+            ids.clear();
+            self.ring(p, k, &mut ids);
+            for &i in &ids {
+                let d = dist(nodes[i].p, p);
+                if best.is_none_or(|(bd, bi)| d < bd || (d == bd && i < bi)) {
+                    best = Some((d, i));
+                }
+            }
+        }
+        best.map_or(0, |(_, i)| i)
+    }
+    /// Nodes within `radius` (<= size) of `p`, in increasing id order.
+    fn within(&self, nodes: &[Node], p: [f64; 2], radius: f64, out: &mut Vec<usize>) {
+        out.clear();
+        self.ring(p, 0, out);
+        self.ring(p, 1, out);
+        out.retain(|&i| dist(nodes[i].p, p) <= radius);
+        out.sort_unstable();
+    }
+}
+
 fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
     (a[0] - b[0]).hypot(a[1] - b[1])
 }
@@ -87,6 +159,8 @@ pub fn rrt_star(nav: &NavGrid, start: [f64; 2], goal: &Goal, config: &RrtStarCon
     let budget = Duration::from_millis(config.max_time_ms);
 
     let mut nodes = vec![Node { p: start, parent: usize::MAX, cost: 0.0, children: Vec::new() }];
+    let mut buckets = Buckets::new([f.origin_x, f.origin_y], [w, h], config.step);
+    buckets.insert(start, 0);
     let in_goal = |p: [f64; 2]| f.cell_of(p[0], p[1]).is_some_and(|c| goal.contains(nav, c));
     let mut best: Option<usize> = in_goal(start).then_some(0);
     let mut iterations = 0u64;
@@ -103,7 +177,7 @@ pub fn rrt_star(nav: &NavGrid, start: [f64; 2], goal: &Goal, config: &RrtStarCon
         } else {
             [f.origin_x + rng.random::<f64>() * w, f.origin_y + rng.random::<f64>() * h]
         };
-        let nearest = (0..nodes.len()).min_by(|&a, &b| dist(nodes[a].p, sample).total_cmp(&dist(nodes[b].p, sample))).unwrap_or(0);
+        let nearest = buckets.nearest(&nodes, sample);
         let from = nodes[nearest].p;
         let d = dist(from, sample);
         let new = if d <= config.step { sample } else { [from[0] + (sample[0] - from[0]) * config.step / d, from[1] + (sample[1] - from[1]) * config.step / d] };
@@ -112,8 +186,7 @@ pub fn rrt_star(nav: &NavGrid, start: [f64; 2], goal: &Goal, config: &RrtStarCon
         }
         let n = nodes.len() as f64 + 1.0;
         let radius = (gamma * (n.ln() / n).sqrt()).min(config.step);
-        near.clear();
-        near.extend((0..nodes.len()).filter(|&i| dist(nodes[i].p, new) <= radius));
+        buckets.within(&nodes, new, radius, &mut near);
         // Choose the parent that gives the cheapest collision-free connection.
         let mut parent = nearest;
         let mut cost = nodes[nearest].cost + dist(from, new);
@@ -127,6 +200,7 @@ pub fn rrt_star(nav: &NavGrid, start: [f64; 2], goal: &Goal, config: &RrtStarCon
         let id = nodes.len();
         nodes.push(Node { p: new, parent, cost, children: Vec::new() });
         nodes[parent].children.push(id);
+        buckets.insert(new, id);
         // Rewire: route neighbours through the new node where that is cheaper.
         for &i in &near {
             let c = cost + dist(new, nodes[i].p);
@@ -201,6 +275,27 @@ mod tests {
             let polyline: f64 = path.waypoints.windows(2).map(|w| dist(w[0], w[1])).sum();
             assert!((polyline - path.cost).abs() < 1e-9, "tree costs stay consistent after rewiring");
             assert!(!path.stopped_by_time && path.iterations == 3000);
+        }
+    }
+
+    #[test]
+    fn bucket_queries_equal_brute_force() {
+        let mut rng = StdRng::seed_from_u64(5);
+        let nodes: Vec<Node> = (0..500)
+            .map(|_| Node { p: [rng.random::<f64>() * 7.0, rng.random::<f64>() * 4.0], parent: 0, cost: 0.0, children: vec![] })
+            .collect();
+        let mut buckets = Buckets::new([0.0, 0.0], [7.0, 4.0], 0.8);
+        for (i, n) in nodes.iter().enumerate() {
+            buckets.insert(n.p, i);
+        }
+        let mut near = vec![];
+        for _ in 0..300 {
+            let q = [rng.random::<f64>() * 7.0, rng.random::<f64>() * 4.0];
+            let brute = (0..nodes.len()).min_by(|&a, &b| dist(nodes[a].p, q).total_cmp(&dist(nodes[b].p, q))).unwrap();
+            assert_eq!(dist(nodes[buckets.nearest(&nodes, q)].p, q), dist(nodes[brute].p, q));
+            buckets.within(&nodes, q, 0.7, &mut near);
+            let want: Vec<usize> = (0..nodes.len()).filter(|&i| dist(nodes[i].p, q) <= 0.7).collect();
+            assert_eq!(near, want);
         }
     }
 
