@@ -3,6 +3,8 @@
 pub mod backproject;
 pub mod bench;
 pub mod local_map;
+pub mod segmentation;
+pub mod step;
 pub mod synthetic;
 
 use dataflow_api::Registry;
