@@ -307,6 +307,31 @@ pub fn render_affordance_rgb(
     Ok(RgbRendering { canvas, visibility })
 }
 
+/// The plain RGB image with numbered candidate base positions drawn where they stand on the
+/// floor (the PIVOT(I) prompt image). Returns the image and, per candidate, whether it was
+/// drawn (in view and not hidden behind closer geometry).
+pub fn render_candidates_rgb(frame: &RgbFrame<'_>, candidates: &[(u32, [f64; 2])], style: &RgbStyle) -> Result<(Canvas, Vec<bool>), ProjectionError> {
+    check_frame(frame)?;
+    if let Some(&(i, p)) = candidates.iter().find(|(_, p)| !(p[0].is_finite() && p[1].is_finite())) {
+        return Err(ProjectionError::NonFinite { what: "candidate position", value: format!("{i}: {p:?}") });
+    }
+    let floor = FloorCamera::new(frame, style);
+    let mut canvas = Canvas::from_image(&frame.rgb);
+    let scale = label_scale(style, frame.camera.height);
+    let mut drawn = Vec::with_capacity(candidates.len());
+    for &(index, p) in candidates {
+        match floor.visible_pixel(p) {
+            Some(uv) => {
+                canvas.fill_disc(uv[0], uv[1], 2.0 * scale as f64 + 1.0, BLACK, 1.0);
+                draw_image_label(&mut canvas, &index.to_string(), [uv[0], uv[1] - 6.0 * scale as f64], scale, WHITE, None)?;
+                drawn.push(true);
+            }
+            None => drawn.push(false),
+        }
+    }
+    Ok((canvas, drawn))
+}
+
 /// A label disc kept fully inside the image; `rim` draws a coloured ring inside the black rim.
 fn draw_image_label(canvas: &mut Canvas, text: &str, at: [f64; 2], scale: u32, fill: [u8; 3], rim: Option<[u8; 3]>) -> Result<(), ProjectionError> {
     let (w, h) = crate::font::text_size(text, scale);

@@ -131,6 +131,9 @@ pub struct FloorArrow {
     pub start: [f64; 2],
     pub end: [f64; 2],
     pub length_m: f64,
+    /// Distance from c_t at which the arrow first reaches a free cell outside R_t (where it
+    /// leaves the object); `length_m` if it never does.
+    pub exit_m: f64,
     pub clipped: bool,
     pub colour: Rgb,
 }
@@ -210,6 +213,7 @@ pub fn layout_arrows(scene: &ArrowScene<'_>, config: &ArrowLayoutConfig) -> Resu
         let yaw = arrow_yaw_in_world(index, scene.heading_yaw).expect("index is 1-12");
         let (dx, dy) = (yaw.cos(), yaw.sin());
         let mut length = config.length_m;
+        let mut exit: Option<f64> = None;
         let mut clipped = false;
         for i in 0..=steps {
             let s = (i as f64 * step).min(config.length_m);
@@ -217,7 +221,13 @@ pub fn layout_arrows(scene: &ArrowScene<'_>, config: &ArrowLayoutConfig) -> Resu
             let blocked = match frame.cell_of(p[0], p[1]) {
                 None => true,
                 Some(cell) if footprint.contains(&cell) => false,
-                Some(cell) => grid.cells[frame.index(cell)] != CELL_FREE && s > exempt_radius,
+                Some(cell) => {
+                    let free = grid.cells[frame.index(cell)] == CELL_FREE;
+                    if free && exit.is_none() {
+                        exit = Some(s);
+                    }
+                    !free && s > exempt_radius
+                }
             };
             if blocked {
                 length = (s - step).max(0.0);
@@ -231,6 +241,7 @@ pub fn layout_arrows(scene: &ArrowScene<'_>, config: &ArrowLayoutConfig) -> Resu
             start: c,
             end: [c[0] + length * dx, c[1] + length * dy],
             length_m: length,
+            exit_m: exit.unwrap_or(length).min(length),
             clipped,
             colour: arrow_colour(index),
         });

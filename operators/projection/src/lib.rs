@@ -17,11 +17,19 @@ pub mod arrows;
 pub mod canvas;
 pub mod error;
 pub mod font;
+pub mod keypoints;
+pub mod kmeans;
 pub mod obstacle_map;
+pub mod operators;
+pub mod synthetic;
 
 pub use error::ProjectionError;
 
 use dataflow_api::Registry;
 
 /// Registers this crate's built-in operators.
-pub fn register(_registry: &mut Registry) {}
+pub fn register(registry: &mut Registry) {
+    for d in operators::descriptors() {
+        registry.add(d);
+    }
+}

@@ -125,7 +125,6 @@ pub fn render_obstacle_map(
         if let Some(a) = selected {
             draw_fan_edges(&mut canvas, &view, scene.centroid, a, overlay.fan_half_angle, arrows_length(arrows));
         }
-        draw_robot(&mut canvas, &view, base, style);
         let drawn: Vec<&FloorArrow> = arrows
             .iter()
             .filter(|a| overlay.drawing.numbered && Some(a.index) != overlay.drawing.selected)
@@ -134,8 +133,10 @@ pub fn render_obstacle_map(
         for a in &drawn {
             draw_map_arrow(&mut canvas, &view, a, Some(a.index) == overlay.drawing.selected, style);
         }
-        // R_t over the arrows' roots, so the object stays visible and the arrows leave from it.
+        // R_t over the arrows' roots, so the object stays visible and the arrows leave from it;
+        // the robot over the arrows that point at it.
         paint_footprint(&mut canvas, &view, &grid_frame, scene.footprint);
+        draw_robot(&mut canvas, &view, base, style);
         for a in &drawn {
             draw_map_labels(&mut canvas, &view, a, Some(a.index) == overlay.drawing.selected, overlay.drawing.numbered, style)?;
         }
@@ -273,7 +274,11 @@ fn draw_robot(canvas: &mut Canvas, view: &LocalGridFrame, base: &Pose2, style: &
 
 fn draw_map_arrow(canvas: &mut Canvas, view: &LocalGridFrame, a: &FloorArrow, selected: bool, style: &MapStyle) {
     let widen = if selected { 1.6 } else { 1.0 };
-    let from = view.pixel_of_world(a.start);
+    // Over the object (from c_t to where the arrow leaves it) only a thin line, so the object's
+    // cells stay visible; the arrow proper starts where it reaches free space.
+    let root = view.pixel_of_world(a.start);
+    let from = view.pixel_of_world(a.at(a.exit_m));
+    canvas.thick_line(root, from, 1.0, a.colour, false);
     let to = view.pixel_of_world(a.end);
     let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
     let len = dx.hypot(dy);
@@ -299,7 +304,7 @@ fn draw_map_arrow(canvas: &mut Canvas, view: &LocalGridFrame, a: &FloorArrow, se
 }
 
 fn draw_map_labels(canvas: &mut Canvas, view: &LocalGridFrame, a: &FloorArrow, selected: bool, numbered: bool, style: &MapStyle) -> Result<(), ProjectionError> {
-    let from = view.pixel_of_world(a.start);
+    let from = view.pixel_of_world(a.at(a.exit_m));
     let to = view.pixel_of_world(a.end);
     let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
     let len = dx.hypot(dy).max(1e-9);
@@ -319,7 +324,7 @@ fn draw_map_labels(canvas: &mut Canvas, view: &LocalGridFrame, a: &FloorArrow, s
         canvas.fill_disc(at[0], at[1], crate::font::text_size("A", scale).1 as f64 / 2.0 + 3.0 * scale as f64 + 2.0 * scale as f64, a.colour, 1.0);
         canvas.label("A", at[0], at[1], scale, WHITE)?;
         if numbered {
-            let mid = [from[0] + dx * 0.55, from[1] + dy * 0.55];
+            let mid = [from[0] + dx * 0.4, from[1] + dy * 0.4];
             let at = place(&a.index.to_string(), style.label_scale, mid, false);
             canvas.label(&a.index.to_string(), at[0], at[1], style.label_scale, a.colour)?;
         }

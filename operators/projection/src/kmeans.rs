@@ -1,0 +1,185 @@
+//! Spherical k-means: k-means under cosine distance (`1 - cos`) on unit vectors, with seeded
+//! k-means++ initialisation. Deterministic for a seed: the generator is a local SplitMix64, so
+//! results do not change with a `rand` release.
+
+/// A small deterministic generator (SplitMix64).
+#[derive(Debug, Clone)]
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    pub fn new(seed: u64) -> Self {
+        SplitMix64(seed)
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+    /// Uniform in [0, 1).
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// The result of a clustering.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Clustering {
+    /// Unit centre of each cluster, `k * dim` row-major.
+    pub centres: Vec<f32>,
+    /// Cluster of each point.
+    pub assignment: Vec<u32>,
+    pub k: usize,
+    pub iterations: usize,
+}
+
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+fn normalise(v: &mut [f32]) {
+    let n = dot(v, v).sqrt();
+    if n > 1e-12 {
+        v.iter_mut().for_each(|x| *x /= n);
+    }
+}
+
+/// Clusters `n = points.len() / dim` unit vectors into `min(k, n)` clusters.
+/// `points` must be L2-normalised (zero vectors are allowed and join any cluster).
+pub fn spherical_kmeans(points: &[f32], dim: usize, k: usize, max_iterations: usize, seed: u64) -> Clustering {
+    let n = if dim == 0 { 0 } else { points.len() / dim };
+    let k = k.min(n);
+    if k == 0 {
+        return Clustering { centres: Vec::new(), assignment: vec![0; n], k: 0, iterations: 0 };
+    }
+    let row = |i: usize| &points[i * dim..(i + 1) * dim];
+    let mut rng = SplitMix64::new(seed);
+
+    // k-means++: the first centre uniformly, the next ones with probability proportional to the
+    // squared cosine distance to the nearest centre chosen so far.
+    let mut centres: Vec<f32> = Vec::with_capacity(k * dim);
+    let first = (rng.next_u64() % n as u64) as usize;
+    centres.extend_from_slice(row(first));
+    let mut nearest: Vec<f64> = (0..n).map(|i| (1.0 - dot(row(i), row(first)) as f64).max(0.0).powi(2)).collect();
+    for _ in 1..k {
+        let total: f64 = nearest.iter().sum();
+        let pick = if total > 0.0 {
+            let mut target = rng.next_f64() * total;
+            let mut chosen = n - 1;
+            for (i, &d) in nearest.iter().enumerate() {
+                if target < d {
+                    chosen = i;
+                    break;
+                }
+                target -= d;
+            }
+            chosen
+        } else {
+            // Every point coincides with a centre: any point will do.
+            (rng.next_u64() % n as u64) as usize
+        };
+        centres.extend_from_slice(row(pick));
+        for (i, d) in nearest.iter_mut().enumerate() {
+            *d = d.min((1.0 - dot(row(i), row(pick)) as f64).max(0.0).powi(2));
+        }
+    }
+
+    let mut assignment = vec![u32::MAX; n];
+    let mut iterations = 0;
+    let mut sums = vec![0f32; k * dim];
+    let mut counts = vec![0usize; k];
+    for _ in 0..max_iterations.max(1) {
+        iterations += 1;
+        let mut changed = false;
+        for i in 0..n {
+            let p = row(i);
+            let mut best = (0usize, f32::NEG_INFINITY);
+            for c in 0..k {
+                let s = dot(p, &centres[c * dim..(c + 1) * dim]);
+                if s > best.1 {
+                    best = (c, s);
+                }
+            }
+            if assignment[i] != best.0 as u32 {
+                assignment[i] = best.0 as u32;
+                changed = true;
+            }
+        }
+        if !changed && iterations > 1 {
+            break;
+        }
+        sums.iter_mut().for_each(|s| *s = 0.0);
+        counts.iter_mut().for_each(|c| *c = 0);
+        for i in 0..n {
+            let c = assignment[i] as usize;
+            counts[c] += 1;
+            for (s, x) in sums[c * dim..(c + 1) * dim].iter_mut().zip(row(i)) {
+                *s += x;
+            }
+        }
+        for c in 0..k {
+            if counts[c] == 0 {
+                // An empty cluster takes the point farthest from its own centre.
+                let far = (0..n)
+                    .min_by(|&a, &b| {
+                        let da = dot(row(a), &centres[assignment[a] as usize * dim..][..dim]);
+                        let db = dot(row(b), &centres[assignment[b] as usize * dim..][..dim]);
+                        da.total_cmp(&db).then(a.cmp(&b))
+                    })
+                    .expect("n > 0");
+                centres[c * dim..(c + 1) * dim].copy_from_slice(row(far));
+            } else {
+                let centre = &mut centres[c * dim..(c + 1) * dim];
+                centre.copy_from_slice(&sums[c * dim..(c + 1) * dim]);
+                normalise(centre);
+            }
+        }
+    }
+    Clustering { centres, assignment, k, iterations }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn unit(v: [f32; 2]) -> [f32; 2] {
+        let n = (v[0] * v[0] + v[1] * v[1]).sqrt();
+        [v[0] / n, v[1] / n]
+    }
+
+    #[test]
+    fn separates_directions_and_is_deterministic() {
+        // Three bundles of directions around 0, 120 and 240 degrees.
+        let mut pts = Vec::new();
+        let mut rng = SplitMix64::new(7);
+        for bundle in 0..3 {
+            for _ in 0..50 {
+                let a = bundle as f64 * 2.094 + (rng.next_f64() - 0.5) * 0.3;
+                pts.extend(unit([a.cos() as f32, a.sin() as f32]));
+            }
+        }
+        let c1 = spherical_kmeans(&pts, 2, 3, 50, 42);
+        let c2 = spherical_kmeans(&pts, 2, 3, 50, 42);
+        assert_eq!(c1, c2);
+        for bundle in 0..3 {
+            let first = c1.assignment[bundle * 50];
+            assert!(c1.assignment[bundle * 50..(bundle + 1) * 50].iter().all(|&a| a == first), "bundle {bundle} split");
+        }
+        let distinct: std::collections::BTreeSet<u32> = c1.assignment.iter().copied().collect();
+        assert_eq!(distinct.len(), 3);
+    }
+
+    #[test]
+    fn degenerate_inputs_do_not_panic() {
+        assert_eq!(spherical_kmeans(&[], 3, 20, 10, 1).k, 0);
+        // Fewer points than clusters: one cluster per point.
+        let c = spherical_kmeans(&[1.0, 0.0, 0.0, 1.0], 2, 20, 10, 1);
+        assert_eq!(c.k, 2);
+        // All points identical.
+        let same = [0.6f32, 0.8].repeat(10);
+        let c = spherical_kmeans(&same, 2, 4, 10, 3);
+        assert_eq!(c.assignment.len(), 10);
+    }
+}
