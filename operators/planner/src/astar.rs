@@ -199,7 +199,9 @@ pub fn astar(nav: &NavGrid, start: Cell, goal: &Goal) -> Result<GridPath, Planne
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::grid::InflationConfig;
     use dataflow_api::geometry::GridFrame;
+    use dataflow_api::messages::sensor::OccupancyGrid;
     use rand::rngs::StdRng;
     use rand::{RngExt, SeedableRng};
 
@@ -235,7 +237,17 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(42);
         let (mut compared, mut unreachable) = (0, 0);
         for trial in 0..300 {
-            let nav = random_nav(&mut rng, 24, 18, 0.3);
+            // Every third grid: a random occupancy map (with unknown cells) inflated by 0.1 m.
+            let nav = if trial % 3 == 0 {
+                let cells = (0..24 * 18).map(|_| match rng.random::<f64>() { u if u < 0.06 => 100, u if u < 0.08 => 255, _ => 0 }).collect();
+                let map = OccupancyGrid { width: 24, height: 18, resolution: 0.05, origin_x: -1.0, origin_y: 2.0, cells };
+                NavGrid::inflate(&map, InflationConfig { robot_radius: 0.1, unknown_is_free: false }).unwrap()
+            } else {
+                random_nav(&mut rng, 24, 18, 0.3)
+            };
+            if nav.blocked.iter().all(|b| *b) {
+                continue;
+            }
             let free: Vec<usize> = (0..nav.frame.len()).filter(|&i| !nav.blocked[i]).collect();
             let start = nav.frame.cell_at(free[rng.random_range(0..free.len())]);
             let shape = if trial % 2 == 0 {

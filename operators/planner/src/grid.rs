@@ -64,8 +64,7 @@ impl FreeSpace {
         let clamp = |v: i64, n: u32| v.clamp(0, n as i64 - 1) as u32;
         let empty = c1 < 0 || r1 < 0 || c0 >= f.width as i64 || r0 >= f.height as i64 || c0 == i64::MIN;
         let (c0, c1, r0, r1) = (clamp(c0, f.width), clamp(c1, f.width), clamp(r0, f.height), clamp(r1, f.height));
-        let rows = if empty { 1..=0 } else { r0..=r1 };
-        rows.flat_map(move |row| (c0..=c1).map(move |col| Cell { col, row }))
+        (r0..=r1).filter(move |_| !empty).flat_map(move |row| (c0..=c1).map(move |col| Cell { col, row }))
             .filter(move |&cell| {
                 if !self.cell_is_free(cell) {
                     return false;

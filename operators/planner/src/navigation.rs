@@ -82,6 +82,7 @@ pub fn coarse_navigation(
 
 /// The fixed-distance baselines: the nearest reachable pose at `r_star +- tolerance` from the
 /// target (in X_free when given), facing the target.
+#[allow(clippy::too_many_arguments)] // each argument is one of the baseline's stated inputs
 pub fn fixed_distance_placement(
     map: &OccupancyGrid,
     x_free: Option<&OccupancyGrid>,

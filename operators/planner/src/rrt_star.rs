@@ -40,9 +40,13 @@ impl Default for RrtStarConfig {
 
 impl RrtStarConfig {
     pub fn validate(&self) -> Result<(), PlannerError> {
-        if self.max_iterations == 0 || !(self.step.is_finite() && self.step > 0.0) || !(0.0..=1.0).contains(&self.goal_bias)
-            || !(self.gamma_factor.is_finite() && self.gamma_factor > 0.0)
-        {
+        let ok = self.max_iterations > 0
+            && self.step.is_finite()
+            && self.step > 0.0
+            && (0.0..=1.0).contains(&self.goal_bias)
+            && self.gamma_factor.is_finite()
+            && self.gamma_factor > 0.0;
+        if !ok {
             return Err(PlannerError::InvalidConfig(format!("rrt_star: {self:?} (iterations >= 1, step > 0, goal_bias in [0, 1], gamma_factor > 0)")));
         }
         Ok(())
@@ -167,7 +171,7 @@ pub fn rrt_star(nav: &NavGrid, start: [f64; 2], goal: &Goal, config: &RrtStarCon
     let mut stopped_by_time = false;
     let mut near: Vec<usize> = Vec::new();
     while iterations < config.max_iterations as u64 {
-        if iterations % 64 == 0 && started.elapsed() > budget {
+        if iterations.is_multiple_of(64) && started.elapsed() > budget {
             stopped_by_time = true;
             break;
         }

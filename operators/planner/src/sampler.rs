@@ -651,7 +651,8 @@ mod tests {
     #[test]
     fn final_rule_on_hand_made_inputs() {
         // (top 5 best first, expected kept positions, expected average)
-        let cases: [(&[[f64; 2]], &[usize], [f64; 2]); 3] = [
+        type Case<'a> = (&'a [[f64; 2]], &'a [usize], [f64; 2]);
+        let cases: [Case; 3] = [
             (&[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [10.0, 10.0], [-5.0, 0.0]], &[0, 1, 2], [1.0 / 3.0, 1.0 / 3.0]),
             (&[[9.0, 9.0], [0.0, 0.0], [0.2, 0.0], [0.0, 0.2], [8.0, 8.0]], &[1, 2, 3], [0.2 / 3.0, 0.2 / 3.0]),
             // Symmetric: four corners and the centre; distances tie, the lowest-ranked go first.
