@@ -15,6 +15,31 @@
 //! * [`math`]: Phi, alpha_t, sigma_s in closed form (tail-safe log of Phi); [`grid`]: X_free
 //!   and the inflated global map.
 //!
+//! ```
+//! use dataflow_api::messages::planning::CandidateRanking;
+//! use dataflow_api::messages::sensor::OccupancyGrid;
+//! use dataflow_planner::sampler::{Next, Sampler, SamplerConfig};
+//!
+//! // X_free: 4 m x 4 m at 0.05 m, free outside a 0.3 m disc (the object) at the origin.
+//! let centre = |i: usize| (-2.0 + ((i % 80) as f64 + 0.5) * 0.05, -2.0 + ((i / 80) as f64 + 0.5) * 0.05);
+//! let cells = (0..80 * 80).map(|i| { let (x, y) = centre(i); if x.hypot(y) > 0.3 { 0 } else { 100 } }).collect();
+//! let x_free = OccupancyGrid { width: 80, height: 80, resolution: 0.05, origin_x: -2.0, origin_y: -2.0, cells };
+//!
+//! let mut sampler = Sampler::new(SamplerConfig::default())?;
+//! let mut set = sampler.start([0.0, 0.0], &x_free, 42)?; // g = (0, 0), seed 42
+//! let placement = loop {
+//!     // A stand-in for the VLM: the first `ranking_size` candidates.
+//!     let ranked = set.candidates.iter().take(set.ranking_size as usize).map(|c| c.index).collect();
+//!     let ranking = CandidateRanking { optimisation: set.optimisation, round: set.round, ranked, backend: None };
+//!     match sampler.on_ranking(&ranking)?.next {
+//!         Next::Round(next) => set = next,
+//!         Next::Done(placement) => break placement,
+//!     }
+//! };
+//! assert_eq!(placement.rounds_done, 4);
+//! # Ok::<(), dataflow_planner::PlannerError>(())
+//! ```
+//!
 //! # Choices where the paper is ambiguous (all in [`sampler::SamplerConfig`])
 //! * **N accepted vs drawn**: N = 1000 candidates are *accepted* (within r_max of g and in
 //!   X_free); draws continue until N are accepted or `max_draws` (200 000) are spent. With fewer
