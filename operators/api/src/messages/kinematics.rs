@@ -1,5 +1,156 @@
-//! Messages of the kinematics operators. Kind ids: see `crate::message` for this module's range.
+//! Messages of the kinematics operators (the TIAGo++ IK validator and the reachability query).
+//! Kind ids: see `crate::message` for this module's range (300-349).
 
-use crate::message::KindInfo;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
 
-pub(crate) const KINDS: &[KindInfo] = &[];
+use super::sensor::{Pose2, Pose3};
+use super::sim::ArmTrajectory;
+use crate::json_message;
+use crate::message::{KindInfo, Message};
+
+pub(crate) const KINDS: &[KindInfo] = &[
+    <ValidationResult as Message>::KIND,
+    <ReachabilityQuery as Message>::KIND,
+    <ReachabilityResult as Message>::KIND,
+];
+
+/// Why a base placement does not let the arm do the step (the first failure found).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ValidationFailureKind {
+    /// The target lies outside the chain's reach bound (decided before any IK iteration).
+    OutOfReach,
+    /// IK stalled against joint limits.
+    JointLimits,
+    /// IK did not converge within its attempts / time budget.
+    NoConvergence,
+    /// A waypoint, or a configuration interpolated before it, is in collision.
+    Collision,
+    /// The inputs cannot be validated (no grasps, step index out of range, NaN poses ...).
+    InvalidInput,
+}
+
+/// The first failure of a validation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ValidationFailure {
+    pub kind: ValidationFailureKind,
+    /// Index of the failing waypoint in the trajectory that was being built
+    /// (0 = pre-grasp, 1 = grasp, then the motion poses), if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub waypoint: Option<u32>,
+    /// "pre_grasp", "grasp", "motion 0", ...
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub waypoint_label: Option<String>,
+    /// For collisions: the arm link in contact.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub link: Option<String>,
+    /// For collisions: what it hits (`base_link`, `grid cell (col, row)`, `object NAME`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub other: Option<String>,
+    /// Human-readable detail (IK residuals, which grasp of G_t, ...).
+    pub detail: String,
+}
+
+/// The answer of the `ik-validator` for one base pose: a collision-checked trajectory or
+/// the first failing reason.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ValidationResult {
+    /// The base pose validated (world frame).
+    pub base_pose: Pose2,
+    /// Task step validated (index into `GroundTruth::steps`).
+    pub step: u32,
+    pub ok: bool,
+    /// Set when `ok`: pre-grasp, grasp, gripper close, motion waypoints (torso + left arm).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trajectory: Option<ArmTrajectory>,
+    /// Index into `StepTruth::grasps` of the grasp used (when `ok`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grasp_index: Option<u32>,
+    /// Set when not `ok`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub failure: Option<ValidationFailure>,
+    /// Configurations collision-checked (waypoints and interpolated steps).
+    pub checked_configurations: u32,
+}
+json_message!(ValidationResult, 300, "ValidationResult");
+
+/// A planner's question: from which base poses of a grid can the arm reach this grasp?
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ReachabilityQuery {
+    pub query_id: u64,
+    /// `world_from_grasp` (z = approach axis, from the hand into the part).
+    pub grasp: Pose3,
+    /// Rotation about the approach axis is free.
+    #[serde(default)]
+    pub free_axis_rotation: bool,
+    /// Centre of the square grid of base positions, world x, y.
+    pub center: [f64; 2],
+    /// Half the side of the square, metres.
+    pub half_extent_m: f64,
+    /// Spacing of base positions, metres.
+    pub step_m: f64,
+    /// Base yaws tried at each position (world, radians). Empty = facing the grasp point.
+    #[serde(default)]
+    pub yaws: Vec<f64>,
+}
+json_message!(ReachabilityQuery, 301, "ReachabilityQuery");
+
+/// One base pose of a reachability query.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ReachabilityCell {
+    pub base_pose: Pose2,
+    pub reachable: bool,
+    /// Why not ("out_of_reach", "joint_limits", "no_convergence", "collision").
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reason: Option<ValidationFailureKind>,
+}
+
+/// The answer to a [`ReachabilityQuery`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ReachabilityResult {
+    pub query_id: u64,
+    /// Every base pose tried, row-major over the grid (increasing y, then x), yaws innermost.
+    pub cells: Vec<ReachabilityCell>,
+    pub reachable_count: u32,
+    /// Whether this answer came from the cache of an identical earlier query.
+    pub cached: bool,
+}
+json_message!(ReachabilityResult, 302, "ReachabilityResult");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::message::{Decode, Encode};
+
+    #[test]
+    fn validation_result_round_trips_and_rejects_unknown_fields() {
+        let r = ValidationResult {
+            base_pose: Pose2 { x: 1.0, y: 2.0, yaw: 0.5 },
+            step: 0,
+            ok: false,
+            trajectory: None,
+            grasp_index: None,
+            failure: Some(ValidationFailure {
+                kind: ValidationFailureKind::Collision,
+                waypoint: Some(1),
+                waypoint_label: Some("grasp".into()),
+                link: Some("arm_left_4_link".into()),
+                other: Some("object box".into()),
+                detail: "x".into(),
+            }),
+            checked_configurations: 12,
+        };
+        let body = r.encode_body().unwrap().to_vec();
+        assert_eq!(ValidationResult::decode_body(&body).unwrap(), r);
+        let mut v: serde_json::Value = serde_json::from_slice(&body).unwrap();
+        v["bogus"] = serde_json::json!(1);
+        assert!(ValidationResult::decode_body(v.to_string().as_bytes()).is_err());
+        assert!(crate::message::kind_by_name("ReachabilityQuery").is_some_and(|k| k.id == 301));
+    }
+}

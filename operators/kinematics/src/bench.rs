@@ -1,0 +1,198 @@
+//! The `ik` benchmark, TRAC-IK's method: random joint vectors within the limits -> FK -> IK
+//! from a random seed; times include failures. In the same run pybullet's
+//! `calculateInverseKinematics` (with restarts, same tolerance) solves a random subset of the
+//! same targets (`scripts/bench_pybullet_ik.py` through `<repo>/.venv/bin/python`), and the
+//! collision checker's throughput is measured on random configurations in a cluttered scene.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use nalgebra::Isometry3;
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+use serde::Deserialize;
+
+use crate::collision::{CollisionConfig, CollisionModel, GridObstacles, Scene, SceneBox};
+use crate::ik::{IkConfig, IkSolver, IkTarget, default_tip_from_tool};
+use crate::model::{RobotModel, find_tiago_urdf};
+
+/// Parameters of [`bench_ik`].
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IkBenchParams {
+    pub trials: usize,
+    /// Size of the pybullet subset (0 skips the peer). 500 is the reported figure's size.
+    pub pybullet_subset: usize,
+    /// pybullet restarts per target after the first attempt.
+    pub pybullet_restarts: usize,
+    pub collision_checks: usize,
+    pub seed: u64,
+    /// IK settings (default: [`IkConfig::default`]).
+    pub ik: IkConfig,
+    /// Repository root (for `.venv` and the URDF); default: from this crate's manifest dir.
+    pub repo: Option<PathBuf>,
+}
+
+impl Default for IkBenchParams {
+    fn default() -> Self {
+        IkBenchParams { trials: 10_000, pybullet_subset: 500, pybullet_restarts: 10, collision_checks: 20_000, seed: 1, ik: IkConfig::default(), repo: None }
+    }
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
+    sorted[i]
+}
+
+/// Runs the benchmark; `params` is a JSON object of [`IkBenchParams`] fields (`null` = defaults).
+pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String> {
+    let p: IkBenchParams = if params.is_null() { IkBenchParams::default() } else { serde_json::from_value(params.clone()).map_err(|e| format!("bench params: {e}"))? };
+    let repo = p.repo.clone().unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.."));
+    let urdf = find_tiago_urdf(None, Some(&repo)).map_err(|e| e.to_string())?;
+    let model = RobotModel::tiago_left(&urdf).map_err(|e| e.to_string())?;
+    let config = p.ik.clone();
+    let mut solver = IkSolver::new(model.clone(), default_tip_from_tool(), config.clone(), p.seed);
+    let mut rng = StdRng::seed_from_u64(p.seed ^ 0x5eed);
+    let random_q = |rng: &mut StdRng| -> Vec<f64> { model.joints.iter().map(|j| rng.random_range(j.lower..=j.upper)).collect() };
+
+    // IK trials.
+    let mut times = Vec::with_capacity(p.trials);
+    let mut ok = 0usize;
+    let mut targets = Vec::with_capacity(p.trials);
+    let mut pos_err_max: f64 = 0.0;
+    let mut failures = std::collections::BTreeMap::new();
+    for _ in 0..p.trials {
+        let q_true = random_q(&mut rng);
+        let seed = random_q(&mut rng);
+        let target = IkTarget { base_from_tool: solver.fk_tool(&q_true), free_axis_rotation: false };
+        let t0 = Instant::now();
+        let r = solver.solve(&target, &seed);
+        times.push(t0.elapsed().as_secs_f64() * 1e6);
+        if let Err(e) = &r {
+            let key = e.to_string().split(':').next().unwrap_or("").to_string();
+            *failures.entry(key).or_insert(0usize) += 1;
+        }
+        if let Ok(s) = r {
+            // Independent check of the returned solution.
+            let (dp, dr) = IkSolver::pose_error(&target, &solver.fk_tool(&s.q));
+            if dp <= config.position_tolerance_m && dr <= config.rotation_tolerance_rad && model.within_limits(&s.q, 1e-12) {
+                ok += 1;
+                pos_err_max = pos_err_max.max(dp);
+            }
+        }
+        targets.push((model.fk_tip(&q_true), seed));
+    }
+    let mean = times.iter().sum::<f64>() / times.len().max(1) as f64;
+    times.sort_by(f64::total_cmp);
+
+    // Out of reach: 3 m in front of the robot at shoulder height.
+    let far = IkTarget { base_from_tool: Isometry3::translation(3.0, 0.0, 1.0), free_axis_rotation: false };
+    let t0 = Instant::now();
+    let far_result = solver.solve(&far, &random_q(&mut rng));
+    let far_us = t0.elapsed().as_secs_f64() * 1e6;
+
+    // Collision throughput: base at the origin, a 4 m x 4 m grid with a table-like block and
+    // a wall in reach, plus one object box.
+    let collision = CollisionModel::build(&model, &CollisionConfig::default()).map_err(|e| e.to_string())?;
+    let mut collision = collision;
+    let (w, h, res) = (80usize, 80usize, 0.05);
+    let mut cells = vec![0u8; w * h];
+    for row in 0..h {
+        for col in 0..w {
+            let (x, y) = (-2.0 + (col as f64 + 0.5) * res, -2.0 + (row as f64 + 0.5) * res);
+            if (0.6..0.9).contains(&x) && (-0.4..0.6).contains(&y) || (-0.8..-0.7).contains(&y) {
+                cells[row * w + col] = 100;
+            }
+        }
+    }
+    let grid = dataflow_api::messages::sensor::OccupancyGrid { width: w as u32, height: h as u32, resolution: res as f32, origin_x: -2.0, origin_y: -2.0, cells };
+    let scene = Scene {
+        grid: Some(GridObstacles::from_grid(&grid, 0.75, false, &[])?),
+        boxes: vec![SceneBox { name: "box".into(), world_from_box: Isometry3::translation(0.5, 0.4, 1.0), half_extents: [0.1, 0.1, 0.1] }],
+    };
+    let configs: Vec<Vec<f64>> = (0..p.collision_checks).map(|_| random_q(&mut rng)).collect();
+    let world_from_base = Isometry3::identity();
+    let t0 = Instant::now();
+    let mut colliding = 0usize;
+    for q in &configs {
+        colliding += collision.check(&model, q, &world_from_base, &scene).is_some() as usize;
+    }
+    let secs = t0.elapsed().as_secs_f64();
+    let checks_per_s = configs.len() as f64 / secs;
+
+    // pybullet peer on a random subset of the same targets.
+    let (pb_rate, pb_p50, pb_mean, pb_n) = if p.pybullet_subset > 0 {
+        let mut idx: Vec<usize> = (0..targets.len()).collect();
+        // Fisher-Yates with the bench's generator.
+        for i in (1..idx.len()).rev() {
+            let j = rng.random_range(0..=i);
+            idx.swap(i, j);
+        }
+        idx.truncate(p.pybullet_subset.min(targets.len()));
+        let list: Vec<serde_json::Value> = idx
+            .iter()
+            .map(|&i| {
+                let (tip, seed) = &targets[i];
+                let c = tip.rotation.coords;
+                serde_json::json!({"translation": tip.translation.vector.as_slice(), "rotation_xyzw": [c[0], c[1], c[2], c[3]], "seed_q": seed})
+            })
+            .collect();
+        let spec = serde_json::json!({
+            "chain": model.joint_names(), "tip_link": model.tip_link, "restarts": p.pybullet_restarts,
+            "position_tolerance_m": config.position_tolerance_m, "rotation_tolerance_rad": config.rotation_tolerance_rad,
+            "seed": p.seed, "targets": list,
+        });
+        let dir = std::env::temp_dir().join(format!("bench_ik_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).map_err(|e| e.to_string())?;
+        let (spec_path, out_path) = (dir.join("targets.json"), dir.join("pybullet.json"));
+        std::fs::write(&spec_path, spec.to_string()).map_err(|e| e.to_string())?;
+        let python = repo.join(".venv/bin/python");
+        let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/bench_pybullet_ik.py");
+        let status = std::process::Command::new(&python)
+            .arg(&script)
+            .arg(&spec_path)
+            .arg(&out_path)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .status()
+            .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
+        if !status.success() {
+            return Err(format!("{} {} failed: {status}", python.display(), script.display()));
+        }
+        let out: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out_path).map_err(|e| e.to_string())?).map_err(|e| e.to_string())?;
+        let _ = std::fs::remove_dir_all(&dir);
+        (out["success_rate"].clone(), out["p50_us"].clone(), out["mean_us"].clone(), out["n"].clone())
+    } else {
+        (serde_json::Value::Null, serde_json::Value::Null, serde_json::Value::Null, serde_json::json!(0))
+    };
+
+    let p50 = percentile(&times, 0.5);
+    Ok(serde_json::json!({
+        "trials": p.trials,
+        "success_rate": ok as f64 / p.trials.max(1) as f64,
+        "p50_us": p50,
+        "p99_us": percentile(&times, 0.99),
+        "mean_us": mean,
+        "max_us": times.last().copied().unwrap_or(f64::NAN),
+        "max_position_error_m": pos_err_max,
+        "failures": failures,
+        "time_budget_us": config.time_budget_us,
+        "pybullet_success_rate": pb_rate,
+        "pybullet_p50_us": pb_p50,
+        "pybullet_mean_us": pb_mean,
+        "pybullet_n": pb_n,
+        "pybullet_restarts": p.pybullet_restarts,
+        "speedup_p50_vs_pybullet": pb_p50.as_f64().map(|v| v / p50),
+        "collision_checks_per_s": checks_per_s,
+        "collision_configs": configs.len(),
+        "collision_colliding_fraction": colliding as f64 / configs.len().max(1) as f64,
+        "collision_pairs_checked": collision.pairs.len(),
+        "collision_pairs_always_colliding": collision.always_colliding.len(),
+        "out_of_reach_3m_us": far_us,
+        "out_of_reach_3m_result": match far_result { Err(e) => e.to_string(), Ok(_) => "solved (wrong)".into() },
+        "machine_note": "2 shared cores; times are wall clock of one thread",
+    }))
+}

@@ -1,0 +1,272 @@
+//! The pure core of the `ik-validator`: for a base pose and a task step's ground truth
+//! (grasps G_t, the primitive's motion), a collision-checked joint trajectory or the first
+//! failing reason.
+//!
+//! For each grasp of G_t in order: pre-grasp (the grasp backed off `pregrasp_distance_m` along
+//! its approach axis, gripper open), grasp, gripper close (attach the object), then every motion
+//! pose. IK for the first waypoint starts from the middle of the joint ranges with restarts;
+//! each later waypoint is seeded with the previous solution, so the arm moves continuously.
+//! Every waypoint and the joint-space segments between consecutive waypoints (sampled every
+//! `interpolation_step`) are collision-checked. The first grasp that passes wins; if none
+//! does, the failure of the grasp that got furthest is reported. The trajectory starts at the
+//! pre-grasp: the simulator moves the arm there from its current posture.
+
+use std::path::PathBuf;
+
+use dataflow_api::messages::kinematics::{ValidationFailure, ValidationFailureKind, ValidationResult};
+use dataflow_api::messages::sensor::{OccupancyGrid, Pose2, Pose3};
+use dataflow_api::messages::sim::{ArmTrajectory, ArmWaypoint, GripperAction, StepTruth};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::collision::{CollisionConfig, CollisionModel, GridObstacles, Scene, SceneBox};
+use crate::error::ModelError;
+use crate::ik::{IkConfig, IkError, IkSolver, IkTarget, default_tip_from_tool};
+use crate::model::{RobotModel, find_tiago_urdf};
+
+/// Where the model comes from and how the validator works. Defaults documented per field.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct ValidatorConfig {
+    /// Path of `tiago_dual.urdf`; default: `$TIAGO_URDF`, else found in `<repo>/.venv`.
+    pub urdf_path: Option<PathBuf>,
+    /// Repository root used to find the venv; default: from this crate's build location.
+    pub repo_root: Option<PathBuf>,
+    pub ik: IkConfig,
+    pub collision: CollisionConfig,
+    /// Back-off of the pre-grasp along the approach axis, metres.
+    pub pregrasp_distance_m: f64,
+    /// Height of the boxes standing on occupied grid cells, metres. The grid has no heights:
+    /// 0.7 m is below typical table and counter tops (0.72-0.9 m), so reaching over a top is
+    /// allowed while walls and furniture bodies still block the arm. The simulator judges with
+    /// the true geometry.
+    pub grid_obstacle_height_m: f64,
+    /// Treat unknown grid cells (255) as obstacles.
+    pub unknown_is_obstacle: bool,
+    /// Grid cells within this radius (xy) of the step's target poses are not obstacles: the hand
+    /// must touch the target part, which the grid marks occupied like everything else.
+    pub target_clearance_radius_m: f64,
+    /// Largest joint change between collision-checked configurations of a segment (rad / m).
+    pub interpolation_step: f64,
+    /// Which step of `GroundTruth::steps` to validate.
+    pub step: u32,
+    /// Seed of the IK restarts (mixed with the base pose, so a replay reproduces results).
+    pub seed: u64,
+}
+
+impl Default for ValidatorConfig {
+    fn default() -> Self {
+        ValidatorConfig {
+            urdf_path: None,
+            repo_root: None,
+            ik: IkConfig::default(),
+            collision: CollisionConfig::default(),
+            pregrasp_distance_m: 0.10,
+            grid_obstacle_height_m: 0.7,
+            unknown_is_obstacle: false,
+            target_clearance_radius_m: 0.15,
+            interpolation_step: 0.05,
+            step: 0,
+            seed: 0,
+        }
+    }
+}
+
+/// `Pose3` (wire) -> nalgebra.
+pub fn pose3_to_iso(p: &Pose3) -> Result<Isometry3<f64>, String> {
+    let [x, y, z, w] = p.rotation_xyzw;
+    let n = (x * x + y * y + z * z + w * w).sqrt();
+    if !(p.translation.iter().all(|v| v.is_finite()) && n.is_finite() && n > 1e-9) {
+        return Err(format!("pose {p:?} is not finite or has a zero quaternion"));
+    }
+    Ok(Isometry3::from_parts(
+        Translation3::new(p.translation[0], p.translation[1], p.translation[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
+    ))
+}
+
+/// Planar base pose -> `world_from_base`.
+pub fn pose2_to_iso(p: &Pose2) -> Result<Isometry3<f64>, String> {
+    if !(p.x.is_finite() && p.y.is_finite() && p.yaw.is_finite()) {
+        return Err(format!("base pose {p:?} is not finite"));
+    }
+    Ok(Isometry3::from_parts(Translation3::new(p.x, p.y, 0.0), UnitQuaternion::from_euler_angles(0.0, 0.0, p.yaw)))
+}
+
+/// The kinematics + collision model and the validation logic.
+#[derive(Debug)]
+pub struct Validator {
+    pub config: ValidatorConfig,
+    pub solver: IkSolver,
+    pub collision: CollisionModel,
+}
+
+/// Internal failure with the waypoint it happened at.
+struct Fail {
+    at: usize,
+    failure: ValidationFailure,
+}
+
+fn ik_failure(e: &IkError) -> ValidationFailureKind {
+    match e {
+        IkError::OutOfReach { .. } => ValidationFailureKind::OutOfReach,
+        IkError::JointLimits { .. } => ValidationFailureKind::JointLimits,
+        IkError::NoConvergence { .. } => ValidationFailureKind::NoConvergence,
+        IkError::InvalidTarget(_) | IkError::InvalidSeed(_) => ValidationFailureKind::InvalidInput,
+    }
+}
+
+fn label(i: usize) -> String {
+    match i {
+        0 => "pre_grasp".into(),
+        1 => "grasp".into(),
+        k => format!("motion {}", k - 2),
+    }
+}
+
+impl Validator {
+    /// Loads the URDF and builds the IK and collision models.
+    pub fn new(config: ValidatorConfig) -> Result<Validator, ModelError> {
+        let path = find_tiago_urdf(config.urdf_path.as_deref(), config.repo_root.as_deref())?;
+        let model = RobotModel::tiago_left(&path)?;
+        Self::from_model(model, config)
+    }
+
+    pub fn from_model(model: RobotModel, config: ValidatorConfig) -> Result<Validator, ModelError> {
+        let collision = CollisionModel::build(&model, &config.collision)?;
+        let solver = IkSolver::new(model, default_tip_from_tool(), config.ik.clone(), config.seed);
+        Ok(Validator { config, solver, collision })
+    }
+
+    /// The joint vector in the middle of every range (the first IK seed).
+    pub fn mid_range(&self) -> Vec<f64> {
+        self.solver.model.joints.iter().map(|j| 0.5 * (j.lower + j.upper)).collect()
+    }
+
+    /// The scene for a step: grid boxes (cleared around the targets) plus given object boxes.
+    pub fn scene_for(&self, grid: Option<&OccupancyGrid>, targets: &[Isometry3<f64>], boxes: Vec<SceneBox>) -> Result<Scene, String> {
+        let keep: Vec<([f64; 2], f64)> = targets.iter().map(|t| ([t.translation.x, t.translation.y], self.config.target_clearance_radius_m)).collect();
+        let grid = match grid {
+            Some(g) => Some(GridObstacles::from_grid(g, self.config.grid_obstacle_height_m, self.config.unknown_is_obstacle, &keep)?),
+            None => None,
+        };
+        Ok(Scene { grid, boxes })
+    }
+
+    /// Validates `step` of the ground truth at `base_pose`, with an optional grid and object boxes.
+    pub fn validate(&mut self, base_pose: &Pose2, step_index: u32, step: &StepTruth, grid: Option<&OccupancyGrid>, boxes: Vec<SceneBox>) -> ValidationResult {
+        let mut checked = 0u32;
+        let invalid = |detail: String, checked: u32| ValidationResult {
+            base_pose: *base_pose,
+            step: step_index,
+            ok: false,
+            trajectory: None,
+            grasp_index: None,
+            failure: Some(ValidationFailure { kind: ValidationFailureKind::InvalidInput, waypoint: None, waypoint_label: None, link: None, other: None, detail }),
+            checked_configurations: checked,
+        };
+        let world_from_base = match pose2_to_iso(base_pose) {
+            Ok(t) => t,
+            Err(e) => return invalid(e, 0),
+        };
+        if step.grasps.is_empty() {
+            return invalid(format!("step `{}` of `{}` has no grasps (G_t is empty)", step.part, step.object), 0);
+        }
+        let grasps: Result<Vec<Isometry3<f64>>, String> = step.grasps.iter().map(pose3_to_iso).collect();
+        let motion: Result<Vec<Isometry3<f64>>, String> = step.motion.iter().map(pose3_to_iso).collect();
+        let (grasps, motion) = match (grasps, motion) {
+            (Ok(g), Ok(m)) => (g, m),
+            (Err(e), _) => return invalid(format!("grasp: {e}"), 0),
+            (_, Err(e)) => return invalid(format!("motion: {e}"), 0),
+        };
+        let mut all_targets = grasps.clone();
+        all_targets.extend(motion.iter().copied());
+        let scene = match self.scene_for(grid, &all_targets, boxes) {
+            Ok(s) => s,
+            Err(e) => return invalid(e, 0),
+        };
+        // Deterministic restarts: seed mixed with the inputs.
+        let mix = base_pose.x.to_bits() ^ base_pose.y.to_bits().rotate_left(21) ^ base_pose.yaw.to_bits().rotate_left(42) ^ step_index as u64;
+        self.solver.reseed(dataflow_api::operator::mix_seed(self.config.seed ^ mix, "ik-validator"));
+        let base_from_world = world_from_base.inverse();
+        let mut best: Option<(usize, usize, ValidationFailure)> = None; // (grasp, waypoint, failure)
+        for (gi, grasp) in grasps.iter().enumerate() {
+            let pre = grasp * Translation3::new(0.0, 0.0, -self.config.pregrasp_distance_m);
+            let mut targets = vec![pre, *grasp];
+            targets.extend(motion.iter().copied());
+            match self.plan(&targets, &base_from_world, &world_from_base, &scene, step.free_axis_rotation, &mut checked) {
+                Ok(qs) => {
+                    let names = self.solver.model.joint_names();
+                    let mut waypoints = Vec::new();
+                    for (i, q) in qs.iter().enumerate() {
+                        let gripper = if i == 0 { Some(GripperAction::Open) } else { None };
+                        waypoints.push(ArmWaypoint { positions: q.clone(), gripper, attach: None, detach: false });
+                        if i == 1 {
+                            waypoints.push(ArmWaypoint { positions: q.clone(), gripper: Some(GripperAction::Close), attach: Some(step.object.clone()), detach: false });
+                        }
+                    }
+                    return ValidationResult {
+                        base_pose: *base_pose,
+                        step: step_index,
+                        ok: true,
+                        trajectory: Some(ArmTrajectory { joint_names: names, waypoints }),
+                        grasp_index: Some(gi as u32),
+                        failure: None,
+                        checked_configurations: checked,
+                    };
+                }
+                Err(Fail { at, mut failure }) => {
+                    failure.detail = format!("grasp {gi} of {}: {}", grasps.len(), failure.detail);
+                    if best.as_ref().is_none_or(|b| at > b.1) {
+                        best = Some((gi, at, failure));
+                    }
+                }
+            }
+        }
+        let (_, _, failure) = best.expect("at least one grasp was tried");
+        ValidationResult { base_pose: *base_pose, step: step_index, ok: false, trajectory: None, grasp_index: None, failure: Some(failure), checked_configurations: checked }
+    }
+
+    /// IK + collision checks for a waypoint sequence (world-frame tool targets).
+    fn plan(&mut self, targets: &[Isometry3<f64>], base_from_world: &Isometry3<f64>, world_from_base: &Isometry3<f64>, scene: &Scene, free_axis: bool, checked: &mut u32) -> Result<Vec<Vec<f64>>, Fail> {
+        let mut qs: Vec<Vec<f64>> = Vec::new();
+        for (i, t) in targets.iter().enumerate() {
+            let target = IkTarget { base_from_tool: base_from_world * t, free_axis_rotation: free_axis };
+            let seed = qs.last().cloned().unwrap_or_else(|| self.mid_range());
+            let sol = self.solver.solve(&target, &seed).map_err(|e| Fail {
+                at: i,
+                failure: ValidationFailure { kind: ik_failure(&e), waypoint: Some(i as u32), waypoint_label: Some(label(i)), link: None, other: None, detail: e.to_string() },
+            })?;
+            // Segment from the previous waypoint (exclusive) to this one (inclusive).
+            let from = qs.last().cloned().unwrap_or_else(|| sol.q.clone());
+            let span = from.iter().zip(&sol.q).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            let n = ((span / self.config.interpolation_step).ceil() as usize).max(1);
+            for s in 1..=n {
+                let f = s as f64 / n as f64;
+                let q: Vec<f64> = from.iter().zip(&sol.q).map(|(a, b)| a + (b - a) * f).collect();
+                *checked += 1;
+                if let Some(c) = self.collision.check(&self.solver.model, &q, world_from_base, scene) {
+                    let where_ = if s == n { "at the waypoint".to_string() } else { format!("on the way to it ({:.0}% of the segment)", f * 100.0) };
+                    return Err(Fail {
+                        at: i,
+                        failure: ValidationFailure {
+                            kind: ValidationFailureKind::Collision,
+                            waypoint: Some(i as u32),
+                            waypoint_label: Some(label(i)),
+                            detail: format!("{} hits {} {where_}", c.link, c.other),
+                            link: Some(c.link),
+                            other: Some(c.other),
+                        },
+                    });
+                }
+            }
+            qs.push(sol.q);
+        }
+        Ok(qs)
+    }
+
+    /// Position of the tool for `q` in the world (for tests and diagnostics).
+    pub fn tool_in_world(&self, q: &[f64], world_from_base: &Isometry3<f64>) -> Vector3<f64> {
+        (world_from_base * self.solver.fk_tool(q)).translation.vector
+    }
+}

@@ -1,0 +1,232 @@
+//! FK against pybullet, IK round trips, reach rejection, joint limits, collisions, bad URDFs.
+
+use std::path::Path;
+use std::sync::OnceLock;
+
+use dataflow_kinematics::collision::{CollisionConfig, CollisionModel, Scene, SceneBox};
+use dataflow_kinematics::error::ModelError;
+use dataflow_kinematics::ik::{IkConfig, IkError, IkSolver, IkTarget, default_tip_from_tool};
+use dataflow_kinematics::model::{RobotModel, TIAGO_LEFT_CHAIN, TIAGO_LEFT_TIP, find_tiago_urdf};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+
+fn model() -> &'static RobotModel {
+    static M: OnceLock<RobotModel> = OnceLock::new();
+    M.get_or_init(|| RobotModel::tiago_left(&find_tiago_urdf(None, None).expect("URDF installed")).expect("model loads"))
+}
+
+fn collision() -> CollisionModel {
+    static C: OnceLock<CollisionModel> = OnceLock::new();
+    C.get_or_init(|| CollisionModel::build(model(), &CollisionConfig::default()).expect("collision model")).clone()
+}
+
+fn pose(v: &serde_json::Value) -> Isometry3<f64> {
+    let t: Vec<f64> = serde_json::from_value(v["translation"].clone()).unwrap();
+    let r: Vec<f64> = serde_json::from_value(v["rotation_xyzw"].clone()).unwrap();
+    Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), UnitQuaternion::from_quaternion(Quaternion::new(r[3], r[0], r[1], r[2])))
+}
+
+#[test]
+fn fk_matches_pybullet_fixture() {
+    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fk_pybullet.json")).unwrap();
+    let fixture: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let m = model();
+    let samples = fixture["samples"].as_array().unwrap();
+    assert!(samples.len() >= 10);
+    let mut worst = (0.0f64, 0.0f64);
+    for s in samples {
+        let q: Vec<f64> = serde_json::from_value(s["q"].clone()).unwrap();
+        for (link, want) in s["links"].as_object().unwrap() {
+            let want = pose(want);
+            let got = if link == TIAGO_LEFT_TIP { m.fk_tip(&q) } else { m.link_pose(link, &q).unwrap() };
+            let dp = (got.translation.vector - want.translation.vector).norm();
+            let dr = got.rotation.angle_to(&want.rotation);
+            worst = (worst.0.max(dp), worst.1.max(dr));
+            assert!(dp < 1e-6 && dr < 1e-6, "{link}: {dp} m, {dr} rad at q = {q:?}");
+        }
+    }
+    eprintln!("worst FK difference vs pybullet: {:.2e} m, {:.2e} rad", worst.0, worst.1);
+}
+
+fn solver(seed: u64) -> IkSolver {
+    IkSolver::new(model().clone(), default_tip_from_tool(), IkConfig::default(), seed)
+}
+
+#[test]
+fn ik_round_trip_on_random_reachable_targets() {
+    let mut s = solver(11);
+    for free in [false, true] {
+        for _ in 0..40 {
+            let q_true = s.random_q();
+            let seed = s.random_q();
+            let mut base_from_tool = s.fk_tool(&q_true);
+            if free {
+                // Any rotation about the approach axis must be accepted.
+                base_from_tool *= UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 1.1);
+            }
+            let target = IkTarget { base_from_tool, free_axis_rotation: free };
+            let sol = s.solve(&target, &seed).unwrap_or_else(|e| panic!("q_true {q_true:?}: {e}"));
+            let (dp, dr) = IkSolver::pose_error(&target, &s.fk_tool(&sol.q));
+            assert!(dp <= 0.005 && dr <= 5f64.to_radians(), "{dp} m {dr} rad");
+            assert!(model().within_limits(&sol.q, 0.0), "{:?} outside limits", sol.q);
+            if !free {
+                // The full pose is met, not just the axis.
+                let full = IkTarget { base_from_tool, free_axis_rotation: false };
+                assert!(IkSolver::pose_error(&full, &s.fk_tool(&sol.q)).1 <= 5f64.to_radians());
+            }
+        }
+    }
+}
+
+#[test]
+fn target_3m_away_is_out_of_reach() {
+    let mut s = solver(1);
+    let seed = s.random_q();
+    for (x, y, z) in [(3.0, 0.0, 1.0), (0.0, 3.0, 0.8), (-2.1, -2.1, 1.0)] {
+        let target = IkTarget { base_from_tool: Isometry3::translation(x, y, z), free_axis_rotation: false };
+        match s.solve(&target, &seed) {
+            Err(IkError::OutOfReach { distance_m, reach_m }) => assert!(distance_m > reach_m && reach_m < 1.5, "{distance_m} {reach_m}"),
+            other => panic!("expected out of reach, got {other:?}"),
+        }
+    }
+    // NaN targets and bad seeds are typed errors, not panics.
+    let nan = IkTarget { base_from_tool: Isometry3::translation(f64::NAN, 0.0, 1.0), free_axis_rotation: false };
+    assert!(matches!(s.solve(&nan, &seed), Err(IkError::InvalidTarget(_))));
+    let ok = IkTarget { base_from_tool: s.fk_tool(&seed), free_axis_rotation: false };
+    assert!(matches!(s.solve(&ok, &[0.0; 3]), Err(IkError::InvalidSeed(_))));
+}
+
+#[test]
+fn targets_at_the_joint_limits_are_solved_within_limits() {
+    let m = model();
+    let mut s = solver(5);
+    let (lo, hi) = (m.lower(), m.upper());
+    // Alternate every joint between its limits, and pin one joint at a time at each limit.
+    let mut cases: Vec<Vec<f64>> = vec![
+        (0..8).map(|k| if k % 2 == 0 { lo[k] } else { hi[k] }).collect(),
+        (0..8).map(|k| if k % 2 == 0 { hi[k] } else { lo[k] }).collect(),
+    ];
+    for k in 0..8 {
+        for limit in [lo[k], hi[k]] {
+            let mut q = s.random_q();
+            q[k] = limit;
+            cases.push(q);
+        }
+    }
+    for q_true in cases {
+        let target = IkTarget { base_from_tool: s.fk_tool(&q_true), free_axis_rotation: false };
+        let seed = s.random_q();
+        let sol = s.solve(&target, &seed).unwrap_or_else(|e| panic!("q_true {q_true:?}: {e}"));
+        assert!(m.within_limits(&sol.q, 0.0));
+        let (dp, dr) = IkSolver::pose_error(&target, &s.fk_tool(&sol.q));
+        assert!(dp <= 0.005 && dr <= 5f64.to_radians());
+    }
+}
+
+/// An arm pose reaching forward and to the left, clear of the body (checked below).
+const FREE_Q: [f64; 8] = [0.2, 0.5, 0.3, 0.0, 1.2, 0.0, 0.0, 0.0];
+
+#[test]
+fn hand_inside_a_box_collides_and_a_free_pose_is_free() {
+    let m = model();
+    let mut c = collision();
+    let base = Isometry3::identity();
+    assert_eq!(c.check(m, &FREE_Q, &base, &Scene::default()), None, "FREE_Q must be free of self-collision");
+    let hand = m.link_pose("hand_left_palm_link", &FREE_Q).unwrap();
+    let far = SceneBox { name: "far".into(), world_from_box: Isometry3::translation(3.0, 3.0, 0.5), half_extents: [0.2, 0.2, 0.5] };
+    let scene = Scene { grid: None, boxes: vec![far.clone()] };
+    assert_eq!(c.check(m, &FREE_Q, &base, &scene), None);
+    // A 4 cm box in the middle of the palm (6 cm out of the palm frame along the fingers).
+    let palm_centre = hand * nalgebra::Point3::new(0.06, 0.0, 0.0);
+    let around_hand = SceneBox { name: "box".into(), world_from_box: Isometry3::translation(palm_centre.x, palm_centre.y, palm_centre.z), half_extents: [0.02; 3] };
+    let scene = Scene { grid: None, boxes: vec![far, around_hand] };
+    let contact = c.check(m, &FREE_Q, &base, &scene).expect("hand in a box collides");
+    assert_eq!(contact.other, "object box");
+    assert!(contact.link.starts_with("hand_left"), "{}", contact.link);
+    // The same box moved with the base: a base 1 m further along x moves the hand out of it.
+    assert_eq!(c.check(m, &FREE_Q, &Isometry3::translation(1.0, 0.0, 0.0), &Scene { grid: None, boxes: scene.boxes[1..].to_vec() }), None);
+    // Self-collision: the arm folded into the torso is found.
+    let mut folded = None;
+    let mut s = solver(3);
+    for _ in 0..200 {
+        let q = s.random_q();
+        if let Some(k) = c.check(m, &q, &base, &Scene::default()) {
+            folded = Some(k);
+            break;
+        }
+    }
+    assert!(folded.is_some_and(|k| k.self_collision), "random poses include self-collisions");
+}
+
+#[test]
+fn occupied_grid_cell_under_the_hand_collides() {
+    use dataflow_api::messages::sensor::OccupancyGrid;
+    use dataflow_kinematics::collision::GridObstacles;
+    let m = model();
+    let mut c = collision();
+    let hand = m.link_pose("hand_left_palm_link", &FREE_Q).unwrap().translation.vector;
+    let (w, h, res) = (40u32, 40u32, 0.05f32);
+    let mut cells = vec![0u8; (w * h) as usize];
+    let col = ((hand.x + 1.0) / res as f64).floor() as u32;
+    let row = ((hand.y + 1.0) / res as f64).floor() as u32;
+    cells[(row * w + col) as usize] = 100;
+    let grid = OccupancyGrid { width: w, height: h, resolution: res, origin_x: -1.0, origin_y: -1.0, cells };
+    let tall = Scene { grid: Some(GridObstacles::from_grid(&grid, hand.z + 0.2, false, &[]).unwrap()), boxes: vec![] };
+    let hit = c.check(m, &FREE_Q, &Isometry3::identity(), &tall).expect("column through the hand");
+    assert_eq!(hit.other, format!("grid cell ({col}, {row})"));
+    let low = Scene { grid: Some(GridObstacles::from_grid(&grid, (hand.z - 0.2).max(0.05), false, &[]).unwrap()), boxes: vec![] };
+    assert_eq!(c.check(m, &FREE_Q, &Isometry3::identity(), &low), None, "a low obstacle under the hand is not hit");
+    let cleared = Scene { grid: Some(GridObstacles::from_grid(&grid, hand.z + 0.2, false, &[([hand.x, hand.y], 0.1)]).unwrap()), boxes: vec![] };
+    assert_eq!(c.check(m, &FREE_Q, &Isometry3::identity(), &cleared), None, "cells around a target are cleared");
+}
+
+#[test]
+fn bad_urdfs_give_clear_errors() {
+    let missing = find_tiago_urdf(Some(Path::new("/nonexistent/tiago_dual.urdf")), None).unwrap_err();
+    assert!(matches!(missing, ModelError::UrdfNotFound { .. }) && missing.to_string().contains("/nonexistent/tiago_dual.urdf"), "{missing}");
+    let no_repo = find_tiago_urdf(None, Some(Path::new("/nonexistent-repo")));
+    if std::env::var_os("TIAGO_URDF").is_none() {
+        let e = no_repo.unwrap_err().to_string();
+        assert!(e.contains("/nonexistent-repo/.venv/lib/python3*/site-packages"), "{e}");
+    }
+    let unreadable = RobotModel::tiago_left(Path::new("/nonexistent/x.urdf")).err().expect("refused");
+    assert!(matches!(unreadable, ModelError::UrdfRead { .. }), "{unreadable}");
+
+    let p = Path::new("bad.urdf");
+    let malformed = RobotModel::from_urdf_str("<robot name='x'><link name='a'>", p, &TIAGO_LEFT_CHAIN, TIAGO_LEFT_TIP).err().expect("refused");
+    assert!(matches!(malformed, ModelError::UrdfMalformed { .. }) && malformed.to_string().contains("bad.urdf"), "{malformed}");
+    let not_xml = RobotModel::from_urdf_str("this is not xml", p, &TIAGO_LEFT_CHAIN, TIAGO_LEFT_TIP).err().expect("refused");
+    assert!(matches!(not_xml, ModelError::UrdfMalformed { .. }), "{not_xml}");
+
+    let text = std::fs::read_to_string(&model().urdf_path).unwrap();
+    let mut chain = TIAGO_LEFT_CHAIN.to_vec();
+    chain[3] = "arm_left_9_joint";
+    let e = RobotModel::from_urdf_str(&text, p, &chain, TIAGO_LEFT_TIP).err().expect("missing joint refused");
+    assert!(matches!(&e, ModelError::MissingJoint { joint, .. } if joint == "arm_left_9_joint"), "{e}");
+    // A joint renamed away in the file itself.
+    let renamed = text.replace("\"arm_left_4_joint\"", "\"arm_left_4_joint_renamed\"");
+    let e = RobotModel::from_urdf_str(&renamed, p, &TIAGO_LEFT_CHAIN, TIAGO_LEFT_TIP).err().expect("renamed joint refused");
+    assert!(e.to_string().contains("arm_left_4_joint"), "{e}");
+    // Chain out of order, and a tip that does not ride on the last joint.
+    let mut swapped = TIAGO_LEFT_CHAIN.to_vec();
+    swapped.swap(2, 3);
+    assert!(matches!(RobotModel::from_urdf_str(&text, p, &swapped, TIAGO_LEFT_TIP).err(), Some(ModelError::NotSerial(_))));
+    match RobotModel::from_urdf_str(&text, p, &TIAGO_LEFT_CHAIN[..7], TIAGO_LEFT_TIP) {
+        Err(ModelError::NotSerial(e)) => assert!(e.contains("arm_left_7_joint"), "{e}"),
+        Err(e) => panic!("wrong error {e}"),
+        Ok(_) => panic!("a chain without arm_left_7_joint must be refused"),
+    }
+    let e = RobotModel::from_urdf_str(&text, p, &TIAGO_LEFT_CHAIN, "no_such_link").err().expect("missing tip refused");
+    assert!(matches!(e, ModelError::MissingLink { .. }), "{e}");
+}
+
+#[test]
+fn reach_bound_is_conservative() {
+    let m = model();
+    let bound = m.reach_bound();
+    let mut s = solver(9);
+    for _ in 0..2000 {
+        let q = s.random_q();
+        let p = m.fk_tip(&q).translation.vector;
+        assert!(bound.distance_to_axis(&p) <= bound.radius + 1e-9);
+    }
+}
