@@ -1,13 +1,57 @@
-//! Perception operators (being built).
+//! Perception operators of the affordance-guided base placement dataflow: they turn the
+//! robot's RGB-D frames and the global map into the object footprint and the free space that
+//! the projection and the sampler build on (paper, appendix A and B step 1).
+//!
+//! | operator | core | what |
+//! |---|---|---|
+//! | `segmentation` | [`segmentation`] | object mask by name: `sim` (simulated: ground-truth instance mask) or `http` (Grounded-SAM-style service) |
+//! | `backproject` | [`backproject`] | masked depth -> world points -> footprint R_t (grid cells) and centroid c_t |
+//! | `local-map` | [`local_map`] | X_free (>= 0.4 m clearance, exact Euclidean distance transform, unknown = obstacle) and M_local (egocentric, heading up) |
+//!
+//! Ports, triggers and configs: [`operators`]. The current task step (which object) follows
+//! one rule in every operator: [`step`]. Frames and conversions come from
+//! `dataflow_api::geometry`; message types from `dataflow_api::messages::{sensor, perception}`.
+//! Benchmarks: [`bench`] (`cargo run --release -p dataflow-perception --example bench_backproject`).
+//!
+//! ```
+//! use dataflow_api::geometry::GridFrame;
+//! use dataflow_api::messages::sensor::{DepthView, MaskView};
+//! use dataflow_perception::backproject::Backprojector;
+//! use dataflow_perception::synthetic::{Scene, Shape};
+//!
+//! // A box on the floor, seen from a head camera 1.3 m up, pitched down 0.8 rad.
+//! let mut scene = Scene::looking_down(320, 240, 0.8);
+//! scene.shapes.extend([Shape::Floor, Shape::Box { min: [1.5, -0.2, 0.0], max: [1.8, 0.2, 0.3] }]);
+//! let (depth, hits) = scene.render();
+//! let bytes: Vec<u8> = depth.data.iter().flat_map(|d| d.to_le_bytes()).collect();
+//! let mask: Vec<u8> = hits.iter().map(|h| matches!(h, Some(h) if h.shape == 1) as u8).collect();
+//! let grid = GridFrame { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0 };
+//! let out = Backprojector::new()
+//!     .object(
+//!         "box",
+//!         &DepthView { width: 320, height: 240, bytes: &bytes },
+//!         &MaskView { width: 320, height: 240, pixel_count: 0, bbox: None, data: &mask },
+//!         &scene.camera,
+//!         &grid,
+//!     )
+//!     .unwrap();
+//! let [x, y] = out.footprint.centroid;
+//! assert!((x - 1.65).abs() < 0.03 && y.abs() < 0.03);
+//! ```
 
 pub mod backproject;
 pub mod bench;
 pub mod local_map;
+pub mod operators;
 pub mod segmentation;
 pub mod step;
 pub mod synthetic;
 
 use dataflow_api::Registry;
 
-/// Registers this crate's built-in operators.
-pub fn register(_registry: &mut Registry) {}
+/// Registers this crate's built-in operators: `segmentation`, `backproject`, `local-map`.
+pub fn register(registry: &mut Registry) {
+    for d in operators::descriptors() {
+        registry.add(d);
+    }
+}
