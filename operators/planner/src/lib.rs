@@ -74,13 +74,13 @@
 //! |---|---|---|
 //! | `affordance_point` | PointChoice (default) or Points (`wiring.point_input: points`) | g; its (x, y) is used |
 //! | `x_free` | OccupancyGrid | X_free, world-aligned, 0 = in X_free |
-//! | `ranking` | Ranking (default, the `vlm-ranker`'s) or CandidateRanking (`wiring.ranking_input`) | the round's picks, best first |
+//! | `ranking` | CandidateRanking (default; matched by optimisation id, empty = failed VLM query) or the `vlm-ranker`'s Ranking (`wiring.ranking_input: vlm_ranking`; matched by step) | the round's picks, best first |
 //! | `camera` | CameraInfo | PIVOT(I) only (`images: rgb`): which candidates are visible in the RGB image |
 //!
 //! | output | kind | what |
 //! |---|---|---|
 //! | `candidates` | CandidateSet | each round: t, indices, world x, y, w, p, alpha_t, sigma_s, mu, images to show |
-//! | `ranking_request` | RankingRequest | the same round as the `vlm-ranker` asks for it (K = `ranking_size`) |
+//! | `ranking_request` | RankingRequest | the same round in the `vlm-ranker`'s `ranking_request` form (K = `ranking_size`), for graphs that wire that input instead of `candidate_set` |
 //! | `rounds` | RoundRecord | each answered round: all scored candidates, the shown ones, the picks (heat maps) |
 //! | `placement` | BasePlacement | the final pose facing g, or a typed failure |
 //!

@@ -145,7 +145,8 @@ impl LoopCore for Pivot {
 pub struct LoopWiring {
     /// Kind of the `affordance_point` input. Default `point_choice`.
     pub point_input: PointInput,
-    /// Kind of the `ranking` input. Default `vlm_ranking`.
+    /// Kind of the `ranking` input. Default `candidate_ranking` (the `vlm-ranker`'s
+    /// `candidate_ranking` output, matched by optimisation id).
     pub ranking_input: RankingInput,
     /// Seed of the node's draws; default: the run's seed mixed with the node id.
     pub seed: Option<u64>,
@@ -153,7 +154,7 @@ pub struct LoopWiring {
 
 impl Default for LoopWiring {
     fn default() -> Self {
-        LoopWiring { point_input: PointInput::PointChoice, ranking_input: RankingInput::VlmRanking, seed: None }
+        LoopWiring { point_input: PointInput::PointChoice, ranking_input: RankingInput::CandidateRanking, seed: None }
     }
 }
 
@@ -356,6 +357,12 @@ impl<C: LoopCore> Operator for LoopOperator<C> {
                         let r: CandidateRanking = msg.decode()?;
                         if Some(r.optimisation) != self.core.current() {
                             // An answer to a superseded or failed optimisation: nothing waits for it.
+                            return Ok(self.flow());
+                        }
+                        if r.ranked.is_empty() {
+                            // The vlm-ranker's signal for a failed query (details on its `ranking`).
+                            let detail = format!("round {}: the ranker returned no indices (a failed VLM query)", r.round);
+                            self.fail_current(PlanningFailure { kind: PlanningFailureKind::VlmFailure, detail }, ctx)?;
                             return Ok(self.flow());
                         }
                         r
@@ -749,8 +756,29 @@ mod tests {
         Ranking { step: req.step, round: req.round, final_round: req.final_round, k: req.k, indices: c.iter().take(req.k as usize).map(|c| c.index).collect(), failure: None, simulated: true }
     }
 
+    /// The sampler wired to the vlm-ranker's `Ranking` output.
     fn sampler_op() -> Box<dyn Operator> {
-        sampler_build(&serde_json::Value::Null).unwrap()
+        sampler_build(&serde_json::json!({"wiring": {"ranking_input": "vlm_ranking"}})).unwrap()
+    }
+
+    #[test]
+    fn by_default_the_sampler_takes_candidate_rankings_by_optimisation_id() {
+        let mut op = sampler_build(&serde_json::Value::Null).unwrap();
+        let mut out = Captured::default();
+        feed(op.as_mut(), "x_free", &open_x_free(), &mut out);
+        feed(op.as_mut(), "affordance_point", &choice(0, Some([0.0, 0.0, 0.8])), &mut out);
+        let set = out.decoded::<CandidateSet>("candidates")[0].clone();
+        let stale = CandidateRanking { optimisation: set.optimisation + 5, round: 1, ranked: vec![1, 2, 3], backend: None };
+        feed(op.as_mut(), "ranking", &stale, &mut out);
+        assert_eq!(out.decoded::<CandidateSet>("candidates").len(), 1, "an answer to another optimisation is not this round's");
+        let ok = CandidateRanking { optimisation: set.optimisation, round: 1, ranked: vec![3, 1, 2], backend: Some("simulated".into()) };
+        feed(op.as_mut(), "ranking", &ok, &mut out);
+        let second = out.decoded::<CandidateSet>("candidates")[1].clone();
+        assert_eq!(second.round, 2);
+        let empty = CandidateRanking { optimisation: set.optimisation, round: 2, ranked: vec![], backend: None };
+        feed(op.as_mut(), "ranking", &empty, &mut out);
+        let failed = &out.decoded::<BasePlacement>("placement")[0];
+        assert!(matches!(&failed.outcome, PlacementOutcome::Failed(f) if f.kind == PlanningFailureKind::VlmFailure), "{failed:?}");
     }
 
     #[test]
@@ -847,7 +875,7 @@ mod tests {
 
     #[test]
     fn pivot_rgb_needs_the_camera_and_marks_off_screen_candidates() {
-        let config = serde_json::json!({"pivot": {"images": "rgb"}, "wiring": {"point_input": "points", "ranking_input": "candidate_ranking"}});
+        let config = serde_json::json!({"pivot": {"images": "rgb"}, "wiring": {"point_input": "points"}});
         let ports = pivot_ports(&config).unwrap();
         assert!(ports.inputs.iter().any(|p| p.name == "camera"));
         let mut op = pivot_build(&config).unwrap();
