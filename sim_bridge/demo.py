@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import pybullet as pb
@@ -22,7 +22,7 @@ from .robot import ARM_JOINTS, HAND_FROM_GRASP_ROT, TOOL_OFFSET, quat_of
 from .world import World
 
 IK_POS_TOL_M = 0.01
-IK_RESTARTS = 6
+IK_RESTARTS = 8
 
 
 def base_for(world: World, step_index: int, kind: str = "good") -> tuple[float, float, float]:
@@ -54,8 +54,10 @@ def hand_target(world_from_grasp: np.ndarray) -> np.ndarray:
     return world_from_grasp @ np.linalg.inv(local)
 
 
-def solve_ik(world: World, world_from_grasp: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, float]:
-    """Torso + left arm joints reaching the grasp pose (best of a few restarts) and the position error."""
+def solve_ik(world: World, world_from_grasp: np.ndarray, rng: np.random.Generator,
+             collides: Callable[[], bool] | None = None) -> tuple[np.ndarray, float]:
+    """Torso + left arm joints reaching the grasp pose (best of a few restarts) and its score
+    (position error in m + angle error in deg / 100, + 1 if ``collides()`` at the solution)."""
     robot = world.robot
     target = hand_target(world_from_grasp)
     pos, orn = target[:3, 3].tolist(), list(quat_of(target))
@@ -65,7 +67,15 @@ def solve_ik(world: World, world_from_grasp: np.ndarray, rng: np.random.Generato
     seed = robot.joints()
     best = (math.inf, seed)
     for attempt in range(IK_RESTARTS):
-        start = seed if attempt == 0 else np.array([rng.uniform(robot.lower[n], robot.upper[n]) for n in ARM_JOINTS])
+        # Restarts stay near the seed first (short, smooth paths), then anywhere in the limits.
+        lo_arm = np.array([robot.lower[n] for n in ARM_JOINTS])
+        hi_arm = np.array([robot.upper[n] for n in ARM_JOINTS])
+        if attempt == 0:
+            start = seed
+        elif attempt < IK_RESTARTS - 2:
+            start = np.clip(seed + rng.normal(0.0, 0.25 * attempt, len(ARM_JOINTS)), lo_arm, hi_arm)
+        else:
+            start = rng.uniform(lo_arm, hi_arm)
         robot.set_joints(ARM_JOINTS, start)
         for _ in range(8):
             sol = pb.calculateInverseKinematics(robot.body, robot.grasp_link, pos, orn, lowerLimits=lo, upperLimits=hi,
@@ -80,12 +90,16 @@ def solve_ik(world: World, world_from_grasp: np.ndarray, rng: np.random.Generato
             err = float(np.linalg.norm(now[:3, 3] - world_from_grasp[:3, 3]))
             ang = math.degrees(math.acos(np.clip(now[:3, 2] @ world_from_grasp[:3, 2], -1, 1)))
             score = err + ang / 100.0
-            if score < best[0]:
-                best = (score, q.copy())
             if err < 0.005 and ang < 3:
+                if collides is not None and collides():
+                    score += 1.0
+                if score < best[0]:
+                    best = (score, q.copy())
                 break
-        if best[0] < 0.02:
-            break
+            if score < best[0]:
+                best = (score + (1.0 if collides is not None and collides() else 0.0), q.copy())
+        if best[0] < 0.02 or (attempt == 0 and best[0] > 0.25):
+            break  # solved, or so far out of reach that restarts cannot help
     robot.set_joints(ARM_JOINTS, seed)
     return best[1], best[0]
 
@@ -101,14 +115,12 @@ def _shift(m: np.ndarray, along: np.ndarray) -> np.ndarray:
     return out
 
 
-def run_step(bridge: Bridge, step_index: int, kind: str, rng: np.random.Generator, request_id: int) -> list[dict[str, Any]]:
+def plan_step(bridge: Bridge, step_index: int, rng: np.random.Generator, request_id: int) -> dict[str, Any]:
+    """The execute command for a step from the current base pose (IK on a scratch copy of the arm state)."""
     world = bridge.world
     assert world is not None and bridge.executor is not None
     step = world.trial.scene.steps[step_index]
-    x, y, yaw = base_for(world, step_index, kind)
-    outcomes = [_command(bridge, {"type": "move_base", "request_id": request_id, "pose": wire.pose2(x, y, yaw)})]
-    if not outcomes[-1]["ok"]:
-        return outcomes
+    x, y, yaw = world.robot.base_pose()
     forward = np.array([math.cos(yaw), math.sin(yaw), 0.0])
     targets: list[tuple[np.ndarray, dict[str, Any]]] = []
     if step.grasps:
@@ -122,20 +134,36 @@ def run_step(bridge: Bridge, step_index: int, kind: str, rng: np.random.Generato
     else:
         held = bridge.executor.held
         if held is None or held.hand_from_object is None:
-            return outcomes + [{"command": "execute", "ok": False, "failure": {"kind": "not_held", "detail": "nothing in the hand"}}]
+            raise ValueError(f"step {step_index} places an object but the hand holds nothing")
         ofg = np.linalg.inv(held.hand_from_object)
         motion = truth.step_motion(world, step, np.eye(4), ofg)
-        targets = [(_shift(motion[1], np.array([0, 0, 0.2])), {}), (motion[0], {}), (motion[1], {"gripper": "open", "detach": True}),
+        targets = [(_shift(motion[1], np.array([0, 0, 0.2])), {}), (motion[0], {}),
+                   (motion[1], {"gripper": "open", "detach": True}),
                    (_shift(motion[1], -0.12 * motion[1][:3, 2] + np.array([0, 0, 0.05])), {})]
+    start = world.robot.joints()
+    executor = bridge.executor
     waypoints = []
     for pose, extra in targets:
-        q, _ = solve_ik(world, pose, rng)
+        def collides() -> bool:
+            executor._carry()  # the held object follows the scratch arm state
+            return executor._contacts(step.object) is not None
+        q, _ = solve_ik(world, pose, rng, collides)
         world.robot.set_joints(ARM_JOINTS, q)  # seed the next solve from this one
         waypoints.append({"positions": [float(v) for v in q], **extra})
-    # Restore the arm to where it was: the bridge executes from its own state.
-    world.robot.set_joints(ARM_JOINTS, np.array(bridge.executor_start_q))  # type: ignore[attr-defined]
-    outcomes.append(_command(bridge, {"type": "execute", "request_id": request_id + 1, "step": step_index,
-                                      "trajectory": {"joint_names": list(ARM_JOINTS), "waypoints": waypoints}}))
+    world.robot.set_joints(ARM_JOINTS, start)  # the bridge executes from its own state
+    executor._carry()
+    return {"type": "execute", "request_id": request_id, "step": step_index,
+            "trajectory": {"joint_names": list(ARM_JOINTS), "waypoints": waypoints}}
+
+
+def run_step(bridge: Bridge, step_index: int, kind: str, rng: np.random.Generator, request_id: int) -> list[dict[str, Any]]:
+    """move_base to the reference pose of ``kind``, then execute the planned primitive."""
+    assert bridge.world is not None
+    x, y, yaw = base_for(bridge.world, step_index, kind)
+    outcomes = [_command(bridge, {"type": "move_base", "request_id": request_id, "pose": wire.pose2(x, y, yaw)})]
+    if not outcomes[-1]["ok"]:
+        return outcomes
+    outcomes.append(_command(bridge, plan_step(bridge, step_index, rng, request_id + 1)))
     return outcomes
 
 
@@ -149,7 +177,6 @@ def run_demo(bridge: Bridge, task: str, trial: int, kind: str = "good", steps: i
     rng = np.random.default_rng(trial)
     n = len(bridge.world.trial.scene.steps) if steps is None else steps
     for i in range(n):
-        bridge.executor_start_q = bridge.robot.joints()  # type: ignore[attr-defined]
         result = run_step(bridge, i, kind, rng, 10 * (i + 1))
         outcomes += result
         if not result[-1].get("ok") or result[-1].get("success") is False:

@@ -122,9 +122,13 @@ def ground_truth(world: World) -> dict[str, Any]:
             ofg = held_from_grasp.get(held) if held else None
             motion = step_motion(world, step, np.eye(4), ofg)
             affordance = (obj @ np.array([*step.motion.get("point", [0, 0, 0]), 1.0]))[:3]
+        front = obj
+        if step.motion.get("frame") == "support":
+            # "near the red mug": approached from the front of what the target stands on.
+            front = world.object_pose(world.bodies[step.object].placed.spec.on)  # type: ignore[union-attr,arg-type]
         steps.append({
             "object": step.object, "part": step.part, "primitive": step.primitive,
-            "approach_yaw": math.atan2(obj[1, 0], obj[0, 0]),
+            "approach_yaw": math.atan2(front[1, 0], front[0, 0]),
             "affordance_point": [float(v) for v in affordance],
             "grasps": [pose3_of(g) for g in grasps],
             "motion": [pose3_of(m) for m in motion],

@@ -7,8 +7,7 @@ import pytest
 from sim_bridge.bridge import Bridge
 from sim_bridge.demo import run_demo
 
-GOOD = [("throw_can", 0), ("throw_can", 1), ("move_pot", 0), ("mug_on_shelf", 0), ("mug_on_shelf", 1),
-        ("open_cabinet", 0), ("open_cabinet", 2), ("open_dishwasher", 0), ("open_dishwasher", 1)]
+GOOD = [(t, i) for t in ("throw_can", "move_pot", "mug_on_shelf", "open_cabinet", "open_dishwasher") for i in (0, 1, 5)]
 
 
 @pytest.mark.parametrize("task, trial", GOOD)

@@ -135,8 +135,10 @@ json_message!(SimCommand, 102, "SimCommand");
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Failure {
-    /// e.g. "base_collision", "arm_collision", "unreachable", "not_lifted", "not_opened",
-    /// "not_placed", "bad_command", "unknown_task".
+    /// One of (as the bridge `sim_bridge/executor.py` uses them): "base_collision",
+    /// "arm_collision" (detail names waypoint, interpolation step, robot link, body, depth),
+    /// "unreachable" (the hand is not at a grasp pose of G_t when attaching), "grasp_slipped",
+    /// "not_lifted", "not_opened", "not_placed", "bad_command", "unknown_task", "no_trial".
     pub kind: String,
     pub detail: String,
 }
