@@ -38,13 +38,15 @@ class FakeNode:
     def __exit__(self, *exc: object) -> None:
         pass
 
-    def ready(self) -> None:
-        pass
+    def ready(self) -> bool:
+        return True
 
     def events(self) -> Iterator[FakeFrame]:
         yield from self.frames
 
     def send(self, output: str, kind: int, body: bytes) -> None:
+        if output == "ground_truth":  # as if the graph did not declare it
+            raise RuntimeError(f"node `sim` has no output `{output}`; outputs: [...]")
         self.sent.append((output, kind, body))
 
 
@@ -66,7 +68,7 @@ def test_node_loop_answers_commands_and_stops(monkeypatch: pytest.MonkeyPatch) -
     assert [o["request_id"] for o in outcomes] == [0, 0, 0, 7, 8], "episode reset, 2 bad frames, observe, shutdown; nothing after"
     assert outcomes[0]["ok"] and outcomes[1]["failure"]["kind"] == "bad_command" and "kind 999" in outcomes[2]["failure"]["detail"]
     kinds = {o: k for o, k, _ in FakeNode.sent}
-    assert kinds == {"task": 100, "ground_truth": 101, "camera_info": 8, "rgb": 1, "depth": 2, "segmentation": 4,
+    assert kinds == {"task": 100, "camera_info": 8, "rgb": 1, "depth": 2, "segmentation": 4,
                      "base_pose": 9, "outcome": 103}
 
 
