@@ -97,3 +97,52 @@ def test_encoders_refuse_bad_input() -> None:
         wire.decode_depth(b"\x05\x00\x00\x00\x05\x00\x00\x00" + b"\x00" * 8)
     with pytest.raises(wire.WireError):
         wire.decode_segmentation(golden("segmentation_3x2")[:-1])
+
+
+# ---------------------------------------------------------------- real bridge messages for Rust
+
+FROM_PYTHON = GOLDEN / "from_python"
+
+
+def _close(a: object, b: object, tol: float = 1e-9) -> bool:
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_close(a[k], b[k], tol) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_close(x, y, tol) for x, y in zip(a, b))
+    if isinstance(a, float) or isinstance(b, float):
+        return abs(float(a) - float(b)) <= tol * max(1.0, abs(float(a)))  # type: ignore[arg-type]
+    return a == b
+
+
+def test_real_bridge_messages_are_pinned_for_the_rust_decoders() -> None:
+    """Real messages of the bridge (throw_can trial 0, 32x18 camera, one scripted step) are kept
+    in golden/from_python/ and decoded by operators/api/tests/golden.rs with the Rust types.
+    Regenerate with GOLDEN_REGENERATE=1."""
+    import os
+
+    from sim_bridge.bridge import Bridge, BridgeConfig
+    from sim_bridge.demo import run_demo
+
+    bridge = Bridge(BridgeConfig(width=32, height=18, occupancy=True))
+    try:
+        msgs = {name: body for name, _, body in bridge.handle(wire.encode_json(
+            {"type": "reset", "request_id": 1, "task": "throw_can", "trial": 0}))}
+        outcomes = run_demo(bridge, "throw_can", 0, steps=1)
+        msgs["outcome_execute"] = wire.encode_json(outcomes[-1])
+        msgs["sim_command_bad_reply"] = bridge.handle(b'{"type":"move_base","request_id":2,"pose":{"x":NaN}}')[-1][2]
+    finally:
+        bridge.close()
+    binary = {"rgb", "depth", "segmentation", "occupancy"}
+    if os.environ.get("GOLDEN_REGENERATE") == "1":
+        FROM_PYTHON.mkdir(parents=True, exist_ok=True)
+        for name, body in msgs.items():
+            (FROM_PYTHON / f"{name}.bin").write_bytes(body)
+    for name, body in msgs.items():
+        path = FROM_PYTHON / f"{name}.bin"
+        assert path.is_file(), f"{path} missing: run with GOLDEN_REGENERATE=1"
+        pinned = path.read_bytes()
+        if name in binary:
+            assert len(pinned) == len(body), name
+        else:
+            assert _close(json.loads(pinned), json.loads(body), 1e-6), name
+    assert np.array_equal(wire.decode_segmentation(msgs["segmentation"])[0].shape, (18, 32))

@@ -132,3 +132,46 @@ fn golden_files_have_no_strays() {
     found.sort();
     assert_eq!(found, expected, "tests/golden/ holds exactly the vectors this test and the Python test check");
 }
+
+/// Real messages written by the Python bridge (`sim_bridge/tests/test_wire.py`, throw_can trial 0,
+/// 32x18 camera) decode with the Rust types, and their contents are consistent.
+#[test]
+fn python_bridge_messages_decode() {
+    use dataflow_api::View;
+    use dataflow_api::messages::sensor::{DepthView, ImageView, SegmentationView};
+    let dir = golden_dir().join("from_python");
+    let read = |name: &str| std::fs::read(dir.join(format!("{name}.bin"))).unwrap_or_else(|e| panic!("from_python/{name}.bin: {e}"));
+
+    let rgb = read("rgb");
+    let image = ImageView::view_body(&rgb).unwrap();
+    assert_eq!((image.width, image.height, image.encoding), (32, 18, PixelEncoding::Rgb8));
+    let depth = read("depth");
+    let depth = DepthView::view_body(&depth).unwrap();
+    assert_eq!((depth.width, depth.height), (32, 18));
+    let seg = read("segmentation");
+    let seg = SegmentationView::view_body(&seg).unwrap();
+    assert!(seg.names.contains_key("can") && seg.names.contains_key("trash_bin") && seg.names.contains_key("robot"));
+    let grid = OccupancyGrid::decode_body(&read("occupancy")).unwrap();
+    assert_eq!((grid.width, grid.height, grid.resolution, grid.origin_x), (200, 200, 0.05, -5.0));
+    assert!(grid.cells.iter().any(|&c| c == 100) && grid.cells.iter().all(|&c| c == 0 || c == 100));
+
+    let info = CameraInfo::decode_body(&read("camera_info")).unwrap();
+    assert_eq!((info.width, info.height, info.cx, info.cy), (32, 18, 16.0, 9.0));
+    assert!(info.base_from_camera.is_valid() && info.world_from_base.is_valid());
+    let pose = Pose2::decode_body(&read("base_pose")).unwrap();
+    assert!((info.world_from_base.translation[0] - pose.x).abs() < 1e-9);
+
+    let task = Task::decode_body(&read("task")).unwrap();
+    assert_eq!((task.task.as_str(), task.trial, task.steps.len()), ("throw_can", 0, 2));
+    let truth = GroundTruth::decode_body(&read("ground_truth")).unwrap();
+    assert_eq!(truth.steps[0].grasps.len(), 12);
+    assert!(truth.steps.iter().all(|s| s.grasps.iter().chain(&s.motion).all(Pose3::is_valid)));
+
+    let reset = Outcome::decode_body(&read("outcome")).unwrap();
+    assert!(reset.ok && reset.command == "reset");
+    let executed = Outcome::decode_body(&read("outcome_execute")).unwrap();
+    assert_eq!((executed.command.as_str(), executed.success), ("execute", Some(true)));
+    assert!(executed.measured["lift_height_m"] >= 0.08);
+    let bad = Outcome::decode_body(&read("sim_command_bad_reply")).unwrap();
+    assert_eq!(bad.failure.unwrap().kind, "bad_command");
+}
