@@ -18,7 +18,7 @@ use serde_json::json;
 
 use crate::backend::openai::{OpenAiClient, OpenAiConfig};
 use crate::decision::{self, StepContext};
-use crate::mock::{MockServer, synthetic_png, valid_answers};
+use crate::mock::{MockServer, textured_png, valid_answers};
 use crate::operator::{BackendKind, VlmRanker, VlmRankerConfig};
 use crate::prompts::Templates;
 
@@ -157,8 +157,8 @@ pub fn bench_vlm(latency_ms: u64, repeats: usize) -> Result<serde_json::Value, S
     let server = MockServer::start(valid_answers(latency)).map_err(|e| e.to_string())?;
     let openai = OpenAiConfig { base_url: server.base_url(), api_key_env: None, model: "mock".into(), timeout_ms: 10_000, ..Default::default() };
     let config = VlmRankerConfig { backend: BackendKind::Openai, openai: openai.clone(), ..Default::default() };
-    // A mid-sized image: base64 and JSON work are part of what is measured.
-    let png = synthetic_png(640, 360, 90);
+    // Camera-sized, camera-noisy images: base64 and JSON work are part of what is measured.
+    let png = textured_png(1280, 720, 90, 8);
     let rounds = 4;
     let mut walls = Vec::new();
     let mut summary: Option<DecisionSummary> = None;
@@ -203,7 +203,8 @@ pub fn bench_vlm(latency_ms: u64, repeats: usize) -> Result<serde_json::Value, S
         "within_budget": wall <= budget,
         "sequential_peer_wall_ms": sequential_ms,
         "speedup_vs_sequential": sequential_ms / wall,
-        "image": "640x360 PNG, sent base64 in each query",
+        "image_png_bytes": png.len(),
+        "image": "1280x720 textured PNG (the camera's size), sent base64 in every query; ranking queries carry two",
         "server": "local mock chat-completions server (127.0.0.1)",
     }))
 }

@@ -180,8 +180,17 @@ fn serve(stream: TcpStream, handler: &Handler, reqs: &Mutex<Vec<RecordedRequest>
 
 /// A synthetic RGB PNG (a colour gradient with a seed-dependent tint) for tests and benches.
 pub fn synthetic_png(width: u32, height: u32, tint: u8) -> Vec<u8> {
+    textured_png(width, height, tint, 0)
+}
+
+/// Like [`synthetic_png`] with +/- `noise` of pixel noise, so the PNG compresses about as
+/// badly as a camera image does.
+pub fn textured_png(width: u32, height: u32, tint: u8, noise: u8) -> Vec<u8> {
+    let mut rng = crate::rng::SplitMix64::new(tint as u64);
     let img = image::RgbImage::from_fn(width, height, |x, y| {
-        image::Rgb([(x * 255 / width.max(1)) as u8, (y * 255 / height.max(1)) as u8, tint])
+        let mut n = || if noise == 0 { 0 } else { rng.below(2 * noise as usize + 1) as i32 - noise as i32 };
+        let c = |v: u32, n: i32| (v as i32 + n).clamp(0, 255) as u8;
+        image::Rgb([c(x * 255 / width.max(1), n()), c(y * 255 / height.max(1), n()), c(tint as u32, n())])
     });
     let mut out = std::io::Cursor::new(Vec::new());
     img.write_to(&mut out, image::ImageFormat::Png).expect("PNG encoding into memory does not fail");
@@ -192,8 +201,17 @@ pub fn synthetic_png(width: u32, height: u32, tint: u8) -> Vec<u8> {
 /// allowed arrow / point, the first K candidates), after `delay`.
 pub fn valid_answers(delay: Duration) -> impl Fn(&RecordedRequest, usize) -> MockReply + Send + Sync + 'static {
     move |req, _| {
-        let body = req.json();
-        let schema = &body["response_format"]["json_schema"]["schema"]["properties"];
+        // Parse only the response format: the images before it are megabytes of base64, and
+        // the mock stands for a remote server whose work is not ours to count.
+        let format = req
+            .body
+            .rfind("\"response_format\":")
+            .and_then(|at| {
+                let rest = &req.body[at + "\"response_format\":".len()..];
+                serde_json::Deserializer::from_str(rest).into_iter::<serde_json::Value>().next()?.ok()
+            })
+            .unwrap_or(serde_json::Value::Null);
+        let schema = &format["json_schema"]["schema"]["properties"];
         let content = if let Some(e) = schema["direction"]["enum"].as_array() {
             json!({"part": "handle", "reasoning": "mock", "direction": e.get(1).cloned().unwrap_or(json!(-1))})
         } else if let Some(e) = schema["point"]["enum"].as_array() {

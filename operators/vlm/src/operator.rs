@@ -464,9 +464,14 @@ impl VlmRanker {
             let req = self.direction_requests.pop_front().expect("ready");
             let png = self.direction_images.pop_front().expect("ready");
             let sc = self.step_context(req.step).expect("step checked");
-            for vote in 1..=self.config.direction_votes {
-                queries.push(decision::direction_query(&sc, vote, &req.arrows, &png, &self.templates).map_err(failed)?);
+            // One query, base64-encoded once, asked as each vote.
+            let first = decision::direction_query(&sc, 1, &req.arrows, &png, &self.templates).map_err(failed)?;
+            for vote in 2..=self.config.direction_votes {
+                let mut q = first.clone();
+                q.id.vote = vote;
+                queries.push(q);
             }
+            queries.insert(0, first);
             dir_step = Some((req.step, req.arrows));
         }
         if take_point {
@@ -578,7 +583,9 @@ impl VlmRanker {
             let port = ranking_image_port(role).expect("validated");
             let queue = self.ranking_images.get_mut(port).expect("port queue");
             if role == ImageRole::AffordanceRgb {
-                if let Some(newest) = queue.drain(..).last() {
+                let newest = queue.pop_back();
+                queue.clear();
+                if let Some(newest) = newest {
                     self.current_affordance_rgb = Some(newest);
                     self.affordance_rgb_fresh = true;
                 }
@@ -651,7 +658,7 @@ impl VlmRanker {
     /// A CandidateSet as a ranking request of the current step. Its candidates are drawn on
     /// the Obstacle Map+ (visible there) or on the RGB image (visible where they project inside
     /// it, decided once the camera info is in).
-    fn from_candidate_set(&self, set: CandidateSet) -> Result<PendingRanking, OperatorError> {
+    fn pending_of_candidate_set(&self, set: CandidateSet) -> Result<PendingRanking, OperatorError> {
         let (role, needs_camera) = match set.images {
             PromptImages::MapAndAffordanceRgb => (ImageRole::ObstacleMapPlus, false),
             PromptImages::Rgb => (ImageRole::PlainRgb, true),
@@ -746,7 +753,7 @@ impl Operator for VlmRanker {
             "ranking_request" => self.ranking_requests.push_back(msg.decode::<RankingRequest>()?.into()),
             "candidate_set" => {
                 let set: CandidateSet = msg.decode()?;
-                let pending = self.from_candidate_set(set)?;
+                let pending = self.pending_of_candidate_set(set)?;
                 self.ranking_requests.push_back(pending);
             }
             "camera_info" => self.camera = Some(msg.decode()?),

@@ -35,9 +35,11 @@ mod tests {
     use super::*;
     use DirectionOutcome::*;
 
+    type Case<'a> = (&'a [Option<i32>], DirectionOutcome, Option<u32>);
+
     #[test]
     fn table() {
-        let cases: &[(&[Option<i32>], DirectionOutcome, Option<u32>)] = &[
+        let cases: &[Case] = &[
             (&[Some(4), Some(4), Some(4)], Majority, Some(4)),    // unanimity
             (&[Some(4), Some(5), Some(4)], Majority, Some(4)),    // 2-1
             (&[Some(5), Some(4), Some(4)], Majority, Some(4)),    // 2-1, order does not matter

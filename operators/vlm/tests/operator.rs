@@ -200,7 +200,8 @@ fn started(config: VlmRankerConfig) -> (VlmRanker, Captured) {
 fn bad_input_is_a_typed_error_naming_the_cause() {
     let rr = VlmRankerConfig { ranking_input: RankingInput::RankingRequest, ..Default::default() };
     let img = body(&EncodedImage { format: ImageFormat::Png, data: png() });
-    let cases: Vec<(&str, Vec<(&str, &'static dataflow_api::KindInfo, Vec<u8>)>, &str)> = vec![
+    type Input = (&'static str, &'static dataflow_api::KindInfo, Vec<u8>);
+    let cases: Vec<(&str, Vec<Input>, &str)> = vec![
         (
             "duplicate candidate",
             vec![
@@ -375,7 +376,6 @@ fn rgb_only_candidates_are_visible_where_they_project_into_the_image() {
     assert!(out.decoded::<Ranking>("ranking").is_empty(), "waits for the camera info");
     let mut ctx = Context::new("vlm", 1, &mut out);
     op.on_input(received("camera_info", &CameraInfo::KIND, &body(&camera)), &mut ctx).unwrap();
-    drop(ctx);
     let q = out.decoded::<VlmQuery>("queries").into_iter().find(|q| q.id.kind == QueryKind::Ranking).unwrap();
     assert_eq!(q.images.len(), 1);
     assert!(q.prompt.contains("camera view"), "the RGB-only prompt");
@@ -402,7 +402,6 @@ fn the_openai_instruction_parser_decomposes_the_instruction() {
     let mut task = example_task();
     task.instruction = "put the mug on the shelf".into();
     op.on_input(received("task", &Task::KIND, &body(&task)), &mut ctx).unwrap();
-    drop(ctx);
     let parsed = &out.decoded::<dataflow_api::messages::vlm::ParsedInstruction>("steps")[0];
     assert_eq!(parsed.backend, "openai");
     assert_eq!(parsed.steps.iter().map(|s| (s.object.as_str(), s.sub_instruction.as_str())).collect::<Vec<_>>(), [("mug", "pick up the mug."), ("shelf", "put the mug on the shelf.")]);

@@ -273,28 +273,38 @@ impl OpenAiClient {
         }
     }
 
-    fn request_body(&self, messages: &[Value], schema_name: &str, schema: &Value) -> Vec<u8> {
-        let mut body = json!({
-            "model": self.config.model,
-            "temperature": self.config.temperature,
-            "max_tokens": self.config.max_tokens,
-            "messages": messages,
-        });
+    /// The request body. Written by hand around the images so that megabytes of base64 are
+    /// copied once and not scanned for JSON escapes (base64 needs none); everything else goes
+    /// through serde_json. Key order matches serde_json's (sorted).
+    fn request_body(&self, messages: &[ChatMessage<'_>], schema_name: &str, schema: &Value) -> Vec<u8> {
+        let image_bytes: usize = messages.iter().map(ChatMessage::image_len).sum();
+        let mut out = Vec::with_capacity(image_bytes + 16 * 1024);
+        let json = |out: &mut Vec<u8>, v: &dyn erased::Ser| v.write(out);
+        out.extend_from_slice(b"{\"max_tokens\":");
+        json(&mut out, &self.config.max_tokens);
+        out.extend_from_slice(b",\"messages\":");
+        write_messages(&mut out, messages);
+        out.extend_from_slice(b",\"model\":");
+        json(&mut out, &self.config.model);
         match self.config.response_format {
             ResponseFormat::JsonSchema => {
-                body["response_format"] = json!({
-                    "type": "json_schema",
-                    "json_schema": {"name": schema_name, "strict": true, "schema": schema}
-                });
+                out.extend_from_slice(b",\"response_format\":");
+                json(&mut out, &json!({"type": "json_schema", "json_schema": {"name": schema_name, "strict": true, "schema": schema}}));
             }
-            ResponseFormat::JsonObject => body["response_format"] = json!({"type": "json_object"}),
+            ResponseFormat::JsonObject => {
+                out.extend_from_slice(b",\"response_format\":");
+                json(&mut out, &json!({"type": "json_object"}));
+            }
             ResponseFormat::None => {}
         }
-        serde_json::to_vec(&body).expect("a JSON value serialises")
+        out.extend_from_slice(b",\"temperature\":");
+        json(&mut out, &self.config.temperature);
+        out.push(b'}');
+        out
     }
 
     /// Runs a conversation: the request, and one re-ask if the answer is invalid.
-    pub fn chat(&self, mut messages: Vec<Value>, schema_name: &str, schema: &Value, expected: &Expected) -> Result<ChatOutcome, QueryFailure> {
+    pub fn chat(&self, mut messages: Vec<ChatMessage<'_>>, schema_name: &str, schema: &Value, expected: &Expected) -> Result<ChatOutcome, QueryFailure> {
         let mut attempts = 0;
         let mut errors = Vec::new();
         let mut raw_replies: Vec<String> = Vec::new();
@@ -309,10 +319,11 @@ impl OpenAiClient {
                 Ok(parsed) => return Ok(ChatOutcome { parsed, attempts, reasked: ask == 1, errors, raw_replies }),
                 Err(problem) if ask == 0 => {
                     errors.push(format!("invalid answer, re-asked: {problem}"));
-                    messages.push(json!({"role": "assistant", "content": reply}));
-                    messages.push(json!({"role": "user", "content": format!(
-                        "Your previous answer was not valid: {problem}. Answer again with JSON only, following the JSON schema given above."
-                    )}));
+                    messages.push(ChatMessage::text("assistant", reply));
+                    messages.push(ChatMessage::text(
+                        "user",
+                        format!("Your previous answer was not valid: {problem}. Answer again with JSON only, following the JSON schema given above."),
+                    ));
                 }
                 Err(problem) => {
                     let error = VlmError::InvalidAnswer { problem, reasked: true };
@@ -324,34 +335,116 @@ impl OpenAiClient {
     }
 
     /// The chat messages of a query: text, then its images per the configured layout.
-    pub fn query_messages(&self, query: &VlmQuery) -> Vec<Value> {
-        let image_part = |b64: &str| json!({"type": "image_url", "image_url": {"url": format!("data:image/png;base64,{b64}")}});
-        let label = |i: usize, role| json!({"type": "text", "text": format!("Image {}: {}", i + 1, role_name(role))});
-        match self.config.images {
-            ImageLayout::OneMessage => {
-                let mut content = vec![json!({"type": "text", "text": query.prompt})];
-                for (i, img) in query.images.iter().enumerate() {
-                    content.push(label(i, img.role));
-                    content.push(image_part(&img.png_base64));
-                }
-                vec![json!({"role": "user", "content": content})]
-            }
-            ImageLayout::MessagePerImage => {
-                let mut out = Vec::new();
-                let mut first = vec![json!({"type": "text", "text": query.prompt})];
-                let mut images = query.images.iter().enumerate();
-                if let Some((i, img)) = images.next() {
-                    first.push(label(i, img.role));
-                    first.push(image_part(&img.png_base64));
-                }
-                out.push(json!({"role": "user", "content": first}));
-                for (i, img) in images {
-                    out.push(json!({"role": "user", "content": [label(i, img.role), image_part(&img.png_base64)]}));
-                }
-                out
+    pub fn query_messages<'q>(&self, query: &'q VlmQuery) -> Vec<ChatMessage<'q>> {
+        let label = |i: usize, role| Part::Text(format!("Image {}: {}", i + 1, role_name(role)));
+        let mut first = vec![Part::Text(query.prompt.clone())];
+        let mut out = Vec::new();
+        for (i, img) in query.images.iter().enumerate() {
+            let parts = [label(i, img.role), Part::PngBase64(&img.png_base64)];
+            if i == 0 || self.config.images == ImageLayout::OneMessage {
+                first.extend(parts);
+            } else {
+                out.push(ChatMessage { role: "user", content: Content::Parts(parts.into()) });
             }
         }
+        out.insert(0, ChatMessage { role: "user", content: Content::Parts(first) });
+        out
     }
+}
+
+/// One part of a user message.
+#[derive(Debug, Clone)]
+pub enum Part<'a> {
+    Text(String),
+    /// PNG bytes, base64, sent as a `data:image/png;base64,` URL.
+    PngBase64(&'a str),
+}
+
+#[derive(Debug, Clone)]
+pub enum Content<'a> {
+    Text(String),
+    Parts(Vec<Part<'a>>),
+}
+
+/// One chat message of a request.
+#[derive(Debug, Clone)]
+pub struct ChatMessage<'a> {
+    pub role: &'static str,
+    pub content: Content<'a>,
+}
+
+impl<'a> ChatMessage<'a> {
+    pub fn text(role: &'static str, text: impl Into<String>) -> Self {
+        ChatMessage { role, content: Content::Text(text.into()) }
+    }
+    fn image_len(&self) -> usize {
+        match &self.content {
+            Content::Parts(ps) => ps.iter().map(|p| if let Part::PngBase64(b) = p { b.len() + 64 } else { 0 }).sum(),
+            Content::Text(_) => 0,
+        }
+    }
+}
+
+/// serde_json into a byte buffer, behind one object-safe call.
+mod erased {
+    pub trait Ser {
+        fn write(&self, out: &mut Vec<u8>);
+    }
+    impl<T: serde::Serialize> Ser for T {
+        fn write(&self, out: &mut Vec<u8>) {
+            serde_json::to_writer(out, self).expect("serialising into memory does not fail");
+        }
+    }
+}
+
+fn is_base64(s: &str) -> bool {
+    s.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'+' | b'/' | b'='))
+}
+
+fn write_messages(out: &mut Vec<u8>, messages: &[ChatMessage<'_>]) {
+    use erased::Ser;
+    out.push(b'[');
+    for (i, m) in messages.iter().enumerate() {
+        if i > 0 {
+            out.push(b',');
+        }
+        out.extend_from_slice(b"{\"content\":");
+        match &m.content {
+            Content::Text(t) => t.write(out),
+            Content::Parts(parts) => {
+                out.push(b'[');
+                for (j, p) in parts.iter().enumerate() {
+                    if j > 0 {
+                        out.push(b',');
+                    }
+                    match p {
+                        Part::Text(t) => {
+                            out.extend_from_slice(b"{\"text\":");
+                            t.write(out);
+                            out.extend_from_slice(b",\"type\":\"text\"}");
+                        }
+                        Part::PngBase64(b64) => {
+                            out.extend_from_slice(b"{\"image_url\":{\"url\":");
+                            if is_base64(b64) {
+                                out.extend_from_slice(b"\"data:image/png;base64,");
+                                out.extend_from_slice(b64.as_bytes());
+                                out.push(b'"');
+                            } else {
+                                // Not base64 (a hostile recording): escape it like any string.
+                                format!("data:image/png;base64,{b64}").write(out);
+                            }
+                            out.extend_from_slice(b"},\"type\":\"image_url\"}");
+                        }
+                    }
+                }
+                out.push(b']');
+            }
+        }
+        out.extend_from_slice(b",\"role\":");
+        m.role.write(out);
+        out.push(b'}');
+    }
+    out.push(b']');
 }
 
 /// How an image is named to the model, matching the prompts' wording.
@@ -472,6 +565,32 @@ mod tests {
         assert!(matches!(OpenAiClient::with_key_lookup(bad, lookup), Err(VlmError::Config(_))));
         let bad = OpenAiConfig { base_url: "ftp://x".into(), api_key_env: None, ..Default::default() };
         assert!(matches!(OpenAiClient::with_key_lookup(bad, lookup), Err(VlmError::Config(_))));
+    }
+
+    #[test]
+    fn the_hand_written_request_body_is_the_json_it_should_be() {
+        let c = OpenAiClient::with_key_lookup(OpenAiConfig { api_key_env: None, ..Default::default() }, |_| None).unwrap();
+        let msgs = vec![
+            ChatMessage { role: "user", content: Content::Parts(vec![Part::Text("say \"hi\"\n\u{e9}\u{0}".into()), Part::PngBase64("iVBORw0K+/=="), Part::PngBase64("not\"base64")]) },
+            ChatMessage::text("assistant", "{\"x\": 1}"),
+        ];
+        let schema = json!({"type": "object"});
+        let body: Value = serde_json::from_slice(&c.request_body(&msgs, "n", &schema)).expect("valid JSON");
+        let expected = json!({
+            "model": "gpt-4o",
+            "temperature": 0.5,
+            "max_tokens": 1024,
+            "messages": [
+                {"role": "user", "content": [
+                    {"type": "text", "text": "say \"hi\"\n\u{e9}\u{0}"},
+                    {"type": "image_url", "image_url": {"url": "data:image/png;base64,iVBORw0K+/=="}},
+                    {"type": "image_url", "image_url": {"url": "data:image/png;base64,not\"base64"}}
+                ]},
+                {"role": "assistant", "content": "{\"x\": 1}"}
+            ],
+            "response_format": {"type": "json_schema", "json_schema": {"name": "n", "strict": true, "schema": {"type": "object"}}}
+        });
+        assert_eq!(body, expected);
     }
 
     #[test]
