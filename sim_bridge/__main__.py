@@ -64,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     outcomes = run_demo(bridge, args.task, args.trial, args.pose)
     for o in outcomes:
         print(json.dumps(o))
+    if bridge.world is not None and args.png is None and args.pose == "good":
+        write_png(EXAMPLES / f"{args.task}_after.png", sensors.render_observer(bridge.world, sensors.CameraSpec(640, 360, 60.0)))
     last = outcomes[-1]
     return 0 if last.get("ok") and last.get("success", True) else 1
 

@@ -62,6 +62,9 @@ class Bridge:
         self.world: World | None = None
         self.executor: Executor | None = None
         self.stopped = False
+        # The grid depends only on scene bodies: recast after reset and execute, not after
+        # move_base or observe (the robot is not in the grid).
+        self._grid: wire.Grid | None = None
 
     def close(self) -> None:
         if pb.isConnected(self.client):
@@ -102,6 +105,7 @@ class Bridge:
         if cmd.type == "execute":
             assert cmd.step is not None and cmd.trajectory is not None
             r = self.executor.execute(cmd.step, cmd.trajectory)
+            self._grid = None
             return self.observe() + [self._outcome(cmd.request_id, "execute", r.ok, r.success, r.failure, r.measured)]
         raise CommandError(f"unhandled command {cmd.type}")
 
@@ -110,6 +114,7 @@ class Bridge:
             self.world.remove()
         self.world = build_world(self.client, self.robot, generate_trial(scene, trial, self.config.seed))
         self.executor = Executor(self.world)
+        self._grid = None
         return ([("task", wire.KIND_TASK, wire.encode_json(truth.task_message(self.world))),
                  ("ground_truth", wire.KIND_GROUND_TRUTH, wire.encode_json(truth.ground_truth(self.world)))]
                 + self.observe() + [self._outcome(request_id, "reset", True)])
@@ -126,7 +131,9 @@ class Bridge:
             ("base_pose", wire.KIND_POSE2, wire.encode_json(wire.pose2(x, y, math.atan2(math.sin(yaw), math.cos(yaw))))),
         ]
         if self.config.occupancy:
-            out.append(("occupancy", wire.KIND_OCCUPANCY_GRID, wire.encode_grid(occupancy.occupancy_grid(self.world))))
+            if self._grid is None:
+                self._grid = occupancy.occupancy_grid(self.world)
+            out.append(("occupancy", wire.KIND_OCCUPANCY_GRID, wire.encode_grid(self._grid)))
         return out
 
     def _outcome(self, request_id: int, command: str, ok: bool, success: bool | None = None,

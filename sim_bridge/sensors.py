@@ -66,7 +66,7 @@ def render(world: World, spec: CameraSpec) -> Frame:
     view = pb.computeViewMatrix(eye.tolist(), (eye + forward).tolist(), (-down).tolist())
     _, _, rgba, zbuf, seg = pb.getCameraImage(
         spec.width, spec.height, view, projection(spec), renderer=pb.ER_TINY_RENDERER,
-        flags=pb.ER_NO_SEGMENTATION_MASK * 0, physicsClientId=world.client)
+        physicsClientId=world.client)
     rgb = np.asarray(rgba, np.uint8).reshape(spec.height, spec.width, 4)[:, :, :3].copy()
     depth = linearise_depth(np.asarray(zbuf, np.float32).reshape(spec.height, spec.width), spec.near, spec.far)
     seg = np.asarray(seg, np.int64).reshape(spec.height, spec.width)
@@ -101,3 +101,16 @@ def backproject(depth: np.ndarray, info: dict[str, Any], world_from_camera: np.n
     d = depth[v, u].astype(np.float64)
     pts = np.stack([(u + 0.5 - info["cx"]) * d / info["fx"], (v + 0.5 - info["cy"]) * d / info["fy"], d, np.ones_like(d)])
     return (world_from_camera @ pts)[:3].T
+
+
+def render_observer(world: World, spec: CameraSpec, distance: float = 2.2, height: float = 1.8) -> np.ndarray:
+    """RGB from an observer camera beside (arm side) and above the robot, looking at the first step's
+    object (for example images only; not a robot sensor)."""
+    x, y, yaw = world.robot.base_pose()
+    target = world.object_pose(world.trial.scene.steps[0].object)[:3, 3] + np.array([0, 0, 0.5])
+    back, left = -0.6, distance  # beside the robot, on its arm's side
+    eye = np.array([x + back * math.cos(yaw) - left * math.sin(yaw), y + back * math.sin(yaw) + left * math.cos(yaw), height])
+    view = pb.computeViewMatrix(eye.tolist(), target.tolist(), [0, 0, 1])
+    _, _, rgba, _, _ = pb.getCameraImage(spec.width, spec.height, view, projection(spec), renderer=pb.ER_TINY_RENDERER,
+                                         flags=pb.ER_NO_SEGMENTATION_MASK, physicsClientId=world.client)
+    return np.asarray(rgba, np.uint8).reshape(spec.height, spec.width, 4)[:, :, :3].copy()

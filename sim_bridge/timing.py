@@ -40,6 +40,17 @@ def measure(runs: int = 5) -> dict[str, Any]:
         state["i"] += 1
 
     reset_s, _ = _median(reset, runs)
+    full = Bridge(BridgeConfig(width=1280, height=720, occupancy=True))
+    full_reset_s, _ = _median(lambda: full.handle(wire.encode_json(
+        {"type": "reset", "request_id": 0, "task": "open_cabinet", "trial": 1})), 3)
+    full.close()
+    import pybullet as pb
+    w = bridge.world
+    assert w is not None
+    view = pb.computeViewMatrix([0, 0, 1.2], [0, 1, 0.8], [0, 0, 1])
+    proj = sensors.projection(sensors.CameraSpec())
+    rgb_only_s, _ = _median(lambda: pb.getCameraImage(1280, 720, view, proj, renderer=pb.ER_TINY_RENDERER,
+                                                      flags=pb.ER_NO_SEGMENTATION_MASK, physicsClientId=w.client), runs)
     render_s, _ = _median(lambda: sensors.render(bridge.world, sensors.CameraSpec(1280, 720)), runs)  # type: ignore[arg-type]
     grid_s, _ = _median(lambda: occupancy.occupancy_grid(bridge.world), 3)  # type: ignore[arg-type]
     encode_s, _ = _median(lambda: wire.encode_depth(sensors.render(bridge.world, sensors.CameraSpec(320, 180)).depth), 3)  # type: ignore[arg-type]
@@ -63,6 +74,8 @@ def measure(runs: int = 5) -> dict[str, Any]:
         "machine_note": "2 shared cores, pybullet 3.2.7 DIRECT + TinyRenderer",
         "reset_s_median": reset_s,
         "render_1280x720_s_median": render_s,
+        "render_1280x720_rgb_depth_only_s_median": rgb_only_s,
+        "bridge_reset_command_full_s_median (build + truth + 1280x720 sensors + grid + encode)": full_reset_s,
         "occupancy_grid_200x200_s_median": grid_s,
         "render_320x180_plus_depth_encode_s_median": encode_s,
         "execute_trajectory_s_median": statistics.median(execute_s),

@@ -74,3 +74,23 @@ def test_occupancy_grid_marks_the_scene(bridge: Bridge) -> None:
     assert cell(0.0, 2.95) == 0 and cell(0.0, 3.05) == 100, "walls at y = 3 m"
     back = wire.decode_grid(wire.encode_grid(grid))
     assert np.array_equal(back.cells, grid.cells)
+
+
+def test_occupancy_follows_the_opened_door() -> None:
+    """The grid is recast after execute: the opened cabinet door occupies new cells."""
+    from sim_bridge.bridge import BridgeConfig
+    from sim_bridge.demo import run_demo
+
+    b = Bridge(BridgeConfig(width=32, height=18, occupancy=True))
+    try:
+        run_demo(b, "open_cabinet", 0, steps=0)
+        before = wire.decode_grid([m for m in b.handle(wire.encode_json({"type": "observe", "request_id": 1}))
+                                   if m[0] == "occupancy"][0][2]).cells
+        outcomes = run_demo(b, "open_cabinet", 0)
+        assert outcomes[-1]["success"] is True
+        after = wire.decode_grid([m for m in b.handle(wire.encode_json({"type": "observe", "request_id": 2}))
+                                  if m[0] == "occupancy"][0][2]).cells
+        # run_demo resets, so compare against a fresh reset's grid: only the door may differ.
+        assert int(((after == 100) & (before == 0)).sum()) >= 3, "the open door blocks cells in front of the cabinet"
+    finally:
+        b.close()
