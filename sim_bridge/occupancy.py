@@ -19,7 +19,8 @@ RAY_BATCH = 8000    # below pybullet's MAX_RAY_INTERSECTION_BATCH_SIZE
 
 
 def occupancy_grid(world: World, size: int = SIZE, resolution: float = RESOLUTION,
-                   origin: tuple[float, float] | None = None) -> Grid:
+                   origin: tuple[float, float] | None = None, prefilter: bool = True) -> Grid:
+    """``prefilter`` casts only the rays inside some body's xy bounding box (same result, faster)."""
     if origin is None:
         origin = (-size * resolution / 2, -size * resolution / 2)
     offsets = (np.array([0.25, 0.75]) * resolution)
@@ -35,12 +36,23 @@ def occupancy_grid(world: World, size: int = SIZE, resolution: float = RESOLUTIO
     saved = pb.getBasePositionAndOrientation(robot.body, physicsClientId=world.client)
     pb.resetBasePositionAndOrientation(robot.body, [0, 0, -50.0], [0, 0, 0, 1], physicsClientId=world.client)
     floor = world.bodies["floor"].body
+    # Only rays inside some body's bounding box (xy) can hit it: cast those alone.
+    candidate = np.full(len(starts), not prefilter)
+    for sb in (world.bodies.values() if prefilter else ()):
+        if sb.body == floor:
+            continue
+        for link in range(-1, pb.getNumJoints(sb.body, physicsClientId=world.client)):
+            lo, hi = pb.getAABB(sb.body, link, physicsClientId=world.client)
+            if hi[2] < BLOCK_Z_MIN or lo[2] > BLOCK_Z_MAX:
+                continue
+            candidate |= ((starts[:, 0] >= lo[0]) & (starts[:, 0] <= hi[0]) & (starts[:, 1] >= lo[1]) & (starts[:, 1] <= hi[1]))
+    idx = np.nonzero(candidate)[0]
     hit = np.zeros(len(starts), bool)
     try:
-        for i in range(0, len(starts), RAY_BATCH):
-            res = pb.rayTestBatch(starts[i:i + RAY_BATCH].tolist(), ends[i:i + RAY_BATCH].tolist(),
-                                  physicsClientId=world.client)
-            hit[i:i + RAY_BATCH] = [r[0] >= 0 and r[0] != floor for r in res]
+        for i in range(0, len(idx), RAY_BATCH):
+            batch = idx[i:i + RAY_BATCH]
+            res = pb.rayTestBatch(starts[batch].tolist(), ends[batch].tolist(), physicsClientId=world.client)
+            hit[batch] = [r[0] >= 0 and r[0] != floor for r in res]
     finally:
         pb.resetBasePositionAndOrientation(robot.body, saved[0], saved[1], physicsClientId=world.client)
     sub = hit.reshape(2 * size, 2 * size)

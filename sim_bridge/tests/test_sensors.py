@@ -72,6 +72,7 @@ def test_occupancy_grid_marks_the_scene(bridge: Bridge) -> None:
     x, y, _ = world.robot.base_pose()
     assert cell(x, y) == 0, "the robot itself is not an obstacle"
     assert cell(0.0, 2.95) == 0 and cell(0.0, 3.05) == 100, "walls at y = 3 m"
+    assert np.array_equal(occupancy.occupancy_grid(world, prefilter=False).cells, grid.cells), "the prefilter changes nothing"
     back = wire.decode_grid(wire.encode_grid(grid))
     assert np.array_equal(back.cells, grid.cells)
 
