@@ -120,12 +120,16 @@ class Executor:
             allow = wp.attach  # the hand may touch what it is about to grasp on this segment
             for i in range(1, n + 1):
                 robot.set_joints(ARM_JOINTS, q + (target - q) * i / n)
+                last_free = q + (target - q) * (i - 1) / n
                 slip = self._carry()
                 if slip is not None:
                     return Result(True, success=False, failure=("grasp_slipped", f"at waypoint {k} (step {i}/{n}): {slip}"),
                                   measured=self.measure(step))
                 bad = self._contacts(allow)
                 if bad:
+                    # The arm stops at the last collision-free step, so the next command starts clear.
+                    robot.set_joints(ARM_JOINTS, last_free)
+                    self._carry()
                     return Result(True, success=False, failure=("arm_collision", f"at waypoint {k} (step {i}/{n}): {bad}"),
                                   measured=self.measure(step))
             q = target

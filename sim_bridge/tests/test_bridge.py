@@ -114,6 +114,8 @@ def test_arm_collision_names_waypoint_and_body(bridge: Bridge) -> None:
     out = outcome_of(send(bridge, {"type": "execute", "request_id": 8, "step": 0, "trajectory": trajectory([HOME, reach])}))
     assert out["ok"] and out["success"] is False and out["failure"]["kind"] == "arm_collision", out
     assert "waypoint 1" in out["failure"]["detail"] and "cabinet" in out["failure"]["detail"]
+    from sim_bridge.world import robot_contacts
+    assert robot_contacts(bridge.world) == [], "the arm stopped at the last collision-free step"  # type: ignore[arg-type]
 
 
 def test_shutdown_stops(bridge: Bridge) -> None:
