@@ -13,7 +13,7 @@ use rand::{RngExt, SeedableRng};
 use serde::Deserialize;
 
 use crate::collision::{CollisionConfig, CollisionModel, GridObstacles, Scene, SceneBox};
-use crate::ik::{IkConfig, IkSolver, IkTarget, default_tip_from_tool};
+use crate::ik::{IkConfig, IkSolver, IkTarget, default_tip_from_tool, thread_cpu_ns};
 use crate::model::{RobotModel, find_tiago_urdf};
 
 /// Parameters of [`bench_ik`].
@@ -60,6 +60,7 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
 
     // IK trials.
     let mut times = Vec::with_capacity(p.trials);
+    let mut cpu_times = Vec::with_capacity(p.trials);
     let mut ok = 0usize;
     let mut targets = Vec::with_capacity(p.trials);
     let mut pos_err_max: f64 = 0.0;
@@ -68,8 +69,9 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
         let q_true = random_q(&mut rng);
         let seed = random_q(&mut rng);
         let target = IkTarget { base_from_tool: solver.fk_tool(&q_true), free_axis_rotation: false };
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), thread_cpu_ns());
         let r = solver.solve(&target, &seed);
+        cpu_times.push((thread_cpu_ns() - c0) as f64 / 1e3);
         times.push(t0.elapsed().as_secs_f64() * 1e6);
         if let Err(e) = &r {
             let key = e.to_string().split(':').next().unwrap_or("").to_string();
@@ -86,12 +88,16 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
         targets.push((model.fk_tip(&q_true), seed));
     }
     let mean = times.iter().sum::<f64>() / times.len().max(1) as f64;
+    let cpu_mean = cpu_times.iter().sum::<f64>() / cpu_times.len().max(1) as f64;
     times.sort_by(f64::total_cmp);
+    cpu_times.sort_by(f64::total_cmp);
 
     // Out of reach: 3 m in front of the robot at shoulder height.
     let far = IkTarget { base_from_tool: Isometry3::translation(3.0, 0.0, 1.0), free_axis_rotation: false };
-    let t0 = Instant::now();
-    let far_result = solver.solve(&far, &random_q(&mut rng));
+    let far_seed = random_q(&mut rng);
+    let (t0, c0) = (Instant::now(), thread_cpu_ns());
+    let far_result = solver.solve(&far, &far_seed);
+    let far_cpu_us = (thread_cpu_ns() - c0) as f64 / 1e3;
     let far_us = t0.elapsed().as_secs_f64() * 1e6;
 
     // Collision throughput: base at the origin, a 4 m x 4 m grid with a table-like block and
@@ -115,13 +121,15 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
     };
     let configs: Vec<Vec<f64>> = (0..p.collision_checks).map(|_| random_q(&mut rng)).collect();
     let world_from_base = Isometry3::identity();
-    let t0 = Instant::now();
+    let (t0, c0) = (Instant::now(), thread_cpu_ns());
     let mut colliding = 0usize;
     for q in &configs {
         colliding += collision.check(&model, q, &world_from_base, &scene).is_some() as usize;
     }
+    let cpu_secs = (thread_cpu_ns() - c0) as f64 / 1e9;
     let secs = t0.elapsed().as_secs_f64();
-    let checks_per_s = configs.len() as f64 / secs;
+    let checks_per_s = configs.len() as f64 / cpu_secs;
+    let checks_per_wall_s = configs.len() as f64 / secs;
 
     // pybullet peer on a random subset of the same targets.
     let (pb_rate, pb_p50, pb_mean, pb_n) = if p.pybullet_subset > 0 {
@@ -169,14 +177,18 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
         (serde_json::Value::Null, serde_json::Value::Null, serde_json::Value::Null, serde_json::json!(0))
     };
 
-    let p50 = percentile(&times, 0.5);
+    let p50 = percentile(&cpu_times, 0.5);
     Ok(serde_json::json!({
         "trials": p.trials,
         "success_rate": ok as f64 / p.trials.max(1) as f64,
         "p50_us": p50,
-        "p99_us": percentile(&times, 0.99),
-        "mean_us": mean,
-        "max_us": times.last().copied().unwrap_or(f64::NAN),
+        "p99_us": percentile(&cpu_times, 0.99),
+        "mean_us": cpu_mean,
+        "max_us": cpu_times.last().copied().unwrap_or(f64::NAN),
+        "timing": "p50/p99/mean/max_us and collision_checks_per_s are per thread CPU time (the machine is shared: preemption inflates wall time); *_wall_* are wall clock",
+        "p50_wall_us": percentile(&times, 0.5),
+        "p99_wall_us": percentile(&times, 0.99),
+        "mean_wall_us": mean,
         "max_position_error_m": pos_err_max,
         "failures": failures,
         "time_budget_us": config.time_budget_us,
@@ -185,14 +197,16 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
         "pybullet_mean_us": pb_mean,
         "pybullet_n": pb_n,
         "pybullet_restarts": p.pybullet_restarts,
-        "speedup_p50_vs_pybullet": pb_p50.as_f64().map(|v| v / p50),
+        "speedup_p50_wall_vs_pybullet": pb_p50.as_f64().map(|v| v / percentile(&times, 0.5)),
         "collision_checks_per_s": checks_per_s,
+        "collision_checks_per_wall_s": checks_per_wall_s,
         "collision_configs": configs.len(),
         "collision_colliding_fraction": colliding as f64 / configs.len().max(1) as f64,
         "collision_pairs_checked": collision.pairs.len(),
         "collision_pairs_always_colliding": collision.always_colliding.len(),
-        "out_of_reach_3m_us": far_us,
+        "out_of_reach_3m_us": far_cpu_us,
+        "out_of_reach_3m_wall_us": far_us,
         "out_of_reach_3m_result": match far_result { Err(e) => e.to_string(), Ok(_) => "solved (wrong)".into() },
-        "machine_note": "2 shared cores; times are wall clock of one thread",
+        "pybullet_timing": "wall clock per target (pybullet in its own process)",
     }))
 }

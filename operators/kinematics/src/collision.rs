@@ -24,7 +24,8 @@
 //! **Math boundary.** parry3d 0.31 is built on glam f32 (`glamx`); the kinematics is nalgebra
 //! f64. [`to_parry_pose`] is the one conversion.
 
-use nalgebra::{Isometry3, Vector3};
+use dataflow_api::geometry::{Cell, GridFrame};
+use nalgebra::Isometry3;
 use parry3d::bounding_volume::{Aabb, BoundingVolume};
 use parry3d::math::{Pose, Vec3};
 use parry3d::query::intersection_test;
@@ -93,12 +94,11 @@ pub struct SceneBox {
     pub half_extents: [f64; 3],
 }
 
-/// Occupied cells of a world-aligned grid as boxes `[0, height_m]`.
+/// Occupied cells of a world-aligned grid as boxes `[0, height_m]`. Cell geometry comes from
+/// `dataflow_api::geometry::GridFrame` (the one place for world <-> cell conversions).
 #[derive(Debug, Clone)]
 pub struct GridObstacles {
-    pub origin_x: f64,
-    pub origin_y: f64,
-    pub resolution: f64,
+    pub frame: GridFrame,
     pub width: usize,
     pub height: usize,
     /// Row-major (rows in increasing y), true = obstacle.
@@ -110,12 +110,12 @@ impl GridObstacles {
     /// From an occupancy grid: cells == 100 (and 255 if `unknown_is_obstacle`) are obstacles,
     /// except those whose centre lies within a disc of `keep_free` (centre xy, radius).
     pub fn from_grid(grid: &dataflow_api::messages::sensor::OccupancyGrid, height_m: f64, unknown_is_obstacle: bool, keep_free: &[([f64; 2], f64)]) -> Result<GridObstacles, String> {
+        let frame = GridFrame::of(grid);
         let (w, h) = (grid.width as usize, grid.height as usize);
-        if grid.cells.len() != w * h {
+        if grid.cells.len() != frame.len() {
             return Err(format!("occupancy grid has {} cells for {w}x{h}", grid.cells.len()));
         }
-        let res = grid.resolution as f64;
-        if !(res.is_finite() && res > 0.0 && grid.origin_x.is_finite() && grid.origin_y.is_finite()) {
+        if !frame.is_valid() {
             return Err("occupancy grid resolution/origin not finite and positive".into());
         }
         if !(height_m.is_finite() && height_m > 0.0) {
@@ -127,8 +127,7 @@ impl GridObstacles {
                 let c = grid.cells[row * w + col];
                 let mut occ = c == dataflow_api::messages::sensor::CELL_OCCUPIED || (unknown_is_obstacle && c == dataflow_api::messages::sensor::CELL_UNKNOWN);
                 if occ {
-                    let x = grid.origin_x + (col as f64 + 0.5) * res;
-                    let y = grid.origin_y + (row as f64 + 0.5) * res;
+                    let [x, y] = frame.cell_center(Cell { col: col as u32, row: row as u32 });
                     if keep_free.iter().any(|(p, r)| (x - p[0]).hypot(y - p[1]) <= *r) {
                         occ = false;
                     }
@@ -136,7 +135,7 @@ impl GridObstacles {
                 occupied.push(occ);
             }
         }
-        Ok(GridObstacles { origin_x: grid.origin_x, origin_y: grid.origin_y, resolution: res, width: w, height: h, occupied, height_m })
+        Ok(GridObstacles { frame, width: w, height: h, occupied, height_m })
     }
 }
 
@@ -171,6 +170,11 @@ pub struct CollisionModel {
     poses: Vec<Vec<Pose>>,
     aabbs: Vec<Vec<Aabb>>,
     link_aabb: Vec<Aabb>,
+    /// Shape-local AABBs (transformed per check: much cheaper than a hull's exact AABB).
+    local_aabbs: Vec<Vec<Aabb>>,
+    /// Per anchor frame: the AABB of all its links (a first, coarse filter).
+    anchor_aabb: Vec<Aabb>,
+    anchor_of: Vec<usize>,
 }
 
 fn anchor_index(a: Anchor) -> usize {
@@ -260,6 +264,9 @@ impl CollisionModel {
             poses: links.iter().map(|l| vec![Pose::IDENTITY; l.shapes.len()]).collect(),
             aabbs: links.iter().map(|l| vec![Aabb::new_invalid(); l.shapes.len()]).collect(),
             link_aabb: vec![Aabb::new_invalid(); n],
+            local_aabbs: links.iter().map(|l| l.shapes.iter().map(|(_, sh)| sh.compute_local_aabb()).collect()).collect(),
+            anchor_aabb: vec![Aabb::new_invalid(); model.dof() + 1],
+            anchor_of: links.iter().map(|l| anchor_index(l.anchor)).collect(),
             links,
             pairs: candidate_pairs.clone(),
             always_colliding: Vec::new(),
@@ -297,25 +304,29 @@ impl CollisionModel {
 
     /// Computes world poses and AABBs of every shape.
     fn place(&mut self, base_from_frame: &[Isometry3<f64>], world_from_base: &Isometry3<f64>) {
+        for a in self.anchor_aabb.iter_mut() {
+            *a = Aabb::new_invalid();
+        }
         for (li, l) in self.links.iter().enumerate() {
             let world_from_anchor = match l.anchor {
                 Anchor::Base => *world_from_base,
                 Anchor::Joint(k) => world_from_base * base_from_frame[k],
             };
             let mut acc = Aabb::new_invalid();
-            for (si, (anchor_from_shape, shape)) in l.shapes.iter().enumerate() {
+            for (si, (anchor_from_shape, _)) in l.shapes.iter().enumerate() {
                 let pose = to_parry_pose(&(world_from_anchor * anchor_from_shape));
-                let aabb = shape.compute_aabb(&pose);
+                let aabb = self.local_aabbs[li][si].transform_by(&pose);
                 acc.merge(&aabb);
                 self.poses[li][si] = pose;
                 self.aabbs[li][si] = aabb;
             }
             self.link_aabb[li] = acc;
+            self.anchor_aabb[self.anchor_of[li]].merge(&acc);
         }
     }
 
     fn pair_intersects(&self, a: usize, b: usize) -> bool {
-        if !self.link_aabb[a].intersects(&self.link_aabb[b]) {
+        if !self.anchor_aabb[self.anchor_of[a]].intersects(&self.anchor_aabb[self.anchor_of[b]]) || !self.link_aabb[a].intersects(&self.link_aabb[b]) {
             return false;
         }
         for (sa, (_, shape_a)) in self.links[a].shapes.iter().enumerate() {
@@ -331,7 +342,7 @@ impl CollisionModel {
     }
 
     fn link_hits(&self, a: usize, pose: &Pose, shape: &dyn Shape, aabb: &Aabb) -> bool {
-        if !self.link_aabb[a].intersects(aabb) {
+        if !self.anchor_aabb[self.anchor_of[a]].intersects(aabb) || !self.link_aabb[a].intersects(aabb) {
             return false;
         }
         self.links[a].shapes.iter().enumerate().any(|(sa, (_, s))| {
@@ -365,29 +376,37 @@ impl CollisionModel {
             }
         }
         if let Some(g) = &scene.grid {
-            let res = g.resolution;
+            let res = g.frame.resolution;
             let cell = Cuboid::new(Vec3::new(res as f32 / 2.0, res as f32 / 2.0, g.height_m as f32 / 2.0));
+            // Inclusive cell range under an AABB, None when it misses the grid or is above the boxes.
+            let range = |bb: &Aabb| -> Option<(usize, usize, usize, usize)> {
+                if bb.mins.z as f64 > g.height_m || g.width == 0 || g.height == 0 {
+                    return None;
+                }
+                let (c0, r0) = g.frame.cell_coords(bb.mins.x as f64, bb.mins.y as f64);
+                let (c1, r1) = g.frame.cell_coords(bb.maxs.x as f64, bb.maxs.y as f64);
+                if c1 < 0 || r1 < 0 || c0 >= g.width as i64 || r0 >= g.height as i64 {
+                    return None;
+                }
+                Some((c0.max(0) as usize, r0.max(0) as usize, (c1 as usize).min(g.width - 1), (r1 as usize).min(g.height - 1)))
+            };
+            let any_occupied = |(c0, r0, c1, r1): (usize, usize, usize, usize)| (r0..=r1).any(|row| g.occupied[row * g.width + c0..=row * g.width + c1].iter().any(|&o| o));
+            let mut anchor_clear = vec![false; self.anchor_aabb.len()];
+            for (i, bb) in self.anchor_aabb.iter().enumerate() {
+                anchor_clear[i] = range(bb).is_none_or(|r| !any_occupied(r));
+            }
             for &a in &self.arm_links {
-                let bb = self.link_aabb[a];
-                if bb.mins.z as f64 > g.height_m {
+                if anchor_clear[self.anchor_of[a]] {
                     continue;
                 }
-                let c0 = (((bb.mins.x as f64 - g.origin_x) / res).floor().max(0.0)) as usize;
-                let r0 = (((bb.mins.y as f64 - g.origin_y) / res).floor().max(0.0)) as usize;
-                let c1 = ((bb.maxs.x as f64 - g.origin_x) / res).floor();
-                let r1 = ((bb.maxs.y as f64 - g.origin_y) / res).floor();
-                if c1 < 0.0 || r1 < 0.0 {
-                    continue;
-                }
-                let c1 = (c1 as usize).min(g.width.saturating_sub(1));
-                let r1 = (r1 as usize).min(g.height.saturating_sub(1));
+                let Some((c0, r0, c1, r1)) = range(&self.link_aabb[a]) else { continue };
                 for row in r0..=r1 {
                     for col in c0..=c1 {
-                        if row >= g.height || col >= g.width || !g.occupied[row * g.width + col] {
+                        if !g.occupied[row * g.width + col] {
                             continue;
                         }
-                        let centre = Vector3::new(g.origin_x + (col as f64 + 0.5) * res, g.origin_y + (row as f64 + 0.5) * res, g.height_m / 2.0);
-                        let pose = to_parry_pose(&Isometry3::translation(centre.x, centre.y, centre.z));
+                        let [x, y] = g.frame.cell_center(Cell { col: col as u32, row: row as u32 });
+                        let pose = to_parry_pose(&Isometry3::translation(x, y, g.height_m / 2.0));
                         let aabb = cell.compute_aabb(&pose);
                         if self.link_hits(a, &pose, &cell, &aabb) {
                             return Some(Contact { link: self.links[a].name.clone(), other: format!("grid cell ({col}, {row})"), self_collision: false });

@@ -213,7 +213,8 @@ impl IkSolver {
         Eval { err, pos, rot, cost }
     }
 
-    /// One damped-least-squares descent from `q`. Returns (converged, last evaluation, joints
+    /// One damped-least-squares descent from `q`.
+    #[allow(clippy::needless_range_loop)] // joint k indexes q, limits, the Jacobian and the active set together Returns (converged, last evaluation, joints
     /// pinned at a limit by the last step).
     fn attempt(&mut self, target: &IkTarget, q: &mut [f64], iterations: &mut u32, start: u64, budget: u64) -> (bool, Eval, Vec<String>) {
         let n = q.len();
@@ -311,15 +312,19 @@ impl IkSolver {
     }
 }
 
-/// This thread's CPU time, microseconds.
-fn thread_cpu_us() -> u64 {
+/// This thread's CPU time, nanoseconds (0 if the clock is unavailable).
+pub fn thread_cpu_ns() -> u64 {
     let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: clock_gettime writes one timespec into the valid pointer we pass.
     let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
     if rc != 0 {
         return 0;
     }
-    ts.tv_sec as u64 * 1_000_000 + ts.tv_nsec as u64 / 1_000
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+fn thread_cpu_us() -> u64 {
+    thread_cpu_ns() / 1_000
 }
 
 /// `[target - tool position; rotation vector taking tool to target]` in the base frame. In

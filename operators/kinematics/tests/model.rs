@@ -1,4 +1,7 @@
 //! FK against pybullet, IK round trips, reach rejection, joint limits, collisions, bad URDFs.
+// `.err().expect(..)` rather than `expect_err`: on failure the latter would print the whole
+// robot model (hundreds of kB).
+#![allow(clippy::err_expect)]
 
 use std::path::Path;
 use std::sync::OnceLock;
