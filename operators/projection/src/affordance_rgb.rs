@@ -93,7 +93,9 @@ pub struct ArrowVisibility {
     pub index: u8,
     /// Projection of the arrow's tip (may lie outside the image); `None` behind the camera.
     pub tip_pixel: Option<[f64; 2]>,
-    /// Where the label is drawn (the farthest visible part), `None` if nothing is visible.
+    /// Where the number is drawn: the farthest visible part of the arrow, else (arrow hidden
+    /// or out of view all along) its last point that projects into the image; `None` when no
+    /// part of it projects into the image.
     pub label_pixel: Option<[f64; 2]>,
     /// Fraction of the centreline in view and not occluded.
     pub visible_fraction: f64,
@@ -349,14 +351,22 @@ fn arrow_visibility(floor: &FloorCamera<'_>, arrow: &FloorArrow) -> ArrowVisibil
     let tip_pixel = floor.camera.project(floor.to_camera(arrow.end));
     let n = ((arrow.length_m / SAMPLE_STEP_M).ceil() as usize).max(1);
     let mut visible = 0usize;
-    let mut label_pixel = None;
+    let (mut last_visible, mut last_in_image) = (None, None);
     for i in 0..=n {
         let s = arrow.length_m * i as f64 / n as f64;
-        if let Some(uv) = floor.visible_pixel(arrow.at(s)) {
+        let p = arrow.at(s);
+        if let Some(uv) = floor.visible_pixel(p) {
             visible += 1;
-            label_pixel = Some(uv);
+            last_visible = Some(uv);
+        }
+        if let Some(uv) = floor.camera.project(floor.to_camera(p)).filter(|uv| floor.camera.in_image(*uv)) {
+            last_in_image = Some(uv);
         }
     }
+    // The number goes at the farthest visible part of the arrow; an arrow hidden all along
+    // (behind the object, or running out of the view) still gets its number where its last
+    // in-image point projects, so every direction that points into the view is labelled.
+    let label_pixel = last_visible.or(last_in_image);
     ArrowVisibility { index: arrow.index, tip_pixel, label_pixel, visible_fraction: visible as f64 / (n + 1) as f64 }
 }
 

@@ -46,6 +46,10 @@ fn normalise(v: &mut [f32]) {
     }
 }
 
+/// The iteration stops when at most this fraction of the points changed cluster (Lloyd's
+/// iterations on large pixel sets otherwise keep flipping a few boundary points).
+pub const CONVERGED_FRACTION: f64 = 1e-3;
+
 /// Clusters `n = points.len() / dim` unit vectors into `min(k, n)` clusters.
 /// `points` must be L2-normalised (zero vectors are allowed and join any cluster).
 pub fn spherical_kmeans(points: &[f32], dim: usize, k: usize, max_iterations: usize, seed: u64) -> Clustering {
@@ -92,22 +96,21 @@ pub fn spherical_kmeans(points: &[f32], dim: usize, k: usize, max_iterations: us
     let mut counts = vec![0usize; k];
     for _ in 0..max_iterations.max(1) {
         iterations += 1;
-        let mut changed = false;
-        for i in 0..n {
-            let p = row(i);
-            let mut best = (0usize, f32::NEG_INFINITY);
-            for c in 0..k {
-                let s = dot(p, &centres[c * dim..(c + 1) * dim]);
+        let mut changed = 0usize;
+        for (p, a) in points.chunks_exact(dim).zip(assignment.iter_mut()) {
+            let mut best = (0u32, f32::NEG_INFINITY);
+            for (c, centre) in centres.chunks_exact(dim).enumerate() {
+                let s = dot(p, centre);
                 if s > best.1 {
-                    best = (c, s);
+                    best = (c as u32, s);
                 }
             }
-            if assignment[i] != best.0 as u32 {
-                assignment[i] = best.0 as u32;
-                changed = true;
+            if *a != best.0 {
+                *a = best.0;
+                changed += 1;
             }
         }
-        if !changed && iterations > 1 {
+        if iterations > 1 && changed as f64 <= CONVERGED_FRACTION * n as f64 {
             break;
         }
         sums.iter_mut().for_each(|s| *s = 0.0);

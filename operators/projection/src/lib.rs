@@ -13,8 +13,10 @@
 //! encoded to PNG; no system font, no GPU.
 
 pub mod affordance_rgb;
+pub mod bench;
 pub mod arrows;
 pub mod canvas;
+pub mod captured;
 pub mod error;
 pub mod font;
 pub mod keypoints;

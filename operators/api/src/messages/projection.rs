@@ -68,8 +68,10 @@ pub struct ArrowInfo {
     pub clipped: bool,
     /// The arrow's fixed colour, RGB.
     pub colour_rgb: [u8; 3],
-    /// Where its number is drawn in the Affordance RGB (pixel coordinates), `None` when no part
-    /// of the arrow is visible in the image (outside the view or hidden behind closer geometry).
+    /// Where its number is drawn in the RGB image (pixel coordinates): at the farthest visible
+    /// part of the arrow, or, when the arrow is hidden all along (behind the object, out of
+    /// view), at its last point that projects into the image; `None` when no part projects
+    /// into the image.
     pub label_pixel: Option<[f64; 2]>,
     /// Fraction of the arrow's length visible in the RGB image (in view and not occluded).
     pub visible_fraction: f64,
@@ -96,7 +98,7 @@ json_message!(ArrowSet, 350, "ArrowSet");
 
 impl ArrowSet {
     /// The arrows as the VLM ranker's [`DirectionRequest`](super::vlm::DirectionRequest) lists
-    /// them: visible = some part of the arrow shows in the RGB image.
+    /// them: visible = the arrow's number is drawn in the RGB image.
     pub fn vlm_arrows(&self) -> Vec<super::vlm::Arrow> {
         self.arrows
             .iter()

@@ -1,0 +1,170 @@
+//! `dataflow bench projection`: medians of the keypoint clusterer's k-means on the masked pixels
+//! of a 1280x720 frame and of the two renderers (with and without PNG encoding).
+//!
+//! The frame is a capture of the pybullet sim bridge when `frame_dir` is given (see
+//! `scripts/capture_pybullet_frame.py`), else the synthetic cabinet scene at 1280x720. The JSON
+//! names which.
+
+use std::path::Path;
+use std::time::Instant;
+
+use dataflow_api::geometry::Cell;
+use dataflow_api::messages::sensor::{CameraInfo, DepthView, Image, Mask, MaskView, OccupancyGrid, Pose2};
+
+use crate::affordance_rgb::{ArrowDrawing, RgbFrame};
+use crate::captured::CapturedFrame;
+use crate::keypoints::{ClusterConfig, FeatureExtractor, FeatureFrame, SensorFeatures, cluster_keypoints};
+use crate::kmeans::spherical_kmeans;
+use crate::operators::{ArrowRenderer, ArrowRendererConfig, RenderInputs};
+use crate::synthetic::{SceneSpec, render};
+
+struct BenchFrame {
+    source: String,
+    camera: CameraInfo,
+    rgb: Image,
+    depth: Vec<u8>,
+    depth_size: (u32, u32),
+    mask: Mask,
+    occupancy: OccupancyGrid,
+    base: Pose2,
+    footprint: Vec<Cell>,
+    centroid: [f64; 2],
+    points_mean: [f64; 3],
+}
+
+fn load(frame_dir: Option<&Path>) -> Result<BenchFrame, String> {
+    Ok(match frame_dir {
+        Some(dir) => {
+            let f = CapturedFrame::load(dir)?;
+            let depth = f.depth_bytes();
+            BenchFrame {
+                source: format!("pybullet capture {} ({}, object `{}`)", dir.display(), f.task.task, f.object),
+                depth_size: (f.depth.width, f.depth.height),
+                camera: f.camera,
+                rgb: f.rgb,
+                depth,
+                mask: f.mask,
+                occupancy: f.occupancy,
+                base: f.base,
+                footprint: f.footprint,
+                centroid: f.centroid,
+                points_mean: f.points_mean,
+            }
+        }
+        None => {
+            let spec = SceneSpec { width: 1280, height: 720, focal_px: 1160.0, ..SceneSpec::default() };
+            let f = render(&spec);
+            let depth = f.depth_bytes();
+            BenchFrame {
+                source: "synthetic cabinet scene 1280x720 (no capture given)".into(),
+                depth_size: (f.depth.width, f.depth.height),
+                camera: f.camera,
+                rgb: f.rgb,
+                depth,
+                mask: f.mask,
+                occupancy: f.occupancy,
+                base: spec.base,
+                footprint: f.footprint,
+                centroid: f.centroid,
+                points_mean: f.points_mean,
+            }
+        }
+    })
+}
+
+fn median_ms(runs: usize, mut f: impl FnMut() -> Result<(), String>) -> Result<f64, String> {
+    f()?; // warm-up
+    let mut times = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        let t = Instant::now();
+        f()?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(times[times.len() / 2])
+}
+
+/// Runs the benchmark; `runs` timed repetitions per figure (after one warm-up).
+pub fn bench_projection(frame_dir: Option<&Path>, runs: usize) -> Result<serde_json::Value, String> {
+    let runs = runs.max(1);
+    let b = load(frame_dir)?;
+    let depth = DepthView { width: b.depth_size.0, height: b.depth_size.1, bytes: &b.depth };
+    let mask = MaskView { width: b.mask.width, height: b.mask.height, pixel_count: b.mask.pixel_count(), bbox: b.mask.bbox(), data: &b.mask.data };
+    let ff = FeatureFrame { rgb: b.rgb.as_view(), depth, camera: &b.camera };
+    let features = SensorFeatures::default();
+
+    // k-means alone on every masked pixel with valid depth (features computed once).
+    let pixels: Vec<[u32; 2]> = (0..b.mask.data.len())
+        .filter(|&i| b.mask.data[i] != 0 && b.camera.depth_is_valid(depth.at(i)))
+        .map(|i| [(i % b.mask.width as usize) as u32, (i / b.mask.width as usize) as u32])
+        .collect();
+    let mut feats = Vec::new();
+    features.extract(&ff, &pixels, &mut feats).map_err(|e| e.to_string())?;
+    let dim = features.dim();
+    for row in feats.chunks_exact_mut(dim) {
+        let n = row.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-12);
+        row.iter_mut().for_each(|x| *x /= n);
+    }
+    let mut iterations = 0;
+    let kmeans_all_ms = median_ms(runs, || {
+        iterations = spherical_kmeans(&feats, dim, 20, 50, 7).iterations;
+        Ok(())
+    })?;
+
+    // The whole clusterer (features, k-means, representatives, pruning, annotation) with the
+    // default config (at most 20 000 pixels), and without subsampling.
+    let default_cfg = ClusterConfig::default();
+    let all_cfg = ClusterConfig { max_pixels: 0, ..ClusterConfig::default() };
+    let mut kept = 0;
+    let clusterer_ms = median_ms(runs, || {
+        kept = cluster_keypoints(&ff, &mask, &features, &default_cfg, 7).map_err(|e| e.to_string())?.keypoints.keypoints.len();
+        Ok(())
+    })?;
+    let clusterer_all_ms = median_ms(runs.min(5), || cluster_keypoints(&ff, &mask, &features, &all_cfg, 7).map(|_| ()).map_err(|e| e.to_string()))?;
+
+    let inputs = RenderInputs {
+        frame: RgbFrame { rgb: b.rgb.as_view(), depth, camera: &b.camera },
+        occupancy: &b.occupancy,
+        base: &b.base,
+        footprint_cells: &b.footprint,
+        centroid: b.centroid,
+        target_point_in_world: b.points_mean,
+    };
+    let core = ArrowRenderer { config: ArrowRendererConfig::default() };
+    let arrows = core.arrows(&inputs).map_err(|e| e.to_string())?;
+    let candidates: Vec<(u32, [f64; 2])> = (1..=20).map(|i| (i, [b.centroid[0] - 0.05 * i as f64, b.centroid[1]])).collect();
+    let layout_ms = median_ms(runs, || core.arrows(&inputs).map(|_| ()).map_err(|e| e.to_string()))?;
+    let rgb_ms = median_ms(runs, || core.rgb(&inputs, &arrows, ArrowDrawing { numbered: true, selected: Some(6) }).map(|_| ()).map_err(|e| e.to_string()))?;
+    let rgb_png_ms = median_ms(runs, || {
+        let r = core.rgb(&inputs, &arrows, ArrowDrawing { numbered: true, selected: Some(6) }).map_err(|e| e.to_string())?;
+        r.canvas.encode_png().map(|_| ()).map_err(|e| e.to_string())
+    })?;
+    let map_ms = median_ms(runs, || core.obstacle_map(&inputs, &arrows, Some(6), &candidates).map(|_| ()).map_err(|e| e.to_string()))?;
+    let map_png_ms = median_ms(runs, || {
+        let m = core.obstacle_map(&inputs, &arrows, Some(6), &candidates).map_err(|e| e.to_string())?;
+        m.encode_png().map(|_| ()).map_err(|e| e.to_string())
+    })?;
+
+    Ok(serde_json::json!({
+        "benchmark": "projection",
+        "frame": b.source,
+        "image": [b.camera.width, b.camera.height],
+        "runs": runs,
+        "masked_pixels": b.mask.pixel_count(),
+        "masked_pixels_valid_depth": pixels.len(),
+        "kmeans_all_masked_pixels_p50_ms": kmeans_all_ms,
+        "kmeans_iterations": iterations,
+        "kmeans_k": 20,
+        "feature_backend": SensorFeatures::NAME,
+        "clusterer_p50_ms": clusterer_ms,
+        "clusterer_max_pixels": default_cfg.max_pixels,
+        "clusterer_all_pixels_p50_ms": clusterer_all_ms,
+        "keypoints_kept": kept,
+        "arrow_layout_p50_ms": layout_ms,
+        "affordance_rgb_p50_ms": rgb_ms,
+        "affordance_rgb_with_png_p50_ms": rgb_png_ms,
+        "obstacle_map_plus_p50_ms": map_ms,
+        "obstacle_map_plus_with_png_p50_ms": map_png_ms,
+        "obstacle_map_px": core.config.map.image_px,
+    }))
+}
