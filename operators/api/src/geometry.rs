@@ -256,7 +256,7 @@ impl LocalGridFrame {
         let [u, v] = self.pixel_of_world(point_in_world);
         let (c, r) = (u.floor(), v.floor());
         (c >= 0.0 && r >= 0.0 && c < self.width as f64 && r < self.height as f64)
-            .then(|| Cell { col: c as u32, row: r as u32 })
+            .then_some(Cell { col: c as u32, row: r as u32 })
     }
 
     /// World coordinates of a cell's centre.
@@ -382,7 +382,7 @@ impl CameraInfo {
         if !(self.depth_min.is_finite() && self.depth_min >= 0.0) {
             return bad("depth_min", self.depth_min, "must be finite and >= 0");
         }
-        if !(self.depth_max > self.depth_min) {
+        if self.depth_max.is_nan() || self.depth_max <= self.depth_min {
             return bad("depth_max", self.depth_max, "must be > depth_min");
         }
         for (field, pose) in [("base_from_camera", &self.base_from_camera), ("world_from_base", &self.world_from_base)] {

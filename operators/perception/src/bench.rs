@@ -146,7 +146,7 @@ pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, S
         .zip(&numpy_points)
         .map(|(a, b)| (a - b).abs() as f64)
         .fold(0.0, f64::max);
-    if !(max_abs_diff <= 1e-4) {
+    if max_abs_diff.is_nan() || max_abs_diff > 1e-4 {
         return Err(format!("ours and numpy disagree: largest coordinate difference {max_abs_diff} m > 1e-4 m"));
     }
     let numpy_p50 = peer["numpy_p50_ms"].as_f64().ok_or("numpy peer JSON lacks numpy_p50_ms")?;

@@ -358,7 +358,7 @@ mod tests {
                 assert_eq!(fs.grid.cells[i] == IN_X_FREE, expect, "cell {cell:?}: nearest obstacle {nearest} m");
                 assert!((fs.clearance_m[i] - nearest).abs() < 1e-9);
             }
-            assert!(fs.grid.cells.iter().any(|&c| c == IN_X_FREE) && fs.grid.cells.iter().any(|&c| c == NOT_IN_X_FREE));
+            assert!(fs.grid.cells.contains(&IN_X_FREE) && fs.grid.cells.contains(&NOT_IN_X_FREE));
         }
     }
 

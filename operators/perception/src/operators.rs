@@ -24,7 +24,8 @@
 //! `footprint` (Footprint) when `footprint_is_obstacle`. Once all are there, every input sends
 //! `x_free` (OccupancyGrid, global georeference, 0 = in X_free, 100 = not) and `local_map`
 //! (LocalMap: M_local and X_free in the egocentric heading-up frame). X_free is recomputed only
-//! when the map or the footprint changes.
+//! when the map or the footprint changes; a map on a different georeference drops the stored
+//! footprint (it belongs to the old map) until the next one arrives.
 
 use dataflow_api::geometry::GridFrame;
 use dataflow_api::message::Message;
@@ -291,7 +292,12 @@ impl Operator for LocalMapOp {
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         match msg.input {
             "occupancy" => {
-                self.map = Some(msg.decode()?);
+                let map: OccupancyGrid = msg.decode()?;
+                // A footprint on another grid belongs to an older map: wait for a new one.
+                if self.footprint.as_ref().is_some_and(|f| f.grid != GridFrame::of(&map)) {
+                    self.footprint = None;
+                }
+                self.map = Some(map);
                 self.free = None;
             }
             "base_pose" => self.base = Some(msg.decode()?),

@@ -10,19 +10,13 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 /// How the current step is chosen (embedded in the operators' configs).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct StepConfig {
     /// The step index used right after a new task.
     pub first_step: u32,
     /// Advance one step per successful `execute` outcome (adds an `outcome` input).
     pub advance_on_success: bool,
-}
-
-impl Default for StepConfig {
-    fn default() -> Self {
-        StepConfig { first_step: 0, advance_on_success: false }
-    }
 }
 
 #[derive(Debug, Clone, PartialEq, Error)]
