@@ -151,14 +151,12 @@ fn median(mut xs: Vec<f64>) -> f64 {
     xs[xs.len() / 2]
 }
 
-/// Runs the benchmark: `repeats` decisions through the operator, one sequential peer run.
-pub fn bench_vlm(latency_ms: u64, repeats: usize) -> Result<serde_json::Value, String> {
-    let latency = Duration::from_millis(latency_ms);
+/// One measurement: `repeats` decisions through the operator, then the same queries asked one
+/// after the other (the peer), all against a mock answering after `latency`.
+fn measure(latency: Duration, repeats: usize, png: &[u8]) -> Result<serde_json::Value, String> {
     let server = MockServer::start(valid_answers(latency)).map_err(|e| e.to_string())?;
     let openai = OpenAiConfig { base_url: server.base_url(), api_key_env: None, model: "mock".into(), timeout_ms: 10_000, ..Default::default() };
     let config = VlmRankerConfig { backend: BackendKind::Openai, openai: openai.clone(), ..Default::default() };
-    // Camera-sized, camera-noisy images: base64 and JSON work are part of what is measured.
-    let png = textured_png(1280, 720, 90, 8);
     let rounds = 4;
     let mut walls = Vec::new();
     let mut summary: Option<DecisionSummary> = None;
@@ -166,7 +164,7 @@ pub fn bench_vlm(latency_ms: u64, repeats: usize) -> Result<serde_json::Value, S
         let mut op = VlmRanker::new(config.clone()).map_err(|e| e.to_string())?;
         let mut out = Captured::default();
         let t0 = Instant::now();
-        drive_decision(&mut op, &mut out, 1, false, true, rounds, &png)?;
+        drive_decision(&mut op, &mut out, 1, false, true, rounds, png)?;
         walls.push(t0.elapsed().as_secs_f64() * 1e3);
         let s = out.decoded::<DecisionSummary>("decisions");
         summary = Some(s.into_iter().next().ok_or("the decision produced no summary")?);
@@ -182,19 +180,18 @@ pub fn bench_vlm(latency_ms: u64, repeats: usize) -> Result<serde_json::Value, S
     let sc = StepContext { task: task.task.clone(), trial: 0, step: 0, object: task.steps[0].object.clone(), sub_instruction: task.steps[0].sub_instruction.clone() };
     let t0 = Instant::now();
     for vote in 1..=3 {
-        decision::ask(&client, decision::direction_query(&sc, vote, &arrows12(), &png, &t).map_err(|e| e.to_string())?, None);
+        decision::ask(&client, decision::direction_query(&sc, vote, &arrows12(), png, &t).map_err(|e| e.to_string())?, None);
     }
-    decision::ask(&client, decision::point_query(&sc, &keypoints(), &png, &t).map_err(|e| e.to_string())?, None);
+    decision::ask(&client, decision::point_query(&sc, &keypoints(), png, &t).map_err(|e| e.to_string())?, None);
     for round in 1..=rounds {
-        let imgs = [(ImageRole::AffordanceRgb, png.as_slice()), (ImageRole::ObstacleMapPlus, png.as_slice())];
+        let imgs = [(ImageRole::AffordanceRgb, png), (ImageRole::ObstacleMapPlus, png)];
         let k = if round == rounds { 5 } else { 3 };
         decision::ask(&client, decision::ranking_query(&sc, round, k, &candidates(round), &imgs, &t).map_err(|e| e.to_string())?, None);
     }
     let sequential_ms = t0.elapsed().as_secs_f64() * 1e3;
     let wall = median(walls.clone());
-    let budget = 5.0 * latency_ms as f64 + 150.0;
+    let budget = 5.0 * latency.as_secs_f64() * 1e3 + 150.0;
     Ok(json!({
-        "latency_per_call_ms": latency_ms,
         "calls_total": summary.calls_total,
         "calls_on_critical_path": summary.calls_on_critical_path,
         "decision_wall_ms": wall,
@@ -204,7 +201,20 @@ pub fn bench_vlm(latency_ms: u64, repeats: usize) -> Result<serde_json::Value, S
         "sequential_peer_wall_ms": sequential_ms,
         "speedup_vs_sequential": sequential_ms / wall,
         "image_png_bytes": png.len(),
-        "image": "1280x720 textured PNG (the camera's size), sent base64 in every query; ranking queries carry two",
-        "server": "local mock chat-completions server (127.0.0.1)",
     }))
+}
+
+/// Runs the benchmark. The top-level fields measure the decision with small (320x240) images,
+/// where the VLM latency is all that should count: the target. `camera_images` repeats it
+/// with camera-size (1280x720, camera-noisy, ~1.9 MB) PNGs, where moving ~5 MB of base64 per
+/// ranking request through JSON and loopback TCP adds to every call.
+pub fn bench_vlm(latency_ms: u64, repeats: usize) -> Result<serde_json::Value, String> {
+    let latency = Duration::from_millis(latency_ms);
+    let mut small = measure(latency, repeats, &textured_png(320, 240, 90, 8))?;
+    let camera = measure(latency, repeats, &textured_png(1280, 720, 90, 8))?;
+    small["latency_per_call_ms"] = json!(latency_ms);
+    small["image"] = json!("320x240 textured PNG in every query (ranking queries carry two)");
+    small["server"] = json!("local mock chat-completions server on 127.0.0.1, in the same process");
+    small["camera_images"] = camera;
+    Ok(small)
 }

@@ -12,6 +12,8 @@
 //!   every case.
 //! * Every answer is validated ([`crate::answer`]); an invalid one gets exactly one re-ask that
 //!   says what was wrong, then a typed [`VlmError::InvalidAnswer`].
+//! * Proxies from the environment (`HTTPS_PROXY`, `ALL_PROXY`, `NO_PROXY`) are used, except
+//!   for a server on this machine (`localhost`, 127.0.0.0/8, `::1`).
 //! * HTTP 429, 5xx, timeouts and connection failures are retried `max_retries` times with
 //!   exponential backoff (`Retry-After` honoured up to `max_backoff_ms`); other statuses fail
 //!   at once. Each request has a global timeout, so nothing hangs.
@@ -133,6 +135,14 @@ pub fn completions_url(base_url: &str) -> String {
     if base.ends_with("/v1") { format!("{base}/chat/completions") } else { format!("{base}/v1/chat/completions") }
 }
 
+/// Whether a base URL names this machine (127.0.0.0/8, ::1, localhost).
+fn is_loopback(base_url: &str) -> bool {
+    let rest = base_url.split_once("://").map(|(_, r)| r).unwrap_or(base_url);
+    let host = rest.split(['/', '?']).next().unwrap_or_default();
+    let host = if let Some(v6) = host.strip_prefix('[') { v6.split(']').next().unwrap_or_default() } else { host.rsplit_once(':').map(|(h, _)| h).unwrap_or(host) };
+    host == "localhost" || host.parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback())
+}
+
 /// What one conversation produced.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ChatOutcome {
@@ -178,7 +188,12 @@ impl OpenAiClient {
             .provider(ureq::tls::TlsProvider::Rustls)
             .unversioned_rustls_crypto_provider(std::sync::Arc::new(provider))
             .build();
-        let agent: ureq::Agent = ureq::Agent::config_builder()
+        let mut builder = ureq::Agent::config_builder();
+        if is_loopback(&config.base_url) {
+            // A server on this machine is never reached through a proxy from the environment.
+            builder = builder.proxy(None);
+        }
+        let agent: ureq::Agent = builder
             .timeout_global(Some(Duration::from_millis(config.timeout_ms)))
             .http_status_as_error(false)
             .max_redirects(0)
@@ -554,6 +569,19 @@ mod tests {
         assert_eq!(reply_content(r#"{"choices":[{"message":{"content":[{"type":"text","text":"a"},{"text":"b"}]}}]}"#).unwrap(), "ab");
         assert!(matches!(reply_content("<html>"), Err(VlmError::BadResponse(_))));
         assert!(matches!(reply_content(r#"{"error":"x"}"#), Err(VlmError::BadResponse(_))));
+    }
+
+    #[test]
+    fn loopback_hosts() {
+        for (url, lo) in [
+            ("http://127.0.0.1:8000", true),
+            ("http://localhost:11434/v1", true),
+            ("http://[::1]:80/", true),
+            ("https://api.openai.com", false),
+            ("http://10.0.0.2:8000", false),
+        ] {
+            assert_eq!(is_loopback(url), lo, "{url}");
+        }
     }
 
     #[test]
