@@ -13,9 +13,11 @@
 //! Links under `excluded_subtrees` (default: the right arm, whose pose this validator does not
 //! control) are left out. Arm links are checked against the scene, the robot body and the arm
 //! links two or more frames away; pairs in the same or adjacent frames are skipped (they touch
-//! by design), and so are pairs found colliding in at least 95% of `acm_samples` random
-//! configurations (MoveIt's "always in collision" rule: e.g. the shoulder shell of the torso
-//! around `arm_left_2_link`).
+//! by design), and so are pairs in contact at a default configuration (the zero pose and the
+//! simulator's tucked home: there the conservative hulls of the tucked hand overlap the torso
+//! hull; MoveIt's "default" rule) or in at least 95% of `acm_samples` random configurations
+//! (MoveIt's "always in collision" rule). Pairs are per collision element, so disabling the
+//! palm against the torso core leaves it checked against the shoulder shells and the base.
 //!
 //! **Scene.** Occupied occupancy-grid cells as boxes from the floor to `grid_obstacle_height_m`
 //! (the grid carries no heights), minus discs around the targets (the hand must touch the
@@ -56,6 +58,13 @@ pub struct CollisionConfig {
     pub first_arm_joint: usize,
     /// Joints whose child subtrees are left out of the model.
     pub excluded_subtrees: Vec<String>,
+    /// Links left out: the virtual `*_safety_box` planning volumes around the hands (the finger
+    /// links are modelled themselves; the simulator drops these boxes too).
+    pub excluded_links: Vec<String>,
+    /// Configurations whose contacts are treated as touching by design (MoveIt's "default"
+    /// rule): the URDF zero pose and the simulator's tucked home, where the conservative hulls
+    /// of the tucked hand and forearm overlap the torso hull.
+    pub default_configurations: Vec<Vec<f64>>,
     /// Random configurations used to find always-colliding pairs.
     pub acm_samples: u32,
     /// Fraction of samples at which a pair counts as always colliding.
@@ -69,6 +78,8 @@ impl Default for CollisionConfig {
         CollisionConfig {
             first_arm_joint: 1,
             excluded_subtrees: vec!["arm_right_1_joint".into()],
+            excluded_links: vec!["hand_left_safety_box".into(), "hand_right_safety_box".into()],
+            default_configurations: vec![vec![0.0; 8], vec![0.15, 0.2, -1.17, -0.2, 1.94, -1.57, 1.37, 0.0]],
             acm_samples: 200,
             acm_always_fraction: 0.95,
             acm_seed: 7,
@@ -235,7 +246,7 @@ impl CollisionModel {
         let mut links = Vec::new();
         for placed in &model.links {
             let Some(ul) = model.urdf.links.iter().find(|l| l.name == placed.name) else { continue };
-            if ul.collision.is_empty() || is_excluded(&placed.name) {
+            if ul.collision.is_empty() || is_excluded(&placed.name) || config.excluded_links.contains(&placed.name) {
                 continue;
             }
             let is_arm = matches!(placed.anchor, Anchor::Joint(k) if k >= config.first_arm_joint);
@@ -272,11 +283,19 @@ impl CollisionModel {
             always_colliding: Vec::new(),
             arm_links,
         };
-        // Pairs colliding at the zero configuration (MoveIt's "default" rule) or almost always.
+        // Pairs colliding at a default configuration (MoveIt's "default" rule) or almost always.
         let mut frames = vec![Isometry3::identity(); model.dof()];
-        model.chain_frames(&vec![0.0; model.dof()], &mut frames);
-        cm.place(&frames, &Isometry3::identity());
-        let at_zero: Vec<bool> = candidate_pairs.iter().map(|&(a, b)| cm.pair_intersects(a, b)).collect();
+        let mut at_zero = vec![false; candidate_pairs.len()];
+        for q in &config.default_configurations {
+            if q.len() != model.dof() || !model.within_limits(q, 1e-9) {
+                return Err(ModelError::BadJoint { joint: "default_configurations".into(), reason: format!("{q:?} is not {} values within the joint limits", model.dof()) });
+            }
+            model.chain_frames(q, &mut frames);
+            cm.place(&frames, &Isometry3::identity());
+            for (i, &(a, b)) in candidate_pairs.iter().enumerate() {
+                at_zero[i] |= cm.pair_intersects(a, b);
+            }
+        }
         let mut rng = StdRng::seed_from_u64(config.acm_seed);
         let mut hits = vec![0u32; candidate_pairs.len()];
         for _ in 0..config.acm_samples {

@@ -98,10 +98,17 @@ pub struct IkSolver {
     rng: StdRng,
 }
 
-/// The default tool rotation: tool z = grasp frame +x (out of the palm), tool y = grasp y,
-/// tool x = grasp -z. A rotation of +90 deg about the grasp frame's y axis.
+/// The default tool frame in the URDF grasp frame (`hand_left_grasping_frame`), the convention
+/// of the task messages and of the simulator (`sim_bridge/robot.py`, `HAND_FROM_GRASP_ROT`,
+/// `TOOL_OFFSET`): tool z (approach) = grasp-frame +y (the palm normal), tool x = grasp-frame +z
+/// (the axis the fingers close around, "up" along a held bar), tool y = grasp-frame +x; origin
+/// 0.035 m along grasp-frame +y, where a held bar's axis sits in front of the palm.
 pub fn default_tip_from_tool() -> Isometry3<f64> {
-    Isometry3::from_parts(nalgebra::Translation3::identity(), UnitQuaternion::from_euler_angles(0.0, std::f64::consts::FRAC_PI_2, 0.0))
+    let r = nalgebra::Matrix3::new(0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0);
+    Isometry3::from_parts(
+        nalgebra::Translation3::new(0.0, 0.035, 0.0),
+        UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(r)),
+    )
 }
 
 struct Eval {

@@ -4,12 +4,13 @@
 //!
 //! For each grasp of G_t in order: pre-grasp (the grasp backed off `pregrasp_distance_m` along
 //! its approach axis, gripper open), grasp, gripper close (attach the object), then every motion
-//! pose. IK for the first waypoint starts from the middle of the joint ranges with restarts;
-//! each later waypoint is seeded with the previous solution, so the arm moves continuously.
-//! Every waypoint and the joint-space segments between consecutive waypoints (sampled every
-//! `interpolation_step`) are collision-checked. The first grasp that passes wins; if none
-//! does, the failure of the grasp that got furthest is reported. The trajectory starts at the
-//! pre-grasp: the simulator moves the arm there from its current posture.
+//! pose. IK for the first waypoint starts from `start_configuration` (the simulator's tucked
+//! home) with restarts; each later waypoint is seeded with the previous solution, so the arm
+//! moves continuously. Every waypoint and the joint-space segments between consecutive
+//! waypoints (sampled every `interpolation_step`) are collision-checked, and with
+//! `check_start_segment` also the transit from the start to the pre-grasp. The first grasp that passes wins; if none
+//! does, the failure of the grasp that got furthest is reported. The trajectory's first
+//! waypoint is the pre-grasp: the executor moves the arm there from its current posture.
 
 use std::path::PathBuf;
 
@@ -34,6 +35,18 @@ pub struct ValidatorConfig {
     pub repo_root: Option<PathBuf>,
     pub ik: IkConfig,
     pub collision: CollisionConfig,
+    /// The tool frame (the task's grasp convention, z = approach) in the URDF grasp frame
+    /// `hand_left_grasping_frame`. Default: the simulator's, see [`default_tip_from_tool`].
+    pub grasp_frame_from_tool: Pose3,
+    /// Where the arm starts (chain order): the first IK seed, and the segment from it to the
+    /// pre-grasp is collision-checked. Default: the simulator's tucked home (torso 0.15 m).
+    pub start_configuration: Vec<f64>,
+    /// Also collision-check the joint-space segment from `start_configuration` to the
+    /// pre-grasp. Off by default: that transit is the executor's move, not part of the
+    /// trajectory, and a straight joint-space line out of the tucked home sweeps the modelled
+    /// fingers past the torso and neck hulls for most reaching poses (the simulator has no
+    /// finger bodies), which would refuse placements the simulator accepts.
+    pub check_start_segment: bool,
     /// Back-off of the pre-grasp along the approach axis, metres.
     pub pregrasp_distance_m: f64,
     /// Height of the boxes standing on occupied grid cells, metres. The grid has no heights:
@@ -61,6 +74,9 @@ impl Default for ValidatorConfig {
             repo_root: None,
             ik: IkConfig::default(),
             collision: CollisionConfig::default(),
+            grasp_frame_from_tool: iso_to_pose3(&default_tip_from_tool()),
+            start_configuration: vec![0.15, 0.2, -1.17, -0.2, 1.94, -1.57, 1.37, 0.0],
+            check_start_segment: false,
             pregrasp_distance_m: 0.10,
             grid_obstacle_height_m: 0.7,
             unknown_is_obstacle: false,
@@ -83,6 +99,12 @@ pub fn pose3_to_iso(p: &Pose3) -> Result<Isometry3<f64>, String> {
         Translation3::new(p.translation[0], p.translation[1], p.translation[2]),
         UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
     ))
+}
+
+/// nalgebra -> `Pose3` (wire).
+pub fn iso_to_pose3(t: &Isometry3<f64>) -> Pose3 {
+    let c = t.rotation.coords;
+    Pose3 { translation: [t.translation.x, t.translation.y, t.translation.z], rotation_xyzw: [c[0], c[1], c[2], c[3]] }
 }
 
 /// Planar base pose -> `world_from_base`.
@@ -133,12 +155,17 @@ impl Validator {
     }
 
     pub fn from_model(model: RobotModel, config: ValidatorConfig) -> Result<Validator, ModelError> {
+        let bad = |reason: String| ModelError::BadJoint { joint: "start_configuration".into(), reason };
+        if config.start_configuration.len() != model.dof() || !model.within_limits(&config.start_configuration, 1e-9) {
+            return Err(bad(format!("{:?} is not {} values within the joint limits", config.start_configuration, model.dof())));
+        }
+        let tip_from_tool = pose3_to_iso(&config.grasp_frame_from_tool).map_err(|e| bad(format!("grasp_frame_from_tool: {e}")))?;
         let collision = CollisionModel::build(&model, &config.collision)?;
-        let solver = IkSolver::new(model, default_tip_from_tool(), config.ik.clone(), config.seed);
+        let solver = IkSolver::new(model, tip_from_tool, config.ik.clone(), config.seed);
         Ok(Validator { config, solver, collision })
     }
 
-    /// The joint vector in the middle of every range (the first IK seed).
+    /// The joint vector in the middle of every range (the reachability query's seed).
     pub fn mid_range(&self) -> Vec<f64> {
         self.solver.model.joints.iter().map(|j| 0.5 * (j.lower + j.upper)).collect()
     }
@@ -232,13 +259,17 @@ impl Validator {
         let mut qs: Vec<Vec<f64>> = Vec::new();
         for (i, t) in targets.iter().enumerate() {
             let target = IkTarget { base_from_tool: base_from_world * t, free_axis_rotation: free_axis };
-            let seed = qs.last().cloned().unwrap_or_else(|| self.mid_range());
+            let seed = qs.last().cloned().unwrap_or_else(|| self.config.start_configuration.clone());
             let sol = self.solver.solve(&target, &seed).map_err(|e| Fail {
                 at: i,
                 failure: ValidationFailure { kind: ik_failure(&e), waypoint: Some(i as u32), waypoint_label: Some(label(i)), link: None, other: None, detail: e.to_string() },
             })?;
             // Segment from the previous waypoint (exclusive) to this one (inclusive).
-            let from = qs.last().cloned().unwrap_or_else(|| sol.q.clone());
+            let from = match qs.last() {
+                Some(q) => q.clone(),
+                None if self.config.check_start_segment => self.config.start_configuration.clone(),
+                None => sol.q.clone(), // only the pre-grasp itself is checked
+            };
             let span = from.iter().zip(&sol.q).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
             let n = ((span / self.config.interpolation_step).ceil() as usize).max(1);
             for s in 1..=n {

@@ -218,3 +218,38 @@ fn reachability_query_finds_the_base_poses_that_reach_and_caches() {
     let bad = ReachabilityQuery { step_m: 0.0, ..query };
     assert!(op.core.query(&bad, None).is_err());
 }
+
+#[test]
+fn the_start_configuration_is_free_and_tool_frame_matches_the_simulator() {
+    let mut v = validator();
+    let start = v.config.start_configuration.clone();
+    let m = model();
+    assert_eq!(v.collision.check(&m, &start, &Isometry3::identity(), &dataflow_kinematics::collision::Scene::default()), None);
+    // sim_bridge/robot.py: world_from_grasp = grasping_frame @ [R | (0, 0.035, 0)], R columns
+    // (grasp axes in the hand frame) x = hand z, y = hand x, z = hand y.
+    let hand = m.fk_tip(&start);
+    let tool = v.solver.fk_tool(&start);
+    let hand_rot = hand.rotation.to_rotation_matrix();
+    let tool_rot = tool.rotation.to_rotation_matrix();
+    let (hx, hy, hz) = (hand_rot.matrix().column(0).into_owned(), hand_rot.matrix().column(1).into_owned(), hand_rot.matrix().column(2).into_owned());
+    assert!((tool_rot.matrix().column(0) - hz).norm() < 1e-12);
+    assert!((tool_rot.matrix().column(1) - hx).norm() < 1e-12);
+    assert!((tool_rot.matrix().column(2) - hy).norm() < 1e-12);
+    assert!((tool.translation.vector - (hand.translation.vector + hy * 0.035)).norm() < 1e-12);
+    // A bad start configuration is refused.
+    let bad = ValidatorConfig { start_configuration: vec![9.0; 8], ..ValidatorConfig::default() };
+    assert!(Validator::from_model(m, bad).is_err());
+}
+
+#[test]
+fn start_segment_check_is_optional_and_reports_the_transit() {
+    let config = ValidatorConfig { check_start_segment: true, ..ValidatorConfig::default() };
+    let mut v = Validator::from_model(model(), config).unwrap();
+    let base = Pose2 { x: 0.0, y: 0.0, yaw: 0.0 };
+    let step = pick_step(&v, &base);
+    let r = v.validate(&base, 0, &step, None, Vec::new());
+    // From the tucked home, the straight joint-space line to this pre-grasp sweeps the hand past the torso.
+    let f = r.failure.expect("transit collides");
+    assert_eq!((f.kind, f.waypoint), (ValidationFailureKind::Collision, Some(0)));
+    assert!(f.detail.contains("on the way to it"), "{}", f.detail);
+}
