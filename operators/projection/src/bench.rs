@@ -72,16 +72,28 @@ fn load(frame_dir: Option<&Path>) -> Result<BenchFrame, String> {
     })
 }
 
-fn median_ms(runs: usize, mut f: impl FnMut() -> Result<(), String>) -> Result<f64, String> {
-    f()?; // warm-up
-    let mut times = Vec::with_capacity(runs);
+/// CPU time of the calling thread, seconds: on a shared, loaded machine it varies far less
+/// than wall time.
+fn thread_cpu_s() -> f64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_THREAD_CPUTIME_ID is always supported on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
+/// Median wall time and median thread CPU time of `runs` calls (after one warm-up), ms.
+fn median_ms(runs: usize, mut f: impl FnMut() -> Result<(), String>) -> Result<serde_json::Value, String> {
+    f()?;
+    let (mut wall, mut cpu) = (Vec::with_capacity(runs), Vec::with_capacity(runs));
     for _ in 0..runs {
-        let t = Instant::now();
+        let (t, c) = (Instant::now(), thread_cpu_s());
         f()?;
-        times.push(t.elapsed().as_secs_f64() * 1e3);
+        cpu.push((thread_cpu_s() - c) * 1e3);
+        wall.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    times.sort_by(f64::total_cmp);
-    Ok(times[times.len() / 2])
+    wall.sort_by(f64::total_cmp);
+    cpu.sort_by(f64::total_cmp);
+    Ok(serde_json::json!({ "wall_p50_ms": wall[runs / 2], "cpu_p50_ms": cpu[runs / 2] }))
 }
 
 /// Runs the benchmark; `runs` timed repetitions per figure (after one warm-up).
@@ -147,24 +159,25 @@ pub fn bench_projection(frame_dir: Option<&Path>, runs: usize) -> Result<serde_j
 
     Ok(serde_json::json!({
         "benchmark": "projection",
+        "note": "medians of wall time and of the thread's CPU time (the machine is shared); release build",
         "frame": b.source,
         "image": [b.camera.width, b.camera.height],
         "runs": runs,
         "masked_pixels": b.mask.pixel_count(),
         "masked_pixels_valid_depth": pixels.len(),
-        "kmeans_all_masked_pixels_p50_ms": kmeans_all_ms,
+        "kmeans_all_masked_pixels": kmeans_all_ms,
         "kmeans_iterations": iterations,
         "kmeans_k": 20,
         "feature_backend": SensorFeatures::NAME,
-        "clusterer_p50_ms": clusterer_ms,
+        "clusterer": clusterer_ms,
         "clusterer_max_pixels": default_cfg.max_pixels,
-        "clusterer_all_pixels_p50_ms": clusterer_all_ms,
+        "clusterer_all_pixels": clusterer_all_ms,
         "keypoints_kept": kept,
-        "arrow_layout_p50_ms": layout_ms,
-        "affordance_rgb_p50_ms": rgb_ms,
-        "affordance_rgb_with_png_p50_ms": rgb_png_ms,
-        "obstacle_map_plus_p50_ms": map_ms,
-        "obstacle_map_plus_with_png_p50_ms": map_png_ms,
+        "arrow_layout": layout_ms,
+        "affordance_rgb": rgb_ms,
+        "affordance_rgb_with_png": rgb_png_ms,
+        "obstacle_map_plus": map_ms,
+        "obstacle_map_plus_with_png": map_png_ms,
         "obstacle_map_px": core.config.map.image_px,
     }))
 }

@@ -166,3 +166,28 @@ fn keypoint_clusterer_publishes_keypoints_and_an_annotated_image() {
     assert!(err.contains("mask is empty"), "{err}");
     assert!(Keypoints::decode_body(b"[]").is_err());
 }
+
+#[test]
+fn variants_without_a_send_their_rgb_at_once_and_no_direction_sends_none() {
+    let frame = render(&SceneSpec::default());
+    for (variant, expect_aff) in [("no_direction", true), ("no_projection", true), ("no_arrows", false)] {
+        let mut op = build("arrow-renderer", serde_json::json!({ "variant": variant }));
+        let mut out = Captured::default();
+        sensors(op.as_mut(), &mut out, &frame, true);
+        feed(op.as_mut(), &mut out, "footprint", &<Footprint as Message>::KIND, body(&footprint_of(&frame))).unwrap();
+        let want: Vec<&str> = if expect_aff { vec!["direction_rgb", "arrows", "affordance_rgb"] } else { vec!["direction_rgb", "arrows"] };
+        assert_eq!(outputs(&out), want, "{variant}");
+        if variant == "no_projection" {
+            assert_eq!(decode_png(&out, "affordance_rgb")[0].data, frame.rgb.data, "plain RGB");
+        }
+    }
+    // The VLM had no direction (no majority): the full variant sends the arrows, no I_aff.
+    let mut op = build("arrow-renderer", serde_json::Value::Null);
+    let mut out = Captured::default();
+    sensors(op.as_mut(), &mut out, &frame, true);
+    feed(op.as_mut(), &mut out, "footprint", &<Footprint as Message>::KIND, body(&footprint_of(&frame))).unwrap();
+    let none = DirectionDecision { step: 0, votes: vec![Some(1), Some(2), Some(3)], outcome: DirectionOutcome::NoMajority, arrow: None, world_yaw: None, skip_trial: true, simulated: true };
+    feed(op.as_mut(), &mut out, "direction", &<DirectionDecision as Message>::KIND, body(&none)).unwrap();
+    assert_eq!(outputs(&out), ["direction_rgb", "arrows", "arrows"]);
+    assert_eq!(out.decoded::<ArrowSet>("arrows")[1].selected, None);
+}
