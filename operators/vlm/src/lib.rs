@@ -10,7 +10,7 @@
 //!   on the critical path, not 8).
 //! * [`instruction`]: instruction -> ordered (object, sub-instruction), backends `scene` and
 //!   `openai`.
-//! * [`operator`]: the `vlm-ranker` operator; [`bench`]: the `vlm` benchmark; [`mock`]: a local
+//! * [`operator`]: the `vlm-ranker` operator; [`bench`](mod@bench): the `vlm` benchmark; [`mock`]: a local
 //!   chat-completions server for tests and the benchmark.
 //!
 //! # Operator `vlm-ranker`
@@ -46,6 +46,27 @@
 //! once. Without a direction majority (no majority, or -1) the paper discards the selection and
 //! skips the trial: the `direction` output says `skip_trial: true` and a `DecisionSummary` with
 //! `skipped` is sent at once.
+//!
+//! Wiring with the other operators (their port names on the left):
+//!
+//! | from | to `vlm-ranker` |
+//! |---|---|
+//! | `arrow-renderer.direction_request` (with `vlm_requests: true`) | `direction_request` |
+//! | `arrow-renderer.direction_rgb` | `direction_image` |
+//! | `keypoint-clusterer.point_request` (with `vlm_requests: true`) | `point_request` |
+//! | `keypoint-clusterer.annotated` | `keypoint_image` |
+//! | `arrow-renderer.affordance_rgb` | `affordance_rgb` |
+//! | `arrow-renderer.obstacle_map_plus` | `obstacle_map` |
+//! | `arrow-renderer.candidate_rgb` (PIVOT(I)) | `ranking_rgb` |
+//! | sampler's `CandidateSet` | `candidate_set` |
+//!
+//! and back: `vlm-ranker.direction` -> `arrow-renderer.direction`, `vlm-ranker.candidate_ranking`
+//! -> the sampler, `vlm-ranker.affordance_point` (g, `point_in_world`) -> the sampler's g.
+//!
+//! Query ids are (task, trial, step, kind, round, vote): one direction, one point and one
+//! optimisation per step and trial. A repeated direction / point request for a decided step is
+//! answered with the earlier decision (logged); a second optimisation of the same step would
+//! reuse ranking ids, which the replay backend rejects as an ambiguous recording.
 //!
 //! In the sampler <-> VLM cycle the ranker is the server: it does not finish on
 //! `on_upstream_closed`; it ends when its inputs end. A failed VLM query (after retries and the

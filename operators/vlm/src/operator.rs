@@ -293,6 +293,11 @@ pub struct VlmRanker {
     current_affordance_rgb: Option<Vec<u8>>,
     affordance_rgb_fresh: bool,
     states: BTreeMap<u32, StepState>,
+    /// Directions and points already decided in this trial, by step: a repeated request for a
+    /// decided step (a re-rendered footprint) gets the same decision again, not a new query
+    /// with a colliding id.
+    decided_directions: BTreeMap<u32, DirectionDecision>,
+    decided_points: BTreeMap<u32, PointChoice>,
     /// Every log line (also written to stderr), for tests.
     pub log_lines: Vec<String>,
 }
@@ -342,6 +347,8 @@ impl VlmRanker {
             current_affordance_rgb: None,
             affordance_rgb_fresh: false,
             states: BTreeMap::new(),
+            decided_directions: BTreeMap::new(),
+            decided_points: BTreeMap::new(),
             log_lines: vec![],
         })
     }
@@ -417,6 +424,8 @@ impl VlmRanker {
         self.affordance_rgb_fresh = false;
         self.current_step = 0;
         self.states.clear();
+        self.decided_directions.clear();
+        self.decided_points.clear();
         let parsed = match self.config.instruction_parser {
             InstructionParser::Scene => instruction::parse_scene(&task).map_err(failed)?,
             InstructionParser::Openai => {
@@ -442,7 +451,32 @@ impl VlmRanker {
         }
     }
 
+    /// Answers repeated requests for already decided steps from the earlier decision.
+    fn answer_repeats(&mut self, ctx: &mut Context<'_>) -> Result<bool, OperatorError> {
+        let mut progressed = false;
+        while let (Some(r), false) = (self.direction_requests.front(), self.direction_images.is_empty()) {
+            let Some(d) = self.decided_directions.get(&r.step).cloned() else { break };
+            self.direction_requests.pop_front();
+            self.direction_images.pop_front();
+            self.log(format!("direction of step {} was already decided; sent the same decision again", d.step));
+            ctx.send("direction", &d)?;
+            progressed = true;
+        }
+        while let (Some(r), false) = (self.point_requests.front(), self.keypoint_images.is_empty()) {
+            let Some(p) = self.decided_points.get(&r.step).cloned() else { break };
+            self.point_requests.pop_front();
+            self.keypoint_images.pop_front();
+            self.log(format!("affordance point of step {} was already decided; sent the same choice again", p.step));
+            ctx.send("affordance_point", &p)?;
+            progressed = true;
+        }
+        Ok(progressed)
+    }
+
     fn pump_direction_and_point(&mut self, ctx: &mut Context<'_>) -> Result<bool, OperatorError> {
+        if self.answer_repeats(ctx)? {
+            return Ok(true);
+        }
         let dir_ready = match (self.direction_requests.front(), self.direction_images.is_empty()) {
             (Some(r), false) => self.step_ready(r.step)?,
             _ => false,
@@ -528,6 +562,7 @@ impl VlmRanker {
             };
             ctx.send("direction", &decision)?;
             let state = self.states.entry(step).or_default();
+            self.decided_directions.insert(step, decision.clone());
             state.direction = Some(decision);
             if result.arrow.is_none() {
                 let why = match result.outcome {
@@ -550,6 +585,7 @@ impl VlmRanker {
             if choice.failure.is_some() && state.skipped.is_none() {
                 state.skipped = Some(format!("no affordance point: {}", choice.failure.clone().unwrap_or_default()));
             }
+            self.decided_points.insert(req.step, choice.clone());
             state.point = Some(choice);
             steps_touched.push(req.step);
         }

@@ -410,3 +410,17 @@ fn the_openai_instruction_parser_decomposes_the_instruction() {
     assert!(q.prompt.contains("put the mug on the shelf") && server.requests()[0].json()["messages"][0]["content"][0]["text"] == q.prompt);
     assert_eq!(out.decoded::<VlmAnswer>("answers")[0].steps.len(), 2);
 }
+
+#[test]
+fn a_repeated_request_for_a_decided_step_gets_the_same_decision() {
+    let (mut op, mut out) = run_simulated(4, SimulatedVlmParams::default());
+    let asked_before = out.decoded::<VlmQuery>("queries").len();
+    let img = body(&EncodedImage { format: ImageFormat::Png, data: png() });
+    let mut ctx = Context::new("vlm", 4, &mut out);
+    op.on_input(received("direction_request", &DirectionRequest::KIND, &body(&DirectionRequest { step: 0, arrows: arrows12() })), &mut ctx).unwrap();
+    op.on_input(received("direction_image", &EncodedImage::KIND, &img), &mut ctx).unwrap();
+    let dirs = out.decoded::<DirectionDecision>("direction");
+    assert_eq!(dirs.len(), 2);
+    assert_eq!(dirs[0], dirs[1]);
+    assert_eq!(out.decoded::<VlmQuery>("queries").len(), asked_before, "no new query");
+}

@@ -1,5 +1,5 @@
 //! Backend `replay`: answers read from a recording, matched by query identity
-//! ([`QueryId`](dataflow_api::messages::vlm::QueryId)). The recorded answer is returned exactly
+//! ([`QueryId`]). The recorded answer is returned exactly
 //! as recorded (same backend name, same `simulated` flag), so a replayed run publishes the same
 //! bytes as the recorded one. The new query must equal the recorded query (prompt, images,
 //! candidates, schema): a replay of a run whose inputs changed fails loudly instead of
