@@ -44,7 +44,9 @@
 //! With `concurrent_direction_and_point` (default) the node waits until both the direction and
 //! the point request (with images) of a step are in, then asks the three votes and the point at
 //! once. Without a direction majority (no majority, or -1) the paper discards the selection and
-//! skips the trial: the `direction` output says `skip_trial: true` and a `DecisionSummary` with
+//! skips the trial: the `direction` output says `skip_trial: true`, the step's `PointChoice`
+//! (asked beside it) keeps its index but carries the skip as its `failure`, so a sampler that
+//! fails on a failed point does not optimise the skipped trial, and a `DecisionSummary` with
 //! `skipped` is sent at once.
 //!
 //! Wiring with the other operators (their port names on the left):

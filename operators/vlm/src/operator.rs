@@ -579,7 +579,13 @@ impl VlmRanker {
             let point_in_world = index
                 .and_then(|i| req.keypoints.iter().find(|k| k.index == i))
                 .map(|k| [k.x, k.y, k.z.unwrap_or(0.0)]);
-            let choice = PointChoice { step: req.step, index, point_in_world, failure: a.answer.failure.clone(), simulated };
+            // Without a direction the paper skips the trial: the point of that step carries the
+            // skip as its failure, so the sampler does not optimise a skipped trial.
+            let no_direction = self.decided_directions.get(&req.step).is_some_and(|d| d.skip_trial);
+            let failure = a.answer.failure.clone().or_else(|| {
+                no_direction.then(|| self.states.get(&req.step).and_then(|s| s.skipped.clone()).unwrap_or_else(|| "no direction".into()))
+            });
+            let choice = PointChoice { step: req.step, index, point_in_world, failure, simulated };
             ctx.send("affordance_point", &choice)?;
             let state = self.states.entry(req.step).or_default();
             if choice.failure.is_some() && state.skipped.is_none() {

@@ -108,6 +108,9 @@ fn uncertain_majority_skips_the_trial() {
     let summary = &out.decoded::<DecisionSummary>("decisions")[0];
     assert!(summary.skipped.as_deref().is_some_and(|s| s.contains("-1") && s.contains("skipped")), "{summary:?}");
     assert!(op.log_lines.iter().any(|l| l.contains("no direction")));
+    // The point was chosen, but carries the skip so that the sampler does not optimise.
+    let point = &out.decoded::<PointChoice>("affordance_point")[0];
+    assert!(point.index.is_some() && point.failure.as_deref().is_some_and(|f| f.contains("trial is skipped")), "{point:?}");
 }
 
 fn openai_config(server: &MockServer) -> VlmRankerConfig {
