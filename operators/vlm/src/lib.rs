@@ -13,6 +13,22 @@
 //! * [`operator`]: the `vlm-ranker` operator; [`bench`](mod@bench): the `vlm` benchmark; [`mock`]: a local
 //!   chat-completions server for tests and the benchmark.
 //!
+//! ```
+//! use dataflow_api::messages::vlm::{DirectionOutcome, QueryKind};
+//! use dataflow_vlm::answer::{Expected, Parsed, parse_answer};
+//! use dataflow_vlm::vote::majority;
+//!
+//! // A reply is validated against what the query allows: here the top 2 of candidates 1-4.
+//! let expected = Expected { kind: QueryKind::Ranking, allowed: vec![1, 2, 3, 4], count: 2 };
+//! let reply = "Candidates 4 and 2 face the handle: {\"reasoning\": \"...\", \"ranking\": [4, 2]}";
+//! assert_eq!(parse_answer(reply, &expected), Ok(Parsed::Ranking(vec![4, 2])));
+//! assert!(parse_answer("{\"ranking\": [4, 4]}", &expected).is_err());
+//!
+//! // Three direction votes: 2-1 is a majority; -1 twice is "uncertain" (the trial is skipped).
+//! assert_eq!(majority(&[Some(5), Some(6), Some(5)]).arrow, Some(5));
+//! assert_eq!(majority(&[Some(-1), Some(-1), Some(5)]).outcome, DirectionOutcome::Uncertain);
+//! ```
+//!
 //! # Operator `vlm-ranker`
 //!
 //! Config: [`operator::VlmRankerConfig`] (`backend: simulated | openai | replay`, default
