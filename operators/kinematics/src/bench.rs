@@ -131,6 +131,29 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
     let checks_per_s = configs.len() as f64 / cpu_secs;
     let checks_per_wall_s = configs.len() as f64 / secs;
 
+    // One reachability query as the planner would ask it: 2.4 m square at 0.1 m, 8 yaws.
+    let reach_config = crate::operators::ReachabilityConfig::default();
+    let validator = crate::validator::Validator::from_model(model.clone(), reach_config.model.clone()).map_err(|e| e.to_string())?;
+    let mut reach = crate::reachability::Reachability::new(validator);
+    let grasp_q = [0.2, 0.5, 0.3, 0.0, 1.2, 0.0, 0.0, 0.0];
+    let world_from_grasp = solver.fk_tool(&grasp_q);
+    let query = dataflow_api::messages::kinematics::ReachabilityQuery {
+        query_id: 1,
+        grasp: crate::validator::iso_to_pose3(&world_from_grasp),
+        free_axis_rotation: false,
+        center: [world_from_grasp.translation.x, world_from_grasp.translation.y],
+        half_extent_m: 1.2,
+        step_m: 0.1,
+        yaws: (0..8).map(|k| k as f64 * std::f64::consts::FRAC_PI_4).collect(),
+    };
+    let (t0, c0) = (Instant::now(), thread_cpu_ns());
+    let answer = reach.query(&query, None).map_err(|e| e.to_string())?;
+    let reach_cpu_ms = (thread_cpu_ns() - c0) as f64 / 1e6;
+    let reach_wall_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let t1 = Instant::now();
+    let cached = reach.query(&dataflow_api::messages::kinematics::ReachabilityQuery { query_id: 2, ..query }, None).map_err(|e| e.to_string())?;
+    let cached_us = t1.elapsed().as_secs_f64() * 1e6;
+
     // pybullet peer on a random subset of the same targets.
     let (pb_rate, pb_p50, pb_mean, pb_n) = if p.pybullet_subset > 0 {
         let mut idx: Vec<usize> = (0..targets.len()).collect();
@@ -204,6 +227,12 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
         "collision_colliding_fraction": colliding as f64 / configs.len().max(1) as f64,
         "collision_pairs_checked": collision.pairs.len(),
         "collision_pairs_always_colliding": collision.always_colliding.len(),
+        "reachability_query_cells": answer.cells.len(),
+        "reachability_query_reachable": answer.reachable_count,
+        "reachability_query_cpu_ms": reach_cpu_ms,
+        "reachability_query_wall_ms": reach_wall_ms,
+        "reachability_cached_answer_wall_us": cached_us,
+        "reachability_cached": cached.cached,
         "out_of_reach_3m_us": far_cpu_us,
         "out_of_reach_3m_wall_us": far_us,
         "out_of_reach_3m_result": match far_result { Err(e) => e.to_string(), Ok(_) => "solved (wrong)".into() },

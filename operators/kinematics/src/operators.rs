@@ -108,12 +108,24 @@ impl Operator for IkValidatorOp {
 }
 
 /// Config of `ik-reachability`: the validator's model settings plus whether a grid is used.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReachabilityConfig {
+    /// Model and IK settings. Default: the validator's, with a smaller IK budget per base pose
+    /// (300 us CPU, 6 attempts): a query tries thousands of poses, and poses inside the reach
+    /// bound whose orientation is infeasible would otherwise each spend the full 5 ms.
     pub model: ValidatorConfig,
     /// Check solutions against an `occupancy` input too (queries wait for the first grid).
     pub use_occupancy: bool,
+}
+
+impl Default for ReachabilityConfig {
+    fn default() -> Self {
+        let mut model = ValidatorConfig::default();
+        model.ik.time_budget_us = 300;
+        model.ik.max_attempts = 6;
+        ReachabilityConfig { model, use_occupancy: false }
+    }
 }
 
 fn reachability_ports(config: &serde_json::Value) -> Result<Ports, ConfigError> {
