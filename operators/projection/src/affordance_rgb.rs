@@ -8,15 +8,15 @@
 //!
 //! Occlusion: for every covered pixel the renderer intersects the pixel's ray with the floor
 //! plane and compares that depth (optical z) with the depth image there. The arrow is hidden
-//! where the measured depth is closer by more than `occlusion_tolerance_m + occlusion_tolerance_rel
-//! * z`; where the depth is invalid (no measurement) nothing is known to be in front, and the
+//! where the measured depth is closer by more than
+//! `occlusion_tolerance_m + occlusion_tolerance_rel * z`; where the depth is invalid (no measurement) nothing is known to be in front, and the
 //! arrow is drawn.
 
 use dataflow_api::messages::sensor::{CameraInfo, DepthView, ImageView, Pose3};
 use serde::{Deserialize, Serialize};
 
 use crate::arrows::{FloorArrow, Variant};
-use crate::canvas::{BLACK, Canvas, WHITE};
+use crate::canvas::{BLACK, Canvas, LabelSpec, WHITE};
 use crate::error::{ProjectionError, finite};
 
 /// How arrows look in the RGB image (sizes on the floor, metres).
@@ -265,10 +265,10 @@ pub fn render_affordance_rgb(
 ) -> Result<RgbRendering, ProjectionError> {
     check_frame(frame)?;
     check_target_in_image(frame.camera, target_point_in_world)?;
-    if let Some(s) = drawing.selected {
-        if !(1..=12).contains(&s) {
-            return Err(ProjectionError::BadDirection(s as u32));
-        }
+    if let Some(s) = drawing.selected
+        && !(1..=12).contains(&s)
+    {
+        return Err(ProjectionError::BadDirection(s as u32));
     }
     let floor = FloorCamera::new(frame, style);
     let mut canvas = Canvas::from_image(&frame.rgb);
@@ -291,19 +291,32 @@ pub fn render_affordance_rgb(
     }
 
     let scale = label_scale(style, frame.camera.height);
+    let mut labels: Vec<LabelSpec> = Vec::new();
+    // Which arrow's number each label is (to report where it was drawn).
+    let mut number_of: Vec<Option<usize>> = Vec::new();
     for arrow in &drawn {
-        let vis = &visibility[(arrow.index - 1) as usize % visibility.len().max(1)];
-        let Some(anchor) = vis.label_pixel else { continue };
+        let slot = (arrow.index - 1) as usize % visibility.len().max(1);
+        let Some(anchor) = visibility[slot].label_pixel else { continue };
+        let number = LabelSpec { text: arrow.index.to_string(), at: anchor, scale, fill: arrow.colour, rim: None };
         if Some(arrow.index) == drawing.selected {
-            let r = (scale * 3).div_ceil(2);
-            draw_image_label(&mut canvas, "A", anchor, r, WHITE, Some(arrow.colour))?;
+            labels.push(LabelSpec { text: "A".into(), at: anchor, scale: (scale * 3).div_ceil(2), fill: WHITE, rim: Some(arrow.colour) });
+            number_of.push(None);
             if drawing.numbered {
                 if let Some(mid) = visible_midpoint(&floor, arrow) {
-                    draw_image_label(&mut canvas, &arrow.index.to_string(), mid, scale, arrow.colour, None)?;
+                    labels.push(LabelSpec { at: mid, ..number });
+                    number_of.push(Some(slot));
                 }
             }
         } else {
-            draw_image_label(&mut canvas, &arrow.index.to_string(), anchor, scale, arrow.colour, None)?;
+            labels.push(number);
+            number_of.push(Some(slot));
+        }
+    }
+    let placed = canvas.draw_labels(&labels)?;
+    let mut visibility = visibility;
+    for (slot, p) in number_of.iter().zip(placed) {
+        if let Some(slot) = slot {
+            visibility[*slot].label_pixel = Some(p);
         }
     }
     Ok(RgbRendering { canvas, visibility })

@@ -191,6 +191,68 @@ impl Canvas {
     }
 }
 
+/// A label to place: text in a disc of `fill` (with an optional coloured `rim`), wanted at `at`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LabelSpec {
+    pub text: String,
+    pub at: [f64; 2],
+    pub scale: u32,
+    pub fill: Rgb,
+    pub rim: Option<Rgb>,
+}
+
+impl LabelSpec {
+    /// Radius of the label's disc, rim included.
+    pub fn radius(&self) -> f64 {
+        let (w, h) = font::text_size(&self.text, self.scale);
+        (w.max(h) as f64) / 2.0 + 3.0 * self.scale as f64 + if self.rim.is_some() { self.scale as f64 } else { 0.0 }
+    }
+}
+
+/// Where to draw each label so that none overlaps another or leaves the canvas: starting from
+/// the wanted points (clamped inside), overlapping pairs are pushed apart along the line between
+/// them (to the right for coincident ones), for a bounded number of rounds. Deterministic.
+pub fn place_labels(width: u32, height: u32, labels: &[LabelSpec]) -> Vec<[f64; 2]> {
+    let clamp = |p: [f64; 2], r: f64| [p[0].clamp(r, (width as f64 - r).max(r)), p[1].clamp(r, (height as f64 - r).max(r))];
+    let radii: Vec<f64> = labels.iter().map(LabelSpec::radius).collect();
+    let mut at: Vec<[f64; 2]> = labels.iter().zip(&radii).map(|(l, &r)| clamp(l.at, r)).collect();
+    for _ in 0..100 {
+        let mut moved = false;
+        for i in 0..at.len() {
+            for j in i + 1..at.len() {
+                let (dx, dy) = (at[j][0] - at[i][0], at[j][1] - at[i][1]);
+                let d = dx.hypot(dy);
+                let min = radii[i] + radii[j] + 1.0;
+                if d < min {
+                    let (ux, uy) = if d > 1e-6 { (dx / d, dy / d) } else { (1.0, 0.0) };
+                    let push = (min - d) / 2.0 + 0.01;
+                    at[i] = clamp([at[i][0] - ux * push, at[i][1] - uy * push], radii[i]);
+                    at[j] = clamp([at[j][0] + ux * push, at[j][1] + uy * push], radii[j]);
+                    moved = true;
+                }
+            }
+        }
+        if !moved {
+            break;
+        }
+    }
+    at
+}
+
+impl Canvas {
+    /// Draws labels at positions from [`place_labels`].
+    pub fn draw_labels(&mut self, labels: &[LabelSpec]) -> Result<Vec<[f64; 2]>, ProjectionError> {
+        let at = place_labels(self.width, self.height, labels);
+        for (l, p) in labels.iter().zip(&at) {
+            if let Some(rim) = l.rim {
+                self.fill_disc(p[0], p[1], l.radius(), rim, 1.0);
+            }
+            self.label(&l.text, p[0], p[1], l.scale, l.fill)?;
+        }
+        Ok(at)
+    }
+}
+
 /// Perceived brightness of a colour (ITU-R BT.601 weights), 0-255.
 pub fn luminance(c: Rgb) -> f64 {
     0.299 * c[0] as f64 + 0.587 * c[1] as f64 + 0.114 * c[2] as f64

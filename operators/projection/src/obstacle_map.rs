@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::affordance_rgb::ArrowDrawing;
 use crate::arrows::{ArrowScene, FAN_COLOUR, FloorArrow, check_scene};
-use crate::canvas::{BLACK, Canvas, Rgb, WHITE};
+use crate::canvas::{BLACK, Canvas, LabelSpec, Rgb, WHITE};
 use crate::error::{ProjectionError, finite};
 
 pub const FREE_COLOUR: Rgb = WHITE;
@@ -137,9 +137,11 @@ pub fn render_obstacle_map(
         // the robot over the arrows that point at it.
         paint_footprint(&mut canvas, &view, &grid_frame, scene.footprint);
         draw_robot(&mut canvas, &view, base, style);
-        for a in &drawn {
-            draw_map_labels(&mut canvas, &view, a, Some(a.index) == overlay.drawing.selected, overlay.drawing.numbered, style)?;
-        }
+        let labels: Vec<LabelSpec> = drawn
+            .iter()
+            .flat_map(|a| map_labels(&view, a, Some(a.index) == overlay.drawing.selected, overlay.drawing.numbered, style))
+            .collect();
+        canvas.draw_labels(&labels)?;
     }
     for &(index, p) in overlay.candidates {
         let uv = view.pixel_of_world(p);
@@ -225,10 +227,10 @@ fn paint_footprint(canvas: &mut Canvas, view: &LocalGridFrame, grid: &GridFrame,
     for v in v0..=v1 {
         for u in u0..=u1 {
             let p = view.world_of_pixel([u as f64 + 0.5, v as f64 + 0.5]);
-            if let Some(cell) = grid.cell_of(p[0], p[1]) {
-                if in_footprint[grid.index(cell)] {
-                    canvas.blend(u as i64, v as i64, FOOTPRINT_COLOUR, 1.0);
-                }
+            if let Some(cell) = grid.cell_of(p[0], p[1])
+                && in_footprint[grid.index(cell)]
+            {
+                canvas.blend(u as i64, v as i64, FOOTPRINT_COLOUR, 1.0);
             }
         }
     }
@@ -303,36 +305,28 @@ fn draw_map_arrow(canvas: &mut Canvas, view: &LocalGridFrame, a: &FloorArrow, se
     canvas.fill_polygon(&tri(0.0), a.colour, 1.0, |_, _| true);
 }
 
-fn draw_map_labels(canvas: &mut Canvas, view: &LocalGridFrame, a: &FloorArrow, selected: bool, numbered: bool, style: &MapStyle) -> Result<(), ProjectionError> {
+/// The labels of one arrow: its number just beyond the tip; for "A", "A" there (one size
+/// larger, ringed in the arrow's colour) and the number along the arrow.
+fn map_labels(view: &LocalGridFrame, a: &FloorArrow, selected: bool, numbered: bool, style: &MapStyle) -> Vec<LabelSpec> {
     let from = view.pixel_of_world(a.at(a.exit_m));
     let to = view.pixel_of_world(a.end);
     let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
     let len = dx.hypot(dy).max(1e-9);
     let (ux, uy) = (dx / len, dy / len);
-    let (cw, ch) = (canvas.width, canvas.height);
-    let place = |text: &str, scale: u32, at: [f64; 2], beyond: bool| {
-        let (w, h) = crate::font::text_size(text, scale);
-        let r = (w.max(h) as f64) / 2.0 + 3.0 * scale as f64;
-        let push = if beyond { r + 2.0 } else { 0.0 };
-        let (cx, cy) = (at[0] + ux * push, at[1] + uy * push);
-        let lim = |x: f64, n: u32| x.clamp(r, (n as f64 - r).max(r));
-        [lim(cx, cw), lim(cy, ch)]
+    let beyond = |l: LabelSpec| {
+        let push = l.radius() + 2.0;
+        LabelSpec { at: [to[0] + ux * push, to[1] + uy * push], ..l }
     };
+    let number = LabelSpec { text: a.index.to_string(), at: to, scale: style.label_scale, fill: a.colour, rim: None };
     if selected {
-        let scale = style.label_scale + 1;
-        let at = place("A", scale, to, true);
-        canvas.fill_disc(at[0], at[1], crate::font::text_size("A", scale).1 as f64 / 2.0 + 3.0 * scale as f64 + 2.0 * scale as f64, a.colour, 1.0);
-        canvas.label("A", at[0], at[1], scale, WHITE)?;
+        let mut out = vec![beyond(LabelSpec { text: "A".into(), at: to, scale: style.label_scale + 1, fill: WHITE, rim: Some(a.colour) })];
         if numbered {
-            let mid = [from[0] + dx * 0.4, from[1] + dy * 0.4];
-            let at = place(&a.index.to_string(), style.label_scale, mid, false);
-            canvas.label(&a.index.to_string(), at[0], at[1], style.label_scale, a.colour)?;
+            out.push(LabelSpec { at: [from[0] + dx * 0.4, from[1] + dy * 0.4], ..number });
         }
+        out
     } else {
-        let at = place(&a.index.to_string(), style.label_scale, to, true);
-        canvas.label(&a.index.to_string(), at[0], at[1], style.label_scale, a.colour)?;
+        vec![beyond(number)]
     }
-    Ok(())
 }
 
 #[cfg(test)]
