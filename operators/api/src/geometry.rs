@@ -148,10 +148,7 @@ impl GridFrame {
     /// Integer cell coordinates of a world point, possibly outside the grid. NaN maps to
     /// `i64::MIN` (outside every grid).
     pub fn cell_coords(&self, x: f64, y: f64) -> (i64, i64) {
-        let c = ((x - self.origin_x) / self.resolution).floor();
-        let r = ((y - self.origin_y) / self.resolution).floor();
-        let to_i = |v: f64| if v.is_finite() { v.clamp(i64::MIN as f64, i64::MAX as f64) as i64 } else { i64::MIN };
-        (to_i(c), to_i(r))
+        (floor_to_i64((x - self.origin_x) / self.resolution), floor_to_i64((y - self.origin_y) / self.resolution))
     }
 
     /// World coordinates of a cell's centre.
@@ -184,6 +181,19 @@ impl GridFrame {
     pub fn is_valid(&self) -> bool {
         self.resolution.is_finite() && self.resolution > 0.0 && self.origin_x.is_finite() && self.origin_y.is_finite()
     }
+}
+
+/// `floor(v)` as an integer, saturating at the i64 range; NaN and infinities map to `i64::MIN`.
+/// Equal to `v.floor() as i64` for finite v, without the `floor` library call that x86-64
+/// builds without SSE4.1 make (back-projection grids every object point through this).
+#[inline]
+pub fn floor_to_i64(v: f64) -> i64 {
+    if !v.is_finite() {
+        return i64::MIN;
+    }
+    // `as` truncates towards zero and saturates; step down for negative non-integers.
+    let t = v as i64;
+    if (t as f64) > v { t.saturating_sub(1) } else { t }
 }
 
 // ---------------------------------------------------------------- egocentric local map
@@ -423,6 +433,16 @@ mod tests {
             let again = Pose3::from_rotation_matrix(pose.rotation_matrix(), pose.translation);
             assert!(close(&again.transform_point(p), &pose.transform_point(p)), "{q:?}");
         }
+    }
+
+    #[test]
+    fn floor_to_i64_is_floor() {
+        for v in [0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 2.999_999, -2.000_001, 1e17, -1e17, 1e300, -1e300, f64::MIN_POSITIVE, -f64::MIN_POSITIVE] {
+            let expect = v.floor().clamp(i64::MIN as f64, i64::MAX as f64) as i64;
+            assert_eq!(floor_to_i64(v), expect, "{v:e}");
+        }
+        assert_eq!(floor_to_i64(f64::NAN), i64::MIN);
+        assert_eq!(floor_to_i64(f64::INFINITY), i64::MIN);
     }
 
     #[test]

@@ -219,7 +219,9 @@ impl Backprojector {
         }
         let generation = self.generation;
 
-        let mut points = Vec::new();
+        // One cheap pass to size the output, so the point buffer is allocated once.
+        let masked_total = mask.data.iter().filter(|&&m| m != 0).count();
+        let mut points = Vec::with_capacity(masked_total);
         let mut cells: Vec<u32> = Vec::new();
         let (mut masked, mut invalid, mut outside) = (0u32, 0u32, 0u32);
         let mut sum = [0.0f64; 3];

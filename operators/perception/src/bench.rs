@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-use dataflow_api::messages::sensor::DepthView;
+use dataflow_api::geometry::GridFrame;
+use dataflow_api::messages::sensor::{DepthView, MaskView};
 use serde_json::json;
 
 use crate::backproject::Backprojector;
@@ -81,7 +82,8 @@ pub fn benchmark_scene(width: u32, height: u32) -> (Scene, Vec<f32>) {
 /// that both give the same points within 1e-4 m.
 ///
 /// JSON: `ours_p50_ms`, `numpy_p50_ms`, `ratio` (numpy / ours), sample counts, the frame size,
-/// valid / invalid counts, the largest difference between the two point sets, and the targets.
+/// valid / invalid counts, the largest difference between the two point sets, and the targets;
+/// also `masked_p50_ms`: our masked path (the box's pixels -> points, footprint R_t, c_t).
 pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, String> {
     let python = find_python(&opts.python)?;
     let (scene, depth) = benchmark_scene(opts.width, opts.height);
@@ -101,6 +103,21 @@ pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, S
     }
     let frame = bp.full_frame(&view, cam).map_err(|e| e.to_string())?;
     let (ours_points, ours_invalid) = (frame.points.to_vec(), frame.invalid_count);
+
+    // Ours, masked path (the box's pixels, with the footprint on a 200 x 200 map at 0.05 m).
+    let (_, hits) = scene.render();
+    let mask: Vec<u8> = hits.iter().zip(&depth).map(|(h, d)| (matches!(h, Some(h) if h.shape == 1) && d.is_finite()) as u8).collect();
+    let mask_view = MaskView { width: opts.width, height: opts.height, pixel_count: 0, bbox: None, data: &mask };
+    let grid = GridFrame { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0 };
+    let mut masked_ms = Vec::with_capacity(opts.repetitions);
+    let mut footprint_cells = 0;
+    let mut masked_points = 0;
+    for _ in 0..opts.repetitions {
+        let t0 = Instant::now();
+        let out = bp.object("box", &view, &mask_view, cam, &grid).map_err(|e| e.to_string())?;
+        masked_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        (footprint_cells, masked_points) = (out.footprint.cells.len(), out.points.len());
+    }
 
     // numpy, in a child process, on the same frame.
     let dir = std::env::temp_dir().join(format!("bench_backproject_{}_{}", std::process::id(), Instant::now().elapsed().as_nanos()));
@@ -167,7 +184,13 @@ pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, S
         "numpy_samples": peer["numpy_samples"],
         "numpy_version": peer["numpy_version"],
         "ratio": ratio,
+        // Less sensitive to other load on a shared machine than the medians' ratio.
+        "ratio_of_minima": peer["numpy_min_ms"].as_f64().map(|m| m / ours_min),
+        "load_average_1m": std::fs::read_to_string("/proc/loadavg").ok().and_then(|s| s.split_whitespace().next()?.parse::<f64>().ok()),
         "valid_points": ours_points.len(),
+        "masked_p50_ms": median(masked_ms),
+        "masked_points": masked_points,
+        "masked_footprint_cells": footprint_cells,
         "invalid_pixels": ours_invalid,
         "max_abs_diff_m": max_abs_diff,
         "target": { "ours_p50_ms_max": 2.0, "ratio_min": 3.0 },
