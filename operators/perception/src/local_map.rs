@@ -17,7 +17,7 @@
 
 use dataflow_api::geometry::{Cell, GridFrame, LocalGridFrame};
 use dataflow_api::messages::perception::{Footprint, LocalMap};
-use dataflow_api::messages::sensor::{CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, OccupancyGrid, Pose2};
+use dataflow_api::messages::sensor::{CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, Image, OccupancyGrid, PixelEncoding, Pose2};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -278,6 +278,30 @@ pub fn local_map(map: &OccupancyGrid, x_free: &OccupancyGrid, world_from_base: &
     Ok(LocalMap { frame: local, occupancy, x_free: free })
 }
 
+/// M_local drawn for viewing (Foxglove, logs): an RGB8 image of the local map, row 0 at the
+/// top (forward up). Colours: in X_free white (255), free but too close to an obstacle light
+/// grey (200), unknown mid grey (128), occupied black (0); the base's cell red.
+pub fn local_map_image(local: &LocalMap) -> Image {
+    let f = &local.frame;
+    let mut data = Vec::with_capacity(f.len() * 3);
+    for (&occ, &free) in local.occupancy.iter().zip(&local.x_free) {
+        let g = match (occ, free) {
+            (_, IN_X_FREE) => 255,
+            (CELL_FREE, _) => 200,
+            (CELL_OCCUPIED, _) => 0,
+            _ => 128,
+        };
+        data.extend([g, g, g]);
+    }
+    let base = f.pixel_of_local([0.0, 0.0]);
+    let (u, v) = (base[0].floor(), base[1].floor());
+    if u >= 0.0 && v >= 0.0 && u < f.width as f64 && v < f.height as f64 {
+        let i = (v as usize * f.width as usize + u as usize) * 3;
+        data[i..i + 3].copy_from_slice(&[255, 0, 0]);
+    }
+    Image { width: f.width, height: f.height, encoding: PixelEncoding::Rgb8, data }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -466,6 +490,11 @@ mod tests {
         assert_eq!(frame.cell_of(x, y), Some(target));
         // X_free travels along: the obstacle's surroundings are not in X_free.
         assert_eq!(lm.x_free[lm.frame.index(cell)], NOT_IN_X_FREE);
+        let img = local_map_image(&lm);
+        assert_eq!((img.width, img.height, img.data.len()), (60, 60, 60 * 60 * 3));
+        assert_eq!(&img.data[(30 * 60 + 30) * 3..][..3], &[255, 0, 0], "the base is red at the centre");
+        let i = lm.frame.index(cell) * 3;
+        assert_eq!(&img.data[i..i + 3], &[0, 0, 0], "the obstacle is black");
         // Local cells off the global map (the map spans x in [-1, 4), y in [-2, 3)) are unknown.
         let far = LocalMapConfig { local_width: 200, local_height: 200, ..Default::default() };
         let lm = local_map(&map, &fs.grid, &base, &far).unwrap();

@@ -23,7 +23,8 @@
 //! Config: [`LocalMapConfig`]. Inputs: `occupancy` (OccupancyGrid), `base_pose` (Pose2), and
 //! `footprint` (Footprint) when `footprint_is_obstacle`. Once all are there, every input sends
 //! `x_free` (OccupancyGrid, global georeference, 0 = in X_free, 100 = not) and `local_map`
-//! (LocalMap: M_local and X_free in the egocentric heading-up frame). X_free is recomputed only
+//! (LocalMap: M_local and X_free in the egocentric heading-up frame) and `local_map_image`
+//! (Image, RGB8: the same drawn for viewing, see [`local_map_image`]). X_free is recomputed only
 //! when the map or the footprint changes; a map on a different georeference drops the stored
 //! footprint (it belongs to the old map) until the next one arrives.
 
@@ -40,7 +41,7 @@ use dataflow_api::{Context, Flow, Operator, OperatorDescriptor, OperatorError, P
 use serde::{Deserialize, Serialize};
 
 use crate::backproject::Backprojector;
-use crate::local_map::{FreeSpace, LocalMapConfig, free_space, local_map};
+use crate::local_map::{FreeSpace, LocalMapConfig, free_space, local_map, local_map_image};
 use crate::segmentation::{HttpConfig, HttpSegmenter, sim_mask};
 use crate::step::{StepConfig, StepTracker};
 
@@ -253,7 +254,14 @@ impl LocalMapConfig {
         if self.footprint_is_obstacle {
             inputs.push(PortSpec::new("footprint", &<Footprint as Message>::KIND));
         }
-        Ports { inputs, outputs: vec![PortSpec::new("x_free", &OCCUPANCY_GRID), PortSpec::new("local_map", &<LocalMap as Message>::KIND)] }
+        Ports {
+            inputs,
+            outputs: vec![
+                PortSpec::new("x_free", &OCCUPANCY_GRID),
+                PortSpec::new("local_map", &<LocalMap as Message>::KIND),
+                PortSpec::new("local_map_image", &IMAGE),
+            ],
+        }
     }
 }
 
@@ -284,6 +292,7 @@ impl LocalMapOp {
         let local = local_map(map, &free.grid, base, &self.config).map_err(failed)?;
         ctx.send("x_free", &free.grid)?;
         ctx.send("local_map", &local)?;
+        ctx.send("local_map_image", &local_map_image(&local))?;
         Ok(())
     }
 }
@@ -433,6 +442,7 @@ mod tests {
         let x_free: Vec<OccupancyGrid> = out.decoded("x_free");
         let local: Vec<LocalMap> = out.decoded("local_map");
         assert_eq!((x_free.len(), local.len()), (1, 1));
+        assert_eq!(out.decoded::<Image>("local_map_image").len(), 1);
         let grid = GridFrame::of(&x_free[0]);
         let c = footprints[0].centroid;
         assert_eq!(x_free[0].cells[grid.index(grid.cell_of(c[0], c[1]).unwrap())], 100, "the object is not in X_free");

@@ -24,6 +24,8 @@
 //!   the cause: a non-2xx status (with the start of the body), a timeout (one overall
 //!   deadline per request, `timeout_ms`), a connection failure, a body that is not that JSON,
 //!   a bad base64 / PNG / RLE, a size mismatch, an empty mask (the object was not found).
+//!   The client ignores `HTTP(S)_PROXY` (the service is addressed directly) and speaks TLS
+//!   (rustls, webpki roots) for `https://` URLs.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -180,6 +182,9 @@ impl HttpSegmenter {
         let agent: ureq::Agent = ureq::Agent::config_builder()
             .timeout_global(Some(Duration::from_millis(config.timeout_ms)))
             .http_status_as_error(false)
+            // Address the service directly: an HTTP(S)_PROXY from the environment would
+            // otherwise capture a loopback or LAN service.
+            .proxy(None)
             .tls_config(tls)
             .build()
             .into();
