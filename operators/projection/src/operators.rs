@@ -20,14 +20,14 @@
 //!   `CandidateSet` whose `images` is `rgb` (PIVOT(I));
 //! * `arrows` (ArrowSet): the arrows as drawn, per footprint and again with "A" once chosen;
 //! * `direction_request` (DirectionRequest, when `vlm_requests`): the VLM ranker's request,
-//!   one per footprint, sent just before its `direction_rgb`. Its `step` counts the footprints
-//!   since the last `task` (one footprint per task step).
+//!   one per footprint, sent just before its `direction_rgb`. Its `step` is the current task
+//!   step by the perception operators' rule (see [`StepConfig`]).
 //!
 //! # `keypoint-clusterer`
 //! Inputs: `rgb`, `depth`, `camera_info`, `mask` (Mask; the trigger), and `task` when
 //! `vlm_requests` is on. Outputs: `keypoints` (Keypoints), `annotated` (EncodedImage, PNG), and
-//! `point_request` (PointRequest, when `vlm_requests`; `step` counts masks since the last task),
-//! sent just before its `annotated` image.
+//! `point_request` (PointRequest, when `vlm_requests`; `step` as for the renderer), sent just
+//! before its `annotated` image.
 
 use dataflow_api::geometry::{Cell, GridFrame};
 use dataflow_api::message::Message;
@@ -38,7 +38,7 @@ use dataflow_api::messages::sensor::{
     CameraInfo, DEPTH, DepthView, ENCODED_IMAGE, EncodedImage, IMAGE, Image, ImageFormat, MASK, MaskView,
     OCCUPANCY_GRID, OccupancyGrid, Pose2,
 };
-use dataflow_api::messages::sim::Task;
+use dataflow_api::messages::sim::{Outcome, Task};
 use dataflow_api::messages::vlm::{CandidatePoint, DirectionDecision, DirectionRequest, ImageRole, PointRequest};
 use dataflow_api::operator::{ConfigError, parse_config};
 use dataflow_api::{Context, Flow, Operator, OperatorDescriptor, OperatorError, PortSpec, Ports, Received, View};
@@ -50,6 +50,42 @@ use crate::canvas::Canvas;
 use crate::error::ProjectionError;
 use crate::keypoints::{ClusterConfig, FeatureFrame, SensorFeatures, SensorFeaturesConfig, cluster_keypoints};
 use crate::obstacle_map::{MapOverlay, MapStyle, render_obstacle_map};
+
+/// Which task step is current, by the same rule as the perception operators
+/// (`dataflow_perception::step`): `first_step` plus the successful `execute` outcomes since the
+/// latest `Task` (counted only with `advance_on_success`, which adds an `outcome` input).
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StepConfig {
+    pub first_step: u32,
+    pub advance_on_success: bool,
+}
+
+#[derive(Debug, Default)]
+struct StepCounter {
+    config: StepConfig,
+    completed: u32,
+}
+
+impl StepCounter {
+    fn ports(&self, inputs: &mut Vec<PortSpec>) {
+        inputs.push(PortSpec::new("task", &<Task as Message>::KIND));
+        if self.config.advance_on_success {
+            inputs.push(PortSpec::new("outcome", &<Outcome as Message>::KIND));
+        }
+    }
+    fn on_task(&mut self) {
+        self.completed = 0;
+    }
+    fn on_outcome(&mut self, outcome: &Outcome) {
+        if self.config.advance_on_success && outcome.command == "execute" && outcome.success == Some(true) {
+            self.completed += 1;
+        }
+    }
+    fn current(&self) -> u32 {
+        self.config.first_step.saturating_add(self.completed)
+    }
+}
 
 fn core_error(e: ProjectionError) -> OperatorError {
     OperatorError::failed(e.to_string())
@@ -88,8 +124,10 @@ pub struct ArrowRendererConfig {
     pub layout: ArrowLayoutConfig,
     pub rgb: RgbStyle,
     pub map: MapStyle,
-    /// Also take `task` and send the VLM ranker's `direction_request`.
+    /// Also take `task` (and `outcome`, see `step`) and send the VLM ranker's `direction_request`.
     pub vlm_requests: bool,
+    /// How the request's step is counted.
+    pub step: StepConfig,
 }
 
 impl ArrowRendererConfig {
@@ -117,7 +155,7 @@ impl ArrowRendererConfig {
             PortSpec::new("arrows", &<ArrowSet as Message>::KIND),
         ];
         if self.vlm_requests {
-            inputs.push(PortSpec::new("task", &<Task as Message>::KIND));
+            StepCounter { config: self.step.clone(), completed: 0 }.ports(&mut inputs);
             outputs.push(PortSpec::new("direction_request", &<DirectionRequest as Message>::KIND));
         }
         Ports { inputs, outputs }
@@ -226,11 +264,12 @@ pub struct ArrowRendererOp {
     direction: Option<Option<u8>>,
     direction_pending: bool,
     candidates: std::collections::VecDeque<CandidateSet>,
-    footprints_since_task: u32,
+    steps: StepCounter,
 }
 
 impl ArrowRendererOp {
     pub fn new(config: ArrowRendererConfig) -> Self {
+        let steps = StepCounter { config: config.step.clone(), completed: 0 };
         ArrowRendererOp {
             core: ArrowRenderer { config },
             rgb: None,
@@ -244,7 +283,7 @@ impl ArrowRendererOp {
             direction: None,
             direction_pending: false,
             candidates: Default::default(),
-            footprints_since_task: 0,
+            steps,
         }
     }
 
@@ -281,8 +320,7 @@ impl ArrowRendererOp {
             let query = core.rgb(&inputs, &arrows, ArrowDrawing::DIRECTION_QUERY).map_err(core_error)?;
             let arrow_set = core.arrow_set(&inputs, &arrows, &query, None);
             if core.config.vlm_requests {
-                let step = self.footprints_since_task.saturating_sub(1);
-                ctx.send("direction_request", &DirectionRequest { step, arrows: arrow_set.vlm_arrows() })?;
+                ctx.send("direction_request", &DirectionRequest { step: self.steps.current(), arrows: arrow_set.vlm_arrows() })?;
             }
             ctx.send("direction_rgb", &png(&query.canvas)?)?;
             ctx.send("arrows", &arrow_set)?;
@@ -331,7 +369,6 @@ impl Operator for ArrowRendererOp {
             "footprint" => {
                 self.footprint = Some(msg.decode()?);
                 self.footprint_pending = true;
-                self.footprints_since_task += 1;
                 self.laid = None;
                 self.direction = None;
                 self.direction_pending = false;
@@ -349,8 +386,9 @@ impl Operator for ArrowRendererOp {
             "candidates" => self.candidates.push_back(msg.decode()?),
             "task" => {
                 let _task: Task = msg.decode()?;
-                self.footprints_since_task = 0;
+                self.steps.on_task();
             }
+            "outcome" => self.steps.on_outcome(&msg.decode()?),
             other => return Err(OperatorError::failed(format!("arrow-renderer has no input `{other}`"))),
         }
         self.pump(ctx)?;
@@ -378,8 +416,10 @@ pub struct KeypointClustererConfig {
     pub cluster: ClusterConfig,
     /// k-means seed; `None` = the node's seed (run seed mixed with the node id).
     pub seed: Option<u64>,
-    /// Also take `task` and send the VLM ranker's `point_request`.
+    /// Also take `task` (and `outcome`, see `step`) and send the VLM ranker's `point_request`.
     pub vlm_requests: bool,
+    /// How the request's step is counted.
+    pub step: StepConfig,
 }
 
 impl KeypointClustererConfig {
@@ -392,7 +432,7 @@ impl KeypointClustererConfig {
         ];
         let mut outputs = vec![PortSpec::new("keypoints", &<Keypoints as Message>::KIND), PortSpec::new("annotated", &ENCODED_IMAGE)];
         if self.vlm_requests {
-            inputs.push(PortSpec::new("task", &<Task as Message>::KIND));
+            StepCounter { config: self.step.clone(), completed: 0 }.ports(&mut inputs);
             outputs.push(PortSpec::new("point_request", &<PointRequest as Message>::KIND));
         }
         Ports { inputs, outputs }
@@ -406,12 +446,13 @@ pub struct KeypointClustererOp {
     depth: Option<DepthBytes>,
     camera: Option<CameraInfo>,
     mask: Option<dataflow_api::messages::sensor::Mask>,
-    masks_since_task: u32,
+    steps: StepCounter,
 }
 
 impl KeypointClustererOp {
     pub fn new(config: KeypointClustererConfig) -> Self {
-        KeypointClustererOp { config, rgb: None, depth: None, camera: None, mask: None, masks_since_task: 0 }
+        let steps = StepCounter { config: config.step.clone(), completed: 0 };
+        KeypointClustererOp { config, rgb: None, depth: None, camera: None, mask: None, steps }
     }
 
     fn pump(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
@@ -438,7 +479,7 @@ impl KeypointClustererOp {
                     visible_in: vec![ImageRole::KeypointRgb],
                 })
                 .collect();
-            ctx.send("point_request", &PointRequest { step: self.masks_since_task.saturating_sub(1), keypoints })?;
+            ctx.send("point_request", &PointRequest { step: self.steps.current(), keypoints })?;
         }
         ctx.send("annotated", &png(&out.annotated)?)?;
         Ok(())
@@ -453,12 +494,12 @@ impl Operator for KeypointClustererOp {
             "camera_info" => self.camera = Some(msg.decode()?),
             "mask" => {
                 self.mask = Some(MaskView::view_body(msg.body).map_err(|source| OperatorError::Decode { input: msg.input.into(), source })?.to_owned());
-                self.masks_since_task += 1;
             }
             "task" => {
                 let _task: Task = msg.decode()?;
-                self.masks_since_task = 0;
+                self.steps.on_task();
             }
+            "outcome" => self.steps.on_outcome(&msg.decode()?),
             other => return Err(OperatorError::failed(format!("keypoint-clusterer has no input `{other}`"))),
         }
         self.pump(ctx)?;

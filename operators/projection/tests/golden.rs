@@ -69,6 +69,17 @@ fn affordance_rgb_and_obstacle_map_in_every_variant() {
             assert!(query.visibility[11].visible_fraction < query.visibility[5].visible_fraction);
             assert!(arrows[11].clipped && arrows[11].length_m < 1.0, "{:?}", arrows[11]);
         }
+        if variant == Variant::Full {
+            // The RGB image and the map agree: arrow 3 (robot's right) and 9 (robot's left) are
+            // labelled on the right and left of both images.
+            let map_view = core.config.map.view(inputs.centroid, base.yaw);
+            for (index, right) in [(3usize, true), (9, false)] {
+                let in_rgb = rgb.visibility[index - 1].label_pixel.unwrap();
+                let in_map = map_view.pixel_of_world(arrows[index - 1].end);
+                assert_eq!(in_rgb[0] > frame.camera.width as f64 / 2.0, right, "arrow {index} in the RGB image: {in_rgb:?}");
+                assert_eq!(in_map[0] > map_view.width as f64 / 2.0, right, "arrow {index} in the map: {in_map:?}");
+            }
+        }
         if variant == Variant::NoProjection {
             assert_eq!(rgb.canvas.data, frame.rgb.data, "no projection: the plain RGB image");
         }

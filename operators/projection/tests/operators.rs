@@ -191,3 +191,23 @@ fn variants_without_a_send_their_rgb_at_once_and_no_direction_sends_none() {
     assert_eq!(outputs(&out), ["direction_rgb", "arrows", "arrows"]);
     assert_eq!(out.decoded::<ArrowSet>("arrows")[1].selected, None);
 }
+
+#[test]
+fn request_steps_follow_the_perception_rule() {
+    use dataflow_api::messages::sim::Outcome;
+    let frame = render(&SceneSpec::default());
+    let mut op = build("keypoint-clusterer", serde_json::json!({ "vlm_requests": true, "step": { "advance_on_success": true } }));
+    let mut out = Captured::default();
+    feed(op.as_mut(), &mut out, "task", &<Task as Message>::KIND, body(&task())).unwrap();
+    sensors(op.as_mut(), &mut out, &frame, false);
+    feed(op.as_mut(), &mut out, "mask", &MASK, body(&frame.mask)).unwrap();
+    let done = |success| Outcome { request_id: 3, command: "execute".into(), ok: true, success: Some(success), failure: None, measured: Default::default() };
+    feed(op.as_mut(), &mut out, "outcome", &<Outcome as Message>::KIND, body(&done(false))).unwrap();
+    feed(op.as_mut(), &mut out, "mask", &MASK, body(&frame.mask)).unwrap();
+    feed(op.as_mut(), &mut out, "outcome", &<Outcome as Message>::KIND, body(&done(true))).unwrap();
+    feed(op.as_mut(), &mut out, "mask", &MASK, body(&frame.mask)).unwrap();
+    feed(op.as_mut(), &mut out, "task", &<Task as Message>::KIND, body(&task())).unwrap();
+    feed(op.as_mut(), &mut out, "mask", &MASK, body(&frame.mask)).unwrap();
+    let steps: Vec<u32> = out.decoded::<PointRequest>("point_request").iter().map(|r| r.step).collect();
+    assert_eq!(steps, [0, 0, 1, 0]);
+}
