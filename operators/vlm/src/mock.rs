@@ -146,12 +146,14 @@ fn serve(stream: TcpStream, handler: &Handler, reqs: &Mutex<Vec<RecordedRequest>
     let len: usize = headers.iter().find(|(k, _)| k == "content-length").and_then(|(_, v)| v.parse().ok()).unwrap_or(0);
     let mut body = vec![0; len];
     reader.read_exact(&mut body)?;
-    let request = RecordedRequest { method, path, headers, body: String::from_utf8_lossy(&body).into_owned() };
+    // No copies of a megabytes-long body: converted in place, moved into the record.
+    let body = String::from_utf8(body).unwrap_or_else(|e| String::from_utf8_lossy(e.as_bytes()).into_owned());
+    let request = RecordedRequest { method, path, headers, body };
     let index = counter.fetch_add(1, Ordering::SeqCst);
-    if let Ok(mut r) = reqs.lock() {
-        r.push(request.clone());
-    }
     let mut reply = handler(&request, index);
+    if let Ok(mut r) = reqs.lock() {
+        r.push(request);
+    }
     let mut out = stream;
     loop {
         match reply {
