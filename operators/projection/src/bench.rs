@@ -123,6 +123,8 @@ pub fn bench_projection(frame_dir: Option<&Path>, runs: usize) -> Result<serde_j
         Ok(())
     })?;
 
+    let peer = sklearn_peer(&feats, dim, iterations, runs.min(7));
+
     // The whole clusterer (features, k-means, representatives, pruning, annotation) with the
     // default config (at most 20 000 pixels), and without subsampling.
     let default_cfg = ClusterConfig::default();
@@ -168,6 +170,7 @@ pub fn bench_projection(frame_dir: Option<&Path>, runs: usize) -> Result<serde_j
         "kmeans_all_masked_pixels": kmeans_all_ms,
         "kmeans_iterations": iterations,
         "kmeans_k": 20,
+        "kmeans_peer": peer,
         "feature_backend": SensorFeatures::NAME,
         "clusterer": clusterer_ms,
         "clusterer_max_pixels": default_cfg.max_pixels,
@@ -180,4 +183,43 @@ pub fn bench_projection(frame_dir: Option<&Path>, runs: usize) -> Result<serde_j
         "obstacle_map_plus_with_png": map_png_ms,
         "obstacle_map_px": core.config.map.image_px,
     }))
+}
+
+/// The same k-means (k = 20, k-means++, one init, Lloyd, the same number of iterations, no
+/// tolerance) in scikit-learn on the same unit feature vectors (Euclidean k-means on unit
+/// vectors, the usual stand-in for cosine k-means), timed in the same run. `None` fields and a
+/// reason when the project's `.venv` or scikit-learn is missing.
+fn sklearn_peer(feats: &[f32], dim: usize, iterations: usize, runs: usize) -> serde_json::Value {
+    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python");
+    if !python.exists() {
+        return serde_json::json!({ "peer": "scikit-learn KMeans", "p50_ms": null, "reason": format!("{} not found", python.display()) });
+    }
+    let data = std::env::temp_dir().join(format!("bench_projection_features_{}.f32", std::process::id()));
+    let bytes: Vec<u8> = feats.iter().flat_map(|v| v.to_le_bytes()).collect();
+    if let Err(e) = std::fs::write(&data, bytes) {
+        return serde_json::json!({ "peer": "scikit-learn KMeans", "p50_ms": null, "reason": e.to_string() });
+    }
+    let script = format!(
+        "import numpy as np, time, json\n\
+         from sklearn.cluster import KMeans\n\
+         x = np.fromfile({path:?}, dtype='<f4').reshape(-1, {dim})\n\
+         times = []\n\
+         for i in range({runs} + 1):\n\
+         \x20   t = time.perf_counter()\n\
+         \x20   KMeans(n_clusters=20, init='k-means++', n_init=1, max_iter={iterations}, tol=0.0, algorithm='lloyd', random_state=7).fit(x)\n\
+         \x20   times.append((time.perf_counter() - t) * 1e3)\n\
+         times = sorted(times[1:])\n\
+         print(json.dumps({{'p50_ms': times[len(times) // 2]}}))\n",
+        path = data.display().to_string(),
+    );
+    let out = std::process::Command::new(&python).arg("-c").arg(script).env("OMP_NUM_THREADS", "1").output();
+    let _ = std::fs::remove_file(&data);
+    match out {
+        Ok(o) if o.status.success() => {
+            let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or(serde_json::Value::Null);
+            serde_json::json!({ "peer": "scikit-learn KMeans (lloyd, 1 thread)", "p50_ms": v["p50_ms"], "iterations": iterations })
+        }
+        Ok(o) => serde_json::json!({ "peer": "scikit-learn KMeans", "p50_ms": null, "reason": String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("").to_string() }),
+        Err(e) => serde_json::json!({ "peer": "scikit-learn KMeans", "p50_ms": null, "reason": e.to_string() }),
+    }
 }

@@ -94,13 +94,31 @@ pub fn spherical_kmeans(points: &[f32], dim: usize, k: usize, max_iterations: us
     let mut iterations = 0;
     let mut sums = vec![0f32; k * dim];
     let mut counts = vec![0usize; k];
+    let (mut transposed, mut scores): (Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new());
     for _ in 0..max_iterations.max(1) {
         iterations += 1;
+        // Centres transposed (dimension-major, clusters padded to a multiple of 8), so the
+        // scores of one point against every centre accumulate side by side (vectorisable);
+        // each score still sums its dimensions in order, as `dot` does.
+        let kp = k.div_ceil(8) * 8;
+        transposed.clear();
+        transposed.resize(dim * kp, 0.0);
+        for (c, centre) in centres.chunks_exact(dim).enumerate() {
+            for (d, &x) in centre.iter().enumerate() {
+                transposed[d * kp + c] = x;
+            }
+        }
         let mut changed = 0usize;
+        scores.resize(kp, 0.0);
         for (p, a) in points.chunks_exact(dim).zip(assignment.iter_mut()) {
+            scores.iter_mut().for_each(|s| *s = 0.0);
+            for (&x, row) in p.iter().zip(transposed.chunks_exact(kp)) {
+                for (s, &cx) in scores.iter_mut().zip(row) {
+                    *s += x * cx;
+                }
+            }
             let mut best = (0u32, f32::NEG_INFINITY);
-            for (c, centre) in centres.chunks_exact(dim).enumerate() {
-                let s = dot(p, centre);
+            for (c, &s) in scores[..k].iter().enumerate() {
                 if s > best.1 {
                     best = (c as u32, s);
                 }
