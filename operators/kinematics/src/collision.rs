@@ -65,6 +65,11 @@ pub struct CollisionConfig {
     /// rule): the URDF zero pose and the simulator's tucked home, where the conservative hulls
     /// of the tucked hand and forearm overlap the torso hull.
     pub default_configurations: Vec<Vec<f64>>,
+    /// Link pairs never checked. Default: the wrist's tool link against `arm_left_5_link`,
+    /// whose convex hull fills the wrist fork the tool link turns inside (the joint limits
+    /// keep the real parts apart; the hull overlaps in about 1% of random poses, typically
+    /// with arm_left_6_joint near a limit, as in door-opening arcs).
+    pub disabled_pairs: Vec<(String, String)>,
     /// Random configurations used to find always-colliding pairs.
     pub acm_samples: u32,
     /// Fraction of samples at which a pair counts as always colliding.
@@ -80,6 +85,7 @@ impl Default for CollisionConfig {
             excluded_subtrees: vec!["arm_right_1_joint".into()],
             excluded_links: vec!["hand_left_safety_box".into(), "hand_right_safety_box".into()],
             default_configurations: vec![vec![0.0; 8], vec![0.15, 0.2, -1.17, -0.2, 1.94, -1.57, 1.37, 0.0]],
+            disabled_pairs: vec![("arm_left_tool_link".into(), "arm_left_5_link".into())],
             acm_samples: 200,
             acm_always_fraction: 0.95,
             acm_seed: 7,
@@ -265,6 +271,11 @@ impl CollisionModel {
                 let (ia, ib) = (anchor_index(links[a].anchor), anchor_index(links[b].anchor));
                 // Same or adjacent frames touch by design; arm-arm pairs once (a on the higher frame).
                 if a == b || ia.abs_diff(ib) <= 1 || (links[b].is_arm && ib > ia) {
+                    continue;
+                }
+                let base = |n: &str| n.split('#').next().unwrap_or("").to_string();
+                let (na, nb) = (base(&links[a].name), base(&links[b].name));
+                if config.disabled_pairs.iter().any(|(x, y)| (x == &na && y == &nb) || (x == &nb && y == &na)) {
                     continue;
                 }
                 candidate_pairs.push((a, b));

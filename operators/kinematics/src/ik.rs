@@ -35,6 +35,9 @@ pub struct IkConfig {
     pub rotation_weight_m_per_rad: f64,
     /// Largest joint step of one iteration (radians / metres), for stability far from the goal.
     pub max_step: f64,
+    /// Extra iterations after the tolerance is met, to polish the solution (an executor that
+    /// checks contacts with real geometry prefers 0.1 mm to 5 mm); they stop at 0.1 mm / 0.1 mrad.
+    pub refine_iterations: u32,
 }
 
 impl Default for IkConfig {
@@ -47,6 +50,7 @@ impl Default for IkConfig {
             max_iterations_per_attempt: 60,
             rotation_weight_m_per_rad: 0.2,
             max_step: 0.6,
+            refine_iterations: 3,
         }
     }
 }
@@ -233,9 +237,15 @@ impl IkSolver {
         let mut pinned_names = Vec::new();
         let mut stall = 0;
         let mut q_new = q.to_vec();
-        for it in 0..self.config.max_iterations_per_attempt {
+        let mut refine_left = self.config.refine_iterations;
+        for it in 0..self.config.max_iterations_per_attempt + self.config.refine_iterations {
             if eval.pos <= tol_p && eval.rot <= tol_r {
-                return (true, eval, Vec::new());
+                if refine_left == 0 || (eval.pos <= 1e-4 && eval.rot <= 1e-4) {
+                    return (true, eval, Vec::new());
+                }
+                refine_left -= 1;
+            } else if it >= self.config.max_iterations_per_attempt {
+                break;
             }
             if it % 8 == 7 && thread_cpu_us().saturating_sub(start) >= budget {
                 break;

@@ -61,6 +61,19 @@ pub struct ValidatorConfig {
     pub target_clearance_radius_m: f64,
     /// Largest joint change between collision-checked configurations of a segment (rad / m).
     pub interpolation_step: f64,
+    /// Cartesian densification: consecutive targets (pre-grasp -> grasp -> motion poses) are
+    /// split so that the tool moves at most this far between waypoints (m), and
+    pub max_cartesian_step_m: f64,
+    /// turns at most this much (rad). The executor interpolates joints linearly between
+    /// waypoints; dense waypoints keep the hand on the commanded path (a door's arc).
+    pub max_cartesian_step_rad: f64,
+    /// IK solutions tried for the pre-grasp (the first from `start_configuration`, the others
+    /// from seeded random joint vectors); the one farthest from the joint limits (smallest
+    /// normalised margin largest) is kept, so the grasp and the motion after it have room.
+    pub pregrasp_candidates: u32,
+    /// Largest change of any joint between consecutive waypoints (rad / m); a larger jump means
+    /// IK switched to another branch, and the joint-space line between them would leave the path.
+    pub max_joint_step: f64,
     /// Which step of `GroundTruth::steps` to validate.
     pub step: u32,
     /// Seed of the IK restarts (mixed with the base pose, so a replay reproduces results).
@@ -82,6 +95,10 @@ impl Default for ValidatorConfig {
             unknown_is_obstacle: false,
             target_clearance_radius_m: 0.15,
             interpolation_step: 0.05,
+            max_cartesian_step_m: 0.02,
+            max_cartesian_step_rad: 0.1,
+            max_joint_step: 0.5,
+            pregrasp_candidates: 8,
             step: 0,
             seed: 0,
         }
@@ -138,12 +155,20 @@ fn ik_failure(e: &IkError) -> ValidationFailureKind {
     }
 }
 
-fn label(i: usize) -> String {
-    match i {
-        0 => "pre_grasp".into(),
-        1 => "grasp".into(),
-        k => format!("motion {}", k - 2),
-    }
+/// Splits the segment a -> b into steps of at most `max_m` / `max_rad` (b included, a not).
+fn densify(a: &Isometry3<f64>, b: &Isometry3<f64>, max_m: f64, max_rad: f64) -> Vec<Isometry3<f64>> {
+    let dp = (b.translation.vector - a.translation.vector).norm();
+    let dr = a.rotation.angle_to(&b.rotation);
+    // (the 1e-9 keeps an exact multiple, 0.10 m in 0.02 m steps, at 5 steps, not 6)
+    let n = ((dp / max_m - 1e-9).ceil().max((dr / max_rad - 1e-9).ceil()) as usize).clamp(1, 1000);
+    (1..=n)
+        .map(|k| {
+            let f = k as f64 / n as f64;
+            let t = a.translation.vector.lerp(&b.translation.vector, f);
+            let r = a.rotation.try_slerp(&b.rotation, f, 1e-9).unwrap_or(b.rotation);
+            Isometry3::from_parts(Translation3::from(t), r)
+        })
+        .collect()
 }
 
 impl Validator {
@@ -219,16 +244,41 @@ impl Validator {
         let mut best: Option<(usize, usize, ValidationFailure)> = None; // (grasp, waypoint, failure)
         for (gi, grasp) in grasps.iter().enumerate() {
             let pre = grasp * Translation3::new(0.0, 0.0, -self.config.pregrasp_distance_m);
-            let mut targets = vec![pre, *grasp];
-            targets.extend(motion.iter().copied());
-            match self.plan(&targets, &base_from_world, &world_from_base, &scene, step.free_axis_rotation, &mut checked) {
+            // (target, label): pre-grasp, densified approach, grasp, densified motion.
+            let (max_m, max_rad) = (self.config.max_cartesian_step_m, self.config.max_cartesian_step_rad);
+            let mut targets: Vec<(Isometry3<f64>, String)> = vec![(pre, "pre_grasp".into())];
+            let mut prev = pre;
+            let mut grasp_at = 0;
+            let keyframes = std::iter::once((*grasp, "grasp".to_string())).chain(motion.iter().enumerate().map(|(k, m)| (*m, format!("motion {k}"))));
+            for (key, name) in keyframes {
+                let pieces = densify(&prev, &key, max_m, max_rad);
+                let last = pieces.len() - 1;
+                for (k, t) in pieces.into_iter().enumerate() {
+                    targets.push((t, if k == last { name.clone() } else { format!("toward {name} ({}/{})", k + 1, last + 1) }));
+                }
+                if name == "grasp" {
+                    grasp_at = targets.len() - 1;
+                }
+                prev = key;
+            }
+            // Free rotation about the approach axis is allowed, not random: the grasp's own roll
+            // first (the scene's choice, e.g. palm clear of a can), then any roll.
+            let modes: &[bool] = if step.free_axis_rotation { &[false, true] } else { &[false] };
+            let mut planned = Err(Fail { at: 0, failure: ValidationFailure { kind: ValidationFailureKind::InvalidInput, waypoint: None, waypoint_label: None, link: None, other: None, detail: String::new() } });
+            for &free in modes {
+                planned = self.plan(&targets, &base_from_world, &world_from_base, &scene, free, &mut checked);
+                if planned.is_ok() {
+                    break;
+                }
+            }
+            match planned {
                 Ok(qs) => {
                     let names = self.solver.model.joint_names();
                     let mut waypoints = Vec::new();
                     for (i, q) in qs.iter().enumerate() {
                         let gripper = if i == 0 { Some(GripperAction::Open) } else { None };
                         waypoints.push(ArmWaypoint { positions: q.clone(), gripper, attach: None, detach: false });
-                        if i == 1 {
+                        if i == grasp_at {
                             waypoints.push(ArmWaypoint { positions: q.clone(), gripper: Some(GripperAction::Close), attach: Some(step.object.clone()), detach: false });
                         }
                     }
@@ -254,16 +304,39 @@ impl Validator {
         ValidationResult { base_pose: *base_pose, step: step_index, ok: false, trajectory: None, grasp_index: None, failure: Some(failure), checked_configurations: checked }
     }
 
-    /// IK + collision checks for a waypoint sequence (world-frame tool targets).
-    fn plan(&mut self, targets: &[Isometry3<f64>], base_from_world: &Isometry3<f64>, world_from_base: &Isometry3<f64>, scene: &Scene, free_axis: bool, checked: &mut u32) -> Result<Vec<Vec<f64>>, Fail> {
+    /// IK + collision checks for a waypoint sequence (world-frame tool targets with labels).
+    fn plan(&mut self, targets: &[(Isometry3<f64>, String)], base_from_world: &Isometry3<f64>, world_from_base: &Isometry3<f64>, scene: &Scene, free_axis: bool, checked: &mut u32) -> Result<Vec<Vec<f64>>, Fail> {
         let mut qs: Vec<Vec<f64>> = Vec::new();
-        for (i, t) in targets.iter().enumerate() {
+        for (i, (t, name)) in targets.iter().enumerate() {
+            let fail = |kind, detail: String, link: Option<String>, other: Option<String>| Fail {
+                at: i,
+                failure: ValidationFailure { kind, waypoint: Some(i as u32), waypoint_label: Some(name.clone()), link, other, detail },
+            };
             let target = IkTarget { base_from_tool: base_from_world * t, free_axis_rotation: free_axis };
             let seed = qs.last().cloned().unwrap_or_else(|| self.config.start_configuration.clone());
-            let sol = self.solver.solve(&target, &seed).map_err(|e| Fail {
-                at: i,
-                failure: ValidationFailure { kind: ik_failure(&e), waypoint: Some(i as u32), waypoint_label: Some(label(i)), link: None, other: None, detail: e.to_string() },
-            })?;
+            let mut sol = self.solver.solve(&target, &seed).map_err(|e| fail(ik_failure(&e), e.to_string(), None, None))?;
+            if i == 0 {
+                let limits: Vec<(f64, f64)> = self.solver.model.joints.iter().map(|j| (j.lower, j.upper)).collect();
+                let margin = |q: &[f64]| -> f64 { limits.iter().zip(q).map(|(&(lo, hi), &v)| (v - lo).min(hi - v) / (hi - lo)).fold(f64::INFINITY, f64::min) };
+                let mut best = margin(&sol.q);
+                for _ in 1..self.config.pregrasp_candidates {
+                    let seed = self.solver.random_q();
+                    if let Ok(other) = self.solver.solve(&target, &seed) {
+                        let m = margin(&other.q);
+                        if m > best {
+                            best = m;
+                            sol = other;
+                        }
+                    }
+                }
+            }
+            if let Some(prev) = qs.last() {
+                let (k, jump) = prev.iter().zip(&sol.q).map(|(a, b)| (a - b).abs()).enumerate().fold((0, 0.0), |m, (k, d)| if d > m.1 { (k, d) } else { m });
+                if jump > self.config.max_joint_step {
+                    let joint = &self.solver.model.joints[k].name;
+                    return Err(fail(ValidationFailureKind::NoConvergence, format!("no continuous IK branch: {joint} would jump {jump:.2} (> {})", self.config.max_joint_step), None, None));
+                }
+            }
             // Segment from the previous waypoint (exclusive) to this one (inclusive).
             let from = match qs.last() {
                 Some(q) => q.clone(),
@@ -278,17 +351,7 @@ impl Validator {
                 *checked += 1;
                 if let Some(c) = self.collision.check(&self.solver.model, &q, world_from_base, scene) {
                     let where_ = if s == n { "at the waypoint".to_string() } else { format!("on the way to it ({:.0}% of the segment)", f * 100.0) };
-                    return Err(Fail {
-                        at: i,
-                        failure: ValidationFailure {
-                            kind: ValidationFailureKind::Collision,
-                            waypoint: Some(i as u32),
-                            waypoint_label: Some(label(i)),
-                            detail: format!("{} hits {} {where_}", c.link, c.other),
-                            link: Some(c.link),
-                            other: Some(c.other),
-                        },
-                    });
+                    return Err(fail(ValidationFailureKind::Collision, format!("{} hits {} {where_}", c.link, c.other), Some(c.link), Some(c.other)));
                 }
             }
             qs.push(sol.q);

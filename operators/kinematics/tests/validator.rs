@@ -61,17 +61,25 @@ fn reachable_step_gives_a_collision_checked_trajectory() {
     assert!(r.ok, "{:?}", r.failure);
     let t = r.trajectory.clone().unwrap();
     assert_eq!(t.joint_names, model().joint_names());
-    // pre-grasp (open), grasp, close + attach, lift
-    assert_eq!(t.waypoints.len(), 4);
+    // pre-grasp (open), approach in 2 cm steps (0.10 m: 5), close + attach at the grasp, lift in
+    // 2 cm steps (0.08 m: 4).
+    assert_eq!(t.waypoints.len(), 1 + 5 + 1 + 4);
     assert_eq!(t.waypoints[0].gripper, Some(GripperAction::Open));
-    assert_eq!(t.waypoints[2].gripper, Some(GripperAction::Close));
-    assert_eq!(t.waypoints[2].attach.as_deref(), Some("mug"));
+    let close = t.waypoints.iter().position(|w| w.gripper == Some(GripperAction::Close)).unwrap();
+    assert_eq!(close, 6);
+    assert_eq!(t.waypoints[close].attach.as_deref(), Some("mug"));
+    assert_eq!(t.waypoints[close].positions, t.waypoints[close - 1].positions);
     let world_from_base = pose2_to_iso(&base).unwrap();
     let grasp = step.grasps[0].translation;
-    let at_grasp = v.tool_in_world(&t.waypoints[1].positions, &world_from_base);
+    let at_grasp = v.tool_in_world(&t.waypoints[close].positions, &world_from_base);
     assert!((at_grasp - nalgebra::Vector3::from(grasp)).norm() <= 0.005);
-    let at_lift = v.tool_in_world(&t.waypoints[3].positions, &world_from_base);
+    let at_lift = v.tool_in_world(&t.waypoints.last().unwrap().positions, &world_from_base);
     assert!((at_lift.z - grasp[2] - 0.08).abs() <= 0.005);
+    // Consecutive waypoints stay on one IK branch.
+    for w in t.waypoints.windows(2) {
+        let jump = w[0].positions.iter().zip(&w[1].positions).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(jump <= 0.5, "{jump}");
+    }
     let at_pre = v.tool_in_world(&t.waypoints[0].positions, &world_from_base);
     assert!(((at_pre - nalgebra::Vector3::from(grasp)).norm() - 0.10).abs() <= 0.01);
     assert!(r.checked_configurations >= 4);
@@ -99,7 +107,7 @@ fn failures_name_the_first_reason() {
     let f = r.failure.unwrap();
     assert_eq!(f.kind, ValidationFailureKind::Collision, "{f:?}");
     assert_eq!(f.other.as_deref(), Some("object shelf"));
-    assert_eq!(f.waypoint_label.as_deref(), Some("motion 0"));
+    assert!(f.waypoint_label.as_deref().is_some_and(|l| l.contains("motion 0")), "{:?}", f.waypoint_label);
     assert!(f.link.is_some());
     // A wall of grid cells through the arm's path (beyond the clearance around the target).
     let mut grid = empty_grid();
@@ -243,13 +251,24 @@ fn the_start_configuration_is_free_and_tool_frame_matches_the_simulator() {
 
 #[test]
 fn start_segment_check_is_optional_and_reports_the_transit() {
-    let config = ValidatorConfig { check_start_segment: true, ..ValidatorConfig::default() };
-    let mut v = Validator::from_model(model(), config).unwrap();
     let base = Pose2 { x: 0.0, y: 0.0, yaw: 0.0 };
+    let config = ValidatorConfig { check_start_segment: true, ..ValidatorConfig::default() };
+    let mut v = Validator::from_model(model(), config.clone()).unwrap();
     let step = pick_step(&v, &base);
-    let r = v.validate(&base, 0, &step, None, Vec::new());
-    // From the tucked home, the straight joint-space line to this pre-grasp sweeps the hand past the torso.
+    let free = v.validate(&base, 0, &step, None, Vec::new());
+    assert!(free.ok, "{:?}", free.failure);
+    // A box where the hand passes half way from the start to the pre-grasp.
+    let q_pre = &free.trajectory.as_ref().unwrap().waypoints[0].positions;
+    let q_mid: Vec<f64> = config.start_configuration.iter().zip(q_pre).map(|(a, b)| 0.5 * (a + b)).collect();
+    let hand = v.solver.model.link_pose("hand_left_palm_link", &q_mid).unwrap() * nalgebra::Point3::new(0.06, 0.0, 0.0);
+    let in_the_way = SceneBox { name: "in_the_way".into(), world_from_box: Isometry3::translation(hand.x, hand.y, hand.z), half_extents: [0.03; 3] };
+    let r = v.validate(&base, 0, &step, None, vec![in_the_way.clone()]);
     let f = r.failure.expect("transit collides");
-    assert_eq!((f.kind, f.waypoint), (ValidationFailureKind::Collision, Some(0)));
+    assert_eq!((f.kind, f.waypoint, f.other.as_deref()), (ValidationFailureKind::Collision, Some(0), Some("object in_the_way")));
     assert!(f.detail.contains("on the way to it"), "{}", f.detail);
+    // Without the transit check the same box does not matter (the trajectory starts at the pre-grasp).
+    let mut v = validator();
+    let r = v.validate(&base, 0, &step, None, vec![in_the_way]);
+    assert!(r.ok, "{:?}", r.failure);
+    assert!(r.checked_configurations < free.checked_configurations);
 }
