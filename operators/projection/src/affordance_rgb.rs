@@ -558,6 +558,31 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn invalid_depth_hides_nothing() {
+        // NaN, 0 and out-of-range depth are "no measurement": nothing is known to be in front,
+        // so the arrows are drawn as on the bare floor; no panic.
+        let camera = test_camera();
+        let rgb = grey_image(&camera);
+        let grid = open_floor();
+        let footprint = [Cell { col: 140, row: 100 }];
+        let arrows = layout_arrows(&ArrowScene { centroid: [2.025, 0.025], footprint: &footprint, occupancy: &grid, heading_yaw: 0.0 }, &ArrowLayoutConfig::default()).unwrap();
+        let bare = floor_depth(&camera, None);
+        let mut invalid = bare.clone();
+        for (i, d) in invalid.data.iter_mut().enumerate() {
+            *d = [f32::NAN, 0.0, f32::INFINITY, 1e6][i % 4];
+        }
+        let render = |d: &DepthImage| {
+            let frame = RgbFrame { rgb: rgb.as_view(), depth: DepthView { width: d.width, height: d.height, bytes: bytemuck_f32(&d.data) }, camera: &camera };
+            render_affordance_rgb(&frame, [2.0, 0.0, 0.3], &arrows, ArrowDrawing::DIRECTION_QUERY, &RgbStyle::default()).unwrap()
+        };
+        let (a, b) = (render(&bare), render(&invalid));
+        assert_eq!(a.canvas, b.canvas);
+        for (x, y) in a.visibility.iter().zip(&b.visibility) {
+            assert_eq!(x.visible_fraction, y.visible_fraction);
+        }
+    }
+
+    #[test]
     fn bad_frames_are_typed_errors() {
         let camera = test_camera();
         let depth = floor_depth(&camera, None);
