@@ -23,6 +23,8 @@ from .world import World
 
 IK_POS_TOL_M = 0.01
 IK_RESTARTS = 8
+GRASP_CANDIDATES = 3
+PLAN_ACCEPT = 0.1  # worst waypoint score (m + deg/100) that accepts a grasp candidate
 
 
 def base_for(world: World, step_index: int, kind: str = "good") -> tuple[float, float, float]:
@@ -98,7 +100,7 @@ def solve_ik(world: World, world_from_grasp: np.ndarray, rng: np.random.Generato
                 break
             if score < best[0]:
                 best = (score + (1.0 if collides is not None and collides() else 0.0), q.copy())
-        if best[0] < 0.02 or (attempt == 0 and best[0] > 0.25):
+        if best[0] < 0.02 or (attempt == 0 and best[0] > 0.5):
             break  # solved, or so far out of reach that restarts cannot help
     robot.set_joints(ARM_JOINTS, seed)
     return best[1], best[0]
@@ -115,45 +117,63 @@ def _shift(m: np.ndarray, along: np.ndarray) -> np.ndarray:
     return out
 
 
+def _targets_for_grasp(world: World, step: Any, g: np.ndarray) -> list[tuple[np.ndarray, dict[str, Any]]]:
+    pre = _shift(g, -0.12 * g[:3, 2])
+    targets = [(_shift(pre, np.array([0, 0, 0.15])), {}), (pre, {}), (g, {"gripper": "close", "attach": step.object})]
+    ofg = np.linalg.inv(world.object_pose(step.object)) @ g
+    return targets + [(m, {}) for m in truth.step_motion(world, step, g, ofg)]
+
+
 def plan_step(bridge: Bridge, step_index: int, rng: np.random.Generator, request_id: int) -> dict[str, Any]:
-    """The execute command for a step from the current base pose (IK on a scratch copy of the arm state)."""
+    """The execute command for a step from the current base pose (IK on a scratch copy of the
+    arm state). For a grasp step, up to ``GRASP_CANDIDATES`` grasps of G_t are tried, best
+    aligned with the heading first, until every waypoint has an accurate collision-free solution
+    (else the best plan found)."""
     world = bridge.world
     assert world is not None and bridge.executor is not None
     step = world.trial.scene.steps[step_index]
     x, y, yaw = world.robot.base_pose()
     forward = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    targets: list[tuple[np.ndarray, dict[str, Any]]] = []
+    plans: list[list[tuple[np.ndarray, dict[str, Any]]]] = []
     if step.grasps:
         grasps = truth.world_grasps(world, step)
-        # The grasp whose approach (or, for top grasps, whose up axis) best matches the heading.
-        g = max(grasps, key=lambda m: (m[:3, 2] @ forward) if abs(m[2, 2]) < 0.7 else (m[:3, 0] @ forward))
-        pre = _shift(g, -0.12 * g[:3, 2])
-        targets = [(_shift(pre, np.array([0, 0, 0.15])), {}), (pre, {}), (g, {"gripper": "close", "attach": step.object})]
-        ofg = np.linalg.inv(world.object_pose(step.object)) @ g
-        targets += [(m, {}) for m in truth.step_motion(world, step, g, ofg)]
+        # Approach (or, for top grasps, up axis) along the heading first.
+        grasps.sort(key=lambda m: -((m[:3, 2] @ forward) if abs(m[2, 2]) < 0.7 else (m[:3, 0] @ forward)))
+        plans = [_targets_for_grasp(world, step, g) for g in grasps[:GRASP_CANDIDATES]]
     else:
         held = bridge.executor.held
         if held is None or held.hand_from_object is None:
             raise ValueError(f"step {step_index} places an object but the hand holds nothing")
         ofg = np.linalg.inv(held.hand_from_object)
         motion = truth.step_motion(world, step, np.eye(4), ofg)
-        targets = [(_shift(motion[1], np.array([0, 0, 0.2])), {}), (motion[0], {}),
-                   (motion[1], {"gripper": "open", "detach": True}),
-                   (_shift(motion[1], -0.12 * motion[1][:3, 2] + np.array([0, 0, 0.05])), {})]
+        plans = [[(_shift(motion[1], np.array([0, 0, 0.2])), {}), (motion[0], {}),
+                  (motion[1], {"gripper": "open", "detach": True}),
+                  (_shift(motion[1], -0.12 * motion[1][:3, 2] + np.array([0, 0, 0.05])), {})]]
     start = world.robot.joints()
     executor = bridge.executor
-    waypoints = []
-    for pose, extra in targets:
-        def collides() -> bool:
-            executor._carry()  # the held object follows the scratch arm state
-            return executor._contacts(step.object) is not None
-        q, _ = solve_ik(world, pose, rng, collides)
-        world.robot.set_joints(ARM_JOINTS, q)  # seed the next solve from this one
-        waypoints.append({"positions": [float(v) for v in q], **extra})
+
+    def collides() -> bool:
+        executor._carry()  # the held object follows the scratch arm state
+        return executor._contacts(step.object) is not None
+
+    best: tuple[float, list[dict[str, Any]]] = (math.inf, [])
+    for targets in plans:
+        waypoints, worst = [], 0.0
+        world.robot.set_joints(ARM_JOINTS, start)
+        for k, (pose, extra) in enumerate(targets):
+            q, score = solve_ik(world, pose, rng, collides)
+            if k > 0 or score >= 1.0:  # the first target is a via point: only its collisions count
+                worst = max(worst, score)
+            world.robot.set_joints(ARM_JOINTS, q)  # seed the next solve from this one
+            waypoints.append({"positions": [float(v) for v in q], **extra})
+        if worst < best[0]:
+            best = (worst, waypoints)
+        if worst < PLAN_ACCEPT:
+            break  # accurate and collision-free at every waypoint: the best-aligned grasp that works
     world.robot.set_joints(ARM_JOINTS, start)  # the bridge executes from its own state
     executor._carry()
     return {"type": "execute", "request_id": request_id, "step": step_index,
-            "trajectory": {"joint_names": list(ARM_JOINTS), "waypoints": waypoints}}
+            "trajectory": {"joint_names": list(ARM_JOINTS), "waypoints": best[1]}}
 
 
 def run_step(bridge: Bridge, step_index: int, kind: str, rng: np.random.Generator, request_id: int) -> list[dict[str, Any]]:

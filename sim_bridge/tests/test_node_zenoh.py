@@ -56,28 +56,48 @@ def test_node_over_zenoh() -> None:
         assert line.strip() == "@@dataflow ready", (line, proc.stderr.read() if proc.poll() is not None else "")  # type: ignore[union-attr]
         proc.stdin.write("start\n")
         proc.stdin.flush()
-        time.sleep(0.5)  # let the subscriber reach the node
         commands = [{"type": "reset", "request_id": 1, "task": "throw_can", "trial": 0},
                     {"type": "move_base", "request_id": 2, "pose": {"x": 0.0, "y": 0.0, "yaw": float("nan")}},
                     {"type": "shutdown", "request_id": 3}]
         bodies = [wire.encode_json(c) if i != 1 else b'{"type":"move_base","request_id":2,"pose":{"x":0,"y":0,"yaw":NaN}}'
                   for i, c in enumerate(commands)]
         outcomes, seen = [], set()
-        for seq, body in enumerate(bodies):
-            pub.put(dataflow_wire.encode_frame(wire.KIND_SIM_COMMAND, body, seq=seq))
-            deadline = time.time() + 30
+
+        def await_outcome(timeout: float, want: int) -> dict | None:
+            deadline = time.time() + timeout
             while time.time() < deadline:
-                name, data = got.get(timeout=30)
+                try:
+                    name, data = got.get(timeout=max(0.01, deadline - time.time()))
+                except queue.Empty:
+                    return None
                 frame = dataflow_wire.decode_frame(data)
                 if frame.end_of_stream:
                     continue
                 seen.add(name)
-                if name == "outcome":
-                    outcomes.append(json.loads(frame.body))
-                    break
                 if name == "rgb":
                     rgb, _ = wire.decode_image(frame.body)
                     assert rgb.shape == (36, 64, 3)
+                if name == "outcome":
+                    reply = json.loads(frame.body)
+                    if reply["request_id"] == want:
+                        return reply
+                    assert reply["request_id"] == 1, reply  # only a repeated reset may interleave
+            return None
+
+        # The subscription may take a moment to reach the test's peer: resend the first
+        # command until it is answered (a repeated reset is harmless).
+        for attempt in range(10):
+            pub.put(dataflow_wire.encode_frame(wire.KIND_SIM_COMMAND, bodies[0], seq=attempt))
+            first = await_outcome(3.0, 1)
+            if first is not None:
+                break
+        assert first is not None, "the node never answered the reset"
+        outcomes.append(first)
+        for seq, body in enumerate(bodies[1:], start=10):
+            pub.put(dataflow_wire.encode_frame(wire.KIND_SIM_COMMAND, body, seq=seq))
+            reply = await_outcome(30.0, commands[seq - 9]["request_id"])
+            assert reply is not None, f"no outcome for command {seq}"
+            outcomes.append(reply)
         assert [o["request_id"] for o in outcomes] == [1, 2, 3]
         assert outcomes[0]["ok"] and outcomes[1]["failure"]["kind"] == "bad_command" and outcomes[2]["ok"]
         assert seen == set(OUTPUTS)
