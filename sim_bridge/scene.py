@@ -271,17 +271,20 @@ def object_height(spec: ObjectSpec) -> float:
 
 
 def footprint_corners(placed: PlacedObject, margin: float = 0.0) -> np.ndarray:
-    """The 4 corners (world xy) of the object's axis-aligned (in its frame) bounding box."""
-    parts = list(placed.spec.parts)
+    """The 4 corners (world xy) of the object's bounding box in its own frame (articulated
+    parts at their closed pose), grown by ``margin``."""
+    spec = placed.spec
+    groups = [(spec.parts, (0.0, 0.0))]
+    if spec.articulation is not None:
+        groups.append((spec.articulation.parts, spec.articulation.origin[:2]))
     pts = []
-    for p in parts + (list(placed.spec.articulation.parts) if placed.spec.articulation else []):
-        off = np.array(placed.spec.articulation.origin[:2]) if p in (placed.spec.articulation.parts if placed.spec.articulation else ()) else np.zeros(2)
-        hx, hy = (p.size[0] / 2, p.size[1] / 2) if p.shape == "box" else (p.size[0], p.size[0])
-        if p.shape == "box" and abs(p.rpy[2]) > 1e-9:
-            r = math.hypot(hx, hy)
-            hx = hy = r
-        cx, cy = p.position[0] + off[0], p.position[1] + off[1]
-        pts += [(cx - hx, cy - hy), (cx + hx, cy + hy)]
+    for parts, (ox, oy) in groups:
+        for p in parts:
+            hx, hy = (p.size[0] / 2, p.size[1] / 2) if p.shape == "box" else (p.size[0], p.size[0])
+            if p.shape == "box" and abs(p.rpy[2]) > 1e-9:
+                hx = hy = math.hypot(hx, hy)  # a yawed box: its circumscribed square
+            cx, cy = p.position[0] + ox, p.position[1] + oy
+            pts += [(cx - hx, cy - hy), (cx + hx, cy + hy)]
     a = np.array(pts)
     lo, hi = a.min(0) - margin, a.max(0) + margin
     local = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])

@@ -88,3 +88,15 @@ def test_validate_rule_on_some_trials() -> None:
                 assert check.ok, (task, trial, check.problems)
     finally:
         pb.disconnect(client)
+
+
+# Trial 0's initial base pose of every task, pinned: a change here changes every experiment.
+PINNED_BASE = {"move_pot": (-0.207043, -0.486575, 1.549846), "mug_on_shelf": (-2.07148, -0.033161, 0.853097),
+               "open_cabinet": (0.279905, -0.301288, 1.667689), "open_dishwasher": (-0.23987, -0.100024, 1.526199),
+               "throw_can": (0.271012, -0.403539, 1.560985)}
+
+
+@pytest.mark.parametrize("task", FIVE)
+def test_trial_zero_is_pinned(task: str) -> None:
+    base = generate_trial(load_task(task), 0).base
+    assert tuple(round(v, 6) for v in base) == PINNED_BASE[task]
