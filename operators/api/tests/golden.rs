@@ -153,7 +153,7 @@ fn python_bridge_messages_decode() {
     assert!(seg.names.contains_key("can") && seg.names.contains_key("trash_bin") && seg.names.contains_key("robot"));
     let grid = OccupancyGrid::decode_body(&read("occupancy")).unwrap();
     assert_eq!((grid.width, grid.height, grid.resolution, grid.origin_x), (200, 200, 0.05, -5.0));
-    assert!(grid.cells.iter().any(|&c| c == 100) && grid.cells.iter().all(|&c| c == 0 || c == 100));
+    assert!(grid.cells.contains(&100) && grid.cells.iter().all(|&c| c == 0 || c == 100));
 
     let info = CameraInfo::decode_body(&read("camera_info")).unwrap();
     assert_eq!((info.width, info.height, info.cx, info.cy), (32, 18, 16.0, 9.0));
