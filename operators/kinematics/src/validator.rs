@@ -3,8 +3,8 @@
 //! failing reason.
 //!
 //! For each grasp of G_t in order: pre-grasp (the grasp backed off `pregrasp_distance_m` along
-//! its approach axis, gripper open), grasp, gripper close (attach the object), then every motion
-//! pose. IK for the first waypoint starts from `start_configuration` (the simulator's tucked
+//! its approach axis, gripper open), the grasp (gripper close and attach the object on arrival),
+//! then every motion pose; approach and motion densified (see `max_cartesian_step_m`). IK for the first waypoint starts from `start_configuration` (the simulator's tucked
 //! home) with restarts; each later waypoint is seeded with the previous solution, so the arm
 //! moves continuously. Every waypoint and the joint-space segments between consecutive
 //! waypoints (sampled every `interpolation_step`) are collision-checked, and with
@@ -275,12 +275,17 @@ impl Validator {
                 Ok(qs) => {
                     let names = self.solver.model.joint_names();
                     let mut waypoints = Vec::new();
+                    // The grasp waypoint closes the gripper and attaches the object on arrival; the
+                    // executor lets the hand touch the object on the segment into it.
                     for (i, q) in qs.iter().enumerate() {
-                        let gripper = if i == 0 { Some(GripperAction::Open) } else { None };
-                        waypoints.push(ArmWaypoint { positions: q.clone(), gripper, attach: None, detach: false });
-                        if i == grasp_at {
-                            waypoints.push(ArmWaypoint { positions: q.clone(), gripper: Some(GripperAction::Close), attach: Some(step.object.clone()), detach: false });
-                        }
+                        let (gripper, attach) = if i == 0 {
+                            (Some(GripperAction::Open), None)
+                        } else if i == grasp_at {
+                            (Some(GripperAction::Close), Some(step.object.clone()))
+                        } else {
+                            (None, None)
+                        };
+                        waypoints.push(ArmWaypoint { positions: q.clone(), gripper, attach, detach: false });
                     }
                     return ValidationResult {
                         base_pose: *base_pose,

@@ -61,14 +61,14 @@ fn reachable_step_gives_a_collision_checked_trajectory() {
     assert!(r.ok, "{:?}", r.failure);
     let t = r.trajectory.clone().unwrap();
     assert_eq!(t.joint_names, model().joint_names());
-    // pre-grasp (open), approach in 2 cm steps (0.10 m: 5), close + attach at the grasp, lift in
-    // 2 cm steps (0.08 m: 4).
-    assert_eq!(t.waypoints.len(), 1 + 5 + 1 + 4);
+    // pre-grasp (open), approach in 2 cm steps (0.10 m: 5, the last is the grasp: close + attach),
+    // lift in 2 cm steps (0.08 m: 4).
+    assert_eq!(t.waypoints.len(), 1 + 5 + 4);
     assert_eq!(t.waypoints[0].gripper, Some(GripperAction::Open));
     let close = t.waypoints.iter().position(|w| w.gripper == Some(GripperAction::Close)).unwrap();
-    assert_eq!(close, 6);
+    assert_eq!(close, 5);
     assert_eq!(t.waypoints[close].attach.as_deref(), Some("mug"));
-    assert_eq!(t.waypoints[close].positions, t.waypoints[close - 1].positions);
+    assert_eq!(t.waypoints.iter().filter(|w| w.gripper.is_some() || w.attach.is_some()).count(), 2);
     let world_from_base = pose2_to_iso(&base).unwrap();
     let grasp = step.grasps[0].translation;
     let at_grasp = v.tool_in_world(&t.waypoints[close].positions, &world_from_base);
