@@ -249,7 +249,10 @@ impl Validator {
             let mut targets: Vec<(Isometry3<f64>, String)> = vec![(pre, "pre_grasp".into())];
             let mut prev = pre;
             let mut grasp_at = 0;
-            let keyframes = std::iter::once((*grasp, "grasp".to_string())).chain(motion.iter().enumerate().map(|(k, m)| (*m, format!("motion {k}"))));
+            // The motion poses are given for the first grasp: the object moves rigidly with the
+            // hand, so for grasp i they are m_k * g_0^-1 * g_i.
+            let first_from_this = grasps[0].inverse() * grasp;
+            let keyframes = std::iter::once((*grasp, "grasp".to_string())).chain(motion.iter().enumerate().map(|(k, m)| (m * first_from_this, format!("motion {k}"))));
             for (key, name) in keyframes {
                 let pieces = densify(&prev, &key, max_m, max_rad);
                 let last = pieces.len() - 1;
