@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Runs every test: the Rust workspace (unit, integration, whole-graph runs) and the Python
+# suites (sim bridge, node library). One build profile (release) for tests and the main job,
+# so a fresh machine compiles zenoh and iceoryx2 once.
+set -euo pipefail
+root="$(cd "$(dirname "$0")/.." && pwd)"
+cd "$root"
+bash scripts/setup-system.sh
+bash scripts/setup-python.sh
+export PATH="$root/.venv/bin:$PATH"
+cargo build --release --locked --bin dataflow
+cargo test --release --locked --workspace
+status=0
+.venv/bin/python -m pytest -q python/tests sim_bridge/tests || status=$?
+# pytest exits 5 when it collects nothing: that is a failure here, not a pass.
+exit $status

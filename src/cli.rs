@@ -1,0 +1,180 @@
+//! The command line. `main` returns the process exit code:
+//! 0 success, 1 a node or a command failed, 2 an invalid graph file (nothing was started),
+//! 128 + signal when stopped by SIGINT / SIGTERM.
+
+use std::path::PathBuf;
+
+use anyhow::{Context as _, Result};
+use clap::{Parser, Subcommand};
+
+use crate::supervisor::{self, RunOptions};
+use crate::{bench, graph, plan, record};
+
+#[derive(Debug, Parser)]
+#[command(name = "dataflow", version, about = "Run, check and record dataflow graphs of operator processes (iceoryx2 + Zenoh + MCAP).")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Run a graph until its nodes finish (Ctrl-C stops it gracefully).
+    Run {
+        file: PathBuf,
+        /// Record every edge to this MCAP file.
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// The run's seed: every random choice of every node derives from it.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Run the nodes' `build:` steps even if cached.
+        #[arg(long)]
+        rebuild: bool,
+        /// Seconds the nodes may take to become ready.
+        #[arg(long, default_value_t = 120)]
+        ready_timeout: u64,
+    },
+    /// Validate a graph file without starting anything (exit code 2 on errors).
+    Check { file: PathBuf },
+    /// Print a graph as a Mermaid flowchart.
+    Graph { file: PathBuf },
+    /// Summarise a recording: channels, schemas, message counts.
+    RecordInfo { file: PathBuf },
+    /// List the built-in operators and their ports.
+    Operators,
+    /// List the message kinds (ids, names, encodings); `--schemas` prints JSON schemas too.
+    Kinds {
+        #[arg(long)]
+        schemas: bool,
+    },
+    /// Run a benchmark program; writes target/bench/<name>.json.
+    Bench {
+        /// transport
+        name: String,
+        /// Frames / samples per measured series.
+        #[arg(long)]
+        samples: Option<usize>,
+    },
+    #[command(name = "__node", hide = true)]
+    Node {
+        #[arg(long)]
+        plan: PathBuf,
+        #[arg(long)]
+        run_id: String,
+        #[arg(long)]
+        node: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        zenoh: Vec<String>,
+    },
+    #[command(name = "__bench-peer", hide = true)]
+    BenchPeer { mode: String, id: String, endpoint: String, frames: usize },
+}
+
+pub fn main() -> i32 {
+    let cli = Cli::parse();
+    match dispatch(cli.command) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            1
+        }
+    }
+}
+
+fn load(file: &PathBuf) -> Result<plan::Plan, i32> {
+    plan::load(file, &crate::registry()).map_err(|d| {
+        eprint!("{d}");
+        eprintln!("{} error(s); nothing was started", d.items.len());
+        2
+    })
+}
+
+fn dispatch(cmd: Cmd) -> Result<i32> {
+    match cmd {
+        Cmd::Check { file } => {
+            let plan = match load(&file) {
+                Ok(p) => p,
+                Err(code) => return Ok(code),
+            };
+            let edges: usize = plan.nodes.iter().map(|n| n.inputs.len()).sum();
+            println!("{}: ok ({} nodes, {} edges)", file.display(), plan.nodes.len(), edges);
+            Ok(0)
+        }
+        Cmd::Graph { file } => match load(&file) {
+            Ok(p) => {
+                print!("{}", graph::mermaid(&p));
+                Ok(0)
+            }
+            Err(code) => Ok(code),
+        },
+        Cmd::Run { file, record, seed, rebuild, ready_timeout } => {
+            let plan = match load(&file) {
+                Ok(p) => p,
+                Err(code) => return Ok(code),
+            };
+            let opts = RunOptions { record, seed, rebuild, ready_timeout: std::time::Duration::from_secs(ready_timeout), ..RunOptions::default() };
+            let report = supervisor::run(&plan, &opts)?;
+            eprintln!("dataflow: {}", supervisor::describe(&report.end));
+            if let Some((path, stats)) = &report.recording {
+                eprintln!("dataflow: recorded {} messages on {} channels to {}", stats.messages, stats.per_topic.len(), path.display());
+            }
+            Ok(report.exit_code())
+        }
+        Cmd::RecordInfo { file } => {
+            print!("{}", record::info(&file)?);
+            Ok(0)
+        }
+        Cmd::Operators => {
+            let reg = crate::registry();
+            for name in reg.names() {
+                let d = reg.get(name).expect("listed");
+                let ports = (d.ports)(&serde_json::Value::Null);
+                let fmt = |ps: &[dataflow_api::PortSpec]| ps.iter().map(|p| format!("{}: {}", p.name, p.kind.map(|k| k.name).unwrap_or("any"))).collect::<Vec<_>>().join(", ");
+                match ports {
+                    Ok(p) => println!("{name}\n    {}\n    in:  {}\n    out: {}", d.summary, fmt(&p.inputs), fmt(&p.outputs)),
+                    Err(e) => println!("{name}\n    {}\n    (ports depend on config: {e})", d.summary),
+                }
+            }
+            Ok(0)
+        }
+        Cmd::Kinds { schemas } => {
+            for k in dataflow_api::message::kinds() {
+                println!("{:>4}  {:<24} {:?}", k.id, k.name, k.encoding);
+                if schemas {
+                    if let Some(s) = (k.json_schema)() {
+                        println!("{}", serde_json::to_string_pretty(&s)?);
+                    }
+                }
+            }
+            Ok(0)
+        }
+        Cmd::Bench { name, samples } => {
+            let summary = match name.as_str() {
+                "transport" => bench::transport(samples.unwrap_or(200))?,
+                other => anyhow::bail!("unknown benchmark `{other}`, expected one of: transport"),
+            };
+            let path = bench::write_summary(&name, &summary)?;
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+            eprintln!("wrote {}", path.display());
+            Ok(0)
+        }
+        Cmd::Node { plan, run_id, node, seed, zenoh } => {
+            let text = std::fs::read_to_string(&plan).with_context(|| format!("reading plan {}", plan.display()))?;
+            let plan: plan::Plan = serde_json::from_str(&text).context("parsing plan")?;
+            match crate::node::run_node(&plan, &run_id, &node, seed, &zenoh, &crate::registry()) {
+                Ok(()) => Ok(0),
+                Err(e) => {
+                    eprintln!("node `{node}` failed: {e:#}");
+                    Ok(1)
+                }
+            }
+        }
+        Cmd::BenchPeer { mode, id, endpoint, frames } => {
+            bench::transport_peer(&mode, &id, &endpoint, frames)?;
+            Ok(0)
+        }
+    }
+}

@@ -1,0 +1,224 @@
+//! Operator mode: the process of one built-in node (`dataflow __node`). Opens the node's
+//! ports, reports ready to the supervisor, waits for `start`, then drives the operator:
+//! frames in arrival order per input, end-of-stream handling, cycle-aware finishing.
+//!
+//! Control protocol with the supervisor (the same for external programs, see
+//! `python/dataflow_node`): the node prints the line [`READY_LINE`] on stdout once its ports
+//! exist; the supervisor writes `start` on the node's stdin when every node is ready, and
+//! `stop` (or closes stdin) to stop it. A stopped node closes its outputs and exits 0.
+
+use std::io::BufRead;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{anyhow, bail, Context as _, Result};
+use dataflow_api::frame::FrameHeader;
+use dataflow_api::message::KindInfo;
+use dataflow_api::operator::{Context, Flow, Operator, Outputs, Received, SendError};
+use dataflow_api::Registry;
+
+use crate::plan::{NodeKind, Plan};
+use crate::transport::{InSource, NodePorts, OutPort};
+
+/// The line a node prints on stdout when its ports exist.
+pub const READY_LINE: &str = "@@dataflow ready";
+
+const CONTROL_NONE: u8 = 0;
+const CONTROL_START: u8 = 1;
+const CONTROL_STOP: u8 = 2;
+
+/// Reads `start` / `stop` lines from stdin on a thread. EOF counts as stop (the supervisor died).
+fn control_channel() -> Arc<AtomicU8> {
+    let state = Arc::new(AtomicU8::new(CONTROL_NONE));
+    let s = state.clone();
+    std::thread::spawn(move || {
+        let stdin = std::io::stdin();
+        for line in stdin.lock().lines() {
+            match line.as_deref().map(str::trim) {
+                Ok("start") => {
+                    let _ = s.compare_exchange(CONTROL_NONE, CONTROL_START, Ordering::SeqCst, Ordering::SeqCst);
+                }
+                Ok("stop") | Err(_) => break,
+                Ok(_) => {}
+            }
+        }
+        s.store(CONTROL_STOP, Ordering::SeqCst);
+    });
+    state
+}
+
+struct PortOutputs<'a> {
+    outputs: &'a mut std::collections::BTreeMap<String, OutPort>,
+}
+
+impl Outputs for PortOutputs<'_> {
+    fn publish(&mut self, output: &str, kind: &'static KindInfo, len: usize, write: &mut dyn FnMut(&mut [u8])) -> Result<(), SendError> {
+        let port = self.outputs.get_mut(output).ok_or_else(|| SendError::UnknownOutput(output.to_string()))?;
+        if let Some(expected) = port.kind {
+            if expected != kind.id {
+                let name = dataflow_api::message::kind_by_id(expected).map(|k| k.name).unwrap_or("?");
+                return Err(SendError::WrongKind { output: output.to_string(), expected: name, found: kind.name });
+            }
+        }
+        port.publish(kind.id, 0, len, write).map_err(|e| SendError::Transport { output: output.to_string(), reason: format!("{e:#}") })
+    }
+}
+
+/// Waits with a short spin, then yields, then sleeps: low latency when busy, little CPU when idle.
+struct Backoff {
+    idle_rounds: u32,
+}
+
+impl Backoff {
+    fn reset(&mut self) {
+        self.idle_rounds = 0;
+    }
+    fn wait(&mut self) {
+        self.idle_rounds = self.idle_rounds.saturating_add(1);
+        match self.idle_rounds {
+            0..=64 => std::hint::spin_loop(),
+            65..=2000 => std::thread::yield_now(),
+            2001..=4000 => std::thread::sleep(Duration::from_micros(50)),
+            _ => std::thread::sleep(Duration::from_micros(500)),
+        }
+    }
+}
+
+/// Runs one built-in node to completion.
+pub fn run_node(plan: &Plan, run_id: &str, node_id: &str, seed: u64, zenoh_connect: &[String], registry: &Registry) -> Result<()> {
+    let node = plan.node(node_id).ok_or_else(|| anyhow!("node `{node_id}` is not in the plan"))?;
+    let config = &node.config;
+    let NodeKind::Operator { name } = &node.kind else { bail!("node `{node_id}` is external, not a built-in operator") };
+    let desc = registry.get(name).ok_or_else(|| anyhow!("unknown operator `{name}`"))?;
+    let mut op: Box<dyn Operator> = (desc.build)(config).map_err(|e| anyhow!("bad config for operator `{name}`: {e}"))?;
+    let mut ports = NodePorts::open(plan, run_id, node, zenoh_connect).context("opening ports")?;
+
+    let control = control_channel();
+    println!("{READY_LINE}");
+    use std::io::Write;
+    std::io::stdout().flush().ok();
+    while control.load(Ordering::SeqCst) == CONTROL_NONE {
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    if control.load(Ordering::SeqCst) == CONTROL_STOP {
+        return close_all(&mut ports);
+    }
+    // Zenoh outputs: do not publish before a subscriber exists (bounded wait).
+    for port in ports.outputs.values() {
+        if let (Some(zen), true) = (&port.zen, port.zen_consumers) {
+            if !crate::transport::zenoh_wait_matched(zen, Duration::from_secs(10)) {
+                eprintln!("warning: output `{}` has no Zenoh subscriber after 10 s; publishing anyway", port.name);
+            }
+        }
+    }
+
+    let result = drive(&mut *op, node_id, seed, &mut ports, &control);
+    let closed = close_all(&mut ports);
+    result.and(closed)
+}
+
+fn close_all(ports: &mut NodePorts) -> Result<()> {
+    for port in ports.outputs.values_mut() {
+        port.close().with_context(|| format!("closing output `{}`", port.name))?;
+    }
+    // Give Zenoh a moment to flush the last frames before the session drops.
+    if ports.session.is_some() {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Ok(())
+}
+
+fn drive(op: &mut dyn Operator, node_id: &str, seed: u64, ports: &mut NodePorts, control: &AtomicU8) -> Result<()> {
+    macro_rules! ctx {
+        () => {
+            Context::new(node_id, seed, &mut PortOutputs { outputs: &mut ports.outputs })
+        };
+    }
+    if op.on_start(&mut ctx!())? == Flow::Finish {
+        return Ok(());
+    }
+    if ports.inputs.is_empty() {
+        // A source: tick until it finishes or the graph stops.
+        while control.load(Ordering::SeqCst) != CONTROL_STOP {
+            if op.on_tick(&mut ctx!())? == Flow::Finish {
+                break;
+            }
+        }
+        return Ok(());
+    }
+    let has_external_inputs = ports.inputs.iter().any(|i| !i.in_cycle);
+    let mut upstream_notified = false;
+    let mut backoff = Backoff { idle_rounds: 0 };
+    loop {
+        if control.load(Ordering::SeqCst) == CONTROL_STOP {
+            return Ok(());
+        }
+        let mut progressed = false;
+        // iceoryx2 inputs: a bounded batch per input per round, so no input starves the others.
+        for idx in 0..ports.inputs.len() {
+            for _ in 0..8 {
+                let InSource::Ice(sub) = &ports.inputs[idx].source else { break };
+                if ports.inputs[idx].closed {
+                    break;
+                }
+                let sample = sub.receive().map_err(|e| anyhow!("receive on `{}`: {e:?}", ports.inputs[idx].name))?;
+                let Some(sample) = sample else { break };
+                progressed = true;
+                let name = ports.inputs[idx].name.clone();
+                let (flow, eos) = handle_frame(op, node_id, seed, &mut ports.outputs, &name, sample.payload())?;
+                drop(sample);
+                ports.inputs[idx].closed |= eos;
+                if flow == Flow::Finish {
+                    return Ok(());
+                }
+            }
+        }
+        // Zenoh inputs.
+        for _ in 0..8 {
+            let Ok((idx, bytes)) = ports.zenoh_rx.try_recv() else { break };
+            progressed = true;
+            if ports.inputs[idx].closed {
+                continue;
+            }
+            let name = ports.inputs[idx].name.clone();
+            let (flow, eos) = handle_frame(op, node_id, seed, &mut ports.outputs, &name, &bytes)?;
+            ports.inputs[idx].closed |= eos;
+            if flow == Flow::Finish {
+                return Ok(());
+            }
+        }
+        if ports.inputs.iter().all(|i| i.closed) {
+            return Ok(());
+        }
+        if has_external_inputs && !upstream_notified && ports.inputs.iter().filter(|i| !i.in_cycle).all(|i| i.closed) {
+            upstream_notified = true;
+            if op.on_upstream_closed(&mut ctx!())? == Flow::Finish {
+                return Ok(());
+            }
+        }
+        if progressed {
+            backoff.reset();
+        } else {
+            backoff.wait();
+        }
+    }
+}
+
+/// Hands one frame to the operator. Returns its flow and whether the frame ended the input.
+fn handle_frame(
+    op: &mut dyn Operator,
+    node_id: &str,
+    seed: u64,
+    outputs: &mut std::collections::BTreeMap<String, OutPort>,
+    name: &str,
+    frame: &[u8],
+) -> Result<(Flow, bool)> {
+    let (header, body): (FrameHeader, &[u8]) = FrameHeader::parse(frame).with_context(|| format!("input `{name}`: bad frame"))?;
+    let mut outputs = PortOutputs { outputs };
+    let mut ctx = Context::new(node_id, seed, &mut outputs);
+    if header.is_end_of_stream() {
+        return Ok((op.on_input_closed(name, &mut ctx)?, true));
+    }
+    Ok((op.on_input(Received { input: name, header, body }, &mut ctx)?, false))
+}

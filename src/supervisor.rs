@@ -1,0 +1,419 @@
+//! The supervisor (`dataflow run`): one OS process per node, logs prefixed by node id, a start
+//! barrier so no frame is published before every subscriber exists, graceful stop on Ctrl-C /
+//! SIGTERM, and a failing node stops the graph, is named with the tail of its stderr, and makes
+//! the exit code non-zero. The recording is finalised in every case.
+//!
+//! A graph ends when its nodes have finished: sources finish by themselves, the others when
+//! their inputs end (end-of-stream frames propagate along the edges; in a cycle, one member
+//! decides, see `dataflow_api::operator`).
+
+use std::collections::{BTreeMap, VecDeque};
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, Command, Stdio};
+use std::sync::atomic::{AtomicI32, Ordering};
+use std::sync::{mpsc, Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context as _, Result};
+use sha2::Digest;
+
+use crate::node::READY_LINE;
+use crate::plan::{NodeKind, Plan, PlanNode};
+use crate::record::{RecordStats, Recorder};
+use crate::transport;
+
+/// The last signal received (SIGINT / SIGTERM), 0 if none.
+static SIGNAL: AtomicI32 = AtomicI32::new(0);
+
+extern "C" fn on_signal(sig: libc::c_int) {
+    SIGNAL.store(sig, Ordering::SeqCst);
+}
+
+fn install_signal_handlers() {
+    // SAFETY: the handler only stores into an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+}
+
+/// Options of `dataflow run`.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub record: Option<PathBuf>,
+    pub seed: u64,
+    /// How long nodes may take to open their ports and report ready.
+    pub ready_timeout: Duration,
+    /// How long a stopped node may take to exit before it is killed.
+    pub stop_grace: Duration,
+    /// Run the nodes' `build:` steps even if cached.
+    pub rebuild: bool,
+    /// Print node logs (tests silence them).
+    pub echo_logs: bool,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        RunOptions { record: None, seed: 0, ready_timeout: Duration::from_secs(120), stop_grace: Duration::from_secs(5), rebuild: false, echo_logs: true }
+    }
+}
+
+/// How a run ended.
+#[derive(Debug)]
+pub enum RunEnd {
+    /// Every node finished by itself.
+    Completed,
+    /// A node failed; its id, how, and the tail of its stderr.
+    NodeFailed { node: String, status: String, stderr_tail: Vec<String> },
+    /// SIGINT / SIGTERM.
+    Interrupted { signal: i32 },
+}
+
+/// What a run produced.
+#[derive(Debug)]
+pub struct RunReport {
+    pub end: RunEnd,
+    pub recording: Option<(PathBuf, RecordStats)>,
+}
+
+impl RunReport {
+    pub fn exit_code(&self) -> i32 {
+        match self.end {
+            RunEnd::Completed => 0,
+            RunEnd::NodeFailed { .. } => 1,
+            RunEnd::Interrupted { signal } => 128 + signal,
+        }
+    }
+}
+
+enum Event {
+    Ready(usize),
+    Output(usize, String),
+}
+
+struct Running {
+    id: String,
+    child: Child,
+    stdin: Option<ChildStdin>,
+    stderr_tail: Arc<Mutex<VecDeque<String>>>,
+    exited: Option<std::process::ExitStatus>,
+}
+
+const STDERR_TAIL: usize = 20;
+
+fn send_control(r: &mut Running, line: &str) {
+    if let Some(stdin) = r.stdin.as_mut() {
+        let _ = writeln!(stdin, "{line}");
+        let _ = stdin.flush();
+    }
+}
+
+/// Runs the nodes' `build:` steps (cached by the text of the commands).
+pub fn run_builds(plan: &Plan, rebuild: bool) -> Result<()> {
+    let cache = plan.base_dir.join(".dataflow").join("build");
+    for node in &plan.nodes {
+        if node.build.is_empty() {
+            continue;
+        }
+        let mut h = sha2::Sha256::new();
+        for c in &node.build {
+            h.update(c.as_bytes());
+            h.update([0]);
+        }
+        let stamp = cache.join(format!("{:x}", h.finalize()));
+        if stamp.exists() && !rebuild {
+            continue;
+        }
+        for command in &node.build {
+            eprintln!("[{}] build: {command}", node.id);
+            let status = Command::new("sh").arg("-c").arg(command).current_dir(&plan.base_dir).envs(&node.env).status()
+                .with_context(|| format!("node `{}`: cannot run build step `{command}`", node.id))?;
+            if !status.success() {
+                bail!("node `{}`: build step `{command}` failed ({status})", node.id);
+            }
+        }
+        std::fs::create_dir_all(&cache)?;
+        std::fs::write(&stamp, node.build.join("\n"))?;
+    }
+    Ok(())
+}
+
+fn unique_run_id() -> String {
+    let t = transport::now_ns();
+    format!("r{}x{:x}", std::process::id(), t & 0xffff_ffff)
+}
+
+fn node_command(plan_path: &Path, plan: &Plan, node: &PlanNode, run_id: &str, seed: u64, zenoh: &[String]) -> Result<Command> {
+    let mut cmd = match &node.kind {
+        NodeKind::Operator { .. } => {
+            let exe = std::env::current_exe().context("cannot find the dataflow binary")?;
+            let mut c = Command::new(exe);
+            c.arg("__node").arg("--plan").arg(plan_path).arg("--run-id").arg(run_id).arg("--node").arg(&node.id).arg("--seed").arg(seed.to_string());
+            for z in zenoh {
+                c.arg("--zenoh").arg(z);
+            }
+            c
+        }
+        NodeKind::External { path, args } => {
+            let program = if path.contains('/') && !Path::new(path).is_absolute() { plan.base_dir.join(path) } else { PathBuf::from(path) };
+            let mut c = Command::new(program);
+            c.args(args);
+            let inputs: BTreeMap<&str, String> = node.inputs.iter().map(|i| (i.name.as_str(), plan.key(&i.producer, &i.output))).collect();
+            let outputs: BTreeMap<&str, String> = node.outputs.iter().map(|o| (o.name.as_str(), plan.key(&node.id, &o.name))).collect();
+            let kinds: BTreeMap<&str, Option<u16>> = node.outputs.iter().map(|o| (o.name.as_str(), o.kind)).collect();
+            c.env("DATAFLOW_INPUTS", serde_json::to_string(&inputs)?)
+                .env("DATAFLOW_OUTPUTS", serde_json::to_string(&outputs)?)
+                .env("DATAFLOW_OUTPUT_KINDS", serde_json::to_string(&kinds)?)
+                .env("DATAFLOW_ZENOH_CONNECT", serde_json::to_string(zenoh)?);
+            c
+        }
+    };
+    cmd.current_dir(&plan.base_dir)
+        .env("DATAFLOW_NODE_ID", &node.id)
+        .env("DATAFLOW_NAMESPACE", &plan.namespace)
+        .env("DATAFLOW_SEED", seed.to_string())
+        .env("DATAFLOW_CONFIG", node.config.to_string())
+        .envs(&node.env)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        // Own process group: a terminal's Ctrl-C reaches the supervisor only, which then stops
+        // the nodes in order and finalises the recording.
+        .process_group(0);
+    // SAFETY: prctl is async-signal-safe; it runs in the child between fork and exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            // Nodes die with the supervisor, even if it is SIGKILLed.
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+            Ok(())
+        });
+    }
+    Ok(cmd)
+}
+
+/// Runs a validated plan to its end.
+pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
+    install_signal_handlers();
+    run_builds(plan, opts.rebuild)?;
+
+    // Stale shared memory of killed earlier runs.
+    let ice = transport::ice_node("supervisor")?;
+    let (cleaned, failed) = transport::cleanup_stale_iceoryx2(&ice);
+    if cleaned > 0 || failed > 0 {
+        eprintln!("dataflow: removed stale iceoryx2 resources of {cleaned} dead process(es) ({failed} could not be removed)");
+    }
+
+    let run_id = unique_run_id();
+    let run_dir = std::env::temp_dir().join(format!("dataflow-{run_id}"));
+    std::fs::create_dir_all(&run_dir)?;
+    let plan_path = run_dir.join("plan.json");
+    std::fs::write(&plan_path, serde_json::to_vec_pretty(plan)?)?;
+
+    // Zenoh router on loopback (only if an edge needs it).
+    let (router, endpoints) = if plan.uses_zenoh() {
+        let listen = if plan.zenoh_listen.is_empty() { vec![format!("tcp/127.0.0.1:{}", transport::free_loopback_port()?)] } else { plan.zenoh_listen.clone() };
+        let session = transport::zenoh_open(transport::zenoh_router_config(&listen, &plan.zenoh_connect)?)?;
+        (Some(session), listen)
+    } else {
+        (None, Vec::new())
+    };
+
+    let recorder = match &opts.record {
+        Some(path) => Some(Recorder::start(path, plan, &run_id, router.as_ref())?),
+        None => None,
+    };
+
+    let result = supervise(plan, &plan_path, &run_id, &endpoints, opts);
+    // Finalise the recording whatever happened.
+    let recording = match (recorder, &opts.record) {
+        (Some(r), Some(path)) => Some((path.clone(), r.finish()?)),
+        _ => None,
+    };
+    drop(router);
+    let _ = std::fs::remove_dir_all(&run_dir);
+    Ok(RunReport { end: result?, recording })
+}
+
+fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts: &RunOptions) -> Result<RunEnd> {
+    let (tx, rx) = mpsc::channel::<Event>();
+    let mut nodes: Vec<Running> = Vec::new();
+    for (i, node) in plan.nodes.iter().enumerate() {
+        let mut cmd = node_command(plan_path, plan, node, run_id, opts.seed, zenoh)?;
+        let mut child = match cmd.spawn() {
+            Ok(c) => c,
+            Err(e) => {
+                stop_all(&mut nodes, opts.stop_grace);
+                return Ok(RunEnd::NodeFailed { node: node.id.clone(), status: format!("could not start: {e}"), stderr_tail: vec![] });
+            }
+        };
+        let stdout = child.stdout.take().expect("piped");
+        let stderr = child.stderr.take().expect("piped");
+        let tail = Arc::new(Mutex::new(VecDeque::new()));
+        let (txo, id) = (tx.clone(), node.id.clone());
+        let echo = opts.echo_logs;
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if line.trim_end() == READY_LINE {
+                    let _ = txo.send(Event::Ready(i));
+                } else if echo {
+                    let _ = txo.send(Event::Output(i, line));
+                }
+            }
+        });
+        let (tail2, id2) = (tail.clone(), id.clone());
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                if echo {
+                    eprintln!("[{id2}] {line}");
+                }
+                let mut t = tail2.lock().expect("tail lock");
+                if t.len() == STDERR_TAIL {
+                    t.pop_front();
+                }
+                t.push_back(line);
+            }
+        });
+        let stdin = child.stdin.take();
+        nodes.push(Running { id, child, stdin, stderr_tail: tail, exited: None });
+    }
+
+    // Start barrier.
+    let mut ready = vec![false; nodes.len()];
+    let deadline = Instant::now() + opts.ready_timeout;
+    while !ready.iter().all(|r| *r) {
+        if let Some(end) = check(&mut nodes, false)? {
+            stop_all(&mut nodes, opts.stop_grace);
+            return Ok(end);
+        }
+        if let Some(sig) = take_signal() {
+            stop_all(&mut nodes, opts.stop_grace);
+            return Ok(RunEnd::Interrupted { signal: sig });
+        }
+        if Instant::now() > deadline {
+            let waiting: Vec<_> = nodes.iter().zip(&ready).filter(|(_, r)| !**r).map(|(n, _)| n.id.clone()).collect();
+            stop_all(&mut nodes, opts.stop_grace);
+            bail!("nodes not ready after {:?}: {}", opts.ready_timeout, waiting.join(", "));
+        }
+        match rx.recv_timeout(Duration::from_millis(20)) {
+            Ok(Event::Ready(i)) => ready[i] = true,
+            Ok(Event::Output(i, line)) => println!("[{}] {line}", nodes[i].id),
+            Err(_) => {}
+        }
+    }
+    for n in nodes.iter_mut() {
+        send_control(n, "start");
+    }
+
+    loop {
+        while let Ok(ev) = rx.try_recv() {
+            if let Event::Output(i, line) = ev {
+                println!("[{}] {line}", nodes[i].id);
+            }
+        }
+        if let Some(sig) = take_signal() {
+            stop_all(&mut nodes, opts.stop_grace);
+            drain_logs(&rx, &nodes);
+            return Ok(RunEnd::Interrupted { signal: sig });
+        }
+        if let Some(end) = check(&mut nodes, true)? {
+            stop_all(&mut nodes, opts.stop_grace);
+            drain_logs(&rx, &nodes);
+            return Ok(end);
+        }
+        if nodes.iter().all(|n| n.exited.is_some()) {
+            drain_logs(&rx, &nodes);
+            return Ok(RunEnd::Completed);
+        }
+        if let Ok(Event::Output(i, line)) = rx.recv_timeout(Duration::from_millis(10)) {
+            println!("[{}] {line}", nodes[i].id);
+        }
+    }
+}
+
+fn drain_logs(rx: &mpsc::Receiver<Event>, nodes: &[Running]) {
+    std::thread::sleep(Duration::from_millis(20));
+    while let Ok(ev) = rx.try_recv() {
+        if let Event::Output(i, line) = ev {
+            println!("[{}] {line}", nodes[i].id);
+        }
+    }
+}
+
+fn take_signal() -> Option<i32> {
+    match SIGNAL.swap(0, Ordering::SeqCst) {
+        0 => None,
+        s => Some(s),
+    }
+}
+
+/// Polls the children; a non-zero exit (or a death by signal) is a failure of the graph.
+fn check(nodes: &mut [Running], started: bool) -> Result<Option<RunEnd>> {
+    for n in nodes.iter_mut() {
+        if n.exited.is_some() {
+            continue;
+        }
+        if let Some(status) = n.child.try_wait()? {
+            n.exited = Some(status);
+            if !status.success() || !started {
+                // Let the stderr reader catch the last lines.
+                std::thread::sleep(Duration::from_millis(50));
+                let tail: Vec<String> = n.stderr_tail.lock().expect("tail lock").iter().cloned().collect();
+                let how = describe_status(status);
+                return Ok(Some(RunEnd::NodeFailed { node: n.id.clone(), status: if started { how } else { format!("{how} before it was ready") }, stderr_tail: tail }));
+            }
+        }
+    }
+    Ok(None)
+}
+
+fn describe_status(status: std::process::ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exited with code {c}"),
+        (None, Some(s)) => format!("was killed by signal {s}"),
+        _ => format!("{status}"),
+    }
+}
+
+/// Tells every running node to stop, waits up to `grace`, then kills what is left.
+fn stop_all(nodes: &mut [Running], grace: Duration) {
+    for n in nodes.iter_mut().filter(|n| n.exited.is_none()) {
+        send_control(n, "stop");
+        n.stdin = None;
+    }
+    let deadline = Instant::now() + grace;
+    while Instant::now() < deadline && nodes.iter().any(|n| n.exited.is_none()) {
+        for n in nodes.iter_mut().filter(|n| n.exited.is_none()) {
+            if let Ok(Some(s)) = n.child.try_wait() {
+                n.exited = Some(s);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for n in nodes.iter_mut().filter(|n| n.exited.is_none()) {
+        eprintln!("dataflow: node `{}` did not stop within {:?}; killing it", n.id, grace);
+        let _ = n.child.kill();
+        n.exited = n.child.wait().ok();
+    }
+}
+
+/// Formats a run's end for the terminal.
+pub fn describe(end: &RunEnd) -> String {
+    match end {
+        RunEnd::Completed => "graph completed".to_string(),
+        RunEnd::Interrupted { signal } => format!("graph stopped by signal {signal}"),
+        RunEnd::NodeFailed { node, status, stderr_tail } => {
+            let mut s = format!("node `{node}` failed: it {status}; the graph was stopped");
+            if !stderr_tail.is_empty() {
+                s.push_str(&format!("\nlast stderr lines of `{node}`:"));
+                for l in stderr_tail {
+                    s.push_str("\n  ");
+                    s.push_str(l);
+                }
+            }
+            s
+        }
+    }
+}

@@ -1,0 +1,4 @@
+nodes:
+  - id: a
+    operator: test-source
+    config: {count: many}

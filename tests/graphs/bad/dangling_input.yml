@@ -1,0 +1,7 @@
+nodes:
+  - id: a
+    operator: test-source
+  - id: b
+    operator: test-sink
+    inputs:
+      in: a/nothing

@@ -1,0 +1,5 @@
+nodes:
+  - id: a
+    operator: test-source
+  - id: a
+    operator: test-source

@@ -1,0 +1,3 @@
+nodes:
+  - id: a/b
+    operator: test-source

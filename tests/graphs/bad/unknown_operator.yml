@@ -1,0 +1,3 @@
+nodes:
+  - id: a
+    operator: no-such-operator

@@ -1,0 +1,70 @@
+//! Bad graph files: one test each, a specific message at a specific line:col, exit code 2,
+//! and nothing started.
+
+use crate::{graph, run, text};
+
+fn check_fails(file: &str, line_col: &str, message: &str) {
+    let path = graph(&format!("bad/{file}"));
+    let o = run(&["check", path.to_str().unwrap()]);
+    let out = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{file}: {out}");
+    let expected_prefix = format!("{}:{line_col}: error: ", path.display());
+    assert!(out.contains(&expected_prefix), "{file}: expected `{expected_prefix}` in:\n{out}");
+    assert!(out.contains(message), "{file}: expected `{message}` in:\n{out}");
+    // `run` refuses the same file the same way, without starting a node.
+    let o = run(&["run", path.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{file}: {}", text(&o));
+    assert!(text(&o).contains("nothing was started"));
+}
+
+#[test]
+fn yaml_syntax_error() {
+    check_fails("syntax.yml", "5:1", "invalid graph");
+}
+
+#[test]
+fn unknown_field() {
+    check_fails("unknown_field.yml", "4:5", "unknown field `colour`");
+}
+
+#[test]
+fn duplicate_id() {
+    check_fails("duplicate_id.yml", "4:9", "duplicate node id `a`, first defined at line 2");
+}
+
+#[test]
+fn dangling_input() {
+    check_fails("dangling_input.yml", "7:11", "node `a` has no output `nothing`; expected one of: value");
+}
+
+#[test]
+fn unknown_operator() {
+    check_fails("unknown_operator.yml", "3:15", "unknown operator `no-such-operator`, expected one of:");
+}
+
+#[test]
+fn bad_operator_config() {
+    check_fails("bad_config.yml", "4:13", "bad config for operator `test-source`: invalid type: string \"many\", expected u64");
+}
+
+#[test]
+fn port_type_mismatch() {
+    check_fails("type_mismatch.yml", "7:11", "port type mismatch: input `b.in` expects Counter, but `cam/depth` carries DepthImage");
+}
+
+#[test]
+fn id_with_slash() {
+    check_fails("slash_id.yml", "2:9", "id `a/b` contains `/`");
+}
+
+#[test]
+fn good_graphs_check_and_print_mermaid() {
+    for g in ["pipeline.yml", "frames.yml", "external.yml", "failing.yml"] {
+        let o = run(&["check", graph(g).to_str().unwrap()]);
+        assert!(o.status.success(), "{g}: {}", text(&o));
+    }
+    let o = run(&["graph", graph("pipeline.yml").to_str().unwrap()]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(out.starts_with("flowchart LR"), "{out}");
+    assert!(out.contains("pinger -->|ping| ponger") && out.contains("ponger -->|pong| pinger"), "{out}");
+}

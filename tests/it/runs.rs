@@ -1,0 +1,117 @@
+//! Graph runs: processes, cycles, shared-memory frames, external Python nodes, failures,
+//! signals, and recordings read back by the Python `mcap` package.
+
+use std::time::{Duration, Instant};
+
+use serde_json::json;
+
+use crate::{check_mcap, dataflow, graph, repo, run, text, tmp};
+
+#[test]
+fn pipeline_with_cycle_runs_to_completion_in_order() {
+    let rec = tmp("pipeline.mcap");
+    let o = run(&["run", graph("pipeline.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("graph completed"), "{}", text(&o));
+    // Every message of every edge is in the recording, readable by the official reader.
+    check_mcap(&rec, json!({
+        "/source/value": {"count": 200, "schema": "Counter", "encoding": "json"},
+        "/relay/out": {"count": 200},
+        "/sink/seen": {"count": 200},
+        "/pinger/ping": {"count": 200},
+        "/ponger/pong": {"count": 200},
+        "/pinger/done": {"count": 200},
+        "/sink2/seen": {"count": 200},
+    }));
+    let info = run(&["record-info", rec.to_str().unwrap()]);
+    assert!(info.status.success(), "{}", text(&info));
+    assert!(text(&info).contains("/ponger/pong"), "{}", text(&info));
+}
+
+#[test]
+fn frames_cross_processes_bit_identical_in_shared_memory() {
+    let rec = tmp("frames.mcap");
+    let o = run(&["run", graph("frames.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let summary = check_mcap(&rec, json!({
+        "/camera/rgb": {"count": 5, "schema": "Image", "encoding": "dataflow.binary"},
+        "/camera/depth": {"count": 5, "schema": "DepthImage"},
+        "/camera/rgb/foxglove": {"count": 5, "schema": "foxglove.RawImage", "encoding": "json"},
+        "/checker/checked": {"count": 5},
+    }));
+    assert_eq!(summary["counts"]["/checker/checked"], 5);
+    // The checker read every frame in place in shared memory and found it bit-identical
+    // (it fails the run otherwise); its verdicts are in the recording.
+    let msgs = dataflow::record::read_messages(&rec).unwrap();
+    let checked: Vec<serde_json::Value> = msgs
+        .iter()
+        .filter(|m| m.topic == "/checker/checked")
+        .map(|m| serde_json::from_slice(&m.body).unwrap())
+        .collect();
+    assert_eq!(checked.len(), 5);
+    for (i, c) in checked.iter().enumerate() {
+        assert_eq!(c["index"], i as u64);
+        assert_eq!(c["bytes"], 1280 * 720 * 7);
+        assert_eq!(c["zero_copy"], true, "frame {i} was not read in place: {c}");
+    }
+}
+
+#[test]
+fn external_python_node_publishes_into_and_receives_from_the_graph() {
+    crate::venv_python();
+    let rec = tmp("external.mcap");
+    let o = run(&["run", graph("external.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("[py-sink] received 50 messages in order"), "{}", text(&o));
+    check_mcap(&rec, json!({
+        "/py-source/value": {"count": 50, "schema": "Counter"},
+        "/relay/out": {"count": 50, "schema": "Counter"},
+    }));
+}
+
+#[test]
+fn failing_node_stops_the_graph_and_the_recording_keeps_what_was_published() {
+    let rec = tmp("failing.mcap");
+    let o = run(&["run", graph("failing.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
+    let out = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(out.contains("node `broken` failed: it exited with code 1"), "{out}");
+    assert!(out.contains("failing after 20 messages, as configured"), "stderr tail names the cause: {out}");
+    let summary = check_mcap(&rec, json!({"/broken/out": {"count": 20}, "/sink/seen": {"count": 20}}));
+    assert!(summary["counts"]["/source/value"].as_u64().unwrap() >= 21, "{summary}");
+}
+
+#[test]
+fn crashing_node_is_named() {
+    let o = run(&["run", graph("crashing.yml").to_str().unwrap()]);
+    let out = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(out.contains("node `broken` failed: it was killed by signal 6"), "{out}");
+    assert!(out.contains("aborting after 20 messages"), "{out}");
+}
+
+#[test]
+fn sigint_stops_gracefully_and_finalises_the_recording() {
+    let rec = tmp("sigint.mcap");
+    let child = dataflow()
+        .args(["run", graph("slow.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()])
+        .current_dir(repo())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    // SAFETY: plain kill(2) on our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let start = Instant::now();
+    let o = child.wait_with_output().unwrap();
+    assert!(start.elapsed() < Duration::from_secs(10), "stopping took {:?}", start.elapsed());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(130), "{err}");
+    assert!(err.contains("graph stopped by signal 2"), "{err}");
+    let summary = check_mcap(&rec, json!({}));
+    let sent = summary["counts"]["/source/value"].as_u64().unwrap();
+    let seen = summary["counts"]["/sink/seen"].as_u64().unwrap();
+    assert!(sent > 10, "{summary}");
+    assert!(seen + 2 >= sent, "the sink saw what was sent up to the stop: {summary}");
+}
