@@ -50,7 +50,7 @@ enum Cmd {
     },
     /// Run a benchmark program; writes target/bench/<name>.json.
     Bench {
-        /// transport
+        /// transport, backproject, planner, projection, vlm, ik
         name: String,
         /// Frames / samples per measured series.
         #[arg(long)]
@@ -72,6 +72,9 @@ enum Cmd {
     #[command(name = "__bench-peer", hide = true)]
     BenchPeer { mode: String, id: String, endpoint: String, frames: usize },
 }
+
+/// The benchmark programs of `dataflow bench`.
+pub const BENCHES: &[&str] = &["transport", "backproject", "planner", "projection", "vlm", "ik"];
 
 pub fn main() -> i32 {
     let cli = Cli::parse();
@@ -154,7 +157,24 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
         Cmd::Bench { name, samples } => {
             let summary = match name.as_str() {
                 "transport" => bench::transport(samples.unwrap_or(200))?,
-                other => anyhow::bail!("unknown benchmark `{other}`, expected one of: transport"),
+                "backproject" => {
+                    let mut opts = dataflow_perception::bench::BackprojectBench::default();
+                    if let Some(n) = samples {
+                        opts.repetitions = n;
+                    }
+                    dataflow_perception::bench::bench_backproject(&opts).map_err(anyhow::Error::msg)?
+                }
+                "planner" => dataflow_planner::bench::bench_planner().map_err(anyhow::Error::msg)?,
+                "projection" => dataflow_projection::bench::bench_projection(None, samples.unwrap_or(7)).map_err(anyhow::Error::msg)?,
+                "vlm" => dataflow_vlm::bench::bench_vlm(200, samples.unwrap_or(3)).map_err(anyhow::Error::msg)?,
+                "ik" => {
+                    let params = match samples {
+                        Some(n) => serde_json::json!({ "trials": n }),
+                        None => serde_json::Value::Null,
+                    };
+                    dataflow_kinematics::bench::bench_ik(&params).map_err(anyhow::Error::msg)?
+                }
+                other => anyhow::bail!("unknown benchmark `{other}`, expected one of: {}", BENCHES.join(", ")),
             };
             let path = bench::write_summary(&name, &summary)?;
             println!("{}", serde_json::to_string_pretty(&summary)?);

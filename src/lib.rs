@@ -27,5 +27,6 @@ pub fn registry() -> dataflow_api::Registry {
     dataflow_planner::register(&mut r);
     dataflow_vlm::register(&mut r);
     dataflow_kinematics::register(&mut r);
+    dataflow_executor::register(&mut r);
     r
 }
