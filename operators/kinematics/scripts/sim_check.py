@@ -3,7 +3,8 @@ trial, move the base to the scene's reference pose (`sim_bridge.demo.base_for`),
 first step with our validator (`examples/validate_json`), and execute the trajectory.
 
 Usage (from the repo root, after `cargo build --release -p dataflow-kinematics --example validate_json`):
-    .venv/bin/python operators/kinematics/scripts/sim_check.py BIN [TRIALS]
+    .venv/bin/python operators/kinematics/scripts/sim_check.py BIN [TRIALS] [KINDS]
+KINDS: comma-separated `demo.base_for` kinds, default "good" (also "too_far", "beside_hinge").
 Prints one line per trial and a JSON summary.
 """
 import json
@@ -26,14 +27,18 @@ def command(bridge, value):
 def main():
     binary = sys.argv[1]
     trials = int(sys.argv[2]) if len(sys.argv) > 2 else 1
+    kinds = sys.argv[3].split(",") if len(sys.argv) > 3 else ["good"]
     bridge = Bridge()
-    summary = {"validated": 0, "valid": 0, "executed_success": 0, "trials": 0}
+    summary = {}
     rid = 1
     for task in available_tasks():
-        for trial in range(trials):
+        for trial, kind in [(t, k) for t in range(trials) for k in kinds]:
             command(bridge, {"type": "reset", "request_id": rid, "task": task, "trial": trial})
             world = bridge.world
-            x, y, yaw = demo.base_for(world, 0)
+            if kind == "beside_hinge" and world.bodies[world.trial.scene.steps[0].object].placed.spec.articulation is None:
+                continue
+            x, y, yaw = demo.base_for(world, 0, kind)
+            counts = summary.setdefault(kind, {"trials": 0, "valid": 0, "executed_success": 0, "reasons": {}})
             moved = command(bridge, {"type": "move_base", "request_id": rid + 1, "pose": wire.pose2(x, y, yaw)})
             gt = truth.ground_truth(world)
             grid = occupancy.occupancy_grid(world)
@@ -46,15 +51,16 @@ def main():
                 print(task, trial, "validator error", out.stderr.strip())
                 continue
             r = json.loads(out.stdout)
-            summary["trials"] += 1
-            summary["validated"] += 1
-            line = f"{task} trial {trial}: base ok={moved['ok']} valid={r['ok']}"
+            counts["trials"] += 1
+            line = f"{task} trial {trial} {kind}: base ok={moved['ok']} valid={r['ok']}"
             if r["ok"]:
-                summary["valid"] += 1
+                counts["valid"] += 1
                 o = command(bridge, {"type": "execute", "request_id": rid + 2, "step": 0, "trajectory": r["trajectory"]})
-                summary["executed_success"] += bool(o.get("success"))
+                counts["executed_success"] += bool(o.get("success"))
                 line += f" executed success={o.get('success')} failure={o.get('failure')}"
             else:
+                reason = r["failure"]["kind"]
+                counts["reasons"][reason] = counts["reasons"].get(reason, 0) + 1
                 line += f" failure={r['failure']}"
             print(line, flush=True)
             rid += 3

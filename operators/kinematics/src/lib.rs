@@ -13,8 +13,12 @@
 //! * [`collision`]: convex hulls of the URDF collision meshes, checked against occupancy-grid
 //!   boxes, object boxes and the robot's own base and torso (parry3d 0.31 on glam, converted
 //!   from nalgebra at one boundary: [`collision::to_parry_pose`]).
-//! * [`validator`]: the pure core of the `ik-validator` operator; [`reachability`]: the
-//!   planner's reachability query; [`operators`]: the thin `Operator` impls; [`bench`]: `ik`.
+//! * [`validator`]: the pure core of the `ik-validator` operator (pre-grasp, grasp, densified
+//!   motion, one IK branch, collision-checked segments); [`reachability`]: the planner's
+//!   reachability query; [`operators`]: the thin `Operator` impls; [`bench`]: `ik`.
+//!
+//! Checked against the simulator: `scripts/sim_check.py` validates each task at the scene's
+//! reference base and executes our trajectory in `sim_bridge` (see README.md for the figures).
 
 pub mod bench;
 pub mod collision;
