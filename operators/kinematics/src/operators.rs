@@ -111,9 +111,10 @@ impl Operator for IkValidatorOp {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReachabilityConfig {
-    /// Model and IK settings. Default: the validator's, with a smaller IK budget per base pose
-    /// (300 us CPU, 6 attempts): a query tries thousands of poses, and poses inside the reach
-    /// bound whose orientation is infeasible would otherwise each spend the full 5 ms.
+    /// Model and IK settings. Default: the validator's, with 6 IK attempts per base pose (about
+    /// 0.3 ms at most; the 5 ms budget is a safety net, so answers do not depend on the
+    /// machine's speed): a query tries thousands of poses, and poses inside the reach bound whose
+    /// orientation is infeasible would otherwise each spend the validator's 100 attempts.
     pub model: ValidatorConfig,
     /// Check solutions against an `occupancy` input too (queries wait for the first grid).
     pub use_occupancy: bool,
@@ -122,7 +123,7 @@ pub struct ReachabilityConfig {
 impl Default for ReachabilityConfig {
     fn default() -> Self {
         let mut model = ValidatorConfig::default();
-        model.ik.time_budget_us = 300;
+        model.ik.time_budget_us = 5_000;
         model.ik.max_attempts = 6;
         ReachabilityConfig { model, use_occupancy: false }
     }

@@ -85,7 +85,10 @@ impl Default for ValidatorConfig {
         ValidatorConfig {
             urdf_path: None,
             repo_root: None,
-            ik: IkConfig::default(),
+            // Attempts bind before time: a replay must reproduce the validator's answers, and
+            // a CPU-time budget depends on the machine. 100 attempts take about 2.5 ms; the
+            // 50 ms budget is only a safety net.
+            ik: IkConfig { max_attempts: 100, time_budget_us: 50_000, ..IkConfig::default() },
             collision: CollisionConfig::default(),
             grasp_frame_from_tool: iso_to_pose3(&default_tip_from_tool()),
             start_configuration: vec![0.15, 0.2, -1.17, -0.2, 1.94, -1.57, 1.37, 0.0],
