@@ -78,6 +78,9 @@ pub const BENCHES: &[&str] = &["transport", "backproject", "planner", "projectio
 
 pub fn main() -> i32 {
     let cli = Cli::parse();
+    // iceoryx2 warns on every start that it runs on its built-in defaults; we configure every
+    // service explicitly, so only its errors are news.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     match dispatch(cli.command) {
         Ok(code) => code,
         Err(e) => {

@@ -199,10 +199,9 @@ pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
     run_builds(plan, opts.rebuild)?;
 
     // Stale shared memory of killed earlier runs.
-    let ice = transport::ice_node("supervisor")?;
-    let (cleaned, failed) = transport::cleanup_stale_iceoryx2(&ice);
-    if cleaned > 0 || failed > 0 {
-        eprintln!("dataflow: removed stale iceoryx2 resources of {cleaned} dead process(es) ({failed} could not be removed)");
+    let (cleaned, remaining, _ice) = transport::cleanup_stale_iceoryx2()?;
+    if cleaned > 0 || remaining > 0 {
+        eprintln!("dataflow: removed stale iceoryx2 resources of {cleaned} dead process(es) ({remaining} could not be removed)");
     }
 
     let run_id = unique_run_id();

@@ -43,10 +43,27 @@ pub fn ice_node(name: &str) -> Result<IceNode> {
         .map_err(|e| anyhow!("cannot create iceoryx2 node: {e:?}"))
 }
 
+/// Number of iceoryx2 nodes whose process died without removing its resources.
+pub fn dead_iceoryx2_nodes() -> usize {
+    let mut dead = 0;
+    let _ = iceoryx2::node::Node::<ipc::Service>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(_) = state {
+            dead += 1;
+        }
+        CallbackProgression::Continue
+    });
+    dead
+}
+
 /// Removes shared-memory resources left by processes of earlier runs that died (SIGKILL).
-pub fn cleanup_stale_iceoryx2(node: &IceNode) -> (usize, usize) {
-    let state = node.try_cleanup_dead_nodes();
-    (state.cleanups as usize, state.failed_cleanups as usize)
+/// Returns how many dead processes' resources were removed and how many remain.
+/// (Creating an iceoryx2 node already removes what it can; this makes it explicit and counts.)
+pub fn cleanup_stale_iceoryx2() -> Result<(usize, usize, IceNode)> {
+    let before = dead_iceoryx2_nodes();
+    let node = ice_node("supervisor")?;
+    node.try_cleanup_dead_nodes();
+    let after = dead_iceoryx2_nodes();
+    Ok((before.saturating_sub(after), after, node))
 }
 
 /// Service parameters of one output, derived from the plan so that every process that opens

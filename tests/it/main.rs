@@ -6,6 +6,15 @@ mod runs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// Graph runs take turns (every test that starts `dataflow run` holds this): each run cleans up
+/// the shared memory of dead processes, so a run in parallel would erase the evidence the
+/// stale-cleanup test looks for, and the machine has 2 cores anyway.
+static RUN_LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    RUN_LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 pub fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }

@@ -5,10 +5,11 @@ use std::time::{Duration, Instant};
 
 use serde_json::json;
 
-use crate::{check_mcap, dataflow, graph, repo, run, text, tmp};
+use crate::{check_mcap, dataflow, graph, repo, run, serial, text, tmp};
 
 #[test]
 fn pipeline_with_cycle_runs_to_completion_in_order() {
+    let _turn = serial();
     let rec = tmp("pipeline.mcap");
     let o = run(&["run", graph("pipeline.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
@@ -30,6 +31,7 @@ fn pipeline_with_cycle_runs_to_completion_in_order() {
 
 #[test]
 fn frames_cross_processes_bit_identical_in_shared_memory() {
+    let _turn = serial();
     let rec = tmp("frames.mcap");
     let o = run(&["run", graph("frames.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
@@ -58,6 +60,7 @@ fn frames_cross_processes_bit_identical_in_shared_memory() {
 
 #[test]
 fn external_python_node_publishes_into_and_receives_from_the_graph() {
+    let _turn = serial();
     crate::venv_python();
     let rec = tmp("external.mcap");
     let o = run(&["run", graph("external.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
@@ -71,6 +74,7 @@ fn external_python_node_publishes_into_and_receives_from_the_graph() {
 
 #[test]
 fn failing_node_stops_the_graph_and_the_recording_keeps_what_was_published() {
+    let _turn = serial();
     let rec = tmp("failing.mcap");
     let o = run(&["run", graph("failing.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
     let out = text(&o);
@@ -83,6 +87,7 @@ fn failing_node_stops_the_graph_and_the_recording_keeps_what_was_published() {
 
 #[test]
 fn crashing_node_is_named() {
+    let _turn = serial();
     let o = run(&["run", graph("crashing.yml").to_str().unwrap()]);
     let out = text(&o);
     assert_eq!(o.status.code(), Some(1), "{out}");
@@ -92,6 +97,7 @@ fn crashing_node_is_named() {
 
 #[test]
 fn sigint_stops_gracefully_and_finalises_the_recording() {
+    let _turn = serial();
     let rec = tmp("sigint.mcap");
     let child = dataflow()
         .args(["run", graph("slow.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()])
@@ -114,4 +120,53 @@ fn sigint_stops_gracefully_and_finalises_the_recording() {
     let seen = summary["counts"]["/sink/seen"].as_u64().unwrap();
     assert!(sent > 10, "{summary}");
     assert!(seen + 2 >= sent, "the sink saw what was sent up to the stop: {summary}");
+}
+
+#[test]
+fn sigterm_stops_gracefully_too() {
+    let _turn = serial();
+    let child = dataflow()
+        .args(["run", graph("slow.yml").to_str().unwrap()])
+        .current_dir(repo())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    // SAFETY: plain kill(2) on our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(143), "{err}");
+    assert!(err.contains("graph stopped by signal 15"), "{err}");
+}
+
+#[test]
+fn stale_shared_memory_of_a_killed_run_is_cleaned_at_start() {
+    let _turn = serial();
+    // SIGKILL the supervisor: its nodes die with it (PDEATHSIG) and leave their iceoryx2
+    // resources behind.
+    let mut child = dataflow()
+        .args(["run", graph("slow.yml").to_str().unwrap()])
+        .current_dir(repo())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let dead_before = dead_iceoryx2_nodes();
+    assert!(dead_before > 0, "the killed run left dead iceoryx2 nodes behind");
+    let o = run(&["run", graph("pipeline.yml").to_str().unwrap()]);
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    assert!(out.contains("removed stale iceoryx2 resources of"), "the next run cleans up after the killed one: {out}");
+    // Other programs on the machine may die meanwhile; ours must be gone.
+    assert!(dead_iceoryx2_nodes() < dead_before, "dead nodes: {} before, {} after", dead_before, dead_iceoryx2_nodes());
+}
+
+fn dead_iceoryx2_nodes() -> usize {
+    dataflow::transport::dead_iceoryx2_nodes()
 }
