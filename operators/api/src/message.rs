@@ -156,6 +156,7 @@ pub fn kinds() -> Vec<&'static KindInfo> {
         .chain(crate::messages::projection::KINDS)
         .chain(crate::messages::vlm::KINDS)
         .chain(crate::messages::kinematics::KINDS)
+        .chain(crate::messages::executor::KINDS)
         .chain(crate::messages::test::KINDS)
         .collect();
     all.sort_by_key(|k| k.id);

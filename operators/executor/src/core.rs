@@ -1,0 +1,769 @@
+//! The pure state machine of the episode executor: no transport, no I/O. The operator
+//! ([`crate::operator`]) turns messages into [`Event`]s and carries out the [`Action`]s.
+//!
+//! One trial: `reset` -> for each step of the task, in order: coarse navigation to p_t ->
+//! `move_base` to its goal -> the method runs on the new observation (the operator forwards the
+//! frames) -> `BasePlacement` -> `move_base` to it -> IK validation at the pose the simulator
+//! reports -> `execute` -> the simulator's judgement. The first failure ends the trial with a
+//! FAIL report naming the stage and the cause; a trial succeeds only if every step does.
+//! After the last episode: `shutdown`, then [`Action::Finish`] once the bridge has answered.
+
+use std::collections::BTreeMap;
+
+use dataflow_api::messages::executor::{StepReport, TrialReport};
+use dataflow_api::messages::kinematics::ValidationResult;
+use dataflow_api::messages::planning::{BasePlacement, NavigationOutcome, NavigationPlan, PlacementOutcome};
+use dataflow_api::messages::sensor::Pose2;
+use dataflow_api::messages::sim::{ArmTrajectory, GripperAction, GroundTruth, Outcome, SimCommand, StepTruth, Task};
+use dataflow_api::messages::vlm::{DirectionDecision, PointChoice};
+use serde::{Deserialize, Serialize};
+
+/// One trial to run.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Episode {
+    pub task: String,
+    pub trial: u32,
+}
+
+/// The paper's five tasks, in the order of its Table 1.
+pub const TASKS: [&str; 5] = ["throw_can", "move_pot", "mug_on_shelf", "open_cabinet", "open_dishwasher"];
+
+/// Trial 0 of each of the five tasks.
+pub fn default_episodes() -> Vec<Episode> {
+    TASKS.iter().map(|t| Episode { task: t.to_string(), trial: 0 }).collect()
+}
+
+/// A simulator reply: its outcome and what came with it (the operator waits for every frame
+/// of the reply before it hands the outcome over).
+#[derive(Debug, Clone, Default)]
+pub struct Reply {
+    pub outcome: Option<Outcome>,
+    /// The base pose the bridge published with the reply.
+    pub base_pose: Option<Pose2>,
+    /// With a `reset`: the trial's task and ground truth.
+    pub task: Option<Task>,
+    pub truth: Option<GroundTruth>,
+    /// Pixels per object name in the reply's segmentation (to tell whether the target is in view).
+    pub visible_pixels: BTreeMap<String, u64>,
+}
+
+/// What the executor reacts to.
+#[derive(Debug, Clone)]
+pub enum Event {
+    Start,
+    Sim(Reply),
+    Navigation(NavigationPlan),
+    Direction(DirectionDecision),
+    Point(PointChoice),
+    Placement(BasePlacement),
+    Validation(ValidationResult),
+}
+
+/// What the operator must do.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    /// Send a command to the simulator bridge.
+    Command(SimCommand),
+    /// Ask coarse navigation for a path from the latest observation's pose to `target` (p_t).
+    Navigate { target: [f64; 2] },
+    /// Forward the latest observation to the method's operators, and give the IK validator the
+    /// truth of this step (sent now, well before its base pose, so it is there first).
+    RunMethod { validator_truth: GroundTruth },
+    /// Ask the IK validator about this base pose.
+    Validate { pose: Pose2 },
+    /// A trial ended: print `report.line` and publish the report.
+    Report(TrialReport),
+    /// Every episode is done and the bridge has stopped.
+    Finish,
+    /// Something worth a line on stderr (ignored stale messages and the like).
+    Log(String),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum Phase {
+    Idle,
+    Resetting,
+    Navigating { target: [f64; 2], attempts: u32 },
+    MovingToGoal,
+    Placing,
+    MovingToPlacement { pose: Pose2 },
+    Validating { pose: Pose2 },
+    Executing,
+    ShuttingDown,
+    Done,
+}
+
+/// The executor's state.
+#[derive(Debug)]
+pub struct EpisodeExecutor {
+    episodes: Vec<Episode>,
+    next_episode: usize,
+    /// Minimum pixels of the step's object in view for the method to run (fewer: FAIL).
+    min_target_pixels: u64,
+    /// Coarse-navigation requests re-sent when a plan starts from a stale pose.
+    navigation_retries: u32,
+    request_id: u64,
+    /// The id of the command in flight.
+    pending_request: Option<u64>,
+    phase: Phase,
+    episode: Option<Episode>,
+    task: Option<Task>,
+    truth: Option<GroundTruth>,
+    base_pose: Option<Pose2>,
+    step: usize,
+    steps: Vec<StepReport>,
+    direction: Option<DirectionDecision>,
+    simulated_vlm: bool,
+}
+
+/// Where the executor is, for naming the images it saves.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StepLabel {
+    pub task: String,
+    pub trial: u32,
+    pub step: u32,
+}
+
+impl EpisodeExecutor {
+    pub fn new(episodes: Vec<Episode>, min_target_pixels: u64, navigation_retries: u32) -> Self {
+        EpisodeExecutor {
+            episodes,
+            next_episode: 0,
+            min_target_pixels,
+            navigation_retries,
+            request_id: 0,
+            pending_request: None,
+            phase: Phase::Idle,
+            episode: None,
+            task: None,
+            truth: None,
+            base_pose: None,
+            step: 0,
+            steps: Vec::new(),
+            direction: None,
+            simulated_vlm: false,
+        }
+    }
+
+    /// The step the method is working on (while it is placing the base), for image names.
+    pub fn placing(&self) -> Option<StepLabel> {
+        match (&self.phase, &self.episode) {
+            (Phase::Placing, Some(e)) => Some(StepLabel { task: e.task.clone(), trial: e.trial, step: self.step as u32 }),
+            _ => None,
+        }
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.phase == Phase::Done
+    }
+
+    pub fn handle(&mut self, event: Event) -> Vec<Action> {
+        let mut out = Vec::new();
+        match event {
+            Event::Start => {
+                if self.phase == Phase::Idle {
+                    self.next_trial(&mut out);
+                }
+            }
+            Event::Sim(reply) => self.on_reply(reply, &mut out),
+            Event::Navigation(plan) => self.on_navigation(plan, &mut out),
+            Event::Direction(d) => {
+                if self.phase == Phase::Placing {
+                    self.simulated_vlm |= d.simulated;
+                    self.direction = Some(d);
+                } else {
+                    out.push(Action::Log(format!("direction decision for step {} outside a placement: ignored", d.step)));
+                }
+            }
+            Event::Point(p) => {
+                if self.phase == Phase::Placing {
+                    self.simulated_vlm |= p.simulated;
+                }
+            }
+            Event::Placement(p) => self.on_placement(p, &mut out),
+            Event::Validation(v) => self.on_validation(v, &mut out),
+        }
+        out
+    }
+
+    fn command(&mut self, make: impl FnOnce(u64) -> SimCommand, out: &mut Vec<Action>) {
+        self.request_id += 1;
+        self.pending_request = Some(self.request_id);
+        out.push(Action::Command(make(self.request_id)));
+    }
+
+    fn next_trial(&mut self, out: &mut Vec<Action>) {
+        self.task = None;
+        self.truth = None;
+        self.step = 0;
+        self.steps.clear();
+        self.direction = None;
+        self.simulated_vlm = false;
+        match self.episodes.get(self.next_episode).cloned() {
+            Some(e) => {
+                self.next_episode += 1;
+                self.phase = Phase::Resetting;
+                let (task, trial) = (e.task.clone(), e.trial);
+                self.episode = Some(e);
+                self.command(|request_id| SimCommand::Reset { request_id, task, trial }, out);
+            }
+            None => {
+                self.episode = None;
+                self.phase = Phase::ShuttingDown;
+                self.command(|request_id| SimCommand::Shutdown { request_id }, out);
+            }
+        }
+    }
+
+    fn current_report(&mut self) -> &mut StepReport {
+        if self.steps.len() <= self.step {
+            let object = self.task.as_ref().and_then(|t| t.steps.get(self.step)).map(|s| s.object.clone()).unwrap_or_default();
+            self.steps.push(StepReport {
+                step: self.step as u32,
+                object,
+                navigation_goal: None,
+                base_pose: None,
+                ik: None,
+                measured: BTreeMap::new(),
+                success: false,
+                failure: None,
+            });
+        }
+        &mut self.steps[self.step]
+    }
+
+    /// Ends the trial with a failure at the current step.
+    fn fail(&mut self, reason: String, out: &mut Vec<Action>) {
+        if self.task.is_some() {
+            self.current_report().failure = Some(reason.clone());
+        }
+        self.finish_trial(Some(reason), out);
+    }
+
+    fn finish_trial(&mut self, failure: Option<String>, out: &mut Vec<Action>) {
+        let episode = self.episode.clone().expect("a trial is running");
+        let success = failure.is_none();
+        let reason = failure.map(|f| if self.task.is_some() { format!("step {}: {f}", self.step) } else { f }).unwrap_or_default();
+        let report = TrialReport {
+            task: episode.task.clone(),
+            trial: episode.trial,
+            success,
+            line: trial_line(&episode, &self.steps, success, &reason, self.simulated_vlm),
+            reason,
+            steps: self.steps.clone(),
+            simulated_vlm: self.simulated_vlm,
+        };
+        out.push(Action::Report(report));
+        self.next_trial(out);
+    }
+
+    fn start_step(&mut self, out: &mut Vec<Action>) {
+        let task = self.task.as_ref().expect("task known after reset");
+        let target = task.steps[self.step].position;
+        self.direction = None;
+        self.current_report();
+        self.phase = Phase::Navigating { target, attempts: 0 };
+        out.push(Action::Navigate { target });
+    }
+
+    fn on_reply(&mut self, reply: Reply, out: &mut Vec<Action>) {
+        let Some(outcome) = reply.outcome else { return };
+        if Some(outcome.request_id) != self.pending_request {
+            out.push(Action::Log(format!("outcome of request {} ({}) is not the one awaited: ignored", outcome.request_id, outcome.command)));
+            return;
+        }
+        self.pending_request = None;
+        if let Some(p) = reply.base_pose {
+            self.base_pose = Some(p);
+        }
+        let refused = |o: &Outcome| match &o.failure {
+            Some(f) => format!("{}: {}", f.kind, f.detail),
+            None => "refused without a reason".to_string(),
+        };
+        match self.phase.clone() {
+            Phase::Resetting => {
+                if !outcome.ok {
+                    return self.fail(format!("reset refused: {}", refused(&outcome)), out);
+                }
+                let (Some(task), Some(truth)) = (reply.task, reply.truth) else {
+                    return self.fail("reset: the bridge sent no task or ground truth".into(), out);
+                };
+                if task.steps.is_empty() || truth.steps.len() != task.steps.len() {
+                    return self.fail(format!("reset: task has {} steps, ground truth {}", task.steps.len(), truth.steps.len()), out);
+                }
+                self.task = Some(task);
+                self.truth = Some(truth);
+                self.step = 0;
+                self.start_step(out);
+            }
+            Phase::MovingToGoal => {
+                if !outcome.ok {
+                    return self.fail(format!("coarse navigation goal refused by the simulator: {}", refused(&outcome)), out);
+                }
+                let object = self.task.as_ref().expect("task").steps[self.step].object.clone();
+                let pixels = reply.visible_pixels.get(&object).copied().unwrap_or(0);
+                if pixels < self.min_target_pixels {
+                    return self.fail(
+                        format!("`{object}` not in view after coarse navigation ({pixels} px < {} px): the method cannot run", self.min_target_pixels),
+                        out,
+                    );
+                }
+                self.phase = Phase::Placing;
+                out.push(Action::RunMethod { validator_truth: self.validator_truth() });
+            }
+            Phase::MovingToPlacement { pose } => {
+                if !outcome.ok {
+                    return self.fail(format!("base placement ({}) refused by the simulator: {}", fmt_pose(&pose), refused(&outcome)), out);
+                }
+                let at = self.base_pose.unwrap_or(pose);
+                self.phase = Phase::Validating { pose: at };
+                out.push(Action::Validate { pose: at });
+            }
+            Phase::Executing => {
+                let report = self.current_report();
+                report.measured = outcome.measured.clone();
+                if !outcome.ok {
+                    return self.fail(format!("execute refused: {}", refused(&outcome)), out);
+                }
+                if outcome.success != Some(true) {
+                    let why = outcome.failure.as_ref().map(|f| format!("{}: {}", f.kind, f.detail)).unwrap_or_else(|| "success test not passed".into());
+                    return self.fail(format!("execution failed: {why}"), out);
+                }
+                self.current_report().success = true;
+                self.step += 1;
+                if self.step < self.task.as_ref().expect("task").steps.len() {
+                    self.start_step(out);
+                } else {
+                    self.step -= 1;
+                    self.finish_trial(None, out);
+                }
+            }
+            Phase::ShuttingDown => {
+                self.phase = Phase::Done;
+                out.push(Action::Finish);
+            }
+            other => out.push(Action::Log(format!("outcome of `{}` in phase {other:?}: ignored", outcome.command))),
+        }
+    }
+
+    fn on_navigation(&mut self, plan: NavigationPlan, out: &mut Vec<Action>) {
+        let Phase::Navigating { target, attempts } = self.phase.clone() else {
+            out.push(Action::Log(format!("navigation plan {} outside navigation: ignored", plan.request)));
+            return;
+        };
+        // The target travels as f32 points.
+        let same_target = (plan.target[0] - target[0]).abs() < 1e-4 && (plan.target[1] - target[1]).abs() < 1e-4;
+        if !same_target {
+            out.push(Action::Log(format!("navigation plan {} is for another target: ignored", plan.request)));
+            return;
+        }
+        if plan.start.is_some() && plan.start != self.base_pose {
+            // Planned from an older pose (the new one had not arrived yet): ask again.
+            if attempts < self.navigation_retries {
+                self.phase = Phase::Navigating { target, attempts: attempts + 1 };
+                out.push(Action::Log(format!("navigation plan {} started from a stale pose: asking again", plan.request)));
+                out.push(Action::Navigate { target });
+                return;
+            }
+            return self.fail(format!("coarse navigation planned from a stale pose {} times", attempts + 1), out);
+        }
+        match plan.outcome {
+            NavigationOutcome::Reached(path) => {
+                let goal = path.goal;
+                self.current_report().navigation_goal = Some(goal);
+                self.phase = Phase::MovingToGoal;
+                self.command(|request_id| SimCommand::MoveBase { request_id, pose: goal }, out);
+            }
+            NavigationOutcome::Failed(f) => self.fail(format!("coarse navigation failed: {:?}: {}", f.kind, f.detail), out),
+        }
+    }
+
+    fn on_placement(&mut self, placement: BasePlacement, out: &mut Vec<Action>) {
+        if self.phase != Phase::Placing {
+            out.push(Action::Log(format!("placement {} outside a placement: ignored", placement.optimisation)));
+            return;
+        }
+        match placement.outcome {
+            PlacementOutcome::Placed(placed) => {
+                let pose = placed.pose;
+                self.current_report().base_pose = Some(pose);
+                self.phase = Phase::MovingToPlacement { pose };
+                self.command(|request_id| SimCommand::MoveBase { request_id, pose }, out);
+            }
+            PlacementOutcome::Failed(f) => {
+                let mut reason = format!("base placement failed: {:?}: {}", f.kind, f.detail);
+                if let Some(d) = self.direction.as_ref().filter(|d| d.skip_trial) {
+                    reason = format!("no approach direction (VLM votes {:?}, {:?}); {reason}", d.votes, d.outcome);
+                }
+                self.fail(reason, out);
+            }
+        }
+    }
+
+    fn on_validation(&mut self, result: ValidationResult, out: &mut Vec<Action>) {
+        let Phase::Validating { pose } = self.phase.clone() else {
+            out.push(Action::Log("IK result outside validation: ignored".into()));
+            return;
+        };
+        if result.base_pose != pose {
+            out.push(Action::Log(format!("IK result for {} while waiting for {}: ignored", fmt_pose(&result.base_pose), fmt_pose(&pose))));
+            return;
+        }
+        match (result.ok, result.trajectory) {
+            (true, Some(trajectory)) => {
+                self.current_report().ik = Some(format!("ok (grasp {})", result.grasp_index.map_or("-".into(), |g| g.to_string())));
+                let step_truth = &self.truth.as_ref().expect("truth").steps[self.step];
+                let trajectory = if is_place_step(step_truth) { place_trajectory(trajectory) } else { trajectory };
+                let step = self.step as u32;
+                self.phase = Phase::Executing;
+                self.command(|request_id| SimCommand::Execute { request_id, step, trajectory }, out);
+            }
+            (_, _) => {
+                let why = match &result.failure {
+                    Some(f) => format!("{}: {}", serde_json::to_value(f.kind).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default(), f.detail),
+                    None => "no trajectory".into(),
+                };
+                self.current_report().ik = Some(format!("failed {why}"));
+                self.fail(format!("IK validation failed: {why}"), out);
+            }
+        }
+    }
+
+    /// The validator takes its step index from its config (0), so it gets a one-step ground
+    /// truth: the current step, with a place step's motion turned into its grasp-less form.
+    fn validator_truth(&self) -> GroundTruth {
+        let truth = self.truth.as_ref().expect("truth known after reset");
+        GroundTruth { task: truth.task.clone(), trial: truth.trial, steps: vec![validator_step(&truth.steps[self.step])] }
+    }
+}
+
+/// A step that puts a held object down (place, throw): no grasps of its own, only the hand's
+/// motion to the release pose.
+pub fn is_place_step(step: &StepTruth) -> bool {
+    step.grasps.is_empty() && !step.motion.is_empty()
+}
+
+/// The step as the IK validator needs it. The validator plans pre-grasp -> grasp -> motion;
+/// a place step has no grasp, so its first motion pose (above the release point) stands in for
+/// the grasp and the rest is the motion. [`place_trajectory`] fixes the gripper actions.
+pub fn validator_step(step: &StepTruth) -> StepTruth {
+    if !is_place_step(step) {
+        return step.clone();
+    }
+    let mut s = step.clone();
+    s.grasps = vec![step.motion[0]];
+    s.motion = step.motion[1..].to_vec();
+    s
+}
+
+/// A place trajectory: the held object stays attached all the way (no gripper action, no
+/// attach) and is released at the last waypoint (the release pose).
+pub fn place_trajectory(mut t: ArmTrajectory) -> ArmTrajectory {
+    for w in &mut t.waypoints {
+        w.gripper = None;
+        w.attach = None;
+        w.detach = false;
+    }
+    if let Some(last) = t.waypoints.last_mut() {
+        last.gripper = Some(GripperAction::Open);
+        last.detach = true;
+    }
+    t
+}
+
+pub fn fmt_pose(p: &Pose2) -> String {
+    format!("({:.3}, {:.3}, {:.1} deg)", p.x, p.y, p.yaw.to_degrees())
+}
+
+fn fmt_measured(m: &BTreeMap<String, f64>) -> String {
+    let keys = ["lift_height_m", "opening_m", "distance_to_target_m"];
+    let parts: Vec<String> = keys.iter().filter_map(|k| m.get(*k).map(|v| format!("{k}={v:.3}"))).collect();
+    if parts.is_empty() { "-".into() } else { parts.join(" ") }
+}
+
+/// The one line of a trial.
+pub fn trial_line(e: &Episode, steps: &[StepReport], success: bool, reason: &str, simulated_vlm: bool) -> String {
+    let mut line = format!("TASK {} trial {}", e.task, e.trial);
+    for s in steps {
+        line.push_str(&format!(
+            " | step {} {}: base {} ik {} outcome {}",
+            s.step,
+            s.object,
+            s.base_pose.as_ref().map_or("-".into(), fmt_pose),
+            s.ik.as_deref().unwrap_or("-"),
+            if s.success { format!("success {}", fmt_measured(&s.measured)) } else { fmt_measured(&s.measured) },
+        ));
+    }
+    if success {
+        line.push_str(" | SUCCESS");
+    } else {
+        line.push_str(&format!(" | FAIL: {reason}"));
+    }
+    if simulated_vlm {
+        line.push_str(" [vlm: simulated]");
+    }
+    line
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dataflow_api::messages::kinematics::{ValidationFailure, ValidationFailureKind};
+    use dataflow_api::messages::planning::{PlacementMethod, Placed, PlannedPath, PathPlanner, PlanningFailure, PlanningFailureKind};
+    use dataflow_api::messages::sensor::Pose3;
+    use dataflow_api::messages::sim::{ArmWaypoint, Failure, TaskStep};
+    use dataflow_api::messages::vlm::DirectionOutcome;
+
+    const POSE: Pose3 = Pose3 { translation: [1.0, 0.0, 0.8], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] };
+
+    fn task(objects: &[&str]) -> Task {
+        Task {
+            task: "t".into(),
+            trial: 0,
+            seed: 1,
+            instruction: "do it".into(),
+            steps: objects.iter().enumerate().map(|(i, o)| TaskStep { object: o.to_string(), sub_instruction: o.to_string(), position: [i as f64, 1.0] }).collect(),
+        }
+    }
+
+    fn truth(objects: &[&str]) -> GroundTruth {
+        let steps = objects
+            .iter()
+            .enumerate()
+            .map(|(i, o)| StepTruth {
+                object: o.to_string(),
+                part: "p".into(),
+                primitive: if i == 0 { "pick".into() } else { "place".into() },
+                approach_yaw: 0.0,
+                affordance_point: [0.0; 3],
+                grasps: if i == 0 { vec![POSE] } else { vec![] },
+                motion: vec![POSE, POSE],
+                free_axis_rotation: false,
+            })
+            .collect();
+        GroundTruth { task: "t".into(), trial: 0, steps }
+    }
+
+    fn outcome(id: u64, command: &str, ok: bool, success: Option<bool>) -> Outcome {
+        Outcome {
+            request_id: id,
+            command: command.into(),
+            ok,
+            success,
+            failure: (!ok || success == Some(false)).then(|| Failure { kind: "base_collision".into(), detail: "x".into() }),
+            measured: BTreeMap::from([("lift_height_m".to_string(), 0.15)]),
+        }
+    }
+
+    fn reply(o: Outcome, pose: Pose2, objects: &[&str], pixels: u64) -> Event {
+        let reset = o.command == "reset";
+        Event::Sim(Reply {
+            outcome: Some(o),
+            base_pose: Some(pose),
+            task: reset.then(|| task(objects)),
+            truth: reset.then(|| truth(objects)),
+            visible_pixels: objects.iter().map(|o| (o.to_string(), pixels)).collect(),
+        })
+    }
+
+    fn last_request(actions: &[Action]) -> u64 {
+        actions
+            .iter()
+            .rev()
+            .find_map(|a| match a {
+                Action::Command(SimCommand::Reset { request_id, .. })
+                | Action::Command(SimCommand::MoveBase { request_id, .. })
+                | Action::Command(SimCommand::Execute { request_id, .. })
+                | Action::Command(SimCommand::Observe { request_id })
+                | Action::Command(SimCommand::Shutdown { request_id }) => Some(*request_id),
+                _ => None,
+            })
+            .expect("a command")
+    }
+
+    fn plan(target: [f64; 2], start: Pose2, goal: Option<Pose2>) -> Event {
+        Event::Navigation(NavigationPlan {
+            request: 1,
+            planner: PathPlanner::Astar,
+            label: "coarse_navigation".into(),
+            start: Some(start),
+            target,
+            outcome: match goal {
+                Some(goal) => NavigationOutcome::Reached(PlannedPath { goal, waypoints: vec![], length_m: 1.0, effort: 1, stopped_by_time: false }),
+                None => NavigationOutcome::Failed(PlanningFailure { kind: PlanningFailureKind::GoalUnreachable, detail: "walled in".into() }),
+            },
+        })
+    }
+
+    fn placement(pose: Option<Pose2>) -> Event {
+        Event::Placement(BasePlacement {
+            optimisation: 1,
+            method: PlacementMethod::CoarseToFine,
+            label: "ours".into(),
+            affordance_point: Some([0.0, 0.0]),
+            rounds_done: 4,
+            outcome: match pose {
+                Some(pose) => PlacementOutcome::Placed(Placed { pose, kept: vec![1, 2, 3], dropped: vec![4, 5], fallback: None, affordance_point_in_x_free: false }),
+                None => PlacementOutcome::Failed(PlanningFailure { kind: PlanningFailureKind::NoFreeCellWithinRadius, detail: "no free cell".into() }),
+            },
+        })
+    }
+
+    fn trajectory() -> ArmTrajectory {
+        let w = |g: Option<GripperAction>, attach: Option<&str>| ArmWaypoint { positions: vec![0.0; 8], gripper: g, attach: attach.map(String::from), detach: false };
+        ArmTrajectory { joint_names: vec!["j".into(); 8], waypoints: vec![w(Some(GripperAction::Open), None), w(Some(GripperAction::Close), Some("shelf")), w(None, None)] }
+    }
+
+    fn validation(pose: Pose2, ok: bool) -> Event {
+        Event::Validation(ValidationResult {
+            base_pose: pose,
+            step: 0,
+            ok,
+            trajectory: ok.then(trajectory),
+            grasp_index: ok.then_some(0),
+            failure: (!ok).then(|| ValidationFailure { kind: ValidationFailureKind::OutOfReach, waypoint: None, waypoint_label: None, link: None, other: None, detail: "1.4 m away".into() }),
+            checked_configurations: 10,
+        })
+    }
+
+    fn reports(actions: &[Action]) -> Vec<TrialReport> {
+        actions.iter().filter_map(|a| if let Action::Report(r) = a { Some(r.clone()) } else { None }).collect()
+    }
+
+    const START: Pose2 = Pose2 { x: 0.0, y: 0.0, yaw: 0.0 };
+    const GOAL: Pose2 = Pose2 { x: 0.5, y: 0.5, yaw: 1.0 };
+    const PLACE: Pose2 = Pose2 { x: 0.7, y: 0.6, yaw: 1.2 };
+
+    /// Runs a pick-and-place trial to the end, then the shutdown.
+    #[test]
+    fn two_step_trial_succeeds_only_after_both_steps_then_shuts_down() {
+        let objects = ["can", "bin"];
+        let mut ex = EpisodeExecutor::new(vec![Episode { task: "t".into(), trial: 0 }], 50, 2);
+        let a = ex.handle(Event::Start);
+        let a = ex.handle(reply(outcome(last_request(&a), "reset", true, None), START, &objects, 100));
+        assert_eq!(a, vec![Action::Navigate { target: [0.0, 1.0] }]);
+        for step in 0..2u32 {
+            let target = [step as f64, 1.0];
+            let start = if step == 0 { START } else { PLACE };
+            let a = ex.handle(plan(target, start, Some(GOAL)));
+            assert!(matches!(a[0], Action::Command(SimCommand::MoveBase { pose: GOAL, .. })));
+            let a = ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, &objects, 100));
+            let Action::RunMethod { validator_truth } = &a[0] else { panic!("{a:?}") };
+            assert_eq!(validator_truth.steps.len(), 1);
+            assert_eq!(validator_truth.steps[0].object, objects[step as usize]);
+            assert_eq!(ex.placing().unwrap().step, step);
+            let a = ex.handle(placement(Some(PLACE)));
+            let a = ex.handle(reply(outcome(last_request(&a), "move_base", true, None), PLACE, &objects, 100));
+            assert_eq!(a, vec![Action::Validate { pose: PLACE }]);
+            let a = ex.handle(validation(PLACE, true));
+            let Action::Command(SimCommand::Execute { step: s, trajectory, request_id }) = &a[0] else { panic!("{a:?}") };
+            assert_eq!(*s, step);
+            let wps = &trajectory.waypoints;
+            if step == 1 {
+                // The place step keeps the object until the last waypoint.
+                assert!(wps[..2].iter().all(|w| w.gripper.is_none() && w.attach.is_none() && !w.detach));
+                assert!(wps[2].detach && wps[2].gripper == Some(GripperAction::Open));
+            } else {
+                assert_eq!(wps[1].attach.as_deref(), Some("shelf"), "a pick trajectory is sent as validated");
+            }
+            let a = ex.handle(reply(outcome(*request_id, "execute", true, Some(true)), PLACE, &objects, 100));
+            if step == 0 {
+                assert_eq!(a, vec![Action::Navigate { target: [1.0, 1.0] }]);
+                assert!(reports(&a).is_empty(), "no verdict after the first of two steps");
+            } else {
+                let r = reports(&a);
+                assert_eq!(r.len(), 1);
+                assert!(r[0].success, "{r:?}");
+                assert!(r[0].line.ends_with("SUCCESS"), "{}", r[0].line);
+                assert_eq!(r[0].steps.len(), 2);
+                let id = last_request(&a);
+                assert!(matches!(a.last(), Some(Action::Command(SimCommand::Shutdown { .. }))));
+                assert_eq!(ex.handle(reply(outcome(id, "shutdown", true, None), PLACE, &[], 0)), vec![Action::Finish]);
+                assert!(ex.is_done());
+            }
+        }
+    }
+
+    /// Every failure becomes a FAIL report naming its stage, and the next trial starts.
+    #[test]
+    fn failures_become_fail_lines_and_the_next_trial_starts() {
+        type Drive = fn(&mut EpisodeExecutor, u64) -> Vec<Action>;
+        let cases: [(&str, Drive, &str); 7] = [
+            ("reset refused", |ex, id| ex.handle(reply(outcome(id, "reset", false, None), START, &["can"], 0)), "reset refused"),
+            ("navigation fails", |ex, id| {
+                ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
+                ex.handle(plan([0.0, 1.0], START, None))
+            }, "coarse navigation failed"),
+            ("goal refused", |ex, id| {
+                ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
+                let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
+                ex.handle(reply(outcome(last_request(&a), "move_base", false, None), START, &["can"], 100))
+            }, "goal refused"),
+            ("not in view", |ex, id| {
+                ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
+                let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
+                ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, &["can"], 3))
+            }, "not in view"),
+            ("no free cell", |ex, id| {
+                ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
+                let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
+                ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, &["can"], 100));
+                ex.handle(Event::Direction(DirectionDecision { step: 0, votes: vec![Some(-1), Some(-1), Some(3)], outcome: DirectionOutcome::Uncertain, arrow: None, world_yaw: None, skip_trial: true, simulated: true }));
+                ex.handle(placement(None))
+            }, "no approach direction"),
+            ("ik fails", |ex, id| {
+                ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
+                let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
+                ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, &["can"], 100));
+                let a = ex.handle(placement(Some(PLACE)));
+                ex.handle(reply(outcome(last_request(&a), "move_base", true, None), PLACE, &["can"], 100));
+                ex.handle(validation(PLACE, false))
+            }, "IK validation failed: out_of_reach"),
+            ("execution fails", |ex, id| {
+                ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
+                let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
+                ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, &["can"], 100));
+                let a = ex.handle(placement(Some(PLACE)));
+                ex.handle(reply(outcome(last_request(&a), "move_base", true, None), PLACE, &["can"], 100));
+                let a = ex.handle(validation(PLACE, true));
+                ex.handle(reply(outcome(last_request(&a), "execute", true, Some(false)), PLACE, &["can"], 100))
+            }, "execution failed: base_collision"),
+        ];
+        for (name, drive, expect) in cases {
+            let episodes = vec![Episode { task: "t".into(), trial: 0 }, Episode { task: "u".into(), trial: 3 }];
+            let mut ex = EpisodeExecutor::new(episodes, 50, 2);
+            let id = last_request(&ex.handle(Event::Start));
+            let a = drive(&mut ex, id);
+            let r = reports(&a);
+            assert_eq!(r.len(), 1, "{name}: {a:?}");
+            assert!(!r[0].success && r[0].reason.contains(expect), "{name}: {}", r[0].reason);
+            assert!(r[0].line.contains("FAIL") && r[0].line.contains(expect), "{name}: {}", r[0].line);
+            assert!(matches!(a.last(), Some(Action::Command(SimCommand::Reset { trial: 3, .. }))), "{name}: next trial starts: {a:?}");
+        }
+    }
+
+    #[test]
+    fn stale_messages_are_ignored_and_stale_plans_re_asked() {
+        let mut ex = EpisodeExecutor::new(vec![Episode { task: "t".into(), trial: 0 }], 50, 1);
+        let id = last_request(&ex.handle(Event::Start));
+        // An outcome of another request, a placement or an IK result nobody waits for.
+        assert!(matches!(ex.handle(reply(outcome(id + 7, "reset", true, None), START, &["can"], 100))[..], [Action::Log(_)]));
+        assert!(matches!(ex.handle(placement(Some(PLACE)))[..], [Action::Log(_)]));
+        assert!(matches!(ex.handle(validation(PLACE, true))[..], [Action::Log(_)]));
+        ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
+        // A plan from an older pose is asked again, then fails after the retries.
+        let a = ex.handle(plan([0.0, 1.0], PLACE, Some(GOAL)));
+        assert!(a.contains(&Action::Navigate { target: [0.0, 1.0] }), "{a:?}");
+        let r = reports(&ex.handle(plan([0.0, 1.0], PLACE, Some(GOAL))));
+        assert!(r[0].reason.contains("stale pose"), "{r:?}");
+    }
+
+    #[test]
+    fn no_episodes_means_shutdown_at_once() {
+        let mut ex = EpisodeExecutor::new(vec![], 50, 2);
+        let a = ex.handle(Event::Start);
+        assert!(matches!(a[..], [Action::Command(SimCommand::Shutdown { request_id: 1 })]));
+        assert_eq!(ex.handle(reply(outcome(1, "shutdown", true, None), START, &[], 0)), vec![Action::Finish]);
+    }
+}

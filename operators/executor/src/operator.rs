@@ -1,0 +1,330 @@
+//! The thin `episode-executor` operator around [`crate::core::EpisodeExecutor`].
+//!
+//! It is the driver of the graph's big cycle (bridge -> method -> executor -> bridge): it
+//! sends the first `reset` in `on_start` and returns `Flow::Finish` once the bridge has
+//! answered `shutdown`. Besides commanding the bridge it is the method's gate and relay:
+//!
+//! * **Gate.** The bridge republishes its sensors after every command; the method must run once
+//!   per step, on the observation after coarse navigation (and the `segmentation` operator
+//!   fails the graph on a frame where the target is not visible). So the sensors go to the
+//!   executor, which forwards that one observation (outputs `occupancy`, `base_pose`,
+//!   `camera_info`, `depth`, `rgb`, `segmentation`, in that order, trigger last) after
+//!   checking that the target is in view.
+//! * **Relay.** `direction` (to the renderer), `affordance_point` and `ranking` (to the
+//!   sampler) pass through the executor: when it finishes, these edges end, which ends the
+//!   renderer <-> ranker <-> sampler loop (inside the big cycle no node of it would ever see
+//!   its upstream close).
+//!
+//! Inputs (bridge): `outcome`, `task`, `ground_truth`, `rgb`, `depth`, `segmentation`,
+//! `camera_info`, `base_pose`, `occupancy`. Inputs (method): `plan` (NavigationPlan, from
+//! coarse navigation), `direction` (DirectionDecision), `affordance_point` (PointChoice),
+//! `candidate_ranking` (CandidateRanking), `placement` (BasePlacement), `validation`
+//! (ValidationResult), `affordance_rgb` and `obstacle_map_plus` (EncodedImage PNG, saved to
+//! `output_dir`).
+//!
+//! Outputs: `sim_command` (SimCommand); the gated sensors above; `nav_map`, `nav_pose`,
+//! `nav_target` (Points: p_t) for coarse navigation; `validator_map`, `validator_truth`,
+//! `validator_pose` for the IK validator; the relayed `direction`, `affordance_point`,
+//! `ranking`; `report` (TrialReport, one per trial; its `line` is also printed on stdout).
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::PathBuf;
+
+use dataflow_api::message::{KindInfo, Message, View};
+use dataflow_api::messages::executor::TrialReport;
+use dataflow_api::messages::kinematics::ValidationResult;
+use dataflow_api::messages::planning::{BasePlacement, CandidateRanking, NavigationPlan};
+use dataflow_api::messages::sensor::{
+    CameraInfo, DEPTH, ENCODED_IMAGE, EncodedImage, IMAGE, OCCUPANCY_GRID, POINTS, PointFrame, Points, Pose2, SEGMENTATION,
+    SegmentationView,
+};
+use dataflow_api::messages::sim::{GroundTruth, Outcome, SimCommand, Task};
+use dataflow_api::messages::vlm::{DirectionDecision, PointChoice};
+use dataflow_api::operator::{ConfigError, parse_config};
+use dataflow_api::{Context, Flow, Operator, OperatorDescriptor, OperatorError, PortSpec, Ports, Received};
+use serde::{Deserialize, Serialize};
+
+use crate::core::{Action, Episode, EpisodeExecutor, Event, Reply, default_episodes};
+
+/// Config of `episode-executor`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExecutorConfig {
+    /// The trials to run, in order. Default: trial 0 of each of the five tasks.
+    pub episodes: Vec<Episode>,
+    /// Folder for the Affordance RGB / Obstacle Map+ PNGs of each step (relative to the graph
+    /// file's folder, the nodes' working directory); `null`: none are written. Default `out`.
+    pub output_dir: Option<PathBuf>,
+    /// The method runs only if the step's object covers at least this many pixels of the
+    /// observation after coarse navigation; else the trial fails with that reason. Default 50.
+    pub min_target_pixels: u64,
+    /// How often a coarse-navigation request is re-sent when the plan started from a stale
+    /// pose. Default 2.
+    pub navigation_retries: u32,
+}
+
+impl Default for ExecutorConfig {
+    fn default() -> Self {
+        ExecutorConfig { episodes: default_episodes(), output_dir: Some(PathBuf::from("out")), min_target_pixels: 50, navigation_retries: 2 }
+    }
+}
+
+/// The bridge's sensor outputs the executor gates, in forwarding order (trigger last).
+const SENSORS: [(&str, &KindInfo); 6] = [
+    ("occupancy", &OCCUPANCY_GRID),
+    ("base_pose", &<Pose2 as Message>::KIND),
+    ("camera_info", &<CameraInfo as Message>::KIND),
+    ("depth", &DEPTH),
+    ("rgb", &IMAGE),
+    ("segmentation", &SEGMENTATION),
+];
+
+fn ports(_config: &ExecutorConfig) -> Ports {
+    let mut inputs = vec![
+        PortSpec::new("outcome", &<Outcome as Message>::KIND),
+        PortSpec::new("task", &<Task as Message>::KIND),
+        PortSpec::new("ground_truth", &<GroundTruth as Message>::KIND),
+    ];
+    inputs.extend(SENSORS.iter().map(|(n, k)| PortSpec::new(n, k)));
+    inputs.extend([
+        PortSpec::new("plan", &<NavigationPlan as Message>::KIND),
+        PortSpec::new("direction", &<DirectionDecision as Message>::KIND),
+        PortSpec::new("affordance_point", &<PointChoice as Message>::KIND),
+        PortSpec::new("candidate_ranking", &<CandidateRanking as Message>::KIND),
+        PortSpec::new("placement", &<BasePlacement as Message>::KIND),
+        PortSpec::new("validation", &<ValidationResult as Message>::KIND),
+        PortSpec::new("affordance_rgb", &ENCODED_IMAGE),
+        PortSpec::new("obstacle_map_plus", &ENCODED_IMAGE),
+    ]);
+    let mut outputs = vec![PortSpec::new("sim_command", &<SimCommand as Message>::KIND)];
+    outputs.extend(SENSORS.iter().map(|(n, k)| PortSpec::new(n, k)));
+    outputs.extend([
+        PortSpec::new("nav_map", &OCCUPANCY_GRID),
+        PortSpec::new("nav_pose", &<Pose2 as Message>::KIND),
+        PortSpec::new("nav_target", &POINTS),
+        PortSpec::new("validator_map", &OCCUPANCY_GRID),
+        PortSpec::new("validator_truth", &<GroundTruth as Message>::KIND),
+        PortSpec::new("validator_pose", &<Pose2 as Message>::KIND),
+        PortSpec::new("direction", &<DirectionDecision as Message>::KIND),
+        PortSpec::new("affordance_point", &<PointChoice as Message>::KIND),
+        PortSpec::new("ranking", &<CandidateRanking as Message>::KIND),
+        PortSpec::new("report", &<TrialReport as Message>::KIND),
+    ]);
+    Ports { inputs, outputs }
+}
+
+/// The `episode-executor` operator.
+pub struct ExecutorOp {
+    core: EpisodeExecutor,
+    output_dir: Option<PathBuf>,
+    /// The latest body of each sensor input.
+    frames: BTreeMap<&'static str, Vec<u8>>,
+    /// Sensor inputs (and `task` / `ground_truth`) received since the last command.
+    fresh: BTreeSet<String>,
+    task: Option<Task>,
+    truth: Option<GroundTruth>,
+    /// An outcome waiting for the rest of its reply.
+    pending_outcome: Option<Outcome>,
+    /// Obstacle Map+ images saved per step (for their file names).
+    saved_maps: BTreeMap<String, u32>,
+}
+
+fn failed(e: impl std::fmt::Display) -> OperatorError {
+    OperatorError::failed(e.to_string())
+}
+
+impl ExecutorOp {
+    pub fn new(config: ExecutorConfig) -> Self {
+        ExecutorOp {
+            core: EpisodeExecutor::new(config.episodes, config.min_target_pixels, config.navigation_retries),
+            output_dir: config.output_dir,
+            frames: BTreeMap::new(),
+            fresh: BTreeSet::new(),
+            task: None,
+            truth: None,
+            pending_outcome: None,
+            saved_maps: BTreeMap::new(),
+        }
+    }
+
+    fn forward(&self, input: &str, output: &str, kind: &'static KindInfo, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let body = self.frames.get(input).ok_or_else(|| failed(format!("no `{input}` frame received yet to forward")))?;
+        ctx.send_with(output, kind, body.len(), &mut |buf| buf.copy_from_slice(body))?;
+        Ok(())
+    }
+
+    fn decoded<M: dataflow_api::message::Decode>(&self, input: &str) -> Result<Option<M>, OperatorError> {
+        self.frames.get(input).map(|b| M::decode_body(b).map_err(|e| failed(format!("`{input}`: {e}")))).transpose()
+    }
+
+    fn run(&mut self, event: Event, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        let actions = self.core.handle(event);
+        let mut flow = Flow::Continue;
+        for action in actions {
+            match action {
+                Action::Command(cmd) => {
+                    self.fresh.clear();
+                    self.pending_outcome = None;
+                    ctx.send("sim_command", &cmd)?;
+                }
+                Action::Navigate { target } => {
+                    self.forward("occupancy", "nav_map", &OCCUPANCY_GRID, ctx)?;
+                    self.forward("base_pose", "nav_pose", &<Pose2 as Message>::KIND, ctx)?;
+                    let points = Points { frame: PointFrame::World, invalid_count: 0, points: vec![[target[0] as f32, target[1] as f32, 0.0]] };
+                    ctx.send("nav_target", &points)?;
+                }
+                Action::RunMethod { validator_truth } => {
+                    self.forward("occupancy", "validator_map", &OCCUPANCY_GRID, ctx)?;
+                    ctx.send("validator_truth", &validator_truth)?;
+                    for (name, kind) in SENSORS {
+                        self.forward(name, name, kind, ctx)?;
+                    }
+                }
+                Action::Validate { pose } => ctx.send("validator_pose", &pose)?,
+                Action::Report(report) => {
+                    println!("{}", report.line);
+                    ctx.send("report", &report)?;
+                }
+                Action::Finish => flow = Flow::Finish,
+                Action::Log(line) => eprintln!("{line}"),
+            }
+        }
+        Ok(flow)
+    }
+
+    /// Whether this outcome comes with a fresh set of frames (the bridge republishes its
+    /// sensors after every command it carries out, and the task and truth after a reset).
+    fn expected_frames(outcome: &Outcome) -> Vec<&'static str> {
+        let unparsed = outcome.failure.as_ref().is_some_and(|f| f.kind == "bad_command" || f.kind == "no_trial" || f.kind == "unknown_task");
+        let mut names: Vec<&'static str> = match outcome.command.as_str() {
+            "move_base" | "execute" | "observe" if !unparsed => SENSORS.iter().map(|(n, _)| *n).collect(),
+            "reset" if outcome.ok => SENSORS.iter().map(|(n, _)| *n).collect(),
+            _ => vec![],
+        };
+        if outcome.command == "reset" && outcome.ok {
+            names.extend(["task", "ground_truth"]);
+        }
+        names
+    }
+
+    /// Hands the pending outcome to the core once its whole reply is in.
+    fn try_reply(&mut self, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        let Some(outcome) = &self.pending_outcome else { return Ok(Flow::Continue) };
+        if !Self::expected_frames(outcome).iter().all(|n| self.fresh.contains(*n)) {
+            return Ok(Flow::Continue);
+        }
+        let outcome = self.pending_outcome.take().expect("checked above");
+        let with_frames = !Self::expected_frames(&outcome).is_empty();
+        let mut reply = Reply { outcome: Some(outcome), ..Reply::default() };
+        if with_frames {
+            reply.base_pose = self.decoded::<Pose2>("base_pose")?;
+            if let Some(body) = self.frames.get("segmentation") {
+                let seg = SegmentationView::view_body(body).map_err(|e| failed(format!("`segmentation`: {e}")))?;
+                reply.visible_pixels = pixels_per_object(&seg);
+            }
+            if self.fresh.contains("task") {
+                reply.task = self.task.clone();
+                reply.truth = self.truth.clone();
+            }
+        }
+        self.run(Event::Sim(reply), ctx)
+    }
+
+    fn save_png(&mut self, what: &str, msg: &Received<'_>) -> Result<(), OperatorError> {
+        let image: EncodedImage = msg.decode()?;
+        let (Some(dir), Some(label)) = (&self.output_dir, self.core.placing()) else { return Ok(()) };
+        let stem = format!("{}_trial{}_step{}", label.task, label.trial, label.step);
+        let name = if what == "obstacle_map_plus" {
+            let n = self.saved_maps.entry(stem.clone()).or_insert(0);
+            *n += 1;
+            format!("{stem}_obstacle_map_plus_round{n}.png")
+        } else {
+            format!("{stem}_{what}.png")
+        };
+        std::fs::create_dir_all(dir).map_err(|e| failed(format!("creating {}: {e}", dir.display())))?;
+        let path = dir.join(name);
+        std::fs::write(&path, &image.data).map_err(|e| failed(format!("writing {}: {e}", path.display())))?;
+        Ok(())
+    }
+}
+
+/// Pixels per object name in a segmentation frame.
+pub fn pixels_per_object(seg: &SegmentationView<'_>) -> BTreeMap<String, u64> {
+    let mut by_id: BTreeMap<u32, u64> = BTreeMap::new();
+    for b in seg.id_bytes.chunks_exact(4) {
+        *by_id.entry(u32::from_le_bytes([b[0], b[1], b[2], b[3]])).or_insert(0) += 1;
+    }
+    seg.names.iter().map(|(name, id)| (name.clone(), by_id.get(id).copied().unwrap_or(0))).collect()
+}
+
+impl Operator for ExecutorOp {
+    fn on_start(&mut self, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        self.run(Event::Start, ctx)
+    }
+
+    fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        if let Some((name, kind)) = SENSORS.iter().find(|(n, _)| *n == msg.input) {
+            dataflow_api::message::expect_kind(kind, msg.header.kind).map_err(|source| OperatorError::Decode { input: msg.input.to_string(), source })?;
+            let buf = self.frames.entry(name).or_default();
+            buf.clear();
+            buf.extend_from_slice(msg.body);
+            self.fresh.insert(name.to_string());
+            return self.try_reply(ctx);
+        }
+        match msg.input {
+            "outcome" => {
+                self.pending_outcome = Some(msg.decode()?);
+                self.try_reply(ctx)
+            }
+            "task" => {
+                self.task = Some(msg.decode()?);
+                self.fresh.insert("task".into());
+                self.try_reply(ctx)
+            }
+            "ground_truth" => {
+                self.truth = Some(msg.decode()?);
+                self.fresh.insert("ground_truth".into());
+                self.try_reply(ctx)
+            }
+            "plan" => self.run(Event::Navigation(msg.decode()?), ctx),
+            "direction" => {
+                let d: DirectionDecision = msg.decode()?;
+                ctx.send("direction", &d)?;
+                self.run(Event::Direction(d), ctx)
+            }
+            "affordance_point" => {
+                let p: PointChoice = msg.decode()?;
+                ctx.send("affordance_point", &p)?;
+                self.run(Event::Point(p), ctx)
+            }
+            "candidate_ranking" => {
+                let r: CandidateRanking = msg.decode()?;
+                ctx.send("ranking", &r)?;
+                Ok(Flow::Continue)
+            }
+            "placement" => self.run(Event::Placement(msg.decode()?), ctx),
+            "validation" => self.run(Event::Validation(msg.decode()?), ctx),
+            "affordance_rgb" | "obstacle_map_plus" => {
+                let what = msg.input.to_string();
+                self.save_png(&what, &msg)?;
+                Ok(Flow::Continue)
+            }
+            other => Err(failed(format!("episode-executor has no input `{other}`"))),
+        }
+    }
+}
+
+pub(crate) fn descriptor() -> OperatorDescriptor {
+    OperatorDescriptor {
+        name: "episode-executor",
+        summary: "drives the simulator through trials: coarse navigation, the method's base placement, IK validation, execution; one line per trial",
+        ports: |v| Ok(ports(&parse_config::<ExecutorConfig>(v)?)),
+        build: |v| {
+            let c: ExecutorConfig = parse_config(v)?;
+            if c.episodes.iter().any(|e| e.task.is_empty()) {
+                return Err(ConfigError("episodes: a task name is empty".into()));
+            }
+            Ok(Box::new(ExecutorOp::new(c)))
+        },
+    }
+}
