@@ -18,6 +18,7 @@ pub fn register(r: &mut Registry) {
     r.add(OperatorDescriptor { name: "test-ponger", summary: "answers each ping with a pong (cycle server)", ports: |c| { parse_config::<Empty>(c)?; Ok(ports(&[("ping", &Counter::KIND)], &[("pong", &Counter::KIND)])) }, build: |c| { parse_config::<Empty>(c)?; Ok(Box::new(Ponger)) } });
     r.add(OperatorDescriptor { name: "test-fail", summary: "forwards Counter messages, then fails after `after` of them", ports: |c| { parse_config::<FailConfig>(c)?; Ok(ports(&[("in", &Counter::KIND)], &[("out", &Counter::KIND)])) }, build: |c| Ok(Box::new(Fail { cfg: parse_config(c)?, seen: 0 })) });
     r.add(OperatorDescriptor { name: "test-frame-source", summary: "emits RGB + depth frames written in place, and their digests", ports: |c| { parse_config::<FrameConfig>(c)?; Ok(ports(&[], &[("rgb", &IMAGE), ("depth", &DEPTH), ("digest", &FrameDigest::KIND)])) }, build: |c| Ok(Box::new(FrameSource { cfg: parse_config(c)?, next: 0 })) });
+    r.add(OperatorDescriptor { name: "test-decode", summary: "decodes every sensor / sim message it gets with the Rust types, and counts them", ports: |c| { parse_config::<Empty>(c)?; Ok(decode_ports()) }, build: |c| { parse_config::<Empty>(c)?; Ok(Box::new(DecodeCheck)) } });
     r.add(OperatorDescriptor { name: "test-frame-sink", summary: "checks received frames bit for bit against the source's digests, reading them in place", ports: |c| { parse_config::<Empty>(c)?; Ok(ports(&[("rgb", &IMAGE), ("depth", &DEPTH), ("digest", &FrameDigest::KIND)], &[("checked", &FrameDigest::KIND)])) }, build: |c| { parse_config::<Empty>(c)?; Ok(Box::new(FrameSink::default())) } });
 }
 
@@ -333,3 +334,103 @@ impl Operator for FrameSink {
     }
 }
 
+
+fn decode_ports() -> Ports {
+    use dataflow_api::messages::sensor::{CameraInfo, Pose2, OCCUPANCY_GRID, SEGMENTATION};
+    use dataflow_api::messages::sim::{GroundTruth, Outcome, Task};
+    ports(
+        &[
+            ("rgb", &IMAGE),
+            ("depth", &DEPTH),
+            ("segmentation", &SEGMENTATION),
+            ("camera_info", &CameraInfo::KIND),
+            ("base_pose", &Pose2::KIND),
+            ("occupancy", &OCCUPANCY_GRID),
+            ("task", &Task::KIND),
+            ("ground_truth", &GroundTruth::KIND),
+            ("outcome", &Outcome::KIND),
+        ],
+        &[("decoded", &Counter::KIND)],
+    )
+}
+
+/// Decodes with the concrete Rust type of each input and checks the obvious invariants; the
+/// count of decoded messages goes out on `decoded` (value = running count, hops = input index).
+struct DecodeCheck;
+
+impl Operator for DecodeCheck {
+    fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        use dataflow_api::message::Decode;
+        use dataflow_api::messages::sensor::{CameraInfo, OccupancyGrid, Pose2, Segmentation};
+        use dataflow_api::messages::sim::{GroundTruth, Outcome, Task};
+        let bad = |what: String| OperatorError::failed(format!("input `{}`: {what}", msg.input));
+        let index = match msg.input {
+            "rgb" => {
+                let v: ImageView = msg.view()?;
+                if v.data.len() != (v.width * v.height * 3) as usize {
+                    return Err(bad("wrong size".into()));
+                }
+                0
+            }
+            "depth" => {
+                let v: DepthView = msg.view()?;
+                if !v.iter().any(|d| d.is_finite() && d > 0.0) {
+                    return Err(bad("no valid depth".into()));
+                }
+                1
+            }
+            "segmentation" => {
+                let s: Segmentation = msg.decode()?;
+                if s.names.is_empty() {
+                    return Err(bad("empty name table".into()));
+                }
+                2
+            }
+            "camera_info" => {
+                let c: CameraInfo = msg.decode()?;
+                if !c.is_valid() {
+                    return Err(bad(format!("unusable camera info {c:?}")));
+                }
+                3
+            }
+            "base_pose" => {
+                let p: Pose2 = msg.decode()?;
+                if !p.is_finite() {
+                    return Err(bad("non-finite pose".into()));
+                }
+                4
+            }
+            "occupancy" => {
+                let g = OccupancyGrid::decode_body(msg.body).map_err(|e| bad(e.to_string()))?;
+                if !g.cells.iter().any(|&c| c == 100) {
+                    return Err(bad("no occupied cell".into()));
+                }
+                5
+            }
+            "task" => {
+                let t: Task = msg.decode()?;
+                if t.steps.is_empty() {
+                    return Err(bad("task without steps".into()));
+                }
+                6
+            }
+            "ground_truth" => {
+                let g: GroundTruth = msg.decode()?;
+                // The first step acts on an object, so it has grasp poses (a place step may not).
+                if g.steps.first().is_none_or(|s| s.grasps.is_empty()) {
+                    return Err(bad("no grasp poses for the first step".into()));
+                }
+                7
+            }
+            _ => {
+                let o: Outcome = msg.decode()?;
+                if !o.ok {
+                    return Err(bad(format!("failed outcome {o:?}")));
+                }
+                8
+            }
+        };
+        ctx.send("decoded", &Counter { value: index as u64, hops: index })?;
+        Ok(Flow::Continue)
+    }
+}

@@ -1,6 +1,7 @@
 //! Whole-system tests of the `dataflow` binary: graphs run as real processes.
 
 mod bad_specs;
+mod pipeline;
 mod runs;
 
 use std::path::{Path, PathBuf};

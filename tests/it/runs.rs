@@ -170,3 +170,26 @@ fn stale_shared_memory_of_a_killed_run_is_cleaned_at_start() {
 fn dead_iceoryx2_nodes() -> usize {
     dataflow::transport::dead_iceoryx2_nodes()
 }
+
+#[test]
+fn sim_bridge_runs_as_a_graph_node_and_rust_decodes_its_messages() {
+    let _turn = serial();
+    crate::venv_python();
+    let rec = tmp("sim.mcap");
+    let o = run(&["run", graph("sim.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let summary = check_mcap(&rec, json!({
+        "/sim/rgb": {"count": 1, "schema": "Image"},
+        "/sim/depth": {"count": 1, "schema": "DepthImage"},
+        "/sim/task": {"count": 1, "schema": "Task"},
+        "/sim/ground_truth": {"count": 1, "schema": "GroundTruth"},
+        "/sim/occupancy/foxglove": {"count": 1, "schema": "foxglove.Grid"},
+    }));
+    // One decoded message per message the bridge published.
+    let published: u64 = ["rgb", "depth", "segmentation", "camera_info", "base_pose", "occupancy", "task", "ground_truth", "outcome"]
+        .iter()
+        .map(|o| summary["counts"][format!("/sim/{o}")].as_u64().unwrap_or(0))
+        .sum();
+    assert!(published >= 9, "{summary}");
+    assert_eq!(summary["counts"]["/decode/decoded"].as_u64(), Some(published), "{summary}");
+}
