@@ -48,6 +48,7 @@ nodes:
       candidate_ranking: vlm/candidate_ranking
       placement: sampler/placement
       validation: ik/result
+      direction_rgb: renderer/direction_rgb
       affordance_rgb: renderer/affordance_rgb
       obstacle_map_plus: renderer/obstacle_map_plus
 

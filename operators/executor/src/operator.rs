@@ -19,8 +19,9 @@
 //! `camera_info`, `base_pose`, `occupancy`. Inputs (method): `plan` (NavigationPlan, from
 //! coarse navigation), `direction` (DirectionDecision), `affordance_point` (PointChoice),
 //! `candidate_ranking` (CandidateRanking), `placement` (BasePlacement), `validation`
-//! (ValidationResult), `affordance_rgb` and `obstacle_map_plus` (EncodedImage PNG, saved to
-//! `output_dir`).
+//! (ValidationResult), `direction_rgb` (the 12-arrow direction query), `affordance_rgb` and
+//! `obstacle_map_plus` (EncodedImage PNGs from the arrow renderer, saved to `output_dir` as
+//! `<task>_trial<n>_step<k>_<image>[_round<r>].png`).
 //!
 //! Outputs: `sim_command` (SimCommand); the gated sensors above; `nav_map`, `nav_pose`,
 //! `nav_target` (Points: p_t) for coarse navigation; `validator_map`, `validator_truth`,
@@ -61,11 +62,18 @@ pub struct ExecutorConfig {
     /// How often a coarse-navigation request is re-sent when the plan started from a stale
     /// pose. Default 2.
     pub navigation_retries: u32,
+    /// Pause (ms) between forwarding an observation's frames and its trigger (the segmentation
+    /// frame; the navigation target). The consumers keep the latest message of each input and
+    /// read their inputs in port order, with no frame id to match a trigger to its frames; a
+    /// trigger that arrives in the same polling round as the frames can run on the previous
+    /// frames (seen: the keypoint clusterer with the previous RGB). The pause lets them read
+    /// the frames first. Default 50.
+    pub trigger_delay_ms: u64,
 }
 
 impl Default for ExecutorConfig {
     fn default() -> Self {
-        ExecutorConfig { episodes: default_episodes(), output_dir: Some(PathBuf::from("out")), min_target_pixels: 50, navigation_retries: 2 }
+        ExecutorConfig { episodes: default_episodes(), output_dir: Some(PathBuf::from("out")), min_target_pixels: 50, navigation_retries: 2, trigger_delay_ms: 50 }
     }
 }
 
@@ -93,6 +101,7 @@ fn ports(_config: &ExecutorConfig) -> Ports {
         PortSpec::new("candidate_ranking", &<CandidateRanking as Message>::KIND),
         PortSpec::new("placement", &<BasePlacement as Message>::KIND),
         PortSpec::new("validation", &<ValidationResult as Message>::KIND),
+        PortSpec::new("direction_rgb", &ENCODED_IMAGE),
         PortSpec::new("affordance_rgb", &ENCODED_IMAGE),
         PortSpec::new("obstacle_map_plus", &ENCODED_IMAGE),
     ]);
@@ -127,6 +136,16 @@ pub struct ExecutorOp {
     pending_outcome: Option<Outcome>,
     /// Obstacle Map+ images saved per step (for their file names).
     saved_maps: BTreeMap<String, u32>,
+    trigger_delay: std::time::Duration,
+    /// Steps (task, trial, step) whose affordance points may go to the sampler.
+    points_ready: BTreeSet<(String, u32, u32)>,
+    /// The step whose direction went to the renderer, until its Affordance RGB comes back.
+    awaiting_affordance_rgb: Option<(String, u32, u32)>,
+    /// Affordance points held back until the renderer has drawn their step's direction: it
+    /// draws a round's Obstacle Map+ with whatever direction it has when the candidates come,
+    /// so the direction must be in before the sampler's first candidates (which follow the
+    /// point). The Affordance RGB it sends for the direction is the sign that it is.
+    held_points: Vec<PointChoice>,
 }
 
 fn failed(e: impl std::fmt::Display) -> OperatorError {
@@ -136,14 +155,18 @@ fn failed(e: impl std::fmt::Display) -> OperatorError {
 impl ExecutorOp {
     pub fn new(config: ExecutorConfig) -> Self {
         ExecutorOp {
-            core: EpisodeExecutor::new(config.episodes, config.min_target_pixels, config.navigation_retries),
-            output_dir: config.output_dir,
+            core: EpisodeExecutor::new(config.episodes.clone(), config.min_target_pixels, config.navigation_retries),
+            output_dir: config.output_dir.clone(),
             frames: BTreeMap::new(),
             fresh: BTreeSet::new(),
             task: None,
             truth: None,
             pending_outcome: None,
             saved_maps: BTreeMap::new(),
+            trigger_delay: std::time::Duration::from_millis(config.trigger_delay_ms),
+            points_ready: BTreeSet::new(),
+            awaiting_affordance_rgb: None,
+            held_points: Vec::new(),
         }
     }
 
@@ -170,6 +193,7 @@ impl ExecutorOp {
                 Action::Navigate { target } => {
                     self.forward("occupancy", "nav_map", &OCCUPANCY_GRID, ctx)?;
                     self.forward("base_pose", "nav_pose", &<Pose2 as Message>::KIND, ctx)?;
+                    std::thread::sleep(self.trigger_delay);
                     let points = Points { frame: PointFrame::World, invalid_count: 0, points: vec![[target[0] as f32, target[1] as f32, 0.0]] };
                     ctx.send("nav_target", &points)?;
                 }
@@ -177,6 +201,9 @@ impl ExecutorOp {
                     self.forward("occupancy", "validator_map", &OCCUPANCY_GRID, ctx)?;
                     ctx.send("validator_truth", &validator_truth)?;
                     for (name, kind) in SENSORS {
+                        if name == "segmentation" {
+                            std::thread::sleep(self.trigger_delay);
+                        }
                         self.forward(name, name, kind, ctx)?;
                     }
                 }
@@ -228,6 +255,24 @@ impl ExecutorOp {
             }
         }
         self.run(Event::Sim(reply), ctx)
+    }
+
+    /// Lets the points of a step go to the sampler (those held and those still to come).
+    fn release_points(&mut self, key: (String, u32, u32), ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        let (ready, held): (Vec<PointChoice>, Vec<PointChoice>) = std::mem::take(&mut self.held_points).into_iter().partition(|p| self.step_key(p.step) == key);
+        self.held_points = held;
+        self.points_ready.insert(key);
+        for p in ready {
+            ctx.send("affordance_point", &p)?;
+            self.run(Event::Point(p), ctx)?;
+        }
+        Ok(())
+    }
+
+    /// (task, trial, step) of a VLM decision: the current trial's.
+    fn step_key(&self, step: u32) -> (String, u32, u32) {
+        let (task, trial) = self.task.as_ref().map_or((String::new(), 0), |t| (t.task.clone(), t.trial));
+        (task, trial, step)
     }
 
     fn save_png(&mut self, what: &str, msg: &Received<'_>) -> Result<(), OperatorError> {
@@ -290,10 +335,24 @@ impl Operator for ExecutorOp {
             "direction" => {
                 let d: DirectionDecision = msg.decode()?;
                 ctx.send("direction", &d)?;
-                self.run(Event::Direction(d), ctx)
+                let key = self.step_key(d.step);
+                // With an arrow the renderer answers with the Affordance RGB; without one it
+                // draws nothing more, and the points may go at once.
+                let no_arrow = d.skip_trial || d.arrow.is_none();
+                let flow = self.run(Event::Direction(d), ctx)?;
+                if no_arrow {
+                    self.release_points(key, ctx)?;
+                } else {
+                    self.awaiting_affordance_rgb = Some(key);
+                }
+                Ok(flow)
             }
             "affordance_point" => {
                 let p: PointChoice = msg.decode()?;
+                if !self.points_ready.contains(&self.step_key(p.step)) {
+                    self.held_points.push(p);
+                    return Ok(Flow::Continue);
+                }
                 ctx.send("affordance_point", &p)?;
                 self.run(Event::Point(p), ctx)
             }
@@ -304,9 +363,14 @@ impl Operator for ExecutorOp {
             }
             "placement" => self.run(Event::Placement(msg.decode()?), ctx),
             "validation" => self.run(Event::Validation(msg.decode()?), ctx),
-            "affordance_rgb" | "obstacle_map_plus" => {
+            "direction_rgb" | "affordance_rgb" | "obstacle_map_plus" => {
                 let what = msg.input.to_string();
                 self.save_png(&what, &msg)?;
+                if what == "affordance_rgb" {
+                    if let Some(key) = self.awaiting_affordance_rgb.take() {
+                        self.release_points(key, ctx)?;
+                    }
+                }
                 Ok(Flow::Continue)
             }
             other => Err(failed(format!("episode-executor has no input `{other}`"))),
