@@ -224,3 +224,68 @@ pub fn transport_peer(mode: &str, id: &str, endpoint: &str, frames: usize) -> Re
     Ok(())
 }
 
+
+/// `planner` with rendering: the same optimisation as `dataflow_planner::bench` (its map, its
+/// X_free, g at the object's front), plus the Obstacle Map+ of every round (arrows, "A", fan,
+/// the 20 numbered candidates) encoded to PNG, as the VLM would be shown it. Instant ranker.
+pub fn planner_with_render(runs: usize) -> Result<f64> {
+    use dataflow_api::geometry::GridFrame;
+    use dataflow_api::messages::planning::CandidateRanking;
+    use dataflow_api::messages::sensor::Pose2;
+    use dataflow_planner::sampler::{Next, Sampler, SamplerConfig};
+    use dataflow_projection::affordance_rgb::ArrowDrawing;
+    use dataflow_projection::arrows::{layout_arrows, ArrowLayoutConfig, ArrowScene};
+    use dataflow_projection::obstacle_map::{render_obstacle_map, MapOverlay, MapStyle};
+
+    let map = dataflow_planner::bench::bench_map();
+    let x_free = dataflow_planner::bench::bench_x_free(&map);
+    let frame = GridFrame::of(&map);
+    // The bench map's target object is the box [4.4, 5.6] x [5.7, 6.3].
+    let footprint: Vec<_> = (0..frame.len())
+        .map(|i| frame.cell_at(i))
+        .filter(|c| {
+            let [x, y] = frame.cell_center(*c);
+            map.cells[frame.index(*c)] == 100 && (4.4..=5.6).contains(&x) && (5.7..=6.3).contains(&y)
+        })
+        .collect();
+    let centroid = [5.0, 6.0];
+    let g = [5.0, 5.68];
+    let base = Pose2 { x: 5.0, y: 4.5, yaw: std::f64::consts::FRAC_PI_2 };
+    let scene = ArrowScene { centroid, footprint: &footprint, occupancy: &map, heading_yaw: base.yaw };
+    let arrows = layout_arrows(&scene, &ArrowLayoutConfig::default()).map_err(|e| anyhow!("{e}"))?;
+    let style = MapStyle::default();
+    let preferred = [5.0, 4.9];
+    let mut times = Vec::with_capacity(runs);
+    for seed in 0..runs as u64 {
+        let t = Instant::now();
+        let mut sampler = Sampler::new(SamplerConfig::default()).map_err(|e| anyhow!("{e}"))?;
+        let mut set = sampler.start(g, &x_free, seed).map_err(|e| anyhow!("{e}"))?;
+        loop {
+            let labelled: Vec<(u32, [f64; 2])> = set.candidates.iter().map(|c| (c.index, [c.x, c.y])).collect();
+            let overlay = MapOverlay {
+                projection: true,
+                drawing: ArrowDrawing { numbered: true, selected: Some(12) },
+                fan_half_angle: 60f64.to_radians(),
+                candidates: &labelled,
+            };
+            let png = render_obstacle_map(&scene, &base, &arrows, &overlay, &style).and_then(|c| c.encode_png()).map_err(|e| anyhow!("{e}"))?;
+            std::hint::black_box(png);
+            let mut order: Vec<usize> = (0..set.candidates.len()).collect();
+            let d = |i: usize| (set.candidates[i].x - preferred[0]).hypot(set.candidates[i].y - preferred[1]);
+            order.sort_by(|&a, &b| d(a).total_cmp(&d(b)));
+            let ranking = CandidateRanking {
+                optimisation: set.optimisation,
+                round: set.round,
+                ranked: order.iter().take(set.ranking_size as usize).map(|&i| set.candidates[i].index).collect(),
+                backend: Some("bench-instant".into()),
+            };
+            match sampler.on_ranking(&ranking).map_err(|e| anyhow!("{e}"))?.next {
+                Next::Round(s) => set = s,
+                Next::Done(_) => break,
+            }
+        }
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(percentile(&times, 0.5))
+}

@@ -167,7 +167,15 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
                     }
                     dataflow_perception::bench::bench_backproject(&opts).map_err(anyhow::Error::msg)?
                 }
-                "planner" => dataflow_planner::bench::bench_planner().map_err(anyhow::Error::msg)?,
+                "planner" => {
+                    let mut summary = dataflow_planner::bench::bench_planner().map_err(anyhow::Error::msg)?;
+                    summary["optimize_with_render_p50_ms"] = serde_json::json!(bench::planner_with_render(samples.unwrap_or(51))?);
+                    if let Some(o) = summary.as_object_mut() {
+                        o.remove("optimize_with_render_note");
+                    }
+                    summary["optimize_with_render_setting"] = serde_json::json!("the same optimisation plus the Obstacle Map+ of each of the 4 rounds (arrows, A, fan, 20 numbered candidates) rendered and PNG-encoded");
+                    summary
+                }
                 "projection" => dataflow_projection::bench::bench_projection(None, samples.unwrap_or(7)).map_err(anyhow::Error::msg)?,
                 "vlm" => dataflow_vlm::bench::bench_vlm(200, samples.unwrap_or(3)).map_err(anyhow::Error::msg)?,
                 "ik" => {
