@@ -366,10 +366,10 @@ impl Operator for ExecutorOp {
             "direction_rgb" | "affordance_rgb" | "obstacle_map_plus" => {
                 let what = msg.input.to_string();
                 self.save_png(&what, &msg)?;
-                if what == "affordance_rgb" {
-                    if let Some(key) = self.awaiting_affordance_rgb.take() {
-                        self.release_points(key, ctx)?;
-                    }
+                if what == "affordance_rgb"
+                    && let Some(key) = self.awaiting_affordance_rgb.take()
+                {
+                    self.release_points(key, ctx)?;
                 }
                 Ok(Flow::Continue)
             }
@@ -390,5 +390,171 @@ pub(crate) fn descriptor() -> OperatorDescriptor {
             }
             Ok(Box::new(ExecutorOp::new(c)))
         },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dataflow_api::message::{Decode, Encode};
+    use dataflow_api::messages::sensor::{DepthImage, Image, ImageFormat, OccupancyGrid, PixelEncoding, Segmentation};
+    use dataflow_api::messages::sim::{StepTruth, TaskStep};
+    use dataflow_api::messages::vlm::DirectionOutcome;
+    use dataflow_api::operator::testing::{Captured, received};
+
+    fn feed_body(op: &mut ExecutorOp, out: &mut Captured, input: &str, kind: &KindInfo, body: &[u8]) -> Flow {
+        let mut ctx = Context::new("executor", 1, out);
+        op.on_input(received(input, kind, body), &mut ctx).unwrap()
+    }
+
+    fn feed<M: Encode>(op: &mut ExecutorOp, out: &mut Captured, input: &str, msg: &M) -> Flow {
+        let body = msg.encode_body().unwrap().to_vec();
+        feed_body(op, out, input, &M::KIND, &body)
+    }
+
+    fn sent(out: &Captured) -> Vec<&str> {
+        out.sent.iter().map(|(o, _, _)| o.as_str()).collect()
+    }
+
+    /// One frame set, as the bridge publishes it after a command; the target has `pixels` px.
+    fn frames(op: &mut ExecutorOp, out: &mut Captured, pixels: usize) {
+        let grid = OccupancyGrid { width: 4, height: 4, resolution: 0.05, origin_x: 0.0, origin_y: 0.0, cells: vec![0; 16] };
+        feed(op, out, "occupancy", &grid);
+        feed(op, out, "base_pose", &Pose2 { x: 0.0, y: 0.0, yaw: 0.0 });
+        feed_body(op, out, "camera_info", &<CameraInfo as Message>::KIND, b"{}");
+        feed(op, out, "depth", &DepthImage { width: 10, height: 10, data: vec![1.0; 100] });
+        feed(op, out, "rgb", &Image { width: 10, height: 10, encoding: PixelEncoding::Rgb8, data: vec![0; 300] });
+        let ids = (0..100).map(|i| if i < pixels { 7 } else { 0 }).collect();
+        feed(op, out, "segmentation", &Segmentation { width: 10, height: 10, ids, names: BTreeMap::from([("cabinet".to_string(), 7)]) });
+    }
+
+    fn op() -> ExecutorOp {
+        let episodes = vec![Episode { task: "open_cabinet".into(), trial: 0 }];
+        ExecutorOp::new(ExecutorConfig { episodes, output_dir: None, min_target_pixels: 5, navigation_retries: 1, trigger_delay_ms: 0 })
+    }
+
+    fn task() -> Task {
+        Task {
+            task: "open_cabinet".into(),
+            trial: 0,
+            seed: 1,
+            instruction: "open the cabinet".into(),
+            steps: vec![TaskStep { object: "cabinet".into(), sub_instruction: "open it".into(), position: [1.0, 2.0] }],
+        }
+    }
+
+    fn truth() -> GroundTruth {
+        let pose = dataflow_api::messages::sensor::Pose3 { translation: [1.0, 2.0, 0.8], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] };
+        let step = StepTruth {
+            object: "cabinet".into(),
+            part: "handle".into(),
+            primitive: "open_revolute".into(),
+            approach_yaw: 0.0,
+            affordance_point: [1.0, 2.0, 0.8],
+            grasps: vec![pose],
+            motion: vec![pose],
+            free_axis_rotation: false,
+        };
+        GroundTruth { task: "open_cabinet".into(), trial: 0, steps: vec![step] }
+    }
+
+    fn outcome(id: u64, command: &str) -> Outcome {
+        Outcome { request_id: id, command: command.into(), ok: true, success: None, failure: None, measured: BTreeMap::new() }
+    }
+
+    #[test]
+    fn a_reply_is_handled_once_all_its_frames_are_in_and_the_method_sees_only_the_gated_observation() {
+        let (mut op, mut out) = (op(), Captured::default());
+        op.on_start(&mut Context::new("executor", 1, &mut out)).unwrap();
+        assert_eq!(sent(&out), ["sim_command"]);
+        // The outcome overtakes its frames: nothing happens until the reply is complete.
+        feed(&mut op, &mut out, "outcome", &outcome(1, "reset"));
+        feed(&mut op, &mut out, "task", &task());
+        frames(&mut op, &mut out, 50);
+        assert_eq!(sent(&out).len(), 1, "waiting for the ground truth: {:?}", sent(&out));
+        feed(&mut op, &mut out, "ground_truth", &truth());
+        assert_eq!(sent(&out)[1..], ["nav_map", "nav_pose", "nav_target"]);
+        let target: Points = Points::decode_body(&out.sent[3].2).unwrap();
+        assert_eq!(target.points, vec![[1.0, 2.0, 0.0]]);
+        // The reset's frames did not reach the method.
+        assert!(!sent(&out).contains(&"segmentation"));
+
+        let plan = NavigationPlan {
+            request: 1,
+            planner: dataflow_api::messages::planning::PathPlanner::Astar,
+            label: "coarse_navigation".into(),
+            start: Some(Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }),
+            target: [1.0, 2.0],
+            outcome: dataflow_api::messages::planning::NavigationOutcome::Reached(dataflow_api::messages::planning::PlannedPath {
+                goal: Pose2 { x: 0.5, y: 1.0, yaw: 1.0 },
+                waypoints: vec![],
+                length_m: 1.0,
+                effort: 1,
+                stopped_by_time: false,
+            }),
+        };
+        feed(&mut op, &mut out, "plan", &plan);
+        let cmds: Vec<SimCommand> = out.decoded("sim_command");
+        assert!(matches!(cmds[1], SimCommand::MoveBase { request_id: 2, .. }));
+        out.sent.clear();
+        frames(&mut op, &mut out, 50);
+        feed(&mut op, &mut out, "outcome", &outcome(2, "move_base"));
+        // The observation after navigation goes to the method, its trigger last.
+        assert_eq!(sent(&out), ["validator_map", "validator_truth", "occupancy", "base_pose", "camera_info", "depth", "rgb", "segmentation"]);
+
+        // The point waits until the renderer has drawn the direction.
+        out.sent.clear();
+        let point = PointChoice { step: 0, index: Some(2), point_in_world: Some([1.0, 2.0, 0.8]), failure: None, simulated: true };
+        feed(&mut op, &mut out, "affordance_point", &point);
+        let direction = DirectionDecision { step: 0, votes: vec![Some(3); 3], outcome: DirectionOutcome::Majority, arrow: Some(3), world_yaw: Some(0.0), skip_trial: false, simulated: true };
+        feed(&mut op, &mut out, "direction", &direction);
+        assert_eq!(sent(&out), ["direction"]);
+        let png = EncodedImage { format: ImageFormat::Png, data: b"\x89PNG\r\n\x1a\n".to_vec() };
+        feed(&mut op, &mut out, "affordance_rgb", &png);
+        assert_eq!(sent(&out), ["direction", "affordance_point"]);
+        assert_eq!(out.decoded::<PointChoice>("affordance_point"), vec![point]);
+    }
+
+    #[test]
+    fn a_target_out_of_view_fails_the_trial_without_running_the_method() {
+        let (mut op, mut out) = (op(), Captured::default());
+        op.on_start(&mut Context::new("executor", 1, &mut out)).unwrap();
+        feed(&mut op, &mut out, "task", &task());
+        feed(&mut op, &mut out, "ground_truth", &truth());
+        frames(&mut op, &mut out, 50);
+        feed(&mut op, &mut out, "outcome", &outcome(1, "reset"));
+        let plan = NavigationPlan {
+            request: 1,
+            planner: dataflow_api::messages::planning::PathPlanner::Astar,
+            label: "n".into(),
+            start: Some(Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }),
+            target: [1.0, 2.0],
+            outcome: dataflow_api::messages::planning::NavigationOutcome::Reached(dataflow_api::messages::planning::PlannedPath {
+                goal: Pose2 { x: 0.5, y: 1.0, yaw: 1.0 },
+                waypoints: vec![],
+                length_m: 1.0,
+                effort: 1,
+                stopped_by_time: false,
+            }),
+        };
+        feed(&mut op, &mut out, "plan", &plan);
+        out.sent.clear();
+        frames(&mut op, &mut out, 2);
+        feed(&mut op, &mut out, "outcome", &outcome(2, "move_base"));
+        assert!(!sent(&out).contains(&"segmentation"), "{:?}", sent(&out));
+        let reports: Vec<TrialReport> = out.decoded("report");
+        assert!(reports[0].reason.contains("not in view after coarse navigation (2 px < 5 px)"), "{}", reports[0].reason);
+        // Then the shutdown; its outcome ends the node.
+        assert!(matches!(out.decoded::<SimCommand>("sim_command")[..], [SimCommand::Shutdown { request_id: 3 }]));
+        assert_eq!(feed(&mut op, &mut out, "outcome", &outcome(3, "shutdown")), Flow::Finish);
+    }
+
+    #[test]
+    fn config_is_typed_and_has_the_paper_defaults() {
+        let d = (descriptor().ports)(&serde_json::Value::Null).unwrap();
+        assert!(d.inputs.iter().any(|p| p.name == "placement") && d.outputs.iter().any(|p| p.name == "sim_command"));
+        assert!((descriptor().build)(&serde_json::json!({"episodez": []})).is_err(), "unknown keys are errors");
+        assert!((descriptor().build)(&serde_json::json!({"episodes": [{"task": "", "trial": 0}]})).is_err());
+        assert_eq!(ExecutorConfig::default().episodes.len(), 5);
     }
 }
