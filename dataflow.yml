@@ -1,7 +1,7 @@
 # The default graph: the paper's method (Lin et al., AAAI 2026) end to end in simulation, one
 # trial of each of the five tasks (graphs/ours.yml is the same graph, run from graphs/).
 #
-#   target/release/dataflow run dataflow.yml [--record out/run.mcap]
+#   mkdir -p out && target/release/dataflow run dataflow.yml [--record out/run.mcap]
 #
 # Prints one line per trial ("[executor] TASK <task> trial <n> | step ... | SUCCESS" or
 # "| FAIL: <stage and cause>"), writes the Affordance RGB and Obstacle Map+ PNGs of every step

@@ -2,7 +2,7 @@
 # five tasks, one line per trial on stdout ("[executor] TASK ..."), the Affordance RGB and
 # Obstacle Map+ PNGs of each step in `out/` (repository root), and the graph ends by itself.
 #
-#   target/release/dataflow run graphs/ours.yml [--record out/ours.mcap]
+#   mkdir -p out && target/release/dataflow run graphs/ours.yml [--record out/ours.mcap]
 #
 # The episode executor drives the big cycle: bridge -> executor (gate) -> segmentation ->
 # backproject -> local map / arrow renderer / keypoint clusterer -> VLM ranker <-> sampler
