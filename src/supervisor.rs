@@ -304,6 +304,7 @@ fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts
     for n in nodes.iter_mut() {
         send_control(n, "start");
     }
+    eprintln!("dataflow: graph started ({} nodes)", nodes.len());
 
     loop {
         while let Ok(ev) = rx.try_recv() {

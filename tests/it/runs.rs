@@ -95,25 +95,51 @@ fn crashing_node_is_named() {
     assert!(out.contains("aborting after 20 messages"), "{out}");
 }
 
-#[test]
-fn sigint_stops_gracefully_and_finalises_the_recording() {
-    let _turn = serial();
-    let rec = tmp("sigint.mcap");
-    let child = dataflow()
-        .args(["run", graph("slow.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()])
+/// Starts `slow.yml`, waits until the supervisor says the graph started and a little more,
+/// sends `signal`, and returns the run's exit status, its stderr and how long the stop took.
+fn interrupt_slow_run(signal: i32, record: Option<&std::path::Path>) -> (std::process::ExitStatus, String, Duration) {
+    use std::io::BufRead;
+    let mut args = vec!["run".to_string(), graph("slow.yml").to_string_lossy().into_owned()];
+    if let Some(r) = record {
+        args.extend(["--record".to_string(), r.to_string_lossy().into_owned()]);
+    }
+    let mut child = dataflow()
+        .args(&args)
         .current_dir(repo())
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(1500));
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
+            if line.contains("graph started") {
+                let _ = tx.send(());
+            }
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    rx.recv_timeout(Duration::from_secs(60)).expect("the graph started");
+    std::thread::sleep(Duration::from_millis(500));
     // SAFETY: plain kill(2) on our own child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    unsafe { libc::kill(child.id() as i32, signal) };
     let start = Instant::now();
-    let o = child.wait_with_output().unwrap();
-    assert!(start.elapsed() < Duration::from_secs(10), "stopping took {:?}", start.elapsed());
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(130), "{err}");
+    let status = child.wait().unwrap();
+    let took = start.elapsed();
+    (status, reader.join().unwrap(), took)
+}
+
+#[test]
+fn sigint_stops_gracefully_and_finalises_the_recording() {
+    let _turn = serial();
+    let rec = tmp("sigint.mcap");
+    let (status, err, took) = interrupt_slow_run(libc::SIGINT, Some(&rec));
+    assert!(took < Duration::from_secs(10), "stopping took {took:?}");
+    assert_eq!(status.code(), Some(130), "{err}");
     assert!(err.contains("graph stopped by signal 2"), "{err}");
     let summary = check_mcap(&rec, json!({}));
     let sent = summary["counts"]["/source/value"].as_u64().unwrap();
@@ -125,19 +151,8 @@ fn sigint_stops_gracefully_and_finalises_the_recording() {
 #[test]
 fn sigterm_stops_gracefully_too() {
     let _turn = serial();
-    let child = dataflow()
-        .args(["run", graph("slow.yml").to_str().unwrap()])
-        .current_dir(repo())
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_millis(1500));
-    // SAFETY: plain kill(2) on our own child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    let o = child.wait_with_output().unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(143), "{err}");
+    let (status, err, _) = interrupt_slow_run(libc::SIGTERM, None);
+    assert_eq!(status.code(), Some(143), "{err}");
     assert!(err.contains("graph stopped by signal 15"), "{err}");
 }
 
@@ -146,16 +161,8 @@ fn stale_shared_memory_of_a_killed_run_is_cleaned_at_start() {
     let _turn = serial();
     // SIGKILL the supervisor: its nodes die with it (PDEATHSIG) and leave their iceoryx2
     // resources behind.
-    let mut child = dataflow()
-        .args(["run", graph("slow.yml").to_str().unwrap()])
-        .current_dir(repo())
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_millis(1500));
-    child.kill().unwrap();
-    child.wait().unwrap();
+    let (status, _, _) = interrupt_slow_run(libc::SIGKILL, None);
+    assert_eq!(status.code(), None, "killed");
     std::thread::sleep(Duration::from_millis(300));
     let dead_before = dead_iceoryx2_nodes();
     assert!(dead_before > 0, "the killed run left dead iceoryx2 nodes behind");
