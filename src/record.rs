@@ -71,6 +71,9 @@ impl Recorder {
     /// Subscribes to every output of the plan and starts writing `path`. Must be called before
     /// the nodes are told to start, so no frame is missed.
     pub fn start(path: &Path, plan: &Plan, run_id: &str, zenoh: Option<&zenoh::Session>) -> Result<Recorder> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("cannot create the folder of recording {}", path.display()))?;
+        }
         let file = File::create(path).with_context(|| format!("cannot create recording {}", path.display()))?;
         let mut topics = Vec::new();
         for n in &plan.nodes {
