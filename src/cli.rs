@@ -34,9 +34,17 @@ enum Cmd {
         /// Seconds the nodes may take to become ready.
         #[arg(long, default_value_t = 120)]
         ready_timeout: u64,
+        /// Override a node's config: `node.key[.key...]=value` (YAML value); repeatable.
+        #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
+        overrides: Vec<String>,
     },
     /// Validate a graph file without starting anything (exit code 2 on errors).
-    Check { file: PathBuf },
+    Check {
+        file: PathBuf,
+        /// Override a node's config, as for `run`.
+        #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
+        overrides: Vec<String>,
+    },
     /// Print a graph as a Mermaid flowchart.
     Graph { file: PathBuf },
     /// Summarise a recording: channels, schemas, message counts.
@@ -90,8 +98,8 @@ pub fn main() -> i32 {
     }
 }
 
-fn load(file: &PathBuf) -> Result<plan::Plan, i32> {
-    plan::load(file, &crate::registry()).map_err(|d| {
+fn load(file: &PathBuf, overrides: &[String]) -> Result<plan::Plan, i32> {
+    plan::load_with_overrides(file, &crate::registry(), overrides).map_err(|d| {
         eprint!("{d}");
         eprintln!("{} error(s); nothing was started", d.items.len());
         2
@@ -100,8 +108,8 @@ fn load(file: &PathBuf) -> Result<plan::Plan, i32> {
 
 fn dispatch(cmd: Cmd) -> Result<i32> {
     match cmd {
-        Cmd::Check { file } => {
-            let plan = match load(&file) {
+        Cmd::Check { file, overrides } => {
+            let plan = match load(&file, &overrides) {
                 Ok(p) => p,
                 Err(code) => return Ok(code),
             };
@@ -109,15 +117,15 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
             println!("{}: ok ({} nodes, {} edges)", file.display(), plan.nodes.len(), edges);
             Ok(0)
         }
-        Cmd::Graph { file } => match load(&file) {
+        Cmd::Graph { file } => match load(&file, &[]) {
             Ok(p) => {
                 print!("{}", graph::mermaid(&p));
                 Ok(0)
             }
             Err(code) => Ok(code),
         },
-        Cmd::Run { file, record, seed, rebuild, ready_timeout } => {
-            let plan = match load(&file) {
+        Cmd::Run { file, record, seed, rebuild, ready_timeout, overrides } => {
+            let plan = match load(&file, &overrides) {
                 Ok(p) => p,
                 Err(code) => return Ok(code),
             };

@@ -153,13 +153,61 @@ fn valid_id(id: &str) -> Result<(), String> {
 
 /// Reads, parses and validates a graph file.
 pub fn load(file: &Path, registry: &Registry) -> Result<Plan, Diagnostics> {
+    load_with_overrides(file, registry, &[])
+}
+
+/// Reads a graph file, applies `--set node.key[.key...]=value` overrides to node configs
+/// (values are YAML: `3`, `true`, `openai`, `{a: 1}`), then validates the result.
+pub fn load_with_overrides(file: &Path, registry: &Registry, overrides: &[String]) -> Result<Plan, Diagnostics> {
     let text = std::fs::read_to_string(file).map_err(|e| Diagnostics {
         file: file.to_path_buf(),
         items: vec![Diagnostic { pos: Pos { line: 1, col: 1 }, message: format!("cannot read the graph file: {e}") }],
     })?;
     let base_dir = file.parent().map(|p| if p.as_os_str().is_empty() { Path::new(".") } else { p }).unwrap_or(Path::new("."));
     let base_dir = base_dir.canonicalize().unwrap_or_else(|_| base_dir.to_path_buf());
-    validate_text(&text, &base_dir, registry).map_err(|items| Diagnostics { file: file.to_path_buf(), items })
+    let fail = |items| Diagnostics { file: file.to_path_buf(), items };
+    let (mut spec, map) = spec::parse(&text).map_err(|f| {
+        fail(vec![Diagnostic { pos: f.pos.unwrap_or(Pos { line: 1, col: 1 }), message: format!("invalid graph: {}", f.message) }])
+    })?;
+    let mut errs = Vec::new();
+    for o in overrides {
+        if let Err((node_index, m)) = apply_override(&mut spec, o) {
+            let pos = node_index.map(|i| map.value(&format!("nodes[{i}].config"))).unwrap_or(Pos { line: 1, col: 1 });
+            errs.push(Diagnostic { pos, message: format!("--set `{o}`: {m}") });
+        }
+    }
+    if !errs.is_empty() {
+        return Err(fail(errs));
+    }
+    validate(&spec, &map, &base_dir, registry).map_err(fail)
+}
+
+/// Sets one config value: `node.key.subkey=value`.
+fn apply_override(spec: &mut GraphSpec, o: &str) -> Result<(), (Option<usize>, String)> {
+    let (path, value) = o.split_once('=').ok_or((None, "expected node.key=value".to_string()))?;
+    let mut keys = path.split('.');
+    let node_id = keys.next().unwrap_or("");
+    let keys: Vec<&str> = keys.collect();
+    let i = spec.nodes.iter().position(|n| n.id == node_id).ok_or_else(|| {
+        (None, format!("no node `{node_id}`; nodes: {}", spec.nodes.iter().map(|n| n.id.as_str()).collect::<Vec<_>>().join(", ")))
+    })?;
+    if keys.is_empty() || keys.iter().any(|k| k.is_empty()) {
+        return Err((Some(i), "expected node.key=value (a config key after the node id)".into()));
+    }
+    let value: yaml_serde::Value = yaml_serde::from_str(value).map_err(|e| (Some(i), format!("value is not YAML: {e}")))?;
+    let mut at = spec.nodes[i].config.get_or_insert_with(|| yaml_serde::Value::Mapping(Default::default()));
+    for (depth, key) in keys.iter().enumerate() {
+        let yaml_serde::Value::Mapping(m) = at else {
+            return Err((Some(i), format!("`{}` is not a mapping", keys[..depth].join("."))));
+        };
+        let k = yaml_serde::Value::String(key.to_string());
+        if depth + 1 == keys.len() {
+            m.insert(k, value);
+            return Ok(());
+        }
+        at = m.entry(k).or_insert_with(|| yaml_serde::Value::Mapping(Default::default()));
+    }
+    Ok(())
 }
 
 /// Parses and validates graph text.

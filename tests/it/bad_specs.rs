@@ -68,3 +68,20 @@ fn good_graphs_check_and_print_mermaid() {
     assert!(out.starts_with("flowchart LR"), "{out}");
     assert!(out.contains("pinger -->|ping| ponger") && out.contains("ponger -->|pong| pinger"), "{out}");
 }
+
+#[test]
+fn set_overrides_reach_the_config_and_are_validated() {
+    let g = graph("pipeline.yml");
+    let g = g.to_str().unwrap();
+    // A good override validates; it reaches the operator's typed config.
+    let o = run(&["check", g, "--set", "source.count=5"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = run(&["check", g, "--set", "source.count=many"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("bad config for operator `test-source`: invalid type: string \"many\""), "{}", text(&o));
+    let o = run(&["check", g, "--set", "nobody.count=5"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).contains("--set `nobody.count=5`: no node `nobody`"), "{}", text(&o));
+    let o = run(&["check", g, "--set", "source"]);
+    assert!(text(&o).contains("expected node.key=value"), "{}", text(&o));
+}
