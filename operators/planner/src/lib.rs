@@ -72,6 +72,7 @@
 //!
 //! | input | kind | what |
 //! |---|---|---|
+//! | `task` | Task | the trial being run: its (task, trial) seed the optimisations (below) |
 //! | `affordance_point` | PointChoice (default) or Points (`wiring.point_input: points`) | g; its (x, y) is used |
 //! | `x_free` | OccupancyGrid | X_free, world-aligned, 0 = in X_free |
 //! | `ranking` | CandidateRanking (default; matched by optimisation id, empty = failed VLM query) or the `vlm-ranker`'s Ranking (`wiring.ranking_input: vlm_ranking`; matched by step) | the round's picks, best first |
@@ -87,8 +88,17 @@
 //! A new g while an optimisation is in flight supersedes it (a `superseded` failure is published
 //! for the old one). In the sampler <-> VLM cycle this node decides when the loop is done: it
 //! returns `Flow::Finish` from `on_upstream_closed` (or, later, after the placement) once no
-//! optimisation is in flight. Seeds: `wiring.seed` or the node seed, mixed with the
-//! optimisation id.
+//! optimisation is in flight.
+//!
+//! **Seeds.** Every optimisation's random stream (the sampler's draws and resampling, PIVOT's
+//! draws) is seeded by [`operators::optimisation_seed`]: the base seed (`wiring.seed`, else
+//! the node seed, i.e. the run seed mixed with the node id) mixed with (task, trial) of the
+//! latest `Task` on the `task` input and the step of the `PointChoice` that started it, and
+//! with nothing else. So the same (task, trial, step) draws the same candidates whatever
+//! optimisations this operator instance ran before (the optimisation id still counts them, but
+//! is not a seed input). Without a `Task` (input not wired) the stream depends on the step
+//! only: every trial's step k then draws the same stream; `Points` targets are step 0. Wire
+//! `task: sim/task` in graphs that run several trials.
 //!
 //! ## `coarse-navigation` (config [`operators::CoarseNavigationConfig`])
 //! Inputs `map` (OccupancyGrid: 0 free, 100 occupied, 255 unknown), `base_pose` (Pose2), and

@@ -80,6 +80,19 @@ fn missing(detail: impl Into<String>) -> PlanningFailure {
 
 // ---------------------------------------------------------------- the ranked loop (sampler, PIVOT)
 
+/// The seed of one optimisation's random stream: the node's base seed (`wiring.seed` or the
+/// node seed) mixed with the identity of the placement problem, (task, trial, step), and with
+/// nothing else, so a trial's candidates do not depend on the episodes run before it in the
+/// same operator instance. `trial` is `None` when no `Task` has arrived on the `task` input:
+/// the stream then depends on the step only. The one place the planner's loop seeds are mixed.
+pub fn optimisation_seed(base: u64, trial: Option<(&str, u32)>, step: u32) -> u64 {
+    let key = match trial {
+        Some((task, trial)) => format!("optimisation/task={task}/trial={trial}/step={step}"),
+        None => format!("optimisation/step={step}"),
+    };
+    mix_seed(base, &key)
+}
+
 /// What the loop operator needs from a core (the sampler or PIVOT).
 pub trait LoopCore: Send {
     fn start(&mut self, g: [f64; 2], x_free: &OccupancyGrid, seed: u64) -> Result<CandidateSet, PlannerError>;
@@ -161,6 +174,8 @@ impl Default for LoopWiring {
 impl LoopWiring {
     fn ports(&self, images: PromptImages) -> Ports {
         let mut inputs = vec![
+            // First, so a trial's Task is taken before its affordance point when both wait.
+            PortSpec::new("task", &<Task as Message>::KIND),
             PortSpec { name: "affordance_point".into(), kind: Some(point_kind(self.point_input)) },
             PortSpec::new("x_free", &OCCUPANCY_GRID),
             PortSpec::new(
@@ -210,6 +225,8 @@ pub struct LoopOperator<C: LoopCore> {
     wiring: LoopWiring,
     x_free: Option<OccupancyGrid>,
     camera: Option<CameraInfo>,
+    /// (task, trial) of the latest `Task`: with the step, the identity the seed is mixed with.
+    trial: Option<(String, u32)>,
     /// A target waiting for X_free (or, for PIVOT(I), the camera).
     pending: Option<(u32, [f64; 2])>,
     /// (step, g) of the optimisation in flight.
@@ -219,7 +236,7 @@ pub struct LoopOperator<C: LoopCore> {
 
 impl<C: LoopCore> LoopOperator<C> {
     pub fn new(core: C, images: PromptImages, wiring: LoopWiring) -> Self {
-        LoopOperator { core, images, wiring, x_free: None, camera: None, pending: None, current: None, upstream_closed: false }
+        LoopOperator { core, images, wiring, x_free: None, camera: None, trial: None, pending: None, current: None, upstream_closed: false }
     }
 
     fn placement_failure(&self, optimisation: u64, g: Option<[f64; 2]>, failure: PlanningFailure) -> BasePlacement {
@@ -254,7 +271,7 @@ impl<C: LoopCore> LoopOperator<C> {
             self.fail_current(PlanningFailure { kind: PlanningFailureKind::Superseded, detail }, ctx)?;
         }
         let base = self.wiring.seed.unwrap_or_else(|| ctx.node_seed());
-        let seed = mix_seed(base, &format!("optimisation-{}", self.core.last_optimisation() + 1));
+        let seed = optimisation_seed(base, self.trial.as_ref().map(|(task, trial)| (task.as_str(), *trial)), step);
         let x_free = self.x_free.as_ref().expect("ready() checked X_free");
         match self.core.start(g, x_free, seed) {
             Ok(set) => {
@@ -339,6 +356,10 @@ impl<C: LoopCore> Operator for LoopOperator<C> {
             "camera" => {
                 self.camera = Some(msg.decode()?);
                 self.try_start(ctx)?;
+            }
+            "task" => {
+                let task: Task = msg.decode()?;
+                self.trial = Some((task.task, task.trial));
             }
             "affordance_point" => match read_point(&msg, self.wiring.point_input)? {
                 Ok(target) => {
@@ -871,6 +892,49 @@ mod tests {
             out.sent
         };
         assert_eq!(run(), run());
+    }
+
+    fn task(name: &str, trial: u32) -> Task {
+        Task { task: name.into(), trial, seed: 1, instruction: String::new(), steps: vec![] }
+    }
+
+    /// The candidates of round 1 of (task, trial, step), after `before` (other problems run
+    /// to completion first in the same operator instance).
+    fn round_one_after(config: &serde_json::Value, before: &[(&str, u32, u32)], problem: (&str, u32, u32)) -> Vec<(u32, f64, f64)> {
+        let mut op = if config.get("pivot").is_some() { pivot_build(config).unwrap() } else { sampler_build(config).unwrap() };
+        let mut out = Captured::default();
+        feed(op.as_mut(), "x_free", &open_x_free(), &mut out);
+        for &(name, trial, step) in before {
+            feed(op.as_mut(), "task", &task(name, trial), &mut out);
+            feed(op.as_mut(), "affordance_point", &choice(step, Some([0.0, 0.0, 0.8])), &mut out);
+            while out.decoded::<BasePlacement>("placement").is_empty() {
+                let req = out.decoded::<RankingRequest>("ranking_request").last().unwrap().clone();
+                feed(op.as_mut(), "ranking", &answer(&req), &mut out);
+            }
+            out = Captured::default();
+        }
+        let (name, trial, step) = problem;
+        feed(op.as_mut(), "task", &task(name, trial), &mut out);
+        feed(op.as_mut(), "affordance_point", &choice(step, Some([0.0, 0.0, 0.8])), &mut out);
+        let set = out.decoded::<CandidateSet>("candidates")[0].clone();
+        set.candidates.iter().map(|c| (c.index, c.x, c.y)).collect()
+    }
+
+    #[test]
+    fn an_optimisation_draws_the_same_candidates_whatever_ran_before_it() {
+        for config in [serde_json::json!({"wiring": {"ranking_input": "vlm_ranking"}}), serde_json::json!({"pivot": {"images": "map_and_affordance_rgb"}, "wiring": {"ranking_input": "vlm_ranking"}})] {
+            let alone = round_one_after(&config, &[], ("move_pot", 2, 1));
+            let after_others = round_one_after(&config, &[("throw_can", 0, 0), ("move_pot", 2, 0)], ("move_pot", 2, 1));
+            assert_eq!(alone, after_others, "{config}: the episodes before do not change the stream");
+            // The identity does decide it: another trial, task or step draws other candidates.
+            for other in [("move_pot", 3, 1), ("throw_can", 2, 1), ("move_pot", 2, 0)] {
+                assert_ne!(alone, round_one_after(&config, &[], other), "{config}: {other:?}");
+            }
+        }
+        let base = 7;
+        assert_eq!(optimisation_seed(base, Some(("a", 1)), 2), optimisation_seed(base, Some(("a", 1)), 2));
+        assert_ne!(optimisation_seed(base, Some(("a", 1)), 2), optimisation_seed(base, None, 2));
+        assert_ne!(optimisation_seed(base, Some(("a", 1)), 2), optimisation_seed(base + 1, Some(("a", 1)), 2));
     }
 
     #[test]
