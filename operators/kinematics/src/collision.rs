@@ -1,7 +1,8 @@
 //! Collision checking of the arm with parry3d.
 //!
-//! **Shapes.** Every `<collision>` element of every link becomes one convex shape: meshes
-//! (STL / DAE, `package://` resolved) as the **convex hull** of their vertices, boxes as cuboids,
+//! **Shapes.** Every `<collision>` element of every link becomes one body: meshes (STL / DAE,
+//! `package://` resolved) as the **convex hulls of their connected parts** (faces sharing a
+//! vertex; a flat part, e.g. a lone quad, padded by 1 mm), boxes as cuboids,
 //! cylinders as circumscribed 16-gon prisms, spheres as balls, capsules as capsules. Convex hulls
 //! rather than capsules because the TIAGo collision meshes are already coarse convex-ish
 //! shells (48-600 vertices): the hull is conservative (it contains the mesh) yet much tighter
@@ -201,9 +202,23 @@ fn anchor_index(a: Anchor) -> usize {
     }
 }
 
-fn geometry_shape(g: &urdf_rs::Geometry, link: &str, model: &RobotModel) -> Result<SharedShape, ModelError> {
+/// Half-size of the cube added around each vertex of a flat mesh part (a single quad or
+/// triangle, which has no 3-D hull): the part is kept, 1 mm thicker than it is.
+const FLAT_PART_PAD_M: f32 = 0.001;
+
+/// The convex hull of one mesh part; a flat part is padded by [`FLAT_PART_PAD_M`].
+fn part_hull(pts: &[Vec3]) -> Option<ConvexPolyhedron> {
+    ConvexPolyhedron::from_convex_hull(pts).or_else(|| {
+        let d = FLAT_PART_PAD_M;
+        let padded: Vec<Vec3> = pts.iter().flat_map(|p| (0..8).map(move |k| *p + Vec3::new(if k & 1 == 0 { -d } else { d }, if k & 2 == 0 { -d } else { d }, if k & 4 == 0 { -d } else { d }))).collect();
+        ConvexPolyhedron::from_convex_hull(&padded)
+    })
+}
+
+/// The shapes of one collision element: one, or for a mesh one convex hull per connected part.
+fn geometry_shapes(g: &urdf_rs::Geometry, link: &str, model: &RobotModel) -> Result<Vec<SharedShape>, ModelError> {
     let bad = |uri: &str, reason: String| ModelError::Mesh { link: link.to_string(), uri: uri.to_string(), reason };
-    Ok(match g {
+    Ok(vec![match g {
         urdf_rs::Geometry::Box { size } => SharedShape::new(Cuboid::new(Vec3::new(size[0] as f32 / 2.0, size[1] as f32 / 2.0, size[2] as f32 / 2.0))),
         urdf_rs::Geometry::Sphere { radius } => SharedShape::new(Ball::new(*radius as f32)),
         urdf_rs::Geometry::Capsule { radius, length } => SharedShape::new(Capsule::new_z(*length as f32 / 2.0, *radius as f32)),
@@ -223,11 +238,16 @@ fn geometry_shape(g: &urdf_rs::Geometry, link: &str, model: &RobotModel) -> Resu
         urdf_rs::Geometry::Mesh { filename, scale } => {
             let path = mesh::resolve_uri(filename, &model.urdf_path).map_err(|e| bad(filename, e))?;
             let s = scale.as_ref().map(|s| [s[0], s[1], s[2]]).unwrap_or([1.0; 3]);
-            let verts = mesh::read_vertices(&path).map_err(|e| bad(filename, e))?;
-            let pts: Vec<Vec3> = verts.iter().map(|v| Vec3::new((v[0] * s[0]) as f32, (v[1] * s[1]) as f32, (v[2] * s[2]) as f32)).collect();
-            SharedShape::new(ConvexPolyhedron::from_convex_hull(&pts).ok_or_else(|| bad(filename, "convex hull failed (flat or degenerate mesh)".into()))?)
+            let parts = mesh::read_parts(&path).map_err(|e| bad(filename, e))?;
+            let mut shapes = Vec::with_capacity(parts.len());
+            for (i, part) in parts.iter().enumerate() {
+                let pts: Vec<Vec3> = part.iter().map(|v| Vec3::new((v[0] * s[0]) as f32, (v[1] * s[1]) as f32, (v[2] * s[2]) as f32)).collect();
+                let hull = part_hull(&pts).ok_or_else(|| bad(filename, format!("convex hull of part {i} ({} vertices) failed (degenerate)", pts.len())))?;
+                shapes.push(SharedShape::new(hull));
+            }
+            return Ok(shapes);
         }
-    })
+    }])
 }
 
 impl CollisionModel {
@@ -259,9 +279,10 @@ impl CollisionModel {
             // One entry per collision element, so that always-colliding pairs are disabled per
             // element (the torso's shoulder shell, not the whole torso).
             for (i, c) in ul.collision.iter().enumerate() {
-                let shape = geometry_shape(&c.geometry, &placed.name, model)?;
+                let anchor_from_shape = placed.anchor_from_link * origin_to_iso(&c.origin);
+                let shapes = geometry_shapes(&c.geometry, &placed.name, model)?.into_iter().map(|shape| (anchor_from_shape, shape)).collect();
                 let name = if ul.collision.len() > 1 { format!("{}#{i}", placed.name) } else { placed.name.clone() };
-                links.push(CollisionLink { name, anchor: placed.anchor, shapes: vec![(placed.anchor_from_link * origin_to_iso(&c.origin), shape)], is_arm });
+                links.push(CollisionLink { name, anchor: placed.anchor, shapes, is_arm });
             }
         }
         let arm_links: Vec<usize> = (0..links.len()).filter(|&i| links[i].is_arm).collect();

@@ -1,4 +1,5 @@
-//! Vertices of the URDF's collision meshes (only vertices: every mesh becomes a convex hull).
+//! Vertices of the URDF's collision meshes, grouped into the mesh's connected parts (each part
+//! becomes one convex hull, see [`read_parts`]).
 //!
 //! * STL, binary or ASCII.
 //! * COLLADA (`.dae`): the `POSITION` source of each `<mesh>`. The TIAGo collision DAEs are
@@ -31,23 +32,77 @@ pub fn resolve_uri(uri: &str, urdf_path: &Path) -> Result<PathBuf, String> {
     }
 }
 
-/// Reads the vertices of an STL or DAE file.
+/// Reads the vertices of an STL or DAE file (all parts together).
 pub fn read_vertices(path: &Path) -> Result<Vec<[f64; 3]>, String> {
+    Ok(read_parts(path)?.concat())
+}
+
+/// Reads an STL or DAE file as its connected parts: faces sharing a vertex (same position)
+/// belong to one part; each part's vertices, parts in order of first appearance. The torso
+/// collision DAE of TIAGo is a union of 10 boxes: the hull of the whole mesh fills the concave
+/// space between them (where the arm's first links move), the hulls of its parts do not.
+pub fn read_parts(path: &Path) -> Result<Vec<Vec<[f64; 3]>>, String> {
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
     let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
-    let v = match ext.as_str() {
-        "stl" => stl_vertices(&bytes),
-        "dae" => dae_vertices(std::str::from_utf8(&bytes).map_err(|e| format!("{} is not UTF-8: {e}", path.display()))?),
+    let faces = match ext.as_str() {
+        "stl" => stl_vertices(&bytes).map(|v| v.chunks(3).map(<[[f64; 3]]>::to_vec).collect()),
+        "dae" => dae_faces(std::str::from_utf8(&bytes).map_err(|e| format!("{} is not UTF-8: {e}", path.display()))?),
         other => Err(format!("unsupported mesh format `.{other}`")),
     }
     .map_err(|e| format!("{}: {e}", path.display()))?;
-    if v.len() < 4 {
-        return Err(format!("{}: {} vertices, a hull needs 4", path.display(), v.len()));
+    let total: usize = faces.iter().map(Vec::len).sum();
+    if total < 4 {
+        return Err(format!("{}: {total} vertices, a hull needs 4", path.display()));
     }
-    if v.iter().any(|p| p.iter().any(|c| !c.is_finite())) {
+    if faces.iter().flatten().any(|p| p.iter().any(|c| !c.is_finite())) {
         return Err(format!("{}: non-finite vertex", path.display()));
     }
-    Ok(v)
+    Ok(connected_parts(&faces))
+}
+
+/// Groups faces (lists of vertex positions) into parts connected through shared positions
+/// (compared exactly: the exporters write a shared vertex once).
+fn connected_parts(faces: &[Vec<[f64; 3]>]) -> Vec<Vec<[f64; 3]>> {
+    use std::collections::HashMap;
+    let key = |p: &[f64; 3]| p.map(|c| if c == 0.0 { 0u64 } else { c.to_bits() });
+    let mut id_of: HashMap<[u64; 3], usize> = HashMap::new();
+    let mut points: Vec<[f64; 3]> = Vec::new();
+    let mut parent: Vec<usize> = Vec::new();
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    for face in faces {
+        let mut first = None;
+        for p in face {
+            let id = *id_of.entry(key(p)).or_insert_with(|| {
+                points.push(*p);
+                parent.push(points.len() - 1);
+                points.len() - 1
+            });
+            match first {
+                None => first = Some(id),
+                Some(f) => {
+                    let (a, b) = (root(&mut parent, f), root(&mut parent, id));
+                    parent[a.max(b)] = a.min(b);
+                }
+            }
+        }
+    }
+    let mut part_of_root: HashMap<usize, usize> = HashMap::new();
+    let mut parts: Vec<Vec<[f64; 3]>> = Vec::new();
+    for i in 0..points.len() {
+        let r = root(&mut parent, i);
+        let k = *part_of_root.entry(r).or_insert_with(|| {
+            parts.push(Vec::new());
+            parts.len() - 1
+        });
+        parts[k].push(points[i]);
+    }
+    parts
 }
 
 fn stl_vertices(b: &[u8]) -> Result<Vec<[f64; 3]>, String> {
@@ -103,13 +158,20 @@ fn dae_source(s: &str, id: &str) -> Result<Vec<f64>, String> {
 
 /// Vertices referenced by the triangles / polylists (several primitives may share one
 /// position pool: the TIAGo torso DAEs do, each using a different subset).
+#[cfg(test)]
 fn dae_vertices(s: &str) -> Result<Vec<[f64; 3]>, String> {
+    Ok(dae_faces(s)?.concat())
+}
+
+/// The faces of the triangles (3 vertices each) and polylists (`<vcount>` vertices each; a
+/// polylist without `<vcount>` counts as one face, i.e. one part).
+fn dae_faces(s: &str) -> Result<Vec<Vec<[f64; 3]>>, String> {
     for tag in ["<matrix", "<translate", "<rotate", "<scale"] {
         if s.contains(tag) {
             return Err(format!("DAE node transform `{tag}>` is not supported"));
         }
     }
-    let mut out = Vec::new();
+    let mut out: Vec<Vec<[f64; 3]>> = Vec::new();
     for prim in ["<triangles", "<polylist"] {
         let end_tag = if prim == "<triangles" { "</triangles>" } else { "</polylist>" };
         let mut rest = s;
@@ -142,12 +204,32 @@ fn dae_vertices(s: &str) -> Result<Vec<[f64; 3]>, String> {
             let p_at = body.find("<p>").ok_or_else(|| format!("{prim}> without <p>"))? + 3;
             let p_end = body[p_at..].find("</p>").ok_or("unterminated <p>")? + p_at;
             let idx: Vec<usize> = body[p_at..p_end].split_whitespace().map(str::parse::<usize>).collect::<Result<_, _>>().map_err(|e| format!("bad index: {e}"))?;
+            let mut vertices = Vec::new();
             for k in (voff..idx.len()).step_by(stride.max(1)) {
                 let v = idx[k];
                 if 3 * v + 2 >= pos.len() {
                     return Err(format!("vertex index {v} out of range ({} positions)", pos.len() / 3));
                 }
-                out.push([pos[3 * v], pos[3 * v + 1], pos[3 * v + 2]]);
+                vertices.push([pos[3 * v], pos[3 * v + 1], pos[3 * v + 2]]);
+            }
+            let counts: Vec<usize> = if prim == "<triangles" {
+                vec![3; vertices.len().div_ceil(3)]
+            } else if let Some(vc) = body.find("<vcount>") {
+                let vc_end = body[vc..].find("</vcount>").ok_or("unterminated <vcount>")? + vc;
+                body[vc + 8..vc_end].split_whitespace().map(str::parse::<usize>).collect::<Result<_, _>>().map_err(|e| format!("bad vcount: {e}"))?
+            } else {
+                vec![vertices.len()]
+            };
+            let mut rest_v = vertices.as_slice();
+            for n in counts {
+                let (face, tail) = rest_v.split_at(n.min(rest_v.len()));
+                if !face.is_empty() {
+                    out.push(face.to_vec());
+                }
+                rest_v = tail;
+            }
+            if !rest_v.is_empty() {
+                out.push(rest_v.to_vec());
             }
             rest = &rest[body_end..];
         }
@@ -184,5 +266,27 @@ mod tests {
         assert!(dae_vertices(&dae.replace("<p>0 5 1 5 0 5</p>", "<p>7 0</p>")).unwrap_err().contains("out of range"));
         assert!(dae_vertices("<matrix>1</matrix>").unwrap_err().contains("matrix"));
         assert!(dae_vertices("<nothing/>").is_err());
+    }
+
+    #[test]
+    fn faces_sharing_a_position_form_one_part() {
+        let t = |a: [f64; 3], b: [f64; 3], c: [f64; 3]| vec![a, b, c];
+        let faces = vec![
+            t([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]),
+            t([5.0, 5.0, 5.0], [6.0, 5.0, 5.0], [5.0, 6.0, 5.0]), // a second part
+            t([1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-0.0, 0.0, 1.0]), // joins the first (shares an edge)
+            t([6.0, 5.0, 5.0], [9.0, 9.0, 9.0], [5.0, 5.0, 5.0]),
+        ];
+        let parts = connected_parts(&faces);
+        assert_eq!(parts.len(), 2, "{parts:?}");
+        assert_eq!(parts[0], vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-0.0, 0.0, 1.0]]);
+        assert_eq!(parts[1].len(), 4);
+        // A polylist: vcount 4 + 3, the two faces share no vertex.
+        let dae = r##"<source id="a-pos"><float_array id="x" count="21">0 0 0 1 0 0 1 1 0 0 1 0 5 5 5 6 5 5 5 6 5</float_array></source>
+            <vertices id="v"><input semantic="POSITION" source="#a-pos"/></vertices>
+            <polylist count="2"><input offset="0" semantic="VERTEX" source="#v"/><vcount>4 3</vcount><p>0 1 2 3 4 5 6</p></polylist>"##;
+        let faces = dae_faces(dae).unwrap();
+        assert_eq!(faces.iter().map(Vec::len).collect::<Vec<_>>(), [4, 3]);
+        assert_eq!(connected_parts(&faces).len(), 2);
     }
 }

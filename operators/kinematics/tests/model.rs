@@ -160,6 +160,47 @@ fn hand_inside_a_box_collides_and_a_free_pose_is_free() {
     assert!(folded.is_some_and(|k| k.self_collision), "random poses include self-collisions");
 }
 
+/// arm_left_1 at its upper limit, arm_left_2 at 1.29 rad: arm_left_2 sits in the concave space
+/// of the torso core (a union of 10 boxes). pybullet (`getClosestPoints`, the core as its real
+/// triangle mesh, arm_left_2 as its hull): 15.5 mm apart; against the hull of the whole core
+/// mesh: 6.0 mm deep.
+const TORSO_GAP_Q: [f64; 8] = [0.0, 1.57, 1.29, 0.0, 0.0, 0.0, 0.0, 0.0];
+
+#[test]
+fn the_torso_core_is_checked_as_its_parts_not_as_their_hull() {
+    use dataflow_kinematics::collision::to_parry_pose;
+    use dataflow_kinematics::mesh;
+    use parry3d::math::Vec3;
+    use parry3d::shape::ConvexPolyhedron;
+    let m = model();
+    let mut c = collision();
+    let core = c.links.iter().find(|l| l.name == "torso_lift_link#0").expect("the torso core element");
+    assert_eq!(core.shapes.len(), 10, "the core DAE is 10 separate boxes / quads");
+    let meshes = "package://example-robot-data/robots/tiago_description/meshes";
+    let hull = |file: &str, scale: [f64; 3], parts: bool| -> Vec<ConvexPolyhedron> {
+        let path = mesh::resolve_uri(&format!("{meshes}/{file}"), &m.urdf_path).unwrap();
+        let groups = if parts { mesh::read_parts(&path).unwrap() } else { vec![mesh::read_vertices(&path).unwrap()] };
+        groups
+            .iter()
+            .filter_map(|g| {
+                let pts: Vec<Vec3> = g.iter().map(|v| Vec3::new((v[0] * scale[0]) as f32, (v[1] * scale[1]) as f32, (v[2] * scale[2]) as f32)).collect();
+                ConvexPolyhedron::from_convex_hull(&pts)
+            })
+            .collect()
+    };
+    let arm_2 = &hull("arm/arm_2_collision.dae", [1.0, 1.0, -1.0], false)[0];
+    let hits = |torso: &[ConvexPolyhedron]| {
+        let (t, a) = (to_parry_pose(&m.link_pose("torso_lift_link", &TORSO_GAP_Q).unwrap()), to_parry_pose(&m.link_pose("arm_left_2_link", &TORSO_GAP_Q).unwrap()));
+        torso.iter().any(|s| parry3d::query::intersection_test(&t, s, &a, arm_2).is_ok_and(|r| r.intersecting))
+    };
+    assert!(hits(&hull("torso/torso_lift_collision_core.dae", [1.0; 3], false)), "the hull of the whole core swallows arm_left_2 here");
+    assert!(!hits(&hull("torso/torso_lift_collision_core.dae", [1.0; 3], true)), "its parts do not");
+    let checked = c.pairs.iter().any(|&(a, b)| c.links[a].name == "arm_left_2_link" && c.links[b].name == "torso_lift_link#0");
+    assert!(checked, "the pair stays checked (no exclusion)");
+    let contacts = c.self_contacts(m, &TORSO_GAP_Q);
+    assert!(!contacts.iter().any(|(a, b)| a == "arm_left_2_link" && b.starts_with("torso_lift_link")), "{contacts:?}");
+}
+
 #[test]
 fn occupied_grid_cell_under_the_hand_collides() {
     use dataflow_api::messages::sensor::OccupancyGrid;
