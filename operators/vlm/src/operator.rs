@@ -171,10 +171,10 @@ impl VlmRankerConfig {
     pub fn ports(&self) -> Result<Ports, ConfigError> {
         self.validate()?;
         let image = &EncodedImage::KIND;
-        let mut inputs = vec![PortSpec::new("task", &Task::KIND)];
-        if self.backend == BackendKind::Simulated {
-            inputs.push(PortSpec::new("ground_truth", &GroundTruth::KIND));
-        }
+        // `ground_truth` is a port of every backend so that one graph serves them all
+        // (`--set vlm.backend=openai`); only the simulated VLM reads it, the others drop its
+        // frames unread (see `on_input`).
+        let mut inputs = vec![PortSpec::new("task", &Task::KIND), PortSpec::new("ground_truth", &GroundTruth::KIND)];
         if self.queries.direction {
             inputs.push(PortSpec::new("direction_request", &DirectionRequest::KIND));
             inputs.push(PortSpec::new("direction_image", image));
@@ -779,7 +779,9 @@ impl Operator for VlmRanker {
                 let task: Task = msg.decode()?;
                 self.on_task(task, ctx)?;
             }
-            "ground_truth" => self.truth = Some(msg.decode()?),
+            "ground_truth" if self.config.backend == BackendKind::Simulated => self.truth = Some(msg.decode()?),
+            // A real (or replayed) VLM must not see the simulator's ground truth.
+            "ground_truth" => {}
             "direction_request" => {
                 let r: DirectionRequest = msg.decode()?;
                 self.current_step = r.step;

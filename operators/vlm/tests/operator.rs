@@ -291,7 +291,7 @@ fn ports_follow_the_config_and_the_descriptor_is_registered() {
     );
     assert_eq!(names(&ports.outputs), ["steps", "queries", "answers", "direction", "affordance_point", "ranking", "candidate_ranking", "decisions"]);
     let pivot = (d.ports)(&json!({"backend": "openai", "ranking_images": ["plain_rgb"], "queries": {"direction": false, "affordance_point": false}})).unwrap();
-    assert_eq!(names(&pivot.inputs), ["task", "candidate_set", "ranking_rgb", "camera_info"]);
+    assert_eq!(names(&pivot.inputs), ["task", "ground_truth", "candidate_set", "ranking_rgb", "camera_info"], "ground truth is a port of every backend, read only by the simulated one");
     assert!((d.ports)(&json!({"backend": "gpt"})).is_err());
     assert!((d.ports)(&json!({"simulated": {"direction_eror_rate": 0.1}})).is_err(), "typos are errors");
     assert!((d.ports)(&json!({"ranking_images": ["keypoint_rgb"]})).is_err());
