@@ -84,4 +84,10 @@ fn set_overrides_reach_the_config_and_are_validated() {
     assert!(text(&o).contains("--set `nobody.count=5`: no node `nobody`"), "{}", text(&o));
     let o = run(&["check", g, "--set", "source"]);
     assert!(text(&o).contains("expected node.key=value"), "{}", text(&o));
+    // The default graph takes a real VLM endpoint and an HTTP segmentation service unchanged.
+    let main = crate::repo().join("dataflow.yml");
+    let o = run(&["check", main.to_str().unwrap(), "--set", "vlm.backend=openai", "--set", "vlm.openai.base_url=http://127.0.0.1:8000/v1",
+        "--set", "vlm.openai.model=gpt-4o", "--set", "vlm.openai.api_key_env=OPENAI_API_KEY",
+        "--set", "segmentation.backend=http", "--set", "segmentation.http.url=http://127.0.0.1:8080/segment"]);
+    assert!(o.status.success(), "{}", text(&o));
 }
