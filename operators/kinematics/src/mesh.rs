@@ -94,13 +94,13 @@ fn connected_parts(faces: &[Vec<[f64; 3]>]) -> Vec<Vec<[f64; 3]>> {
     }
     let mut part_of_root: HashMap<usize, usize> = HashMap::new();
     let mut parts: Vec<Vec<[f64; 3]>> = Vec::new();
-    for i in 0..points.len() {
+    for (i, point) in points.iter().enumerate() {
         let r = root(&mut parent, i);
         let k = *part_of_root.entry(r).or_insert_with(|| {
             parts.push(Vec::new());
             parts.len() - 1
         });
-        parts[k].push(points[i]);
+        parts[k].push(*point);
     }
     parts
 }
