@@ -10,7 +10,9 @@
 //!   restarts under a time budget, reach-bound early rejection; full 6-DoF or free rotation
 //!   about the approach axis. The *tool frame* is the grasp frame turned so that its z is the
 //!   approach axis (see [`ik::default_tip_from_tool`]), matching `StepTruth::grasps`.
-//! * [`collision`]: convex hulls of the URDF collision meshes, checked against occupancy-grid
+//! * [`collision`]: convex hulls of the URDF collision meshes, one per connected part (the
+//!   torso core is 10 boxes; the hull of the whole mesh gave false arm/torso self-collisions),
+//!   checked against occupancy-grid
 //!   boxes, object boxes and the robot's own base and torso (parry3d 0.31 on glam, converted
 //!   from nalgebra at one boundary: [`collision::to_parry_pose`]).
 //! * [`validator`]: the pure core of the `ik-validator` operator (pre-grasp, grasp, densified
