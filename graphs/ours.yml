@@ -130,6 +130,7 @@ nodes:
   - id: sampler
     operator: coarse-to-fine-sampler
     inputs:
+      task: sim/task
       affordance_point: executor/affordance_point
       x_free: local_map/x_free
       ranking: executor/ranking
