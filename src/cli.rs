@@ -47,6 +47,21 @@ enum Cmd {
     },
     /// Print a graph as a Mermaid flowchart.
     Graph { file: PathBuf },
+    /// Re-run the graph's built-in operators on their recorded inputs and compare their
+    /// outputs with the recorded ones (exit code 1 on any difference).
+    Replay {
+        recording: PathBuf,
+        file: PathBuf,
+        /// The seed of the recorded run.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Only this node.
+        #[arg(long)]
+        node: Option<String>,
+        /// Override a node's config, as for `run` (a perturbed operator must not replay).
+        #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
+        overrides: Vec<String>,
+    },
     /// Summarise a recording: channels, schemas, message counts.
     RecordInfo { file: PathBuf },
     /// List the built-in operators and their ports.
@@ -136,6 +151,27 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
                 eprintln!("dataflow: recorded {} messages on {} channels to {}", stats.messages, stats.per_topic.len(), path.display());
             }
             Ok(report.exit_code())
+        }
+        Cmd::Replay { recording, file, seed, node, overrides } => {
+            let plan = match load(&file, &overrides) {
+                Ok(p) => p,
+                Err(code) => return Ok(code),
+            };
+            let reports = crate::replay::replay(&recording, &plan, &crate::registry(), seed, node.as_deref())?;
+            let mut failed = 0;
+            for r in &reports {
+                let verdict = if r.ok() { "same" } else { "DIFFERS" };
+                println!("{:<16} {verdict}: {} inputs fed, {} recorded outputs compared", r.node, r.inputs_fed, r.outputs_compared);
+                if let Some(e) = &r.error {
+                    println!("    error: {e}");
+                }
+                for m in &r.mismatches {
+                    println!("    {m}");
+                }
+                failed += usize::from(!r.ok());
+            }
+            println!("replay: {} of {} nodes reproduced their recorded outputs", reports.len() - failed, reports.len());
+            Ok(if failed == 0 { 0 } else { 1 })
         }
         Cmd::RecordInfo { file } => {
             print!("{}", record::info(&file)?);

@@ -13,6 +13,7 @@ pub mod graph;
 pub mod node;
 pub mod plan;
 pub mod record;
+pub mod replay;
 pub mod spec;
 pub mod supervisor;
 pub mod test_ops;

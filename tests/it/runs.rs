@@ -200,3 +200,22 @@ fn sim_bridge_runs_as_a_graph_node_and_rust_decodes_its_messages() {
     assert!(published >= 9, "{summary}");
     assert_eq!(summary["counts"]["/decode/decoded"].as_u64(), Some(published), "{summary}");
 }
+
+#[test]
+fn reference_recording_replays_and_a_perturbed_operator_does_not() {
+    let _turn = serial();
+    let rec = repo().join("recordings/open_cabinet_t0_320x180.mcap");
+    let g = graph("../../graphs/ours-small.yml");
+    let o = run(&["replay", rec.to_str().unwrap(), g.to_str().unwrap()]);
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    assert!(out.contains("replay: 10 of 10 nodes reproduced their recorded outputs"), "{out}");
+    // The sampler with r* = 0.6 m instead of the paper's 0.7 m: its candidates differ from the
+    // first message on, and only its outputs (the others are fed the recorded messages).
+    let o = run(&["replay", rec.to_str().unwrap(), g.to_str().unwrap(), "--set", "sampler.sampler.r_star=0.6"]);
+    let out = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(out.contains("sampler          DIFFERS"), "{out}");
+    assert!(out.contains("output `candidates`: message 0 differs"), "{out}");
+    assert!(out.contains("replay: 9 of 10 nodes reproduced their recorded outputs"), "{out}");
+}
