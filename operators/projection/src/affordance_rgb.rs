@@ -408,25 +408,8 @@ pub(crate) mod tests {
         let m = [[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]];
         CameraInfo {
             width: 320, height: 240, fx: 250.0, fy: 250.0, cx: 160.0, cy: 120.0, depth_min: 0.05, depth_max: 20.0,
-            base_from_camera: Pose3 { translation: [0.0, 0.0, 1.2], rotation_xyzw: quat_from_matrix(m) },
+            base_from_camera: Pose3::from_rotation_matrix(m, [0.0, 0.0, 1.2]),
             world_from_base: Pose3::IDENTITY,
-        }
-    }
-
-    pub(crate) fn quat_from_matrix(m: [[f64; 3]; 3]) -> [f64; 4] {
-        let tr = m[0][0] + m[1][1] + m[2][2];
-        if tr > 0.0 {
-            let s = (tr + 1.0).sqrt() * 2.0;
-            [(m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s, 0.25 * s]
-        } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
-            let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
-            [0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s, (m[2][1] - m[1][2]) / s]
-        } else if m[1][1] > m[2][2] {
-            let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
-            [(m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s, (m[0][2] - m[2][0]) / s]
-        } else {
-            let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
-            [(m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s, (m[1][0] - m[0][1]) / s]
         }
     }
 

@@ -60,25 +60,6 @@ pub struct SyntheticFrame {
     pub points_mean: [f64; 3],
 }
 
-/// Quaternion (xyzw) of a rotation matrix given by its columns.
-fn quat_from_columns(x: [f64; 3], y: [f64; 3], z: [f64; 3]) -> [f64; 4] {
-    let m = [[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]];
-    let tr = m[0][0] + m[1][1] + m[2][2];
-    if tr > 0.0 {
-        let s = (tr + 1.0).sqrt() * 2.0;
-        [(m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s, 0.25 * s]
-    } else if m[0][0] > m[1][1] && m[0][0] > m[2][2] {
-        let s = (1.0 + m[0][0] - m[1][1] - m[2][2]).sqrt() * 2.0;
-        [0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s, (m[2][1] - m[1][2]) / s]
-    } else if m[1][1] > m[2][2] {
-        let s = (1.0 + m[1][1] - m[0][0] - m[2][2]).sqrt() * 2.0;
-        [(m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s, (m[0][2] - m[2][0]) / s]
-    } else {
-        let s = (1.0 + m[2][2] - m[0][0] - m[1][1]).sqrt() * 2.0;
-        [(m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s, (m[1][0] - m[0][1]) / s]
-    }
-}
-
 /// A head camera on the base: `camera_height_m` up, looking along the base's heading, pitched
 /// down by `pitch`.
 pub fn head_camera(width: u32, height: u32, focal_px: f64, base: Pose2, camera_height_m: f64, pitch: f64) -> CameraInfo {
@@ -86,6 +67,8 @@ pub fn head_camera(width: u32, height: u32, focal_px: f64, base: Pose2, camera_h
     let z = [c, 0.0, -s];
     let x = [0.0, -1.0, 0.0];
     let y = [z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]];
+    // `base_from_camera`'s rotation has the camera axes as its columns.
+    let columns = [[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]];
     CameraInfo {
         width,
         height,
@@ -95,7 +78,7 @@ pub fn head_camera(width: u32, height: u32, focal_px: f64, base: Pose2, camera_h
         cy: height as f64 / 2.0,
         depth_min: 0.1,
         depth_max: 10.0,
-        base_from_camera: Pose3 { translation: [0.0, 0.0, camera_height_m], rotation_xyzw: quat_from_columns(x, y, z) },
+        base_from_camera: Pose3::from_rotation_matrix(columns, [0.0, 0.0, camera_height_m]),
         world_from_base: base.to_pose3(),
     }
 }
