@@ -479,20 +479,7 @@ mod tests {
         // The reset's frames did not reach the method.
         assert!(!sent(&out).contains(&"segmentation"));
 
-        let plan = NavigationPlan {
-            request: 1,
-            planner: dataflow_api::messages::planning::PathPlanner::Astar,
-            label: "coarse_navigation".into(),
-            start: Some(Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }),
-            target: [1.0, 2.0],
-            outcome: dataflow_api::messages::planning::NavigationOutcome::Reached(dataflow_api::messages::planning::PlannedPath {
-                goal: Pose2 { x: 0.5, y: 1.0, yaw: 1.0 },
-                waypoints: vec![],
-                length_m: 1.0,
-                effort: 1,
-                stopped_by_time: false,
-            }),
-        };
+        let plan = reached_plan();
         feed(&mut op, &mut out, "plan", &plan);
         let cmds: Vec<SimCommand> = out.decoded("sim_command");
         assert!(matches!(cmds[1], SimCommand::MoveBase { request_id: 2, .. }));
@@ -515,6 +502,19 @@ mod tests {
         assert_eq!(out.decoded::<PointChoice>("affordance_point"), vec![point]);
     }
 
+    /// Coarse navigation's answer to request 1: reached, goal (0.5, 1.0, 1.0 rad).
+    fn reached_plan() -> NavigationPlan {
+        use dataflow_api::messages::planning::{NavigationOutcome, PathPlanner, PlannedPath};
+        NavigationPlan {
+            request: 1,
+            planner: PathPlanner::Astar,
+            label: "coarse_navigation".into(),
+            start: Some(Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }),
+            target: [1.0, 2.0],
+            outcome: NavigationOutcome::Reached(PlannedPath { goal: Pose2 { x: 0.5, y: 1.0, yaw: 1.0 }, waypoints: vec![], length_m: 1.0, effort: 1, stopped_by_time: false }),
+        }
+    }
+
     #[test]
     fn a_target_out_of_view_fails_the_trial_without_running_the_method() {
         let (mut op, mut out) = (op(), Captured::default());
@@ -523,20 +523,7 @@ mod tests {
         feed(&mut op, &mut out, "ground_truth", &truth());
         frames(&mut op, &mut out, 50);
         feed(&mut op, &mut out, "outcome", &outcome(1, "reset"));
-        let plan = NavigationPlan {
-            request: 1,
-            planner: dataflow_api::messages::planning::PathPlanner::Astar,
-            label: "n".into(),
-            start: Some(Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }),
-            target: [1.0, 2.0],
-            outcome: dataflow_api::messages::planning::NavigationOutcome::Reached(dataflow_api::messages::planning::PlannedPath {
-                goal: Pose2 { x: 0.5, y: 1.0, yaw: 1.0 },
-                waypoints: vec![],
-                length_m: 1.0,
-                effort: 1,
-                stopped_by_time: false,
-            }),
-        };
+        let plan = reached_plan();
         feed(&mut op, &mut out, "plan", &plan);
         out.sent.clear();
         frames(&mut op, &mut out, 2);
