@@ -23,10 +23,13 @@ use crate::transport::{InSource, NodePorts, OutPort};
 
 /// The line a node prints on stdout when its ports exist.
 pub const READY_LINE: &str = "@@dataflow ready";
+/// The line a built-in node prints once its iceoryx2 ports are attached to every peer.
+pub const CONNECTED_LINE: &str = "@@dataflow connected";
 
 const CONTROL_NONE: u8 = 0;
 const CONTROL_START: u8 = 1;
 const CONTROL_STOP: u8 = 2;
+const CONTROL_CONNECT: u8 = 3;
 
 /// Reads `start` / `stop` lines from stdin on a thread. EOF counts as stop (the supervisor died).
 fn control_channel() -> Arc<AtomicU8> {
@@ -36,8 +39,11 @@ fn control_channel() -> Arc<AtomicU8> {
         let stdin = std::io::stdin();
         for line in stdin.lock().lines() {
             match line.as_deref().map(str::trim) {
+                Ok("connect") => {
+                    let _ = s.compare_exchange(CONTROL_NONE, CONTROL_CONNECT, Ordering::SeqCst, Ordering::SeqCst);
+                }
                 Ok("start") => {
-                    let _ = s.compare_exchange(CONTROL_NONE, CONTROL_START, Ordering::SeqCst, Ordering::SeqCst);
+                    let _ = s.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |v| (v != CONTROL_STOP).then_some(CONTROL_START));
                 }
                 Ok("stop") | Err(_) => break,
                 Ok(_) => {}
@@ -100,6 +106,18 @@ pub fn run_node(plan: &Plan, run_id: &str, node_id: &str, seed: u64, zenoh_conne
     std::io::stdout().flush().ok();
     while control.load(Ordering::SeqCst) == CONTROL_NONE {
         std::thread::sleep(Duration::from_millis(1));
+    }
+    if control.load(Ordering::SeqCst) == CONTROL_CONNECT {
+        // Every port of the graph exists now. Attach this node's iceoryx2 subscribers (and
+        // publishers) to their peers before anyone publishes: a publisher that fills a queue
+        // whose subscriber has not attached yet has its samples dropped by iceoryx2 (it treats
+        // an unattached receiver like a departed one).
+        ports.attach_iceoryx2().context("attaching iceoryx2 ports")?;
+        println!("{CONNECTED_LINE}");
+        std::io::stdout().flush().ok();
+        while control.load(Ordering::SeqCst) == CONTROL_CONNECT {
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
     if control.load(Ordering::SeqCst) == CONTROL_STOP {
         return close_all(&mut ports);

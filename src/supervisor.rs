@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context as _, Result};
 use sha2::Digest;
 
-use crate::node::READY_LINE;
+use crate::node::{CONNECTED_LINE, READY_LINE};
 use crate::plan::{NodeKind, Plan, PlanNode};
 use crate::record::{RecordStats, Recorder};
 use crate::transport;
@@ -60,6 +60,12 @@ impl Default for RunOptions {
     }
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Phase {
+    Ready,
+    Connected,
+}
+
 /// How a run ended.
 #[derive(Debug)]
 pub enum RunEnd {
@@ -90,6 +96,7 @@ impl RunReport {
 
 enum Event {
     Ready(usize),
+    Connected(usize),
     Output(usize, String),
 }
 
@@ -256,6 +263,8 @@ fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts
             for line in BufReader::new(stdout).lines().map_while(Result::ok) {
                 if line.trim_end() == READY_LINE {
                     let _ = txo.send(Event::Ready(i));
+                } else if line.trim_end() == CONNECTED_LINE {
+                    let _ = txo.send(Event::Connected(i));
                 } else if echo {
                     let _ = txo.send(Event::Output(i, line));
                 }
@@ -278,29 +287,42 @@ fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts
         nodes.push(Running { id, child, stdin, stderr_tail: tail, exited: None });
     }
 
-    // Start barrier.
-    let mut ready = vec![false; nodes.len()];
-    let deadline = Instant::now() + opts.ready_timeout;
-    while !ready.iter().all(|r| *r) {
-        if let Some(end) = check(&mut nodes, false)? {
-            stop_all(&mut nodes, opts.stop_grace);
-            return Ok(end);
+    // Start barrier, in two phases. 1: every node has opened its ports (`ready`). 2: the
+    // built-in nodes attach their iceoryx2 ports to the peers that now all exist (`connect` ->
+    // `connected`; external programs use Zenoh only and ignore `connect`). Then `start`.
+    let builtin: Vec<bool> = plan.nodes.iter().map(|n| !n.is_external()).collect();
+    for phase in [Phase::Ready, Phase::Connected] {
+        if phase == Phase::Connected {
+            for (n, _) in nodes.iter_mut().zip(&builtin).filter(|(_, b)| **b) {
+                send_control(n, "connect");
+            }
         }
-        if let Some(sig) = take_signal() {
-            stop_all(&mut nodes, opts.stop_grace);
-            return Ok(RunEnd::Interrupted { signal: sig });
-        }
-        if Instant::now() > deadline {
-            let waiting: Vec<_> = nodes.iter().zip(&ready).filter(|(_, r)| !**r).map(|(n, _)| n.id.clone()).collect();
-            stop_all(&mut nodes, opts.stop_grace);
-            bail!("nodes not ready after {:?}: {}", opts.ready_timeout, waiting.join(", "));
-        }
-        match rx.recv_timeout(Duration::from_millis(20)) {
-            Ok(Event::Ready(i)) => ready[i] = true,
-            Ok(Event::Output(i, line)) => println!("[{}] {line}", nodes[i].id),
-            Err(_) => {}
+        let mut done: Vec<bool> = builtin.iter().map(|b| phase == Phase::Connected && !*b).collect();
+        let deadline = Instant::now() + opts.ready_timeout;
+        while !done.iter().all(|r| *r) {
+            if let Some(end) = check(&mut nodes, false)? {
+                stop_all(&mut nodes, opts.stop_grace);
+                return Ok(end);
+            }
+            if let Some(sig) = take_signal() {
+                stop_all(&mut nodes, opts.stop_grace);
+                return Ok(RunEnd::Interrupted { signal: sig });
+            }
+            if Instant::now() > deadline {
+                let waiting: Vec<_> = nodes.iter().zip(&done).filter(|(_, r)| !**r).map(|(n, _)| n.id.clone()).collect();
+                stop_all(&mut nodes, opts.stop_grace);
+                bail!("nodes not {phase:?} after {:?}: {}", opts.ready_timeout, waiting.join(", "));
+            }
+            match rx.recv_timeout(Duration::from_millis(20)) {
+                Ok(Event::Ready(i)) if phase == Phase::Ready => done[i] = true,
+                Ok(Event::Connected(i)) if phase == Phase::Connected => done[i] = true,
+                Ok(Event::Output(i, line)) => println!("[{}] {line}", nodes[i].id),
+                _ => {}
+            }
         }
     }
+    // The recorder's reader polls continuously (every <= 0.2 ms); a few passes attach it too.
+    std::thread::sleep(Duration::from_millis(20));
     for n in nodes.iter_mut() {
         send_control(n, "start");
     }

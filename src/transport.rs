@@ -299,6 +299,23 @@ pub struct NodePorts {
 }
 
 impl NodePorts {
+    /// Attaches every iceoryx2 port to the peers that exist now (both ends of an edge must have
+    /// attached before its queue can fill without loss).
+    pub fn attach_iceoryx2(&self) -> Result<()> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        for port in self.outputs.values() {
+            if let Some(p) = &port.ice {
+                p.update_connections().map_err(|e| anyhow!("output `{}`: {e:?}", port.name))?;
+            }
+        }
+        for input in &self.inputs {
+            if let InSource::Ice(sub) = &input.source {
+                sub.update_connections().map_err(|e| anyhow!("input `{}`: {e:?}", input.name))?;
+            }
+        }
+        Ok(())
+    }
+
     /// Opens every port of `node` as the plan says.
     pub fn open(plan: &Plan, run_id: &str, node: &PlanNode, zenoh_connect: &[String]) -> Result<NodePorts> {
         let ice = ice_node(&node.id)?;
