@@ -13,7 +13,8 @@ The supervisor (`dataflow run`) starts an external node with these environment v
 
 Control protocol: once its subscribers and publishers exist, the node prints the line
 ``@@dataflow ready`` on stdout; the supervisor answers ``start`` on the node's stdin when every
-node is ready, and ``stop`` (or closes stdin) to stop it. On leaving, the node publishes an
+node is ready, and ``stop`` (or closes stdin) to stop it (other lines, such as the built-in
+nodes' ``connect``, are ignored). On leaving, the node publishes an
 end-of-stream frame on every output. Frames are the 24-byte header of ``wire.py`` + a body.
 
     from dataflow_node import Node
