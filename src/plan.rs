@@ -156,9 +156,40 @@ pub fn load(file: &Path, registry: &Registry) -> Result<Plan, Diagnostics> {
     load_with_overrides(file, registry, &[])
 }
 
+/// A graph file that is another graph with config changes (an ablation, a smaller run):
+///
+/// ```yaml
+/// extends: ours.yml                 # relative to this file's folder
+/// set:                              # the same strings as `--set`, applied before the command line's
+///   - "sampler.sampler.alpha={fixed: 0}"
+/// ```
+///
+/// The graph runs as the extended file does (its nodes' working directory is that file's
+/// folder). Chains are allowed, cycles are refused.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GraphExtension {
+    extends: PathBuf,
+    #[serde(default)]
+    set: Vec<String>,
+}
+
+/// A `--set`-style override and where it came from (for diagnostics).
+struct Override {
+    text: String,
+    origin: Option<PathBuf>,
+}
+
 /// Reads a graph file, applies `--set node.key[.key...]=value` overrides to node configs
-/// (values are YAML: `3`, `true`, `openai`, `{a: 1}`), then validates the result.
+/// (values are YAML: `3`, `true`, `openai`, `{a: 1}`), then validates the result. A file with
+/// `extends:` is loaded as the graph it extends with its `set:` overrides (see
+/// [`GraphExtension`]).
 pub fn load_with_overrides(file: &Path, registry: &Registry, overrides: &[String]) -> Result<Plan, Diagnostics> {
+    let overrides: Vec<Override> = overrides.iter().map(|o| Override { text: o.clone(), origin: None }).collect();
+    load_inner(file, registry, overrides, &mut Vec::new())
+}
+
+fn load_inner(file: &Path, registry: &Registry, overrides: Vec<Override>, chain: &mut Vec<PathBuf>) -> Result<Plan, Diagnostics> {
     let text = std::fs::read_to_string(file).map_err(|e| Diagnostics {
         file: file.to_path_buf(),
         items: vec![Diagnostic { pos: Pos { line: 1, col: 1 }, message: format!("cannot read the graph file: {e}") }],
@@ -166,14 +197,39 @@ pub fn load_with_overrides(file: &Path, registry: &Registry, overrides: &[String
     let base_dir = file.parent().map(|p| if p.as_os_str().is_empty() { Path::new(".") } else { p }).unwrap_or(Path::new("."));
     let base_dir = base_dir.canonicalize().unwrap_or_else(|_| base_dir.to_path_buf());
     let fail = |items| Diagnostics { file: file.to_path_buf(), items };
+    let at_start = |message: String| fail(vec![Diagnostic { pos: Pos { line: 1, col: 1 }, message }]);
+    if let Ok(yaml_serde::Value::Mapping(top)) = yaml_serde::from_str::<yaml_serde::Value>(&text)
+        && top.contains_key("extends")
+    {
+        let ext: GraphExtension = yaml_serde::from_str(&text).map_err(|e| {
+            let pos = e.location().map(|l| Pos { line: l.line(), col: l.column() }).unwrap_or(Pos { line: 1, col: 1 });
+            fail(vec![Diagnostic { pos, message: format!("invalid graph extension (keys: extends, set): {e}") }])
+        })?;
+        let me = file.canonicalize().unwrap_or_else(|_| file.to_path_buf());
+        if chain.contains(&me) {
+            return Err(at_start(format!("`extends` forms a cycle: {}", chain.iter().chain([&me]).map(|p| p.display().to_string()).collect::<Vec<_>>().join(" -> "))));
+        }
+        chain.push(me);
+        let parent = base_dir.join(&ext.extends);
+        if !parent.is_file() {
+            return Err(at_start(format!("`extends: {}`: no such graph file ({})", ext.extends.display(), parent.display())));
+        }
+        let mut all: Vec<Override> = ext.set.into_iter().map(|text| Override { text, origin: Some(file.to_path_buf()) }).collect();
+        all.extend(overrides);
+        return load_inner(&parent, registry, all, chain);
+    }
     let (mut spec, map) = spec::parse(&text).map_err(|f| {
         fail(vec![Diagnostic { pos: f.pos.unwrap_or(Pos { line: 1, col: 1 }), message: format!("invalid graph: {}", f.message) }])
     })?;
     let mut errs = Vec::new();
-    for o in overrides {
-        if let Err((node_index, m)) = apply_override(&mut spec, o) {
+    for o in &overrides {
+        if let Err((node_index, m)) = apply_override(&mut spec, &o.text) {
             let pos = node_index.map(|i| map.value(&format!("nodes[{i}].config"))).unwrap_or(Pos { line: 1, col: 1 });
-            errs.push(Diagnostic { pos, message: format!("--set `{o}`: {m}") });
+            let what = match &o.origin {
+                None => format!("--set `{}`", o.text),
+                Some(f) => format!("`set: {}` of {}", o.text, f.display()),
+            };
+            errs.push(Diagnostic { pos, message: format!("{what}: {m}") });
         }
     }
     if !errs.is_empty() {

@@ -91,3 +91,55 @@ fn set_overrides_reach_the_config_and_are_validated() {
         "--set", "segmentation.backend=http", "--set", "segmentation.http.url=http://127.0.0.1:8080/segment"]);
     assert!(o.status.success(), "{}", text(&o));
 }
+
+/// `extends:` + `set:` files: the extended graph with the overrides; bad ones named.
+#[test]
+fn graph_extensions_apply_their_overrides_and_refuse_cycles_and_bad_sets() {
+    let dir = std::env::temp_dir().join(format!("dataflow-extends-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let base = graph("pipeline.yml");
+    let write = |name: &str, text: String| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let good = write("good.yml", format!("extends: {}\nset: [\"source.count=5\"]\n", base.display()));
+    let o = run(&["check", good.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    // A chain, and the command line's --set after the file's (the later one wins).
+    let chained = write("chained.yml", "extends: good.yml\n".into());
+    let o = run(&["check", chained.to_str().unwrap(), "--set", "source.count=many"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("invalid type: string \"many\""), "{}", text(&o));
+    let bad_set = write("bad_set.yml", format!("extends: {}\nset: [\"nobody.count=5\"]\n", base.display()));
+    let o = run(&["check", bad_set.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).contains("`set: nobody.count=5` of") && text(&o).contains("bad_set.yml: no node `nobody`"), "{}", text(&o));
+    let missing = write("missing.yml", "extends: nowhere.yml\n".into());
+    let o = run(&["check", missing.to_str().unwrap()]);
+    assert!(text(&o).contains("`extends: nowhere.yml`: no such graph file"), "{}", text(&o));
+    write("a.yml", "extends: b.yml\n".into());
+    let b = write("b.yml", "extends: a.yml\n".into());
+    let o = run(&["check", b.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).contains("`extends` forms a cycle"), "{}", text(&o));
+    let unknown = write("unknown.yml", format!("extends: {}\nsett: []\n", base.display()));
+    let o = run(&["check", unknown.to_str().unwrap()]);
+    assert!(text(&o).contains("unknown.yml:2:1: error: invalid graph extension"), "{}", text(&o));
+}
+
+/// Every graph shipped in graphs/ (each method of the paper's tables) is a valid graph.
+#[test]
+fn every_shipped_graph_checks() {
+    let dir = crate::repo().join("graphs");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "yml") {
+            let o = run(&["check", path.to_str().unwrap()]);
+            assert!(o.status.success(), "{}: {}", path.display(), text(&o));
+            n += 1;
+        }
+    }
+    assert!(n >= 10, "{n} graphs in graphs/");
+}

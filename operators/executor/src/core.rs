@@ -69,7 +69,8 @@ pub enum Action {
     Navigate { target: [f64; 2] },
     /// Forward the latest observation to the method's operators, and give the IK validator the
     /// truth of this step (sent now, well before its base pose, so it is there first).
-    RunMethod { validator_truth: GroundTruth },
+    /// `object_center` is the step's object position (the Object Center baselines' target).
+    RunMethod { validator_truth: GroundTruth, object_center: [f64; 2] },
     /// Ask the IK validator about this base pose.
     Validate { pose: Pose2 },
     /// A trial ended: print `report.line` and publish the report.
@@ -103,6 +104,9 @@ pub struct EpisodeExecutor {
     min_target_pixels: u64,
     /// Coarse-navigation requests re-sent when a plan starts from a stale pose.
     navigation_retries: u32,
+    /// Whether each step starts with coarse navigation (the paper's setup for every method but
+    /// Object Center + A*/RRT*, which plan from wherever the robot is).
+    coarse_navigation: bool,
     request_id: u64,
     /// The id of the command in flight.
     pending_request: Option<u64>,
@@ -132,6 +136,7 @@ impl EpisodeExecutor {
             next_episode: 0,
             min_target_pixels,
             navigation_retries,
+            coarse_navigation: true,
             request_id: 0,
             pending_request: None,
             phase: Phase::Idle,
@@ -144,6 +149,13 @@ impl EpisodeExecutor {
             direction: None,
             simulated_vlm: false,
         }
+    }
+
+    /// Without coarse navigation each step goes to the method on the current observation,
+    /// with no visibility check (for methods that do not perceive the object, Object Center).
+    pub fn without_coarse_navigation(mut self) -> Self {
+        self.coarse_navigation = false;
+        self
     }
 
     /// The step the method is working on (while it is placing the base), for image names.
@@ -263,6 +275,11 @@ impl EpisodeExecutor {
         let target = task.steps[self.step].position;
         self.direction = None;
         self.current_report();
+        if !self.coarse_navigation {
+            self.phase = Phase::Placing;
+            out.push(Action::RunMethod { validator_truth: self.validator_truth(), object_center: target });
+            return;
+        }
         self.phase = Phase::Navigating { target, attempts: 0 };
         out.push(Action::Navigate { target });
     }
@@ -310,7 +327,8 @@ impl EpisodeExecutor {
                     );
                 }
                 self.phase = Phase::Placing;
-                out.push(Action::RunMethod { validator_truth: self.validator_truth() });
+                let object_center = self.task.as_ref().expect("task").steps[self.step].position;
+                out.push(Action::RunMethod { validator_truth: self.validator_truth(), object_center });
             }
             Phase::MovingToPlacement { pose } => {
                 if !outcome.ok {
@@ -649,7 +667,7 @@ mod tests {
             let a = ex.handle(plan(target, start, Some(GOAL)));
             assert!(matches!(a[0], Action::Command(SimCommand::MoveBase { pose: GOAL, .. })));
             let a = ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, &objects, 100));
-            let Action::RunMethod { validator_truth } = &a[0] else { panic!("{a:?}") };
+            let Action::RunMethod { validator_truth, .. } = &a[0] else { panic!("{a:?}") };
             assert_eq!(validator_truth.steps.len(), 1);
             assert_eq!(validator_truth.steps[0].object, objects[step as usize]);
             assert_eq!(ex.placing().unwrap().step, step);
@@ -757,6 +775,27 @@ mod tests {
         assert!(a.contains(&Action::Navigate { target: [0.0, 1.0] }), "{a:?}");
         let r = reports(&ex.handle(plan([0.0, 1.0], PLACE, Some(GOAL))));
         assert!(r[0].reason.contains("stale pose"), "{r:?}");
+    }
+
+    /// Object Center + A*/RRT*: no coarse navigation; the method gets the observation where the
+    /// robot stands (no visibility check: the method does not perceive the object) and the
+    /// step's object position.
+    #[test]
+    fn without_coarse_navigation_each_step_goes_straight_to_the_method() {
+        let objects = ["can", "bin"];
+        let mut ex = EpisodeExecutor::new(vec![Episode { task: "t".into(), trial: 0 }], 50, 2).without_coarse_navigation();
+        let a = ex.handle(Event::Start);
+        // The object is not in view (0 px): no matter.
+        let a = ex.handle(reply(outcome(last_request(&a), "reset", true, None), START, &objects, 0));
+        let Action::RunMethod { validator_truth, object_center } = &a[0] else { panic!("{a:?}") };
+        assert_eq!((*object_center, validator_truth.steps[0].object.as_str()), ([0.0, 1.0], "can"));
+        let a = ex.handle(placement(Some(PLACE)));
+        let a = ex.handle(reply(outcome(last_request(&a), "move_base", true, None), PLACE, &objects, 0));
+        let a = ex.handle(validation(PLACE, true));
+        let a = ex.handle(reply(outcome(last_request(&a), "execute", true, Some(true)), PLACE, &objects, 0));
+        // The second step too: no navigation request, its own object position.
+        assert!(matches!(&a[..], [Action::RunMethod { object_center: [1.0, 1.0], .. }]), "{a:?}");
+        assert!(reports(&a).is_empty());
     }
 
     #[test]

@@ -24,7 +24,9 @@
 //! `<task>_trial<n>_step<k>_<image>[_round<r>].png`).
 //!
 //! Outputs: `sim_command` (SimCommand); the gated sensors above; `nav_map`, `nav_pose`,
-//! `nav_target` (Points: p_t) for coarse navigation; `validator_map`, `validator_truth`,
+//! `nav_target` (Points: p_t) for coarse navigation; `object_center` (Points: the step's
+//! object position, with every observation sent to the method: the Object Center
+//! baselines' target); `validator_map`, `validator_truth`,
 //! `validator_pose` for the IK validator; the relayed `direction`, `affordance_point`,
 //! `ranking`; `report` (TrialReport, one per trial; its `line` is also printed on stdout).
 
@@ -69,11 +71,30 @@ pub struct ExecutorConfig {
     /// frames (seen: the keypoint clusterer with the previous RGB). The pause lets them read
     /// the frames first. Default 50.
     pub trigger_delay_ms: u64,
+    /// Each step starts with coarse navigation (A* to within 1.5 m of the object, facing it):
+    /// the paper's setup for every method except Object Center + A*/RRT*. Default true.
+    pub coarse_navigation: bool,
+    /// Hold the VLM's affordance point until the arrow renderer has drawn the step's direction
+    /// (see the crate README: round 1's Obstacle Map+ must have the fan). Graphs whose VLM asks
+    /// no direction (Affordance Point + A*/RRT*, PIVOT(I)) set false. Default true.
+    pub await_direction: bool,
+    /// A file that gets every `TrialReport` as one JSON line, written and flushed as each
+    /// trial ends (truncated at start; relative to the graph file's folder). Default none.
+    pub report_file: Option<PathBuf>,
 }
 
 impl Default for ExecutorConfig {
     fn default() -> Self {
-        ExecutorConfig { episodes: default_episodes(), output_dir: Some(PathBuf::from("out")), min_target_pixels: 50, navigation_retries: 2, trigger_delay_ms: 50 }
+        ExecutorConfig {
+            episodes: default_episodes(),
+            output_dir: Some(PathBuf::from("out")),
+            min_target_pixels: 50,
+            navigation_retries: 2,
+            trigger_delay_ms: 50,
+            coarse_navigation: true,
+            await_direction: true,
+            report_file: None,
+        }
     }
 }
 
@@ -111,6 +132,7 @@ fn ports(_config: &ExecutorConfig) -> Ports {
         PortSpec::new("nav_map", &OCCUPANCY_GRID),
         PortSpec::new("nav_pose", &<Pose2 as Message>::KIND),
         PortSpec::new("nav_target", &POINTS),
+        PortSpec::new("object_center", &POINTS),
         PortSpec::new("validator_map", &OCCUPANCY_GRID),
         PortSpec::new("validator_truth", &<GroundTruth as Message>::KIND),
         PortSpec::new("validator_pose", &<Pose2 as Message>::KIND),
@@ -146,6 +168,10 @@ pub struct ExecutorOp {
     /// so the direction must be in before the sampler's first candidates (which follow the
     /// point). The Affordance RGB it sends for the direction is the sign that it is.
     held_points: Vec<PointChoice>,
+    await_direction: bool,
+    /// `report_file`, open once the node starts.
+    report_file: Option<(PathBuf, std::fs::File)>,
+    report_path: Option<PathBuf>,
 }
 
 fn failed(e: impl std::fmt::Display) -> OperatorError {
@@ -154,8 +180,9 @@ fn failed(e: impl std::fmt::Display) -> OperatorError {
 
 impl ExecutorOp {
     pub fn new(config: ExecutorConfig) -> Self {
+        let core = EpisodeExecutor::new(config.episodes.clone(), config.min_target_pixels, config.navigation_retries);
         ExecutorOp {
-            core: EpisodeExecutor::new(config.episodes.clone(), config.min_target_pixels, config.navigation_retries),
+            core: if config.coarse_navigation { core } else { core.without_coarse_navigation() },
             output_dir: config.output_dir.clone(),
             frames: BTreeMap::new(),
             fresh: BTreeSet::new(),
@@ -167,7 +194,18 @@ impl ExecutorOp {
             points_ready: BTreeSet::new(),
             awaiting_affordance_rgb: None,
             held_points: Vec::new(),
+            await_direction: config.await_direction,
+            report_file: None,
+            report_path: config.report_file.clone(),
         }
+    }
+
+    fn write_report(&mut self, report: &TrialReport) -> Result<(), OperatorError> {
+        use std::io::Write;
+        let Some((path, file)) = &mut self.report_file else { return Ok(()) };
+        let mut line = serde_json::to_vec(report).map_err(failed)?;
+        line.push(b'\n');
+        file.write_all(&line).and_then(|_| file.flush()).map_err(|e| failed(format!("writing {}: {e}", path.display())))
     }
 
     fn forward(&self, input: &str, output: &str, kind: &'static KindInfo, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
@@ -197,7 +235,7 @@ impl ExecutorOp {
                     let points = Points { frame: PointFrame::World, invalid_count: 0, points: vec![[target[0] as f32, target[1] as f32, 0.0]] };
                     ctx.send("nav_target", &points)?;
                 }
-                Action::RunMethod { validator_truth } => {
+                Action::RunMethod { validator_truth, object_center } => {
                     self.forward("occupancy", "validator_map", &OCCUPANCY_GRID, ctx)?;
                     ctx.send("validator_truth", &validator_truth)?;
                     for (name, kind) in SENSORS {
@@ -206,10 +244,14 @@ impl ExecutorOp {
                         }
                         self.forward(name, name, kind, ctx)?;
                     }
+                    // After the frames: it is the Object Center baselines' trigger.
+                    let center = Points { frame: PointFrame::World, invalid_count: 0, points: vec![[object_center[0] as f32, object_center[1] as f32, 0.0]] };
+                    ctx.send("object_center", &center)?;
                 }
                 Action::Validate { pose } => ctx.send("validator_pose", &pose)?,
                 Action::Report(report) => {
                     println!("{}", report.line);
+                    self.write_report(&report)?;
                     ctx.send("report", &report)?;
                 }
                 Action::Finish => flow = Flow::Finish,
@@ -304,6 +346,13 @@ pub fn pixels_per_object(seg: &SegmentationView<'_>) -> BTreeMap<String, u64> {
 
 impl Operator for ExecutorOp {
     fn on_start(&mut self, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        if let Some(path) = &self.report_path {
+            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir).map_err(|e| failed(format!("creating {}: {e}", dir.display())))?;
+            }
+            let file = std::fs::File::create(path).map_err(|e| failed(format!("report_file {}: {e}", path.display())))?;
+            self.report_file = Some((path.clone(), file));
+        }
         self.run(Event::Start, ctx)
     }
 
@@ -338,7 +387,7 @@ impl Operator for ExecutorOp {
                 let key = self.step_key(d.step);
                 // With an arrow the renderer answers with the Affordance RGB; without one it
                 // draws nothing more, and the points may go at once.
-                let no_arrow = d.skip_trial || d.arrow.is_none();
+                let no_arrow = d.skip_trial || d.arrow.is_none() || !self.await_direction;
                 let flow = self.run(Event::Direction(d), ctx)?;
                 if no_arrow {
                     self.release_points(key, ctx)?;
@@ -349,7 +398,7 @@ impl Operator for ExecutorOp {
             }
             "affordance_point" => {
                 let p: PointChoice = msg.decode()?;
-                if !self.points_ready.contains(&self.step_key(p.step)) {
+                if self.await_direction && !self.points_ready.contains(&self.step_key(p.step)) {
                     self.held_points.push(p);
                     return Ok(Flow::Continue);
                 }
@@ -428,9 +477,13 @@ mod tests {
         feed(op, out, "segmentation", &Segmentation { width: 10, height: 10, ids, names: BTreeMap::from([("cabinet".to_string(), 7)]) });
     }
 
-    fn op() -> ExecutorOp {
+    fn op_config() -> ExecutorConfig {
         let episodes = vec![Episode { task: "open_cabinet".into(), trial: 0 }];
-        ExecutorOp::new(ExecutorConfig { episodes, output_dir: None, min_target_pixels: 5, navigation_retries: 1, trigger_delay_ms: 0 })
+        ExecutorConfig { episodes, output_dir: None, min_target_pixels: 5, navigation_retries: 1, trigger_delay_ms: 0, ..ExecutorConfig::default() }
+    }
+
+    fn op() -> ExecutorOp {
+        ExecutorOp::new(op_config())
     }
 
     fn task() -> Task {
@@ -487,7 +540,7 @@ mod tests {
         frames(&mut op, &mut out, 50);
         feed(&mut op, &mut out, "outcome", &outcome(2, "move_base"));
         // The observation after navigation goes to the method, its trigger last.
-        assert_eq!(sent(&out), ["validator_map", "validator_truth", "occupancy", "base_pose", "camera_info", "depth", "rgb", "segmentation"]);
+        assert_eq!(sent(&out), ["validator_map", "validator_truth", "occupancy", "base_pose", "camera_info", "depth", "rgb", "segmentation", "object_center"]);
 
         // The point waits until the renderer has drawn the direction.
         out.sent.clear();
@@ -517,7 +570,9 @@ mod tests {
 
     #[test]
     fn a_target_out_of_view_fails_the_trial_without_running_the_method() {
-        let (mut op, mut out) = (op(), Captured::default());
+        let report_file = std::env::temp_dir().join(format!("executor-reports-{}/r.jsonl", std::process::id()));
+        let mut op = ExecutorOp::new(ExecutorConfig { report_file: Some(report_file.clone()), ..op_config() });
+        let mut out = Captured::default();
         op.on_start(&mut Context::new("executor", 1, &mut out)).unwrap();
         feed(&mut op, &mut out, "task", &task());
         feed(&mut op, &mut out, "ground_truth", &truth());
@@ -531,6 +586,9 @@ mod tests {
         assert!(!sent(&out).contains(&"segmentation"), "{:?}", sent(&out));
         let reports: Vec<TrialReport> = out.decoded("report");
         assert!(reports[0].reason.contains("not in view after coarse navigation (2 px < 5 px)"), "{}", reports[0].reason);
+        // The same report, as one JSON line of the report file, written as the trial ended.
+        let lines: Vec<TrialReport> = std::fs::read_to_string(&report_file).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        assert_eq!(lines, reports);
         // Then the shutdown; its outcome ends the node.
         assert!(matches!(out.decoded::<SimCommand>("sim_command")[..], [SimCommand::Shutdown { request_id: 3 }]));
         assert_eq!(feed(&mut op, &mut out, "outcome", &outcome(3, "shutdown")), Flow::Finish);

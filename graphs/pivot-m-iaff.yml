@@ -1,0 +1,144 @@
+# Baseline "PIVOT(M_local^+, I_aff)" (Table 1 of the paper): PIVOT's iterative visual prompting
+# (3 rounds of 10 candidates in X_free, a Gaussian refitted to the VLM's top 3; our choice, the
+# paper gives no numbers) on the same inputs as our method: the Obstacle Map+ with the numbered
+# candidates and the Affordance RGB, with the direction and the affordance point g asked as in
+# ../dataflow.yml. The only difference from our method is the sampler node.
+#
+#   target/release/dataflow run graphs/pivot-m-iaff.yml
+#
+# The VLM is the SIMULATED one (labelled in every line and answer).
+nodes:
+  - id: sim
+    path: ../.venv/bin/python
+    args: [-m, sim_bridge, node]
+    build: bash ../scripts/setup-python.sh
+    env: {PYTHONPATH: ../python:..}
+    config: {seed: 2026, width: 1280, height: 720}
+    inputs:
+      command: executor/sim_command
+    outputs: [rgb: Image, depth: DepthImage, segmentation: Segmentation, camera_info: CameraInfo,
+              base_pose: Pose2, occupancy: OccupancyGrid, task: Task, ground_truth: GroundTruth,
+              outcome: Outcome]
+
+  - id: executor
+    operator: episode-executor
+    config:
+      episodes:
+        - {task: throw_can, trial: 0}
+        - {task: move_pot, trial: 0}
+        - {task: mug_on_shelf, trial: 0}
+        - {task: open_cabinet, trial: 0}
+        - {task: open_dishwasher, trial: 0}
+      output_dir: ../out/pivot-m-iaff
+    inputs:
+      outcome: sim/outcome
+      task: sim/task
+      ground_truth: sim/ground_truth
+      rgb: sim/rgb
+      depth: sim/depth
+      segmentation: sim/segmentation
+      camera_info: sim/camera_info
+      base_pose: sim/base_pose
+      occupancy: sim/occupancy
+      plan: navigation/plan
+      direction: vlm/direction
+      affordance_point: vlm/affordance_point
+      candidate_ranking: vlm/candidate_ranking
+      placement: sampler/placement
+      validation: ik/result
+      direction_rgb: renderer/direction_rgb
+      affordance_rgb: renderer/affordance_rgb
+      obstacle_map_plus: renderer/obstacle_map_plus
+
+  - id: navigation
+    operator: coarse-navigation
+    config: {target_input: points}
+    inputs:
+      map: executor/nav_map
+      base_pose: executor/nav_pose
+      target: executor/nav_target
+
+  - id: segmentation
+    operator: segmentation
+    config: {backend: sim, step: {advance_on_success: true}}
+    inputs:
+      rgb: executor/rgb
+      segmentation: executor/segmentation
+      task: sim/task
+      outcome: sim/outcome
+
+  - id: backproject
+    operator: backproject
+    config: {step: {advance_on_success: true}}
+    inputs:
+      depth: executor/depth
+      mask: segmentation/mask
+      camera_info: executor/camera_info
+      occupancy: executor/occupancy
+      task: sim/task
+      outcome: sim/outcome
+
+  - id: local_map
+    operator: local-map
+    inputs:
+      occupancy: executor/occupancy
+      base_pose: executor/base_pose
+      footprint: backproject/footprint
+
+  - id: renderer
+    operator: arrow-renderer
+    config: {vlm_requests: true, step: {advance_on_success: true}}
+    inputs:
+      rgb: executor/rgb
+      depth: executor/depth
+      camera_info: executor/camera_info
+      occupancy: executor/occupancy
+      base_pose: executor/base_pose
+      footprint: backproject/footprint
+      direction: executor/direction
+      candidates: sampler/candidates
+      task: sim/task
+      outcome: sim/outcome
+
+  - id: keypoints
+    operator: keypoint-clusterer
+    config: {vlm_requests: true, step: {advance_on_success: true}}
+    inputs:
+      rgb: executor/rgb
+      depth: executor/depth
+      camera_info: executor/camera_info
+      mask: segmentation/mask
+      task: sim/task
+      outcome: sim/outcome
+
+  - id: vlm
+    operator: vlm-ranker
+    config: {backend: simulated}
+    inputs:
+      task: sim/task
+      ground_truth: sim/ground_truth
+      direction_request: renderer/direction_request
+      direction_image: renderer/direction_rgb
+      point_request: keypoints/point_request
+      keypoint_image: keypoints/annotated
+      candidate_set: sampler/candidates
+      affordance_rgb: renderer/affordance_rgb
+      obstacle_map: renderer/obstacle_map_plus
+
+  - id: sampler
+    operator: pivot-sampler
+    config:
+      pivot: {images: map_and_affordance_rgb, label: pivot_m_iaff}
+    inputs:
+      task: sim/task
+      affordance_point: executor/affordance_point
+      x_free: local_map/x_free
+      ranking: executor/ranking
+
+  - id: ik
+    operator: ik-validator
+    config: {repo_root: ..}
+    inputs:
+      base_pose: executor/validator_pose
+      ground_truth: executor/validator_truth
+      occupancy: executor/validator_map
