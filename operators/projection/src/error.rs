@@ -18,6 +18,10 @@ pub enum ProjectionError {
     TargetOutsideImage { point: [f64; 3], pixel: Option<[f64; 2]>, width: u32, height: u32 },
     #[error("the object centroid c_t (world {centroid:?}) lies outside the occupancy map")]
     ObjectOutsideMap { centroid: [f64; 2] },
+    #[error("the affordance point g (world {point:?}) lies outside the X_free grid")]
+    AffordancePointOutsideMap { point: [f64; 2] },
+    #[error("the round record is unusable: {0}")]
+    InvalidRoundRecord(String),
     #[error("footprint cell [{col}, {row}] lies outside the {width}x{height} occupancy grid")]
     FootprintCellOutsideMap { col: u32, row: u32, width: u32, height: u32 },
     #[error("the footprint's grid {footprint} differs from the occupancy grid {occupancy}")]

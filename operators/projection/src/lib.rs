@@ -7,7 +7,9 @@
 //! * [`obstacle_map`]: the heading-aligned Obstacle Map+ (M_local^+) with R_t, the robot, the
 //!   arrows, "A", the fan F_t and numbered candidates.
 //! * [`keypoints`]: the keypoint clusterer (per-pixel features, cosine k-means, pruning).
-//! * [`operators`]: the `arrow-renderer` and `keypoint-clusterer` operators.
+//! * [`heatmap`]: heat maps of a round's candidate distribution p(x) on X_free around g, with
+//!   the shown candidates, the VLM's picks, g and the semantic centre (the paper's figures).
+//! * [`operators`]: the `arrow-renderer`, `keypoint-clusterer` and `round-heatmap` operators.
 //!
 //! Everything draws with the embedded bitmap [`font`] on a plain RGB [`canvas`] and is
 //! encoded to PNG; no system font, no GPU.
@@ -19,6 +21,7 @@ pub mod canvas;
 pub mod captured;
 pub mod error;
 pub mod font;
+pub mod heatmap;
 pub mod keypoints;
 pub mod kmeans;
 pub mod obstacle_map;

@@ -1,4 +1,5 @@
-//! The thin `Operator` wrappers around the cores: `arrow-renderer` and `keypoint-clusterer`.
+//! The thin `Operator` wrappers around the cores: `arrow-renderer`, `keypoint-clusterer` and
+//! `round-heatmap`.
 //! They keep the latest sensor messages, run a core when its trigger arrives (and every input it
 //! needs is there), and send what the core returns.
 //!
@@ -28,6 +29,15 @@
 //! `vlm_requests` is on. Outputs: `keypoints` (Keypoints), `annotated` (EncodedImage, PNG), and
 //! `point_request` (PointRequest, when `vlm_requests`; `step` as for the renderer), sent just
 //! before its `annotated` image.
+//!
+//! # `round-heatmap`
+//! Inputs: `x_free` (OccupancyGrid, X_free: 0 = free, 100 = not, 255 = unknown) and `rounds`
+//! (RoundRecord, from the sampler; the trigger). Output: `heatmap` (EncodedImage, PNG), one per
+//! `RoundRecord`, drawn on the latest X_free by [`crate::heatmap::render_round_heatmap`].
+//! Records that come before any X_free are held (at most
+//! [`crate::heatmap::MAX_HELD_RECORDS`]); if the inputs end with records still held, the
+//! operator fails naming how many were dropped. Config: [`crate::heatmap::HeatmapStyle`]
+//! (`crop_radius_m` 2.5, `size_px` 400, `blur_cells` 1).
 
 use dataflow_api::geometry::{Cell, GridFrame};
 use dataflow_api::message::Message;
@@ -48,6 +58,7 @@ use crate::affordance_rgb::{ArrowDrawing, RgbFrame, RgbRendering, RgbStyle, rend
 use crate::arrows::{ArrowLayoutConfig, ArrowScene, FloorArrow, Variant, layout_arrows};
 use crate::canvas::Canvas;
 use crate::error::ProjectionError;
+use crate::heatmap::{RoundHeatmapConfig, RoundHeatmapOp};
 use crate::keypoints::{ClusterConfig, FeatureFrame, SensorFeatures, SensorFeaturesConfig, cluster_keypoints};
 use crate::obstacle_map::{MapOverlay, MapStyle, render_obstacle_map};
 
@@ -509,7 +520,7 @@ impl Operator for KeypointClustererOp {
 
 // ---------------------------------------------------------------- registration
 
-pub(crate) fn descriptors() -> [OperatorDescriptor; 2] {
+pub(crate) fn descriptors() -> [OperatorDescriptor; 3] {
     [
         OperatorDescriptor {
             name: "arrow-renderer",
@@ -537,6 +548,20 @@ pub(crate) fn descriptors() -> [OperatorDescriptor; 2] {
                 let c: KeypointClustererConfig = parse_config(v)?;
                 c.cluster.validate().map_err(|e| ConfigError(e.to_string()))?;
                 Ok(Box::new(KeypointClustererOp::new(c)))
+            },
+        },
+        OperatorDescriptor {
+            name: "round-heatmap",
+            summary: "heat map PNG of a round's candidate distribution p(x) on X_free around g, with shown candidates, VLM picks, g and mu",
+            ports: |v| {
+                let c: RoundHeatmapConfig = parse_config(v)?;
+                c.validate().map_err(|e| ConfigError(e.to_string()))?;
+                Ok(c.ports())
+            },
+            build: |v| {
+                let c: RoundHeatmapConfig = parse_config(v)?;
+                c.validate().map_err(|e| ConfigError(e.to_string()))?;
+                Ok(Box::new(RoundHeatmapOp::new(c)))
             },
         },
     ]
