@@ -171,7 +171,12 @@ pub fn check_record(record: &RoundRecord) -> Result<(), ProjectionError> {
             return Err(ProjectionError::InvalidRoundRecord(format!("scored entry {i} has a negative weight w(x) = {}", s[2])));
         }
     }
-    if !record.scored.is_empty() && !(record.scored.iter().map(|s| s[2]).sum::<f64>() > 0.0) {
+    // Weights are finite and >= 0 here, so the sum is 0 exactly when every weight is.
+    let total: f64 = record.scored.iter().map(|s| s[2]).sum();
+    if !total.is_finite() {
+        return Err(ProjectionError::NonFinite { what: "scored", value: format!("the sum of the {} weights overflows to {total}", record.scored.len()) });
+    }
+    if !record.scored.is_empty() && total <= 0.0 {
         return Err(ProjectionError::InvalidRoundRecord(format!(
             "all {} scored weights are 0, so p(x) = w(x) / sum w is undefined",
             record.scored.len()
@@ -734,6 +739,9 @@ mod tests {
             let e = render_round_heatmap(&grid, &r, &style).expect_err(name);
             assert!(e.to_string().contains(names), "{name}: {e}");
         }
+        let mut huge = record();
+        huge.scored.iter_mut().for_each(|s| s[2] = f64::MAX);
+        assert!(matches!(render_round_heatmap(&grid, &huge, &style), Err(ProjectionError::NonFinite { what: "scored", .. })));
         let mut zero = record();
         zero.scored.iter_mut().for_each(|s| s[2] = 0.0);
         assert!(matches!(render_round_heatmap(&grid, &zero, &style), Err(ProjectionError::InvalidRoundRecord(_))));
