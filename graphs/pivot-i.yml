@@ -48,6 +48,7 @@ nodes:
       candidate_ranking: vlm/candidate_ranking
       placement: sampler/placement
       validation: ik/result
+      heatmap: heatmap/heatmap
 
   - id: navigation
     operator: coarse-navigation
@@ -131,6 +132,12 @@ nodes:
       x_free: local_map/x_free
       ranking: executor/ranking
       camera: executor/camera_info
+
+  - id: heatmap
+    operator: round-heatmap
+    inputs:
+      x_free: local_map/x_free
+      rounds: sampler/rounds
 
   - id: ik
     operator: ik-validator

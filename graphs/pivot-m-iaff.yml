@@ -49,6 +49,7 @@ nodes:
       direction_rgb: renderer/direction_rgb
       affordance_rgb: renderer/affordance_rgb
       obstacle_map_plus: renderer/obstacle_map_plus
+      heatmap: heatmap/heatmap
 
   - id: navigation
     operator: coarse-navigation
@@ -134,6 +135,12 @@ nodes:
       affordance_point: executor/affordance_point
       x_free: local_map/x_free
       ranking: executor/ranking
+
+  - id: heatmap
+    operator: round-heatmap
+    inputs:
+      x_free: local_map/x_free
+      rounds: sampler/rounds
 
   - id: ik
     operator: ik-validator

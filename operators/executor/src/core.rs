@@ -245,17 +245,21 @@ impl EpisodeExecutor {
         &mut self.steps[self.step]
     }
 
-    /// Ends the trial with a failure at the current step.
-    fn fail(&mut self, reason: String, out: &mut Vec<Action>) {
+    /// Ends the trial with a failure at the current step; `kind` is the report's `failure_kind`.
+    fn fail(&mut self, kind: &str, reason: String, out: &mut Vec<Action>) {
         if self.task.is_some() {
             self.current_report().failure = Some(reason.clone());
         }
-        self.finish_trial(Some(reason), out);
+        self.finish_trial(Some((kind.to_string(), reason)), out);
     }
 
-    fn finish_trial(&mut self, failure: Option<String>, out: &mut Vec<Action>) {
+    fn finish_trial(&mut self, failure: Option<(String, String)>, out: &mut Vec<Action>) {
         let episode = self.episode.clone().expect("a trial is running");
         let success = failure.is_none();
+        let (failure_kind, failure) = match failure {
+            Some((kind, reason)) => (kind, Some(reason)),
+            None => (String::new(), None),
+        };
         let reason = failure.map(|f| if self.task.is_some() { format!("step {}: {f}", self.step) } else { f }).unwrap_or_default();
         let report = TrialReport {
             task: episode.task.clone(),
@@ -263,6 +267,7 @@ impl EpisodeExecutor {
             success,
             line: trial_line(&episode, &self.steps, success, &reason, self.simulated_vlm),
             reason,
+            failure_kind,
             steps: self.steps.clone(),
             simulated_vlm: self.simulated_vlm,
         };
@@ -301,13 +306,13 @@ impl EpisodeExecutor {
         match self.phase.clone() {
             Phase::Resetting => {
                 if !outcome.ok {
-                    return self.fail(format!("reset refused: {}", refused(&outcome)), out);
+                    return self.fail("reset", format!("reset refused: {}", refused(&outcome)), out);
                 }
                 let (Some(task), Some(truth)) = (reply.task, reply.truth) else {
-                    return self.fail("reset: the bridge sent no task or ground truth".into(), out);
+                    return self.fail("reset", "reset: the bridge sent no task or ground truth".into(), out);
                 };
                 if task.steps.is_empty() || truth.steps.len() != task.steps.len() {
-                    return self.fail(format!("reset: task has {} steps, ground truth {}", task.steps.len(), truth.steps.len()), out);
+                    return self.fail("reset", format!("reset: task has {} steps, ground truth {}", task.steps.len(), truth.steps.len()), out);
                 }
                 self.task = Some(task);
                 self.truth = Some(truth);
@@ -316,12 +321,13 @@ impl EpisodeExecutor {
             }
             Phase::MovingToGoal => {
                 if !outcome.ok {
-                    return self.fail(format!("coarse navigation goal refused by the simulator: {}", refused(&outcome)), out);
+                    return self.fail("navigation", format!("coarse navigation goal refused by the simulator: {}", refused(&outcome)), out);
                 }
                 let object = self.task.as_ref().expect("task").steps[self.step].object.clone();
                 let pixels = reply.visible_pixels.get(&object).copied().unwrap_or(0);
                 if pixels < self.min_target_pixels {
                     return self.fail(
+                        "not_in_view",
                         format!("`{object}` not in view after coarse navigation ({pixels} px < {} px): the method cannot run", self.min_target_pixels),
                         out,
                     );
@@ -332,7 +338,7 @@ impl EpisodeExecutor {
             }
             Phase::MovingToPlacement { pose } => {
                 if !outcome.ok {
-                    return self.fail(format!("base placement ({}) refused by the simulator: {}", fmt_pose(&pose), refused(&outcome)), out);
+                    return self.fail("placement_refused", format!("base placement ({}) refused by the simulator: {}", fmt_pose(&pose), refused(&outcome)), out);
                 }
                 let at = self.base_pose.unwrap_or(pose);
                 self.phase = Phase::Validating { pose: at };
@@ -342,11 +348,12 @@ impl EpisodeExecutor {
                 let report = self.current_report();
                 report.measured = outcome.measured.clone();
                 if !outcome.ok {
-                    return self.fail(format!("execute refused: {}", refused(&outcome)), out);
+                    return self.fail("execute_refused", format!("execute refused: {}", refused(&outcome)), out);
                 }
                 if outcome.success != Some(true) {
                     let why = outcome.failure.as_ref().map(|f| format!("{}: {}", f.kind, f.detail)).unwrap_or_else(|| "success test not passed".into());
-                    return self.fail(format!("execution failed: {why}"), out);
+                    let kind = format!("execution_{}", outcome.failure.as_ref().map_or("failed", |f| f.kind.as_str()));
+                    return self.fail(&kind, format!("execution failed: {why}"), out);
                 }
                 self.current_report().success = true;
                 self.step += 1;
@@ -384,7 +391,7 @@ impl EpisodeExecutor {
                 out.push(Action::Navigate { target });
                 return;
             }
-            return self.fail(format!("coarse navigation planned from a stale pose {} times", attempts + 1), out);
+            return self.fail("navigation", format!("coarse navigation planned from a stale pose {} times", attempts + 1), out);
         }
         match plan.outcome {
             NavigationOutcome::Reached(path) => {
@@ -393,7 +400,7 @@ impl EpisodeExecutor {
                 self.phase = Phase::MovingToGoal;
                 self.command(|request_id| SimCommand::MoveBase { request_id, pose: goal }, out);
             }
-            NavigationOutcome::Failed(f) => self.fail(format!("coarse navigation failed: {:?}: {}", f.kind, f.detail), out),
+            NavigationOutcome::Failed(f) => self.fail("navigation", format!("coarse navigation failed: {:?}: {}", f.kind, f.detail), out),
         }
     }
 
@@ -411,10 +418,12 @@ impl EpisodeExecutor {
             }
             PlacementOutcome::Failed(f) => {
                 let mut reason = format!("base placement failed: {:?}: {}", f.kind, f.detail);
+                let mut kind = "placement";
                 if let Some(d) = self.direction.as_ref().filter(|d| d.skip_trial) {
                     reason = format!("no approach direction (VLM votes {:?}, {:?}); {reason}", d.votes, d.outcome);
+                    kind = "no_direction";
                 }
-                self.fail(reason, out);
+                self.fail(kind, reason, out);
             }
         }
     }
@@ -438,12 +447,13 @@ impl EpisodeExecutor {
                 self.command(|request_id| SimCommand::Execute { request_id, step, trajectory }, out);
             }
             (_, _) => {
+                let validator_kind = result.failure.as_ref().and_then(|f| serde_json::to_value(f.kind).ok()).and_then(|v| v.as_str().map(String::from));
                 let why = match &result.failure {
-                    Some(f) => format!("{}: {}", serde_json::to_value(f.kind).ok().and_then(|v| v.as_str().map(String::from)).unwrap_or_default(), f.detail),
+                    Some(f) => format!("{}: {}", validator_kind.as_deref().unwrap_or_default(), f.detail),
                     None => "no trajectory".into(),
                 };
                 self.current_report().ik = Some(format!("failed {why}"));
-                self.fail(format!("IK validation failed: {why}"), out);
+                self.fail(&format!("ik_{}", validator_kind.as_deref().unwrap_or("no_trajectory")), format!("IK validation failed: {why}"), out);
             }
         }
     }
@@ -707,29 +717,29 @@ mod tests {
     #[test]
     fn failures_become_fail_lines_and_the_next_trial_starts() {
         type Drive = fn(&mut EpisodeExecutor, u64) -> Vec<Action>;
-        let cases: [(&str, Drive, &str); 7] = [
-            ("reset refused", |ex, id| ex.handle(reply(outcome(id, "reset", false, None), START, &["can"], 0)), "reset refused"),
+        let cases: [(&str, Drive, &str, &str); 7] = [
+            ("reset refused", |ex, id| ex.handle(reply(outcome(id, "reset", false, None), START, &["can"], 0)), "reset refused", "reset"),
             ("navigation fails", |ex, id| {
                 ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
                 ex.handle(plan([0.0, 1.0], START, None))
-            }, "coarse navigation failed"),
+            }, "coarse navigation failed", "navigation"),
             ("goal refused", |ex, id| {
                 ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
                 let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
                 ex.handle(reply(outcome(last_request(&a), "move_base", false, None), START, &["can"], 100))
-            }, "goal refused"),
+            }, "goal refused", "navigation"),
             ("not in view", |ex, id| {
                 ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
                 let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
                 ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, &["can"], 3))
-            }, "not in view"),
+            }, "not in view", "not_in_view"),
             ("no free cell", |ex, id| {
                 ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
                 let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
                 ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, &["can"], 100));
                 ex.handle(Event::Direction(DirectionDecision { step: 0, votes: vec![Some(-1), Some(-1), Some(3)], outcome: DirectionOutcome::Uncertain, arrow: None, world_yaw: None, skip_trial: true, simulated: true }));
                 ex.handle(placement(None))
-            }, "no approach direction"),
+            }, "no approach direction", "no_direction"),
             ("ik fails", |ex, id| {
                 ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
                 let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
@@ -737,7 +747,7 @@ mod tests {
                 let a = ex.handle(placement(Some(PLACE)));
                 ex.handle(reply(outcome(last_request(&a), "move_base", true, None), PLACE, &["can"], 100));
                 ex.handle(validation(PLACE, false))
-            }, "IK validation failed: out_of_reach"),
+            }, "IK validation failed: out_of_reach", "ik_out_of_reach"),
             ("execution fails", |ex, id| {
                 ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
                 let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
@@ -746,9 +756,9 @@ mod tests {
                 ex.handle(reply(outcome(last_request(&a), "move_base", true, None), PLACE, &["can"], 100));
                 let a = ex.handle(validation(PLACE, true));
                 ex.handle(reply(outcome(last_request(&a), "execute", true, Some(false)), PLACE, &["can"], 100))
-            }, "execution failed: base_collision"),
+            }, "execution failed: base_collision", "execution_base_collision"),
         ];
-        for (name, drive, expect) in cases {
+        for (name, drive, expect, kind) in cases {
             let episodes = vec![Episode { task: "t".into(), trial: 0 }, Episode { task: "u".into(), trial: 3 }];
             let mut ex = EpisodeExecutor::new(episodes, 50, 2);
             let id = last_request(&ex.handle(Event::Start));
@@ -756,6 +766,7 @@ mod tests {
             let r = reports(&a);
             assert_eq!(r.len(), 1, "{name}: {a:?}");
             assert!(!r[0].success && r[0].reason.contains(expect), "{name}: {}", r[0].reason);
+            assert_eq!(r[0].failure_kind, kind, "{name}");
             assert!(r[0].line.contains("FAIL") && r[0].line.contains(expect), "{name}: {}", r[0].line);
             assert!(matches!(a.last(), Some(Action::Command(SimCommand::Reset { trial: 3, .. }))), "{name}: next trial starts: {a:?}");
         }

@@ -20,8 +20,9 @@
 //! coarse navigation), `direction` (DirectionDecision), `affordance_point` (PointChoice),
 //! `candidate_ranking` (CandidateRanking), `placement` (BasePlacement), `validation`
 //! (ValidationResult), `direction_rgb` (the 12-arrow direction query), `affordance_rgb` and
-//! `obstacle_map_plus` (EncodedImage PNGs from the arrow renderer, saved to `output_dir` as
-//! `<task>_trial<n>_step<k>_<image>[_round<r>].png`).
+//! `obstacle_map_plus` (EncodedImage PNGs from the arrow renderer) and `heatmap` (the
+//! `round-heatmap` operator's candidate distribution per round), saved to `output_dir` as
+//! `<task>_trial<n>_step<k>_<image>[_round<r>].png`.
 //!
 //! Outputs: `sim_command` (SimCommand); the gated sensors above; `nav_map`, `nav_pose`,
 //! `nav_target` (Points: p_t) for coarse navigation; `object_center` (Points: the step's
@@ -81,6 +82,9 @@ pub struct ExecutorConfig {
     /// A file that gets every `TrialReport` as one JSON line, written and flushed as each
     /// trial ends (truncated at start; relative to the graph file's folder). Default none.
     pub report_file: Option<PathBuf>,
+    /// Only these trials' images go to `output_dir` (a benchmark keeps the figures of one
+    /// trial per task, not thousands of PNGs). Default none: every trial's.
+    pub image_trials: Option<Vec<u32>>,
 }
 
 impl Default for ExecutorConfig {
@@ -94,6 +98,7 @@ impl Default for ExecutorConfig {
             coarse_navigation: true,
             await_direction: true,
             report_file: None,
+            image_trials: None,
         }
     }
 }
@@ -125,6 +130,7 @@ fn ports(_config: &ExecutorConfig) -> Ports {
         PortSpec::new("direction_rgb", &ENCODED_IMAGE),
         PortSpec::new("affordance_rgb", &ENCODED_IMAGE),
         PortSpec::new("obstacle_map_plus", &ENCODED_IMAGE),
+        PortSpec::new("heatmap", &ENCODED_IMAGE),
     ]);
     let mut outputs = vec![PortSpec::new("sim_command", &<SimCommand as Message>::KIND)];
     outputs.extend(SENSORS.iter().map(|(n, k)| PortSpec::new(n, k)));
@@ -156,7 +162,7 @@ pub struct ExecutorOp {
     truth: Option<GroundTruth>,
     /// An outcome waiting for the rest of its reply.
     pending_outcome: Option<Outcome>,
-    /// Obstacle Map+ images saved per step (for their file names).
+    /// Per-round images (Obstacle Map+, heat map) saved per step and image (for their names).
     saved_maps: BTreeMap<String, u32>,
     trigger_delay: std::time::Duration,
     /// Steps (task, trial, step) whose affordance points may go to the sampler.
@@ -172,6 +178,9 @@ pub struct ExecutorOp {
     /// `report_file`, open once the node starts.
     report_file: Option<(PathBuf, std::fs::File)>,
     report_path: Option<PathBuf>,
+    image_trials: Option<Vec<u32>>,
+    /// The step placed last (images may come after its placement).
+    last_placing: Option<crate::core::StepLabel>,
 }
 
 fn failed(e: impl std::fmt::Display) -> OperatorError {
@@ -197,6 +206,8 @@ impl ExecutorOp {
             await_direction: config.await_direction,
             report_file: None,
             report_path: config.report_file.clone(),
+            image_trials: config.image_trials.clone(),
+            last_placing: None,
         }
     }
 
@@ -220,6 +231,9 @@ impl ExecutorOp {
 
     fn run(&mut self, event: Event, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         let actions = self.core.handle(event);
+        if let Some(label) = self.core.placing() {
+            self.last_placing = Some(label);
+        }
         let mut flow = Flow::Continue;
         for action in actions {
             match action {
@@ -319,12 +333,17 @@ impl ExecutorOp {
 
     fn save_png(&mut self, what: &str, msg: &Received<'_>) -> Result<(), OperatorError> {
         let image: EncodedImage = msg.decode()?;
-        let (Some(dir), Some(label)) = (&self.output_dir, self.core.placing()) else { return Ok(()) };
+        // Images of a step may arrive after its placement (the final round's heat map is drawn
+        // by another node): they belong to the step placed last.
+        let (Some(dir), Some(label)) = (&self.output_dir, self.core.placing().or_else(|| self.last_placing.clone())) else { return Ok(()) };
+        if self.image_trials.as_ref().is_some_and(|t| !t.contains(&label.trial)) {
+            return Ok(());
+        }
         let stem = format!("{}_trial{}_step{}", label.task, label.trial, label.step);
-        let name = if what == "obstacle_map_plus" {
-            let n = self.saved_maps.entry(stem.clone()).or_insert(0);
+        let name = if what == "obstacle_map_plus" || what == "heatmap" {
+            let n = self.saved_maps.entry(format!("{stem}_{what}")).or_insert(0);
             *n += 1;
-            format!("{stem}_obstacle_map_plus_round{n}.png")
+            format!("{stem}_{what}_round{n}.png")
         } else {
             format!("{stem}_{what}.png")
         };
@@ -412,7 +431,7 @@ impl Operator for ExecutorOp {
             }
             "placement" => self.run(Event::Placement(msg.decode()?), ctx),
             "validation" => self.run(Event::Validation(msg.decode()?), ctx),
-            "direction_rgb" | "affordance_rgb" | "obstacle_map_plus" => {
+            "direction_rgb" | "affordance_rgb" | "obstacle_map_plus" | "heatmap" => {
                 let what = msg.input.to_string();
                 self.save_png(&what, &msg)?;
                 if what == "affordance_rgb"

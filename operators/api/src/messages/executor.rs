@@ -44,6 +44,12 @@ pub struct TrialReport {
     pub success: bool,
     /// The first failure (stage and cause), or "" on success.
     pub reason: String,
+    /// The failure's kind, a stable slug for tables ("" on success): `reset`, `navigation`,
+    /// `not_in_view`, `no_direction`, `placement`, `placement_refused`, `ik_<validator kind>`
+    /// (e.g. `ik_joint_limits`), `execute_refused`, `execution_<simulator kind>` (e.g.
+    /// `execution_arm_collision`).
+    #[serde(default)]
+    pub failure_kind: String,
     pub steps: Vec<StepReport>,
     /// Whether any VLM answer of this trial came from the simulated VLM.
     pub simulated_vlm: bool,
