@@ -26,7 +26,7 @@ ARM_JOINTS: tuple[str, ...] = ("torso_lift_joint",) + tuple(f"arm_left_{i}_joint
 # A tucked pose for both arms (TIAGo's "home"), torso half up, head tilted down at the workspace.
 HOME_ARM = (0.2, -1.17, -0.2, 1.94, -1.57, 1.37, 0.0)  # TIAGo home, arm_2 clipped to its limit
 HOME_TORSO = 0.15
-HEAD_TILT = -0.4
+HEAD_TILT = -0.6
 GRASP_LINK = "hand_left_grasping_frame"
 CAMERA_LINK = "xtion_rgb_optical_frame"
 # Hand links: the only links allowed to touch the part they grasp.

@@ -73,11 +73,13 @@ enum Cmd {
     },
     /// Run a benchmark program; writes target/bench/<name>.json.
     Bench {
-        /// transport, backproject, planner, projection, vlm, ik
+        /// transport, backproject, planner, projection, vlm, ik, tasks
         name: String,
         /// Frames / samples per measured series.
         #[arg(long)]
         samples: Option<usize>,
+        #[command(flatten)]
+        tasks: TasksArgs,
     },
     #[command(name = "__node", hide = true)]
     Node {
@@ -96,8 +98,73 @@ enum Cmd {
     BenchPeer { mode: String, id: String, endpoint: String, frames: usize },
 }
 
+/// Options of `dataflow bench tasks` (Tables 1 and 2 on the simulator).
+#[derive(clap::Args, Debug)]
+pub struct TasksArgs {
+    /// tasks: trials per task (trials first-trial .. first-trial + N).
+    #[arg(long, default_value_t = 20)]
+    trials: u32,
+    /// tasks: the first trial index.
+    #[arg(long, default_value_t = 0)]
+    first_trial: u32,
+    /// tasks: methods (graphs/<id>.yml), comma-separated; default all ten.
+    #[arg(long, value_delimiter = ',')]
+    methods: Vec<String>,
+    /// tasks: tasks, comma-separated; default all five.
+    #[arg(long = "tasks", value_delimiter = ',')]
+    task_names: Vec<String>,
+    /// tasks: the run seed passed to every graph run.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// tasks: graph runs at once.
+    #[arg(long, default_value_t = 2)]
+    jobs: usize,
+    /// tasks: noise scales of the simulated VLM for the sweep (1 = its defaults).
+    #[arg(long, value_delimiter = ',', default_values_t = [0.0, 1.0, 2.0])]
+    noise_levels: Vec<f64>,
+    /// tasks: methods swept over the noise levels; `none` for no sweep.
+    #[arg(long, value_delimiter = ',', default_values_t = ["ours".to_string(), "pivot-m-iaff".to_string(), "pivot-i".to_string()])]
+    sweep_methods: Vec<String>,
+    /// tasks: camera size WxH for every run (default: the graphs' 1280x720).
+    #[arg(long)]
+    camera: Option<String>,
+    /// tasks: the repository root (where graphs/ is).
+    #[arg(long, default_value = ".")]
+    repo: PathBuf,
+}
+
+impl TasksArgs {
+    fn options(&self) -> Result<crate::bench_tasks::TasksOptions> {
+        let mut o = crate::bench_tasks::TasksOptions::new(self.repo.clone(), bench::out_dir());
+        o.trials = self.trials;
+        o.first_trial = self.first_trial;
+        if !self.methods.is_empty() {
+            o.methods = self.methods.clone();
+        }
+        if !self.task_names.is_empty() {
+            // In the paper's column order, whatever order they were given in.
+            o.tasks = dataflow_executor::core::TASKS.iter().filter(|t| self.task_names.iter().any(|n| n == *t)).map(|t| t.to_string()).collect();
+            if let Some(bad) = self.task_names.iter().find(|n| !dataflow_executor::core::TASKS.contains(&n.as_str())) {
+                anyhow::bail!("--tasks: unknown task `{bad}`; tasks: {}", dataflow_executor::core::TASKS.join(", "));
+            }
+        }
+        o.seed = self.seed;
+        o.jobs = self.jobs;
+        o.noise_levels = self.noise_levels.clone();
+        o.sweep_methods = if self.sweep_methods == ["none"] { vec![] } else { self.sweep_methods.clone() };
+        o.camera = match &self.camera {
+            None => None,
+            Some(c) => {
+                let (w, h) = c.split_once('x').context("--camera: expected WxH, e.g. 320x180")?;
+                Some((w.parse().context("--camera width")?, h.parse().context("--camera height")?))
+            }
+        };
+        Ok(o)
+    }
+}
+
 /// The benchmark programs of `dataflow bench`.
-pub const BENCHES: &[&str] = &["transport", "backproject", "planner", "projection", "vlm", "ik"];
+pub const BENCHES: &[&str] = &["transport", "backproject", "planner", "projection", "vlm", "ik", "tasks"];
 
 pub fn main() -> i32 {
     let cli = Cli::parse();
@@ -201,8 +268,15 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
             }
             Ok(0)
         }
-        Cmd::Bench { name, samples } => {
+        Cmd::Bench { name, samples, tasks } => {
             let summary = match name.as_str() {
+                "tasks" => {
+                    let summary = crate::bench_tasks::run(&tasks.options()?)?;
+                    let path = bench::write_summary(&name, &summary)?;
+                    eprintln!("wrote {} and {}", path.display(), bench::out_dir().join("tasks.md").display());
+                    print!("{}", std::fs::read_to_string(bench::out_dir().join("tasks.md"))?);
+                    return Ok(if summary["runs_failed"].as_array().is_some_and(|a| a.is_empty()) { 0 } else { 1 });
+                }
                 "transport" => bench::transport(samples.unwrap_or(200))?,
                 "backproject" => {
                     let mut opts = dataflow_perception::bench::BackprojectBench::default();

@@ -8,11 +8,13 @@
 //! The binary is a thin `main` around [`cli::main`], so the whole CLI is testable in-process.
 
 pub mod bench;
+pub mod bench_tasks;
 pub mod cli;
 pub mod graph;
 pub mod node;
 pub mod plan;
 pub mod record;
+pub mod recorded_sensors;
 pub mod replay;
 pub mod spec;
 pub mod supervisor;
@@ -29,5 +31,6 @@ pub fn registry() -> dataflow_api::Registry {
     dataflow_vlm::register(&mut r);
     dataflow_kinematics::register(&mut r);
     dataflow_executor::register(&mut r);
+    recorded_sensors::register(&mut r);
     r
 }

@@ -219,3 +219,55 @@ fn reference_recording_replays_and_a_perturbed_operator_does_not() {
     assert!(out.contains("output `candidates`: message 0 differs"), "{out}");
     assert!(out.contains("replay: 9 of 10 nodes reproduced their recorded outputs"), "{out}");
 }
+
+/// The same graph with a recording as the sensor source: `graphs/ours-recorded-sensors.yml`
+/// is the default graph with node `sim` swapped for `recorded-sensors`. It reproduces the
+/// recorded episode's trial report exactly; a changed method asks the recording for a command
+/// it never saw, and the run stops naming both.
+#[test]
+fn the_default_graph_runs_on_a_recording_in_place_of_the_simulator() {
+    let _turn = serial();
+    // Every node but `sim` is the default graph's (operator, inputs, config; the executor's
+    // episodes and output folder and the validator's repo root are the file's own).
+    let nodes = |file: &str| -> Vec<yaml_serde::Value> {
+        let v: yaml_serde::Value = yaml_serde::from_str(&std::fs::read_to_string(repo().join(file)).unwrap()).unwrap();
+        v["nodes"].as_sequence().unwrap().clone()
+    };
+    let (default, recorded) = (nodes("dataflow.yml"), nodes("graphs/ours-recorded-sensors.yml"));
+    assert_eq!(default.len(), recorded.len());
+    for (d, r) in default.iter().zip(&recorded) {
+        assert_eq!(d["id"], r["id"]);
+        if d["id"] == "sim" {
+            assert_eq!(r["operator"].as_str(), Some("recorded-sensors"));
+            continue;
+        }
+        assert_eq!(d["operator"], r["operator"], "{:?}", d["id"]);
+        assert_eq!(d["inputs"], r["inputs"], "{:?}", d["id"]);
+        let own = |n: &yaml_serde::Value| {
+            let mut c = n["config"].clone();
+            if let Some(m) = c.as_mapping_mut() {
+                for k in ["episodes", "output_dir", "repo_root"] {
+                    m.remove(k);
+                }
+            }
+            c
+        };
+        assert_eq!(own(d), own(r), "{:?}", d["id"]);
+    }
+
+    let rec = repo().join("recordings/open_cabinet_t0_320x180.mcap");
+    let recorded_report = dataflow::record::read_messages(&rec).unwrap().into_iter().find(|m| m.topic == "/executor/report").expect("a recorded report");
+    let report: serde_json::Value = serde_json::from_slice(&recorded_report.body).unwrap();
+    let g = repo().join("graphs/ours-recorded-sensors.yml");
+    let o = run(&["run", g.to_str().unwrap()]);
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    assert!(out.contains("sensors from the RECORDING"), "the stand-in says what it is: {out}");
+    let line = report["line"].as_str().unwrap();
+    assert!(out.contains(&format!("[executor] {line}")), "expected the recorded line `{line}` in:\n{out}");
+
+    let o = run(&["run", g.to_str().unwrap(), "--set", "sampler.sampler.r_star=0.6"]);
+    let out = text(&o);
+    assert_ne!(o.status.code(), Some(0), "{out}");
+    assert!(out.contains("differs from the recording: recorded {\"type\":\"move_base\""), "{out}");
+}

@@ -3,7 +3,8 @@
 //!   facing the object;
 //! * the fixed-distance baselines (Object Center / Affordance Point + A* / RRT*): the planner
 //!   reaches the nearest collision-free pose at r* = 0.7 m from the target point (the object
-//!   centre c_t or the affordance point g), restricted to X_free, facing the target.
+//!   centre c_t or the affordance point g), restricted to X_free, facing the target with the
+//!   arm (as the sampler's placements).
 
 use dataflow_api::messages::planning::{PathPlanner, PlannedPath};
 use dataflow_api::messages::sensor::{OccupancyGrid, Pose2};
@@ -13,7 +14,7 @@ use crate::astar::{Goal, GoalShape, astar};
 use crate::error::{PlannerError, finite};
 use crate::grid::{FreeSpace, InflationConfig, NavGrid};
 use crate::rrt_star::{RrtStarConfig, rrt_star};
-use crate::sampler::facing;
+use crate::sampler::facing_with_arm;
 
 /// How the map is read and which planner runs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -41,8 +42,9 @@ impl PlannerSettings {
     }
 }
 
-/// Plans from `start` to `goal` with the configured planner; the goal pose faces `face`.
-pub fn plan(nav: &NavGrid, start: &Pose2, goal: &Goal, face: [f64; 2], settings: &PlannerSettings, seed: u64) -> Result<PlannedPath, PlannerError> {
+/// Plans from `start` to `goal` with the configured planner; the goal pose faces `face` with an
+/// arm mounted `arm_lateral_offset_m` left of the base axis (0: with the base centre, the camera).
+pub fn plan(nav: &NavGrid, start: &Pose2, goal: &Goal, face: [f64; 2], arm_lateral_offset_m: f64, settings: &PlannerSettings, seed: u64) -> Result<PlannedPath, PlannerError> {
     finite("start pose", &[start.x, start.y, start.yaw])?;
     finite("target point", &face)?;
     let s = [start.x, start.y];
@@ -60,7 +62,7 @@ pub fn plan(nav: &NavGrid, start: &Pose2, goal: &Goal, face: [f64; 2], settings:
         }
     };
     let end = *waypoints.last().unwrap_or(&s);
-    let goal_pose = facing(end, face)?;
+    let goal_pose = facing_with_arm(end, face, arm_lateral_offset_m)?;
     let length_m = waypoints.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum();
     Ok(PlannedPath { goal: goal_pose, waypoints, length_m, effort, stopped_by_time })
 }
@@ -77,7 +79,7 @@ pub fn coarse_navigation(
     finite("object position p_t", &p_t)?;
     let nav = settings.inflate(map)?;
     let goal = Goal::new(&nav, GoalShape::Annulus { centre: p_t, r_in: 0.0, r_out: reach }, None)?;
-    plan(&nav, start, &goal, p_t, settings, seed)
+    plan(&nav, start, &goal, p_t, 0.0, settings, seed)
 }
 
 /// The fixed-distance baselines: the nearest reachable pose at `r_star +- tolerance` from the
@@ -90,6 +92,7 @@ pub fn fixed_distance_placement(
     target: [f64; 2],
     r_star: f64,
     tolerance: f64,
+    arm_lateral_offset_m: f64,
     settings: &PlannerSettings,
     seed: u64,
 ) -> Result<PlannedPath, PlannerError> {
@@ -98,7 +101,7 @@ pub fn fixed_distance_placement(
     let free = x_free.map(FreeSpace::from_grid).transpose()?;
     let shape = GoalShape::Annulus { centre: target, r_in: (r_star - tolerance).max(0.0), r_out: r_star + tolerance };
     let goal = Goal::new(&nav, shape, free.as_ref())?;
-    plan(&nav, start, &goal, target, settings, seed)
+    plan(&nav, start, &goal, target, arm_lateral_offset_m, settings, seed)
 }
 
 #[cfg(test)]
@@ -142,7 +145,7 @@ mod tests {
         let x_free = grid_from(120, 120, 0.05, [0.0, 0.0], |_, y| y > 4.0);
         for planner in [PathPlanner::Astar, PathPlanner::RrtStar] {
             let settings = PlannerSettings { planner, ..PlannerSettings::default() };
-            let path = fixed_distance_placement(&room(), Some(&x_free), &start, [3.0, 4.3], 0.7, 0.05, &settings, 1).unwrap();
+            let path = fixed_distance_placement(&room(), Some(&x_free), &start, [3.0, 4.3], 0.7, 0.05, 0.0, &settings, 1).unwrap();
             let d = (path.goal.x - 3.0).hypot(path.goal.y - 4.3);
             assert!((d - 0.7).abs() <= 0.05 + 0.04, "{planner:?}: distance {d}");
             assert!(path.goal.y > 4.0, "{planner:?}: restricted to X_free: {:?}", path.goal);
@@ -167,6 +170,6 @@ mod tests {
         assert!(matches!(coarse_navigation(&closed, &start, [3.0, 4.0], 1.0, &rrt, 0), Err(PlannerError::GoalUnreachable { .. })));
         // X_free that excludes the whole ring.
         let none = grid_from(120, 120, 0.05, [0.0, 0.0], |_, _| false);
-        assert!(matches!(fixed_distance_placement(&room(), Some(&none), &start, [3.0, 4.0], 0.7, 0.05, &settings, 0), Err(PlannerError::NoGoalCell(_))));
+        assert!(matches!(fixed_distance_placement(&room(), Some(&none), &start, [3.0, 4.0], 0.7, 0.05, 0.0, &settings, 0), Err(PlannerError::NoGoalCell(_))));
     }
 }

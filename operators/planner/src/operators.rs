@@ -473,6 +473,9 @@ pub struct FixedDistanceConfig {
     pub use_x_free: bool,
     /// Kind of the `target` input (c_t or g). Default `points`.
     pub target_input: PointInput,
+    /// The placement faces the target with the arm mounted this far left of the base axis
+    /// (as the sampler's). Default `TIAGO_LEFT_ARM_OFFSET_M`.
+    pub arm_lateral_offset_m: f64,
     pub planning: PlannerSettings,
     pub seed: Option<u64>,
     /// Default "object_center+astar" style labels are the graph's business: e.g.
@@ -487,6 +490,7 @@ impl Default for FixedDistanceConfig {
             tolerance: 0.05,
             use_x_free: true,
             target_input: PointInput::Points,
+            arm_lateral_offset_m: crate::sampler::TIAGO_LEFT_ARM_OFFSET_M,
             planning: PlannerSettings::default(),
             seed: None,
             label: None,
@@ -662,7 +666,7 @@ impl FixedDistancePlacement {
         self.requests += 1;
         let seed = mix_seed(self.config.seed.unwrap_or_else(|| ctx.node_seed()), &format!("request-{}", self.requests));
         let c = &self.config;
-        let result = fixed_distance_placement(map, self.x_free.as_ref().filter(|_| c.use_x_free), &pose, target, c.r_star, c.tolerance, &c.planning, seed);
+        let result = fixed_distance_placement(map, self.x_free.as_ref().filter(|_| c.use_x_free), &pose, target, c.r_star, c.tolerance, c.arm_lateral_offset_m, &c.planning, seed);
         send_plan(ctx, self.requests, &c.planning, self.label(), Some(pose), target, result.as_ref().map_err(|e| e.to_failure()))?;
         let outcome = match result {
             Ok(path) => {

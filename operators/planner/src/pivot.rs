@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{PlannerError, finite};
 use crate::grid::FreeSpace;
-use crate::sampler::{Next, Step, draw_in_free_space, facing, mean_of, validate_ranking};
+use crate::sampler::{Next, Step, draw_in_free_space, facing_with_arm, mean_of, validate_ranking};
 
 /// PIVOT's parameters (the paper gives none for its baseline; these follow PIVOT's own setup:
 /// a few rounds of about ten annotated candidates, the fit to the top picks).
@@ -45,6 +45,9 @@ pub struct PivotConfig {
     pub max_draws: u64,
     /// PIVOT(I): `rgb`; PIVOT(M+, I_aff): `map_and_affordance_rgb`. Default `rgb`.
     pub images: PromptImages,
+    /// The final pose faces the target with the arm (as the sampler's; see
+    /// [`crate::sampler::facing_with_arm`]). Default `TIAGO_LEFT_ARM_OFFSET_M`.
+    pub arm_lateral_offset_m: f64,
     pub label: Option<String>,
 }
 
@@ -58,6 +61,7 @@ impl Default for PivotConfig {
             min_std: 0.05,
             max_radius: None,
             max_draws: 200_000,
+            arm_lateral_offset_m: crate::sampler::TIAGO_LEFT_ARM_OFFSET_M,
             images: PromptImages::Rgb,
             label: None,
         }
@@ -243,7 +247,7 @@ impl Pivot {
         }
         // The last round's best pick; it was drawn in X_free.
         let best = r.set.candidates[picks[0]].index;
-        let outcome = match facing(points[0], r.target) {
+        let outcome = match facing_with_arm(points[0], r.target, self.config.arm_lateral_offset_m) {
             Ok(pose) => PlacementOutcome::Placed(Placed {
                 pose,
                 kept: vec![best],

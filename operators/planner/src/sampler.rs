@@ -71,6 +71,9 @@ pub struct SamplerConfig {
     pub final_drop: usize,
     /// The images the ranker shows (the paper: Obstacle Map+ with the Affordance RGB).
     pub images: PromptImages,
+    /// The final pose faces g with the arm mounted this far left of the base axis (see
+    /// [`facing_with_arm`]). Default [`TIAGO_LEFT_ARM_OFFSET_M`]; 0 faces g with the base centre.
+    pub arm_lateral_offset_m: f64,
     /// Label for the recording; default derived from the alpha schedule.
     pub label: Option<String>,
 }
@@ -95,6 +98,7 @@ impl Default for SamplerConfig {
             final_top: 5,
             final_drop: 2,
             images: PromptImages::MapAndAffordanceRgb,
+            arm_lateral_offset_m: TIAGO_LEFT_ARM_OFFSET_M,
             label: None,
         }
     }
@@ -279,12 +283,28 @@ pub(crate) fn mean_of(points: impl Iterator<Item = [f64; 2]>) -> [f64; 2] {
 
 /// The pose at `at` facing `g`.
 pub(crate) fn facing(at: [f64; 2], g: [f64; 2]) -> Result<Pose2, PlannerError> {
+    facing_with_arm(at, g, 0.0)
+}
+
+/// The pose at `at` that faces `g` with the arm: turned so that `g` lies straight ahead of a
+/// shoulder mounted `arm_lateral_offset_m` to the left of the base axis (negative: to the
+/// right), i.e. at `+offset` on the base's y axis. The paper's placements "face" the target; a
+/// TIAGo++ manipulating with its left arm faces it with that arm (`TIAGO_LEFT_ARM_OFFSET_M`),
+/// not with the base centre, or the shoulder yaw runs into its limit. Closer than the offset,
+/// it faces `g` with the base centre.
+pub fn facing_with_arm(at: [f64; 2], g: [f64; 2], arm_lateral_offset_m: f64) -> Result<Pose2, PlannerError> {
     let (dx, dy) = (g[0] - at[0], g[1] - at[1]);
-    if dx.hypot(dy) < 1e-9 {
+    let d = dx.hypot(dy);
+    if d < 1e-9 {
         return Err(PlannerError::DegenerateHeading { at });
     }
-    Ok(Pose2 { x: at[0], y: at[1], yaw: dy.atan2(dx) })
+    let turn = if arm_lateral_offset_m.abs() < d { (arm_lateral_offset_m / d).asin() } else { 0.0 };
+    Ok(Pose2 { x: at[0], y: at[1], yaw: dataflow_api::geometry::wrap_angle(dy.atan2(dx) - turn) })
 }
+
+/// Lateral offset of TIAGo++'s left shoulder from the base axis, metres: the y of
+/// `arm_left_1_joint`'s origin in `torso_lift_link` (tiago_dual.urdf, example-robot-data 6.0.0).
+pub const TIAGO_LEFT_ARM_OFFSET_M: f64 = 0.19;
 
 /// Validates a ranking against the set it answers and returns the candidates' positions
 /// (0-based) of its first `needed` indices.
@@ -524,7 +544,7 @@ impl Sampler {
                 .unwrap_or(0);
             (positions[nearest], Some(PlacementFallback { reason, rejected: average, candidate_index: label_of(nearest) }))
         };
-        let outcome = match facing(at, r.g) {
+        let outcome = match facing_with_arm(at, r.g, self.config.arm_lateral_offset_m) {
             Ok(pose) => PlacementOutcome::Placed(Placed {
                 pose,
                 kept: kept.iter().map(|&k| label_of(k)).collect(),
@@ -640,8 +660,12 @@ mod tests {
                 let p = placed(&placement);
                 assert_eq!((p.kept.len(), p.dropped.len()), (3, 2));
                 assert!(free.contains(p.pose.x, p.pose.y), "the placement is in X_free (fallback if needed)");
-                let yaw_to_g = (g[1] - p.pose.y).atan2(g[0] - p.pose.x);
-                assert!((p.pose.yaw - yaw_to_g).abs() < 1e-12, "faces g");
+                // It faces g with the left arm: g lies straight ahead of the shoulder, which
+                // sits TIAGO_LEFT_ARM_OFFSET_M to the left of the base axis.
+                let (c, s) = (p.pose.yaw.cos(), p.pose.yaw.sin());
+                let (dx, dy) = (g[0] - p.pose.x, g[1] - p.pose.y);
+                let g_in_base = [c * dx + s * dy, -s * dx + c * dy];
+                assert!(g_in_base[0] > 0.0 && (g_in_base[1] - TIAGO_LEFT_ARM_OFFSET_M).abs() < 1e-9, "faces g with the arm: {g_in_base:?}");
                 assert!(!p.affordance_point_in_x_free);
             }
         }

@@ -8,9 +8,13 @@
 //! arrow at its root, and the arrows are a direction cue, not a placement. Inside the *exempt
 //! disc* around c_t (radius: the farthest footprint cell plus `object_margin_m`) the arrow may
 //! cross non-free cells: that is the object itself, including its far side that the camera does
-//! not see and the map has as occupied. Beyond it the arrow ends just before the first cell that
-//! is occupied or unknown and not in R_t; anywhere, it ends at the map edge. An arrow blocked
-//! right at the object is kept, short (at most the exempt radius).
+//! not see and the map has as occupied. Past the disc, an arrow that has not reached free space
+//! yet may go on crossing non-free cells for up to `support_crossing_m` (the table or counter
+//! the object stands on: the paper draws the arrows "from c_t outward into the free space");
+//! once it has been in free space it ends just before the next cell that is occupied or unknown
+//! and not in R_t. An arrow that finds no free space within the crossing ends just before the
+//! first non-free cell past the disc (a wall behind the object), and anywhere an arrow ends at
+//! the map edge. An arrow blocked right at the object is kept, short (at most the exempt radius).
 //!
 //! Known limit: an obstacle closer to c_t than the exempt radius (a thin wall right behind a
 //! small object) is crossed by the arrow if free space lies behind it within the disc's rim.
@@ -98,13 +102,18 @@ pub struct ArrowLayoutConfig {
     /// How far past the farthest footprint cell an arrow may cross non-free cells while it
     /// leaves the object (its unseen far side), metres.
     pub object_margin_m: f64,
+    /// How far past that disc an arrow may still cross non-free cells before it first reaches
+    /// free space, metres: the table or counter the object stands on, which the paper's arrows
+    /// cross ("from c_t outward into the free space"). An arrow that finds no free cell within
+    /// it ends at the first non-free cell past the disc, as before. Default 1.2.
+    pub support_crossing_m: f64,
     /// Half-angle of the fan F_t around "A", degrees (the paper: 60).
     pub fan_half_angle_deg: f64,
 }
 
 impl Default for ArrowLayoutConfig {
     fn default() -> Self {
-        ArrowLayoutConfig { length_m: 3.0, object_margin_m: 0.3, fan_half_angle_deg: FRAC_PI_3.to_degrees() }
+        ArrowLayoutConfig { length_m: 3.0, object_margin_m: 0.3, support_crossing_m: 1.2, fan_half_angle_deg: FRAC_PI_3.to_degrees() }
     }
 }
 
@@ -112,12 +121,13 @@ impl ArrowLayoutConfig {
     pub fn validate(&self) -> Result<(), ProjectionError> {
         let ok = self.length_m.is_finite() && self.length_m > 0.0
             && self.object_margin_m.is_finite() && self.object_margin_m >= 0.0
+            && self.support_crossing_m.is_finite() && self.support_crossing_m >= 0.0
             && self.fan_half_angle_deg.is_finite() && self.fan_half_angle_deg > 0.0 && self.fan_half_angle_deg <= 180.0;
         if ok {
             Ok(())
         } else {
             Err(ProjectionError::InvalidConfig(format!(
-                "arrow layout needs length_m > 0, object_margin_m >= 0, 0 < fan_half_angle_deg <= 180: {self:?}"
+                "arrow layout needs length_m > 0, object_margin_m >= 0, support_crossing_m >= 0, 0 < fan_half_angle_deg <= 180: {self:?}"
             )))
         }
     }
@@ -214,23 +224,35 @@ pub fn layout_arrows(scene: &ArrowScene<'_>, config: &ArrowLayoutConfig) -> Resu
         let (dx, dy) = (yaw.cos(), yaw.sin());
         let mut length = config.length_m;
         let mut exit: Option<f64> = None;
+        // The first non-free cell past the exempt disc, while the arrow has not reached free
+        // space yet: it may be the support the object stands on (crossed) or a wall (the end).
+        let mut first_block: Option<f64> = None;
         let mut clipped = false;
         for i in 0..=steps {
             let s = (i as f64 * step).min(config.length_m);
             let p = [c[0] + s * dx, c[1] + s * dy];
-            let blocked = match frame.cell_of(p[0], p[1]) {
-                None => true,
-                Some(cell) if footprint.contains(&cell) => false,
+            let end_at = match frame.cell_of(p[0], p[1]) {
+                None => Some(first_block.filter(|_| exit.is_none()).unwrap_or(s)),
+                Some(cell) if footprint.contains(&cell) => None,
                 Some(cell) => {
                     let free = grid.cells[frame.index(cell)] == CELL_FREE;
                     if free && exit.is_none() {
                         exit = Some(s);
                     }
-                    !free && s > exempt_radius
+                    if free || s <= exempt_radius {
+                        None
+                    } else if exit.is_some() {
+                        // Out in free space (past the object or its support), then an obstacle.
+                        Some(s)
+                    } else {
+                        let b = *first_block.get_or_insert(s);
+                        // Still no free space this far past the disc: not a support; end at it.
+                        (s > exempt_radius + config.support_crossing_m).then_some(b)
+                    }
                 }
             };
-            if blocked {
-                length = (s - step).max(0.0);
+            if let Some(e) = end_at {
+                length = (e - step).max(0.0);
                 clipped = true;
                 break;
             }
@@ -307,6 +329,42 @@ pub(crate) mod tests {
         for a in layout_arrows(&scene, &ArrowLayoutConfig::default()).unwrap() {
             assert!(!a.clipped && (a.length_m - 3.0).abs() < 1e-12, "arrow {}", a.index);
         }
+    }
+
+    /// A mug (one cell) in the middle of a 1.2 m x 0.8 m table (occupied cells) with a wall
+    /// 0.3 m behind the table: arrows cross the table into free space and run on; the arrow into
+    /// the wall finds no free space within the crossing and ends at the table, short.
+    #[test]
+    fn arrows_cross_the_support_into_free_space_but_not_a_wall() {
+        let res = 0.05;
+        let mut cells = vec![CELL_FREE; 200 * 200];
+        let at = |x: f64, y: f64| ((y / res) as usize) * 200 + (x / res) as usize;
+        for row in 0..200 {
+            for col in 0..200 {
+                let (x, y) = (col as f64 * res + 0.025, row as f64 * res + 0.025);
+                let table = (x - 5.0).abs() < 0.6 && (y - 5.0).abs() < 0.4;
+                let wall = (5.7..6.9).contains(&x);
+                if table || wall {
+                    cells[at(x, y)] = 100;
+                }
+            }
+        }
+        let grid = OccupancyGrid { width: 200, height: 200, resolution: res as f32, origin_x: 0.0, origin_y: 0.0, cells };
+        let footprint = [Cell { col: 100, row: 100 }];
+        let scene = ArrowScene { centroid: [5.025, 5.025], footprint: &footprint, occupancy: &grid, heading_yaw: 0.0 };
+        let arrows = layout_arrows(&scene, &ArrowLayoutConfig::default()).unwrap();
+        // Arrow 6 points back (-x): across 0.6 m of table, then 3 m in all over free floor.
+        let a6 = &arrows[5];
+        assert!(!a6.clipped && (a6.length_m - 3.0).abs() < 1e-9, "{a6:?}");
+        assert!((a6.exit_m - 0.6).abs() < 0.06, "leaves the table at its edge: {}", a6.exit_m);
+        // Arrow 3 (-y, clockwise from +x) crosses 0.4 m of table, unclipped as well.
+        assert!(!arrows[2].clipped, "{:?}", arrows[2]);
+        // Arrow 12 (+x): table to x = 5.6, then 0.1 m of free floor, then the wall: it ends there.
+        let a12 = &arrows[11];
+        assert!(a12.clipped && a12.end[0] > 5.6 && a12.end[0] <= 5.7 + 1e-6, "{a12:?}");
+        // Without a crossing allowance the arrows end at the table edge past the exempt disc.
+        let strict = layout_arrows(&scene, &ArrowLayoutConfig { support_crossing_m: 0.0, ..ArrowLayoutConfig::default() }).unwrap();
+        assert!(strict[5].clipped && strict[5].length_m < 0.6, "{:?}", strict[5]);
     }
 
     #[test]

@@ -78,6 +78,27 @@ impl Default for SimulatedVlmParams {
 }
 
 impl SimulatedVlmParams {
+    /// These parameters with every error source multiplied by `scale` (the noise sweep of
+    /// `dataflow bench tasks`): the direction error and "uncertain" rates, the point error
+    /// rate, the bearing and distance noise. The preferences (distance, tolerances) and the
+    /// neighbour share of wrong votes stay. 0 is a noiseless simulated VLM; the rates are
+    /// capped so that they stay probabilities (error + uncertain <= 1, kept in proportion).
+    pub fn scaled(&self, scale: f64) -> Result<Self, VlmError> {
+        if !(scale.is_finite() && scale >= 0.0) {
+            return Err(VlmError::Config(format!("noise scale {scale} must be finite and >= 0")));
+        }
+        let mut p = self.clone();
+        let (err, unc) = (self.direction_error_rate * scale, self.direction_uncertain_rate * scale);
+        let shrink = if err + unc > 1.0 { 1.0 / (err + unc) } else { 1.0 };
+        p.direction_error_rate = err * shrink;
+        p.direction_uncertain_rate = unc * shrink;
+        p.point_error_rate = (self.point_error_rate * scale).min(1.0);
+        p.semantic_angle_noise_deg = self.semantic_angle_noise_deg * scale;
+        p.distance_log_noise = self.distance_log_noise * scale;
+        p.validate()?;
+        Ok(p)
+    }
+
     /// Checks every parameter (probabilities in [0, 1], noises finite and >= 0, scales > 0).
     pub fn validate(&self) -> Result<(), VlmError> {
         let prob = [
@@ -435,5 +456,19 @@ mod tests {
         ] {
             assert!(matches!(SimulatedVlm::new(p, 0), Err(VlmError::Config(_))));
         }
+    }
+
+    #[test]
+    fn scaled_noise_multiplies_the_error_sources_and_stays_valid() {
+        let d = SimulatedVlmParams::default();
+        let zero = d.scaled(0.0).unwrap();
+        assert_eq!((zero.direction_error_rate, zero.point_error_rate, zero.semantic_angle_noise_deg, zero.distance_log_noise), (0.0, 0.0, 0.0, 0.0));
+        assert_eq!(zero.preferred_distance_m, d.preferred_distance_m);
+        let two = d.scaled(2.0).unwrap();
+        assert!((two.direction_error_rate - 0.30).abs() < 1e-12 && (two.semantic_angle_noise_deg - 40.0).abs() < 1e-12);
+        let huge = d.scaled(10.0).unwrap();
+        assert!((huge.direction_error_rate + huge.direction_uncertain_rate - 1.0).abs() < 1e-12);
+        assert!((huge.direction_error_rate / huge.direction_uncertain_rate - 3.0).abs() < 1e-9, "kept in proportion");
+        assert!(d.scaled(f64::NAN).is_err() && d.scaled(-1.0).is_err());
     }
 }

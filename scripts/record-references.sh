@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# Records the reference episodes in recordings/ again (run after an intended behaviour change;
+# the replay tests in tests/it/runs.rs then pass on the new files). Each one is the default
+# graph at 320x180 (graphs/ours-small.yml) on one episode, seed 0, simulated VLM.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+cargo build --release --locked
+record() { # file, episode
+    target/release/dataflow run graphs/ours-small.yml --set "executor.episodes=[$2]" --record "recordings/$1"
+    target/release/dataflow record-info "recordings/$1" | head -3
+}
+record open_cabinet_t0_320x180.mcap "{task: open_cabinet, trial: 0}"
+record throw_can_t0_320x180.mcap "{task: throw_can, trial: 0}"
+record open_dishwasher_t1_320x180.mcap "{task: open_dishwasher, trial: 1}"
