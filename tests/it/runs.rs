@@ -201,23 +201,34 @@ fn sim_bridge_runs_as_a_graph_node_and_rust_decodes_its_messages() {
     assert_eq!(summary["counts"]["/decode/decoded"].as_u64(), Some(published), "{summary}");
 }
 
+/// The reference recordings (recordings/README.md; `scripts/record-references.sh` makes them):
+/// file and the episode it holds.
+const REFERENCES: [(&str, &str); 3] = [
+    ("open_cabinet_t0_320x180.mcap", "{task: open_cabinet, trial: 0}"),
+    ("throw_can_t0_320x180.mcap", "{task: throw_can, trial: 0}"),
+    ("open_dishwasher_t1_320x180.mcap", "{task: open_dishwasher, trial: 1}"),
+];
+
 #[test]
-fn reference_recording_replays_and_a_perturbed_operator_does_not() {
+fn reference_recordings_replay_and_a_perturbed_operator_does_not() {
     let _turn = serial();
-    let rec = repo().join("recordings/open_cabinet_t0_320x180.mcap");
     let g = graph("../../graphs/ours-small.yml");
-    let o = run(&["replay", rec.to_str().unwrap(), g.to_str().unwrap()]);
-    let out = text(&o);
-    assert!(o.status.success(), "{out}");
-    assert!(out.contains("replay: 10 of 10 nodes reproduced their recorded outputs"), "{out}");
-    // The sampler with r* = 0.6 m instead of the paper's 0.7 m: its candidates differ from the
-    // first message on, and only its outputs (the others are fed the recorded messages).
-    let o = run(&["replay", rec.to_str().unwrap(), g.to_str().unwrap(), "--set", "sampler.sampler.r_star=0.6"]);
-    let out = text(&o);
-    assert_eq!(o.status.code(), Some(1), "{out}");
-    assert!(out.contains("sampler          DIFFERS"), "{out}");
-    assert!(out.contains("output `candidates`: message 0 differs"), "{out}");
-    assert!(out.contains("replay: 9 of 10 nodes reproduced their recorded outputs"), "{out}");
+    for (file, episode) in REFERENCES {
+        let rec = repo().join("recordings").join(file);
+        let episodes = format!("executor.episodes=[{episode}]");
+        let o = run(&["replay", rec.to_str().unwrap(), g.to_str().unwrap(), "--set", &episodes]);
+        let out = text(&o);
+        assert!(o.status.success(), "{file}: {out}");
+        assert!(out.contains("replay: 11 of 11 nodes reproduced their recorded outputs"), "{file}: {out}");
+        // The sampler with r* = 0.6 m instead of the paper's 0.7 m: its candidates differ from
+        // the first message on, and only its outputs (the others are fed the recorded messages).
+        let o = run(&["replay", rec.to_str().unwrap(), g.to_str().unwrap(), "--set", &episodes, "--set", "sampler.sampler.r_star=0.6"]);
+        let out = text(&o);
+        assert_eq!(o.status.code(), Some(1), "{file}: {out}");
+        assert!(out.contains("sampler          DIFFERS"), "{file}: {out}");
+        assert!(out.contains("output `candidates`: message 0 differs"), "{file}: {out}");
+        assert!(out.contains("replay: 10 of 11 nodes reproduced their recorded outputs"), "{file}: {out}");
+    }
 }
 
 /// The same graph with a recording as the sensor source: `graphs/ours-recorded-sensors.yml`
@@ -270,4 +281,39 @@ fn the_default_graph_runs_on_a_recording_in_place_of_the_simulator() {
     let out = text(&o);
     assert_ne!(o.status.code(), Some(0), "{out}");
     assert!(out.contains("differs from the recording: recorded {\"type\":\"move_base\""), "{out}");
+}
+
+/// `dataflow bench tasks` on a small subset (CI): two methods on one trial of one task at
+/// 320x180, plus a two-level noise sweep; tasks.json and tasks.md have the tables' shape.
+#[test]
+fn bench_tasks_runs_a_small_subset_and_writes_the_tables() {
+    let _turn = serial();
+    crate::venv_python();
+    let target = tmp("bench-target");
+    let o = crate::dataflow()
+        .args(["bench", "tasks", "--trials", "1", "--tasks", "open_cabinet", "--methods", "object-center-astar,ours", "--sweep-methods", "ours", "--noise-levels", "0,1", "--camera", "320x180"])
+        .env("CARGO_TARGET_DIR", &target)
+        .current_dir(repo())
+        .output()
+        .unwrap();
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(target.join("bench/tasks.json")).unwrap()).unwrap();
+    assert_eq!(summary["backend"]["vlm_backend"], "simulated");
+    let methods = summary["methods"].as_array().unwrap();
+    assert_eq!(methods.iter().map(|m| m["method"].as_str().unwrap()).collect::<Vec<_>>(), ["object-center-astar", "ours"]);
+    for m in methods {
+        let t = &m["tasks"]["open_cabinet"];
+        assert_eq!(t["trials"], 1, "{m}");
+        let failures: u64 = t["failures"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+        assert_eq!(t["successes"].as_u64().unwrap() + failures, 1, "every trial is a success or a failure of a named kind: {m}");
+        assert!(!t["failures"].as_object().unwrap().contains_key("run_failed"), "{m}");
+    }
+    assert_eq!(summary["noise_sweep"].as_array().unwrap().len(), 2, "{summary}");
+    let md = std::fs::read_to_string(target.join("bench/tasks.md")).unwrap();
+    assert!(md.contains("| Object Center + A* |") && md.contains("| Open Cabinet |") && md.contains("SIMULATED"), "{md}");
+    assert!(md.contains("Projection ablation") && md.contains("Needs a real VLM"), "{md}");
+    // The first trial's figures of the ranked method: a heat map per round.
+    let heatmaps = methods[1]["figures"].as_array().unwrap().iter().filter(|f| f.as_str().unwrap().contains("heatmap_round")).count();
+    assert!(heatmaps == 4 || methods[1]["tasks"]["open_cabinet"]["failures"].as_object().unwrap().contains_key("no_direction"), "{summary}");
 }

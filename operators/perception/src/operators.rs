@@ -316,7 +316,13 @@ impl Operator for LocalMapOp {
             }
             other => return Err(unknown_input("local-map", other)),
         }
-        self.pump(ctx)?;
+        // With a footprint input, the footprint is the trigger: it comes once per observation,
+        // after that observation's map and pose, so X_free and M_local are sent once per step
+        // and never from a mix of two observations (sending on every input made their number
+        // and content depend on how the three inputs interleaved: a replay found it).
+        if !self.config.footprint_is_obstacle || msg.input == "footprint" {
+            self.pump(ctx)?;
+        }
         Ok(Flow::Continue)
     }
 }
@@ -447,6 +453,13 @@ mod tests {
         let c = footprints[0].centroid;
         assert_eq!(x_free[0].cells[grid.index(grid.cell_of(c[0], c[1]).unwrap())], 100, "the object is not in X_free");
         assert_eq!(x_free[0].cells[grid.index(grid.cell_of(0.0, 0.0).unwrap())], 0);
+        // The next observation's map and pose wait for its footprint: nothing is sent from a
+        // mix of the new pose and the old footprint.
+        feed(&mut lm, &mut out, "occupancy", &map).unwrap();
+        feed(&mut lm, &mut out, "base_pose", &Pose2 { x: 0.5, y: 0.0, yaw: 0.0 }).unwrap();
+        assert_eq!(out.decoded::<LocalMap>("local_map").len(), 1);
+        feed(&mut lm, &mut out, "footprint", &footprints[0]).unwrap();
+        assert_eq!(out.decoded::<LocalMap>("local_map").len(), 2);
     }
 
     #[test]

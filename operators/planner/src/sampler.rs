@@ -281,11 +281,6 @@ pub(crate) fn mean_of(points: impl Iterator<Item = [f64; 2]>) -> [f64; 2] {
     [sx / n as f64, sy / n as f64]
 }
 
-/// The pose at `at` facing `g`.
-pub(crate) fn facing(at: [f64; 2], g: [f64; 2]) -> Result<Pose2, PlannerError> {
-    facing_with_arm(at, g, 0.0)
-}
-
 /// The pose at `at` that faces `g` with the arm: turned so that `g` lies straight ahead of a
 /// shoulder mounted `arm_lateral_offset_m` to the left of the base axis (negative: to the
 /// right), i.e. at `+offset` on the base's y axis. The paper's placements "face" the target; a
