@@ -50,6 +50,17 @@ fn method_graph_runs_one_episode_end_to_end_and_records_the_main_edges() {
     for topic in ["/sim/outcome", "/executor/sim_command", "/vlm/direction", "/vlm/affordance_point", "/local_map/x_free", "/keypoints/keypoints"] {
         assert!(counts[topic].as_u64().unwrap_or(0) >= 1, "{topic} missing: {summary}");
     }
+    // Every edge of the graph is in the recording, with at least one message.
+    let plan = dataflow::plan::load(&graph, &dataflow::registry()).unwrap();
+    let mut edges = 0;
+    for node in &plan.nodes {
+        for input in &node.inputs {
+            let topic = format!("/{}/{}", input.producer, input.output);
+            assert!(counts[&topic].as_u64().unwrap_or(0) >= 1, "edge {topic} -> {}/{} has no recorded message: {summary}", node.id, input.name);
+            edges += 1;
+        }
+    }
+    assert!(edges >= 70, "{edges} edges");
     // The trial's report in the recording is the line that was printed.
     let msgs = dataflow::record::read_messages(&rec).unwrap();
     let report: serde_json::Value = msgs.iter().find(|m| m.topic == "/executor/report").map(|m| serde_json::from_slice(&m.body).unwrap()).unwrap();
