@@ -146,14 +146,19 @@ pub struct JobResult {
     pub figures: Vec<String>,
 }
 
+/// `names` as tasks, in the paper's column order whatever order they came in; an unknown name
+/// is an error naming the tasks.
+pub fn ordered_tasks(names: &[String]) -> Result<Vec<String>> {
+    if let Some(bad) = names.iter().find(|n| !TASKS.contains(&n.as_str())) {
+        bail!("unknown task `{bad}`; tasks: {}", TASKS.join(", "));
+    }
+    Ok(TASKS.iter().filter(|t| names.iter().any(|n| n == *t)).map(|t| t.to_string()).collect())
+}
+
 fn method(id: &str) -> Result<Method> {
     METHODS.iter().copied().find(|m| m.id == id).with_context(|| {
         format!("unknown method `{id}`; methods: {}", METHODS.iter().map(|m| m.id).collect::<Vec<_>>().join(", "))
     })
-}
-
-fn noise_label(noise: f64) -> String {
-    format!("noise{noise}")
 }
 
 fn plan_jobs(o: &TasksOptions) -> Result<Vec<Job>> {
@@ -169,7 +174,7 @@ fn plan_jobs(o: &TasksOptions) -> Result<Vec<Job>> {
             bail!("`{id}` asks no VLM: it has no place in the noise sweep");
         }
         for &noise in o.noise_levels.iter().filter(|&&n| n != 1.0) {
-            let name = format!("{}@{}", m.id, noise_label(noise));
+            let name = format!("{}@noise{noise}", m.id);
             jobs.push(Job { method: m, noise, dir: dir.join(&name), name });
         }
     }
@@ -223,11 +228,7 @@ struct Running {
 
 /// Runs the benchmark; returns the summary written to tasks.json.
 pub fn run(o: &TasksOptions) -> Result<serde_json::Value> {
-    for t in &o.tasks {
-        if !TASKS.contains(&t.as_str()) {
-            bail!("unknown task `{t}`; tasks: {}", TASKS.join(", "));
-        }
-    }
+    ordered_tasks(&o.tasks)?;
     if o.trials == 0 || o.methods.is_empty() || o.tasks.is_empty() {
         bail!("nothing to run: trials, methods and tasks must be non-empty");
     }

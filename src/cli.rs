@@ -142,11 +142,7 @@ impl TasksArgs {
             o.methods = self.methods.clone();
         }
         if !self.task_names.is_empty() {
-            // In the paper's column order, whatever order they were given in.
-            o.tasks = dataflow_executor::core::TASKS.iter().filter(|t| self.task_names.iter().any(|n| n == *t)).map(|t| t.to_string()).collect();
-            if let Some(bad) = self.task_names.iter().find(|n| !dataflow_executor::core::TASKS.contains(&n.as_str())) {
-                anyhow::bail!("--tasks: unknown task `{bad}`; tasks: {}", dataflow_executor::core::TASKS.join(", "));
-            }
+            o.tasks = crate::bench_tasks::ordered_tasks(&self.task_names).context("--tasks")?;
         }
         o.seed = self.seed;
         o.jobs = self.jobs;

@@ -310,6 +310,32 @@ pub struct InvalidCamera {
 }
 
 impl CameraInfo {
+    /// A pinhole camera `camera_height_m` above the base origin, looking along the base's +x
+    /// and pitched down by `pitch` radians (the synthetic scenes' head camera): principal point
+    /// at the image centre, square pixels of focal length `focal_px`, valid depth from 0.1 m to
+    /// `depth_max`.
+    pub fn pitched_head(width: u32, height: u32, focal_px: f64, camera_height_m: f64, pitch: f64, depth_max: f64, world_from_base: Pose3) -> CameraInfo {
+        let (s, c) = pitch.sin_cos();
+        // Optical axes in the base frame: z forward and down, x to the right (-y), y = z cross x;
+        // `base_from_camera`'s rotation has them as its columns.
+        let z = [c, 0.0, -s];
+        let x = [0.0, -1.0, 0.0];
+        let y = [-s, 0.0, -c];
+        let columns = [[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]];
+        CameraInfo {
+            width,
+            height,
+            fx: focal_px,
+            fy: focal_px,
+            cx: width as f64 / 2.0,
+            cy: height as f64 / 2.0,
+            depth_min: 0.1,
+            depth_max,
+            base_from_camera: Pose3::from_rotation_matrix(columns, [0.0, 0.0, camera_height_m]),
+            world_from_base,
+        }
+    }
+
     /// `world_from_camera = world_from_base * base_from_camera`.
     pub fn world_from_camera(&self) -> Pose3 {
         self.world_from_base.compose(&self.base_from_camera)

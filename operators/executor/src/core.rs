@@ -802,6 +802,7 @@ mod tests {
         assert_eq!((*object_center, validator_truth.steps[0].object.as_str()), ([0.0, 1.0], "can"));
         let a = ex.handle(placement(Some(PLACE)));
         let a = ex.handle(reply(outcome(last_request(&a), "move_base", true, None), PLACE, &objects, 0));
+        assert_eq!(a, vec![Action::Validate { pose: PLACE }]);
         let a = ex.handle(validation(PLACE, true));
         let a = ex.handle(reply(outcome(last_request(&a), "execute", true, Some(true)), PLACE, &objects, 0));
         // The second step too: no navigation request, its own object position.

@@ -175,9 +175,9 @@ pub struct ExecutorOp {
     /// point). The Affordance RGB it sends for the direction is the sign that it is.
     held_points: Vec<PointChoice>,
     await_direction: bool,
-    /// `report_file`, open once the node starts.
-    report_file: Option<(PathBuf, std::fs::File)>,
+    /// `report_file` from the config, and the file once the node has started.
     report_path: Option<PathBuf>,
+    report_file: Option<std::fs::File>,
     image_trials: Option<Vec<u32>>,
     /// The step placed last (images may come after its placement).
     last_placing: Option<crate::core::StepLabel>,
@@ -213,7 +213,7 @@ impl ExecutorOp {
 
     fn write_report(&mut self, report: &TrialReport) -> Result<(), OperatorError> {
         use std::io::Write;
-        let Some((path, file)) = &mut self.report_file else { return Ok(()) };
+        let (Some(path), Some(file)) = (&self.report_path, &mut self.report_file) else { return Ok(()) };
         let mut line = serde_json::to_vec(report).map_err(failed)?;
         line.push(b'\n');
         file.write_all(&line).and_then(|_| file.flush()).map_err(|e| failed(format!("writing {}: {e}", path.display())))
@@ -370,7 +370,7 @@ impl Operator for ExecutorOp {
                 std::fs::create_dir_all(dir).map_err(|e| failed(format!("creating {}: {e}", dir.display())))?;
             }
             let file = std::fs::File::create(path).map_err(|e| failed(format!("report_file {}: {e}", path.display())))?;
-            self.report_file = Some((path.clone(), file));
+            self.report_file = Some(file);
         }
         self.run(Event::Start, ctx)
     }

@@ -35,28 +35,8 @@ impl Scene {
     /// origin, looking along the base's +x and pitched down by `pitch` radians; base at the
     /// world origin; valid depth 0.1-20 m; no shapes yet.
     pub fn looking_down(width: u32, height: u32, pitch: f64) -> Scene {
-        let (s, c) = pitch.sin_cos();
-        // Optical axes in the base frame: z forward and down, x to the right (-y), y = z cross x.
-        let z = [c, 0.0, -s];
-        let x = [0.0, -1.0, 0.0];
-        let y = [-s, 0.0, -c];
-        let r = [[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]];
-        let f = width as f64 * 0.9;
-        Scene {
-            camera: CameraInfo {
-                width,
-                height,
-                fx: f,
-                fy: f,
-                cx: width as f64 / 2.0,
-                cy: height as f64 / 2.0,
-                depth_min: 0.1,
-                depth_max: 20.0,
-                base_from_camera: Pose3::from_rotation_matrix(r, [0.0, 0.0, 1.3]),
-                world_from_base: Pose3::IDENTITY,
-            },
-            shapes: Vec::new(),
-        }
+        let camera = CameraInfo::pitched_head(width, height, width as f64 * 0.9, 1.3, pitch, 20.0, Pose3::IDENTITY);
+        Scene { camera, shapes: Vec::new() }
     }
 
     /// Ray-casts every pixel centre. Depth is the optical z of the nearest hit; a pixel with

@@ -104,53 +104,37 @@ pub trait LoopCore: Send {
     fn label(&self) -> String;
 }
 
-impl LoopCore for Sampler {
-    fn start(&mut self, g: [f64; 2], x_free: &OccupancyGrid, seed: u64) -> Result<CandidateSet, PlannerError> {
-        Sampler::start(self, g, x_free, seed)
-    }
-    fn on_ranking(&mut self, ranking: &CandidateRanking) -> Result<Step, PlannerError> {
-        Sampler::on_ranking(self, ranking)
-    }
-    fn abort(&mut self) -> Option<u64> {
-        Sampler::abort(self)
-    }
-    fn current(&self) -> Option<u64> {
-        self.current_optimisation()
-    }
-    fn last_optimisation(&self) -> u64 {
-        Sampler::last_optimisation(self)
-    }
-    fn method(&self) -> PlacementMethod {
-        PlacementMethod::CoarseToFine
-    }
-    fn label(&self) -> String {
-        self.config().label()
-    }
+/// The sampler and PIVOT have the same inherent API: the trait forwards to it.
+macro_rules! loop_core {
+    ($core:ident, $method:expr) => {
+        impl LoopCore for $core {
+            fn start(&mut self, g: [f64; 2], x_free: &OccupancyGrid, seed: u64) -> Result<CandidateSet, PlannerError> {
+                $core::start(self, g, x_free, seed)
+            }
+            fn on_ranking(&mut self, ranking: &CandidateRanking) -> Result<Step, PlannerError> {
+                $core::on_ranking(self, ranking)
+            }
+            fn abort(&mut self) -> Option<u64> {
+                $core::abort(self)
+            }
+            fn current(&self) -> Option<u64> {
+                self.current_optimisation()
+            }
+            fn last_optimisation(&self) -> u64 {
+                $core::last_optimisation(self)
+            }
+            fn method(&self) -> PlacementMethod {
+                $method
+            }
+            fn label(&self) -> String {
+                self.config().label()
+            }
+        }
+    };
 }
 
-impl LoopCore for Pivot {
-    fn start(&mut self, g: [f64; 2], x_free: &OccupancyGrid, seed: u64) -> Result<CandidateSet, PlannerError> {
-        Pivot::start(self, g, x_free, seed)
-    }
-    fn on_ranking(&mut self, ranking: &CandidateRanking) -> Result<Step, PlannerError> {
-        Pivot::on_ranking(self, ranking)
-    }
-    fn abort(&mut self) -> Option<u64> {
-        Pivot::abort(self)
-    }
-    fn current(&self) -> Option<u64> {
-        self.current_optimisation()
-    }
-    fn last_optimisation(&self) -> u64 {
-        Pivot::last_optimisation(self)
-    }
-    fn method(&self) -> PlacementMethod {
-        PlacementMethod::Pivot
-    }
-    fn label(&self) -> String {
-        self.config().label()
-    }
-}
+loop_core!(Sampler, PlacementMethod::CoarseToFine);
+loop_core!(Pivot, PlacementMethod::Pivot);
 
 /// Wiring options shared by the two loop operators.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -5,7 +5,7 @@
 
 use dataflow_api::geometry::{Cell, GridFrame};
 use dataflow_api::messages::sensor::{
-    CELL_FREE, CELL_OCCUPIED, CameraInfo, DepthImage, Image, Mask, OccupancyGrid, PixelEncoding, Pose2, Pose3,
+    CELL_FREE, CELL_OCCUPIED, CameraInfo, DepthImage, Image, Mask, OccupancyGrid, PixelEncoding, Pose2,
 };
 
 /// What the scene contains.
@@ -63,24 +63,7 @@ pub struct SyntheticFrame {
 /// A head camera on the base: `camera_height_m` up, looking along the base's heading, pitched
 /// down by `pitch`.
 pub fn head_camera(width: u32, height: u32, focal_px: f64, base: Pose2, camera_height_m: f64, pitch: f64) -> CameraInfo {
-    let (s, c) = pitch.sin_cos();
-    let z = [c, 0.0, -s];
-    let x = [0.0, -1.0, 0.0];
-    let y = [z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]];
-    // `base_from_camera`'s rotation has the camera axes as its columns.
-    let columns = [[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]];
-    CameraInfo {
-        width,
-        height,
-        fx: focal_px,
-        fy: focal_px,
-        cx: width as f64 / 2.0,
-        cy: height as f64 / 2.0,
-        depth_min: 0.1,
-        depth_max: 10.0,
-        base_from_camera: Pose3::from_rotation_matrix(columns, [0.0, 0.0, camera_height_m]),
-        world_from_base: base.to_pose3(),
-    }
+    CameraInfo::pitched_head(width, height, focal_px, camera_height_m, pitch, 10.0, base.to_pose3())
 }
 
 /// Slab intersection of a ray with an axis-aligned box: entry distance and entry face normal.
