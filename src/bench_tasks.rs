@@ -213,6 +213,7 @@ fn command(o: &TasksOptions, job: &Job) -> Result<Command> {
         set(format!("vlm.simulated={}", serde_json::to_string(&params)?));
     }
     c.current_dir(&o.repo);
+    crate::supervisor::die_with_parent(&mut c);
     Ok(c)
 }
 

@@ -5,7 +5,13 @@
 //! Control protocol with the supervisor (the same for external programs, see
 //! `python/dataflow_node`): the node prints the line [`READY_LINE`] on stdout once its ports
 //! exist; the supervisor writes `start` on the node's stdin when every node is ready, and
-//! `stop` (or closes stdin) to stop it. A stopped node closes its outputs and exits 0.
+//! `stop` to stop it. A finished or stopped built-in node closes its outputs, prints
+//! [`FINISHED_LINE`] and stays alive until the supervisor closes its stdin (the release), then
+//! exits 0. It stays because its shared memory goes with it: iceoryx2 unlinks a publisher's
+//! data segments when its process ends, and a subscriber that had not mapped them yet loses
+//! every sample still queued for it, end-of-stream included (a consumer that started late
+//! then waited forever; `tests/graphs/frames-late-consumer.yml`). External programs talk
+//! Zenoh only and may exit when they finish.
 
 use std::io::BufRead;
 use std::sync::atomic::{AtomicU8, Ordering};
@@ -25,33 +31,56 @@ use crate::transport::{InSource, NodePorts, OutPort};
 pub const READY_LINE: &str = "@@dataflow ready";
 /// The line a built-in node prints once its iceoryx2 ports are attached to every peer.
 pub const CONNECTED_LINE: &str = "@@dataflow connected";
+/// The line a built-in node prints when it has finished (or stopped) and closed its outputs;
+/// it then waits for the release (stdin closed).
+pub const FINISHED_LINE: &str = "@@dataflow finished";
 
 const CONTROL_NONE: u8 = 0;
 const CONTROL_START: u8 = 1;
 const CONTROL_STOP: u8 = 2;
 const CONTROL_CONNECT: u8 = 3;
 
-/// Reads `start` / `stop` lines from stdin on a thread. EOF counts as stop (the supervisor died).
-fn control_channel() -> Arc<AtomicU8> {
-    let state = Arc::new(AtomicU8::new(CONTROL_NONE));
-    let s = state.clone();
+/// What the supervisor said: the state of the run, and whether this process is released.
+struct Control {
+    state: AtomicU8,
+    released: std::sync::atomic::AtomicBool,
+}
+
+/// Reads `connect` / `start` / `stop` lines from stdin on a thread. EOF is the release (and
+/// implies stop: the supervisor closed stdin, or died).
+fn control_channel() -> Arc<Control> {
+    let control = Arc::new(Control { state: AtomicU8::new(CONTROL_NONE), released: false.into() });
+    let c = control.clone();
     std::thread::spawn(move || {
         let stdin = std::io::stdin();
         for line in stdin.lock().lines() {
             match line.as_deref().map(str::trim) {
                 Ok("connect") => {
-                    let _ = s.compare_exchange(CONTROL_NONE, CONTROL_CONNECT, Ordering::SeqCst, Ordering::SeqCst);
+                    let _ = c.state.compare_exchange(CONTROL_NONE, CONTROL_CONNECT, Ordering::SeqCst, Ordering::SeqCst);
                 }
                 Ok("start") => {
-                    let _ = s.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |v| (v != CONTROL_STOP).then_some(CONTROL_START));
+                    let _ = c.state.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |v| (v != CONTROL_STOP).then_some(CONTROL_START));
                 }
-                Ok("stop") | Err(_) => break,
+                Ok("stop") => c.state.store(CONTROL_STOP, Ordering::SeqCst),
+                Err(_) => break,
                 Ok(_) => {}
             }
         }
-        s.store(CONTROL_STOP, Ordering::SeqCst);
+        c.state.store(CONTROL_STOP, Ordering::SeqCst);
+        c.released.store(true, Ordering::SeqCst);
     });
-    state
+    control
+}
+
+/// Tells the supervisor this node has closed its outputs, then keeps the process (and its
+/// shared memory) alive until the release.
+fn finish_and_wait_for_release(control: &Control) {
+    use std::io::Write;
+    println!("{FINISHED_LINE}");
+    std::io::stdout().flush().ok();
+    while !control.released.load(Ordering::SeqCst) {
+        std::thread::sleep(Duration::from_millis(2));
+    }
 }
 
 struct PortOutputs<'a> {
@@ -104,10 +133,11 @@ pub fn run_node(plan: &Plan, run_id: &str, node_id: &str, seed: u64, zenoh_conne
     println!("{READY_LINE}");
     use std::io::Write;
     std::io::stdout().flush().ok();
-    while control.load(Ordering::SeqCst) == CONTROL_NONE {
+    let state = || control.state.load(Ordering::SeqCst);
+    while state() == CONTROL_NONE {
         std::thread::sleep(Duration::from_millis(1));
     }
-    if control.load(Ordering::SeqCst) == CONTROL_CONNECT {
+    if state() == CONTROL_CONNECT {
         // Every port of the graph exists now. Attach this node's iceoryx2 subscribers (and
         // publishers) to their peers before anyone publishes: a publisher that fills a queue
         // whose subscriber has not attached yet has its samples dropped by iceoryx2 (it treats
@@ -115,12 +145,14 @@ pub fn run_node(plan: &Plan, run_id: &str, node_id: &str, seed: u64, zenoh_conne
         ports.attach_iceoryx2().context("attaching iceoryx2 ports")?;
         println!("{CONNECTED_LINE}");
         std::io::stdout().flush().ok();
-        while control.load(Ordering::SeqCst) == CONTROL_CONNECT {
+        while state() == CONTROL_CONNECT {
             std::thread::sleep(Duration::from_millis(1));
         }
     }
-    if control.load(Ordering::SeqCst) == CONTROL_STOP {
-        return close_all(&mut ports);
+    if state() == CONTROL_STOP {
+        close_all(&mut ports)?;
+        finish_and_wait_for_release(&control);
+        return Ok(());
     }
     // Zenoh outputs: do not publish before a subscriber exists (bounded wait).
     for port in ports.outputs.values() {
@@ -131,9 +163,12 @@ pub fn run_node(plan: &Plan, run_id: &str, node_id: &str, seed: u64, zenoh_conne
         }
     }
 
-    let result = drive(&mut *op, node_id, seed, &mut ports, &control);
+    let result = drive(&mut *op, node_id, seed, &mut ports, &control.state);
     let closed = close_all(&mut ports);
-    result.and(closed)
+    // A failed node exits at once (non-zero): the supervisor stops the graph anyway.
+    result.and(closed)?;
+    finish_and_wait_for_release(&control);
+    Ok(())
 }
 
 fn close_all(ports: &mut NodePorts) -> Result<()> {

@@ -5,21 +5,23 @@
 //!
 //! A graph ends when its nodes have finished: sources finish by themselves, the others when
 //! their inputs end (end-of-stream frames propagate along the edges; in a cycle, one member
-//! decides, see `dataflow_api::operator`).
+//! decides, see `dataflow_api::operator`). A finished built-in node stays alive, holding its
+//! shared memory, until every node has finished and the recorder has drained; then the
+//! supervisor releases them all (closes their stdin). See `crate::node` for why.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
-use std::sync::atomic::{AtomicI32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context as _, Result};
 use sha2::Digest;
 
-use crate::node::{CONNECTED_LINE, READY_LINE};
+use crate::node::{CONNECTED_LINE, FINISHED_LINE, READY_LINE};
 use crate::plan::{NodeKind, Plan, PlanNode};
 use crate::record::{RecordStats, Recorder};
 use crate::transport;
@@ -105,7 +107,16 @@ struct Running {
     child: Child,
     stdin: Option<ChildStdin>,
     stderr_tail: Arc<Mutex<VecDeque<String>>>,
+    /// Set by the stdout reader when the node prints `FINISHED_LINE`.
+    finished: Arc<AtomicBool>,
     exited: Option<std::process::ExitStatus>,
+}
+
+impl Running {
+    /// Done with its work: finished and waiting for the release, or gone.
+    fn done(&self) -> bool {
+        self.exited.is_some() || self.finished.load(Ordering::SeqCst)
+    }
 }
 
 const STDERR_TAIL: usize = 20;
@@ -189,15 +200,21 @@ fn node_command(plan_path: &Path, plan: &Plan, node: &PlanNode, run_id: &str, se
         // Own process group: a terminal's Ctrl-C reaches the supervisor only, which then stops
         // the nodes in order and finalises the recording.
         .process_group(0);
+    // Nodes die with the supervisor, even if it is SIGKILLed.
+    die_with_parent(&mut cmd);
+    Ok(cmd)
+}
+
+/// Makes the process `cmd` starts die (SIGKILL) when the thread that started it ends with its
+/// process: no orphaned nodes or graph runs after a crash or a kill.
+pub(crate) fn die_with_parent(cmd: &mut Command) {
     // SAFETY: prctl is async-signal-safe; it runs in the child between fork and exec.
     unsafe {
         cmd.pre_exec(|| {
-            // Nodes die with the supervisor, even if it is SIGKILLed.
             libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
             Ok(())
         });
     }
-    Ok(cmd)
 }
 
 /// Runs a validated plan to its end.
@@ -231,26 +248,36 @@ pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
         None => None,
     };
 
-    let result = supervise(plan, &plan_path, &run_id, &endpoints, opts);
-    // Finalise the recording whatever happened.
+    let mut nodes: Vec<Running> = Vec::new();
+    let result = supervise(plan, &plan_path, &run_id, &endpoints, opts, &mut nodes);
+    // Finalise the recording whatever happened, while the finished nodes still hold their
+    // shared memory (the recorder's last pass reads what is queued), then release them.
     let recording = match (recorder, &opts.record) {
-        (Some(r), Some(path)) => Some((path.clone(), r.finish()?)),
+        (Some(r), Some(path)) => Some((path.clone(), r.finish())),
         _ => None,
     };
+    let release_failure = release(&mut nodes, opts.stop_grace);
     drop(router);
     let _ = std::fs::remove_dir_all(&run_dir);
-    Ok(RunReport { end: result?, recording })
+    let recording = match recording {
+        Some((path, stats)) => Some((path, stats?)),
+        None => None,
+    };
+    let end = match (result?, release_failure) {
+        (RunEnd::Completed, Some(failure)) => failure,
+        (end, _) => end,
+    };
+    Ok(RunReport { end, recording })
 }
 
-fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts: &RunOptions) -> Result<RunEnd> {
+fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts: &RunOptions, nodes: &mut Vec<Running>) -> Result<RunEnd> {
     let (tx, rx) = mpsc::channel::<Event>();
-    let mut nodes: Vec<Running> = Vec::new();
     for (i, node) in plan.nodes.iter().enumerate() {
         let mut cmd = node_command(plan_path, plan, node, run_id, opts.seed, zenoh)?;
         let mut child = match cmd.spawn() {
             Ok(c) => c,
             Err(e) => {
-                stop_all(&mut nodes, opts.stop_grace);
+                stop_all(nodes, opts.stop_grace);
                 return Ok(RunEnd::NodeFailed { node: node.id.clone(), status: format!("could not start: {e}"), stderr_tail: vec![] });
             }
         };
@@ -259,12 +286,16 @@ fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts
         let tail = Arc::new(Mutex::new(VecDeque::new()));
         let (txo, id) = (tx.clone(), node.id.clone());
         let echo = opts.echo_logs;
+        let finished = Arc::new(AtomicBool::new(false));
+        let finished_w = finished.clone();
         std::thread::spawn(move || {
             for line in BufReader::new(stdout).lines().map_while(Result::ok) {
                 if line.trim_end() == READY_LINE {
                     let _ = txo.send(Event::Ready(i));
                 } else if line.trim_end() == CONNECTED_LINE {
                     let _ = txo.send(Event::Connected(i));
+                } else if line.trim_end() == FINISHED_LINE {
+                    finished_w.store(true, Ordering::SeqCst);
                 } else if echo {
                     let _ = txo.send(Event::Output(i, line));
                 }
@@ -284,7 +315,7 @@ fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts
             }
         });
         let stdin = child.stdin.take();
-        nodes.push(Running { id, child, stdin, stderr_tail: tail, exited: None });
+        nodes.push(Running { id, child, stdin, stderr_tail: tail, finished, exited: None });
     }
 
     // Start barrier, in two phases. 1: every node has opened its ports (`ready`). 2: the
@@ -300,17 +331,17 @@ fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts
         let mut done: Vec<bool> = builtin.iter().map(|b| phase == Phase::Connected && !*b).collect();
         let deadline = Instant::now() + opts.ready_timeout;
         while !done.iter().all(|r| *r) {
-            if let Some(end) = check(&mut nodes, false)? {
-                stop_all(&mut nodes, opts.stop_grace);
+            if let Some(end) = check(nodes, false)? {
+                stop_all(nodes, opts.stop_grace);
                 return Ok(end);
             }
             if let Some(sig) = take_signal() {
-                stop_all(&mut nodes, opts.stop_grace);
+                stop_all(nodes, opts.stop_grace);
                 return Ok(RunEnd::Interrupted { signal: sig });
             }
             if Instant::now() > deadline {
                 let waiting: Vec<_> = nodes.iter().zip(&done).filter(|(_, r)| !**r).map(|(n, _)| n.id.clone()).collect();
-                stop_all(&mut nodes, opts.stop_grace);
+                stop_all(nodes, opts.stop_grace);
                 bail!("nodes not {phase:?} after {:?}: {}", opts.ready_timeout, waiting.join(", "));
             }
             match rx.recv_timeout(Duration::from_millis(20)) {
@@ -335,17 +366,17 @@ fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts
             }
         }
         if let Some(sig) = take_signal() {
-            stop_all(&mut nodes, opts.stop_grace);
-            drain_logs(&rx, &nodes);
+            stop_all(nodes, opts.stop_grace);
+            drain_logs(&rx, nodes);
             return Ok(RunEnd::Interrupted { signal: sig });
         }
-        if let Some(end) = check(&mut nodes, true)? {
-            stop_all(&mut nodes, opts.stop_grace);
-            drain_logs(&rx, &nodes);
+        if let Some(end) = check(nodes, true)? {
+            stop_all(nodes, opts.stop_grace);
+            drain_logs(&rx, nodes);
             return Ok(end);
         }
-        if nodes.iter().all(|n| n.exited.is_some()) {
-            drain_logs(&rx, &nodes);
+        if nodes.iter().all(Running::done) {
+            drain_logs(&rx, nodes);
             return Ok(RunEnd::Completed);
         }
         if let Ok(Event::Output(i, line)) = rx.recv_timeout(Duration::from_millis(10)) {
@@ -399,26 +430,65 @@ fn describe_status(status: std::process::ExitStatus) -> String {
     }
 }
 
-/// Tells every running node to stop, waits up to `grace`, then kills what is left.
+/// Tells every node still working to stop, and waits up to `grace` for each to finish (close
+/// its outputs) or exit. The nodes stay alive until [`release`].
 fn stop_all(nodes: &mut [Running], grace: Duration) {
-    for n in nodes.iter_mut().filter(|n| n.exited.is_none()) {
+    for n in nodes.iter_mut().filter(|n| !n.done()) {
         send_control(n, "stop");
+    }
+    let deadline = Instant::now() + grace;
+    while Instant::now() < deadline && nodes.iter().any(|n| !n.done()) {
+        poll_exits(nodes);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn poll_exits(nodes: &mut [Running]) {
+    for n in nodes.iter_mut().filter(|n| n.exited.is_none()) {
+        if let Ok(Some(s)) = n.child.try_wait() {
+            n.exited = Some(s);
+        }
+    }
+}
+
+/// Releases every node (closes its stdin: a finished node then exits), waits up to `grace`,
+/// and kills what is left: at once a node that never finished (it already had its grace in
+/// [`stop_all`], or the run ended with it working), after `grace` one that finished but does
+/// not exit. Returns the first failure seen here: a released node that exited non-zero or had
+/// to be killed.
+fn release(nodes: &mut [Running], grace: Duration) -> Option<RunEnd> {
+    let mut failure = None;
+    for n in nodes.iter_mut() {
         n.stdin = None;
+        if n.exited.is_none() && !n.finished.load(Ordering::SeqCst) {
+            eprintln!("dataflow: node `{}` did not stop within {:?}; killing it", n.id, grace);
+            let _ = n.child.kill();
+            n.exited = n.child.wait().ok();
+        }
     }
     let deadline = Instant::now() + grace;
     while Instant::now() < deadline && nodes.iter().any(|n| n.exited.is_none()) {
-        for n in nodes.iter_mut().filter(|n| n.exited.is_none()) {
-            if let Ok(Some(s)) = n.child.try_wait() {
-                n.exited = Some(s);
+        poll_exits(nodes);
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    for n in nodes.iter_mut() {
+        let status = match n.exited {
+            Some(status) => status,
+            None => {
+                eprintln!("dataflow: node `{}` did not exit within {:?} of its release; killing it", n.id, grace);
+                let _ = n.child.kill();
+                n.exited = n.child.wait().ok();
+                failure.get_or_insert_with(|| RunEnd::NodeFailed { node: n.id.clone(), status: format!("did not exit within {grace:?} of its release"), stderr_tail: vec![] });
+                continue;
             }
+        };
+        if !status.success() && n.finished.load(Ordering::SeqCst) {
+            std::thread::sleep(Duration::from_millis(50));
+            let tail: Vec<String> = n.stderr_tail.lock().expect("tail lock").iter().cloned().collect();
+            failure.get_or_insert_with(|| RunEnd::NodeFailed { node: n.id.clone(), status: format!("{} after it finished", describe_status(status)), stderr_tail: tail });
         }
-        std::thread::sleep(Duration::from_millis(10));
     }
-    for n in nodes.iter_mut().filter(|n| n.exited.is_none()) {
-        eprintln!("dataflow: node `{}` did not stop within {:?}; killing it", n.id, grace);
-        let _ = n.child.kill();
-        n.exited = n.child.wait().ok();
-    }
+    failure
 }
 
 /// Formats a run's end for the terminal.

@@ -19,7 +19,7 @@ pub fn register(r: &mut Registry) {
     r.add(OperatorDescriptor { name: "test-fail", summary: "forwards Counter messages, then fails after `after` of them", ports: |c| { parse_config::<FailConfig>(c)?; Ok(ports(&[("in", &Counter::KIND)], &[("out", &Counter::KIND)])) }, build: |c| Ok(Box::new(Fail { cfg: parse_config(c)?, seen: 0 })) });
     r.add(OperatorDescriptor { name: "test-frame-source", summary: "emits RGB + depth frames written in place, and their digests", ports: |c| { parse_config::<FrameConfig>(c)?; Ok(ports(&[], &[("rgb", &IMAGE), ("depth", &DEPTH), ("digest", &FrameDigest::KIND)])) }, build: |c| Ok(Box::new(FrameSource { cfg: parse_config(c)?, next: 0 })) });
     r.add(OperatorDescriptor { name: "test-decode", summary: "decodes every sensor / sim message it gets with the Rust types, and counts them", ports: |c| { parse_config::<Empty>(c)?; Ok(decode_ports()) }, build: |c| { parse_config::<Empty>(c)?; Ok(Box::new(DecodeCheck)) } });
-    r.add(OperatorDescriptor { name: "test-frame-sink", summary: "checks received frames bit for bit against the source's digests, reading them in place", ports: |c| { parse_config::<Empty>(c)?; Ok(ports(&[("rgb", &IMAGE), ("depth", &DEPTH), ("digest", &FrameDigest::KIND)], &[("checked", &FrameDigest::KIND)])) }, build: |c| { parse_config::<Empty>(c)?; Ok(Box::new(FrameSink::default())) } });
+    r.add(OperatorDescriptor { name: "test-frame-sink", summary: "checks received frames bit for bit against the source's digests, reading them in place", ports: |c| { parse_config::<FrameSinkConfig>(c)?; Ok(ports(&[("rgb", &IMAGE), ("depth", &DEPTH), ("digest", &FrameDigest::KIND)], &[("checked", &FrameDigest::KIND)])) }, build: |c| { Ok(Box::new(FrameSink { cfg: parse_config::<FrameSinkConfig>(c)?, ..FrameSink::default() })) } });
 }
 
 fn ports(inputs: &[(&str, &'static dataflow_api::KindInfo)], outputs: &[(&str, &'static dataflow_api::KindInfo)]) -> Ports {
@@ -278,6 +278,7 @@ impl Operator for FrameSource {
 
 #[derive(Default)]
 struct FrameSink {
+    cfg: FrameSinkConfig,
     rgb: VecDeque<(u64, bool, usize)>,
     depth: VecDeque<(u64, bool, usize)>,
     digests: VecDeque<FrameDigest>,
@@ -299,6 +300,15 @@ pub fn in_shared_memory(ptr: *const u8) -> bool {
     })
 }
 
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FrameSinkConfig {
+    /// Sleep this long before reading anything: a consumer that starts late, after its
+    /// producer may already have finished and exited.
+    #[serde(default)]
+    start_delay_ms: u64,
+}
+
 impl FrameSink {
     fn try_match(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         while !self.rgb.is_empty() && !self.depth.is_empty() && !self.digests.is_empty() {
@@ -317,6 +327,10 @@ impl FrameSink {
 }
 
 impl Operator for FrameSink {
+    fn on_start(&mut self, _ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        std::thread::sleep(std::time::Duration::from_millis(self.cfg.start_delay_ms));
+        Ok(Flow::Continue)
+    }
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         match msg.input {
             "rgb" => {

@@ -29,7 +29,52 @@ pub fn dataflow() -> Command {
 }
 
 pub fn run(args: &[&str]) -> Output {
-    dataflow().args(args).current_dir(repo()).output().expect("run dataflow")
+    let mut cmd = dataflow();
+    cmd.args(args).current_dir(repo());
+    output_within(cmd, RUN_LIMIT)
+}
+
+/// No graph run of these tests takes more than a minute here; a run that hangs fails its test
+/// with what it printed instead of holding CI until its own limit.
+pub const RUN_LIMIT: std::time::Duration = std::time::Duration::from_secs(300);
+
+/// `cmd.output()`, but killed (its whole process group; graph nodes die with their
+/// supervisor) if it has not ended after `limit`, and then a panic that shows its output.
+pub fn output_within(mut cmd: Command, limit: std::time::Duration) -> Output {
+    use std::io::Read;
+    use std::os::unix::process::CommandExt;
+    let mut child = cmd
+        .process_group(0)
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("start dataflow");
+    let mut pipes = (child.stdout.take().unwrap(), child.stderr.take().unwrap());
+    let out = std::thread::spawn(move || {
+        let mut b = Vec::new();
+        let _ = pipes.0.read_to_end(&mut b);
+        b
+    });
+    let err = std::thread::spawn(move || {
+        let mut b = Vec::new();
+        let _ = pipes.1.read_to_end(&mut b);
+        b
+    });
+    let deadline = std::time::Instant::now() + limit;
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if std::time::Instant::now() > deadline {
+            // SAFETY: kill(2) on the process group of our own child.
+            unsafe { libc::kill(-(child.id() as i32), libc::SIGKILL) };
+            let o = Output { status: child.wait().unwrap(), stdout: out.join().unwrap(), stderr: err.join().unwrap() };
+            panic!("{cmd:?} did not end within {limit:?}; killed. It printed:\n{}", text(&o));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    Output { status, stdout: out.join().unwrap(), stderr: err.join().unwrap() }
 }
 
 pub fn text(o: &Output) -> String {

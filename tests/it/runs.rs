@@ -58,6 +58,20 @@ fn frames_cross_processes_bit_identical_in_shared_memory() {
     }
 }
 
+/// A producer that finishes and exits before its consumer has read anything: iceoryx2 unlinks a
+/// publisher's data segments with its process, so the consumer lost every queued frame and
+/// the end of stream, and waited forever (1 run in 14 of `frames.yml` here, and a CI timeout).
+/// Finished nodes now stay alive until the whole graph has finished.
+#[test]
+fn frames_reach_a_consumer_that_starts_after_its_producer_finished() {
+    let _turn = serial();
+    let rec = tmp("frames-late.mcap");
+    let o = run(&["run", graph("frames-late-consumer.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let summary = check_mcap(&rec, json!({"/camera/rgb": {"count": 5}, "/checker/checked": {"count": 5}}));
+    assert_eq!(summary["counts"]["/checker/checked"], 5);
+}
+
 #[test]
 fn external_python_node_publishes_into_and_receives_from_the_graph() {
     let _turn = serial();
@@ -290,12 +304,11 @@ fn bench_tasks_runs_a_small_subset_and_writes_the_tables() {
     let _turn = serial();
     crate::venv_python();
     let target = tmp("bench-target");
-    let o = crate::dataflow()
-        .args(["bench", "tasks", "--trials", "1", "--tasks", "open_cabinet", "--methods", "object-center-astar,ours", "--sweep-methods", "ours", "--noise-levels", "0,1", "--camera", "320x180"])
+    let mut cmd = crate::dataflow();
+    cmd.args(["bench", "tasks", "--trials", "1", "--tasks", "open_cabinet", "--methods", "object-center-astar,ours", "--sweep-methods", "ours", "--noise-levels", "0,1", "--camera", "320x180"])
         .env("CARGO_TARGET_DIR", &target)
-        .current_dir(repo())
-        .output()
-        .unwrap();
+        .current_dir(repo());
+    let o = crate::output_within(cmd, crate::RUN_LIMIT);
     let out = text(&o);
     assert!(o.status.success(), "{out}");
     let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(target.join("bench/tasks.json")).unwrap()).unwrap();
