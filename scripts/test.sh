@@ -11,6 +11,7 @@ export PATH="$root/.venv/bin:$PATH"
 cargo build --release --locked --bin dataflow
 cargo test --release --locked --workspace
 status=0
-.venv/bin/python -m pytest -q python/tests sim_bridge/tests || status=$?
+# A hung test fails after 5 minutes with its stack (pytest-timeout) instead of holding CI.
+.venv/bin/python -m pytest -q --timeout=300 python/tests sim_bridge/tests || status=$?
 # pytest exits 5 when it collects nothing: that is a failure here, not a pass.
 exit $status

@@ -5,7 +5,8 @@
 //! Control protocol with the supervisor (the same for external programs, see
 //! `python/dataflow_node`): the node prints the line [`READY_LINE`] on stdout once its ports
 //! exist; the supervisor writes `start` on the node's stdin when every node is ready, and
-//! `stop` to stop it. A finished or stopped built-in node closes its outputs, prints
+//! `stop` to stop it. A finished or stopped built-in node closes its outputs, drops its
+//! subscriptions (a producer that goes on must not wait on its full queue), prints
 //! [`FINISHED_LINE`] and stays alive until the supervisor closes its stdin (the release), then
 //! exits 0. It stays because its shared memory goes with it: iceoryx2 unlinks a publisher's
 //! data segments when its process ends, and a subscriber that had not mapped them yet loses
@@ -72,10 +73,11 @@ fn control_channel() -> Arc<Control> {
     control
 }
 
-/// Tells the supervisor this node has closed its outputs, then keeps the process (and its
-/// shared memory) alive until the release.
-fn finish_and_wait_for_release(control: &Control) {
+/// Drops the node's subscriptions, tells the supervisor it has closed its outputs, then keeps
+/// the process (and its outputs' shared memory) alive until the release.
+fn finish_and_wait_for_release(ports: &mut NodePorts, control: &Control) {
     use std::io::Write;
+    ports.drop_inputs();
     println!("{FINISHED_LINE}");
     std::io::stdout().flush().ok();
     while !control.released.load(Ordering::SeqCst) {
@@ -151,7 +153,7 @@ pub fn run_node(plan: &Plan, run_id: &str, node_id: &str, seed: u64, zenoh_conne
     }
     if state() == CONTROL_STOP {
         close_all(&mut ports)?;
-        finish_and_wait_for_release(&control);
+        finish_and_wait_for_release(&mut ports, &control);
         return Ok(());
     }
     // Zenoh outputs: do not publish before a subscriber exists (bounded wait).
@@ -167,7 +169,7 @@ pub fn run_node(plan: &Plan, run_id: &str, node_id: &str, seed: u64, zenoh_conne
     let closed = close_all(&mut ports);
     // A failed node exits at once (non-zero): the supervisor stops the graph anyway.
     result.and(closed)?;
-    finish_and_wait_for_release(&control);
+    finish_and_wait_for_release(&mut ports, &control);
     Ok(())
 }
 

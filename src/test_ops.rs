@@ -91,6 +91,9 @@ struct SinkConfig {
     /// Hops each message must have passed.
     #[serde(default)]
     hops: Option<u32>,
+    /// Finish (stop reading) after this many messages, while the producer may go on.
+    #[serde(default)]
+    finish_after: Option<u64>,
 }
 
 struct Sink {
@@ -111,7 +114,7 @@ impl Operator for Sink {
         }
         self.next += 1;
         ctx.send("seen", &c)?;
-        Ok(Flow::Continue)
+        Ok(if self.cfg.finish_after == Some(self.next) { Flow::Finish } else { Flow::Continue })
     }
     fn on_input_closed(&mut self, _: &str, _: &mut Context<'_>) -> Result<Flow, OperatorError> {
         match self.cfg.expect {

@@ -316,6 +316,13 @@ impl NodePorts {
         Ok(())
     }
 
+    /// Closes this node's subscriptions (a finished node reads no more): a producer that still
+    /// sends must not wait on a queue nobody empties. The outputs stay open.
+    pub fn drop_inputs(&mut self) {
+        self.inputs.clear();
+        self._zenoh_subs.clear();
+    }
+
     /// Opens every port of `node` as the plan says.
     pub fn open(plan: &Plan, run_id: &str, node: &PlanNode, zenoh_connect: &[String]) -> Result<NodePorts> {
         let ice = ice_node(&node.id)?;

@@ -72,6 +72,17 @@ fn frames_reach_a_consumer_that_starts_after_its_producer_finished() {
     assert_eq!(summary["counts"]["/checker/checked"], 5);
 }
 
+/// The other side of lingering: a consumer that finishes early drops its subscriptions, so a
+/// producer that goes on is not held up by its full queue (it was, until they were dropped).
+#[test]
+fn a_consumer_that_finishes_early_does_not_hold_up_its_producer() {
+    let _turn = serial();
+    let rec = tmp("early-finish.mcap");
+    let o = run(&["run", graph("early-finish.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    check_mcap(&rec, json!({"/source/value": {"count": 500}, "/quitter/seen": {"count": 5}, "/sink/seen": {"count": 500}}));
+}
+
 #[test]
 fn external_python_node_publishes_into_and_receives_from_the_graph() {
     let _turn = serial();
