@@ -20,7 +20,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result, bail};
-use dataflow_api::messages::executor::TrialReport;
+use dataflow_api::messages::executor::{TrialReport, FAILURE_NO_DIRECTION as NO_DIRECTION};
 use dataflow_executor::core::TASKS;
 use dataflow_vlm::backend::simulated::SimulatedVlmParams;
 use serde::Serialize;
@@ -431,6 +431,11 @@ fn table(o: &TasksOptions, rows: &[(String, Vec<(u32, u32)>)]) -> String {
     md
 }
 
+/// Trials the method itself skipped: no direction majority, or an "uncertain" majority.
+fn skipped(r: &JobResult) -> u32 {
+    r.tasks.values().map(|t| t.failures.get(NO_DIRECTION).copied().unwrap_or(0)).sum()
+}
+
 fn row(o: &TasksOptions, r: &JobResult) -> Vec<(u32, u32)> {
     o.tasks.iter().map(|t| r.tasks.get(t).map_or((0, 0), |x| (x.successes, x.trials))).collect()
 }
@@ -474,6 +479,19 @@ fn markdown(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> String {
     if !t2.is_empty() {
         md.push_str("## Table 2: success rates under different alpha settings (this simulator)\n\n");
         md.push_str(&table(o, &t2));
+        md.push('\n');
+    }
+    if main.iter().any(|r| skipped(r) > 0) {
+        md.push_str(
+            "## Leaving the skipped trials out\n\nThe method skips a trial whose three direction votes have no majority, or \
+             whose majority is \"uncertain\" (the paper: \"the selection is discarded and the trial is skipped\"). Tables 1 \
+             and 2 count those trials as failures (`no_direction`); the paper does not say how it counted them. Here they are \
+             left out. Methods that ask no direction never skip.\n\n| Method | Skipped | Success of the trials not skipped |\n|---|---|---|\n",
+        );
+        for r in &main {
+            let rest = r.trials - skipped(r);
+            md.push_str(&format!("| {} | {} | {}/{} ({}) |\n", r.name, skipped(r), r.successes, rest, pct(r.successes, rest)));
+        }
         md.push('\n');
     }
     md.push_str("## The paper's numbers, for reference (their setup, 20 trials per task, a real VLM)\n\n");
@@ -599,5 +617,14 @@ mod tests {
         let md = markdown(&o, &[r], 60.0);
         assert!(md.contains("| Our method (increasing alpha_t) | 1/2 | 50% |"), "{md}");
         assert!(md.contains("SIMULATED") && md.contains("Projection ablation"));
+        assert!(!md.contains("Leaving the skipped trials out"), "nothing was skipped: {md}");
+        // Trial 1 skipped by the method (no direction majority): a failure in the tables, left
+        // out of the denominator in the extra one.
+        let text = [report(0, true, ""), report(1, false, NO_DIRECTION)].map(|r| serde_json::to_string(&r).unwrap()).join("\n");
+        std::fs::write(job.report_file(), text + "\n").unwrap();
+        let r = collect(&o, &job, (Some(0), 3.0)).unwrap();
+        let md = markdown(&o, &[r], 60.0);
+        assert!(md.contains("| Our method (increasing alpha_t) | 1/2 | 50% |"), "{md}");
+        assert!(md.contains("| Our method (increasing alpha_t) | 1 | 1/1 (100%) |"), "{md}");
     }
 }

@@ -421,7 +421,7 @@ impl EpisodeExecutor {
                 let mut kind = "placement";
                 if let Some(d) = self.direction.as_ref().filter(|d| d.skip_trial) {
                     reason = format!("no approach direction (VLM votes {:?}, {:?}); {reason}", d.votes, d.outcome);
-                    kind = "no_direction";
+                    kind = dataflow_api::messages::executor::FAILURE_NO_DIRECTION;
                 }
                 self.fail(kind, reason, out);
             }

@@ -35,6 +35,10 @@ pub struct StepReport {
     pub failure: Option<String>,
 }
 
+/// `TrialReport::failure_kind` of a trial the method skipped: its direction votes had no
+/// majority, or an "uncertain" one (the paper skips such trials).
+pub const FAILURE_NO_DIRECTION: &str = "no_direction";
+
 /// The outcome of one trial: every step in order; the trial succeeds only if every step does.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
