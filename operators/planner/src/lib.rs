@@ -125,6 +125,7 @@ pub mod grid;
 pub mod math;
 pub mod navigation;
 pub mod operators;
+mod optimisations;
 pub mod pivot;
 pub mod rrt_star;
 pub mod sampler;

@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{PlannerError, finite};
 use crate::grid::FreeSpace;
+use crate::optimisations::{InFlight, Optimisations, unstarted_set};
 use crate::sampler::{Next, Step, draw_in_free_space, facing_with_arm, mean_of, validate_ranking};
 
 /// PIVOT's parameters (the paper gives none for its baseline; these follow PIVOT's own setup:
@@ -111,15 +112,20 @@ struct Running {
 pub struct Pivot {
     config: PivotConfig,
     label: String,
-    optimisations: u64,
-    running: Option<Running>,
+    optimisations: Optimisations<Running>,
+}
+
+impl InFlight for Running {
+    fn set(&self) -> &CandidateSet {
+        &self.set
+    }
 }
 
 impl Pivot {
     pub fn new(config: PivotConfig) -> Result<Pivot, PlannerError> {
         config.validate()?;
         let label = config.label();
-        Ok(Pivot { config, label, optimisations: 0, running: None })
+        Ok(Pivot { config, label, optimisations: Optimisations::new() })
     }
 
     pub fn config(&self) -> &PivotConfig {
@@ -127,27 +133,25 @@ impl Pivot {
     }
 
     pub fn in_flight(&self) -> bool {
-        self.running.is_some()
+        self.optimisations.in_flight()
     }
 
     pub fn current_optimisation(&self) -> Option<u64> {
-        self.running.as_ref().map(|r| r.set.optimisation)
+        self.optimisations.current()
     }
 
     /// The id of the latest `start` (ids count from 1; 0 before any start).
     pub fn last_optimisation(&self) -> u64 {
-        self.optimisations
+        self.optimisations.last()
     }
 
     pub fn abort(&mut self) -> Option<u64> {
-        self.running.take().map(|r| r.set.optimisation)
+        self.optimisations.abort()
     }
 
     /// Starts around the target point (world x, y) and returns round 1's candidates.
     pub fn start(&mut self, target: [f64; 2], x_free: &OccupancyGrid, seed: u64) -> Result<CandidateSet, PlannerError> {
-        self.running = None;
-        // Every attempt gets an id, so a failed start can be reported under its own id.
-        self.optimisations += 1;
+        let optimisation = self.optimisations.begin();
         finite("PIVOT target point", &target)?;
         let free = FreeSpace::from_grid(x_free)?;
         if let Some(r) = self.config.max_radius
@@ -159,28 +163,12 @@ impl Pivot {
             target,
             free,
             rng: StdRng::seed_from_u64(seed),
-            set: CandidateSet {
-                optimisation: self.optimisations,
-                method: PlacementMethod::Pivot,
-                label: self.label.clone(),
-                round: 0,
-                rounds: self.config.rounds,
-                final_round: false,
-                ranking_size: 0,
-                images: self.config.images,
-                affordance_point: target,
-                alpha: None,
-                sigma_s: None,
-                semantic_centre: None,
-                sampling_mean: target,
-                sampling_std: [self.config.initial_std; 2],
-                candidates: vec![],
-            },
+            set: unstarted_set(optimisation, PlacementMethod::Pivot, &self.label, self.config.rounds, self.config.images, target, self.config.initial_std),
             drawn: 0,
         };
         self.run_round(&mut running, 1)?;
         let set = running.set.clone();
-        self.running = Some(running);
+        self.optimisations.resume(running);
         Ok(set)
     }
 
@@ -211,9 +199,8 @@ impl Pivot {
 
     /// Consumes the VLM's ranking of the current round (same validation as the sampler's).
     pub fn on_ranking(&mut self, ranking: &CandidateRanking) -> Result<Step, PlannerError> {
-        let running = self.running.as_ref().ok_or(PlannerError::NotInFlight)?;
-        let picks = validate_ranking(&running.set, ranking)?;
-        let mut r = self.running.take().expect("checked above");
+        let picks = validate_ranking(&self.optimisations.running()?.set, ranking)?;
+        let mut r = self.optimisations.take()?;
         let points: Vec<[f64; 2]> = picks.iter().map(|&i| [r.set.candidates[i].x, r.set.candidates[i].y]).collect();
         let record = RoundRecord {
             optimisation: r.set.optimisation,
@@ -242,7 +229,7 @@ impl Pivot {
             let next = r.set.round + 1;
             self.run_round(&mut r, next)?;
             let set = r.set.clone();
-            self.running = Some(r);
+            self.optimisations.resume(r);
             return Ok(Step { record, next: Next::Round(set) });
         }
         // The last round's best pick; it was drawn in X_free.

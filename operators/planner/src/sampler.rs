@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{PlannerError, finite};
 use crate::grid::FreeSpace;
 use crate::math::{alpha_sigmoid, ln_phi_window, sigma_s_decay};
+use crate::optimisations::{InFlight, Optimisations, unstarted_set};
 
 /// How alpha_t (the geometric weight) is chosen per round.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -347,15 +348,20 @@ struct Running {
 pub struct Sampler {
     config: SamplerConfig,
     label: String,
-    optimisations: u64,
-    running: Option<Running>,
+    optimisations: Optimisations<Running>,
+}
+
+impl InFlight for Running {
+    fn set(&self) -> &CandidateSet {
+        &self.set
+    }
 }
 
 impl Sampler {
     pub fn new(config: SamplerConfig) -> Result<Sampler, PlannerError> {
         config.validate()?;
         let label = config.label();
-        Ok(Sampler { config, label, optimisations: 0, running: None })
+        Ok(Sampler { config, label, optimisations: Optimisations::new() })
     }
 
     pub fn config(&self) -> &SamplerConfig {
@@ -364,30 +370,28 @@ impl Sampler {
 
     /// Whether an optimisation is waiting for a ranking.
     pub fn in_flight(&self) -> bool {
-        self.running.is_some()
+        self.optimisations.in_flight()
     }
 
     /// The id of the optimisation in flight.
     pub fn current_optimisation(&self) -> Option<u64> {
-        self.running.as_ref().map(|r| r.set.optimisation)
+        self.optimisations.current()
     }
 
     /// The id of the latest `start` (ids count from 1; 0 before any start).
     pub fn last_optimisation(&self) -> u64 {
-        self.optimisations
+        self.optimisations.last()
     }
 
     /// Abandons the optimisation in flight, if any; returns its id.
     pub fn abort(&mut self) -> Option<u64> {
-        self.running.take().map(|r| r.set.optimisation)
+        self.optimisations.abort()
     }
 
     /// Starts an optimisation around the affordance point `g` (world x, y) in `x_free`
     /// (0 = in X_free) and returns round 1's candidates. An optimisation in flight is abandoned.
     pub fn start(&mut self, g: [f64; 2], x_free: &OccupancyGrid, seed: u64) -> Result<CandidateSet, PlannerError> {
-        self.running = None;
-        // Every attempt gets an id, so a failed start can be reported under its own id.
-        self.optimisations += 1;
+        let optimisation = self.optimisations.begin();
         finite("affordance point g", &g)?;
         let free = FreeSpace::from_grid(x_free)?;
         if !free.any_free_within(g, self.config.r_max) {
@@ -398,29 +402,13 @@ impl Sampler {
             free,
             rng: StdRng::seed_from_u64(seed),
             mu: None,
-            set: CandidateSet {
-                optimisation: self.optimisations,
-                method: PlacementMethod::CoarseToFine,
-                label: self.label.clone(),
-                round: 0,
-                rounds: self.config.rounds,
-                final_round: false,
-                ranking_size: 0,
-                images: self.config.images,
-                affordance_point: g,
-                alpha: None,
-                sigma_s: None,
-                semantic_centre: None,
-                sampling_mean: g,
-                sampling_std: [self.config.sigma_sample; 2],
-                candidates: Vec::new(),
-            },
+            set: unstarted_set(optimisation, PlacementMethod::CoarseToFine, &self.label, self.config.rounds, self.config.images, g, self.config.sigma_sample),
             drawn: 0,
             scored: Vec::new(),
         };
         self.run_round(&mut running, 1)?;
         let set = running.set.clone();
-        self.running = Some(running);
+        self.optimisations.resume(running);
         Ok(set)
     }
 
@@ -481,9 +469,8 @@ impl Sampler {
     /// the optimisation in flight unchanged (a corrected ranking may follow, or the caller
     /// aborts); a sampling failure of the next round ends it.
     pub fn on_ranking(&mut self, ranking: &CandidateRanking) -> Result<Step, PlannerError> {
-        let running = self.running.as_ref().ok_or(PlannerError::NotInFlight)?;
-        let picks = validate_ranking(&running.set, ranking)?;
-        let mut r = self.running.take().expect("checked above");
+        let picks = validate_ranking(&self.optimisations.running()?.set, ranking)?;
+        let mut r = self.optimisations.take()?;
         let positions: Vec<[f64; 2]> = picks.iter().map(|&i| [r.set.candidates[i].x, r.set.candidates[i].y]).collect();
         let mut record = RoundRecord {
             optimisation: r.set.optimisation,
@@ -513,7 +500,7 @@ impl Sampler {
             let next_round = r.set.round + 1;
             self.run_round(&mut r, next_round)?;
             let set = r.set.clone();
-            self.running = Some(r);
+            self.optimisations.resume(r);
             return Ok(Step { record, next: Next::Round(set) });
         }
         // Round T: top 5, drop the 2 farthest from their mean, average the other 3.
