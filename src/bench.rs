@@ -77,7 +77,7 @@ fn measure(mode: Mode, frames: usize, len: usize) -> Result<Vec<f64>> {
     let port = transport::free_loopback_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     // Zenoh: this process is the router, the child a client (as in a graph run).
-    let session = if mode == Mode::Zenoh { Some(transport::zenoh_open(transport::zenoh_router_config(&[endpoint.clone()], &[])?)?) } else { None };
+    let session = if mode == Mode::Zenoh { Some(transport::zenoh_open(transport::zenoh_router_config(std::slice::from_ref(&endpoint), &[])?)?) } else { None };
     let mut child = Command::new(exe)
         .args(["__bench-peer", if mode == Mode::Zenoh { "zenoh" } else { "iceoryx2" }, &id, &endpoint, &frames.to_string()])
         .stdin(Stdio::null())

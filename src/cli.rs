@@ -176,7 +176,7 @@ pub fn main() -> i32 {
     }
 }
 
-fn load(file: &PathBuf, overrides: &[String]) -> Result<plan::Plan, i32> {
+fn load(file: &std::path::Path, overrides: &[String]) -> Result<plan::Plan, i32> {
     plan::load_with_overrides(file, &crate::registry(), overrides).map_err(|d| {
         eprint!("{d}");
         eprintln!("{} error(s); nothing was started", d.items.len());
@@ -256,11 +256,10 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
         Cmd::Kinds { schemas } => {
             for k in dataflow_api::message::kinds() {
                 println!("{:>4}  {:<24} {:?}", k.id, k.name, k.encoding);
-                if schemas {
-                    if let Some(s) = (k.json_schema)() {
+                if schemas
+                    && let Some(s) = (k.json_schema)() {
                         println!("{}", serde_json::to_string_pretty(&s)?);
                     }
-                }
             }
             Ok(0)
         }

@@ -330,11 +330,10 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
                                     None => err(map.value(&format!("nodes[{i}].outputs[{j}]")), format!(
                                         "operator `{op}` has no output `{}`, expected one of: {}", o.name,
                                         ports.outputs.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", "))),
-                                    Some(p) => if let (Some(k), Some(pk)) = (&o.kind, p.kind) {
-                                        if k != pk.name {
+                                    Some(p) => if let (Some(k), Some(pk)) = (&o.kind, p.kind)
+                                        && k != pk.name {
                                             err(map.value(&format!("nodes[{i}].outputs[{j}]")), format!("output `{}` of operator `{op}` carries {}, not {k}", o.name, pk.name));
-                                        }
-                                    },
+                                        },
                                 }
                             }
                             inputs_allowed = Some(ports.inputs.iter().map(|p| (p.name.clone(), p.kind.map(|k| k.id))).collect());
@@ -365,11 +364,10 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
                 kind = Some(NodeKind::External { path: path.clone(), args: node.args.clone() });
             }
         }
-        if let Some(d) = &node.deploy {
-            if d.machine != "local" {
+        if let Some(d) = &node.deploy
+            && d.machine != "local" {
                 err(at("deploy.machine"), format!("deploy machine `{}`: this version runs every node on the local machine, expected `local`", d.machine));
             }
-        }
         if node.operator.is_some() && !node.args.is_empty() {
             err(at("args"), format!("node `{}`: `args:` belongs to `path:` nodes; built-in operators take `config:`", node.id));
         }
@@ -411,12 +409,11 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
                     if outs.is_empty() { "(it declares no outputs)".to_string() } else { outs.join(", ") }));
                 continue;
             };
-            if let (Some(want), Some(have)) = (expected_kind, declared.kind) {
-                if want != have {
+            if let (Some(want), Some(have)) = (expected_kind, declared.kind)
+                && want != have {
                     let n = |id| kind_by_id(id).map(|k| k.name).unwrap_or("?");
                     err(vpos, format!("port type mismatch: input `{}.{name}` expects {}, but `{producer}/{output}` carries {}", node.id, n(want), n(have)));
                 }
-            }
             if input.queue_size == Some(0) {
                 err(vpos, format!("input `{name}`: queue_size 0, expected at least 1"));
             }

@@ -107,11 +107,10 @@ impl Operator for Sink {
         if c.value != self.next {
             return Err(OperatorError::failed(format!("out of order or lost: expected value {}, got {}", self.next, c.value)));
         }
-        if let Some(h) = self.cfg.hops {
-            if c.hops != h {
+        if let Some(h) = self.cfg.hops
+            && c.hops != h {
                 return Err(OperatorError::failed(format!("value {} passed {} hops, expected {h}", c.value, c.hops)));
             }
-        }
         self.next += 1;
         ctx.send("seen", &c)?;
         Ok(if self.cfg.finish_after == Some(self.next) { Flow::Finish } else { Flow::Continue })
@@ -419,7 +418,7 @@ impl Operator for DecodeCheck {
             }
             "occupancy" => {
                 let g = OccupancyGrid::decode_body(msg.body).map_err(|e| bad(e.to_string()))?;
-                if !g.cells.iter().any(|&c| c == 100) {
+                if !g.cells.contains(&100) {
                     return Err(bad("no occupied cell".into()));
                 }
                 5

@@ -361,7 +361,7 @@ impl CameraInfo {
     /// (z <= 0) or non-finite. The result may lie outside the image.
     pub fn project(&self, point_in_camera: [f64; 3]) -> Option<[f64; 2]> {
         let [x, y, z] = point_in_camera;
-        if !(z > 0.0) || !x.is_finite() || !y.is_finite() || !z.is_finite() {
+        if !x.is_finite() || !y.is_finite() || !z.is_finite() || z <= 0.0 {
             return None;
         }
         Some([self.fx * x / z + self.cx, self.fy * y / z + self.cy])
@@ -526,7 +526,8 @@ mod tests {
 
     #[test]
     fn camera_check_names_the_bad_field() {
-        let table: [(&str, fn(&mut CameraInfo)); 7] = [
+        type Spoil = fn(&mut CameraInfo);
+        let table: [(&str, Spoil); 7] = [
             ("width", |c| c.width = 0),
             ("fx", |c| c.fx = f64::NAN),
             ("fy", |c| c.fy = -1.0),

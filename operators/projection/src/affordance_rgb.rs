@@ -301,12 +301,11 @@ pub fn render_affordance_rgb(
         if Some(arrow.index) == drawing.selected {
             labels.push(LabelSpec { text: "A".into(), at: anchor, scale: (scale * 3).div_ceil(2), fill: WHITE, rim: Some(arrow.colour) });
             number_of.push(None);
-            if drawing.numbered {
-                if let Some(mid) = visible_midpoint(&floor, arrow) {
+            if drawing.numbered
+                && let Some(mid) = visible_midpoint(&floor, arrow) {
                     labels.push(LabelSpec { at: mid, ..number });
                     number_of.push(Some(slot));
                 }
-            }
         } else {
             labels.push(number);
             number_of.push(Some(slot));
@@ -435,15 +434,14 @@ pub(crate) mod tests {
                 let (xo, yo) = ((u as f64 + 0.5 - camera.cx) / camera.fx, (v as f64 + 0.5 - camera.cy) / camera.fy);
                 let dir = [c - s * yo, -xo, -s - c * yo];
                 let mut z = if dir[2] < 0.0 { 1.2 / -dir[2] } else { f32::INFINITY as f64 };
-                if let Some(wx) = wall_x {
-                    if dir[0] > 0.0 {
+                if let Some(wx) = wall_x
+                    && dir[0] > 0.0 {
                         let t = wx / dir[0];
                         let (y, h) = (t * dir[1], 1.2 + t * dir[2]);
                         if y.abs() < 0.3 && (0.0..0.6).contains(&h) && t < z {
                             z = t;
                         }
                     }
-                }
                 data.push(z as f32);
             }
         }

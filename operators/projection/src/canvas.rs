@@ -58,9 +58,9 @@ impl Canvas {
             self.data[i..i + 3].copy_from_slice(&colour);
             return;
         }
-        for c in 0..3 {
-            let old = self.data[i + c] as f32;
-            self.data[i + c] = (old + (colour[c] as f32 - old) * alpha).round().clamp(0.0, 255.0) as u8;
+        for (value, target) in self.data[i..i + 3].iter_mut().zip(colour) {
+            let old = *value as f32;
+            *value = (old + (target as f32 - old) * alpha).round().clamp(0.0, 255.0) as u8;
         }
     }
 
@@ -125,7 +125,8 @@ impl Canvas {
             self.fill_disc(a[0], a[1], width / 2.0, colour, 1.0);
             self.fill_disc(b[0], b[1], width / 2.0, colour, 1.0);
         }
-        if !(len > 1e-9) {
+        // Also catches a NaN length.
+        if len.is_nan() || len <= 1e-9 {
             return;
         }
         let (nx, ny) = (-dy / len * width / 2.0, dx / len * width / 2.0);

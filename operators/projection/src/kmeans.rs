@@ -53,7 +53,7 @@ pub const CONVERGED_FRACTION: f64 = 1e-3;
 /// Clusters `n = points.len() / dim` unit vectors into `min(k, n)` clusters.
 /// `points` must be L2-normalised (zero vectors are allowed and join any cluster).
 pub fn spherical_kmeans(points: &[f32], dim: usize, k: usize, max_iterations: usize, seed: u64) -> Clustering {
-    let n = if dim == 0 { 0 } else { points.len() / dim };
+    let n = points.len().checked_div(dim).unwrap_or(0);
     let k = k.min(n);
     if k == 0 {
         return Clustering { centres: Vec::new(), assignment: vec![0; n], k: 0, iterations: 0 };
@@ -133,8 +133,8 @@ pub fn spherical_kmeans(points: &[f32], dim: usize, k: usize, max_iterations: us
         }
         sums.iter_mut().for_each(|s| *s = 0.0);
         counts.iter_mut().for_each(|c| *c = 0);
-        for i in 0..n {
-            let c = assignment[i] as usize;
+        for (i, &c) in assignment.iter().enumerate() {
+            let c = c as usize;
             counts[c] += 1;
             for (s, x) in sums[c * dim..(c + 1) * dim].iter_mut().zip(row(i)) {
                 *s += x;
