@@ -117,7 +117,7 @@ pub fn bench_planner() -> Result<serde_json::Value, String> {
     let mut nav_ms = Vec::new();
     for _ in 0..21 {
         let t = Instant::now();
-        coarse_navigation(&map, &start_pose, [5.0, 6.0], 1.5, &PlannerSettings::default(), 0).map_err(|e| e.to_string())?;
+        coarse_navigation(&map, &start_pose, [5.0, 6.0], [0.0, 1.5], &PlannerSettings::default(), 0).map_err(|e| e.to_string())?;
         nav_ms.push(ms(t));
     }
     let rrt_goal = Goal::new(&nav, GoalShape::Annulus { centre: [9.2, 9.2], r_in: 0.0, r_out: 0.2 }, None).map_err(|e| e.to_string())?;

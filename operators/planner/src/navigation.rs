@@ -67,18 +67,19 @@ pub fn plan(nav: &NavGrid, start: &Pose2, goal: &Goal, face: [f64; 2], arm_later
     Ok(PlannedPath { goal: goal_pose, waypoints, length_m, effort, stopped_by_time })
 }
 
-/// Coarse navigation: to a traversable waypoint within `reach` (1.5 m) of p_t, facing it.
+/// Coarse navigation: to the nearest traversable waypoint at a distance in `[min, reach]`
+/// (the paper: within 1.5 m) of p_t, facing it.
 pub fn coarse_navigation(
     map: &OccupancyGrid,
     start: &Pose2,
     p_t: [f64; 2],
-    reach: f64,
+    [min, reach]: [f64; 2],
     settings: &PlannerSettings,
     seed: u64,
 ) -> Result<PlannedPath, PlannerError> {
     finite("object position p_t", &p_t)?;
     let nav = settings.inflate(map)?;
-    let goal = Goal::new(&nav, GoalShape::Annulus { centre: p_t, r_in: 0.0, r_out: reach }, None)?;
+    let goal = Goal::new(&nav, GoalShape::Annulus { centre: p_t, r_in: min, r_out: reach }, None)?;
     plan(&nav, start, &goal, p_t, 0.0, settings, seed)
 }
 
@@ -123,7 +124,7 @@ mod tests {
         let start = Pose2 { x: 1.0, y: 1.0, yaw: 0.0 };
         for planner in [PathPlanner::Astar, PathPlanner::RrtStar] {
             let settings = PlannerSettings { planner, ..PlannerSettings::default() };
-            let path = coarse_navigation(&room(), &start, [3.0, 4.0], 1.5, &settings, 3).unwrap();
+            let path = coarse_navigation(&room(), &start, [3.0, 4.0], [0.0, 1.5], &settings, 3).unwrap();
             let g = path.goal;
             assert!((g.x - 3.0).hypot(g.y - 4.0) <= 1.5 + 1e-9, "{planner:?}: {g:?}");
             assert!((g.yaw - (4.0 - g.y).atan2(3.0 - g.x)).abs() < 1e-12, "faces the object");
@@ -136,6 +137,20 @@ mod tests {
                 assert!(path.length_m >= lower - 0.05 && path.length_m < lower * 1.1, "{} vs {lower}", path.length_m);
             }
         }
+    }
+
+    /// A robot that ended beside the object (0.85 m from p_t) backs off to the viewing distance
+    /// when one is set, and only turns when none is.
+    #[test]
+    fn coarse_navigation_keeps_a_minimum_distance_when_asked() {
+        let start = Pose2 { x: 3.0, y: 3.15, yaw: 0.0 };
+        let settings = PlannerSettings::default();
+        let stay = coarse_navigation(&room(), &start, [3.0, 4.0], [0.0, 1.5], &settings, 0).unwrap();
+        assert!(stay.length_m < 0.06, "already within reach: {stay:?}");
+        let back = coarse_navigation(&room(), &start, [3.0, 4.0], [1.2, 1.5], &settings, 0).unwrap();
+        let d = (back.goal.x - 3.0).hypot(back.goal.y - 4.0);
+        assert!((1.2 - 0.04..=1.5 + 0.04).contains(&d), "distance {d}: {back:?}");
+        assert!(back.length_m < 0.5, "the nearest such waypoint: {back:?}");
     }
 
     #[test]
@@ -158,16 +173,16 @@ mod tests {
         let start = Pose2 { x: 1.0, y: 1.0, yaw: 0.0 };
         // The object enclosed by a ring wall: the goal disk exists but cannot be reached.
         let closed = grid_from(120, 120, 0.05, [0.0, 0.0], |x, y| ((x - 3.0).hypot(y - 4.0) - 1.2).abs() > 0.1);
-        assert!(matches!(coarse_navigation(&closed, &start, [3.0, 4.0], 1.0, &settings, 0), Err(PlannerError::GoalUnreachable { .. })));
+        assert!(matches!(coarse_navigation(&closed, &start, [3.0, 4.0], [0.0, 1.0], &settings, 0), Err(PlannerError::GoalUnreachable { .. })));
         // Everything near p_t is blocked.
         let solid = grid_from(120, 120, 0.05, [0.0, 0.0], |x, y| (x - 3.0).hypot(y - 4.0) > 2.0);
-        assert!(matches!(coarse_navigation(&solid, &start, [3.0, 4.0], 1.5, &settings, 0), Err(PlannerError::NoGoalCell(_))));
+        assert!(matches!(coarse_navigation(&solid, &start, [3.0, 4.0], [0.0, 1.5], &settings, 0), Err(PlannerError::NoGoalCell(_))));
         // Start in a wall, outside the map, NaN.
-        assert!(matches!(coarse_navigation(&room(), &Pose2 { x: 0.05, y: 1.0, yaw: 0.0 }, [3.0, 4.0], 1.5, &settings, 0), Err(PlannerError::StartNotFree { .. })));
-        assert!(matches!(coarse_navigation(&room(), &Pose2 { x: -9.0, y: 1.0, yaw: 0.0 }, [3.0, 4.0], 1.5, &settings, 0), Err(PlannerError::StartNotFree { .. })));
-        assert!(matches!(coarse_navigation(&room(), &start, [f64::NAN, 4.0], 1.5, &settings, 0), Err(PlannerError::NonFinite { .. })));
+        assert!(matches!(coarse_navigation(&room(), &Pose2 { x: 0.05, y: 1.0, yaw: 0.0 }, [3.0, 4.0], [0.0, 1.5], &settings, 0), Err(PlannerError::StartNotFree { .. })));
+        assert!(matches!(coarse_navigation(&room(), &Pose2 { x: -9.0, y: 1.0, yaw: 0.0 }, [3.0, 4.0], [0.0, 1.5], &settings, 0), Err(PlannerError::StartNotFree { .. })));
+        assert!(matches!(coarse_navigation(&room(), &start, [f64::NAN, 4.0], [0.0, 1.5], &settings, 0), Err(PlannerError::NonFinite { .. })));
         let rrt = PlannerSettings { planner: PathPlanner::RrtStar, ..PlannerSettings::default() };
-        assert!(matches!(coarse_navigation(&closed, &start, [3.0, 4.0], 1.0, &rrt, 0), Err(PlannerError::GoalUnreachable { .. })));
+        assert!(matches!(coarse_navigation(&closed, &start, [3.0, 4.0], [0.0, 1.0], &rrt, 0), Err(PlannerError::GoalUnreachable { .. })));
         // X_free that excludes the whole ring.
         let none = grid_from(120, 120, 0.05, [0.0, 0.0], |_, _| false);
         assert!(matches!(fixed_distance_placement(&room(), Some(&none), &start, [3.0, 4.0], 0.7, 0.05, 0.0, &settings, 0), Err(PlannerError::NoGoalCell(_))));

@@ -430,6 +430,13 @@ pub enum TargetInput {
 pub struct CoarseNavigationConfig {
     /// Goal: a waypoint within this distance of p_t, metres. Default 1.5 (the paper).
     pub reach_m: f64,
+    /// ... and at least this far from p_t, metres: the viewpoint from which the arrows around
+    /// the object are seen (the paper's renderer "ensures that all 12 directions are
+    /// visible"). Nearer, the floor between the robot and the object is below the image and
+    /// the arrows that point at the robot are not drawn: a robot that ended the previous step
+    /// beside the next object (the place steps) only turned to it and then often had no arrow
+    /// for the right direction. Default 0 (none).
+    pub min_distance_m: f64,
     /// Default `task`.
     pub target_input: TargetInput,
     /// Task step whose object is approached. Default 0.
@@ -441,7 +448,7 @@ pub struct CoarseNavigationConfig {
 
 impl Default for CoarseNavigationConfig {
     fn default() -> Self {
-        CoarseNavigationConfig { reach_m: 1.5, target_input: TargetInput::Task, step: 0, planning: PlannerSettings::default(), seed: None, label: None }
+        CoarseNavigationConfig { reach_m: 1.5, min_distance_m: 0.0, target_input: TargetInput::Task, step: 0, planning: PlannerSettings::default(), seed: None, label: None }
     }
 }
 
@@ -503,6 +510,9 @@ impl CoarseNavigation {
         if !(config.reach_m.is_finite() && config.reach_m > 0.0) {
             return Err(ConfigError(format!("reach_m = {} must be finite and > 0", config.reach_m)));
         }
+        if !(config.min_distance_m.is_finite() && (0.0..config.reach_m).contains(&config.min_distance_m)) {
+            return Err(ConfigError(format!("min_distance_m = {} must be finite, >= 0 and < reach_m ({})", config.min_distance_m, config.reach_m)));
+        }
         config.planning.rrt_star.validate().map_err(|e| ConfigError(e.to_string()))?;
         Ok(CoarseNavigation { config, map: None, pose: None, pending: None, requests: 0 })
     }
@@ -523,7 +533,7 @@ impl CoarseNavigation {
         let Some(target) = self.pending.take() else { return Ok(()) };
         self.requests += 1;
         let seed = mix_seed(self.config.seed.unwrap_or_else(|| ctx.node_seed()), &format!("request-{}", self.requests));
-        let result = coarse_navigation(map, &pose, target, self.config.reach_m, &self.config.planning, seed);
+        let result = coarse_navigation(map, &pose, target, [self.config.min_distance_m, self.config.reach_m], &self.config.planning, seed);
         send_plan(ctx, self.requests, &self.config.planning, self.config.label.clone().unwrap_or_else(|| "coarse_navigation".into()), Some(pose), target, result.as_ref().map_err(|e| e.to_failure()))
     }
 }
