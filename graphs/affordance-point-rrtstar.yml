@@ -3,4 +3,4 @@ extends: affordance-point-astar.yml
 set:
   - "placement.planning.planner=rrt_star"
   - "placement.label=affordance_point+rrt_star"
-  - "executor.output_dir=../out/affordance-point-rrtstar"
+  - "executor.output_dir=out/affordance-point-rrtstar"

@@ -9,25 +9,15 @@
 # uses for every other method (the Task's `position`); "collision-free" is the global map
 # inflated by the base radius (0.3 m), since X_free needs the perceived footprint (R_t).
 # object-center-rrtstar.yml is this graph with `planning.planner: rrt_star`.
+extends: ../dataflow.yml
+remove: [navigation, segmentation, backproject, local_map, renderer, keypoints, vlm, sampler, heatmap]
 nodes:
-  - id: sim
-    path: ../.venv/bin/python
-    args: [-m, sim_bridge, node]
-    build: bash ../scripts/setup-python.sh
-    env: {PYTHONPATH: ../python:..}
-    config: {seed: 2026, width: 1280, height: 720}
-    inputs:
-      command: executor/sim_command
-    outputs: [rgb: Image, depth: DepthImage, segmentation: Segmentation, camera_info: CameraInfo,
-              base_pose: Pose2, occupancy: OccupancyGrid, task: Task, ground_truth: GroundTruth,
-              outcome: Outcome]
-
   - id: executor
     operator: episode-executor
     config:
       coarse_navigation: false
       await_direction: false
-      output_dir: ../out/object-center-astar
+      output_dir: out/object-center-astar
     inputs:
       outcome: sim/outcome
       task: sim/task
@@ -53,11 +43,3 @@ nodes:
       map: executor/occupancy
       base_pose: executor/base_pose
       target: executor/object_center
-
-  - id: ik
-    operator: ik-validator
-    config: {repo_root: ..}
-    inputs:
-      base_pose: executor/validator_pose
-      ground_truth: executor/validator_truth
-      occupancy: executor/validator_map

@@ -3,4 +3,4 @@ extends: object-center-astar.yml
 set:
   - "placement.planning.planner=rrt_star"
   - "placement.label=object_center+rrt_star"
-  - "executor.output_dir=../out/object-center-rrtstar"
+  - "executor.output_dir=out/object-center-rrtstar"

@@ -9,19 +9,8 @@
 #
 # The VLM is the SIMULATED one (labelled in every line and answer); it ranks only candidates
 # visible in the image it is shown (the rest at random), as a VLM would.
+extends: ../dataflow.yml
 nodes:
-  - id: sim
-    path: ../.venv/bin/python
-    args: [-m, sim_bridge, node]
-    build: bash ../scripts/setup-python.sh
-    env: {PYTHONPATH: ../python:..}
-    config: {seed: 2026, width: 1280, height: 720}
-    inputs:
-      command: executor/sim_command
-    outputs: [rgb: Image, depth: DepthImage, segmentation: Segmentation, camera_info: CameraInfo,
-              base_pose: Pose2, occupancy: OccupancyGrid, task: Task, ground_truth: GroundTruth,
-              outcome: Outcome]
-
   - id: executor
     operator: episode-executor
     config:
@@ -32,7 +21,7 @@ nodes:
         - {task: mug_on_shelf, trial: 0}
         - {task: open_cabinet, trial: 0}
         - {task: open_dishwasher, trial: 0}
-      output_dir: ../out/pivot-i
+      output_dir: out/pivot-i
     inputs:
       outcome: sim/outcome
       task: sim/task
@@ -50,41 +39,6 @@ nodes:
       validation: ik/result
       heatmap: heatmap/heatmap
 
-  - id: navigation
-    operator: coarse-navigation
-    config: {target_input: points}
-    inputs:
-      map: executor/nav_map
-      base_pose: executor/nav_pose
-      target: executor/nav_target
-
-  - id: segmentation
-    operator: segmentation
-    config: {backend: sim, step: {advance_on_success: true}}
-    inputs:
-      rgb: executor/rgb
-      segmentation: executor/segmentation
-      task: sim/task
-      outcome: sim/outcome
-
-  - id: backproject
-    operator: backproject
-    config: {step: {advance_on_success: true}}
-    inputs:
-      depth: executor/depth
-      mask: segmentation/mask
-      camera_info: executor/camera_info
-      occupancy: executor/occupancy
-      task: sim/task
-      outcome: sim/outcome
-
-  - id: local_map
-    operator: local-map
-    inputs:
-      occupancy: executor/occupancy
-      base_pose: executor/base_pose
-      footprint: backproject/footprint
-
   - id: renderer
     operator: arrow-renderer
     inputs:
@@ -95,17 +49,6 @@ nodes:
       base_pose: executor/base_pose
       footprint: backproject/footprint
       candidates: sampler/candidates
-
-  - id: keypoints
-    operator: keypoint-clusterer
-    config: {vlm_requests: true, step: {advance_on_success: true}}
-    inputs:
-      rgb: executor/rgb
-      depth: executor/depth
-      camera_info: executor/camera_info
-      mask: segmentation/mask
-      task: sim/task
-      outcome: sim/outcome
 
   - id: vlm
     operator: vlm-ranker
@@ -132,17 +75,3 @@ nodes:
       x_free: local_map/x_free
       ranking: executor/ranking
       camera: executor/camera_info
-
-  - id: heatmap
-    operator: round-heatmap
-    inputs:
-      x_free: local_map/x_free
-      rounds: sampler/rounds
-
-  - id: ik
-    operator: ik-validator
-    config: {repo_root: ..}
-    inputs:
-      base_pose: executor/validator_pose
-      ground_truth: executor/validator_truth
-      occupancy: executor/validator_map

@@ -44,6 +44,10 @@ enum Cmd {
         /// Override a node's config, as for `run`.
         #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
         overrides: Vec<String>,
+        /// Print the resolved plan (every node, config, edge and transport, after `extends`,
+        /// `nodes`, `remove` and `set`) as JSON instead of the one-line summary.
+        #[arg(long)]
+        print_plan: bool,
     },
     /// Print a graph as a Mermaid flowchart.
     Graph { file: PathBuf },
@@ -186,11 +190,15 @@ fn load(file: &std::path::Path, overrides: &[String]) -> Result<plan::Plan, i32>
 
 fn dispatch(cmd: Cmd) -> Result<i32> {
     match cmd {
-        Cmd::Check { file, overrides } => {
+        Cmd::Check { file, overrides, print_plan } => {
             let plan = match load(&file, &overrides) {
                 Ok(p) => p,
                 Err(code) => return Ok(code),
             };
+            if print_plan {
+                println!("{}", serde_json::to_string_pretty(&plan)?);
+                return Ok(0);
+            }
             let edges: usize = plan.nodes.iter().map(|n| n.inputs.len()).sum();
             println!("{}: ok ({} nodes, {} edges)", file.display(), plan.nodes.len(), edges);
             Ok(0)

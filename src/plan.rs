@@ -21,17 +21,33 @@ pub struct Diagnostic {
     pub message: String,
 }
 
-/// Diagnostics of one file, printable as `file:line:col: error: message` lines.
+/// Diagnostics of one file, printable as `file:line:col: error: message` lines. A position in
+/// file `k > 0` is in `extensions[k - 1]`: the graph files whose `nodes:` edited this one.
 #[derive(Debug, Clone)]
 pub struct Diagnostics {
     pub file: PathBuf,
+    pub extensions: Vec<PathBuf>,
     pub items: Vec<Diagnostic>,
+}
+
+impl Diagnostics {
+    fn of(file: &Path, items: Vec<Diagnostic>) -> Diagnostics {
+        Diagnostics { file: file.to_path_buf(), extensions: Vec::new(), items }
+    }
+
+    /// The file a position is in.
+    pub fn file_of(&self, pos: Pos) -> &Path {
+        match pos.file {
+            0 => &self.file,
+            k => self.extensions.get(k as usize - 1).map_or(&self.file, |p| p),
+        }
+    }
 }
 
 impl std::fmt::Display for Diagnostics {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         for d in &self.items {
-            writeln!(f, "{}:{}:{}: error: {}", self.file.display(), d.pos.line, d.pos.col, d.message)?;
+            writeln!(f, "{}:{}:{}: error: {}", self.file_of(d.pos).display(), d.pos.line, d.pos.col, d.message)?;
         }
         Ok(())
     }
@@ -156,22 +172,101 @@ pub fn load(file: &Path, registry: &Registry) -> Result<Plan, Diagnostics> {
     load_with_overrides(file, registry, &[])
 }
 
-/// A graph file that is another graph with config changes (an ablation, a smaller run):
+/// A graph file that is another graph with changes (an ablation, a smaller run, another
+/// sensor source):
 ///
 /// ```yaml
 /// extends: ours.yml                 # relative to this file's folder
+/// remove: [heatmap]                 # nodes of that graph to drop
+/// nodes:                            # a node with an id of that graph replaces it (in place);
+///   - id: sim                       # a new id adds a node
+///     operator: recorded-sensors
+///     config: {recording: recordings/open_cabinet_t0_320x180.mcap}
 /// set:                              # the same strings as `--set`, applied before the command line's
 ///   - "sampler.sampler.alpha={fixed: 0}"
 /// ```
 ///
-/// The graph runs as the extended file does (its nodes' working directory is that file's
-/// folder). Chains are allowed, cycles are refused.
+/// Removals, then nodes, then `set`, nearest the extended file first. The graph runs as the
+/// extended file does (every node's working directory, and relative paths in configs, are that
+/// file's folder). Chains are allowed, cycles are refused.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct GraphExtension {
     extends: PathBuf,
     #[serde(default)]
+    remove: Vec<String>,
+    #[serde(default)]
+    nodes: Vec<spec::NodeSpec>,
+    #[serde(default)]
     set: Vec<String>,
+}
+
+/// The node changes of one extension file, with its positions (for diagnostics).
+struct NodeEdits {
+    file: PathBuf,
+    map: SourceMap,
+    remove: Vec<String>,
+    nodes: Vec<spec::NodeSpec>,
+}
+
+/// Where a node of the edited graph was written: the extended file's node `i`, or node `j`
+/// of extension `e`.
+#[derive(Clone, Copy)]
+enum Origin {
+    Base(usize),
+    Edit { e: usize, j: usize },
+}
+
+/// Applies the extensions' removals and nodes to the extended graph; returns the positions of
+/// the result (each node where it was written).
+fn apply_node_edits(spec: &mut GraphSpec, map: &SourceMap, edits: &[NodeEdits]) -> Result<SourceMap, Vec<Diagnostic>> {
+    let mut origins: Vec<Origin> = (0..spec.nodes.len()).map(Origin::Base).collect();
+    let mut errs = Vec::new();
+    for (e, edit) in edits.iter().enumerate() {
+        let file = e as u16 + 1;
+        for (r, id) in edit.remove.iter().enumerate() {
+            let pos = edit.map.value(&format!("remove[{r}]"));
+            let pos = Pos { file, ..pos };
+            if edit.nodes.iter().any(|n| &n.id == id) {
+                errs.push(Diagnostic { pos, message: format!("node `{id}` is both removed and given under `nodes`") });
+                continue;
+            }
+            match spec.nodes.iter().position(|n| &n.id == id) {
+                Some(k) => {
+                    spec.nodes.remove(k);
+                    origins.remove(k);
+                }
+                None => errs.push(Diagnostic {
+                    pos,
+                    message: format!("no node `{id}` to remove; nodes: {}", spec.nodes.iter().map(|n| n.id.as_str()).collect::<Vec<_>>().join(", ")),
+                }),
+            }
+        }
+        for (j, node) in edit.nodes.iter().enumerate() {
+            match spec.nodes.iter().position(|n| n.id == node.id) {
+                Some(k) => {
+                    spec.nodes[k] = node.clone();
+                    origins[k] = Origin::Edit { e, j };
+                }
+                None => {
+                    spec.nodes.push(node.clone());
+                    origins.push(Origin::Edit { e, j });
+                }
+            }
+        }
+    }
+    if !errs.is_empty() {
+        return Err(errs);
+    }
+    let maps: Vec<SourceMap> = edits.iter().enumerate().map(|(e, edit)| edit.map.clone().in_file(e as u16 + 1)).collect();
+    let mut merged = map.without_nodes();
+    for (k, origin) in origins.iter().enumerate() {
+        match *origin {
+            Origin::Base(i) => merged.copy_node(map, i, k),
+            Origin::Edit { e, j } => merged.copy_node(&maps[e], j, k),
+        }
+    }
+    Ok(merged)
 }
 
 /// A `--set`-style override and where it came from (for diagnostics).
@@ -186,24 +281,22 @@ struct Override {
 /// [`GraphExtension`]).
 pub fn load_with_overrides(file: &Path, registry: &Registry, overrides: &[String]) -> Result<Plan, Diagnostics> {
     let overrides: Vec<Override> = overrides.iter().map(|o| Override { text: o.clone(), origin: None }).collect();
-    load_inner(file, registry, overrides, &mut Vec::new())
+    load_inner(file, registry, overrides, Vec::new(), &mut Vec::new())
 }
 
-fn load_inner(file: &Path, registry: &Registry, overrides: Vec<Override>, chain: &mut Vec<PathBuf>) -> Result<Plan, Diagnostics> {
-    let text = std::fs::read_to_string(file).map_err(|e| Diagnostics {
-        file: file.to_path_buf(),
-        items: vec![Diagnostic { pos: Pos { line: 1, col: 1 }, message: format!("cannot read the graph file: {e}") }],
-    })?;
+fn load_inner(file: &Path, registry: &Registry, overrides: Vec<Override>, edits: Vec<NodeEdits>, chain: &mut Vec<PathBuf>) -> Result<Plan, Diagnostics> {
+    let text = std::fs::read_to_string(file)
+        .map_err(|e| Diagnostics::of(file, vec![Diagnostic { pos: Pos::START, message: format!("cannot read the graph file: {e}") }]))?;
     let base_dir = file.parent().map(|p| if p.as_os_str().is_empty() { Path::new(".") } else { p }).unwrap_or(Path::new("."));
     let base_dir = base_dir.canonicalize().unwrap_or_else(|_| base_dir.to_path_buf());
-    let fail = |items| Diagnostics { file: file.to_path_buf(), items };
-    let at_start = |message: String| fail(vec![Diagnostic { pos: Pos { line: 1, col: 1 }, message }]);
+    let fail = |items| Diagnostics::of(file, items);
+    let at_start = |message: String| fail(vec![Diagnostic { pos: Pos::START, message }]);
     if let Ok(yaml_serde::Value::Mapping(top)) = yaml_serde::from_str::<yaml_serde::Value>(&text)
         && top.contains_key("extends")
     {
         let ext: GraphExtension = yaml_serde::from_str(&text).map_err(|e| {
-            let pos = e.location().map(|l| Pos { line: l.line(), col: l.column() }).unwrap_or(Pos { line: 1, col: 1 });
-            fail(vec![Diagnostic { pos, message: format!("invalid graph extension (keys: extends, set): {e}") }])
+            let pos = e.location().map(|l| Pos::at(l.line(), l.column())).unwrap_or(Pos::START);
+            fail(vec![Diagnostic { pos, message: format!("invalid graph extension (keys: extends, remove, nodes, set): {e}") }])
         })?;
         let me = file.canonicalize().unwrap_or_else(|_| file.to_path_buf());
         if chain.contains(&me) {
@@ -216,15 +309,22 @@ fn load_inner(file: &Path, registry: &Registry, overrides: Vec<Override>, chain:
         }
         let mut all: Vec<Override> = ext.set.into_iter().map(|text| Override { text, origin: Some(file.to_path_buf()) }).collect();
         all.extend(overrides);
-        return load_inner(&parent, registry, all, chain);
+        let mut all_edits = Vec::new();
+        if !ext.remove.is_empty() || !ext.nodes.is_empty() {
+            all_edits.push(NodeEdits { file: file.to_path_buf(), map: SourceMap::build(&text), remove: ext.remove, nodes: ext.nodes });
+        }
+        all_edits.extend(edits);
+        return load_inner(&parent, registry, all, all_edits, chain);
     }
-    let (mut spec, map) = spec::parse(&text).map_err(|f| {
-        fail(vec![Diagnostic { pos: f.pos.unwrap_or(Pos { line: 1, col: 1 }), message: format!("invalid graph: {}", f.message) }])
+    let (mut spec, base_map) = spec::parse(&text).map_err(|f| {
+        fail(vec![Diagnostic { pos: f.pos.unwrap_or(Pos::START), message: format!("invalid graph: {}", f.message) }])
     })?;
+    let fail = |items| Diagnostics { file: file.to_path_buf(), extensions: edits.iter().map(|e| e.file.clone()).collect(), items };
+    let map = apply_node_edits(&mut spec, &base_map, &edits).map_err(fail)?;
     let mut errs = Vec::new();
     for o in &overrides {
         if let Err((node_index, m)) = apply_override(&mut spec, &o.text) {
-            let pos = node_index.map(|i| map.value(&format!("nodes[{i}].config"))).unwrap_or(Pos { line: 1, col: 1 });
+            let pos = node_index.map(|i| map.value(&format!("nodes[{i}].config"))).unwrap_or(Pos::START);
             let what = match &o.origin {
                 None => format!("--set `{}`", o.text),
                 Some(f) => format!("`set: {}` of {}", o.text, f.display()),
@@ -269,7 +369,7 @@ fn apply_override(spec: &mut GraphSpec, o: &str) -> Result<(), (Option<usize>, S
 /// Parses and validates graph text.
 pub fn validate_text(text: &str, base_dir: &Path, registry: &Registry) -> Result<Plan, Vec<Diagnostic>> {
     let (spec, map) = spec::parse(text).map_err(|f| {
-        vec![Diagnostic { pos: f.pos.unwrap_or(Pos { line: 1, col: 1 }), message: format!("invalid graph: {}", f.message) }]
+        vec![Diagnostic { pos: f.pos.unwrap_or(Pos::START), message: format!("invalid graph: {}", f.message) }]
     })?;
     validate(&spec, &map, base_dir, registry)
 }

@@ -190,11 +190,22 @@ impl<'de> Deserialize<'de> for OutputSpec {
     }
 }
 
-/// A position in the graph file: 1-based line and column.
+/// A position in a graph file: 1-based line and column. `file` 0 is the file being read;
+/// others number the files that extend it (see `plan::Diagnostics`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Pos {
     pub line: usize,
     pub col: usize,
+    pub file: u16,
+}
+
+impl Pos {
+    /// Line 1, column 1 of the file being read.
+    pub const START: Pos = Pos { line: 1, col: 1, file: 0 };
+
+    pub fn at(line: usize, col: usize) -> Pos {
+        Pos { line, col, file: 0 }
+    }
 }
 
 /// Positions of YAML keys and values by path, e.g. `nodes[2].inputs.rgb`.
@@ -235,7 +246,7 @@ impl SourceMap {
         }
         for item in Parser::new_from_str(text) {
             let Ok((event, span)) = item else { return map };
-            let pos = Pos { line: span.start.line(), col: span.start.col() + 1 };
+            let pos = Pos::at(span.start.line(), span.start.col() + 1);
             match event {
                 Event::Scalar(value, ..) => {
                     let (path, is_key) = next_path(&mut stack);
@@ -280,7 +291,7 @@ impl SourceMap {
             }
             match p.rfind(['.', '[']) {
                 Some(i) => p.truncate(i),
-                None => return Pos { line: 1, col: 1 },
+                None => return Pos::START,
             }
         }
     }
@@ -288,6 +299,32 @@ impl SourceMap {
     /// Position of the key of the mapping entry at `path` (falls back to the value).
     pub fn key(&self, path: &str) -> Pos {
         self.keys.get(path).copied().unwrap_or_else(|| self.value(path))
+    }
+
+    /// The same positions, as positions in file number `file`.
+    pub fn in_file(mut self, file: u16) -> SourceMap {
+        for pos in self.values.values_mut().chain(self.keys.values_mut()) {
+            pos.file = file;
+        }
+        self
+    }
+
+    /// The positions of everything but the nodes (`namespace`, `zenoh`, `nodes` itself).
+    pub fn without_nodes(&self) -> SourceMap {
+        let keep = |m: &BTreeMap<String, Pos>| m.iter().filter(|(p, _)| !p.starts_with("nodes[")).map(|(p, v)| (p.clone(), *v)).collect();
+        SourceMap { values: keep(&self.values), keys: keep(&self.keys) }
+    }
+
+    /// Copies the positions of `nodes[from]` of `other` into this map as those of `nodes[to]`.
+    pub fn copy_node(&mut self, other: &SourceMap, from: usize, to: usize) {
+        let (old, new) = (format!("nodes[{from}]"), format!("nodes[{to}]"));
+        let moved = |m: &BTreeMap<String, Pos>| -> Vec<(String, Pos)> {
+            m.iter()
+                .filter_map(|(p, v)| p.strip_prefix(&old).filter(|rest| rest.is_empty() || rest.starts_with('.')).map(|rest| (format!("{new}{rest}"), *v)))
+                .collect()
+        };
+        self.values.extend(moved(&other.values));
+        self.keys.extend(moved(&other.keys));
     }
 }
 
@@ -303,7 +340,7 @@ pub fn parse(text: &str) -> Result<(GraphSpec, SourceMap), ParseFailure> {
     match yaml_serde::from_str::<GraphSpec>(text) {
         Ok(spec) => Ok((spec, SourceMap::build(text))),
         Err(e) => Err(ParseFailure {
-            pos: e.location().map(|l| Pos { line: l.line(), col: l.column() }),
+            pos: e.location().map(|l| Pos::at(l.line(), l.column())),
             message: e.to_string(),
         }),
     }
@@ -327,10 +364,10 @@ mod tests {
         let b = &spec.nodes[1];
         assert_eq!(b.inputs["value"].source, "a/value");
         assert_eq!(b.inputs["other"], InputSpec { source: "a/x".into(), queue_size: Some(3), drop: DropPolicy::Oldest });
-        assert_eq!(map.value("nodes[1].inputs.value"), Pos { line: 7, col: 14 });
-        assert_eq!(map.key("nodes[1].inputs.value"), Pos { line: 7, col: 7 });
-        assert_eq!(map.value("nodes[0].id"), Pos { line: 2, col: 9 });
-        assert_eq!(map.value("nodes[1].inputs.missing"), Pos { line: 7, col: 7 }, "falls back to the enclosing mapping");
+        assert_eq!(map.value("nodes[1].inputs.value"), Pos::at(7, 14));
+        assert_eq!(map.key("nodes[1].inputs.value"), Pos::at(7, 7));
+        assert_eq!(map.value("nodes[0].id"), Pos::at(2, 9));
+        assert_eq!(map.value("nodes[1].inputs.missing"), Pos::at(7, 7), "falls back to the enclosing mapping");
     }
 
     #[test]

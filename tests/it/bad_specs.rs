@@ -2,6 +2,7 @@
 //! and nothing started.
 
 use crate::{graph, run, text};
+use serde_json::json;
 
 fn check_fails(file: &str, line_col: &str, message: &str) {
     let path = graph(&format!("bad/{file}"));
@@ -126,6 +127,52 @@ fn graph_extensions_apply_their_overrides_and_refuse_cycles_and_bad_sets() {
     let unknown = write("unknown.yml", format!("extends: {}\nsett: []\n", base.display()));
     let o = run(&["check", unknown.to_str().unwrap()]);
     assert!(text(&o).contains("unknown.yml:2:1: error: invalid graph extension"), "{}", text(&o));
+}
+
+/// `nodes:` replaces a node of the extended graph by id (in place) or adds one, `remove:` drops
+/// nodes; errors in those point at the extension file, not at the graph it extends.
+#[test]
+fn graph_extensions_replace_add_and_remove_nodes() {
+    let dir = std::env::temp_dir().join(format!("dataflow-edits-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let base = graph("pipeline.yml");
+    let write = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, format!("extends: {}\n{text}", base.display())).unwrap();
+        p
+    };
+    let plan_of = |p: &std::path::Path| -> serde_json::Value {
+        let o = run(&["check", "--print-plan", p.to_str().unwrap()]);
+        assert!(o.status.success(), "{}", text(&o));
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    let edited = write(
+        "edited.yml",
+        "remove: [sink2]\nnodes:\n  - id: sink\n    operator: test-sink\n    config: {expect: 200}\n    inputs: {in: relay/out}\n  - id: tap\n    operator: test-sink\n    inputs: {in: source/value}\nset: [\"tap.expect=200\"]\n",
+    );
+    let plan = plan_of(&edited);
+    let ids: Vec<&str> = plan["nodes"].as_array().unwrap().iter().map(|n| n["id"].as_str().unwrap()).collect();
+    assert_eq!(ids, ["source", "relay", "sink", "pinger", "ponger", "tap"], "replaced in place, added at the end, removed");
+    let node = |id: &str| plan["nodes"].as_array().unwrap().iter().find(|n| n["id"] == id).unwrap().clone();
+    assert_eq!(node("sink")["config"], json!({"expect": 200}), "the replacement's config, not the extended graph's hops: 1");
+    assert_eq!(node("tap")["config"], json!({"expect": 200}), "set applies to added nodes");
+    assert_eq!(plan["base_dir"], json!(base.parent().unwrap().canonicalize().unwrap()), "runs in the extended graph's folder");
+    // An error inside a given node is reported in the extension file, at its line.
+    let bad = write("bad_node.yml", "nodes:\n  - id: relay\n    operator: test-nonesuch\n    inputs: {in: source/value}\n");
+    let o = run(&["check", bad.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("bad_node.yml:4:15: error:") && text(&o).contains("test-nonesuch"), "{}", text(&o));
+    let ghost = write("ghost.yml", "remove: [ghost]\n");
+    let o = run(&["check", ghost.to_str().unwrap()]);
+    assert!(text(&o).contains("ghost.yml:2:10: error: no node `ghost` to remove; nodes: source, relay"), "{}", text(&o));
+    let both = write("both.yml", "remove: [sink]\nnodes:\n  - {id: sink, operator: test-sink, inputs: {in: relay/out}}\n");
+    let o = run(&["check", both.to_str().unwrap()]);
+    assert!(text(&o).contains("node `sink` is both removed and given under `nodes`"), "{}", text(&o));
+    // An input left dangling by a removal is named where it is (the extended graph).
+    let dangling = write("dangling.yml", "remove: [relay]\n");
+    let o = run(&["check", dangling.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("pipeline.yml:") && text(&o).contains("relay"), "{}", text(&o));
 }
 
 /// Every graph shipped in graphs/ (each method of the paper's tables) is a valid graph.

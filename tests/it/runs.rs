@@ -263,30 +263,39 @@ fn reference_recordings_replay_and_a_perturbed_operator_does_not() {
 #[test]
 fn the_default_graph_runs_on_a_recording_in_place_of_the_simulator() {
     let _turn = serial();
-    // Every node but `sim` is the default graph's (operator, inputs, config; the executor's
-    // episodes and output folder and the validator's repo root are the file's own).
-    let nodes = |file: &str| -> Vec<yaml_serde::Value> {
-        let v: yaml_serde::Value = yaml_serde::from_str(&std::fs::read_to_string(repo().join(file)).unwrap()).unwrap();
-        v["nodes"].as_sequence().unwrap().clone()
+    // Every node but `sim` is the default graph's, as resolved (operator, inputs, config; but
+    // the executor's episodes and output folder, and the transports: the stand-in is a built-in
+    // operator, so its edges are iceoryx2 where the Python bridge's are Zenoh).
+    let plan = |file: &str| -> Vec<serde_json::Value> {
+        let o = run(&["check", "--print-plan", file]);
+        assert!(o.status.success(), "{}", text(&o));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        v["nodes"].as_array().unwrap().clone()
     };
-    let (default, recorded) = (nodes("dataflow.yml"), nodes("graphs/ours-recorded-sensors.yml"));
+    let (default, recorded) = (plan("dataflow.yml"), plan("graphs/ours-recorded-sensors.yml"));
     assert_eq!(default.len(), recorded.len());
     for (d, r) in default.iter().zip(&recorded) {
         assert_eq!(d["id"], r["id"]);
         if d["id"] == "sim" {
-            assert_eq!(r["operator"].as_str(), Some("recorded-sensors"));
+            assert_eq!(r["kind"]["name"].as_str(), Some("recorded-sensors"), "{r}");
             continue;
         }
-        assert_eq!(d["operator"], r["operator"], "{:?}", d["id"]);
-        assert_eq!(d["inputs"], r["inputs"], "{:?}", d["id"]);
-        let own = |n: &yaml_serde::Value| {
-            let mut c = n["config"].clone();
-            if let Some(m) = c.as_mapping_mut() {
-                for k in ["episodes", "output_dir", "repo_root"] {
-                    m.remove(k);
+        let own = |n: &serde_json::Value| {
+            let mut n = n.clone();
+            if let Some(c) = n["config"].as_object_mut() {
+                for k in ["episodes", "output_dir"] {
+                    c.remove(k);
                 }
             }
-            c
+            for ports in ["inputs", "outputs"] {
+                for port in n[ports].as_array_mut().unwrap() {
+                    let port = port.as_object_mut().unwrap();
+                    for k in ["transport", "iceoryx2", "zenoh"] {
+                        port.remove(k);
+                    }
+                }
+            }
+            n
         };
         assert_eq!(own(d), own(r), "{:?}", d["id"]);
     }
