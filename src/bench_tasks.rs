@@ -197,6 +197,10 @@ fn command(o: &TasksOptions, job: &Job) -> Result<Command> {
     let mut c = Command::new(exe);
     let abs = |p: PathBuf| -> Result<String> { Ok(std::path::absolute(p)?.display().to_string()) };
     c.arg("run").arg(&graph).arg("--seed").arg(o.seed.to_string());
+    // A run that hangs ends (its reported trials count, the rest are `run_failed`) instead of
+    // holding the benchmark: a trial takes 2-3 s here, 10 s on a loaded machine.
+    let limit_s = RUN_START_LIMIT_S + TRIAL_LIMIT_S * (o.trials * o.tasks.len() as u32) as f64;
+    c.arg("--timeout").arg(limit_s.to_string());
     let mut set = |s: String| {
         c.arg("--set").arg(s);
     };
@@ -216,6 +220,10 @@ fn command(o: &TasksOptions, job: &Job) -> Result<Command> {
     crate::supervisor::die_with_parent(&mut c);
     Ok(c)
 }
+
+/// Time limits of one graph run of the benchmark: start-up, and per trial.
+const RUN_START_LIMIT_S: f64 = 120.0;
+const TRIAL_LIMIT_S: f64 = 20.0;
 
 fn count_lines(path: &Path) -> u32 {
     std::fs::read(path).map(|b| b.iter().filter(|&&c| c == b'\n').count() as u32).unwrap_or(0)

@@ -34,6 +34,10 @@ enum Cmd {
         /// Seconds the nodes may take to become ready.
         #[arg(long, default_value_t = 120)]
         ready_timeout: u64,
+        /// Stop the graph (as SIGTERM would: nodes stopped, recording finalised) if it has not
+        /// ended this many seconds after it started; exit code 124. Default: no limit.
+        #[arg(long, value_name = "SECONDS")]
+        timeout: Option<f64>,
         /// Override a node's config: `node.key[.key...]=value` (YAML value); repeatable.
         #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
         overrides: Vec<String>,
@@ -210,12 +214,19 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
             }
             Err(code) => Ok(code),
         },
-        Cmd::Run { file, record, seed, rebuild, ready_timeout, overrides } => {
+        Cmd::Run { file, record, seed, rebuild, ready_timeout, timeout, overrides } => {
             let plan = match load(&file, &overrides) {
                 Ok(p) => p,
                 Err(code) => return Ok(code),
             };
-            let opts = RunOptions { record, seed, rebuild, ready_timeout: std::time::Duration::from_secs(ready_timeout), ..RunOptions::default() };
+            let timeout = match timeout {
+                Some(t) if !(t.is_finite() && t > 0.0) => {
+                    eprintln!("dataflow: --timeout {t}: expected a positive number of seconds");
+                    return Ok(2);
+                }
+                t => t.map(std::time::Duration::from_secs_f64),
+            };
+            let opts = RunOptions { record, seed, rebuild, ready_timeout: std::time::Duration::from_secs(ready_timeout), timeout, ..RunOptions::default() };
             let report = supervisor::run(&plan, &opts)?;
             eprintln!("dataflow: {}", supervisor::describe(&report.end));
             if let Some((path, stats)) = &report.recording {

@@ -54,11 +54,13 @@ pub struct RunOptions {
     pub rebuild: bool,
     /// Print node logs (tests silence them).
     pub echo_logs: bool,
+    /// Stop the graph if it has not ended this long after `start` (`None`: no limit).
+    pub timeout: Option<Duration>,
 }
 
 impl Default for RunOptions {
     fn default() -> Self {
-        RunOptions { record: None, seed: 0, ready_timeout: Duration::from_secs(120), stop_grace: Duration::from_secs(5), rebuild: false, echo_logs: true }
+        RunOptions { record: None, seed: 0, ready_timeout: Duration::from_secs(120), stop_grace: Duration::from_secs(5), rebuild: false, echo_logs: true, timeout: None }
     }
 }
 
@@ -77,6 +79,8 @@ pub enum RunEnd {
     NodeFailed { node: String, status: String, stderr_tail: Vec<String> },
     /// SIGINT / SIGTERM.
     Interrupted { signal: i32 },
+    /// Still running when `RunOptions::timeout` ran out; the nodes that had not finished.
+    TimedOut { after: Duration, running: Vec<String> },
 }
 
 /// What a run produced.
@@ -92,6 +96,8 @@ impl RunReport {
             RunEnd::Completed => 0,
             RunEnd::NodeFailed { .. } => 1,
             RunEnd::Interrupted { signal } => 128 + signal,
+            // As timeout(1).
+            RunEnd::TimedOut { .. } => 124,
         }
     }
 }
@@ -358,6 +364,7 @@ fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts
         send_control(n, "start");
     }
     eprintln!("dataflow: graph started ({} nodes)", nodes.len());
+    let started = Instant::now();
 
     loop {
         while let Ok(ev) = rx.try_recv() {
@@ -378,6 +385,12 @@ fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts
         if nodes.iter().all(Running::done) {
             drain_logs(&rx, nodes);
             return Ok(RunEnd::Completed);
+        }
+        if let Some(limit) = opts.timeout.filter(|limit| started.elapsed() > *limit) {
+            let running: Vec<String> = nodes.iter().filter(|n| !n.done()).map(|n| n.id.clone()).collect();
+            stop_all(nodes, opts.stop_grace);
+            drain_logs(&rx, nodes);
+            return Ok(RunEnd::TimedOut { after: limit, running });
         }
         if let Ok(Event::Output(i, line)) = rx.recv_timeout(Duration::from_millis(10)) {
             println!("[{}] {line}", nodes[i].id);
@@ -496,6 +509,7 @@ pub fn describe(end: &RunEnd) -> String {
     match end {
         RunEnd::Completed => "graph completed".to_string(),
         RunEnd::Interrupted { signal } => format!("graph stopped by signal {signal}"),
+        RunEnd::TimedOut { after, running } => format!("graph stopped: still running after the --timeout of {after:?} (not finished: {})", running.join(", ")),
         RunEnd::NodeFailed { node, status, stderr_tail } => {
             let mut s = format!("node `{node}` failed: it {status}; the graph was stopped");
             if !stderr_tail.is_empty() {

@@ -181,6 +181,23 @@ fn sigterm_stops_gracefully_too() {
     assert!(err.contains("graph stopped by signal 15"), "{err}");
 }
 
+/// `--timeout`: a graph still running after it is stopped like SIGTERM would (exit code 124, as
+/// timeout(1)), names what had not finished, and keeps what was recorded.
+#[test]
+fn a_run_past_its_timeout_stops_and_keeps_its_recording() {
+    let _turn = serial();
+    let rec = tmp("timeout.mcap");
+    let o = run(&["run", graph("slow.yml").to_str().unwrap(), "--timeout", "1", "--record", rec.to_str().unwrap()]);
+    let out = text(&o);
+    assert_eq!(o.status.code(), Some(124), "{out}");
+    assert!(out.contains("still running after the --timeout of 1s (not finished: source, sink)"), "{out}");
+    let summary = check_mcap(&rec, json!({}));
+    assert!(summary["counts"]["/source/value"].as_u64().unwrap() > 0, "{summary}");
+    let o = run(&["run", graph("slow.yml").to_str().unwrap(), "--timeout", "0"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("--timeout 0: expected a positive number of seconds"), "{}", text(&o));
+}
+
 #[test]
 fn stale_shared_memory_of_a_killed_run_is_cleaned_at_start() {
     let _turn = serial();
