@@ -276,9 +276,10 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
             for k in dataflow_api::message::kinds() {
                 println!("{:>4}  {:<24} {:?}", k.id, k.name, k.encoding);
                 if schemas
-                    && let Some(s) = (k.json_schema)() {
-                        println!("{}", serde_json::to_string_pretty(&s)?);
-                    }
+                    && let Some(s) = (k.json_schema)()
+                {
+                    println!("{}", serde_json::to_string_pretty(&s)?);
+                }
             }
             Ok(0)
         }

@@ -93,10 +93,11 @@ impl Outputs for PortOutputs<'_> {
     fn publish(&mut self, output: &str, kind: &'static KindInfo, len: usize, write: &mut dyn FnMut(&mut [u8])) -> Result<(), SendError> {
         let port = self.outputs.get_mut(output).ok_or_else(|| SendError::UnknownOutput(output.to_string()))?;
         if let Some(expected) = port.kind
-            && expected != kind.id {
-                let name = dataflow_api::message::kind_by_id(expected).map(|k| k.name).unwrap_or("?");
-                return Err(SendError::WrongKind { output: output.to_string(), expected: name, found: kind.name });
-            }
+            && expected != kind.id
+        {
+            let name = dataflow_api::message::kind_by_id(expected).map(|k| k.name).unwrap_or("?");
+            return Err(SendError::WrongKind { output: output.to_string(), expected: name, found: kind.name });
+        }
         port.publish(kind.id, 0, len, write).map_err(|e| SendError::Transport { output: output.to_string(), reason: format!("{e:#}") })
     }
 }
@@ -158,9 +159,10 @@ pub fn run_node(plan: &Plan, run_id: &str, node_id: &str, seed: u64, zenoh_conne
     // Zenoh outputs: do not publish before a subscriber exists (bounded wait).
     for port in ports.outputs.values() {
         if let (Some(zen), true) = (&port.zen, port.zen_consumers)
-            && !crate::transport::zenoh_wait_matched(zen, Duration::from_secs(10)) {
-                eprintln!("warning: output `{}` has no Zenoh subscriber after 10 s; publishing anyway", port.name);
-            }
+            && !crate::transport::zenoh_wait_matched(zen, Duration::from_secs(10))
+        {
+            eprintln!("warning: output `{}` has no Zenoh subscriber after 10 s; publishing anyway", port.name);
+        }
     }
 
     let result = drive(&mut *op, node_id, seed, &mut ports, &control.state);

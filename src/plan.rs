@@ -431,9 +431,10 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
                                         "operator `{op}` has no output `{}`, expected one of: {}", o.name,
                                         ports.outputs.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", "))),
                                     Some(p) => if let (Some(k), Some(pk)) = (&o.kind, p.kind)
-                                        && k != pk.name {
-                                            err(map.value(&format!("nodes[{i}].outputs[{j}]")), format!("output `{}` of operator `{op}` carries {}, not {k}", o.name, pk.name));
-                                        },
+                                        && k != pk.name
+                                    {
+                                        err(map.value(&format!("nodes[{i}].outputs[{j}]")), format!("output `{}` of operator `{op}` carries {}, not {k}", o.name, pk.name));
+                                    },
                                 }
                             }
                             inputs_allowed = Some(ports.inputs.iter().map(|p| (p.name.clone(), p.kind.map(|k| k.id))).collect());
@@ -465,9 +466,10 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
             }
         }
         if let Some(d) = &node.deploy
-            && d.machine != "local" {
-                err(at("deploy.machine"), format!("deploy machine `{}`: this version runs every node on the local machine, expected `local`", d.machine));
-            }
+            && d.machine != "local"
+        {
+            err(at("deploy.machine"), format!("deploy machine `{}`: this version runs every node on the local machine, expected `local`", d.machine));
+        }
         if node.operator.is_some() && !node.args.is_empty() {
             err(at("args"), format!("node `{}`: `args:` belongs to `path:` nodes; built-in operators take `config:`", node.id));
         }
@@ -510,10 +512,11 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
                 continue;
             };
             if let (Some(want), Some(have)) = (expected_kind, declared.kind)
-                && want != have {
-                    let n = |id| kind_by_id(id).map(|k| k.name).unwrap_or("?");
-                    err(vpos, format!("port type mismatch: input `{}.{name}` expects {}, but `{producer}/{output}` carries {}", node.id, n(want), n(have)));
-                }
+                && want != have
+            {
+                let n = |id| kind_by_id(id).map(|k| k.name).unwrap_or("?");
+                err(vpos, format!("port type mismatch: input `{}.{name}` expects {}, but `{producer}/{output}` carries {}", node.id, n(want), n(have)));
+            }
             if input.queue_size == Some(0) {
                 err(vpos, format!("input `{name}`: queue_size 0, expected at least 1"));
             }

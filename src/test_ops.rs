@@ -108,9 +108,10 @@ impl Operator for Sink {
             return Err(OperatorError::failed(format!("out of order or lost: expected value {}, got {}", self.next, c.value)));
         }
         if let Some(h) = self.cfg.hops
-            && c.hops != h {
-                return Err(OperatorError::failed(format!("value {} passed {} hops, expected {h}", c.value, c.hops)));
-            }
+            && c.hops != h
+        {
+            return Err(OperatorError::failed(format!("value {} passed {} hops, expected {h}", c.value, c.hops)));
+        }
         self.next += 1;
         ctx.send("seen", &c)?;
         Ok(if self.cfg.finish_after == Some(self.next) { Flow::Finish } else { Flow::Continue })

@@ -302,10 +302,11 @@ pub fn render_affordance_rgb(
             labels.push(LabelSpec { text: "A".into(), at: anchor, scale: (scale * 3).div_ceil(2), fill: WHITE, rim: Some(arrow.colour) });
             number_of.push(None);
             if drawing.numbered
-                && let Some(mid) = visible_midpoint(&floor, arrow) {
-                    labels.push(LabelSpec { at: mid, ..number });
-                    number_of.push(Some(slot));
-                }
+                && let Some(mid) = visible_midpoint(&floor, arrow)
+            {
+                labels.push(LabelSpec { at: mid, ..number });
+                number_of.push(Some(slot));
+            }
         } else {
             labels.push(number);
             number_of.push(Some(slot));
@@ -435,13 +436,14 @@ pub(crate) mod tests {
                 let dir = [c - s * yo, -xo, -s - c * yo];
                 let mut z = if dir[2] < 0.0 { 1.2 / -dir[2] } else { f32::INFINITY as f64 };
                 if let Some(wx) = wall_x
-                    && dir[0] > 0.0 {
-                        let t = wx / dir[0];
-                        let (y, h) = (t * dir[1], 1.2 + t * dir[2]);
-                        if y.abs() < 0.3 && (0.0..0.6).contains(&h) && t < z {
-                            z = t;
-                        }
+                    && dir[0] > 0.0
+                {
+                    let t = wx / dir[0];
+                    let (y, h) = (t * dir[1], 1.2 + t * dir[2]);
+                    if y.abs() < 0.3 && (0.0..0.6).contains(&h) && t < z {
+                        z = t;
                     }
+                }
                 data.push(z as f32);
             }
         }
