@@ -497,8 +497,9 @@ fn markdown(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> String {
              left out. Methods that ask no direction never skip.\n\n| Method | Skipped | Success of the trials not skipped |\n|---|---|---|\n",
         );
         for r in &main {
-            let rest = r.trials - skipped(r);
-            md.push_str(&format!("| {} | {} | {}/{} ({}) |\n", r.name, skipped(r), r.successes, rest, pct(r.successes, rest)));
+            let skipped = skipped(r);
+            let rest = r.trials - skipped;
+            md.push_str(&format!("| {} | {skipped} | {}/{} ({}) |\n", r.name, r.successes, rest, pct(r.successes, rest)));
         }
         md.push('\n');
     }

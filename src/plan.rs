@@ -220,13 +220,13 @@ enum Origin {
 /// Applies the extensions' removals and nodes to the extended graph; returns the positions of
 /// the result (each node where it was written).
 fn apply_node_edits(spec: &mut GraphSpec, map: &SourceMap, edits: &[NodeEdits]) -> Result<SourceMap, Vec<Diagnostic>> {
+    // Extension `e`'s positions are in file `e + 1` (`Diagnostics::extensions`).
+    let maps: Vec<SourceMap> = edits.iter().enumerate().map(|(e, edit)| edit.map.clone().in_file(e as u16 + 1)).collect();
     let mut origins: Vec<Origin> = (0..spec.nodes.len()).map(Origin::Base).collect();
     let mut errs = Vec::new();
     for (e, edit) in edits.iter().enumerate() {
-        let file = e as u16 + 1;
         for (r, id) in edit.remove.iter().enumerate() {
-            let pos = edit.map.value(&format!("remove[{r}]"));
-            let pos = Pos { file, ..pos };
+            let pos = maps[e].value(&format!("remove[{r}]"));
             if edit.nodes.iter().any(|n| &n.id == id) {
                 errs.push(Diagnostic { pos, message: format!("node `{id}` is both removed and given under `nodes`") });
                 continue;
@@ -236,10 +236,7 @@ fn apply_node_edits(spec: &mut GraphSpec, map: &SourceMap, edits: &[NodeEdits]) 
                     spec.nodes.remove(k);
                     origins.remove(k);
                 }
-                None => errs.push(Diagnostic {
-                    pos,
-                    message: format!("no node `{id}` to remove; nodes: {}", spec.nodes.iter().map(|n| n.id.as_str()).collect::<Vec<_>>().join(", ")),
-                }),
+                None => errs.push(Diagnostic { pos, message: format!("no node `{id}` to remove; nodes: {}", node_ids(spec)) }),
             }
         }
         for (j, node) in edit.nodes.iter().enumerate() {
@@ -258,7 +255,6 @@ fn apply_node_edits(spec: &mut GraphSpec, map: &SourceMap, edits: &[NodeEdits]) 
     if !errs.is_empty() {
         return Err(errs);
     }
-    let maps: Vec<SourceMap> = edits.iter().enumerate().map(|(e, edit)| edit.map.clone().in_file(e as u16 + 1)).collect();
     let mut merged = map.without_nodes();
     for (k, origin) in origins.iter().enumerate() {
         match *origin {
@@ -338,6 +334,11 @@ fn load_inner(file: &Path, registry: &Registry, overrides: Vec<Override>, edits:
     validate(&spec, &map, &base_dir, registry).map_err(fail)
 }
 
+/// The graph's node ids, for messages.
+fn node_ids(spec: &GraphSpec) -> String {
+    spec.nodes.iter().map(|n| n.id.as_str()).collect::<Vec<_>>().join(", ")
+}
+
 /// Sets one config value: `node.key.subkey=value`.
 fn apply_override(spec: &mut GraphSpec, o: &str) -> Result<(), (Option<usize>, String)> {
     let (path, value) = o.split_once('=').ok_or((None, "expected node.key=value".to_string()))?;
@@ -345,7 +346,7 @@ fn apply_override(spec: &mut GraphSpec, o: &str) -> Result<(), (Option<usize>, S
     let node_id = keys.next().unwrap_or("");
     let keys: Vec<&str> = keys.collect();
     let i = spec.nodes.iter().position(|n| n.id == node_id).ok_or_else(|| {
-        (None, format!("no node `{node_id}`; nodes: {}", spec.nodes.iter().map(|n| n.id.as_str()).collect::<Vec<_>>().join(", ")))
+        (None, format!("no node `{node_id}`; nodes: {}", node_ids(spec)))
     })?;
     if keys.is_empty() || keys.iter().any(|k| k.is_empty()) {
         return Err((Some(i), "expected node.key=value (a config key after the node id)".into()));
@@ -501,8 +502,7 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
                 continue;
             };
             let Some(&pi) = seen.get(producer) else {
-                err(vpos, format!("input `{name}` names node `{producer}`, which does not exist; expected one of: {}",
-                    spec.nodes.iter().map(|n| n.id.as_str()).collect::<Vec<_>>().join(", ")));
+                err(vpos, format!("input `{name}` names node `{producer}`, which does not exist; expected one of: {}", node_ids(spec)));
                 continue;
             };
             let Some(declared) = outputs.get(&(producer.to_string(), output.to_string())) else {

@@ -123,6 +123,18 @@ impl Running {
     fn done(&self) -> bool {
         self.exited.is_some() || self.finished.load(Ordering::SeqCst)
     }
+
+    fn kill(&mut self) {
+        let _ = self.child.kill();
+        self.exited = self.child.wait().ok();
+    }
+
+    /// The last lines of the stderr of a node that has exited.
+    fn stderr_tail(&self) -> Vec<String> {
+        // Let the stderr reader catch the last lines.
+        std::thread::sleep(Duration::from_millis(50));
+        self.stderr_tail.lock().expect("tail lock").iter().cloned().collect()
+    }
 }
 
 const STDERR_TAIL: usize = 20;
@@ -259,16 +271,13 @@ pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
     // Finalise the recording whatever happened, while the finished nodes still hold their
     // shared memory (the recorder's last pass reads what is queued), then release them.
     let recording = match (recorder, &opts.record) {
-        (Some(r), Some(path)) => Some((path.clone(), r.finish())),
+        (Some(r), Some(path)) => Some(r.finish().map(|stats| (path.clone(), stats))),
         _ => None,
     };
     let release_failure = release(&mut nodes, opts.stop_grace);
     drop(router);
     let _ = std::fs::remove_dir_all(&run_dir);
-    let recording = match recording {
-        Some((path, stats)) => Some((path, stats?)),
-        None => None,
-    };
+    let recording = recording.transpose()?;
     let end = match (result?, release_failure) {
         (RunEnd::Completed, Some(failure)) => failure,
         (end, _) => end,
@@ -372,12 +381,18 @@ fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts
                 println!("[{}] {line}", nodes[i].id);
             }
         }
-        if let Some(sig) = take_signal() {
-            stop_all(nodes, opts.stop_grace);
-            drain_logs(&rx, nodes);
-            return Ok(RunEnd::Interrupted { signal: sig });
-        }
-        if let Some(end) = check(nodes, true)? {
+        // Why the graph must stop now, if it must: a signal, a failed node, or the time limit.
+        let stop = match take_signal() {
+            Some(signal) => Some(RunEnd::Interrupted { signal }),
+            None => match check(nodes, true)? {
+                Some(failed) => Some(failed),
+                None => opts.timeout.filter(|limit| started.elapsed() > *limit && !nodes.iter().all(Running::done)).map(|after| RunEnd::TimedOut {
+                    after,
+                    running: nodes.iter().filter(|n| !n.done()).map(|n| n.id.clone()).collect(),
+                }),
+            },
+        };
+        if let Some(end) = stop {
             stop_all(nodes, opts.stop_grace);
             drain_logs(&rx, nodes);
             return Ok(end);
@@ -385,12 +400,6 @@ fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts
         if nodes.iter().all(Running::done) {
             drain_logs(&rx, nodes);
             return Ok(RunEnd::Completed);
-        }
-        if let Some(limit) = opts.timeout.filter(|limit| started.elapsed() > *limit) {
-            let running: Vec<String> = nodes.iter().filter(|n| !n.done()).map(|n| n.id.clone()).collect();
-            stop_all(nodes, opts.stop_grace);
-            drain_logs(&rx, nodes);
-            return Ok(RunEnd::TimedOut { after: limit, running });
         }
         if let Ok(Event::Output(i, line)) = rx.recv_timeout(Duration::from_millis(10)) {
             println!("[{}] {line}", nodes[i].id);
@@ -423,11 +432,8 @@ fn check(nodes: &mut [Running], started: bool) -> Result<Option<RunEnd>> {
         if let Some(status) = n.child.try_wait()? {
             n.exited = Some(status);
             if !status.success() || !started {
-                // Let the stderr reader catch the last lines.
-                std::thread::sleep(Duration::from_millis(50));
-                let tail: Vec<String> = n.stderr_tail.lock().expect("tail lock").iter().cloned().collect();
                 let how = describe_status(status);
-                return Ok(Some(RunEnd::NodeFailed { node: n.id.clone(), status: if started { how } else { format!("{how} before it was ready") }, stderr_tail: tail }));
+                return Ok(Some(RunEnd::NodeFailed { node: n.id.clone(), status: if started { how } else { format!("{how} before it was ready") }, stderr_tail: n.stderr_tail() }));
             }
         }
     }
@@ -475,8 +481,7 @@ fn release(nodes: &mut [Running], grace: Duration) -> Option<RunEnd> {
         n.stdin = None;
         if n.exited.is_none() && !n.finished.load(Ordering::SeqCst) {
             eprintln!("dataflow: node `{}` did not stop within {:?}; killing it", n.id, grace);
-            let _ = n.child.kill();
-            n.exited = n.child.wait().ok();
+            n.kill();
         }
     }
     let deadline = Instant::now() + grace;
@@ -489,16 +494,13 @@ fn release(nodes: &mut [Running], grace: Duration) -> Option<RunEnd> {
             Some(status) => status,
             None => {
                 eprintln!("dataflow: node `{}` did not exit within {:?} of its release; killing it", n.id, grace);
-                let _ = n.child.kill();
-                n.exited = n.child.wait().ok();
+                n.kill();
                 failure.get_or_insert_with(|| RunEnd::NodeFailed { node: n.id.clone(), status: format!("did not exit within {grace:?} of its release"), stderr_tail: vec![] });
                 continue;
             }
         };
-        if !status.success() && n.finished.load(Ordering::SeqCst) {
-            std::thread::sleep(Duration::from_millis(50));
-            let tail: Vec<String> = n.stderr_tail.lock().expect("tail lock").iter().cloned().collect();
-            failure.get_or_insert_with(|| RunEnd::NodeFailed { node: n.id.clone(), status: format!("{} after it finished", describe_status(status)), stderr_tail: tail });
+        if !status.success() && n.finished.load(Ordering::SeqCst) && failure.is_none() {
+            failure = Some(RunEnd::NodeFailed { node: n.id.clone(), status: format!("{} after it finished", describe_status(status)), stderr_tail: n.stderr_tail() });
         }
     }
     failure

@@ -7,11 +7,21 @@ use serde_json::json;
 
 use crate::{check_mcap, dataflow, graph, repo, run, serial, text, tmp};
 
+/// Runs `tests/graphs/<name>` with `extra` arguments, recorded to a fresh temporary file;
+/// returns what it printed and the recording.
+fn run_recorded(name: &str, extra: &[&str]) -> (std::process::Output, std::path::PathBuf) {
+    let rec = tmp(&name.replace(".yml", ".mcap"));
+    let g = graph(name);
+    let mut args = vec!["run", g.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    args.extend(["--record", rec.to_str().unwrap()]);
+    (run(&args), rec)
+}
+
 #[test]
 fn pipeline_with_cycle_runs_to_completion_in_order() {
     let _turn = serial();
-    let rec = tmp("pipeline.mcap");
-    let o = run(&["run", graph("pipeline.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
+    let (o, rec) = run_recorded("pipeline.yml", &[]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("graph completed"), "{}", text(&o));
     // Every message of every edge is in the recording, readable by the official reader.
@@ -32,8 +42,7 @@ fn pipeline_with_cycle_runs_to_completion_in_order() {
 #[test]
 fn frames_cross_processes_bit_identical_in_shared_memory() {
     let _turn = serial();
-    let rec = tmp("frames.mcap");
-    let o = run(&["run", graph("frames.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
+    let (o, rec) = run_recorded("frames.yml", &[]);
     assert!(o.status.success(), "{}", text(&o));
     let summary = check_mcap(&rec, json!({
         "/camera/rgb": {"count": 5, "schema": "Image", "encoding": "dataflow.binary"},
@@ -65,8 +74,7 @@ fn frames_cross_processes_bit_identical_in_shared_memory() {
 #[test]
 fn frames_reach_a_consumer_that_starts_after_its_producer_finished() {
     let _turn = serial();
-    let rec = tmp("frames-late.mcap");
-    let o = run(&["run", graph("frames-late-consumer.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
+    let (o, rec) = run_recorded("frames-late-consumer.yml", &[]);
     assert!(o.status.success(), "{}", text(&o));
     let summary = check_mcap(&rec, json!({"/camera/rgb": {"count": 5}, "/checker/checked": {"count": 5}}));
     assert_eq!(summary["counts"]["/checker/checked"], 5);
@@ -77,8 +85,7 @@ fn frames_reach_a_consumer_that_starts_after_its_producer_finished() {
 #[test]
 fn a_consumer_that_finishes_early_does_not_hold_up_its_producer() {
     let _turn = serial();
-    let rec = tmp("early-finish.mcap");
-    let o = run(&["run", graph("early-finish.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
+    let (o, rec) = run_recorded("early-finish.yml", &[]);
     assert!(o.status.success(), "{}", text(&o));
     check_mcap(&rec, json!({"/source/value": {"count": 500}, "/quitter/seen": {"count": 5}, "/sink/seen": {"count": 500}}));
 }
@@ -87,8 +94,7 @@ fn a_consumer_that_finishes_early_does_not_hold_up_its_producer() {
 fn external_python_node_publishes_into_and_receives_from_the_graph() {
     let _turn = serial();
     crate::venv_python();
-    let rec = tmp("external.mcap");
-    let o = run(&["run", graph("external.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
+    let (o, rec) = run_recorded("external.yml", &[]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("[py-sink] received 50 messages in order"), "{}", text(&o));
     check_mcap(&rec, json!({
@@ -100,8 +106,7 @@ fn external_python_node_publishes_into_and_receives_from_the_graph() {
 #[test]
 fn failing_node_stops_the_graph_and_the_recording_keeps_what_was_published() {
     let _turn = serial();
-    let rec = tmp("failing.mcap");
-    let o = run(&["run", graph("failing.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
+    let (o, rec) = run_recorded("failing.yml", &[]);
     let out = text(&o);
     assert_eq!(o.status.code(), Some(1), "{out}");
     assert!(out.contains("node `broken` failed: it exited with code 1"), "{out}");
@@ -186,8 +191,7 @@ fn sigterm_stops_gracefully_too() {
 #[test]
 fn a_run_past_its_timeout_stops_and_keeps_its_recording() {
     let _turn = serial();
-    let rec = tmp("timeout.mcap");
-    let o = run(&["run", graph("slow.yml").to_str().unwrap(), "--timeout", "1", "--record", rec.to_str().unwrap()]);
+    let (o, rec) = run_recorded("slow.yml", &["--timeout", "1"]);
     let out = text(&o);
     assert_eq!(o.status.code(), Some(124), "{out}");
     assert!(out.contains("still running after the --timeout of 1s (not finished: source, sink)"), "{out}");
@@ -224,8 +228,7 @@ fn dead_iceoryx2_nodes() -> usize {
 fn sim_bridge_runs_as_a_graph_node_and_rust_decodes_its_messages() {
     let _turn = serial();
     crate::venv_python();
-    let rec = tmp("sim.mcap");
-    let o = run(&["run", graph("sim.yml").to_str().unwrap(), "--record", rec.to_str().unwrap()]);
+    let (o, rec) = run_recorded("sim.yml", &[]);
     assert!(o.status.success(), "{}", text(&o));
     let summary = check_mcap(&rec, json!({
         "/sim/rgb": {"count": 1, "schema": "Image"},
