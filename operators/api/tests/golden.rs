@@ -13,7 +13,8 @@ use dataflow_api::messages::sensor::{
     CameraInfo, DepthImage, Image, OccupancyGrid, PixelEncoding, Pose2, Pose3, Segmentation,
 };
 use dataflow_api::messages::sim::{
-    ArmTrajectory, ArmWaypoint, Failure, GripperAction, GroundTruth, Outcome, SimCommand, StepTruth, Task, TaskStep,
+    ArmTrajectory, ArmWaypoint, ArticulationGeometry, Failure, GripperAction, GroundTruth, ObjectGeometry, Outcome, PartGeometry,
+    JudgeSettings, PrimitiveShape, SimCommand, StepTruth, Task, TaskStep,
 };
 use dataflow_api::{Decode, Encode};
 
@@ -82,10 +83,21 @@ fn binary_goldens() {
     assert_eq!(back.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), depth.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
     let names: BTreeMap<String, u32> = [("table".to_string(), 1), ("can".to_string(), 2)].into_iter().collect();
     check_binary("segmentation_3x2", &Segmentation { width: 3, height: 2, ids: vec![0, 1, 1, 2, 2, 0], names });
-    check_binary("occupancy_4x3", &OccupancyGrid {
-        width: 4, height: 3, resolution: 0.05, origin_x: -5.0, origin_y: -2.5,
-        cells: vec![0, 0, 100, 255, 0, 100, 100, 0, 255, 0, 0, 100],
-    });
+    let cells = vec![0, 0, 100, 255, 0, 100, 100, 0, 255, 0, 0, 100];
+    check_binary("occupancy_4x3", &OccupancyGrid::new(4, 3, 0.05, -5.0, -2.5, cells.clone()));
+    // With the heights layer (bit 0 of the layers word; 12 cells, 4 bytes of padding). NaN is
+    // an unknown height; compared through the bits.
+    let nan = f32::NAN;
+    let with_heights = OccupancyGrid {
+        heights: Some(vec![0.0, 0.0, 0.75, nan, 0.0, 1.25, 0.4375, 0.0, nan, 0.0, 0.0, 2.5]),
+        ..OccupancyGrid::new(4, 3, 0.05, -5.0, -2.5, cells)
+    };
+    let body = with_heights.encode_body().unwrap().to_vec();
+    let file = read_or_write("occupancy_heights_4x3", &body);
+    assert_eq!(body, file, "occupancy_heights_4x3: encoded bytes differ from the golden file");
+    let back = OccupancyGrid::decode_body(&file).unwrap();
+    let bits = |g: &OccupancyGrid| g.heights.as_ref().unwrap().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+    assert_eq!((back.cells.clone(), bits(&back)), (with_heights.cells.clone(), bits(&with_heights)));
 }
 
 #[test]
@@ -99,12 +111,33 @@ fn json_goldens() {
         task: "open_cabinet".into(), trial: 3, seed: 2026, instruction: "open the cabinet".into(),
         steps: vec![TaskStep { object: "cabinet".into(), sub_instruction: "grasp the cabinet handle and pull the door open".into(), position: [0.25, 1.5] }],
     });
+    let part = |name: &str, shape: PrimitiveShape, size: [f64; 3]| PartGeometry { name: name.into(), shape, size, pose: pose3() };
     check_json("ground_truth", &GroundTruth {
         task: "open_cabinet".into(), trial: 3,
-        steps: vec![StepTruth {
-            object: "cabinet".into(), part: "handle".into(), primitive: "open_revolute".into(), approach_yaw: -1.5,
-            affordance_point: [0.5, 1.25, 0.7], grasps: vec![pose3()], motion: vec![pose3(), Pose3::IDENTITY], free_axis_rotation: false,
-        }],
+        steps: vec![
+            StepTruth {
+                object: "cabinet".into(), part: "handle".into(), primitive: "open_revolute".into(), approach_yaw: -1.5,
+                affordance_point: [0.5, 1.25, 0.7], object_pose: pose3(), grasps: vec![pose3()], motion: vec![pose3(), Pose3::IDENTITY],
+                free_axis_rotation: false, free_yaw: false, held: None, release: vec![],
+            },
+            StepTruth {
+                object: "bin".into(), part: "opening".into(), primitive: "throw".into(), approach_yaw: 0.25,
+                affordance_point: [1.0, 1.5, 0.625], object_pose: Pose3::IDENTITY, grasps: vec![], motion: vec![],
+                free_axis_rotation: false, free_yaw: true, held: Some("can".into()), release: vec![pose3(), Pose3::IDENTITY],
+            },
+        ],
+        objects: vec![
+            ObjectGeometry {
+                name: "cabinet".into(), pose: pose3(), movable: false,
+                parts: vec![part("carcass", PrimitiveShape::Box, [0.45, 0.5, 0.875])],
+                articulation: Some(ArticulationGeometry {
+                    link: "door".into(), hinge_point: [0.25, 1.5, 0.0625], hinge_axis: [0.0, 0.0, 1.0], limits: [0.0, 1.875], angle: 0.0,
+                    parts: vec![part("handle", PrimitiveShape::Cylinder, [0.025, 0.025, 0.25])],
+                }),
+            },
+            ObjectGeometry { name: "can".into(), pose: Pose3::IDENTITY, movable: true, parts: vec![part("body", PrimitiveShape::Cylinder, [0.0625, 0.0625, 0.15625])], articulation: None },
+        ],
+        judge: JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 },
     });
     check_json("sim_command_reset", &SimCommand::Reset { request_id: 1, task: "throw_can".into(), trial: 7 });
     check_json("sim_command_move_base", &SimCommand::MoveBase { request_id: 2, pose: Pose2 { x: 0.5, y: -1.0, yaw: 1.25 } });
@@ -121,7 +154,7 @@ fn json_goldens() {
 #[test]
 fn golden_files_have_no_strays() {
     let expected = [
-        "camera_info", "depth_3x2", "ground_truth", "image_rgb8_3x2", "occupancy_4x3", "outcome", "pose2", "segmentation_3x2",
+        "camera_info", "depth_3x2", "ground_truth", "image_rgb8_3x2", "occupancy_4x3", "occupancy_heights_4x3", "outcome", "pose2", "segmentation_3x2",
         "sim_command_execute", "sim_command_move_base", "sim_command_observe", "sim_command_reset", "sim_command_shutdown", "task",
     ];
     let mut found: Vec<String> = std::fs::read_dir(golden_dir())
@@ -154,6 +187,14 @@ fn python_bridge_messages_decode() {
     let grid = OccupancyGrid::decode_body(&read("occupancy")).unwrap();
     assert_eq!((grid.width, grid.height, grid.resolution, grid.origin_x), (200, 200, 0.05, -5.0));
     assert!(grid.cells.contains(&100) && grid.cells.iter().all(|&c| c == 0 || c == 100));
+    // The heights layer: every occupied cell has a finite top above the floor, every free one 0;
+    // the table top (0.74 m) and the can on it (0.89 m) are among them.
+    let heights = grid.heights.as_ref().expect("the bridge sends a heights layer");
+    for (c, h) in grid.cells.iter().zip(heights) {
+        assert!(if *c == 100 { h.is_finite() && *h > 0.0 } else { *h == 0.0 }, "cell {c} with height {h}");
+    }
+    let near = |v: f32| heights.iter().any(|h| (h - v).abs() < 0.01);
+    assert!(near(0.74) && near(0.89), "table top and can top among the heights");
 
     let info = CameraInfo::decode_body(&read("camera_info")).unwrap();
     assert_eq!((info.width, info.height, info.cx, info.cy), (32, 18, 16.0, 9.0));
@@ -164,8 +205,13 @@ fn python_bridge_messages_decode() {
     let task = Task::decode_body(&read("task")).unwrap();
     assert_eq!((task.task.as_str(), task.trial, task.steps.len()), ("throw_can", 0, 2));
     let truth = GroundTruth::decode_body(&read("ground_truth")).unwrap();
-    assert_eq!(truth.steps[0].grasps.len(), 12);
-    assert!(truth.steps.iter().all(|s| s.grasps.iter().chain(&s.motion).all(Pose3::is_valid)));
+    assert!(!truth.steps[0].grasps.is_empty() && truth.steps[0].free_yaw, "the can's grasp may turn about the vertical");
+    assert!(truth.steps.iter().all(|s| s.grasps.iter().chain(&s.motion).chain(&s.release).chain([&s.object_pose]).all(Pose3::is_valid)));
+    assert_eq!((truth.steps[1].held.as_deref(), truth.steps[1].release.len()), (Some("can"), 2));
+    let names: Vec<&str> = truth.objects.iter().map(|o| o.name.as_str()).collect();
+    assert_eq!(names, ["can", "trash_bin"]);
+    assert!(truth.objects[0].movable && !truth.objects[1].movable && truth.objects[1].parts.len() == 5);
+    assert!(truth.judge.contact_tolerance_m > 0.0 && truth.judge.contact_tolerance_m < 0.02 && truth.judge.joint_step > 0.0);
 
     let reset = Outcome::decode_body(&read("outcome")).unwrap();
     assert!(reset.ok && reset.command == "reset");

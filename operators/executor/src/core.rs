@@ -462,7 +462,7 @@ impl EpisodeExecutor {
     /// truth: the current step, with a place step's motion turned into its grasp-less form.
     fn validator_truth(&self) -> GroundTruth {
         let truth = self.truth.as_ref().expect("truth known after reset");
-        GroundTruth { task: truth.task.clone(), trial: truth.trial, steps: vec![validator_step(&truth.steps[self.step])] }
+        GroundTruth { steps: vec![validator_step(&truth.steps[self.step])], ..truth.clone() }
     }
 }
 
@@ -565,12 +565,16 @@ mod tests {
                 primitive: if i == 0 { "pick".into() } else { "place".into() },
                 approach_yaw: 0.0,
                 affordance_point: [0.0; 3],
+                object_pose: POSE,
                 grasps: if i == 0 { vec![POSE] } else { vec![] },
-                motion: vec![POSE, POSE],
+                motion: if i == 0 { vec![POSE, POSE] } else { vec![] },
                 free_axis_rotation: false,
+                free_yaw: i > 0,
+                held: (i > 0).then(|| objects[0].to_string()),
+                release: if i == 0 { vec![] } else { vec![POSE, POSE] },
             })
             .collect();
-        GroundTruth { task: "t".into(), trial: 0, steps }
+        GroundTruth { task: "t".into(), trial: 0, steps, objects: vec![], judge: dataflow_api::messages::sim::JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 } }
     }
 
     fn outcome(id: u64, command: &str, ok: bool, success: Option<bool>) -> Outcome {
@@ -645,6 +649,9 @@ mod tests {
 
     fn validation(pose: Pose2, ok: bool) -> Event {
         Event::Validation(ValidationResult {
+            request: 0,
+            yaw_offset_rad: 0.0,
+            held_after: None,
             base_pose: pose,
             step: 0,
             ok,

@@ -486,7 +486,7 @@ mod tests {
 
     /// One frame set, as the bridge publishes it after a command; the target has `pixels` px.
     fn frames(op: &mut ExecutorOp, out: &mut Captured, pixels: usize) {
-        let grid = OccupancyGrid { width: 4, height: 4, resolution: 0.05, origin_x: 0.0, origin_y: 0.0, cells: vec![0; 16] };
+        let grid = OccupancyGrid { width: 4, height: 4, resolution: 0.05, origin_x: 0.0, origin_y: 0.0, cells: vec![0; 16], heights: None };
         feed(op, out, "occupancy", &grid);
         feed(op, out, "base_pose", &Pose2 { x: 0.0, y: 0.0, yaw: 0.0 });
         feed_body(op, out, "camera_info", &<CameraInfo as Message>::KIND, b"{}");
@@ -523,11 +523,15 @@ mod tests {
             primitive: "open_revolute".into(),
             approach_yaw: 0.0,
             affordance_point: [1.0, 2.0, 0.8],
+            object_pose: pose,
             grasps: vec![pose],
             motion: vec![pose],
             free_axis_rotation: false,
+            free_yaw: false,
+            held: None,
+            release: vec![],
         };
-        GroundTruth { task: "open_cabinet".into(), trial: 0, steps: vec![step] }
+        GroundTruth { task: "open_cabinet".into(), trial: 0, steps: vec![step], objects: vec![], judge: dataflow_api::messages::sim::JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 } }
     }
 
     fn outcome(id: u64, command: &str) -> Outcome {

@@ -50,7 +50,7 @@ fn main() {
             std::process::exit(1);
         }
     };
-    let grid = input.occupancy.map(|g| OccupancyGrid { width: g.width, height: g.height, resolution: g.resolution, origin_x: g.origin_x, origin_y: g.origin_y, cells: g.cells });
+    let grid = input.occupancy.map(|g| OccupancyGrid { width: g.width, height: g.height, resolution: g.resolution, origin_x: g.origin_x, origin_y: g.origin_y, cells: g.cells, heights: None });
     let Some(step) = input.ground_truth.steps.get(input.step as usize) else {
         eprintln!("ground truth has no step {}", input.step);
         std::process::exit(2);

@@ -114,7 +114,7 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
             }
         }
     }
-    let grid = dataflow_api::messages::sensor::OccupancyGrid { width: w as u32, height: h as u32, resolution: res as f32, origin_x: -2.0, origin_y: -2.0, cells };
+    let grid = dataflow_api::messages::sensor::OccupancyGrid { width: w as u32, height: h as u32, resolution: res as f32, origin_x: -2.0, origin_y: -2.0, cells, heights: None };
     let scene = Scene {
         grid: Some(GridObstacles::from_grid(&grid, 0.75, false, &[])?),
         boxes: vec![SceneBox { name: "box".into(), world_from_box: Isometry3::translation(0.5, 0.4, 1.0), half_extents: [0.1, 0.1, 0.1] }],

@@ -212,6 +212,9 @@ impl Validator {
     pub fn validate(&mut self, base_pose: &Pose2, step_index: u32, step: &StepTruth, grid: Option<&OccupancyGrid>, boxes: Vec<SceneBox>) -> ValidationResult {
         let mut checked = 0u32;
         let invalid = |detail: String, checked: u32| ValidationResult {
+            request: 0,
+            yaw_offset_rad: 0.0,
+            held_after: None,
             base_pose: *base_pose,
             step: step_index,
             ok: false,
@@ -294,6 +297,9 @@ impl Validator {
                         waypoints.push(ArmWaypoint { positions: q.clone(), gripper, attach, detach: false });
                     }
                     return ValidationResult {
+                        request: 0,
+                        yaw_offset_rad: 0.0,
+                        held_after: None,
                         base_pose: *base_pose,
                         step: step_index,
                         ok: true,
@@ -312,7 +318,7 @@ impl Validator {
             }
         }
         let (_, _, failure) = best.expect("at least one grasp was tried");
-        ValidationResult { base_pose: *base_pose, step: step_index, ok: false, trajectory: None, grasp_index: None, failure: Some(failure), checked_configurations: checked }
+        ValidationResult { request: 0, yaw_offset_rad: 0.0, held_after: None, base_pose: *base_pose, step: step_index, ok: false, trajectory: None, grasp_index: None, failure: Some(failure), checked_configurations: checked }
     }
 
     /// IK + collision checks for a waypoint sequence (world-frame tool targets with labels).

@@ -213,7 +213,7 @@ fn occupied_grid_cell_under_the_hand_collides() {
     let col = ((hand.x + 1.0) / res as f64).floor() as u32;
     let row = ((hand.y + 1.0) / res as f64).floor() as u32;
     cells[(row * w + col) as usize] = 100;
-    let grid = OccupancyGrid { width: w, height: h, resolution: res, origin_x: -1.0, origin_y: -1.0, cells };
+    let grid = OccupancyGrid { width: w, height: h, resolution: res, origin_x: -1.0, origin_y: -1.0, cells, heights: None };
     let tall = Scene { grid: Some(GridObstacles::from_grid(&grid, hand.z + 0.2, false, &[]).unwrap()), boxes: vec![] };
     let hit = c.check(m, &FREE_Q, &Isometry3::identity(), &tall).expect("column through the hand");
     assert_eq!(hit.other, format!("grid cell ({col}, {row})"));

@@ -45,11 +45,15 @@ fn pick_step(v: &Validator, base: &Pose2) -> StepTruth {
         grasps: vec![to_pose3(&world_from_tool)],
         motion: vec![to_pose3(&lifted)],
         free_axis_rotation: false,
+        object_pose: dataflow_api::messages::sensor::Pose3::IDENTITY,
+        free_yaw: false,
+        held: None,
+        release: vec![],
     }
 }
 
 fn empty_grid() -> OccupancyGrid {
-    OccupancyGrid { width: 100, height: 100, resolution: 0.05, origin_x: -2.5, origin_y: -2.5, cells: vec![0; 10_000] }
+    OccupancyGrid { width: 100, height: 100, resolution: 0.05, origin_x: -2.5, origin_y: -2.5, cells: vec![0; 10_000], heights: None }
 }
 
 #[test]
@@ -164,7 +168,7 @@ fn validator_operator_waits_for_truth_and_grid_then_answers_in_order() {
     let base_a = Pose2 { x: 0.0, y: 0.0, yaw: 0.0 };
     let base_b = Pose2 { x: 5.0, y: 0.0, yaw: 0.0 };
     let step = pick_step(&v, &base_a);
-    let truth = GroundTruth { task: "pick_mug".into(), trial: 0, steps: vec![step] };
+    let truth = GroundTruth { task: "pick_mug".into(), trial: 0, steps: vec![step], objects: vec![], judge: dataflow_api::messages::sim::JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 } };
     let mut op = IkValidatorOp::new(v);
     let mut out = Captured::default();
     send(&mut op, "base_pose", &base_a, &mut out);

@@ -234,7 +234,7 @@ pub fn free_space(map: &OccupancyGrid, footprint: Option<&Footprint>, config: &L
         }
     }
     Ok(FreeSpace {
-        grid: OccupancyGrid { width: map.width, height: map.height, resolution: map.resolution, origin_x: map.origin_x, origin_y: map.origin_y, cells },
+        grid: OccupancyGrid { width: map.width, height: map.height, resolution: map.resolution, origin_x: map.origin_x, origin_y: map.origin_y, cells, heights: None },
         clearance_m,
     })
 }
@@ -351,7 +351,7 @@ mod tests {
     }
 
     fn grid(w: u32, h: u32, cells: Vec<u8>) -> OccupancyGrid {
-        OccupancyGrid { width: w, height: h, resolution: 0.05, origin_x: -1.0, origin_y: -2.0, cells }
+        OccupancyGrid { width: w, height: h, resolution: 0.05, origin_x: -1.0, origin_y: -2.0, cells, heights: None }
     }
 
     #[test]

@@ -422,7 +422,7 @@ mod tests {
         assert!(infos[0].simulated && infos[0].backend == "sim");
         let mask = masks[0].clone();
 
-        let map = OccupancyGrid { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells: vec![CELL_FREE; 40_000] };
+        let map = OccupancyGrid { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells: vec![CELL_FREE; 40_000], heights: None };
         let mut bp = BackprojectOp::new(BackprojectConfig::default());
         let mut out = Captured::default();
         feed(&mut bp, &mut out, "mask", &mask).unwrap();
@@ -476,7 +476,7 @@ mod tests {
         let mut cam = Scene::looking_down(2, 1, 0.5).camera;
         feed(&mut bp, &mut out, "task", &task(&["box"])).unwrap();
         feed(&mut bp, &mut out, "depth", &depth).unwrap();
-        feed(&mut bp, &mut out, "occupancy", &OccupancyGrid { width: 1, height: 1, resolution: 0.05, origin_x: 0.0, origin_y: 0.0, cells: vec![0] }).unwrap();
+        feed(&mut bp, &mut out, "occupancy", &OccupancyGrid { width: 1, height: 1, resolution: 0.05, origin_x: 0.0, origin_y: 0.0, cells: vec![0], heights: None }).unwrap();
         // NaN cannot travel in JSON (serde_json writes null): the input's decode names it.
         cam.cx = f64::NAN;
         let err = feed(&mut bp, &mut out, "camera_info", &cam).unwrap_err();

@@ -240,7 +240,7 @@ mod tests {
             // Every third grid: a random occupancy map (with unknown cells) inflated by 0.1 m.
             let nav = if trial % 3 == 0 {
                 let cells = (0..24 * 18).map(|_| match rng.random::<f64>() { u if u < 0.06 => 100, u if u < 0.08 => 255, _ => 0 }).collect();
-                let map = OccupancyGrid { width: 24, height: 18, resolution: 0.05, origin_x: -1.0, origin_y: 2.0, cells };
+                let map = OccupancyGrid { width: 24, height: 18, resolution: 0.05, origin_x: -1.0, origin_y: 2.0, cells, heights: None };
                 NavGrid::inflate(&map, InflationConfig { robot_radius: 0.1, unknown_is_free: false }).unwrap()
             } else {
                 random_nav(&mut rng, 24, 18, 0.3)

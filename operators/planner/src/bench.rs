@@ -37,7 +37,7 @@ pub fn bench_map() -> OccupancyGrid {
             if wall || furniture { 100 } else { 0 }
         })
         .collect();
-    OccupancyGrid { width: 200, height: 200, resolution: res as f32, origin_x: 0.0, origin_y: 0.0, cells }
+    OccupancyGrid { width: 200, height: 200, resolution: res as f32, origin_x: 0.0, origin_y: 0.0, cells, heights: None }
 }
 
 /// X_free of the bench map: cells at least 0.4 m from every obstacle.

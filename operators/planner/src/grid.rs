@@ -163,7 +163,7 @@ mod tests {
     use super::*;
 
     fn grid(width: u32, height: u32, cells: Vec<u8>) -> OccupancyGrid {
-        OccupancyGrid { width, height, resolution: 0.1, origin_x: 0.0, origin_y: 0.0, cells }
+        OccupancyGrid { width, height, resolution: 0.1, origin_x: 0.0, origin_y: 0.0, cells, heights: None }
     }
 
     #[test]

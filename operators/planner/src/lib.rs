@@ -23,7 +23,7 @@
 //! // X_free: 4 m x 4 m at 0.05 m, free outside a 0.3 m disc (the object) at the origin.
 //! let centre = |i: usize| (-2.0 + ((i % 80) as f64 + 0.5) * 0.05, -2.0 + ((i / 80) as f64 + 0.5) * 0.05);
 //! let cells = (0..80 * 80).map(|i| { let (x, y) = centre(i); if x.hypot(y) > 0.3 { 0 } else { 100 } }).collect();
-//! let x_free = OccupancyGrid { width: 80, height: 80, resolution: 0.05, origin_x: -2.0, origin_y: -2.0, cells };
+//! let x_free = OccupancyGrid { width: 80, height: 80, resolution: 0.05, origin_x: -2.0, origin_y: -2.0, cells, heights: None };
 //!
 //! let mut sampler = Sampler::new(SamplerConfig::default())?;
 //! let mut set = sampler.start([0.0, 0.0], &x_free, 42)?; // g = (0, 0), seed 42

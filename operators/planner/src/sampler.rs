@@ -797,7 +797,7 @@ mod tests {
         assert!(matches!(sampler.start([50.0, 0.0], &open, 1), Err(PlannerError::NoFreeCellWithinRadius { .. })));
         assert_eq!(sampler.start([f64::NAN, 0.0], &open, 1), Err(PlannerError::NonFinite { what: "affordance point g" }));
         assert!(!sampler.in_flight(), "a failed start leaves nothing in flight");
-        let empty = OccupancyGrid { width: 0, height: 0, resolution: 0.05, origin_x: 0.0, origin_y: 0.0, cells: vec![] };
+        let empty = OccupancyGrid { width: 0, height: 0, resolution: 0.05, origin_x: 0.0, origin_y: 0.0, cells: vec![], heights: None };
         assert!(matches!(sampler.start([0.0, 0.0], &empty, 1), Err(PlannerError::EmptyMap { .. })));
 
         // Rankings: not in flight, too short, unknown, duplicate, out of order.

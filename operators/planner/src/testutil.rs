@@ -16,7 +16,7 @@ pub fn grid_from(width: u32, height: u32, resolution: f32, origin: [f64; 2], fre
             if free(x, y) { 0 } else { 100 }
         })
         .collect();
-    OccupancyGrid { width, height, resolution, origin_x: origin[0], origin_y: origin[1], cells }
+    OccupancyGrid { width, height, resolution, origin_x: origin[0], origin_y: origin[1], cells, heights: None }
 }
 
 /// A 4 m x 4 m X_free grid (0.05 m cells) centred on the origin with `n` random disc and box

@@ -455,7 +455,7 @@ pub(crate) mod tests {
     }
 
     fn open_floor() -> OccupancyGrid {
-        OccupancyGrid { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells: vec![CELL_FREE; 40_000] }
+        OccupancyGrid { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells: vec![CELL_FREE; 40_000], heights: None }
     }
 
     #[test]

@@ -279,7 +279,7 @@ pub(crate) mod tests {
     /// A 100x100 grid at 0.05 m (5 m square, origin at 0, 0), all free, with a 0.4 m square
     /// object centred at (2.5, 2.5) and a wall along x = 4.0.
     pub(crate) fn test_grid() -> (OccupancyGrid, Vec<Cell>) {
-        let mut g = OccupancyGrid { width: 100, height: 100, resolution: 0.05, origin_x: 0.0, origin_y: 0.0, cells: vec![CELL_FREE; 10_000] };
+        let mut g = OccupancyGrid { width: 100, height: 100, resolution: 0.05, origin_x: 0.0, origin_y: 0.0, cells: vec![CELL_FREE; 10_000], heights: None };
         let mut footprint = Vec::new();
         for row in 46..54 {
             for col in 46..54 {
@@ -323,7 +323,7 @@ pub(crate) mod tests {
 
     #[test]
     fn an_unclipped_arrow_is_three_metres() {
-        let grid = OccupancyGrid { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells: vec![CELL_FREE; 40_000] };
+        let grid = OccupancyGrid { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells: vec![CELL_FREE; 40_000], heights: None };
         let footprint = [Cell { col: 100, row: 100 }];
         let scene = ArrowScene { centroid: [0.025, 0.025], footprint: &footprint, occupancy: &grid, heading_yaw: 1.0 };
         for a in layout_arrows(&scene, &ArrowLayoutConfig::default()).unwrap() {
@@ -349,7 +349,7 @@ pub(crate) mod tests {
                 }
             }
         }
-        let grid = OccupancyGrid { width: 200, height: 200, resolution: res as f32, origin_x: 0.0, origin_y: 0.0, cells };
+        let grid = OccupancyGrid { width: 200, height: 200, resolution: res as f32, origin_x: 0.0, origin_y: 0.0, cells, heights: None };
         let footprint = [Cell { col: 100, row: 100 }];
         let scene = ArrowScene { centroid: [5.025, 5.025], footprint: &footprint, occupancy: &grid, heading_yaw: 0.0 };
         let arrows = layout_arrows(&scene, &ArrowLayoutConfig::default()).unwrap();

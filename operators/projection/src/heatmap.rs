@@ -581,7 +581,7 @@ mod tests {
                 }
             })
             .collect();
-        OccupancyGrid { width: w, height: h, resolution: res, origin_x: ox, origin_y: oy, cells }
+        OccupancyGrid { width: w, height: h, resolution: res, origin_x: ox, origin_y: oy, cells, heights: None }
     }
 
     fn candidate(index: u32, x: f64, y: f64) -> Candidate {

@@ -155,7 +155,7 @@ pub fn render(spec: &SceneSpec) -> SyntheticFrame {
             }
         }
     }
-    let mut occupancy = OccupancyGrid { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells: vec![CELL_FREE; 40_000] };
+    let mut occupancy = OccupancyGrid { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells: vec![CELL_FREE; 40_000], heights: None };
     let grid = GridFrame::of(&occupancy);
     for i in 0..grid.len() {
         let c = grid.cell_center(grid.cell_at(i));

@@ -48,10 +48,16 @@ pub fn example_truth() -> GroundTruth {
             primitive: "open_drop_down".into(),
             approach_yaw: std::f64::consts::PI,
             affordance_point: [1.7, 0.0, 0.8],
+            object_pose: dataflow_api::messages::sensor::Pose3::from_planar(2.0, 0.0, std::f64::consts::PI),
             grasps: vec![],
             motion: vec![],
             free_axis_rotation: false,
+            free_yaw: false,
+            held: None,
+            release: vec![],
         }],
+        objects: vec![],
+        judge: dataflow_api::messages::sim::JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 },
     }
 }
 

@@ -5,11 +5,12 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::sensor::{Pose2, Pose3};
-use super::sim::ArmTrajectory;
+use super::sim::{ArmTrajectory, JudgeSettings, ObjectGeometry, StepTruth};
 use crate::json_message;
 use crate::message::{KindInfo, Message};
 
 pub(crate) const KINDS: &[KindInfo] = &[
+    <ValidationRequest as Message>::KIND,
     <ValidationResult as Message>::KIND,
     <ReachabilityQuery as Message>::KIND,
     <ReachabilityResult as Message>::KIND,
@@ -53,22 +54,71 @@ pub struct ValidationFailure {
     pub detail: String,
 }
 
+/// What the hand holds, and how.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct HeldObject {
+    /// The object's name (an entry of the request's `objects`).
+    pub object: String,
+    /// `tool_from_object`: the object's frame in the tool frame (z = approach), fixed while held.
+    pub tool_from_object: Pose3,
+}
+
+/// One question to the `ik-validator`: can the arm do this step from this base pose, starting
+/// where it is, holding what it holds?
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ValidationRequest {
+    /// Echoed in the result.
+    pub request: u64,
+    /// The base pose to validate (world frame).
+    pub base_pose: Pose2,
+    /// Index of the step in the task (echoed in the result, for reports).
+    pub step_index: u32,
+    /// The step's ground truth (G_t, the primitive's motion or release).
+    pub step: StepTruth,
+    /// The objects the task's steps act on, modelled exactly (`GroundTruth::objects`); the rest
+    /// of the world comes from the obstacle map and its heights.
+    pub objects: Vec<ObjectGeometry>,
+    /// How the simulator judges the motion (`GroundTruth::judge`): the arm keeps its contact
+    /// tolerance from every obstacle, checked at its joint steps.
+    pub judge: JudgeSettings,
+    /// The arm's joints now (torso + left arm, chain order); `None`: the validator's configured
+    /// start (the simulator's tucked home). The trajectory starts from here.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_configuration: Option<Vec<f64>>,
+    /// What the hand holds (after a pick).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held: Option<HeldObject>,
+}
+json_message!(ValidationRequest, 303, "ValidationRequest");
+
 /// The answer of the `ik-validator` for one base pose: a collision-checked trajectory or
 /// the first failing reason.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ValidationResult {
+    /// The request answered (`ValidationRequest::request`).
+    pub request: u64,
     /// The base pose validated (world frame).
     pub base_pose: Pose2,
-    /// Task step validated (index into `GroundTruth::steps`).
+    /// Task step validated (`ValidationRequest::step_index`).
     pub step: u32,
     pub ok: bool,
-    /// Set when `ok`: pre-grasp, grasp, gripper close, motion waypoints (torso + left arm).
+    /// Set when `ok`: the waypoints from the start configuration's next move on (pre-grasp,
+    /// grasp with gripper close and attach, motion, retreat; or pre-release, release with
+    /// detach), torso + left arm.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub trajectory: Option<ArmTrajectory>,
-    /// Index into `StepTruth::grasps` of the grasp used (when `ok`).
+    /// Index into `StepTruth::grasps` of the grasp used (when `ok` and the step has grasps).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grasp_index: Option<u32>,
+    /// The turn about the vertical the trajectory uses (radians; 0 unless the step is `free_yaw`).
+    #[serde(default)]
+    pub yaw_offset_rad: f64,
+    /// What the hand holds when the trajectory ends (a pick: the object, as grasped).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held_after: Option<HeldObject>,
     /// Set when not `ok`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub failure: Option<ValidationFailure>,
@@ -131,11 +181,14 @@ mod tests {
     #[test]
     fn validation_result_round_trips_and_rejects_unknown_fields() {
         let r = ValidationResult {
+            request: 3,
             base_pose: Pose2 { x: 1.0, y: 2.0, yaw: 0.5 },
             step: 0,
             ok: false,
             trajectory: None,
             grasp_index: None,
+            yaw_offset_rad: 0.0,
+            held_after: None,
             failure: Some(ValidationFailure {
                 kind: ValidationFailureKind::Collision,
                 waypoint: Some(1),

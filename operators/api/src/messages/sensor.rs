@@ -435,10 +435,19 @@ pub const CELL_FREE: u8 = 0;
 pub const CELL_OCCUPIED: u8 = 100;
 pub const CELL_UNKNOWN: u8 = 255;
 
-/// A world-aligned 2-D occupancy grid. Cell (col, row) covers world x in
+/// Bit 0 of the `layers` header word of an [`OccupancyGrid`] body: a heights layer follows the cells.
+pub const GRID_LAYER_HEIGHTS: u32 = 1;
+
+/// A world-aligned 2-D occupancy grid, optionally with the height of what stands in each cell
+/// (a 2.5-D obstacle map). Cell (col, row) covers world x in
 /// `[origin_x + col*res, origin_x + (col+1)*res)` and y likewise with row; rows are stored in
-/// increasing y. Body: `width u32, height u32, resolution f32, 0u32, origin_x f64, origin_y f64`
-/// (32 bytes), then `width * height` cells: 0 free, 100 occupied, 255 unknown.
+/// increasing y.
+///
+/// Body: `width u32, height u32, resolution f32, layers u32, origin_x f64, origin_y f64`
+/// (32 bytes), then `width * height` cells (0 free, 100 occupied, 255 unknown). With bit 0 of
+/// `layers` ([`GRID_LAYER_HEIGHTS`]): zero bytes up to the next multiple of 8 of the body
+/// offset, then `width * height` f32 heights in the same order. Other `layers` bits are
+/// reserved and refused. A body written before the heights existed has `layers` = 0.
 #[derive(Debug, Clone, PartialEq)]
 pub struct OccupancyGrid {
     pub width: u32,
@@ -447,6 +456,28 @@ pub struct OccupancyGrid {
     pub origin_x: f64,
     pub origin_y: f64,
     pub cells: Vec<u8>,
+    /// Per cell, the world z (metres above the floor) of the top of what stands in it: 0 for a
+    /// cell with nothing above the floor, NaN where the height is not known (an unknown cell, or
+    /// an occupied cell nobody measured; consumers treat NaN as "as tall as anything"). `None`:
+    /// a plain 2-D grid.
+    pub heights: Option<Vec<f32>>,
+}
+
+impl OccupancyGrid {
+    /// A plain 2-D grid (no heights layer).
+    pub fn new(width: u32, height: u32, resolution: f32, origin_x: f64, origin_y: f64, cells: Vec<u8>) -> OccupancyGrid {
+        OccupancyGrid { width, height, resolution, origin_x, origin_y, cells, heights: None }
+    }
+
+    /// The height of cell `index`, if the grid has a heights layer.
+    pub fn height_at(&self, index: usize) -> Option<f32> {
+        self.heights.as_ref().and_then(|h| h.get(index).copied())
+    }
+}
+
+/// Padding after the cells of an [`OccupancyGrid`] body so that its heights start 8-aligned.
+fn grid_cells_padding(cells: usize) -> usize {
+    (8 - (32 + cells) % 8) % 8
 }
 
 impl Message for OccupancyGrid {
@@ -454,32 +485,65 @@ impl Message for OccupancyGrid {
 }
 impl Encode for OccupancyGrid {
     fn encode_body(&self) -> Result<Body<'_>, EncodeError> {
-        if self.cells.len() != self.width as usize * self.height as usize {
+        let n = self.width as usize * self.height as usize;
+        if self.cells.len() != n {
             return Err(EncodeError::Invalid { kind: "OccupancyGrid", reason: format!("{} cells for {}x{}", self.cells.len(), self.width, self.height) });
         }
         if !(self.resolution.is_finite() && self.resolution > 0.0 && self.origin_x.is_finite() && self.origin_y.is_finite()) {
             return Err(EncodeError::Invalid { kind: "OccupancyGrid", reason: "resolution must be finite and > 0, origin finite".into() });
         }
+        if let Some(h) = &self.heights {
+            if h.len() != n {
+                return Err(EncodeError::Invalid { kind: "OccupancyGrid", reason: format!("{} heights for {} cells", h.len(), n) });
+            }
+            if let Some(bad) = h.iter().find(|v| v.is_infinite()) {
+                return Err(EncodeError::Invalid { kind: "OccupancyGrid", reason: format!("height {bad} is infinite (NaN marks an unknown height)") });
+            }
+        }
+        let layers = if self.heights.is_some() { GRID_LAYER_HEIGHTS } else { 0 };
         let mut header = u32s(&[self.width, self.height]);
         header.extend(self.resolution.to_le_bytes());
-        header.extend(0u32.to_le_bytes());
+        header.extend(layers.to_le_bytes());
         header.extend(self.origin_x.to_le_bytes());
         header.extend(self.origin_y.to_le_bytes());
-        Ok(Body { parts: vec![Cow::Owned(header), Cow::Borrowed(&self.cells)] })
+        let mut parts = vec![Cow::Owned(header), Cow::Borrowed(&self.cells[..])];
+        if let Some(h) = &self.heights {
+            let mut tail = vec![0u8; grid_cells_padding(n)];
+            tail.extend(h.iter().flat_map(|v| v.to_le_bytes()));
+            parts.push(Cow::Owned(tail));
+        }
+        Ok(Body { parts })
     }
 }
 impl Decode for OccupancyGrid {
     fn decode_body(body: &[u8]) -> Result<Self, DecodeError> {
         let mut r = Reader::new(body, "OccupancyGrid");
         let (width, height, resolution) = (r.u32()?, r.u32()?, r.f32()?);
-        r.take(4)?;
+        let layers = r.u32()?;
         let (origin_x, origin_y) = (r.f64()?, r.f64()?);
         if !(resolution.is_finite() && resolution > 0.0 && origin_x.is_finite() && origin_y.is_finite()) {
             return Err(DecodeError::Invalid(format!("OccupancyGrid resolution {resolution} / origin ({origin_x}, {origin_y}) not finite and positive")));
         }
-        let cells = r.rest();
-        dims_check("OccupancyGrid cells", width, height, 1, cells.len())?;
-        Ok(OccupancyGrid { width, height, resolution, origin_x, origin_y, cells: cells.to_vec() })
+        if layers & !GRID_LAYER_HEIGHTS != 0 {
+            return Err(DecodeError::Invalid(format!("OccupancyGrid layers word {layers:#x}: only bit 0 (heights) is defined")));
+        }
+        let n = (width as usize)
+            .checked_mul(height as usize)
+            .ok_or_else(|| DecodeError::Invalid(format!("OccupancyGrid cells: {width}x{height} overflows")))?;
+        if layers & GRID_LAYER_HEIGHTS == 0 {
+            let cells = r.rest();
+            dims_check("OccupancyGrid cells", width, height, 1, cells.len())?;
+            return Ok(OccupancyGrid::new(width, height, resolution, origin_x, origin_y, cells.to_vec()));
+        }
+        let cells = r.take(n)?.to_vec();
+        r.take(grid_cells_padding(n))?;
+        let rest = r.rest();
+        dims_check("OccupancyGrid heights", width, height, 4, rest.len())?;
+        let heights: Vec<f32> = rest.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        if let Some(bad) = heights.iter().position(|v| v.is_infinite()) {
+            return Err(DecodeError::Invalid(format!("OccupancyGrid height of cell {bad} is infinite (NaN marks an unknown height)")));
+        }
+        Ok(OccupancyGrid { width, height, resolution, origin_x, origin_y, cells, heights: Some(heights) })
     }
 }
 
@@ -697,8 +761,39 @@ mod tests {
         assert_eq!(v.pixel_count, 3);
         assert_eq!(v.bbox, Some(PixelBox { u_min: 1, v_min: 0, u_max: 2, v_max: 1 }));
 
-        let grid = OccupancyGrid { width: 2, height: 1, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells: vec![0, 100] };
+        let grid = OccupancyGrid::new(2, 1, 0.05, -5.0, -5.0, vec![0, 100]);
         assert_eq!(OccupancyGrid::decode_body(&grid.encode_body().unwrap().to_vec()).unwrap(), grid);
+    }
+
+    #[test]
+    fn occupancy_heights_layer_round_trips_aligned_and_old_bodies_still_decode() {
+        // 3 cells: the heights start after 32 + 3 bytes, padded to 40.
+        let grid = OccupancyGrid { heights: Some(vec![0.0, 0.74, 1.25]), ..OccupancyGrid::new(3, 1, 0.05, -5.0, -5.0, vec![0, 100, 100]) };
+        let body = grid.encode_body().unwrap().to_vec();
+        assert_eq!(body.len(), 40 + 12);
+        assert_eq!(&body[12..16], &1u32.to_le_bytes(), "layers word says heights");
+        assert_eq!(&body[35..40], &[0u8; 5], "zero padding");
+        assert_eq!(OccupancyGrid::decode_body(&body).unwrap(), grid);
+        // NaN (unknown height) survives; infinity is refused both ways.
+        let nan = OccupancyGrid { heights: Some(vec![f32::NAN]), ..OccupancyGrid::new(1, 1, 0.05, 0.0, 0.0, vec![255]) };
+        let back = OccupancyGrid::decode_body(&nan.encode_body().unwrap().to_vec()).unwrap();
+        assert!(back.heights.unwrap()[0].is_nan());
+        let inf = OccupancyGrid { heights: Some(vec![f32::INFINITY]), ..nan.clone() };
+        assert!(inf.encode_body().is_err());
+        let mut inf_body = nan.encode_body().unwrap().to_vec();
+        let at = inf_body.len() - 4;
+        inf_body[at..].copy_from_slice(&f32::INFINITY.to_le_bytes());
+        assert!(OccupancyGrid::decode_body(&inf_body).unwrap_err().to_string().contains("infinite"));
+        // A heights layer of the wrong length, a truncated one, reserved bits: errors.
+        let short = OccupancyGrid { heights: Some(vec![0.0]), ..grid.clone() };
+        assert!(short.encode_body().is_err());
+        assert!(OccupancyGrid::decode_body(&body[..body.len() - 1]).is_err());
+        let mut reserved = body.clone();
+        reserved[12] = 3;
+        assert!(OccupancyGrid::decode_body(&reserved).unwrap_err().to_string().contains("layers"));
+        // A body without the layer (written before it existed) decodes with `heights: None`.
+        let plain = OccupancyGrid::new(3, 1, 0.05, -5.0, -5.0, vec![0, 100, 100]);
+        assert_eq!(OccupancyGrid::decode_body(&plain.encode_body().unwrap().to_vec()).unwrap().heights, None);
     }
 
     #[test]

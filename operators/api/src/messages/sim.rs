@@ -47,8 +47,9 @@ pub struct Task {
 json_message!(Task, 100, "Task");
 
 /// Ground truth of one step, known only to the simulator. Consumed by simulated stand-ins
-/// (the simulated VLM, the `sim` segmentation backend) and by the manipulation executor,
-/// whose primitives are predefined as in the paper. Never used by the method itself.
+/// (the simulated VLM, the `sim` segmentation backend) and by the manipulation stack (the IK
+/// validator and the episode executor), whose primitives are predefined as in the paper. Never
+/// used by the method itself.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct StepTruth {
@@ -60,15 +61,112 @@ pub struct StepTruth {
     /// World yaw (radians) of the direction from the object's centroid towards where the robot
     /// should stand to do the step.
     pub approach_yaw: f64,
-    /// The true affordance point on the part, world frame.
+    /// The true affordance point on the part, world frame (for a place step: the release point).
     pub affordance_point: [f64; 3],
+    /// `world_from_object` of the step's object at the trial's start (object frame: the centre
+    /// of its bottom face, +x its front, z up).
+    pub object_pose: Pose3,
     /// G_t: grasp poses of the part, `world_from_grasp` (grasp frame: z = approach axis,
-    /// pointing from the hand into the part).
+    /// pointing from the hand into the part). Empty for a place step (the object is in the hand).
     pub grasps: Vec<Pose3>,
-    /// End-effector poses of the primitive's motion after the grasp (lift, door arc ...), world frame.
+    /// Tool poses of the primitive's motion after the grasp (lift, door arc ...), world frame,
+    /// for the first grasp of G_t (for grasp i the object moves rigidly with the hand: the
+    /// motion is `m_k * g_0^-1 * g_i`). Empty for a place step.
     pub motion: Vec<Pose3>,
-    /// Whether rotation about the grasp's approach axis is free (round objects).
+    /// Whether rotation about the grasp's approach axis is free.
     pub free_axis_rotation: bool,
+    /// Whether the step may turn about the world's vertical axis: the grasps and motion about
+    /// the vertical through `object_pose` (a round object), or the release about the vertical
+    /// through the release point (a bin, a shelf, a counter). The simulator's judge then
+    /// accepts the turned grasp and measures a release by where the object rests, not its yaw.
+    pub free_yaw: bool,
+    /// Place / throw steps: the object in the hand (a step object of an earlier step).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held: Option<String>,
+    /// Place / throw steps: `world_from_object` of the held object, above the release point,
+    /// then at the release (where the hand lets go). Empty for other steps.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub release: Vec<Pose3>,
+}
+
+impl StepTruth {
+    /// A step that puts a held object down (place, throw).
+    pub fn is_place(&self) -> bool {
+        self.held.is_some()
+    }
+}
+
+/// The shape of a [`PartGeometry`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PrimitiveShape {
+    Box,
+    /// A cylinder along its part frame's z.
+    Cylinder,
+}
+
+/// One collision primitive of an object, with its pose in the world frame at the trial's start.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PartGeometry {
+    /// The part's name in the scene file ("top", "wall_front", "handle" ...).
+    pub name: String,
+    pub shape: PrimitiveShape,
+    /// The primitive's extents in its own frame, centred on `pose`: a box's full sides; a
+    /// cylinder's diameter, diameter, length.
+    pub size: [f64; 3],
+    /// `world_from_part`.
+    pub pose: Pose3,
+}
+
+/// The one revolute link of an articulated object (a door), at the trial's start.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ArticulationGeometry {
+    /// The link's name ("door").
+    pub link: String,
+    /// A point on the hinge axis, world frame.
+    pub hinge_point: [f64; 3],
+    /// The hinge axis (unit), world frame; positive angles open the door.
+    pub hinge_axis: [f64; 3],
+    /// Joint limits, radians.
+    pub limits: [f64; 2],
+    /// The joint angle the `parts` are given at, radians.
+    pub angle: f64,
+    /// The link's primitives, world frame, at `angle`.
+    pub parts: Vec<PartGeometry>,
+}
+
+/// The collision geometry of an object a task step acts on, as the simulator builds it. The
+/// manipulation stack models these objects exactly (as a robot's planning scene models the
+/// objects it has recognised) and the rest of the world from the obstacle map's heights.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ObjectGeometry {
+    pub name: String,
+    /// `world_from_object` at the trial's start (bottom centre; its z is the height of what it
+    /// stands on).
+    pub pose: Pose3,
+    /// Whether it is a free body that can be picked up.
+    pub movable: bool,
+    /// The fixed primitives of its body, world frame.
+    pub parts: Vec<PartGeometry>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub articulation: Option<ArticulationGeometry>,
+}
+
+/// How the simulator judges an arm motion (`sim_bridge/executor.py`). The IK validator checks
+/// the same configurations against the same margin, so what it accepts the simulator executes
+/// without contact: one place for both numbers.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct JudgeSettings {
+    /// A robot link (or the held object) is in collision when it penetrates a scene body deeper
+    /// than this, metres. The validator keeps the arm this far from every obstacle.
+    pub contact_tolerance_m: f64,
+    /// Between waypoints the simulator moves the joints linearly in steps of at most this
+    /// (radians, metres for the torso) and checks contacts at every step.
+    pub joint_step: f64,
 }
 
 /// The simulator's ground truth of the current trial.
@@ -78,8 +176,18 @@ pub struct GroundTruth {
     pub task: String,
     pub trial: u32,
     pub steps: Vec<StepTruth>,
+    /// Every object a step acts on or holds, in scene-file order.
+    pub objects: Vec<ObjectGeometry>,
+    /// How the simulator judges a motion.
+    pub judge: JudgeSettings,
 }
 json_message!(GroundTruth, 101, "GroundTruth");
+
+impl GroundTruth {
+    pub fn object(&self, name: &str) -> Option<&ObjectGeometry> {
+        self.objects.iter().find(|o| o.name == name)
+    }
+}
 
 /// A gripper action attached to a trajectory waypoint.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
