@@ -622,7 +622,7 @@ mod tests {
             start: Some(start),
             target,
             outcome: match goal {
-                Some(goal) => NavigationOutcome::Reached(PlannedPath { goal, waypoints: vec![], length_m: 1.0, effort: 1, stopped_by_time: false }),
+                Some(goal) => NavigationOutcome::Reached(PlannedPath { goal, waypoints: vec![], length_m: 1.0, effort: 1 }),
                 None => NavigationOutcome::Failed(PlanningFailure { kind: PlanningFailureKind::GoalUnreachable, detail: "walled in".into() }),
             },
         })

@@ -587,7 +587,7 @@ mod tests {
             label: "coarse_navigation".into(),
             start: Some(Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }),
             target: [1.0, 2.0],
-            outcome: NavigationOutcome::Reached(PlannedPath { goal: Pose2 { x: 0.5, y: 1.0, yaw: 1.0 }, waypoints: vec![], length_m: 1.0, effort: 1, stopped_by_time: false }),
+            outcome: NavigationOutcome::Reached(PlannedPath { goal: Pose2 { x: 0.5, y: 1.0, yaw: 1.0 }, waypoints: vec![], length_m: 1.0, effort: 1 }),
         }
     }
 

@@ -48,23 +48,23 @@ pub fn plan(nav: &NavGrid, start: &Pose2, goal: &Goal, face: [f64; 2], arm_later
     finite("start pose", &[start.x, start.y, start.yaw])?;
     finite("target point", &face)?;
     let s = [start.x, start.y];
-    let (waypoints, effort, stopped_by_time) = match settings.planner {
+    let (waypoints, effort) = match settings.planner {
         PathPlanner::Astar => {
             let cell = nav.frame.cell_of(start.x, start.y).ok_or(PlannerError::StartNotFree { start: s, why: "outside the map" })?;
             let path = astar(nav, cell, goal)?;
             let mut waypoints = vec![s];
             waypoints.extend(path.cells.iter().skip(1).map(|&c| nav.frame.cell_center(c)));
-            (waypoints, path.expanded, false)
+            (waypoints, path.expanded)
         }
         PathPlanner::RrtStar => {
             let path = rrt_star(nav, s, goal, &settings.rrt_star, seed)?;
-            (path.waypoints, path.iterations, path.stopped_by_time)
+            (path.waypoints, path.iterations)
         }
     };
     let end = *waypoints.last().unwrap_or(&s);
     let goal_pose = facing_with_arm(end, face, arm_lateral_offset_m)?;
     let length_m = waypoints.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum();
-    Ok(PlannedPath { goal: goal_pose, waypoints, length_m, effort, stopped_by_time })
+    Ok(PlannedPath { goal: goal_pose, waypoints, length_m, effort })
 }
 
 /// Coarse navigation: to the nearest traversable waypoint at a distance in `[min, reach]`

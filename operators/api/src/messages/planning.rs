@@ -272,11 +272,9 @@ pub struct PlannedPath {
     /// World x, y from the start position to the goal.
     pub waypoints: Vec<[f64; 2]>,
     pub length_m: f64,
-    /// A*: nodes expanded; RRT*: iterations run.
+    /// A*: nodes expanded; RRT*: iterations run (both searches are bounded by counts only,
+    /// so a result does not depend on the machine's speed or load).
     pub effort: u64,
-    /// RRT* only: whether the time bound (not the iteration bound) ended the search, which
-    /// makes the result depend on the machine's speed.
-    pub stopped_by_time: bool,
 }
 
 /// The outcome of a navigation request.
