@@ -61,9 +61,11 @@ class Bridge:
         self.camera = sensors.CameraSpec(self.config.width, self.config.height, self.config.fov_y_deg)
         self.world: World | None = None
         self.executor: Executor | None = None
+        # The GroundTruth value sent at the last reset (the trial's start), for the scripted demo.
+        self.truth: dict[str, Any] | None = None
         self.stopped = False
         # The grid depends only on scene bodies: recast after reset and execute, not after
-        # move_base or observe (the robot is not in the grid).
+        # move_base or observe (neither the robot nor the free object in its hand is in the grid).
         self._grid: wire.Grid | None = None
 
     def close(self) -> None:
@@ -115,8 +117,9 @@ class Bridge:
         self.world = build_world(self.client, self.robot, generate_trial(scene, trial, self.config.seed))
         self.executor = Executor(self.world)
         self._grid = None
+        self.truth = truth.ground_truth(self.world)
         return ([("task", wire.KIND_TASK, wire.encode_json(truth.task_message(self.world))),
-                 ("ground_truth", wire.KIND_GROUND_TRUTH, wire.encode_json(truth.ground_truth(self.world)))]
+                 ("ground_truth", wire.KIND_GROUND_TRUTH, wire.encode_json(self.truth))]
                 + self.observe() + [self._outcome(request_id, "reset", True)])
 
     def observe(self) -> list[Message]:
@@ -132,9 +135,14 @@ class Bridge:
         ]
         if self.config.occupancy:
             if self._grid is None:
-                self._grid = occupancy.occupancy_grid(self.world)
+                self._grid = occupancy.occupancy_grid(self.world, hidden=self._held_free_objects())
             out.append(("occupancy", wire.KIND_OCCUPANCY_GRID, wire.encode_grid(self._grid)))
         return out
+
+    def _held_free_objects(self) -> list[str]:
+        """The free object in the hand (moves with the robot, so it is no obstacle of the grid)."""
+        held = self.executor.held if self.executor is not None else None
+        return [held.name] if held is not None and held.link is None else []
 
     def _outcome(self, request_id: int, command: str, ok: bool, success: bool | None = None,
                  failure: tuple[str, str] | None = None, measured: dict[str, float] | None = None) -> Message:

@@ -18,7 +18,7 @@ import pybullet as pb
 
 from . import truth, wire
 from .bridge import Bridge
-from .robot import ARM_JOINTS, HAND_FROM_GRASP_ROT, TOOL_OFFSET, quat_of
+from .robot import ARM_JOINTS, HAND_FROM_GRASP_ROT, TOOL_OFFSET, matrix, quat_of
 from .world import World
 
 IK_POS_TOL_M = 0.01
@@ -27,9 +27,12 @@ GRASP_CANDIDATES = 3
 PLAN_ACCEPT = 0.1  # worst waypoint score (m + deg/100) that accepts a grasp candidate
 
 
-def base_for(world: World, step_index: int, kind: str = "good") -> tuple[float, float, float]:
+def base_for(world: World, step_index: int, kind: str = "good",
+             ground_truth: dict[str, Any] | None = None) -> tuple[float, float, float]:
+    """The reference base pose of ``kind`` for a step, from the ground truth sent at reset
+    (``ground_truth``; computed from the world as it is now if not given)."""
     step = world.trial.scene.steps[step_index]
-    gt = truth.ground_truth(world)["steps"][step_index]
+    gt = (ground_truth or truth.ground_truth(world))["steps"][step_index]
     point = np.array(gt["affordance_point"])
     yaw = gt["approach_yaw"] + math.pi
     reach, lateral = step.reference_base.get("reach_m", 0.62), step.reference_base.get("lateral_m", 0.2)
@@ -117,11 +120,39 @@ def _shift(m: np.ndarray, along: np.ndarray) -> np.ndarray:
     return out
 
 
+FREE_YAW_STEP_DEG = 15.0  # a free-yaw grasp is tried turned about the vertical in these steps
+
+
 def _targets_for_grasp(world: World, step: Any, g: np.ndarray) -> list[tuple[np.ndarray, dict[str, Any]]]:
     pre = _shift(g, -0.12 * g[:3, 2])
     targets = [(_shift(pre, np.array([0, 0, 0.15])), {}), (pre, {}), (g, {"gripper": "close", "attach": step.object})]
-    ofg = np.linalg.inv(world.object_pose(step.object)) @ g
-    return targets + [(m, {}) for m in truth.step_motion(world, step, g, ofg)]
+    return targets + [(m, {}) for m in truth.step_motion(world, step, g)]
+
+
+def _grasp_candidates(world: World, step: Any) -> list[np.ndarray]:
+    """G_t in the world; a free-yaw step's grasps also turned about the vertical through the
+    object's origin in ``FREE_YAW_STEP_DEG`` steps (as the IK validator turns them)."""
+    grasps = truth.world_grasps(world, step)
+    if not step.free_yaw:
+        return grasps
+    origin = world.object_pose(step.object)[:3, 3]
+    turns = [truth.about_vertical(origin, math.radians(a)) for a in np.arange(0.0, 360.0, FREE_YAW_STEP_DEG)]
+    return [t @ g for g in grasps for t in turns]
+
+
+def _release_grasps(step_truth: dict[str, Any], object_from_grasp: np.ndarray) -> list[np.ndarray]:
+    """world_from_grasp at the step's release poses (above, at) for the hand holding the object
+    by ``object_from_grasp``. A free-yaw release is turned about the vertical through the
+    release point so that the hand reaches in along the target's -front (approach_yaw + pi),
+    as it does for grasp 0 at the nominal yaw."""
+    release = [matrix(p["translation"], p["rotation_xyzw"]) for p in step_truth["release"]]
+    hands = [r @ object_from_grasp for r in release]
+    if not step_truth["free_yaw"]:
+        return hands
+    approach = hands[1][:3, 2]
+    ref = approach if math.hypot(approach[0], approach[1]) > 0.5 else hands[1][:3, 0]
+    turn = truth.about_vertical(release[1][:3, 3], step_truth["approach_yaw"] + math.pi - math.atan2(ref[1], ref[0]))
+    return [turn @ h for h in hands]
 
 
 def plan_step(bridge: Bridge, step_index: int, rng: np.random.Generator, request_id: int) -> dict[str, Any]:
@@ -136,7 +167,7 @@ def plan_step(bridge: Bridge, step_index: int, rng: np.random.Generator, request
     forward = np.array([math.cos(yaw), math.sin(yaw), 0.0])
     plans: list[list[tuple[np.ndarray, dict[str, Any]]]] = []
     if step.grasps:
-        grasps = truth.world_grasps(world, step)
+        grasps = _grasp_candidates(world, step)
         # Approach (or, for top grasps, up axis) along the heading first.
         grasps.sort(key=lambda m: -((m[:3, 2] @ forward) if abs(m[2, 2]) < 0.7 else (m[:3, 0] @ forward)))
         plans = [_targets_for_grasp(world, step, g) for g in grasps[:GRASP_CANDIDATES]]
@@ -144,8 +175,8 @@ def plan_step(bridge: Bridge, step_index: int, rng: np.random.Generator, request
         held = bridge.executor.held
         if held is None or held.hand_from_object is None:
             raise ValueError(f"step {step_index} places an object but the hand holds nothing")
-        ofg = np.linalg.inv(held.hand_from_object)
-        motion = truth.step_motion(world, step, np.eye(4), ofg)
+        assert bridge.truth is not None
+        motion = _release_grasps(bridge.truth["steps"][step_index], np.linalg.inv(held.hand_from_object))
         plans = [[(_shift(motion[1], np.array([0, 0, 0.2])), {}), (motion[0], {}),
                   (motion[1], {"gripper": "open", "detach": True}),
                   (_shift(motion[1], -0.12 * motion[1][:3, 2] + np.array([0, 0, 0.05])), {})]]
@@ -179,7 +210,7 @@ def plan_step(bridge: Bridge, step_index: int, rng: np.random.Generator, request
 def run_step(bridge: Bridge, step_index: int, kind: str, rng: np.random.Generator, request_id: int) -> list[dict[str, Any]]:
     """move_base to the reference pose of ``kind``, then execute the planned primitive."""
     assert bridge.world is not None
-    x, y, yaw = base_for(bridge.world, step_index, kind)
+    x, y, yaw = base_for(bridge.world, step_index, kind, bridge.truth)
     outcomes = [_command(bridge, {"type": "move_base", "request_id": request_id, "pose": wire.pose2(x, y, yaw)})]
     if not outcomes[-1]["ok"]:
         return outcomes

@@ -30,6 +30,7 @@ from .world import World, link_name, penetrations, robot_contacts
 MAX_STEP_RAD = 0.03
 GRASP_POS_TOL_M = 0.04
 GRASP_ANGLE_TOL_DEG = 30.0
+FREE_YAW_SEARCH_DEG = 1.0  # the yaw search of a free-yaw grasp (its error <= 0.5 deg, << the 30 deg tolerance)
 SLIP_TOL_M = 0.08
 SETTLE_S = 1.0
 TIME_STEP = 1.0 / 240.0
@@ -53,6 +54,16 @@ class Held:
     link: str | None  # articulated link name, None for a free object
     hand_from_object: np.ndarray | None = None  # free objects
     grasp_in_link: np.ndarray | None = None  # articulated: grasped point in the link frame
+
+
+def _grasp_error(hand: np.ndarray, grasp: np.ndarray, free_axis_rotation: bool) -> tuple[float, float]:
+    """(distance m, angle deg) of the hand's grasp frame from a grasp pose: the approach axes'
+    angle and, unless the rotation about the approach is free, the up axes' too (the larger)."""
+    d = float(np.linalg.norm(hand[:3, 3] - grasp[:3, 3]))
+    ang = math.degrees(math.acos(np.clip(hand[:3, 2] @ grasp[:3, 2], -1, 1)))
+    if not free_axis_rotation:
+        ang = max(ang, math.degrees(math.acos(np.clip(hand[:3, 0] @ grasp[:3, 0], -1, 1))))
+    return d, ang
 
 
 class Executor:
@@ -144,20 +155,27 @@ class Executor:
         return self.judge(step)
 
     def _attach(self, name: str) -> str | None:
-        """Attaches ``name`` if the hand is at one of its grasp poses; else says how far it is."""
+        """Attaches ``name`` if the hand is at one of its grasp poses; else says how far it is.
+        A free-yaw step (a round object) compares the hand with each G_t pose turned about the
+        world vertical through the object's frame origin by the best yaw (searched in
+        ``FREE_YAW_SEARCH_DEG`` steps); the tolerances are the same."""
         steps = [s for s in self.world.trial.scene.steps if s.object == name and s.grasps]
         if not steps:
             return f"{name} has no grasp region in this task"
         step = steps[0]
         hand = self.world.robot.world_from_grasp()
-        best = (math.inf, math.inf, None)
+        origin = self.world.object_pose(name)[:3, 3]
+        yaws = np.arange(0.0, 360.0, FREE_YAW_SEARCH_DEG) if step.free_yaw else np.zeros(1)
+        turns = [truth.about_vertical(origin, math.radians(y)) for y in yaws]
+        best: tuple[float, float] = (math.inf, math.inf)
         for g, spec in zip(truth.world_grasps(self.world, step), step.grasps):
-            d = float(np.linalg.norm(hand[:3, 3] - g[:3, 3]))
-            ang = math.degrees(math.acos(np.clip(hand[:3, 2] @ g[:3, 2], -1, 1)))
-            if not step.free_axis_rotation:
-                ang = max(ang, math.degrees(math.acos(np.clip(hand[:3, 0] @ g[:3, 0], -1, 1))))
-            if (d, ang) < best[:2]:
-                best = (d, ang, spec)
+            # This grasp's candidate: itself, or (free yaw) its turn nearest to the hand in the
+            # larger of the two errors relative to its tolerance, so that it fits if any turn fits.
+            candidates = [turn @ g for turn in turns]
+            errors = [_grasp_error(hand, c, step.free_axis_rotation) for c in candidates]
+            k = min(range(len(candidates)), key=lambda i: max(errors[i][0] / GRASP_POS_TOL_M, errors[i][1] / GRASP_ANGLE_TOL_DEG))
+            g, (d, ang) = candidates[k], errors[k]
+            best = min(best, (d, ang))
             if d <= GRASP_POS_TOL_M and ang <= GRASP_ANGLE_TOL_DEG:
                 if spec.link is None:
                     self.held = Held(name, None, hand_from_object=np.linalg.inv(hand) @ self.world.object_pose(name))
@@ -165,8 +183,9 @@ class Executor:
                     link = self.world.world_from_link(name, spec.link)
                     self.held = Held(name, spec.link, grasp_in_link=np.linalg.inv(link) @ np.append(g[:3, 3], 1.0))
                 return None
+        turned = " turned about the vertical by its best yaw" if step.free_yaw else ""
         return (f"the hand is {best[0]:.3f} m and {best[1]:.1f} deg from the nearest grasp pose of the "
-                f"{name} {step.part} (tolerance {GRASP_POS_TOL_M} m, {GRASP_ANGLE_TOL_DEG} deg)")
+                f"{name} {step.part}{turned} (tolerance {GRASP_POS_TOL_M} m, {GRASP_ANGLE_TOL_DEG} deg)")
 
     def _carry(self) -> str | None:
         """Moves the held object with the hand; a held door follows the hand about its hinge.

@@ -81,6 +81,7 @@ class StepSpec:
     primitive: str  # pick | place | throw | open_revolute | open_drop_down
     grasps: tuple[GraspSpec, ...]
     free_axis_rotation: bool
+    free_yaw: bool  # may turn about the world vertical (a round object's grasp, a release)
     motion: dict[str, Any]
     success: dict[str, Any]
     reference_base: dict[str, float]
@@ -142,6 +143,11 @@ def _part(raw: Any, where: str, default_color: tuple[float, ...]) -> Part:
                 _vec(raw.get("rpy", [0, 0, 0]), 3, f"{where}.rpy"), color)  # type: ignore[arg-type]
 
 
+# The default of a step's ``free_yaw``: a release into a bin, onto a shelf or a counter may turn
+# about the vertical; a grasp keeps the scene's yaw unless the scene file says otherwise.
+FREE_YAW_DEFAULT = {"pick": False, "place": True, "throw": True, "open_revolute": False, "open_drop_down": False}
+
+
 def parse_scene(raw: Any, source: str = "<scene>") -> Scene:
     """Validates a scene file's JSON value; errors name ``source`` and the field."""
     raw = _keys(raw, {"task", "instruction", "objects", "steps", "initial_base"},
@@ -172,7 +178,7 @@ def parse_scene(raw: Any, source: str = "<scene>") -> Scene:
     for i, s in enumerate(raw["steps"]):
         where = f"{source}: steps[{i}]"
         s = _keys(s, {"object", "part", "sub_instruction", "primitive", "motion", "success"},
-                  {"grasps", "free_axis_rotation", "reference_base"}, where)
+                  {"grasps", "free_axis_rotation", "free_yaw", "reference_base"}, where)
         if s["object"] not in names:
             raise SceneError(f"{where}.object: unknown object {s['object']!r}")
         if s["primitive"] not in ("pick", "place", "throw", "open_revolute", "open_drop_down"):
@@ -185,8 +191,17 @@ def parse_scene(raw: Any, source: str = "<scene>") -> Scene:
                                     _vec(g["up"], 3, f"{where}.grasps[{j}].up")))  # type: ignore[arg-type]
         if s["primitive"] in ("pick", "open_revolute", "open_drop_down") and not grasps:
             raise SceneError(f"{where}: primitive {s['primitive']} needs grasps")
+        if s["primitive"] in ("place", "throw"):
+            held = s["motion"].get("held") if isinstance(s["motion"], dict) else None
+            picked = {st.object for st in steps if st.primitive == "pick"}
+            if held not in picked:
+                raise SceneError(f"{where}.motion.held: a {s['primitive']} step releases the object an earlier "
+                                 f"pick step holds, one of {sorted(picked)}; got {held!r}")
+        free_yaw = s.get("free_yaw", FREE_YAW_DEFAULT[s["primitive"]])
+        if not isinstance(free_yaw, bool):
+            raise SceneError(f"{where}.free_yaw: expected true or false, got {free_yaw!r}")
         steps.append(StepSpec(s["object"], s["part"], s["sub_instruction"], s["primitive"], tuple(grasps),
-                              bool(s.get("free_axis_rotation", False)), s["motion"], s["success"],
+                              bool(s.get("free_axis_rotation", False)), free_yaw, s["motion"], s["success"],
                               s.get("reference_base", {"reach_m": 0.62, "lateral_m": 0.22})))
     thresholds = {"lifted_m": 0.08, "opened_m": 0.2, "placed_within_m": 0.3}
     thresholds.update({k: float(v) for k, v in raw.get("thresholds", {}).items()})

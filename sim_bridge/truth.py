@@ -1,7 +1,10 @@
-"""Ground truth of a trial (known only to the simulator): G_t grasp poses in the world, the
-affordance point, the approach yaw and the primitive's end-effector motion, per step.
-Grasp frames follow ``operators/api`` StepTruth: z = approach axis (from the hand into the part),
-x = ``up`` (the held bar's axis)."""
+"""Ground truth of a trial (known only to the simulator), the GroundTruth message of
+``operators/api/src/messages/sim.rs``: per step the approach yaw, the affordance point, the step
+object's pose, G_t grasp poses in the world and the primitive's end-effector motion (grasp
+steps) or the held object and its release poses (place / throw steps), and whether the step may
+turn about the vertical; the exact geometry of every object a step acts on or holds (as
+pybullet builds it); and the judge's settings. Grasp frames follow StepTruth: z = approach axis
+(from the hand into the part), x = ``up`` (the held bar's axis)."""
 
 from __future__ import annotations
 
@@ -9,10 +12,11 @@ import math
 from typing import Any
 
 import numpy as np
+import pybullet as pb
 
-from .robot import quat_of
-from .scene import GraspSpec, StepSpec
-from .world import World
+from .robot import matrix, quat_of
+from .scene import GraspSpec, Part, StepSpec
+from .world import PENETRATION_TOL_M, World
 from . import wire
 
 
@@ -48,30 +52,48 @@ def hinge(world: World, name: str) -> tuple[np.ndarray, np.ndarray]:
     return link[:3, 3], link[:3, :3] @ (axis / np.linalg.norm(axis))
 
 
-def place_pose(world: World, step: StepSpec, object_from_grasp: np.ndarray) -> np.ndarray:
-    """world_from_grasp that puts the held object's frame at the step's place point, turned so
-    the hand reaches in along the target's -front direction."""
+def about_vertical(point: np.ndarray, angle: float) -> np.ndarray:
+    """The rigid turn by ``angle`` about the world vertical through ``point`` (4x4)."""
+    m = np.eye(4)
+    m[:3, :3] = rotation_about(np.array([0, 0, 1.0]), angle)
+    m[:3, 3] = np.asarray(point, float)[:3] - m[:3, :3] @ np.asarray(point, float)[:3]
+    return m
+
+
+RELEASE_ABOVE_M = 0.06  # the "above" release pose: this much over the release point
+
+
+def _release_point_and_front(world: World, step: StepSpec) -> tuple[np.ndarray, np.ndarray]:
+    """The release point of a place / throw step (world frame) and the front it is reached
+    from: ``motion.point`` in the target's frame, or (``frame: support``) an offset from the
+    target's origin in the frame of what the target stands on (e.g. towards the table's front)."""
     motion = step.motion
     target = world.object_pose(step.object)
     if motion.get("frame") == "support":
-        # Offset in the frame of what the target stands on (e.g. towards the table's front).
         support_name = world.bodies[step.object].placed.spec.on  # type: ignore[union-attr]
-        support = world.object_pose(support_name)
-        point = np.append(target[:3, 3] + support[:3, :3] @ np.array(motion["point"]), 1.0)
-        front = support[:3, 0]
-    else:
-        point = target @ np.array([*motion["point"], 1.0])
-        front = target[:3, 0]
+        support = world.object_pose(support_name)  # type: ignore[arg-type]
+        return target[:3, 3] + support[:3, :3] @ np.array(motion["point"], float), support[:3, 0]
+    return (target @ np.array([*motion["point"], 1.0]))[:3], target[:3, 0]
+
+
+def release_poses(world: World, step: StepSpec, object_from_grasp: np.ndarray) -> list[np.ndarray]:
+    """world_from_object of the held object above the release point (+``RELEASE_ABOVE_M``) and
+    at it. Nominal yaw: the object turned so that the hand, holding it by ``object_from_grasp``
+    (grasp 0 of its pick), reaches in along the target's -front."""
+    point, front = _release_point_and_front(world, step)
     approach = object_from_grasp[:3, 2]
     ref = approach if math.hypot(approach[0], approach[1]) > 0.5 else object_from_grasp[:3, 0]
     theta = math.atan2(-front[1], -front[0]) - math.atan2(ref[1], ref[0])
-    world_from_object = np.eye(4)
-    world_from_object[:3, :3] = rotation_about(np.array([0, 0, 1.0]), theta)
-    world_from_object[:3, 3] = point[:3]
-    return world_from_object @ object_from_grasp
+    at = np.eye(4)
+    at[:3, :3] = rotation_about(np.array([0, 0, 1.0]), theta)
+    at[:3, 3] = point
+    above = at.copy()
+    above[2, 3] += RELEASE_ABOVE_M
+    return [above, at]
 
 
-def step_motion(world: World, step: StepSpec, first_grasp: np.ndarray, object_from_grasp: np.ndarray | None) -> list[np.ndarray]:
+def step_motion(world: World, step: StepSpec, first_grasp: np.ndarray) -> list[np.ndarray]:
+    """Tool poses of a grasp step's motion after ``first_grasp`` (lift, door arc), world frame."""
     motion = step.motion
     kind = motion.get("type")
     if kind == "lift":
@@ -93,12 +115,7 @@ def step_motion(world: World, step: StepSpec, first_grasp: np.ndarray, object_fr
             out.append(r @ first_grasp)
         return out
     if kind == "place":
-        if object_from_grasp is None:
-            return []
-        at = place_pose(world, step, object_from_grasp)
-        above = at.copy()
-        above[2, 3] += 0.06
-        return [above, at]
+        return []  # the release poses are world_from_object, see release_poses
     raise ValueError(f"unknown motion type {kind!r}")
 
 
@@ -106,35 +123,82 @@ def pose3_of(m: np.ndarray) -> dict[str, list[float]]:
     return wire.pose3(m[:3, 3], quat_of(m))
 
 
+def part_matrix(part: Part) -> np.ndarray:
+    """owner_from_part, as pybullet builds it (collision frame position + quaternion of the rpy)."""
+    return matrix(part.position, pb.getQuaternionFromEuler(part.rpy))
+
+
+def part_geometry(part: Part, world_from_owner: np.ndarray) -> dict[str, Any]:
+    """A PartGeometry: box full sides, cylinder [2r, 2r, length] along its z; world_from_part."""
+    size = list(part.size) if part.shape == "box" else [2 * part.size[0], 2 * part.size[0], part.size[2]]
+    return {"name": part.name, "shape": part.shape, "size": [float(v) for v in size],
+            "pose": pose3_of(world_from_owner @ part_matrix(part))}
+
+
+def object_geometry(world: World, name: str) -> dict[str, Any]:
+    """The ObjectGeometry of a scene object now: its body's parts and its door, world frame."""
+    spec = world.bodies[name].placed.spec  # type: ignore[union-attr]
+    pose = world.object_pose(name)
+    value: dict[str, Any] = {"name": name, "pose": pose3_of(pose), "movable": spec.mass > 0,
+                             "parts": [part_geometry(p, pose) for p in spec.parts]}
+    art = spec.articulation
+    if art is not None:
+        link = world.world_from_link(name, art.name)
+        point, axis = hinge(world, name)
+        value["articulation"] = {
+            "link": art.name, "hinge_point": [float(v) for v in point], "hinge_axis": [float(v) for v in axis],
+            "limits": [float(v) for v in art.limits], "angle": float(world.door_angle(name)),
+            "parts": [part_geometry(p, link) for p in art.parts]}
+    return value
+
+
+def judge_settings() -> dict[str, float]:
+    """The constants the judge uses (one place: world.PENETRATION_TOL_M, executor.MAX_STEP_RAD)."""
+    from .executor import MAX_STEP_RAD  # executor imports this module
+    return {"contact_tolerance_m": PENETRATION_TOL_M, "joint_step": MAX_STEP_RAD}
+
+
 def ground_truth(world: World) -> dict[str, Any]:
+    """The GroundTruth message of the world as it is now (the bridge sends it at reset)."""
     scene = world.trial.scene
     steps = []
-    held_from_grasp: dict[str, np.ndarray] = {}
+    object_from_grasp0: dict[str, np.ndarray] = {}  # grasp 0 of each picked object, object frame
     for step in scene.steps:
         grasps = world_grasps(world, step)
         obj = world.object_pose(step.object)
+        value: dict[str, Any] = {"object": step.object, "part": step.part, "primitive": step.primitive}
         if grasps:
+            object_from_grasp0[step.object] = np.linalg.inv(obj) @ grasps[0]
             affordance = grasps[0][:3, 3]
-            held_from_grasp[step.object] = np.linalg.inv(obj) @ grasps[0]
-            motion = step_motion(world, step, grasps[0], None)
+            motion = step_motion(world, step, grasps[0])
+            release: list[np.ndarray] = []
+            held = None
         else:
-            held = step.motion.get("held")
-            ofg = held_from_grasp.get(held) if held else None
-            motion = step_motion(world, step, np.eye(4), ofg)
-            affordance = (obj @ np.array([*step.motion.get("point", [0, 0, 0]), 1.0]))[:3]
+            held = step.motion["held"]  # an earlier step picks it up (parse_scene checks)
+            release = release_poses(world, step, object_from_grasp0[held])
+            affordance = release[1][:3, 3]
+            motion = []
         front = obj
         if step.motion.get("frame") == "support":
             # "near the red mug": approached from the front of what the target stands on.
             front = world.object_pose(world.bodies[step.object].placed.spec.on)  # type: ignore[union-attr,arg-type]
-        steps.append({
-            "object": step.object, "part": step.part, "primitive": step.primitive,
+        value.update({
             "approach_yaw": math.atan2(front[1, 0], front[0, 0]),
             "affordance_point": [float(v) for v in affordance],
+            "object_pose": pose3_of(obj),
             "grasps": [pose3_of(g) for g in grasps],
             "motion": [pose3_of(m) for m in motion],
             "free_axis_rotation": step.free_axis_rotation,
+            "free_yaw": step.free_yaw,
         })
-    return {"task": scene.task, "trial": world.trial.index, "steps": steps}
+        if held is not None:
+            value["held"] = held
+            value["release"] = [pose3_of(m) for m in release]
+        steps.append(value)
+    acted_on = {s.object for s in scene.steps} | {s.motion["held"] for s in scene.steps if "held" in s.motion}
+    objects = [object_geometry(world, o.name) for o in scene.objects if o.name in acted_on]
+    return {"task": scene.task, "trial": world.trial.index, "steps": steps, "objects": objects,
+            "judge": judge_settings()}
 
 
 def task_message(world: World) -> dict[str, Any]:

@@ -120,37 +120,70 @@ def decode_segmentation(body: bytes) -> tuple[np.ndarray, dict[str, int]]:
     return ids, names
 
 
+GRID_LAYER_HEIGHTS = 1  # bit 0 of the OccupancyGrid ``layers`` word: a heights layer follows the cells
+
+
 @dataclass(frozen=True)
 class Grid:
     """A world-aligned occupancy grid: cell (col, row) covers ``origin + (col, row) * resolution``;
-    rows in increasing y. Cells: 0 free, 100 occupied, 255 unknown."""
+    rows in increasing y. Cells: 0 free, 100 occupied, 255 unknown. ``heights`` (optional, same
+    shape, float32): the world z of the top of what stands in each cell, 0 where nothing does,
+    NaN where unknown (never infinite)."""
 
     cells: np.ndarray  # (height, width) uint8
     resolution: float
     origin_x: float
     origin_y: float
+    heights: np.ndarray | None = None  # (height, width) float32, or None: a plain 2-D grid
+
+
+def _grid_cells_padding(cells: int) -> int:
+    """Zero bytes after the cells so that the heights start at a multiple of 8 of the body."""
+    return (8 - (32 + cells) % 8) % 8
 
 
 def encode_grid(grid: Grid) -> bytes:
-    """OccupancyGrid body: ``width u32, height u32, resolution f32, 0u32, origin_x f64, origin_y f64``."""
+    """OccupancyGrid body: ``width u32, height u32, resolution f32, layers u32, origin_x f64,
+    origin_y f64``, the cells, and with heights (``layers`` bit 0) zero padding to the next
+    multiple of 8 and the f32 heights (``docs/wire-format.md``)."""
     if grid.cells.ndim != 2 or grid.cells.dtype != np.uint8:
         raise WireError(f"OccupancyGrid wants (H, W) uint8 cells, got {grid.cells.shape} {grid.cells.dtype}")
     if not (math.isfinite(grid.resolution) and grid.resolution > 0 and math.isfinite(grid.origin_x)
             and math.isfinite(grid.origin_y)):
         raise WireError("OccupancyGrid resolution must be finite and > 0, origin finite")
     height, width = grid.cells.shape
-    header = struct.pack("<IIfIdd", width, height, grid.resolution, 0, grid.origin_x, grid.origin_y)
-    return header + np.ascontiguousarray(grid.cells).tobytes()
+    tail = b""
+    if grid.heights is not None:
+        if grid.heights.shape != grid.cells.shape:
+            raise WireError(f"OccupancyGrid heights have shape {grid.heights.shape}, the cells {grid.cells.shape}")
+        heights = np.ascontiguousarray(grid.heights, F32)
+        if np.isinf(heights).any():
+            raise WireError("OccupancyGrid heights must not be infinite (NaN marks an unknown height)")
+        tail = b"\0" * _grid_cells_padding(width * height) + heights.tobytes()
+    layers = GRID_LAYER_HEIGHTS if grid.heights is not None else 0
+    header = struct.pack("<IIfIdd", width, height, grid.resolution, layers, grid.origin_x, grid.origin_y)
+    return header + np.ascontiguousarray(grid.cells).tobytes() + tail
 
 
 def decode_grid(body: bytes) -> Grid:
     if len(body) < 32:
         raise WireError(f"truncated OccupancyGrid header: needed 32 bytes, got {len(body)}")
-    width, height, resolution, _, origin_x, origin_y = struct.unpack_from("<IIfIdd", body, 0)
-    if len(body) - 32 != width * height:
-        raise WireError(f"truncated OccupancyGrid cells: needed {width * height} bytes, got {len(body) - 32}")
-    cells = np.frombuffer(body, np.uint8, offset=32).reshape(height, width)
-    return Grid(cells, float(resolution), origin_x, origin_y)
+    width, height, resolution, layers, origin_x, origin_y = struct.unpack_from("<IIfIdd", body, 0)
+    if not (math.isfinite(resolution) and resolution > 0 and math.isfinite(origin_x) and math.isfinite(origin_y)):
+        raise WireError(f"OccupancyGrid resolution {resolution} / origin ({origin_x}, {origin_y}) not finite and positive")
+    if layers & ~GRID_LAYER_HEIGHTS:
+        raise WireError(f"OccupancyGrid layers word {layers:#x}: only bit 0 (heights) is defined")
+    n = width * height
+    expected = 32 + n + ((_grid_cells_padding(n) + 4 * n) if layers & GRID_LAYER_HEIGHTS else 0)
+    if len(body) != expected:
+        raise WireError(f"truncated OccupancyGrid: {width}x{height} cells (layers {layers}) need {expected} bytes, got {len(body)}")
+    cells = np.frombuffer(body, np.uint8, count=n, offset=32).reshape(height, width)
+    heights = None
+    if layers & GRID_LAYER_HEIGHTS:
+        heights = np.frombuffer(body, F32, count=n, offset=32 + n + _grid_cells_padding(n)).reshape(height, width)
+        if np.isinf(heights).any():
+            raise WireError("OccupancyGrid heights must not be infinite (NaN marks an unknown height)")
+    return Grid(cells, float(resolution), origin_x, origin_y, heights)
 
 
 # ------------------------------------------------------------------ JSON messages

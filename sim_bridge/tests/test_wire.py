@@ -45,10 +45,51 @@ def test_occupancy_grid() -> None:
     assert wire.encode_grid(grid) == golden("occupancy_4x3")
     back = wire.decode_grid(golden("occupancy_4x3"))
     assert np.array_equal(back.cells, cells) and back.origin_x == -5.0 and back.origin_y == -2.5
-    assert abs(back.resolution - 0.05) < 1e-7
+    assert abs(back.resolution - 0.05) < 1e-7 and back.heights is None
+
+
+RUST_NAN = np.frombuffer(np.uint32(0x7FC00000).tobytes(), np.float32)[0]  # Rust's f32::NAN bits
+
+
+def test_occupancy_grid_with_heights() -> None:
+    cells = np.array([0, 0, 100, 255, 0, 100, 100, 0, 255, 0, 0, 100], np.uint8).reshape(3, 4)
+    nan = RUST_NAN
+    heights = np.array([0.0, 0.0, 0.75, nan, 0.0, 1.25, 0.4375, 0.0, nan, 0.0, 0.0, 2.5], np.float32).reshape(3, 4)
+    grid = wire.Grid(cells, 0.05, -5.0, -2.5, heights)
+    body = wire.encode_grid(grid)
+    assert body == golden("occupancy_heights_4x3")
+    assert body[12:16] == b"\x01\x00\x00\x00" and body[44:48] == b"\0" * 4, "layers word, padding to 48"
+    back = wire.decode_grid(golden("occupancy_heights_4x3"))
+    assert np.array_equal(back.cells, cells) and back.heights is not None
+    assert np.array_equal(back.heights.view(np.uint32), heights.view(np.uint32))
+    # Padding depends on the cell count: 3 cells -> 5 bytes, 8 cells -> 0 bytes.
+    for n, pad in ((3, 5), (8, 0)):
+        one_row = wire.Grid(np.zeros((1, n), np.uint8), 0.05, 0.0, 0.0, np.zeros((1, n), np.float32))
+        assert len(wire.encode_grid(one_row)) == 32 + n + pad + 4 * n
+        assert wire.decode_grid(wire.encode_grid(one_row)).heights.shape == (1, n)  # type: ignore[union-attr]
+
+
+@pytest.mark.parametrize("mutate, needle", [
+    (lambda b: b[:-1], "truncated"),
+    (lambda b: b[:12] + b"\x03\x00\x00\x00" + b[16:], "layers"),
+    (lambda b: b[:-4] + np.float32(np.inf).tobytes(), "infinite"),
+    (lambda b: b[:8] + np.float32(np.nan).tobytes() + b[12:], "resolution"),
+])
+def test_hostile_grid_bodies_are_errors(mutate, needle: str) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(wire.WireError, match=needle):
+        wire.decode_grid(mutate(golden("occupancy_heights_4x3")))
+
+
+def test_grid_encoder_refuses_bad_heights() -> None:
+    cells = np.zeros((2, 3), np.uint8)
+    with pytest.raises(wire.WireError, match="infinite"):
+        wire.encode_grid(wire.Grid(cells, 0.05, 0, 0, np.full((2, 3), np.inf, np.float32)))
+    with pytest.raises(wire.WireError, match="shape"):
+        wire.encode_grid(wire.Grid(cells, 0.05, 0, 0, np.zeros((3, 2), np.float32)))
 
 
 POSE3 = wire.pose3([0.5, -0.25, 1.125], [0.0, 0.0, 0.6, 0.8])
+IDENTITY = wire.pose3([0, 0, 0], [0, 0, 0, 1])
 JSON_CASES = {
     "camera_info": {"width": 1280, "height": 720, "fx": 869.25, "fy": 869.25, "cx": 640.0, "cy": 360.0,
                     "depth_min": 0.1, "depth_max": 8.0, "base_from_camera": POSE3,
@@ -57,10 +98,22 @@ JSON_CASES = {
     "task": {"task": "open_cabinet", "trial": 3, "seed": 2026, "instruction": "open the cabinet",
              "steps": [{"object": "cabinet", "sub_instruction": "grasp the cabinet handle and pull the door open",
                         "position": [0.25, 1.5]}]},
-    "ground_truth": {"task": "open_cabinet", "trial": 3, "steps": [{
-        "object": "cabinet", "part": "handle", "primitive": "open_revolute", "approach_yaw": -1.5,
-        "affordance_point": [0.5, 1.25, 0.7], "grasps": [POSE3],
-        "motion": [POSE3, wire.pose3([0, 0, 0], [0, 0, 0, 1])], "free_axis_rotation": False}]},
+    "ground_truth": {"task": "open_cabinet", "trial": 3, "steps": [
+        {"object": "cabinet", "part": "handle", "primitive": "open_revolute", "approach_yaw": -1.5,
+         "affordance_point": [0.5, 1.25, 0.7], "object_pose": POSE3, "grasps": [POSE3],
+         "motion": [POSE3, IDENTITY], "free_axis_rotation": False, "free_yaw": False},
+        {"object": "bin", "part": "opening", "primitive": "throw", "approach_yaw": 0.25,
+         "affordance_point": [1.0, 1.5, 0.625], "object_pose": IDENTITY, "grasps": [], "motion": [],
+         "free_axis_rotation": False, "free_yaw": True, "held": "can", "release": [POSE3, IDENTITY]}],
+        "objects": [
+            {"name": "cabinet", "pose": POSE3, "movable": False,
+             "parts": [{"name": "carcass", "shape": "box", "size": [0.45, 0.5, 0.875], "pose": POSE3}],
+             "articulation": {"link": "door", "hinge_point": [0.25, 1.5, 0.0625], "hinge_axis": [0.0, 0.0, 1.0],
+                              "limits": [0.0, 1.875], "angle": 0.0,
+                              "parts": [{"name": "handle", "shape": "cylinder", "size": [0.025, 0.025, 0.25], "pose": POSE3}]}},
+            {"name": "can", "pose": IDENTITY, "movable": True,
+             "parts": [{"name": "body", "shape": "cylinder", "size": [0.0625, 0.0625, 0.15625], "pose": POSE3}]}],
+        "judge": {"contact_tolerance_m": 0.005, "joint_step": 0.03}},
     "sim_command_reset": wire.command_json(wire.Command("reset", 1, task="throw_can", trial=7)),
     "sim_command_move_base": wire.command_json(wire.Command("move_base", 2, pose=(0.5, -1.0, 1.25))),
     "sim_command_execute": wire.command_json(wire.Command("execute", 3, step=1, trajectory=wire.Trajectory(
