@@ -149,6 +149,5 @@ nodes:
     operator: ik-validator
     config: {repo_root: .}
     inputs:
-      base_pose: executor/validator_pose
-      ground_truth: executor/validator_truth
+      request: executor/validator_request
       occupancy: executor/validator_map

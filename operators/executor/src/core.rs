@@ -7,14 +7,21 @@
 //! reports -> `execute` -> the simulator's judgement. The first failure ends the trial with a
 //! FAIL report naming the stage and the cause; a trial succeeds only if every step does.
 //! After the last episode: `shutdown`, then [`Action::Finish`] once the bridge has answered.
+//!
+//! The IK validator is stateless: each [`ValidationRequest`] carries the step, the objects the
+//! steps act on, the judge's settings, where the arm starts and what the hand holds. The core
+//! keeps the last two across the steps of a trial: after a step executed successfully the arm
+//! stands at the last waypoint of the trajectory it executed, and the hand holds what the
+//! validation said it would hold (`held_after`: the object after a pick, nothing after a place
+//! or an opening). At a trial's start both are `None` (the validator's tucked home, empty hand).
 
 use std::collections::BTreeMap;
 
 use dataflow_api::messages::executor::{StepReport, TrialReport};
-use dataflow_api::messages::kinematics::ValidationResult;
+use dataflow_api::messages::kinematics::{HeldObject, ValidationRequest, ValidationResult};
 use dataflow_api::messages::planning::{BasePlacement, NavigationOutcome, NavigationPlan, PlacementOutcome};
 use dataflow_api::messages::sensor::Pose2;
-use dataflow_api::messages::sim::{ArmTrajectory, GripperAction, GroundTruth, Outcome, SimCommand, StepTruth, Task};
+use dataflow_api::messages::sim::{ArmTrajectory, GroundTruth, Outcome, SimCommand, Task};
 use dataflow_api::messages::vlm::{DirectionDecision, PointChoice};
 use serde::{Deserialize, Serialize};
 
@@ -67,12 +74,13 @@ pub enum Action {
     Command(SimCommand),
     /// Ask coarse navigation for a path from the latest observation's pose to `target` (p_t).
     Navigate { target: [f64; 2] },
-    /// Forward the latest observation to the method's operators, and give the IK validator the
-    /// truth of this step (sent now, well before its base pose, so it is there first).
+    /// Forward the latest observation to the method's operators, and give the IK validator its
+    /// obstacle map (sent now, well before the request, so it is there first).
     /// `object_center` is the step's object position (the Object Center baselines' target).
-    RunMethod { validator_truth: GroundTruth, object_center: [f64; 2] },
-    /// Ask the IK validator about this base pose.
-    Validate { pose: Pose2 },
+    RunMethod { object_center: [f64; 2] },
+    /// Ask the IK validator whether the arm can do the step from the reported base pose
+    /// (boxed: the step's truth and objects are large beside the other actions).
+    Validate { request: Box<ValidationRequest> },
     /// A trial ended: print `report.line` and publish the report.
     Report(TrialReport),
     /// Every episode is done and the bridge has stopped.
@@ -89,8 +97,11 @@ enum Phase {
     MovingToGoal,
     Placing,
     MovingToPlacement { pose: Pose2 },
-    Validating { pose: Pose2 },
-    Executing,
+    /// Waiting for the answer to validation request `request` about base pose `pose`.
+    Validating { request: u64, pose: Pose2 },
+    /// Waiting for the simulator's judgement of a validated trajectory; on success the arm ends
+    /// at `end_configuration` (its last waypoint) holding `held_after`.
+    Executing { end_configuration: Vec<f64>, held_after: Option<HeldObject> },
     ShuttingDown,
     Done,
 }
@@ -119,6 +130,13 @@ pub struct EpisodeExecutor {
     steps: Vec<StepReport>,
     direction: Option<DirectionDecision>,
     simulated_vlm: bool,
+    /// The id of the last validation request (counts over the executor's life, so a result of
+    /// an earlier trial can never pass for the awaited one).
+    validation_request: u64,
+    /// Where the arm starts the next step (chain order); `None`: the validator's tucked home.
+    start_configuration: Option<Vec<f64>>,
+    /// What the hand holds at the next step.
+    held: Option<HeldObject>,
 }
 
 /// Where the executor is, for naming the images it saves.
@@ -148,6 +166,9 @@ impl EpisodeExecutor {
             steps: Vec::new(),
             direction: None,
             simulated_vlm: false,
+            validation_request: 0,
+            start_configuration: None,
+            held: None,
         }
     }
 
@@ -212,6 +233,9 @@ impl EpisodeExecutor {
         self.steps.clear();
         self.direction = None;
         self.simulated_vlm = false;
+        // Every trial starts from the simulator's reset: arm at home, hand empty.
+        self.start_configuration = None;
+        self.held = None;
         match self.episodes.get(self.next_episode).cloned() {
             Some(e) => {
                 self.next_episode += 1;
@@ -282,7 +306,7 @@ impl EpisodeExecutor {
         self.current_report();
         if !self.coarse_navigation {
             self.phase = Phase::Placing;
-            out.push(Action::RunMethod { validator_truth: self.validator_truth(), object_center: target });
+            out.push(Action::RunMethod { object_center: target });
             return;
         }
         self.phase = Phase::Navigating { target, attempts: 0 };
@@ -334,17 +358,18 @@ impl EpisodeExecutor {
                 }
                 self.phase = Phase::Placing;
                 let object_center = self.task.as_ref().expect("task").steps[self.step].position;
-                out.push(Action::RunMethod { validator_truth: self.validator_truth(), object_center });
+                out.push(Action::RunMethod { object_center });
             }
             Phase::MovingToPlacement { pose } => {
                 if !outcome.ok {
                     return self.fail("placement_refused", format!("base placement ({}) refused by the simulator: {}", fmt_pose(&pose), refused(&outcome)), out);
                 }
                 let at = self.base_pose.unwrap_or(pose);
-                self.phase = Phase::Validating { pose: at };
-                out.push(Action::Validate { pose: at });
+                let request = self.validation_request(at);
+                self.phase = Phase::Validating { request: request.request, pose: at };
+                out.push(Action::Validate { request: Box::new(request) });
             }
-            Phase::Executing => {
+            Phase::Executing { end_configuration, held_after } => {
                 let report = self.current_report();
                 report.measured = outcome.measured.clone();
                 if !outcome.ok {
@@ -356,6 +381,8 @@ impl EpisodeExecutor {
                     return self.fail(&kind, format!("execution failed: {why}"), out);
                 }
                 self.current_report().success = true;
+                self.start_configuration = Some(end_configuration);
+                self.held = held_after;
                 self.step += 1;
                 if self.step < self.task.as_ref().expect("task").steps.len() {
                     self.start_step(out);
@@ -429,75 +456,118 @@ impl EpisodeExecutor {
     }
 
     fn on_validation(&mut self, result: ValidationResult, out: &mut Vec<Action>) {
-        let Phase::Validating { pose } = self.phase.clone() else {
-            out.push(Action::Log("IK result outside validation: ignored".into()));
+        let Phase::Validating { request, pose } = self.phase.clone() else {
+            out.push(Action::Log(format!("IK result of request {} outside validation: ignored", result.request)));
             return;
         };
-        if result.base_pose != pose {
-            out.push(Action::Log(format!("IK result for {} while waiting for {}: ignored", fmt_pose(&result.base_pose), fmt_pose(&pose))));
+        if result.request != request {
+            out.push(Action::Log(format!(
+                "IK result of request {} ({}) while waiting for request {request} ({}): ignored",
+                result.request,
+                fmt_pose(&result.base_pose),
+                fmt_pose(&pose)
+            )));
             return;
         }
-        match (result.ok, result.trajectory) {
-            (true, Some(trajectory)) => {
-                self.current_report().ik = Some(format!("ok (grasp {})", result.grasp_index.map_or("-".into(), |g| g.to_string())));
-                let step_truth = &self.truth.as_ref().expect("truth").steps[self.step];
-                let trajectory = if is_place_step(step_truth) { place_trajectory(trajectory) } else { trajectory };
-                let step = self.step as u32;
-                self.phase = Phase::Executing;
-                self.command(|request_id| SimCommand::Execute { request_id, step, trajectory }, out);
+        let trajectory = match (result.ok, result.trajectory) {
+            (true, Some(trajectory)) => trajectory,
+            (true, None) => {
+                self.current_report().ik = Some("failed no trajectory".into());
+                return self.fail("ik_no_trajectory", "IK validation failed: ok without a trajectory".into(), out);
             }
-            (_, _) => {
+            (false, _) => {
                 let validator_kind = result.failure.as_ref().and_then(|f| serde_json::to_value(f.kind).ok()).and_then(|v| v.as_str().map(String::from));
                 let why = match &result.failure {
                     Some(f) => format!("{}: {}", validator_kind.as_deref().unwrap_or_default(), f.detail),
-                    None => "no trajectory".into(),
+                    None => "no failure given".into(),
                 };
                 self.current_report().ik = Some(format!("failed {why}"));
-                self.fail(&format!("ik_{}", validator_kind.as_deref().unwrap_or("no_trajectory")), format!("IK validation failed: {why}"), out);
+                return self.fail(&format!("ik_{}", validator_kind.as_deref().unwrap_or("no_trajectory")), format!("IK validation failed: {why}"), out);
             }
+        };
+        // The next step starts where this trajectory ends, so it must say where that is.
+        let end_configuration = match end_configuration(&trajectory, result.yaw_offset_rad) {
+            Ok(end) => end,
+            Err(why) => {
+                self.current_report().ik = Some(format!("failed bad trajectory: {why}"));
+                return self.fail("ik_bad_trajectory", format!("IK validation returned a bad trajectory: {why}"), out);
+            }
+        };
+        self.current_report().ik = Some(ik_ok_summary(result.grasp_index, result.yaw_offset_rad));
+        let step = self.step as u32;
+        self.phase = Phase::Executing { end_configuration, held_after: result.held_after };
+        self.command(|request_id| SimCommand::Execute { request_id, step, trajectory }, out);
+    }
+
+    /// The question to the validator about the current step at base pose `at`, with the arm's
+    /// situation as the steps before left it.
+    fn validation_request(&mut self, at: Pose2) -> ValidationRequest {
+        let truth = self.truth.as_ref().expect("truth known after reset");
+        self.validation_request += 1;
+        ValidationRequest {
+            request: self.validation_request,
+            base_pose: at,
+            step_index: self.step as u32,
+            step: truth.steps[self.step].clone(),
+            objects: truth.objects.clone(),
+            judge: truth.judge,
+            start_configuration: self.start_configuration.clone(),
+            held: self.held.clone(),
         }
     }
-
-    /// The validator takes its step index from its config (0), so it gets a one-step ground
-    /// truth: the current step, with a place step's motion turned into its grasp-less form.
-    fn validator_truth(&self) -> GroundTruth {
-        let truth = self.truth.as_ref().expect("truth known after reset");
-        GroundTruth { steps: vec![validator_step(&truth.steps[self.step])], ..truth.clone() }
-    }
 }
 
-/// A step that puts a held object down (place, throw): no grasps of its own, only the hand's
-/// motion to the release pose.
-pub fn is_place_step(step: &StepTruth) -> bool {
-    step.grasps.is_empty() && !step.motion.is_empty()
+/// Why an accepted validation result cannot be executed and followed by the next step.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BadValidationResult {
+    #[error("no waypoints")]
+    NoWaypoints,
+    #[error("no joint names")]
+    NoJointNames,
+    #[error("waypoint {waypoint} has {positions} positions for {joints} joints")]
+    PositionCount { waypoint: usize, positions: usize, joints: usize },
+    #[error("waypoint {waypoint}: `{joint}` is {value}")]
+    NotFinite { waypoint: usize, joint: String, value: f64 },
+    #[error("yaw offset {0}")]
+    YawOffset(f64),
 }
 
-/// The step as the IK validator needs it. The validator plans pre-grasp -> grasp -> motion;
-/// a place step has no grasp, so its first motion pose (above the release point) stands in for
-/// the grasp and the rest is the motion. [`place_trajectory`] fixes the gripper actions.
-pub fn validator_step(step: &StepTruth) -> StepTruth {
-    if !is_place_step(step) {
-        return step.clone();
+/// Where the arm stands after an accepted trajectory (its last waypoint's positions, in the
+/// trajectory's joint order), after checking that the result is well formed: at least one
+/// waypoint, every waypoint with one finite position per joint name, a finite yaw offset.
+pub fn end_configuration(t: &ArmTrajectory, yaw_offset_rad: f64) -> Result<Vec<f64>, BadValidationResult> {
+    let Some(last) = t.waypoints.last() else { return Err(BadValidationResult::NoWaypoints) };
+    if t.joint_names.is_empty() {
+        return Err(BadValidationResult::NoJointNames);
     }
-    let mut s = step.clone();
-    s.grasps = vec![step.motion[0]];
-    s.motion = step.motion[1..].to_vec();
-    s
+    for (i, w) in t.waypoints.iter().enumerate() {
+        if w.positions.len() != t.joint_names.len() {
+            return Err(BadValidationResult::PositionCount { waypoint: i, positions: w.positions.len(), joints: t.joint_names.len() });
+        }
+        if let Some(j) = w.positions.iter().position(|p| !p.is_finite()) {
+            return Err(BadValidationResult::NotFinite { waypoint: i, joint: t.joint_names[j].clone(), value: w.positions[j] });
+        }
+    }
+    if !yaw_offset_rad.is_finite() {
+        return Err(BadValidationResult::YawOffset(yaw_offset_rad));
+    }
+    Ok(last.positions.clone())
 }
 
-/// A place trajectory: the held object stays attached all the way (no gripper action, no
-/// attach) and is released at the last waypoint (the release pose).
-pub fn place_trajectory(mut t: ArmTrajectory) -> ArmTrajectory {
-    for w in &mut t.waypoints {
-        w.gripper = None;
-        w.attach = None;
-        w.detach = false;
+/// The IK part of a trial line for an accepted step: the grasp used (if the step has grasps)
+/// and, when nonzero, the turn about the vertical: `ok (grasp 0, yaw +15 deg)`.
+pub fn ik_ok_summary(grasp_index: Option<u32>, yaw_offset_rad: f64) -> String {
+    let mut parts = Vec::new();
+    if let Some(g) = grasp_index {
+        parts.push(format!("grasp {g}"));
     }
-    if let Some(last) = t.waypoints.last_mut() {
-        last.gripper = Some(GripperAction::Open);
-        last.detach = true;
+    if yaw_offset_rad != 0.0 {
+        let deg = yaw_offset_rad.to_degrees();
+        // Whole degrees as "+15"; a turn that is not a whole degree keeps one decimal.
+        let yaw = if (deg - deg.round()).abs() < 0.05 && deg.round() != 0.0 { format!("{deg:+.0}") } else { format!("{deg:+.1}") };
+        parts.push(format!("yaw {yaw} deg"));
     }
-    t
+    if parts.is_empty() { "ok".into() } else { format!("ok ({})", parts.join(", ")) }
 }
 
 pub fn fmt_pose(p: &Pose2) -> String {
@@ -540,7 +610,7 @@ mod tests {
     use dataflow_api::messages::kinematics::{ValidationFailure, ValidationFailureKind};
     use dataflow_api::messages::planning::{PlacementMethod, Placed, PlannedPath, PathPlanner, PlanningFailure, PlanningFailureKind};
     use dataflow_api::messages::sensor::Pose3;
-    use dataflow_api::messages::sim::{ArmWaypoint, Failure, TaskStep};
+    use dataflow_api::messages::sim::{ArmWaypoint, Failure, GripperAction, JudgeSettings, ObjectGeometry, StepTruth, TaskStep};
     use dataflow_api::messages::vlm::DirectionOutcome;
 
     const POSE: Pose3 = Pose3 { translation: [1.0, 0.0, 0.8], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] };
@@ -574,7 +644,15 @@ mod tests {
                 release: if i == 0 { vec![] } else { vec![POSE, POSE] },
             })
             .collect();
-        GroundTruth { task: "t".into(), trial: 0, steps, objects: vec![], judge: dataflow_api::messages::sim::JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 } }
+        let objects = vec![ObjectGeometry { name: objects[0].to_string(), pose: POSE, movable: true, parts: vec![], articulation: None }];
+        GroundTruth { task: "t".into(), trial: 0, steps, objects, judge: JUDGE }
+    }
+
+    const JUDGE: JudgeSettings = JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 };
+
+    /// What the hand holds after picking `object`.
+    fn held(object: &str) -> HeldObject {
+        HeldObject { object: object.into(), tool_from_object: Pose3 { translation: [0.0, 0.0, 0.05], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] } }
     }
 
     fn outcome(id: u64, command: &str, ok: bool, success: Option<bool>) -> Outcome {
@@ -642,24 +720,47 @@ mod tests {
         })
     }
 
-    fn trajectory() -> ArmTrajectory {
-        let w = |g: Option<GripperAction>, attach: Option<&str>| ArmWaypoint { positions: vec![0.0; 8], gripper: g, attach: attach.map(String::from), detach: false };
-        ArmTrajectory { joint_names: vec!["j".into(); 8], waypoints: vec![w(Some(GripperAction::Open), None), w(Some(GripperAction::Close), Some("shelf")), w(None, None)] }
+    /// A validated trajectory whose last waypoint has every joint at `end`.
+    fn trajectory(end: f64) -> ArmTrajectory {
+        let w = |p: f64, g: Option<GripperAction>, attach: Option<&str>| ArmWaypoint { positions: vec![p; 8], gripper: g, attach: attach.map(String::from), detach: false };
+        ArmTrajectory { joint_names: vec!["j".into(); 8], waypoints: vec![w(0.0, Some(GripperAction::Open), None), w(0.1, Some(GripperAction::Close), Some("can")), w(end, None, None)] }
     }
 
-    fn validation(pose: Pose2, ok: bool) -> Event {
-        Event::Validation(ValidationResult {
-            request: 0,
+    fn result(request: u64, ok: bool, end: f64, held_after: Option<HeldObject>) -> ValidationResult {
+        ValidationResult {
+            request,
             yaw_offset_rad: 0.0,
-            held_after: None,
-            base_pose: pose,
+            held_after,
+            base_pose: PLACE,
             step: 0,
             ok,
-            trajectory: ok.then(trajectory),
+            trajectory: ok.then(|| trajectory(end)),
             grasp_index: ok.then_some(0),
             failure: (!ok).then(|| ValidationFailure { kind: ValidationFailureKind::OutOfReach, waypoint: None, waypoint_label: None, link: None, other: None, detail: "1.4 m away".into() }),
             checked_configurations: 10,
-        })
+        }
+    }
+
+    fn validation(request: u64, ok: bool) -> Event {
+        Event::Validation(result(request, ok, 0.5, None))
+    }
+
+    /// The one action after the move to the placement: the validation request.
+    fn validate_request(actions: &[Action]) -> ValidationRequest {
+        match actions {
+            [Action::Validate { request }] => (**request).clone(),
+            _ => panic!("expected a validation request: {actions:?}"),
+        }
+    }
+
+    /// Drives a step from its navigation request to its validation request; the robot stands
+    /// at `start` (the pose of the last reply).
+    fn step_to_validation(ex: &mut EpisodeExecutor, target: [f64; 2], start: Pose2, objects: &[&str]) -> ValidationRequest {
+        let a = ex.handle(plan(target, start, Some(GOAL)));
+        let a = ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, objects, 100));
+        assert!(matches!(&a[..], [Action::RunMethod { .. }]), "{a:?}");
+        let a = ex.handle(placement(Some(PLACE)));
+        validate_request(&ex.handle(reply(outcome(last_request(&a), "move_base", true, None), PLACE, objects, 100)))
     }
 
     fn reports(actions: &[Action]) -> Vec<TrialReport> {
@@ -670,7 +771,8 @@ mod tests {
     const GOAL: Pose2 = Pose2 { x: 0.5, y: 0.5, yaw: 1.0 };
     const PLACE: Pose2 = Pose2 { x: 0.7, y: 0.6, yaw: 1.2 };
 
-    /// Runs a pick-and-place trial to the end, then the shutdown.
+    /// Runs a pick-and-place trial to the end, then the shutdown. The place step's request
+    /// starts where the pick's trajectory ended, holding what the pick's result said.
     #[test]
     fn two_step_trial_succeeds_only_after_both_steps_then_shuts_down() {
         let objects = ["can", "bin"];
@@ -678,30 +780,27 @@ mod tests {
         let a = ex.handle(Event::Start);
         let a = ex.handle(reply(outcome(last_request(&a), "reset", true, None), START, &objects, 100));
         assert_eq!(a, vec![Action::Navigate { target: [0.0, 1.0] }]);
+        let truth = truth(&objects);
+        let mut requests = Vec::new();
         for step in 0..2u32 {
             let target = [step as f64, 1.0];
             let start = if step == 0 { START } else { PLACE };
-            let a = ex.handle(plan(target, start, Some(GOAL)));
-            assert!(matches!(a[0], Action::Command(SimCommand::MoveBase { pose: GOAL, .. })));
-            let a = ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, &objects, 100));
-            let Action::RunMethod { validator_truth, .. } = &a[0] else { panic!("{a:?}") };
-            assert_eq!(validator_truth.steps.len(), 1);
-            assert_eq!(validator_truth.steps[0].object, objects[step as usize]);
-            assert_eq!(ex.placing().unwrap().step, step);
-            let a = ex.handle(placement(Some(PLACE)));
-            let a = ex.handle(reply(outcome(last_request(&a), "move_base", true, None), PLACE, &objects, 100));
-            assert_eq!(a, vec![Action::Validate { pose: PLACE }]);
-            let a = ex.handle(validation(PLACE, true));
+            let request = step_to_validation(&mut ex, target, start, &objects);
+            assert_eq!(ex.placing(), None, "validating, no longer placing");
+            assert_eq!((request.base_pose, request.step_index), (PLACE, step), "the reported pose, the real step index");
+            assert_eq!(request.step, truth.steps[step as usize], "the step's truth as is");
+            assert_eq!((&request.objects, request.judge), (&truth.objects, JUDGE));
+            // The pick ends with every joint at 0.25, holding the can; the place step at 0.75 with an empty hand.
+            let (end, held_after) = if step == 0 { (0.25, Some(held("can"))) } else { (0.75, None) };
+            let mut r = result(request.request, true, end, held_after);
+            if step == 1 {
+                (r.grasp_index, r.yaw_offset_rad) = (None, 15f64.to_radians());
+            }
+            let a = ex.handle(Event::Validation(r));
             let Action::Command(SimCommand::Execute { step: s, trajectory, request_id }) = &a[0] else { panic!("{a:?}") };
             assert_eq!(*s, step);
-            let wps = &trajectory.waypoints;
-            if step == 1 {
-                // The place step keeps the object until the last waypoint.
-                assert!(wps[..2].iter().all(|w| w.gripper.is_none() && w.attach.is_none() && !w.detach));
-                assert!(wps[2].detach && wps[2].gripper == Some(GripperAction::Open));
-            } else {
-                assert_eq!(wps[1].attach.as_deref(), Some("shelf"), "a pick trajectory is sent as validated");
-            }
+            assert_eq!(*trajectory, self::trajectory(end), "the validated trajectory goes to the bridge unchanged");
+            requests.push(request);
             let a = ex.handle(reply(outcome(*request_id, "execute", true, Some(true)), PLACE, &objects, 100));
             if step == 0 {
                 assert_eq!(a, vec![Action::Navigate { target: [1.0, 1.0] }]);
@@ -711,12 +810,100 @@ mod tests {
                 assert_eq!(r.len(), 1);
                 assert!(r[0].success, "{r:?}");
                 assert!(r[0].line.ends_with("SUCCESS"), "{}", r[0].line);
+                assert!(r[0].line.contains("step 0 can: base (0.700, 0.600, 68.8 deg) ik ok (grasp 0) outcome success"), "{}", r[0].line);
+                assert!(r[0].line.contains("step 1 bin: base (0.700, 0.600, 68.8 deg) ik ok (yaw +15 deg) outcome success"), "{}", r[0].line);
                 assert_eq!(r[0].steps.len(), 2);
                 let id = last_request(&a);
                 assert!(matches!(a.last(), Some(Action::Command(SimCommand::Shutdown { .. }))));
                 assert_eq!(ex.handle(reply(outcome(id, "shutdown", true, None), PLACE, &[], 0)), vec![Action::Finish]);
                 assert!(ex.is_done());
             }
+        }
+        // Trial start: home, empty hand. After the pick: its last waypoint, the can as grasped.
+        assert_eq!((&requests[0].start_configuration, &requests[0].held), (&None, &None));
+        assert_eq!((&requests[1].start_configuration, &requests[1].held), (&Some(vec![0.25; 8]), &Some(held("can"))));
+        assert!(requests[1].request > requests[0].request);
+    }
+
+    /// A result of another request (a late answer about an earlier pose) does not pass for
+    /// the awaited one.
+    #[test]
+    fn a_stale_validation_result_is_logged_and_ignored() {
+        let objects = ["can"];
+        let mut ex = EpisodeExecutor::new(vec![Episode { task: "t".into(), trial: 0 }], 50, 2);
+        let a = ex.handle(Event::Start);
+        ex.handle(reply(outcome(last_request(&a), "reset", true, None), START, &objects, 100));
+        let request = step_to_validation(&mut ex, [0.0, 1.0], START, &objects);
+        for stale in [request.request - 1, request.request + 1] {
+            let a = ex.handle(Event::Validation(result(stale, false, 0.0, None)));
+            assert!(matches!(&a[..], [Action::Log(l)] if l.contains(&format!("request {stale}")) && l.contains("ignored")), "{a:?}");
+        }
+        // Still waiting: the awaited result goes on to execution.
+        let a = ex.handle(validation(request.request, true));
+        assert!(matches!(&a[..], [Action::Command(SimCommand::Execute { step: 0, .. })]), "{a:?}");
+    }
+
+    /// After a trial that picked something, the next trial starts from home with an empty
+    /// hand, and its request ids keep counting.
+    #[test]
+    fn a_new_trial_starts_from_home_with_an_empty_hand() {
+        let objects = ["can", "bin"];
+        let episodes = vec![Episode { task: "t".into(), trial: 0 }, Episode { task: "t".into(), trial: 1 }];
+        let mut ex = EpisodeExecutor::new(episodes, 50, 2);
+        let a = ex.handle(Event::Start);
+        ex.handle(reply(outcome(last_request(&a), "reset", true, None), START, &objects, 100));
+        let pick = step_to_validation(&mut ex, [0.0, 1.0], START, &objects);
+        let a = ex.handle(Event::Validation(result(pick.request, true, 0.25, Some(held("can")))));
+        ex.handle(reply(outcome(last_request(&a), "execute", true, Some(true)), PLACE, &objects, 100));
+        let place = step_to_validation(&mut ex, [1.0, 1.0], PLACE, &objects);
+        assert_eq!(place.held, Some(held("can")));
+        // The place step fails: trial 1 starts.
+        let a = ex.handle(validation(place.request, false));
+        assert!(!reports(&a)[0].success);
+        let Some(Action::Command(SimCommand::Reset { trial: 1, request_id, .. })) = a.last() else { panic!("{a:?}") };
+        ex.handle(reply(outcome(*request_id, "reset", true, None), PLACE, &objects, 100));
+        let first = step_to_validation(&mut ex, [0.0, 1.0], PLACE, &objects);
+        assert_eq!((first.start_configuration, first.held, first.step_index), (None, None, 0));
+        assert!(first.request > place.request, "{} after {}", first.request, place.request);
+    }
+
+    /// A result the next step could not start from fails the trial, naming why.
+    #[test]
+    fn a_malformed_accepted_result_fails_the_trial() {
+        type Spoil = fn(&mut ValidationResult);
+        let cases: [(&str, Spoil, &str, &str); 6] = [
+            ("no trajectory", |r| r.trajectory = None, "ok without a trajectory", "ik_no_trajectory"),
+            ("no waypoints", |r| r.trajectory.as_mut().unwrap().waypoints.clear(), "no waypoints", "ik_bad_trajectory"),
+            ("short waypoint", |r| r.trajectory.as_mut().unwrap().waypoints[2].positions.pop().map_or((), drop), "waypoint 2 has 7 positions for 8 joints", "ik_bad_trajectory"),
+            ("NaN joint", |r| r.trajectory.as_mut().unwrap().waypoints[1].positions[3] = f64::NAN, "waypoint 1: `j` is NaN", "ik_bad_trajectory"),
+            ("no joint names", |r| r.trajectory.as_mut().unwrap().joint_names.clear(), "no joint names", "ik_bad_trajectory"),
+            ("NaN yaw", |r| r.yaw_offset_rad = f64::NAN, "yaw offset NaN", "ik_bad_trajectory"),
+        ];
+        for (name, spoil, expect, kind) in cases {
+            let mut ex = EpisodeExecutor::new(vec![Episode { task: "t".into(), trial: 0 }], 50, 2);
+            let a = ex.handle(Event::Start);
+            ex.handle(reply(outcome(last_request(&a), "reset", true, None), START, &["can"], 100));
+            let request = step_to_validation(&mut ex, [0.0, 1.0], START, &["can"]);
+            let mut r = result(request.request, true, 0.5, Some(held("can")));
+            spoil(&mut r);
+            let r = reports(&ex.handle(Event::Validation(r)));
+            assert_eq!(r.len(), 1, "{name}");
+            assert!(!r[0].success && r[0].reason.contains(expect), "{name}: {}", r[0].reason);
+            assert_eq!(r[0].failure_kind, kind, "{name}");
+        }
+    }
+
+    #[test]
+    fn the_ik_summary_says_the_grasp_and_a_nonzero_yaw() {
+        let cases = [
+            (Some(0), 0.0, "ok (grasp 0)"),
+            (Some(2), 15f64.to_radians(), "ok (grasp 2, yaw +15 deg)"),
+            (None, -30f64.to_radians(), "ok (yaw -30 deg)"),
+            (None, 0.0, "ok"),
+            (Some(1), 0.2f64.to_radians(), "ok (grasp 1, yaw +0.2 deg)"),
+        ];
+        for (grasp, yaw, expect) in cases {
+            assert_eq!(ik_ok_summary(grasp, yaw), expect);
         }
     }
 
@@ -749,19 +936,13 @@ mod tests {
             }, "no approach direction", "no_direction"),
             ("ik fails", |ex, id| {
                 ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
-                let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
-                ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, &["can"], 100));
-                let a = ex.handle(placement(Some(PLACE)));
-                ex.handle(reply(outcome(last_request(&a), "move_base", true, None), PLACE, &["can"], 100));
-                ex.handle(validation(PLACE, false))
+                let request = step_to_validation(ex, [0.0, 1.0], START, &["can"]);
+                ex.handle(validation(request.request, false))
             }, "IK validation failed: out_of_reach", "ik_out_of_reach"),
             ("execution fails", |ex, id| {
                 ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
-                let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
-                ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, &["can"], 100));
-                let a = ex.handle(placement(Some(PLACE)));
-                ex.handle(reply(outcome(last_request(&a), "move_base", true, None), PLACE, &["can"], 100));
-                let a = ex.handle(validation(PLACE, true));
+                let request = step_to_validation(ex, [0.0, 1.0], START, &["can"]);
+                let a = ex.handle(validation(request.request, true));
                 ex.handle(reply(outcome(last_request(&a), "execute", true, Some(false)), PLACE, &["can"], 100))
             }, "execution failed: base_collision", "execution_base_collision"),
         ];
@@ -786,7 +967,7 @@ mod tests {
         // An outcome of another request, a placement or an IK result nobody waits for.
         assert!(matches!(ex.handle(reply(outcome(id + 7, "reset", true, None), START, &["can"], 100))[..], [Action::Log(_)]));
         assert!(matches!(ex.handle(placement(Some(PLACE)))[..], [Action::Log(_)]));
-        assert!(matches!(ex.handle(validation(PLACE, true))[..], [Action::Log(_)]));
+        assert!(matches!(ex.handle(validation(1, true))[..], [Action::Log(_)]));
         ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
         // A plan from an older pose is asked again, then fails after the retries.
         let a = ex.handle(plan([0.0, 1.0], PLACE, Some(GOAL)));
@@ -805,12 +986,12 @@ mod tests {
         let a = ex.handle(Event::Start);
         // The object is not in view (0 px): no matter.
         let a = ex.handle(reply(outcome(last_request(&a), "reset", true, None), START, &objects, 0));
-        let Action::RunMethod { validator_truth, object_center } = &a[0] else { panic!("{a:?}") };
-        assert_eq!((*object_center, validator_truth.steps[0].object.as_str()), ([0.0, 1.0], "can"));
+        assert_eq!(a, vec![Action::RunMethod { object_center: [0.0, 1.0] }]);
         let a = ex.handle(placement(Some(PLACE)));
         let a = ex.handle(reply(outcome(last_request(&a), "move_base", true, None), PLACE, &objects, 0));
-        assert_eq!(a, vec![Action::Validate { pose: PLACE }]);
-        let a = ex.handle(validation(PLACE, true));
+        let request = validate_request(&a);
+        assert_eq!((request.base_pose, request.step.object.as_str()), (PLACE, "can"));
+        let a = ex.handle(validation(request.request, true));
         let a = ex.handle(reply(outcome(last_request(&a), "execute", true, Some(true)), PLACE, &objects, 0));
         // The second step too: no navigation request, its own object position.
         assert!(matches!(&a[..], [Action::RunMethod { object_center: [1.0, 1.0], .. }]), "{a:?}");

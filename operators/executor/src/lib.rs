@@ -3,7 +3,8 @@
 //!
 //! * [`core`]: the pure state machine (reset -> per step: coarse navigation -> move_base ->
 //!   the method -> base placement -> move_base -> IK validation -> execute -> judgement), its
-//!   trial report and line, and the place-step adaptation of the IK validator's input/output.
+//!   trial report and line, and the validation request that carries the arm's state (start
+//!   configuration, held object) from step to step.
 //! * [`operator`]: the `episode-executor` operator: ports, config, the sensor gate and the loop
 //!   relays (why they exist is documented there).
 //!

@@ -27,16 +27,21 @@
 //! Outputs: `sim_command` (SimCommand); the gated sensors above; `nav_map`, `nav_pose`,
 //! `nav_target` (Points: p_t) for coarse navigation; `object_center` (Points: the step's
 //! object position, with every observation sent to the method: the Object Center
-//! baselines' target); `validator_map`, `validator_truth`,
-//! `validator_pose` for the IK validator; the relayed `direction`, `affordance_point`,
-//! `ranking`; `report` (TrialReport, one per trial; its `line` is also printed on stdout).
+//! baselines' target); for the IK validator (`ik-validator`, inputs `occupancy` and
+//! `request`): `validator_map` (OccupancyGrid, the observation's, sent with every
+//! observation that goes to the method, so before the step's request) and
+//! `validator_request` (ValidationRequest: the step, its objects, the judge's settings, the
+//! reported base pose, where the arm starts and what the hand holds; the result, on
+//! `validation`, echoes its id and its trajectory goes to the bridge unchanged); the relayed
+//! `direction`, `affordance_point`, `ranking`; `report` (TrialReport, one per trial; its
+//! `line` is also printed on stdout).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 
 use dataflow_api::message::{KindInfo, Message, View};
 use dataflow_api::messages::executor::TrialReport;
-use dataflow_api::messages::kinematics::ValidationResult;
+use dataflow_api::messages::kinematics::{ValidationRequest, ValidationResult};
 use dataflow_api::messages::planning::{BasePlacement, CandidateRanking, NavigationPlan};
 use dataflow_api::messages::sensor::{
     CameraInfo, DEPTH, ENCODED_IMAGE, EncodedImage, IMAGE, OCCUPANCY_GRID, POINTS, PointFrame, Points, Pose2, SEGMENTATION,
@@ -140,8 +145,7 @@ fn ports(_config: &ExecutorConfig) -> Ports {
         PortSpec::new("nav_target", &POINTS),
         PortSpec::new("object_center", &POINTS),
         PortSpec::new("validator_map", &OCCUPANCY_GRID),
-        PortSpec::new("validator_truth", &<GroundTruth as Message>::KIND),
-        PortSpec::new("validator_pose", &<Pose2 as Message>::KIND),
+        PortSpec::new("validator_request", &<ValidationRequest as Message>::KIND),
         PortSpec::new("direction", &<DirectionDecision as Message>::KIND),
         PortSpec::new("affordance_point", &<PointChoice as Message>::KIND),
         PortSpec::new("ranking", &<CandidateRanking as Message>::KIND),
@@ -249,9 +253,8 @@ impl ExecutorOp {
                     let points = Points { frame: PointFrame::World, invalid_count: 0, points: vec![[target[0] as f32, target[1] as f32, 0.0]] };
                     ctx.send("nav_target", &points)?;
                 }
-                Action::RunMethod { validator_truth, object_center } => {
+                Action::RunMethod { object_center } => {
                     self.forward("occupancy", "validator_map", &OCCUPANCY_GRID, ctx)?;
-                    ctx.send("validator_truth", &validator_truth)?;
                     for (name, kind) in SENSORS {
                         if name == "segmentation" {
                             std::thread::sleep(self.trigger_delay);
@@ -262,7 +265,7 @@ impl ExecutorOp {
                     let center = Points { frame: PointFrame::World, invalid_count: 0, points: vec![[object_center[0] as f32, object_center[1] as f32, 0.0]] };
                     ctx.send("object_center", &center)?;
                 }
-                Action::Validate { pose } => ctx.send("validator_pose", &pose)?,
+                Action::Validate { request } => ctx.send("validator_request", request.as_ref())?,
                 Action::Report(report) => {
                     println!("{}", report.line);
                     self.write_report(&report)?;
@@ -493,7 +496,9 @@ mod tests {
         feed(op, out, "depth", &DepthImage { width: 10, height: 10, data: vec![1.0; 100] });
         feed(op, out, "rgb", &Image { width: 10, height: 10, encoding: PixelEncoding::Rgb8, data: vec![0; 300] });
         let ids = (0..100).map(|i| if i < pixels { 7 } else { 0 }).collect();
-        feed(op, out, "segmentation", &Segmentation { width: 10, height: 10, ids, names: BTreeMap::from([("cabinet".to_string(), 7)]) });
+        // Every object of the tests' tasks is the same segment.
+        let names = ["cabinet", "mug", "shelf"].map(|n| (n.to_string(), 7)).into();
+        feed(op, out, "segmentation", &Segmentation { width: 10, height: 10, ids, names });
     }
 
     fn op_config() -> ExecutorConfig {
@@ -563,7 +568,7 @@ mod tests {
         frames(&mut op, &mut out, 50);
         feed(&mut op, &mut out, "outcome", &outcome(2, "move_base"));
         // The observation after navigation goes to the method, its trigger last.
-        assert_eq!(sent(&out), ["validator_map", "validator_truth", "occupancy", "base_pose", "camera_info", "depth", "rgb", "segmentation", "object_center"]);
+        assert_eq!(sent(&out), ["validator_map", "occupancy", "base_pose", "camera_info", "depth", "rgb", "segmentation", "object_center"]);
 
         // The point waits until the renderer has drawn the direction.
         out.sent.clear();
@@ -615,6 +620,94 @@ mod tests {
         // Then the shutdown; its outcome ends the node.
         assert!(matches!(out.decoded::<SimCommand>("sim_command")[..], [SimCommand::Shutdown { request_id: 3 }]));
         assert_eq!(feed(&mut op, &mut out, "outcome", &outcome(3, "shutdown")), Flow::Finish);
+    }
+
+    /// The request id of the last command sent to the bridge.
+    fn last_command(out: &Captured) -> u64 {
+        match out.decoded::<SimCommand>("sim_command").last() {
+            Some(SimCommand::Reset { request_id, .. } | SimCommand::MoveBase { request_id, .. } | SimCommand::Execute { request_id, .. }) => *request_id,
+            other => panic!("no reset / move_base / execute sent: {other:?}"),
+        }
+    }
+
+    /// Mug on shelf: pick the mug at (1, 2), place it on the shelf at (3, 2).
+    fn pick_place() -> (Task, GroundTruth) {
+        use dataflow_api::messages::sensor::Pose3;
+        use dataflow_api::messages::sim::ObjectGeometry;
+        let pose = Pose3 { translation: [1.0, 2.0, 0.8], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] };
+        let step = |object: &str, position| TaskStep { object: object.into(), sub_instruction: format!("the {object}"), position };
+        let task = Task { task: "mug_on_shelf".into(), trial: 0, seed: 1, instruction: "put the mug on the shelf".into(), steps: vec![step("mug", [1.0, 2.0]), step("shelf", [3.0, 2.0])] };
+        let pick = StepTruth { object: "mug".into(), primitive: "pick".into(), ..truth().steps[0].clone() };
+        let place = StepTruth { object: "shelf".into(), primitive: "place".into(), grasps: vec![], motion: vec![], free_yaw: true, held: Some("mug".into()), release: vec![pose, pose], ..pick.clone() };
+        let mug = ObjectGeometry { name: "mug".into(), pose, movable: true, parts: vec![], articulation: None };
+        (task, GroundTruth { task: "mug_on_shelf".into(), steps: vec![pick, place], objects: vec![mug], ..truth() })
+    }
+
+    /// Two steps through the operator's ports: each request goes out on `validator_request`
+    /// after the step's `validator_map`; the result's trajectory goes to the bridge unchanged;
+    /// the place step's request starts at the pick trajectory's last waypoint, holding what
+    /// the pick's result said; a result of another request changes nothing.
+    #[test]
+    fn validation_requests_carry_the_arm_from_step_to_step() {
+        use dataflow_api::messages::kinematics::HeldObject;
+        use dataflow_api::messages::planning::{PlacementMethod, PlacementOutcome, Placed};
+        use dataflow_api::messages::sim::{ArmTrajectory, ArmWaypoint};
+        let config = ExecutorConfig { episodes: vec![Episode { task: "mug_on_shelf".into(), trial: 0 }], ..op_config() };
+        let (mut op, mut out) = (ExecutorOp::new(config), Captured::default());
+        let (task, truth) = pick_place();
+        op.on_start(&mut Context::new("executor", 1, &mut out)).unwrap();
+        feed(&mut op, &mut out, "task", &task);
+        feed(&mut op, &mut out, "ground_truth", &truth);
+        frames(&mut op, &mut out, 50);
+        feed(&mut op, &mut out, "outcome", &outcome(1, "reset"));
+        let held = HeldObject { object: "mug".into(), tool_from_object: truth.steps[0].object_pose };
+        let here = Pose2 { x: 0.0, y: 0.0, yaw: 0.0 };
+        let mut requests = Vec::new();
+        for (step, end) in [(0u32, 0.25), (1, 0.75)] {
+            let target = task.steps[step as usize].position;
+            feed(&mut op, &mut out, "plan", &NavigationPlan { target, ..reached_plan() });
+            frames(&mut op, &mut out, 50);
+            let id = last_command(&out);
+            feed(&mut op, &mut out, "outcome", &outcome(id, "move_base"));
+            let placed = Placed { pose: here, kept: vec![1], dropped: vec![], fallback: None, affordance_point_in_x_free: false };
+            let placement = BasePlacement { optimisation: 1, method: PlacementMethod::CoarseToFine, label: "ours".into(), affordance_point: None, rounds_done: 4, outcome: PlacementOutcome::Placed(placed) };
+            feed(&mut op, &mut out, "placement", &placement);
+            let id = last_command(&out);
+            out.sent.clear();
+            frames(&mut op, &mut out, 50);
+            feed(&mut op, &mut out, "outcome", &outcome(id, "move_base"));
+            let sent_now: Vec<&str> = sent(&out).into_iter().filter(|o| !SENSORS.iter().any(|(n, _)| n == o)).collect();
+            assert_eq!(sent_now, ["validator_request"]);
+            let request: ValidationRequest = out.decoded("validator_request").remove(0);
+            assert_eq!((request.step_index, &request.step, &request.objects, request.base_pose), (step, &truth.steps[step as usize], &truth.objects, here));
+            let waypoint = |p: f64| ArmWaypoint { positions: vec![p; 3], gripper: None, attach: None, detach: false };
+            let trajectory = ArmTrajectory { joint_names: vec!["torso".into(), "a1".into(), "a2".into()], waypoints: vec![waypoint(0.1), waypoint(end)] };
+            let result = ValidationResult {
+                request: request.request,
+                base_pose: here,
+                step,
+                ok: true,
+                trajectory: Some(trajectory.clone()),
+                grasp_index: (step == 0).then_some(0),
+                yaw_offset_rad: 0.0,
+                held_after: (step == 0).then(|| held.clone()),
+                failure: None,
+                checked_configurations: 4,
+            };
+            out.sent.clear();
+            feed(&mut op, &mut out, "validation", &ValidationResult { request: request.request + 1, ..result.clone() });
+            assert!(out.sent.is_empty(), "a stale result is ignored: {:?}", sent(&out));
+            feed(&mut op, &mut out, "validation", &result);
+            assert!(matches!(&out.decoded::<SimCommand>("sim_command")[..], [SimCommand::Execute { step: s, trajectory: t, .. }] if *s == step && *t == trajectory));
+            requests.push(request);
+            frames(&mut op, &mut out, 50);
+            let id = last_command(&out);
+            feed(&mut op, &mut out, "outcome", &Outcome { success: Some(true), ..outcome(id, "execute") });
+        }
+        assert_eq!((&requests[0].start_configuration, &requests[0].held), (&None, &None));
+        assert_eq!((&requests[1].start_configuration, &requests[1].held), (&Some(vec![0.25; 3]), &Some(held)));
+        let reports: Vec<TrialReport> = out.decoded("report");
+        assert!(reports[0].success, "{}", reports[0].line);
     }
 
     #[test]
