@@ -1,4 +1,6 @@
-# Baseline "Object Center + RRT*" (Table 1): object-center-astar.yml with RRT* as the planner.
+# Baseline "Object Center + RRT*" (Table 1): object-center-astar.yml with RRT* as the planner
+# (the same X_free at r* = 0.7 m; RRT* runs its 3000 iterations, never a time budget, so the
+# same seed gives the same path on any machine).
 extends: object-center-astar.yml
 set:
   - "placement.planning.planner=rrt_star"

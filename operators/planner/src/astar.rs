@@ -39,6 +39,8 @@ impl Goal {
         let f = nav.frame;
         let mut mask = vec![false; f.len()];
         let mut in_shape = 0usize;
+        // Of the cells in the shape: traversable ones, and ones in X_free (for the error).
+        let (mut traversable, mut in_x_free) = (0usize, 0usize);
         let mut count = 0usize;
         for (i, slot) in mask.iter_mut().enumerate() {
             let cell = f.cell_at(i);
@@ -55,7 +57,10 @@ impl Goal {
             }
             in_shape += 1;
             let p = f.cell_center(cell);
-            if nav.is_free(cell) && restrict_to.is_none_or(|fs| fs.contains(p[0], p[1])) {
+            let (free, allowed) = (nav.is_free(cell), restrict_to.is_none_or(|fs| fs.contains(p[0], p[1])));
+            traversable += free as usize;
+            in_x_free += allowed as usize;
+            if free && allowed {
                 *slot = true;
                 count += 1;
             }
@@ -63,12 +68,18 @@ impl Goal {
         if count == 0 {
             let what = match &shape {
                 GoalShape::Cell(c) => format!("goal cell ({}, {}) is blocked", c.col, c.row),
-                GoalShape::Annulus { centre, r_in, r_out } => format!(
-                    "none of the {in_shape} cells at {r_in:.2}..{r_out:.2} m from ({:.3}, {:.3}) is traversable{}",
-                    centre[0],
-                    centre[1],
-                    if restrict_to.is_some() { " and in X_free" } else { "" }
-                ),
+                GoalShape::Annulus { centre, r_in, r_out } => match restrict_to {
+                    None => format!("none of the {in_shape} cells at {r_in:.2}..{r_out:.2} m from ({:.3}, {:.3}) is traversable", centre[0], centre[1]),
+                    Some(fs) => format!(
+                        "none of the {in_shape} cells at {r_in:.2}..{r_out:.2} m from ({:.3}, {:.3}) is both traversable ({traversable} are) and in X_free ({in_x_free} are); {}",
+                        centre[0],
+                        centre[1],
+                        match nearest_allowed_distance(nav, fs, *centre, *r_in, *r_out) {
+                            Some(d) => format!("the traversable X_free cells nearest to that ring are {d:.2} m from ({:.3}, {:.3})", centre[0], centre[1]),
+                            None => "no cell of the map is both traversable and in X_free".to_string(),
+                        }
+                    ),
+                },
             };
             return Err(PlannerError::NoGoalCell(what));
         }
@@ -92,6 +103,27 @@ impl Goal {
             }
         }
     }
+}
+
+/// The distance from `centre` of the traversable X_free cell whose distance is nearest to the
+/// ring `[r_in, r_out]` (ties: the first in row-major order); `None` when there is none. For
+/// the error that says how far from the preferred distance X_free begins.
+fn nearest_allowed_distance(nav: &NavGrid, fs: &FreeSpace, centre: [f64; 2], r_in: f64, r_out: f64) -> Option<f64> {
+    let f = nav.frame;
+    let mut best: Option<(f64, f64)> = None; // (deviation from the ring, distance)
+    for i in 0..f.len() {
+        let cell = f.cell_at(i);
+        let p = f.cell_center(cell);
+        if !(nav.is_free(cell) && fs.contains(p[0], p[1])) {
+            continue;
+        }
+        let d = (p[0] - centre[0]).hypot(p[1] - centre[1]);
+        let deviation = (d - r_out).max(r_in - d).max(0.0);
+        if best.is_none_or(|(b, _)| deviation < b) {
+            best = Some((deviation, d));
+        }
+    }
+    best.map(|(_, d)| d)
 }
 
 /// The octile distance between two cells, metres.

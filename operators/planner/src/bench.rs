@@ -123,7 +123,7 @@ pub fn bench_planner() -> Result<serde_json::Value, String> {
     let rrt_goal = Goal::new(&nav, GoalShape::Annulus { centre: [9.2, 9.2], r_in: 0.0, r_out: 0.2 }, None).map_err(|e| e.to_string())?;
     let mut rrt_ms = Vec::new();
     let mut rrt_cost = 0.0;
-    let rrt_config = RrtStarConfig { max_time_ms: 10_000, ..RrtStarConfig::default() };
+    let rrt_config = RrtStarConfig::default();
     for seed in 0..5 {
         let t = Instant::now();
         let path = rrt_star(&nav, [0.8, 0.8], &rrt_goal, &rrt_config, seed).map_err(|e| e.to_string())?;
@@ -148,7 +148,7 @@ pub fn bench_planner() -> Result<serde_json::Value, String> {
         "coarse_navigation_p50_ms": median(nav_ms),
         "coarse_navigation_setting": "inflation + A* to within 1.5 m of the object, 200x200 map",
         "rrt_star_p50_ms": median(rrt_ms),
-        "rrt_star_setting": "3000 iterations, same map, corner to corner",
+        "rrt_star_setting": "3000 iterations (its only bound), same map, corner to corner",
         "rrt_star_cost_m": rrt_cost,
         "targets": {"optimize_p50_ms": 5.0, "optimize_with_render_p50_ms": 20.0},
         "last_outcome": last_pose,

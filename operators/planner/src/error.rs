@@ -33,6 +33,10 @@ pub enum PlannerError {
     NoGoalCell(String),
     #[error("the goal region is unreachable from the start ({searched} after a full search)")]
     GoalUnreachable { searched: String },
+    /// RRT* ran its whole iteration budget without a tree node in the goal. Not a proof that
+    /// the goal is unreachable (its wire kind is still `goal_unreachable`, the nearest one).
+    #[error("RRT* found no path to the goal region: stopped by iterations after {iterations} (max_iterations), {nodes} tree nodes, {goal_cells} goal cells; the goal may still be reachable")]
+    NoPathWithinIterations { iterations: u64, nodes: usize, goal_cells: usize },
     #[error("the placement ({:.3}, {:.3}) coincides with g: no heading", at[0], at[1])]
     DegenerateHeading { at: [f64; 2] },
 }
@@ -53,7 +57,7 @@ impl PlannerError {
             PlannerError::RankingOutOfOrder { .. } | PlannerError::NotInFlight => K::RankingOutOfOrder,
             PlannerError::StartNotFree { .. } => K::StartNotFree,
             PlannerError::NoGoalCell(_) => K::NoGoalCell,
-            PlannerError::GoalUnreachable { .. } => K::GoalUnreachable,
+            PlannerError::GoalUnreachable { .. } | PlannerError::NoPathWithinIterations { .. } => K::GoalUnreachable,
             PlannerError::DegenerateHeading { .. } => K::DegenerateHeading,
         }
     }

@@ -2,7 +2,8 @@
 //! hyper-parameters), coarse navigation (A*), and the baselines it is compared with
 //! (Object Center / Affordance Point + A* / RRT*, PIVOT(I), PIVOT(M+, I_aff)).
 //!
-//! Pure cores (no transport, no clock except RRT*'s optional time bound):
+//! Pure cores (no transport, no clock: every search is bounded by counts of iterations, draws or
+//! cells, so a result never depends on the machine's speed or load):
 //! * [`sampler`]: [`sampler::Sampler`], a state machine: `start(g, x_free, seed)` gives round
 //!   1's [`CandidateSet`](dataflow_api::messages::planning::CandidateSet);
 //!   `on_ranking(ranking)` gives the round's record and `Next::Round(set)` or
@@ -10,8 +11,8 @@
 //!   paper's table; `SamplerConfig::fixed_alpha(a)` gives the ablation variants (a = 0, 0.5, 1).
 //! * [`pivot`]: the PIVOT baselines as the same kind of state machine.
 //! * [`astar`], [`rrt_star`], [`navigation`]: grid A* (8-connected, octile heuristic for a cell,
-//!   distance-to-annulus for goal regions; no corner cutting), RRT* (rewiring, seeded, bounded in
-//!   iterations and wall-clock time), coarse navigation and the fixed-distance baselines.
+//!   distance-to-annulus for goal regions; no corner cutting), RRT* (rewiring, seeded, bounded by
+//!   its iteration count only), coarse navigation and the fixed-distance baselines.
 //! * [`math`]: Phi, alpha_t, sigma_s in closed form (tail-safe log of Phi); [`grid`]: X_free
 //!   and the inflated global map.
 //!
@@ -111,7 +112,13 @@
 //! The Object Center / Affordance Point + A* / RRT* baselines: inputs `map`, `base_pose`,
 //! `target` (Points: c_t or g; or PointChoice) and `x_free`; the planner reaches the nearest
 //! traversable cell at r* = 0.7 m (+- 0.05 m) from the target inside X_free; outputs
-//! `placement` (BasePlacement), `plan` and `goal`.
+//! `placement` (BasePlacement), `plan` and `goal`. An X_free published before the latest map
+//! is not used (it belongs to an earlier map): the node waits for the next one. When no cell
+//! at r* is both traversable and in X_free, the `no_goal_cell` failure says how many of the
+//! ring's cells are each, and how far from the target the nearest usable X_free cells are.
+//! X_free is the paper's (0.4 m clearance) from a `local-map` node: with the object footprint
+//! R_t for Affordance Point, without it (`footprint_is_obstacle: false`) for Object Center,
+//! which perceives nothing.
 //!
 //! Benchmark: [`bench::bench_planner`] (`cargo run --release -p dataflow-planner --example bench_planner`).
 

@@ -182,7 +182,7 @@ mod tests {
         assert!(matches!(coarse_navigation(&room(), &Pose2 { x: -9.0, y: 1.0, yaw: 0.0 }, [3.0, 4.0], [0.0, 1.5], &settings, 0), Err(PlannerError::StartNotFree { .. })));
         assert!(matches!(coarse_navigation(&room(), &start, [f64::NAN, 4.0], [0.0, 1.5], &settings, 0), Err(PlannerError::NonFinite { .. })));
         let rrt = PlannerSettings { planner: PathPlanner::RrtStar, ..PlannerSettings::default() };
-        assert!(matches!(coarse_navigation(&closed, &start, [3.0, 4.0], [0.0, 1.0], &rrt, 0), Err(PlannerError::GoalUnreachable { .. })));
+        assert!(matches!(coarse_navigation(&closed, &start, [3.0, 4.0], [0.0, 1.0], &rrt, 0), Err(PlannerError::NoPathWithinIterations { iterations: 3000, .. })));
         // X_free that excludes the whole ring.
         let none = grid_from(120, 120, 0.05, [0.0, 0.0], |_, _| false);
         assert!(matches!(fixed_distance_placement(&room(), Some(&none), &start, [3.0, 4.0], 0.7, 0.05, 0.0, &settings, 0), Err(PlannerError::NoGoalCell(_))));

@@ -596,10 +596,23 @@ impl Operator for CoarseNavigation {
 }
 
 /// `fixed-distance-placement`: the Object Center / Affordance Point + A* / RRT* baselines.
+///
+/// X_free is derived from the map (by the `local-map` node, from the same observation), so an
+/// X_free published before the latest map belongs to an earlier map (another scene, or the
+/// previous step's object footprint) and is not used: the operator waits for the X_free that
+/// follows the map. The pairing is by the frames' publish stamps, not by arrival order: the
+/// map comes straight from the executor and X_free one node later, and a node polls its
+/// inputs one after another, so arrival order could pair a fresh map with the X_free of the
+/// old one (more easily on a loaded machine), while X_free's stamp is later than its map's
+/// whatever the load.
 pub struct FixedDistancePlacement {
     config: FixedDistanceConfig,
     map: Option<OccupancyGrid>,
+    /// `publish_time_ns` of the latest map's frame.
+    map_published_ns: u64,
     x_free: Option<OccupancyGrid>,
+    /// `publish_time_ns` of the latest X_free's frame.
+    x_free_published_ns: u64,
     pose: Option<Pose2>,
     pending: Option<[f64; 2]>,
     requests: u64,
@@ -611,7 +624,7 @@ impl FixedDistancePlacement {
             return Err(ConfigError(format!("r_star {} and tolerance {} must be finite and > 0", config.r_star, config.tolerance)));
         }
         config.planning.rrt_star.validate().map_err(|e| ConfigError(e.to_string()))?;
-        Ok(FixedDistancePlacement { config, map: None, x_free: None, pose: None, pending: None, requests: 0 })
+        Ok(FixedDistancePlacement { config, map: None, map_published_ns: 0, x_free: None, x_free_published_ns: 0, pose: None, pending: None, requests: 0 })
     }
 
     fn ports(config: &FixedDistanceConfig) -> Ports {
@@ -650,8 +663,32 @@ impl FixedDistancePlacement {
         Ok(())
     }
 
+    /// The X_free to plan in: the latest, if it was published no earlier than the latest map.
+    fn current_x_free(&self) -> Option<&OccupancyGrid> {
+        self.x_free.as_ref().filter(|_| self.x_free_published_ns >= self.map_published_ns)
+    }
+
+    /// What the planner still waits for, named for the failure at the end of the stream.
+    fn missing_inputs(&self) -> String {
+        let mut missing = Vec::new();
+        if self.map.is_none() {
+            missing.push("the map");
+        }
+        if self.pose.is_none() {
+            missing.push("the base pose");
+        }
+        if self.config.use_x_free {
+            match (&self.x_free, self.current_x_free()) {
+                (None, _) => missing.push("X_free"),
+                (Some(_), None) => missing.push("the X_free of the latest map (the last X_free was published before that map)"),
+                _ => {}
+            }
+        }
+        format!("{} never arrived", missing.join(", "))
+    }
+
     fn try_plan(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
-        let ready = self.map.is_some() && self.pose.is_some() && (!self.config.use_x_free || self.x_free.is_some());
+        let ready = self.map.is_some() && self.pose.is_some() && (!self.config.use_x_free || self.current_x_free().is_some());
         if !ready {
             return Ok(());
         }
@@ -660,11 +697,12 @@ impl FixedDistancePlacement {
         self.requests += 1;
         let seed = mix_seed(self.config.seed.unwrap_or_else(|| ctx.node_seed()), &format!("request-{}", self.requests));
         let c = &self.config;
-        let result = fixed_distance_placement(map, self.x_free.as_ref().filter(|_| c.use_x_free), &pose, target, c.r_star, c.tolerance, c.arm_lateral_offset_m, &c.planning, seed);
+        let x_free = self.current_x_free().filter(|_| c.use_x_free);
+        let result = fixed_distance_placement(map, x_free, &pose, target, c.r_star, c.tolerance, c.arm_lateral_offset_m, &c.planning, seed);
         send_plan(ctx, self.requests, &c.planning, self.label(), Some(pose), target, result.as_ref().map_err(|e| e.to_failure()))?;
         let outcome = match result {
             Ok(path) => {
-                let in_free = self.x_free.as_ref().and_then(|g| crate::grid::FreeSpace::from_grid(g).ok()).is_some_and(|fs| fs.contains(target[0], target[1]));
+                let in_free = x_free.and_then(|g| crate::grid::FreeSpace::from_grid(g).ok()).is_some_and(|fs| fs.contains(target[0], target[1]));
                 PlacementOutcome::Placed(dataflow_api::messages::planning::Placed {
                     pose: path.goal,
                     kept: vec![],
@@ -684,8 +722,14 @@ impl FixedDistancePlacement {
 impl Operator for FixedDistancePlacement {
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         match msg.input {
-            "map" => self.map = Some(msg.decode()?),
-            "x_free" => self.x_free = Some(msg.decode()?),
+            "map" => {
+                self.map = Some(msg.decode()?);
+                self.map_published_ns = msg.header.publish_time_ns;
+            }
+            "x_free" => {
+                self.x_free = Some(msg.decode()?);
+                self.x_free_published_ns = msg.header.publish_time_ns;
+            }
             "base_pose" => self.pose = Some(msg.decode()?),
             "target" => match read_point(&msg, self.config.target_input)? {
                 Ok((_, p)) => self.pending = Some(p),
@@ -703,7 +747,8 @@ impl Operator for FixedDistancePlacement {
     fn on_upstream_closed(&mut self, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         if let Some(target) = self.pending.take() {
             self.requests += 1;
-            self.send_failure(Some(target), missing("the map, the base pose or X_free never arrived"), ctx)?;
+            let detail = self.missing_inputs();
+            self.send_failure(Some(target), missing(detail), ctx)?;
         }
         Ok(Flow::Finish)
     }
@@ -758,6 +803,15 @@ mod tests {
         let kind: &KindInfo = &M::KIND;
         let mut ctx = Context::new("planner-under-test", 7, out);
         op.on_input(received(input, kind, &body), &mut ctx).unwrap()
+    }
+
+    /// `feed` with a frame publish stamp (what the runtime writes in every frame's header).
+    fn feed_at<M: Encode>(op: &mut dyn Operator, input: &str, msg: &M, publish_time_ns: u64, out: &mut Captured) -> Flow {
+        let body = msg.encode_body().unwrap().to_vec();
+        let kind: &KindInfo = &M::KIND;
+        let header = dataflow_api::frame::FrameHeader { kind: kind.id, flags: 0, seq: 0, publish_time_ns };
+        let mut ctx = Context::new("planner-under-test", 7, out);
+        op.on_input(Received { input, header, body: &body }, &mut ctx).unwrap()
     }
 
     fn open_x_free() -> OccupancyGrid {
@@ -1008,6 +1062,104 @@ mod tests {
             assert!(((p.pose.x - 3.0).hypot(p.pose.y - 3.7) - 0.7).abs() < 0.1, "{planner}: {:?}", p.pose);
             assert_eq!(placement.label, format!("fixed_distance+{planner}"));
         }
+    }
+
+    /// A 6 m x 6 m room with a 1 m x 0.6 m object centred at (3, 4).
+    fn room_with_object() -> OccupancyGrid {
+        grid_from(120, 120, 0.05, [0.0, 0.0], |x, y| (0.1..5.9).contains(&x) && (0.1..5.9).contains(&y) && !((x - 3.0).abs() < 0.5 && (y - 4.0).abs() < 0.3))
+    }
+
+    fn placed_pose(out: &Captured, i: usize) -> Pose2 {
+        let placement = &out.decoded::<BasePlacement>("placement")[i];
+        match &placement.outcome {
+            PlacementOutcome::Placed(p) => p.pose,
+            other => panic!("{other:?}"),
+        }
+    }
+
+    /// The Object Center wiring: X_free comes one node after the map it is derived from. An
+    /// X_free published before the latest map (the previous scene's or step's) is not used;
+    /// the placement waits for the one that follows the map, whatever order they arrive in.
+    #[test]
+    fn fixed_distance_uses_only_the_x_free_published_after_the_latest_map() {
+        let target = Points { frame: PointFrame::World, invalid_count: 0, points: vec![[3.0, 3.7, 0.5]] };
+        let below = grid_from(120, 120, 0.05, [0.0, 0.0], |_, y| y < 3.6);
+        let right = grid_from(120, 120, 0.05, [0.0, 0.0], |x, _| x > 3.6);
+        for planner in ["astar", "rrt_star"] {
+            let mut fixed = fixed_distance_build(&serde_json::json!({"planning": {"planner": planner}})).unwrap();
+            let mut out = Captured::default();
+            // The previous observation: its map, its X_free (below the object), a placement.
+            feed_at(fixed.as_mut(), "map", &room_with_object(), 100, &mut out);
+            feed_at(fixed.as_mut(), "x_free", &below, 110, &mut out);
+            feed_at(fixed.as_mut(), "base_pose", &Pose2 { x: 1.0, y: 1.0, yaw: 0.0 }, 100, &mut out);
+            feed_at(fixed.as_mut(), "target", &target, 150, &mut out);
+            assert!(placed_pose(&out, 0).y < 3.6, "{planner}: in the first X_free");
+            // The next observation: a new map, then the target, before its X_free.
+            feed_at(fixed.as_mut(), "map", &room_with_object(), 200, &mut out);
+            feed_at(fixed.as_mut(), "target", &target, 250, &mut out);
+            assert_eq!(out.decoded::<BasePlacement>("placement").len(), 1, "{planner}: the old X_free is not used for the new map");
+            // Its X_free arrives: the placement is planned in it.
+            feed_at(fixed.as_mut(), "x_free", &right, 210, &mut out);
+            let pose = placed_pose(&out, 1);
+            assert!(pose.x > 3.6 && ((pose.x - 3.0).hypot(pose.y - 3.7) - 0.7).abs() < 0.1, "{planner}: {pose:?}");
+            // Arrival order does not matter, the stamps do: an X_free that overtook its map
+            // (published after it, received before it) is used.
+            feed_at(fixed.as_mut(), "x_free", &below, 310, &mut out);
+            feed_at(fixed.as_mut(), "map", &room_with_object(), 300, &mut out);
+            feed_at(fixed.as_mut(), "target", &target, 350, &mut out);
+            assert!(placed_pose(&out, 2).y < 3.6, "{planner}: {:?}", placed_pose(&out, 2));
+        }
+        // The stream ends while only an older X_free is there: a failure that names it.
+        let mut fixed = fixed_distance_build(&serde_json::Value::Null).unwrap();
+        let mut out = Captured::default();
+        feed_at(fixed.as_mut(), "x_free", &below, 10, &mut out);
+        feed_at(fixed.as_mut(), "map", &room_with_object(), 20, &mut out);
+        feed_at(fixed.as_mut(), "target", &target, 30, &mut out);
+        let mut ctx = Context::new("planner-under-test", 7, &mut out);
+        assert_eq!(fixed.on_upstream_closed(&mut ctx).unwrap(), Flow::Finish);
+        let failed = &out.decoded::<BasePlacement>("placement")[0];
+        let PlacementOutcome::Failed(f) = &failed.outcome else { panic!("{failed:?}") };
+        assert_eq!(f.kind, PlanningFailureKind::MissingInput);
+        assert!(f.detail.contains("the base pose") && f.detail.contains("the X_free of the latest map"), "{}", f.detail);
+        // Without X_free (use_x_free: false) no X_free is waited for.
+        let mut free_only = fixed_distance_build(&serde_json::json!({"use_x_free": false})).unwrap();
+        let mut out = Captured::default();
+        feed_at(free_only.as_mut(), "map", &room_with_object(), 20, &mut out);
+        feed_at(free_only.as_mut(), "base_pose", &Pose2 { x: 1.0, y: 1.0, yaw: 0.0 }, 20, &mut out);
+        feed_at(free_only.as_mut(), "target", &target, 30, &mut out);
+        placed_pose(&out, 0);
+    }
+
+    /// Object Center's X_free (0.4 m clearance) can leave no cell at r* = 0.7 m from the centre
+    /// of a large object: the failure says so with the counts and the distance at which X_free
+    /// begins, so a trial lost to it is readable in the report.
+    #[test]
+    fn no_x_free_cell_at_r_star_is_a_failure_that_says_how_far_x_free_is() {
+        let target = Points { frame: PointFrame::World, invalid_count: 0, points: vec![[3.0, 4.0, 0.5]] };
+        // X_free only farther than 1.0 m from the object's centre.
+        let far = grid_from(120, 120, 0.05, [0.0, 0.0], |x, y| (x - 3.0).hypot(y - 4.0) > 1.0);
+        let mut fixed = fixed_distance_build(&serde_json::Value::Null).unwrap();
+        let mut out = Captured::default();
+        feed(fixed.as_mut(), "map", &room_with_object(), &mut out);
+        feed(fixed.as_mut(), "x_free", &far, &mut out);
+        feed(fixed.as_mut(), "base_pose", &Pose2 { x: 1.0, y: 1.0, yaw: 0.0 }, &mut out);
+        feed(fixed.as_mut(), "target", &target, &mut out);
+        let failed = &out.decoded::<BasePlacement>("placement")[0];
+        let PlacementOutcome::Failed(f) = &failed.outcome else { panic!("{failed:?}") };
+        assert_eq!(f.kind, PlanningFailureKind::NoGoalCell);
+        assert!(f.detail.contains("(0 are)") && f.detail.contains("in X_free"), "{}", f.detail);
+        // The nearest usable X_free cells are just beyond 1.0 m (cell centres, 0.05 m cells).
+        let at: f64 = f.detail.split("nearest to that ring are ").nth(1).and_then(|t| t.split(' ').next()).and_then(|t| t.parse().ok()).unwrap_or_else(|| panic!("{}", f.detail));
+        assert!((1.0..1.06).contains(&at), "{at}: {}", f.detail);
+        let plans = out.decoded::<NavigationPlan>("plan");
+        assert!(matches!(&plans[0].outcome, NavigationOutcome::Failed(p) if p.kind == PlanningFailureKind::NoGoalCell));
+        // No X_free cell at all.
+        let none = grid_from(120, 120, 0.05, [0.0, 0.0], |_, _| false);
+        feed(fixed.as_mut(), "x_free", &none, &mut out);
+        feed(fixed.as_mut(), "target", &target, &mut out);
+        let failed = &out.decoded::<BasePlacement>("placement")[1];
+        let PlacementOutcome::Failed(f) = &failed.outcome else { panic!("{failed:?}") };
+        assert!(f.detail.contains("no cell of the map is both traversable and in X_free"), "{}", f.detail);
     }
 
     #[test]

@@ -1,10 +1,13 @@
 //! RRT* (Karaman & Frazzoli 2011) in the plane on a [`NavGrid`]: uniform samples over the
 //! grid (with a goal bias towards goal cells), steering by at most `step` metres, choose-parent
-//! and rewiring within the shrinking radius `min(gamma sqrt(ln n / n), step)`. Seeded; bounded
-//! by an iteration count and a wall-clock budget (which bound ended the search is reported:
-//! only the iteration bound is reproducible across machines).
-
-use std::time::{Duration, Instant};
+//! and rewiring within the shrinking radius `min(gamma sqrt(ln n / n), step)`.
+//!
+//! Bounded by its iteration count only, never by a clock: the search runs exactly
+//! `max_iterations` samples, so the same map, start, goal and seed give the same tree and the
+//! same waypoints, bit for bit, on any machine and under any load (a wall-clock budget made
+//! the path depend on how busy the machine was). The arithmetic is chosen for that too:
+//! distances are `sqrt(dx^2 + dy^2)` (IEEE-exact square root, no platform `hypot`) and the
+//! logarithm of the rewiring radius is `libm::log` (pure Rust, the same bits everywhere).
 
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
@@ -18,10 +21,9 @@ use crate::grid::NavGrid;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RrtStarConfig {
-    /// Iterations (samples) to run. Default 3000.
+    /// Iterations (samples) to run: the search's only bound, and it always runs them all
+    /// (RRT* keeps improving the path after the first hit). Default 3000.
     pub max_iterations: u32,
-    /// Wall-clock budget, milliseconds. Default 500.
-    pub max_time_ms: u64,
     /// Largest extension per iteration and largest rewiring radius, metres. Default 1.0.
     pub step: f64,
     /// Probability of sampling a goal cell instead of a uniform point. Default 0.05.
@@ -34,7 +36,7 @@ pub struct RrtStarConfig {
 
 impl Default for RrtStarConfig {
     fn default() -> Self {
-        RrtStarConfig { max_iterations: 3000, max_time_ms: 500, step: 1.0, goal_bias: 0.05, gamma_factor: 1.1 }
+        RrtStarConfig { max_iterations: 3000, step: 1.0, goal_bias: 0.05, gamma_factor: 1.1 }
     }
 }
 
@@ -58,8 +60,8 @@ impl RrtStarConfig {
 pub struct TreePath {
     pub waypoints: Vec<[f64; 2]>,
     pub cost: f64,
+    /// Iterations run: always the configured `max_iterations` (the search stops by iterations).
     pub iterations: u64,
-    pub stopped_by_time: bool,
     pub nodes: usize,
 }
 
@@ -141,11 +143,17 @@ impl Buckets {
     }
 }
 
+/// Euclidean distance as `sqrt(dx^2 + dy^2)`: every operation is IEEE correctly rounded, so
+/// the value is the same on every platform (`f64::hypot` calls the C library's, which is not
+/// specified to the last bit). Map coordinates are metres: no overflow concern.
 fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
-    (a[0] - b[0]).hypot(a[1] - b[1])
+    let (dx, dy) = (a[0] - b[0], a[1] - b[1]);
+    (dx * dx + dy * dy).sqrt()
 }
 
-/// Plans from `start` (world x, y) to the cheapest reachable node in a goal cell.
+/// Plans from `start` (world x, y) to the cheapest tree node in a goal cell after exactly
+/// `config.max_iterations` iterations. Fails with [`PlannerError::NoPathWithinIterations`]
+/// when no node reached the goal in that many (which does not prove the goal unreachable).
 pub fn rrt_star(nav: &NavGrid, start: [f64; 2], goal: &Goal, config: &RrtStarConfig, seed: u64) -> Result<TreePath, PlannerError> {
     config.validate()?;
     finite("RRT* start", &start)?;
@@ -159,8 +167,6 @@ pub fn rrt_star(nav: &NavGrid, start: [f64; 2], goal: &Goal, config: &RrtStarCon
     let area = free_cells as f64 * f.resolution * f.resolution;
     let gamma = config.gamma_factor * 2.0 * 1.5f64.sqrt() * (area / std::f64::consts::PI).sqrt();
     let (w, h) = (f.width as f64 * f.resolution, f.height as f64 * f.resolution);
-    let started = Instant::now();
-    let budget = Duration::from_millis(config.max_time_ms);
 
     let mut nodes = vec![Node { p: start, parent: usize::MAX, cost: 0.0, children: Vec::new() }];
     let mut buckets = Buckets::new([f.origin_x, f.origin_y], [w, h], config.step);
@@ -168,13 +174,8 @@ pub fn rrt_star(nav: &NavGrid, start: [f64; 2], goal: &Goal, config: &RrtStarCon
     let in_goal = |p: [f64; 2]| f.cell_of(p[0], p[1]).is_some_and(|c| goal.contains(nav, c));
     let mut best: Option<usize> = in_goal(start).then_some(0);
     let mut iterations = 0u64;
-    let mut stopped_by_time = false;
     let mut near: Vec<usize> = Vec::new();
     while iterations < config.max_iterations as u64 {
-        if iterations.is_multiple_of(64) && started.elapsed() > budget {
-            stopped_by_time = true;
-            break;
-        }
         iterations += 1;
         let sample = if rng.random::<f64>() < config.goal_bias {
             f.cell_center(f.cell_at(goal_cells[rng.random_range(0..goal_cells.len())]))
@@ -189,7 +190,7 @@ pub fn rrt_star(nav: &NavGrid, start: [f64; 2], goal: &Goal, config: &RrtStarCon
             continue;
         }
         let n = nodes.len() as f64 + 1.0;
-        let radius = (gamma * (n.ln() / n).sqrt()).min(config.step);
+        let radius = (gamma * (libm::log(n) / n).sqrt()).min(config.step);
         buckets.within(&nodes, new, radius, &mut near);
         // Choose the parent that gives the cheapest collision-free connection.
         let mut parent = nearest;
@@ -231,9 +232,7 @@ pub fn rrt_star(nav: &NavGrid, start: [f64; 2], goal: &Goal, config: &RrtStarCon
         }
     }
     let Some(b) = best else {
-        return Err(PlannerError::GoalUnreachable {
-            searched: format!("RRT*: {iterations} iterations, {} nodes, {} goal cells, stopped by {}", nodes.len(), goal.count, if stopped_by_time { "time" } else { "iterations" }),
-        });
+        return Err(PlannerError::NoPathWithinIterations { iterations, nodes: nodes.len(), goal_cells: goal.count });
     };
     let mut waypoints = vec![nodes[b].p];
     let mut at = b;
@@ -242,7 +241,7 @@ pub fn rrt_star(nav: &NavGrid, start: [f64; 2], goal: &Goal, config: &RrtStarCon
         waypoints.push(nodes[at].p);
     }
     waypoints.reverse();
-    Ok(TreePath { waypoints, cost: nodes[b].cost, iterations, stopped_by_time, nodes: nodes.len() })
+    Ok(TreePath { waypoints, cost: nodes[b].cost, iterations, nodes: nodes.len() })
 }
 
 /// After node `root`'s cost dropped by `delta`, lowers every descendant's cost by the same.
@@ -269,7 +268,7 @@ mod tests {
     fn on_an_empty_map_rrt_star_is_within_five_percent_of_the_straight_line() {
         let nav = empty(100, 100);
         let goal = Goal::new(&nav, GoalShape::Annulus { centre: [9.0, 8.0], r_in: 0.0, r_out: 0.15 }, None).unwrap();
-        let config = RrtStarConfig { max_time_ms: 60_000, ..RrtStarConfig::default() };
+        let config = RrtStarConfig::default();
         for seed in 0..3 {
             let path = rrt_star(&nav, [1.0, 1.5], &goal, &config, seed).unwrap();
             let end = *path.waypoints.last().unwrap();
@@ -278,7 +277,7 @@ mod tests {
             assert!(path.cost <= 1.05 * straight, "seed {seed}: cost {} vs straight {straight}", path.cost);
             let polyline: f64 = path.waypoints.windows(2).map(|w| dist(w[0], w[1])).sum();
             assert!((polyline - path.cost).abs() < 1e-9, "tree costs stay consistent after rewiring");
-            assert!(!path.stopped_by_time && path.iterations == 3000);
+            assert_eq!(path.iterations, 3000, "runs every iteration, also after the first hit");
         }
     }
 
@@ -303,32 +302,110 @@ mod tests {
         }
     }
 
-    #[test]
-    fn rrt_star_is_seeded_and_avoids_obstacles() {
+    /// A 6 m x 6 m map with a wall at x in [2.8, 3.2) that has a gap at y in [4.5, 5.5).
+    fn wall_with_gap() -> NavGrid {
         let frame = GridFrame { width: 60, height: 60, resolution: 0.1, origin_x: 0.0, origin_y: 0.0 };
-        // A wall at x in [2.8, 3.2) with a gap at y in [4.5, 5.5).
         let blocked: Vec<bool> = (0..frame.len())
             .map(|i| {
                 let p = frame.cell_center(frame.cell_at(i));
                 (2.8..3.2).contains(&p[0]) && !(4.5..5.5).contains(&p[1])
             })
             .collect();
-        let nav = NavGrid::from_blocked(frame, blocked);
+        NavGrid::from_blocked(frame, blocked)
+    }
+
+    /// The waypoints as bit patterns: "the same plan" means the same bits, not close floats.
+    fn bits(path: &TreePath) -> Vec<[u64; 2]> {
+        path.waypoints.iter().map(|p| [p[0].to_bits(), p[1].to_bits()]).collect()
+    }
+
+    #[test]
+    fn rrt_star_is_seeded_and_avoids_obstacles() {
+        let nav = wall_with_gap();
         let goal = Goal::new(&nav, GoalShape::Annulus { centre: [5.0, 1.0], r_in: 0.0, r_out: 0.2 }, None).unwrap();
-        let config = RrtStarConfig { max_time_ms: 60_000, ..RrtStarConfig::default() };
+        let config = RrtStarConfig::default();
         let a = rrt_star(&nav, [1.0, 1.0], &goal, &config, 7).unwrap();
         let b = rrt_star(&nav, [1.0, 1.0], &goal, &config, 7).unwrap();
-        assert_eq!(a, b, "same seed, same path");
+        assert_eq!(bits(&a), bits(&b), "same seed, same path");
+        assert_eq!((a.cost.to_bits(), a.nodes), (b.cost.to_bits(), b.nodes));
         assert!(a.waypoints.windows(2).all(|w| nav.segment_is_free(w[0], w[1])));
         assert!(a.cost > 8.0, "must detour through the gap: {}", a.cost);
-        // The time bound ends the search and says so.
-        let quick = RrtStarConfig { max_time_ms: 0, max_iterations: 1_000_000, ..RrtStarConfig::default() };
-        match rrt_star(&nav, [1.0, 1.0], &goal, &quick, 7) {
-            Ok(p) => assert!(p.stopped_by_time),
-            Err(PlannerError::GoalUnreachable { searched }) => assert!(searched.contains("time"), "{searched}"),
-            Err(e) => panic!("{e}"),
-        }
+        let other = rrt_star(&nav, [1.0, 1.0], &goal, &config, 8).unwrap();
+        assert_ne!(bits(&a), bits(&other), "the seed decides the samples");
         assert!(matches!(rrt_star(&nav, [3.0, 1.0], &goal, &config, 7), Err(PlannerError::StartNotFree { .. })));
         assert!(matches!(rrt_star(&nav, [f64::NAN, 1.0], &goal, &config, 7), Err(PlannerError::NonFinite { .. })));
+    }
+
+    /// Issue 12: the plan may not depend on machine load. The second run has a thread beside
+    /// it that burns a core for its whole duration (on a shared 2-core machine that also
+    /// preempts the planner); a search bounded by a clock would cut the busy run short and
+    /// return a different tree. Bit-identical waypoints, cost and node count are required.
+    #[test]
+    fn rrt_star_gives_the_same_path_under_a_loaded_cpu() {
+        use std::sync::Arc;
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let nav = wall_with_gap();
+        let goal = Goal::new(&nav, GoalShape::Annulus { centre: [5.0, 1.0], r_in: 0.0, r_out: 0.2 }, None).unwrap();
+        // Seven times the default iterations (tens of milliseconds), so the run is long enough
+        // to be preempted while the burner runs.
+        let config = RrtStarConfig { max_iterations: 20_000, ..RrtStarConfig::default() };
+        let quiet = rrt_star(&nav, [1.0, 1.0], &goal, &config, 11).unwrap();
+
+        let (started, stop) = (Arc::new(AtomicBool::new(false)), Arc::new(AtomicBool::new(false)));
+        let burner = {
+            let (started, stop) = (started.clone(), stop.clone());
+            std::thread::spawn(move || {
+                let mut x = 1.0f64;
+                let mut spins = 0u64;
+                started.store(true, Ordering::SeqCst);
+                while !stop.load(Ordering::Relaxed) {
+                    for _ in 0..1000 {
+                        x = std::hint::black_box(x.mul_add(1.000_000_1, 1e-9).sqrt() + 1.0);
+                    }
+                    spins += 1;
+                }
+                (spins, x)
+            })
+        };
+        // The load is on before the second run starts and stays on until it has ended.
+        while !started.load(Ordering::SeqCst) {
+            std::thread::yield_now();
+        }
+        let busy = rrt_star(&nav, [1.0, 1.0], &goal, &config, 11);
+        stop.store(true, Ordering::Relaxed);
+        let (spins, _) = burner.join().expect("the burner thread ends");
+        let busy = busy.unwrap();
+        assert!(spins > 0, "the burner ran beside the planner");
+        assert_eq!(bits(&quiet), bits(&busy), "same seed, same waypoints under load");
+        assert_eq!((quiet.cost.to_bits(), quiet.nodes, quiet.iterations), (busy.cost.to_bits(), busy.nodes, busy.iterations));
+        assert_eq!(busy.iterations, 20_000);
+    }
+
+    #[test]
+    fn the_iteration_bound_ends_the_search_and_says_so() {
+        let nav = wall_with_gap();
+        let goal = Goal::new(&nav, GoalShape::Annulus { centre: [5.0, 1.0], r_in: 0.0, r_out: 0.2 }, None).unwrap();
+        // 20 steps of at most 1 m cannot go around the wall: the bound ends the search.
+        let short = RrtStarConfig { max_iterations: 20, ..RrtStarConfig::default() };
+        let err = rrt_star(&nav, [1.0, 1.0], &goal, &short, 7).unwrap_err();
+        let PlannerError::NoPathWithinIterations { iterations, nodes, goal_cells } = err else { panic!("{err}") };
+        assert_eq!(iterations, 20);
+        assert!(nodes <= 21 && goal_cells == goal.count, "{nodes} nodes, {goal_cells} goal cells");
+        let message = err.to_string();
+        assert!(message.contains("stopped by iterations after 20") && !message.contains("time"), "{message}");
+        assert_eq!(err.kind(), dataflow_api::messages::planning::PlanningFailureKind::GoalUnreachable);
+        // A goal behind a closed wall: the whole budget runs, then the same honest error.
+        let frame = nav.frame;
+        let closed = NavGrid::from_blocked(frame, (0..frame.len()).map(|i| (2.8..3.2).contains(&frame.cell_center(frame.cell_at(i))[0])).collect());
+        let goal = Goal::new(&closed, GoalShape::Annulus { centre: [5.0, 1.0], r_in: 0.0, r_out: 0.2 }, None).unwrap();
+        let config = RrtStarConfig { max_iterations: 500, ..RrtStarConfig::default() };
+        assert!(matches!(rrt_star(&closed, [1.0, 1.0], &goal, &config, 7), Err(PlannerError::NoPathWithinIterations { iterations: 500, .. })));
+    }
+
+    #[test]
+    fn a_time_budget_is_not_a_setting() {
+        let err = serde_json::from_value::<RrtStarConfig>(serde_json::json!({"max_time_ms": 500})).unwrap_err();
+        assert!(err.to_string().contains("max_time_ms"), "{err}");
+        assert!(RrtStarConfig { max_iterations: 0, ..RrtStarConfig::default() }.validate().is_err());
     }
 }
