@@ -24,7 +24,10 @@ from .world import World
 IK_POS_TOL_M = 0.01
 IK_RESTARTS = 8
 GRASP_CANDIDATES = 3
-PLAN_ACCEPT = 0.1  # worst waypoint score (m + deg/100) that accepts a grasp candidate
+# Worst waypoint score (m + deg/100) that accepts a grasp candidate: about IK_POS_TOL_M and
+# 2 deg. (It was 0.1, which accepted a plan 6 cm off a grasp once the can's free-yaw grasps
+# put three near-equal candidates first.)
+PLAN_ACCEPT = IK_POS_TOL_M + 0.02
 
 
 def base_for(world: World, step_index: int, kind: str = "good",
