@@ -118,12 +118,12 @@ fn json_goldens() {
             StepTruth {
                 object: "cabinet".into(), part: "handle".into(), primitive: "open_revolute".into(), approach_yaw: -1.5,
                 affordance_point: [0.5, 1.25, 0.7], object_pose: pose3(), grasps: vec![pose3()], motion: vec![pose3(), Pose3::IDENTITY],
-                free_axis_rotation: false, free_yaw: false, held: None, release: vec![],
+                free_axis_rotation: false, free_yaw: false, held: None, release: vec![], reference_base: None,
             },
             StepTruth {
                 object: "bin".into(), part: "opening".into(), primitive: "throw".into(), approach_yaw: 0.25,
                 affordance_point: [1.0, 1.5, 0.625], object_pose: Pose3::IDENTITY, grasps: vec![], motion: vec![],
-                free_axis_rotation: false, free_yaw: true, held: Some("can".into()), release: vec![pose3(), Pose3::IDENTITY],
+                free_axis_rotation: false, free_yaw: true, held: Some("can".into()), release: vec![pose3(), Pose3::IDENTITY], reference_base: Some(Pose2 { x: 0.5, y: 1.25, yaw: -2.5 }),
             },
         ],
         objects: vec![

@@ -642,6 +642,7 @@ mod tests {
                 free_yaw: i > 0,
                 held: (i > 0).then(|| objects[0].to_string()),
                 release: if i == 0 { vec![] } else { vec![POSE, POSE] },
+                reference_base: None,
             })
             .collect();
         let objects = vec![ObjectGeometry { name: objects[0].to_string(), pose: POSE, movable: true, parts: vec![], articulation: None }];

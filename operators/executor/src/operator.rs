@@ -534,7 +534,7 @@ mod tests {
             free_axis_rotation: false,
             free_yaw: false,
             held: None,
-            release: vec![],
+            release: vec![], reference_base: None,
         };
         GroundTruth { task: "open_cabinet".into(), trial: 0, steps: vec![step], objects: vec![], judge: dataflow_api::messages::sim::JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 } }
     }

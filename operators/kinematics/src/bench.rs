@@ -12,7 +12,7 @@ use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 use serde::Deserialize;
 
-use crate::collision::{CollisionConfig, CollisionModel, GridObstacles, Scene, SceneBox};
+use crate::collision::{CollisionConfig, CollisionModel};
 use crate::ik::{IkConfig, IkSolver, IkTarget, default_tip_from_tool, thread_cpu_ns};
 use crate::model::{RobotModel, find_tiago_urdf};
 
@@ -114,17 +114,27 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
             }
         }
     }
-    let grid = dataflow_api::messages::sensor::OccupancyGrid { width: w as u32, height: h as u32, resolution: res as f32, origin_x: -2.0, origin_y: -2.0, cells, heights: None };
-    let scene = Scene {
-        grid: Some(GridObstacles::from_grid(&grid, 0.75, false, &[])?),
-        boxes: vec![SceneBox { name: "box".into(), world_from_box: Isometry3::translation(0.5, 0.4, 1.0), half_extents: [0.1, 0.1, 0.1] }],
+    let heights = cells.iter().map(|&c| if c == 100 { 0.75 } else { 0.0 }).collect();
+    let grid = dataflow_api::messages::sensor::OccupancyGrid { width: w as u32, height: h as u32, resolution: res as f32, origin_x: -2.0, origin_y: -2.0, cells, heights: Some(heights) };
+    use dataflow_api::messages::sim::{JudgeSettings, ObjectGeometry, PartGeometry, PrimitiveShape};
+    let boxed = ObjectGeometry {
+        name: "box".into(),
+        pose: dataflow_api::messages::sensor::Pose3 { translation: [0.5, 0.4, 0.9], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] },
+        movable: false,
+        parts: vec![PartGeometry { name: "box".into(), shape: PrimitiveShape::Box, size: [0.2, 0.2, 0.2], pose: dataflow_api::messages::sensor::Pose3 { translation: [0.5, 0.4, 1.0], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] } }],
+        articulation: None,
     };
+    let judge = JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 };
+    let far = Isometry3::translation(9.0, 9.0, 0.0);
+    let world = crate::scene::World::build(Some(&grid), &[boxed], &judge, None, "none", &far, &[], &crate::scene::SceneSettings::default())?;
+    let situation = crate::scene::Situation::default();
     let configs: Vec<Vec<f64>> = (0..p.collision_checks).map(|_| random_q(&mut rng)).collect();
     let world_from_base = Isometry3::identity();
     let (t0, c0) = (Instant::now(), thread_cpu_ns());
     let mut colliding = 0usize;
     for q in &configs {
-        colliding += collision.check(&model, q, &world_from_base, &scene).is_some() as usize;
+        let tool = world_from_base * solver.fk_tool(q);
+        colliding += collision.check_world(&model, q, &world_from_base, &tool, &world, &situation, true).is_some() as usize;
     }
     let cpu_secs = (thread_cpu_ns() - c0) as f64 / 1e9;
     let secs = t0.elapsed().as_secs_f64();

@@ -20,14 +20,13 @@
 //! (MoveIt's "always in collision" rule). Pairs are per collision element, so disabling the
 //! palm against the torso core leaves it checked against the shoulder shells and the base.
 //!
-//! **Scene.** Occupied occupancy-grid cells as boxes from the floor to `grid_obstacle_height_m`
-//! (the grid carries no heights), minus discs around the targets (the hand must touch the
-//! target part, which the grid marks occupied like any obstacle), plus object boxes when given.
+//! **World.** [`crate::scene::World`]: the obstacle map's columns at their heights, the task's
+//! objects modelled exactly, the held object; [`CollisionModel::check_world`] tests the arm
+//! (and the held object) against it with the judge's margin, then the robot against itself.
 //!
 //! **Math boundary.** parry3d 0.31 is built on glam f32 (`glamx`); the kinematics is nalgebra
 //! f64. [`to_parry_pose`] is the one conversion.
 
-use dataflow_api::geometry::{Cell, GridFrame};
 use nalgebra::Isometry3;
 use parry3d::bounding_volume::{Aabb, BoundingVolume};
 use parry3d::math::{Pose, Vec3};
@@ -40,6 +39,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::ModelError;
 use crate::mesh;
 use crate::model::{Anchor, RobotModel, origin_to_iso};
+use crate::scene::{self, Situation, World};
 
 /// The one nalgebra (f64) -> parry/glam (f32) conversion.
 pub fn to_parry_pose(iso: &Isometry3<f64>) -> Pose {
@@ -71,6 +71,9 @@ pub struct CollisionConfig {
     /// keep the real parts apart; the hull overlaps in about 1% of random poses, typically
     /// with arm_left_6_joint near a limit, as in door-opening arcs).
     pub disabled_pairs: Vec<(String, String)>,
+    /// Links that may touch the object being grasped, held or just released (the judge's
+    /// `HAND_LINK_PATTERN` in `sim_bridge/robot.py`): exact names, or prefixes ending in `_`.
+    pub hand_links: Vec<String>,
     /// Random configurations used to find always-colliding pairs.
     pub acm_samples: u32,
     /// Fraction of samples at which a pair counts as always colliding.
@@ -87,6 +90,7 @@ impl Default for CollisionConfig {
             excluded_links: vec!["hand_left_safety_box".into(), "hand_right_safety_box".into()],
             default_configurations: vec![vec![0.0; 8], vec![0.15, 0.2, -1.17, -0.2, 1.94, -1.57, 1.37, 0.0]],
             disabled_pairs: vec![("arm_left_tool_link".into(), "arm_left_5_link".into())],
+            hand_links: vec!["arm_left_7_link".into(), "arm_left_tool_link".into(), "wrist_left_".into(), "hand_left_".into()],
             acm_samples: 200,
             acm_always_fraction: 0.95,
             acm_seed: 7,
@@ -102,66 +106,8 @@ pub struct CollisionLink {
     /// Anchor frame -> shape frame, and the shape.
     pub shapes: Vec<(Isometry3<f64>, SharedShape)>,
     pub is_arm: bool,
-}
-
-/// A box in the scene.
-#[derive(Debug, Clone)]
-pub struct SceneBox {
-    pub name: String,
-    pub world_from_box: Isometry3<f64>,
-    pub half_extents: [f64; 3],
-}
-
-/// Occupied cells of a world-aligned grid as boxes `[0, height_m]`. Cell geometry comes from
-/// `dataflow_api::geometry::GridFrame` (the one place for world <-> cell conversions).
-#[derive(Debug, Clone)]
-pub struct GridObstacles {
-    pub frame: GridFrame,
-    pub width: usize,
-    pub height: usize,
-    /// Row-major (rows in increasing y), true = obstacle.
-    pub occupied: Vec<bool>,
-    pub height_m: f64,
-}
-
-impl GridObstacles {
-    /// From an occupancy grid: cells == 100 (and 255 if `unknown_is_obstacle`) are obstacles,
-    /// except those whose centre lies within a disc of `keep_free` (centre xy, radius).
-    pub fn from_grid(grid: &dataflow_api::messages::sensor::OccupancyGrid, height_m: f64, unknown_is_obstacle: bool, keep_free: &[([f64; 2], f64)]) -> Result<GridObstacles, String> {
-        let frame = GridFrame::of(grid);
-        let (w, h) = (grid.width as usize, grid.height as usize);
-        if grid.cells.len() != frame.len() {
-            return Err(format!("occupancy grid has {} cells for {w}x{h}", grid.cells.len()));
-        }
-        if !frame.is_valid() {
-            return Err("occupancy grid resolution/origin not finite and positive".into());
-        }
-        if !(height_m.is_finite() && height_m > 0.0) {
-            return Err(format!("obstacle height {height_m} must be finite and > 0"));
-        }
-        let mut occupied = Vec::with_capacity(w * h);
-        for row in 0..h {
-            for col in 0..w {
-                let c = grid.cells[row * w + col];
-                let mut occ = c == dataflow_api::messages::sensor::CELL_OCCUPIED || (unknown_is_obstacle && c == dataflow_api::messages::sensor::CELL_UNKNOWN);
-                if occ {
-                    let [x, y] = frame.cell_center(Cell { col: col as u32, row: row as u32 });
-                    if keep_free.iter().any(|(p, r)| (x - p[0]).hypot(y - p[1]) <= *r) {
-                        occ = false;
-                    }
-                }
-                occupied.push(occ);
-            }
-        }
-        Ok(GridObstacles { frame, width: w, height: h, occupied, height_m })
-    }
-}
-
-/// What the arm is checked against.
-#[derive(Debug, Clone, Default)]
-pub struct Scene {
-    pub grid: Option<GridObstacles>,
-    pub boxes: Vec<SceneBox>,
+    /// A hand link (see [`CollisionConfig::hand_links`]).
+    pub is_hand: bool,
 }
 
 /// A collision found.
@@ -282,7 +228,8 @@ impl CollisionModel {
                 let anchor_from_shape = placed.anchor_from_link * origin_to_iso(&c.origin);
                 let shapes = geometry_shapes(&c.geometry, &placed.name, model)?.into_iter().map(|shape| (anchor_from_shape, shape)).collect();
                 let name = if ul.collision.len() > 1 { format!("{}#{i}", placed.name) } else { placed.name.clone() };
-                links.push(CollisionLink { name, anchor: placed.anchor, shapes, is_arm });
+                let is_hand = is_arm && config.hand_links.iter().any(|h| if h.ends_with('_') { placed.name.starts_with(h.as_str()) } else { placed.name == *h });
+                links.push(CollisionLink { name, anchor: placed.anchor, shapes, is_arm, is_hand });
             }
         }
         let arm_links: Vec<usize> = (0..links.len()).filter(|&i| links[i].is_arm).collect();
@@ -411,64 +358,68 @@ impl CollisionModel {
         self.pairs.iter().filter(|&&(a, b)| self.pair_intersects(a, b)).map(|&(a, b)| (self.links[a].name.clone(), self.links[b].name.clone())).collect()
     }
 
-    pub fn check(&mut self, model: &RobotModel, q: &[f64], world_from_base: &Isometry3<f64>, scene: &Scene) -> Option<Contact> {
+    /// Checks joint vector `q` with the base at `world_from_base` against `world` in
+    /// `situation` (`tool` = `world_from_tool` at `q`, which moves the held object and a held
+    /// door), and against itself when `self_collision`. Returns the first contact: the arm
+    /// against the map's columns, then against the objects, the held object against both, then
+    /// the robot against itself.
+    #[allow(clippy::too_many_arguments)] // the configuration, where it stands, and what it may touch
+    pub fn check_world(&mut self, model: &RobotModel, q: &[f64], world_from_base: &Isometry3<f64>, tool: &Isometry3<f64>, world: &World, situation: &Situation, self_collision: bool) -> Option<Contact> {
         let mut frames = [Isometry3::identity(); 16];
         let frames = &mut frames[..model.dof()];
         model.chain_frames(q, frames);
         self.place(frames, world_from_base);
-        for b in &scene.boxes {
-            let shape = Cuboid::new(Vec3::new(b.half_extents[0] as f32, b.half_extents[1] as f32, b.half_extents[2] as f32));
-            let pose = to_parry_pose(&b.world_from_box);
-            let aabb = shape.compute_aabb(&pose);
+        let tol = world.tolerance;
+        if let Some(columns) = &world.columns {
             for &a in &self.arm_links {
-                if self.link_hits(a, &pose, &shape, &aabb) {
-                    return Some(Contact { link: self.links[a].name.clone(), other: format!("object {}", b.name), self_collision: false });
-                }
-            }
-        }
-        if let Some(g) = &scene.grid {
-            let res = g.frame.resolution;
-            let cell = Cuboid::new(Vec3::new(res as f32 / 2.0, res as f32 / 2.0, g.height_m as f32 / 2.0));
-            // Inclusive cell range under an AABB, None when it misses the grid or is above the boxes.
-            let range = |bb: &Aabb| -> Option<(usize, usize, usize, usize)> {
-                if bb.mins.z as f64 > g.height_m || g.width == 0 || g.height == 0 {
-                    return None;
-                }
-                let (c0, r0) = g.frame.cell_coords(bb.mins.x as f64, bb.mins.y as f64);
-                let (c1, r1) = g.frame.cell_coords(bb.maxs.x as f64, bb.maxs.y as f64);
-                if c1 < 0 || r1 < 0 || c0 >= g.width as i64 || r0 >= g.height as i64 {
-                    return None;
-                }
-                Some((c0.max(0) as usize, r0.max(0) as usize, (c1 as usize).min(g.width - 1), (r1 as usize).min(g.height - 1)))
-            };
-            let any_occupied = |(c0, r0, c1, r1): (usize, usize, usize, usize)| (r0..=r1).any(|row| g.occupied[row * g.width + c0..=row * g.width + c1].iter().any(|&o| o));
-            let mut anchor_clear = vec![false; self.anchor_aabb.len()];
-            for (i, bb) in self.anchor_aabb.iter().enumerate() {
-                anchor_clear[i] = range(bb).is_none_or(|r| !any_occupied(r));
-            }
-            for &a in &self.arm_links {
-                if anchor_clear[self.anchor_of[a]] {
-                    continue;
-                }
-                let Some((c0, r0, c1, r1)) = range(&self.link_aabb[a]) else { continue };
-                for row in r0..=r1 {
-                    for col in c0..=c1 {
-                        if !g.occupied[row * g.width + col] {
-                            continue;
-                        }
-                        let [x, y] = g.frame.cell_center(Cell { col: col as u32, row: row as u32 });
-                        let pose = to_parry_pose(&Isometry3::translation(x, y, g.height_m / 2.0));
-                        let aabb = cell.compute_aabb(&pose);
-                        if self.link_hits(a, &pose, &cell, &aabb) {
-                            return Some(Contact { link: self.links[a].name.clone(), other: format!("grid cell ({col}, {row})"), self_collision: false });
-                        }
+                for i in scene::cells_under(columns, &self.link_aabb[a], tol, tol) {
+                    let (cuboid, pose) = scene::column_solid(columns, i, tol, tol);
+                    let aabb = cuboid.compute_aabb(&pose);
+                    if self.link_hits(a, &pose, &cuboid, &aabb) {
+                        let c = columns.frame.cell_at(i);
+                        return Some(Contact { link: self.links[a].name.clone(), other: format!("grid cell ({}, {}) to {:.2} m", c.col, c.row, columns.top[i]), self_collision: false });
                     }
                 }
             }
         }
-        for &(a, b) in &self.pairs {
-            if self.pair_intersects(a, b) {
-                return Some(Contact { link: self.links[a].name.clone(), other: self.links[b].name.clone(), self_collision: true });
+        let placed = scene::place_objects(world, situation, tool, true);
+        for &a in &self.arm_links {
+            let hand = self.links[a].is_hand;
+            for (o, p) in &placed {
+                if hand && situation.hand_may_touch.contains(o) {
+                    continue;
+                }
+                if self.link_hits(a, &p.pose, p.solid.shape.as_ref(), &p.aabb) {
+                    return Some(Contact { link: self.links[a].name.clone(), other: format!("object {} ({})", world.objects[*o].name, p.solid.part), self_collision: false });
+                }
+            }
+        }
+        if situation.holding && world.held.is_some() {
+            let held = scene::place_held(world, tool);
+            let name = &world.objects[world.held.as_ref().expect("checked").object].name;
+            let exact = scene::place_objects(world, situation, tool, false);
+            for h in &held {
+                if let Some(columns) = &world.columns {
+                    for i in scene::cells_under(columns, &h.aabb, 0.0, 0.0) {
+                        let (cuboid, pose) = scene::column_solid(columns, i, 0.0, 0.0);
+                        if intersection_test(&h.pose, h.solid.shape.as_ref(), &pose, &cuboid).is_ok_and(|r| r.intersecting) {
+                            let c = columns.frame.cell_at(i);
+                            return Some(Contact { link: format!("held {name}"), other: format!("grid cell ({}, {}) to {:.2} m", c.col, c.row, columns.top[i]), self_collision: false });
+                        }
+                    }
+                }
+                for (o, p) in &exact {
+                    if h.aabb.intersects(&p.aabb) && intersection_test(&h.pose, h.solid.shape.as_ref(), &p.pose, p.solid.shape.as_ref()).is_ok_and(|r| r.intersecting) {
+                        return Some(Contact { link: format!("held {name}"), other: format!("object {} ({})", world.objects[*o].name, p.solid.part), self_collision: false });
+                    }
+                }
+            }
+        }
+        if self_collision {
+            for &(a, b) in &self.pairs {
+                if self.pair_intersects(a, b) {
+                    return Some(Contact { link: self.links[a].name.clone(), other: self.links[b].name.clone(), self_collision: true });
+                }
             }
         }
         None

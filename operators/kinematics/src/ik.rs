@@ -25,7 +25,10 @@ pub struct IkConfig {
     pub rotation_tolerance_rad: f64,
     /// Time budget for one solve including restarts, microseconds of this thread's CPU time
     /// (not wall time: on a shared machine preemption would otherwise fail solves at random).
-    pub time_budget_us: u64,
+    /// `None`: attempts only, so a solve depends only on its inputs and seed, never on the
+    /// machine's speed or load (the validator's setting; the benchmark compares against
+    /// TRAC-IK's 5 ms budget).
+    pub time_budget_us: Option<u64>,
     /// Attempts (first from the seed, then random restarts) before giving up; with the budget
     /// not reached first, a solve depends only on the seed and the call order.
     pub max_attempts: u32,
@@ -45,7 +48,7 @@ impl Default for IkConfig {
         IkConfig {
             position_tolerance_m: 0.005,
             rotation_tolerance_rad: 5f64.to_radians(),
-            time_budget_us: 5_000,
+            time_budget_us: Some(5_000),
             max_attempts: 200,
             max_iterations_per_attempt: 60,
             rotation_weight_m_per_rad: 0.2,
@@ -176,8 +179,8 @@ impl IkSolver {
 
     /// Solves for `target`, starting from `seed` (then random restarts), within the time budget.
     pub fn solve(&mut self, target: &IkTarget, seed: &[f64]) -> Result<IkSolution, IkError> {
-        let start = thread_cpu_us();
-        let budget = self.config.time_budget_us;
+        let budget = self.config.time_budget_us.unwrap_or(u64::MAX);
+        let start = if budget == u64::MAX { 0 } else { thread_cpu_us() };
         let t = target.base_from_tool;
         if !(t.translation.vector.iter().all(|v| v.is_finite()) && t.rotation.coords.iter().all(|v| v.is_finite())) {
             return Err(IkError::InvalidTarget("pose has non-finite entries".into()));
@@ -201,7 +204,7 @@ impl IkSolver {
             if best.as_ref().is_none_or(|b| eval.cost < b.0) {
                 best = Some((eval.cost, eval.pos, eval.rot, pinned));
             }
-            if thread_cpu_us().saturating_sub(start) >= budget || attempts >= self.config.max_attempts {
+            if (budget != u64::MAX && thread_cpu_us().saturating_sub(start) >= budget) || attempts >= self.config.max_attempts {
                 let (_, pos, rot, pinned) = best.expect("one attempt ran");
                 return Err(if pinned.is_empty() {
                     IkError::NoConvergence { position_error_m: pos, rotation_error_rad: rot, attempts }
@@ -211,6 +214,49 @@ impl IkSolver {
             }
             q = self.random_q();
         }
+    }
+
+    /// Solves for `target` near `seed`, keeping its branch: the first attempt from `seed`, then
+    /// up to `restarts` attempts from `seed` perturbed uniformly by at most `spread` per joint
+    /// (radians, metres for the torso; clamped to the limits), no global restarts. A solution
+    /// is accepted only if no joint is more than `max_step` from `seed`; among accepted ones the
+    /// first is returned (attempts are in a fixed order from the solver's seeded generator).
+    pub fn solve_near(&mut self, target: &IkTarget, seed: &[f64], restarts: u32, spread: f64, max_step: f64) -> Result<IkSolution, IkError> {
+        let t = target.base_from_tool;
+        if !(t.translation.vector.iter().all(|v| v.is_finite()) && t.rotation.coords.iter().all(|v| v.is_finite())) {
+            return Err(IkError::InvalidTarget("pose has non-finite entries".into()));
+        }
+        if seed.len() != self.model.dof() || seed.iter().any(|v| !v.is_finite()) {
+            return Err(IkError::InvalidSeed(format!("{} finite values needed, got {:?}", self.model.dof(), seed)));
+        }
+        let p_tip = (t * self.tip_from_tool.inverse()).translation.vector;
+        self.maybe_reachable(&p_tip)?;
+        let clamped: Vec<f64> = seed.iter().zip(self.lower.iter().zip(&self.upper)).map(|(v, (l, u))| v.clamp(*l, *u)).collect();
+        let mut iterations = 0u32;
+        let mut best: Option<(f64, f64, f64, Vec<String>)> = None;
+        let mut q = clamped.clone();
+        for attempt in 0..=restarts {
+            if attempt > 0 {
+                for k in 0..q.len() {
+                    let d = self.rng.random_range(-spread..=spread);
+                    q[k] = (clamped[k] + d).clamp(self.lower[k], self.upper[k]);
+                }
+            }
+            let (done, eval, pinned) = self.attempt(target, &mut q, &mut iterations, 0, u64::MAX);
+            let jump = q.iter().zip(&clamped).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            if done && jump <= max_step {
+                return Ok(IkSolution { q, position_error_m: eval.pos, rotation_error_rad: eval.rot, attempts: attempt + 1, iterations });
+            }
+            if best.as_ref().is_none_or(|b| eval.cost < b.0) {
+                best = Some((eval.cost, eval.pos, eval.rot, if done { Vec::new() } else { pinned }));
+            }
+        }
+        let (_, pos, rot, pinned) = best.expect("one attempt ran");
+        Err(if pinned.is_empty() {
+            IkError::NoConvergence { position_error_m: pos, rotation_error_rad: rot, attempts: restarts + 1 }
+        } else {
+            IkError::JointLimits { joints: pinned, position_error_m: pos, rotation_error_rad: rot, attempts: restarts + 1 }
+        })
     }
 
     fn evaluate(&mut self, target: &IkTarget, q: &[f64]) -> Eval {
@@ -247,7 +293,7 @@ impl IkSolver {
             } else if it >= self.config.max_iterations_per_attempt {
                 break;
             }
-            if it % 8 == 7 && thread_cpu_us().saturating_sub(start) >= budget {
+            if budget != u64::MAX && it % 8 == 7 && thread_cpu_us().saturating_sub(start) >= budget {
                 break;
             }
             *iterations += 1;

@@ -30,6 +30,7 @@ pub mod mesh;
 pub mod model;
 pub mod operators;
 pub mod reachability;
+pub mod scene;
 pub mod validator;
 
 use dataflow_api::Registry;

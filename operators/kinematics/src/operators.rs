@@ -1,16 +1,15 @@
 //! Thin `Operator` impls around [`Validator`] and [`Reachability`].
 //!
-//! * `ik-validator`: inputs `base_pose` (Pose2), `ground_truth` (GroundTruth), `occupancy`
-//!   (OccupancyGrid); output `result` (ValidationResult). Keeps the latest ground truth and
-//!   grid; each base pose is validated once both are there (earlier ones wait, in order).
+//! * `ik-validator`: inputs `request` (ValidationRequest) and `occupancy` (OccupancyGrid, the
+//!   obstacle map with heights; the latest is kept); output `result` (ValidationResult, echoing
+//!   the request's id). Requests that arrive before the first map wait, in order.
 //! * `ik-reachability`: input `query` (ReachabilityQuery), plus `occupancy` when
 //!   `use_occupancy` is set; output `result` (ReachabilityResult). A new grid clears the cache.
 
 use std::collections::VecDeque;
 
-use dataflow_api::messages::kinematics::{ReachabilityQuery, ReachabilityResult, ValidationResult};
-use dataflow_api::messages::sensor::{OccupancyGrid, Pose2};
-use dataflow_api::messages::sim::GroundTruth;
+use dataflow_api::messages::kinematics::{ReachabilityQuery, ReachabilityResult, ValidationRequest, ValidationResult};
+use dataflow_api::messages::sensor::OccupancyGrid;
 use dataflow_api::operator::{ConfigError, parse_config};
 use dataflow_api::{Context, Flow, Message, Operator, OperatorDescriptor, OperatorError, PortSpec, Ports, Received, Registry};
 use serde::{Deserialize, Serialize};
@@ -22,7 +21,7 @@ use crate::validator::{Validator, ValidatorConfig};
 pub fn register(registry: &mut Registry) {
     registry.add(OperatorDescriptor {
         name: "ik-validator",
-        summary: "TIAGo++ torso + left arm IK validator: base pose + ground truth + occupancy -> collision-checked trajectory or the first failing reason",
+        summary: "TIAGo++ torso + left arm IK validator: validation request (base pose, step, objects, arm start, held object) + obstacle map with heights -> a trajectory the simulator executes without contact, or the first failing reason",
         ports: validator_ports,
         build: build_validator,
     });
@@ -37,11 +36,7 @@ pub fn register(registry: &mut Registry) {
 fn validator_ports(config: &serde_json::Value) -> Result<Ports, ConfigError> {
     let _: ValidatorConfig = parse_config(config)?;
     Ok(Ports {
-        inputs: vec![
-            PortSpec::new("base_pose", &<Pose2 as Message>::KIND),
-            PortSpec::new("ground_truth", &<GroundTruth as Message>::KIND),
-            PortSpec::new("occupancy", &<OccupancyGrid as Message>::KIND),
-        ],
+        inputs: vec![PortSpec::new("request", &<ValidationRequest as Message>::KIND), PortSpec::new("occupancy", &<OccupancyGrid as Message>::KIND)],
         outputs: vec![PortSpec::new("result", &<ValidationResult as Message>::KIND)],
     })
 }
@@ -49,37 +44,25 @@ fn validator_ports(config: &serde_json::Value) -> Result<Ports, ConfigError> {
 fn build_validator(config: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
     let config: ValidatorConfig = parse_config(config)?;
     let validator = Validator::new(config).map_err(|e| ConfigError(e.to_string()))?;
-    Ok(Box::new(IkValidatorOp { validator, truth: None, grid: None, pending: VecDeque::new() }))
+    Ok(Box::new(IkValidatorOp::new(validator)))
 }
 
 /// The `ik-validator` operator.
 pub struct IkValidatorOp {
     pub validator: Validator,
-    truth: Option<GroundTruth>,
     grid: Option<OccupancyGrid>,
-    pending: VecDeque<Pose2>,
+    pending: VecDeque<ValidationRequest>,
 }
 
 impl IkValidatorOp {
     pub fn new(validator: Validator) -> Self {
-        IkValidatorOp { validator, truth: None, grid: None, pending: VecDeque::new() }
+        IkValidatorOp { validator, grid: None, pending: VecDeque::new() }
     }
 
     fn drain(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
-        let (Some(truth), Some(grid)) = (&self.truth, &self.grid) else { return Ok(()) };
-        let step_index = self.validator.config.step;
-        while let Some(pose) = self.pending.pop_front() {
-            let result = match truth.steps.get(step_index as usize) {
-                Some(step) => self.validator.validate(&pose, step_index, step, Some(grid), Vec::new()),
-                None => {
-                    return Err(OperatorError::failed(format!(
-                        "ground truth of `{}` trial {} has {} steps; configured step {step_index} does not exist",
-                        truth.task,
-                        truth.trial,
-                        truth.steps.len()
-                    )));
-                }
-            };
+        let Some(grid) = &self.grid else { return Ok(()) };
+        while let Some(request) = self.pending.pop_front() {
+            let result = self.validator.validate(&request, Some(grid));
             ctx.send("result", &result)?;
         }
         Ok(())
@@ -89,8 +72,7 @@ impl IkValidatorOp {
 impl Operator for IkValidatorOp {
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         match msg.input {
-            "base_pose" => self.pending.push_back(msg.decode()?),
-            "ground_truth" => self.truth = Some(msg.decode()?),
+            "request" => self.pending.push_back(msg.decode()?),
             "occupancy" => self.grid = Some(msg.decode()?),
             other => return Err(OperatorError::failed(format!("ik-validator has no input `{other}`"))),
         }
@@ -100,8 +82,7 @@ impl Operator for IkValidatorOp {
 
     fn on_upstream_closed(&mut self, _ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         if !self.pending.is_empty() {
-            let missing: Vec<&str> = [("ground_truth", self.truth.is_none()), ("occupancy", self.grid.is_none())].into_iter().filter(|(_, m)| *m).map(|(n, _)| n).collect();
-            return Err(OperatorError::failed(format!("{} base pose(s) never validated: no {} arrived before the inputs ended", self.pending.len(), missing.join(" / "))));
+            return Err(OperatorError::failed(format!("{} validation request(s) never answered: no occupancy grid arrived before the inputs ended", self.pending.len())));
         }
         Ok(Flow::Finish)
     }
@@ -112,9 +93,9 @@ impl Operator for IkValidatorOp {
 #[serde(deny_unknown_fields, default)]
 pub struct ReachabilityConfig {
     /// Model and IK settings. Default: the validator's, with 6 IK attempts per base pose (about
-    /// 0.3 ms at most; the 5 ms budget is a safety net, so answers do not depend on the
-    /// machine's speed): a query tries thousands of poses, and poses inside the reach bound whose
-    /// orientation is infeasible would otherwise each spend the validator's 100 attempts.
+    /// 0.3 ms at most; no time budget, so answers do not depend on the machine's speed): a
+    /// query tries thousands of poses, and poses inside the reach bound whose orientation is
+    /// infeasible would otherwise each spend the validator's 100 attempts.
     pub model: ValidatorConfig,
     /// Check solutions against an `occupancy` input too (queries wait for the first grid).
     pub use_occupancy: bool,
@@ -123,7 +104,7 @@ pub struct ReachabilityConfig {
 impl Default for ReachabilityConfig {
     fn default() -> Self {
         let mut model = ValidatorConfig::default();
-        model.ik.time_budget_us = 5_000;
+        model.ik.time_budget_us = None;
         model.ik.max_attempts = 6;
         ReachabilityConfig { model, use_occupancy: false }
     }

@@ -12,7 +12,11 @@ use std::collections::HashMap;
 use dataflow_api::messages::kinematics::{ReachabilityCell, ReachabilityQuery, ReachabilityResult, ValidationFailureKind};
 use dataflow_api::messages::sensor::{OccupancyGrid, Pose2};
 
+use dataflow_api::messages::sim::JudgeSettings;
+use nalgebra::Isometry3;
+
 use crate::ik::{IkError, IkTarget};
+use crate::scene::{Situation, World};
 use crate::validator::{Validator, pose2_to_iso, pose3_to_iso};
 
 /// Why a query cannot be answered.
@@ -66,7 +70,12 @@ impl Reachability {
         if cells_total > MAX_CELLS {
             return Err(QueryError::Invalid(format!("{cells_total} base poses requested, at most {MAX_CELLS}")));
         }
-        let scene = self.validator.scene_for(grid, &[world_from_grasp], Vec::new()).map_err(QueryError::Invalid)?;
+        // The map's columns, with the cells around the grasp cleared (the grasped part's own
+        // cells: the query knows no object models); the judge's default tolerance.
+        let judge = JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 };
+        let floor = Isometry3::translation(world_from_grasp.translation.x, world_from_grasp.translation.y, 0.0);
+        let world = World::build(grid, &[], &judge, None, "", &floor, &[world_from_grasp], &self.validator.config.scene).map_err(QueryError::Invalid)?;
+        let situation = Situation::default();
         let seed = self.validator.mid_range();
         self.validator.solver.reseed(dataflow_api::operator::mix_seed(self.validator.config.seed, &key));
         let mut cells = Vec::with_capacity(cells_total);
@@ -83,7 +92,8 @@ impl Reachability {
                     let target = IkTarget { base_from_tool: world_from_base.inverse() * world_from_grasp, free_axis_rotation: q.free_axis_rotation };
                     let reason = match self.validator.solver.solve(&target, &seed) {
                         Ok(sol) => {
-                            if self.validator.collision.check(&self.validator.solver.model, &sol.q, &world_from_base, &scene).is_some() {
+                            let tool = world_from_base * self.validator.solver.fk_tool(&sol.q);
+                            if self.validator.collision.check_world(&self.validator.solver.model, &sol.q, &world_from_base, &tool, &world, &situation, true).is_some() {
                                 Some(ValidationFailureKind::Collision)
                             } else {
                                 None

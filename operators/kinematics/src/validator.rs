@@ -1,29 +1,47 @@
-//! The pure core of the `ik-validator`: for a base pose and a task step's ground truth
-//! (grasps G_t, the primitive's motion), a collision-checked joint trajectory or the first
-//! failing reason.
+//! The pure core of the `ik-validator`: for a [`ValidationRequest`] (a base pose, a task step's
+//! ground truth, the objects the steps act on, where the arm starts and what the hand holds)
+//! and the obstacle map, a collision-checked joint trajectory the simulator will execute, or
+//! the first failing reason.
 //!
-//! For each grasp of G_t in order: pre-grasp (the grasp backed off `pregrasp_distance_m` along
-//! its approach axis, gripper open), the grasp (gripper close and attach the object on arrival),
-//! then every motion pose; approach and motion densified (see `max_cartesian_step_m`). IK for the first waypoint starts from `start_configuration` (the simulator's tucked
-//! home) with restarts; each later waypoint is seeded with the previous solution, so the arm
-//! moves continuously. Every waypoint and the joint-space segments between consecutive
-//! waypoints (sampled every `interpolation_step`) are collision-checked, and with
-//! `check_start_segment` also the transit from the start to the pre-grasp. The first grasp that passes wins; if none
-//! does, the failure of the grasp that got furthest is reported. The trajectory's first
-//! waypoint is the pre-grasp: the executor moves the arm there from its current posture.
+//! **The motion.** A pick or an opening: pre-grasp (the grasp backed off `pregrasp_distance_m`
+//! along its approach, gripper open), the approach, the grasp (gripper close, attach), the
+//! primitive's motion (lift, door arc), and for a pick the carry: the hand drawn back over the
+//! base (`carry_distance_m`), so the robot can drive with the object. A place or a throw: the
+//! hand poses that put the held object (as it was grasped: `held.tool_from_object`) above the
+//! release point, backed off `pregrasp_distance_m` first, then at the release (gripper open,
+//! detach). Between key poses the tool moves in Cartesian steps of at most
+//! `max_cartesian_step_m` / `max_cartesian_step_rad`.
+//!
+//! **The search.** For each turn about the vertical (every `yaw_step_deg` when the step is
+//! `free_yaw`, nearest to facing the robot first), each grasp of G_t, and each IK branch of the
+//! first waypoint (up to `pregrasp_candidates` solutions from the start configuration and
+//! seeded restarts, most room to the joint limits first): every later waypoint is solved from
+//! the previous solution and must stay on its branch (no joint moves more than `max_joint_step`);
+//! when it does not, seeded restarts near the previous solution, then halving the Cartesian
+//! step, keep looking on the same branch before the branch is given up. The first complete,
+//! collision-free motion wins; otherwise the failure that got furthest is reported. Every
+//! bound is a count (attempts, restarts, halvings), never a time, so an answer depends only on
+//! the request and the seed.
+//!
+//! **The check** mirrors the simulator's judge (`sim_bridge/executor.py`): it moves the joints
+//! linearly from the start configuration through every waypoint in steps of at most the
+//! judge's `joint_step` and checks each configuration against [`crate::scene::World`] with the
+//! judge's contact tolerance; the robot's self-collision (which the judge does not model) is
+//! checked too, except on the transit from the start configuration to the first waypoint.
 
 use std::path::PathBuf;
 
-use dataflow_api::messages::kinematics::{ValidationFailure, ValidationFailureKind, ValidationResult};
+use dataflow_api::messages::kinematics::{HeldObject, ValidationFailure, ValidationFailureKind, ValidationRequest, ValidationResult};
 use dataflow_api::messages::sensor::{OccupancyGrid, Pose2, Pose3};
-use dataflow_api::messages::sim::{ArmTrajectory, ArmWaypoint, GripperAction, StepTruth};
+use dataflow_api::messages::sim::{ArmTrajectory, ArmWaypoint, GripperAction};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::collision::{CollisionConfig, CollisionModel, GridObstacles, Scene, SceneBox};
+use crate::collision::{CollisionConfig, CollisionModel, Contact};
 use crate::error::ModelError;
 use crate::ik::{IkConfig, IkError, IkSolver, IkTarget, default_tip_from_tool};
 use crate::model::{RobotModel, find_tiago_urdf};
+use crate::scene::{HeldSolids, SceneSettings, Situation, World};
 
 /// Where the model comes from and how the validator works. Defaults documented per field.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -33,50 +51,50 @@ pub struct ValidatorConfig {
     pub urdf_path: Option<PathBuf>,
     /// Repository root used to find the venv; default: from this crate's build location.
     pub repo_root: Option<PathBuf>,
+    /// IK settings. Default: 100 attempts, no time budget (answers depend only on the inputs).
     pub ik: IkConfig,
     pub collision: CollisionConfig,
+    /// How the obstacle map is read (see [`SceneSettings`]).
+    pub scene: SceneSettings,
     /// The tool frame (the task's grasp convention, z = approach) in the URDF grasp frame
     /// `hand_left_grasping_frame`. Default: the simulator's, see [`default_tip_from_tool`].
     pub grasp_frame_from_tool: Pose3,
-    /// Where the arm starts (chain order): the first IK seed, and the segment from it to the
-    /// pre-grasp is collision-checked. Default: the simulator's tucked home (torso 0.15 m).
+    /// Where the arm starts when a request does not say (chain order): the simulator's tucked
+    /// home (torso 0.15 m).
     pub start_configuration: Vec<f64>,
-    /// Also collision-check the joint-space segment from `start_configuration` to the
-    /// pre-grasp. Off by default: that transit is the executor's move, not part of the
-    /// trajectory, and a straight joint-space line out of the tucked home sweeps the modelled
-    /// fingers past the torso and neck hulls for most reaching poses (the simulator has no
-    /// finger bodies), which would refuse placements the simulator accepts.
-    pub check_start_segment: bool,
-    /// Back-off of the pre-grasp along the approach axis, metres.
+    /// Also check the robot's self-collision on the transit from the start configuration to the
+    /// first waypoint (the world is always checked there). Off by default: the judge does not
+    /// model self-collision, and a straight joint-space line out of the tucked home sweeps the
+    /// modelled fingers past the torso and neck hulls for most reaching poses.
+    pub check_start_self_collision: bool,
+    /// Back-off of the pre-grasp (and the pre-release) along the approach axis, metres.
     pub pregrasp_distance_m: f64,
-    /// Height of the boxes standing on occupied grid cells, metres. The grid has no heights:
-    /// 0.7 m is below typical table and counter tops (0.72-0.9 m), so reaching over a top is
-    /// allowed while walls and furniture bodies still block the arm. The simulator judges with
-    /// the true geometry.
-    pub grid_obstacle_height_m: f64,
-    /// Treat unknown grid cells (255) as obstacles.
-    pub unknown_is_obstacle: bool,
-    /// Grid cells within this radius (xy) of the step's target poses are not obstacles: the hand
-    /// must touch the target part, which the grid marks occupied like everything else.
-    pub target_clearance_radius_m: f64,
-    /// Largest joint change between collision-checked configurations of a segment (rad / m).
-    pub interpolation_step: f64,
-    /// Cartesian densification: consecutive targets (pre-grasp -> grasp -> motion poses) are
-    /// split so that the tool moves at most this far between waypoints (m), and
+    /// Cartesian densification: the tool moves at most this far between waypoints (m), and
     pub max_cartesian_step_m: f64,
     /// turns at most this much (rad). The executor interpolates joints linearly between
     /// waypoints; dense waypoints keep the hand on the commanded path (a door's arc).
     pub max_cartesian_step_rad: f64,
-    /// IK solutions tried for the pre-grasp (the first from `start_configuration`, the others
-    /// from seeded random joint vectors); the one farthest from the joint limits (smallest
-    /// normalised margin largest) is kept, so the grasp and the motion after it have room.
+    /// IK solutions of the first waypoint tried as starts of a branch (the first from the
+    /// start configuration, the others from seeded random restarts), most room to the joint
+    /// limits (the smallest normalised margin largest) first.
     pub pregrasp_candidates: u32,
     /// Largest change of any joint between consecutive waypoints (rad / m); a larger jump means
     /// IK switched to another branch, and the joint-space line between them would leave the path.
     pub max_joint_step: f64,
-    /// Which step of `GroundTruth::steps` to validate.
-    pub step: u32,
-    /// Seed of the IK restarts (mixed with the base pose, so a replay reproduces results).
+    /// Seeded restarts near the previous solution when a waypoint does not converge on its
+    /// branch from it.
+    pub tracking_restarts: u32,
+    /// Largest perturbation of a joint for those restarts (rad / m).
+    pub tracking_spread: f64,
+    /// How often a Cartesian step may be halved to keep a branch (2: down to a quarter).
+    pub tracking_halvings: u32,
+    /// Resolution of the turn about the vertical for `free_yaw` steps, degrees.
+    pub yaw_step_deg: f64,
+    /// After a pick, the hand is drawn back horizontally until the tool is at most this far
+    /// from the base's centre (m), keeping its height and orientation: the carry posture the
+    /// robot drives with. 0 disables the carry.
+    pub carry_distance_m: f64,
+    /// Seed of the IK restarts (mixed with the request, so a replay reproduces results).
     pub seed: u64,
 }
 
@@ -85,28 +103,31 @@ impl Default for ValidatorConfig {
         ValidatorConfig {
             urdf_path: None,
             repo_root: None,
-            // Attempts bind before time: a replay must reproduce the validator's answers, and
-            // a CPU-time budget depends on the machine. 100 attempts take about 2.5 ms; the
-            // 50 ms budget is only a safety net.
-            ik: IkConfig { max_attempts: 100, time_budget_us: 50_000, ..IkConfig::default() },
+            // Attempts, not time: a replay must reproduce the validator's answers, and a time
+            // budget depends on the machine and its load.
+            ik: IkConfig { max_attempts: 100, time_budget_us: None, ..IkConfig::default() },
             collision: CollisionConfig::default(),
+            scene: SceneSettings::default(),
             grasp_frame_from_tool: iso_to_pose3(&default_tip_from_tool()),
-            start_configuration: vec![0.15, 0.2, -1.17, -0.2, 1.94, -1.57, 1.37, 0.0],
-            check_start_segment: false,
+            start_configuration: HOME.to_vec(),
+            check_start_self_collision: false,
             pregrasp_distance_m: 0.10,
-            grid_obstacle_height_m: 0.7,
-            unknown_is_obstacle: false,
-            target_clearance_radius_m: 0.15,
-            interpolation_step: 0.05,
             max_cartesian_step_m: 0.02,
             max_cartesian_step_rad: 0.1,
             max_joint_step: 0.5,
             pregrasp_candidates: 8,
-            step: 0,
+            tracking_restarts: 8,
+            tracking_spread: 0.15,
+            tracking_halvings: 2,
+            yaw_step_deg: 15.0,
+            carry_distance_m: 0.45,
             seed: 0,
         }
     }
 }
+
+/// The simulator's tucked home (`sim_bridge/robot.py`: torso 0.15 m, TIAGo's home arm pose).
+pub const HOME: [f64; 8] = [0.15, 0.2, -1.17, -0.2, 1.94, -1.57, 1.37, 0.0];
 
 /// `Pose3` (wire) -> nalgebra.
 pub fn pose3_to_iso(p: &Pose3) -> Result<Isometry3<f64>, String> {
@@ -135,18 +156,64 @@ pub fn pose2_to_iso(p: &Pose2) -> Result<Isometry3<f64>, String> {
     Ok(Isometry3::from_parts(Translation3::new(p.x, p.y, 0.0), UnitQuaternion::from_euler_angles(0.0, 0.0, p.yaw)))
 }
 
-/// The kinematics + collision model and the validation logic.
-#[derive(Debug)]
-pub struct Validator {
-    pub config: ValidatorConfig,
-    pub solver: IkSolver,
-    pub collision: CollisionModel,
+/// Whether collisions decide the search (`Enforce`, the validator) or are only reported for a
+/// given motion (`Ignore`: plan by IK alone, then [`Validator::first_contact`]; the agreement
+/// benchmark executes such motions in the simulator whatever the verdict).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Collisions {
+    Enforce,
+    Ignore,
 }
 
-/// Internal failure with the waypoint it happened at.
+/// What happens on arrival at a waypoint (the judge's waypoint flags).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Event {
+    None,
+    /// Gripper open (the first waypoint of a pick or an opening).
+    Open,
+    /// Gripper close and attach the step's object.
+    Attach,
+    /// Gripper open and detach the held object.
+    Release,
+}
+
+/// A tool target of the motion (world frame) with its label and event.
+#[derive(Debug, Clone)]
+struct Target {
+    pose: Isometry3<f64>,
+    label: String,
+    event: Event,
+}
+
+/// A planned motion: joint vectors with their targets' labels and events.
+#[derive(Debug, Clone)]
+pub struct Motion {
+    pub waypoints: Vec<Vec<f64>>,
+    events: Vec<Event>,
+    /// Index of the attach waypoint (picks, openings).
+    attach_at: Option<usize>,
+    pub grasp_index: Option<u32>,
+    pub yaw_offset_rad: f64,
+}
+
+/// A failure with how far the motion got (for choosing which failure to report).
 struct Fail {
     at: usize,
     failure: ValidationFailure,
+}
+
+fn fail(at: usize, label: &str, kind: ValidationFailureKind, detail: String, contact: Option<&Contact>) -> Fail {
+    Fail {
+        at,
+        failure: ValidationFailure {
+            kind,
+            waypoint: Some(at as u32),
+            waypoint_label: Some(label.to_string()),
+            link: contact.map(|c| c.link.clone()),
+            other: contact.map(|c| c.other.clone()),
+            detail,
+        },
+    }
 }
 
 fn ik_failure(e: &IkError) -> ValidationFailureKind {
@@ -164,14 +231,56 @@ fn densify(a: &Isometry3<f64>, b: &Isometry3<f64>, max_m: f64, max_rad: f64) -> 
     let dr = a.rotation.angle_to(&b.rotation);
     // (the 1e-9 keeps an exact multiple, 0.10 m in 0.02 m steps, at 5 steps, not 6)
     let n = ((dp / max_m - 1e-9).ceil().max((dr / max_rad - 1e-9).ceil()) as usize).clamp(1, 1000);
-    (1..=n)
-        .map(|k| {
-            let f = k as f64 / n as f64;
-            let t = a.translation.vector.lerp(&b.translation.vector, f);
-            let r = a.rotation.try_slerp(&b.rotation, f, 1e-9).unwrap_or(b.rotation);
-            Isometry3::from_parts(Translation3::from(t), r)
-        })
-        .collect()
+    (1..=n).map(|k| interpolate(a, b, k as f64 / n as f64)).collect()
+}
+
+fn interpolate(a: &Isometry3<f64>, b: &Isometry3<f64>, f: f64) -> Isometry3<f64> {
+    let t = a.translation.vector.lerp(&b.translation.vector, f);
+    let r = a.rotation.try_slerp(&b.rotation, f, 1e-9).unwrap_or(b.rotation);
+    Isometry3::from_parts(Translation3::from(t), r)
+}
+
+/// `world_from_world'` turning by `yaw` about the vertical through `(x, y)`.
+fn turn_about_vertical(x: f64, y: f64, yaw: f64) -> Isometry3<f64> {
+    let r = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
+    let c = Vector3::new(x, y, 0.0);
+    Isometry3::from_parts(Translation3::from(c - r * c), r)
+}
+
+fn wrap(a: f64) -> f64 {
+    let t = std::f64::consts::TAU;
+    let r = a.rem_euclid(t);
+    if r > std::f64::consts::PI { r - t } else { r }
+}
+
+/// Joint-space steps the judge takes from `a` to `b` (its rule: the largest joint change in
+/// steps of at most `step`, at least one), each configuration after `a`.
+pub fn judge_steps(a: &[f64], b: &[f64], step: f64) -> Vec<Vec<f64>> {
+    let span = a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    let n = ((span / step).ceil() as usize).max(1);
+    (1..=n).map(|i| a.iter().zip(b).map(|(x, y)| x + (y - x) * i as f64 / n as f64).collect()).collect()
+}
+
+/// The kinematics + collision model and the validation logic.
+#[derive(Debug)]
+pub struct Validator {
+    pub config: ValidatorConfig,
+    pub solver: IkSolver,
+    pub collision: CollisionModel,
+}
+
+/// A request, parsed and checked once.
+struct Parsed {
+    world_from_base: Isometry3<f64>,
+    base_from_world: Isometry3<f64>,
+    start: Vec<f64>,
+    grasps: Vec<Isometry3<f64>>,
+    motion: Vec<Isometry3<f64>>,
+    release: Vec<Isometry3<f64>>,
+    object_pose: Isometry3<f64>,
+    /// `object_from_tool` of the held object (place steps).
+    object_from_tool: Option<Isometry3<f64>>,
+    joint_step: f64,
 }
 
 impl Validator {
@@ -183,11 +292,27 @@ impl Validator {
     }
 
     pub fn from_model(model: RobotModel, config: ValidatorConfig) -> Result<Validator, ModelError> {
-        let bad = |reason: String| ModelError::BadJoint { joint: "start_configuration".into(), reason };
+        let bad = |joint: &str, reason: String| ModelError::BadJoint { joint: joint.into(), reason };
         if config.start_configuration.len() != model.dof() || !model.within_limits(&config.start_configuration, 1e-9) {
-            return Err(bad(format!("{:?} is not {} values within the joint limits", config.start_configuration, model.dof())));
+            return Err(bad("start_configuration", format!("{:?} is not {} values within the joint limits", config.start_configuration, model.dof())));
         }
-        let tip_from_tool = pose3_to_iso(&config.grasp_frame_from_tool).map_err(|e| bad(format!("grasp_frame_from_tool: {e}")))?;
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        let checks = [
+            ("pregrasp_distance_m", config.pregrasp_distance_m.is_finite() && config.pregrasp_distance_m >= 0.0),
+            ("max_cartesian_step_m", positive(config.max_cartesian_step_m)),
+            ("max_cartesian_step_rad", positive(config.max_cartesian_step_rad)),
+            ("max_joint_step", positive(config.max_joint_step)),
+            ("tracking_spread", config.tracking_spread.is_finite() && config.tracking_spread >= 0.0),
+            ("yaw_step_deg", positive(config.yaw_step_deg) && config.yaw_step_deg <= 180.0),
+            ("carry_distance_m", config.carry_distance_m.is_finite() && config.carry_distance_m >= 0.0),
+            ("pregrasp_candidates", config.pregrasp_candidates >= 1),
+            ("ik.max_attempts", config.ik.max_attempts >= 1),
+        ];
+        if let Some((name, _)) = checks.iter().find(|(_, ok)| !ok) {
+            return Err(bad(name, "out of range (see the field's documentation)".into()));
+        }
+        config.scene.check().map_err(|e| bad("scene", e))?;
+        let tip_from_tool = pose3_to_iso(&config.grasp_frame_from_tool).map_err(|e| bad("grasp_frame_from_tool", e))?;
         let collision = CollisionModel::build(&model, &config.collision)?;
         let solver = IkSolver::new(model, tip_from_tool, config.ik.clone(), config.seed);
         Ok(Validator { config, solver, collision })
@@ -198,186 +323,451 @@ impl Validator {
         self.solver.model.joints.iter().map(|j| 0.5 * (j.lower + j.upper)).collect()
     }
 
-    /// The scene for a step: grid boxes (cleared around the targets) plus given object boxes.
-    pub fn scene_for(&self, grid: Option<&OccupancyGrid>, targets: &[Isometry3<f64>], boxes: Vec<SceneBox>) -> Result<Scene, String> {
-        let keep: Vec<([f64; 2], f64)> = targets.iter().map(|t| ([t.translation.x, t.translation.y], self.config.target_clearance_radius_m)).collect();
-        let grid = match grid {
-            Some(g) => Some(GridObstacles::from_grid(g, self.config.grid_obstacle_height_m, self.config.unknown_is_obstacle, &keep)?),
-            None => None,
-        };
-        Ok(Scene { grid, boxes })
-    }
-
-    /// Validates `step` of the ground truth at `base_pose`, with an optional grid and object boxes.
-    pub fn validate(&mut self, base_pose: &Pose2, step_index: u32, step: &StepTruth, grid: Option<&OccupancyGrid>, boxes: Vec<SceneBox>) -> ValidationResult {
-        let mut checked = 0u32;
-        let invalid = |detail: String, checked: u32| ValidationResult {
-            request: 0,
-            yaw_offset_rad: 0.0,
-            held_after: None,
-            base_pose: *base_pose,
-            step: step_index,
-            ok: false,
-            trajectory: None,
-            grasp_index: None,
-            failure: Some(ValidationFailure { kind: ValidationFailureKind::InvalidInput, waypoint: None, waypoint_label: None, link: None, other: None, detail }),
-            checked_configurations: checked,
-        };
-        let world_from_base = match pose2_to_iso(base_pose) {
-            Ok(t) => t,
-            Err(e) => return invalid(e, 0),
-        };
-        if step.grasps.is_empty() {
-            return invalid(format!("step `{}` of `{}` has no grasps (G_t is empty)", step.part, step.object), 0);
-        }
-        let grasps: Result<Vec<Isometry3<f64>>, String> = step.grasps.iter().map(pose3_to_iso).collect();
-        let motion: Result<Vec<Isometry3<f64>>, String> = step.motion.iter().map(pose3_to_iso).collect();
-        let (grasps, motion) = match (grasps, motion) {
-            (Ok(g), Ok(m)) => (g, m),
-            (Err(e), _) => return invalid(format!("grasp: {e}"), 0),
-            (_, Err(e)) => return invalid(format!("motion: {e}"), 0),
-        };
-        let mut all_targets = grasps.clone();
-        all_targets.extend(motion.iter().copied());
-        let scene = match self.scene_for(grid, &all_targets, boxes) {
-            Ok(s) => s,
-            Err(e) => return invalid(e, 0),
-        };
-        // Deterministic restarts: seed mixed with the inputs.
-        let mix = base_pose.x.to_bits() ^ base_pose.y.to_bits().rotate_left(21) ^ base_pose.yaw.to_bits().rotate_left(42) ^ step_index as u64;
-        self.solver.reseed(dataflow_api::operator::mix_seed(self.config.seed ^ mix, "ik-validator"));
-        let base_from_world = world_from_base.inverse();
-        let mut best: Option<(usize, usize, ValidationFailure)> = None; // (grasp, waypoint, failure)
-        for (gi, grasp) in grasps.iter().enumerate() {
-            let pre = grasp * Translation3::new(0.0, 0.0, -self.config.pregrasp_distance_m);
-            // (target, label): pre-grasp, densified approach, grasp, densified motion.
-            let (max_m, max_rad) = (self.config.max_cartesian_step_m, self.config.max_cartesian_step_rad);
-            let mut targets: Vec<(Isometry3<f64>, String)> = vec![(pre, "pre_grasp".into())];
-            let mut prev = pre;
-            let mut grasp_at = 0;
-            // The motion poses are given for the first grasp: the object moves rigidly with the
-            // hand, so for grasp i they are m_k * g_0^-1 * g_i.
-            let first_from_this = grasps[0].inverse() * grasp;
-            let keyframes = std::iter::once((*grasp, "grasp".to_string())).chain(motion.iter().enumerate().map(|(k, m)| (m * first_from_this, format!("motion {k}"))));
-            for (key, name) in keyframes {
-                let pieces = densify(&prev, &key, max_m, max_rad);
-                let last = pieces.len() - 1;
-                for (k, t) in pieces.into_iter().enumerate() {
-                    targets.push((t, if k == last { name.clone() } else { format!("toward {name} ({}/{})", k + 1, last + 1) }));
-                }
-                if name == "grasp" {
-                    grasp_at = targets.len() - 1;
-                }
-                prev = key;
-            }
-            // Free rotation about the approach axis is allowed, not random: the grasp's own roll
-            // first (the scene's choice, e.g. palm clear of a can), then any roll.
-            let modes: &[bool] = if step.free_axis_rotation { &[false, true] } else { &[false] };
-            let mut planned = Err(Fail { at: 0, failure: ValidationFailure { kind: ValidationFailureKind::InvalidInput, waypoint: None, waypoint_label: None, link: None, other: None, detail: String::new() } });
-            for &free in modes {
-                planned = self.plan(&targets, &base_from_world, &world_from_base, &scene, free, &mut checked);
-                if planned.is_ok() {
-                    break;
-                }
-            }
-            match planned {
-                Ok(qs) => {
-                    let names = self.solver.model.joint_names();
-                    let mut waypoints = Vec::new();
-                    // The grasp waypoint closes the gripper and attaches the object on arrival; the
-                    // executor lets the hand touch the object on the segment into it.
-                    for (i, q) in qs.iter().enumerate() {
-                        let (gripper, attach) = if i == 0 {
-                            (Some(GripperAction::Open), None)
-                        } else if i == grasp_at {
-                            (Some(GripperAction::Close), Some(step.object.clone()))
-                        } else {
-                            (None, None)
-                        };
-                        waypoints.push(ArmWaypoint { positions: q.clone(), gripper, attach, detach: false });
-                    }
-                    return ValidationResult {
-                        request: 0,
-                        yaw_offset_rad: 0.0,
-                        held_after: None,
-                        base_pose: *base_pose,
-                        step: step_index,
-                        ok: true,
-                        trajectory: Some(ArmTrajectory { joint_names: names, waypoints }),
-                        grasp_index: Some(gi as u32),
-                        failure: None,
-                        checked_configurations: checked,
-                    };
-                }
-                Err(Fail { at, mut failure }) => {
-                    failure.detail = format!("grasp {gi} of {}: {}", grasps.len(), failure.detail);
-                    if best.as_ref().is_none_or(|b| at > b.1) {
-                        best = Some((gi, at, failure));
-                    }
-                }
-            }
-        }
-        let (_, _, failure) = best.expect("at least one grasp was tried");
-        ValidationResult { request: 0, yaw_offset_rad: 0.0, held_after: None, base_pose: *base_pose, step: step_index, ok: false, trajectory: None, grasp_index: None, failure: Some(failure), checked_configurations: checked }
-    }
-
-    /// IK + collision checks for a waypoint sequence (world-frame tool targets with labels).
-    fn plan(&mut self, targets: &[(Isometry3<f64>, String)], base_from_world: &Isometry3<f64>, world_from_base: &Isometry3<f64>, scene: &Scene, free_axis: bool, checked: &mut u32) -> Result<Vec<Vec<f64>>, Fail> {
-        let mut qs: Vec<Vec<f64>> = Vec::new();
-        for (i, (t, name)) in targets.iter().enumerate() {
-            let fail = |kind, detail: String, link: Option<String>, other: Option<String>| Fail {
-                at: i,
-                failure: ValidationFailure { kind, waypoint: Some(i as u32), waypoint_label: Some(name.clone()), link, other, detail },
-            };
-            let target = IkTarget { base_from_tool: base_from_world * t, free_axis_rotation: free_axis };
-            let seed = qs.last().cloned().unwrap_or_else(|| self.config.start_configuration.clone());
-            let mut sol = self.solver.solve(&target, &seed).map_err(|e| fail(ik_failure(&e), e.to_string(), None, None))?;
-            if i == 0 {
-                let limits: Vec<(f64, f64)> = self.solver.model.joints.iter().map(|j| (j.lower, j.upper)).collect();
-                let margin = |q: &[f64]| -> f64 { limits.iter().zip(q).map(|(&(lo, hi), &v)| (v - lo).min(hi - v) / (hi - lo)).fold(f64::INFINITY, f64::min) };
-                let mut best = margin(&sol.q);
-                for _ in 1..self.config.pregrasp_candidates {
-                    let seed = self.solver.random_q();
-                    if let Ok(other) = self.solver.solve(&target, &seed) {
-                        let m = margin(&other.q);
-                        if m > best {
-                            best = m;
-                            sol = other;
-                        }
-                    }
-                }
-            }
-            if let Some(prev) = qs.last() {
-                let (k, jump) = prev.iter().zip(&sol.q).map(|(a, b)| (a - b).abs()).enumerate().fold((0, 0.0), |m, (k, d)| if d > m.1 { (k, d) } else { m });
-                if jump > self.config.max_joint_step {
-                    let joint = &self.solver.model.joints[k].name;
-                    return Err(fail(ValidationFailureKind::NoConvergence, format!("no continuous IK branch: {joint} would jump {jump:.2} (> {})", self.config.max_joint_step), None, None));
-                }
-            }
-            // Segment from the previous waypoint (exclusive) to this one (inclusive).
-            let from = match qs.last() {
-                Some(q) => q.clone(),
-                None if self.config.check_start_segment => self.config.start_configuration.clone(),
-                None => sol.q.clone(), // only the pre-grasp itself is checked
-            };
-            let span = from.iter().zip(&sol.q).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-            let n = ((span / self.config.interpolation_step).ceil() as usize).max(1);
-            for s in 1..=n {
-                let f = s as f64 / n as f64;
-                let q: Vec<f64> = from.iter().zip(&sol.q).map(|(a, b)| a + (b - a) * f).collect();
-                *checked += 1;
-                if let Some(c) = self.collision.check(&self.solver.model, &q, world_from_base, scene) {
-                    let where_ = if s == n { "at the waypoint".to_string() } else { format!("on the way to it ({:.0}% of the segment)", f * 100.0) };
-                    return Err(fail(ValidationFailureKind::Collision, format!("{} hits {} {where_}", c.link, c.other), Some(c.link), Some(c.other)));
-                }
-            }
-            qs.push(sol.q);
-        }
-        Ok(qs)
-    }
-
     /// Position of the tool for `q` in the world (for tests and diagnostics).
     pub fn tool_in_world(&self, q: &[f64], world_from_base: &Isometry3<f64>) -> Vector3<f64> {
         (world_from_base * self.solver.fk_tool(q)).translation.vector
     }
+
+    fn parse(&self, req: &ValidationRequest) -> Result<Parsed, String> {
+        let world_from_base = pose2_to_iso(&req.base_pose)?;
+        let start = req.start_configuration.clone().unwrap_or_else(|| self.config.start_configuration.clone());
+        let model = &self.solver.model;
+        if start.len() != model.dof() || start.iter().any(|v| !v.is_finite()) || !model.within_limits(&start, 1e-6) {
+            return Err(format!("start configuration {start:?} is not {} finite values within the joint limits", model.dof()));
+        }
+        let poses = |what: &str, v: &[Pose3]| -> Result<Vec<Isometry3<f64>>, String> { v.iter().map(|p| pose3_to_iso(p).map_err(|e| format!("{what}: {e}"))).collect() };
+        let step = &req.step;
+        let grasps = poses("grasp", &step.grasps)?;
+        let motion = poses("motion", &step.motion)?;
+        let release = poses("release", &step.release)?;
+        let object_pose = pose3_to_iso(&step.object_pose).map_err(|e| format!("object_pose: {e}"))?;
+        let joint_step = req.judge.joint_step;
+        if !(joint_step.is_finite() && joint_step > 1e-4) {
+            return Err(format!("judge joint step {joint_step} must be finite and > 1e-4"));
+        }
+        let object_from_tool = match (&step.held, &req.held) {
+            (Some(name), Some(h)) if *name == h.object => {
+                if release.len() < 2 {
+                    return Err(format!("place step `{}` has {} release poses, expected 2 (above, at)", step.object, release.len()));
+                }
+                Some(pose3_to_iso(&h.tool_from_object).map_err(|e| format!("held `{name}`: {e}"))?.inverse())
+            }
+            (Some(name), held) => return Err(format!("step `{}` puts down `{name}`, but the hand holds {}", step.object, held.as_ref().map_or("nothing".to_string(), |h| format!("`{}`", h.object)))),
+            (None, _) if grasps.is_empty() => return Err(format!("step `{}` of `{}` has no grasps (G_t is empty) and nothing to put down", step.part, step.object)),
+            (None, _) => None,
+        };
+        Ok(Parsed { base_from_world: world_from_base.inverse(), world_from_base, start, grasps, motion, release, object_pose, object_from_tool, joint_step })
+    }
+
+    /// Validates one request against the obstacle map `grid` (with or without heights).
+    pub fn validate(&mut self, req: &ValidationRequest, grid: Option<&OccupancyGrid>) -> ValidationResult {
+        self.answer(req, grid, Collisions::Enforce, None)
+    }
+
+    /// Plans `req` by IK alone (collisions ignored), restricted to grasp `grasp` if given; the
+    /// agreement benchmark checks the motion with [`Validator::first_contact`] and executes it.
+    pub fn plan_ignoring_collisions(&mut self, req: &ValidationRequest, grid: Option<&OccupancyGrid>, grasp: Option<u32>) -> ValidationResult {
+        self.answer(req, grid, Collisions::Ignore, grasp)
+    }
+
+    fn answer(&mut self, req: &ValidationRequest, grid: Option<&OccupancyGrid>, mode: Collisions, only_grasp: Option<u32>) -> ValidationResult {
+        let mut result = ValidationResult {
+            request: req.request,
+            base_pose: req.base_pose,
+            step: req.step_index,
+            ok: false,
+            trajectory: None,
+            grasp_index: None,
+            yaw_offset_rad: 0.0,
+            held_after: None,
+            failure: None,
+            checked_configurations: 0,
+        };
+        let invalid = |detail: String| ValidationFailure { kind: ValidationFailureKind::InvalidInput, waypoint: None, waypoint_label: None, link: None, other: None, detail };
+        let parsed = match self.parse(req) {
+            Ok(p) => p,
+            Err(e) => {
+                result.failure = Some(invalid(e));
+                return result;
+            }
+        };
+        let targets_for_map: Vec<Isometry3<f64>> = parsed.grasps.iter().chain(&parsed.motion).copied().collect();
+        let held = req.held.as_ref().map(|h| (h.object.as_str(), &h.tool_from_object));
+        let mut world = match World::build(grid, &req.objects, &req.judge, held, &req.step.object, &parsed.object_pose, &targets_for_map, &self.config.scene) {
+            Ok(w) => w,
+            Err(e) => {
+                result.failure = Some(invalid(e));
+                return result;
+            }
+        };
+        // Deterministic restarts: the seed mixed with the request's inputs.
+        let mix = req.base_pose.x.to_bits() ^ req.base_pose.y.to_bits().rotate_left(21) ^ req.base_pose.yaw.to_bits().rotate_left(42) ^ req.step_index as u64;
+        self.solver.reseed(dataflow_api::operator::mix_seed(self.config.seed ^ mix, "ik-validator"));
+        let mut checked = 0u32;
+        let mut best: Option<Fail> = None;
+        for (yaw, grasp, targets) in self.variants(req, &parsed, only_grasp) {
+            match self.plan(req, &parsed, &mut world, &targets, grasp, yaw, mode, &mut checked) {
+                Ok(motion) => {
+                    result.ok = true;
+                    result.grasp_index = motion.grasp_index;
+                    result.yaw_offset_rad = motion.yaw_offset_rad;
+                    result.held_after = self.held_after(req, &parsed, &motion);
+                    result.trajectory = Some(self.trajectory(req, &motion));
+                    result.checked_configurations = checked;
+                    return result;
+                }
+                Err(mut f) => {
+                    let what = match grasp {
+                        Some(g) => format!("grasp {g} of {}", parsed.grasps.len()),
+                        None => "release".to_string(),
+                    };
+                    let turn = if req.step.free_yaw { format!(", turned {:+.0} deg", yaw.to_degrees()) } else { String::new() };
+                    f.failure.detail = format!("{what}{turn}: {}", f.failure.detail);
+                    if best.as_ref().is_none_or(|b| f.at > b.at) {
+                        best = Some(f);
+                    }
+                }
+            }
+        }
+        result.failure = Some(best.map(|b| b.failure).unwrap_or_else(|| invalid("no grasp to try".into())));
+        result.checked_configurations = checked;
+        result
+    }
+
+    /// The (turn, grasp, tool targets) combinations to try, in order.
+    fn variants(&self, req: &ValidationRequest, p: &Parsed, only_grasp: Option<u32>) -> Vec<(f64, Option<u32>, Vec<Target>)> {
+        let c = &self.config;
+        // The vertical axis a free-yaw step turns about: the object's (a pick), the release
+        // point's (a place).
+        let axis = if let Some(at) = p.release.get(1) { [at.translation.x, at.translation.y] } else { [p.object_pose.translation.x, p.object_pose.translation.y] };
+        let mut yaws = vec![0.0];
+        if req.step.free_yaw {
+            let n = (360.0 / c.yaw_step_deg).round().max(1.0) as usize;
+            yaws = (0..n).map(|k| wrap((k as f64 * c.yaw_step_deg).to_radians())).collect();
+            // Nearest to facing the robot first: the first key pose's approach (horizontal)
+            // turned by the yaw, against the bearing from the base to the axis.
+            let first = p.grasps.first().copied().or_else(|| p.release.first().zip(p.object_from_tool).map(|(r, oft)| r * oft));
+            if let Some(first) = first {
+                let z = first.rotation * Vector3::z();
+                let heading = z.y.atan2(z.x);
+                let bearing = (axis[1] - p.world_from_base.translation.y).atan2(axis[0] - p.world_from_base.translation.x);
+                if z.x.hypot(z.y) > 1e-3 {
+                    yaws.sort_by(|a, b| wrap(heading + a - bearing).abs().total_cmp(&wrap(heading + b - bearing).abs()));
+                }
+            }
+        }
+        let mut out = Vec::new();
+        for &yaw in &yaws {
+            let turn = turn_about_vertical(axis[0], axis[1], yaw);
+            if let Some(object_from_tool) = p.object_from_tool {
+                out.push((yaw, None, self.place_targets(p, &turn, &object_from_tool)));
+                continue;
+            }
+            for (gi, grasp) in p.grasps.iter().enumerate() {
+                if only_grasp.is_some_and(|g| g as usize != gi) {
+                    continue;
+                }
+                out.push((yaw, Some(gi as u32), self.grasp_targets(req, p, &turn, gi, grasp)));
+            }
+        }
+        out
+    }
+
+    fn densified(&self, keys: &[Target]) -> Vec<Target> {
+        let (max_m, max_rad) = (self.config.max_cartesian_step_m, self.config.max_cartesian_step_rad);
+        let mut out = vec![keys[0].clone()];
+        for key in &keys[1..] {
+            let prev = out.last().expect("one target").pose;
+            let pieces = densify(&prev, &key.pose, max_m, max_rad);
+            let last = pieces.len() - 1;
+            for (k, pose) in pieces.into_iter().enumerate() {
+                if k == last {
+                    out.push(Target { pose, ..key.clone() });
+                } else {
+                    out.push(Target { pose, label: format!("toward {} ({}/{})", key.label, k + 1, last + 1), event: Event::None });
+                }
+            }
+        }
+        out
+    }
+
+    /// Pick / opening: pre-grasp, approach, grasp, motion, and the carry after a pick.
+    fn grasp_targets(&self, req: &ValidationRequest, p: &Parsed, turn: &Isometry3<f64>, gi: usize, grasp: &Isometry3<f64>) -> Vec<Target> {
+        let grasp = turn * grasp;
+        let pre = grasp * Translation3::new(0.0, 0.0, -self.config.pregrasp_distance_m);
+        let mut keys = vec![Target { pose: pre, label: "pre_grasp".into(), event: Event::Open }, Target { pose: grasp, label: "grasp".into(), event: Event::Attach }];
+        // The motion is given for the first grasp; the object moves rigidly with the hand, so for
+        // grasp i it is m_k * g_0^-1 * g_i (and turned with the grasp).
+        let first_from_this = p.grasps[0].inverse() * p.grasps[gi];
+        for (k, m) in p.motion.iter().enumerate() {
+            keys.push(Target { pose: turn * m * first_from_this, label: format!("motion {k}"), event: Event::None });
+        }
+        if req.step.primitive == "pick" && self.config.carry_distance_m > 0.0 {
+            let last = keys.last().expect("grasp").pose;
+            let base = p.world_from_base.translation.vector;
+            let d = Vector3::new(last.translation.x - base.x, last.translation.y - base.y, 0.0);
+            let dist = d.norm();
+            if dist > self.config.carry_distance_m {
+                let back = d * ((self.config.carry_distance_m - dist) / dist);
+                keys.push(Target { pose: Translation3::from(back) * last, label: "carry".into(), event: Event::None });
+            }
+        }
+        self.densified(&keys)
+    }
+
+    /// Place / throw: pre-release (above, backed off along the approach), above, release.
+    fn place_targets(&self, p: &Parsed, turn: &Isometry3<f64>, object_from_tool: &Isometry3<f64>) -> Vec<Target> {
+        let above = turn * p.release[0] * object_from_tool;
+        let at = turn * p.release[1] * object_from_tool;
+        let pre = above * Translation3::new(0.0, 0.0, -self.config.pregrasp_distance_m);
+        let keys = [
+            Target { pose: pre, label: "pre_release".into(), event: Event::None },
+            Target { pose: above, label: "above_release".into(), event: Event::None },
+            Target { pose: at, label: "release".into(), event: Event::Release },
+        ];
+        self.densified(&keys)
+    }
+
+    /// The IK solutions of the first target to start branches from, best margin first.
+    fn first_solutions(&mut self, target: &IkTarget, start: &[f64]) -> Result<Vec<Vec<f64>>, IkError> {
+        let first = self.solver.solve(target, start)?;
+        let limits: Vec<(f64, f64)> = self.solver.model.joints.iter().map(|j| (j.lower, j.upper)).collect();
+        let margin = |q: &[f64]| -> f64 { limits.iter().zip(q).map(|(&(lo, hi), &v)| (v - lo).min(hi - v) / (hi - lo)).fold(f64::INFINITY, f64::min) };
+        let mut found = vec![first.q];
+        for _ in 1..self.config.pregrasp_candidates {
+            let seed = self.solver.random_q();
+            if let Ok(s) = self.solver.solve(target, &seed) {
+                // Distinct branches only.
+                if found.iter().all(|f| f.iter().zip(&s.q).any(|(a, b)| (a - b).abs() > 0.2)) {
+                    found.push(s.q);
+                }
+            }
+        }
+        found.sort_by(|a, b| margin(b).total_cmp(&margin(a)));
+        Ok(found)
+    }
+
+    /// Solves `to` from `from_q` (whose tool pose is `from_pose`) on its branch: directly, with
+    /// restarts near it, then by halving the Cartesian step. Returns the (pose, q) of every
+    /// target reached, ending at `to`.
+    fn track(&mut self, from_q: &[f64], from_pose: &Isometry3<f64>, to: &Isometry3<f64>, base_from_world: &Isometry3<f64>, free_axis: bool, halvings: u32) -> Result<Vec<(Isometry3<f64>, Vec<f64>)>, IkError> {
+        let target = IkTarget { base_from_tool: base_from_world * to, free_axis_rotation: free_axis };
+        let c = &self.config;
+        let (restarts, spread, max_step) = (c.tracking_restarts, c.tracking_spread, c.max_joint_step);
+        match self.solver.solve_near(&target, from_q, restarts, spread, max_step) {
+            Ok(s) => Ok(vec![(*to, s.q)]),
+            Err(e) if halvings == 0 || matches!(e, IkError::OutOfReach { .. } | IkError::InvalidTarget(_) | IkError::InvalidSeed(_)) => Err(e),
+            Err(_) => {
+                let mid = interpolate(from_pose, to, 0.5);
+                let mut first = self.track(from_q, from_pose, &mid, base_from_world, free_axis, halvings - 1)?;
+                let q_mid = first.last().expect("reached").1.clone();
+                let second = self.track(&q_mid, &mid, to, base_from_world, free_axis, halvings - 1)?;
+                first.extend(second);
+                Ok(first)
+            }
+        }
+    }
+
+    /// Plans one variant: branches of the first target, each tracked through the rest.
+    #[allow(clippy::too_many_arguments)] // the request, its parsed form, the world and the variant
+    fn plan(&mut self, req: &ValidationRequest, p: &Parsed, world: &mut World, targets: &[Target], grasp: Option<u32>, yaw: f64, mode: Collisions, checked: &mut u32) -> Result<Motion, Fail> {
+        let modes: &[bool] = if req.step.free_axis_rotation { &[false, true] } else { &[false] };
+        let mut best: Option<Fail> = None;
+        for &free_axis in modes {
+            let first = IkTarget { base_from_tool: p.base_from_world * targets[0].pose, free_axis_rotation: free_axis };
+            let starts = match self.first_solutions(&first, &p.start) {
+                Ok(s) => s,
+                Err(e) => {
+                    let f = fail(0, &targets[0].label, ik_failure(&e), e.to_string(), None);
+                    if best.as_ref().is_none_or(|b| f.at >= b.at) {
+                        best = Some(f);
+                    }
+                    continue;
+                }
+            };
+            for q0 in starts {
+                match self.branch(req, p, world, targets, q0, free_axis, mode, checked) {
+                    Ok((waypoints, events, attach_at)) => return Ok(Motion { waypoints, events, attach_at, grasp_index: grasp, yaw_offset_rad: yaw }),
+                    Err(f) => {
+                        if best.as_ref().is_none_or(|b| f.at > b.at) {
+                            best = Some(f);
+                        }
+                    }
+                }
+            }
+        }
+        Err(best.expect("one mode ran"))
+    }
+
+    /// One branch from `q0` (the first target's solution) through every target, with the
+    /// judge's checks of every segment from the start configuration on.
+    #[allow(clippy::too_many_arguments)]
+    #[allow(clippy::type_complexity)]
+    fn branch(&mut self, req: &ValidationRequest, p: &Parsed, world: &mut World, targets: &[Target], q0: Vec<f64>, free_axis: bool, mode: Collisions, checked: &mut u32) -> Result<(Vec<Vec<f64>>, Vec<Event>, Option<usize>), Fail> {
+        let step_object = world.object_index(&req.step.object);
+        let mut situation = Situation { holding: world.held.is_some(), ..Situation::default() };
+        if let Some(h) = &world.held {
+            situation.hand_may_touch.push(h.object);
+        }
+        let initially_held = world.held.clone();
+        let restore = |world: &mut World| world.held = initially_held.clone();
+        let mut waypoints = vec![q0];
+        let mut events = vec![targets[0].event];
+        let mut attach_at = None;
+        // The transit from the start configuration to the first waypoint.
+        if mode == Collisions::Enforce {
+            let self_collision = self.config.check_start_self_collision;
+            if let Err(f) = self.check_segment(p, world, &situation, &p.start.clone(), &waypoints[0].clone(), 0, &targets[0].label, self_collision, checked) {
+                restore(world);
+                return Err(f);
+            }
+        }
+        let mut pose_prev = targets[0].pose;
+        for (i, t) in targets.iter().enumerate().skip(1) {
+            let from = waypoints.last().expect("first").clone();
+            let reached = match self.track(&from, &pose_prev, &t.pose, &p.base_from_world, free_axis, self.config.tracking_halvings) {
+                Ok(r) => r,
+                Err(e) => {
+                    restore(world);
+                    let kind = match e {
+                        IkError::OutOfReach { .. } | IkError::JointLimits { .. } => ik_failure(&e),
+                        _ => ValidationFailureKind::NoConvergence,
+                    };
+                    let detail = format!("no continuous IK branch to it from the previous waypoint ({e})");
+                    return Err(fail(i, &t.label, kind, detail, None));
+                }
+            };
+            let last = reached.len() - 1;
+            for (k, (pose, q)) in reached.into_iter().enumerate() {
+                // The segment into the attach waypoint may touch the object to grasp.
+                let (event, label) = if k == last { (t.event, t.label.clone()) } else { (Event::None, format!("{} (halved {}/{})", t.label, k + 1, last + 1)) };
+                let mut seg = situation.clone();
+                if event == Event::Attach
+                    && let Some(o) = step_object
+                {
+                    seg.hand_may_touch.push(o);
+                }
+                if mode == Collisions::Enforce {
+                    let from = waypoints.last().expect("first").clone();
+                    if let Err(f) = self.check_segment(p, world, &seg, &from, &q, waypoints.len(), &label, true, checked) {
+                        restore(world);
+                        return Err(f);
+                    }
+                }
+                waypoints.push(q.clone());
+                events.push(event);
+                pose_prev = pose;
+                match event {
+                    Event::Attach => {
+                        attach_at = Some(waypoints.len() - 1);
+                        situation = seg;
+                        let tool = p.world_from_base * self.solver.fk_tool(&q);
+                        if let Some(o) = step_object {
+                            if world.objects[o].door.is_some() {
+                                situation.door_held = Some((o, tool.translation.vector));
+                            } else {
+                                world.held = Some(HeldSolids::attach(world, o, &tool));
+                                situation.holding = true;
+                            }
+                        }
+                    }
+                    Event::Release => {
+                        situation.holding = false;
+                    }
+                    _ => {}
+                }
+            }
+        }
+        restore(world);
+        Ok((waypoints, events, attach_at))
+    }
+
+    /// The judge's steps from `from` to `to`, each checked; the failure names the waypoint.
+    #[allow(clippy::too_many_arguments)]
+    fn check_segment(&mut self, p: &Parsed, world: &World, situation: &Situation, from: &[f64], to: &[f64], at: usize, label: &str, self_collision: bool, checked: &mut u32) -> Result<(), Fail> {
+        let steps = judge_steps(from, to, p.joint_step);
+        let n = steps.len();
+        for (s, q) in steps.into_iter().enumerate() {
+            *checked += 1;
+            let tool = p.world_from_base * self.solver.fk_tool(&q);
+            if let Some(c) = self.collision.check_world(&self.solver.model, &q, &p.world_from_base, &tool, world, situation, self_collision) {
+                let where_ = if s + 1 == n { "at the waypoint".to_string() } else { format!("on the way to it (step {}/{n})", s + 1) };
+                return Err(fail(at, label, ValidationFailureKind::Collision, format!("{} hits {} {where_}", c.link, c.other), Some(&c)));
+            }
+        }
+        Ok(())
+    }
+
+    /// The first contact of a motion, as the judge would meet it (every segment from `start`,
+    /// world and self-collision as in [`Validator::validate`]); `None` if it is free.
+    pub fn first_contact(&mut self, req: &ValidationRequest, grid: Option<&OccupancyGrid>, trajectory: &ArmTrajectory) -> Result<Option<ValidationFailure>, String> {
+        let p = self.parse(req)?;
+        let targets: Vec<Isometry3<f64>> = p.grasps.iter().chain(&p.motion).copied().collect();
+        let held = req.held.as_ref().map(|h| (h.object.as_str(), &h.tool_from_object));
+        let mut world = World::build(grid, &req.objects, &req.judge, held, &req.step.object, &p.object_pose, &targets, &self.config.scene)?;
+        let step_object = world.object_index(&req.step.object);
+        let mut situation = Situation { holding: world.held.is_some(), ..Situation::default() };
+        if let Some(h) = &world.held {
+            situation.hand_may_touch.push(h.object);
+        }
+        let mut from = p.start.clone();
+        let mut checked = 0;
+        for (i, w) in trajectory.waypoints.iter().enumerate() {
+            let mut seg = situation.clone();
+            let attach = w.attach.is_some();
+            if attach && let Some(o) = step_object {
+                seg.hand_may_touch.push(o);
+            }
+            let self_collision = i > 0 || self.config.check_start_self_collision;
+            if let Err(f) = self.check_segment(&p, &world, &seg, &from, &w.positions, i, &format!("waypoint {i}"), self_collision, &mut checked) {
+                return Ok(Some(f.failure));
+            }
+            if attach {
+                situation = seg;
+                let tool = p.world_from_base * self.solver.fk_tool(&w.positions);
+                if let Some(o) = step_object {
+                    if world.objects[o].door.is_some() {
+                        situation.door_held = Some((o, tool.translation.vector));
+                    } else {
+                        world.held = Some(HeldSolids::attach(&world, o, &tool));
+                        situation.holding = true;
+                    }
+                }
+            }
+            if w.detach {
+                situation.holding = false;
+            }
+            from = w.positions.clone();
+        }
+        Ok(None)
+    }
+
+    fn held_after(&self, req: &ValidationRequest, p: &Parsed, motion: &Motion) -> Option<HeldObject> {
+        if req.step.primitive != "pick" {
+            return None;
+        }
+        let at = motion.attach_at?;
+        let tool = p.world_from_base * self.solver.fk_tool(&motion.waypoints[at]);
+        let object = req.objects.iter().find(|o| o.name == req.step.object).and_then(|o| pose3_to_iso(&o.pose).ok()).unwrap_or(p.object_pose);
+        Some(HeldObject { object: req.step.object.clone(), tool_from_object: iso_to_pose3(&(tool.inverse() * object)) })
+    }
+
+    fn trajectory(&self, req: &ValidationRequest, motion: &Motion) -> ArmTrajectory {
+        let waypoints = motion
+            .waypoints
+            .iter()
+            .zip(&motion.events)
+            .map(|(q, e)| {
+                let (gripper, attach, detach) = match e {
+                    Event::None => (None, None, false),
+                    Event::Open => (Some(GripperAction::Open), None, false),
+                    Event::Attach => (Some(GripperAction::Close), Some(req.step.object.clone()), false),
+                    Event::Release => (Some(GripperAction::Open), None, true),
+                };
+                ArmWaypoint { positions: q.clone(), gripper, attach, detach }
+            })
+            .collect();
+        ArmTrajectory { joint_names: self.solver.model.joint_names(), waypoints }
+    }
 }
+

@@ -6,7 +6,10 @@
 use std::path::Path;
 use std::sync::OnceLock;
 
-use dataflow_kinematics::collision::{CollisionConfig, CollisionModel, Scene, SceneBox};
+use dataflow_api::messages::sensor::{OccupancyGrid, Pose3};
+use dataflow_api::messages::sim::{JudgeSettings, ObjectGeometry, PartGeometry, PrimitiveShape};
+use dataflow_kinematics::collision::{CollisionConfig, CollisionModel, Contact};
+use dataflow_kinematics::scene::{SceneSettings, Situation, World};
 use dataflow_kinematics::error::ModelError;
 use dataflow_kinematics::ik::{IkConfig, IkError, IkSolver, IkTarget, default_tip_from_tool};
 use dataflow_kinematics::model::{RobotModel, TIAGO_LEFT_CHAIN, TIAGO_LEFT_TIP, find_tiago_urdf};
@@ -128,31 +131,69 @@ fn targets_at_the_joint_limits_are_solved_within_limits() {
 /// An arm pose reaching forward and to the left, clear of the body (checked below).
 const FREE_Q: [f64; 8] = [0.2, 0.5, 0.3, 0.0, 1.2, 0.0, 0.0, 0.0];
 
+const JUDGE: JudgeSettings = JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 };
+
+/// A box object (one part) centred at `c` with half extents `h`.
+fn box_object(name: &str, c: [f64; 3], h: f64) -> ObjectGeometry {
+    let at = |t: [f64; 3]| Pose3 { translation: t, rotation_xyzw: [0.0, 0.0, 0.0, 1.0] };
+    ObjectGeometry {
+        name: name.into(),
+        pose: at([c[0], c[1], c[2] - h]),
+        movable: false,
+        parts: vec![PartGeometry { name: "body".into(), shape: PrimitiveShape::Box, size: [2.0 * h; 3], pose: at(c) }],
+        articulation: None,
+    }
+}
+
+fn world(grid: Option<&OccupancyGrid>, objects: &[ObjectGeometry]) -> World {
+    let nowhere = Isometry3::translation(50.0, 50.0, 0.0);
+    World::build(grid, objects, &JUDGE, None, "none", &nowhere, &[], &SceneSettings::default()).expect("world")
+}
+
+fn check(c: &mut CollisionModel, q: &[f64], base: &Isometry3<f64>, world: &World) -> Option<Contact> {
+    let tool = base * solver(0).fk_tool(q);
+    c.check_world(model(), q, base, &tool, world, &Situation::default(), true)
+}
+
 #[test]
 fn hand_inside_a_box_collides_and_a_free_pose_is_free() {
     let m = model();
     let mut c = collision();
     let base = Isometry3::identity();
-    assert_eq!(c.check(m, &FREE_Q, &base, &Scene::default()), None, "FREE_Q must be free of self-collision");
+    assert_eq!(check(&mut c, &FREE_Q, &base, &world(None, &[])), None, "FREE_Q must be free of self-collision");
     let hand = m.link_pose("hand_left_palm_link", &FREE_Q).unwrap();
-    let far = SceneBox { name: "far".into(), world_from_box: Isometry3::translation(3.0, 3.0, 0.5), half_extents: [0.2, 0.2, 0.5] };
-    let scene = Scene { grid: None, boxes: vec![far.clone()] };
-    assert_eq!(c.check(m, &FREE_Q, &base, &scene), None);
+    let far = box_object("far", [3.0, 3.0, 0.5], 0.2);
+    assert_eq!(check(&mut c, &FREE_Q, &base, &world(None, &[far.clone()])), None);
     // A 4 cm box in the middle of the palm (6 cm out of the palm frame along the fingers).
     let palm_centre = hand * nalgebra::Point3::new(0.06, 0.0, 0.0);
-    let around_hand = SceneBox { name: "box".into(), world_from_box: Isometry3::translation(palm_centre.x, palm_centre.y, palm_centre.z), half_extents: [0.02; 3] };
-    let scene = Scene { grid: None, boxes: vec![far, around_hand] };
-    let contact = c.check(m, &FREE_Q, &base, &scene).expect("hand in a box collides");
-    assert_eq!(contact.other, "object box");
+    let around_hand = box_object("box", [palm_centre.x, palm_centre.y, palm_centre.z], 0.02);
+    let both = world(None, &[far, around_hand.clone()]);
+    let contact = check(&mut c, &FREE_Q, &base, &both).expect("hand in a box collides");
+    assert_eq!(contact.other, "object box (body)");
     assert!(contact.link.starts_with("hand_left"), "{}", contact.link);
+    // The hand may touch it when it is what the hand grasps (the judge's rule).
+    let tool = base * solver(0).fk_tool(&FREE_Q);
+    let grasping = Situation { hand_may_touch: vec![1], ..Situation::default() };
+    assert_eq!(c.check_world(m, &FREE_Q, &base, &tool, &both, &grasping, true), None);
     // The same box moved with the base: a base 1 m further along x moves the hand out of it.
-    assert_eq!(c.check(m, &FREE_Q, &Isometry3::translation(1.0, 0.0, 0.0), &Scene { grid: None, boxes: scene.boxes[1..].to_vec() }), None);
+    assert_eq!(check(&mut c, &FREE_Q, &Isometry3::translation(1.0, 0.0, 0.0), &world(None, &[around_hand.clone()])), None);
+    // One contact tolerance: moved up out of the hand, the box is free from some height d0
+    // without a margin; with the judge's 5 mm it is still hit at d0 and free 6 mm higher.
+    let raised = |d: f64| box_object("near", [palm_centre.x, palm_centre.y, palm_centre.z + d], 0.02);
+    let free_with = |tol: f64, d: f64| {
+        let judge = JudgeSettings { contact_tolerance_m: tol, ..JUDGE };
+        let w = World::build(None, &[raised(d)], &judge, None, "none", &Isometry3::translation(50.0, 50.0, 0.0), &[], &SceneSettings::default()).unwrap();
+        check(&mut collision(), &FREE_Q, &base, &w).is_none()
+    };
+    let d0 = (0..400).map(|k| 0.001 * k as f64).find(|&d| free_with(0.0, d)).expect("a box high enough is free");
+    assert!(!free_with(0.005, d0 + 0.001), "within the margin at {d0} m");
+    assert!(free_with(0.005, d0 + 0.006), "clear of the margin");
     // Self-collision: the arm folded into the torso is found.
     let mut folded = None;
     let mut s = solver(3);
     for _ in 0..200 {
         let q = s.random_q();
-        if let Some(k) = c.check(m, &q, &base, &Scene::default()) {
+        if let Some(k) = check(&mut c, &q, &base, &world(None, &[])) {
             folded = Some(k);
             break;
         }
@@ -201,26 +242,44 @@ fn the_torso_core_is_checked_as_its_parts_not_as_their_hull() {
     assert!(!contacts.iter().any(|(a, b)| a == "arm_left_2_link" && b.starts_with("torso_lift_link")), "{contacts:?}");
 }
 
-#[test]
-fn occupied_grid_cell_under_the_hand_collides() {
-    use dataflow_api::messages::sensor::OccupancyGrid;
-    use dataflow_kinematics::collision::GridObstacles;
-    let m = model();
-    let mut c = collision();
-    let hand = m.link_pose("hand_left_palm_link", &FREE_Q).unwrap().translation.vector;
+/// A grid with one occupied cell under the palm, its column `top` metres high (or no heights).
+fn one_cell_grid(top: Option<f32>) -> (OccupancyGrid, u32, u32) {
+    let hand = model().link_pose("hand_left_palm_link", &FREE_Q).unwrap().translation.vector;
     let (w, h, res) = (40u32, 40u32, 0.05f32);
     let mut cells = vec![0u8; (w * h) as usize];
     let col = ((hand.x + 1.0) / res as f64).floor() as u32;
     let row = ((hand.y + 1.0) / res as f64).floor() as u32;
     cells[(row * w + col) as usize] = 100;
-    let grid = OccupancyGrid { width: w, height: h, resolution: res, origin_x: -1.0, origin_y: -1.0, cells, heights: None };
-    let tall = Scene { grid: Some(GridObstacles::from_grid(&grid, hand.z + 0.2, false, &[]).unwrap()), boxes: vec![] };
-    let hit = c.check(m, &FREE_Q, &Isometry3::identity(), &tall).expect("column through the hand");
-    assert_eq!(hit.other, format!("grid cell ({col}, {row})"));
-    let low = Scene { grid: Some(GridObstacles::from_grid(&grid, (hand.z - 0.2).max(0.05), false, &[]).unwrap()), boxes: vec![] };
-    assert_eq!(c.check(m, &FREE_Q, &Isometry3::identity(), &low), None, "a low obstacle under the hand is not hit");
-    let cleared = Scene { grid: Some(GridObstacles::from_grid(&grid, hand.z + 0.2, false, &[([hand.x, hand.y], 0.1)]).unwrap()), boxes: vec![] };
-    assert_eq!(c.check(m, &FREE_Q, &Isometry3::identity(), &cleared), None, "cells around a target are cleared");
+    let heights = top.map(|t| cells.iter().map(|&c| if c == 100 { t } else { 0.0 }).collect());
+    (OccupancyGrid { width: w, height: h, resolution: res, origin_x: -1.0, origin_y: -1.0, cells, heights }, col, row)
+}
+
+#[test]
+fn occupied_grid_cell_under_the_hand_collides_up_to_its_height() {
+    let m = model();
+    let mut c = collision();
+    let base = Isometry3::identity();
+    let hand = m.link_pose("hand_left_palm_link", &FREE_Q).unwrap().translation.vector;
+    let (tall, col, row) = one_cell_grid(Some((hand.z + 0.2) as f32));
+    let hit = check(&mut c, &FREE_Q, &base, &world(Some(&tall), &[])).expect("column through the hand");
+    assert!(hit.other.starts_with(&format!("grid cell ({col}, {row})")), "{}", hit.other);
+    let (low, _, _) = one_cell_grid(Some((hand.z - 0.25) as f32));
+    assert_eq!(check(&mut c, &FREE_Q, &base, &world(Some(&low), &[])), None, "a low obstacle under the hand is not hit");
+    // Without heights (or NaN) a column is as tall as anything.
+    let (plain, _, _) = one_cell_grid(None);
+    assert!(check(&mut c, &FREE_Q, &base, &world(Some(&plain), &[])).is_some());
+    let (unknown, _, _) = one_cell_grid(Some(f32::NAN));
+    assert!(check(&mut c, &FREE_Q, &base, &world(Some(&unknown), &[])).is_some());
+    // The cells under a modelled object stand at the height it stands on: the object's own
+    // geometry replaces its column (here: a 4 cm box standing on a 0.3 m high cell, beside the hand).
+    let beside = box_object("beside", [hand.x + 0.3, hand.y, 0.32], 0.02);
+    let (column, _, _) = one_cell_grid(Some((hand.z + 0.2) as f32));
+    let mut grid = column.clone();
+    let i = ((hand.y + 1.0) / 0.05).floor() as usize * 40 + ((hand.x + 0.3 + 1.0) / 0.05).floor() as usize;
+    grid.cells[i] = 100;
+    grid.heights.as_mut().unwrap()[i] = 2.0;
+    let w = world(Some(&grid), &[beside]);
+    assert_eq!(w.columns.as_ref().unwrap().top[i], 0.3, "lowered to the object's base");
 }
 
 #[test]

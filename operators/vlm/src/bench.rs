@@ -54,7 +54,7 @@ pub fn example_truth() -> GroundTruth {
             free_axis_rotation: false,
             free_yaw: false,
             held: None,
-            release: vec![],
+            release: vec![], reference_base: None,
         }],
         objects: vec![],
         judge: dataflow_api::messages::sim::JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 },

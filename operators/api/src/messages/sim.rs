@@ -87,6 +87,11 @@ pub struct StepTruth {
     /// then at the release (where the hand lets go). Empty for other steps.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub release: Vec<Pose3>,
+    /// A base pose from which the scene's author expects the step to be doable (the scene
+    /// file's `reference_base`; the scripted demo and the validator-vs-simulator agreement
+    /// benchmark use it). Never given to a method.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reference_base: Option<Pose2>,
 }
 
 impl StepTruth {
