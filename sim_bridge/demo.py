@@ -30,17 +30,17 @@ GRASP_CANDIDATES = 3
 PLAN_ACCEPT = IK_POS_TOL_M + 0.02
 
 
+DEFAULT_REFERENCE_BASE = {"reach_m": 0.62, "lateral_m": 0.22}  # a step whose scene file gives none
+
+
 def base_for(world: World, step_index: int, kind: str = "good",
              ground_truth: dict[str, Any] | None = None) -> tuple[float, float, float]:
-    """The reference base pose of ``kind`` for a step, from the ground truth sent at reset
-    (``ground_truth``; computed from the world as it is now if not given)."""
+    """The base pose of ``kind`` for a step, from the ground truth sent at reset
+    (``ground_truth``; computed from the world as it is now if not given): "good" = the step's
+    ``reference_base`` (as the ground truth publishes it), "too_far" = the same line of sight
+    at 1.6 m, "beside_hinge" = beside a door on its hinge side, facing the hinge."""
     step = world.trial.scene.steps[step_index]
     gt = (ground_truth or truth.ground_truth(world))["steps"][step_index]
-    point = np.array(gt["affordance_point"])
-    yaw = gt["approach_yaw"] + math.pi
-    reach, lateral = step.reference_base.get("reach_m", 0.62), step.reference_base.get("lateral_m", 0.2)
-    if kind == "too_far":
-        reach = 1.6
     if kind == "beside_hinge":
         # On the hinge side of the door, level with its front, facing the hinge.
         obj = world.object_pose(step.object)
@@ -49,9 +49,9 @@ def base_for(world: World, step_index: int, kind: str = "good",
         spot = obj @ np.array([art.origin[0] + 0.25, art.origin[1] + side * 0.55, 0, 1.0])
         hinge_pt = obj @ np.array([*art.origin, 1.0])
         return float(spot[0]), float(spot[1]), math.atan2(hinge_pt[1] - spot[1], hinge_pt[0] - spot[0])
-    c, s = math.cos(yaw), math.sin(yaw)
-    return (float(point[0] - c * reach + s * lateral), float(point[1] - s * reach - c * lateral),
-            math.atan2(math.sin(yaw), math.cos(yaw)))
+    reference = step.reference_base or DEFAULT_REFERENCE_BASE
+    reach = 1.6 if kind == "too_far" else reference["reach_m"]
+    return truth.reference_base_pose(np.array(gt["affordance_point"]), gt["approach_yaw"], reach, reference["lateral_m"])
 
 
 def hand_target(world_from_grasp: np.ndarray) -> np.ndarray:

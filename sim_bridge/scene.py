@@ -84,7 +84,9 @@ class StepSpec:
     free_yaw: bool  # may turn about the world vertical (a round object's grasp, a release)
     motion: dict[str, Any]
     success: dict[str, Any]
-    reference_base: dict[str, float]
+    # Where the scene's author expects the step to be doable: the affordance point at
+    # (reach_m, lateral_m) in the base frame, facing the object's front. None if not given.
+    reference_base: dict[str, float] | None
 
 
 @dataclass(frozen=True)
@@ -197,12 +199,17 @@ def parse_scene(raw: Any, source: str = "<scene>") -> Scene:
             if held not in picked:
                 raise SceneError(f"{where}.motion.held: a {s['primitive']} step releases the object an earlier "
                                  f"pick step holds, one of {sorted(picked)}; got {held!r}")
+        reference_base = None
+        if "reference_base" in s:
+            rb = _keys(s["reference_base"], {"reach_m", "lateral_m"}, set(), f"{where}.reference_base")
+            reach, lateral = _vec([rb["reach_m"], rb["lateral_m"]], 2, f"{where}.reference_base")
+            reference_base = {"reach_m": reach, "lateral_m": lateral}
         free_yaw = s.get("free_yaw", FREE_YAW_DEFAULT[s["primitive"]])
         if not isinstance(free_yaw, bool):
             raise SceneError(f"{where}.free_yaw: expected true or false, got {free_yaw!r}")
         steps.append(StepSpec(s["object"], s["part"], s["sub_instruction"], s["primitive"], tuple(grasps),
                               bool(s.get("free_axis_rotation", False)), free_yaw, s["motion"], s["success"],
-                              s.get("reference_base", {"reach_m": 0.62, "lateral_m": 0.22})))
+                              reference_base))
     thresholds = {"lifted_m": 0.08, "opened_m": 0.2, "placed_within_m": 0.3}
     thresholds.update({k: float(v) for k, v in raw.get("thresholds", {}).items()})
     half = room.get("half_size", [3.0, 3.0])

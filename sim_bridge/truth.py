@@ -158,6 +158,17 @@ def judge_settings() -> dict[str, float]:
     return {"contact_tolerance_m": PENETRATION_TOL_M, "joint_step": MAX_STEP_RAD}
 
 
+def reference_base_pose(affordance_point: np.ndarray, approach_yaw: float, reach_m: float,
+                        lateral_m: float) -> tuple[float, float, float]:
+    """World (x, y, yaw) of a base facing the object's front (yaw = approach_yaw + pi) with the
+    affordance point at (reach_m, lateral_m) in the base frame (+lateral = the robot's left,
+    the arm's side)."""
+    yaw = approach_yaw + math.pi
+    c, s = math.cos(yaw), math.sin(yaw)
+    return (float(affordance_point[0] - c * reach_m + s * lateral_m), float(affordance_point[1] - s * reach_m - c * lateral_m),
+            math.atan2(math.sin(yaw), math.cos(yaw)))
+
+
 def ground_truth(world: World) -> dict[str, Any]:
     """The GroundTruth message of the world as it is now (the bridge sends it at reset)."""
     scene = world.trial.scene
@@ -194,6 +205,9 @@ def ground_truth(world: World) -> dict[str, Any]:
         if held is not None:
             value["held"] = held
             value["release"] = [pose3_of(m) for m in release]
+        if step.reference_base is not None:
+            value["reference_base"] = wire.pose2(*reference_base_pose(
+                affordance, value["approach_yaw"], step.reference_base["reach_m"], step.reference_base["lateral_m"]))
         steps.append(value)
     acted_on = {s.object for s in scene.steps} | {s.motion["held"] for s in scene.steps if "held" in s.motion}
     objects = [object_geometry(world, o.name) for o in scene.objects if o.name in acted_on]

@@ -7,16 +7,17 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 
 import numpy as np
 import pybullet as pb
 import pytest
 
-from sim_bridge import executor, truth, world as world_module
+from sim_bridge import executor, truth, wire, world as world_module
 from sim_bridge.bridge import Bridge
-from sim_bridge.demo import base_for, solve_ik
+from sim_bridge.demo import _targets_for_grasp, base_for, solve_ik
 from sim_bridge.robot import ARM_JOINTS, matrix
-from sim_bridge.scene import FREE_YAW_DEFAULT, SceneError, load_task, parse_scene
+from sim_bridge.scene import FREE_YAW_DEFAULT, Scene, SceneError, load_task, parse_scene
 
 FIVE = ["move_pot", "mug_on_shelf", "open_cabinet", "open_dishwasher", "throw_can"]
 # The objects each task's steps act on or hold, in scene-file order.
@@ -116,10 +117,29 @@ def test_steps_have_exactly_the_rust_fields_and_the_judge_constants(bridge: Brid
     scene = bridge.world.trial.scene  # type: ignore[union-attr]
     for spec, step in zip(scene.steps, gt["steps"]):
         place = spec.primitive in ("place", "throw")
-        assert set(step) == STEP_KEYS | ({"held", "release"} if place else set()), step.keys()
+        assert set(step) == STEP_KEYS | ({"held", "release"} if place else set()) | {"reference_base"}, step.keys()
         assert step["free_yaw"] == spec.free_yaw
+        # The scene's reference base as a world pose: the scripted demo's "good" pose.
+        assert spec.reference_base is not None
+        reference = step["reference_base"]
+        assert (reference["x"], reference["y"], reference["yaw"]) == base_for(bridge.world, spec_index(scene, spec), "good", gt)  # type: ignore[arg-type]
+        assert math.isclose(math.remainder(reference["yaw"] - step["approach_yaw"] - math.pi, 2 * math.pi), 0.0, abs_tol=1e-12)
         assert np.allclose(m_of(step["object_pose"]), bridge.world.object_pose(spec.object))  # type: ignore[union-attr]
     json.dumps(gt, allow_nan=False)
+
+
+def spec_index(scene: Scene, spec: object) -> int:
+    return list(scene.steps).index(spec)  # type: ignore[arg-type]
+
+
+def test_a_step_without_reference_base_has_none_and_a_bad_one_is_an_error() -> None:
+    step = {"object": "b", "part": "p", "sub_instruction": "s", "primitive": "place",
+            "motion": {"type": "place", "held": "a", "point": [0, 0, 0.2]}, "success": {"type": "placed", "target": "b"}}
+    assert parse_scene(_scene_with_step(step), "t.json").steps[1].reference_base is None
+    for bad, needle in (({"reach_m": 0.6}, "missing"), ({"reach_m": 0.6, "lateral_m": "left"}, "finite"),
+                        ({"reach_m": 0.6, "lateral_m": 0.1, "yaw": 0}, "unknown")):
+        with pytest.raises(SceneError, match=rf"t\.json: steps\[1\]\.reference_base.*{needle}"):
+            parse_scene(_scene_with_step({**step, "reference_base": bad}), "t.json")
 
 
 PLACE_TASKS = ["move_pot", "mug_on_shelf", "throw_can"]
@@ -204,29 +224,38 @@ def test_a_place_step_must_release_what_an_earlier_step_picks() -> None:
         parse_scene(_scene_with_step(step), "t.json")
 
 
-def test_a_grasp_turned_50_deg_about_the_can_attaches_only_when_the_yaw_is_free(bridge: Bridge) -> None:
-    scene = load_task("throw_can")
+def _pick_turned_by_50_deg(bridge: Bridge, scene: Scene) -> dict:
+    """Resets throw_can trial 0 of ``scene``, stands at the reference base and executes a pick
+    (pre-grasp, grasp with attach, lift) planned for grasp 0 turned by 50 deg about the can's
+    axis; returns the outcome."""
     bridge.reset_scene(scene, 0)
     world, ex = bridge.world, bridge.executor
     assert world is not None and ex is not None
-    x, y, yaw = base_for(world, 0, "good", bridge.truth)
-    assert ex.move_base(x, y, yaw).ok
+    assert ex.move_base(*base_for(world, 0, "good", bridge.truth)).ok
     g0 = truth.world_grasps(world, scene.steps[0])[0]
     turned = truth.about_vertical(world.object_pose("can")[:3, 3], math.radians(50.0)) @ g0
-    q, score = solve_ik(world, turned, np.random.default_rng(0))
-    world.robot.set_joints(ARM_JOINTS, q)
-    hand = world.robot.world_from_grasp()
-    assert score < 0.02 and np.linalg.norm(hand[:3, 3] - turned[:3, 3]) < 0.005, "the hand is at the turned grasp"
-    # Fixed yaw (the same trial: steps do not change the sampling): the turned hand is 43 deg off.
-    fixed = dataclasses.replace(scene, steps=(dataclasses.replace(scene.steps[0], free_yaw=False),) + scene.steps[1:])
-    bridge.reset_scene(fixed, 0)
-    assert bridge.executor.move_base(x, y, yaw).ok  # type: ignore[union-attr]
-    bridge.world.robot.set_joints(ARM_JOINTS, q)  # type: ignore[union-attr]
-    miss = bridge.executor._attach("can")  # type: ignore[union-attr]
-    assert miss is not None and "deg from the nearest grasp pose" in miss and bridge.executor.held is None  # type: ignore[union-attr]
-    # Free yaw: the same hand attaches, and the can then moves with it.
-    bridge.reset_scene(scene, 0)
-    assert bridge.executor.move_base(x, y, yaw).ok  # type: ignore[union-attr]
-    bridge.world.robot.set_joints(ARM_JOINTS, q)  # type: ignore[union-attr]
-    assert bridge.executor._attach("can") is None  # type: ignore[union-attr]
-    assert bridge.executor.held is not None and bridge.executor.held.name == "can"  # type: ignore[union-attr]
+    rng, start, waypoints = np.random.default_rng(0), world.robot.joints(), []
+    for pose, extra in _targets_for_grasp(world, scene.steps[0], turned):
+        q, score = solve_ik(world, pose, rng)
+        assert score < 0.02, "the scripted IK reaches every pose of the turned pick"
+        world.robot.set_joints(ARM_JOINTS, q)
+        waypoints.append({"positions": [float(v) for v in q], **extra})
+        if "attach" in extra:
+            hand = world.robot.world_from_grasp()
+            assert np.linalg.norm(hand[:3, 3] - turned[:3, 3]) < 0.005 and hand[:3, 2] @ turned[:3, 2] > math.cos(math.radians(2))
+    world.robot.set_joints(ARM_JOINTS, start)
+    return json.loads(bridge.handle(wire.encode_json({"type": "execute", "request_id": 3, "step": 0, "trajectory": {
+        "joint_names": list(ARM_JOINTS), "waypoints": waypoints}}))[-1][2])
+
+
+def test_a_grasp_turned_50_deg_about_the_can_attaches_only_when_the_yaw_is_free(bridge: Bridge) -> None:
+    scene = load_task("throw_can")
+    free = _pick_turned_by_50_deg(bridge, scene)
+    assert free["success"] is True and free["measured"]["lift_height_m"] >= 0.08, free
+    # The same step with a fixed yaw (the same trial: steps do not change the sampling): the
+    # hand is 43 deg off grasp 0 (50 deg about the vertical of an approach tilted 30 deg down).
+    fixed_scene = dataclasses.replace(scene, steps=(dataclasses.replace(scene.steps[0], free_yaw=False),) + scene.steps[1:])
+    fixed = _pick_turned_by_50_deg(bridge, fixed_scene)
+    assert fixed["success"] is False and fixed["failure"]["kind"] == "unreachable", fixed
+    found = re.search(r"([0-9.]+) deg from the nearest grasp pose of the can body \(tolerance", fixed["failure"]["detail"])
+    assert found is not None and 41.0 < float(found.group(1)) < 45.0, fixed["failure"]["detail"]

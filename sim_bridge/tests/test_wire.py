@@ -104,7 +104,8 @@ JSON_CASES = {
          "motion": [POSE3, IDENTITY], "free_axis_rotation": False, "free_yaw": False},
         {"object": "bin", "part": "opening", "primitive": "throw", "approach_yaw": 0.25,
          "affordance_point": [1.0, 1.5, 0.625], "object_pose": IDENTITY, "grasps": [], "motion": [],
-         "free_axis_rotation": False, "free_yaw": True, "held": "can", "release": [POSE3, IDENTITY]}],
+         "free_axis_rotation": False, "free_yaw": True, "held": "can", "release": [POSE3, IDENTITY],
+         "reference_base": wire.pose2(0.5, 1.25, -2.5)}],
         "objects": [
             {"name": "cabinet", "pose": POSE3, "movable": False,
              "parts": [{"name": "carcass", "shape": "box", "size": [0.45, 0.5, 0.875], "pose": POSE3}],
