@@ -8,7 +8,8 @@
   with the hand and a grasped articulated part follows the hand about its hinge.
 * Grasping is an attachment, as the Hey5 fingers are not simulated: ``attach`` succeeds only if
   the hand's grasp frame is within ``GRASP_POS_TOL_M`` / ``GRASP_ANGLE_TOL_DEG`` of a pose of
-  G_t, else the step fails as ``unreachable``.
+  G_t (for a ``free_yaw`` step: of a G_t pose turned about the vertical through the object's
+  origin by the best yaw), else the step fails as ``unreachable``.
 * After the trajectory the step's success test (scene file) runs: ``lifted`` (lift height),
   ``opened`` (handle displacement), ``placed`` (after release, physics settles for
   ``SETTLE_S`` and the object's rest pose is measured against the target).
