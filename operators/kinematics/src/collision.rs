@@ -39,7 +39,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::ModelError;
 use crate::mesh;
 use crate::model::{Anchor, RobotModel, origin_to_iso};
-use crate::scene::{self, Situation, World};
+use crate::scene::{self, Situation, Sizing, World};
 
 /// The one nalgebra (f64) -> parry/glam (f32) conversion.
 pub fn to_parry_pose(iso: &Isometry3<f64>) -> Pose {
@@ -382,22 +382,26 @@ impl CollisionModel {
                 }
             }
         }
-        let placed = scene::place_objects(world, situation, tool, true);
+        let placed = scene::place_objects(world, situation, tool, Sizing::Grown);
+        let grazed = if situation.hand_grazes.is_empty() { Vec::new() } else { scene::place_objects(world, situation, tool, Sizing::Shrunk) };
         for &a in &self.arm_links {
             let hand = self.links[a].is_hand;
-            for (o, p) in &placed {
-                if hand && situation.hand_may_touch.contains(o) {
-                    continue;
-                }
-                if self.link_hits(a, &p.pose, p.solid.shape.as_ref(), &p.aabb) {
-                    return Some(Contact { link: self.links[a].name.clone(), other: format!("object {} ({})", world.objects[*o].name, p.solid.part), self_collision: false });
-                }
+            let hit = |(o, p): &&(usize, scene::Placed<'_>)| self.link_hits(a, &p.pose, p.solid.shape.as_ref(), &p.aabb).then(|| (*o, p.solid.part.clone()));
+            let found = if hand {
+                let grazes = |o: &usize| situation.hand_grazes.contains(o);
+                placed.iter().filter(|(o, _)| !situation.hand_may_touch.contains(o) && !grazes(o)).find_map(|x| hit(&x))
+                    .or_else(|| grazed.iter().filter(|(o, _)| grazes(o) && !situation.hand_may_touch.contains(o)).find_map(|x| hit(&x)))
+            } else {
+                placed.iter().find_map(|x| hit(&x))
+            };
+            if let Some((o, part)) = found {
+                return Some(Contact { link: self.links[a].name.clone(), other: format!("object {} ({part})", world.objects[o].name), self_collision: false });
             }
         }
         if situation.holding && world.held.is_some() {
             let held = scene::place_held(world, tool);
             let name = &world.objects[world.held.as_ref().expect("checked").object].name;
-            let exact = scene::place_objects(world, situation, tool, false);
+            let exact = scene::place_objects(world, situation, tool, Sizing::Exact);
             for h in &held {
                 if let Some(columns) = &world.columns {
                     for i in scene::cells_under(columns, &h.aabb, 0.0, 0.0) {

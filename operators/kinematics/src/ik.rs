@@ -83,7 +83,7 @@ pub enum IkError {
     OutOfReach { distance_m: f64, reach_m: f64 },
     #[error("best attempt stalled against the limits of {joints:?} ({position_error_m:.4} m, {rotation_error_rad:.4} rad left after {attempts} attempts)")]
     JointLimits { joints: Vec<String>, position_error_m: f64, rotation_error_rad: f64, attempts: u32 },
-    #[error("no convergence within the time budget: best {position_error_m:.4} m, {rotation_error_rad:.4} rad after {attempts} attempts")]
+    #[error("no convergence: best {position_error_m:.4} m, {rotation_error_rad:.4} rad after {attempts} attempts")]
     NoConvergence { position_error_m: f64, rotation_error_rad: f64, attempts: u32 },
     #[error("invalid target: {0}")]
     InvalidTarget(String),

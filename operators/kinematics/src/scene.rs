@@ -341,6 +341,10 @@ pub struct World {
 pub struct Situation {
     /// Objects (indices) the hand links may touch.
     pub hand_may_touch: Vec<usize>,
+    /// Objects the hand links may graze but not sink into by more than the tolerance (the
+    /// judge's own rule, without the validator's margin): the object the hand reaches for,
+    /// whose surface the palm passes close to by design.
+    pub hand_grazes: Vec<usize>,
     /// Whether the held object is in the hand.
     pub holding: bool,
     /// A door held by its handle: (object index, the tool position at the grasp).
@@ -425,15 +429,29 @@ impl<'a> Placed<'a> {
     }
 }
 
-/// The world's object solids at one situation: (object index, part name, placed solid), for
-/// the arm (`grown`) or for the held object (`exact`).
-pub fn place_objects<'a>(world: &'a World, situation: &Situation, tool: &Isometry3<f64>, grown: bool) -> Vec<(usize, Placed<'a>)> {
+/// Which of an object's solids a check uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Sizing {
+    /// Grown by the tolerance: what the arm keeps clear of.
+    Grown,
+    /// As built: what the held object must not sink into.
+    Exact,
+    /// Shrunk by the tolerance: what the hand may graze.
+    Shrunk,
+}
+
+/// The world's object solids at one situation: (object index, placed solid).
+pub fn place_objects<'a>(world: &'a World, situation: &Situation, tool: &Isometry3<f64>, sizing: Sizing) -> Vec<(usize, Placed<'a>)> {
     let mut out = Vec::new();
     for (i, o) in world.objects.iter().enumerate() {
         if world.held.as_ref().is_some_and(|h| h.object == i) && situation.holding {
             continue;
         }
-        let pick = |s: &'a SolidSet| if grown { &s.grown } else { &s.exact };
+        let pick = |s: &'a SolidSet| match sizing {
+            Sizing::Grown => &s.grown,
+            Sizing::Exact => &s.exact,
+            Sizing::Shrunk => &s.shrunk,
+        };
         for (s, w) in pick(&o.body).iter().zip(&o.body.world_from_part) {
             out.push((i, Placed::new(s, w)));
         }

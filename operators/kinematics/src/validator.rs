@@ -605,10 +605,7 @@ impl Validator {
     #[allow(clippy::type_complexity)]
     fn branch(&mut self, req: &ValidationRequest, p: &Parsed, world: &mut World, targets: &[Target], q0: Vec<f64>, free_axis: bool, mode: Collisions, checked: &mut u32) -> Result<(Vec<Vec<f64>>, Vec<Event>, Option<usize>), Fail> {
         let step_object = world.object_index(&req.step.object);
-        let mut situation = Situation { holding: world.held.is_some(), ..Situation::default() };
-        if let Some(h) = &world.held {
-            situation.hand_may_touch.push(h.object);
-        }
+        let mut situation = initial_situation(&world, req);
         let initially_held = world.held.clone();
         let restore = |world: &mut World| world.held = initially_held.clone();
         let mut waypoints = vec![q0];
@@ -706,10 +703,7 @@ impl Validator {
         let held = req.held.as_ref().map(|h| (h.object.as_str(), &h.tool_from_object));
         let mut world = World::build(grid, &req.objects, &req.judge, held, &req.step.object, &p.object_pose, &targets, &self.config.scene)?;
         let step_object = world.object_index(&req.step.object);
-        let mut situation = Situation { holding: world.held.is_some(), ..Situation::default() };
-        if let Some(h) = &world.held {
-            situation.hand_may_touch.push(h.object);
-        }
+        let mut situation = initial_situation(&world, req);
         let mut from = p.start.clone();
         let mut checked = 0;
         for (i, w) in trajectory.waypoints.iter().enumerate() {
@@ -771,3 +765,17 @@ impl Validator {
     }
 }
 
+/// What the hand may touch when the motion starts: what it holds; and it may graze the object
+/// it reaches for (a pick's or an opening's), by at most the judge's tolerance.
+fn initial_situation(world: &World, req: &ValidationRequest) -> Situation {
+    let mut situation = Situation { holding: world.held.is_some(), ..Situation::default() };
+    if let Some(h) = &world.held {
+        situation.hand_may_touch.push(h.object);
+    }
+    if !req.step.is_place()
+        && let Some(o) = world.object_index(&req.step.object)
+    {
+        situation.hand_grazes.push(o);
+    }
+    situation
+}

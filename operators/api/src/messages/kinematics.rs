@@ -24,7 +24,7 @@ pub enum ValidationFailureKind {
     OutOfReach,
     /// IK stalled against joint limits.
     JointLimits,
-    /// IK did not converge within its attempts / time budget.
+    /// IK did not converge within its attempts (or its time budget, where one is set).
     NoConvergence,
     /// A waypoint, or a configuration interpolated before it, is in collision.
     Collision,

@@ -1,0 +1,21 @@
+//! Validates one `ValidationRequest` JSON (stdin) without a map and prints the result JSON, then
+//! the same motion planned by IK alone with its first contact (a diagnostic for the judge's rules).
+use std::io::Read;
+
+use dataflow_api::messages::kinematics::ValidationRequest;
+use dataflow_kinematics::validator::{Validator, ValidatorConfig};
+
+fn main() {
+    let mut text = String::new();
+    std::io::stdin().read_to_string(&mut text).expect("stdin");
+    let req: ValidationRequest = serde_json::from_str(&text).expect("a ValidationRequest");
+    let mut v = Validator::new(ValidatorConfig::default()).expect("validator");
+    let r = v.validate(&req, None);
+    println!("{}", serde_json::to_string(&r).expect("JSON"));
+    let free = v.plan_ignoring_collisions(&req, None, None);
+    if let Some(t) = &free.trajectory {
+        println!("ik-only: {} waypoints; first contact: {:?}", t.waypoints.len(), v.first_contact(&req, None, t));
+    } else {
+        println!("ik-only: {:?}", free.failure);
+    }
+}
