@@ -1,5 +1,6 @@
-//! Depth back-projection: depth pixels -> camera -> base -> world, and the object footprint
-//! R_t with its centroid c_t on the global map grid.
+//! Depth back-projection: depth pixels -> camera -> base -> world, the object footprint
+//! R_t with its centroid c_t on the global map grid, and the perceived surface of the whole
+//! frame (the highest point per map cell, [`Backprojector::surface`]).
 //!
 //! A pixel (u, v) with a valid depth d becomes `point_in_world = world_from_camera *
 //! (d * [ray_x(u), ray_y(v), 1])` with the pixel-centre rays of
@@ -13,10 +14,28 @@
 //! one load, two compares and three multiply-adds in f32 (plain `a * b + c`: `mul_add`
 //! without a hardware FMA target feature is a slow library call). Output buffers are kept and reused,
 //! so steady-state calls do not allocate. Depth is read in place from the [`DepthView`].
+//!
+//! **Surface** (issue 12: obstacle heights from the robot's own sensing). Every valid pixel of
+//! the frame is back-projected ([`Backprojector::full_frame`]) and binned onto the map grid in
+//! one pass: a cell keeps the highest z of its points. A cell with a point is seen: value 100
+//! (occupied) if that height exceeds `floor_tolerance_m` (the floor's own points, within the
+//! depth noise, are not obstacles), else 0 (free) with the height clamped at 0 (the floor).
+//! A cell with no point is unknown: value 255, height NaN. Points off the grid are dropped
+//! and counted; points below the floor (`z < -floor_tolerance_m`: noise, or a hole the map
+//! does not model) are dropped and counted too, so they neither raise nor reveal a cell.
+//!
+//! The highest point seen in a cell is a lower bound of what stands there; it is its top
+//! only when the top was in view. A wall whose face leaves the image through its upper edge
+//! would otherwise look as tall as the image lets it look (a head camera pitched down sees a
+//! 2 m wall up to about 1 m), and a reach over it would be judged possible. So, with
+//! [`SurfaceSettings::view_edge_unmeasured`] (the default), a cell holding an above-floor
+//! point of a pixel on an *upper* image edge (an edge beyond which the view rises: the top
+//! row of an upright camera) stays occupied but gets height NaN, "not measured". Not
+//! handled: a top hidden by a nearer object above it (an overhang between camera and cell).
 
 use dataflow_api::geometry::{Cell, GridFrame, InvalidCamera};
 use dataflow_api::messages::perception::Footprint;
-use dataflow_api::messages::sensor::{CameraInfo, DepthView, MaskView};
+use dataflow_api::messages::sensor::{CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, CameraInfo, DepthView, MaskView, OccupancyGrid};
 use thiserror::Error;
 
 /// Why a back-projection could not be done. Every variant names the cause.
@@ -26,8 +45,12 @@ pub enum BackprojectError {
     Camera(#[from] InvalidCamera),
     #[error("depth image is {depth_width}x{depth_height} but the camera info says {camera_width}x{camera_height}")]
     DepthSizeMismatch { depth_width: u32, depth_height: u32, camera_width: u32, camera_height: u32 },
+    #[error("depth image is {width}x{height} but carries {bytes} bytes (expected {expected}: 4 per pixel)")]
+    DepthBytes { width: u32, height: u32, bytes: usize, expected: usize },
     #[error("mask is {mask_width}x{mask_height} but the depth image is {depth_width}x{depth_height}")]
     MaskSizeMismatch { mask_width: u32, mask_height: u32, depth_width: u32, depth_height: u32 },
+    #[error("mask is {width}x{height} but carries {bytes} bytes (expected one per pixel)")]
+    MaskBytes { width: u32, height: u32, bytes: usize },
     #[error("the mask of `{object}` is empty: no pixel to back-project")]
     EmptyMask { object: String },
     #[error("all {masked} masked pixels of `{object}` have invalid depth (0, NaN, inf or outside [{depth_min}, {depth_max}] m)")]
@@ -50,6 +73,45 @@ pub enum BackprojectError {
     InvalidGrid { resolution: f64, origin_x: f64, origin_y: f64 },
     #[error("the map is empty (0 cells)")]
     EmptyGrid,
+    #[error("all {points} valid points of the frame fall outside the map ({width}x{height} cells of {resolution} m from ({origin_x}, {origin_y})): the camera pose or the map is wrong")]
+    FrameOutsideMap { points: u32, width: u32, height: u32, resolution: f64, origin_x: f64, origin_y: f64 },
+    #[error("floor_tolerance_m = {value}: must be finite and >= 0")]
+    FloorTolerance { value: f64 },
+}
+
+/// How [`Backprojector::surface`] reads the frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceSettings {
+    /// Points up to this height (metres) are the floor, not obstacles; points below its
+    /// negative are noise and dropped.
+    pub floor_tolerance_m: f64,
+    /// A cell holding an above-floor point of an upper image edge gets height NaN (its top may
+    /// be above the view). See the module docs.
+    pub view_edge_unmeasured: bool,
+}
+
+impl Default for SurfaceSettings {
+    fn default() -> Self {
+        SurfaceSettings { floor_tolerance_m: 0.03, view_edge_unmeasured: true }
+    }
+}
+
+/// The perceived surface of one frame: the grid (borrowed from the [`Backprojector`]'s
+/// reused buffer) and what happened to the frame's pixels.
+#[derive(Debug)]
+pub struct Surface<'a> {
+    /// On the requested grid frame; cells 0 / 100 / 255 and a heights layer (see the module docs).
+    pub grid: &'a OccupancyGrid,
+    /// Points that landed on the map at or above `-floor_tolerance_m` (the binned points).
+    pub point_count: u32,
+    /// Pixels skipped for invalid depth.
+    pub invalid_count: u32,
+    /// Valid points whose (x, y) fell outside the map.
+    pub outside_map_count: u32,
+    /// Points on the map below `-floor_tolerance_m`.
+    pub below_floor_count: u32,
+    /// Occupied cells whose height is NaN because an upper image edge cut them.
+    pub cut_by_view_count: u32,
 }
 
 /// World points of a full frame, borrowed from the [`Backprojector`]'s reused buffer.
@@ -100,6 +162,8 @@ pub struct Backprojector {
     /// Per map cell: the call generation that last marked it (so no clearing per call).
     cell_marks: Vec<u32>,
     generation: u32,
+    /// The surface output, refilled in place (its cells and heights keep their capacity).
+    surface: Option<OccupancyGrid>,
 }
 
 impl Backprojector {
@@ -116,6 +180,10 @@ impl Backprojector {
                 camera_width: camera.width,
                 camera_height: camera.height,
             });
+        }
+        let expected = depth.width as usize * depth.height as usize * 4;
+        if depth.bytes.len() != expected {
+            return Err(BackprojectError::DepthBytes { width: depth.width, height: depth.height, bytes: depth.bytes.len(), expected });
         }
         let key = (camera.width, camera.height, camera.fx.to_bits(), camera.fy.to_bits(), camera.cx.to_bits(), camera.cy.to_bits());
         if self.rays.key != Some(key) {
@@ -141,8 +209,23 @@ impl Backprojector {
         [ry * c1[0] + c2[0], ry * c1[1] + c2[1], ry * c1[2] + c2[2]]
     }
 
+    /// World point of pixel (u, v) at depth `d`: the same arithmetic, in the same order, as
+    /// the full-frame loop, so a pixel re-projected here lands exactly where that loop put it.
+    #[inline]
+    fn point_of_pixel(&self, tf: &FrameTransform, u: usize, v: usize, d: f32) -> [f32; 3] {
+        let (c, r, t) = (self.column_dirs[u], self.row_dir(tf, v), tf.t);
+        [d * (c[0] + r[0]) + t[0], d * (c[1] + r[1]) + t[1], d * (c[2] + r[2]) + t[2]]
+    }
+
     /// Back-projects every pixel of a frame to the world frame (the full-frame path).
     pub fn full_frame(&mut self, depth: &DepthView<'_>, camera: &CameraInfo) -> Result<FullFrame<'_>, BackprojectError> {
+        let (_, n, invalid_count) = self.fill_frame(depth, camera)?;
+        Ok(FullFrame { points: &self.frame_points[..n], invalid_count })
+    }
+
+    /// The full-frame loop: fills `frame_points[..n]`; returns the frame's transform, `n` and
+    /// the invalid count.
+    fn fill_frame(&mut self, depth: &DepthView<'_>, camera: &CameraInfo) -> Result<(FrameTransform, usize, u32), BackprojectError> {
         let tf = self.prepare(depth, camera)?;
         let (w, h) = (depth.width as usize, depth.height as usize);
         let (lo, hi) = camera.depth_bounds_f32();
@@ -173,7 +256,102 @@ impl Backprojector {
         if n == 0 {
             return Err(BackprojectError::FrameDepthInvalid { pixels: (w * h) as u32, depth_min: camera.depth_min, depth_max: camera.depth_max });
         }
-        Ok(FullFrame { points: &self.frame_points[..n], invalid_count })
+        Ok((tf, n, invalid_count))
+    }
+
+    /// The perceived surface of a frame on `grid` (the map's frame: same size, resolution and
+    /// origin): per cell the highest back-projected point (see the module docs for the values,
+    /// the floor tolerance and the view edges). Steady-state calls on the same frame and grid
+    /// sizes do not allocate: the returned grid is this back-projector's buffer.
+    ///
+    /// Errors: the full frame's (camera, sizes, every depth invalid), an unusable or empty
+    /// grid, a bad tolerance, and every valid point off the map.
+    pub fn surface(&mut self, depth: &DepthView<'_>, camera: &CameraInfo, grid: &GridFrame, settings: &SurfaceSettings) -> Result<Surface<'_>, BackprojectError> {
+        if !grid.is_valid() {
+            return Err(BackprojectError::InvalidGrid { resolution: grid.resolution, origin_x: grid.origin_x, origin_y: grid.origin_y });
+        }
+        if grid.is_empty() {
+            return Err(BackprojectError::EmptyGrid);
+        }
+        let tolerance = settings.floor_tolerance_m;
+        if !(tolerance.is_finite() && tolerance >= 0.0) {
+            return Err(BackprojectError::FloorTolerance { value: tolerance });
+        }
+        let (tf, n, invalid_count) = self.fill_frame(depth, camera)?;
+
+        // Taken out while it is filled (a move, not an allocation) and put back before returning.
+        let mut out = self.surface.take().unwrap_or_else(|| OccupancyGrid::new(0, 0, 1.0, 0.0, 0.0, Vec::new()));
+        (out.width, out.height, out.resolution, out.origin_x, out.origin_y) = (grid.width, grid.height, grid.resolution as f32, grid.origin_x, grid.origin_y);
+        out.cells.clear();
+        out.cells.resize(grid.len(), CELL_UNKNOWN);
+        let heights = out.heights.get_or_insert_with(Vec::new);
+        heights.clear();
+        // The running maximum; -inf = no point yet (never a point's z: points are finite).
+        heights.resize(grid.len(), f32::NEG_INFINITY);
+
+        let floor = tolerance as f32;
+        let (mut binned, mut outside, mut below) = (0u32, 0u32, 0u32);
+        for p in &self.frame_points[..n] {
+            let Some(cell) = grid.cell_of(p[0] as f64, p[1] as f64) else {
+                outside += 1;
+                continue;
+            };
+            if p[2] < -floor {
+                below += 1;
+                continue;
+            }
+            binned += 1;
+            // Branch-free: whether a point raises its cell is data-dependent (unpredictable).
+            let top = &mut heights[grid.index(cell)];
+            *top = top.max(p[2]);
+        }
+        if outside as usize == n {
+            self.surface = Some(out);
+            return Err(BackprojectError::FrameOutsideMap {
+                points: outside,
+                width: grid.width,
+                height: grid.height,
+                resolution: grid.resolution,
+                origin_x: grid.origin_x,
+                origin_y: grid.origin_y,
+            });
+        }
+        for (top, value) in heights.iter_mut().zip(out.cells.iter_mut()) {
+            if *top == f32::NEG_INFINITY {
+                *top = f32::NAN;
+            } else if *top > floor {
+                *value = CELL_OCCUPIED;
+            } else {
+                // The floor (within the tolerance): nothing stands above it.
+                *value = CELL_FREE;
+                *top = top.max(0.0);
+            }
+        }
+
+        let mut cut = 0u32;
+        if settings.view_edge_unmeasured {
+            let (lo, hi) = camera.depth_bounds_f32();
+            let (w, h) = (depth.width as usize, depth.height as usize);
+            for (u, v) in upper_edge_pixels(&tf, w, h) {
+                let d = depth.at(v * w + u);
+                if !(d >= lo && d <= hi) {
+                    continue;
+                }
+                let p = self.point_of_pixel(&tf, u, v, d);
+                if p[2] <= floor {
+                    continue;
+                }
+                if let Some(cell) = grid.cell_of(p[0] as f64, p[1] as f64) {
+                    let top = &mut heights[grid.index(cell)];
+                    if !top.is_nan() {
+                        *top = f32::NAN;
+                        cut += 1;
+                    }
+                }
+            }
+        }
+        let grid = &*self.surface.insert(out);
+        Ok(Surface { grid, point_count: binned, invalid_count, outside_map_count: outside, below_floor_count: below, cut_by_view_count: cut })
     }
 
     /// Back-projects the masked pixels (the masked path) and discretises the points onto the
@@ -204,6 +382,9 @@ impl Backprojector {
                 depth_width: depth.width,
                 depth_height: depth.height,
             });
+        }
+        if mask.data.len() != mask.width as usize * mask.height as usize {
+            return Err(BackprojectError::MaskBytes { width: mask.width, height: mask.height, bytes: mask.data.len() });
         }
         let (w, h) = (depth.width as usize, depth.height as usize);
         let (lo, hi) = camera.depth_bounds_f32();
@@ -322,6 +503,21 @@ pub fn footprint_centroid(grid: &GridFrame, cells: &[Cell]) -> [f64; 2] {
     }
     let n = cells.len() as f64;
     [s[0] / n, s[1] / n]
+}
+
+/// The pixels of the image's upper edges: the edges beyond which the view rises (the world z
+/// of the outward image direction is positive), e.g. only the top row of an upright camera
+/// pitched down, the top row and one side of a rolled one. Corners may repeat (harmless).
+fn upper_edge_pixels(tf: &FrameTransform, w: usize, h: usize) -> impl Iterator<Item = (usize, usize)> {
+    // Outward directions in the optical frame: top -y, bottom +y, left -x, right +x; their
+    // world z is -+ the z of rotation column 1 (y) or 0 (x). The threshold only absorbs rounding.
+    let rises = |z: f32| z > 1e-6;
+    let [x_axis, y_axis, _] = tf.col;
+    let top = rises(-y_axis[2]).then(|| (0..w).map(|u| (u, 0)));
+    let bottom = rises(y_axis[2]).then(|| (0..w).map(move |u| (u, h - 1)));
+    let left = rises(-x_axis[2]).then(|| (0..h).map(|v| (0, v)));
+    let right = rises(x_axis[2]).then(|| (0..h).map(move |v| (w - 1, v)));
+    top.into_iter().flatten().chain(bottom.into_iter().flatten()).chain(left.into_iter().flatten()).chain(right.into_iter().flatten())
 }
 
 fn grid_centre(grid: &GridFrame) -> [f64; 2] {
@@ -529,5 +725,272 @@ mod tests {
         assert_eq!(out.footprint.point_count + out.footprint.outside_map_count, out.footprint.masked_pixel_count);
         assert!(out.footprint.cells().all(|c| c.col < 134));
         assert!(out.points.iter().all(|p| (p[0] as f64) < 1.70));
+    }
+
+    // ------------------------------------------------------------ surface
+
+    const SETTINGS: SurfaceSettings = SurfaceSettings { floor_tolerance_m: 0.03, view_edge_unmeasured: true };
+
+    /// The surface computed independently from the full frame's points: per cell the highest z
+    /// of the points at or above the floor tolerance, then the value rule. No view-edge rule.
+    fn reference_surface(points: &[[f32; 3]], grid: &GridFrame, tolerance: f32) -> (Vec<u8>, Vec<f32>) {
+        let mut top: Vec<Option<f32>> = vec![None; grid.len()];
+        for p in points.iter().filter(|p| p[2] >= -tolerance) {
+            if let Some(c) = grid.cell_of(p[0] as f64, p[1] as f64) {
+                let t = &mut top[grid.index(c)];
+                *t = Some(t.map_or(p[2], |t| t.max(p[2])));
+            }
+        }
+        top.iter()
+            .map(|t| match *t {
+                None => (CELL_UNKNOWN, f32::NAN),
+                Some(z) if z > tolerance => (CELL_OCCUPIED, z),
+                Some(z) => (CELL_FREE, z.max(0.0)),
+            })
+            .unzip()
+    }
+
+    fn same_heights(a: &[f32], b: &[f32]) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()))
+    }
+
+    #[test]
+    fn surface_of_a_box_on_the_floor_is_the_box_top_the_floor_and_unknown_elsewhere() {
+        let scene = scene_with_box();
+        let (depth, _) = scene.render();
+        let (bytes, w, h) = depth_view(&depth);
+        let mut bp = Backprojector::new();
+        let frame_points = bp.full_frame(&view(&bytes, w, h), &scene.camera).unwrap().points.to_vec();
+        let s = bp.surface(&view(&bytes, w, h), &scene.camera, &GRID, &SETTINGS).unwrap();
+        let g = s.grid;
+        assert_eq!((g.width, g.height, g.resolution, g.origin_x, g.origin_y), (200, 200, 0.05f32, -5.0, -5.0));
+        let heights = g.heights.as_ref().expect("a heights layer");
+        assert_eq!((g.cells.len(), heights.len()), (GRID.len(), GRID.len()));
+        assert_eq!((s.below_floor_count, s.cut_by_view_count, s.outside_map_count), (0, 0, 0));
+        assert_eq!(s.point_count as usize, frame_points.len());
+
+        // Every cell as the independent per-cell maximum says.
+        let (cells, expected) = reference_surface(&frame_points, &GRID, 0.03);
+        assert_eq!(g.cells, cells);
+        assert!(same_heights(heights, &expected));
+
+        // Analytic: every cell the box overlaps is occupied at the box top, within 3 mm.
+        let (c0, r0) = GRID.cell_coords(BOX_MIN[0], BOX_MIN[1]);
+        let (c1, r1) = GRID.cell_coords(BOX_MAX[0], BOX_MAX[1]);
+        let box_cells: Vec<usize> = (r0..=r1).flat_map(|r| (c0..=c1).map(move |c| GRID.index(Cell { col: c as u32, row: r as u32 }))).collect();
+        for &i in &box_cells {
+            assert_eq!(g.cells[i], CELL_OCCUPIED, "box cell {:?}", GRID.cell_at(i));
+            assert!((heights[i] as f64 - BOX_MAX[2]).abs() < 3e-3, "box cell {:?}: {}", GRID.cell_at(i), heights[i]);
+        }
+        // Nothing else is above the floor; the seen floor is at 0 (within a millimetre).
+        let occupied = g.cells.iter().filter(|&&c| c == CELL_OCCUPIED).count();
+        assert_eq!(occupied, box_cells.len());
+        let floor: Vec<f32> = (0..GRID.len()).filter(|&i| g.cells[i] == CELL_FREE).map(|i| heights[i]).collect();
+        assert!(floor.len() > 1_000, "the floor is seen: {} cells", floor.len());
+        assert!(floor.iter().all(|&z| (0.0..1e-3).contains(&z)), "{:?}", floor.iter().fold(0.0f32, |a, &b| a.max(b)));
+        // Unseen: the box's shadow (the ray over its far top edge reaches the floor at x = 2.32),
+        // and behind the camera. Unknown, height NaN.
+        for (x, y) in [(2.0, 0.0), (2.2, 0.02), (-1.0, 0.0), (4.9, 4.9)] {
+            let i = GRID.index(GRID.cell_of(x, y).unwrap());
+            assert_eq!(g.cells[i], CELL_UNKNOWN, "({x}, {y})");
+            assert!(heights[i].is_nan(), "({x}, {y})");
+        }
+        // The grid travels: it encodes (no infinite height) and decodes to itself.
+        use dataflow_api::message::{Decode, Encode};
+        let body = g.encode_body().unwrap().to_vec();
+        let back = OccupancyGrid::decode_body(&body).unwrap();
+        assert_eq!(back.cells, g.cells);
+        assert!(same_heights(back.heights.as_ref().unwrap(), heights));
+    }
+
+    /// A 2 m wall 2 m ahead and a 0.2 m box 1 m ahead; the head camera (pitched down 0.8 rad)
+    /// sees the wall only up to about 0.44 m, where it leaves the image's top row.
+    fn scene_with_wall() -> Scene {
+        let mut scene = Scene::looking_down(320, 240, 0.8);
+        scene.shapes.push(Shape::Floor);
+        scene.shapes.push(Shape::Box { min: [2.012, -3.0, 0.0], max: [2.112, 3.0, 2.0] });
+        scene.shapes.push(Shape::Box { min: [1.012, -0.113, 0.0], max: [1.188, 0.113, 0.2] });
+        scene
+    }
+
+    #[test]
+    fn a_wall_cut_by_the_top_of_the_view_is_occupied_with_an_unmeasured_height() {
+        let scene = scene_with_wall();
+        let (depth, _) = scene.render();
+        let (bytes, w, h) = depth_view(&depth);
+        let wall = GRID.index(GRID.cell_of(2.03, 0.0).unwrap());
+        let low_box = GRID.index(GRID.cell_of(1.1, 0.0).unwrap());
+        let mut bp = Backprojector::new();
+
+        // The brief's raw rule: the wall looks 0.44 m tall (the hazard the edge rule removes).
+        let raw = SurfaceSettings { view_edge_unmeasured: false, ..SETTINGS };
+        let s = bp.surface(&view(&bytes, w, h), &scene.camera, &GRID, &raw).unwrap();
+        let seen = s.grid.heights.as_ref().unwrap()[wall];
+        assert_eq!(s.cut_by_view_count, 0);
+        assert_eq!(s.grid.cells[wall], CELL_OCCUPIED);
+        assert!(seen > 0.3 && seen < 0.6, "{seen}");
+
+        let s = bp.surface(&view(&bytes, w, h), &scene.camera, &GRID, &SETTINGS).unwrap();
+        let heights = s.grid.heights.as_ref().unwrap();
+        assert_eq!(s.grid.cells[wall], CELL_OCCUPIED);
+        assert!(heights[wall].is_nan(), "{}", heights[wall]);
+        // The top row sees the wall across its whole width: a run of cut cells along y.
+        let cut: Vec<Cell> = (0..GRID.len()).filter(|&i| s.grid.cells[i] == CELL_OCCUPIED && heights[i].is_nan()).map(|i| GRID.cell_at(i)).collect();
+        assert_eq!(cut.len() as u32, s.cut_by_view_count);
+        assert!(cut.len() >= 20 && cut.iter().all(|c| GRID.cell_center(*c)[0] > 2.0 && GRID.cell_center(*c)[0] < 2.15), "{cut:?}");
+        // The low box is wholly in view: its top is measured.
+        assert_eq!(s.grid.cells[low_box], CELL_OCCUPIED);
+        assert!((heights[low_box] - 0.2).abs() < 3e-3, "{}", heights[low_box]);
+    }
+
+    #[test]
+    fn upper_image_edges_follow_the_camera_orientation() {
+        let pixels = |cam: &CameraInfo| {
+            let mut bp = Backprojector::new();
+            let bytes = vec![0u8; (cam.width * cam.height * 4) as usize];
+            let tf = bp.prepare(&view(&bytes, cam.width, cam.height), cam).unwrap();
+            let mut p: Vec<(usize, usize)> = upper_edge_pixels(&tf, cam.width as usize, cam.height as usize).collect();
+            p.sort_unstable();
+            p.dedup();
+            p
+        };
+        let (w, h) = (8usize, 6usize);
+        let top: Vec<(usize, usize)> = (0..w).map(|u| (u, 0)).collect();
+        // Upright, pitched down (and level): only the top row.
+        for pitch in [0.8, 0.0, -0.3] {
+            assert_eq!(pixels(&Scene::looking_down(8, 6, pitch).camera), top, "pitch {pitch}");
+        }
+        // Straight down: no image edge rises.
+        assert_eq!(pixels(&Scene::looking_down(8, 6, std::f64::consts::FRAC_PI_2).camera), vec![]);
+        // Rolled about the optical axis: the top row and one side column.
+        let mut cam = Scene::looking_down(8, 6, 0.3).camera;
+        cam.base_from_camera = cam.base_from_camera.compose(&Pose3::from_translation_yaw([0.0; 3], 0.4));
+        let p = pixels(&cam);
+        let side: Vec<usize> = p.iter().filter(|(_, v)| *v > 0).map(|(u, _)| *u).collect();
+        assert!(top.iter().all(|t| p.contains(t)), "{p:?}");
+        assert!(side.len() == h - 1 && (side.iter().all(|&u| u == 0) || side.iter().all(|&u| u == w - 1)), "{p:?}");
+        // Upside down (pitch beyond the vertical): the bottom row.
+        let p = pixels(&Scene::looking_down(8, 6, 2.5).camera);
+        assert_eq!(p, (0..w).map(|u| (u, h - 1)).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn surface_drops_noise_below_the_floor_and_invalid_depth() {
+        let scene = scene_with_box();
+        let (mut depth, truth) = scene.render();
+        // Floor pixels pushed 20 % deeper are below the floor (noise); every 13th pixel is NaN.
+        let mut pushed = 0u32;
+        for (i, t) in truth.iter().enumerate() {
+            if matches!(t, Some(t) if t.shape == 0) && i % 7 == 0 {
+                depth.data[i] *= 1.2;
+                pushed += 1;
+            }
+            if i % 13 == 0 {
+                depth.data[i] = f32::NAN;
+            }
+        }
+        let (bytes, w, h) = depth_view(&depth);
+        let mut bp = Backprojector::new();
+        let points = bp.full_frame(&view(&bytes, w, h), &scene.camera).unwrap().points.to_vec();
+        let s = bp.surface(&view(&bytes, w, h), &scene.camera, &GRID, &SETTINGS).unwrap();
+        let nans = (0..w * h).filter(|i| i % 13 == 0).count() as u32;
+        assert!(s.invalid_count >= nans, "{} < {nans}", s.invalid_count);
+        assert!(s.below_floor_count > 0 && s.below_floor_count <= pushed, "{} of {pushed}", s.below_floor_count);
+        assert_eq!(s.point_count + s.below_floor_count + s.outside_map_count, points.len() as u32);
+        let (cells, expected) = reference_surface(&points, &GRID, 0.03);
+        assert_eq!(s.grid.cells, cells);
+        assert!(same_heights(s.grid.heights.as_ref().unwrap(), &expected));
+        assert!(s.grid.heights.as_ref().unwrap().iter().all(|z| z.is_nan() || (0.0..0.3).contains(z)));
+
+        // A floor seen only below the tolerance (a pit 0.2 m down) reveals nothing.
+        let mut pit = Scene::looking_down(160, 120, 0.8);
+        pit.shapes.push(Shape::Plane { normal: [0.0, 0.0, 1.0], offset: -0.2 });
+        let (depth, _) = pit.render();
+        let (bytes, w, h) = depth_view(&depth);
+        let s = bp.surface(&view(&bytes, w, h), &pit.camera, &GRID, &SETTINGS).unwrap();
+        assert_eq!(s.point_count, 0);
+        assert!(s.below_floor_count > 10_000);
+        assert!(s.grid.cells.iter().all(|&c| c == CELL_UNKNOWN));
+        assert!(s.grid.heights.as_ref().unwrap().iter().all(|z| z.is_nan()));
+    }
+
+    #[test]
+    fn surface_points_off_the_map_are_dropped_and_counted() {
+        let scene = scene_with_box();
+        let (depth, _) = scene.render();
+        let (bytes, w, h) = depth_view(&depth);
+        // The map ends at x = 1.70.
+        let grid = GridFrame { width: 134, ..GRID };
+        let mut bp = Backprojector::new();
+        let points = bp.full_frame(&view(&bytes, w, h), &scene.camera).unwrap().points.to_vec();
+        let s = bp.surface(&view(&bytes, w, h), &scene.camera, &grid, &SETTINGS).unwrap();
+        let off = points.iter().filter(|p| grid.cell_of(p[0] as f64, p[1] as f64).is_none()).count() as u32;
+        assert!(off > 10_000);
+        assert_eq!(s.outside_map_count, off);
+        assert_eq!(s.point_count + off, points.len() as u32);
+        assert_eq!((s.grid.width, s.grid.cells.len()), (134, 134 * 200));
+    }
+
+    #[test]
+    fn surface_buffers_are_reused_without_stale_cells() {
+        let boxed = scene_with_box();
+        let mut floor_only = Scene::looking_down(640, 480, 0.8);
+        floor_only.shapes.push(Shape::Floor);
+        let small = GridFrame { width: 60, height: 50, resolution: 0.1, origin_x: -1.0, origin_y: -2.5 };
+        let mut reused = Backprojector::new();
+        for (scene, grid) in [(&boxed, &GRID), (&floor_only, &GRID), (&boxed, &small), (&boxed, &GRID)] {
+            let (depth, _) = scene.render();
+            let (bytes, w, h) = depth_view(&depth);
+            let got = reused.surface(&view(&bytes, w, h), &scene.camera, grid, &SETTINGS).unwrap().grid.clone();
+            let mut fresh = Backprojector::new();
+            let want = fresh.surface(&view(&bytes, w, h), &scene.camera, grid, &SETTINGS).unwrap().grid.clone();
+            assert_eq!((got.width, got.height, got.resolution, got.cells), (want.width, want.height, want.resolution, want.cells));
+            assert!(same_heights(got.heights.as_ref().unwrap(), want.heights.as_ref().unwrap()));
+        }
+    }
+
+    #[test]
+    fn bad_surface_inputs_are_typed_errors_naming_the_cause() {
+        let scene = scene_with_box();
+        let (depth, _) = scene.render();
+        let (bytes, w, h) = depth_view(&depth);
+        let nothing = vec![0u8; (w * h * 4) as usize];
+        let all_nan: Vec<u8> = (0..w * h).flat_map(|_| f32::NAN.to_le_bytes()).collect();
+        let mut small_cam = scene.camera.clone();
+        small_cam.height = h - 1;
+        let mut empty_cam = scene.camera.clone();
+        (empty_cam.width, empty_cam.height) = (0, 0);
+        let far = GridFrame { origin_x: 100.0, ..GRID };
+        let nan_grid = GridFrame { origin_y: f64::NAN, ..GRID };
+        let empty_grid = GridFrame { width: 0, ..GRID };
+        let negative = SurfaceSettings { floor_tolerance_m: -0.01, ..SETTINGS };
+        let nan_tol = SurfaceSettings { floor_tolerance_m: f64::NAN, ..SETTINGS };
+
+        type Case<'a> = (&'a str, &'a [u8], u32, u32, &'a CameraInfo, &'a GridFrame, &'a SurfaceSettings, fn(&BackprojectError) -> bool, &'a str);
+        let cases: [Case; 10] = [
+            ("nothing in range", &nothing, w, h, &scene.camera, &GRID, &SETTINGS, |e| matches!(e, BackprojectError::FrameDepthInvalid { .. }), "invalid"),
+            ("all NaN", &all_nan, w, h, &scene.camera, &GRID, &SETTINGS, |e| matches!(e, BackprojectError::FrameDepthInvalid { pixels, .. } if *pixels > 0), "invalid"),
+            ("empty frame", &[], 0, 0, &empty_cam, &GRID, &SETTINGS, |e| matches!(e, BackprojectError::Camera(c) if c.field == "width"), "width"),
+            ("depth vs camera size", &bytes, w, h, &small_cam, &GRID, &SETTINGS, |e| matches!(e, BackprojectError::DepthSizeMismatch { .. }), "camera info says"),
+            ("bytes vs size", &bytes[..bytes.len() - 4], w, h, &scene.camera, &GRID, &SETTINGS, |e| matches!(e, BackprojectError::DepthBytes { .. }), "bytes"),
+            ("frame off the map", &bytes, w, h, &scene.camera, &far, &SETTINGS, |e| matches!(e, BackprojectError::FrameOutsideMap { points, .. } if *points > 0), "outside the map"),
+            ("NaN grid", &bytes, w, h, &scene.camera, &nan_grid, &SETTINGS, |e| matches!(e, BackprojectError::InvalidGrid { .. }), "georeference"),
+            ("empty grid", &bytes, w, h, &scene.camera, &empty_grid, &SETTINGS, |e| matches!(e, BackprojectError::EmptyGrid), "empty"),
+            ("negative tolerance", &bytes, w, h, &scene.camera, &GRID, &negative, |e| matches!(e, BackprojectError::FloorTolerance { .. }), "floor_tolerance_m"),
+            ("NaN tolerance", &bytes, w, h, &scene.camera, &GRID, &nan_tol, |e| matches!(e, BackprojectError::FloorTolerance { .. }), "floor_tolerance_m"),
+        ];
+        let mut bp = Backprojector::new();
+        for (name, bytes, w, h, cam, grid, settings, expect, says) in cases {
+            let err = bp.surface(&view(bytes, w, h), cam, grid, settings).unwrap_err();
+            assert!(expect(&err), "{name}: got {err:?}");
+            assert!(err.to_string().contains(says), "{name}: {err}");
+        }
+        // After the errors the same back-projector still gives the right surface.
+        let good = bp.surface(&view(&bytes, w, h), &scene.camera, &GRID, &SETTINGS).unwrap().grid.clone();
+        assert_eq!(good.cells, Backprojector::new().surface(&view(&bytes, w, h), &scene.camera, &GRID, &SETTINGS).unwrap().grid.cells);
+        // A mask whose bytes do not match its size is named too.
+        let mask = MaskView { width: w, height: h, pixel_count: 0, bbox: None, data: &[1, 1, 1] };
+        let err = bp.object("box", &view(&bytes, w, h), &mask, &scene.camera, &GRID).unwrap_err();
+        assert!(matches!(err, BackprojectError::MaskBytes { bytes: 3, .. }), "{err:?}");
     }
 }

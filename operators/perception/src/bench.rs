@@ -10,7 +10,7 @@ use dataflow_api::geometry::GridFrame;
 use dataflow_api::messages::sensor::{DepthView, MaskView};
 use serde_json::json;
 
-use crate::backproject::Backprojector;
+use crate::backproject::{Backprojector, SurfaceSettings};
 use crate::synthetic::{Scene, Shape};
 
 /// Options of [`bench_backproject`].
@@ -83,7 +83,10 @@ pub fn benchmark_scene(width: u32, height: u32) -> (Scene, Vec<f32>) {
 ///
 /// JSON: `ours_p50_ms`, `numpy_p50_ms`, `ratio` (numpy / ours), sample counts, the frame size,
 /// valid / invalid counts, the largest difference between the two point sets, and the targets;
-/// also `masked_p50_ms`: our masked path (the box's pixels -> points, footprint R_t, c_t).
+/// also `masked_p50_ms`: our masked path (the box's pixels -> points, footprint R_t, c_t), and
+/// `surface_p50_ms`: the perceived surface (the full frame back-projected and binned onto the
+/// 200 x 200 map at 0.05 m, highest point per cell; `surface_binning_p50_ms` is that minus the
+/// full-frame median), with the surface's cell counts.
 pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, String> {
     let python = find_python(&opts.python)?;
     let (scene, depth) = benchmark_scene(opts.width, opts.height);
@@ -118,6 +121,28 @@ pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, S
         masked_ms.push(t0.elapsed().as_secs_f64() * 1e3);
         (footprint_cells, masked_points) = (out.footprint.cells.len(), out.points.len());
     }
+
+    // Ours, the perceived surface on the same map (full frame + one binning pass).
+    let settings = SurfaceSettings::default();
+    bp.surface(&view, cam, &grid, &settings).map_err(|e| e.to_string())?; // warm-up: buffers
+    let mut surface_ms = Vec::with_capacity(opts.repetitions);
+    for _ in 0..opts.repetitions {
+        let t0 = Instant::now();
+        let s = bp.surface(&view, cam, &grid, &settings).map_err(|e| e.to_string())?;
+        std::hint::black_box(s.point_count);
+        surface_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    let s = bp.surface(&view, cam, &grid, &settings).map_err(|e| e.to_string())?;
+    let count = |v: u8| s.grid.cells.iter().filter(|&&c| c == v).count();
+    let surface_summary = json!({
+        "cells_occupied": count(dataflow_api::messages::sensor::CELL_OCCUPIED),
+        "cells_floor": count(dataflow_api::messages::sensor::CELL_FREE),
+        "cells_unknown": count(dataflow_api::messages::sensor::CELL_UNKNOWN),
+        "cells_cut_by_view": s.cut_by_view_count,
+        "points_binned": s.point_count,
+        "points_outside_map": s.outside_map_count,
+        "points_below_floor": s.below_floor_count,
+    });
 
     // numpy, in a child process, on the same frame.
     let dir = std::env::temp_dir().join(format!("bench_backproject_{}_{}", std::process::id(), Instant::now().elapsed().as_nanos()));
@@ -191,6 +216,10 @@ pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, S
         "masked_p50_ms": median(masked_ms),
         "masked_points": masked_points,
         "masked_footprint_cells": footprint_cells,
+        "surface_p50_ms": median(surface_ms.clone()),
+        "surface_min_ms": surface_ms.iter().copied().fold(f64::INFINITY, f64::min),
+        "surface_binning_p50_ms": median(surface_ms) - ours_p50,
+        "surface": surface_summary,
         "invalid_pixels": ours_invalid,
         "max_abs_diff_m": max_abs_diff,
         "target": { "ours_p50_ms_max": 2.0, "ratio_min": 3.0 },

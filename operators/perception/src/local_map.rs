@@ -14,6 +14,14 @@
 //!
 //! **M_local** (paper, appendix A): the global map resampled into a grid centred on the base
 //! and rotated to its heading; see [`LocalGridFrame`] for the layout (forward is up).
+//!
+//! **Obstacles** (issue 12, with `obstacle_heights`): the global map's cells with a heights
+//! layer from the robot's own sensing, the `surface` of `backproject` (per cell the highest
+//! back-projected point). The map decides what is occupied; the surface only says how tall:
+//! an occupied cell gets the surface's height where the surface saw it above the floor (its
+//! value 100 there), else NaN (not measured: as tall as anything, e.g. a wall whose top left
+//! the view, a cell the camera never saw, or one it saw only as floor); a free cell 0; an
+//! unknown cell NaN. See [`obstacles`].
 
 use dataflow_api::geometry::{Cell, GridFrame, LocalGridFrame};
 use dataflow_api::messages::perception::{Footprint, LocalMap};
@@ -42,8 +50,20 @@ pub enum LocalMapError {
     FootprintGrid { object: String, footprint: GridFrame, map: GridFrame },
     #[error("footprint of `{object}` has cell ({col}, {row}) outside the {width}x{height} map")]
     FootprintCell { object: String, col: u32, row: u32, width: u32, height: u32 },
+    #[error("the surface is on grid {} but the map is on grid {}: the surface must be back-projected on the map's grid", show_frame(surface), show_frame(map))]
+    SurfaceGrid { surface: GridFrame, map: GridFrame },
+    #[error("the surface has no heights layer (it must come from `backproject`'s `surface` output)")]
+    SurfaceWithoutHeights,
+    #[error("surface cell {index} has height {value}: heights must be >= 0 or NaN (unknown)")]
+    SurfaceHeight { index: usize, value: f32 },
+    #[error("surface: {0}")]
+    Surface(Box<LocalMapError>),
     #[error("config: {0}")]
     Config(String),
+}
+
+fn show_frame(f: &GridFrame) -> String {
+    format!("{}x{} cells of {} m from ({}, {})", f.width, f.height, f.resolution, f.origin_x, f.origin_y)
 }
 
 /// Settings of the free space and the local map. Defaults are the paper's values where it
@@ -61,11 +81,14 @@ pub struct LocalMapConfig {
     pub local_height: u32,
     /// M_local resolution, metres per cell (paper's map: 0.05).
     pub local_resolution: f64,
+    /// Input `surface` (backproject's perceived surface) and output `obstacles` (the map's
+    /// cells with perceived heights). Off by default, so graphs without a `surface` stay valid.
+    pub obstacle_heights: bool,
 }
 
 impl Default for LocalMapConfig {
     fn default() -> Self {
-        LocalMapConfig { clearance_m: 0.4, footprint_is_obstacle: true, local_width: 200, local_height: 200, local_resolution: 0.05 }
+        LocalMapConfig { clearance_m: 0.4, footprint_is_obstacle: true, local_width: 200, local_height: 200, local_resolution: 0.05, obstacle_heights: false }
     }
 }
 
@@ -236,6 +259,47 @@ pub fn free_space(map: &OccupancyGrid, footprint: Option<&Footprint>, config: &L
     Ok(FreeSpace {
         grid: OccupancyGrid { width: map.width, height: map.height, resolution: map.resolution, origin_x: map.origin_x, origin_y: map.origin_y, cells, heights: None },
         clearance_m,
+    })
+}
+
+/// The obstacle map: `map`'s cells with a heights layer from `surface` (the perceived surface
+/// on the same grid; see the module docs for the rule). The map's own heights layer, if any
+/// (the simulator's ground truth), is not used: the heights are the robot's perception.
+pub fn obstacles(map: &OccupancyGrid, surface: &OccupancyGrid) -> Result<OccupancyGrid, LocalMapError> {
+    let frame = check_grid(map)?;
+    let surface_frame = GridFrame::of(surface);
+    if surface_frame != frame {
+        return Err(LocalMapError::SurfaceGrid { surface: surface_frame, map: frame });
+    }
+    check_grid(surface).map_err(|e| LocalMapError::Surface(Box::new(e)))?;
+    let surface_heights = surface.heights.as_ref().ok_or(LocalMapError::SurfaceWithoutHeights)?;
+    if surface_heights.len() != surface.cells.len() {
+        let e = LocalMapError::GridSize { width: surface.width, height: surface.height, cells: surface_heights.len() };
+        return Err(LocalMapError::Surface(Box::new(e)));
+    }
+    if let Some((index, &value)) = surface_heights.iter().enumerate().find(|(_, h)| !(h.is_nan() || (h.is_finite() && **h >= 0.0))) {
+        return Err(LocalMapError::SurfaceHeight { index, value });
+    }
+    let heights = map
+        .cells
+        .iter()
+        .zip(&surface.cells)
+        .zip(surface_heights)
+        .map(|((&cell, &seen), &top)| match (cell, seen) {
+            (CELL_FREE, _) => 0.0,
+            (CELL_OCCUPIED, CELL_OCCUPIED) => top,
+            // Occupied but not seen above the floor, or unknown: not measured.
+            _ => f32::NAN,
+        })
+        .collect();
+    Ok(OccupancyGrid {
+        width: map.width,
+        height: map.height,
+        resolution: map.resolution,
+        origin_x: map.origin_x,
+        origin_y: map.origin_y,
+        cells: map.cells.clone(),
+        heights: Some(heights),
     })
 }
 
@@ -500,5 +564,136 @@ mod tests {
         let lm = local_map(&map, &fs.grid, &base, &far).unwrap();
         assert_eq!(lm.occupancy[0], CELL_UNKNOWN);
         assert_eq!(lm.x_free[0], NOT_IN_X_FREE);
+    }
+
+    // ------------------------------------------------------------ obstacles
+
+    const MAP_FRAME: GridFrame = GridFrame { width: 120, height: 100, resolution: 0.05f32 as f64, origin_x: -2.0, origin_y: -2.5 };
+    /// The table: a 0.04 m top at 0.72 m on legs too thin to matter, 1.5-2.0 m ahead.
+    const TABLE_MIN: [f64; 3] = [1.512, -0.388, 0.68];
+    const TABLE_MAX: [f64; 3] = [1.988, 0.412, 0.72];
+
+    fn cells_overlapping(min: [f64; 2], max: [f64; 2]) -> Vec<usize> {
+        let (c0, r0) = MAP_FRAME.cell_coords(min[0], min[1]);
+        let (c1, r1) = MAP_FRAME.cell_coords(max[0], max[1]);
+        (r0..=r1).flat_map(|r| (c0..=c1).map(move |c| MAP_FRAME.index(Cell { col: c as u32, row: r as u32 }))).collect()
+    }
+
+    /// The perceived surface of a table seen by the head camera (pitched down 0.5 rad: it sees
+    /// the table top, not the floor under it), on the map's grid.
+    fn table_surface() -> OccupancyGrid {
+        use crate::backproject::{Backprojector, SurfaceSettings};
+        use crate::synthetic::{Scene, Shape};
+        use dataflow_api::messages::sensor::DepthView;
+        let mut scene = Scene::looking_down(320, 240, 0.5);
+        scene.shapes.extend([Shape::Floor, Shape::Box { min: TABLE_MIN, max: TABLE_MAX }]);
+        let (depth, _) = scene.render();
+        let bytes: Vec<u8> = depth.data.iter().flat_map(|d| d.to_le_bytes()).collect();
+        let view = DepthView { width: depth.width, height: depth.height, bytes: &bytes };
+        let mut bp = Backprojector::new();
+        let surface = bp.surface(&view, &scene.camera, &MAP_FRAME, &SurfaceSettings::default()).unwrap();
+        assert_eq!(surface.cut_by_view_count, 0, "the whole table is in view");
+        surface.grid.clone()
+    }
+
+    #[test]
+    fn obstacles_carry_the_perceived_table_top_and_nan_where_unseen() {
+        let surface = table_surface();
+        let frame = MAP_FRAME;
+        let n = frame.len();
+        // The map (as the simulator draws it): the table, a cabinet behind the robot, a post
+        // beside it on seen floor, an unknown strip; its ground-truth heights must not leak.
+        let mut cells = vec![CELL_FREE; n];
+        let table = cells_overlapping([TABLE_MIN[0], TABLE_MIN[1]], [TABLE_MAX[0], TABLE_MAX[1]]);
+        let cabinet = cells_overlapping([-1.5, -0.3], [-1.2, 0.3]);
+        let post = frame.index(frame.cell_of(1.2, 0.6).unwrap());
+        let unknown = cells_overlapping([3.0, -2.5], [3.95, 2.45]);
+        for &i in table.iter().chain(&cabinet).chain([&post]) {
+            cells[i] = CELL_OCCUPIED;
+        }
+        for &i in &unknown {
+            cells[i] = CELL_UNKNOWN;
+        }
+        let map = OccupancyGrid {
+            width: frame.width,
+            height: frame.height,
+            resolution: frame.resolution as f32,
+            origin_x: frame.origin_x,
+            origin_y: frame.origin_y,
+            cells: cells.clone(),
+            heights: Some(vec![9.0; n]),
+        };
+        assert_eq!(surface.cells[post], CELL_FREE, "the camera sees the floor at the post (the map is stale there)");
+
+        let out = obstacles(&map, &surface).unwrap();
+        assert_eq!(GridFrame::of(&out), frame);
+        assert_eq!(out.cells, cells, "the map decides what is occupied");
+        let h = out.heights.as_ref().unwrap();
+        // The map's table cells get the table top (within 3 mm).
+        for &i in &table {
+            assert!((h[i] as f64 - TABLE_MAX[2]).abs() < 3e-3, "table cell {:?}: {}", frame.cell_at(i), h[i]);
+        }
+        // Never seen (the cabinet behind the camera), or seen only as floor (the post): NaN.
+        assert!(cabinet.iter().all(|&i| h[i].is_nan()));
+        assert!(h[post].is_nan());
+        assert!(unknown.iter().all(|&i| h[i].is_nan()));
+        // Free cells are 0, seen or not.
+        assert!((0..n).filter(|&i| cells[i] == CELL_FREE).all(|i| h[i] == 0.0));
+        assert!(surface.cells.contains(&CELL_UNKNOWN), "some free map cells were never seen");
+        // The output travels (no infinite height).
+        use dataflow_api::message::{Decode, Encode};
+        let back = OccupancyGrid::decode_body(&out.encode_body().unwrap().to_vec()).unwrap();
+        assert_eq!(back.cells, out.cells);
+    }
+
+    #[test]
+    fn bad_surfaces_are_typed_errors_naming_the_cause() {
+        let frame = GridFrame { width: 4, height: 3, resolution: 0.1f32 as f64, origin_x: 1.0, origin_y: 2.0 };
+        let plain = |cells: Vec<u8>, heights: Option<Vec<f32>>| OccupancyGrid {
+            width: 4,
+            height: 3,
+            resolution: 0.1,
+            origin_x: frame.origin_x,
+            origin_y: frame.origin_y,
+            cells,
+            heights,
+        };
+        let map = plain(vec![CELL_OCCUPIED; 12], None);
+        let good = plain(vec![CELL_OCCUPIED; 12], Some(vec![0.5; 12]));
+        let with = |i: usize, v: f32| {
+            let mut s = good.clone();
+            s.heights.as_mut().unwrap()[i] = v;
+            s
+        };
+        let (negative, infinite, nan) = (with(3, -0.2), with(5, f32::INFINITY), with(1, f32::NAN));
+        let shifted = OccupancyGrid { origin_x: 1.05, ..good.clone() };
+        let wider = OccupancyGrid { width: 6, cells: vec![0; 18], heights: Some(vec![0.0; 18]), ..good.clone() };
+        let bad_cell = OccupancyGrid { cells: { let mut c = good.cells.clone(); c[7] = 42; c }, ..good.clone() };
+        let short_heights = OccupancyGrid { heights: Some(vec![0.0; 11]), ..good.clone() };
+        let bad_map = plain(vec![CELL_OCCUPIED; 11], None);
+
+        type Case<'a> = (&'a str, &'a OccupancyGrid, &'a OccupancyGrid, fn(&LocalMapError) -> bool, &'a str);
+        let cases: [Case; 8] = [
+            ("shifted origin", &map, &shifted, |e| matches!(e, LocalMapError::SurfaceGrid { .. }), "(1.05, 2)"),
+            ("other size", &map, &wider, |e| matches!(e, LocalMapError::SurfaceGrid { surface, .. } if surface.width == 6), "6x3"),
+            ("no heights", &map, &map, |e| matches!(e, LocalMapError::SurfaceWithoutHeights), "heights layer"),
+            ("negative height", &map, &negative, |e| matches!(e, LocalMapError::SurfaceHeight { index: 3, .. }), "-0.2"),
+            ("infinite height", &map, &infinite, |e| matches!(e, LocalMapError::SurfaceHeight { index: 5, .. }), "inf"),
+            ("bad surface cell", &map, &bad_cell, |e| matches!(e, LocalMapError::Surface(b) if matches!(**b, LocalMapError::BadCell { index: 7, value: 42 })), "surface: "),
+            ("short heights", &map, &short_heights, |e| matches!(e, LocalMapError::Surface(_)), "11"),
+            ("bad map", &bad_map, &good, |e| matches!(e, LocalMapError::GridSize { cells: 11, .. }), "11 cells"),
+        ];
+        for (name, map, surface, expect, says) in cases {
+            let err = obstacles(map, surface).unwrap_err();
+            assert!(expect(&err), "{name}: {err:?}");
+            assert!(err.to_string().contains(says), "{name}: {err}");
+        }
+        // Both frames are named.
+        let err = obstacles(&map, &shifted).unwrap_err().to_string();
+        assert!(err.contains("from (1.05, 2)") && err.contains("from (1, 2)"), "{err}");
+        // A NaN height (occupied, not measured) is fine and stays NaN.
+        let out = obstacles(&map, &nan).unwrap();
+        let h = out.heights.unwrap();
+        assert!(h[1].is_nan() && h[0] == 0.5);
     }
 }

@@ -12,21 +12,40 @@
 //! while a task is known; a task arriving after an unsegmented frame runs on that frame.
 //!
 //! # `backproject`
-//! Config: `step` ([`StepConfig`]; the object name in the footprint).
+//! Config: [`BackprojectConfig`]: `step` ([`StepConfig`]; the object name in the footprint),
+//! `floor_tolerance_m` (default 0.03), `view_edge_unmeasured` (default true).
 //! Inputs: `depth` (DepthImage), `mask` (Mask; the trigger), `camera_info` (CameraInfo),
-//! `occupancy` (OccupancyGrid: the grid of R_t), `task` (Task), `outcome` when
-//! `step.advance_on_success`. A mask waits until depth, camera info, map and task are there,
-//! then uses the latest of each. Outputs: `points` (Points, world frame, the object's points
-//! on the map) then `footprint` (Footprint: R_t, c_t, counts).
+//! `occupancy` (OccupancyGrid: the grid of R_t and of the surface), `task` (Task), `outcome`
+//! when `step.advance_on_success`. A mask waits until depth, camera info, map and task are
+//! there, then uses the latest of each. Outputs, once per mask (per observation): `points`
+//! (Points, world frame, the object's points on the map), `surface` and `footprint`
+//! (Footprint: R_t, c_t, counts).
+//!
+//! `surface` (OccupancyGrid with a heights layer, on the `occupancy` grid: same size,
+//! resolution, origin) is what the robot perceives of the whole depth frame: per cell the
+//! highest back-projected point; 100 (occupied) where it is above `floor_tolerance_m`, 0 where
+//! only the floor was seen, 255 (height NaN) where no point fell; an occupied cell cut by the
+//! image's upper edge has height NaN (its top may be above the view). See
+//! [`crate::backproject`] ("Surface").
 //!
 //! # `local-map`
-//! Config: [`LocalMapConfig`]. Inputs: `occupancy` (OccupancyGrid), `base_pose` (Pose2), and
-//! `footprint` (Footprint) when `footprint_is_obstacle`. Once all are there, every input sends
-//! `x_free` (OccupancyGrid, global georeference, 0 = in X_free, 100 = not) and `local_map`
-//! (LocalMap: M_local and X_free in the egocentric heading-up frame) and `local_map_image`
-//! (Image, RGB8: the same drawn for viewing, see [`local_map_image`]). X_free is recomputed only
-//! when the map or the footprint changes; a map on a different georeference drops the stored
-//! footprint (it belongs to the old map) until the next one arrives.
+//! Config: [`LocalMapConfig`]. Inputs: `occupancy` (OccupancyGrid), `base_pose` (Pose2),
+//! `footprint` (Footprint) when `footprint_is_obstacle`, `surface` (OccupancyGrid with
+//! heights: `backproject/surface`) when `obstacle_heights`. Outputs: `x_free` (OccupancyGrid,
+//! global georeference, 0 = in X_free, 100 = not), `obstacles` when `obstacle_heights`,
+//! `local_map` (LocalMap: M_local and X_free in the egocentric heading-up frame) and
+//! `local_map_image` (Image, RGB8: the same drawn for viewing, see [`local_map_image`]).
+//!
+//! `obstacles` (OccupancyGrid with a heights layer, the map's grid and cells) is the obstacle
+//! map with the robot's perceived heights: an occupied cell has the surface's height where the
+//! surface saw it above the floor, else NaN (not measured: as tall as anything); a free cell
+//! 0; an unknown cell NaN ([`obstacles`]). It is sent with every `x_free`.
+//!
+//! When: the once-per-observation inputs (`footprint`, `surface`, those configured) trigger;
+//! once each of them has arrived since the last send (in any order), the outputs are sent from
+//! the latest map and pose. With neither configured, every input sends. X_free is recomputed
+//! only when the map or the footprint changes; a map on a different georeference drops the
+//! stored footprint and surface (they belong to the old map) until the next ones arrive.
 
 use dataflow_api::geometry::GridFrame;
 use dataflow_api::message::Message;
@@ -40,8 +59,8 @@ use dataflow_api::operator::{ConfigError, parse_config};
 use dataflow_api::{Context, Flow, Operator, OperatorDescriptor, OperatorError, PortSpec, Ports, Received};
 use serde::{Deserialize, Serialize};
 
-use crate::backproject::Backprojector;
-use crate::local_map::{FreeSpace, LocalMapConfig, free_space, local_map, local_map_image};
+use crate::backproject::{Backprojector, SurfaceSettings};
+use crate::local_map::{FreeSpace, LocalMapConfig, free_space, local_map, local_map_image, obstacles};
 use crate::segmentation::{HttpConfig, HttpSegmenter, sim_mask};
 use crate::step::{StepConfig, StepTracker};
 
@@ -160,13 +179,33 @@ impl Operator for SegmentationOp {
 // ---------------------------------------------------------------- backproject
 
 /// Config of `backproject`.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BackprojectConfig {
     pub step: StepConfig,
+    /// The surface: points up to this height (metres) are the floor, not obstacles; points
+    /// below its negative are noise and dropped (ours: 0.03, above the depth noise of a
+    /// head camera at a few metres, below the lowest obstacle worth walking around).
+    pub floor_tolerance_m: f64,
+    /// The surface: an occupied cell cut by an upper image edge has height NaN (ours: true).
+    pub view_edge_unmeasured: bool,
+}
+
+impl Default for BackprojectConfig {
+    fn default() -> Self {
+        let s = SurfaceSettings::default();
+        BackprojectConfig { step: StepConfig::default(), floor_tolerance_m: s.floor_tolerance_m, view_edge_unmeasured: s.view_edge_unmeasured }
+    }
 }
 
 impl BackprojectConfig {
+    fn check(&self) -> Result<(), ConfigError> {
+        if !(self.floor_tolerance_m.is_finite() && self.floor_tolerance_m >= 0.0) {
+            return Err(ConfigError(format!("floor_tolerance_m = {}: must be finite and >= 0", self.floor_tolerance_m)));
+        }
+        Ok(())
+    }
+
     fn ports(&self) -> Ports {
         let mut inputs = vec![
             PortSpec::new("depth", &DEPTH),
@@ -175,13 +214,21 @@ impl BackprojectConfig {
             PortSpec::new("occupancy", &OCCUPANCY_GRID),
         ];
         step_ports(&self.step, &mut inputs);
-        Ports { inputs, outputs: vec![PortSpec::new("points", &POINTS), PortSpec::new("footprint", &<Footprint as Message>::KIND)] }
+        Ports {
+            inputs,
+            outputs: vec![
+                PortSpec::new("points", &POINTS),
+                PortSpec::new("surface", &OCCUPANCY_GRID),
+                PortSpec::new("footprint", &<Footprint as Message>::KIND),
+            ],
+        }
     }
 }
 
 /// The `backproject` operator.
 pub struct BackprojectOp {
     core: Backprojector,
+    surface: SurfaceSettings,
     steps: StepTracker,
     /// The latest depth image as its body bytes (read through a `DepthView`).
     depth: Option<(u32, u32, Vec<u8>)>,
@@ -192,7 +239,8 @@ pub struct BackprojectOp {
 
 impl BackprojectOp {
     pub fn new(config: BackprojectConfig) -> Self {
-        BackprojectOp { core: Backprojector::new(), steps: StepTracker::new(config.step), depth: None, camera: None, grid: None, pending_mask: None }
+        let surface = SurfaceSettings { floor_tolerance_m: config.floor_tolerance_m, view_edge_unmeasured: config.view_edge_unmeasured };
+        BackprojectOp { core: Backprojector::new(), surface, steps: StepTracker::new(config.step), depth: None, camera: None, grid: None, pending_mask: None }
     }
 
     fn pump(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
@@ -209,6 +257,10 @@ impl BackprojectOp {
         self.pending_mask = None;
         let points = Points { frame: PointFrame::World, invalid_count: out.footprint.invalid_count, points: out.points };
         ctx.send("points", &points)?;
+        // The same frame's surface, before the footprint (a consumer triggered by the
+        // footprint alone then already holds this observation's surface).
+        let surface = self.core.surface(&depth, camera, grid, &self.surface).map_err(failed)?;
+        ctx.send("surface", surface.grid)?;
         ctx.send("footprint", &out.footprint)?;
         Ok(())
     }
@@ -254,14 +306,13 @@ impl LocalMapConfig {
         if self.footprint_is_obstacle {
             inputs.push(PortSpec::new("footprint", &<Footprint as Message>::KIND));
         }
-        Ports {
-            inputs,
-            outputs: vec![
-                PortSpec::new("x_free", &OCCUPANCY_GRID),
-                PortSpec::new("local_map", &<LocalMap as Message>::KIND),
-                PortSpec::new("local_map_image", &IMAGE),
-            ],
+        let mut outputs = vec![PortSpec::new("x_free", &OCCUPANCY_GRID)];
+        if self.obstacle_heights {
+            inputs.push(PortSpec::new("surface", &OCCUPANCY_GRID));
+            outputs.push(PortSpec::new("obstacles", &OCCUPANCY_GRID));
         }
+        outputs.extend([PortSpec::new("local_map", &<LocalMap as Message>::KIND), PortSpec::new("local_map_image", &IMAGE)]);
+        Ports { inputs, outputs }
     }
 }
 
@@ -271,13 +322,23 @@ pub struct LocalMapOp {
     map: Option<OccupancyGrid>,
     base: Option<Pose2>,
     footprint: Option<Footprint>,
+    surface: Option<OccupancyGrid>,
+    /// Whether the footprint / the surface arrived since the last send (the triggers).
+    fresh_footprint: bool,
+    fresh_surface: bool,
     /// X_free for the current map and footprint; `None` after either changes.
     free: Option<FreeSpace>,
 }
 
 impl LocalMapOp {
     pub fn new(config: LocalMapConfig) -> Self {
-        LocalMapOp { config, map: None, base: None, footprint: None, free: None }
+        LocalMapOp { config, map: None, base: None, footprint: None, surface: None, fresh_footprint: false, fresh_surface: false, free: None }
+    }
+
+    /// Every configured once-per-observation input has arrived since the last send (with
+    /// none configured, always).
+    fn triggered(&self) -> bool {
+        (!self.config.footprint_is_obstacle || self.fresh_footprint) && (!self.config.obstacle_heights || self.fresh_surface)
     }
 
     fn pump(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
@@ -285,14 +346,23 @@ impl LocalMapOp {
         if self.config.footprint_is_obstacle && self.footprint.is_none() {
             return Ok(());
         }
+        let obstacles = match (self.config.obstacle_heights, &self.surface) {
+            (false, _) => None,
+            (true, None) => return Ok(()),
+            (true, Some(surface)) => Some(obstacles(map, surface).map_err(failed)?),
+        };
         if self.free.is_none() {
             self.free = Some(free_space(map, self.footprint.as_ref(), &self.config).map_err(failed)?);
         }
         let free = self.free.as_ref().expect("computed above");
         let local = local_map(map, &free.grid, base, &self.config).map_err(failed)?;
         ctx.send("x_free", &free.grid)?;
+        if let Some(obstacles) = &obstacles {
+            ctx.send("obstacles", obstacles)?;
+        }
         ctx.send("local_map", &local)?;
         ctx.send("local_map_image", &local_map_image(&local))?;
+        (self.fresh_footprint, self.fresh_surface) = (false, false);
         Ok(())
     }
 }
@@ -302,25 +372,35 @@ impl Operator for LocalMapOp {
         match msg.input {
             "occupancy" => {
                 let map: OccupancyGrid = msg.decode()?;
-                // A footprint on another grid belongs to an older map: wait for a new one.
-                if self.footprint.as_ref().is_some_and(|f| f.grid != GridFrame::of(&map)) {
-                    self.footprint = None;
+                // A footprint or surface on another grid belongs to an older map: wait for new ones.
+                let frame = GridFrame::of(&map);
+                if self.footprint.as_ref().is_some_and(|f| f.grid != frame) {
+                    (self.footprint, self.fresh_footprint) = (None, false);
+                }
+                if self.surface.as_ref().is_some_and(|s| GridFrame::of(s) != frame) {
+                    (self.surface, self.fresh_surface) = (None, false);
                 }
                 self.map = Some(map);
                 self.free = None;
             }
             "base_pose" => self.base = Some(msg.decode()?),
-            "footprint" => {
+            "footprint" if self.config.footprint_is_obstacle => {
                 self.footprint = Some(msg.decode()?);
+                self.fresh_footprint = true;
                 self.free = None;
+            }
+            "surface" if self.config.obstacle_heights => {
+                self.surface = Some(msg.decode()?);
+                self.fresh_surface = true;
             }
             other => return Err(unknown_input("local-map", other)),
         }
-        // With a footprint input, the footprint is the trigger: it comes once per observation,
-        // after that observation's map and pose, so X_free and M_local are sent once per step
-        // and never from a mix of two observations (sending on every input made their number
-        // and content depend on how the three inputs interleaved: a replay found it).
-        if !self.config.footprint_is_obstacle || msg.input == "footprint" {
+        // The footprint and the surface come once per observation, after that observation's
+        // map and pose, so they are the triggers: X_free, the obstacles and M_local are sent
+        // once per step and never from a mix of two observations (sending on every input made
+        // their number and content depend on how the inputs interleaved: a replay found it).
+        // Waiting for both, in either order, keeps one observation's footprint and surface together.
+        if self.triggered() {
             self.pump(ctx)?;
         }
         Ok(Flow::Continue)
@@ -339,13 +419,21 @@ pub(crate) fn descriptors() -> [OperatorDescriptor; 3] {
         },
         OperatorDescriptor {
             name: "backproject",
-            summary: "masked depth -> world points, object footprint R_t and centroid c_t on the map grid",
-            ports: |v| Ok(parse_config::<BackprojectConfig>(v)?.ports()),
-            build: |v| Ok(Box::new(BackprojectOp::new(parse_config(v)?))),
+            summary: "masked depth -> world points, object footprint R_t and centroid c_t on the map grid; the frame's perceived surface (highest point per cell)",
+            ports: |v| {
+                let c: BackprojectConfig = parse_config(v)?;
+                c.check()?;
+                Ok(c.ports())
+            },
+            build: |v| {
+                let c: BackprojectConfig = parse_config(v)?;
+                c.check()?;
+                Ok(Box::new(BackprojectOp::new(c)))
+            },
         },
         OperatorDescriptor {
             name: "local-map",
-            summary: "X_free (>= 0.4 m clearance, exact EDT, unknown = obstacle) and the egocentric heading-up M_local",
+            summary: "X_free (>= 0.4 m clearance, exact EDT, unknown = obstacle), the egocentric heading-up M_local, and with obstacle_heights the obstacle map with perceived heights",
             ports: |v| {
                 let c: LocalMapConfig = parse_config(v)?;
                 c.check().map_err(failed_config)?;
@@ -370,7 +458,7 @@ mod tests {
     use crate::step::tests::task;
     use crate::synthetic::{Scene, Shape};
     use dataflow_api::message::{Decode, Encode};
-    use dataflow_api::messages::sensor::{CELL_FREE, DepthImage, Segmentation};
+    use dataflow_api::messages::sensor::{CELL_FREE, CELL_OCCUPIED, DepthImage, Segmentation};
     use dataflow_api::operator::testing::{Captured, received};
     use std::collections::BTreeMap;
 
@@ -399,6 +487,111 @@ mod tests {
         let ports = (lm.ports)(&serde_json::json!({"footprint_is_obstacle": false})).unwrap();
         assert_eq!(ports.inputs.len(), 2);
         assert!((r.get("backproject").unwrap().build)(&serde_json::Value::Null).is_ok());
+
+        // The surface and the obstacles.
+        let names = |p: &[PortSpec]| p.iter().map(|p| p.name.clone()).collect::<Vec<_>>();
+        let bp = r.get("backproject").unwrap();
+        let ports = (bp.ports)(&serde_json::Value::Null).unwrap();
+        assert_eq!(names(&ports.outputs), ["points", "surface", "footprint"]);
+        assert!((bp.ports)(&serde_json::json!({"floor_tolerance_m": -0.1})).unwrap_err().to_string().contains("floor_tolerance_m"));
+        assert!((bp.build)(&serde_json::json!({"floor_tolerance_m": -0.1})).is_err());
+        assert!((bp.build)(&serde_json::json!({"floor_tolerance_m": 0.05, "view_edge_unmeasured": false})).is_ok());
+        let plain = (lm.ports)(&serde_json::Value::Null).unwrap();
+        assert_eq!(names(&plain.inputs), ["occupancy", "base_pose", "footprint"]);
+        assert_eq!(names(&plain.outputs), ["x_free", "local_map", "local_map_image"]);
+        let heights = (lm.ports)(&serde_json::json!({"obstacle_heights": true})).unwrap();
+        assert_eq!(names(&heights.inputs), ["occupancy", "base_pose", "footprint", "surface"]);
+        assert_eq!(names(&heights.outputs), ["x_free", "obstacles", "local_map", "local_map_image"]);
+        assert!((lm.build)(&serde_json::json!({"obstacle_heights": true})).is_ok());
+    }
+
+    #[test]
+    fn backproject_surface_feeds_the_local_map_obstacles() {
+        // A box 0.27 m tall on the floor; the map (as the simulator draws it) has the box's cells occupied.
+        let mut scene = Scene::looking_down(160, 120, 0.8);
+        scene.shapes.extend([Shape::Floor, Shape::Box { min: [1.512, -0.188, 0.0], max: [1.838, 0.237, 0.27] }]);
+        let (depth, hits) = scene.render();
+        let mask = Mask { width: 160, height: 120, data: hits.iter().map(|h| matches!(h, Some(h) if h.shape == 1) as u8).collect() };
+        let frame = GridFrame { width: 200, height: 200, resolution: 0.05f32 as f64, origin_x: -5.0, origin_y: -5.0 };
+        let box_cell = frame.index(frame.cell_of(1.7, 0.0).unwrap());
+        let behind = frame.index(frame.cell_of(-2.0, 0.0).unwrap());
+        let mut cells = vec![CELL_FREE; frame.len()];
+        cells[box_cell] = CELL_OCCUPIED;
+        cells[behind] = CELL_OCCUPIED;
+        let map = OccupancyGrid { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells, heights: None };
+
+        let mut bp = BackprojectOp::new(BackprojectConfig::default());
+        let mut out = Captured::default();
+        feed(&mut bp, &mut out, "task", &task(&["box"])).unwrap();
+        feed(&mut bp, &mut out, "camera_info", &scene.camera).unwrap();
+        feed(&mut bp, &mut out, "occupancy", &map).unwrap();
+        feed(&mut bp, &mut out, "depth", &depth).unwrap();
+        assert!(out.sent.is_empty(), "waits for the mask");
+        feed(&mut bp, &mut out, "mask", &mask).unwrap();
+        let order: Vec<&str> = out.sent.iter().map(|m| m.0.as_str()).collect();
+        assert_eq!(order, ["points", "surface", "footprint"], "once per mask, the surface before the footprint");
+        let surface = out.decoded::<OccupancyGrid>("surface").remove(0);
+        assert_eq!(GridFrame::of(&surface), GridFrame::of(&map));
+        assert_eq!(surface.cells[box_cell], CELL_OCCUPIED);
+        assert!((surface.heights.as_ref().unwrap()[box_cell] - 0.27).abs() < 3e-3);
+        let footprint = out.decoded::<Footprint>("footprint").remove(0);
+
+        // local-map: nothing until both the footprint and the surface are there, in either order.
+        let config = LocalMapConfig { obstacle_heights: true, ..Default::default() };
+        for first_surface in [false, true] {
+            let mut lm = LocalMapOp::new(config.clone());
+            let mut out = Captured::default();
+            feed(&mut lm, &mut out, "occupancy", &map).unwrap();
+            feed(&mut lm, &mut out, "base_pose", &Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }).unwrap();
+            if first_surface {
+                feed(&mut lm, &mut out, "surface", &surface).unwrap();
+                assert!(out.sent.is_empty(), "waits for the footprint");
+                feed(&mut lm, &mut out, "footprint", &footprint).unwrap();
+            } else {
+                feed(&mut lm, &mut out, "footprint", &footprint).unwrap();
+                assert!(out.sent.is_empty(), "waits for the surface");
+                feed(&mut lm, &mut out, "surface", &surface).unwrap();
+            }
+            let order: Vec<&str> = out.sent.iter().map(|m| m.0.as_str()).collect();
+            assert_eq!(order, ["x_free", "obstacles", "local_map", "local_map_image"]);
+            let obstacles = out.decoded::<OccupancyGrid>("obstacles").remove(0);
+            assert_eq!(obstacles.cells, map.cells);
+            let h = obstacles.heights.unwrap();
+            assert!((h[box_cell] - 0.27).abs() < 3e-3, "{}", h[box_cell]);
+            assert!(h[behind].is_nan(), "never seen");
+            assert_eq!(h[frame.index(frame.cell_of(1.0, 1.0).unwrap())], 0.0);
+            // The next observation: a new pose and footprint alone do not send.
+            feed(&mut lm, &mut out, "base_pose", &Pose2 { x: 0.5, y: 0.0, yaw: 0.0 }).unwrap();
+            feed(&mut lm, &mut out, "footprint", &footprint).unwrap();
+            assert_eq!(out.decoded::<OccupancyGrid>("x_free").len(), 1);
+            feed(&mut lm, &mut out, "surface", &surface).unwrap();
+            assert_eq!((out.decoded::<OccupancyGrid>("x_free").len(), out.decoded::<OccupancyGrid>("obstacles").len()), (2, 2));
+        }
+
+        // A surface on another grid than the map: the error names both.
+        let mut lm = LocalMapOp::new(LocalMapConfig { obstacle_heights: true, footprint_is_obstacle: false, ..Default::default() });
+        let mut out = Captured::default();
+        feed(&mut lm, &mut out, "occupancy", &map).unwrap();
+        feed(&mut lm, &mut out, "base_pose", &Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }).unwrap();
+        assert!(out.sent.is_empty(), "waits for the surface");
+        let shifted = OccupancyGrid { origin_x: -4.0, ..surface.clone() };
+        let err = feed(&mut lm, &mut out, "surface", &shifted).unwrap_err().to_string();
+        assert!(err.contains("from (-4, -5)") && err.contains("from (-5, -5)"), "{err}");
+        // The map moves onto the surface's grid: they fit, and the waiting surface is sent.
+        let moved = OccupancyGrid { origin_x: -4.0, ..map.clone() };
+        feed(&mut lm, &mut out, "occupancy", &moved).unwrap();
+        assert_eq!(out.decoded::<OccupancyGrid>("obstacles").len(), 1);
+        // A map on another grid drops the stored surface: the next send waits for a new one.
+        feed(&mut lm, &mut out, "occupancy", &map).unwrap();
+        feed(&mut lm, &mut out, "base_pose", &Pose2 { x: 0.1, y: 0.0, yaw: 0.0 }).unwrap();
+        assert_eq!(out.decoded::<OccupancyGrid>("obstacles").len(), 1);
+        feed(&mut lm, &mut out, "surface", &surface).unwrap();
+        assert_eq!(out.decoded::<OccupancyGrid>("obstacles").len(), 2);
+        // An input that is not configured is refused.
+        let err = feed(&mut lm, &mut out, "footprint", &footprint).unwrap_err();
+        assert!(err.to_string().contains("no input `footprint`"), "{err}");
+        let err = feed(&mut LocalMapOp::new(LocalMapConfig::default()), &mut out, "surface", &surface).unwrap_err();
+        assert!(err.to_string().contains("no input `surface`"), "{err}");
     }
 
     #[test]
