@@ -5,17 +5,18 @@
 //! | operator | core | what |
 //! |---|---|---|
 //! | `segmentation` | [`segmentation`] | object mask by name: `sim` (simulated: ground-truth instance mask) or `http` (Grounded-SAM-style service) |
-//! | `backproject` | [`backproject`] | masked depth -> world points -> footprint R_t (grid cells) and centroid c_t; the whole frame -> `surface`, the perceived surface (highest point per map cell) |
+//! | `backproject` | [`backproject`] | masked depth -> world points -> footprint R_t (grid cells) and centroid c_t; with `surface: true`, the whole frame -> `surface`, the perceived surface (highest point per map cell) |
 //! | `local-map` | [`local_map`] | X_free (>= 0.4 m clearance, exact Euclidean distance transform, unknown = obstacle) and M_local (egocentric, heading up); with `obstacle_heights`, `obstacles`: the map's cells with the perceived heights |
 //!
-//! Obstacle heights (issue 12): `backproject`'s `surface` is an OccupancyGrid on the map's grid
-//! with a heights layer: per cell the highest back-projected point of the depth frame (100
-//! above `floor_tolerance_m`, 0 the floor, 255 / NaN unseen; NaN also where the image's upper
-//! edge cuts an obstacle, whose top may be above the view). `local-map`'s `obstacles` keeps
-//! the map's cells (the map decides what is occupied) and takes the heights from the surface:
-//! an occupied cell the surface saw above the floor gets that height, any other occupied or
-//! unknown cell NaN ("as tall as anything"), a free cell 0. So the reach judged on it is judged
-//! on the robot's perception, not on the simulator's ground truth.
+//! Obstacle heights (issue 12; `backproject` with `surface: true` and `local-map` with
+//! `obstacle_heights: true`, both off by default): `backproject`'s `surface` is an
+//! OccupancyGrid on the map's grid with a heights layer: per cell the highest back-projected
+//! point of the depth frame (100 above `floor_tolerance_m`, 0 the floor, 255 / NaN unseen; NaN
+//! also where the image's upper edge cuts an obstacle, whose top may be above the view).
+//! `local-map`'s `obstacles` keeps the map's cells (the map decides what is occupied) and takes
+//! the heights from the surface: an occupied cell the surface saw above the floor gets that
+//! height, any other occupied or unknown cell NaN ("as tall as anything"), a free cell 0. So a
+//! reach judged on it is judged on the robot's perception, not on the simulator's ground truth.
 //!
 //! Ports, triggers and configs: [`operators`]. The current task step (which object) follows
 //! one rule in every operator: [`step`]. Frames and conversions come from

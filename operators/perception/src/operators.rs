@@ -13,13 +13,14 @@
 //!
 //! # `backproject`
 //! Config: [`BackprojectConfig`]: `step` ([`StepConfig`]; the object name in the footprint),
-//! `floor_tolerance_m` (default 0.03), `view_edge_unmeasured` (default true).
+//! `surface` (default false), `floor_tolerance_m` (default 0.03), `view_edge_unmeasured`
+//! (default true).
 //! Inputs: `depth` (DepthImage), `mask` (Mask; the trigger), `camera_info` (CameraInfo),
 //! `occupancy` (OccupancyGrid: the grid of R_t and of the surface), `task` (Task), `outcome`
 //! when `step.advance_on_success`. A mask waits until depth, camera info, map and task are
 //! there, then uses the latest of each. Outputs, once per mask (per observation): `points`
-//! (Points, world frame, the object's points on the map), `surface` and `footprint`
-//! (Footprint: R_t, c_t, counts).
+//! (Points, world frame, the object's points on the map), `surface` when `surface` is set,
+//! and `footprint` (Footprint: R_t, c_t, counts).
 //!
 //! `surface` (OccupancyGrid with a heights layer, on the `occupancy` grid: same size,
 //! resolution, origin) is what the robot perceives of the whole depth frame: per cell the
@@ -183,6 +184,10 @@ impl Operator for SegmentationOp {
 #[serde(deny_unknown_fields, default)]
 pub struct BackprojectConfig {
     pub step: StepConfig,
+    /// Compute and send the `surface` output (the perceived surface of the whole frame). Off
+    /// by default, so today's graphs and their recordings (replayed output by output) stay
+    /// valid; on wherever `local-map` has `obstacle_heights`.
+    pub surface: bool,
     /// The surface: points up to this height (metres) are the floor, not obstacles; points
     /// below its negative are noise and dropped (ours: 0.03, above the depth noise of a
     /// head camera at a few metres, below the lowest obstacle worth walking around).
@@ -194,7 +199,7 @@ pub struct BackprojectConfig {
 impl Default for BackprojectConfig {
     fn default() -> Self {
         let s = SurfaceSettings::default();
-        BackprojectConfig { step: StepConfig::default(), floor_tolerance_m: s.floor_tolerance_m, view_edge_unmeasured: s.view_edge_unmeasured }
+        BackprojectConfig { step: StepConfig::default(), surface: false, floor_tolerance_m: s.floor_tolerance_m, view_edge_unmeasured: s.view_edge_unmeasured }
     }
 }
 
@@ -214,21 +219,20 @@ impl BackprojectConfig {
             PortSpec::new("occupancy", &OCCUPANCY_GRID),
         ];
         step_ports(&self.step, &mut inputs);
-        Ports {
-            inputs,
-            outputs: vec![
-                PortSpec::new("points", &POINTS),
-                PortSpec::new("surface", &OCCUPANCY_GRID),
-                PortSpec::new("footprint", &<Footprint as Message>::KIND),
-            ],
+        let mut outputs = vec![PortSpec::new("points", &POINTS)];
+        if self.surface {
+            outputs.push(PortSpec::new("surface", &OCCUPANCY_GRID));
         }
+        outputs.push(PortSpec::new("footprint", &<Footprint as Message>::KIND));
+        Ports { inputs, outputs }
     }
 }
 
 /// The `backproject` operator.
 pub struct BackprojectOp {
     core: Backprojector,
-    surface: SurfaceSettings,
+    /// `Some` when the `surface` output is on.
+    surface: Option<SurfaceSettings>,
     steps: StepTracker,
     /// The latest depth image as its body bytes (read through a `DepthView`).
     depth: Option<(u32, u32, Vec<u8>)>,
@@ -239,7 +243,9 @@ pub struct BackprojectOp {
 
 impl BackprojectOp {
     pub fn new(config: BackprojectConfig) -> Self {
-        let surface = SurfaceSettings { floor_tolerance_m: config.floor_tolerance_m, view_edge_unmeasured: config.view_edge_unmeasured };
+        let surface = config
+            .surface
+            .then_some(SurfaceSettings { floor_tolerance_m: config.floor_tolerance_m, view_edge_unmeasured: config.view_edge_unmeasured });
         BackprojectOp { core: Backprojector::new(), surface, steps: StepTracker::new(config.step), depth: None, camera: None, grid: None, pending_mask: None }
     }
 
@@ -259,8 +265,10 @@ impl BackprojectOp {
         ctx.send("points", &points)?;
         // The same frame's surface, before the footprint (a consumer triggered by the
         // footprint alone then already holds this observation's surface).
-        let surface = self.core.surface(&depth, camera, grid, &self.surface).map_err(failed)?;
-        ctx.send("surface", surface.grid)?;
+        if let Some(settings) = &self.surface {
+            let surface = self.core.surface(&depth, camera, grid, settings).map_err(failed)?;
+            ctx.send("surface", surface.grid)?;
+        }
         ctx.send("footprint", &out.footprint)?;
         Ok(())
     }
@@ -492,6 +500,8 @@ mod tests {
         let names = |p: &[PortSpec]| p.iter().map(|p| p.name.clone()).collect::<Vec<_>>();
         let bp = r.get("backproject").unwrap();
         let ports = (bp.ports)(&serde_json::Value::Null).unwrap();
+        assert_eq!(names(&ports.outputs), ["points", "footprint"], "off by default: today's graphs and recordings stay valid");
+        let ports = (bp.ports)(&serde_json::json!({"surface": true})).unwrap();
         assert_eq!(names(&ports.outputs), ["points", "surface", "footprint"]);
         assert!((bp.ports)(&serde_json::json!({"floor_tolerance_m": -0.1})).unwrap_err().to_string().contains("floor_tolerance_m"));
         assert!((bp.build)(&serde_json::json!({"floor_tolerance_m": -0.1})).is_err());
@@ -520,7 +530,7 @@ mod tests {
         cells[behind] = CELL_OCCUPIED;
         let map = OccupancyGrid { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells, heights: None };
 
-        let mut bp = BackprojectOp::new(BackprojectConfig::default());
+        let mut bp = BackprojectOp::new(BackprojectConfig { surface: true, ..Default::default() });
         let mut out = Captured::default();
         feed(&mut bp, &mut out, "task", &task(&["box"])).unwrap();
         feed(&mut bp, &mut out, "camera_info", &scene.camera).unwrap();
@@ -627,6 +637,7 @@ mod tests {
         let footprints: Vec<Footprint> = out.decoded("footprint");
         let points: Vec<Points> = out.decoded("points");
         assert_eq!((footprints.len(), points.len()), (1, 1));
+        assert!(out.decoded::<OccupancyGrid>("surface").is_empty(), "no surface unless configured");
         assert_eq!(footprints[0].object, "box");
         assert_eq!(points[0].points.len() as u32, footprints[0].point_count);
         assert_eq!(points[0].frame, PointFrame::World);
