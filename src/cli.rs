@@ -81,7 +81,7 @@ enum Cmd {
     },
     /// Run a benchmark program; writes target/bench/<name>.json.
     Bench {
-        /// transport, backproject, planner, projection, vlm, ik, tasks
+        /// transport, backproject, planner, projection, vlm, ik, tasks, oracle, agreement
         name: String,
         /// Frames / samples per measured series.
         #[arg(long)]
@@ -139,6 +139,9 @@ pub struct TasksArgs {
     /// tasks: the repository root (where graphs/ is).
     #[arg(long, default_value = ".")]
     repo: PathBuf,
+    /// agreement: random validator-vs-simulator cases per step.
+    #[arg(long, default_value_t = 4)]
+    cases: u32,
 }
 
 impl TasksArgs {
@@ -167,8 +170,24 @@ impl TasksArgs {
     }
 }
 
+impl TasksArgs {
+    fn oracle_options(&self) -> Result<crate::bench_oracle::OracleOptions> {
+        let tasks = if self.task_names.is_empty() { dataflow_executor::core::TASKS.iter().map(|t| t.to_string()).collect() } else { crate::bench_tasks::ordered_tasks(&self.task_names).context("--tasks")? };
+        Ok(crate::bench_oracle::OracleOptions {
+            repo: self.repo.clone(),
+            trials: self.trials,
+            first_trial: self.first_trial,
+            tasks,
+            seed: self.seed,
+            jobs: self.jobs,
+            cases_per_step: self.cases,
+            out_dir: bench::out_dir(),
+        })
+    }
+}
+
 /// The benchmark programs of `dataflow bench`.
-pub const BENCHES: &[&str] = &["transport", "backproject", "planner", "projection", "vlm", "ik", "tasks"];
+pub const BENCHES: &[&str] = &["transport", "backproject", "planner", "projection", "vlm", "ik", "tasks", "oracle", "agreement"];
 
 pub fn main() -> i32 {
     let cli = Cli::parse();
@@ -290,6 +309,15 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
                     let path = bench::write_summary(&name, &summary)?;
                     eprintln!("wrote {} and {}", path.display(), bench::out_dir().join("tasks.md").display());
                     print!("{}", std::fs::read_to_string(bench::out_dir().join("tasks.md"))?);
+                    return Ok(if summary["runs_failed"].as_array().is_some_and(|a| a.is_empty()) { 0 } else { 1 });
+                }
+                "oracle" | "agreement" => {
+                    let o = tasks.oracle_options()?;
+                    let summary = if name == "oracle" { crate::bench_oracle::oracle(&o)? } else { crate::bench_oracle::agreement(&o)? };
+                    let path = bench::write_summary(&name, &summary)?;
+                    let md = bench::out_dir().join(format!("{name}.md"));
+                    eprintln!("wrote {} and {}", path.display(), md.display());
+                    print!("{}", std::fs::read_to_string(md)?);
                     return Ok(if summary["runs_failed"].as_array().is_some_and(|a| a.is_empty()) { 0 } else { 1 });
                 }
                 "transport" => bench::transport(samples.unwrap_or(200))?,

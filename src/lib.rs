@@ -8,10 +8,12 @@
 //! The binary is a thin `main` around [`cli::main`], so the whole CLI is testable in-process.
 
 pub mod bench;
+pub mod bench_oracle;
 pub mod bench_tasks;
 pub mod cli;
 pub mod graph;
 pub mod node;
+pub mod oracle;
 pub mod plan;
 pub mod record;
 pub mod recorded_sensors;
@@ -32,5 +34,6 @@ pub fn registry() -> dataflow_api::Registry {
     dataflow_kinematics::register(&mut r);
     dataflow_executor::register(&mut r);
     recorded_sensors::register(&mut r);
+    oracle::register(&mut r);
     r
 }

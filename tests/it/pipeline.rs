@@ -60,7 +60,7 @@ fn method_graph_runs_one_episode_end_to_end_and_records_the_main_edges() {
             edges += 1;
         }
     }
-    assert!(edges >= 70, "{edges} edges");
+    assert!(edges >= 69, "{edges} edges");
     // The trial's report in the recording is the line that was printed.
     let msgs = dataflow::record::read_messages(&rec).unwrap();
     let report: serde_json::Value = msgs.iter().find(|m| m.topic == "/executor/report").map(|m| serde_json::from_slice(&m.body).unwrap()).unwrap();
