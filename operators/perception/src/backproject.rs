@@ -16,26 +16,41 @@
 //! so steady-state calls do not allocate. Depth is read in place from the [`DepthView`].
 //!
 //! **Surface** (issue 12: obstacle heights from the robot's own sensing). Every valid pixel of
-//! the frame is back-projected ([`Backprojector::full_frame`]) and binned onto the map grid in
-//! one pass: a cell keeps the highest z of its points. A cell with a point is seen: value 100
-//! (occupied) if that height exceeds `floor_tolerance_m` (the floor's own points, within the
-//! depth noise, are not obstacles), else 0 (free) with the height clamped at 0 (the floor).
-//! A cell with no point is unknown: value 255, height NaN. Points off the grid are dropped
-//! and counted; points below the floor (`z < -floor_tolerance_m`: noise, or a hole the map
-//! does not model) are dropped and counted too, so they neither raise nor reveal a cell.
+//! the frame is back-projected (the full-frame arithmetic, point for point the same as
+//! [`Backprojector::full_frame`]) and binned onto the map grid in the same pass: a cell keeps
+//! its highest point. A cell with a point is seen: value 100 (occupied) if that height exceeds
+//! `floor_tolerance_m` (the floor's own points, within the depth noise, are not obstacles),
+//! else 0 (free) with the height clamped at 0 (the floor). A cell with no point is unknown:
+//! value 255, height NaN. Points off the grid are dropped and counted; points below the floor
+//! (`z < -floor_tolerance_m`: noise, or a hole the map does not model) are dropped and counted
+//! too, so they neither raise nor reveal a cell.
 //!
-//! The highest point seen in a cell is a lower bound of what stands there; it is its top
-//! only when the top was in view. A wall whose face leaves the image through its upper edge
-//! would otherwise look as tall as the image lets it look (a head camera pitched down sees a
-//! 2 m wall up to about 1 m), and a reach over it would be judged possible. So, with
-//! [`SurfaceSettings::view_edge_unmeasured`] (the default), a cell holding an above-floor
-//! point of a pixel on an *upper* image edge (an edge beyond which the view rises: the top
-//! row of an upright camera) stays occupied but gets height NaN, "not measured". Not
-//! handled: a top hidden by a nearer object above it (an overhang between camera and cell).
+//! **Checked tops.** The highest point seen in a cell is a lower bound of what stands there:
+//! its top only when the space above it was seen. A wall whose face leaves the image (through
+//! the top row; near the sides of a pitched-down view, whose side planes lean outwards, through
+//! the side columns) or disappears behind something nearer (a cabinet above, a hanging shelf)
+//! would otherwise look as tall as the view lets it look, and a reach over it would be judged
+//! possible. So, with [`SurfaceSettings::check_tops`] (the default), each occupied cell's
+//! column above its highest point is followed up in steps of [`COLUMN_STEP_M`], projected into
+//! the image (through `dataflow_api::geometry`) and compared with the depth seen there:
+//!
+//! - the pixel sees beyond the sample (deeper by more than the margin: one pixel's footprint
+//!   plus [`COLUMN_DEPTH_MARGIN_M`]): the column is empty there, the height stands;
+//! - the pixel sees a surface at the sample (within the margin): the column goes on up (a face
+//!   whose upper points fell into the next cell): the height rises to the sample and the walk
+//!   goes on;
+//! - the sample leaves the image, lies behind the camera, or its pixel sees something nearer
+//!   (an occluder) or has no valid depth: the top is not measured: the cell stays occupied
+//!   with height NaN.
+//!
+//! So a measured height is, up to one step, never below the true top of what was seen (the
+//! tests check it on random scenes), and the cost is a few projections per occupied cell.
+//! Not covered: something floating above a column that was seen empty (a shelf board above
+//! a gap the camera saw through).
 
 use dataflow_api::geometry::{Cell, GridFrame, InvalidCamera};
 use dataflow_api::messages::perception::Footprint;
-use dataflow_api::messages::sensor::{CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, CameraInfo, DepthView, MaskView, OccupancyGrid};
+use dataflow_api::messages::sensor::{CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, CameraInfo, DepthView, MaskView, OccupancyGrid, Pose3};
 use thiserror::Error;
 
 /// Why a back-projection could not be done. Every variant names the cause.
@@ -79,25 +94,35 @@ pub enum BackprojectError {
     FloorTolerance { value: f64 },
 }
 
+/// Tolerance of "a ray ends at the column, at the sample's height", on top of one pixel's
+/// footprint at the sample (metres; ours: 0.005, above the simulated depth's rounding).
+pub const COLUMN_DEPTH_MARGIN_M: f64 = 0.005;
+/// Smallest step of the walk up a cell's column (metres; ours: 0.01). The step is twice the
+/// tolerance at the sample, so a top surface one step under a sample is not taken for a face
+/// at it; a measured height may be one step under the true top.
+pub const COLUMN_STEP_M: f64 = 0.01;
+/// The walk gives up (height NaN) after this many steps (at least 2 m of column).
+const COLUMN_MAX_STEPS: u32 = 200;
+
 /// How [`Backprojector::surface`] reads the frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SurfaceSettings {
     /// Points up to this height (metres) are the floor, not obstacles; points below its
     /// negative are noise and dropped.
     pub floor_tolerance_m: f64,
-    /// A cell holding an above-floor point of an upper image edge gets height NaN (its top may
-    /// be above the view). See the module docs.
-    pub view_edge_unmeasured: bool,
+    /// Follow each occupied cell's column up (module docs, "Checked tops"): a height stands
+    /// only where the space above was seen; elsewhere NaN. Off: the raw highest point.
+    pub check_tops: bool,
 }
 
 impl Default for SurfaceSettings {
     fn default() -> Self {
-        SurfaceSettings { floor_tolerance_m: 0.03, view_edge_unmeasured: true }
+        SurfaceSettings { floor_tolerance_m: 0.03, check_tops: true }
     }
 }
 
 /// The perceived surface of one frame: the grid (borrowed from the [`Backprojector`]'s
-/// reused buffer) and what happened to the frame's pixels.
+/// reused buffer) and what happened to the frame's pixels and cells.
 #[derive(Debug)]
 pub struct Surface<'a> {
     /// On the requested grid frame; cells 0 / 100 / 255 and a heights layer (see the module docs).
@@ -110,8 +135,10 @@ pub struct Surface<'a> {
     pub outside_map_count: u32,
     /// Points on the map below `-floor_tolerance_m`.
     pub below_floor_count: u32,
-    /// Occupied cells whose height is NaN because an upper image edge cut them.
-    pub cut_by_view_count: u32,
+    /// Occupied cells whose top was not seen (height NaN), by the column check.
+    pub unmeasured_top_count: u32,
+    /// Occupied cells whose height the column check raised (a face going on up).
+    pub raised_count: u32,
 }
 
 /// World points of a full frame, borrowed from the [`Backprojector`]'s reused buffer.
@@ -164,6 +191,8 @@ pub struct Backprojector {
     generation: u32,
     /// The surface output, refilled in place (its cells and heights keep their capacity).
     surface: Option<OccupancyGrid>,
+    /// Per map cell: the pixel index of its highest point (valid where the cell is seen).
+    top_pixels: Vec<u32>,
 }
 
 impl Backprojector {
@@ -260,9 +289,10 @@ impl Backprojector {
     }
 
     /// The perceived surface of a frame on `grid` (the map's frame: same size, resolution and
-    /// origin): per cell the highest back-projected point (see the module docs for the values,
-    /// the floor tolerance and the view edges). Steady-state calls on the same frame and grid
-    /// sizes do not allocate: the returned grid is this back-projector's buffer.
+    /// origin): per cell the highest back-projected point, with its top checked (see the
+    /// module docs for the values, the floor tolerance and the check). Steady-state calls on
+    /// the same frame and grid sizes do not allocate: the returned grid is this
+    /// back-projector's buffer.
     ///
     /// Errors: the full frame's (camera, sizes, every depth invalid), an unusable or empty
     /// grid, a bad tolerance, and every valid point off the map.
@@ -277,7 +307,9 @@ impl Backprojector {
         if !(tolerance.is_finite() && tolerance >= 0.0) {
             return Err(BackprojectError::FloorTolerance { value: tolerance });
         }
-        let (tf, n, invalid_count) = self.fill_frame(depth, camera)?;
+        let tf = self.prepare(depth, camera)?;
+        let (w, h) = (depth.width as usize, depth.height as usize);
+        let (lo, hi) = camera.depth_bounds_f32();
 
         // Taken out while it is filled (a move, not an allocation) and put back before returning.
         let mut out = self.surface.take().unwrap_or_else(|| OccupancyGrid::new(0, 0, 1.0, 0.0, 0.0, Vec::new()));
@@ -288,24 +320,45 @@ impl Backprojector {
         heights.clear();
         // The running maximum; -inf = no point yet (never a point's z: points are finite).
         heights.resize(grid.len(), f32::NEG_INFINITY);
+        self.top_pixels.clear();
+        self.top_pixels.resize(grid.len(), 0);
 
+        // One pass over the pixels: the full-frame point (same arithmetic as `fill_frame`),
+        // binned at once, so the cell's top pixel is known for the check.
         let floor = tolerance as f32;
-        let (mut binned, mut outside, mut below) = (0u32, 0u32, 0u32);
-        for p in &self.frame_points[..n] {
-            let Some(cell) = grid.cell_of(p[0] as f64, p[1] as f64) else {
-                outside += 1;
-                continue;
-            };
-            if p[2] < -floor {
-                below += 1;
-                continue;
+        let t = tf.t;
+        let (mut valid, mut binned, mut outside, mut below) = (0u32, 0u32, 0u32, 0u32);
+        for v in 0..h {
+            let r = self.row_dir(&tf, v);
+            let row = &depth.bytes[v * w * 4..(v + 1) * w * 4];
+            for (u, (b, c)) in row.chunks_exact(4).zip(&self.column_dirs).enumerate() {
+                let d = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+                if !(d >= lo && d <= hi) {
+                    continue;
+                }
+                valid += 1;
+                let p = [d * (c[0] + r[0]) + t[0], d * (c[1] + r[1]) + t[1], d * (c[2] + r[2]) + t[2]];
+                let Some(cell) = grid.cell_of(p[0] as f64, p[1] as f64) else {
+                    outside += 1;
+                    continue;
+                };
+                if p[2] < -floor {
+                    below += 1;
+                    continue;
+                }
+                binned += 1;
+                let i = grid.index(cell);
+                if p[2] > heights[i] {
+                    heights[i] = p[2];
+                    self.top_pixels[i] = (v * w + u) as u32;
+                }
             }
-            binned += 1;
-            // Branch-free: whether a point raises its cell is data-dependent (unpredictable).
-            let top = &mut heights[grid.index(cell)];
-            *top = top.max(p[2]);
         }
-        if outside as usize == n {
+        if valid == 0 {
+            self.surface = Some(out);
+            return Err(BackprojectError::FrameDepthInvalid { pixels: (w * h) as u32, depth_min: camera.depth_min, depth_max: camera.depth_max });
+        }
+        if outside == valid {
             self.surface = Some(out);
             return Err(BackprojectError::FrameOutsideMap {
                 points: outside,
@@ -316,42 +369,110 @@ impl Backprojector {
                 origin_y: grid.origin_y,
             });
         }
-        for (top, value) in heights.iter_mut().zip(out.cells.iter_mut()) {
+
+        let camera_from_world = camera.world_from_camera().inverse();
+        let (mut unmeasured, mut raised) = (0u32, 0u32);
+        for (i, (top, value)) in heights.iter_mut().zip(out.cells.iter_mut()).enumerate() {
             if *top == f32::NEG_INFINITY {
                 *top = f32::NAN;
             } else if *top > floor {
                 *value = CELL_OCCUPIED;
+                if settings.check_tops {
+                    let pixel = self.top_pixels[i] as usize;
+                    let (u, v) = (pixel % w, pixel / w);
+                    let p = self.point_of_pixel(&tf, u, v, depth.at(pixel));
+                    match self.column_top(&tf, depth, camera, &camera_from_world, (u, v), p) {
+                        Some(z) if z > *top => {
+                            *top = z;
+                            raised += 1;
+                        }
+                        Some(_) => {}
+                        None => {
+                            *top = f32::NAN;
+                            unmeasured += 1;
+                        }
+                    }
+                }
             } else {
                 // The floor (within the tolerance): nothing stands above it.
                 *value = CELL_FREE;
                 *top = top.max(0.0);
             }
         }
-
-        let mut cut = 0u32;
-        if settings.view_edge_unmeasured {
-            let (lo, hi) = camera.depth_bounds_f32();
-            let (w, h) = (depth.width as usize, depth.height as usize);
-            for (u, v) in upper_edge_pixels(&tf, w, h) {
-                let d = depth.at(v * w + u);
-                if !(d >= lo && d <= hi) {
-                    continue;
-                }
-                let p = self.point_of_pixel(&tf, u, v, d);
-                if p[2] <= floor {
-                    continue;
-                }
-                if let Some(cell) = grid.cell_of(p[0] as f64, p[1] as f64) {
-                    let top = &mut heights[grid.index(cell)];
-                    if !top.is_nan() {
-                        *top = f32::NAN;
-                        cut += 1;
-                    }
-                }
-            }
-        }
         let grid = &*self.surface.insert(out);
-        Ok(Surface { grid, point_count: binned, invalid_count, outside_map_count: outside, below_floor_count: below, cut_by_view_count: cut })
+        Ok(Surface {
+            grid,
+            point_count: binned,
+            invalid_count: (w * h) as u32 - valid,
+            outside_map_count: outside,
+            below_floor_count: below,
+            unmeasured_top_count: unmeasured,
+            raised_count: raised,
+        })
+    }
+
+    /// The walk up the column above `top` (the highest point of a cell, seen at `pixel`): the
+    /// height of the column's top if the space above it was seen, `None` if not (module docs).
+    ///
+    /// Each sample is judged on the 2 x 2 pixels whose centres are nearest its projection (a
+    /// sample on an object's silhouette is half a pixel from rays that miss the object; one of
+    /// those alone would call the column empty), by where their rays end, in horizontal range
+    /// from the camera and in height: nearer than the column (an occluder: `None`); at the
+    /// column and at the sample's height (a surface there: the walk goes on up); past the
+    /// column, or at it but lower (the column is empty at the sample). The tolerances are one
+    /// pixel's footprint plus [`COLUMN_DEPTH_MARGIN_M`].
+    fn column_top(&self, tf: &FrameTransform, depth: &DepthView<'_>, camera: &CameraInfo, camera_from_world: &Pose3, pixel: (usize, usize), top: [f32; 3]) -> Option<f32> {
+        let (lo, hi) = camera.depth_bounds_f32();
+        let (w, h) = (depth.width as i64, depth.height as i64);
+        let [x, y, z0] = top.map(|c| c as f64);
+        let eye = tf.t.map(|c| c as f64);
+        let range_of = |px: f64, py: f64| ((px - eye[0]).powi(2) + (py - eye[1]).powi(2)).sqrt();
+        let column_range = range_of(x, y);
+        let per_metre = 1.0 / camera.fx.min(camera.fy);
+        let mut height = z0;
+        let mut sample_z = z0;
+        let mut last_block = (pixel.0 as i64, pixel.1 as i64);
+        for _ in 0..COLUMN_MAX_STEPS {
+            // The step: twice the tolerance at the sample (so a top surface one step under it
+            // is told from a face at it), at least [`COLUMN_STEP_M`].
+            let at = camera_from_world.transform_point([x, y, sample_z]);
+            let tolerance = COLUMN_DEPTH_MARGIN_M + at[2].abs() * per_metre;
+            sample_z += (2.0 * tolerance).max(COLUMN_STEP_M);
+            let in_camera = camera_from_world.transform_point([x, y, sample_z]);
+            let uv = camera.project(in_camera)?;
+            let block = ((uv[0] - 0.5).floor() as i64, (uv[1] - 0.5).floor() as i64);
+            if block == last_block {
+                // The same pixels as the last sample: nothing new to judge.
+                continue;
+            }
+            last_block = block;
+            let tolerance = COLUMN_DEPTH_MARGIN_M + in_camera[2] * per_metre;
+            let mut surface = false;
+            for (qu, qv) in [block, (block.0 + 1, block.1), (block.0, block.1 + 1), (block.0 + 1, block.1 + 1)] {
+                if qu < 0 || qv < 0 || qu >= w || qv >= h {
+                    // At the image's border: what is beyond it is not seen.
+                    return None;
+                }
+                let d = depth.at((qv * w + qu) as usize);
+                if !(d >= lo && d <= hi) {
+                    // No depth: nothing tells what is there.
+                    return None;
+                }
+                let hit = self.point_of_pixel(tf, qu as usize, qv as usize, d).map(|c| c as f64);
+                let range = range_of(hit[0], hit[1]);
+                if range < column_range - tolerance {
+                    // Something nearer hides the column here.
+                    return None;
+                }
+                surface |= range <= column_range + tolerance && hit[2] >= sample_z - tolerance;
+            }
+            if !surface {
+                // Every ray passes the sample: the column is empty above `height`.
+                return Some(height as f32);
+            }
+            height = sample_z;
+        }
+        None
     }
 
     /// Back-projects the masked pixels (the masked path) and discretises the points onto the
@@ -503,21 +624,6 @@ pub fn footprint_centroid(grid: &GridFrame, cells: &[Cell]) -> [f64; 2] {
     }
     let n = cells.len() as f64;
     [s[0] / n, s[1] / n]
-}
-
-/// The pixels of the image's upper edges: the edges beyond which the view rises (the world z
-/// of the outward image direction is positive), e.g. only the top row of an upright camera
-/// pitched down, the top row and one side of a rolled one. Corners may repeat (harmless).
-fn upper_edge_pixels(tf: &FrameTransform, w: usize, h: usize) -> impl Iterator<Item = (usize, usize)> {
-    // Outward directions in the optical frame: top -y, bottom +y, left -x, right +x; their
-    // world z is -+ the z of rotation column 1 (y) or 0 (x). The threshold only absorbs rounding.
-    let rises = |z: f32| z > 1e-6;
-    let [x_axis, y_axis, _] = tf.col;
-    let top = rises(-y_axis[2]).then(|| (0..w).map(|u| (u, 0)));
-    let bottom = rises(y_axis[2]).then(|| (0..w).map(move |u| (u, h - 1)));
-    let left = rises(-x_axis[2]).then(|| (0..h).map(|v| (0, v)));
-    let right = rises(x_axis[2]).then(|| (0..h).map(move |v| (w - 1, v)));
-    top.into_iter().flatten().chain(bottom.into_iter().flatten()).chain(left.into_iter().flatten()).chain(right.into_iter().flatten())
 }
 
 fn grid_centre(grid: &GridFrame) -> [f64; 2] {
@@ -729,10 +835,12 @@ mod tests {
 
     // ------------------------------------------------------------ surface
 
-    const SETTINGS: SurfaceSettings = SurfaceSettings { floor_tolerance_m: 0.03, view_edge_unmeasured: true };
+    const SETTINGS: SurfaceSettings = SurfaceSettings { floor_tolerance_m: 0.03, check_tops: true };
+    /// The raw highest point per cell, no column check.
+    const RAW: SurfaceSettings = SurfaceSettings { check_tops: false, ..SETTINGS };
 
     /// The surface computed independently from the full frame's points: per cell the highest z
-    /// of the points at or above the floor tolerance, then the value rule. No view-edge rule.
+    /// of the points at or above the floor tolerance, then the value rule. No column check.
     fn reference_surface(points: &[[f32; 3]], grid: &GridFrame, tolerance: f32) -> (Vec<u8>, Vec<f32>) {
         let mut top: Vec<Option<f32>> = vec![None; grid.len()];
         for p in points.iter().filter(|p| p[2] >= -tolerance) {
@@ -766,7 +874,8 @@ mod tests {
         assert_eq!((g.width, g.height, g.resolution, g.origin_x, g.origin_y), (200, 200, 0.05f32, -5.0, -5.0));
         let heights = g.heights.as_ref().expect("a heights layer");
         assert_eq!((g.cells.len(), heights.len()), (GRID.len(), GRID.len()));
-        assert_eq!((s.below_floor_count, s.cut_by_view_count, s.outside_map_count), (0, 0, 0));
+        // Every top is seen (the box is wholly in view): the check changes nothing.
+        assert_eq!((s.below_floor_count, s.unmeasured_top_count, s.raised_count, s.outside_map_count), (0, 0, 0, 0));
         assert_eq!(s.point_count as usize, frame_points.len());
 
         // Every cell as the independent per-cell maximum says.
@@ -814,7 +923,7 @@ mod tests {
     }
 
     #[test]
-    fn a_wall_cut_by_the_top_of_the_view_is_occupied_with_an_unmeasured_height() {
+    fn a_wall_leaving_the_view_is_occupied_with_an_unmeasured_height() {
         let scene = scene_with_wall();
         let (depth, _) = scene.render();
         let (bytes, w, h) = depth_view(&depth);
@@ -822,11 +931,10 @@ mod tests {
         let low_box = GRID.index(GRID.cell_of(1.1, 0.0).unwrap());
         let mut bp = Backprojector::new();
 
-        // The brief's raw rule: the wall looks 0.44 m tall (the hazard the edge rule removes).
-        let raw = SurfaceSettings { view_edge_unmeasured: false, ..SETTINGS };
-        let s = bp.surface(&view(&bytes, w, h), &scene.camera, &GRID, &raw).unwrap();
+        // The raw highest point: the wall looks 0.44 m tall (the hazard the check removes).
+        let s = bp.surface(&view(&bytes, w, h), &scene.camera, &GRID, &RAW).unwrap();
         let seen = s.grid.heights.as_ref().unwrap()[wall];
-        assert_eq!(s.cut_by_view_count, 0);
+        assert_eq!((s.unmeasured_top_count, s.raised_count), (0, 0));
         assert_eq!(s.grid.cells[wall], CELL_OCCUPIED);
         assert!(seen > 0.3 && seen < 0.6, "{seen}");
 
@@ -834,44 +942,132 @@ mod tests {
         let heights = s.grid.heights.as_ref().unwrap();
         assert_eq!(s.grid.cells[wall], CELL_OCCUPIED);
         assert!(heights[wall].is_nan(), "{}", heights[wall]);
-        // The top row sees the wall across its whole width: a run of cut cells along y.
-        let cut: Vec<Cell> = (0..GRID.len()).filter(|&i| s.grid.cells[i] == CELL_OCCUPIED && heights[i].is_nan()).map(|i| GRID.cell_at(i)).collect();
-        assert_eq!(cut.len() as u32, s.cut_by_view_count);
-        assert!(cut.len() >= 20 && cut.iter().all(|c| GRID.cell_center(*c)[0] > 2.0 && GRID.cell_center(*c)[0] < 2.15), "{cut:?}");
+        // Every seen cell of the wall: not measured.
+        let wall_cells: Vec<usize> = (0..GRID.len()).filter(|&i| s.grid.cells[i] == CELL_OCCUPIED && GRID.cell_center(GRID.cell_at(i))[0] > 2.0).collect();
+        assert!(wall_cells.len() >= 20, "{}", wall_cells.len());
+        assert!(wall_cells.iter().all(|&i| heights[i].is_nan()));
+        assert_eq!(s.unmeasured_top_count as usize, wall_cells.len());
         // The low box is wholly in view: its top is measured.
         assert_eq!(s.grid.cells[low_box], CELL_OCCUPIED);
         assert!((heights[low_box] - 0.2).abs() < 3e-3, "{}", heights[low_box]);
     }
 
     #[test]
-    fn upper_image_edges_follow_the_camera_orientation() {
-        let pixels = |cam: &CameraInfo| {
-            let mut bp = Backprojector::new();
-            let bytes = vec![0u8; (cam.width * cam.height * 4) as usize];
-            let tf = bp.prepare(&view(&bytes, cam.width, cam.height), cam).unwrap();
-            let mut p: Vec<(usize, usize)> = upper_edge_pixels(&tf, cam.width as usize, cam.height as usize).collect();
-            p.sort_unstable();
-            p.dedup();
-            p
-        };
-        let (w, h) = (8usize, 6usize);
-        let top: Vec<(usize, usize)> = (0..w).map(|u| (u, 0)).collect();
-        // Upright, pitched down (and level): only the top row.
-        for pitch in [0.8, 0.0, -0.3] {
-            assert_eq!(pixels(&Scene::looking_down(8, 6, pitch).camera), top, "pitch {pitch}");
+    fn a_top_hidden_behind_a_nearer_object_is_unmeasured() {
+        // A hanging cabinet (0.9-1.3 m, 1.2 m ahead) hides the upper part of a 1.1 m box 2.5 m
+        // ahead: the camera sees the box's front face up to about 0.47 m only.
+        let mut scene = Scene::looking_down(320, 240, 0.5);
+        scene.shapes.push(Shape::Floor);
+        scene.shapes.push(Shape::Box { min: [1.212, -1.5, 0.9], max: [1.312, 1.5, 1.3] });
+        scene.shapes.push(Shape::Box { min: [2.512, -0.388, 0.0], max: [2.812, 0.388, 1.1] });
+        let (depth, _) = scene.render();
+        let (bytes, w, h) = depth_view(&depth);
+        let face = GRID.index(GRID.cell_of(2.52, 0.0).unwrap());
+        let mut bp = Backprojector::new();
+        let raw = bp.surface(&view(&bytes, w, h), &scene.camera, &GRID, &RAW).unwrap().grid.clone();
+        let seen = raw.heights.as_ref().unwrap()[face];
+        assert!(seen > 0.3 && seen < 0.6, "the raw height underestimates: {seen}");
+        let s = bp.surface(&view(&bytes, w, h), &scene.camera, &GRID, &SETTINGS).unwrap();
+        assert_eq!(s.grid.cells[face], CELL_OCCUPIED);
+        assert!(s.grid.heights.as_ref().unwrap()[face].is_nan());
+        // Nothing occupied keeps a height below 1.1 m behind the cabinet's shadow line.
+        let hs = s.grid.heights.as_ref().unwrap();
+        for i in (0..GRID.len()).filter(|&i| s.grid.cells[i] == CELL_OCCUPIED) {
+            let [x, _] = GRID.cell_center(GRID.cell_at(i));
+            if x > 2.4 {
+                assert!(hs[i].is_nan() || hs[i] >= 1.1 - 0.03, "cell {:?}: {}", GRID.cell_at(i), hs[i]);
+            }
         }
-        // Straight down: no image edge rises.
-        assert_eq!(pixels(&Scene::looking_down(8, 6, std::f64::consts::FRAC_PI_2).camera), vec![]);
-        // Rolled about the optical axis: the top row and one side column.
-        let mut cam = Scene::looking_down(8, 6, 0.3).camera;
-        cam.base_from_camera = cam.base_from_camera.compose(&Pose3::from_translation_yaw([0.0; 3], 0.4));
-        let p = pixels(&cam);
-        let side: Vec<usize> = p.iter().filter(|(_, v)| *v > 0).map(|(u, _)| *u).collect();
-        assert!(top.iter().all(|t| p.contains(t)), "{p:?}");
-        assert!(side.len() == h - 1 && (side.iter().all(|&u| u == 0) || side.iter().all(|&u| u == w - 1)), "{p:?}");
-        // Upside down (pitch beyond the vertical): the bottom row.
-        let p = pixels(&Scene::looking_down(8, 6, 2.5).camera);
-        assert_eq!(p, (0..w).map(|u| (u, h - 1)).collect::<Vec<_>>());
+    }
+
+    /// A small deterministic generator (splitmix64).
+    struct Rng(u64);
+    impl Rng {
+        fn unit(&mut self) -> f64 {
+            self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        }
+        fn range(&mut self, lo: f64, hi: f64) -> f64 {
+            lo + (hi - lo) * self.unit()
+        }
+    }
+
+    #[test]
+    fn checked_heights_are_never_below_the_true_top_on_random_scenes() {
+        // Random boxes (0.1-2 m tall, some floating like shelves and cabinets) in front of a
+        // randomly pitched and turned head camera. True top of a cell: the highest box whose
+        // footprint (grown by 1 mm for rounding) meets it. Checked heights: at least the true
+        // top minus one step, at most a step above it; the raw highest point falls short often.
+        let mut rng = Rng(12);
+        let (mut measured, mut raw_short, mut unmeasured, mut raised) = (0, 0, 0u32, 0u32);
+        let mut worst_step = 0.0f64;
+        for scene_index in 0..24 {
+            let mut scene = Scene::looking_down(240, 180, rng.range(0.2, 0.9));
+            scene.camera.world_from_base = Pose3::from_translation_yaw([rng.range(-0.5, 0.5), rng.range(-0.5, 0.5), 0.0], rng.range(-0.4, 0.4));
+            scene.shapes.push(Shape::Floor);
+            let mut boxes: Vec<([f64; 3], [f64; 3])> = Vec::new();
+            while boxes.len() < 5 {
+                // Faces at least 5 mm from any cell boundary: a face on a boundary would put
+                // a sliver of a box into a cell that its points, rounded, may miss.
+                let away = |v: f64| {
+                    let cells = ((v - GRID.origin_x) / GRID.resolution).floor();
+                    GRID.origin_x + cells * GRID.resolution + (v - GRID.origin_x - cells * GRID.resolution).clamp(0.005, GRID.resolution - 0.005)
+                };
+                let (x, y) = (away(rng.range(1.0, 4.0)), away(rng.range(-2.0, 2.0)));
+                let (sx, sy) = (away(x + rng.range(0.05, 0.8)) - x, away(y + rng.range(0.05, 0.8)) - y);
+                let top = rng.range(0.1, 2.0);
+                let floating = top > 0.5 && rng.unit() < 0.3;
+                let bottom = if floating { rng.range(0.3, top - 0.15) } else { 0.0 };
+                let (min, max) = ([x, y, bottom], [x + sx, y + sy, top]);
+                // Apart from each other (no cell shared by two boxes).
+                if boxes.iter().all(|(a, b)| min[0] > b[0] + 0.15 || max[0] < a[0] - 0.15 || min[1] > b[1] + 0.15 || max[1] < a[1] - 0.15) {
+                    boxes.push((min, max));
+                }
+            }
+            scene.shapes.extend(boxes.iter().map(|&(min, max)| Shape::Box { min, max }));
+            let truth = |cell: Cell| -> f64 {
+                let [cx, cy] = GRID.cell_center(cell);
+                let half = GRID.resolution / 2.0 + 1e-3;
+                boxes
+                    .iter()
+                    .filter(|(a, b)| cx + half >= a[0] && cx - half <= b[0] && cy + half >= a[1] && cy - half <= b[1])
+                    .map(|(_, b)| b[2])
+                    .fold(0.0, f64::max)
+            };
+            let (depth, _) = scene.render();
+            let (bytes, w, h) = depth_view(&depth);
+            let mut bp = Backprojector::new();
+            let raw = bp.surface(&view(&bytes, w, h), &scene.camera, &GRID, &RAW).unwrap().grid.clone();
+            let s = bp.surface(&view(&bytes, w, h), &scene.camera, &GRID, &SETTINGS).unwrap();
+            (unmeasured, raised) = (unmeasured + s.unmeasured_top_count, raised + s.raised_count);
+            let (hs, raw_hs) = (s.grid.heights.as_ref().unwrap(), raw.heights.as_ref().unwrap());
+            for i in (0..GRID.len()).filter(|&i| s.grid.cells[i] == CELL_OCCUPIED) {
+                let top = truth(GRID.cell_at(i));
+                if raw_hs[i] < (top - 0.05) as f32 {
+                    raw_short += 1;
+                }
+                if hs[i].is_nan() {
+                    continue;
+                }
+                measured += 1;
+                let z = hs[i] as f64;
+                // One step: twice the tolerance at the column's top (its distance from the camera).
+                let [cx, cy] = GRID.cell_center(GRID.cell_at(i));
+                let eye = scene.camera.world_from_camera().translation;
+                let distance = ((cx - eye[0]).powi(2) + (cy - eye[1]).powi(2) + (top - eye[2]).powi(2)).sqrt();
+                let step = (2.0 * (COLUMN_DEPTH_MARGIN_M + (distance + 0.1) / scene.camera.fx)).max(COLUMN_STEP_M);
+                assert!(z >= top - step - 5e-3 && z <= top + step + 5e-3, "scene {scene_index}, cell {:?}: checked {z}, true top {top}, step {step}", GRID.cell_at(i));
+                worst_step = worst_step.max(step);
+            }
+        }
+        // The step stays a few centimetres at these ranges and this small camera.
+        assert!(worst_step < 0.07, "{worst_step}");
+        assert!(measured > 500, "the check leaves many tops measured: {measured} (unmeasured {unmeasured})");
+        assert!(raw_short > 50, "the raw highest point is often short of the top: {raw_short}");
+        assert!(unmeasured > 0, "unmeasured {unmeasured} (raised {raised})");
     }
 
     #[test]
@@ -892,7 +1088,7 @@ mod tests {
         let (bytes, w, h) = depth_view(&depth);
         let mut bp = Backprojector::new();
         let points = bp.full_frame(&view(&bytes, w, h), &scene.camera).unwrap().points.to_vec();
-        let s = bp.surface(&view(&bytes, w, h), &scene.camera, &GRID, &SETTINGS).unwrap();
+        let s = bp.surface(&view(&bytes, w, h), &scene.camera, &GRID, &RAW).unwrap();
         let nans = (0..w * h).filter(|i| i % 13 == 0).count() as u32;
         assert!(s.invalid_count >= nans, "{} < {nans}", s.invalid_count);
         assert!(s.below_floor_count > 0 && s.below_floor_count <= pushed, "{} of {pushed}", s.below_floor_count);

@@ -85,8 +85,9 @@ pub fn benchmark_scene(width: u32, height: u32) -> (Scene, Vec<f32>) {
 /// valid / invalid counts, the largest difference between the two point sets, and the targets;
 /// also `masked_p50_ms`: our masked path (the box's pixels -> points, footprint R_t, c_t), and
 /// `surface_p50_ms`: the perceived surface (the full frame back-projected and binned onto the
-/// 200 x 200 map at 0.05 m, highest point per cell; `surface_binning_p50_ms` is that minus the
-/// full-frame median), with the surface's cell counts.
+/// 200 x 200 map at 0.05 m in one pass, highest point per cell, then each occupied cell's
+/// column checked; `surface_over_full_frame_p50_ms` is that minus the full-frame median), with
+/// the surface's cell counts.
 pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, String> {
     let python = find_python(&opts.python)?;
     let (scene, depth) = benchmark_scene(opts.width, opts.height);
@@ -122,7 +123,7 @@ pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, S
         (footprint_cells, masked_points) = (out.footprint.cells.len(), out.points.len());
     }
 
-    // Ours, the perceived surface on the same map (full frame + one binning pass).
+    // Ours, the perceived surface on the same map (one pass: back-projection and binning; then the column checks).
     let settings = SurfaceSettings::default();
     bp.surface(&view, cam, &grid, &settings).map_err(|e| e.to_string())?; // warm-up: buffers
     let mut surface_ms = Vec::with_capacity(opts.repetitions);
@@ -138,7 +139,8 @@ pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, S
         "cells_occupied": count(dataflow_api::messages::sensor::CELL_OCCUPIED),
         "cells_floor": count(dataflow_api::messages::sensor::CELL_FREE),
         "cells_unknown": count(dataflow_api::messages::sensor::CELL_UNKNOWN),
-        "cells_cut_by_view": s.cut_by_view_count,
+        "cells_top_unmeasured": s.unmeasured_top_count,
+        "cells_top_raised": s.raised_count,
         "points_binned": s.point_count,
         "points_outside_map": s.outside_map_count,
         "points_below_floor": s.below_floor_count,
@@ -218,7 +220,7 @@ pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, S
         "masked_footprint_cells": footprint_cells,
         "surface_p50_ms": median(surface_ms.clone()),
         "surface_min_ms": surface_ms.iter().copied().fold(f64::INFINITY, f64::min),
-        "surface_binning_p50_ms": median(surface_ms) - ours_p50,
+        "surface_over_full_frame_p50_ms": median(surface_ms) - ours_p50,
         "surface": surface_summary,
         "invalid_pixels": ours_invalid,
         "max_abs_diff_m": max_abs_diff,

@@ -12,7 +12,7 @@
 //! `obstacle_heights: true`, both off by default): `backproject`'s `surface` is an
 //! OccupancyGrid on the map's grid with a heights layer: per cell the highest back-projected
 //! point of the depth frame (100 above `floor_tolerance_m`, 0 the floor, 255 / NaN unseen; NaN
-//! also where the image's upper edge cuts an obstacle, whose top may be above the view).
+//! also on an obstacle whose top was not seen: out of view or behind something nearer).
 //! `local-map`'s `obstacles` keeps the map's cells (the map decides what is occupied) and takes
 //! the heights from the surface: an occupied cell the surface saw above the floor gets that
 //! height, any other occupied or unknown cell NaN ("as tall as anything"), a free cell 0. So a

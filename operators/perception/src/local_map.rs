@@ -592,7 +592,7 @@ mod tests {
         let view = DepthView { width: depth.width, height: depth.height, bytes: &bytes };
         let mut bp = Backprojector::new();
         let surface = bp.surface(&view, &scene.camera, &MAP_FRAME, &SurfaceSettings::default()).unwrap();
-        assert_eq!(surface.cut_by_view_count, 0, "the whole table is in view");
+        assert_eq!(surface.unmeasured_top_count, 0, "the whole table is in view");
         surface.grid.clone()
     }
 

@@ -13,8 +13,7 @@
 //!
 //! # `backproject`
 //! Config: [`BackprojectConfig`]: `step` ([`StepConfig`]; the object name in the footprint),
-//! `surface` (default false), `floor_tolerance_m` (default 0.03), `view_edge_unmeasured`
-//! (default true).
+//! `surface` (default false), `floor_tolerance_m` (default 0.03), `check_tops` (default true).
 //! Inputs: `depth` (DepthImage), `mask` (Mask; the trigger), `camera_info` (CameraInfo),
 //! `occupancy` (OccupancyGrid: the grid of R_t and of the surface), `task` (Task), `outcome`
 //! when `step.advance_on_success`. A mask waits until depth, camera info, map and task are
@@ -25,9 +24,9 @@
 //! `surface` (OccupancyGrid with a heights layer, on the `occupancy` grid: same size,
 //! resolution, origin) is what the robot perceives of the whole depth frame: per cell the
 //! highest back-projected point; 100 (occupied) where it is above `floor_tolerance_m`, 0 where
-//! only the floor was seen, 255 (height NaN) where no point fell; an occupied cell cut by the
-//! image's upper edge has height NaN (its top may be above the view). See
-//! [`crate::backproject`] ("Surface").
+//! only the floor was seen, 255 (height NaN) where no point fell; an occupied cell whose top
+//! was not seen (the column above its highest point leaves the view or hides behind something
+//! nearer) has height NaN. See [`crate::backproject`] ("Surface", "Checked tops").
 //!
 //! # `local-map`
 //! Config: [`LocalMapConfig`]. Inputs: `occupancy` (OccupancyGrid), `base_pose` (Pose2),
@@ -192,14 +191,15 @@ pub struct BackprojectConfig {
     /// below its negative are noise and dropped (ours: 0.03, above the depth noise of a
     /// head camera at a few metres, below the lowest obstacle worth walking around).
     pub floor_tolerance_m: f64,
-    /// The surface: an occupied cell cut by an upper image edge has height NaN (ours: true).
-    pub view_edge_unmeasured: bool,
+    /// The surface: an occupied cell's height stands only where the column above its highest
+    /// point was seen (else NaN; see [`crate::backproject`], "Checked tops"; ours: true).
+    pub check_tops: bool,
 }
 
 impl Default for BackprojectConfig {
     fn default() -> Self {
         let s = SurfaceSettings::default();
-        BackprojectConfig { step: StepConfig::default(), surface: false, floor_tolerance_m: s.floor_tolerance_m, view_edge_unmeasured: s.view_edge_unmeasured }
+        BackprojectConfig { step: StepConfig::default(), surface: false, floor_tolerance_m: s.floor_tolerance_m, check_tops: s.check_tops }
     }
 }
 
@@ -245,7 +245,7 @@ impl BackprojectOp {
     pub fn new(config: BackprojectConfig) -> Self {
         let surface = config
             .surface
-            .then_some(SurfaceSettings { floor_tolerance_m: config.floor_tolerance_m, view_edge_unmeasured: config.view_edge_unmeasured });
+            .then_some(SurfaceSettings { floor_tolerance_m: config.floor_tolerance_m, check_tops: config.check_tops });
         BackprojectOp { core: Backprojector::new(), surface, steps: StepTracker::new(config.step), depth: None, camera: None, grid: None, pending_mask: None }
     }
 
@@ -505,7 +505,7 @@ mod tests {
         assert_eq!(names(&ports.outputs), ["points", "surface", "footprint"]);
         assert!((bp.ports)(&serde_json::json!({"floor_tolerance_m": -0.1})).unwrap_err().to_string().contains("floor_tolerance_m"));
         assert!((bp.build)(&serde_json::json!({"floor_tolerance_m": -0.1})).is_err());
-        assert!((bp.build)(&serde_json::json!({"floor_tolerance_m": 0.05, "view_edge_unmeasured": false})).is_ok());
+        assert!((bp.build)(&serde_json::json!({"floor_tolerance_m": 0.05, "check_tops": false})).is_ok());
         let plain = (lm.ports)(&serde_json::Value::Null).unwrap();
         assert_eq!(names(&plain.inputs), ["occupancy", "base_pose", "footprint"]);
         assert_eq!(names(&plain.outputs), ["x_free", "local_map", "local_map_image"]);
