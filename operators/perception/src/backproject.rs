@@ -30,23 +30,27 @@
 //! the top row; near the sides of a pitched-down view, whose side planes lean outwards, through
 //! the side columns) or disappears behind something nearer (a cabinet above, a hanging shelf)
 //! would otherwise look as tall as the view lets it look, and a reach over it would be judged
-//! possible. So, with [`SurfaceSettings::check_tops`] (the default), each occupied cell's
-//! column above its highest point is followed up in steps of [`COLUMN_STEP_M`], projected into
-//! the image (through `dataflow_api::geometry`) and compared with the depth seen there:
+//! possible. So, with [`SurfaceSettings::check_tops`] (the default), five columns of each
+//! occupied cell (over its highest point, and over four points spread over the cell, since
+//! something taller may stand in another part of it) are walked up from the cell's highest
+//! point to the view's edge in steps of about twice the tolerance below (at least
+//! [`COLUMN_STEP_M`]), each sample projected into the image (through `dataflow_api::geometry`)
+//! and judged by where the rays of the 2 x 2 pixels nearest its projection end:
 //!
-//! - the pixel sees beyond the sample (deeper by more than the margin: one pixel's footprint
-//!   plus [`COLUMN_DEPTH_MARGIN_M`]): the column is empty there, the height stands;
-//! - the pixel sees a surface at the sample (within the margin): the column goes on up (a face
-//!   whose upper points fell into the next cell): the height rises to the sample and the walk
-//!   goes on;
-//! - the sample leaves the image, lies behind the camera, or its pixel sees something nearer
-//!   (an occluder) or has no valid depth: the top is not measured: the cell stays occupied
-//!   with height NaN.
+//! - in the cell (grown by the tolerance: one pixel's footprint plus [`COLUMN_DEPTH_MARGIN_M`])
+//!   at the sample's height or above: something is there (a face going on up, a shelf's board
+//!   above a gap): the height rises to the sample;
+//! - in the cell but lower, or outside it and farther than the column: empty there;
+//! - outside the cell and nearer than the column (an occluder), or no valid depth: the top is
+//!   not measured.
 //!
-//! So a measured height is, up to one step, never below the true top of what was seen (the
-//! tests check it on random scenes), and the cost is a few projections per occupied cell.
-//! Not covered: something floating above a column that was seen empty (a shelf board above
-//! a gap the camera saw through).
+//! At the view's edge (the image's border, or the camera's own plane) the height stands if
+//! the last judged sample was empty, and is not measured if something was still there (a
+//! wall leaving the view). A cell whose top is not measured stays occupied with height NaN.
+//! So a measured height is, up to one step, never below the top of what the camera could
+//! see in that cell (the tests check it on random scenes). What floats wholly above the view
+//! is out of any single frame's reach: a shelf seen from 3 m, whose boards are above the view,
+//! keeps the height of the bottom seen through the gap.
 
 use dataflow_api::geometry::{Cell, GridFrame, InvalidCamera};
 use dataflow_api::messages::perception::Footprint;
@@ -101,8 +105,8 @@ pub const COLUMN_DEPTH_MARGIN_M: f64 = 0.005;
 /// tolerance at the sample, so a top surface one step under a sample is not taken for a face
 /// at it; a measured height may be one step under the true top.
 pub const COLUMN_STEP_M: f64 = 0.01;
-/// The walk gives up (height NaN) after this many steps (at least 2 m of column).
-const COLUMN_MAX_STEPS: u32 = 200;
+/// The walk gives up (height NaN) after this many steps (at least 4 m of column).
+const COLUMN_MAX_STEPS: u32 = 400;
 
 /// How [`Backprojector::surface`] reads the frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -157,6 +161,18 @@ pub struct ObjectProjection {
     /// row-major pixel order.
     pub points: Vec<[f32; 3]>,
     pub footprint: Footprint,
+}
+
+/// One column of a cell to walk up ([`Backprojector::column_top`]).
+struct Column<'a> {
+    grid: &'a GridFrame,
+    cell: Cell,
+    /// World (x, y) of the column.
+    xy: [f64; 2],
+    /// Where the walk starts: the cell's highest point's z.
+    z0: f64,
+    /// The pixel of that point when the column is over it (its own pixel is not judged).
+    start: Option<(usize, usize)>,
 }
 
 /// Cached separable pixel rays for one set of intrinsics.
@@ -381,7 +397,30 @@ impl Backprojector {
                     let pixel = self.top_pixels[i] as usize;
                     let (u, v) = (pixel % w, pixel / w);
                     let p = self.point_of_pixel(&tf, u, v, depth.at(pixel));
-                    match self.column_top(&tf, depth, camera, &camera_from_world, (u, v), p) {
+                    // The column over the top point, and over four points spread over the cell
+                    // (something taller may stand in another part of the cell).
+                    let cell = grid.cell_at(i);
+                    let [cx, cy] = grid.cell_center(cell);
+                    let inset = 0.35 * grid.resolution;
+                    let columns = [
+                        ([p[0] as f64, p[1] as f64], Some((u, v))),
+                        ([cx - inset, cy - inset], None),
+                        ([cx + inset, cy - inset], None),
+                        ([cx - inset, cy + inset], None),
+                        ([cx + inset, cy + inset], None),
+                    ];
+                    let mut checked = Some(*top);
+                    for (xy, start) in columns {
+                        let walk = Column { grid, cell, xy, z0: *top as f64, start };
+                        checked = match (checked, self.column_top(&tf, depth, camera, &camera_from_world, &walk)) {
+                            (Some(a), Some(b)) => Some(a.max(b)),
+                            _ => None,
+                        };
+                        if checked.is_none() {
+                            break;
+                        }
+                    }
+                    match checked {
                         Some(z) if z > *top => {
                             *top = z;
                             raised += 1;
@@ -411,27 +450,35 @@ impl Backprojector {
         })
     }
 
-    /// The walk up the column above `top` (the highest point of a cell, seen at `pixel`): the
-    /// height of the column's top if the space above it was seen, `None` if not (module docs).
+    /// The walk up a column of a cell from its highest point's height to where the column
+    /// leaves the view: the height of the highest thing seen in the cell along the column if
+    /// the rest of the column, up to the view's edge, was seen empty; `None` if not (module
+    /// docs).
     ///
     /// Each sample is judged on the 2 x 2 pixels whose centres are nearest its projection (a
     /// sample on an object's silhouette is half a pixel from rays that miss the object; one of
-    /// those alone would call the column empty), by where their rays end, in horizontal range
-    /// from the camera and in height: nearer than the column (an occluder: `None`); at the
-    /// column and at the sample's height (a surface there: the walk goes on up); past the
-    /// column, or at it but lower (the column is empty at the sample). The tolerances are one
-    /// pixel's footprint plus [`COLUMN_DEPTH_MARGIN_M`].
-    fn column_top(&self, tf: &FrameTransform, depth: &DepthView<'_>, camera: &CameraInfo, camera_from_world: &Pose3, pixel: (usize, usize), top: [f32; 3]) -> Option<f32> {
+    /// those alone would call the column empty), by where their rays end: in the cell (grown
+    /// by the tolerance) at the sample's height or above (something there: the height rises
+    /// to the sample); in the cell but lower, or outside it and farther than the column (the
+    /// column is empty at the sample); outside it and nearer (an occluder: `None`). The
+    /// tolerance is one pixel's footprint at the sample plus [`COLUMN_DEPTH_MARGIN_M`]. The
+    /// walk goes on above an empty stretch: a shelf's board above the gap the camera saw its
+    /// bottom through still counts.
+    fn column_top(&self, tf: &FrameTransform, depth: &DepthView<'_>, camera: &CameraInfo, camera_from_world: &Pose3, walk: &Column<'_>) -> Option<f32> {
         let (lo, hi) = camera.depth_bounds_f32();
         let (w, h) = (depth.width as i64, depth.height as i64);
-        let [x, y, z0] = top.map(|c| c as f64);
+        let [x, y] = walk.xy;
         let eye = tf.t.map(|c| c as f64);
         let range_of = |px: f64, py: f64| ((px - eye[0]).powi(2) + (py - eye[1]).powi(2)).sqrt();
         let column_range = range_of(x, y);
+        let [cell_x, cell_y] = walk.grid.cell_center(walk.cell);
+        let half_cell = walk.grid.resolution / 2.0;
         let per_metre = 1.0 / camera.fx.min(camera.fy);
-        let mut height = z0;
-        let mut sample_z = z0;
-        let mut last_block = (pixel.0 as i64, pixel.1 as i64);
+        let mut height = walk.z0;
+        // Whether the last judged sample saw something in the cell (the top itself counts).
+        let mut last_was_surface = true;
+        let mut sample_z = walk.z0;
+        let mut last_block = walk.start.map_or((i64::MIN, i64::MIN), |(u, v)| (u as i64, v as i64));
         for _ in 0..COLUMN_MAX_STEPS {
             // The step: twice the tolerance at the sample (so a top surface one step under it
             // is told from a face at it), at least [`COLUMN_STEP_M`].
@@ -439,38 +486,43 @@ impl Backprojector {
             let tolerance = COLUMN_DEPTH_MARGIN_M + at[2].abs() * per_metre;
             sample_z += (2.0 * tolerance).max(COLUMN_STEP_M);
             let in_camera = camera_from_world.transform_point([x, y, sample_z]);
-            let uv = camera.project(in_camera)?;
+            let Some(uv) = camera.project(in_camera) else {
+                // Above the camera's plane: the view's edge.
+                return (!last_was_surface).then_some(height as f32);
+            };
             let block = ((uv[0] - 0.5).floor() as i64, (uv[1] - 0.5).floor() as i64);
+            if block.0 < 0 || block.1 < 0 || block.0 + 1 >= w || block.1 + 1 >= h {
+                // The view's edge: what is beyond it is not seen. The height stands if the
+                // column was seen empty up to here; an object going on out of view does not.
+                return (!last_was_surface).then_some(height as f32);
+            }
             if block == last_block {
                 // The same pixels as the last sample: nothing new to judge.
                 continue;
             }
             last_block = block;
             let tolerance = COLUMN_DEPTH_MARGIN_M + in_camera[2] * per_metre;
+            let reach = half_cell + tolerance;
             let mut surface = false;
             for (qu, qv) in [block, (block.0 + 1, block.1), (block.0, block.1 + 1), (block.0 + 1, block.1 + 1)] {
-                if qu < 0 || qv < 0 || qu >= w || qv >= h {
-                    // At the image's border: what is beyond it is not seen.
-                    return None;
-                }
                 let d = depth.at((qv * w + qu) as usize);
                 if !(d >= lo && d <= hi) {
                     // No depth: nothing tells what is there.
                     return None;
                 }
                 let hit = self.point_of_pixel(tf, qu as usize, qv as usize, d).map(|c| c as f64);
-                let range = range_of(hit[0], hit[1]);
-                if range < column_range - tolerance {
+                let in_cell = (hit[0] - cell_x).abs() <= reach && (hit[1] - cell_y).abs() <= reach;
+                if in_cell {
+                    surface |= hit[2] >= sample_z - tolerance;
+                } else if range_of(hit[0], hit[1]) < column_range - tolerance {
                     // Something nearer hides the column here.
                     return None;
                 }
-                surface |= range <= column_range + tolerance && hit[2] >= sample_z - tolerance;
             }
-            if !surface {
-                // Every ray passes the sample: the column is empty above `height`.
-                return Some(height as f32);
+            if surface {
+                height = sample_z;
             }
-            height = sample_z;
+            last_was_surface = surface;
         }
         None
     }
@@ -1065,7 +1117,7 @@ mod tests {
         }
         // The step stays a few centimetres at these ranges and this small camera.
         assert!(worst_step < 0.07, "{worst_step}");
-        assert!(measured > 500, "the check leaves many tops measured: {measured} (unmeasured {unmeasured})");
+        assert!(measured > 300, "the check leaves many tops measured: {measured} (unmeasured {unmeasured})");
         assert!(raw_short > 50, "the raw highest point is often short of the top: {raw_short}");
         assert!(unmeasured > 0, "unmeasured {unmeasured} (raised {raised})");
     }
