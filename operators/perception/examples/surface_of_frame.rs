@@ -11,6 +11,7 @@ use dataflow_api::geometry::GridFrame;
 use dataflow_api::message::Decode;
 use dataflow_api::messages::sensor::{CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, CameraInfo, DepthImage, DepthView, OccupancyGrid};
 use dataflow_perception::backproject::{Backprojector, SurfaceSettings};
+use dataflow_perception::bench::compare_heights;
 use dataflow_perception::local_map::obstacles;
 use serde_json::json;
 
@@ -61,19 +62,21 @@ fn run() -> Result<(), String> {
     }
     let occupied: Vec<usize> = (0..n).filter(|&i| map.cells[i] == CELL_OCCUPIED).collect();
     let measured = occupied.iter().filter(|&&i| oh[i].is_finite()).count();
-    let mut truth = serde_json::Value::Null;
-    if let Some(gt) = &map.heights {
-        let both: Vec<usize> = occupied.iter().copied().filter(|&i| oh[i].is_finite() && gt[i].is_finite()).collect();
-        let err: Vec<f64> = both.iter().map(|&i| (oh[i] - gt[i]) as f64).collect();
-        truth = json!({
-            "cells_both_measured": both.len(),
-            "median_abs_error_m": median(err.iter().map(|e| e.abs()).collect()),
-            "median_error_m": median(err.clone()),
-            "cells_perceived_lower_by_more_than_5cm": err.iter().filter(|&&e| e < -0.05).count(),
-            "cells_perceived_higher_by_more_than_5cm": err.iter().filter(|&&e| e > 0.05).count(),
-            "worst_lower_m": err.iter().copied().fold(0.0, f64::min),
-        });
-    }
+    let truth = match map.heights {
+        None => serde_json::Value::Null,
+        Some(_) => {
+            let c = compare_heights(&map, &surface)?;
+            let err = &c.errors_m;
+            json!({
+                "cells_both_measured": err.len(),
+                "median_abs_error_m": median(err.iter().map(|e| e.abs()).collect()),
+                "median_error_m": median(err.clone()),
+                "cells_perceived_lower_by_more_than_5cm": err.iter().filter(|&&e| e < -0.05).count(),
+                "cells_perceived_higher_by_more_than_5cm": err.iter().filter(|&&e| e > 0.05).count(),
+                "worst_lower_m": err.iter().copied().fold(0.0, f64::min),
+            })
+        }
+    };
     let heights: Vec<f64> = occupied.iter().filter(|&&i| oh[i].is_finite()).map(|&i| oh[i] as f64).collect();
     let summary = json!({
         "frame": [depth.width, depth.height],

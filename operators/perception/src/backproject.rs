@@ -479,13 +479,14 @@ impl Backprojector {
         let mut last_was_surface = true;
         let mut sample_z = walk.z0;
         let mut last_block = walk.start.map_or((i64::MIN, i64::MIN), |(u, v)| (u as i64, v as i64));
+        let mut at = camera_from_world.transform_point([x, y, sample_z]);
         for _ in 0..COLUMN_MAX_STEPS {
             // The step: twice the tolerance at the sample (so a top surface one step under it
             // is told from a face at it), at least [`COLUMN_STEP_M`].
-            let at = camera_from_world.transform_point([x, y, sample_z]);
             let tolerance = COLUMN_DEPTH_MARGIN_M + at[2].abs() * per_metre;
             sample_z += (2.0 * tolerance).max(COLUMN_STEP_M);
             let in_camera = camera_from_world.transform_point([x, y, sample_z]);
+            at = in_camera;
             let Some(uv) = camera.project(in_camera) else {
                 // Above the camera's plane: the view's edge.
                 return (!last_was_surface).then_some(height as f32);

@@ -7,10 +7,12 @@ use std::process::Command;
 use std::time::Instant;
 
 use dataflow_api::geometry::GridFrame;
-use dataflow_api::messages::sensor::{DepthView, MaskView};
+use dataflow_api::message::Decode;
+use dataflow_api::messages::sensor::{CELL_OCCUPIED, CameraInfo, DepthImage, DepthView, MaskView, OccupancyGrid};
 use serde_json::json;
 
 use crate::backproject::{Backprojector, SurfaceSettings};
+use crate::local_map::obstacles;
 use crate::synthetic::{Scene, Shape};
 
 /// Options of [`bench_backproject`].
@@ -226,6 +228,181 @@ pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, S
         "max_abs_diff_m": max_abs_diff,
         "target": { "ours_p50_ms_max": 2.0, "ratio_min": 3.0 },
         "meets_target": ours_p50 <= 2.0 && ratio >= 3.0,
+        "profile": if cfg!(debug_assertions) { "debug" } else { "release" },
+    }))
+}
+
+// ---------------------------------------------------------------- surface
+
+/// Perceived obstacle heights against the ground truth, on one grid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeightComparison {
+    /// Cells the map has occupied.
+    pub occupied: usize,
+    /// Of those, the cells the surface saw above the floor.
+    pub seen_above_floor: usize,
+    /// Of those, the cells whose perceived height is measured (finite).
+    pub measured: usize,
+    /// Perceived minus true height (metres) of each occupied cell where both are finite.
+    pub errors_m: Vec<f64>,
+}
+
+/// Compares the `obstacles` built from `surface` on `map` with `map`'s own heights layer (the
+/// simulator's ground truth). An error if the map has no heights or the grids differ.
+pub fn compare_heights(map: &OccupancyGrid, surface: &OccupancyGrid) -> Result<HeightComparison, String> {
+    let truth = map.heights.as_ref().ok_or("the map has no heights layer (no ground truth to compare with)")?;
+    let obstacles = obstacles(map, surface).map_err(|e| e.to_string())?;
+    let perceived = obstacles.heights.as_ref().expect("obstacles carry heights");
+    let occupied: Vec<usize> = (0..map.cells.len()).filter(|&i| map.cells[i] == CELL_OCCUPIED).collect();
+    Ok(HeightComparison {
+        occupied: occupied.len(),
+        seen_above_floor: occupied.iter().filter(|&&i| surface.cells[i] == CELL_OCCUPIED).count(),
+        measured: occupied.iter().filter(|&&i| perceived[i].is_finite()).count(),
+        errors_m: occupied
+            .iter()
+            .filter(|&&i| perceived[i].is_finite() && truth[i].is_finite())
+            .map(|&i| (perceived[i] - truth[i]) as f64)
+            .collect(),
+    })
+}
+
+/// Options of [`bench_surface`].
+#[derive(Debug, Clone)]
+pub struct SurfaceBench {
+    pub width: u32,
+    pub height: u32,
+    /// Trials per task (their first observations are the frames).
+    pub trials: u32,
+    /// Timed repetitions of the surface per frame.
+    pub repetitions: usize,
+    /// As in [`BackprojectBench::python`].
+    pub python: Option<PathBuf>,
+}
+
+impl Default for SurfaceBench {
+    fn default() -> Self {
+        SurfaceBench { width: 1280, height: 720, trials: 3, repetitions: 5, python: None }
+    }
+}
+
+/// The frame script, shipped in this crate.
+pub fn surface_frames_script() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("bench/surface_frames.py")
+}
+
+fn decode_file<M: Decode>(path: &Path) -> Result<M, String> {
+    let body = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    M::decode_body(&body).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+fn error_summary(errors: &[f64], comparisons: &[&HeightComparison]) -> serde_json::Value {
+    let abs: Vec<f64> = errors.iter().map(|e| e.abs()).collect();
+    let p95 = {
+        let mut a = abs.clone();
+        a.sort_by(f64::total_cmp);
+        a.get(((a.len() as f64 * 0.95).ceil() as usize).saturating_sub(1)).copied()
+    };
+    json!({
+        "occupied": comparisons.iter().map(|c| c.occupied).sum::<usize>(),
+        "seen_above_floor": comparisons.iter().map(|c| c.seen_above_floor).sum::<usize>(),
+        "measured": comparisons.iter().map(|c| c.measured).sum::<usize>(),
+        "compared": errors.len(),
+        "median_abs_error_m": (!abs.is_empty()).then(|| median(abs.clone())),
+        "p95_abs_error_m": p95,
+        "lower_by_more_than_5cm": errors.iter().filter(|&&e| e < -0.05).count(),
+        "higher_by_more_than_5cm": errors.iter().filter(|&&e| e > 0.05).count(),
+        "worst_lower_m": errors.iter().copied().fold(0.0, f64::min),
+    })
+}
+
+/// Perceived obstacle heights on the simulator's own frames: for the first observation of
+/// each trial of every task (`bench/surface_frames.py` runs the bridge), the surface of the
+/// depth frame on the bridge's occupancy grid, turned into `obstacles` and compared, cell by
+/// cell, with the bridge's ground-truth heights (its vertical ray casts). Both with the
+/// checked tops (the default) and with the raw highest point, to show what the check removes.
+///
+/// JSON: per task and in total, the occupied cells, those seen above the floor, those with a
+/// measured height, the error figures (median and 95th percentile of |perceived - true|, the
+/// cells more than 5 cm under or over the truth, the worst under), `surface_p50_ms` and
+/// `surface_raw_p50_ms` (without the column checks).
+pub fn bench_surface(opts: &SurfaceBench) -> Result<serde_json::Value, String> {
+    let python = find_python(&opts.python)?;
+    let dir = std::env::temp_dir().join(format!("bench_surface_{}_{}", std::process::id(), Instant::now().elapsed().as_nanos()));
+    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let result = (|| {
+        let out = Command::new(&python)
+            .arg(surface_frames_script())
+            .arg(&dir)
+            .args([opts.width.to_string(), opts.height.to_string(), opts.trials.to_string()])
+            .output()
+            .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
+        if !out.status.success() {
+            return Err(format!("surface_frames.py failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr)));
+        }
+        let listing: serde_json::Value = serde_json::from_slice(&out.stdout)
+            .map_err(|e| format!("surface_frames.py printed no JSON ({e}): {}", String::from_utf8_lossy(&out.stdout)))?;
+        let frames = listing["frames"].as_array().ok_or("surface_frames.py JSON lacks frames")?.clone();
+        let mut bp = Backprojector::new();
+        let checked = SurfaceSettings::default();
+        let raw = SurfaceSettings { check_tops: false, ..checked };
+        let (mut timings, mut raw_timings) = (Vec::new(), Vec::new());
+        let mut rows = Vec::new();
+        for f in &frames {
+            let (task, trial) = (f["task"].as_str().ok_or("frame without task")?.to_string(), f["trial"].as_u64().unwrap_or(0));
+            let frame_dir = PathBuf::from(f["dir"].as_str().ok_or("frame without dir")?);
+            let depth: DepthImage = decode_file(&frame_dir.join("depth.bin"))?;
+            let camera: CameraInfo = decode_file(&frame_dir.join("camera_info.bin"))?;
+            let map: OccupancyGrid = decode_file(&frame_dir.join("occupancy.bin"))?;
+            let bytes: Vec<u8> = depth.data.iter().flat_map(|d| d.to_le_bytes()).collect();
+            let view = DepthView { width: depth.width, height: depth.height, bytes: &bytes };
+            let grid = GridFrame::of(&map);
+            let err = |e: crate::backproject::BackprojectError| format!("{task} trial {trial}: {e}");
+            for _ in 0..opts.repetitions {
+                let t0 = Instant::now();
+                std::hint::black_box(bp.surface(&view, &camera, &grid, &checked).map_err(err)?.point_count);
+                timings.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+            for _ in 0..opts.repetitions {
+                let t0 = Instant::now();
+                std::hint::black_box(bp.surface(&view, &camera, &grid, &raw).map_err(err)?.point_count);
+                raw_timings.push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+            let surface = bp.surface(&view, &camera, &grid, &checked).map_err(err)?.grid.clone();
+            let raw_surface = bp.surface(&view, &camera, &grid, &raw).map_err(err)?.grid.clone();
+            rows.push((task, compare_heights(&map, &surface)?, compare_heights(&map, &raw_surface)?));
+        }
+        Ok((listing, timings, raw_timings, rows))
+    })();
+    let _ = std::fs::remove_dir_all(&dir);
+    let (listing, timings, raw_timings, rows) = result?;
+
+    let mut per_task = serde_json::Map::new();
+    let tasks: Vec<String> = listing["tasks"].as_array().into_iter().flatten().filter_map(|t| t.as_str().map(String::from)).collect();
+    let summarise = |filter: &dyn Fn(&str) -> bool| {
+        let chosen: Vec<&(String, HeightComparison, HeightComparison)> = rows.iter().filter(|(t, _, _)| filter(t)).collect();
+        let checked: Vec<&HeightComparison> = chosen.iter().map(|(_, c, _)| c).collect();
+        let raw: Vec<&HeightComparison> = chosen.iter().map(|(_, _, r)| r).collect();
+        let errors: Vec<f64> = checked.iter().flat_map(|c| c.errors_m.iter().copied()).collect();
+        let raw_errors: Vec<f64> = raw.iter().flat_map(|c| c.errors_m.iter().copied()).collect();
+        json!({ "frames": chosen.len(), "checked_tops": error_summary(&errors, &checked), "raw_highest_point": error_summary(&raw_errors, &raw) })
+    };
+    for t in &tasks {
+        per_task.insert(t.clone(), summarise(&|x: &str| x == t));
+    }
+    Ok(json!({
+        "benchmark": "surface",
+        "what": "perceived obstacle heights (backproject surface -> local-map obstacles) on the simulator's reset frames, against the bridge's ground-truth heights layer",
+        "width": opts.width,
+        "height": opts.height,
+        "trials_per_task": opts.trials,
+        "seed": listing["seed"],
+        "total": summarise(&|_: &str| true),
+        "per_task": per_task,
+        "surface_p50_ms": (!timings.is_empty()).then(|| median(timings.clone())),
+        "surface_samples": timings.len(),
+        // Without the column checks: one pass of back-projection and binning.
+        "surface_raw_p50_ms": (!raw_timings.is_empty()).then(|| median(raw_timings.clone())),
+        "load_average_1m": std::fs::read_to_string("/proc/loadavg").ok().and_then(|s| s.split_whitespace().next()?.parse::<f64>().ok()),
         "profile": if cfg!(debug_assertions) { "debug" } else { "release" },
     }))
 }

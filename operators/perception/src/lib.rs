@@ -21,7 +21,8 @@
 //! Ports, triggers and configs: [`operators`]. The current task step (which object) follows
 //! one rule in every operator: [`step`]. Frames and conversions come from
 //! `dataflow_api::geometry`; message types from `dataflow_api::messages::{sensor, perception}`.
-//! Benchmarks: [`bench`] (`cargo run --release -p dataflow-perception --example bench_backproject`).
+//! Benchmarks: [`bench`] (`cargo run --release -p dataflow-perception --example bench_backproject`,
+//! and `--example bench_surface`: perceived heights against the simulator's ground truth).
 //!
 //! ```
 //! use dataflow_api::geometry::GridFrame;
