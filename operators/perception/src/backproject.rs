@@ -41,8 +41,8 @@
 //!   at the sample's height or above: something is there (a face going on up, a shelf's board
 //!   above a gap): the height rises to the sample;
 //! - in the cell but lower, or outside it and farther than the column: empty there;
-//! - outside the cell and nearer than the column (an occluder), or no valid depth: the top is
-//!   not measured.
+//! - outside the cell and nearer than the column (an occluder), or no valid depth at any of
+//!   the four: the top is not measured (a pixel without depth, a dropout, is no evidence).
 //!
 //! At the view's edge (the image's border, or the camera's own plane) the height stands if
 //! the last judged sample was empty, and is not measured if something was still there (a
@@ -504,13 +504,14 @@ impl Backprojector {
             last_block = block;
             let tolerance = COLUMN_DEPTH_MARGIN_M + in_camera[2] * per_metre;
             let reach = half_cell + tolerance;
-            let mut surface = false;
+            let (mut surface, mut judged) = (false, false);
             for (qu, qv) in [block, (block.0 + 1, block.1), (block.0, block.1 + 1), (block.0 + 1, block.1 + 1)] {
                 let d = depth.at((qv * w + qu) as usize);
                 if !(d >= lo && d <= hi) {
-                    // No depth: nothing tells what is there.
-                    return None;
+                    // No depth here (a dropout): no evidence either way.
+                    continue;
                 }
+                judged = true;
                 let hit = self.point_of_pixel(tf, qu as usize, qv as usize, d).map(|c| c as f64);
                 let in_cell = (hit[0] - cell_x).abs() <= reach && (hit[1] - cell_y).abs() <= reach;
                 if in_cell {
@@ -519,6 +520,10 @@ impl Backprojector {
                     // Something nearer hides the column here.
                     return None;
                 }
+            }
+            if !judged {
+                // No depth at any of the four: nothing tells what is there.
+                return None;
             }
             if surface {
                 height = sample_z;
@@ -1150,6 +1155,14 @@ mod tests {
         assert_eq!(s.grid.cells, cells);
         assert!(same_heights(s.grid.heights.as_ref().unwrap(), &expected));
         assert!(s.grid.heights.as_ref().unwrap().iter().all(|z| z.is_nan() || (0.0..0.3).contains(z)));
+
+        // Checked: the dropouts are no evidence; the box's tops stay measured, at the box top.
+        let s = bp.surface(&view(&bytes, w, h), &scene.camera, &GRID, &SETTINGS).unwrap();
+        let hs = s.grid.heights.as_ref().unwrap();
+        let occupied: Vec<usize> = (0..GRID.len()).filter(|&i| s.grid.cells[i] == CELL_OCCUPIED).collect();
+        let measured = occupied.iter().filter(|&&i| hs[i].is_finite()).count();
+        assert!(measured * 10 >= occupied.len() * 9, "{measured} of {} measured", occupied.len());
+        assert!(occupied.iter().all(|&i| hs[i].is_nan() || (hs[i] as f64 - BOX_MAX[2]).abs() < 3e-3));
 
         // A floor seen only below the tolerance (a pit 0.2 m down) reveals nothing.
         let mut pit = Scene::looking_down(160, 120, 0.8);
