@@ -75,7 +75,7 @@ nodes:
 
   - id: backproject
     operator: backproject
-    config: {step: {advance_on_success: true}}
+    config: {step: {advance_on_success: true}, surface: true}
     inputs:
       depth: executor/depth
       mask: segmentation/mask
@@ -86,10 +86,12 @@ nodes:
 
   - id: local_map
     operator: local-map
+    config: {obstacle_heights: true}
     inputs:
       occupancy: executor/occupancy
       base_pose: executor/base_pose
       footprint: backproject/footprint
+      surface: backproject/surface
 
   - id: renderer
     operator: arrow-renderer

@@ -186,7 +186,7 @@ fn ceiling_summary(o: &OracleOptions, trials: &[OracleTrial], wall_s: f64, error
 
 fn ceiling_markdown(o: &OracleOptions, s: &serde_json::Value) -> String {
     let mut md = format!(
-        "# Oracle ceiling: trials where some base pose succeeds\n\n`dataflow bench oracle --trials {} --first-trial {} --seed {}`: for each step, bases on a 0.05 m grid within 1.2 m of the target, in X_free (0.4 m), facing it with the arm turned by -45..45 deg in 15 deg steps, validated; the best 5 accepted (most accepted neighbours first, 0.15 m apart) executed in the simulator. Wall time {:.1} min.\n\n| Task | Feasible | 95 % interval | Validated bases | Accepted | Executed |\n|---|---|---|---|---|---|\n",
+        "# Oracle ceiling: trials where some base pose succeeds\n\n`dataflow bench oracle --trials {} --first-trial {} --seed {}`: for each step, bases within 1.2 m of the target in X_free (0.4 m), facing it with the arm turned by -45..45 deg, validated: first every other point of a 0.05 m grid and every other 15 deg turn (0.1 m, 30 deg), the rest only if none of those succeeds; the best 5 accepted (most accepted neighbours first, 0.15 m apart) executed in the simulator, each after a reset with the earlier steps replayed. Wall time {:.1} min.\n\n| Task | Feasible | 95 % interval | Validated bases | Accepted | Executed |\n|---|---|---|---|---|---|\n",
         o.trials, o.first_trial, o.seed, s["wall_s"].as_f64().unwrap_or(0.0) / 60.0
     );
     for task in TASKS.iter().filter(|t| s["tasks"].get(**t).is_some()) {

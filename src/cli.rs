@@ -81,7 +81,7 @@ enum Cmd {
     },
     /// Run a benchmark program; writes target/bench/<name>.json.
     Bench {
-        /// transport, backproject, planner, projection, vlm, ik, tasks, oracle, agreement
+        /// transport, backproject, surface, planner, projection, vlm, ik, tasks, oracle, agreement
         name: String,
         /// Frames / samples per measured series.
         #[arg(long)]
@@ -187,7 +187,7 @@ impl TasksArgs {
 }
 
 /// The benchmark programs of `dataflow bench`.
-pub const BENCHES: &[&str] = &["transport", "backproject", "planner", "projection", "vlm", "ik", "tasks", "oracle", "agreement"];
+pub const BENCHES: &[&str] = &["transport", "backproject", "surface", "planner", "projection", "vlm", "ik", "tasks", "oracle", "agreement"];
 
 pub fn main() -> i32 {
     let cli = Cli::parse();
@@ -319,6 +319,13 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
                     eprintln!("wrote {} and {}", path.display(), md.display());
                     print!("{}", std::fs::read_to_string(md)?);
                     return Ok(if summary["runs_failed"].as_array().is_some_and(|a| a.is_empty()) { 0 } else { 1 });
+                }
+                "surface" => {
+                    let mut opts = dataflow_perception::bench::SurfaceBench::default();
+                    if let Some(n) = samples {
+                        opts.repetitions = n;
+                    }
+                    dataflow_perception::bench::bench_surface(&opts).map_err(anyhow::Error::msg)?
                 }
                 "transport" => bench::transport(samples.unwrap_or(200))?,
                 "backproject" => {

@@ -1,6 +1,7 @@
 //! Whole-system tests of the `dataflow` binary: graphs run as real processes.
 
 mod bad_specs;
+mod oracle;
 mod pipeline;
 mod runs;
 
