@@ -9,7 +9,7 @@
 //! than a capsule around e.g. the flat palm or the wrist, and GJK on it is fast.
 //!
 //! **Bodies.** Links are grouped by the chain frame they ride on ([`Anchor`]). *Arm links* ride
-//! on chain joints `first_arm_joint..` (the arm, hand and fingers, fingers held at zero); the
+//! on chain joints `first_arm_joint..` (the arm and hand; the fingers are left out by default, as the simulator builds none); the
 //! others (base, torso column, torso lift with shoulders and neck, head) are the *robot body*.
 //! Links under `excluded_subtrees` (default: the right arm, whose pose this validator does not
 //! control) are left out. Arm links are checked against the scene, the robot body and the arm
@@ -62,6 +62,11 @@ pub struct CollisionConfig {
     /// Links left out: the virtual `*_safety_box` planning volumes around the hands (the finger
     /// links are modelled themselves; the simulator drops these boxes too).
     pub excluded_links: Vec<String>,
+    /// Links left out by name prefix. Default: the Hey5 fingers, which the simulator does not
+    /// build (`sim_bridge/robot.py` strips them: grasping is an attachment there), so a finger
+    /// touching something is no contact for the judge; modelled, they refused motions the
+    /// simulator executes (a finger of the open hand past a cabinet handle on the way to it).
+    pub excluded_link_prefixes: Vec<String>,
     /// Configurations whose contacts are treated as touching by design (MoveIt's "default"
     /// rule): the URDF zero pose and the simulator's tucked home, where the conservative hulls
     /// of the tucked hand and forearm overlap the torso hull.
@@ -88,6 +93,7 @@ impl Default for CollisionConfig {
             first_arm_joint: 1,
             excluded_subtrees: vec!["arm_right_1_joint".into()],
             excluded_links: vec!["hand_left_safety_box".into(), "hand_right_safety_box".into()],
+            excluded_link_prefixes: ["thumb", "index", "mrl", "middle", "ring", "little"].iter().flat_map(|f| [format!("hand_left_{f}"), format!("hand_right_{f}")]).collect(),
             default_configurations: vec![vec![0.0; 8], vec![0.15, 0.2, -1.17, -0.2, 1.94, -1.57, 1.37, 0.0]],
             disabled_pairs: vec![("arm_left_tool_link".into(), "arm_left_5_link".into())],
             hand_links: vec!["arm_left_7_link".into(), "arm_left_tool_link".into(), "wrist_left_".into(), "hand_left_".into()],
@@ -218,7 +224,8 @@ impl CollisionModel {
         let mut links = Vec::new();
         for placed in &model.links {
             let Some(ul) = model.urdf.links.iter().find(|l| l.name == placed.name) else { continue };
-            if ul.collision.is_empty() || is_excluded(&placed.name) || config.excluded_links.contains(&placed.name) {
+            let by_prefix = config.excluded_link_prefixes.iter().any(|p| placed.name.starts_with(p.as_str()));
+            if ul.collision.is_empty() || is_excluded(&placed.name) || config.excluded_links.contains(&placed.name) || by_prefix {
                 continue;
             }
             let is_arm = matches!(placed.anchor, Anchor::Joint(k) if k >= config.first_arm_joint);
