@@ -154,6 +154,25 @@ fn anchor_index(a: Anchor) -> usize {
     }
 }
 
+/// How far a convex shape at `pose` reaches horizontally from the vertical through (x, y):
+/// its support points in 16 horizontal directions (within 2 % of the exact reach).
+pub fn horizontal_reach(shape: &dyn Shape, pose: &Pose, x: f64, y: f64) -> f64 {
+    let Some(support) = shape.as_support_map() else {
+        let b = shape.compute_aabb(pose);
+        let dx = (b.mins.x as f64 - x).abs().max((b.maxs.x as f64 - x).abs());
+        let dy = (b.mins.y as f64 - y).abs().max((b.maxs.y as f64 - y).abs());
+        return dx.hypot(dy);
+    };
+    (0..16)
+        .map(|k| {
+            let a = k as f32 * std::f32::consts::TAU / 16.0;
+            let d = Vec3::new(a.cos(), a.sin(), 0.0);
+            let p = support.support_point(pose, d);
+            (p.x as f64 - x) * d.x as f64 + (p.y as f64 - y) * d.y as f64
+        })
+        .fold(0.0, f64::max)
+}
+
 /// Half-size of the cube added around each vertex of a flat mesh part (a single quad or
 /// triangle, which has no 3-D hull): the part is kept, 1 mm thicker than it is.
 const FLAT_PART_PAD_M: f32 = 0.001;
@@ -363,6 +382,23 @@ impl CollisionModel {
         model.chain_frames(q, &mut frames);
         self.place(&frames, &Isometry3::identity());
         self.pairs.iter().filter(|&&(a, b)| self.pair_intersects(a, b)).map(|&(a, b)| (self.links[a].name.clone(), self.links[b].name.clone())).collect()
+    }
+
+    /// How far the arm (its links' shapes) reaches out horizontally from the base's vertical
+    /// axis at `q`, metres (the shapes' support points in 16 horizontal directions).
+    pub fn arm_reach(&mut self, model: &RobotModel, q: &[f64], world_from_base: &Isometry3<f64>) -> f64 {
+        let mut frames = [Isometry3::identity(); 16];
+        let frames = &mut frames[..model.dof()];
+        model.chain_frames(q, frames);
+        self.place(frames, world_from_base);
+        let c = world_from_base.translation.vector;
+        let mut reach = 0.0f64;
+        for &a in &self.arm_links {
+            for (si, (_, shape)) in self.links[a].shapes.iter().enumerate() {
+                reach = reach.max(horizontal_reach(shape.as_ref(), &self.poses[a][si], c.x, c.y));
+            }
+        }
+        reach
     }
 
     /// Checks joint vector `q` with the base at `world_from_base` against `world` in

@@ -91,9 +91,17 @@ pub struct ValidatorConfig {
     /// Resolution of the turn about the vertical for `free_yaw` steps, degrees.
     pub yaw_step_deg: f64,
     /// After a pick, the hand is drawn back horizontally until the tool is at most this far
-    /// from the base's centre (m), keeping its height and orientation: the carry posture the
-    /// robot drives with. 0 disables the carry.
+    /// from the base's centre (m), keeping its height and orientation (the retreat); 0: none.
     pub carry_distance_m: f64,
+    /// Then the arm folds to a carry posture in which it and the object reach no farther from
+    /// the base's vertical axis than this (m): the tool over the base, the object kept upright
+    /// (turned about the vertical at most). `None`: as far as the arm in the start
+    /// configuration's tucked home reaches (0.48 m for TIAGo++: its elbow), so the robot drives
+    /// with the object no wider than it stands without one. 0: no fold.
+    pub carry_radius_m: Option<f64>,
+    /// Height range of the tool in the carry posture (the lift's height clamped to it), so the
+    /// carried object clears tables and counters (0.72-0.9 m here) wherever the robot drives.
+    pub carry_height_m: [f64; 2],
     /// Seed of the IK restarts (mixed with the request, so a replay reproduces results).
     pub seed: u64,
 }
@@ -121,6 +129,8 @@ impl Default for ValidatorConfig {
             tracking_halvings: 2,
             yaw_step_deg: 15.0,
             carry_distance_m: 0.45,
+            carry_radius_m: None,
+            carry_height_m: [1.0, 1.15],
             seed: 0,
         }
     }
@@ -267,6 +277,8 @@ pub struct Validator {
     pub config: ValidatorConfig,
     pub solver: IkSolver,
     pub collision: CollisionModel,
+    /// The carry posture's largest reach (`carry_radius_m`, resolved).
+    pub carry_radius_m: f64,
 }
 
 /// A request, parsed and checked once.
@@ -305,6 +317,8 @@ impl Validator {
             ("tracking_spread", config.tracking_spread.is_finite() && config.tracking_spread >= 0.0),
             ("yaw_step_deg", positive(config.yaw_step_deg) && config.yaw_step_deg <= 180.0),
             ("carry_distance_m", config.carry_distance_m.is_finite() && config.carry_distance_m >= 0.0),
+            ("carry_radius_m", config.carry_radius_m.is_none_or(|r| r.is_finite() && r >= 0.0)),
+            ("carry_height_m", config.carry_height_m.iter().all(|v| v.is_finite()) && config.carry_height_m[0] <= config.carry_height_m[1]),
             ("pregrasp_candidates", config.pregrasp_candidates >= 1),
             ("ik.max_attempts", config.ik.max_attempts >= 1),
         ];
@@ -313,9 +327,10 @@ impl Validator {
         }
         config.scene.check().map_err(|e| bad("scene", e))?;
         let tip_from_tool = pose3_to_iso(&config.grasp_frame_from_tool).map_err(|e| bad("grasp_frame_from_tool", e))?;
-        let collision = CollisionModel::build(&model, &config.collision)?;
+        let mut collision = CollisionModel::build(&model, &config.collision)?;
+        let carry_radius_m = config.carry_radius_m.unwrap_or_else(|| collision.arm_reach(&model, &config.start_configuration, &Isometry3::identity()));
         let solver = IkSolver::new(model, tip_from_tool, config.ik.clone(), config.seed);
-        Ok(Validator { config, solver, collision })
+        Ok(Validator { config, solver, collision, carry_radius_m })
     }
 
     /// The joint vector in the middle of every range (the reachability query's seed).
@@ -509,7 +524,7 @@ impl Validator {
             let dist = d.norm();
             if dist > self.config.carry_distance_m {
                 let back = d * ((self.config.carry_distance_m - dist) / dist);
-                keys.push(Target { pose: Translation3::from(back) * last, label: "carry".into(), event: Event::None });
+                keys.push(Target { pose: Translation3::from(back) * last, label: "retreat".into(), event: Event::None });
             }
         }
         self.densified(&keys)
@@ -675,8 +690,65 @@ impl Validator {
                 }
             }
         }
+        if req.step.primitive == "pick" && self.carry_radius_m > 0.0 {
+            let from = waypoints.last().expect("first").clone();
+            match self.fold_to_carry(p, world, &situation, &from, mode, checked) {
+                Ok(q) => {
+                    waypoints.push(q);
+                    events.push(Event::None);
+                }
+                Err(detail) => {
+                    restore(world);
+                    return Err(fail(waypoints.len(), "carry", ValidationFailureKind::NoConvergence, detail, None));
+                }
+            }
+        }
         restore(world);
         Ok((waypoints, events, attach_at))
+    }
+
+    /// The carry posture after a pick: the tool over the base (a few spots in front of the
+    /// shoulder, at the lift's height within `carry_height_m`), the object upright (the tool turned
+    /// about the vertical by 0, 30, 60, 90 deg either way), such that the arm and the object
+    /// reach no farther than the carry radius from the base's axis; the first one whose
+    /// joint-space move from `from` is free. Candidates are tried in a fixed order, so the
+    /// answer is deterministic.
+    fn fold_to_carry(&mut self, p: &Parsed, world: &World, situation: &Situation, from: &[f64], mode: Collisions, checked: &mut u32) -> Result<Vec<f64>, String> {
+        let base_from_tool = self.solver.fk_tool(from);
+        let [lo, hi] = self.config.carry_height_m;
+        let z = base_from_tool.translation.z.clamp(lo, hi);
+        let radius = self.carry_radius_m;
+        let spots = [[0.2, 0.15], [0.25, 0.2], [0.2, 0.25], [0.3, 0.15], [0.3, 0.25]];
+        let turns = [0.0f64, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0];
+        let mut widest = f64::INFINITY;
+        for turn in turns {
+            let rotation = UnitQuaternion::from_euler_angles(0.0, 0.0, turn.to_radians()) * base_from_tool.rotation;
+            for [x, y] in spots {
+                let target = IkTarget { base_from_tool: Isometry3::from_parts(Translation3::new(x, y, z), rotation), free_axis_rotation: false };
+                let Ok(sol) = self.solver.solve(&target, from) else { continue };
+                let tool = p.world_from_base * self.solver.fk_tool(&sol.q);
+                let mut reach = self.collision.arm_reach(&self.solver.model, &sol.q, &p.world_from_base);
+                if situation.holding {
+                    let c = p.world_from_base.translation.vector;
+                    for h in crate::scene::place_held(world, &tool) {
+                        reach = reach.max(crate::collision::horizontal_reach(h.solid.shape.as_ref(), &h.pose, c.x, c.y));
+                    }
+                }
+                widest = widest.min(reach);
+                if reach > radius {
+                    continue;
+                }
+                if mode == Collisions::Enforce && self.check_segment(p, world, situation, from, &sol.q, 0, "carry", true, checked).is_err() {
+                    continue;
+                }
+                return Ok(sol.q);
+            }
+        }
+        Err(if widest.is_finite() {
+            format!("no carry posture within {radius} m of the base's axis is reachable without contact (the most compact reaches {widest:.2} m)")
+        } else {
+            "no carry posture over the base is reachable".to_string()
+        })
     }
 
     /// The judge's steps from `from` to `to`, each checked; the failure names the waypoint.

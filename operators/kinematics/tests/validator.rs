@@ -105,13 +105,16 @@ fn reachable_pick_gives_a_trajectory_that_ends_in_the_carry_posture() {
     assert!((at_grasp - Vector3::from(grasp)).norm() <= 0.005);
     let at_lift = v.tool_in_world(&t.waypoints[close + 4].positions, &world_from_base);
     assert!((at_lift.z - grasp[2] - 0.08).abs() <= 0.005);
-    let end = v.tool_in_world(&t.waypoints.last().unwrap().positions, &world_from_base);
-    let from_base = (end.x - base.x).hypot(end.y - base.y);
-    let lift_from_base = (at_lift.x - base.x).hypot(at_lift.y - base.y);
-    assert!(lift_from_base <= 0.45 + 0.005 || (from_base - 0.45).abs() <= 0.01, "carry: {from_base} m from the base (lift at {lift_from_base})");
-    assert!((end.z - at_lift.z).abs() <= 0.01, "the carry keeps the height");
-    // Consecutive waypoints stay on one IK branch.
-    for w in t.waypoints.windows(2) {
+    // The carry: the arm folded over the base, no wider than the tucked home, the object upright.
+    let q_end = &t.waypoints.last().unwrap().positions;
+    let reach = v.collision.arm_reach(&v.solver.model, q_end, &world_from_base);
+    assert!(reach <= v.carry_radius_m + 1e-9 && v.carry_radius_m < 0.6, "carry reach {reach} (radius {})", v.carry_radius_m);
+    let up = |q: &[f64]| (world_from_base * v.solver.fk_tool(q)).rotation * Vector3::z();
+    let (lift_axis, end_axis) = (up(&t.waypoints[close + 4].positions), up(q_end));
+    assert!((lift_axis.z - end_axis.z).abs() < 0.02, "turned about the vertical only: {lift_axis:?} vs {end_axis:?}");
+    // Consecutive waypoints of the Cartesian motion stay on one IK branch (the fold to the
+    // carry is one joint-space move, checked at the judge's steps).
+    for w in t.waypoints[..t.waypoints.len() - 1].windows(2) {
         let jump = w[0].positions.iter().zip(&w[1].positions).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
         assert!(jump <= 0.5, "{jump}");
     }
