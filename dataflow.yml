@@ -58,7 +58,10 @@ nodes:
 
   - id: navigation
     operator: coarse-navigation
-    config: {target_input: points}
+    # Within 1.5 m of the object (the paper), and not nearer than 1.2 m: a step that starts
+    # beside its object (after a pick) backs off to a viewing distance, as each trial starts
+    # 1.3-1.6 m away, so the arrows around the object are in view (docs/results.md).
+    config: {target_input: points, min_distance_m: 1.2}
     inputs:
       map: executor/nav_map
       base_pose: executor/nav_pose

@@ -6,7 +6,7 @@
 //! JSON lines the operator writes. `oracle` writes `<out>/oracle.json` and `oracle.md`: per
 //! task, the trials where some base succeeds, and for the others what refused every base.
 //! `agreement` also draws random cases per step and writes `<out>/agreement.json` and
-//! `agreement.md`: the confusion matrix of the validator's verdict against the simulator's
+//! `agreement.md` (and, from the same searches, `oracle.json` and `oracle.md`): the confusion matrix of the validator's verdict against the simulator's
 //! execution, and the share of the scenes' reference bases that the validator accepts among
 //! those the simulator executes without contact.
 
@@ -244,6 +244,11 @@ pub fn agreement(o: &OracleOptions) -> Result<serde_json::Value> {
         bail!("agreement needs --cases >= 1 random cases per step");
     }
     let (records, wall_s, errors) = run_graphs(o, "agreement")?;
+    // The same searches ran: their trials are the oracle's ceiling too (oracle.json / .md).
+    let trials: Vec<OracleTrial> = records.iter().filter_map(|r| if let OracleRecord::Trial(t) = r { Some(t.clone()) } else { None }).collect();
+    let ceiling = ceiling_summary(o, &trials, wall_s, &errors);
+    std::fs::write(o.out_dir.join("oracle.md"), ceiling_markdown(o, &ceiling))?;
+    crate::bench::write_summary("oracle", &ceiling)?;
     let cases: Vec<AgreementCase> = records.iter().filter_map(|r| if let OracleRecord::Case(c) = r { Some(c.clone()) } else { None }).collect();
     let mut random = Confusion::default();
     let mut reference = Confusion::default();

@@ -93,12 +93,14 @@ pub struct ValidatorConfig {
     /// After a pick, the hand is drawn back horizontally until the tool is at most this far
     /// from the base's centre (m), keeping its height and orientation (the retreat); 0: none.
     pub carry_distance_m: f64,
-    /// Then the arm folds to a carry posture in which it and the object reach no farther from
-    /// the base's vertical axis than this (m): the tool over the base, the object kept upright
-    /// (turned about the vertical at most). `None`: as far as the arm in the start
+    /// Then the arm folds to a carry posture in which, where it can, it and the object reach no
+    /// farther from the base's vertical axis than this (m): the tool over the base, the object
+    /// kept upright (turned about the vertical at most). `None`: as far as the arm in the start
     /// configuration's tucked home reaches (0.48 m for TIAGo++: its elbow), so the robot drives
     /// with the object no wider than it stands without one. 0: no fold.
     pub carry_radius_m: Option<f64>,
+    /// Collision-free carry postures compared when none is within the radius.
+    pub carry_candidates: u32,
     /// Height range of the tool in the carry posture (the lift's height clamped to it), so the
     /// carried object clears tables and counters (0.72-0.9 m here) wherever the robot drives.
     pub carry_height_m: [f64; 2],
@@ -130,7 +132,8 @@ impl Default for ValidatorConfig {
             yaw_step_deg: 15.0,
             carry_distance_m: 0.45,
             carry_radius_m: None,
-            carry_height_m: [1.0, 1.15],
+            carry_candidates: 6,
+            carry_height_m: [0.95, 1.05],
             seed: 0,
         }
     }
@@ -708,47 +711,63 @@ impl Validator {
     }
 
     /// The carry posture after a pick: the tool over the base (a few spots in front of the
-    /// shoulder, at the lift's height within `carry_height_m`), the object upright (the tool turned
-    /// about the vertical by 0, 30, 60, 90 deg either way), such that the arm and the object
-    /// reach no farther than the carry radius from the base's axis; the first one whose
-    /// joint-space move from `from` is free. Candidates are tried in a fixed order, so the
-    /// answer is deterministic.
+    /// shoulder, at the lift's height within `carry_height_m`), the object upright (the tool
+    /// turned about the vertical in 30 deg steps), tried with the object nearest the base first:
+    /// the first whose joint-space move from `from` is free and whose arm and object reach no
+    /// farther than the carry radius, else the most compact of the first `carry_candidates`
+    /// free ones. A fixed order, so the answer is deterministic.
     fn fold_to_carry(&mut self, p: &Parsed, world: &World, situation: &Situation, from: &[f64], mode: Collisions, checked: &mut u32) -> Result<Vec<f64>, String> {
         let base_from_tool = self.solver.fk_tool(from);
         let [lo, hi] = self.config.carry_height_m;
         let z = base_from_tool.translation.z.clamp(lo, hi);
-        let radius = self.carry_radius_m;
-        let spots = [[0.2, 0.15], [0.25, 0.2], [0.2, 0.25], [0.3, 0.15], [0.3, 0.25]];
-        let turns = [0.0f64, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0];
-        let mut widest = f64::INFINITY;
-        for turn in turns {
+        // Where the held object sits from the tool (the centre of its parts), to try first the
+        // turns that bring it over the base.
+        let held_offset = match (&world.held, situation.holding) {
+            (Some(h), true) if !h.tool_from_part.is_empty() => h.tool_from_part.iter().map(|t| t.translation.vector).sum::<Vector3<f64>>() / h.tool_from_part.len() as f64,
+            _ => Vector3::zeros(),
+        };
+        let mut candidates = Vec::new();
+        for turn in [0.0f64, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0, 120.0, -120.0, 150.0, -150.0, 180.0] {
             let rotation = UnitQuaternion::from_euler_angles(0.0, 0.0, turn.to_radians()) * base_from_tool.rotation;
-            for [x, y] in spots {
-                let target = IkTarget { base_from_tool: Isometry3::from_parts(Translation3::new(x, y, z), rotation), free_axis_rotation: false };
-                let Ok(sol) = self.solver.solve(&target, from) else { continue };
-                let tool = p.world_from_base * self.solver.fk_tool(&sol.q);
-                let mut reach = self.collision.arm_reach(&self.solver.model, &sol.q, &p.world_from_base);
-                if situation.holding {
-                    let c = p.world_from_base.translation.vector;
-                    for h in crate::scene::place_held(world, &tool) {
-                        reach = reach.max(crate::collision::horizontal_reach(h.solid.shape.as_ref(), &h.pose, c.x, c.y));
-                    }
-                }
-                widest = widest.min(reach);
-                if reach > radius {
-                    continue;
-                }
-                if mode == Collisions::Enforce && self.check_segment(p, world, situation, from, &sol.q, 0, "carry", true, checked).is_err() {
-                    continue;
-                }
-                return Ok(sol.q);
+            for [x, y] in [[0.25, 0.15], [0.3, 0.2], [0.25, 0.25], [0.35, 0.15], [0.35, 0.25], [0.2, 0.2]] {
+                let object = Vector3::new(x, y, z) + rotation * held_offset;
+                candidates.push((object.x.hypot(object.y), x, y, rotation));
             }
         }
-        Err(if widest.is_finite() {
-            format!("no carry posture within {radius} m of the base's axis is reachable without contact (the most compact reaches {widest:.2} m)")
-        } else {
-            "no carry posture over the base is reachable".to_string()
-        })
+        // Stable: ties keep the order above (smaller turns, nearer spots first).
+        candidates.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut best: Option<(f64, Vec<f64>)> = None;
+        let mut free = 0;
+        let mut last_contact = String::from("no candidate reachable");
+        for (_, x, y, rotation) in candidates {
+            if free >= self.config.carry_candidates {
+                break;
+            }
+            let target = IkTarget { base_from_tool: Isometry3::from_parts(Translation3::new(x, y, z), rotation), free_axis_rotation: false };
+            let Ok(sol) = self.solver.solve(&target, from) else { continue };
+            if mode == Collisions::Enforce
+                && let Err(f) = self.check_segment(p, world, situation, from, &sol.q, 0, "carry", true, checked)
+            {
+                last_contact = f.failure.detail;
+                continue;
+            }
+            free += 1;
+            let tool = p.world_from_base * self.solver.fk_tool(&sol.q);
+            let mut reach = self.collision.arm_reach(&self.solver.model, &sol.q, &p.world_from_base);
+            if situation.holding {
+                let c = p.world_from_base.translation.vector;
+                for h in crate::scene::place_held(world, &tool) {
+                    reach = reach.max(crate::collision::horizontal_reach(h.solid.shape.as_ref(), &h.pose, c.x, c.y));
+                }
+            }
+            if reach <= self.carry_radius_m {
+                return Ok(sol.q);
+            }
+            if best.as_ref().is_none_or(|b| reach < b.0) {
+                best = Some((reach, sol.q));
+            }
+        }
+        best.map(|b| b.1).ok_or_else(|| format!("no carry posture over the base is reachable without contact (last: {last_contact})"))
     }
 
     /// The judge's steps from `from` to `to`, each checked; the failure names the waypoint.
