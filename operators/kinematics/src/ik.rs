@@ -177,21 +177,12 @@ impl IkSolver {
         }
     }
 
-    /// Solves for `target`, starting from `seed` (then random restarts), within the time budget.
+    /// Solves for `target`, starting from `seed` (then random restarts), within the attempts
+    /// (and the time budget, if one is set).
     pub fn solve(&mut self, target: &IkTarget, seed: &[f64]) -> Result<IkSolution, IkError> {
         let budget = self.config.time_budget_us.unwrap_or(u64::MAX);
         let start = if budget == u64::MAX { 0 } else { thread_cpu_us() };
-        let t = target.base_from_tool;
-        if !(t.translation.vector.iter().all(|v| v.is_finite()) && t.rotation.coords.iter().all(|v| v.is_finite())) {
-            return Err(IkError::InvalidTarget("pose has non-finite entries".into()));
-        }
-        if seed.len() != self.model.dof() || seed.iter().any(|v| !v.is_finite()) {
-            return Err(IkError::InvalidSeed(format!("{} finite values needed, got {:?}", self.model.dof(), seed)));
-        }
-        // Early rejection: where the tip (grasp frame) would have to be for this tool pose.
-        let p_tip = (t * self.tip_from_tool.inverse()).translation.vector;
-        self.maybe_reachable(&p_tip)?;
-        let mut q: Vec<f64> = seed.iter().zip(self.lower.iter().zip(&self.upper)).map(|(v, (l, u))| v.clamp(*l, *u)).collect();
+        let mut q = self.checked_seed(target, seed)?;
         let mut attempts = 0u32;
         let mut iterations = 0u32;
         let mut best: Option<(f64, f64, f64, Vec<String>)> = None; // (cost, pos, rot, joints at limits)
@@ -205,12 +196,7 @@ impl IkSolver {
                 best = Some((eval.cost, eval.pos, eval.rot, pinned));
             }
             if (budget != u64::MAX && thread_cpu_us().saturating_sub(start) >= budget) || attempts >= self.config.max_attempts {
-                let (_, pos, rot, pinned) = best.expect("one attempt ran");
-                return Err(if pinned.is_empty() {
-                    IkError::NoConvergence { position_error_m: pos, rotation_error_rad: rot, attempts }
-                } else {
-                    IkError::JointLimits { joints: pinned, position_error_m: pos, rotation_error_rad: rot, attempts }
-                });
+                return Err(failure(best.expect("one attempt ran"), attempts));
             }
             q = self.random_q();
         }
@@ -222,16 +208,7 @@ impl IkSolver {
     /// is accepted only if no joint is more than `max_step` from `seed`; among accepted ones the
     /// first is returned (attempts are in a fixed order from the solver's seeded generator).
     pub fn solve_near(&mut self, target: &IkTarget, seed: &[f64], restarts: u32, spread: f64, max_step: f64) -> Result<IkSolution, IkError> {
-        let t = target.base_from_tool;
-        if !(t.translation.vector.iter().all(|v| v.is_finite()) && t.rotation.coords.iter().all(|v| v.is_finite())) {
-            return Err(IkError::InvalidTarget("pose has non-finite entries".into()));
-        }
-        if seed.len() != self.model.dof() || seed.iter().any(|v| !v.is_finite()) {
-            return Err(IkError::InvalidSeed(format!("{} finite values needed, got {:?}", self.model.dof(), seed)));
-        }
-        let p_tip = (t * self.tip_from_tool.inverse()).translation.vector;
-        self.maybe_reachable(&p_tip)?;
-        let clamped: Vec<f64> = seed.iter().zip(self.lower.iter().zip(&self.upper)).map(|(v, (l, u))| v.clamp(*l, *u)).collect();
+        let clamped = self.checked_seed(target, seed)?;
         let mut iterations = 0u32;
         let mut best: Option<(f64, f64, f64, Vec<String>)> = None;
         let mut q = clamped.clone();
@@ -251,12 +228,23 @@ impl IkSolver {
                 best = Some((eval.cost, eval.pos, eval.rot, if done { Vec::new() } else { pinned }));
             }
         }
-        let (_, pos, rot, pinned) = best.expect("one attempt ran");
-        Err(if pinned.is_empty() {
-            IkError::NoConvergence { position_error_m: pos, rotation_error_rad: rot, attempts: restarts + 1 }
-        } else {
-            IkError::JointLimits { joints: pinned, position_error_m: pos, rotation_error_rad: rot, attempts: restarts + 1 }
-        })
+        Err(failure(best.expect("one attempt ran"), restarts + 1))
+    }
+
+    /// Checks a target and a seed, rejects a target out of the reach bound, and returns the seed
+    /// clamped to the joint limits.
+    fn checked_seed(&self, target: &IkTarget, seed: &[f64]) -> Result<Vec<f64>, IkError> {
+        let t = target.base_from_tool;
+        if !(t.translation.vector.iter().all(|v| v.is_finite()) && t.rotation.coords.iter().all(|v| v.is_finite())) {
+            return Err(IkError::InvalidTarget("pose has non-finite entries".into()));
+        }
+        if seed.len() != self.model.dof() || seed.iter().any(|v| !v.is_finite()) {
+            return Err(IkError::InvalidSeed(format!("{} finite values needed, got {:?}", self.model.dof(), seed)));
+        }
+        // Early rejection: where the tip (grasp frame) would have to be for this tool pose.
+        let p_tip = (t * self.tip_from_tool.inverse()).translation.vector;
+        self.maybe_reachable(&p_tip)?;
+        Ok(seed.iter().zip(self.lower.iter().zip(&self.upper)).map(|(v, (l, u))| v.clamp(*l, *u)).collect())
     }
 
     fn evaluate(&mut self, target: &IkTarget, q: &[f64]) -> Eval {
@@ -372,6 +360,16 @@ impl IkSolver {
         }
         let converged = eval.pos <= tol_p && eval.rot <= tol_r;
         (converged, eval, if converged { Vec::new() } else { pinned_names })
+    }
+}
+
+/// The error of a solve that found nothing: its best attempt (cost, position and rotation
+/// error, the joints pinned at a limit) after `attempts`.
+fn failure((_, pos, rot, pinned): (f64, f64, f64, Vec<String>), attempts: u32) -> IkError {
+    if pinned.is_empty() {
+        IkError::NoConvergence { position_error_m: pos, rotation_error_rad: rot, attempts }
+    } else {
+        IkError::JointLimits { joints: pinned, position_error_m: pos, rotation_error_rad: rot, attempts }
     }
 }
 
