@@ -677,14 +677,7 @@ impl Validator {
                         attach_at = Some(waypoints.len() - 1);
                         situation = seg;
                         let tool = p.world_from_base * self.solver.fk_tool(&q);
-                        if let Some(o) = step_object {
-                            if world.objects[o].door.is_some() {
-                                situation.door_held = Some((o, tool.translation.vector));
-                            } else {
-                                world.held = Some(HeldSolids::attach(world, o, &tool));
-                                situation.holding = true;
-                            }
-                        }
+                        grasp(world, &mut situation, step_object, &tool);
                     }
                     Event::Release => {
                         situation.holding = false;
@@ -810,14 +803,7 @@ impl Validator {
             if attach {
                 situation = seg;
                 let tool = p.world_from_base * self.solver.fk_tool(&w.positions);
-                if let Some(o) = step_object {
-                    if world.objects[o].door.is_some() {
-                        situation.door_held = Some((o, tool.translation.vector));
-                    } else {
-                        world.held = Some(HeldSolids::attach(&world, o, &tool));
-                        situation.holding = true;
-                    }
-                }
+                grasp(&mut world, &mut situation, step_object, &tool);
             }
             if w.detach {
                 situation.holding = false;
@@ -869,4 +855,16 @@ fn initial_situation(world: &World, req: &ValidationRequest) -> Situation {
         situation.hand_grazes.push(o);
     }
     situation
+}
+
+/// The judge's attach at a grasp with the tool at `tool`: a door follows the hand about its
+/// hinge from here on, a free object moves with the hand.
+fn grasp(world: &mut World, situation: &mut Situation, step_object: Option<usize>, tool: &Isometry3<f64>) {
+    let Some(o) = step_object else { return };
+    if world.objects[o].door.is_some() {
+        situation.door_held = Some((o, tool.translation.vector));
+    } else {
+        world.held = Some(HeldSolids::attach(world, o, tool));
+        situation.holding = true;
+    }
 }
