@@ -441,9 +441,9 @@ impl CollisionModel {
                 return Some(Contact { link: self.links[a].name.clone(), other: format!("object {} ({part})", world.objects[o].name), self_collision: false });
             }
         }
-        if situation.holding && world.held.is_some() {
+        if let Some(held_object) = world.held.as_ref().filter(|_| situation.holding) {
             let held = scene::place_held(world, tool);
-            let name = &world.objects[world.held.as_ref().expect("checked").object].name;
+            let name = &world.objects[held_object.object].name;
             let exact = scene::place_objects(world, situation, tool, Sizing::Exact);
             for h in &held {
                 if let Some(columns) = &world.columns {

@@ -209,6 +209,9 @@ pub struct Motion {
     pub yaw_offset_rad: f64,
 }
 
+/// A tool target reached, and the joints that reach it.
+type Reached = (Isometry3<f64>, Vec<f64>);
+
 /// A failure with how far the motion got (for choosing which failure to report).
 struct Fail {
     at: usize,
@@ -568,7 +571,7 @@ impl Validator {
     /// Solves `to` from `from_q` (whose tool pose is `from_pose`) on its branch: directly, with
     /// restarts near it, then by halving the Cartesian step. Returns the (pose, q) of every
     /// target reached, ending at `to`.
-    fn track(&mut self, from_q: &[f64], from_pose: &Isometry3<f64>, to: &Isometry3<f64>, base_from_world: &Isometry3<f64>, free_axis: bool, halvings: u32) -> Result<Vec<(Isometry3<f64>, Vec<f64>)>, IkError> {
+    fn track(&mut self, from_q: &[f64], from_pose: &Isometry3<f64>, to: &Isometry3<f64>, base_from_world: &Isometry3<f64>, free_axis: bool, halvings: u32) -> Result<Vec<Reached>, IkError> {
         let target = IkTarget { base_from_tool: base_from_world * to, free_axis_rotation: free_axis };
         let c = &self.config;
         let (restarts, spread, max_step) = (c.tracking_restarts, c.tracking_spread, c.max_joint_step);
@@ -623,7 +626,7 @@ impl Validator {
     #[allow(clippy::type_complexity)]
     fn branch(&mut self, req: &ValidationRequest, p: &Parsed, world: &mut World, targets: &[Target], q0: Vec<f64>, free_axis: bool, mode: Collisions, checked: &mut u32) -> Result<(Vec<Vec<f64>>, Vec<Event>, Option<usize>), Fail> {
         let step_object = world.object_index(&req.step.object);
-        let mut situation = initial_situation(&world, req);
+        let mut situation = initial_situation(world, req);
         let initially_held = world.held.clone();
         let restore = |world: &mut World| world.held = initially_held.clone();
         let mut waypoints = vec![q0];

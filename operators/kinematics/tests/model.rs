@@ -163,7 +163,7 @@ fn hand_inside_a_box_collides_and_a_free_pose_is_free() {
     assert_eq!(check(&mut c, &FREE_Q, &base, &world(None, &[])), None, "FREE_Q must be free of self-collision");
     let hand = m.link_pose("hand_left_palm_link", &FREE_Q).unwrap();
     let far = box_object("far", [3.0, 3.0, 0.5], 0.2);
-    assert_eq!(check(&mut c, &FREE_Q, &base, &world(None, &[far.clone()])), None);
+    assert_eq!(check(&mut c, &FREE_Q, &base, &world(None, std::slice::from_ref(&far))), None);
     // A 4 cm box in the middle of the palm (6 cm out of the palm frame along the fingers).
     let palm_centre = hand * nalgebra::Point3::new(0.06, 0.0, 0.0);
     let around_hand = box_object("box", [palm_centre.x, palm_centre.y, palm_centre.z], 0.02);
@@ -176,7 +176,7 @@ fn hand_inside_a_box_collides_and_a_free_pose_is_free() {
     let grasping = Situation { hand_may_touch: vec![1], ..Situation::default() };
     assert_eq!(c.check_world(m, &FREE_Q, &base, &tool, &both, &grasping, true), None);
     // The same box moved with the base: a base 1 m further along x moves the hand out of it.
-    assert_eq!(check(&mut c, &FREE_Q, &Isometry3::translation(1.0, 0.0, 0.0), &world(None, &[around_hand.clone()])), None);
+    assert_eq!(check(&mut c, &FREE_Q, &Isometry3::translation(1.0, 0.0, 0.0), &world(None, std::slice::from_ref(&around_hand))), None);
     // One contact tolerance: moved up out of the hand, the box is free from some height d0
     // without a margin; with the judge's 5 mm it is still hit at d0 and free 6 mm higher.
     let raised = |d: f64| box_object("near", [palm_centre.x, palm_centre.y, palm_centre.z + d], 0.02);
