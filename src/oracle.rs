@@ -618,7 +618,7 @@ impl OracleCore {
                 Candidate { base: r.base_pose, neighbours, result: r.clone() }
             })
             .collect();
-        ranked.sort_by(|a, b| b.neighbours.cmp(&a.neighbours));
+        ranked.sort_by_key(|c| std::cmp::Reverse(c.neighbours));
         self.candidates = ranked;
         st.executed_in_pass = 0;
         self.search_state = Some(st);
@@ -652,7 +652,7 @@ impl OracleCore {
             let turn = rng.random_range(-a.max_turn_deg..=a.max_turn_deg).to_radians();
             let grasp = (!step.grasps.is_empty()).then(|| rng.random_range(0..step.grasps.len() as u32));
             let (x, y) = (target[0] + r * angle.cos(), target[1] + r * angle.sin());
-            if !frame.cell_of(x, y).is_some_and(|c| x_free.cells[frame.index(c)] == IN_X_FREE) {
+            if frame.cell_of(x, y).is_none_or(|c| x_free.cells[frame.index(c)] != IN_X_FREE) {
                 continue;
             }
             let Ok(facing) = dataflow_planner::sampler::facing_with_arm([x, y], target, self.config.search.arm_lateral_offset_m) else { continue };
@@ -819,9 +819,7 @@ impl OracleOp {
                 }
                 Action::Record(r) => {
                     if let OracleRecord::Trial(t) = &r {
-                        let line = match &t.steps.iter().map(|s| s.solution.map_or("-".into(), |b| format!("({:.2}, {:.2}, {:.0} deg)", b.x, b.y, b.yaw.to_degrees()))).collect::<Vec<_>>() {
-                            v => v.join(" | "),
-                        };
+                        let line = t.steps.iter().map(|s| s.solution.map_or("-".into(), |b| format!("({:.2}, {:.2}, {:.0} deg)", b.x, b.y, b.yaw.to_degrees()))).collect::<Vec<_>>().join(" | ");
                         println!("ORACLE {} trial {}: {} {line}{}", t.task, t.trial, if t.feasible { "feasible" } else { "INFEASIBLE" }, if t.reason.is_empty() { String::new() } else { format!(" ({})", t.reason) });
                     }
                     if let (Some(f), Some(p)) = (&mut self.report, &self.report_path) {
