@@ -218,12 +218,15 @@ struct Confusion {
     refused_no_collision: u32,
     refused_collision: u32,
     base_refused: u32,
+    /// Refused for a self-collision, which the simulator does not model: not compared.
+    refused_self_collision: u32,
 }
 
 impl Confusion {
     fn add(&mut self, c: &AgreementCase) {
         match (c.validator_accepts, c.simulator.as_str()) {
             (_, "base_refused") => self.base_refused += 1,
+            (false, _) if c.validator_self_collision => self.refused_self_collision += 1,
             (true, "collision") => self.accepted_collision += 1,
             (true, _) => self.accepted_no_collision += 1,
             (false, "collision") => self.refused_collision += 1,
@@ -268,10 +271,13 @@ pub fn agreement(o: &OracleOptions) -> Result<serde_json::Value> {
     }
     let precision = (random.accepted_no_collision, random.accepted());
     let recall_random = (random.accepted_no_collision, random.executed_free());
-    let recall_reference = (reference.accepted_no_collision, reference.executed_free());
+    // Every reference base the simulator executes without collision counts, whatever the
+    // validator refused it for (a self-collision included): the recall.
+    let free_references: Vec<&AgreementCase> = cases.iter().filter(|c| c.reference && c.simulator == "no_collision").collect();
+    let recall_reference = (free_references.iter().filter(|c| c.validator_accepts).count() as u32, free_references.len() as u32);
     let summary = serde_json::json!({
         "benchmark": "agreement",
-        "what": "random (task, trial, base, grasp) cases near each step's target, the motion planned by IK alone: the validator's verdict (no contact found) against the simulator's execution (no arm_collision); the scenes' reference bases apart",
+        "what": "random (task, trial, base, grasp) cases near each step's target: the validator's verdict at the base against the simulator's execution (no arm_collision) of the validated trajectory, or of the motion by IK alone when the validator refuses; the scenes' reference bases apart; refusals for self-collision (not modelled by the simulator) not compared",
         "trials_per_task": o.trials, "first_trial": o.first_trial, "seed": o.seed, "cases_per_step": o.cases_per_step,
         "wall_s": wall_s,
         "random": random, "random_cases": random.accepted() + random.refused_no_collision + random.refused_collision,
@@ -285,8 +291,8 @@ pub fn agreement(o: &OracleOptions) -> Result<serde_json::Value> {
         "runs_failed": errors,
     });
     let mut md = format!(
-        "# The IK validator against the simulator's judge\n\n`dataflow bench agreement --trials {} --cases {}`: per step, {} random bases 0.3-1.0 m from the target in X_free, turned up to 30 deg from facing it, a random grasp; the motion planned by IK alone, checked by the validator, executed by the simulator whatever the verdict. Wall time {:.1} min.\n\n| validator \\ simulator | no collision | collision |\n|---|---|---|\n| accepts | {} | {} |\n| refuses | {} | {} |\n\n(bases the simulator refused to stand on: {})\n\n",
-        o.trials, o.cases_per_step, o.cases_per_step, wall_s / 60.0, random.accepted_no_collision, random.accepted_collision, random.refused_no_collision, random.refused_collision, random.base_refused
+        "# The IK validator against the simulator's judge\n\n`dataflow bench agreement --trials {} --cases {}`: per step, {} random bases 0.3-1.0 m from the target in X_free, turned up to 30 deg from facing it, a random grasp; the validator asked at that base; the simulator executes the validated trajectory, or the motion by IK alone when the validator refuses. Wall time {:.1} min.\n\n| validator \\ simulator | no collision | collision |\n|---|---|---|\n| accepts | {} | {} |\n| refuses | {} | {} |\n\n(not compared: bases the simulator refused to stand on {}; refused for a self-collision of the robot, which the simulator does not model, {})\n\n",
+        o.trials, o.cases_per_step, o.cases_per_step, wall_s / 60.0, random.accepted_no_collision, random.accepted_collision, random.refused_no_collision, random.refused_collision, random.base_refused, random.refused_self_collision
     );
     md.push_str(&format!("- Of the motions the validator accepts, executed without collision: {}\n", rate(precision.0, precision.1)));
     md.push_str(&format!("- Of the random motions the simulator executes without collision, accepted: {}\n", rate(recall_random.0, recall_random.1)));

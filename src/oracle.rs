@@ -15,9 +15,9 @@
 //!
 //! With `agreement.cases_per_step > 0` it also measures the validator against the judge: at
 //! each step it draws random bases near the target (inside X_free, `agreement.min_radius_m` to
-//! `agreement.max_radius_m` from it, facing it with a random turn) and a random grasp, plans the
-//! motion by IK alone, checks it as the validator does (`Validator::first_contact`) and
-//! executes it in the simulator whatever the verdict; the scene's reference base is one more
+//! `agreement.max_radius_m` from it, facing it with a random turn) and a random grasp, asks the
+//! validator, and executes in the simulator whatever the verdict: the validated trajectory when
+//! it accepts, the motion by IK alone when it refuses; the scene's reference base is one more
 //! case. Each case is a line of the report file with both verdicts.
 //!
 //! Everything is seeded by (seed, task, trial, step): a run gives the same report on any
@@ -203,8 +203,12 @@ pub struct AgreementCase {
     pub grasp: Option<u32>,
     /// The scene's reference base (else a random one).
     pub reference: bool,
-    /// The validator's verdict on the motion (no contact found).
+    /// The validator's verdict at this base (restricted to the case's grasp).
     pub validator_accepts: bool,
+    /// It refused for a self-collision of the robot, which the simulator does not model (the
+    /// case does not count in the confusion matrix).
+    #[serde(default)]
+    pub validator_self_collision: bool,
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub validator_contact: String,
     /// The simulator: "no_collision" (executed without contact), "collision" (arm_collision),
@@ -665,24 +669,29 @@ impl OracleCore {
         cases
     }
 
-    /// A case: the motion by IK alone and the validator's verdict on it; None without a motion.
+    /// A case: the validator's verdict at this base (restricted to the grasp) and the motion to
+    /// execute: the validated trajectory when it accepts, else the motion by IK alone (the
+    /// simulator then says whether the refusal was needed); None without any motion.
     fn case(&mut self, grid: &OccupancyGrid, e: &Episode, base: Pose2, grasp: Option<u32>, reference: bool) -> Option<Case> {
         let req = self.request(base);
-        let planned = self.validator.plan_ignoring_collisions(&req, Some(grid), grasp);
-        let trajectory = planned.trajectory?;
-        let contact = match self.validator.first_contact(&req, Some(grid), &trajectory) {
-            Ok(c) => c,
-            Err(_) => return None,
+        let verdict = self.validator.validate_grasp(&req, Some(grid), grasp);
+        let (trajectory, grasp_used) = if verdict.ok {
+            (verdict.trajectory.clone()?, verdict.grasp_index)
+        } else {
+            let planned = self.validator.plan_ignoring_collisions(&req, Some(grid), grasp);
+            (planned.trajectory?, planned.grasp_index)
         };
+        let failure = verdict.failure.as_ref();
         let record = AgreementCase {
             task: e.task.clone(),
             trial: e.trial,
             step: self.step as u32,
             base,
-            grasp: planned.grasp_index,
+            grasp: grasp_used,
             reference,
-            validator_accepts: contact.is_none(),
-            validator_contact: contact.map(|f| format!("{}: {}", f.waypoint_label.unwrap_or_default(), f.detail)).unwrap_or_default(),
+            validator_accepts: verdict.ok,
+            validator_self_collision: failure.is_some_and(|f| f.self_collision),
+            validator_contact: failure.map(|f| format!("{}: {}", f.waypoint_label.clone().unwrap_or_default(), f.detail)).unwrap_or_default(),
             simulator: String::new(),
             simulator_success: false,
             simulator_detail: String::new(),

@@ -737,7 +737,7 @@ mod tests {
             ok,
             trajectory: ok.then(|| trajectory(end)),
             grasp_index: ok.then_some(0),
-            failure: (!ok).then(|| ValidationFailure { kind: ValidationFailureKind::OutOfReach, waypoint: None, waypoint_label: None, link: None, other: None, detail: "1.4 m away".into() }),
+            failure: (!ok).then(|| ValidationFailure { kind: ValidationFailureKind::OutOfReach, waypoint: None, waypoint_label: None, link: None, other: None, detail: "1.4 m away".into(), self_collision: false }),
             checked_configurations: 10,
         }
     }

@@ -16,10 +16,11 @@
 //!
 //! One margin for both (the judge's [`JudgeSettings::contact_tolerance_m`]): the arm's links
 //! must keep that clearance from every obstacle (obstacles are inflated by it); the held object
-//! may touch what it is set down on but not sink into it by more than the tolerance (it is
-//! shrunk by it), as the judge rules. The hand may touch the object it is about to grasp on
-//! the last segment into the grasp, the object it holds, and an object it let go of; the arm
-//! never touches the held object (the judge skips those pairs too). The robot's self-collision
+//! may touch what it is set down on but not sink into it by more than half the tolerance (it
+//! is shrunk by that), as the judge allows up to the tolerance. The hand may touch the object
+//! it is about to grasp on the last segment into the grasp, the object it holds, and an object
+//! it let go of; on the approach it may graze the object it reaches for by half the
+//! tolerance; the arm never touches the held object (the judge skips those pairs too). The robot's self-collision
 //! is checked by [`crate::collision::CollisionModel`], which the judge does not model.
 
 use dataflow_api::geometry::{Cell, GridFrame};
@@ -232,9 +233,11 @@ fn solid(part: &PartGeometry, grow: f64) -> Result<(Solid, Isometry3<f64>), Stri
 }
 
 /// The parts of one object (or of its door) three ways: grown by the tolerance (what the arm
-/// must keep clear of), exact (what the held object must not sink into) and shrunk by it (the
-/// object itself when it is held), with `world_from_part` at the trial's start (a door: at
-/// its `angle0`).
+/// must keep clear of), exact (what the held object must not sink into) and shrunk by half
+/// the tolerance (the object itself when it is held, and what the hand may graze: the judge
+/// allows contact up to the tolerance; half of it is a band against the numerical difference
+/// between its contact queries and ours), with `world_from_part` at the trial's start (a door:
+/// at its `angle0`).
 #[derive(Debug, Clone)]
 pub struct SolidSet {
     pub grown: Vec<Solid>,
@@ -250,7 +253,7 @@ impl SolidSet {
             let (grown, pose) = solid(p, tolerance)?;
             set.grown.push(grown);
             set.exact.push(solid(p, 0.0)?.0);
-            set.shrunk.push(solid(p, -tolerance)?.0);
+            set.shrunk.push(solid(p, -0.5 * tolerance)?.0);
             set.world_from_part.push(pose);
         }
         Ok(set)
@@ -308,7 +311,7 @@ pub struct SceneObject {
     pub door: Option<Door>,
 }
 
-/// The held object: its parts (shrunk by the tolerance) in the tool frame.
+/// The held object: its parts (shrunk by half the tolerance) in the tool frame.
 #[derive(Debug, Clone)]
 pub struct HeldSolids {
     /// Index into [`World::objects`].
@@ -436,7 +439,7 @@ pub enum Sizing {
     Grown,
     /// As built: what the held object must not sink into.
     Exact,
-    /// Shrunk by the tolerance: what the hand may graze.
+    /// Shrunk by half the tolerance: what the hand may graze.
     Shrunk,
 }
 

@@ -227,6 +227,7 @@ fn fail(at: usize, label: &str, kind: ValidationFailureKind, detail: String, con
             waypoint_label: Some(label.to_string()),
             link: contact.map(|c| c.link.clone()),
             other: contact.map(|c| c.other.clone()),
+            self_collision: contact.is_some_and(|c| c.self_collision),
             detail,
         },
     }
@@ -385,6 +386,11 @@ impl Validator {
         self.answer(req, grid, Collisions::Enforce, None)
     }
 
+    /// Validates `req` restricted to grasp `grasp` of G_t (all when `None`).
+    pub fn validate_grasp(&mut self, req: &ValidationRequest, grid: Option<&OccupancyGrid>, grasp: Option<u32>) -> ValidationResult {
+        self.answer(req, grid, Collisions::Enforce, grasp)
+    }
+
     /// Plans `req` by IK alone (collisions ignored), restricted to grasp `grasp` if given; the
     /// agreement benchmark checks the motion with [`Validator::first_contact`] and executes it.
     pub fn plan_ignoring_collisions(&mut self, req: &ValidationRequest, grid: Option<&OccupancyGrid>, grasp: Option<u32>) -> ValidationResult {
@@ -404,7 +410,7 @@ impl Validator {
             failure: None,
             checked_configurations: 0,
         };
-        let invalid = |detail: String| ValidationFailure { kind: ValidationFailureKind::InvalidInput, waypoint: None, waypoint_label: None, link: None, other: None, detail };
+        let invalid = |detail: String| ValidationFailure { kind: ValidationFailureKind::InvalidInput, waypoint: None, waypoint_label: None, link: None, other: None, detail, self_collision: false };
         let parsed = match self.parse(req) {
             Ok(p) => p,
             Err(e) => {
@@ -626,7 +632,7 @@ impl Validator {
     #[allow(clippy::type_complexity)]
     fn branch(&mut self, req: &ValidationRequest, p: &Parsed, world: &mut World, targets: &[Target], q0: Vec<f64>, free_axis: bool, mode: Collisions, checked: &mut u32) -> Result<(Vec<Vec<f64>>, Vec<Event>, Option<usize>), Fail> {
         let step_object = world.object_index(&req.step.object);
-        let mut situation = initial_situation(world, req);
+        let mut situation = initial_situation(world);
         let initially_held = world.held.clone();
         let restore = |world: &mut World| world.held = initially_held.clone();
         let mut waypoints = vec![q0];
@@ -641,6 +647,7 @@ impl Validator {
             }
         }
         let mut pose_prev = targets[0].pose;
+        approaching(&mut situation, world, req);
         for (i, t) in targets.iter().enumerate().skip(1) {
             let from = waypoints.last().expect("first").clone();
             let reached = match self.track(&from, &pose_prev, &t.pose, &p.base_from_world, free_axis, self.config.tracking_halvings) {
@@ -790,10 +797,13 @@ impl Validator {
         let held = req.held.as_ref().map(|h| (h.object.as_str(), &h.tool_from_object));
         let mut world = World::build(grid, &req.objects, &req.judge, held, &req.step.object, &p.object_pose, &targets, &self.config.scene)?;
         let step_object = world.object_index(&req.step.object);
-        let mut situation = initial_situation(&world, req);
+        let mut situation = initial_situation(&world);
         let mut from = p.start.clone();
         let mut checked = 0;
         for (i, w) in trajectory.waypoints.iter().enumerate() {
+            if i == 1 {
+                approaching(&mut situation, &world, req);
+            }
             let mut seg = situation.clone();
             let attach = w.attach.is_some();
             if attach && let Some(o) = step_object {
@@ -845,19 +855,24 @@ impl Validator {
     }
 }
 
-/// What the hand may touch when the motion starts: what it holds; and it may graze the object
-/// it reaches for (a pick's or an opening's), by at most the judge's tolerance.
-fn initial_situation(world: &World, req: &ValidationRequest) -> Situation {
+/// What the hand may touch when the motion starts: what it holds.
+fn initial_situation(world: &World) -> Situation {
     let mut situation = Situation { holding: world.held.is_some(), ..Situation::default() };
     if let Some(h) = &world.held {
         situation.hand_may_touch.push(h.object);
     }
+    situation
+}
+
+/// From the first waypoint on (the approach), the hand may graze the object it reaches for (a
+/// pick's or an opening's) by half the judge's tolerance; not on the transit to it.
+fn approaching(situation: &mut Situation, world: &World, req: &ValidationRequest) {
     if !req.step.is_place()
         && let Some(o) = world.object_index(&req.step.object)
+        && !situation.hand_grazes.contains(&o)
     {
         situation.hand_grazes.push(o);
     }
-    situation
 }
 
 /// The judge's attach at a grasp with the tool at `tool`: a door follows the hand about its

@@ -50,6 +50,9 @@ pub struct ValidationFailure {
     /// For collisions: what it hits (`base_link`, `grid cell (col, row)`, `object NAME`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub other: Option<String>,
+    /// For collisions: the robot against itself (which the simulator's judge does not model).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub self_collision: bool,
     /// Human-readable detail (IK residuals, which grasp of G_t, ...).
     pub detail: String,
 }
@@ -196,6 +199,7 @@ mod tests {
                 link: Some("arm_left_4_link".into()),
                 other: Some("object box".into()),
                 detail: "x".into(),
+                self_collision: false,
             }),
             checked_configurations: 12,
         };
