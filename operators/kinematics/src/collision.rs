@@ -387,29 +387,18 @@ impl CollisionModel {
     /// How far the arm (its links' shapes) reaches out horizontally from the base's vertical
     /// axis at `q`, metres (the shapes' support points in 16 horizontal directions).
     pub fn arm_reach(&mut self, model: &RobotModel, q: &[f64], world_from_base: &Isometry3<f64>) -> f64 {
-        self.arm_envelope(model, q, world_from_base, f64::INFINITY).0
-    }
-
-    /// The arm's horizontal reach from the base's axis at `q`, and the lowest point of the arm
-    /// shapes that reach out farther than `overhang_from_m` (what passes over furniture when the
-    /// base stands next to it; infinity when none does), metres.
-    pub fn arm_envelope(&mut self, model: &RobotModel, q: &[f64], world_from_base: &Isometry3<f64>, overhang_from_m: f64) -> (f64, f64) {
         let mut frames = [Isometry3::identity(); 16];
         let frames = &mut frames[..model.dof()];
         model.chain_frames(q, frames);
         self.place(frames, world_from_base);
         let c = world_from_base.translation.vector;
-        let (mut reach, mut lowest) = (0.0f64, f64::INFINITY);
+        let mut reach = 0.0f64;
         for &a in &self.arm_links {
             for (si, (_, shape)) in self.links[a].shapes.iter().enumerate() {
-                let r = horizontal_reach(shape.as_ref(), &self.poses[a][si], c.x, c.y);
-                reach = reach.max(r);
-                if r > overhang_from_m {
-                    lowest = lowest.min(self.aabbs[a][si].mins.z as f64);
-                }
+                reach = reach.max(horizontal_reach(shape.as_ref(), &self.poses[a][si], c.x, c.y));
             }
         }
-        (reach, lowest)
+        reach
     }
 
     /// Checks joint vector `q` with the base at `world_from_base` against `world` in

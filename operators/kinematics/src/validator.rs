@@ -101,10 +101,6 @@ pub struct ValidatorConfig {
     pub carry_radius_m: Option<f64>,
     /// Collision-free carry postures compared when none is within the radius.
     pub carry_candidates: u32,
-    /// `[from, min]`: in the carry posture, nothing of the arm or the object that reaches
-    /// farther than `from` from the base's axis (past the base's 0.3 m footprint) may hang
-    /// lower than `min`, metres, so the robot can drive up to a table (0.72-0.74 m here) with it.
-    pub carry_overhang_m: [f64; 2],
     /// Height range of the tool in the carry posture (the lift's height clamped to it), so the
     /// carried object clears tables and counters (0.72-0.9 m here) wherever the robot drives.
     pub carry_height_m: [f64; 2],
@@ -137,7 +133,6 @@ impl Default for ValidatorConfig {
             carry_distance_m: 0.45,
             carry_radius_m: None,
             carry_candidates: 6,
-            carry_overhang_m: [0.3, 0.8],
             carry_height_m: [0.95, 1.05],
             seed: 0,
         }
@@ -331,7 +326,6 @@ impl Validator {
             ("carry_distance_m", config.carry_distance_m.is_finite() && config.carry_distance_m >= 0.0),
             ("carry_radius_m", config.carry_radius_m.is_none_or(|r| r.is_finite() && r >= 0.0)),
             ("carry_height_m", config.carry_height_m.iter().all(|v| v.is_finite()) && config.carry_height_m[0] <= config.carry_height_m[1]),
-            ("carry_overhang_m", config.carry_overhang_m.iter().all(|v| v.is_finite() && *v >= 0.0)),
             ("pregrasp_candidates", config.pregrasp_candidates >= 1),
             ("ik.max_attempts", config.ik.max_attempts >= 1),
         ];
@@ -760,24 +754,15 @@ impl Validator {
                 last_contact = f.failure.detail;
                 continue;
             }
+            free += 1;
             let tool = p.world_from_base * self.solver.fk_tool(&sol.q);
-            let [overhang_from, overhang_min] = self.config.carry_overhang_m;
-            let (mut reach, mut lowest) = self.collision.arm_envelope(&self.solver.model, &sol.q, &p.world_from_base, overhang_from);
+            let mut reach = self.collision.arm_reach(&self.solver.model, &sol.q, &p.world_from_base);
             if situation.holding {
                 let c = p.world_from_base.translation.vector;
                 for h in crate::scene::place_held(world, &tool) {
-                    let r = crate::collision::horizontal_reach(h.solid.shape.as_ref(), &h.pose, c.x, c.y);
-                    reach = reach.max(r);
-                    if r > overhang_from {
-                        lowest = lowest.min(h.aabb.mins.z as f64);
-                    }
+                    reach = reach.max(crate::collision::horizontal_reach(h.solid.shape.as_ref(), &h.pose, c.x, c.y));
                 }
             }
-            if lowest < overhang_min {
-                last_contact = format!("the arm or the object hangs down to {lowest:.2} m beyond {overhang_from} m from the base's axis (< {overhang_min} m)");
-                continue;
-            }
-            free += 1;
             if reach <= self.carry_radius_m {
                 return Ok(sol.q);
             }
