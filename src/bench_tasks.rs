@@ -80,6 +80,9 @@ pub struct TasksOptions {
     pub camera: Option<(u32, u32)>,
     /// Where tasks.json, tasks.md and the per-run folders go.
     pub out_dir: PathBuf,
+    /// Run nothing: read the trial reports a previous run left in `<out>/tasks/` again and
+    /// write tasks.json / tasks.md from them (wall times from the previous tasks.json).
+    pub from_reports: bool,
 }
 
 impl TasksOptions {
@@ -96,6 +99,7 @@ impl TasksOptions {
             sweep_methods: vec!["ours".into(), "pivot-m-iaff".into(), "pivot-i".into()],
             camera: None,
             out_dir,
+            from_reports: false,
         }
     }
 }
@@ -255,6 +259,9 @@ pub fn run(o: &TasksOptions) -> Result<serde_json::Value> {
         total,
         o.jobs.max(1)
     );
+    if o.from_reports {
+        return rerender(o, &jobs);
+    }
     let mut commands = Vec::new();
     for job in &jobs {
         if job.dir.exists() {
@@ -324,6 +331,36 @@ fn progress(done: u32, total: u32, elapsed: Duration, jobs: &[Job], running: &[R
         let _ = writeln!(err, "{line}");
     }
     let _ = err.flush();
+}
+
+/// `--from-reports`: the tables again from the reports of the last run, with the exit codes
+/// and wall times that run wrote to tasks.json (a run that is not there is an error: its
+/// reports may be partial).
+fn rerender(o: &TasksOptions, jobs: &[Job]) -> Result<serde_json::Value> {
+    let path = o.out_dir.join("tasks.json");
+    let previous: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).with_context(|| format!("--from-reports reads {}", path.display()))?)
+        .with_context(|| format!("{} is not JSON", path.display()))?;
+    let noise_of = |m: &serde_json::Value| m["noise_scale"].as_f64();
+    let mut results = Vec::new();
+    for job in jobs {
+        if !job.report_file().is_file() {
+            bail!("--from-reports: no reports of `{}` at {}", job.name, job.report_file().display());
+        }
+        // Main-table runs are listed under "methods"; swept ones only by their totals.
+        let run = previous["methods"].as_array().into_iter().flatten().find(|m| m["method"] == job.method.id && noise_of(m) == Some(job.noise));
+        let (code, wall) = match run {
+            Some(m) => (m["exit_code"].as_i64().map(|c| c as i32), m["wall_s"].as_f64().unwrap_or(0.0)),
+            None if job.noise != 1.0 => {
+                let failed = previous["runs_failed"].as_array().into_iter().flatten().any(|f| f["method"] == job.method.id && noise_of(f) == Some(job.noise));
+                (if failed { None } else { Some(0) }, 0.0)
+            }
+            None => bail!("--from-reports: `{}` is not in {}", job.name, path.display()),
+        };
+        results.push(collect(o, job, (code, wall))?);
+    }
+    let wall_s = previous["wall_s"].as_f64().unwrap_or(0.0);
+    std::fs::write(o.out_dir.join("tasks.md"), markdown(o, &results, wall_s))?;
+    Ok(summary_json(o, &results, wall_s))
 }
 
 fn collect(o: &TasksOptions, job: &Job, (exit_code, wall_s): (Option<i32>, f64)) -> Result<JobResult> {
@@ -415,6 +452,12 @@ fn summary_json(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> serde_j
     })
 }
 
+/// `p % (lo-hi %)`: the rate and its binomial 95 % interval (Wilson).
+fn rate(s: u32, n: u32) -> String {
+    let (lo, hi) = crate::bench_oracle::wilson(s, n);
+    format!("{} ({:.0}-{:.0} %)", pct(s, n), 100.0 * lo, 100.0 * hi)
+}
+
 fn pct(s: u32, n: u32) -> String {
     format!("{:.0}%", 100.0 * s as f64 / n.max(1) as f64)
 }
@@ -434,9 +477,28 @@ fn table(o: &TasksOptions, rows: &[(String, Vec<(u32, u32)>)]) -> String {
             md.push_str(&format!(" {s}/{n} |"));
         }
         let (s, n) = cells.iter().fold((0, 0), |(a, b), (s, n)| (a + s, b + n));
-        md.push_str(&format!(" {} |\n", pct(s, n)));
+        md.push_str(&format!(" {} |\n", rate(s, n)));
     }
     md
+}
+
+/// The oracle's feasible trials per task from `<out>/oracle.json`, if it ran the same trials.
+fn oracle_ceiling(o: &TasksOptions) -> Option<(String, Vec<(u32, u32)>)> {
+    let text = std::fs::read_to_string(o.out_dir.join("oracle.json")).ok()?;
+    let s: serde_json::Value = serde_json::from_str(&text).ok()?;
+    let same = s["seed"].as_u64() == Some(o.seed) && s["first_trial"].as_u64() == Some(o.first_trial as u64) && s["trials_per_task"].as_u64() == Some(o.trials as u64);
+    if !same {
+        return None;
+    }
+    let cells = o
+        .tasks
+        .iter()
+        .map(|t| {
+            let c = &s["tasks"][t.as_str()];
+            Some((c["feasible"].as_u64()? as u32, c["trials"].as_u64()? as u32))
+        })
+        .collect::<Option<Vec<_>>>()?;
+    Some(("*Oracle ceiling (some base succeeds)*".into(), cells))
 }
 
 /// Trials the method itself skipped: no direction majority, or an "uncertain" majority.
@@ -477,10 +539,18 @@ fn markdown(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> String {
     let rows = |filter: fn(&Method) -> bool| -> Vec<(String, Vec<(u32, u32)>)> {
         main.iter().filter(|r| METHODS.iter().any(|m| m.id == r.method && filter(m))).map(|r| (r.name.clone(), row(o, r))).collect()
     };
-    let t1 = rows(|m| m.table1);
+    let mut t1 = rows(|m| m.table1);
     if !t1.is_empty() {
         md.push_str("## Table 1: success rates across the five tasks (this simulator)\n\n");
+        let ceiling = oracle_ceiling(o);
+        if let Some(row) = &ceiling {
+            t1.push(row.clone());
+        }
         md.push_str(&table(o, &t1));
+        md.push_str(match ceiling {
+            Some(_) => "\nThe last row is the manipulation stack's ceiling on the same trials (`dataflow bench oracle`, `oracle.json`): trials where some base pose, searched around each step's target and validated, succeeds in the simulator. Totals: successes, with the binomial 95 % interval (Wilson).\n",
+            None => "\nTotals: successes, with the binomial 95 % interval (Wilson). No oracle ceiling beside it: `oracle.json` is missing or is of other trials (`dataflow bench oracle` with the same --trials, --first-trial and --seed).\n",
+        });
         md.push('\n');
     }
     let t2 = rows(|m| m.table2);
@@ -499,7 +569,7 @@ fn markdown(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> String {
         for r in &main {
             let skipped = skipped(r);
             let rest = r.trials - skipped;
-            md.push_str(&format!("| {} | {skipped} | {}/{} ({}) |\n", r.name, r.successes, rest, pct(r.successes, rest)));
+            md.push_str(&format!("| {} | {skipped} | {}/{}, {} |\n", r.name, r.successes, rest, rate(r.successes, rest)));
         }
         md.push('\n');
     }
@@ -524,7 +594,7 @@ fn markdown(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> String {
             md.push_str(&format!("| {name} |"));
             for l in &levels {
                 match swept.iter().find(|r| &r.method == id && r.noise_scale == *l) {
-                    Some(r) => md.push_str(&format!(" {}/{} ({}) |", r.successes, r.trials, pct(r.successes, r.trials))),
+                    Some(r) => md.push_str(&format!(" {}/{}, {} |", r.successes, r.trials, rate(r.successes, r.trials))),
                     None => md.push_str(" - |"),
                 }
             }
@@ -624,7 +694,8 @@ mod tests {
         let r = collect(&o, &job, (Some(0), 3.0)).unwrap();
         assert_eq!((r.successes, r.trials), (1, 2));
         let md = markdown(&o, &[r], 60.0);
-        assert!(md.contains("| Our method (increasing alpha_t) | 1/2 | 50% |"), "{md}");
+        assert!(md.contains("| Our method (increasing alpha_t) | 1/2 | 50% (9-91 %) |"), "{md}");
+        assert!(md.contains("No oracle ceiling beside it"), "no oracle.json yet: {md}");
         assert!(md.contains("SIMULATED") && md.contains("Projection ablation"));
         assert!(!md.contains("Leaving the skipped trials out"), "nothing was skipped: {md}");
         // Trial 1 skipped by the method (no direction majority): a failure in the tables, left
@@ -632,8 +703,25 @@ mod tests {
         let text = [report(0, true, ""), report(1, false, NO_DIRECTION)].map(|r| serde_json::to_string(&r).unwrap()).join("\n");
         std::fs::write(job.report_file(), text + "\n").unwrap();
         let r = collect(&o, &job, (Some(0), 3.0)).unwrap();
-        let md = markdown(&o, &[r], 60.0);
-        assert!(md.contains("| Our method (increasing alpha_t) | 1/2 | 50% |"), "{md}");
-        assert!(md.contains("| Our method (increasing alpha_t) | 1 | 1/1 (100%) |"), "{md}");
+        let md = markdown(&o, &[r.clone()], 60.0);
+        assert!(md.contains("| Our method (increasing alpha_t) | 1/2 | 50% (9-91 %) |"), "{md}");
+        assert!(md.contains("| Our method (increasing alpha_t) | 1 | 1/1, 100% (21-100 %) |"), "{md}");
+        // The oracle's ceiling of the same trials stands beside Table 1; of other trials, not.
+        let oracle = |trials_per_task: u32| serde_json::json!({"seed": 0, "first_trial": 0, "trials_per_task": trials_per_task, "tasks": {"open_cabinet": {"feasible": 2, "trials": 2}}});
+        std::fs::write(dir.join("oracle.json"), oracle(2).to_string()).unwrap();
+        let md = markdown(&o, &[r.clone()], 60.0);
+        assert!(md.contains("| *Oracle ceiling (some base succeeds)* | 2/2 | 100% (34-100 %) |"), "{md}");
+        std::fs::write(dir.join("oracle.json"), oracle(20).to_string()).unwrap();
+        assert!(markdown(&o, &[r.clone()], 60.0).contains("No oracle ceiling beside it"));
+        // --from-reports: the same tables again from the reports and the previous tasks.json.
+        let o = TasksOptions { methods: vec!["ours".into()], sweep_methods: vec![], noise_levels: vec![1.0], from_reports: true, ..o };
+        let jobs = plan_jobs(&o).unwrap();
+        assert_eq!(jobs[0].report_file(), job.report_file(), "the reports written above");
+        assert!(run(&o).unwrap_err().to_string().contains("tasks.json"), "no previous run: an error");
+        std::fs::write(dir.join("tasks.json"), summary_json(&o, &[r], 120.0).to_string()).unwrap();
+        let again = run(&o).unwrap();
+        assert_eq!((again["methods"][0]["successes"].as_u64(), again["wall_s"].as_f64()), (Some(1), Some(120.0)));
+        assert!(std::fs::read_to_string(dir.join("tasks.md")).unwrap().contains("wall time 2.0 min"));
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

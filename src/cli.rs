@@ -139,6 +139,9 @@ pub struct TasksArgs {
     /// tasks: the repository root (where graphs/ is).
     #[arg(long, default_value = ".")]
     repo: PathBuf,
+    /// tasks: run nothing; write tasks.json and tasks.md again from the reports the last run left in target/bench/tasks/.
+    #[arg(long)]
+    from_reports: bool,
     /// agreement: random validator-vs-simulator cases per step.
     #[arg(long, default_value_t = 4)]
     cases: u32,
@@ -158,6 +161,7 @@ impl TasksArgs {
         o.seed = self.seed;
         o.jobs = self.jobs;
         o.noise_levels = self.noise_levels.clone();
+        o.from_reports = self.from_reports;
         o.sweep_methods = if self.sweep_methods == ["none"] { vec![] } else { self.sweep_methods.clone() };
         o.camera = match &self.camera {
             None => None,
