@@ -19,7 +19,8 @@
 //!   turning with the hand, the held object, with the judge's one contact tolerance.
 //! * [`validator`]: the pure core of the `ik-validator` operator (one request: pre-grasp, grasp,
 //!   motion, carry, or release; free-yaw and branch search; the judge's joint steps checked);
-//!   [`reachability`]: the planner's reachability query; [`operators`]: the thin `Operator`
+//!   [`reachability`]: the planner's reachability query; [`reach_term`]: the sampler's
+//!   reachability term (issue 13: a score in [0, 1] per candidate base, from the perceived map); [`operators`]: the thin `Operator`
 //!   impls; [`bench`]: `ik`.
 //!
 //! Checked against the simulator by `dataflow bench agreement` and `dataflow bench oracle`
@@ -32,6 +33,7 @@ pub mod ik;
 pub mod mesh;
 pub mod model;
 pub mod operators;
+pub mod reach_term;
 pub mod reachability;
 pub mod scene;
 pub mod validator;
