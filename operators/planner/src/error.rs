@@ -39,6 +39,9 @@ pub enum PlannerError {
     NoPathWithinIterations { iterations: u64, nodes: usize, goal_cells: usize },
     #[error("the placement ({:.3}, {:.3}) coincides with g: no heading", at[0], at[1])]
     DegenerateHeading { at: [f64; 2] },
+    /// The reachability term (issue 13) could not score: its inputs or its model.
+    #[error("{0}")]
+    Reachability(String),
 }
 
 impl PlannerError {
@@ -59,6 +62,7 @@ impl PlannerError {
             PlannerError::NoGoalCell(_) => K::NoGoalCell,
             PlannerError::GoalUnreachable { .. } | PlannerError::NoPathWithinIterations { .. } => K::GoalUnreachable,
             PlannerError::DegenerateHeading { .. } => K::DegenerateHeading,
+            PlannerError::Reachability(_) => K::MissingInput,
         }
     }
 

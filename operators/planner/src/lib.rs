@@ -134,6 +134,7 @@ pub mod navigation;
 pub mod operators;
 mod optimisations;
 pub mod pivot;
+pub mod reach;
 pub mod rrt_star;
 pub mod sampler;
 #[cfg(test)]

@@ -7,7 +7,7 @@ use dataflow_api::messages::planning::{
     PlacementOutcome, PlannedPath, PlanningFailure, PlanningFailureKind, PromptImages, RoundRecord,
 };
 use dataflow_api::messages::sensor::{CameraInfo, OCCUPANCY_GRID, OccupancyGrid, POINTS, PointFrame, Points, Pose2};
-use dataflow_api::messages::sim::Task;
+use dataflow_api::messages::sim::{GroundTruth, Task};
 use dataflow_api::messages::vlm::{CandidatePoint, ImageRole, PointChoice, Ranking, RankingRequest};
 use dataflow_api::operator::{ConfigError, mix_seed, parse_config};
 use dataflow_api::{Context, Flow, Operator, OperatorError, PortSpec, Ports, Received};
@@ -16,7 +16,9 @@ use serde::{Deserialize, Serialize};
 use crate::error::PlannerError;
 use crate::navigation::{PlannerSettings, coarse_navigation, fixed_distance_placement};
 use crate::pivot::{Pivot, PivotConfig};
+use crate::reach::{ReachInputs, ReachScorer};
 use crate::sampler::{Next, Sampler, SamplerConfig, Step};
+use dataflow_kinematics::reach_term::{ReachStep, ReachTerm, ReachTermConfig};
 
 // ---------------------------------------------------------------- shared input handling
 
@@ -47,14 +49,15 @@ fn point_kind(input: PointInput) -> &'static dataflow_api::message::KindInfo {
     }
 }
 
-/// A target point from a message: `Ok(Ok((step, xy)))`, `Ok(Err(failure))` for a failed choice
-/// upstream (a trial-level failure, published), `Err` for malformed input (an operator error).
-fn read_point(msg: &Received<'_>, input: PointInput) -> Result<Result<(u32, [f64; 2]), PlanningFailure>, OperatorError> {
+/// A target point from a message: `Ok(Ok((step, xy, z)))`, `Ok(Err(failure))` for a failed
+/// choice upstream (a trial-level failure, published), `Err` for malformed input (an operator
+/// error).
+fn read_point(msg: &Received<'_>, input: PointInput) -> Result<Result<(u32, [f64; 2], f64), PlanningFailure>, OperatorError> {
     match input {
         PointInput::PointChoice => {
             let choice: PointChoice = msg.decode()?;
             Ok(match (choice.point_in_world, choice.failure) {
-                (Some(p), None) => Ok((choice.step, [p[0], p[1]])),
+                (Some(p), None) => Ok((choice.step, [p[0], p[1]], p[2])),
                 (_, failure) => Err(PlanningFailure {
                     kind: PlanningFailureKind::MissingInput,
                     detail: format!("step {}: no affordance point: {}", choice.step, failure.unwrap_or_else(|| "point_in_world absent".into())),
@@ -67,7 +70,7 @@ fn read_point(msg: &Received<'_>, input: PointInput) -> Result<Result<(u32, [f64
                 return Err(OperatorError::failed(format!("input `{}`: points in the {:?} frame, expected world", msg.input, points.frame)));
             }
             Ok(match points.points.first() {
-                Some(p) => Ok((0, [p[0] as f64, p[1] as f64])),
+                Some(p) => Ok((0, [p[0] as f64, p[1] as f64], p[2] as f64)),
                 None => Err(PlanningFailure { kind: PlanningFailureKind::MissingInput, detail: format!("input `{}`: empty point set", msg.input) }),
             })
         }
@@ -102,12 +105,35 @@ pub trait LoopCore: Send {
     fn last_optimisation(&self) -> u64;
     fn method(&self) -> PlacementMethod;
     fn label(&self) -> String;
+    /// Whether w_geo needs the step's reachability inputs (issue 13): the operator then waits
+    /// for the obstacle map and the ground truth's G_t and calls [`LoopCore::begin_reach`]
+    /// before every start.
+    fn uses_reachability(&self) -> bool {
+        false
+    }
+    fn begin_reach(&mut self, _inputs: &ReachInputs<'_>) -> Result<(), PlannerError> {
+        Ok(())
+    }
 }
 
 /// The sampler and PIVOT have the same inherent API: the trait forwards to it.
 macro_rules! loop_core {
+    ($core:ident, $method:expr, reach) => {
+        loop_core!($core, $method, {
+            fn uses_reachability(&self) -> bool {
+                self.config().uses_reachability()
+            }
+            fn begin_reach(&mut self, inputs: &ReachInputs<'_>) -> Result<(), PlannerError> {
+                $core::begin_reach(self, inputs)
+            }
+        });
+    };
     ($core:ident, $method:expr) => {
+        loop_core!($core, $method, {});
+    };
+    ($core:ident, $method:expr, { $($extra:tt)* }) => {
         impl LoopCore for $core {
+            $($extra)*
             fn start(&mut self, g: [f64; 2], x_free: &OccupancyGrid, seed: u64) -> Result<CandidateSet, PlannerError> {
                 $core::start(self, g, x_free, seed)
             }
@@ -133,7 +159,7 @@ macro_rules! loop_core {
     };
 }
 
-loop_core!(Sampler, PlacementMethod::CoarseToFine);
+loop_core!(Sampler, PlacementMethod::CoarseToFine, reach);
 loop_core!(Pivot, PlacementMethod::Pivot);
 
 /// Wiring options shared by the two loop operators.
@@ -156,7 +182,7 @@ impl Default for LoopWiring {
 }
 
 impl LoopWiring {
-    fn ports(&self, images: PromptImages) -> Ports {
+    fn ports(&self, images: PromptImages, reach: bool) -> Ports {
         let mut inputs = vec![
             // First, so a trial's Task is taken before its affordance point when both wait.
             PortSpec::new("task", &<Task as Message>::KIND),
@@ -173,6 +199,12 @@ impl LoopWiring {
         if images == PromptImages::Rgb {
             inputs.push(PortSpec::new("camera", &<CameraInfo as Message>::KIND));
         }
+        if reach {
+            // The reachability term's inputs (issue 13): the perceived obstacle map with
+            // heights and the ground truth's G_t.
+            inputs.push(PortSpec::new("obstacles", &OCCUPANCY_GRID));
+            inputs.push(PortSpec::new("ground_truth", &<GroundTruth as Message>::KIND));
+        }
         Ports {
             inputs,
             outputs: vec![
@@ -185,12 +217,34 @@ impl LoopWiring {
     }
 }
 
-/// Config of `coarse-to-fine-sampler`: `sampler` = Algorithm 1's parameters (paper defaults).
+/// Config of `coarse-to-fine-sampler`: `sampler` = Algorithm 1's parameters (paper defaults);
+/// `reach` = the reachability term's settings, used only when `sampler.geometric` is not
+/// `distance`.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SamplerNodeConfig {
     pub sampler: SamplerConfig,
     pub wiring: LoopWiring,
+    pub reach: ReachTermConfig,
+}
+
+/// The kinematics crate's term behind the planner's seam (see [`crate::reach`]).
+impl ReachScorer for ReachTerm {
+    fn begin_step(&mut self, i: &ReachInputs<'_>) -> Result<(), String> {
+        let step = ReachStep {
+            obstacles: i.obstacles,
+            grasps: i.grasps,
+            free_axis_rotation: i.free_axis_rotation,
+            free_yaw: i.free_yaw,
+            yaw_axis: i.object_position,
+            target_point: i.affordance_point,
+            seed: i.seed,
+        };
+        ReachTerm::begin_step(self, &step).map_err(|e| e.to_string())
+    }
+    fn scores(&mut self, bases: &[Pose2]) -> Result<Vec<f64>, String> {
+        ReachTerm::scores(self, bases).map_err(|e| e.to_string())
+    }
 }
 
 /// Config of `pivot-sampler`.
@@ -211,8 +265,16 @@ pub struct LoopOperator<C: LoopCore> {
     camera: Option<CameraInfo>,
     /// (task, trial) of the latest `Task`: with the step, the identity the seed is mixed with.
     trial: Option<(String, u32)>,
-    /// A target waiting for X_free (or, for PIVOT(I), the camera).
-    pending: Option<(u32, [f64; 2])>,
+    /// A target (step, g, g's height) waiting for X_free (or, for PIVOT(I), the camera; with
+    /// the reachability term, its inputs).
+    pending: Option<(u32, [f64; 2], f64)>,
+    /// `publish_time_ns` of the latest X_free (the obstacle map must be as new).
+    x_free_published_ns: u64,
+    /// The reachability term's inputs (only when the core uses it): the latest obstacle map
+    /// with its `publish_time_ns`, the latest ground truth, p_t of the latest task's steps.
+    obstacles: Option<(OccupancyGrid, u64)>,
+    ground_truth: Option<GroundTruth>,
+    step_positions: Vec<[f64; 2]>,
     /// (step, g) of the optimisation in flight.
     current: Option<(u32, [f64; 2])>,
     upstream_closed: bool,
@@ -220,7 +282,21 @@ pub struct LoopOperator<C: LoopCore> {
 
 impl<C: LoopCore> LoopOperator<C> {
     pub fn new(core: C, images: PromptImages, wiring: LoopWiring) -> Self {
-        LoopOperator { core, images, wiring, x_free: None, camera: None, trial: None, pending: None, current: None, upstream_closed: false }
+        LoopOperator {
+            core,
+            images,
+            wiring,
+            x_free: None,
+            camera: None,
+            trial: None,
+            pending: None,
+            x_free_published_ns: 0,
+            obstacles: None,
+            ground_truth: None,
+            step_positions: Vec::new(),
+            current: None,
+            upstream_closed: false,
+        }
     }
 
     fn placement_failure(&self, optimisation: u64, g: Option<[f64; 2]>, failure: PlanningFailure) -> BasePlacement {
@@ -242,20 +318,70 @@ impl<C: LoopCore> LoopOperator<C> {
     }
 
     fn ready(&self) -> bool {
-        self.x_free.is_some() && (self.images != PromptImages::Rgb || self.camera.is_some())
+        self.x_free.is_some() && (self.images != PromptImages::Rgb || self.camera.is_some()) && self.missing_reach_input().is_none()
+    }
+
+    /// What the reachability term still waits for (`None`: nothing, or the term is off). The
+    /// obstacle map comes from the node that sends X_free, just after it: one published before
+    /// the latest X_free belongs to an earlier observation.
+    fn missing_reach_input(&self) -> Option<&'static str> {
+        if !self.core.uses_reachability() {
+            return None;
+        }
+        match &self.obstacles {
+            None => return Some("the obstacle map (input `obstacles`)"),
+            Some((_, ns)) if *ns < self.x_free_published_ns => return Some("the obstacle map of the latest X_free (input `obstacles`)"),
+            _ => {}
+        }
+        match (&self.ground_truth, &self.trial) {
+            (None, _) => Some("the ground truth's G_t (input `ground_truth`)"),
+            (Some(gt), Some((task, trial))) if gt.task != *task || gt.trial != *trial => Some("the ground truth of the current trial (input `ground_truth`)"),
+            _ => None,
+        }
+    }
+
+    /// Gives the core the step's reachability inputs; a failure that names what is wrong.
+    fn begin_reach(&mut self, step: u32, g: [f64; 2], z: f64, seed: u64) -> Result<(), PlanningFailure> {
+        if !self.core.uses_reachability() {
+            return Ok(());
+        }
+        let (Some((obstacles, _)), Some(gt)) = (&self.obstacles, &self.ground_truth) else {
+            return Err(missing("the reachability term's inputs never arrived"));
+        };
+        let Some(truth) = gt.steps.get(step as usize) else {
+            return Err(missing(format!("step {step}: the ground truth of `{}` trial {} has {} steps", gt.task, gt.trial, gt.steps.len())));
+        };
+        let Some(&object_position) = self.step_positions.get(step as usize) else {
+            return Err(missing(format!("step {step}: the task has {} steps (input `task`)", self.step_positions.len())));
+        };
+        let inputs = ReachInputs {
+            obstacles,
+            grasps: &truth.grasps,
+            free_axis_rotation: truth.free_axis_rotation,
+            free_yaw: truth.free_yaw,
+            object_position,
+            affordance_point: [g[0], g[1], z],
+            seed: mix_seed(seed, "reachability"),
+        };
+        self.core.begin_reach(&inputs).map_err(|e| e.to_failure())
     }
 
     fn try_start(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         if !self.ready() {
             return Ok(());
         }
-        let Some((step, g)) = self.pending.take() else { return Ok(()) };
+        let Some((step, g, z)) = self.pending.take() else { return Ok(()) };
         if self.core.current().is_some() {
             let detail = format!("a new affordance point (step {step}) arrived before the placement was done");
             self.fail_current(PlanningFailure { kind: PlanningFailureKind::Superseded, detail }, ctx)?;
         }
         let base = self.wiring.seed.unwrap_or_else(|| ctx.node_seed());
         let seed = optimisation_seed(base, self.trial.as_ref().map(|(task, trial)| (task.as_str(), *trial)), step);
+        if let Err(failure) = self.begin_reach(step, g, z, seed) {
+            let id = self.core.last_optimisation() + 1;
+            ctx.send("placement", &self.placement_failure(id, Some(g), failure))?;
+            return Ok(());
+        }
         let x_free = self.x_free.as_ref().expect("ready() checked X_free");
         match self.core.start(g, x_free, seed) {
             Ok(set) => {
@@ -335,6 +461,15 @@ impl<C: LoopCore> Operator for LoopOperator<C> {
         match msg.input {
             "x_free" => {
                 self.x_free = Some(msg.decode()?);
+                self.x_free_published_ns = msg.header.publish_time_ns;
+                self.try_start(ctx)?;
+            }
+            "obstacles" => {
+                self.obstacles = Some((msg.decode()?, msg.header.publish_time_ns));
+                self.try_start(ctx)?;
+            }
+            "ground_truth" => {
+                self.ground_truth = Some(msg.decode()?);
                 self.try_start(ctx)?;
             }
             "camera" => {
@@ -343,6 +478,7 @@ impl<C: LoopCore> Operator for LoopOperator<C> {
             }
             "task" => {
                 let task: Task = msg.decode()?;
+                self.step_positions = task.steps.iter().map(|s| s.position).collect();
                 self.trial = Some((task.task, task.trial));
             }
             "affordance_point" => match read_point(&msg, self.wiring.point_input)? {
@@ -396,8 +532,14 @@ impl<C: LoopCore> Operator for LoopOperator<C> {
 
     fn on_upstream_closed(&mut self, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         self.upstream_closed = true;
-        if let Some((_, g)) = self.pending.take() {
-            let what = if self.x_free.is_none() { "X_free" } else { "the camera info" };
+        if let Some((_, g, _)) = self.pending.take() {
+            let what = if self.x_free.is_none() {
+                "X_free"
+            } else if let Some(what) = self.missing_reach_input() {
+                what
+            } else {
+                "the camera info"
+            };
             let failed = self.placement_failure(self.core.last_optimisation() + 1, Some(g), missing(format!("{what} never arrived")));
             ctx.send("placement", &failed)?;
         }
@@ -732,7 +874,7 @@ impl Operator for FixedDistancePlacement {
             }
             "base_pose" => self.pose = Some(msg.decode()?),
             "target" => match read_point(&msg, self.config.target_input)? {
-                Ok((_, p)) => self.pending = Some(p),
+                Ok((_, p, _)) => self.pending = Some(p),
                 Err(failure) => {
                     self.requests += 1;
                     self.send_failure(None, failure, ctx)?;
@@ -758,17 +900,23 @@ impl Operator for FixedDistancePlacement {
 
 pub(crate) fn sampler_ports(value: &serde_json::Value) -> Result<Ports, ConfigError> {
     let c: SamplerNodeConfig = parse_config(value)?;
-    Ok(c.wiring.ports(c.sampler.images))
+    Ok(c.wiring.ports(c.sampler.images, c.sampler.uses_reachability()))
 }
 pub(crate) fn sampler_build(value: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
     let c: SamplerNodeConfig = parse_config(value)?;
     let images = c.sampler.images;
-    let core = Sampler::new(c.sampler).map_err(|e| ConfigError(e.to_string()))?;
+    let core = if c.sampler.uses_reachability() {
+        let term = ReachTerm::new(c.reach).map_err(|e| ConfigError(e.to_string()))?;
+        Sampler::with_reach(c.sampler, Box::new(term))
+    } else {
+        Sampler::new(c.sampler)
+    }
+    .map_err(|e| ConfigError(e.to_string()))?;
     Ok(Box::new(LoopOperator::new(core, images, c.wiring)))
 }
 pub(crate) fn pivot_ports(value: &serde_json::Value) -> Result<Ports, ConfigError> {
     let c: PivotNodeConfig = parse_config(value)?;
-    Ok(c.wiring.ports(c.pivot.images))
+    Ok(c.wiring.ports(c.pivot.images, false))
 }
 pub(crate) fn pivot_build(value: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
     let c: PivotNodeConfig = parse_config(value)?;
@@ -1160,6 +1308,20 @@ mod tests {
         let failed = &out.decoded::<BasePlacement>("placement")[1];
         let PlacementOutcome::Failed(f) = &failed.outcome else { panic!("{failed:?}") };
         assert!(f.detail.contains("no cell of the map is both traversable and in X_free"), "{}", f.detail);
+    }
+
+    /// Issue 13: the reachability inputs are ports only when the option is on; off, the ports
+    /// are the paper's method's.
+    #[test]
+    fn the_reachability_inputs_are_ports_only_when_the_option_is_on() {
+        let names = |v: serde_json::Value| sampler_ports(&v).unwrap().inputs.iter().map(|p| p.name.clone()).collect::<Vec<_>>();
+        assert_eq!(names(serde_json::Value::Null), ["task", "affordance_point", "x_free", "ranking"]);
+        assert_eq!(names(serde_json::json!({"sampler": {"semantic": false}})), ["task", "affordance_point", "x_free", "ranking"]);
+        for geometric in ["reachability", "distance_times_reachability"] {
+            let on = names(serde_json::json!({"sampler": {"geometric": geometric}, "reach": {"threads": 1}}));
+            assert_eq!(on, ["task", "affordance_point", "x_free", "ranking", "obstacles", "ground_truth"], "{geometric}");
+        }
+        assert!(sampler_ports(&serde_json::json!({"reach": {"no_such": 1}})).is_err(), "the term's config is checked too");
     }
 
     #[test]

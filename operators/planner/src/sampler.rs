@@ -21,6 +21,7 @@ use crate::error::{PlannerError, finite};
 use crate::grid::FreeSpace;
 use crate::math::{alpha_sigmoid, ln_phi_window, sigma_s_decay};
 use crate::optimisations::{InFlight, Optimisations, unstarted_set};
+use crate::reach::{ReachInputs, ReachScorer};
 
 /// How alpha_t (the geometric weight) is chosen per round.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -30,6 +31,24 @@ pub enum AlphaSchedule {
     Sigmoid { alpha_max: f64, gamma: f64 },
     /// A constant alpha (the paper's ablation: 0, 0.5, 1).
     Fixed(f64),
+}
+
+/// What w_geo is (issue 13). The paper's is `distance`; the other two use the arm's
+/// reachability R(x) in [0, 1] ([`ReachScorer`]) of the base the placement would take at x.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GeometricTerm {
+    /// The paper's: `Phi`-window of the distance to g around r* (sigma_g, delta).
+    #[default]
+    Distance,
+    /// w_geo = R(x): the reachability term *replaces* the distance window ("Ours +
+    /// reachability"). r* is the paper's stand-in for "the arm can act from here"; R measures
+    /// it, per task (the scenes' reference bases are 0.55-0.78 m from their targets, where the
+    /// 0.1 m window around 0.7 m weighs them down by up to 3x), and already falls to 0 beyond
+    /// the arm's reach, so multiplying would count distance twice.
+    Reachability,
+    /// w_geo = the distance window x R(x): the paper's prior with unreachable bases vetoed.
+    DistanceTimesReachability,
 }
 
 /// The sampler's parameters. `Default` = the paper's hyper-parameter table; every field can be
@@ -75,8 +94,21 @@ pub struct SamplerConfig {
     /// The final pose faces g with the arm mounted this far left of the base axis (see
     /// [`facing_with_arm`]). Default [`TIAGO_LEFT_ARM_OFFSET_M`]; 0 faces g with the base centre.
     pub arm_lateral_offset_m: f64,
-    /// Label for the recording; default derived from the alpha schedule.
+    /// Label for the recording; default derived from the alpha schedule (and the two options
+    /// below when they are not the paper's).
     pub label: Option<String>,
+    /// w_geo: the paper's distance window (default) or the arm's reachability (issue 13; needs
+    /// a [`ReachScorer`], which the operator builds from its `reach` config).
+    pub geometric: GeometricTerm,
+    /// The semantic term. Default true (the paper). False, the reachability-only ablation:
+    /// w_sem = 1 in every round, and each round's picks are the shown candidates of highest
+    /// weight instead of the VLM's (the VLM is still asked, so the graph is the same; its
+    /// answer is checked but not used, and the record's `ranked` holds the picks used).
+    pub semantic: bool,
+    /// The smallest R(x) the weight uses: an unreachable base keeps weight `floor^alpha_t`
+    /// (not 0), so a round in which no candidate is reachable still shows N_sample candidates
+    /// and the method degrades to the paper's. Default 1e-3.
+    pub reach_floor: f64,
 }
 
 impl Default for SamplerConfig {
@@ -101,6 +133,9 @@ impl Default for SamplerConfig {
             images: PromptImages::MapAndAffordanceRgb,
             arm_lateral_offset_m: TIAGO_LEFT_ARM_OFFSET_M,
             label: None,
+            geometric: GeometricTerm::Distance,
+            semantic: true,
+            reach_floor: 1e-3,
         }
     }
 }
@@ -132,6 +167,9 @@ impl SamplerConfig {
         }
         if self.candidates == 0 || self.shown == 0 || self.rounds == 0 || self.top_k == 0 || self.max_draws == 0 {
             return bad("candidates, max_draws, shown, rounds and top_k must be >= 1".into());
+        }
+        if !(self.reach_floor.is_finite() && self.reach_floor > 0.0 && self.reach_floor <= 1.0) {
+            return bad(format!("reach_floor = {} must be in (0, 1]", self.reach_floor));
         }
         if self.final_top <= self.final_drop {
             return bad(format!("final_top = {} must exceed final_drop = {}", self.final_top, self.final_drop));
@@ -168,10 +206,44 @@ impl SamplerConfig {
 
     /// The label written into messages.
     pub fn label(&self) -> String {
-        self.label.clone().unwrap_or_else(|| match self.alpha {
-            AlphaSchedule::Sigmoid { .. } => "alpha=sigmoid".to_string(),
-            AlphaSchedule::Fixed(a) => format!("alpha={a}"),
+        self.label.clone().unwrap_or_else(|| {
+            let alpha = match self.alpha {
+                AlphaSchedule::Sigmoid { .. } => "alpha=sigmoid".to_string(),
+                AlphaSchedule::Fixed(a) => format!("alpha={a}"),
+            };
+            let geometric = match self.geometric {
+                GeometricTerm::Distance => "",
+                GeometricTerm::Reachability => "+reachability",
+                GeometricTerm::DistanceTimesReachability => "+distance*reachability",
+            };
+            let semantic = if self.semantic { "" } else { "+no_semantic" };
+            format!("{alpha}{geometric}{semantic}")
         })
+    }
+
+    /// Whether w_geo needs the reachability term.
+    pub fn uses_reachability(&self) -> bool {
+        self.geometric != GeometricTerm::Distance
+    }
+}
+
+/// `ln w` of Algorithm 1, `w = w_geo^alpha * w_sem^(1 - alpha)`, from `ln w_geo` and `ln w_sem`.
+/// A factor whose exponent is 0 is left out (0 * ln 0 would be NaN): alpha 0 ignores w_geo even
+/// where it is 0, alpha 1 ignores w_sem.
+pub fn combined_ln_weight(alpha: f64, ln_geo: f64, ln_sem: f64) -> f64 {
+    let geo = if alpha == 0.0 { 0.0 } else { alpha * ln_geo };
+    let sem = if alpha == 1.0 { 0.0 } else { (1.0 - alpha) * ln_sem };
+    geo + sem
+}
+
+/// `ln w_geo` of a candidate at distance `d_g` from g with reachability `reach` (`None` when
+/// the term is the paper's distance window).
+pub fn ln_geometric(c: &SamplerConfig, d_g: f64, reach: Option<f64>) -> f64 {
+    let ln_reach = || reach.unwrap_or(0.0).max(c.reach_floor).ln();
+    match c.geometric {
+        GeometricTerm::Distance => ln_phi_window(d_g, c.r_star, c.sigma_g, c.delta),
+        GeometricTerm::Reachability => ln_reach(),
+        GeometricTerm::DistanceTimesReachability => ln_phi_window(d_g, c.r_star, c.sigma_g, c.delta) + ln_reach(),
     }
 }
 
@@ -349,6 +421,10 @@ pub struct Sampler {
     config: SamplerConfig,
     label: String,
     optimisations: Optimisations<Running>,
+    /// The reachability term (`geometric` other than `distance`).
+    reach: Option<Box<dyn ReachScorer>>,
+    /// Whether the term has begun the step of the optimisation being started.
+    reach_ready: bool,
 }
 
 impl InFlight for Running {
@@ -361,7 +437,28 @@ impl Sampler {
     pub fn new(config: SamplerConfig) -> Result<Sampler, PlannerError> {
         config.validate()?;
         let label = config.label();
-        Ok(Sampler { config, label, optimisations: Optimisations::new() })
+        Ok(Sampler { config, label, optimisations: Optimisations::new(), reach: None, reach_ready: false })
+    }
+
+    /// A sampler whose w_geo uses `reach` (config `geometric` other than `distance`).
+    pub fn with_reach(config: SamplerConfig, reach: Box<dyn ReachScorer>) -> Result<Sampler, PlannerError> {
+        let mut s = Sampler::new(config)?;
+        s.reach = Some(reach);
+        Ok(s)
+    }
+
+    /// Begins the step the next [`Sampler::start`] places the base for: the reachability term
+    /// builds what does not change within it. Needed before every start when the config uses
+    /// reachability; a no-op otherwise.
+    pub fn begin_reach(&mut self, inputs: &ReachInputs<'_>) -> Result<(), PlannerError> {
+        self.reach_ready = false;
+        if !self.config.uses_reachability() {
+            return Ok(());
+        }
+        let reach = self.reach.as_mut().ok_or_else(|| PlannerError::Reachability("the config uses reachability but the sampler has no reachability term".into()))?;
+        reach.begin_step(inputs).map_err(PlannerError::Reachability)?;
+        self.reach_ready = true;
+        Ok(())
     }
 
     pub fn config(&self) -> &SamplerConfig {
@@ -393,6 +490,9 @@ impl Sampler {
     pub fn start(&mut self, g: [f64; 2], x_free: &OccupancyGrid, seed: u64) -> Result<CandidateSet, PlannerError> {
         let optimisation = self.optimisations.begin();
         finite("affordance point g", &g)?;
+        if self.config.uses_reachability() && !std::mem::take(&mut self.reach_ready) {
+            return Err(PlannerError::Reachability("the step's reachability inputs were not given before the start (begin_reach)".into()));
+        }
         let free = FreeSpace::from_grid(x_free)?;
         if !free.any_free_within(g, self.config.r_max) {
             return Err(PlannerError::NoFreeCellWithinRadius { g, r_max: self.config.r_max });
@@ -413,7 +513,7 @@ impl Sampler {
     }
 
     /// Sampling and scoring of round `round` (Algorithm 1, lines 3-8).
-    fn run_round(&self, r: &mut Running, round: u32) -> Result<(), PlannerError> {
+    fn run_round(&mut self, r: &mut Running, round: u32) -> Result<(), PlannerError> {
         let c = &self.config;
         let alpha = c.alpha_at(round);
         let sigma_s = c.sigma_s_at(round);
@@ -421,21 +521,35 @@ impl Sampler {
         if draws.points.is_empty() {
             return Err(PlannerError::NoCandidateAccepted { centre: r.g, drawn: draws.drawn });
         }
-        // ln w = alpha ln w_geo + (1 - alpha) ln w_sem, w_sem = 1 before mu exists.
+        // R(x) of every candidate, at the pose the placement would take there (facing g with
+        // the arm); a candidate on g itself (no heading) is scored facing +x.
+        let reach = match (c.uses_reachability(), self.reach.as_mut()) {
+            (false, _) => None,
+            (true, None) => return Err(PlannerError::Reachability("the config uses reachability but the sampler has no reachability term".into())),
+            (true, Some(term)) => {
+                let offset = c.arm_lateral_offset_m;
+                let poses: Vec<Pose2> = draws.points.iter().map(|&p| facing_with_arm(p, r.g, offset).unwrap_or(Pose2 { x: p[0], y: p[1], yaw: 0.0 })).collect();
+                let scores = term.scores(&poses).map_err(PlannerError::Reachability)?;
+                if scores.len() != poses.len() || scores.iter().any(|v| !(0.0..=1.0).contains(v)) {
+                    return Err(PlannerError::Reachability(format!("the term returned {} scores for {} candidates, or one outside [0, 1]", scores.len(), poses.len())));
+                }
+                Some(scores)
+            }
+        };
+        // ln w = alpha ln w_geo + (1 - alpha) ln w_sem, w_sem = 1 before mu exists (and
+        // always with the semantic term off).
         let ln_w: Vec<f64> = draws
             .points
             .iter()
-            .map(|p| {
+            .enumerate()
+            .map(|(i, p)| {
                 let d_g = (p[0] - r.g[0]).hypot(p[1] - r.g[1]);
-                let ln_geo = ln_phi_window(d_g, c.r_star, c.sigma_g, c.delta);
+                let ln_geo = ln_geometric(c, d_g, reach.as_ref().map(|s| s[i]));
                 let ln_sem = match r.mu {
-                    Some(mu) => ln_phi_window((p[0] - mu[0]).hypot(p[1] - mu[1]), 0.0, sigma_s, c.delta),
-                    None => 0.0,
+                    Some(mu) if c.semantic => ln_phi_window((p[0] - mu[0]).hypot(p[1] - mu[1]), 0.0, sigma_s, c.delta),
+                    _ => 0.0,
                 };
-                // 0 * ln(w) = 0 even for fixed alpha 0 or 1.
-                let geo = if alpha == 0.0 { 0.0 } else { alpha * ln_geo };
-                let sem = if alpha == 1.0 { 0.0 } else { (1.0 - alpha) * ln_sem };
-                geo + sem
+                combined_ln_weight(alpha, ln_geo, ln_sem)
             })
             .collect();
         let ln_total = log_sum_exp(&ln_w);
@@ -469,8 +583,18 @@ impl Sampler {
     /// the optimisation in flight unchanged (a corrected ranking may follow, or the caller
     /// aborts); a sampling failure of the next round ends it.
     pub fn on_ranking(&mut self, ranking: &CandidateRanking) -> Result<Step, PlannerError> {
-        let picks = validate_ranking(&self.optimisations.running()?.set, ranking)?;
+        let mut picks = validate_ranking(&self.optimisations.running()?.set, ranking)?;
         let mut r = self.optimisations.take()?;
+        let mut ranked = ranking.ranked.clone();
+        if !self.config.semantic {
+            // The reachability-only ablation: the shown candidates of highest weight (ties: the
+            // lower label), not the VLM's picks.
+            let mut order: Vec<usize> = (0..r.set.candidates.len()).collect();
+            order.sort_by(|&a, &b| r.set.candidates[b].weight.total_cmp(&r.set.candidates[a].weight).then(a.cmp(&b)));
+            order.truncate(picks.len());
+            ranked = order.iter().map(|&i| r.set.candidates[i].index).collect();
+            picks = order;
+        }
         let positions: Vec<[f64; 2]> = picks.iter().map(|&i| [r.set.candidates[i].x, r.set.candidates[i].y]).collect();
         let mut record = RoundRecord {
             optimisation: r.set.optimisation,
@@ -489,7 +613,7 @@ impl Sampler {
             accepted: r.scored.len() as u32,
             scored: std::mem::take(&mut r.scored),
             candidates: r.set.candidates.clone(),
-            ranked: ranking.ranked.clone(),
+            ranked,
             backend: ranking.backend.clone(),
         };
         if !r.set.final_round {
@@ -652,6 +776,136 @@ mod tests {
             }
         }
         assert!(maps >= 20, "most random maps leave free space near g ({maps})");
+    }
+
+    /// A stand-in reachability term: R(x) = 1 where x > 0, else 0, at any yaw; it records the
+    /// bases it was asked about.
+    struct HalfPlane {
+        begun: u32,
+        asked: std::sync::Arc<std::sync::Mutex<Vec<Pose2>>>,
+    }
+
+    impl ReachScorer for HalfPlane {
+        fn begin_step(&mut self, inputs: &ReachInputs<'_>) -> Result<(), String> {
+            if inputs.grasps.is_empty() && !inputs.affordance_point.iter().all(|v| v.is_finite()) {
+                return Err("g not finite".into());
+            }
+            self.begun += 1;
+            Ok(())
+        }
+        fn scores(&mut self, bases: &[Pose2]) -> Result<Vec<f64>, String> {
+            self.asked.lock().unwrap().extend_from_slice(bases);
+            Ok(bases.iter().map(|b| if b.x > 0.0 { 1.0 } else { 0.0 }).collect())
+        }
+    }
+
+    fn reach_inputs(grid: &OccupancyGrid) -> ReachInputs<'_> {
+        ReachInputs { obstacles: grid, grasps: &[], free_axis_rotation: false, free_yaw: false, object_position: [0.0, 0.0], affordance_point: [0.0, 0.0, 0.8], seed: 1 }
+    }
+
+    fn reach_sampler(config: SamplerConfig) -> (Sampler, std::sync::Arc<std::sync::Mutex<Vec<Pose2>>>) {
+        let asked = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        (Sampler::with_reach(config, Box::new(HalfPlane { begun: 0, asked: asked.clone() })).unwrap(), asked)
+    }
+
+    #[test]
+    fn the_combined_weight_for_alpha_zero_and_one() {
+        let (ln_geo, ln_sem) = ((0.3f64).ln(), (0.6f64).ln());
+        // alpha 0: w = w_sem, even where w_geo is 0 (no 0 * ln 0 = NaN); alpha 1: w = w_geo.
+        assert_eq!(combined_ln_weight(0.0, ln_geo, ln_sem), ln_sem);
+        assert_eq!(combined_ln_weight(0.0, f64::NEG_INFINITY, ln_sem), ln_sem);
+        assert_eq!(combined_ln_weight(1.0, ln_geo, ln_sem), ln_geo);
+        assert_eq!(combined_ln_weight(1.0, ln_geo, f64::NEG_INFINITY), ln_geo);
+        assert!((combined_ln_weight(0.5, ln_geo, ln_sem).exp() - (0.3f64 * 0.6).sqrt()).abs() < 1e-15);
+        // w_geo with reachability: replaced (R, floored) or multiplied with the distance window.
+        let c = |geometric| SamplerConfig { geometric, ..SamplerConfig::default() };
+        let window = crate::math::phi_window(0.55, 0.7, 0.1, 0.05);
+        assert_eq!(ln_geometric(&c(GeometricTerm::Distance), 0.55, None), ln_phi_window(0.55, 0.7, 0.1, 0.05));
+        assert!((ln_geometric(&c(GeometricTerm::Reachability), 0.55, Some(0.8)).exp() - 0.8).abs() < 1e-15);
+        assert!((ln_geometric(&c(GeometricTerm::Reachability), 0.55, Some(0.0)).exp() - 1e-3).abs() < 1e-15, "the floor");
+        assert!((ln_geometric(&c(GeometricTerm::DistanceTimesReachability), 0.55, Some(0.8)).exp() - 0.8 * window).abs() < 1e-12);
+
+        // In a run: alpha 1 with R replacing w_geo, every scored candidate's weight is
+        // max(R, floor) exactly; alpha 0 ignores R (round 1: w = 1 everywhere).
+        let x_free = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| x.hypot(y) > 0.3);
+        for (alpha, want) in [(1.0, None), (0.0, Some(1.0))] {
+            let (mut sampler, asked) = reach_sampler(SamplerConfig { geometric: GeometricTerm::Reachability, ..SamplerConfig::fixed_alpha(alpha) });
+            sampler.begin_reach(&reach_inputs(&x_free)).unwrap();
+            let (sets, records, _) = run(&mut sampler, [0.0, 0.0], &x_free, 3, |s| rank_by(s, |x, y| x + y));
+            for record in &records {
+                for &[x, _, w] in &record.scored {
+                    let r = if x > 0.0 { 1.0 } else { 1e-3 };
+                    let expected = want.unwrap_or(r);
+                    if alpha == 0.0 && record.round > 1 {
+                        continue; // w_sem from mu: checked by the paper's tests
+                    }
+                    assert!((w - expected).abs() < 1e-12, "alpha {alpha}: w({x}) = {w}, want {expected}");
+                }
+            }
+            if alpha == 1.0 {
+                let shown: Vec<&Candidate> = sets.iter().flat_map(|s| &s.candidates).collect();
+                let reachable = shown.iter().filter(|c| c.x > 0.0).count();
+                assert!(reachable * 100 >= shown.len() * 95, "alpha 1: {reachable} of {} shown candidates reachable", shown.len());
+            }
+            // The term is asked about the pose the placement would take: facing g with the arm.
+            let asked = asked.lock().unwrap();
+            assert_eq!(asked.len(), records.iter().map(|r| r.scored.len()).sum::<usize>());
+            for b in asked.iter().take(50) {
+                assert_eq!(*b, facing_with_arm([b.x, b.y], [0.0, 0.0], TIAGO_LEFT_ARM_OFFSET_M).unwrap());
+            }
+        }
+    }
+
+    #[test]
+    fn with_the_semantic_term_off_the_picks_are_the_heaviest_shown_candidates() {
+        let x_free = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| x.hypot(y) > 0.3);
+        let config = SamplerConfig { geometric: GeometricTerm::Reachability, semantic: false, ..SamplerConfig::default() };
+        assert_eq!(config.label(), "alpha=sigmoid+reachability+no_semantic");
+        let (mut sampler, _) = reach_sampler(config);
+        sampler.begin_reach(&reach_inputs(&x_free)).unwrap();
+        // The "VLM" always prefers the unreachable side (-x); its picks are not used.
+        let (sets, records, placement) = run(&mut sampler, [0.0, 0.0], &x_free, 5, |s| rank_by(s, |x, _| -x));
+        for (set, record) in sets.iter().zip(&records) {
+            let mut by_weight: Vec<&Candidate> = set.candidates.iter().collect();
+            by_weight.sort_by(|a, b| b.weight.total_cmp(&a.weight).then(a.index.cmp(&b.index)));
+            let want: Vec<u32> = by_weight.iter().take(set.ranking_size as usize).map(|c| c.index).collect();
+            assert_eq!(record.ranked, want, "round {}", set.round);
+            // w_sem = 1 in every round: the weight is R^alpha_t only.
+            for &[x, _, w] in &record.scored {
+                let r: f64 = if x > 0.0 { 1.0 } else { 1e-3 };
+                assert!((w - r.powf(set.alpha.unwrap())).abs() < 1e-12);
+            }
+        }
+        assert!(placed(&placement).pose.x > 0.0, "placed on the reachable side: {:?}", placed(&placement).pose);
+    }
+
+    #[test]
+    fn the_reachability_options_default_off_and_need_their_inputs() {
+        let d = SamplerConfig::default();
+        assert_eq!((d.geometric, d.semantic, d.label()), (GeometricTerm::Distance, true, "alpha=sigmoid".to_string()));
+        assert_eq!(SamplerConfig { geometric: GeometricTerm::Reachability, ..SamplerConfig::fixed_alpha(0.5) }.label(), "alpha=0.5+reachability");
+        let x_free = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| x.hypot(y) > 0.3);
+        let reach = SamplerConfig { geometric: GeometricTerm::Reachability, ..SamplerConfig::default() };
+        // Without a term, or without the step's inputs: typed errors, nothing in flight.
+        let mut bare = Sampler::new(reach.clone()).unwrap();
+        assert!(matches!(bare.begin_reach(&reach_inputs(&x_free)), Err(PlannerError::Reachability(_))));
+        let (mut sampler, _) = reach_sampler(reach.clone());
+        let err = sampler.start([0.0, 0.0], &x_free, 1).unwrap_err();
+        assert!(matches!(&err, PlannerError::Reachability(m) if m.contains("begin_reach")), "{err}");
+        assert_eq!(err.kind(), dataflow_api::messages::planning::PlanningFailureKind::MissingInput);
+        assert!(!sampler.in_flight());
+        // A term that refuses its inputs: the error is the term's.
+        let mut bad = reach_inputs(&x_free);
+        bad.affordance_point = [f64::NAN, 0.0, 0.0];
+        assert_eq!(sampler.begin_reach(&bad), Err(PlannerError::Reachability("g not finite".into())));
+        // Each start needs its own begin_reach.
+        sampler.begin_reach(&reach_inputs(&x_free)).unwrap();
+        sampler.start([0.0, 0.0], &x_free, 1).unwrap();
+        assert!(sampler.start([0.0, 0.0], &x_free, 1).is_err());
+        // The floor's range; YAML names.
+        assert!(matches!(Sampler::new(SamplerConfig { reach_floor: 0.0, ..reach.clone() }), Err(PlannerError::InvalidConfig(_))));
+        let c: SamplerConfig = serde_json::from_value(serde_json::json!({"geometric": "distance_times_reachability", "semantic": false})).unwrap();
+        assert_eq!((c.geometric, c.semantic), (GeometricTerm::DistanceTimesReachability, false));
     }
 
     #[test]
