@@ -37,22 +37,32 @@ pub struct Method {
     /// Row of Table 1, Table 2, or both.
     pub table1: bool,
     pub table2: bool,
-    /// The paper's successes per task (of 20), in [`TASKS`] order, for the reference table.
-    pub paper: [u32; 5],
+    /// Row of the reachability ablation (issue 13: the reachability term with the fixed alphas
+    /// and without the semantic term), a table of ours, not the paper's.
+    pub reach_ablation: bool,
+    /// The paper's successes per task (of 20), in [`TASKS`] order, for the reference table;
+    /// `None` for the methods the paper does not have (issue 13's).
+    pub paper: Option<[u32; 5]>,
 }
 
-/// The methods, in the paper's row order (Table 1, then the rows only in Table 2).
-pub const METHODS: [Method; 10] = [
-    Method { id: "object-center-astar", name: "Object Center + A*", uses_vlm: false, table1: true, table2: false, paper: [20, 9, 8, 5, 5] },
-    Method { id: "object-center-rrtstar", name: "Object Center + RRT*", uses_vlm: false, table1: true, table2: false, paper: [19, 8, 3, 10, 10] },
-    Method { id: "affordance-point-astar", name: "Affordance Point + A*", uses_vlm: true, table1: true, table2: false, paper: [16, 10, 13, 10, 9] },
-    Method { id: "affordance-point-rrtstar", name: "Affordance Point + RRT*", uses_vlm: true, table1: true, table2: false, paper: [18, 10, 10, 11, 12] },
-    Method { id: "pivot-i", name: "PIVOT (I)", uses_vlm: true, table1: true, table2: false, paper: [0, 2, 1, 17, 6] },
-    Method { id: "pivot-m-iaff", name: "PIVOT (M+_local, I_aff)", uses_vlm: true, table1: true, table2: false, paper: [2, 3, 2, 10, 6] },
-    Method { id: "ours", name: "Our method (increasing alpha_t)", uses_vlm: true, table1: true, table2: true, paper: [17, 18, 17, 16, 17] },
-    Method { id: "alpha-0", name: "alpha = 0", uses_vlm: true, table1: false, table2: true, paper: [10, 11, 5, 6, 11] },
-    Method { id: "alpha-0.5", name: "alpha = 0.5", uses_vlm: true, table1: false, table2: true, paper: [18, 14, 14, 15, 15] },
-    Method { id: "alpha-1", name: "alpha = 1", uses_vlm: true, table1: false, table2: true, paper: [20, 14, 18, 12, 16] },
+/// The methods, in the paper's row order (Table 1, then the rows only in Table 2), then ours
+/// beyond the paper (issue 13: "Ours + reachability" in Table 1, its ablation).
+pub const METHODS: [Method; 15] = [
+    Method { id: "object-center-astar", name: "Object Center + A*", uses_vlm: false, table1: true, table2: false, reach_ablation: false, paper: Some([20, 9, 8, 5, 5]) },
+    Method { id: "object-center-rrtstar", name: "Object Center + RRT*", uses_vlm: false, table1: true, table2: false, reach_ablation: false, paper: Some([19, 8, 3, 10, 10]) },
+    Method { id: "affordance-point-astar", name: "Affordance Point + A*", uses_vlm: true, table1: true, table2: false, reach_ablation: false, paper: Some([16, 10, 13, 10, 9]) },
+    Method { id: "affordance-point-rrtstar", name: "Affordance Point + RRT*", uses_vlm: true, table1: true, table2: false, reach_ablation: false, paper: Some([18, 10, 10, 11, 12]) },
+    Method { id: "pivot-i", name: "PIVOT (I)", uses_vlm: true, table1: true, table2: false, reach_ablation: false, paper: Some([0, 2, 1, 17, 6]) },
+    Method { id: "pivot-m-iaff", name: "PIVOT (M+_local, I_aff)", uses_vlm: true, table1: true, table2: false, reach_ablation: false, paper: Some([2, 3, 2, 10, 6]) },
+    Method { id: "ours", name: "Our method (increasing alpha_t)", uses_vlm: true, table1: true, table2: true, reach_ablation: false, paper: Some([17, 18, 17, 16, 17]) },
+    Method { id: "alpha-0", name: "alpha = 0", uses_vlm: true, table1: false, table2: true, reach_ablation: false, paper: Some([10, 11, 5, 6, 11]) },
+    Method { id: "alpha-0.5", name: "alpha = 0.5", uses_vlm: true, table1: false, table2: true, reach_ablation: false, paper: Some([18, 14, 14, 15, 15]) },
+    Method { id: "alpha-1", name: "alpha = 1", uses_vlm: true, table1: false, table2: true, reach_ablation: false, paper: Some([20, 14, 18, 12, 16]) },
+    Method { id: "ours-reach", name: "Ours + reachability", uses_vlm: true, table1: true, table2: false, reach_ablation: true, paper: None },
+    Method { id: "ours-reach-alpha-0", name: "Ours + reachability, alpha = 0", uses_vlm: true, table1: false, table2: false, reach_ablation: true, paper: None },
+    Method { id: "ours-reach-alpha-0.5", name: "Ours + reachability, alpha = 0.5", uses_vlm: true, table1: false, table2: false, reach_ablation: true, paper: None },
+    Method { id: "ours-reach-alpha-1", name: "Ours + reachability, alpha = 1", uses_vlm: true, table1: false, table2: false, reach_ablation: true, paper: None },
+    Method { id: "reach-only", name: "Reachability only (no semantic term)", uses_vlm: true, table1: false, table2: false, reach_ablation: true, paper: None },
 ];
 
 /// The paper's column headers, in [`TASKS`] order.
@@ -96,7 +106,7 @@ impl TasksOptions {
             seed: 0,
             jobs: 2,
             noise_levels: vec![0.0, 1.0, 2.0],
-            sweep_methods: vec!["ours".into(), "pivot-m-iaff".into(), "pivot-i".into()],
+            sweep_methods: vec!["ours".into(), "ours-reach".into(), "pivot-m-iaff".into(), "pivot-i".into()],
             camera: None,
             out_dir,
             from_reports: false,
@@ -559,6 +569,12 @@ fn markdown(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> String {
         md.push_str(&table(o, &t2));
         md.push('\n');
     }
+    let t3 = rows(|m| m.reach_ablation);
+    if !t3.is_empty() {
+        md.push_str("## Reachability ablation: the reachability term with each alpha, and without the semantic term (this simulator; not in the paper)\n\n");
+        md.push_str(&table(o, &t3));
+        md.push('\n');
+    }
     if main.iter().any(|r| skipped(r) > 0) {
         md.push_str(
             "## Leaving the skipped trials out\n\nThe method skips a trial whose three direction votes have no majority, or \
@@ -575,7 +591,7 @@ fn markdown(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> String {
     }
     md.push_str("## The paper's numbers, for reference (their setup, 20 trials per task, a real VLM)\n\n");
     let all_tasks = TasksOptions { tasks: TASKS.iter().map(|t| t.to_string()).collect(), ..o.clone() };
-    let paper: Vec<(String, Vec<(u32, u32)>)> = METHODS.iter().map(|m| (m.name.to_string(), m.paper.iter().map(|&s| (s, 20)).collect())).collect();
+    let paper: Vec<(String, Vec<(u32, u32)>)> = METHODS.iter().filter_map(|m| Some((m.name.to_string(), m.paper?.iter().map(|&s| (s, 20)).collect()))).collect();
     md.push_str(&table(&all_tasks, &paper));
     md.push('\n');
     let swept: Vec<&JobResult> = results.iter().filter(|r| o.sweep_methods.contains(&r.method)).collect();
@@ -649,15 +665,22 @@ mod tests {
             assert_eq!(METHODS.iter().filter(|x| x.id == m.id).count(), 1);
         }
         // The paper's totals, as printed in its tables.
-        let total = |id: &str| METHODS.iter().find(|m| m.id == id).unwrap().paper.iter().sum::<u32>();
+        let total = |id: &str| METHODS.iter().find(|m| m.id == id).unwrap().paper.unwrap().iter().sum::<u32>();
         assert_eq!((total("ours"), total("object-center-astar"), total("alpha-1")), (85, 47, 80));
+        // The paper's ten rows keep its numbers; the rows beyond it have none, and the
+        // reachability rows are in their own table (Ours + reachability in Table 1 too).
+        assert_eq!(METHODS.iter().filter(|m| m.paper.is_some()).count(), 10);
+        for m in METHODS.iter().filter(|m| m.paper.is_none()) {
+            assert!(m.reach_ablation && !m.table2 && m.uses_vlm, "{}", m.id);
+        }
+        assert!(METHODS.iter().any(|m| m.id == "ours-reach" && m.table1));
     }
 
     #[test]
     fn jobs_cover_the_methods_and_the_sweep_without_repeating_the_default_level() {
         let mut o = TasksOptions::new(PathBuf::from("."), PathBuf::from("/tmp/x"));
         let jobs = plan_jobs(&o).unwrap();
-        assert_eq!(jobs.len(), 10 + 3 * 2);
+        assert_eq!(jobs.len(), METHODS.len() + 4 * 2);
         assert!(jobs.iter().any(|j| j.name == "ours@noise2"));
         o.sweep_methods = vec!["object-center-astar".into()];
         assert!(plan_jobs(&o).unwrap_err().to_string().contains("asks no VLM"));

@@ -1,6 +1,11 @@
 //! The `planner` benchmark: one full coarse-to-fine optimisation (T = 4, N = 1000) with an
 //! instant ranker (no VLM time), and A* on a 200 x 200 map. Medians over repeated runs.
 //!
+//! `reach_round_p50_ms` (issue 13): one round of the sampler with the reachability term as
+//! w_geo (`geometric: reachability`), N = 1000 fresh candidates scored by
+//! `dataflow_kinematics::reach_term` on the bench map with heights, two grasps on the object's
+//! handle; the median over every round of several optimisations (budget: 100 ms).
+//!
 //! `optimize_with_render_p50_ms` (the same loop including the Obstacle Map+ rendering of each
 //! round) needs the renderer of `operators/projection`; this crate does not depend on it, so the
 //! field is `null` here and the lead fills it where both crates meet.
@@ -15,7 +20,10 @@ use crate::astar::{Goal, GoalShape, astar};
 use crate::grid::{InflationConfig, NavGrid};
 use crate::navigation::{PlannerSettings, coarse_navigation};
 use crate::rrt_star::{RrtStarConfig, rrt_star};
-use crate::sampler::{Next, Sampler, SamplerConfig};
+use crate::reach::ReachInputs;
+use crate::sampler::{GeometricTerm, Next, Sampler, SamplerConfig};
+use dataflow_api::messages::sensor::Pose3;
+use dataflow_kinematics::reach_term::{ReachTerm, ReachTermConfig};
 
 /// A 10 m x 10 m room at 0.05 m (200 x 200): walls, furniture, the target object at (5, 6).
 pub fn bench_map() -> OccupancyGrid {
@@ -67,6 +75,65 @@ fn median(mut v: Vec<f64>) -> f64 {
 
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
+}
+
+/// The bench map as an obstacle map with heights: furniture 0.85 m (a counter), walls unknown
+/// (NaN: as tall as anything).
+pub fn bench_obstacles(map: &OccupancyGrid) -> OccupancyGrid {
+    let frame = GridFrame::of(map);
+    let heights = (0..frame.len())
+        .map(|i| {
+            let [x, y] = frame.cell_center(frame.cell_at(i));
+            match map.cells[i] {
+                100 if (0.2..9.8).contains(&x) && (0.2..9.8).contains(&y) => 0.85,
+                100 => f32::NAN,
+                _ => 0.0,
+            }
+        })
+        .collect();
+    OccupancyGrid { heights: Some(heights), ..map.clone() }
+}
+
+/// Per-round times (ms) of the sampler with the reachability term: `optimisations` full runs
+/// (T = 4, N = 1000, instant ranker), each round timed alone (drawing, scoring, resampling).
+/// Returns (round times, the term's threads, the step set-up times).
+pub fn reach_rounds(optimisations: u64) -> Result<(Vec<f64>, usize, Vec<f64>), String> {
+    let map = bench_map();
+    let x_free = bench_x_free(&map);
+    let obstacles = bench_obstacles(&map);
+    let g = [5.0, 5.68];
+    // Two grasps on a horizontal handle on the object's front face (y = 5.7), 0.66 m high:
+    // approach (tool z) +y into the face, tool x along the bar (world x).
+    let q = std::f64::consts::FRAC_1_SQRT_2;
+    let grasp = |x: f64| Pose3 { translation: [x, 5.68, 0.66], rotation_xyzw: [-q, 0.0, 0.0, q] };
+    let grasps = [grasp(4.9), grasp(5.1)];
+    let config = SamplerConfig { geometric: GeometricTerm::Reachability, ..SamplerConfig::default() };
+    let term = ReachTerm::new(ReachTermConfig::default()).map_err(|e| e.to_string())?;
+    let threads = term.threads();
+    let mut sampler = Sampler::with_reach(config, Box::new(term)).map_err(|e| e.to_string())?;
+    let (mut rounds, mut setup) = (Vec::new(), Vec::new());
+    for seed in 0..optimisations {
+        let inputs = ReachInputs { obstacles: &obstacles, grasps: &grasps, free_axis_rotation: false, free_yaw: false, object_position: [5.0, 6.0], affordance_point: [g[0], g[1], 0.66], seed };
+        let t = Instant::now();
+        sampler.begin_reach(&inputs).map_err(|e| e.to_string())?;
+        setup.push(ms(t));
+        let t = Instant::now();
+        let mut set = sampler.start(g, &x_free, seed).map_err(|e| e.to_string())?;
+        rounds.push(ms(t));
+        loop {
+            let ranking = instant_ranking(&set);
+            let t = Instant::now();
+            let step = sampler.on_ranking(&ranking).map_err(|e| e.to_string())?;
+            match step.next {
+                Next::Round(s) => {
+                    rounds.push(ms(t));
+                    set = s;
+                }
+                Next::Done(_) => break,
+            }
+        }
+    }
+    Ok((rounds, threads, setup))
 }
 
 /// Runs the benchmark; the JSON goes to `target/bench/planner.json` (written by the caller).
@@ -131,7 +198,19 @@ pub fn bench_planner() -> Result<serde_json::Value, String> {
         rrt_cost = path.cost;
     }
 
-    Ok(serde_json::json!({
+    // Without the robot model (no URDF found) the series says why instead of failing the rest.
+    let reach = match reach_rounds(5) {
+        Ok((rounds, threads, setup)) => serde_json::json!({
+            "reach_round_p50_ms": median(rounds.clone()),
+            "reach_round_max_ms": rounds.iter().copied().fold(0.0, f64::max),
+            "reach_rounds_timed": rounds.len(),
+            "reach_threads": threads,
+            "reach_step_setup_p50_ms": median(setup),
+            "reach_setting": "one sampler round with geometric: reachability (N = 1000 fresh candidates, each scored by IK of 2 grasps + a collision check against the bench map with heights; 3 IK attempts, no time budget), 5 optimisations x 4 rounds, instant ranker",
+        }),
+        Err(e) => serde_json::json!({"reach_round_p50_ms": null, "reach_error": e}),
+    };
+    let mut out = serde_json::json!({
         "benchmark": "planner",
         "optimize_p50_ms": median(optimise.clone()),
         "optimize_runs": runs,
@@ -150,7 +229,11 @@ pub fn bench_planner() -> Result<serde_json::Value, String> {
         "rrt_star_p50_ms": median(rrt_ms),
         "rrt_star_setting": "3000 iterations (its only bound), same map, corner to corner",
         "rrt_star_cost_m": rrt_cost,
-        "targets": {"optimize_p50_ms": 5.0, "optimize_with_render_p50_ms": 20.0},
+        "targets": {"optimize_p50_ms": 5.0, "optimize_with_render_p50_ms": 20.0, "reach_round_p50_ms": 100.0},
         "last_outcome": last_pose,
-    }))
+    });
+    if let (Some(out), serde_json::Value::Object(reach)) = (out.as_object_mut(), reach) {
+        out.extend(reach);
+    }
+    Ok(out)
 }

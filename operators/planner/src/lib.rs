@@ -10,6 +10,9 @@
 //!   `Next::Done(placement)`. [`sampler::SamplerConfig`] holds every parameter, defaults = the
 //!   paper's table; `SamplerConfig::fixed_alpha(a)` gives the ablation variants (a = 0, 0.5, 1).
 //! * [`pivot`]: the PIVOT baselines as the same kind of state machine.
+//! * [`reach`]: the seam of the reachability term (issue 13), [`reach::ReachScorer`]; the
+//!   operator fills it with `dataflow_kinematics::reach_term::ReachTerm` (why this direction:
+//!   the module docs).
 //! * [`astar`], [`rrt_star`], [`navigation`]: grid A* (8-connected, octile heuristic for a cell,
 //!   distance-to-annulus for goal regions; no corner cutting), RRT* (rewiring, seeded, bounded by
 //!   its iteration count only), coarse navigation and the fixed-distance baselines.
@@ -62,6 +65,19 @@
 //!   X_free the nearest of the 3 kept candidates is used and the placement says so
 //!   (`fallback`, with the reason and the rejected point). The pose faces g.
 //! * **Fewer candidates than asked**: the set's `ranking_size` is `min(K or 5, shown)`.
+//! * **Ours + reachability** (issue 13, not the paper's; off by default, so the paper's method
+//!   is unchanged): `geometric: reachability` *replaces* w_geo, the distance window around r*,
+//!   by R(x), the arm's reachability of the base the placement would take at x (facing g with
+//!   the arm): the mean over G_t of `0.5 + 0.5 * margin` for each grasp with a collision-free
+//!   IK solution against the perceived obstacle map, 0 without one. Replaced, not multiplied
+//!   (`distance_times_reachability` is there to compare): r* stands in for "the arm can act
+//!   from here", which R measures per task (the scenes' reference bases are 0.55-0.78 m from
+//!   their targets), and R already falls to 0 beyond the arm's reach. Not measured against
+//!   each other in `dataflow bench tasks` yet. The weight uses `max(R, reach_floor)` (1e-3),
+//!   so a round with no reachable candidate still shows 20. `semantic: false` (the
+//!   reachability-only ablation): w_sem = 1 and each round's picks are the shown candidates
+//!   of highest weight instead of the VLM's. The term is visible in the records through the
+//!   weights: with `alpha: {fixed: 1}` each scored `w` is `max(R, floor)` itself.
 //! * **A ranking that fails validation** (too short, unknown or duplicate index, wrong round)
 //!   leaves the core's optimisation in flight; the operator then fails the placement with the
 //!   typed cause (the VLM ranker owns retries).
@@ -78,6 +94,14 @@
 //! | `x_free` | OccupancyGrid | X_free, world-aligned, 0 = in X_free |
 //! | `ranking` | CandidateRanking (default; matched by optimisation id, empty = failed VLM query) or the `vlm-ranker`'s Ranking (`wiring.ranking_input: vlm_ranking`; matched by step) | the round's picks, best first |
 //! | `camera` | CameraInfo | PIVOT(I) only (`images: rgb`): which candidates are visible in the RGB image |
+//! | `obstacles` | OccupancyGrid with heights | `sampler.geometric` other than `distance` only: the perceived obstacle map (`local_map/obstacles`); one published before the latest X_free is not used |
+//! | `ground_truth` | GroundTruth | the same: G_t of the step (`grasps`, `free_axis_rotation`, `free_yaw`), nothing else; it must be the current trial's |
+//!
+//! With the reachability term the node config has a third part, `reach:`
+//! (`dataflow_kinematics::reach_term::ReachTermConfig`: the URDF, IK attempts, turns, the
+//! quantum, threads), and p_t of the step (the `task` input) is the vertical a `free_yaw`
+//! grasp turns about; a step without grasps (place, throw) is scored with the hand above g.
+//! Its IK restarts are seeded from the optimisation's seed and each base's quantised pose.
 //!
 //! | output | kind | what |
 //! |---|---|---|
