@@ -9,7 +9,8 @@
 //! [`ReachStep::target_point`]). No object models, no reference base, no release poses.
 //!
 //! **The score** of a base: the mean over the grasps of G_t of
-//! `0.5 + 0.5 * margin` for a grasp that has a collision-free IK solution there (margin: the
+//! `0.5 + 0.5 * margin` for a grasp that has a collision-free IK solution there, its transit
+//! from the tucked home free too (checked coarsely, `transit_step_rad`; margin: the
 //! solution's smallest distance to a joint limit, normalised by the joint's range and scaled to
 //! [0, 1]), 0 for one that has none. So a base where every grasp is solved scores at least 0.5,
 //! and among those the ones that leave the arm room to move score higher: the score is not a
@@ -37,7 +38,7 @@ use crate::collision::{CollisionConfig, CollisionModel};
 use crate::ik::{IkConfig, IkSolver, IkTarget, default_tip_from_tool};
 use crate::model::{RobotModel, find_tiago_urdf};
 use crate::scene::{SceneSettings, Situation, World};
-use crate::validator::{pose2_to_iso, pose3_to_iso};
+use crate::validator::{HOME, judge_steps, pose2_to_iso, pose3_to_iso};
 
 /// Settings of the reachability term. Defaults documented per field.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -72,6 +73,12 @@ pub struct ReachTermConfig {
     /// How the obstacle map is read (see [`SceneSettings`]): the cells within
     /// `target_clearance_radius_m` of a grasp are the grasped part's own and are cleared.
     pub scene: SceneSettings,
+    /// The transit from the tucked home ([`HOME`]) to a grasp's solution (not a release's) is checked (the
+    /// robot's self-collision and the map) at joint steps of at most this much, radians; `None`
+    /// checks the solution only. Default 0.25: the validator refuses a reach whose transit
+    /// sweeps the forearm through the torso (most of the collisions left at the bases the
+    /// term preferred without it), and a coarse check finds most of those.
+    pub transit_step_rad: Option<f64>,
 }
 
 impl Default for ReachTermConfig {
@@ -88,6 +95,7 @@ impl Default for ReachTermConfig {
             release_height_m: 0.15,
             contact_tolerance_m: 0.005,
             scene: SceneSettings::default(),
+            transit_step_rad: Some(0.25),
         }
     }
 }
@@ -104,6 +112,7 @@ impl ReachTermConfig {
             ("contact_tolerance_m", self.contact_tolerance_m.is_finite() && (0.0..0.1).contains(&self.contact_tolerance_m)),
             ("ik.max_attempts", self.ik.max_attempts >= 1),
             ("ik.time_budget_us", self.ik.time_budget_us.is_none()),
+            ("transit_step_rad", self.transit_step_rad.is_none_or(|s| positive(s) && s <= 1.0)),
         ];
         if let Some((name, _)) = checks.iter().find(|(_, ok)| !ok) {
             return Err(ReachError::Config(format!("{name} is out of range (see the field's documentation; no time budget: scores must not depend on the machine)")));
@@ -343,12 +352,25 @@ fn score_one(worker: &mut Worker, config: &ReachTermConfig, step: &StepState, mi
     worker.solver.reseed(mix_seed(step.seed, &format!("reach-term/{}/{}/{}", key[0], key[1], key[2])));
     let situation = Situation::default();
     // One grasp's value: its first turn (nearest facing first) with a collision-free solution.
+    // The transit is checked for a grasp only: a release starts from the carry posture the
+    // validator chose after the pick, which the term does not know.
+    let transit = if matches!(step.goal, Goal::Grasps(_)) { config.transit_step_rad } else { None };
     let mut solve = |world_from_tool: &Isometry3<f64>, free_axis_rotation: bool| -> Option<f64> {
         let target = IkTarget { base_from_tool: base_from_world * world_from_tool, free_axis_rotation };
         let sol = worker.solver.solve(&target, mid).ok()?;
         let tool = world_from_base * worker.solver.fk_tool(&sol.q);
         if worker.collision.check_world(&worker.solver.model, &sol.q, &world_from_base, &tool, &step.world, &situation, true).is_some() {
             return None;
+        }
+        if let Some(max_step) = transit {
+            // The steps before the solution itself (checked above).
+            let steps = judge_steps(&HOME, &sol.q, max_step);
+            for q in &steps[..steps.len() - 1] {
+                let tool = world_from_base * worker.solver.fk_tool(q);
+                if worker.collision.check_world(&worker.solver.model, q, &world_from_base, &tool, &step.world, &situation, true).is_some() {
+                    return None;
+                }
+            }
         }
         Some(0.5 + 0.5 * limit_margin(&sol.q, limits))
     };
