@@ -28,6 +28,7 @@
 use std::collections::HashMap;
 use std::path::PathBuf;
 
+use dataflow_api::geometry::wrap_angle;
 use dataflow_api::messages::sensor::{OccupancyGrid, Pose2, Pose3};
 use dataflow_api::messages::sim::JudgeSettings;
 use dataflow_api::operator::mix_seed;
@@ -38,7 +39,7 @@ use crate::collision::{CollisionConfig, CollisionModel};
 use crate::ik::{IkConfig, IkSolver, IkTarget, default_tip_from_tool};
 use crate::model::{RobotModel, find_tiago_urdf};
 use crate::scene::{SceneSettings, Situation, World};
-use crate::validator::{HOME, judge_steps, pose2_to_iso, pose3_to_iso};
+use crate::validator::{HOME, judge_steps, pose2_to_iso, pose3_to_iso, sort_turns_facing, yaw_turns};
 
 /// Settings of the reachability term. Defaults documented per field.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -210,11 +211,6 @@ pub struct ReachStats {
     pub cached: usize,
 }
 
-fn wrap(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    let r = a.rem_euclid(t);
-    if r > std::f64::consts::PI { r - t } else { r }
-}
 
 impl ReachTerm {
     /// Loads the URDF and builds the models.
@@ -273,8 +269,7 @@ impl ReachTerm {
             Goal::Grasps(grasps)
         };
         let turns = if step.free_yaw && matches!(goal, Goal::Grasps(_)) {
-            let n = (360.0 / self.config.yaw_step_deg).round().max(1.0) as usize;
-            (0..n).map(|k| wrap((k as f64 * self.config.yaw_step_deg).to_radians())).collect()
+            yaw_turns(self.config.yaw_step_deg)
         } else {
             vec![0.0]
         };
@@ -293,7 +288,7 @@ impl ReachTerm {
     /// The quantised key of a base pose.
     fn key(&self, p: &Pose2) -> [i64; 3] {
         let (qm, qr) = (self.config.quantum_m, self.config.quantum_rad);
-        [(p.x / qm).round() as i64, (p.y / qm).round() as i64, (wrap(p.yaw) / qr).round() as i64]
+        [(p.x / qm).round() as i64, (p.y / qm).round() as i64, (wrap_angle(p.yaw) / qr).round() as i64]
     }
 
     /// Scores `bases` (each with the yaw the placement would take there), in [0, 1], in order.
@@ -393,13 +388,8 @@ fn score_one(worker: &mut Worker, config: &ReachTermConfig, step: &StepState, mi
             let mut total = 0.0;
             for grasp in grasps {
                 let mut turns = step.turns.clone();
-                // Nearest to facing the base first (the validator's order): the approach's
-                // heading turned by the yaw against the bearing from the base to the axis.
-                let a = grasp.rotation * Vector3::z();
-                if turns.len() > 1 && a.x.hypot(a.y) > 1e-3 {
-                    let heading = a.y.atan2(a.x);
-                    turns.sort_by(|u, v| wrap(heading + u - bearing).abs().total_cmp(&wrap(heading + v - bearing).abs()));
-                }
+                // Nearest to facing the base first, the validator's order.
+                sort_turns_facing(&mut turns, &(grasp.rotation * Vector3::z()), bearing);
                 total += turns
                     .iter()
                     .take(config.max_turns as usize)

@@ -31,6 +31,7 @@
 
 use std::path::PathBuf;
 
+use dataflow_api::geometry::wrap_angle;
 use dataflow_api::messages::kinematics::{HeldObject, ValidationFailure, ValidationFailureKind, ValidationRequest, ValidationResult};
 use dataflow_api::messages::sensor::{OccupancyGrid, Pose2, Pose3};
 use dataflow_api::messages::sim::{ArmTrajectory, ArmWaypoint, GripperAction};
@@ -264,10 +265,22 @@ fn turn_about_vertical(x: f64, y: f64, yaw: f64) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::from(c - r * c), r)
 }
 
-fn wrap(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    let r = a.rem_euclid(t);
-    if r > std::f64::consts::PI { r - t } else { r }
+
+/// The turns about the vertical a free-yaw step may take: every `step_deg`, all round, in
+/// (-pi, pi], starting at 0.
+pub fn yaw_turns(step_deg: f64) -> Vec<f64> {
+    let n = (360.0 / step_deg).round().max(1.0) as usize;
+    (0..n).map(|k| wrap_angle((k as f64 * step_deg).to_radians())).collect()
+}
+
+/// Orders `turns` nearest to facing the robot first: the approach's heading turned by the yaw
+/// against `bearing` (from the base to the vertical the step turns about). Stable, so ties keep
+/// their order; a vertical approach has no heading and leaves the order as it is.
+pub fn sort_turns_facing(turns: &mut [f64], approach: &Vector3<f64>, bearing: f64) {
+    if approach.x.hypot(approach.y) > 1e-3 {
+        let heading = approach.y.atan2(approach.x);
+        turns.sort_by(|a, b| wrap_angle(heading + a - bearing).abs().total_cmp(&wrap_angle(heading + b - bearing).abs()));
+    }
 }
 
 /// Joint-space steps the judge takes from `a` to `b` (its rule: the largest joint change in
@@ -469,18 +482,12 @@ impl Validator {
         let axis = if let Some(at) = p.release.get(1) { [at.translation.x, at.translation.y] } else { [p.object_pose.translation.x, p.object_pose.translation.y] };
         let mut yaws = vec![0.0];
         if req.step.free_yaw {
-            let n = (360.0 / c.yaw_step_deg).round().max(1.0) as usize;
-            yaws = (0..n).map(|k| wrap((k as f64 * c.yaw_step_deg).to_radians())).collect();
-            // Nearest to facing the robot first: the first key pose's approach (horizontal)
-            // turned by the yaw, against the bearing from the base to the axis.
+            yaws = yaw_turns(c.yaw_step_deg);
+            // Nearest to facing the robot first, by the first key pose's approach.
             let first = p.grasps.first().copied().or_else(|| p.release.first().zip(p.object_from_tool).map(|(r, oft)| r * oft));
             if let Some(first) = first {
-                let z = first.rotation * Vector3::z();
-                let heading = z.y.atan2(z.x);
                 let bearing = (axis[1] - p.world_from_base.translation.y).atan2(axis[0] - p.world_from_base.translation.x);
-                if z.x.hypot(z.y) > 1e-3 {
-                    yaws.sort_by(|a, b| wrap(heading + a - bearing).abs().total_cmp(&wrap(heading + b - bearing).abs()));
-                }
+                sort_turns_facing(&mut yaws, &(first.rotation * Vector3::z()), bearing);
             }
         }
         let mut out = Vec::new();

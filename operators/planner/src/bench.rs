@@ -113,7 +113,7 @@ pub fn reach_rounds(optimisations: u64) -> Result<(Vec<f64>, usize, Vec<f64>), S
     let mut sampler = Sampler::with_reach(config, Box::new(term)).map_err(|e| e.to_string())?;
     let (mut rounds, mut setup) = (Vec::new(), Vec::new());
     for seed in 0..optimisations {
-        let inputs = ReachInputs { obstacles: &obstacles, grasps: &grasps, free_axis_rotation: false, free_yaw: false, object_position: [5.0, 6.0], affordance_point: [g[0], g[1], 0.66], seed };
+        let inputs = ReachInputs { obstacles: &obstacles, grasps: &grasps, free_axis_rotation: false, free_yaw: false, yaw_axis: [5.0, 6.0], target_point: [g[0], g[1], 0.66], seed };
         let t = Instant::now();
         sampler.begin_reach(&inputs).map_err(|e| e.to_string())?;
         setup.push(ms(t));

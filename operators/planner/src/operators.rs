@@ -18,7 +18,7 @@ use crate::navigation::{PlannerSettings, coarse_navigation, fixed_distance_place
 use crate::pivot::{Pivot, PivotConfig};
 use crate::reach::{ReachInputs, ReachScorer};
 use crate::sampler::{Next, Sampler, SamplerConfig, Step};
-use dataflow_kinematics::reach_term::{ReachStep, ReachTerm, ReachTermConfig};
+use dataflow_kinematics::reach_term::{ReachTerm, ReachTermConfig};
 
 // ---------------------------------------------------------------- shared input handling
 
@@ -230,17 +230,8 @@ pub struct SamplerNodeConfig {
 
 /// The kinematics crate's term behind the planner's seam (see [`crate::reach`]).
 impl ReachScorer for ReachTerm {
-    fn begin_step(&mut self, i: &ReachInputs<'_>) -> Result<(), String> {
-        let step = ReachStep {
-            obstacles: i.obstacles,
-            grasps: i.grasps,
-            free_axis_rotation: i.free_axis_rotation,
-            free_yaw: i.free_yaw,
-            yaw_axis: i.object_position,
-            target_point: i.affordance_point,
-            seed: i.seed,
-        };
-        ReachTerm::begin_step(self, &step).map_err(|e| e.to_string())
+    fn begin_step(&mut self, step: &ReachInputs<'_>) -> Result<(), String> {
+        ReachTerm::begin_step(self, step).map_err(|e| e.to_string())
     }
     fn scores(&mut self, bases: &[Pose2]) -> Result<Vec<f64>, String> {
         ReachTerm::scores(self, bases).map_err(|e| e.to_string())
@@ -359,8 +350,8 @@ impl<C: LoopCore> LoopOperator<C> {
             grasps: &truth.grasps,
             free_axis_rotation: truth.free_axis_rotation,
             free_yaw: truth.free_yaw,
-            object_position,
-            affordance_point: [g[0], g[1], z],
+            yaw_axis: object_position,
+            target_point: [g[0], g[1], z],
             seed: mix_seed(seed, "reachability"),
         };
         self.core.begin_reach(&inputs).map_err(|e| e.to_failure())

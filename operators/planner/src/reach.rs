@@ -8,25 +8,10 @@
 //! injects the real term (`dataflow_kinematics::reach_term::ReachTerm`, adapted in
 //! [`crate::operators`]): so `dataflow-planner` depends on `dataflow-kinematics`, one way.
 
-use dataflow_api::messages::sensor::{OccupancyGrid, Pose2, Pose3};
-
-/// What the term may use of one step: the inputs every method is given (see
-/// `dataflow_kinematics::reach_term` for how each is used).
-#[derive(Debug, Clone, Copy)]
-pub struct ReachInputs<'a> {
-    /// The perceived obstacle map with heights (`local_map/obstacles`).
-    pub obstacles: &'a OccupancyGrid,
-    /// G_t (`StepTruth::grasps`; empty on a place or throw step).
-    pub grasps: &'a [Pose3],
-    pub free_axis_rotation: bool,
-    pub free_yaw: bool,
-    /// p_t, the step's object position (`Task`): the vertical a free-yaw grasp turns about.
-    pub object_position: [f64; 2],
-    /// g with its height (the VLM's `PointChoice`): a step without grasps is scored above it.
-    pub affordance_point: [f64; 3],
-    /// The step's seed (the optimisation's).
-    pub seed: u64,
-}
+use dataflow_api::messages::sensor::Pose2;
+/// What the term may use of one step: the inputs every method is given. One struct for the
+/// seam and the term (`dataflow_kinematics::reach_term` says how each field is used).
+pub use dataflow_kinematics::reach_term::ReachStep as ReachInputs;
 
 /// The reachability term of candidate bases.
 pub trait ReachScorer: Send {

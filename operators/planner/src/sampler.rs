@@ -239,11 +239,12 @@ pub fn combined_ln_weight(alpha: f64, ln_geo: f64, ln_sem: f64) -> f64 {
 /// `ln w_geo` of a candidate at distance `d_g` from g with reachability `reach` (`None` when
 /// the term is the paper's distance window).
 pub fn ln_geometric(c: &SamplerConfig, d_g: f64, reach: Option<f64>) -> f64 {
+    let ln_distance = || ln_phi_window(d_g, c.r_star, c.sigma_g, c.delta);
     let ln_reach = || reach.unwrap_or(0.0).max(c.reach_floor).ln();
     match c.geometric {
-        GeometricTerm::Distance => ln_phi_window(d_g, c.r_star, c.sigma_g, c.delta),
+        GeometricTerm::Distance => ln_distance(),
         GeometricTerm::Reachability => ln_reach(),
-        GeometricTerm::DistanceTimesReachability => ln_phi_window(d_g, c.r_star, c.sigma_g, c.delta) + ln_reach(),
+        GeometricTerm::DistanceTimesReachability => ln_distance() + ln_reach(),
     }
 }
 
@@ -787,7 +788,7 @@ mod tests {
 
     impl ReachScorer for HalfPlane {
         fn begin_step(&mut self, inputs: &ReachInputs<'_>) -> Result<(), String> {
-            if inputs.grasps.is_empty() && !inputs.affordance_point.iter().all(|v| v.is_finite()) {
+            if inputs.grasps.is_empty() && !inputs.target_point.iter().all(|v| v.is_finite()) {
                 return Err("g not finite".into());
             }
             self.begun += 1;
@@ -800,7 +801,7 @@ mod tests {
     }
 
     fn reach_inputs(grid: &OccupancyGrid) -> ReachInputs<'_> {
-        ReachInputs { obstacles: grid, grasps: &[], free_axis_rotation: false, free_yaw: false, object_position: [0.0, 0.0], affordance_point: [0.0, 0.0, 0.8], seed: 1 }
+        ReachInputs { obstacles: grid, grasps: &[], free_axis_rotation: false, free_yaw: false, yaw_axis: [0.0, 0.0], target_point: [0.0, 0.0, 0.8], seed: 1 }
     }
 
     fn reach_sampler(config: SamplerConfig) -> (Sampler, std::sync::Arc<std::sync::Mutex<Vec<Pose2>>>) {
@@ -896,7 +897,7 @@ mod tests {
         assert!(!sampler.in_flight());
         // A term that refuses its inputs: the error is the term's.
         let mut bad = reach_inputs(&x_free);
-        bad.affordance_point = [f64::NAN, 0.0, 0.0];
+        bad.target_point = [f64::NAN, 0.0, 0.0];
         assert_eq!(sampler.begin_reach(&bad), Err(PlannerError::Reachability("g not finite".into())));
         // Each start needs its own begin_reach.
         sampler.begin_reach(&reach_inputs(&x_free)).unwrap();
