@@ -115,7 +115,7 @@ pub struct TasksArgs {
     /// tasks: the first trial index.
     #[arg(long, default_value_t = 0)]
     first_trial: u32,
-    /// tasks: methods (graphs/<id>.yml), comma-separated; default all ten.
+    /// tasks: methods (graphs/<id>.yml), comma-separated; default all of them.
     #[arg(long, value_delimiter = ',')]
     methods: Vec<String>,
     /// tasks: tasks, comma-separated; default all five.
@@ -127,11 +127,12 @@ pub struct TasksArgs {
     /// tasks: graph runs at once.
     #[arg(long, default_value_t = 2)]
     jobs: usize,
-    /// tasks: noise scales of the simulated VLM for the sweep (1 = its defaults).
-    #[arg(long, value_delimiter = ',', default_values_t = [0.0, 1.0, 2.0])]
+    /// tasks: noise scales of the simulated VLM for the sweep (1 = its defaults); default 0,1,2.
+    #[arg(long, value_delimiter = ',')]
     noise_levels: Vec<f64>,
-    /// tasks: methods swept over the noise levels; `none` for no sweep.
-    #[arg(long, value_delimiter = ',', default_values_t = ["ours".to_string(), "pivot-m-iaff".to_string(), "pivot-i".to_string()])]
+    /// tasks: methods swept over the noise levels; `none` for no sweep; default ours, ours-reach,
+    /// pivot-m-iaff, pivot-i. (The defaults live in `TasksOptions::new`, the one place for them.)
+    #[arg(long, value_delimiter = ',')]
     sweep_methods: Vec<String>,
     /// tasks: camera size WxH for every run (default: the graphs' 1280x720).
     #[arg(long)]
@@ -160,9 +161,15 @@ impl TasksArgs {
         }
         o.seed = self.seed;
         o.jobs = self.jobs;
-        o.noise_levels = self.noise_levels.clone();
+        if !self.noise_levels.is_empty() {
+            o.noise_levels = self.noise_levels.clone();
+        }
         o.from_reports = self.from_reports;
-        o.sweep_methods = if self.sweep_methods == ["none"] { vec![] } else { self.sweep_methods.clone() };
+        if self.sweep_methods == ["none"] {
+            o.sweep_methods.clear();
+        } else if !self.sweep_methods.is_empty() {
+            o.sweep_methods = self.sweep_methods.clone();
+        }
         o.camera = match &self.camera {
             None => None,
             Some(c) => {
@@ -379,5 +386,29 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
             bench::transport_peer(&mode, &id, &endpoint, frames)?;
             Ok(0)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tasks_options(args: &[&str]) -> crate::bench_tasks::TasksOptions {
+        let cli = Cli::try_parse_from(["dataflow", "bench", "tasks"].iter().chain(args)).unwrap();
+        let Cmd::Bench { tasks, .. } = cli.command else { panic!("not bench") };
+        tasks.options().unwrap()
+    }
+
+    #[test]
+    fn bench_tasks_flags_default_to_the_library_defaults_and_override_them() {
+        let library = crate::bench_tasks::TasksOptions::new(".".into(), bench::out_dir());
+        let o = tasks_options(&[]);
+        assert_eq!(o.sweep_methods, library.sweep_methods);
+        assert!(o.sweep_methods.iter().any(|m| m == "ours-reach"), "{:?}", o.sweep_methods);
+        assert_eq!(o.noise_levels, library.noise_levels);
+        assert_eq!(o.methods, library.methods);
+        assert!(tasks_options(&["--sweep-methods", "none"]).sweep_methods.is_empty());
+        assert_eq!(tasks_options(&["--sweep-methods", "ours", "--noise-levels", "0,1"]).sweep_methods, ["ours"]);
+        assert_eq!(tasks_options(&["--noise-levels", "0,1"]).noise_levels, [0.0, 1.0]);
     }
 }
