@@ -218,6 +218,7 @@ impl Pivot {
             drawn: r.drawn,
             accepted: r.set.candidates.len() as u32,
             scored: r.set.candidates.iter().map(|c| [c.x, c.y, c.weight]).collect(),
+            reach: Vec::new(),
             candidates: r.set.candidates.clone(),
             ranked: ranking.ranked.clone(),
             backend: ranking.backend.clone(),

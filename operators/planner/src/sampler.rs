@@ -415,6 +415,8 @@ struct Running {
     set: CandidateSet,
     drawn: u64,
     scored: Vec<[f64; 3]>,
+    /// R(x) of each `scored` candidate (empty without the reachability term).
+    reach: Vec<f64>,
 }
 
 /// The coarse-to-fine sampler (Algorithm 1) as a state machine.
@@ -506,6 +508,7 @@ impl Sampler {
             set: unstarted_set(optimisation, PlacementMethod::CoarseToFine, &self.label, self.config.rounds, self.config.images, g, self.config.sigma_sample),
             drawn: 0,
             scored: Vec::new(),
+            reach: Vec::new(),
         };
         self.run_round(&mut running, 1)?;
         let set = running.set.clone();
@@ -569,6 +572,7 @@ impl Sampler {
         let final_round = round == c.rounds;
         let wanted = if final_round { c.final_top } else { c.top_k };
         r.scored = draws.points.iter().zip(&ln_w).map(|(p, lw)| [p[0], p[1], lw.exp()]).collect();
+        r.reach = reach.unwrap_or_default();
         r.drawn = draws.drawn;
         r.set.round = round;
         r.set.final_round = final_round;
@@ -613,6 +617,7 @@ impl Sampler {
             drawn: r.drawn,
             accepted: r.scored.len() as u32,
             scored: std::mem::take(&mut r.scored),
+            reach: std::mem::take(&mut r.reach),
             candidates: r.set.candidates.clone(),
             ranked,
             backend: ranking.backend.clone(),
@@ -834,6 +839,11 @@ mod tests {
             sampler.begin_reach(&reach_inputs(&x_free)).unwrap();
             let (sets, records, _) = run(&mut sampler, [0.0, 0.0], &x_free, 3, |s| rank_by(s, |x, y| x + y));
             for record in &records {
+                // The record carries R(x) of each scored candidate, for the heat maps.
+                assert_eq!(record.reach.len(), record.scored.len());
+                for (s, r) in record.scored.iter().zip(&record.reach) {
+                    assert_eq!(*r, if s[0] > 0.0 { 1.0 } else { 0.0 });
+                }
                 for &[x, _, w] in &record.scored {
                     let r = if x > 0.0 { 1.0 } else { 1e-3 };
                     let expected = want.unwrap_or(r);
@@ -1005,6 +1015,10 @@ mod tests {
         };
         assert_eq!(go(11), go(11));
         assert_ne!(placed(&go(11)).pose, placed(&go(12)).pose);
+        // The paper's method has no reachability term: its records carry no R(x).
+        let mut s = Sampler::new(SamplerConfig::default()).unwrap();
+        let (_, records, _) = run(&mut s, [0.25, 0.0], &x_free, 11, |s| rank_by(s, |x, y| x + 0.3 * y));
+        assert!(records.iter().all(|r| r.reach.is_empty() && !r.scored.is_empty()));
     }
 
     #[test]

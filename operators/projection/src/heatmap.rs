@@ -4,6 +4,12 @@
 //! grid's cells, lightly blurred, and colour-mapped; over it the candidates shown to the VLM,
 //! the VLM's top picks with their rank, g and the semantic centre, and a title line.
 //!
+//! When the record carries the reachability term (`RoundRecord::reach`, Ours + reachability), a
+//! second panel of the same crop is drawn to the right: per cell the largest R(x) of the
+//! candidates in it, on the fixed scale 0 -> 1 (not normalised: R is a fraction of the grasp set
+//! the arm can execute, comparable across rounds and images), with the same markers, so the
+//! reader sees where the arm can act and how the distribution on the left follows it.
+//!
 //! * [`render_round_heatmap`]: the pure core (one [`RoundRecord`] + X_free -> [`Canvas`]).
 //! * [`RoundHeatmapOp`]: the `round-heatmap` operator (registered in [`crate::operators`]).
 //!
@@ -88,12 +94,14 @@ impl HeatmapStyle {
     }
 }
 
-/// The crop's pixel <-> world mapping (world-aligned, +y up).
+/// The crop's pixel <-> world mapping (world-aligned, +y up) of the first panel.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CropView {
     /// World x, y of the crop's top-left corner.
     pub top_left: [f64; 2],
     pub pixels_per_m: f64,
+    /// Columns left of the panel (0 for the distribution, the panel's start for reachability).
+    pub x_offset: f64,
     /// Rows above the map (the title band).
     pub y_offset: f64,
 }
@@ -103,18 +111,24 @@ impl CropView {
         CropView {
             top_left: [g[0] - style.crop_radius_m, g[1] + style.crop_radius_m],
             pixels_per_m: style.size_px as f64 / (2.0 * style.crop_radius_m),
+            x_offset: 0.0,
             y_offset: style.title_height() as f64,
         }
     }
 
+    /// The same crop drawn `columns` further right (the second panel).
+    pub fn shifted(self, columns: u32) -> CropView {
+        CropView { x_offset: self.x_offset + columns as f64, ..self }
+    }
+
     /// Continuous canvas coordinates of a world point.
     pub fn pixel_of_world(&self, p: [f64; 2]) -> [f64; 2] {
-        [(p[0] - self.top_left[0]) * self.pixels_per_m, (self.top_left[1] - p[1]) * self.pixels_per_m + self.y_offset]
+        [(p[0] - self.top_left[0]) * self.pixels_per_m + self.x_offset, (self.top_left[1] - p[1]) * self.pixels_per_m + self.y_offset]
     }
 
     /// World point at continuous canvas coordinates.
     pub fn world_of_pixel(&self, uv: [f64; 2]) -> [f64; 2] {
-        [self.top_left[0] + uv[0] / self.pixels_per_m, self.top_left[1] - (uv[1] - self.y_offset) / self.pixels_per_m]
+        [self.top_left[0] + (uv[0] - self.x_offset) / self.pixels_per_m, self.top_left[1] - (uv[1] - self.y_offset) / self.pixels_per_m]
     }
 }
 
@@ -169,6 +183,18 @@ pub fn check_record(record: &RoundRecord) -> Result<(), ProjectionError> {
         }
         if s[2] < 0.0 {
             return Err(ProjectionError::InvalidRoundRecord(format!("scored entry {i} has a negative weight w(x) = {}", s[2])));
+        }
+    }
+    if !record.reach.is_empty() {
+        if record.reach.len() != record.scored.len() {
+            return Err(ProjectionError::InvalidRoundRecord(format!(
+                "reach has {} values for {} scored candidates (one per candidate, or none)",
+                record.reach.len(),
+                record.scored.len()
+            )));
+        }
+        if let Some((i, v)) = record.reach.iter().enumerate().find(|(_, v)| !(0.0..=1.0).contains(*v)) {
+            return Err(ProjectionError::InvalidRoundRecord(format!("reach[{i}] = {v} is not a reachability score in [0, 1]")));
         }
     }
     // Weights are finite and >= 0 here, so the sum is 0 exactly when every weight is.
@@ -281,6 +307,26 @@ fn density_alpha(t: f64) -> f32 {
 /// Width of the colour bar at the right of the title band, pixels.
 const COLOUR_BAR_PX: u32 = 80;
 
+/// White columns between the distribution and the reachability panel.
+pub const PANEL_GAP_PX: u32 = 8;
+
+/// Title of the reachability panel.
+pub const REACH_TITLE: &str = "REACHABILITY R(X), 0 TO 1";
+
+/// The largest R(x) of the candidates in each cell of the crop (`None`: no candidate there).
+pub fn cell_reach(frame: &GridFrame, scored: &[[f64; 3]], reach: &[f64], density: &CellDensity) -> Vec<Option<f64>> {
+    let mut best: Vec<Option<f64>> = vec![None; density.cols * density.rows];
+    for (s, &r) in scored.iter().zip(reach) {
+        let (c, row) = frame.cell_coords(s[0], s[1]);
+        let (dc, dr) = (c - density.col0, row - density.row0);
+        if dc >= 0 && dr >= 0 && (dc as usize) < density.cols && (dr as usize) < density.rows {
+            let slot = &mut best[dr as usize * density.cols + dc as usize];
+            *slot = Some(slot.map_or(r, |b: f64| b.max(r)));
+        }
+    }
+    best
+}
+
 /// Renders the heat map of one round on the X_free grid.
 pub fn render_round_heatmap(x_free: &OccupancyGrid, record: &RoundRecord, style: &HeatmapStyle) -> Result<Canvas, ProjectionError> {
     style.validate()?;
@@ -305,13 +351,50 @@ pub fn render_round_heatmap(x_free: &OccupancyGrid, record: &RoundRecord, style:
     let density = cell_density(&frame, &record.scored, g, style)?;
     let peak = density.max();
     let view = CropView::new(g, style);
-    let width = style.size_px;
+    let panel = style.size_px;
+    let reach_panel = (!record.reach.is_empty()).then(|| view.shifted(panel + PANEL_GAP_PX));
+    let width = if reach_panel.is_some() { 2 * panel + PANEL_GAP_PX } else { panel };
     let height = style.size_px + style.title_height();
     let mut canvas = Canvas::new(width, height, TITLE_BAND);
 
-    // Map and density, per pixel centre.
-    for v in style.title_height()..height {
-        for u in 0..width {
+    // The distribution: relative density over the map, per pixel centre.
+    draw_map(&mut canvas, x_free, &frame, &view, style, |c, r| {
+        let m = density.at(c, r);
+        (peak > 0.0 && m > 0.0).then(|| (viridis(m / peak), density_alpha(m / peak)))
+    });
+    draw_markers(&mut canvas, record, &view)?;
+    let title = title_of(record);
+    draw_title_band(&mut canvas, &title, 0, panel, style);
+
+    // The reachability term: the best R(x) per cell, opaque, on the absolute scale.
+    if let Some(reach_view) = reach_panel {
+        let best = cell_reach(&frame, &record.scored, &record.reach, &density);
+        draw_map(&mut canvas, x_free, &frame, &reach_view, style, |c, r| {
+            let (dc, dr) = (c - density.col0, r - density.row0);
+            if dc < 0 || dr < 0 || dc as usize >= density.cols || dr as usize >= density.rows {
+                return None;
+            }
+            best[dr as usize * density.cols + dc as usize].map(|v| (viridis(v), 1.0))
+        });
+        draw_markers(&mut canvas, record, &reach_view)?;
+        draw_title_band(&mut canvas, REACH_TITLE, panel + PANEL_GAP_PX, panel, style);
+    }
+    Ok(canvas)
+}
+
+/// One panel's map (X_free, not free, unknown) with `layer(col, row)`'s colour and opacity
+/// blended over each pixel centre's cell.
+fn draw_map(
+    canvas: &mut Canvas,
+    x_free: &OccupancyGrid,
+    frame: &GridFrame,
+    view: &CropView,
+    style: &HeatmapStyle,
+    layer: impl Fn(i64, i64) -> Option<(Rgb, f32)>,
+) {
+    let u0 = view.x_offset as u32;
+    for v in style.title_height()..style.title_height() + style.size_px {
+        for u in u0..u0 + style.size_px {
             let p = view.world_of_pixel([u as f64 + 0.5, v as f64 + 0.5]);
             let base = match frame.cell_of(p[0], p[1]) {
                 Some(cell) => match x_free.cells[frame.index(cell)] {
@@ -322,17 +405,16 @@ pub fn render_round_heatmap(x_free: &OccupancyGrid, record: &RoundRecord, style:
                 None => UNKNOWN,
             };
             canvas.blend(u as i64, v as i64, base, 1.0);
-            if peak > 0.0 {
-                let (c, r) = frame.cell_coords(p[0], p[1]);
-                let m = density.at(c, r);
-                if m > 0.0 {
-                    let t = m / peak;
-                    canvas.blend(u as i64, v as i64, viridis(t), density_alpha(t));
-                }
+            let (c, r) = frame.cell_coords(p[0], p[1]);
+            if let Some((colour, alpha)) = layer(c, r) {
+                canvas.blend(u as i64, v as i64, colour, alpha);
             }
         }
     }
+}
 
+/// The semantic centre, the shown candidates, the VLM's top picks and g on one panel.
+fn draw_markers(canvas: &mut Canvas, record: &RoundRecord, view: &CropView) -> Result<(), ProjectionError> {
     // The semantic centre (diamond) under the candidates, g (cross) over them.
     if let Some(mu) = record.semantic_centre_after.or(record.semantic_centre_before) {
         let q = view.pixel_of_world(mu);
@@ -349,34 +431,34 @@ pub fn render_round_heatmap(x_free: &OccupancyGrid, record: &RoundRecord, style:
     for (rank, index) in record.ranked.iter().take(RANKED_SHOWN).enumerate().rev() {
         let Some(c) = record.candidates.iter().find(|c| c.index == *index) else { continue };
         let q = view.pixel_of_world([c.x, c.y]);
-        ring(&mut canvas, q[0], q[1], 6.0, 9.0, RANK_RING);
+        ring(canvas, q[0], q[1], 6.0, 9.0, RANK_RING);
         canvas.label(&(rank + 1).to_string(), q[0] + 13.0, q[1] - 13.0, 1, RANK_RING)?;
     }
-
-    let q = view.pixel_of_world(g);
+    let q = view.pixel_of_world(record.affordance_point);
     for (w, colour) in [(5.0, WHITE), (2.0, BLACK)] {
         let arm = 9.0 + (w - 2.0) / 2.0;
         canvas.thick_line([q[0] - arm, q[1] - arm], [q[0] + arm, q[1] + arm], w, colour, false);
         canvas.thick_line([q[0] - arm, q[1] + arm], [q[0] + arm, q[1] - arm], w, colour, false);
     }
+    Ok(())
+}
 
-    // The title, over the band (drawn last so no marker covers it).
-    let title = title_of(record);
-    let scale = if title_width(&title, 2) + 8 <= width { 2 } else { 1 };
+/// A panel's title over the band from column `x0`, `panel` wide (drawn after the map so no marker
+/// covers it), and the colour bar (0 -> 1 left to right) at its right where the title leaves room.
+fn draw_title_band(canvas: &mut Canvas, title: &str, x0: u32, panel: u32, style: &HeatmapStyle) {
+    let scale = if title_width(title, 2) + 8 <= panel { 2 } else { 1 };
     let y0 = ((style.title_height() - font::GLYPH_HEIGHT * scale) / 2) as i64;
-    draw_title(&mut canvas, &title, 4, y0, scale);
-    // The colour bar (relative density 0 -> peak, left to right) where the title leaves room.
-    let bar_x0 = width.saturating_sub(COLOUR_BAR_PX + 6);
-    if 4 + title_width(&title, scale) + 8 <= bar_x0 {
+    draw_title(canvas, title, x0 as i64 + 4, y0, scale);
+    let bar_x0 = panel.saturating_sub(COLOUR_BAR_PX + 6);
+    if 4 + title_width(title, scale) + 8 <= bar_x0 {
         let (bar_y0, bar_y1) = (6i64, style.title_height() as i64 - 6);
         for i in 0..COLOUR_BAR_PX {
             let colour = viridis(i as f64 / (COLOUR_BAR_PX - 1) as f64);
             for y in bar_y0..bar_y1 {
-                canvas.blend((bar_x0 + i) as i64, y, colour, 1.0);
+                canvas.blend((x0 + bar_x0 + i) as i64, y, colour, 1.0);
             }
         }
     }
-    Ok(canvas)
 }
 
 /// "<LABEL> ROUND r/R ALPHA=a SIGMA_S=s" (values with 2 decimals, "-" when absent).
@@ -633,6 +715,7 @@ mod tests {
             drawn: 1200,
             accepted: scored.len() as u32,
             scored,
+            reach: Vec::new(),
             candidates,
             ranked: vec![3, 1, 6, 8, 2],
             backend: Some("simulated".into()),
@@ -691,6 +774,65 @@ mod tests {
         // The density itself sums to the mass inside the crop (here all of it).
         let d = cell_density(&GridFrame::of(&grid), &record().scored, [0.5, 0.0], &HeatmapStyle::default()).unwrap();
         assert!((d.mass.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+    }
+
+    /// The synthetic round with a reachability term: R(x) = 1 left of x = -0.6, 0 right of it
+    /// (a step, so each cell's colour is known exactly).
+    fn reach_record() -> RoundRecord {
+        let mut r = record();
+        r.reach = r.scored.iter().map(|s| if s[0] < -0.6 { 1.0 } else { 0.0 }).collect();
+        r
+    }
+
+    #[test]
+    fn the_reach_panel_shows_each_cells_best_r_on_the_absolute_scale() {
+        let grid = x_free();
+        let style = HeatmapStyle::default();
+        let r = reach_record();
+        let canvas = render_round_heatmap(&grid, &r, &style).unwrap();
+        assert_eq!((canvas.width, canvas.height), (2 * 400 + PANEL_GAP_PX, 400 + style.title_height()));
+        // The left panel is the distribution alone, pixel for pixel.
+        let alone = render_round_heatmap(&grid, &record(), &style).unwrap();
+        for y in 0..alone.height {
+            for x in 0..alone.width {
+                assert_eq!(canvas.get(x, y), alone.get(x, y), "left panel pixel ({x}, {y})");
+            }
+        }
+        // The right panel: R = 1 cells are viridis(1), R = 0 cells viridis(0), cells without a
+        // candidate the plain map; markers at the same world points.
+        let right = CropView::new(r.affordance_point, &style).shifted(400 + PANEL_GAP_PX);
+        let frame = GridFrame::of(&grid);
+        let at = |p: [f64; 2]| {
+            let q = right.pixel_of_world(p);
+            canvas.get(q[0] as u32, q[1] as u32)
+        };
+        let centre_of_cell_with = |pred: &dyn Fn(&[f64; 3]) -> bool| {
+            // A scored point alone in its cell's neighbourhood of markers: the cell centre.
+            let s = r.scored.iter().find(|s| pred(s) && (s[1] - 0.2).abs() > 0.35 && (s[0] + 0.35).abs() > 0.35).unwrap();
+            frame.cell_center(frame.cell_of(s[0], s[1]).unwrap())
+        };
+        assert_eq!(at(centre_of_cell_with(&|s| s[0] < -0.9)), viridis(1.0));
+        assert_eq!(at(centre_of_cell_with(&|s| s[0] > -0.3)), viridis(0.0));
+        assert_eq!(at([0.9, -0.3]), NOT_FREE, "the cabinet");
+        assert_eq!(at([-1.9, 2.0]), UNKNOWN);
+        assert_eq!(at([-0.35, 0.2]), WHITE, "candidate 3's dot");
+        // The best R of a cell wins: one point at R = 0.2 and one at R = 0.9 in the same cell.
+        let mut two = record();
+        two.scored = vec![[-1.0, -1.0, 1.0], [-1.01, -1.01, 1.0]];
+        two.reach = vec![0.2, 0.9];
+        let d = cell_density(&frame, &two.scored, two.affordance_point, &style).unwrap();
+        assert_eq!(cell_reach(&frame, &two.scored, &two.reach, &d).iter().flatten().copied().collect::<Vec<_>>(), [0.9]);
+        // Bad reach values are typed errors naming the field.
+        let mut short = reach_record();
+        short.reach.pop();
+        let e = render_round_heatmap(&grid, &short, &style).unwrap_err();
+        assert!(matches!(e, ProjectionError::InvalidRoundRecord(_)) && e.to_string().contains("reach has"), "{e}");
+        for bad in [f64::NAN, -0.1, 1.5] {
+            let mut r = reach_record();
+            r.reach[3] = bad;
+            let e = render_round_heatmap(&grid, &r, &style).unwrap_err();
+            assert!(e.to_string().contains("reach[3]"), "{bad}: {e}");
+        }
     }
 
     #[test]

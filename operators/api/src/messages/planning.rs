@@ -244,6 +244,10 @@ pub struct RoundRecord {
     pub accepted: u32,
     /// Every accepted candidate as `[x, y, w(x)]`, for heat maps.
     pub scored: Vec<[f64; 3]>,
+    /// The reachability term R(x) in [0, 1] of each `scored` candidate, same order; empty when
+    /// the weight has no reachability term (the paper's method, PIVOT).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub reach: Vec<f64>,
     /// The candidates shown to the VLM.
     pub candidates: Vec<Candidate>,
     /// The VLM's picks, best first, as received.
