@@ -81,13 +81,8 @@ enum Cmd {
     },
     /// Run a benchmark program; writes target/bench/<name>.json.
     Bench {
-        /// transport, backproject, surface, planner, projection, vlm, ik, tasks, oracle, agreement
-        name: String,
-        /// Frames / samples per measured series.
-        #[arg(long)]
-        samples: Option<usize>,
-        #[command(flatten)]
-        tasks: TasksArgs,
+        #[command(subcommand)]
+        bench: BenchCmd,
     },
     #[command(name = "__node", hide = true)]
     Node {
@@ -104,6 +99,122 @@ enum Cmd {
     },
     #[command(name = "__bench-peer", hide = true)]
     BenchPeer { mode: String, id: String, endpoint: String, frames: usize },
+}
+
+/// The benchmark programs, each with its own flags (a flag another bench takes is an error here,
+/// not silently ignored).
+#[derive(Debug, Subcommand)]
+enum BenchCmd {
+    /// Frames over iceoryx2 and Zenoh against a local TCP peer.
+    Transport {
+        /// Frames per measured series.
+        #[arg(long, default_value_t = 200)]
+        samples: usize,
+    },
+    /// Depth back-projection into the obstacle map.
+    Backproject {
+        /// Repetitions per series (default: the bench's own).
+        #[arg(long)]
+        samples: Option<usize>,
+    },
+    /// Perceived obstacle heights against the bridge's ray-cast heights.
+    Surface {
+        /// Repetitions per series (default: the bench's own).
+        #[arg(long)]
+        samples: Option<usize>,
+    },
+    /// The samplers and path planners, and one optimisation with its rendering.
+    Planner {
+        /// Optimisations timed with their rendering.
+        #[arg(long, default_value_t = 51)]
+        samples: usize,
+    },
+    /// The arrow renderer and the keypoint clusterer.
+    Projection {
+        /// Repetitions per series.
+        #[arg(long, default_value_t = 7)]
+        samples: usize,
+    },
+    /// The simulated VLM and the HTTP client against a local server.
+    Vlm {
+        /// Repetitions per series.
+        #[arg(long, default_value_t = 3)]
+        samples: usize,
+    },
+    /// TRAC-IK's protocol on TIAGo++'s torso and left arm.
+    Ik {
+        /// Random reachable targets (default: the bench's 10,000).
+        #[arg(long)]
+        trials: Option<usize>,
+    },
+    /// Tables 1 and 2, the reachability ablation and the noise sweep on the simulator.
+    Tasks(TasksArgs),
+    /// The manipulation stack's ceiling: some validated base per step, executed.
+    Oracle(OracleArgs),
+    /// The IK validator against the simulator's judge.
+    Agreement {
+        #[command(flatten)]
+        trials: OracleArgs,
+        /// Random validator-vs-simulator cases per step.
+        #[arg(long, default_value_t = 4)]
+        cases: u32,
+    },
+}
+
+impl BenchCmd {
+    fn name(&self) -> &'static str {
+        match self {
+            BenchCmd::Transport { .. } => "transport",
+            BenchCmd::Backproject { .. } => "backproject",
+            BenchCmd::Surface { .. } => "surface",
+            BenchCmd::Planner { .. } => "planner",
+            BenchCmd::Projection { .. } => "projection",
+            BenchCmd::Vlm { .. } => "vlm",
+            BenchCmd::Ik { .. } => "ik",
+            BenchCmd::Tasks(_) => "tasks",
+            BenchCmd::Oracle(_) => "oracle",
+            BenchCmd::Agreement { .. } => "agreement",
+        }
+    }
+}
+
+/// The trials of `dataflow bench oracle` and `agreement`.
+#[derive(clap::Args, Debug)]
+pub struct OracleArgs {
+    /// Trials per task (trials first-trial .. first-trial + N).
+    #[arg(long, default_value_t = 20)]
+    trials: u32,
+    /// The first trial index.
+    #[arg(long, default_value_t = 0)]
+    first_trial: u32,
+    /// Tasks, comma-separated; default all five.
+    #[arg(long = "tasks", value_delimiter = ',')]
+    task_names: Vec<String>,
+    /// The run seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Graph runs at once.
+    #[arg(long, default_value_t = 2)]
+    jobs: usize,
+    /// The repository root (where graphs/ is).
+    #[arg(long, default_value = ".")]
+    repo: PathBuf,
+}
+
+impl OracleArgs {
+    fn options(&self, cases_per_step: u32) -> Result<crate::bench_oracle::OracleOptions> {
+        let tasks = if self.task_names.is_empty() { dataflow_executor::core::TASKS.iter().map(|t| t.to_string()).collect() } else { crate::bench_tasks::ordered_tasks(&self.task_names).context("--tasks")? };
+        Ok(crate::bench_oracle::OracleOptions {
+            repo: self.repo.clone(),
+            trials: self.trials,
+            first_trial: self.first_trial,
+            tasks,
+            seed: self.seed,
+            jobs: self.jobs,
+            cases_per_step,
+            out_dir: bench::out_dir(),
+        })
+    }
 }
 
 /// Options of `dataflow bench tasks` (Tables 1 and 2 on the simulator).
@@ -143,9 +254,6 @@ pub struct TasksArgs {
     /// tasks: run nothing; write tasks.json and tasks.md again from the reports the last run left in target/bench/tasks/.
     #[arg(long)]
     from_reports: bool,
-    /// agreement: random validator-vs-simulator cases per step.
-    #[arg(long, default_value_t = 4)]
-    cases: u32,
 }
 
 impl TasksArgs {
@@ -180,25 +288,6 @@ impl TasksArgs {
         Ok(o)
     }
 }
-
-impl TasksArgs {
-    fn oracle_options(&self) -> Result<crate::bench_oracle::OracleOptions> {
-        let tasks = if self.task_names.is_empty() { dataflow_executor::core::TASKS.iter().map(|t| t.to_string()).collect() } else { crate::bench_tasks::ordered_tasks(&self.task_names).context("--tasks")? };
-        Ok(crate::bench_oracle::OracleOptions {
-            repo: self.repo.clone(),
-            trials: self.trials,
-            first_trial: self.first_trial,
-            tasks,
-            seed: self.seed,
-            jobs: self.jobs,
-            cases_per_step: self.cases,
-            out_dir: bench::out_dir(),
-        })
-    }
-}
-
-/// The benchmark programs of `dataflow bench`.
-pub const BENCHES: &[&str] = &["transport", "backproject", "surface", "planner", "projection", "vlm", "ik", "tasks", "oracle", "agreement"];
 
 pub fn main() -> i32 {
     let cli = Cli::parse();
@@ -313,64 +402,7 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
             }
             Ok(0)
         }
-        Cmd::Bench { name, samples, tasks } => {
-            let summary = match name.as_str() {
-                "tasks" => {
-                    let summary = crate::bench_tasks::run(&tasks.options()?)?;
-                    let path = bench::write_summary(&name, &summary)?;
-                    eprintln!("wrote {} and {}", path.display(), bench::out_dir().join("tasks.md").display());
-                    print!("{}", std::fs::read_to_string(bench::out_dir().join("tasks.md"))?);
-                    return Ok(if summary["runs_failed"].as_array().is_some_and(|a| a.is_empty()) { 0 } else { 1 });
-                }
-                "oracle" | "agreement" => {
-                    let o = tasks.oracle_options()?;
-                    let summary = if name == "oracle" { crate::bench_oracle::oracle(&o)? } else { crate::bench_oracle::agreement(&o)? };
-                    let path = bench::write_summary(&name, &summary)?;
-                    let md = bench::out_dir().join(format!("{name}.md"));
-                    eprintln!("wrote {} and {}", path.display(), md.display());
-                    print!("{}", std::fs::read_to_string(md)?);
-                    return Ok(if summary["runs_failed"].as_array().is_some_and(|a| a.is_empty()) { 0 } else { 1 });
-                }
-                "surface" => {
-                    let mut opts = dataflow_perception::bench::SurfaceBench::default();
-                    if let Some(n) = samples {
-                        opts.repetitions = n;
-                    }
-                    dataflow_perception::bench::bench_surface(&opts).map_err(anyhow::Error::msg)?
-                }
-                "transport" => bench::transport(samples.unwrap_or(200))?,
-                "backproject" => {
-                    let mut opts = dataflow_perception::bench::BackprojectBench::default();
-                    if let Some(n) = samples {
-                        opts.repetitions = n;
-                    }
-                    dataflow_perception::bench::bench_backproject(&opts).map_err(anyhow::Error::msg)?
-                }
-                "planner" => {
-                    let mut summary = dataflow_planner::bench::bench_planner().map_err(anyhow::Error::msg)?;
-                    summary["optimize_with_render_p50_ms"] = serde_json::json!(bench::planner_with_render(samples.unwrap_or(51))?);
-                    if let Some(o) = summary.as_object_mut() {
-                        o.remove("optimize_with_render_note");
-                    }
-                    summary["optimize_with_render_setting"] = serde_json::json!("the same optimisation plus the Obstacle Map+ of each of the 4 rounds (arrows, A, fan, 20 numbered candidates) rendered and PNG-encoded");
-                    summary
-                }
-                "projection" => dataflow_projection::bench::bench_projection(None, samples.unwrap_or(7)).map_err(anyhow::Error::msg)?,
-                "vlm" => dataflow_vlm::bench::bench_vlm(200, samples.unwrap_or(3)).map_err(anyhow::Error::msg)?,
-                "ik" => {
-                    let params = match samples {
-                        Some(n) => serde_json::json!({ "trials": n }),
-                        None => serde_json::Value::Null,
-                    };
-                    dataflow_kinematics::bench::bench_ik(&params).map_err(anyhow::Error::msg)?
-                }
-                other => anyhow::bail!("unknown benchmark `{other}`, expected one of: {}", BENCHES.join(", ")),
-            };
-            let path = bench::write_summary(&name, &summary)?;
-            println!("{}", serde_json::to_string_pretty(&summary)?);
-            eprintln!("wrote {}", path.display());
-            Ok(0)
-        }
+        Cmd::Bench { bench } => run_bench(bench),
         Cmd::Node { plan, run_id, node, seed, zenoh } => {
             let text = std::fs::read_to_string(&plan).with_context(|| format!("reading plan {}", plan.display()))?;
             let plan: plan::Plan = serde_json::from_str(&text).context("parsing plan")?;
@@ -389,14 +421,103 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
     }
 }
 
+fn run_bench(which: BenchCmd) -> Result<i32> {
+    let name = which.name();
+    let summary = match which {
+        BenchCmd::Tasks(args) => {
+            let summary = crate::bench_tasks::run(&args.options()?)?;
+            let path = bench::write_summary(name, &summary)?;
+            eprintln!("wrote {} and {}", path.display(), bench::out_dir().join("tasks.md").display());
+            print!("{}", std::fs::read_to_string(bench::out_dir().join("tasks.md"))?);
+            return Ok(if summary["runs_failed"].as_array().is_some_and(|a| a.is_empty()) { 0 } else { 1 });
+        }
+        BenchCmd::Oracle(_) | BenchCmd::Agreement { .. } => {
+            let summary = match &which {
+                BenchCmd::Oracle(trials) => crate::bench_oracle::oracle(&trials.options(0)?)?,
+                BenchCmd::Agreement { trials, cases } => crate::bench_oracle::agreement(&trials.options(*cases)?)?,
+                _ => unreachable!("matched above"),
+            };
+            let path = bench::write_summary(name, &summary)?;
+            let md = bench::out_dir().join(format!("{name}.md"));
+            eprintln!("wrote {} and {}", path.display(), md.display());
+            print!("{}", std::fs::read_to_string(md)?);
+            return Ok(if summary["runs_failed"].as_array().is_some_and(|a| a.is_empty()) { 0 } else { 1 });
+        }
+        BenchCmd::Surface { samples } => {
+            let mut opts = dataflow_perception::bench::SurfaceBench::default();
+            if let Some(n) = samples {
+                opts.repetitions = n;
+            }
+            dataflow_perception::bench::bench_surface(&opts).map_err(anyhow::Error::msg)?
+        }
+        BenchCmd::Transport { samples } => bench::transport(samples)?,
+        BenchCmd::Backproject { samples } => {
+            let mut opts = dataflow_perception::bench::BackprojectBench::default();
+            if let Some(n) = samples {
+                opts.repetitions = n;
+            }
+            dataflow_perception::bench::bench_backproject(&opts).map_err(anyhow::Error::msg)?
+        }
+        BenchCmd::Planner { samples } => {
+            let mut summary = dataflow_planner::bench::bench_planner().map_err(anyhow::Error::msg)?;
+            summary["optimize_with_render_p50_ms"] = serde_json::json!(bench::planner_with_render(samples)?);
+            if let Some(o) = summary.as_object_mut() {
+                o.remove("optimize_with_render_note");
+            }
+            summary["optimize_with_render_setting"] = serde_json::json!("the same optimisation plus the Obstacle Map+ of each of the 4 rounds (arrows, A, fan, 20 numbered candidates) rendered and PNG-encoded");
+            summary
+        }
+        BenchCmd::Projection { samples } => dataflow_projection::bench::bench_projection(None, samples).map_err(anyhow::Error::msg)?,
+        BenchCmd::Vlm { samples } => dataflow_vlm::bench::bench_vlm(200, samples).map_err(anyhow::Error::msg)?,
+        BenchCmd::Ik { trials } => {
+            let params = match trials {
+                Some(n) => serde_json::json!({ "trials": n }),
+                None => serde_json::Value::Null,
+            };
+            dataflow_kinematics::bench::bench_ik(&params).map_err(anyhow::Error::msg)?
+        }
+    };
+    let path = bench::write_summary(name, &summary)?;
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    eprintln!("wrote {}", path.display());
+    Ok(0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn tasks_options(args: &[&str]) -> crate::bench_tasks::TasksOptions {
         let cli = Cli::try_parse_from(["dataflow", "bench", "tasks"].iter().chain(args)).unwrap();
-        let Cmd::Bench { tasks, .. } = cli.command else { panic!("not bench") };
+        let Cmd::Bench { bench: BenchCmd::Tasks(tasks) } = cli.command else { panic!("not bench tasks") };
         tasks.options().unwrap()
+    }
+
+    #[test]
+    fn each_bench_takes_its_own_flags_and_refuses_the_others() {
+        let parse = |args: &[&str]| Cli::try_parse_from(["dataflow", "bench"].iter().chain(args));
+        // A flag of another bench is an error naming it, not silently ignored.
+        let e = parse(&["ik", "--trials", "3"]).map(|_| ()).err();
+        assert!(e.is_none(), "ik takes --trials");
+        for (bench, flag) in [("ik", "--samples"), ("planner", "--trials"), ("transport", "--seed"), ("tasks", "--cases"), ("oracle", "--sweep-methods")] {
+            let e = parse(&[bench, flag, "1"]).expect_err(&format!("{bench} {flag}"));
+            assert!(e.to_string().contains(flag), "{bench} {flag}: {e}");
+        }
+        let e = parse(&["nonesuch"]).expect_err("unknown bench");
+        assert!(e.to_string().contains("nonesuch"), "{e}");
+        // Every bench name parses, and its name is the summary's file name.
+        use clap::CommandFactory;
+        let names: Vec<String> = Cli::command().find_subcommand("bench").unwrap().get_subcommands().map(|c| c.get_name().to_string()).collect();
+        assert_eq!(names.len(), 10, "{names:?}");
+        for name in &names {
+            let cli = parse(&[name]).unwrap_or_else(|e| panic!("{name}: {e}"));
+            let Cmd::Bench { bench } = cli.command else { panic!("{name}") };
+            assert_eq!(bench.name(), name);
+        }
+        let cli = parse(&["agreement", "--cases", "2", "--trials", "3"]).unwrap();
+        let Cmd::Bench { bench: BenchCmd::Agreement { trials, cases } } = cli.command else { panic!("agreement") };
+        let o = trials.options(cases).unwrap();
+        assert_eq!((o.cases_per_step, o.trials), (2, 3));
     }
 
     #[test]
