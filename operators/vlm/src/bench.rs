@@ -63,7 +63,7 @@ pub fn example_truth() -> GroundTruth {
 
 /// The 12 arrows, arrow i at world yaw (i - 1) x 30 deg, all visible.
 pub fn arrows12() -> Vec<Arrow> {
-    (0..12).map(|i| Arrow { index: i + 1, world_yaw: crate::backend::simulated::wrap_angle((i as f64 * 30.0).to_radians()), visible: true }).collect()
+    (0..12).map(|i| Arrow { index: i + 1, world_yaw: dataflow_api::geometry::wrap_angle((i as f64 * 30.0).to_radians()), visible: true }).collect()
 }
 
 /// Eight keypoints along the dishwasher front; number 3 is nearest the handle.

@@ -12,6 +12,7 @@
 //! one, so it cannot measure the paper's projection ablation (arrows / "A" / none); that needs
 //! a real VLM.
 
+use dataflow_api::geometry::wrap_angle;
 use dataflow_api::messages::sim::StepTruth;
 use dataflow_api::messages::vlm::{Arrow, CandidatePoint, QueryKind, VlmAnswer, VlmQuery};
 use serde::{Deserialize, Serialize};
@@ -131,16 +132,6 @@ impl SimulatedVlmParams {
         }
         Ok(())
     }
-}
-
-/// Wraps an angle to (-pi, pi].
-pub fn wrap_angle(a: f64) -> f64 {
-    let t = std::f64::consts::TAU;
-    let mut r = a.rem_euclid(t);
-    if r > std::f64::consts::PI {
-        r -= t;
-    }
-    r
 }
 
 /// The simulated VLM.
