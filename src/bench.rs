@@ -10,8 +10,8 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, bail, Context as _, Result};
-use dataflow_api::frame::{FrameHeader, FRAME_HEADER_LEN};
+use anyhow::{Context as _, Result, anyhow, bail};
+use dataflow_api::frame::{FRAME_HEADER_LEN, FrameHeader};
 
 use crate::transport::{self, ServiceShape};
 
@@ -77,9 +77,19 @@ fn measure(mode: Mode, frames: usize, len: usize) -> Result<Vec<f64>> {
     let port = transport::free_loopback_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     // Zenoh: this process is the router, the child a client (as in a graph run).
-    let session = if mode == Mode::Zenoh { Some(transport::zenoh_open(transport::zenoh_router_config(std::slice::from_ref(&endpoint), &[])?)?) } else { None };
+    let session = if mode == Mode::Zenoh {
+        Some(transport::zenoh_open(transport::zenoh_router_config(std::slice::from_ref(&endpoint), &[])?)?)
+    } else {
+        None
+    };
     let mut child = Command::new(exe)
-        .args(["__bench-peer", if mode == Mode::Zenoh { "zenoh" } else { "iceoryx2" }, &id, &endpoint, &frames.to_string()])
+        .args([
+            "__bench-peer",
+            if mode == Mode::Zenoh { "zenoh" } else { "iceoryx2" },
+            &id,
+            &endpoint,
+            &frames.to_string(),
+        ])
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
@@ -95,7 +105,11 @@ fn measure(mode: Mode, frames: usize, len: usize) -> Result<Vec<f64>> {
     for (i, b) in payload.iter_mut().enumerate() {
         *b = (i * 31 % 251) as u8;
     }
-    let ice_pub = if mode == Mode::Iceoryx2 { Some(transport::ice_publisher(&node, &format!("{id}/frames"), shape)?) } else { None };
+    let ice_pub = if mode == Mode::Iceoryx2 {
+        Some(transport::ice_publisher(&node, &format!("{id}/frames"), shape)?)
+    } else {
+        None
+    };
     let ack_sub = transport::ice_subscriber(&node, &format!("{id}/acks"), shape)?;
     let zen_pub = match &session {
         Some(s) => {
@@ -131,7 +145,8 @@ fn measure(mode: Mode, frames: usize, len: usize) -> Result<Vec<f64>> {
                 let mut frame = Vec::with_capacity(FRAME_HEADER_LEN + len);
                 frame.resize(FRAME_HEADER_LEN, 0);
                 frame.extend_from_slice(&payload);
-                FrameHeader { kind: 0, flags: 0, seq, publish_time_ns: transport::now_ns() }.write(&mut frame[..FRAME_HEADER_LEN]);
+                FrameHeader { kind: 0, flags: 0, seq, publish_time_ns: transport::now_ns() }
+                    .write(&mut frame[..FRAME_HEADER_LEN]);
                 z.put(frame).wait().map_err(|e| anyhow!("{e}"))?;
             }
             _ => unreachable!(),
@@ -186,7 +201,12 @@ pub fn transport_peer(mode: &str, id: &str, endpoint: &str, frames: usize) -> Re
             while lat.len() < total {
                 if let Some(s) = sub.receive().map_err(|e| anyhow!("{e:?}"))? {
                     lat.push(check(s.payload())?);
-                    transport::ice_publish(&ack, &FrameHeader { kind: 0, flags: 0, seq: 0, publish_time_ns: 0 }, 0, &mut |_| {})?;
+                    transport::ice_publish(
+                        &ack,
+                        &FrameHeader { kind: 0, flags: 0, seq: 0, publish_time_ns: 0 },
+                        0,
+                        &mut |_| {},
+                    )?;
                 } else {
                     std::hint::spin_loop();
                 }
@@ -213,7 +233,12 @@ pub fn transport_peer(mode: &str, id: &str, endpoint: &str, frames: usize) -> Re
                 let (h, _) = FrameHeader::parse(&frame)?;
                 check(&frame)?;
                 lat.push(arrived.saturating_sub(h.publish_time_ns));
-                transport::ice_publish(&ack, &FrameHeader { kind: 0, flags: 0, seq: 0, publish_time_ns: 0 }, 0, &mut |_| {})?;
+                transport::ice_publish(
+                    &ack,
+                    &FrameHeader { kind: 0, flags: 0, seq: 0, publish_time_ns: 0 },
+                    0,
+                    &mut |_| {},
+                )?;
             }
         }
         other => bail!("unknown bench mode {other}"),
@@ -224,7 +249,6 @@ pub fn transport_peer(mode: &str, id: &str, endpoint: &str, frames: usize) -> Re
     Ok(())
 }
 
-
 /// `planner` with rendering: the same optimisation as `dataflow_planner::bench` (its map, its
 /// X_free, g at the object's front), plus the Obstacle Map+ of every round (arrows, "A", fan,
 /// the 20 numbered candidates) encoded to PNG, as the VLM would be shown it. Instant ranker.
@@ -234,8 +258,8 @@ pub fn planner_with_render(runs: usize) -> Result<f64> {
     use dataflow_api::messages::sensor::Pose2;
     use dataflow_planner::sampler::{Next, Sampler, SamplerConfig};
     use dataflow_projection::affordance_rgb::ArrowDrawing;
-    use dataflow_projection::arrows::{layout_arrows, ArrowLayoutConfig, ArrowScene};
-    use dataflow_projection::obstacle_map::{render_obstacle_map, MapOverlay, MapStyle};
+    use dataflow_projection::arrows::{ArrowLayoutConfig, ArrowScene, layout_arrows};
+    use dataflow_projection::obstacle_map::{MapOverlay, MapStyle, render_obstacle_map};
 
     let map = dataflow_planner::bench::bench_map();
     let x_free = dataflow_planner::bench::bench_x_free(&map);
@@ -268,7 +292,9 @@ pub fn planner_with_render(runs: usize) -> Result<f64> {
                 fan_half_angle: 60f64.to_radians(),
                 candidates: &labelled,
             };
-            let png = render_obstacle_map(&scene, &base, &arrows, &overlay, &style).and_then(|c| c.encode_png()).map_err(|e| anyhow!("{e}"))?;
+            let png = render_obstacle_map(&scene, &base, &arrows, &overlay, &style)
+                .and_then(|c| c.encode_png())
+                .map_err(|e| anyhow!("{e}"))?;
             std::hint::black_box(png);
             let mut order: Vec<usize> = (0..set.candidates.len()).collect();
             let d = |i: usize| (set.candidates[i].x - preferred[0]).hypot(set.candidates[i].y - preferred[1]);

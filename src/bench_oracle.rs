@@ -41,7 +41,9 @@ const RUN_START_LIMIT_S: f64 = 120.0;
 const TRIAL_LIMIT_S: f64 = 600.0;
 
 fn count_trials(path: &Path) -> u32 {
-    std::fs::read_to_string(path).map(|t| t.lines().filter(|l| l.contains("\"record\":\"trial\"")).count() as u32).unwrap_or(0)
+    std::fs::read_to_string(path)
+        .map(|t| t.lines().filter(|l| l.contains("\"record\":\"trial\"")).count() as u32)
+        .unwrap_or(0)
 }
 
 /// Binomial 95 % interval of k successes in n (Wilson score), as fractions.
@@ -73,7 +75,9 @@ fn run_graphs(o: &OracleOptions, name: &str) -> Result<(Vec<OracleRecord>, f64, 
     if !graph.is_file() {
         bail!("no graph {} (run from the repository root or pass --repo)", graph.display());
     }
-    let episodes: Vec<serde_json::Value> = (o.first_trial..o.first_trial + o.trials).flat_map(|t| o.tasks.iter().map(move |task| serde_json::json!({"task": task, "trial": t}))).collect();
+    let episodes: Vec<serde_json::Value> = (o.first_trial..o.first_trial + o.trials)
+        .flat_map(|t| o.tasks.iter().map(move |task| serde_json::json!({"task": task, "trial": t})))
+        .collect();
     let jobs = o.jobs.max(1).min(episodes.len());
     let dir = o.out_dir.join(name);
     if dir.exists() {
@@ -97,7 +101,8 @@ fn run_graphs(o: &OracleOptions, name: &str) -> Result<(Vec<OracleRecord>, f64, 
         c.current_dir(&o.repo);
         crate::supervisor::die_with_parent(&mut c);
         let f = std::fs::File::create(&log)?;
-        let child = c.stdout(Stdio::from(f.try_clone()?)).stderr(Stdio::from(f)).spawn().context("starting a graph run")?;
+        let child =
+            c.stdout(Stdio::from(f.try_clone()?)).stderr(Stdio::from(f)).spawn().context("starting a graph run")?;
         children.push((child, report, log, mine.len() as u32));
     }
     let total = episodes.len() as u32;
@@ -126,7 +131,10 @@ fn run_graphs(o: &OracleOptions, name: &str) -> Result<(Vec<OracleRecord>, f64, 
     for (_, report, _, _) in &children {
         let text = std::fs::read_to_string(report).unwrap_or_default();
         for (n, line) in text.lines().enumerate() {
-            records.push(serde_json::from_str(line).with_context(|| format!("{}:{}: not an oracle record", report.display(), n + 1))?);
+            records.push(
+                serde_json::from_str(line)
+                    .with_context(|| format!("{}:{}: not an oracle record", report.display(), n + 1))?,
+            );
         }
     }
     Ok((records, started.elapsed().as_secs_f64(), errors))
@@ -147,7 +155,8 @@ struct TaskCeiling {
 /// `dataflow bench oracle`: writes oracle.md and returns oracle.json's summary.
 pub fn oracle(o: &OracleOptions) -> Result<serde_json::Value> {
     let (records, wall_s, errors) = run_graphs(&OracleOptions { cases_per_step: 0, ..o.clone() }, "oracle")?;
-    let trials: Vec<OracleTrial> = records.into_iter().filter_map(|r| if let OracleRecord::Trial(t) = r { Some(t) } else { None }).collect();
+    let trials: Vec<OracleTrial> =
+        records.into_iter().filter_map(|r| if let OracleRecord::Trial(t) = r { Some(t) } else { None }).collect();
     let summary = ceiling_summary(o, &trials, wall_s, &errors);
     std::fs::write(o.out_dir.join("oracle.md"), ceiling_markdown(o, &summary))?;
     Ok(summary)
@@ -187,13 +196,23 @@ fn ceiling_summary(o: &OracleOptions, trials: &[OracleTrial], wall_s: f64, error
 fn ceiling_markdown(o: &OracleOptions, s: &serde_json::Value) -> String {
     let mut md = format!(
         "# Oracle ceiling: trials where some base pose succeeds\n\n`dataflow bench oracle --trials {} --first-trial {} --seed {}`: for each step, bases within 1.2 m of the target in X_free (0.4 m), facing it with the arm turned by -45..45 deg, validated: first every other point of a 0.05 m grid and every other 15 deg turn (0.1 m, 30 deg), the rest only if none of those succeeds; the best 5 accepted (most accepted neighbours first, 0.15 m apart) executed in the simulator, each after a reset with the earlier steps replayed. Wall time {:.1} min.\n\n| Task | Feasible | 95 % interval | Validated bases | Accepted | Executed |\n|---|---|---|---|---|---|\n",
-        o.trials, o.first_trial, o.seed, s["wall_s"].as_f64().unwrap_or(0.0) / 60.0
+        o.trials,
+        o.first_trial,
+        o.seed,
+        s["wall_s"].as_f64().unwrap_or(0.0) / 60.0
     );
     for task in TASKS.iter().filter(|t| s["tasks"].get(**t).is_some()) {
         let c = &s["tasks"][*task];
         let (k, n) = (c["feasible"].as_u64().unwrap_or(0) as u32, c["trials"].as_u64().unwrap_or(0) as u32);
         let (lo, hi) = wilson(k, n);
-        md.push_str(&format!("| {task} | {k}/{n} | {:.0}-{:.0} % | {} | {} | {} |\n", 100.0 * lo, 100.0 * hi, c["validated"], c["accepted"], c["executed"]));
+        md.push_str(&format!(
+            "| {task} | {k}/{n} | {:.0}-{:.0} % | {} | {} | {} |\n",
+            100.0 * lo,
+            100.0 * hi,
+            c["validated"],
+            c["accepted"],
+            c["executed"]
+        ));
     }
     let (k, n) = (s["feasible"].as_u64().unwrap_or(0) as u32, s["trials"].as_u64().unwrap_or(0) as u32);
     md.push_str(&format!("| **all** | **{}** | | | | |\n\n", rate(k, n)));
@@ -248,11 +267,13 @@ pub fn agreement(o: &OracleOptions) -> Result<serde_json::Value> {
     }
     let (records, wall_s, errors) = run_graphs(o, "agreement")?;
     // The same searches ran: their trials are the oracle's ceiling too (oracle.json / .md).
-    let trials: Vec<OracleTrial> = records.iter().filter_map(|r| if let OracleRecord::Trial(t) = r { Some(t.clone()) } else { None }).collect();
+    let trials: Vec<OracleTrial> =
+        records.iter().filter_map(|r| if let OracleRecord::Trial(t) = r { Some(t.clone()) } else { None }).collect();
     let ceiling = ceiling_summary(o, &trials, wall_s, &errors);
     std::fs::write(o.out_dir.join("oracle.md"), ceiling_markdown(o, &ceiling))?;
     crate::bench::write_summary("oracle", &ceiling)?;
-    let cases: Vec<AgreementCase> = records.iter().filter_map(|r| if let OracleRecord::Case(c) = r { Some(c.clone()) } else { None }).collect();
+    let cases: Vec<AgreementCase> =
+        records.iter().filter_map(|r| if let OracleRecord::Case(c) = r { Some(c.clone()) } else { None }).collect();
     let mut random = Confusion::default();
     let mut reference = Confusion::default();
     let mut by_task: BTreeMap<String, Confusion> = BTreeMap::new();
@@ -273,8 +294,10 @@ pub fn agreement(o: &OracleOptions) -> Result<serde_json::Value> {
     let recall_random = (random.accepted_no_collision, random.executed_free());
     // Every reference base the simulator executes without collision counts, whatever the
     // validator refused it for (a self-collision included): the recall.
-    let free_references: Vec<&AgreementCase> = cases.iter().filter(|c| c.reference && c.simulator == "no_collision").collect();
-    let recall_reference = (free_references.iter().filter(|c| c.validator_accepts).count() as u32, free_references.len() as u32);
+    let free_references: Vec<&AgreementCase> =
+        cases.iter().filter(|c| c.reference && c.simulator == "no_collision").collect();
+    let recall_reference =
+        (free_references.iter().filter(|c| c.validator_accepts).count() as u32, free_references.len() as u32);
     let summary = serde_json::json!({
         "benchmark": "agreement",
         "what": "random (task, trial, base, grasp) cases near each step's target: the validator's verdict at the base against the simulator's execution (no arm_collision) of the validated trajectory, or of the motion by IK alone when the validator refuses; the scenes' reference bases apart; refusals for self-collision (not modelled by the simulator) not compared",
@@ -292,21 +315,55 @@ pub fn agreement(o: &OracleOptions) -> Result<serde_json::Value> {
     });
     let mut md = format!(
         "# The IK validator against the simulator's judge\n\n`dataflow bench agreement --trials {} --cases {}`: per step, {} random bases 0.3-1.0 m from the target in X_free, turned up to 30 deg from facing it, a random grasp; the validator asked at that base; the simulator executes the validated trajectory, or the motion by IK alone when the validator refuses. Wall time {:.1} min.\n\n| validator \\ simulator | no collision | collision |\n|---|---|---|\n| accepts | {} | {} |\n| refuses | {} | {} |\n\n(not compared: bases the simulator refused to stand on {}; refused for a self-collision of the robot, which the simulator does not model, {})\n\n",
-        o.trials, o.cases_per_step, o.cases_per_step, wall_s / 60.0, random.accepted_no_collision, random.accepted_collision, random.refused_no_collision, random.refused_collision, random.base_refused, random.refused_self_collision
+        o.trials,
+        o.cases_per_step,
+        o.cases_per_step,
+        wall_s / 60.0,
+        random.accepted_no_collision,
+        random.accepted_collision,
+        random.refused_no_collision,
+        random.refused_collision,
+        random.base_refused,
+        random.refused_self_collision
     );
-    md.push_str(&format!("- Of the motions the validator accepts, executed without collision: {}\n", rate(precision.0, precision.1)));
-    md.push_str(&format!("- Of the random motions the simulator executes without collision, accepted: {}\n", rate(recall_random.0, recall_random.1)));
-    md.push_str(&format!("- Of the scenes' reference bases the simulator executes without collision, accepted: {}\n", rate(recall_reference.0, recall_reference.1)));
-    md.push_str(&format!("- Of the reference bases the simulator executes with success, accepted: {}\n\n", rate(reference_success.0, reference_success.1)));
+    md.push_str(&format!(
+        "- Of the motions the validator accepts, executed without collision: {}\n",
+        rate(precision.0, precision.1)
+    ));
+    md.push_str(&format!(
+        "- Of the random motions the simulator executes without collision, accepted: {}\n",
+        rate(recall_random.0, recall_random.1)
+    ));
+    md.push_str(&format!(
+        "- Of the scenes' reference bases the simulator executes without collision, accepted: {}\n",
+        rate(recall_reference.0, recall_reference.1)
+    ));
+    md.push_str(&format!(
+        "- Of the reference bases the simulator executes with success, accepted: {}\n\n",
+        rate(reference_success.0, reference_success.1)
+    ));
     md.push_str("| task | accepts, no collision | accepts, collision | refuses, no collision | refuses, collision |\n|---|---|---|---|---|\n");
     for (t, c) in &by_task {
-        md.push_str(&format!("| {t} | {} | {} | {} | {} |\n", c.accepted_no_collision, c.accepted_collision, c.refused_no_collision, c.refused_collision));
+        md.push_str(&format!(
+            "| {t} | {} | {} | {} | {} |\n",
+            c.accepted_no_collision, c.accepted_collision, c.refused_no_collision, c.refused_collision
+        ));
     }
-    let wrong: Vec<&AgreementCase> = cases.iter().filter(|c| c.validator_accepts && c.simulator == "collision").collect();
+    let wrong: Vec<&AgreementCase> =
+        cases.iter().filter(|c| c.validator_accepts && c.simulator == "collision").collect();
     if !wrong.is_empty() {
         md.push_str("\nAccepted motions the simulator judged a collision:\n\n");
         for c in wrong {
-            md.push_str(&format!("- {} trial {} step {} base ({:.3}, {:.3}, {:.1} deg): {}\n", c.task, c.trial, c.step, c.base.x, c.base.y, c.base.yaw.to_degrees(), c.simulator_detail));
+            md.push_str(&format!(
+                "- {} trial {} step {} base ({:.3}, {:.3}, {:.1} deg): {}\n",
+                c.task,
+                c.trial,
+                c.step,
+                c.base.x,
+                c.base.y,
+                c.base.yaw.to_degrees(),
+                c.simulator_detail
+            ));
         }
     }
     std::fs::write(o.out_dir.join("agreement.md"), md)?;

@@ -20,7 +20,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, Result, bail};
-use dataflow_api::messages::executor::{TrialReport, FAILURE_NO_DIRECTION as NO_DIRECTION};
+use dataflow_api::messages::executor::{FAILURE_NO_DIRECTION as NO_DIRECTION, TrialReport};
 use dataflow_executor::core::TASKS;
 use dataflow_vlm::backend::simulated::SimulatedVlmParams;
 use serde::Serialize;
@@ -48,25 +48,146 @@ pub struct Method {
 /// The methods, in the paper's row order (Table 1, then the rows only in Table 2), then ours
 /// beyond the paper (issue 13: "Ours + reachability" in Table 1, its ablation).
 pub const METHODS: [Method; 15] = [
-    Method { id: "object-center-astar", name: "Object Center + A*", uses_vlm: false, table1: true, table2: false, reach_ablation: false, paper: Some([20, 9, 8, 5, 5]) },
-    Method { id: "object-center-rrtstar", name: "Object Center + RRT*", uses_vlm: false, table1: true, table2: false, reach_ablation: false, paper: Some([19, 8, 3, 10, 10]) },
-    Method { id: "affordance-point-astar", name: "Affordance Point + A*", uses_vlm: true, table1: true, table2: false, reach_ablation: false, paper: Some([16, 10, 13, 10, 9]) },
-    Method { id: "affordance-point-rrtstar", name: "Affordance Point + RRT*", uses_vlm: true, table1: true, table2: false, reach_ablation: false, paper: Some([18, 10, 10, 11, 12]) },
-    Method { id: "pivot-i", name: "PIVOT (I)", uses_vlm: true, table1: true, table2: false, reach_ablation: false, paper: Some([0, 2, 1, 17, 6]) },
-    Method { id: "pivot-m-iaff", name: "PIVOT (M+_local, I_aff)", uses_vlm: true, table1: true, table2: false, reach_ablation: false, paper: Some([2, 3, 2, 10, 6]) },
-    Method { id: "ours", name: "Our method (increasing alpha_t)", uses_vlm: true, table1: true, table2: true, reach_ablation: false, paper: Some([17, 18, 17, 16, 17]) },
-    Method { id: "alpha-0", name: "alpha = 0", uses_vlm: true, table1: false, table2: true, reach_ablation: false, paper: Some([10, 11, 5, 6, 11]) },
-    Method { id: "alpha-0.5", name: "alpha = 0.5", uses_vlm: true, table1: false, table2: true, reach_ablation: false, paper: Some([18, 14, 14, 15, 15]) },
-    Method { id: "alpha-1", name: "alpha = 1", uses_vlm: true, table1: false, table2: true, reach_ablation: false, paper: Some([20, 14, 18, 12, 16]) },
-    Method { id: "ours-reach", name: "Ours + reachability", uses_vlm: true, table1: true, table2: false, reach_ablation: true, paper: None },
-    Method { id: "ours-reach-alpha-0", name: "Ours + reachability, alpha = 0", uses_vlm: true, table1: false, table2: false, reach_ablation: true, paper: None },
-    Method { id: "ours-reach-alpha-0.5", name: "Ours + reachability, alpha = 0.5", uses_vlm: true, table1: false, table2: false, reach_ablation: true, paper: None },
-    Method { id: "ours-reach-alpha-1", name: "Ours + reachability, alpha = 1", uses_vlm: true, table1: false, table2: false, reach_ablation: true, paper: None },
-    Method { id: "reach-only", name: "Reachability only (no semantic term)", uses_vlm: true, table1: false, table2: false, reach_ablation: true, paper: None },
+    Method {
+        id: "object-center-astar",
+        name: "Object Center + A*",
+        uses_vlm: false,
+        table1: true,
+        table2: false,
+        reach_ablation: false,
+        paper: Some([20, 9, 8, 5, 5]),
+    },
+    Method {
+        id: "object-center-rrtstar",
+        name: "Object Center + RRT*",
+        uses_vlm: false,
+        table1: true,
+        table2: false,
+        reach_ablation: false,
+        paper: Some([19, 8, 3, 10, 10]),
+    },
+    Method {
+        id: "affordance-point-astar",
+        name: "Affordance Point + A*",
+        uses_vlm: true,
+        table1: true,
+        table2: false,
+        reach_ablation: false,
+        paper: Some([16, 10, 13, 10, 9]),
+    },
+    Method {
+        id: "affordance-point-rrtstar",
+        name: "Affordance Point + RRT*",
+        uses_vlm: true,
+        table1: true,
+        table2: false,
+        reach_ablation: false,
+        paper: Some([18, 10, 10, 11, 12]),
+    },
+    Method {
+        id: "pivot-i",
+        name: "PIVOT (I)",
+        uses_vlm: true,
+        table1: true,
+        table2: false,
+        reach_ablation: false,
+        paper: Some([0, 2, 1, 17, 6]),
+    },
+    Method {
+        id: "pivot-m-iaff",
+        name: "PIVOT (M+_local, I_aff)",
+        uses_vlm: true,
+        table1: true,
+        table2: false,
+        reach_ablation: false,
+        paper: Some([2, 3, 2, 10, 6]),
+    },
+    Method {
+        id: "ours",
+        name: "Our method (increasing alpha_t)",
+        uses_vlm: true,
+        table1: true,
+        table2: true,
+        reach_ablation: false,
+        paper: Some([17, 18, 17, 16, 17]),
+    },
+    Method {
+        id: "alpha-0",
+        name: "alpha = 0",
+        uses_vlm: true,
+        table1: false,
+        table2: true,
+        reach_ablation: false,
+        paper: Some([10, 11, 5, 6, 11]),
+    },
+    Method {
+        id: "alpha-0.5",
+        name: "alpha = 0.5",
+        uses_vlm: true,
+        table1: false,
+        table2: true,
+        reach_ablation: false,
+        paper: Some([18, 14, 14, 15, 15]),
+    },
+    Method {
+        id: "alpha-1",
+        name: "alpha = 1",
+        uses_vlm: true,
+        table1: false,
+        table2: true,
+        reach_ablation: false,
+        paper: Some([20, 14, 18, 12, 16]),
+    },
+    Method {
+        id: "ours-reach",
+        name: "Ours + reachability",
+        uses_vlm: true,
+        table1: true,
+        table2: false,
+        reach_ablation: true,
+        paper: None,
+    },
+    Method {
+        id: "ours-reach-alpha-0",
+        name: "Ours + reachability, alpha = 0",
+        uses_vlm: true,
+        table1: false,
+        table2: false,
+        reach_ablation: true,
+        paper: None,
+    },
+    Method {
+        id: "ours-reach-alpha-0.5",
+        name: "Ours + reachability, alpha = 0.5",
+        uses_vlm: true,
+        table1: false,
+        table2: false,
+        reach_ablation: true,
+        paper: None,
+    },
+    Method {
+        id: "ours-reach-alpha-1",
+        name: "Ours + reachability, alpha = 1",
+        uses_vlm: true,
+        table1: false,
+        table2: false,
+        reach_ablation: true,
+        paper: None,
+    },
+    Method {
+        id: "reach-only",
+        name: "Reachability only (no semantic term)",
+        uses_vlm: true,
+        table1: false,
+        table2: false,
+        reach_ablation: true,
+        paper: None,
+    },
 ];
 
 /// The paper's column headers, in [`TASKS`] order.
-pub const TASK_TITLES: [&str; 5] = ["Throw the Can into Trash", "Move Pot Near Red Mug", "Put Mug on Shelf", "Open Cabinet", "Open Dishwasher"];
+pub const TASK_TITLES: [&str; 5] =
+    ["Throw the Can into Trash", "Move Pot Near Red Mug", "Put Mug on Shelf", "Open Cabinet", "Open Dishwasher"];
 
 /// What `dataflow bench tasks` runs.
 #[derive(Debug, Clone)]
@@ -205,7 +326,11 @@ fn episodes(o: &TasksOptions) -> serde_json::Value {
 fn command(o: &TasksOptions, job: &Job) -> Result<Command> {
     let graph = o.repo.join("graphs").join(format!("{}.yml", job.method.id));
     if !graph.is_file() {
-        bail!("no graph {} for method `{}` (run from the repository root or pass --repo)", graph.display(), job.method.id);
+        bail!(
+            "no graph {} for method `{}` (run from the repository root or pass --repo)",
+            graph.display(),
+            job.method.id
+        );
     }
     let exe = std::env::current_exe().context("locating the dataflow binary")?;
     let mut c = Command::new(exe);
@@ -288,7 +413,11 @@ pub fn run(o: &TasksOptions) -> Result<serde_json::Value> {
     while finished.len() < jobs.len() {
         while running.len() < o.jobs.max(1) && next < jobs.len() {
             let log = std::fs::File::create(jobs[next].log_file())?;
-            let child = commands[next].stdout(Stdio::from(log.try_clone()?)).stderr(Stdio::from(log)).spawn().context("starting a graph run")?;
+            let child = commands[next]
+                .stdout(Stdio::from(log.try_clone()?))
+                .stderr(Stdio::from(log))
+                .spawn()
+                .context("starting a graph run")?;
             running.push(Running { job: next, child, started: Instant::now() });
             next += 1;
         }
@@ -298,14 +427,22 @@ pub fn run(o: &TasksOptions) -> Result<serde_json::Value> {
                 let r = running.swap_remove(i);
                 finished.insert(r.job, (status.code(), r.started.elapsed().as_secs_f64()));
                 if !status.success() {
-                    eprintln!("\nbench tasks: the run of `{}` ended with {status}; its log: {}", jobs[r.job].name, jobs[r.job].log_file().display());
+                    eprintln!(
+                        "\nbench tasks: the run of `{}` ended with {status}; its log: {}",
+                        jobs[r.job].name,
+                        jobs[r.job].log_file().display()
+                    );
                 }
             } else {
                 i += 1;
             }
         }
         let done: u32 = jobs.iter().map(|j| count_lines(&j.report_file()).min(per_job)).sum();
-        let shown_enough = if tty { done != last_shown.0 } else { done != last_shown.0 && last_shown.1.elapsed() > Duration::from_secs(30) };
+        let shown_enough = if tty {
+            done != last_shown.0
+        } else {
+            done != last_shown.0 && last_shown.1.elapsed() > Duration::from_secs(30)
+        };
         if shown_enough || finished.len() == jobs.len() {
             progress(done, total, started.elapsed(), &jobs, &running, tty);
             last_shown = (done, Instant::now());
@@ -316,7 +453,8 @@ pub fn run(o: &TasksOptions) -> Result<serde_json::Value> {
         eprintln!();
     }
     let wall_s = started.elapsed().as_secs_f64();
-    let results: Vec<JobResult> = jobs.iter().enumerate().map(|(i, j)| collect(o, j, finished[&i])).collect::<Result<_>>()?;
+    let results: Vec<JobResult> =
+        jobs.iter().enumerate().map(|(i, j)| collect(o, j, finished[&i])).collect::<Result<_>>()?;
     let summary = summary_json(o, &results, wall_s);
     std::fs::write(o.out_dir.join("tasks.md"), markdown(o, &results, wall_s))?;
     Ok(summary)
@@ -326,7 +464,11 @@ fn progress(done: u32, total: u32, elapsed: Duration, jobs: &[Job], running: &[R
     const WIDTH: usize = 30;
     let filled = (done as usize * WIDTH).checked_div(total as usize).unwrap_or(0);
     let names: Vec<&str> = running.iter().map(|r| jobs[r.job].name.as_str()).collect();
-    let eta = if done > 0 { format!(", about {:.0} min left", elapsed.as_secs_f64() * (total - done) as f64 / done as f64 / 60.0) } else { String::new() };
+    let eta = if done > 0 {
+        format!(", about {:.0} min left", elapsed.as_secs_f64() * (total - done) as f64 / done as f64 / 60.0)
+    } else {
+        String::new()
+    };
     let line = format!(
         "[{}{}] {done}/{total} trials, {:.1} min{eta}; running: {}",
         "#".repeat(filled),
@@ -348,8 +490,10 @@ fn progress(done: u32, total: u32, elapsed: Duration, jobs: &[Job], running: &[R
 /// reports may be partial).
 fn rerender(o: &TasksOptions, jobs: &[Job]) -> Result<serde_json::Value> {
     let path = o.out_dir.join("tasks.json");
-    let previous: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).with_context(|| format!("--from-reports reads {}", path.display()))?)
-        .with_context(|| format!("{} is not JSON", path.display()))?;
+    let previous: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&path).with_context(|| format!("--from-reports reads {}", path.display()))?,
+    )
+    .with_context(|| format!("{} is not JSON", path.display()))?;
     let noise_of = |m: &serde_json::Value| m["noise_scale"].as_f64();
     let mut results = Vec::new();
     for job in jobs {
@@ -357,11 +501,19 @@ fn rerender(o: &TasksOptions, jobs: &[Job]) -> Result<serde_json::Value> {
             bail!("--from-reports: no reports of `{}` at {}", job.name, job.report_file().display());
         }
         // Main-table runs are listed under "methods"; swept ones only by their totals.
-        let run = previous["methods"].as_array().into_iter().flatten().find(|m| m["method"] == job.method.id && noise_of(m) == Some(job.noise));
+        let run = previous["methods"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .find(|m| m["method"] == job.method.id && noise_of(m) == Some(job.noise));
         let (code, wall) = match run {
             Some(m) => (m["exit_code"].as_i64().map(|c| c as i32), m["wall_s"].as_f64().unwrap_or(0.0)),
             None if job.noise != 1.0 => {
-                let failed = previous["runs_failed"].as_array().into_iter().flatten().any(|f| f["method"] == job.method.id && noise_of(f) == Some(job.noise));
+                let failed = previous["runs_failed"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .any(|f| f["method"] == job.method.id && noise_of(f) == Some(job.noise));
                 (if failed { None } else { Some(0) }, 0.0)
             }
             None => bail!("--from-reports: `{}` is not in {}", job.name, path.display()),
@@ -392,7 +544,11 @@ fn collect(o: &TasksOptions, job: &Job, (exit_code, wall_s): (Option<i32>, f64))
             t.trials += 1;
             match reports.get(&(task.clone(), trial)) {
                 Some(r) if r.success => t.successes += 1,
-                Some(r) => *t.failures.entry(if r.failure_kind.is_empty() { "unclassified".into() } else { r.failure_kind.clone() }).or_insert(0) += 1,
+                Some(r) => {
+                    *t.failures
+                        .entry(if r.failure_kind.is_empty() { "unclassified".into() } else { r.failure_kind.clone() })
+                        .or_insert(0) += 1
+                }
                 None => *t.failures.entry("run_failed".into()).or_insert(0) += 1,
             }
         }
@@ -406,11 +562,19 @@ fn collect(o: &TasksOptions, job: &Job, (exit_code, wall_s): (Option<i32>, f64))
         Some(0) => Some(format!("{bad_lines} report line(s) could not be read")),
         code => {
             let tail: Vec<&str> = log.lines().rev().take(8).collect();
-            Some(format!("graph run exited with {code:?}; log tail:\n{}", tail.into_iter().rev().collect::<Vec<_>>().join("\n")))
+            Some(format!(
+                "graph run exited with {code:?}; log tail:\n{}",
+                tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+            ))
         }
     };
     let mut figures: Vec<String> = std::fs::read_dir(job.dir.join("images"))
-        .map(|d| d.filter_map(|e| e.ok()).map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "png")).collect::<Vec<PathBuf>>())
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.path())
+                .filter(|p| p.extension().is_some_and(|x| x == "png"))
+                .collect::<Vec<PathBuf>>()
+        })
         .unwrap_or_default()
         .into_iter()
         .filter_map(|p| p.strip_prefix(&o.out_dir).ok().map(|r| r.display().to_string()))
@@ -474,7 +638,8 @@ fn pct(s: u32, n: u32) -> String {
 
 fn table(o: &TasksOptions, rows: &[(String, Vec<(u32, u32)>)]) -> String {
     let mut md = String::from("| Method |");
-    let titles: Vec<&str> = o.tasks.iter().map(|t| TASKS.iter().position(|x| x == t).map_or(t.as_str(), |i| TASK_TITLES[i])).collect();
+    let titles: Vec<&str> =
+        o.tasks.iter().map(|t| TASKS.iter().position(|x| x == t).map_or(t.as_str(), |i| TASK_TITLES[i])).collect();
     for t in &titles {
         md.push_str(&format!(" {t} |"));
     }
@@ -496,7 +661,9 @@ fn table(o: &TasksOptions, rows: &[(String, Vec<(u32, u32)>)]) -> String {
 fn oracle_ceiling(o: &TasksOptions) -> Option<(String, Vec<(u32, u32)>)> {
     let text = std::fs::read_to_string(o.out_dir.join("oracle.json")).ok()?;
     let s: serde_json::Value = serde_json::from_str(&text).ok()?;
-    let same = s["seed"].as_u64() == Some(o.seed) && s["first_trial"].as_u64() == Some(o.first_trial as u64) && s["trials_per_task"].as_u64() == Some(o.trials as u64);
+    let same = s["seed"].as_u64() == Some(o.seed)
+        && s["first_trial"].as_u64() == Some(o.first_trial as u64)
+        && s["trials_per_task"].as_u64() == Some(o.trials as u64);
     if !same {
         return None;
     }
@@ -523,7 +690,8 @@ fn row(o: &TasksOptions, r: &JobResult) -> Vec<(u32, u32)> {
 fn markdown(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> String {
     let main: Vec<&JobResult> = results.iter().filter(|r| r.noise_scale == 1.0).collect();
     let p = SimulatedVlmParams::default();
-    let mut md = String::from("# Base-placement success on our simulator: Tables 1 and 2 of Lin et al. (AAAI 2026)\n\n");
+    let mut md =
+        String::from("# Base-placement success on our simulator: Tables 1 and 2 of Lin et al. (AAAI 2026)\n\n");
     md.push_str(&format!(
         "**VLM backend: SIMULATED** (a noise model over the simulator's ground truth, not a VLM): direction error {} \
          ({} of it to a neighbouring arrow), uncertain {}, point error {}, bearing noise {} deg, log-distance noise {}, \
@@ -547,7 +715,10 @@ fn markdown(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> String {
         o.seed
     ));
     let rows = |filter: fn(&Method) -> bool| -> Vec<(String, Vec<(u32, u32)>)> {
-        main.iter().filter(|r| METHODS.iter().any(|m| m.id == r.method && filter(m))).map(|r| (r.name.clone(), row(o, r))).collect()
+        main.iter()
+            .filter(|r| METHODS.iter().any(|m| m.id == r.method && filter(m)))
+            .map(|r| (r.name.clone(), row(o, r)))
+            .collect()
     };
     let mut t1 = rows(|m| m.table1);
     if !t1.is_empty() {
@@ -585,13 +756,22 @@ fn markdown(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> String {
         for r in &main {
             let skipped = skipped(r);
             let rest = r.trials - skipped;
-            md.push_str(&format!("| {} | {skipped} | {}/{}, {} |\n", r.name, r.successes, rest, rate(r.successes, rest)));
+            md.push_str(&format!(
+                "| {} | {skipped} | {}/{}, {} |\n",
+                r.name,
+                r.successes,
+                rest,
+                rate(r.successes, rest)
+            ));
         }
         md.push('\n');
     }
     md.push_str("## The paper's numbers, for reference (their setup, 20 trials per task, a real VLM)\n\n");
     let all_tasks = TasksOptions { tasks: TASKS.iter().map(|t| t.to_string()).collect(), ..o.clone() };
-    let paper: Vec<(String, Vec<(u32, u32)>)> = METHODS.iter().filter_map(|m| Some((m.name.to_string(), m.paper?.iter().map(|&s| (s, 20)).collect()))).collect();
+    let paper: Vec<(String, Vec<(u32, u32)>)> = METHODS
+        .iter()
+        .filter_map(|m| Some((m.name.to_string(), m.paper?.iter().map(|&s| (s, 20)).collect())))
+        .collect();
     md.push_str(&table(&all_tasks, &paper));
     md.push('\n');
     let swept: Vec<&JobResult> = results.iter().filter(|r| o.sweep_methods.contains(&r.method)).collect();
@@ -610,7 +790,9 @@ fn markdown(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> String {
             md.push_str(&format!("| {name} |"));
             for l in &levels {
                 match swept.iter().find(|r| &r.method == id && r.noise_scale == *l) {
-                    Some(r) => md.push_str(&format!(" {}/{}, {} |", r.successes, r.trials, rate(r.successes, r.trials))),
+                    Some(r) => {
+                        md.push_str(&format!(" {}/{}, {} |", r.successes, r.trials, rate(r.successes, r.trials)))
+                    }
                     None => md.push_str(" - |"),
                 }
             }
@@ -628,8 +810,12 @@ fn markdown(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> String {
         }
         let mut kinds: Vec<(&str, u32)> = kinds.into_iter().collect();
         kinds.sort_by(|a, b| b.1.cmp(&a.1).then(a.0.cmp(b.0)));
-        let label = if r.noise_scale == 1.0 { r.name.clone() } else { format!("{} (noise x{})", r.name, r.noise_scale) };
-        md.push_str(&format!("| {label} | {} |\n", kinds.iter().map(|(k, n)| format!("{k} {n}")).collect::<Vec<_>>().join(", ")));
+        let label =
+            if r.noise_scale == 1.0 { r.name.clone() } else { format!("{} (noise x{})", r.name, r.noise_scale) };
+        md.push_str(&format!(
+            "| {label} | {} |\n",
+            kinds.iter().map(|(k, n)| format!("{k} {n}")).collect::<Vec<_>>().join(", ")
+        ));
     }
     md.push_str(
         "\n## Projection ablation\n\nNeeds a real VLM. The simulated VLM answers from the simulator's ground truth and uses \
@@ -641,7 +827,12 @@ fn markdown(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> String {
     if !failed.is_empty() {
         md.push_str("\n## Runs that failed (their reported trials are counted; the rest count as `run_failed`)\n\n");
         for r in failed {
-            md.push_str(&format!("- `{}` noise x{}: {}\n", r.method, r.noise_scale, r.error.as_deref().unwrap_or("").lines().next().unwrap_or("")));
+            md.push_str(&format!(
+                "- `{}` noise x{}: {}\n",
+                r.method,
+                r.noise_scale,
+                r.error.as_deref().unwrap_or("").lines().next().unwrap_or("")
+            ));
         }
     }
     md.push_str("\n## Figures\n\nTrial ");
@@ -691,7 +882,12 @@ mod tests {
     #[test]
     fn missing_and_failed_trials_are_counted_by_kind() {
         let dir = std::env::temp_dir().join(format!("bench-tasks-{}", std::process::id()));
-        let o = TasksOptions { trials: 2, tasks: vec!["open_cabinet".into()], out_dir: dir.clone(), ..TasksOptions::new(PathBuf::from("."), dir.clone()) };
+        let o = TasksOptions {
+            trials: 2,
+            tasks: vec!["open_cabinet".into()],
+            out_dir: dir.clone(),
+            ..TasksOptions::new(PathBuf::from("."), dir.clone())
+        };
         let job = Job { method: METHODS[6], noise: 1.0, name: "ours".into(), dir: dir.join("tasks/ours") };
         std::fs::create_dir_all(&job.dir).unwrap();
         let report = |trial: u32, success: bool, kind: &str| TrialReport {
@@ -705,7 +901,8 @@ mod tests {
             line: String::new(),
         };
         // Trial 0 failed at IK; trial 1 never reported (the run died); one torn line.
-        let text = format!("{}\n{{\"task\": \"open\n", serde_json::to_string(&report(0, false, "ik_joint_limits")).unwrap());
+        let text =
+            format!("{}\n{{\"task\": \"open\n", serde_json::to_string(&report(0, false, "ik_joint_limits")).unwrap());
         std::fs::write(job.report_file(), text).unwrap();
         std::fs::write(job.log_file(), "boom\n").unwrap();
         let r = collect(&o, &job, (Some(1), 3.0)).unwrap();
@@ -713,7 +910,8 @@ mod tests {
         assert_eq!((t.successes, t.trials), (0, 2));
         assert_eq!(t.failures, BTreeMap::from([("ik_joint_limits".to_string(), 1), ("run_failed".to_string(), 1)]));
         assert!(r.error.as_deref().unwrap().contains("boom"));
-        std::fs::write(job.report_file(), format!("{}\n", serde_json::to_string(&report(0, true, "")).unwrap())).unwrap();
+        std::fs::write(job.report_file(), format!("{}\n", serde_json::to_string(&report(0, true, "")).unwrap()))
+            .unwrap();
         let r = collect(&o, &job, (Some(0), 3.0)).unwrap();
         assert_eq!((r.successes, r.trials), (1, 2));
         let md = markdown(&o, &[r], 60.0);
@@ -723,7 +921,9 @@ mod tests {
         assert!(!md.contains("Leaving the skipped trials out"), "nothing was skipped: {md}");
         // Trial 1 skipped by the method (no direction majority): a failure in the tables, left
         // out of the denominator in the extra one.
-        let text = [report(0, true, ""), report(1, false, NO_DIRECTION)].map(|r| serde_json::to_string(&r).unwrap()).join("\n");
+        let text = [report(0, true, ""), report(1, false, NO_DIRECTION)]
+            .map(|r| serde_json::to_string(&r).unwrap())
+            .join("\n");
         std::fs::write(job.report_file(), text + "\n").unwrap();
         let r = collect(&o, &job, (Some(0), 3.0)).unwrap();
         let md = markdown(&o, &[r.clone()], 60.0);
@@ -737,7 +937,13 @@ mod tests {
         std::fs::write(dir.join("oracle.json"), oracle(20).to_string()).unwrap();
         assert!(markdown(&o, &[r.clone()], 60.0).contains("No oracle ceiling beside it"));
         // --from-reports: the same tables again from the reports and the previous tasks.json.
-        let o = TasksOptions { methods: vec!["ours".into()], sweep_methods: vec![], noise_levels: vec![1.0], from_reports: true, ..o };
+        let o = TasksOptions {
+            methods: vec!["ours".into()],
+            sweep_methods: vec![],
+            noise_levels: vec![1.0],
+            from_reports: true,
+            ..o
+        };
         let jobs = plan_jobs(&o).unwrap();
         assert_eq!(jobs[0].report_file(), job.report_file(), "the reports written above");
         assert!(run(&o).unwrap_err().to_string().contains("tasks.json"), "no previous run: an error");

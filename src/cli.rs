@@ -11,7 +11,11 @@ use crate::supervisor::{self, RunOptions};
 use crate::{bench, graph, plan, record};
 
 #[derive(Debug, Parser)]
-#[command(name = "dataflow", version, about = "Run, check and record dataflow graphs of operator processes (iceoryx2 + Zenoh + MCAP).")]
+#[command(
+    name = "dataflow",
+    version,
+    about = "Run, check and record dataflow graphs of operator processes (iceoryx2 + Zenoh + MCAP)."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Cmd,
@@ -203,7 +207,11 @@ pub struct OracleArgs {
 
 impl OracleArgs {
     fn options(&self, cases_per_step: u32) -> Result<crate::bench_oracle::OracleOptions> {
-        let tasks = if self.task_names.is_empty() { dataflow_executor::core::TASKS.iter().map(|t| t.to_string()).collect() } else { crate::bench_tasks::ordered_tasks(&self.task_names).context("--tasks")? };
+        let tasks = if self.task_names.is_empty() {
+            dataflow_executor::core::TASKS.iter().map(|t| t.to_string()).collect()
+        } else {
+            crate::bench_tasks::ordered_tasks(&self.task_names).context("--tasks")?
+        };
         Ok(crate::bench_oracle::OracleOptions {
             repo: self.repo.clone(),
             trials: self.trials,
@@ -345,11 +353,23 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
                 }
                 t => t.map(std::time::Duration::from_secs_f64),
             };
-            let opts = RunOptions { record, seed, rebuild, ready_timeout: std::time::Duration::from_secs(ready_timeout), timeout, ..RunOptions::default() };
+            let opts = RunOptions {
+                record,
+                seed,
+                rebuild,
+                ready_timeout: std::time::Duration::from_secs(ready_timeout),
+                timeout,
+                ..RunOptions::default()
+            };
             let report = supervisor::run(&plan, &opts)?;
             eprintln!("dataflow: {}", supervisor::describe(&report.end));
             if let Some((path, stats)) = &report.recording {
-                eprintln!("dataflow: recorded {} messages on {} channels to {}", stats.messages, stats.per_topic.len(), path.display());
+                eprintln!(
+                    "dataflow: recorded {} messages on {} channels to {}",
+                    stats.messages,
+                    stats.per_topic.len(),
+                    path.display()
+                );
             }
             Ok(report.exit_code())
         }
@@ -362,7 +382,10 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
             let mut failed = 0;
             for r in &reports {
                 let verdict = if r.ok() { "same" } else { "DIFFERS" };
-                println!("{:<16} {verdict}: {} inputs fed, {} recorded outputs compared", r.node, r.inputs_fed, r.outputs_compared);
+                println!(
+                    "{:<16} {verdict}: {} inputs fed, {} recorded outputs compared",
+                    r.node, r.inputs_fed, r.outputs_compared
+                );
                 if let Some(e) = &r.error {
                     println!("    error: {e}");
                 }
@@ -383,9 +406,16 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
             for name in reg.names() {
                 let d = reg.get(name).expect("listed");
                 let ports = (d.ports)(&serde_json::Value::Null);
-                let fmt = |ps: &[dataflow_api::PortSpec]| ps.iter().map(|p| format!("{}: {}", p.name, p.kind.map(|k| k.name).unwrap_or("any"))).collect::<Vec<_>>().join(", ");
+                let fmt = |ps: &[dataflow_api::PortSpec]| {
+                    ps.iter()
+                        .map(|p| format!("{}: {}", p.name, p.kind.map(|k| k.name).unwrap_or("any")))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                };
                 match ports {
-                    Ok(p) => println!("{name}\n    {}\n    in:  {}\n    out: {}", d.summary, fmt(&p.inputs), fmt(&p.outputs)),
+                    Ok(p) => {
+                        println!("{name}\n    {}\n    in:  {}\n    out: {}", d.summary, fmt(&p.inputs), fmt(&p.outputs))
+                    }
                     Err(e) => println!("{name}\n    {}\n    (ports depend on config: {e})", d.summary),
                 }
             }
@@ -394,9 +424,7 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
         Cmd::Kinds { schemas } => {
             for k in dataflow_api::message::kinds() {
                 println!("{:>4}  {:<24} {:?}", k.id, k.name, k.encoding);
-                if schemas
-                    && let Some(s) = (k.json_schema)()
-                {
+                if schemas && let Some(s) = (k.json_schema)() {
                     println!("{}", serde_json::to_string_pretty(&s)?);
                 }
             }
@@ -464,10 +492,14 @@ fn run_bench(which: BenchCmd) -> Result<i32> {
             if let Some(o) = summary.as_object_mut() {
                 o.remove("optimize_with_render_note");
             }
-            summary["optimize_with_render_setting"] = serde_json::json!("the same optimisation plus the Obstacle Map+ of each of the 4 rounds (arrows, A, fan, 20 numbered candidates) rendered and PNG-encoded");
+            summary["optimize_with_render_setting"] = serde_json::json!(
+                "the same optimisation plus the Obstacle Map+ of each of the 4 rounds (arrows, A, fan, 20 numbered candidates) rendered and PNG-encoded"
+            );
             summary
         }
-        BenchCmd::Projection { samples } => dataflow_projection::bench::bench_projection(None, samples).map_err(anyhow::Error::msg)?,
+        BenchCmd::Projection { samples } => {
+            dataflow_projection::bench::bench_projection(None, samples).map_err(anyhow::Error::msg)?
+        }
         BenchCmd::Vlm { samples } => dataflow_vlm::bench::bench_vlm(200, samples).map_err(anyhow::Error::msg)?,
         BenchCmd::Ik { trials } => {
             let params = match trials {
@@ -499,7 +531,13 @@ mod tests {
         // A flag of another bench is an error naming it, not silently ignored.
         let e = parse(&["ik", "--trials", "3"]).map(|_| ()).err();
         assert!(e.is_none(), "ik takes --trials");
-        for (bench, flag) in [("ik", "--samples"), ("planner", "--trials"), ("transport", "--seed"), ("tasks", "--cases"), ("oracle", "--sweep-methods")] {
+        for (bench, flag) in [
+            ("ik", "--samples"),
+            ("planner", "--trials"),
+            ("transport", "--seed"),
+            ("tasks", "--cases"),
+            ("oracle", "--sweep-methods"),
+        ] {
             let e = parse(&[bench, flag, "1"]).expect_err(&format!("{bench} {flag}"));
             assert!(e.to_string().contains(flag), "{bench} {flag}: {e}");
         }
@@ -507,7 +545,12 @@ mod tests {
         assert!(e.to_string().contains("nonesuch"), "{e}");
         // Every bench name parses, and its name is the summary's file name.
         use clap::CommandFactory;
-        let names: Vec<String> = Cli::command().find_subcommand("bench").unwrap().get_subcommands().map(|c| c.get_name().to_string()).collect();
+        let names: Vec<String> = Cli::command()
+            .find_subcommand("bench")
+            .unwrap()
+            .get_subcommands()
+            .map(|c| c.get_name().to_string())
+            .collect();
         assert_eq!(names.len(), 10, "{names:?}");
         for name in &names {
             let cli = parse(&[name]).unwrap_or_else(|e| panic!("{name}: {e}"));

@@ -15,15 +15,15 @@
 //! Zenoh only and may exit when they finish.
 
 use std::io::BufRead;
-use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU8, Ordering};
 use std::time::Duration;
 
-use anyhow::{anyhow, bail, Context as _, Result};
+use anyhow::{Context as _, Result, anyhow, bail};
+use dataflow_api::Registry;
 use dataflow_api::frame::FrameHeader;
 use dataflow_api::message::KindInfo;
 use dataflow_api::operator::{Context, Flow, Operator, Outputs, Received, SendError};
-use dataflow_api::Registry;
 
 use crate::plan::{NodeKind, Plan};
 use crate::transport::{InSource, NodePorts, OutPort};
@@ -60,7 +60,9 @@ fn control_channel() -> Arc<Control> {
                     let _ = c.state.compare_exchange(CONTROL_NONE, CONTROL_CONNECT, Ordering::SeqCst, Ordering::SeqCst);
                 }
                 Ok("start") => {
-                    let _ = c.state.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |v| (v != CONTROL_STOP).then_some(CONTROL_START));
+                    let _ = c.state.fetch_update(Ordering::SeqCst, Ordering::SeqCst, |v| {
+                        (v != CONTROL_STOP).then_some(CONTROL_START)
+                    });
                 }
                 Ok("stop") => c.state.store(CONTROL_STOP, Ordering::SeqCst),
                 Err(_) => break,
@@ -90,7 +92,13 @@ struct PortOutputs<'a> {
 }
 
 impl Outputs for PortOutputs<'_> {
-    fn publish(&mut self, output: &str, kind: &'static KindInfo, len: usize, write: &mut dyn FnMut(&mut [u8])) -> Result<(), SendError> {
+    fn publish(
+        &mut self,
+        output: &str,
+        kind: &'static KindInfo,
+        len: usize,
+        write: &mut dyn FnMut(&mut [u8]),
+    ) -> Result<(), SendError> {
         let port = self.outputs.get_mut(output).ok_or_else(|| SendError::UnknownOutput(output.to_string()))?;
         if let Some(expected) = port.kind
             && expected != kind.id
@@ -98,7 +106,8 @@ impl Outputs for PortOutputs<'_> {
             let name = dataflow_api::message::kind_by_id(expected).map(|k| k.name).unwrap_or("?");
             return Err(SendError::WrongKind { output: output.to_string(), expected: name, found: kind.name });
         }
-        port.publish(kind.id, 0, len, write).map_err(|e| SendError::Transport { output: output.to_string(), reason: format!("{e:#}") })
+        port.publish(kind.id, 0, len, write)
+            .map_err(|e| SendError::Transport { output: output.to_string(), reason: format!("{e:#}") })
     }
 }
 
@@ -123,12 +132,22 @@ impl Backoff {
 }
 
 /// Runs one built-in node to completion.
-pub fn run_node(plan: &Plan, run_id: &str, node_id: &str, seed: u64, zenoh_connect: &[String], registry: &Registry) -> Result<()> {
+pub fn run_node(
+    plan: &Plan,
+    run_id: &str,
+    node_id: &str,
+    seed: u64,
+    zenoh_connect: &[String],
+    registry: &Registry,
+) -> Result<()> {
     let node = plan.node(node_id).ok_or_else(|| anyhow!("node `{node_id}` is not in the plan"))?;
     let config = &node.config;
-    let NodeKind::Operator { name } = &node.kind else { bail!("node `{node_id}` is external, not a built-in operator") };
+    let NodeKind::Operator { name } = &node.kind else {
+        bail!("node `{node_id}` is external, not a built-in operator")
+    };
     let desc = registry.get(name).ok_or_else(|| anyhow!("unknown operator `{name}`"))?;
-    let mut op: Box<dyn Operator> = (desc.build)(config).map_err(|e| anyhow!("bad config for operator `{name}`: {e}"))?;
+    let mut op: Box<dyn Operator> =
+        (desc.build)(config).map_err(|e| anyhow!("bad config for operator `{name}`: {e}"))?;
     let mut ports = NodePorts::open(plan, run_id, node, zenoh_connect).context("opening ports")?;
 
     let control = control_channel();
@@ -269,7 +288,8 @@ fn handle_frame(
     name: &str,
     frame: &[u8],
 ) -> Result<(Flow, bool)> {
-    let (header, body): (FrameHeader, &[u8]) = FrameHeader::parse(frame).with_context(|| format!("input `{name}`: bad frame"))?;
+    let (header, body): (FrameHeader, &[u8]) =
+        FrameHeader::parse(frame).with_context(|| format!("input `{name}`: bad frame"))?;
     let mut outputs = PortOutputs { outputs };
     let mut ctx = Context::new(node_id, seed, &mut outputs);
     if header.is_end_of_stream() {

@@ -94,7 +94,14 @@ pub struct AgreementConfig {
 
 impl Default for AgreementConfig {
     fn default() -> Self {
-        AgreementConfig { cases_per_step: 0, max_draws_per_step: 60, min_radius_m: 0.3, max_radius_m: 1.0, max_turn_deg: 30.0, reference_base: true }
+        AgreementConfig {
+            cases_per_step: 0,
+            max_draws_per_step: 60,
+            min_radius_m: 0.3,
+            max_radius_m: 1.0,
+            max_turn_deg: 30.0,
+            reference_base: true,
+        }
     }
 }
 
@@ -131,15 +138,32 @@ impl OracleConfig {
     fn check(&self) -> Result<(), String> {
         let s = &self.search;
         let pos = |v: f64| v.is_finite() && v > 0.0;
-        if !(pos(s.spacing_m) && pos(s.radius_m) && s.clearance_m.is_finite() && s.clearance_m >= 0.0 && s.separation_m.is_finite() && s.separation_m >= 0.0) {
-            return Err(format!("search: spacing {} and radius {} must be > 0, clearance {} and separation {} >= 0", s.spacing_m, s.radius_m, s.clearance_m, s.separation_m));
+        if !(pos(s.spacing_m)
+            && pos(s.radius_m)
+            && s.clearance_m.is_finite()
+            && s.clearance_m >= 0.0
+            && s.separation_m.is_finite()
+            && s.separation_m >= 0.0)
+        {
+            return Err(format!(
+                "search: spacing {} and radius {} must be > 0, clearance {} and separation {} >= 0",
+                s.spacing_m, s.radius_m, s.clearance_m, s.separation_m
+            ));
         }
         if s.yaw_offsets_deg.is_empty() || s.yaw_offsets_deg.iter().any(|y| !y.is_finite()) || s.executions == 0 {
             return Err("search: yaw_offsets_deg must be finite and non-empty, executions >= 1".into());
         }
         let a = &self.agreement;
-        if !(a.min_radius_m.is_finite() && a.max_radius_m.is_finite() && 0.0 <= a.min_radius_m && a.min_radius_m < a.max_radius_m && a.max_turn_deg.is_finite()) {
-            return Err(format!("agreement: radii {} < {} and the turn {} must be finite", a.min_radius_m, a.max_radius_m, a.max_turn_deg));
+        if !(a.min_radius_m.is_finite()
+            && a.max_radius_m.is_finite()
+            && 0.0 <= a.min_radius_m
+            && a.min_radius_m < a.max_radius_m
+            && a.max_turn_deg.is_finite())
+        {
+            return Err(format!(
+                "agreement: radii {} < {} and the turn {} must be finite",
+                a.min_radius_m, a.max_radius_m, a.max_turn_deg
+            ));
         }
         Ok(())
     }
@@ -366,7 +390,11 @@ impl OracleCore {
             for (k, s) in self.solved.clone().iter().enumerate() {
                 let (a, b) = (self.id(), self.id());
                 self.script.push_back(SimCommand::MoveBase { request_id: a, pose: s.base });
-                self.script.push_back(SimCommand::Execute { request_id: b, step: k as u32, trajectory: s.trajectory.clone() });
+                self.script.push_back(SimCommand::Execute {
+                    request_id: b,
+                    step: k as u32,
+                    trajectory: s.trajectory.clone(),
+                });
             }
         }
         self.replay_left = self.script.len();
@@ -416,7 +444,13 @@ impl OracleCore {
     fn finish_trial(&mut self, reason: Option<String>, out: &mut Vec<Action>) {
         let e = self.episode.clone().expect("a trial runs");
         let feasible = reason.is_none();
-        out.push(Action::Record(OracleRecord::Trial(OracleTrial { task: e.task, trial: e.trial, feasible, steps: self.report.clone(), reason: reason.unwrap_or_default() })));
+        out.push(Action::Record(OracleRecord::Trial(OracleTrial {
+            task: e.task,
+            trial: e.trial,
+            feasible,
+            steps: self.report.clone(),
+            reason: reason.unwrap_or_default(),
+        })));
         self.next_trial(out);
     }
 
@@ -428,7 +462,11 @@ impl OracleCore {
             return out;
         };
         if request_id(front) != reply.outcome.request_id {
-            out.push(Action::Log(format!("outcome {} is not the one awaited ({}): ignored", reply.outcome.request_id, request_id(front))));
+            out.push(Action::Log(format!(
+                "outcome {} is not the one awaited ({}): ignored",
+                reply.outcome.request_id,
+                request_id(front)
+            )));
             return out;
         }
         let command = self.script.pop_front().expect("front");
@@ -454,8 +492,11 @@ impl OracleCore {
             let o = &reply.outcome;
             let bad = match &command {
                 SimCommand::Reset { .. } => (!o.ok).then(|| format!("reset refused: {}", failure(o))),
-                SimCommand::MoveBase { .. } => (!o.ok).then(|| format!("replaying a base move was refused: {}", failure(o))),
-                SimCommand::Execute { step, .. } => (o.success != Some(true)).then(|| format!("replaying step {step} did not reproduce its success: {}", failure(o))),
+                SimCommand::MoveBase { .. } => {
+                    (!o.ok).then(|| format!("replaying a base move was refused: {}", failure(o)))
+                }
+                SimCommand::Execute { step, .. } => (o.success != Some(true))
+                    .then(|| format!("replaying step {step} did not reproduce its success: {}", failure(o))),
                 _ => None,
             };
             if let Some(why) = bad {
@@ -465,7 +506,9 @@ impl OracleCore {
         let purpose = self.purpose.clone();
         match purpose {
             Purpose::Search if last => self.search(&mut out),
-            Purpose::Candidate(i) | Purpose::Case(i) if matches!(command, SimCommand::MoveBase { .. }) && !reply.outcome.ok => {
+            Purpose::Candidate(i) | Purpose::Case(i)
+                if matches!(command, SimCommand::MoveBase { .. }) && !reply.outcome.ok =>
+            {
                 // The base itself collides: the candidate (or case) ends here.
                 let detail = failure(&reply.outcome);
                 self.script.clear();
@@ -477,7 +520,11 @@ impl OracleCore {
             Purpose::Candidate(i) if last => {
                 let o = &reply.outcome;
                 let success = o.ok && o.success == Some(true);
-                let kind = if success { "success".to_string() } else { o.failure.as_ref().map_or("failed".into(), |f| f.kind.clone()) };
+                let kind = if success {
+                    "success".to_string()
+                } else {
+                    o.failure.as_ref().map_or("failed".into(), |f| f.kind.clone())
+                };
                 self.candidate_done(i, kind, if success { String::new() } else { failure(o) }, success, &mut out)
             }
             Purpose::Case(i) if last => {
@@ -529,13 +576,21 @@ impl OracleCore {
     /// Searches the current step from the state just reached: X_free, the base positions, the
     /// agreement cases, then the first pass of validations.
     fn search(&mut self, out: &mut Vec<Action>) {
-        let Some(truth) = self.truth.clone() else { return self.finish_trial(Some("the reset sent no ground truth".into()), out) };
+        let Some(truth) = self.truth.clone() else {
+            return self.finish_trial(Some("the reset sent no ground truth".into()), out);
+        };
         if self.step >= truth.steps.len() {
             return self.finish_trial(None, out);
         }
-        let Some(grid) = self.grid.clone() else { return self.finish_trial(Some("the simulator sent no occupancy grid".into()), out) };
+        let Some(grid) = self.grid.clone() else {
+            return self.finish_trial(Some("the simulator sent no occupancy grid".into()), out);
+        };
         let s = self.config.search.clone();
-        let x_free = match free_space(&grid, None, &LocalMapConfig { clearance_m: s.clearance_m, footprint_is_obstacle: false, ..LocalMapConfig::default() }) {
+        let x_free = match free_space(
+            &grid,
+            None,
+            &LocalMapConfig { clearance_m: s.clearance_m, footprint_is_obstacle: false, ..LocalMapConfig::default() },
+        ) {
             Ok(f) => f.grid,
             Err(e) => return self.finish_trial(Some(format!("X_free: {e}")), out),
         };
@@ -556,10 +611,19 @@ impl OracleCore {
             }
         }
         let object = truth.steps[self.step].object.clone();
-        self.report.push(OracleStep { step: self.step as u32, object, validated: 0, accepted: 0, refused: BTreeMap::new(), executed: Vec::new(), solution: None });
+        self.report.push(OracleStep {
+            step: self.step as u32,
+            object,
+            validated: 0,
+            accepted: 0,
+            refused: BTreeMap::new(),
+            executed: Vec::new(),
+            solution: None,
+        });
         self.tried.clear();
         self.cases = self.draw_cases(&grid, &x_free, target);
-        self.search_state = Some(SearchState { grid, target, positions, accepted: BTreeMap::new(), pass: 0, executed_in_pass: 0 });
+        self.search_state =
+            Some(SearchState { grid, target, positions, accepted: BTreeMap::new(), pass: 0, executed_in_pass: 0 });
         self.validate_pass();
         if self.cases.is_empty() {
             self.try_next_candidate(true, out);
@@ -583,7 +647,10 @@ impl OracleCore {
         };
         let report = self.report.len() - 1;
         for &(i, j, x, y) in &st.positions {
-            let Ok(facing) = dataflow_planner::sampler::facing_with_arm([x, y], st.target, s.arm_lateral_offset_m) else { continue };
+            let Ok(facing) = dataflow_planner::sampler::facing_with_arm([x, y], st.target, s.arm_lateral_offset_m)
+            else {
+                continue;
+            };
             for (k, off) in s.yaw_offsets_deg.iter().enumerate() {
                 if !in_pass(i, j, k) {
                     continue;
@@ -596,7 +663,12 @@ impl OracleCore {
                     self.report[report].accepted += 1;
                     st.accepted.insert((i, j, k), r);
                 } else {
-                    let kind = r.failure.as_ref().and_then(|f| serde_json::to_value(f.kind).ok()).and_then(|v| v.as_str().map(String::from)).unwrap_or_default();
+                    let kind = r
+                        .failure
+                        .as_ref()
+                        .and_then(|f| serde_json::to_value(f.kind).ok())
+                        .and_then(|v| v.as_str().map(String::from))
+                        .unwrap_or_default();
                     *self.report[report].refused.entry(kind).or_default() += 1;
                 }
             }
@@ -613,7 +685,10 @@ impl OracleCore {
                     for dj in [-d, 0, d] {
                         for dk in [-d, 0, d] {
                             let kk = k as i64 + dk;
-                            if (di, dj, dk) != (0, 0, 0) && kk >= 0 && st.accepted.contains_key(&(i + di, j + dj, kk as usize)) {
+                            if (di, dj, dk) != (0, 0, 0)
+                                && kk >= 0
+                                && st.accepted.contains_key(&(i + di, j + dj, kk as usize))
+                            {
                                 neighbours += 1;
                             }
                         }
@@ -659,7 +734,11 @@ impl OracleCore {
             if frame.cell_of(x, y).is_none_or(|c| x_free.cells[frame.index(c)] != IN_X_FREE) {
                 continue;
             }
-            let Ok(facing) = dataflow_planner::sampler::facing_with_arm([x, y], target, self.config.search.arm_lateral_offset_m) else { continue };
+            let Ok(facing) =
+                dataflow_planner::sampler::facing_with_arm([x, y], target, self.config.search.arm_lateral_offset_m)
+            else {
+                continue;
+            };
             let base = Pose2 { x, y, yaw: dataflow_api::geometry::wrap_angle(facing.yaw + turn) };
             if let Some(c) = self.case(grid, &e, base, grasp, false) {
                 cases.push(c);
@@ -672,7 +751,14 @@ impl OracleCore {
     /// A case: the validator's verdict at this base (restricted to the grasp) and the motion to
     /// execute: the validated trajectory when it accepts, else the motion by IK alone (the
     /// simulator then says whether the refusal was needed); None without any motion.
-    fn case(&mut self, grid: &OccupancyGrid, e: &Episode, base: Pose2, grasp: Option<u32>, reference: bool) -> Option<Case> {
+    fn case(
+        &mut self,
+        grid: &OccupancyGrid,
+        e: &Episode,
+        base: Pose2,
+        grasp: Option<u32>,
+        reference: bool,
+    ) -> Option<Case> {
         let req = self.request(base);
         let verdict = self.validator.validate_grasp(&req, Some(grid), grasp);
         let (trajectory, grasp_used) = if verdict.ok {
@@ -691,7 +777,9 @@ impl OracleCore {
             reference,
             validator_accepts: verdict.ok,
             validator_self_collision: failure.is_some_and(|f| f.self_collision),
-            validator_contact: failure.map(|f| format!("{}: {}", f.waypoint_label.clone().unwrap_or_default(), f.detail)).unwrap_or_default(),
+            validator_contact: failure
+                .map(|f| format!("{}: {}", f.waypoint_label.clone().unwrap_or_default(), f.detail))
+                .unwrap_or_default(),
             simulator: String::new(),
             simulator_success: false,
             simulator_detail: String::new(),
@@ -701,7 +789,10 @@ impl OracleCore {
 
     fn run_case(&mut self, i: usize, fresh: bool, out: &mut Vec<Action>) {
         let c = &self.cases[i];
-        let tail = vec![SimCommand::MoveBase { request_id: 0, pose: c.record.base }, SimCommand::Execute { request_id: 0, step: self.step as u32, trajectory: c.trajectory.clone() }];
+        let tail = vec![
+            SimCommand::MoveBase { request_id: 0, pose: c.record.base },
+            SimCommand::Execute { request_id: 0, step: self.step as u32, trajectory: c.trajectory.clone() },
+        ];
         self.run_script(Purpose::Case(i), tail, !fresh, out);
     }
 
@@ -721,7 +812,10 @@ impl OracleCore {
     /// Executes the best untried candidate (at least the separation from those tried).
     fn try_next_candidate(&mut self, fresh: bool, out: &mut Vec<Action>) {
         let s = &self.config.search;
-        let next = self.candidates.iter().position(|c| self.tried.iter().all(|t| (t.x - c.base.x).hypot(t.y - c.base.y) >= s.separation_m));
+        let next = self
+            .candidates
+            .iter()
+            .position(|c| self.tried.iter().all(|t| (t.x - c.base.x).hypot(t.y - c.base.y) >= s.separation_m));
         let st = self.search_state.as_mut().expect("a search runs");
         if (next.is_none() || st.executed_in_pass >= s.executions) && s.coarse_first && st.pass == 0 {
             // Nothing of the coarse pass succeeded: validate the rest and go on.
@@ -729,7 +823,10 @@ impl OracleCore {
             self.validate_pass();
             return self.try_next_candidate(fresh, out);
         }
-        let next = self.candidates.iter().position(|c| self.tried.iter().all(|t| (t.x - c.base.x).hypot(t.y - c.base.y) >= s.separation_m));
+        let next = self
+            .candidates
+            .iter()
+            .position(|c| self.tried.iter().all(|t| (t.x - c.base.x).hypot(t.y - c.base.y) >= s.separation_m));
         let st = self.search_state.as_mut().expect("a search runs");
         match next {
             Some(i) if st.executed_in_pass < s.executions => {
@@ -737,16 +834,30 @@ impl OracleCore {
                 let c = self.candidates[i].clone();
                 self.tried.push(c.base);
                 let trajectory = c.result.trajectory.clone().expect("accepted results carry a trajectory");
-                let tail = vec![SimCommand::MoveBase { request_id: 0, pose: c.base }, SimCommand::Execute { request_id: 0, step: self.step as u32, trajectory }];
+                let tail = vec![
+                    SimCommand::MoveBase { request_id: 0, pose: c.base },
+                    SimCommand::Execute { request_id: 0, step: self.step as u32, trajectory },
+                ];
                 self.run_script(Purpose::Candidate(i), tail, !fresh, out);
             }
             _ => {
                 let r = self.report.last().expect("searched");
                 let why = if r.accepted == 0 {
-                    format!("step {}: the validator accepted none of {} bases ({})", self.step, r.validated, fmt_counts(&r.refused))
+                    format!(
+                        "step {}: the validator accepted none of {} bases ({})",
+                        self.step,
+                        r.validated,
+                        fmt_counts(&r.refused)
+                    )
                 } else {
                     let kinds: Vec<&str> = r.executed.iter().map(|e| e.outcome.as_str()).collect();
-                    format!("step {}: {} accepted bases, the simulator refused the {} executed ({})", self.step, r.accepted, r.executed.len(), kinds.join(", "))
+                    format!(
+                        "step {}: {} accepted bases, the simulator refused the {} executed ({})",
+                        self.step,
+                        r.accepted,
+                        r.executed.len(),
+                        kinds.join(", ")
+                    )
                 };
                 self.finish_trial(Some(why), out)
             }
@@ -761,7 +872,11 @@ impl OracleCore {
             return self.try_next_candidate(false, out);
         }
         report.solution = Some(c.base);
-        self.solved.push(Solved { base: c.base, trajectory: c.result.trajectory.clone().expect("trajectory"), held_after: c.result.held_after.clone() });
+        self.solved.push(Solved {
+            base: c.base,
+            trajectory: c.result.trajectory.clone().expect("trajectory"),
+            held_after: c.result.held_after.clone(),
+        });
         self.step += 1;
         // The simulator now is in the state after this step: search the next one from here.
         self.search(out);
@@ -773,12 +888,19 @@ fn fmt_counts(m: &BTreeMap<String, u32>) -> String {
 }
 
 fn failure(o: &Outcome) -> String {
-    o.failure.as_ref().map(|f| format!("{}: {}", f.kind, f.detail)).unwrap_or_else(|| if o.ok { "step success test not passed".into() } else { "refused without a reason".into() })
+    o.failure
+        .as_ref()
+        .map(|f| format!("{}: {}", f.kind, f.detail))
+        .unwrap_or_else(|| if o.ok { "step success test not passed".into() } else { "refused without a reason".into() })
 }
 
 fn request_id(c: &SimCommand) -> u64 {
     match c {
-        SimCommand::Reset { request_id, .. } | SimCommand::MoveBase { request_id, .. } | SimCommand::Execute { request_id, .. } | SimCommand::Observe { request_id } | SimCommand::Shutdown { request_id } => *request_id,
+        SimCommand::Reset { request_id, .. }
+        | SimCommand::MoveBase { request_id, .. }
+        | SimCommand::Execute { request_id, .. }
+        | SimCommand::Observe { request_id }
+        | SimCommand::Shutdown { request_id } => *request_id,
     }
 }
 
@@ -828,14 +950,31 @@ impl OracleOp {
                 }
                 Action::Record(r) => {
                     if let OracleRecord::Trial(t) = &r {
-                        let line = t.steps.iter().map(|s| s.solution.map_or("-".into(), |b| format!("({:.2}, {:.2}, {:.0} deg)", b.x, b.y, b.yaw.to_degrees()))).collect::<Vec<_>>().join(" | ");
-                        println!("ORACLE {} trial {}: {} {line}{}", t.task, t.trial, if t.feasible { "feasible" } else { "INFEASIBLE" }, if t.reason.is_empty() { String::new() } else { format!(" ({})", t.reason) });
+                        let line = t
+                            .steps
+                            .iter()
+                            .map(|s| {
+                                s.solution.map_or("-".into(), |b| {
+                                    format!("({:.2}, {:.2}, {:.0} deg)", b.x, b.y, b.yaw.to_degrees())
+                                })
+                            })
+                            .collect::<Vec<_>>()
+                            .join(" | ");
+                        println!(
+                            "ORACLE {} trial {}: {} {line}{}",
+                            t.task,
+                            t.trial,
+                            if t.feasible { "feasible" } else { "INFEASIBLE" },
+                            if t.reason.is_empty() { String::new() } else { format!(" ({})", t.reason) }
+                        );
                     }
                     if let (Some(f), Some(p)) = (&mut self.report, &self.report_path) {
                         use std::io::Write;
                         let mut line = serde_json::to_vec(&r).map_err(failed)?;
                         line.push(b'\n');
-                        f.write_all(&line).and_then(|_| f.flush()).map_err(|e| failed(format!("writing {}: {e}", p.display())))?;
+                        f.write_all(&line)
+                            .and_then(|_| f.flush())
+                            .map_err(|e| failed(format!("writing {}: {e}", p.display())))?;
                     }
                 }
                 Action::Log(l) => eprintln!("{l}"),
@@ -846,7 +985,10 @@ impl OracleOp {
     }
 
     fn expected(outcome: &Outcome) -> &'static [&'static str] {
-        let unparsed = outcome.failure.as_ref().is_some_and(|f| matches!(f.kind.as_str(), "bad_command" | "no_trial" | "unknown_task"));
+        let unparsed = outcome
+            .failure
+            .as_ref()
+            .is_some_and(|f| matches!(f.kind.as_str(), "bad_command" | "no_trial" | "unknown_task"));
         match outcome.command.as_str() {
             "reset" if outcome.ok => &["task", "ground_truth", "occupancy", "base_pose"],
             "move_base" | "execute" | "observe" if !unparsed => &["occupancy", "base_pose"],
@@ -863,7 +1005,13 @@ impl OracleOp {
         fn dec<M: Decode>(f: &BTreeMap<&'static str, Vec<u8>>, n: &str) -> Result<Option<M>, OperatorError> {
             f.get(n).map(|b| M::decode_body(b).map_err(|e| failed(format!("`{n}`: {e}")))).transpose()
         }
-        let reply = SimReply { grid: dec(&self.fresh, "occupancy")?, base_pose: dec(&self.fresh, "base_pose")?, task: dec(&self.fresh, "task")?, truth: dec(&self.fresh, "ground_truth")?, outcome };
+        let reply = SimReply {
+            grid: dec(&self.fresh, "occupancy")?,
+            base_pose: dec(&self.fresh, "base_pose")?,
+            task: dec(&self.fresh, "task")?,
+            truth: dec(&self.fresh, "ground_truth")?,
+            outcome,
+        };
         let actions = self.core.on_reply(reply);
         self.run(actions, ctx)
     }
@@ -882,7 +1030,9 @@ impl Operator for OracleOp {
     }
 
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
-        let Some(&(name, _)) = INPUTS.iter().find(|(n, _)| *n == msg.input) else { return Err(failed(format!("manipulation-oracle has no input `{}`", msg.input))) };
+        let Some(&(name, _)) = INPUTS.iter().find(|(n, _)| *n == msg.input) else {
+            return Err(failed(format!("manipulation-oracle has no input `{}`", msg.input)));
+        };
         if name == "outcome" {
             self.pending = Some(msg.decode()?);
         } else {
@@ -892,7 +1042,11 @@ impl Operator for OracleOp {
     }
 
     fn on_upstream_closed(&mut self, _ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
-        if self.core.is_done() { Ok(Flow::Finish) } else { Err(failed("the simulator's outputs ended before the oracle was done")) }
+        if self.core.is_done() {
+            Ok(Flow::Finish)
+        } else {
+            Err(failed("the simulator's outputs ended before the oracle was done"))
+        }
     }
 }
 

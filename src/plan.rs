@@ -8,8 +8,8 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use dataflow_api::message::{kind_by_id, kind_by_name};
 use dataflow_api::Registry;
+use dataflow_api::message::{kind_by_id, kind_by_name};
 use serde::{Deserialize, Serialize};
 
 use crate::spec::{self, DropPolicy, GraphSpec, Pos, SourceMap};
@@ -159,7 +159,9 @@ fn valid_id(id: &str) -> Result<(), String> {
         return Err("empty id, expected letters, digits, `_` or `-`".into());
     }
     if id.contains('/') {
-        return Err(format!("id `{id}` contains `/`, which separates node and output in inputs; expected letters, digits, `_` or `-`"));
+        return Err(format!(
+            "id `{id}` contains `/`, which separates node and output in inputs; expected letters, digits, `_` or `-`"
+        ));
     }
     if let Some(c) = id.chars().find(|c| !(c.is_ascii_alphanumeric() || *c == '_' || *c == '-')) {
         return Err(format!("id `{id}` contains `{c}`, expected letters, digits, `_` or `-`"));
@@ -221,7 +223,8 @@ enum Origin {
 /// the result (each node where it was written).
 fn apply_node_edits(spec: &mut GraphSpec, map: &SourceMap, edits: &[NodeEdits]) -> Result<SourceMap, Vec<Diagnostic>> {
     // Extension `e`'s positions are in file `e + 1` (`Diagnostics::extensions`).
-    let maps: Vec<SourceMap> = edits.iter().enumerate().map(|(e, edit)| edit.map.clone().in_file(e as u16 + 1)).collect();
+    let maps: Vec<SourceMap> =
+        edits.iter().enumerate().map(|(e, edit)| edit.map.clone().in_file(e as u16 + 1)).collect();
     let mut origins: Vec<Origin> = (0..spec.nodes.len()).map(Origin::Base).collect();
     let mut errs = Vec::new();
     for (e, edit) in edits.iter().enumerate() {
@@ -236,7 +239,8 @@ fn apply_node_edits(spec: &mut GraphSpec, map: &SourceMap, edits: &[NodeEdits]) 
                     spec.nodes.remove(k);
                     origins.remove(k);
                 }
-                None => errs.push(Diagnostic { pos, message: format!("no node `{id}` to remove; nodes: {}", node_ids(spec)) }),
+                None => errs
+                    .push(Diagnostic { pos, message: format!("no node `{id}` to remove; nodes: {}", node_ids(spec)) }),
             }
         }
         for (j, node) in edit.nodes.iter().enumerate() {
@@ -280,10 +284,18 @@ pub fn load_with_overrides(file: &Path, registry: &Registry, overrides: &[String
     load_inner(file, registry, overrides, Vec::new(), &mut Vec::new())
 }
 
-fn load_inner(file: &Path, registry: &Registry, overrides: Vec<Override>, edits: Vec<NodeEdits>, chain: &mut Vec<PathBuf>) -> Result<Plan, Diagnostics> {
-    let text = std::fs::read_to_string(file)
-        .map_err(|e| Diagnostics::of(file, vec![Diagnostic { pos: Pos::START, message: format!("cannot read the graph file: {e}") }]))?;
-    let base_dir = file.parent().map(|p| if p.as_os_str().is_empty() { Path::new(".") } else { p }).unwrap_or(Path::new("."));
+fn load_inner(
+    file: &Path,
+    registry: &Registry,
+    overrides: Vec<Override>,
+    edits: Vec<NodeEdits>,
+    chain: &mut Vec<PathBuf>,
+) -> Result<Plan, Diagnostics> {
+    let text = std::fs::read_to_string(file).map_err(|e| {
+        Diagnostics::of(file, vec![Diagnostic { pos: Pos::START, message: format!("cannot read the graph file: {e}") }])
+    })?;
+    let base_dir =
+        file.parent().map(|p| if p.as_os_str().is_empty() { Path::new(".") } else { p }).unwrap_or(Path::new("."));
     let base_dir = base_dir.canonicalize().unwrap_or_else(|_| base_dir.to_path_buf());
     let fail = |items| Diagnostics::of(file, items);
     let at_start = |message: String| fail(vec![Diagnostic { pos: Pos::START, message }]);
@@ -292,22 +304,38 @@ fn load_inner(file: &Path, registry: &Registry, overrides: Vec<Override>, edits:
     {
         let ext: GraphExtension = yaml_serde::from_str(&text).map_err(|e| {
             let pos = e.location().map(|l| Pos::at(l.line(), l.column())).unwrap_or(Pos::START);
-            fail(vec![Diagnostic { pos, message: format!("invalid graph extension (keys: extends, remove, nodes, set): {e}") }])
+            fail(vec![Diagnostic {
+                pos,
+                message: format!("invalid graph extension (keys: extends, remove, nodes, set): {e}"),
+            }])
         })?;
         let me = file.canonicalize().unwrap_or_else(|_| file.to_path_buf());
         if chain.contains(&me) {
-            return Err(at_start(format!("`extends` forms a cycle: {}", chain.iter().chain([&me]).map(|p| p.display().to_string()).collect::<Vec<_>>().join(" -> "))));
+            return Err(at_start(format!(
+                "`extends` forms a cycle: {}",
+                chain.iter().chain([&me]).map(|p| p.display().to_string()).collect::<Vec<_>>().join(" -> ")
+            )));
         }
         chain.push(me);
         let parent = base_dir.join(&ext.extends);
         if !parent.is_file() {
-            return Err(at_start(format!("`extends: {}`: no such graph file ({})", ext.extends.display(), parent.display())));
+            return Err(at_start(format!(
+                "`extends: {}`: no such graph file ({})",
+                ext.extends.display(),
+                parent.display()
+            )));
         }
-        let mut all: Vec<Override> = ext.set.into_iter().map(|text| Override { text, origin: Some(file.to_path_buf()) }).collect();
+        let mut all: Vec<Override> =
+            ext.set.into_iter().map(|text| Override { text, origin: Some(file.to_path_buf()) }).collect();
         all.extend(overrides);
         let mut all_edits = Vec::new();
         if !ext.remove.is_empty() || !ext.nodes.is_empty() {
-            all_edits.push(NodeEdits { file: file.to_path_buf(), map: SourceMap::build(&text), remove: ext.remove, nodes: ext.nodes });
+            all_edits.push(NodeEdits {
+                file: file.to_path_buf(),
+                map: SourceMap::build(&text),
+                remove: ext.remove,
+                nodes: ext.nodes,
+            });
         }
         all_edits.extend(edits);
         return load_inner(&parent, registry, all, all_edits, chain);
@@ -315,7 +343,11 @@ fn load_inner(file: &Path, registry: &Registry, overrides: Vec<Override>, edits:
     let (mut spec, base_map) = spec::parse(&text).map_err(|f| {
         fail(vec![Diagnostic { pos: f.pos.unwrap_or(Pos::START), message: format!("invalid graph: {}", f.message) }])
     })?;
-    let fail = |items| Diagnostics { file: file.to_path_buf(), extensions: edits.iter().map(|e| e.file.clone()).collect(), items };
+    let fail = |items| Diagnostics {
+        file: file.to_path_buf(),
+        extensions: edits.iter().map(|e| e.file.clone()).collect(),
+        items,
+    };
     let map = apply_node_edits(&mut spec, &base_map, &edits).map_err(fail)?;
     let mut errs = Vec::new();
     for o in &overrides {
@@ -345,13 +377,16 @@ fn apply_override(spec: &mut GraphSpec, o: &str) -> Result<(), (Option<usize>, S
     let mut keys = path.split('.');
     let node_id = keys.next().unwrap_or("");
     let keys: Vec<&str> = keys.collect();
-    let i = spec.nodes.iter().position(|n| n.id == node_id).ok_or_else(|| {
-        (None, format!("no node `{node_id}`; nodes: {}", node_ids(spec)))
-    })?;
+    let i = spec
+        .nodes
+        .iter()
+        .position(|n| n.id == node_id)
+        .ok_or_else(|| (None, format!("no node `{node_id}`; nodes: {}", node_ids(spec))))?;
     if keys.is_empty() || keys.iter().any(|k| k.is_empty()) {
         return Err((Some(i), "expected node.key=value (a config key after the node id)".into()));
     }
-    let value: yaml_serde::Value = yaml_serde::from_str(value).map_err(|e| (Some(i), format!("value is not YAML: {e}")))?;
+    let value: yaml_serde::Value =
+        yaml_serde::from_str(value).map_err(|e| (Some(i), format!("value is not YAML: {e}")))?;
     let mut at = spec.nodes[i].config.get_or_insert_with(|| yaml_serde::Value::Mapping(Default::default()));
     for (depth, key) in keys.iter().enumerate() {
         let yaml_serde::Value::Mapping(m) = at else {
@@ -380,7 +415,12 @@ struct Declared {
 }
 
 /// Validates a parsed spec. Collects every problem rather than stopping at the first.
-pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &Registry) -> Result<Plan, Vec<Diagnostic>> {
+pub fn validate(
+    spec: &GraphSpec,
+    map: &SourceMap,
+    base_dir: &Path,
+    registry: &Registry,
+) -> Result<Plan, Vec<Diagnostic>> {
     let mut errs: Vec<Diagnostic> = Vec::new();
     let mut err = |pos: Pos, message: String| errs.push(Diagnostic { pos, message });
 
@@ -400,7 +440,14 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
             err(at("id"), m);
         }
         if let Some(first) = seen.insert(&node.id, i) {
-            err(at("id"), format!("duplicate node id `{}`, first defined at line {}", node.id, map.value(&format!("nodes[{first}].id")).line));
+            err(
+                at("id"),
+                format!(
+                    "duplicate node id `{}`, first defined at line {}",
+                    node.id,
+                    map.value(&format!("nodes[{first}].id")).line
+                ),
+            );
         }
         let mut kind = None;
         let mut inputs_allowed = None;
@@ -412,8 +459,13 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
             }
         };
         match (&node.operator, &node.path) {
-            (Some(_), Some(_)) => err(at("path"), format!("node `{}` has both `operator:` and `path:`, expected exactly one", node.id)),
-            (None, None) => err(map.value(&format!("nodes[{i}]")), format!("node `{}` has neither `operator:` nor `path:`, expected exactly one", node.id)),
+            (Some(_), Some(_)) => {
+                err(at("path"), format!("node `{}` has both `operator:` and `path:`, expected exactly one", node.id))
+            }
+            (None, None) => err(
+                map.value(&format!("nodes[{i}]")),
+                format!("node `{}` has neither `operator:` nor `path:`, expected exactly one", node.id),
+            ),
             (Some(op), None) => match registry.get(op) {
                 None => {
                     let names: Vec<_> = registry.names().collect();
@@ -424,21 +476,41 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
                         Err(e) => err(at("config"), format!("bad config for operator `{op}`: {e}")),
                         Ok(ports) => {
                             for o in &ports.outputs {
-                                outputs.insert((node.id.clone(), o.name.clone()), Declared { kind: o.kind.map(|k| k.id) });
+                                outputs
+                                    .insert((node.id.clone(), o.name.clone()), Declared { kind: o.kind.map(|k| k.id) });
                             }
                             for (j, o) in node.outputs.iter().enumerate() {
                                 match ports.outputs.iter().find(|p| p.name == o.name) {
-                                    None => err(map.value(&format!("nodes[{i}].outputs[{j}]")), format!(
-                                        "operator `{op}` has no output `{}`, expected one of: {}", o.name,
-                                        ports.outputs.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(", "))),
-                                    Some(p) => if let (Some(k), Some(pk)) = (&o.kind, p.kind)
-                                        && k != pk.name
-                                    {
-                                        err(map.value(&format!("nodes[{i}].outputs[{j}]")), format!("output `{}` of operator `{op}` carries {}, not {k}", o.name, pk.name));
-                                    },
+                                    None => err(
+                                        map.value(&format!("nodes[{i}].outputs[{j}]")),
+                                        format!(
+                                            "operator `{op}` has no output `{}`, expected one of: {}",
+                                            o.name,
+                                            ports
+                                                .outputs
+                                                .iter()
+                                                .map(|p| p.name.as_str())
+                                                .collect::<Vec<_>>()
+                                                .join(", ")
+                                        ),
+                                    ),
+                                    Some(p) => {
+                                        if let (Some(k), Some(pk)) = (&o.kind, p.kind)
+                                            && k != pk.name
+                                        {
+                                            err(
+                                                map.value(&format!("nodes[{i}].outputs[{j}]")),
+                                                format!(
+                                                    "output `{}` of operator `{op}` carries {}, not {k}",
+                                                    o.name, pk.name
+                                                ),
+                                            );
+                                        }
+                                    }
                                 }
                             }
-                            inputs_allowed = Some(ports.inputs.iter().map(|p| (p.name.clone(), p.kind.map(|k| k.id))).collect());
+                            inputs_allowed =
+                                Some(ports.inputs.iter().map(|p| (p.name.clone(), p.kind.map(|k| k.id))).collect());
                         }
                     }
                     kind = Some(NodeKind::Operator { name: op.clone() });
@@ -451,9 +523,17 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
                         Some(name) => match kind_by_name(name) {
                             Some(k) => Some(k.id),
                             None => {
-                                err(map.value(&format!("nodes[{i}].outputs[{j}]")), format!(
-                                    "unknown message kind `{name}`, expected one of: {}",
-                                    dataflow_api::message::kinds().iter().map(|k| k.name).collect::<Vec<_>>().join(", ")));
+                                err(
+                                    map.value(&format!("nodes[{i}].outputs[{j}]")),
+                                    format!(
+                                        "unknown message kind `{name}`, expected one of: {}",
+                                        dataflow_api::message::kinds()
+                                            .iter()
+                                            .map(|k| k.name)
+                                            .collect::<Vec<_>>()
+                                            .join(", ")
+                                    ),
+                                );
                                 None
                             }
                         },
@@ -469,10 +549,19 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
         if let Some(d) = &node.deploy
             && d.machine != "local"
         {
-            err(at("deploy.machine"), format!("deploy machine `{}`: this version runs every node on the local machine, expected `local`", d.machine));
+            err(
+                at("deploy.machine"),
+                format!(
+                    "deploy machine `{}`: this version runs every node on the local machine, expected `local`",
+                    d.machine
+                ),
+            );
         }
         if node.operator.is_some() && !node.args.is_empty() {
-            err(at("args"), format!("node `{}`: `args:` belongs to `path:` nodes; built-in operators take `config:`", node.id));
+            err(
+                at("args"),
+                format!("node `{}`: `args:` belongs to `path:` nodes; built-in operators take `config:`", node.id),
+            );
         }
         kinds.push(kind);
         configs.push(config);
@@ -489,8 +578,14 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
                 Some(allowed) => match allowed.get(name) {
                     None => {
                         let names: Vec<_> = allowed.keys().map(String::as_str).collect();
-                        err(kpos, format!("operator `{}` has no input `{name}`, expected one of: {}", node.operator.as_deref().unwrap_or("?"),
-                            if names.is_empty() { "(none: it is a source)".to_string() } else { names.join(", ") }));
+                        err(
+                            kpos,
+                            format!(
+                                "operator `{}` has no input `{name}`, expected one of: {}",
+                                node.operator.as_deref().unwrap_or("?"),
+                                if names.is_empty() { "(none: it is a source)".to_string() } else { names.join(", ") }
+                            ),
+                        );
                         continue;
                     }
                     Some(k) => *k,
@@ -502,20 +597,39 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
                 continue;
             };
             let Some(&pi) = seen.get(producer) else {
-                err(vpos, format!("input `{name}` names node `{producer}`, which does not exist; expected one of: {}", node_ids(spec)));
+                err(
+                    vpos,
+                    format!(
+                        "input `{name}` names node `{producer}`, which does not exist; expected one of: {}",
+                        node_ids(spec)
+                    ),
+                );
                 continue;
             };
             let Some(declared) = outputs.get(&(producer.to_string(), output.to_string())) else {
                 let outs: Vec<_> = outputs.keys().filter(|(n, _)| n == producer).map(|(_, o)| o.as_str()).collect();
-                err(vpos, format!("input `{name}` names `{producer}/{output}`, but node `{producer}` has no output `{output}`; expected one of: {}",
-                    if outs.is_empty() { "(it declares no outputs)".to_string() } else { outs.join(", ") }));
+                err(
+                    vpos,
+                    format!(
+                        "input `{name}` names `{producer}/{output}`, but node `{producer}` has no output `{output}`; expected one of: {}",
+                        if outs.is_empty() { "(it declares no outputs)".to_string() } else { outs.join(", ") }
+                    ),
+                );
                 continue;
             };
             if let (Some(want), Some(have)) = (expected_kind, declared.kind)
                 && want != have
             {
                 let n = |id| kind_by_id(id).map(|k| k.name).unwrap_or("?");
-                err(vpos, format!("port type mismatch: input `{}.{name}` expects {}, but `{producer}/{output}` carries {}", node.id, n(want), n(have)));
+                err(
+                    vpos,
+                    format!(
+                        "port type mismatch: input `{}.{name}` expects {}, but `{producer}/{output}` carries {}",
+                        node.id,
+                        n(want),
+                        n(have)
+                    ),
+                );
             }
             if input.queue_size == Some(0) {
                 err(vpos, format!("input `{name}`: queue_size 0, expected at least 1"));
@@ -542,7 +656,14 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
     // connected component.
     let index: BTreeMap<&str, usize> = spec.nodes.iter().enumerate().map(|(i, n)| (n.id.as_str(), i)).collect();
     let edges: Vec<Vec<usize>> = (0..spec.nodes.len())
-        .map(|i| bound.iter().enumerate().filter(|(_, ins)| ins.iter().any(|inp| index[inp.producer.as_str()] == i)).map(|(j, _)| j).collect())
+        .map(|i| {
+            bound
+                .iter()
+                .enumerate()
+                .filter(|(_, ins)| ins.iter().any(|inp| index[inp.producer.as_str()] == i))
+                .map(|(j, _)| j)
+                .collect()
+        })
         .collect();
     let scc = strongly_connected(&edges);
     for (i, ins) in bound.iter_mut().enumerate() {
@@ -562,7 +683,8 @@ pub fn validate(spec: &GraphSpec, map: &SourceMap, base_dir: &Path, registry: &R
                 .iter()
                 .filter(|((n, _), _)| *n == node.id)
                 .map(|((_, o), d)| {
-                    let consumers: Vec<&PlanInput> = bound.iter().flatten().filter(|inp| inp.producer == node.id && inp.output == *o).collect();
+                    let consumers: Vec<&PlanInput> =
+                        bound.iter().flatten().filter(|inp| inp.producer == node.id && inp.output == *o).collect();
                     PlanOutput {
                         name: o.clone(),
                         kind: d.kind.or_else(|| consumers.iter().find_map(|c| c.kind)),
@@ -635,7 +757,16 @@ fn strongly_connected(edges: &[Vec<usize>]) -> Vec<usize> {
         }
     }
     let n = edges.len();
-    let mut s = State { edges, index: vec![None; n], low: vec![0; n], on_stack: vec![false; n], stack: vec![], next: 0, comp: vec![0; n], ncomp: 0 };
+    let mut s = State {
+        edges,
+        index: vec![None; n],
+        low: vec![0; n],
+        on_stack: vec![false; n],
+        stack: vec![],
+        next: 0,
+        comp: vec![0; n],
+        ncomp: 0,
+    };
     for v in 0..n {
         if s.index[v].is_none() {
             visit(&mut s, v);

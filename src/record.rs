@@ -19,16 +19,17 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{mpsc, Arc};
+use std::sync::{Arc, mpsc};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use anyhow::{anyhow, Context as _, Result};
+use anyhow::{Context as _, Result, anyhow};
 use base64::Engine as _;
 use dataflow_api::frame::FrameHeader;
-use dataflow_api::message::{kind_by_id, BodyEncoding, Decode, View};
+use dataflow_api::message::{BodyEncoding, Decode, View, kind_by_id};
 use dataflow_api::messages::sensor::{
-    DepthView, EncodedImage, ImageView, MaskView, OccupancyGrid, Pose2, DEPTH, ENCODED_IMAGE, IMAGE, MASK, OCCUPANCY_GRID,
+    DEPTH, DepthView, ENCODED_IMAGE, EncodedImage, IMAGE, ImageView, MASK, MaskView, OCCUPANCY_GRID, OccupancyGrid,
+    Pose2,
 };
 
 use crate::plan::{NodeKind, Plan};
@@ -72,7 +73,8 @@ impl Recorder {
     /// the nodes are told to start, so no frame is missed.
     pub fn start(path: &Path, plan: &Plan, run_id: &str, zenoh: Option<&zenoh::Session>) -> Result<Recorder> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("cannot create the folder of recording {}", path.display()))?;
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create the folder of recording {}", path.display()))?;
         }
         let file = File::create(path).with_context(|| format!("cannot create recording {}", path.display()))?;
         let mut topics = Vec::new();
@@ -82,7 +84,12 @@ impl Recorder {
                 NodeKind::External { path, .. } => format!("external:{path}"),
             };
             for o in &n.outputs {
-                topics.push(Topic { node: n.id.clone(), output: o.name.clone(), kind: o.kind, operator: operator.clone() });
+                topics.push(Topic {
+                    node: n.id.clone(),
+                    output: o.name.clone(),
+                    kind: o.kind,
+                    operator: operator.clone(),
+                });
             }
         }
         // iceoryx2 ports are not `Send`: the reader thread opens its own and reports back
@@ -97,10 +104,20 @@ impl Recorder {
             let node = plan.node(&topic.node).expect("plan node");
             let out = node.output(&topic.output).expect("plan output");
             if out.iceoryx2 {
-                ice_topics.push((t, transport::ice_service_name(run_id, plan, &topic.node, &topic.output), transport::shape_of(plan, &topic.node, &topic.output)));
+                ice_topics.push((
+                    t,
+                    transport::ice_service_name(run_id, plan, &topic.node, &topic.output),
+                    transport::shape_of(plan, &topic.node, &topic.output),
+                ));
             } else {
-                let session = zenoh.ok_or_else(|| anyhow!("recording an external node's output needs the zenoh router"))?;
-                zen_subs.push(transport::zenoh_subscriber(session, &plan.key(&topic.node, &topic.output), ztx.clone(), t)?);
+                let session =
+                    zenoh.ok_or_else(|| anyhow!("recording an external node's output needs the zenoh router"))?;
+                zen_subs.push(transport::zenoh_subscriber(
+                    session,
+                    &plan.key(&topic.node, &topic.output),
+                    ztx.clone(),
+                    t,
+                )?);
             }
         }
         drop(ztx);
@@ -129,7 +146,9 @@ impl Recorder {
         })?;
         ready_rx.recv().map_err(|_| anyhow!("recorder thread ended before it was ready"))??;
         let writer_topics = topics.clone();
-        let writer = std::thread::Builder::new().name("recorder-write".into()).spawn(move || write_loop(file, &writer_topics, rx))?;
+        let writer = std::thread::Builder::new()
+            .name("recorder-write".into())
+            .spawn(move || write_loop(file, &writer_topics, rx))?;
         Ok(Recorder { stop, reader: Some(reader), writer: Some(writer), path: path.to_path_buf() })
     }
 
@@ -196,14 +215,15 @@ fn write_loop(file: File, topics: &[Topic], rx: mpsc::Receiver<Captured>) -> Res
     let mut stats = RecordStats::default();
     let mut first_error: Option<anyhow::Error> = None;
 
-    let mut schema_id = |w: &mut mcap::Writer<BufWriter<File>>, name: &str, encoding: &str, data: &[u8]| -> Result<u16> {
-        if let Some(id) = schemas.get(name) {
-            return Ok(*id);
-        }
-        let id = w.add_schema(name, encoding, data)?;
-        schemas.insert(name.to_string(), id);
-        Ok(id)
-    };
+    let mut schema_id =
+        |w: &mut mcap::Writer<BufWriter<File>>, name: &str, encoding: &str, data: &[u8]| -> Result<u16> {
+            if let Some(id) = schemas.get(name) {
+                return Ok(*id);
+            }
+            let id = w.add_schema(name, encoding, data)?;
+            schemas.insert(name.to_string(), id);
+            Ok(id)
+        };
 
     for Captured { topic: t, frame } in rx {
         let topic = &topics[t];
@@ -231,7 +251,9 @@ fn write_loop(file: File, topics: &[Topic], rx: mpsc::Receiver<Captured>) -> Res
                         let schema = (k.json_schema)().map(|s| s.to_string()).unwrap_or_default();
                         (schema_id(&mut w, k.name, "jsonschema", schema.as_bytes())?, "json")
                     }
-                    Some(k) => (schema_id(&mut w, k.name, BINARY_ENCODING, layout_doc(k.name).as_bytes())?, BINARY_ENCODING),
+                    Some(k) => {
+                        (schema_id(&mut w, k.name, BINARY_ENCODING, layout_doc(k.name).as_bytes())?, BINARY_ENCODING)
+                    }
                     None => (0, BINARY_ENCODING),
                 };
                 let c = w.add_channel(schema, &format!("/{}/{}", topic.node, topic.output), encoding, &meta)?;
@@ -241,7 +263,12 @@ fn write_loop(file: File, topics: &[Topic], rx: mpsc::Receiver<Captured>) -> Res
         };
         let sequence = seqs[t];
         seqs[t] += 1;
-        let mh = mcap::records::MessageHeader { channel_id: channel, sequence, log_time: header.publish_time_ns, publish_time: header.publish_time_ns };
+        let mh = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence,
+            log_time: header.publish_time_ns,
+            publish_time: header.publish_time_ns,
+        };
         w.write_to_known_channel(&mh, body)?;
         stats.messages += 1;
         *stats.per_topic.entry(format!("/{}/{}", topic.node, topic.output)).or_default() += 1;
@@ -255,12 +282,18 @@ fn write_loop(file: File, topics: &[Topic], rx: mpsc::Receiver<Captured>) -> Res
                         let sid = schema_id(&mut w, schema_name, "jsonschema", schema.as_bytes())?;
                         let mut meta = BTreeMap::new();
                         meta.insert("view_of".to_string(), format!("/{}/{}", topic.node, topic.output));
-                        let v = w.add_channel(sid, &format!("/{}/{}/foxglove", topic.node, topic.output), "json", &meta)?;
+                        let v =
+                            w.add_channel(sid, &format!("/{}/{}/foxglove", topic.node, topic.output), "json", &meta)?;
                         views[t] = Some(v);
                         v
                     }
                 };
-                let mh = mcap::records::MessageHeader { channel_id: view, sequence, log_time: header.publish_time_ns, publish_time: header.publish_time_ns };
+                let mh = mcap::records::MessageHeader {
+                    channel_id: view,
+                    sequence,
+                    log_time: header.publish_time_ns,
+                    publish_time: header.publish_time_ns,
+                };
                 w.write_to_known_channel(&mh, json.as_bytes())?;
             }
             Ok(None) => {}
@@ -382,7 +415,11 @@ pub fn info(path: &Path) -> Result<String> {
     use std::fmt::Write;
     if let Some(s) = stats {
         let secs = (s.message_end_time.saturating_sub(s.message_start_time)) as f64 / 1e9;
-        writeln!(out, "messages: {}  channels: {}  schemas: {}  chunks: {}  duration: {:.3} s", s.message_count, s.channel_count, s.schema_count, s.chunk_count, secs)?;
+        writeln!(
+            out,
+            "messages: {}  channels: {}  schemas: {}  chunks: {}  duration: {:.3} s",
+            s.message_count, s.channel_count, s.schema_count, s.chunk_count, secs
+        )?;
     }
     let mut chans: Vec<_> = summary.channels.values().collect();
     chans.sort_by(|a, b| a.topic.cmp(&b.topic));

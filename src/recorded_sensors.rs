@@ -83,7 +83,8 @@ pub struct RecordedSensors {
 impl RecordedSensors {
     /// Reads the recording and splits the node's outputs by the commands they followed.
     pub fn load(config: RecordedSensorsConfig) -> Result<Self, String> {
-        let messages = read_messages(&config.recording).map_err(|e| format!("recording {}: {e:#}", config.recording.display()))?;
+        let messages =
+            read_messages(&config.recording).map_err(|e| format!("recording {}: {e:#}", config.recording.display()))?;
         let command_topic = format!("/{}", config.commands);
         let mut answers: VecDeque<Answer> = VecDeque::new();
         let mut unprompted = 0;
@@ -94,12 +95,22 @@ impl RecordedSensors {
             }
             let Some(output) = m.topic.strip_prefix(&format!("/{}/", config.node)) else { continue };
             let Some(&(name, kind)) = OUTPUTS.iter().find(|(n, _)| *n == output) else {
-                return Err(format!("recording {}: `{}` is not an output of the simulator bridge", config.recording.display(), m.topic));
+                return Err(format!(
+                    "recording {}: `{}` is not an output of the simulator bridge",
+                    config.recording.display(),
+                    m.topic
+                ));
             };
             if let Some(id) = m.kind_id
                 && kind_by_id(id).map(|k| k.id) != Some(kind.id)
             {
-                return Err(format!("recording {}: `{}` has kind id {id}, expected {} ({})", config.recording.display(), m.topic, kind.id, kind.name));
+                return Err(format!(
+                    "recording {}: `{}` has kind id {id}, expected {} ({})",
+                    config.recording.display(),
+                    m.topic,
+                    kind.id,
+                    kind.name
+                ));
             }
             match answers.back_mut() {
                 Some(a) => a.messages.push((name, kind, m.body.clone())),
@@ -107,10 +118,17 @@ impl RecordedSensors {
             }
         }
         if answers.is_empty() {
-            return Err(format!("recording {}: no `{}` messages: nothing to answer", config.recording.display(), config.commands));
+            return Err(format!(
+                "recording {}: no `{}` messages: nothing to answer",
+                config.recording.display(),
+                config.commands
+            ));
         }
         if unprompted > 0 {
-            eprintln!("[recorded-sensors] {unprompted} message(s) of `{}` came before the first command and are not replayed", config.node);
+            eprintln!(
+                "[recorded-sensors] {unprompted} message(s) of `{}` came before the first command and are not replayed",
+                config.node
+            );
         }
         eprintln!(
             "[recorded-sensors] sensors from the RECORDING {} ({} commands answered there), not a live simulator",
@@ -134,14 +152,23 @@ impl Operator for RecordedSensors {
         self.answered += 1;
         let n = self.answered;
         let Some(answer) = self.answers.pop_front() else {
-            return Err(OperatorError::failed(format!("command {n} ({}): the recording has no more answers", describe(msg.body))));
+            return Err(OperatorError::failed(format!(
+                "command {n} ({}): the recording has no more answers",
+                describe(msg.body)
+            )));
         };
         let recorded: Result<SimCommand, _> = serde_json::from_slice(&answer.command);
         let same = recorded.as_ref().is_ok_and(|r| *r == command);
         if !same {
-            let detail = format!("command {n} differs from the recording: recorded {} / got {}", describe(&answer.command), describe(msg.body));
+            let detail = format!(
+                "command {n} differs from the recording: recorded {} / got {}",
+                describe(&answer.command),
+                describe(msg.body)
+            );
             if self.config.strict {
-                return Err(OperatorError::failed(format!("{detail}; a recording can only answer the commands it saw (`strict: false` sends the recorded answer anyway)")));
+                return Err(OperatorError::failed(format!(
+                    "{detail}; a recording can only answer the commands it saw (`strict: false` sends the recorded answer anyway)"
+                )));
             }
             eprintln!("[recorded-sensors] {detail}; sending the recorded answer (strict: false)");
         }

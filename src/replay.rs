@@ -12,14 +12,14 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use anyhow::{anyhow, Result};
+use anyhow::{Result, anyhow};
+use dataflow_api::Registry;
 use dataflow_api::frame::FrameHeader;
 use dataflow_api::operator::testing::Captured;
 use dataflow_api::operator::{Context, Flow, Received};
-use dataflow_api::Registry;
 
 use crate::plan::{NodeKind, Plan};
-use crate::record::{read_messages, RecordedMessage};
+use crate::record::{RecordedMessage, read_messages};
 
 /// The result of replaying one node.
 #[derive(Debug, Clone)]
@@ -40,7 +40,13 @@ impl NodeReplay {
 }
 
 /// Replays every built-in node of `plan` (or only `only`) against the recording.
-pub fn replay(recording: &Path, plan: &Plan, registry: &Registry, seed: u64, only: Option<&str>) -> Result<Vec<NodeReplay>> {
+pub fn replay(
+    recording: &Path,
+    plan: &Plan,
+    registry: &Registry,
+    seed: u64,
+    only: Option<&str>,
+) -> Result<Vec<NodeReplay>> {
     let messages = read_messages(recording)?;
     // Operators resolve relative paths in their configs against the graph's folder, as they do
     // in a run (the supervisor starts nodes there).
@@ -56,7 +62,13 @@ pub fn replay(recording: &Path, plan: &Plan, registry: &Registry, seed: u64, onl
             continue;
         }
         let desc = registry.get(name).ok_or_else(|| anyhow!("unknown operator `{name}`"))?;
-        let mut report = NodeReplay { node: node.id.clone(), inputs_fed: 0, outputs_compared: 0, mismatches: Vec::new(), error: None };
+        let mut report = NodeReplay {
+            node: node.id.clone(),
+            inputs_fed: 0,
+            outputs_compared: 0,
+            mismatches: Vec::new(),
+            error: None,
+        };
         let mut op = match (desc.build)(&node.config) {
             Ok(op) => op,
             Err(e) => {
@@ -89,7 +101,8 @@ pub fn replay(recording: &Path, plan: &Plan, registry: &Registry, seed: u64, onl
                 return Ok(());
             }
             for (name, m) in &feed {
-                let header = FrameHeader { kind: m.kind_id.unwrap_or(0), flags: 0, seq: 0, publish_time_ns: m.log_time };
+                let header =
+                    FrameHeader { kind: m.kind_id.unwrap_or(0), flags: 0, seq: 0, publish_time_ns: m.log_time };
                 if op.on_input(Received { input: name, header, body: &m.body }, &mut ctx)? == Flow::Finish {
                     return Ok(());
                 }
@@ -111,8 +124,10 @@ pub fn replay(recording: &Path, plan: &Plan, registry: &Registry, seed: u64, onl
         }
         for o in &node.outputs {
             let topic = format!("/{}/{}", node.id, o.name);
-            let recorded: Vec<&[u8]> = by_topic.get(topic.as_str()).into_iter().flatten().map(|m| m.body.as_slice()).collect();
-            let replayed: Vec<&[u8]> = captured.sent.iter().filter(|(out, _, _)| *out == o.name).map(|(_, _, b)| b.as_slice()).collect();
+            let recorded: Vec<&[u8]> =
+                by_topic.get(topic.as_str()).into_iter().flatten().map(|m| m.body.as_slice()).collect();
+            let replayed: Vec<&[u8]> =
+                captured.sent.iter().filter(|(out, _, _)| *out == o.name).map(|(_, _, b)| b.as_slice()).collect();
             report.outputs_compared += recorded.len();
             if let Some(i) = (0..recorded.len().max(replayed.len())).find(|&i| recorded.get(i) != replayed.get(i)) {
                 let show = |b: Option<&&[u8]>| match b {

@@ -21,8 +21,8 @@
 use std::collections::BTreeMap;
 use std::fmt;
 
-use serde::de::{self, Deserializer, MapAccess, SeqAccess, Visitor};
 use serde::Deserialize;
+use serde::de::{self, Deserializer, MapAccess, SeqAccess, Visitor};
 
 /// A whole graph file.
 #[derive(Debug, Clone, Deserialize)]
@@ -178,8 +178,9 @@ impl<'de> Deserialize<'de> for OutputSpec {
                 Ok(OutputSpec { name: v.to_string(), kind: None })
             }
             fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<OutputSpec, A::Error> {
-                let (name, kind): (String, String) =
-                    map.next_entry()?.ok_or_else(|| de::Error::custom("empty output mapping, expected `name: MessageKind`"))?;
+                let (name, kind): (String, String) = map
+                    .next_entry()?
+                    .ok_or_else(|| de::Error::custom("empty output mapping, expected `name: MessageKind`"))?;
                 if map.next_key::<String>()?.is_some() {
                     return Err(de::Error::custom("an output mapping has exactly one entry: `name: MessageKind`"));
                 }
@@ -311,7 +312,9 @@ impl SourceMap {
 
     /// The positions of everything but the nodes (`namespace`, `zenoh`, `nodes` itself).
     pub fn without_nodes(&self) -> SourceMap {
-        let keep = |m: &BTreeMap<String, Pos>| m.iter().filter(|(p, _)| !p.starts_with("nodes[")).map(|(p, v)| (p.clone(), *v)).collect();
+        let keep = |m: &BTreeMap<String, Pos>| {
+            m.iter().filter(|(p, _)| !p.starts_with("nodes[")).map(|(p, v)| (p.clone(), *v)).collect()
+        };
         SourceMap { values: keep(&self.values), keys: keep(&self.keys) }
     }
 
@@ -320,7 +323,11 @@ impl SourceMap {
         let (old, new) = (format!("nodes[{from}]"), format!("nodes[{to}]"));
         let moved = |m: &BTreeMap<String, Pos>| -> Vec<(String, Pos)> {
             m.iter()
-                .filter_map(|(p, v)| p.strip_prefix(&old).filter(|rest| rest.is_empty() || rest.starts_with('.')).map(|rest| (format!("{new}{rest}"), *v)))
+                .filter_map(|(p, v)| {
+                    p.strip_prefix(&old)
+                        .filter(|rest| rest.is_empty() || rest.starts_with('.'))
+                        .map(|rest| (format!("{new}{rest}"), *v))
+                })
                 .collect()
         };
         self.values.extend(moved(&other.values));
@@ -339,10 +346,9 @@ pub struct ParseFailure {
 pub fn parse(text: &str) -> Result<(GraphSpec, SourceMap), ParseFailure> {
     match yaml_serde::from_str::<GraphSpec>(text) {
         Ok(spec) => Ok((spec, SourceMap::build(text))),
-        Err(e) => Err(ParseFailure {
-            pos: e.location().map(|l| Pos::at(l.line(), l.column())),
-            message: e.to_string(),
-        }),
+        Err(e) => {
+            Err(ParseFailure { pos: e.location().map(|l| Pos::at(l.line(), l.column())), message: e.to_string() })
+        }
     }
 }
 
@@ -363,7 +369,10 @@ mod tests {
         assert_eq!(spec.nodes.len(), 2);
         let b = &spec.nodes[1];
         assert_eq!(b.inputs["value"].source, "a/value");
-        assert_eq!(b.inputs["other"], InputSpec { source: "a/x".into(), queue_size: Some(3), drop: DropPolicy::Oldest });
+        assert_eq!(
+            b.inputs["other"],
+            InputSpec { source: "a/x".into(), queue_size: Some(3), drop: DropPolicy::Oldest }
+        );
         assert_eq!(map.value("nodes[1].inputs.value"), Pos::at(7, 14));
         assert_eq!(map.key("nodes[1].inputs.value"), Pos::at(7, 7));
         assert_eq!(map.value("nodes[0].id"), Pos::at(2, 9));

@@ -15,10 +15,10 @@ use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
-use std::sync::{mpsc, Arc, Mutex};
+use std::sync::{Arc, Mutex, mpsc};
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context as _, Result};
+use anyhow::{Context as _, Result, bail};
 use sha2::Digest;
 
 use crate::node::{CONNECTED_LINE, FINISHED_LINE, READY_LINE};
@@ -60,7 +60,15 @@ pub struct RunOptions {
 
 impl Default for RunOptions {
     fn default() -> Self {
-        RunOptions { record: None, seed: 0, ready_timeout: Duration::from_secs(120), stop_grace: Duration::from_secs(5), rebuild: false, echo_logs: true, timeout: None }
+        RunOptions {
+            record: None,
+            seed: 0,
+            ready_timeout: Duration::from_secs(120),
+            stop_grace: Duration::from_secs(5),
+            rebuild: false,
+            echo_logs: true,
+            timeout: None,
+        }
     }
 }
 
@@ -164,7 +172,12 @@ pub fn run_builds(plan: &Plan, rebuild: bool) -> Result<()> {
         }
         for command in &node.build {
             eprintln!("[{}] build: {command}", node.id);
-            let status = Command::new("sh").arg("-c").arg(command).current_dir(&plan.base_dir).envs(&node.env).status()
+            let status = Command::new("sh")
+                .arg("-c")
+                .arg(command)
+                .current_dir(&plan.base_dir)
+                .envs(&node.env)
+                .status()
                 .with_context(|| format!("node `{}`: cannot run build step `{command}`", node.id))?;
             if !status.success() {
                 bail!("node `{}`: build step `{command}` failed ({status})", node.id);
@@ -181,23 +194,44 @@ fn unique_run_id() -> String {
     format!("r{}x{:x}", std::process::id(), t & 0xffff_ffff)
 }
 
-fn node_command(plan_path: &Path, plan: &Plan, node: &PlanNode, run_id: &str, seed: u64, zenoh: &[String]) -> Result<Command> {
+fn node_command(
+    plan_path: &Path,
+    plan: &Plan,
+    node: &PlanNode,
+    run_id: &str,
+    seed: u64,
+    zenoh: &[String],
+) -> Result<Command> {
     let mut cmd = match &node.kind {
         NodeKind::Operator { .. } => {
             let exe = std::env::current_exe().context("cannot find the dataflow binary")?;
             let mut c = Command::new(exe);
-            c.arg("__node").arg("--plan").arg(plan_path).arg("--run-id").arg(run_id).arg("--node").arg(&node.id).arg("--seed").arg(seed.to_string());
+            c.arg("__node")
+                .arg("--plan")
+                .arg(plan_path)
+                .arg("--run-id")
+                .arg(run_id)
+                .arg("--node")
+                .arg(&node.id)
+                .arg("--seed")
+                .arg(seed.to_string());
             for z in zenoh {
                 c.arg("--zenoh").arg(z);
             }
             c
         }
         NodeKind::External { path, args } => {
-            let program = if path.contains('/') && !Path::new(path).is_absolute() { plan.base_dir.join(path) } else { PathBuf::from(path) };
+            let program = if path.contains('/') && !Path::new(path).is_absolute() {
+                plan.base_dir.join(path)
+            } else {
+                PathBuf::from(path)
+            };
             let mut c = Command::new(program);
             c.args(args);
-            let inputs: BTreeMap<&str, String> = node.inputs.iter().map(|i| (i.name.as_str(), plan.key(&i.producer, &i.output))).collect();
-            let outputs: BTreeMap<&str, String> = node.outputs.iter().map(|o| (o.name.as_str(), plan.key(&node.id, &o.name))).collect();
+            let inputs: BTreeMap<&str, String> =
+                node.inputs.iter().map(|i| (i.name.as_str(), plan.key(&i.producer, &i.output))).collect();
+            let outputs: BTreeMap<&str, String> =
+                node.outputs.iter().map(|o| (o.name.as_str(), plan.key(&node.id, &o.name))).collect();
             let kinds: BTreeMap<&str, Option<u16>> = node.outputs.iter().map(|o| (o.name.as_str(), o.kind)).collect();
             c.env("DATAFLOW_INPUTS", serde_json::to_string(&inputs)?)
                 .env("DATAFLOW_OUTPUTS", serde_json::to_string(&outputs)?)
@@ -243,7 +277,9 @@ pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
     // Stale shared memory of killed earlier runs.
     let (cleaned, remaining, _ice) = transport::cleanup_stale_iceoryx2()?;
     if cleaned > 0 || remaining > 0 {
-        eprintln!("dataflow: removed stale iceoryx2 resources of {cleaned} dead process(es) ({remaining} could not be removed)");
+        eprintln!(
+            "dataflow: removed stale iceoryx2 resources of {cleaned} dead process(es) ({remaining} could not be removed)"
+        );
     }
 
     let run_id = unique_run_id();
@@ -254,7 +290,11 @@ pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
 
     // Zenoh router on loopback (only if an edge needs it).
     let (router, endpoints) = if plan.uses_zenoh() {
-        let listen = if plan.zenoh_listen.is_empty() { vec![format!("tcp/127.0.0.1:{}", transport::free_loopback_port()?)] } else { plan.zenoh_listen.clone() };
+        let listen = if plan.zenoh_listen.is_empty() {
+            vec![format!("tcp/127.0.0.1:{}", transport::free_loopback_port()?)]
+        } else {
+            plan.zenoh_listen.clone()
+        };
         let session = transport::zenoh_open(transport::zenoh_router_config(&listen, &plan.zenoh_connect)?)?;
         (Some(session), listen)
     } else {
@@ -285,7 +325,14 @@ pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
     Ok(RunReport { end, recording })
 }
 
-fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts: &RunOptions, nodes: &mut Vec<Running>) -> Result<RunEnd> {
+fn supervise(
+    plan: &Plan,
+    plan_path: &Path,
+    run_id: &str,
+    zenoh: &[String],
+    opts: &RunOptions,
+    nodes: &mut Vec<Running>,
+) -> Result<RunEnd> {
     let (tx, rx) = mpsc::channel::<Event>();
     for (i, node) in plan.nodes.iter().enumerate() {
         let mut cmd = node_command(plan_path, plan, node, run_id, opts.seed, zenoh)?;
@@ -293,7 +340,11 @@ fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts
             Ok(c) => c,
             Err(e) => {
                 stop_all(nodes, opts.stop_grace);
-                return Ok(RunEnd::NodeFailed { node: node.id.clone(), status: format!("could not start: {e}"), stderr_tail: vec![] });
+                return Ok(RunEnd::NodeFailed {
+                    node: node.id.clone(),
+                    status: format!("could not start: {e}"),
+                    stderr_tail: vec![],
+                });
             }
         };
         let stdout = child.stdout.take().expect("piped");
@@ -355,7 +406,8 @@ fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts
                 return Ok(RunEnd::Interrupted { signal: sig });
             }
             if Instant::now() > deadline {
-                let waiting: Vec<_> = nodes.iter().zip(&done).filter(|(_, r)| !**r).map(|(n, _)| n.id.clone()).collect();
+                let waiting: Vec<_> =
+                    nodes.iter().zip(&done).filter(|(_, r)| !**r).map(|(n, _)| n.id.clone()).collect();
                 stop_all(nodes, opts.stop_grace);
                 bail!("nodes not {phase:?} after {:?}: {}", opts.ready_timeout, waiting.join(", "));
             }
@@ -386,10 +438,13 @@ fn supervise(plan: &Plan, plan_path: &Path, run_id: &str, zenoh: &[String], opts
             Some(signal) => Some(RunEnd::Interrupted { signal }),
             None => match check(nodes, true)? {
                 Some(failed) => Some(failed),
-                None => opts.timeout.filter(|limit| started.elapsed() > *limit && !nodes.iter().all(Running::done)).map(|after| RunEnd::TimedOut {
-                    after,
-                    running: nodes.iter().filter(|n| !n.done()).map(|n| n.id.clone()).collect(),
-                }),
+                None => opts
+                    .timeout
+                    .filter(|limit| started.elapsed() > *limit && !nodes.iter().all(Running::done))
+                    .map(|after| RunEnd::TimedOut {
+                        after,
+                        running: nodes.iter().filter(|n| !n.done()).map(|n| n.id.clone()).collect(),
+                    }),
             },
         };
         if let Some(end) = stop {
@@ -433,7 +488,11 @@ fn check(nodes: &mut [Running], started: bool) -> Result<Option<RunEnd>> {
             n.exited = Some(status);
             if !status.success() || !started {
                 let how = describe_status(status);
-                return Ok(Some(RunEnd::NodeFailed { node: n.id.clone(), status: if started { how } else { format!("{how} before it was ready") }, stderr_tail: n.stderr_tail() }));
+                return Ok(Some(RunEnd::NodeFailed {
+                    node: n.id.clone(),
+                    status: if started { how } else { format!("{how} before it was ready") },
+                    stderr_tail: n.stderr_tail(),
+                }));
             }
         }
     }
@@ -495,12 +554,20 @@ fn release(nodes: &mut [Running], grace: Duration) -> Option<RunEnd> {
             None => {
                 eprintln!("dataflow: node `{}` did not exit within {:?} of its release; killing it", n.id, grace);
                 n.kill();
-                failure.get_or_insert_with(|| RunEnd::NodeFailed { node: n.id.clone(), status: format!("did not exit within {grace:?} of its release"), stderr_tail: vec![] });
+                failure.get_or_insert_with(|| RunEnd::NodeFailed {
+                    node: n.id.clone(),
+                    status: format!("did not exit within {grace:?} of its release"),
+                    stderr_tail: vec![],
+                });
                 continue;
             }
         };
         if !status.success() && n.finished.load(Ordering::SeqCst) && failure.is_none() {
-            failure = Some(RunEnd::NodeFailed { node: n.id.clone(), status: format!("{} after it finished", describe_status(status)), stderr_tail: n.stderr_tail() });
+            failure = Some(RunEnd::NodeFailed {
+                node: n.id.clone(),
+                status: format!("{} after it finished", describe_status(status)),
+                stderr_tail: n.stderr_tail(),
+            });
         }
     }
     failure
@@ -511,7 +578,10 @@ pub fn describe(end: &RunEnd) -> String {
     match end {
         RunEnd::Completed => "graph completed".to_string(),
         RunEnd::Interrupted { signal } => format!("graph stopped by signal {signal}"),
-        RunEnd::TimedOut { after, running } => format!("graph stopped: still running after the --timeout of {after:?} (not finished: {})", running.join(", ")),
+        RunEnd::TimedOut { after, running } => format!(
+            "graph stopped: still running after the --timeout of {after:?} (not finished: {})",
+            running.join(", ")
+        ),
         RunEnd::NodeFailed { node, status, stderr_tail } => {
             let mut s = format!("node `{node}` failed: it {status}; the graph was stopped");
             if !stderr_tail.is_empty() {

@@ -3,26 +3,121 @@
 
 use std::collections::VecDeque;
 
-use dataflow_api::message::View;
-use dataflow_api::messages::sensor::{DepthView, ImageView, PixelEncoding, DEPTH, IMAGE};
-use dataflow_api::messages::test::{Counter, FrameDigest};
-use dataflow_api::operator::{parse_config, Context, Flow, Operator, OperatorDescriptor, OperatorError, PortSpec, Ports, Received, Registry};
 use dataflow_api::Message;
+use dataflow_api::message::View;
+use dataflow_api::messages::sensor::{DEPTH, DepthView, IMAGE, ImageView, PixelEncoding};
+use dataflow_api::messages::test::{Counter, FrameDigest};
+use dataflow_api::operator::{
+    Context, Flow, Operator, OperatorDescriptor, OperatorError, PortSpec, Ports, Received, Registry, parse_config,
+};
 use serde::Deserialize;
 
 pub fn register(r: &mut Registry) {
-    r.add(OperatorDescriptor { name: "test-source", summary: "emits `count` numbered Counter messages", ports: |c| { parse_config::<SourceConfig>(c)?; Ok(ports(&[], &[("value", &Counter::KIND)])) }, build: |c| Ok(Box::new(Source { cfg: parse_config(c)?, next: 0 })) });
-    r.add(OperatorDescriptor { name: "test-relay", summary: "forwards Counter messages, counting hops", ports: |c| { parse_config::<Empty>(c)?; Ok(ports(&[("in", &Counter::KIND)], &[("out", &Counter::KIND)])) }, build: |c| { parse_config::<Empty>(c)?; Ok(Box::new(Relay)) } });
-    r.add(OperatorDescriptor { name: "test-sink", summary: "checks that Counter values arrive complete and in order", ports: |c| { parse_config::<SinkConfig>(c)?; Ok(ports(&[("in", &Counter::KIND)], &[("seen", &Counter::KIND)])) }, build: |c| Ok(Box::new(Sink { cfg: parse_config(c)?, next: 0 })) });
-    r.add(OperatorDescriptor { name: "test-pinger", summary: "sends a ping per tick, expects the pong back (cycle driver)", ports: |c| { parse_config::<Empty>(c)?; Ok(ports(&[("tick", &Counter::KIND), ("pong", &Counter::KIND)], &[("ping", &Counter::KIND), ("done", &Counter::KIND)])) }, build: |c| { parse_config::<Empty>(c)?; Ok(Box::new(Pinger::default())) } });
-    r.add(OperatorDescriptor { name: "test-ponger", summary: "answers each ping with a pong (cycle server)", ports: |c| { parse_config::<Empty>(c)?; Ok(ports(&[("ping", &Counter::KIND)], &[("pong", &Counter::KIND)])) }, build: |c| { parse_config::<Empty>(c)?; Ok(Box::new(Ponger)) } });
-    r.add(OperatorDescriptor { name: "test-fail", summary: "forwards Counter messages, then fails after `after` of them", ports: |c| { parse_config::<FailConfig>(c)?; Ok(ports(&[("in", &Counter::KIND)], &[("out", &Counter::KIND)])) }, build: |c| Ok(Box::new(Fail { cfg: parse_config(c)?, seen: 0 })) });
-    r.add(OperatorDescriptor { name: "test-frame-source", summary: "emits RGB + depth frames written in place, and their digests", ports: |c| { parse_config::<FrameConfig>(c)?; Ok(ports(&[], &[("rgb", &IMAGE), ("depth", &DEPTH), ("digest", &FrameDigest::KIND)])) }, build: |c| Ok(Box::new(FrameSource { cfg: parse_config(c)?, next: 0 })) });
-    r.add(OperatorDescriptor { name: "test-decode", summary: "decodes every sensor / sim message it gets with the Rust types, and counts them", ports: |c| { parse_config::<Empty>(c)?; Ok(decode_ports()) }, build: |c| { parse_config::<Empty>(c)?; Ok(Box::new(DecodeCheck)) } });
-    r.add(OperatorDescriptor { name: "test-frame-sink", summary: "checks received frames bit for bit against the source's digests, reading them in place", ports: |c| { parse_config::<FrameSinkConfig>(c)?; Ok(ports(&[("rgb", &IMAGE), ("depth", &DEPTH), ("digest", &FrameDigest::KIND)], &[("checked", &FrameDigest::KIND)])) }, build: |c| { Ok(Box::new(FrameSink { cfg: parse_config::<FrameSinkConfig>(c)?, ..FrameSink::default() })) } });
+    r.add(OperatorDescriptor {
+        name: "test-source",
+        summary: "emits `count` numbered Counter messages",
+        ports: |c| {
+            parse_config::<SourceConfig>(c)?;
+            Ok(ports(&[], &[("value", &Counter::KIND)]))
+        },
+        build: |c| Ok(Box::new(Source { cfg: parse_config(c)?, next: 0 })),
+    });
+    r.add(OperatorDescriptor {
+        name: "test-relay",
+        summary: "forwards Counter messages, counting hops",
+        ports: |c| {
+            parse_config::<Empty>(c)?;
+            Ok(ports(&[("in", &Counter::KIND)], &[("out", &Counter::KIND)]))
+        },
+        build: |c| {
+            parse_config::<Empty>(c)?;
+            Ok(Box::new(Relay))
+        },
+    });
+    r.add(OperatorDescriptor {
+        name: "test-sink",
+        summary: "checks that Counter values arrive complete and in order",
+        ports: |c| {
+            parse_config::<SinkConfig>(c)?;
+            Ok(ports(&[("in", &Counter::KIND)], &[("seen", &Counter::KIND)]))
+        },
+        build: |c| Ok(Box::new(Sink { cfg: parse_config(c)?, next: 0 })),
+    });
+    r.add(OperatorDescriptor {
+        name: "test-pinger",
+        summary: "sends a ping per tick, expects the pong back (cycle driver)",
+        ports: |c| {
+            parse_config::<Empty>(c)?;
+            Ok(ports(
+                &[("tick", &Counter::KIND), ("pong", &Counter::KIND)],
+                &[("ping", &Counter::KIND), ("done", &Counter::KIND)],
+            ))
+        },
+        build: |c| {
+            parse_config::<Empty>(c)?;
+            Ok(Box::new(Pinger::default()))
+        },
+    });
+    r.add(OperatorDescriptor {
+        name: "test-ponger",
+        summary: "answers each ping with a pong (cycle server)",
+        ports: |c| {
+            parse_config::<Empty>(c)?;
+            Ok(ports(&[("ping", &Counter::KIND)], &[("pong", &Counter::KIND)]))
+        },
+        build: |c| {
+            parse_config::<Empty>(c)?;
+            Ok(Box::new(Ponger))
+        },
+    });
+    r.add(OperatorDescriptor {
+        name: "test-fail",
+        summary: "forwards Counter messages, then fails after `after` of them",
+        ports: |c| {
+            parse_config::<FailConfig>(c)?;
+            Ok(ports(&[("in", &Counter::KIND)], &[("out", &Counter::KIND)]))
+        },
+        build: |c| Ok(Box::new(Fail { cfg: parse_config(c)?, seen: 0 })),
+    });
+    r.add(OperatorDescriptor {
+        name: "test-frame-source",
+        summary: "emits RGB + depth frames written in place, and their digests",
+        ports: |c| {
+            parse_config::<FrameConfig>(c)?;
+            Ok(ports(&[], &[("rgb", &IMAGE), ("depth", &DEPTH), ("digest", &FrameDigest::KIND)]))
+        },
+        build: |c| Ok(Box::new(FrameSource { cfg: parse_config(c)?, next: 0 })),
+    });
+    r.add(OperatorDescriptor {
+        name: "test-decode",
+        summary: "decodes every sensor / sim message it gets with the Rust types, and counts them",
+        ports: |c| {
+            parse_config::<Empty>(c)?;
+            Ok(decode_ports())
+        },
+        build: |c| {
+            parse_config::<Empty>(c)?;
+            Ok(Box::new(DecodeCheck))
+        },
+    });
+    r.add(OperatorDescriptor {
+        name: "test-frame-sink",
+        summary: "checks received frames bit for bit against the source's digests, reading them in place",
+        ports: |c| {
+            parse_config::<FrameSinkConfig>(c)?;
+            Ok(ports(
+                &[("rgb", &IMAGE), ("depth", &DEPTH), ("digest", &FrameDigest::KIND)],
+                &[("checked", &FrameDigest::KIND)],
+            ))
+        },
+        build: |c| Ok(Box::new(FrameSink { cfg: parse_config::<FrameSinkConfig>(c)?, ..FrameSink::default() })),
+    });
 }
 
-fn ports(inputs: &[(&str, &'static dataflow_api::KindInfo)], outputs: &[(&str, &'static dataflow_api::KindInfo)]) -> Ports {
+fn ports(
+    inputs: &[(&str, &'static dataflow_api::KindInfo)],
+    outputs: &[(&str, &'static dataflow_api::KindInfo)],
+) -> Ports {
     Ports {
         inputs: inputs.iter().map(|(n, k)| PortSpec::new(n, k)).collect(),
         outputs: outputs.iter().map(|(n, k)| PortSpec::new(n, k)).collect(),
@@ -105,7 +200,10 @@ impl Operator for Sink {
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         let c: Counter = msg.decode()?;
         if c.value != self.next {
-            return Err(OperatorError::failed(format!("out of order or lost: expected value {}, got {}", self.next, c.value)));
+            return Err(OperatorError::failed(format!(
+                "out of order or lost: expected value {}, got {}",
+                self.next, c.value
+            )));
         }
         if let Some(h) = self.cfg.hops
             && c.hops != h
@@ -118,7 +216,9 @@ impl Operator for Sink {
     }
     fn on_input_closed(&mut self, _: &str, _: &mut Context<'_>) -> Result<Flow, OperatorError> {
         match self.cfg.expect {
-            Some(n) if n != self.next => Err(OperatorError::failed(format!("input ended after {} messages, expected {n}", self.next))),
+            Some(n) if n != self.next => {
+                Err(OperatorError::failed(format!("input ended after {} messages, expected {n}", self.next)))
+            }
             _ => Ok(Flow::Finish),
         }
     }
@@ -270,7 +370,15 @@ impl Operator for FrameSource {
             }
             depth_hash = fnv1a(&buf[16..]);
         })?;
-        ctx.send("digest", &FrameDigest { index: f, bytes: (px * 7) as u64, fnv1a: rgb_hash ^ depth_hash.rotate_left(1), zero_copy: true })?;
+        ctx.send(
+            "digest",
+            &FrameDigest {
+                index: f,
+                bytes: (px * 7) as u64,
+                fnv1a: rgb_hash ^ depth_hash.rotate_left(1),
+                zero_copy: true,
+            },
+        )?;
         self.next += 1;
         Ok(Flow::Continue)
     }
@@ -320,10 +428,16 @@ impl FrameSink {
             let d = self.digests.pop_front().expect("non-empty");
             let got = rgb_hash ^ depth_hash.rotate_left(1);
             if d.index != self.index || got != d.fnv1a || (rgb_len + depth_len) as u64 != d.bytes {
-                return Err(OperatorError::failed(format!("frame {} differs from what was sent (digest {got:#x} vs {:#x})", d.index, d.fnv1a)));
+                return Err(OperatorError::failed(format!(
+                    "frame {} differs from what was sent (digest {got:#x} vs {:#x})",
+                    d.index, d.fnv1a
+                )));
             }
             self.index += 1;
-            ctx.send("checked", &FrameDigest { index: d.index, bytes: d.bytes, fnv1a: got, zero_copy: rgb_shm && depth_shm })?;
+            ctx.send(
+                "checked",
+                &FrameDigest { index: d.index, bytes: d.bytes, fnv1a: got, zero_copy: rgb_shm && depth_shm },
+            )?;
         }
         Ok(())
     }
@@ -341,7 +455,8 @@ impl Operator for FrameSink {
                 self.rgb.push_back((fnv1a(v.data), in_shared_memory(v.data.as_ptr()), v.data.len()));
             }
             "depth" => {
-                let v = DepthView::view_body(msg.body).map_err(|source| OperatorError::Decode { input: "depth".into(), source })?;
+                let v = DepthView::view_body(msg.body)
+                    .map_err(|source| OperatorError::Decode { input: "depth".into(), source })?;
                 self.depth.push_back((fnv1a(v.bytes), in_shared_memory(v.bytes.as_ptr()), v.bytes.len()));
             }
             _ => self.digests.push_back(msg.decode()?),
@@ -351,9 +466,8 @@ impl Operator for FrameSink {
     }
 }
 
-
 fn decode_ports() -> Ports {
-    use dataflow_api::messages::sensor::{CameraInfo, Pose2, OCCUPANCY_GRID, SEGMENTATION};
+    use dataflow_api::messages::sensor::{CameraInfo, OCCUPANCY_GRID, Pose2, SEGMENTATION};
     use dataflow_api::messages::sim::{GroundTruth, Outcome, Task};
     ports(
         &[

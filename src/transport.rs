@@ -15,8 +15,8 @@ use std::mem::MaybeUninit;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, Context as _, Result};
-use dataflow_api::frame::{FrameHeader, FLAG_END_OF_STREAM, FRAME_HEADER_LEN};
+use anyhow::{Context as _, Result, anyhow};
+use dataflow_api::frame::{FLAG_END_OF_STREAM, FRAME_HEADER_LEN, FrameHeader};
 use iceoryx2::prelude::*;
 
 use crate::plan::{Plan, PlanNode, Transport};
@@ -80,7 +80,12 @@ pub struct ServiceShape {
 const EXTRA_SUBSCRIBERS: usize = 2;
 
 pub fn shape_of(plan: &Plan, producer: &str, output: &str) -> ServiceShape {
-    let consumers: Vec<_> = plan.nodes.iter().flat_map(|n| n.inputs.iter()).filter(|i| i.producer == producer && i.output == output).collect();
+    let consumers: Vec<_> = plan
+        .nodes
+        .iter()
+        .flat_map(|n| n.inputs.iter())
+        .filter(|i| i.producer == producer && i.output == output)
+        .collect();
     ServiceShape {
         max_subscribers: consumers.len() + EXTRA_SUBSCRIBERS,
         buffer_size: consumers.iter().map(|c| c.queue_size).max().unwrap_or(crate::plan::DEFAULT_QUEUE),
@@ -119,7 +124,11 @@ pub fn ice_publisher(ice: &IceNode, name: &str, shape: ServiceShape) -> Result<I
         .initial_max_slice_len(64 * 1024)
         .allocation_strategy(AllocationStrategy::PowerOfTwo)
         .max_loaned_samples(2)
-        .backpressure_strategy(if shape.overflow { BackpressureStrategy::DiscardData } else { BackpressureStrategy::RetryUntilDelivered })
+        .backpressure_strategy(if shape.overflow {
+            BackpressureStrategy::DiscardData
+        } else {
+            BackpressureStrategy::RetryUntilDelivered
+        })
         .create()
         .map_err(|e| anyhow!("cannot create iceoryx2 publisher on `{name}`: {e:?}"))
 }
@@ -136,7 +145,12 @@ pub fn ice_subscriber(ice: &IceNode, name: &str, shape: ServiceShape) -> Result<
 
 /// Publishes one frame: loans `FRAME_HEADER_LEN + len` bytes of shared memory, writes the
 /// header and lets `write` fill the body in place, sends.
-pub fn ice_publish(publisher: &IcePublisher, header: &FrameHeader, len: usize, write: &mut dyn FnMut(&mut [u8])) -> Result<()> {
+pub fn ice_publish(
+    publisher: &IcePublisher,
+    header: &FrameHeader,
+    len: usize,
+    write: &mut dyn FnMut(&mut [u8]),
+) -> Result<()> {
     let mut sample = publisher.loan_slice_uninit(FRAME_HEADER_LEN + len).map_err(|e| anyhow!("loan failed: {e:?}"))?;
     let payload: &mut [MaybeUninit<u8>] = sample.payload_mut();
     // SAFETY: `u8` has no invalid bit patterns and every byte of the slice is written below
@@ -157,7 +171,9 @@ pub fn ice_publish(publisher: &IcePublisher, header: &FrameHeader, len: usize, w
 /// Where Zenoh sessions meet: the supervisor's router endpoint(s).
 pub fn zenoh_client_config(connect: &[String]) -> Result<zenoh::Config> {
     let mut config = zenoh::Config::default();
-    let set = |c: &mut zenoh::Config, k: &str, v: &str| c.insert_json5(k, v).map_err(|e| anyhow!("zenoh config {k}={v}: {e}"));
+    let set = |c: &mut zenoh::Config, k: &str, v: &str| {
+        c.insert_json5(k, v).map_err(|e| anyhow!("zenoh config {k}={v}: {e}"))
+    };
     set(&mut config, "mode", "\"client\"")?;
     set(&mut config, "connect/endpoints", &serde_json::to_string(connect)?)?;
     set(&mut config, "scouting/multicast/enabled", "false")?;
@@ -169,7 +185,9 @@ pub fn zenoh_client_config(connect: &[String]) -> Result<zenoh::Config> {
 /// The supervisor's router: listens on the given endpoints (loopback by default).
 pub fn zenoh_router_config(listen: &[String], connect: &[String]) -> Result<zenoh::Config> {
     let mut config = zenoh::Config::default();
-    let set = |c: &mut zenoh::Config, k: &str, v: &str| c.insert_json5(k, v).map_err(|e| anyhow!("zenoh config {k}={v}: {e}"));
+    let set = |c: &mut zenoh::Config, k: &str, v: &str| {
+        c.insert_json5(k, v).map_err(|e| anyhow!("zenoh config {k}={v}: {e}"))
+    };
     set(&mut config, "mode", "\"router\"")?;
     set(&mut config, "listen/endpoints", &serde_json::to_string(listen)?)?;
     set(&mut config, "connect/endpoints", &serde_json::to_string(connect)?)?;
@@ -191,8 +209,8 @@ pub fn zenoh_open(config: zenoh::Config) -> Result<zenoh::Session> {
 
 /// A Zenoh publisher that never drops (blocks on congestion), so edges are lossless.
 pub fn zenoh_publisher(session: &zenoh::Session, key: &str) -> Result<zenoh::pubsub::Publisher<'static>> {
-    use zenoh::qos::CongestionControl;
     use zenoh::Wait;
+    use zenoh::qos::CongestionControl;
     session
         .declare_publisher(key.to_string())
         .congestion_control(CongestionControl::Block)
@@ -326,17 +344,33 @@ impl NodePorts {
     /// Opens every port of `node` as the plan says.
     pub fn open(plan: &Plan, run_id: &str, node: &PlanNode, zenoh_connect: &[String]) -> Result<NodePorts> {
         let ice = ice_node(&node.id)?;
-        let needs_zenoh = node.inputs.iter().any(|i| i.transport == Transport::Zenoh) || node.outputs.iter().any(|o| o.zenoh);
+        let needs_zenoh =
+            node.inputs.iter().any(|i| i.transport == Transport::Zenoh) || node.outputs.iter().any(|o| o.zenoh);
         let session = if needs_zenoh { Some(zenoh_open(zenoh_client_config(zenoh_connect)?)?) } else { None };
         let mut outputs = BTreeMap::new();
         for o in &node.outputs {
             let shape = shape_of(plan, &node.id, &o.name);
-            let ice_pub = if o.iceoryx2 { Some(ice_publisher(&ice, &ice_service_name(run_id, plan, &node.id, &o.name), shape)?) } else { None };
+            let ice_pub = if o.iceoryx2 {
+                Some(ice_publisher(&ice, &ice_service_name(run_id, plan, &node.id, &o.name), shape)?)
+            } else {
+                None
+            };
             let zen = match (&session, o.zenoh) {
                 (Some(s), true) => Some(zenoh_publisher(s, &plan.key(&node.id, &o.name))?),
                 _ => None,
             };
-            outputs.insert(o.name.clone(), OutPort { name: o.name.clone(), kind: o.kind, seq: 0, ice: ice_pub, zen, zen_consumers: o.zenoh, scratch: Vec::new() });
+            outputs.insert(
+                o.name.clone(),
+                OutPort {
+                    name: o.name.clone(),
+                    kind: o.kind,
+                    seq: 0,
+                    ice: ice_pub,
+                    zen,
+                    zen_consumers: o.zenoh,
+                    scratch: Vec::new(),
+                },
+            );
         }
         let (tx, zenoh_rx) = mpsc::channel();
         let mut subs = Vec::new();

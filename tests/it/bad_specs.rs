@@ -45,12 +45,20 @@ fn unknown_operator() {
 
 #[test]
 fn bad_operator_config() {
-    check_fails("bad_config.yml", "4:13", "bad config for operator `test-source`: invalid type: string \"many\", expected u64");
+    check_fails(
+        "bad_config.yml",
+        "4:13",
+        "bad config for operator `test-source`: invalid type: string \"many\", expected u64",
+    );
 }
 
 #[test]
 fn port_type_mismatch() {
-    check_fails("type_mismatch.yml", "7:11", "port type mismatch: input `b.in` expects Counter, but `cam/depth` carries DepthImage");
+    check_fails(
+        "type_mismatch.yml",
+        "7:11",
+        "port type mismatch: input `b.in` expects Counter, but `cam/depth` carries DepthImage",
+    );
 }
 
 #[test]
@@ -87,9 +95,22 @@ fn set_overrides_reach_the_config_and_are_validated() {
     assert!(text(&o).contains("expected node.key=value"), "{}", text(&o));
     // The default graph takes a real VLM endpoint and an HTTP segmentation service unchanged.
     let main = crate::repo().join("dataflow.yml");
-    let o = run(&["check", main.to_str().unwrap(), "--set", "vlm.backend=openai", "--set", "vlm.openai.base_url=http://127.0.0.1:8000/v1",
-        "--set", "vlm.openai.model=gpt-4o", "--set", "vlm.openai.api_key_env=OPENAI_API_KEY",
-        "--set", "segmentation.backend=http", "--set", "segmentation.http.url=http://127.0.0.1:8080/segment"]);
+    let o = run(&[
+        "check",
+        main.to_str().unwrap(),
+        "--set",
+        "vlm.backend=openai",
+        "--set",
+        "vlm.openai.base_url=http://127.0.0.1:8000/v1",
+        "--set",
+        "vlm.openai.model=gpt-4o",
+        "--set",
+        "vlm.openai.api_key_env=OPENAI_API_KEY",
+        "--set",
+        "segmentation.backend=http",
+        "--set",
+        "segmentation.http.url=http://127.0.0.1:8080/segment",
+    ]);
     assert!(o.status.success(), "{}", text(&o));
 }
 
@@ -115,7 +136,11 @@ fn graph_extensions_apply_their_overrides_and_refuse_cycles_and_bad_sets() {
     let bad_set = write("bad_set.yml", format!("extends: {}\nset: [\"nobody.count=5\"]\n", base.display()));
     let o = run(&["check", bad_set.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(text(&o).contains("`set: nobody.count=5` of") && text(&o).contains("bad_set.yml: no node `nobody`"), "{}", text(&o));
+    assert!(
+        text(&o).contains("`set: nobody.count=5` of") && text(&o).contains("bad_set.yml: no node `nobody`"),
+        "{}",
+        text(&o)
+    );
     let missing = write("missing.yml", "extends: nowhere.yml\n".into());
     let o = run(&["check", missing.to_str().unwrap()]);
     assert!(text(&o).contains("`extends: nowhere.yml`: no such graph file"), "{}", text(&o));
@@ -152,20 +177,38 @@ fn graph_extensions_replace_add_and_remove_nodes() {
     );
     let plan = plan_of(&edited);
     let ids: Vec<&str> = plan["nodes"].as_array().unwrap().iter().map(|n| n["id"].as_str().unwrap()).collect();
-    assert_eq!(ids, ["source", "relay", "sink", "pinger", "ponger", "tap"], "replaced in place, added at the end, removed");
+    assert_eq!(
+        ids,
+        ["source", "relay", "sink", "pinger", "ponger", "tap"],
+        "replaced in place, added at the end, removed"
+    );
     let node = |id: &str| plan["nodes"].as_array().unwrap().iter().find(|n| n["id"] == id).unwrap().clone();
-    assert_eq!(node("sink")["config"], json!({"expect": 200}), "the replacement's config, not the extended graph's hops: 1");
+    assert_eq!(
+        node("sink")["config"],
+        json!({"expect": 200}),
+        "the replacement's config, not the extended graph's hops: 1"
+    );
     assert_eq!(node("tap")["config"], json!({"expect": 200}), "set applies to added nodes");
-    assert_eq!(plan["base_dir"], json!(base.parent().unwrap().canonicalize().unwrap()), "runs in the extended graph's folder");
+    assert_eq!(
+        plan["base_dir"],
+        json!(base.parent().unwrap().canonicalize().unwrap()),
+        "runs in the extended graph's folder"
+    );
     // An error inside a given node is reported in the extension file, at its line.
-    let bad = write("bad_node.yml", "nodes:\n  - id: relay\n    operator: test-nonesuch\n    inputs: {in: source/value}\n");
+    let bad =
+        write("bad_node.yml", "nodes:\n  - id: relay\n    operator: test-nonesuch\n    inputs: {in: source/value}\n");
     let o = run(&["check", bad.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("bad_node.yml:4:15: error:") && text(&o).contains("test-nonesuch"), "{}", text(&o));
     let ghost = write("ghost.yml", "remove: [ghost]\n");
     let o = run(&["check", ghost.to_str().unwrap()]);
-    assert!(text(&o).contains("ghost.yml:2:10: error: no node `ghost` to remove; nodes: source, relay"), "{}", text(&o));
-    let both = write("both.yml", "remove: [sink]\nnodes:\n  - {id: sink, operator: test-sink, inputs: {in: relay/out}}\n");
+    assert!(
+        text(&o).contains("ghost.yml:2:10: error: no node `ghost` to remove; nodes: source, relay"),
+        "{}",
+        text(&o)
+    );
+    let both =
+        write("both.yml", "remove: [sink]\nnodes:\n  - {id: sink, operator: test-sink, inputs: {in: relay/out}}\n");
     let o = run(&["check", both.to_str().unwrap()]);
     assert!(text(&o).contains("node `sink` is both removed and given under `nodes`"), "{}", text(&o));
     // An input left dangling by a removal is named where it is (the extended graph).

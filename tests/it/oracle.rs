@@ -33,7 +33,11 @@ fn oracle_records(name: &str, episodes: &str, cases: u32) -> Vec<serde_json::Val
 /// base that succeeds for every trial (a two-step task included).
 #[test]
 fn the_validator_agrees_with_the_simulator_on_a_fixed_set_of_cases() {
-    let records = oracle_records("agreement", "[{task: open_cabinet, trial: 0}, {task: throw_can, trial: 2}, {task: open_dishwasher, trial: 1}]", 3);
+    let records = oracle_records(
+        "agreement",
+        "[{task: open_cabinet, trial: 0}, {task: throw_can, trial: 2}, {task: open_dishwasher, trial: 1}]",
+        3,
+    );
     let cases: Vec<&serde_json::Value> = records.iter().filter(|r| r["record"] == "case").collect();
     let trials: Vec<&serde_json::Value> = records.iter().filter(|r| r["record"] == "trial").collect();
     assert_eq!(trials.len(), 3, "{records:#?}");
@@ -51,5 +55,8 @@ fn the_validator_agrees_with_the_simulator_on_a_fixed_set_of_cases() {
         }
     }
     assert!(judged.iter().any(|c| c["reference"] == true), "the reference bases are cases too");
-    assert!(judged.iter().any(|c| c["validator_accepts"] == true) && judged.iter().any(|c| c["step"] == 1), "{judged:#?}");
+    assert!(
+        judged.iter().any(|c| c["validator_accepts"] == true) && judged.iter().any(|c| c["step"] == 1),
+        "{judged:#?}"
+    );
 }

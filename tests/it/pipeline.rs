@@ -33,21 +33,31 @@ fn method_graph_runs_one_episode_end_to_end_and_records_the_main_edges() {
     png("open_cabinet_trial0_step0_obstacle_map_plus_round1.png");
     png("open_cabinet_trial0_step0_obstacle_map_plus_round4.png");
     // The main edges, in the recording (read by the official Python reader).
-    let summary = check_mcap(&rec, json!({
-        "/sim/task": {"count": 1, "schema": "Task"},
-        "/executor/report": {"count": 1, "schema": "TrialReport"},
-        "/executor/segmentation": {"count": 1},
-        "/segmentation/mask": {"count": 1},
-        "/backproject/footprint": {"count": 1},
-        "/renderer/affordance_rgb": {"count": 1},
-        "/renderer/obstacle_map_plus": {"count": 4},
-        "/sampler/candidates": {"count": 4},
-        "/vlm/candidate_ranking": {"count": 4},
-        "/sampler/placement": {"count": 1, "schema": "BasePlacement"},
-        "/navigation/plan": {"count": 1},
-    }));
+    let summary = check_mcap(
+        &rec,
+        json!({
+            "/sim/task": {"count": 1, "schema": "Task"},
+            "/executor/report": {"count": 1, "schema": "TrialReport"},
+            "/executor/segmentation": {"count": 1},
+            "/segmentation/mask": {"count": 1},
+            "/backproject/footprint": {"count": 1},
+            "/renderer/affordance_rgb": {"count": 1},
+            "/renderer/obstacle_map_plus": {"count": 4},
+            "/sampler/candidates": {"count": 4},
+            "/vlm/candidate_ranking": {"count": 4},
+            "/sampler/placement": {"count": 1, "schema": "BasePlacement"},
+            "/navigation/plan": {"count": 1},
+        }),
+    );
     let counts = &summary["counts"];
-    for topic in ["/sim/outcome", "/executor/sim_command", "/vlm/direction", "/vlm/affordance_point", "/local_map/x_free", "/keypoints/keypoints"] {
+    for topic in [
+        "/sim/outcome",
+        "/executor/sim_command",
+        "/vlm/direction",
+        "/vlm/affordance_point",
+        "/local_map/x_free",
+        "/keypoints/keypoints",
+    ] {
         assert!(counts[topic].as_u64().unwrap_or(0) >= 1, "{topic} missing: {summary}");
     }
     // Every edge of the graph is in the recording, with at least one message.
@@ -56,14 +66,20 @@ fn method_graph_runs_one_episode_end_to_end_and_records_the_main_edges() {
     for node in &plan.nodes {
         for input in &node.inputs {
             let topic = format!("/{}/{}", input.producer, input.output);
-            assert!(counts[&topic].as_u64().unwrap_or(0) >= 1, "edge {topic} -> {}/{} has no recorded message: {summary}", node.id, input.name);
+            assert!(
+                counts[&topic].as_u64().unwrap_or(0) >= 1,
+                "edge {topic} -> {}/{} has no recorded message: {summary}",
+                node.id,
+                input.name
+            );
             edges += 1;
         }
     }
     assert!(edges >= 69, "{edges} edges");
     // The trial's report in the recording is the line that was printed.
     let msgs = dataflow::record::read_messages(&rec).unwrap();
-    let report: serde_json::Value = msgs.iter().find(|m| m.topic == "/executor/report").map(|m| serde_json::from_slice(&m.body).unwrap()).unwrap();
+    let report: serde_json::Value =
+        msgs.iter().find(|m| m.topic == "/executor/report").map(|m| serde_json::from_slice(&m.body).unwrap()).unwrap();
     assert_eq!(format!("[executor] {}", report["line"].as_str().unwrap()), line);
     // IK ran when the placement was accepted by the simulator.
     if report["success"] == true {

@@ -25,15 +25,18 @@ fn pipeline_with_cycle_runs_to_completion_in_order() {
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("graph completed"), "{}", text(&o));
     // Every message of every edge is in the recording, readable by the official reader.
-    check_mcap(&rec, json!({
-        "/source/value": {"count": 200, "schema": "Counter", "encoding": "json"},
-        "/relay/out": {"count": 200},
-        "/sink/seen": {"count": 200},
-        "/pinger/ping": {"count": 200},
-        "/ponger/pong": {"count": 200},
-        "/pinger/done": {"count": 200},
-        "/sink2/seen": {"count": 200},
-    }));
+    check_mcap(
+        &rec,
+        json!({
+            "/source/value": {"count": 200, "schema": "Counter", "encoding": "json"},
+            "/relay/out": {"count": 200},
+            "/sink/seen": {"count": 200},
+            "/pinger/ping": {"count": 200},
+            "/ponger/pong": {"count": 200},
+            "/pinger/done": {"count": 200},
+            "/sink2/seen": {"count": 200},
+        }),
+    );
     let info = run(&["record-info", rec.to_str().unwrap()]);
     assert!(info.status.success(), "{}", text(&info));
     assert!(text(&info).contains("/ponger/pong"), "{}", text(&info));
@@ -44,12 +47,15 @@ fn frames_cross_processes_bit_identical_in_shared_memory() {
     let _turn = serial();
     let (o, rec) = run_recorded("frames.yml", &[]);
     assert!(o.status.success(), "{}", text(&o));
-    let summary = check_mcap(&rec, json!({
-        "/camera/rgb": {"count": 5, "schema": "Image", "encoding": "dataflow.binary"},
-        "/camera/depth": {"count": 5, "schema": "DepthImage"},
-        "/camera/rgb/foxglove": {"count": 5, "schema": "foxglove.RawImage", "encoding": "json"},
-        "/checker/checked": {"count": 5},
-    }));
+    let summary = check_mcap(
+        &rec,
+        json!({
+            "/camera/rgb": {"count": 5, "schema": "Image", "encoding": "dataflow.binary"},
+            "/camera/depth": {"count": 5, "schema": "DepthImage"},
+            "/camera/rgb/foxglove": {"count": 5, "schema": "foxglove.RawImage", "encoding": "json"},
+            "/checker/checked": {"count": 5},
+        }),
+    );
     assert_eq!(summary["counts"]["/checker/checked"], 5);
     // The checker read every frame in place in shared memory and found it bit-identical
     // (it fails the run otherwise); its verdicts are in the recording.
@@ -87,7 +93,10 @@ fn a_consumer_that_finishes_early_does_not_hold_up_its_producer() {
     let _turn = serial();
     let (o, rec) = run_recorded("early-finish.yml", &[]);
     assert!(o.status.success(), "{}", text(&o));
-    check_mcap(&rec, json!({"/source/value": {"count": 500}, "/quitter/seen": {"count": 5}, "/sink/seen": {"count": 500}}));
+    check_mcap(
+        &rec,
+        json!({"/source/value": {"count": 500}, "/quitter/seen": {"count": 5}, "/sink/seen": {"count": 500}}),
+    );
 }
 
 #[test]
@@ -97,10 +106,13 @@ fn external_python_node_publishes_into_and_receives_from_the_graph() {
     let (o, rec) = run_recorded("external.yml", &[]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("[py-sink] received 50 messages in order"), "{}", text(&o));
-    check_mcap(&rec, json!({
-        "/py-source/value": {"count": 50, "schema": "Counter"},
-        "/relay/out": {"count": 50, "schema": "Counter"},
-    }));
+    check_mcap(
+        &rec,
+        json!({
+            "/py-source/value": {"count": 50, "schema": "Counter"},
+            "/relay/out": {"count": 50, "schema": "Counter"},
+        }),
+    );
 }
 
 #[test]
@@ -230,18 +242,22 @@ fn sim_bridge_runs_as_a_graph_node_and_rust_decodes_its_messages() {
     crate::venv_python();
     let (o, rec) = run_recorded("sim.yml", &[]);
     assert!(o.status.success(), "{}", text(&o));
-    let summary = check_mcap(&rec, json!({
-        "/sim/rgb": {"count": 1, "schema": "Image"},
-        "/sim/depth": {"count": 1, "schema": "DepthImage"},
-        "/sim/task": {"count": 1, "schema": "Task"},
-        "/sim/ground_truth": {"count": 1, "schema": "GroundTruth"},
-        "/sim/occupancy/foxglove": {"count": 1, "schema": "foxglove.Grid"},
-    }));
+    let summary = check_mcap(
+        &rec,
+        json!({
+            "/sim/rgb": {"count": 1, "schema": "Image"},
+            "/sim/depth": {"count": 1, "schema": "DepthImage"},
+            "/sim/task": {"count": 1, "schema": "Task"},
+            "/sim/ground_truth": {"count": 1, "schema": "GroundTruth"},
+            "/sim/occupancy/foxglove": {"count": 1, "schema": "foxglove.Grid"},
+        }),
+    );
     // One decoded message per message the bridge published.
-    let published: u64 = ["rgb", "depth", "segmentation", "camera_info", "base_pose", "occupancy", "task", "ground_truth", "outcome"]
-        .iter()
-        .map(|o| summary["counts"][format!("/sim/{o}")].as_u64().unwrap_or(0))
-        .sum();
+    let published: u64 =
+        ["rgb", "depth", "segmentation", "camera_info", "base_pose", "occupancy", "task", "ground_truth", "outcome"]
+            .iter()
+            .map(|o| summary["counts"][format!("/sim/{o}")].as_u64().unwrap_or(0))
+            .sum();
     assert!(published >= 9, "{summary}");
     assert_eq!(summary["counts"]["/decode/decoded"].as_u64(), Some(published), "{summary}");
 }
@@ -267,7 +283,15 @@ fn reference_recordings_replay_and_a_perturbed_operator_does_not() {
         assert!(out.contains("replay: 11 of 11 nodes reproduced their recorded outputs"), "{file}: {out}");
         // The sampler with r* = 0.6 m instead of the paper's 0.7 m: its candidates differ from
         // the first message on, and only its outputs (the others are fed the recorded messages).
-        let o = run(&["replay", rec.to_str().unwrap(), g.to_str().unwrap(), "--set", &episodes, "--set", "sampler.sampler.r_star=0.6"]);
+        let o = run(&[
+            "replay",
+            rec.to_str().unwrap(),
+            g.to_str().unwrap(),
+            "--set",
+            &episodes,
+            "--set",
+            "sampler.sampler.r_star=0.6",
+        ]);
         let out = text(&o);
         assert_eq!(o.status.code(), Some(1), "{file}: {out}");
         assert!(out.contains("sampler          DIFFERS"), "{file}: {out}");
@@ -321,7 +345,11 @@ fn the_default_graph_runs_on_a_recording_in_place_of_the_simulator() {
     }
 
     let rec = repo().join("recordings/open_cabinet_t0_320x180.mcap");
-    let recorded_report = dataflow::record::read_messages(&rec).unwrap().into_iter().find(|m| m.topic == "/executor/report").expect("a recorded report");
+    let recorded_report = dataflow::record::read_messages(&rec)
+        .unwrap()
+        .into_iter()
+        .find(|m| m.topic == "/executor/report")
+        .expect("a recorded report");
     let report: serde_json::Value = serde_json::from_slice(&recorded_report.body).unwrap();
     let g = repo().join("graphs/ours-recorded-sensors.yml");
     let o = run(&["run", g.to_str().unwrap()]);
@@ -345,28 +373,63 @@ fn bench_tasks_runs_a_small_subset_and_writes_the_tables() {
     crate::venv_python();
     let target = tmp("bench-target");
     let mut cmd = crate::dataflow();
-    cmd.args(["bench", "tasks", "--trials", "1", "--tasks", "open_cabinet", "--methods", "object-center-astar,ours", "--sweep-methods", "ours", "--noise-levels", "0,1", "--camera", "320x180"])
-        .env("CARGO_TARGET_DIR", &target)
-        .current_dir(repo());
+    cmd.args([
+        "bench",
+        "tasks",
+        "--trials",
+        "1",
+        "--tasks",
+        "open_cabinet",
+        "--methods",
+        "object-center-astar,ours",
+        "--sweep-methods",
+        "ours",
+        "--noise-levels",
+        "0,1",
+        "--camera",
+        "320x180",
+    ])
+    .env("CARGO_TARGET_DIR", &target)
+    .current_dir(repo());
     let o = crate::output_within(cmd, crate::RUN_LIMIT);
     let out = text(&o);
     assert!(o.status.success(), "{out}");
-    let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(target.join("bench/tasks.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(target.join("bench/tasks.json")).unwrap()).unwrap();
     assert_eq!(summary["backend"]["vlm_backend"], "simulated");
     let methods = summary["methods"].as_array().unwrap();
-    assert_eq!(methods.iter().map(|m| m["method"].as_str().unwrap()).collect::<Vec<_>>(), ["object-center-astar", "ours"]);
+    assert_eq!(
+        methods.iter().map(|m| m["method"].as_str().unwrap()).collect::<Vec<_>>(),
+        ["object-center-astar", "ours"]
+    );
     for m in methods {
         let t = &m["tasks"]["open_cabinet"];
         assert_eq!(t["trials"], 1, "{m}");
         let failures: u64 = t["failures"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
-        assert_eq!(t["successes"].as_u64().unwrap() + failures, 1, "every trial is a success or a failure of a named kind: {m}");
+        assert_eq!(
+            t["successes"].as_u64().unwrap() + failures,
+            1,
+            "every trial is a success or a failure of a named kind: {m}"
+        );
         assert!(!t["failures"].as_object().unwrap().contains_key("run_failed"), "{m}");
     }
     assert_eq!(summary["noise_sweep"].as_array().unwrap().len(), 2, "{summary}");
     let md = std::fs::read_to_string(target.join("bench/tasks.md")).unwrap();
-    assert!(md.contains("| Object Center + A* |") && md.contains("| Open Cabinet |") && md.contains("SIMULATED"), "{md}");
+    assert!(
+        md.contains("| Object Center + A* |") && md.contains("| Open Cabinet |") && md.contains("SIMULATED"),
+        "{md}"
+    );
     assert!(md.contains("Projection ablation") && md.contains("Needs a real VLM"), "{md}");
     // The first trial's figures of the ranked method: a heat map per round.
-    let heatmaps = methods[1]["figures"].as_array().unwrap().iter().filter(|f| f.as_str().unwrap().contains("heatmap_round")).count();
-    assert!(heatmaps == 4 || methods[1]["tasks"]["open_cabinet"]["failures"].as_object().unwrap().contains_key("no_direction"), "{summary}");
+    let heatmaps = methods[1]["figures"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| f.as_str().unwrap().contains("heatmap_round"))
+        .count();
+    assert!(
+        heatmaps == 4
+            || methods[1]["tasks"]["open_cabinet"]["failures"].as_object().unwrap().contains_key("no_direction"),
+        "{summary}"
+    );
 }

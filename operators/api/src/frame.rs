@@ -45,23 +45,14 @@ impl FrameHeader {
     /// Splits a frame into its header and body.
     pub fn parse(frame: &[u8]) -> Result<(FrameHeader, &[u8]), DecodeError> {
         if frame.len() < FRAME_HEADER_LEN {
-            return Err(DecodeError::Truncated {
-                what: "frame header",
-                needed: FRAME_HEADER_LEN,
-                got: frame.len(),
-            });
+            return Err(DecodeError::Truncated { what: "frame header", needed: FRAME_HEADER_LEN, got: frame.len() });
         }
         if frame[0..4] != FRAME_MAGIC {
             return Err(DecodeError::BadMagic { found: [frame[0], frame[1], frame[2], frame[3]] });
         }
         let u16_at = |i: usize| u16::from_le_bytes([frame[i], frame[i + 1]]);
         let u64_at = |i: usize| u64::from_le_bytes(frame[i..i + 8].try_into().expect("8 bytes"));
-        let header = FrameHeader {
-            kind: u16_at(4),
-            flags: u16_at(6),
-            seq: u64_at(8),
-            publish_time_ns: u64_at(16),
-        };
+        let header = FrameHeader { kind: u16_at(4), flags: u16_at(6), seq: u64_at(8), publish_time_ns: u64_at(16) };
         if header.flags & !FLAG_END_OF_STREAM != 0 {
             return Err(DecodeError::Invalid(format!("unknown frame flags {:#06x}", header.flags)));
         }

@@ -245,10 +245,7 @@ impl LocalGridFrame {
 
     /// Inverse of [`LocalGridFrame::pixel_of_local`].
     pub fn local_of_pixel(&self, uv: [f64; 2]) -> [f64; 2] {
-        [
-            (self.height as f64 / 2.0 - uv[1]) * self.resolution,
-            (self.width as f64 / 2.0 - uv[0]) * self.resolution,
-        ]
+        [(self.height as f64 / 2.0 - uv[1]) * self.resolution, (self.width as f64 / 2.0 - uv[0]) * self.resolution]
     }
 
     /// Continuous pixel coordinates of a world point (possibly outside the grid).
@@ -314,7 +311,15 @@ impl CameraInfo {
     /// and pitched down by `pitch` radians (the synthetic scenes' head camera): principal point
     /// at the image centre, square pixels of focal length `focal_px`, valid depth from 0.1 m to
     /// `depth_max`.
-    pub fn pitched_head(width: u32, height: u32, focal_px: f64, camera_height_m: f64, pitch: f64, depth_max: f64, world_from_base: Pose3) -> CameraInfo {
+    pub fn pitched_head(
+        width: u32,
+        height: u32,
+        focal_px: f64,
+        camera_height_m: f64,
+        pitch: f64,
+        depth_max: f64,
+        world_from_base: Pose3,
+    ) -> CameraInfo {
         let (s, c) = pitch.sin_cos();
         // Optical axes in the base frame: z forward and down, x to the right (-y), y = z cross x;
         // `base_from_camera`'s rotation has them as its columns.
@@ -421,9 +426,11 @@ impl CameraInfo {
         if self.depth_max.is_nan() || self.depth_max <= self.depth_min {
             return bad("depth_max", self.depth_max, "must be > depth_min");
         }
-        for (field, pose) in [("base_from_camera", &self.base_from_camera), ("world_from_base", &self.world_from_base)] {
+        for (field, pose) in [("base_from_camera", &self.base_from_camera), ("world_from_base", &self.world_from_base)]
+        {
             if !pose.is_valid() {
-                let value = pose.translation.iter().chain(&pose.rotation_xyzw).copied().find(|c| !c.is_finite()).unwrap_or(0.0);
+                let value =
+                    pose.translation.iter().chain(&pose.rotation_xyzw).copied().find(|c| !c.is_finite()).unwrap_or(0.0);
                 return bad(field, value, "pose must be finite with a non-zero quaternion");
             }
         }
@@ -463,7 +470,22 @@ mod tests {
 
     #[test]
     fn floor_to_i64_is_floor() {
-        for v in [0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 2.999_999, -2.000_001, 1e17, -1e17, 1e300, -1e300, f64::MIN_POSITIVE, -f64::MIN_POSITIVE] {
+        for v in [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            2.999_999,
+            -2.000_001,
+            1e17,
+            -1e17,
+            1e300,
+            -1e300,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+        ] {
             let expect = v.floor().clamp(i64::MIN as f64, i64::MAX as f64) as i64;
             assert_eq!(floor_to_i64(v), expect, "{v:e}");
         }
@@ -488,9 +510,16 @@ mod tests {
     #[test]
     fn projection_inverts_back_projection() {
         let cam = CameraInfo {
-            width: 640, height: 480, fx: 500.0, fy: 500.0, cx: 320.0, cy: 240.0,
-            depth_min: 0.1, depth_max: 10.0,
-            base_from_camera: Pose3::IDENTITY, world_from_base: Pose3::IDENTITY,
+            width: 640,
+            height: 480,
+            fx: 500.0,
+            fy: 500.0,
+            cx: 320.0,
+            cy: 240.0,
+            depth_min: 0.1,
+            depth_max: 10.0,
+            base_from_camera: Pose3::IDENTITY,
+            world_from_base: Pose3::IDENTITY,
         };
         let p = cam.back_project_pixel(100, 50, 2.0);
         let uv = cam.project(p).unwrap();
@@ -504,16 +533,39 @@ mod tests {
 
     fn camera(depth_min: f64, depth_max: f64) -> CameraInfo {
         CameraInfo {
-            width: 4, height: 3, fx: 2.0, fy: 2.0, cx: 2.0, cy: 1.5, depth_min, depth_max,
-            base_from_camera: Pose3::IDENTITY, world_from_base: Pose3::IDENTITY,
+            width: 4,
+            height: 3,
+            fx: 2.0,
+            fy: 2.0,
+            cx: 2.0,
+            cy: 1.5,
+            depth_min,
+            depth_max,
+            base_from_camera: Pose3::IDENTITY,
+            world_from_base: Pose3::IDENTITY,
         }
     }
 
     #[test]
     fn f32_depth_bounds_agree_with_depth_is_valid() {
         let probes = [
-            0.0f32, -0.0, 1e-30, 0.1, 0.099_999_99, 0.100_000_01, 0.3, 0.5, 1.0, 9.999_999, 10.0, 10.000_001,
-            f32::MAX, f32::INFINITY, f32::NEG_INFINITY, f32::NAN, -1.0,
+            0.0f32,
+            -0.0,
+            1e-30,
+            0.1,
+            0.099_999_99,
+            0.100_000_01,
+            0.3,
+            0.5,
+            1.0,
+            9.999_999,
+            10.0,
+            10.000_001,
+            f32::MAX,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            -1.0,
         ];
         for (lo_f64, hi_f64) in [(0.1, 10.0), (0.0, f64::INFINITY), (0.3, 0.5), (1e-40, 1e40)] {
             let cam = camera(lo_f64, hi_f64);
@@ -548,7 +600,9 @@ mod tests {
     #[test]
     fn local_grid_is_heading_up_and_centred_on_the_base() {
         let frame = LocalGridFrame {
-            width: 100, height: 80, resolution: 0.05,
+            width: 100,
+            height: 80,
+            resolution: 0.05,
             world_from_base: Pose2 { x: 1.0, y: 2.0, yaw: std::f64::consts::FRAC_PI_2 },
         };
         // The base is the grid centre.

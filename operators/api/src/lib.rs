@@ -15,9 +15,8 @@ pub mod message;
 pub mod messages;
 pub mod operator;
 
-pub use frame::{FrameHeader, FRAME_HEADER_LEN};
-pub use message::{Body, Decode, DecodeError, Encode, KindInfo, Message, View, BodyEncoding};
+pub use frame::{FRAME_HEADER_LEN, FrameHeader};
+pub use message::{Body, BodyEncoding, Decode, DecodeError, Encode, KindInfo, Message, View};
 pub use operator::{
-    Context, Flow, Operator, OperatorDescriptor, OperatorError, Outputs, PortSpec, Ports, Received,
-    Registry, SendError,
+    Context, Flow, Operator, OperatorDescriptor, OperatorError, Outputs, PortSpec, Ports, Received, Registry, SendError,
 };

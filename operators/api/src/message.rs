@@ -121,26 +121,20 @@ macro_rules! json_message {
                 id: $id,
                 name: $name,
                 encoding: $crate::message::BodyEncoding::Json,
-                json_schema: || {
-                    Some(::serde_json::to_value(::schemars::schema_for!($ty)).expect("schema is JSON"))
-                },
+                json_schema: || Some(::serde_json::to_value(::schemars::schema_for!($ty)).expect("schema is JSON")),
             };
         }
         impl $crate::message::Encode for $ty {
             fn encode_body(&self) -> Result<$crate::message::Body<'_>, $crate::message::EncodeError> {
-                let bytes = ::serde_json::to_vec(self).map_err(|e| $crate::message::EncodeError::Invalid {
-                    kind: $name,
-                    reason: e.to_string(),
-                })?;
+                let bytes = ::serde_json::to_vec(self)
+                    .map_err(|e| $crate::message::EncodeError::Invalid { kind: $name, reason: e.to_string() })?;
                 Ok($crate::message::Body { parts: vec![::std::borrow::Cow::Owned(bytes)] })
             }
         }
         impl $crate::message::Decode for $ty {
             fn decode_body(body: &[u8]) -> Result<Self, $crate::message::DecodeError> {
-                ::serde_json::from_slice(body).map_err(|e| $crate::message::DecodeError::Json {
-                    kind: $name,
-                    reason: e.to_string(),
-                })
+                ::serde_json::from_slice(body)
+                    .map_err(|e| $crate::message::DecodeError::Json { kind: $name, reason: e.to_string() })
             }
         }
     };

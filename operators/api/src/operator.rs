@@ -269,7 +269,13 @@ pub mod testing {
     }
 
     impl Outputs for Captured {
-        fn publish(&mut self, output: &str, kind: &'static KindInfo, len: usize, write: &mut dyn FnMut(&mut [u8])) -> Result<(), SendError> {
+        fn publish(
+            &mut self,
+            output: &str,
+            kind: &'static KindInfo,
+            len: usize,
+            write: &mut dyn FnMut(&mut [u8]),
+        ) -> Result<(), SendError> {
             let mut buf = vec![0; len];
             write(&mut buf);
             self.sent.push((output.to_string(), kind.id, buf));

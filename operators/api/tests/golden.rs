@@ -13,8 +13,8 @@ use dataflow_api::messages::sensor::{
     CameraInfo, DepthImage, Image, OccupancyGrid, PixelEncoding, Pose2, Pose3, Segmentation,
 };
 use dataflow_api::messages::sim::{
-    ArmTrajectory, ArmWaypoint, ArticulationGeometry, Failure, GripperAction, GroundTruth, ObjectGeometry, Outcome, PartGeometry,
-    JudgeSettings, PrimitiveShape, SimCommand, StepTruth, Task, TaskStep,
+    ArmTrajectory, ArmWaypoint, ArticulationGeometry, Failure, GripperAction, GroundTruth, JudgeSettings,
+    ObjectGeometry, Outcome, PartGeometry, PrimitiveShape, SimCommand, StepTruth, Task, TaskStep,
 };
 use dataflow_api::{Decode, Encode};
 
@@ -32,7 +32,8 @@ fn read_or_write(name: &str, body: &[u8]) -> Vec<u8> {
         std::fs::create_dir_all(golden_dir()).unwrap();
         std::fs::write(&path, body).unwrap();
     }
-    std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e} (run with GOLDEN_REGENERATE=1 to create it)", path.display()))
+    std::fs::read(&path)
+        .unwrap_or_else(|e| panic!("{}: {e} (run with GOLDEN_REGENERATE=1 to create it)", path.display()))
 }
 
 /// Binary bodies: exact bytes, and the file decodes back to the message.
@@ -65,7 +66,12 @@ fn arm_trajectory() -> ArmTrajectory {
         joint_names: vec!["torso_lift_joint".into(), "arm_left_1_joint".into()],
         waypoints: vec![
             ArmWaypoint { positions: vec![0.15, 0.2], gripper: None, attach: None, detach: false },
-            ArmWaypoint { positions: vec![0.25, -0.5], gripper: Some(GripperAction::Close), attach: Some("can".into()), detach: false },
+            ArmWaypoint {
+                positions: vec![0.25, -0.5],
+                gripper: Some(GripperAction::Close),
+                attach: Some("can".into()),
+                detach: false,
+            },
             ArmWaypoint { positions: vec![0.3, 0.0], gripper: Some(GripperAction::Open), attach: None, detach: true },
         ],
     }
@@ -73,14 +79,20 @@ fn arm_trajectory() -> ArmTrajectory {
 
 #[test]
 fn binary_goldens() {
-    check_binary("image_rgb8_3x2", &Image { width: 3, height: 2, encoding: PixelEncoding::Rgb8, data: (0u8..18).collect() });
+    check_binary(
+        "image_rgb8_3x2",
+        &Image { width: 3, height: 2, encoding: PixelEncoding::Rgb8, data: (0u8..18).collect() },
+    );
     // NaN != NaN, so compare the depth through its bytes and decode separately.
     let depth = DepthImage { width: 3, height: 2, data: vec![1.0, f32::NAN, 0.0, 2.5, f32::INFINITY, 0.25] };
     let body = depth.encode_body().unwrap().to_vec();
     let file = read_or_write("depth_3x2", &body);
     assert_eq!(body, file, "depth_3x2: encoded bytes differ from the golden file");
     let back = DepthImage::decode_body(&file).unwrap();
-    assert_eq!(back.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), depth.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+    assert_eq!(
+        back.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        depth.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+    );
     let names: BTreeMap<String, u32> = [("table".to_string(), 1), ("can".to_string(), 2)].into_iter().collect();
     check_binary("segmentation_3x2", &Segmentation { width: 3, height: 2, ids: vec![0, 1, 1, 2, 2, 0], names });
     let cells = vec![0, 0, 100, 255, 0, 100, 100, 0, 255, 0, 0, 100];
@@ -102,60 +114,148 @@ fn binary_goldens() {
 
 #[test]
 fn json_goldens() {
-    check_json("camera_info", &CameraInfo {
-        width: 1280, height: 720, fx: 869.25, fy: 869.25, cx: 640.0, cy: 360.0, depth_min: 0.1, depth_max: 8.0,
-        base_from_camera: pose3(), world_from_base: Pose3 { translation: [1.0, -2.0, 0.0], rotation_xyzw: [0.0, 0.0, 0.28, 0.96] },
-    });
+    check_json(
+        "camera_info",
+        &CameraInfo {
+            width: 1280,
+            height: 720,
+            fx: 869.25,
+            fy: 869.25,
+            cx: 640.0,
+            cy: 360.0,
+            depth_min: 0.1,
+            depth_max: 8.0,
+            base_from_camera: pose3(),
+            world_from_base: Pose3 { translation: [1.0, -2.0, 0.0], rotation_xyzw: [0.0, 0.0, 0.28, 0.96] },
+        },
+    );
     check_json("pose2", &Pose2 { x: 1.5, y: -0.25, yaw: 3.0 });
-    check_json("task", &Task {
-        task: "open_cabinet".into(), trial: 3, seed: 2026, instruction: "open the cabinet".into(),
-        steps: vec![TaskStep { object: "cabinet".into(), sub_instruction: "grasp the cabinet handle and pull the door open".into(), position: [0.25, 1.5] }],
-    });
-    let part = |name: &str, shape: PrimitiveShape, size: [f64; 3]| PartGeometry { name: name.into(), shape, size, pose: pose3() };
-    check_json("ground_truth", &GroundTruth {
-        task: "open_cabinet".into(), trial: 3,
-        steps: vec![
-            StepTruth {
-                object: "cabinet".into(), part: "handle".into(), primitive: "open_revolute".into(), approach_yaw: -1.5,
-                affordance_point: [0.5, 1.25, 0.7], object_pose: pose3(), grasps: vec![pose3()], motion: vec![pose3(), Pose3::IDENTITY],
-                free_axis_rotation: false, free_yaw: false, held: None, release: vec![], reference_base: None,
-            },
-            StepTruth {
-                object: "bin".into(), part: "opening".into(), primitive: "throw".into(), approach_yaw: 0.25,
-                affordance_point: [1.0, 1.5, 0.625], object_pose: Pose3::IDENTITY, grasps: vec![], motion: vec![],
-                free_axis_rotation: false, free_yaw: true, held: Some("can".into()), release: vec![pose3(), Pose3::IDENTITY], reference_base: Some(Pose2 { x: 0.5, y: 1.25, yaw: -2.5 }),
-            },
-        ],
-        objects: vec![
-            ObjectGeometry {
-                name: "cabinet".into(), pose: pose3(), movable: false,
-                parts: vec![part("carcass", PrimitiveShape::Box, [0.45, 0.5, 0.875])],
-                articulation: Some(ArticulationGeometry {
-                    link: "door".into(), hinge_point: [0.25, 1.5, 0.0625], hinge_axis: [0.0, 0.0, 1.0], limits: [0.0, 1.875], angle: 0.0,
-                    parts: vec![part("handle", PrimitiveShape::Cylinder, [0.025, 0.025, 0.25])],
-                }),
-            },
-            ObjectGeometry { name: "can".into(), pose: Pose3::IDENTITY, movable: true, parts: vec![part("body", PrimitiveShape::Cylinder, [0.0625, 0.0625, 0.15625])], articulation: None },
-        ],
-        judge: JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 },
-    });
+    check_json(
+        "task",
+        &Task {
+            task: "open_cabinet".into(),
+            trial: 3,
+            seed: 2026,
+            instruction: "open the cabinet".into(),
+            steps: vec![TaskStep {
+                object: "cabinet".into(),
+                sub_instruction: "grasp the cabinet handle and pull the door open".into(),
+                position: [0.25, 1.5],
+            }],
+        },
+    );
+    let part = |name: &str, shape: PrimitiveShape, size: [f64; 3]| PartGeometry {
+        name: name.into(),
+        shape,
+        size,
+        pose: pose3(),
+    };
+    check_json(
+        "ground_truth",
+        &GroundTruth {
+            task: "open_cabinet".into(),
+            trial: 3,
+            steps: vec![
+                StepTruth {
+                    object: "cabinet".into(),
+                    part: "handle".into(),
+                    primitive: "open_revolute".into(),
+                    approach_yaw: -1.5,
+                    affordance_point: [0.5, 1.25, 0.7],
+                    object_pose: pose3(),
+                    grasps: vec![pose3()],
+                    motion: vec![pose3(), Pose3::IDENTITY],
+                    free_axis_rotation: false,
+                    free_yaw: false,
+                    held: None,
+                    release: vec![],
+                    reference_base: None,
+                },
+                StepTruth {
+                    object: "bin".into(),
+                    part: "opening".into(),
+                    primitive: "throw".into(),
+                    approach_yaw: 0.25,
+                    affordance_point: [1.0, 1.5, 0.625],
+                    object_pose: Pose3::IDENTITY,
+                    grasps: vec![],
+                    motion: vec![],
+                    free_axis_rotation: false,
+                    free_yaw: true,
+                    held: Some("can".into()),
+                    release: vec![pose3(), Pose3::IDENTITY],
+                    reference_base: Some(Pose2 { x: 0.5, y: 1.25, yaw: -2.5 }),
+                },
+            ],
+            objects: vec![
+                ObjectGeometry {
+                    name: "cabinet".into(),
+                    pose: pose3(),
+                    movable: false,
+                    parts: vec![part("carcass", PrimitiveShape::Box, [0.45, 0.5, 0.875])],
+                    articulation: Some(ArticulationGeometry {
+                        link: "door".into(),
+                        hinge_point: [0.25, 1.5, 0.0625],
+                        hinge_axis: [0.0, 0.0, 1.0],
+                        limits: [0.0, 1.875],
+                        angle: 0.0,
+                        parts: vec![part("handle", PrimitiveShape::Cylinder, [0.025, 0.025, 0.25])],
+                    }),
+                },
+                ObjectGeometry {
+                    name: "can".into(),
+                    pose: Pose3::IDENTITY,
+                    movable: true,
+                    parts: vec![part("body", PrimitiveShape::Cylinder, [0.0625, 0.0625, 0.15625])],
+                    articulation: None,
+                },
+            ],
+            judge: JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 },
+        },
+    );
     check_json("sim_command_reset", &SimCommand::Reset { request_id: 1, task: "throw_can".into(), trial: 7 });
-    check_json("sim_command_move_base", &SimCommand::MoveBase { request_id: 2, pose: Pose2 { x: 0.5, y: -1.0, yaw: 1.25 } });
+    check_json(
+        "sim_command_move_base",
+        &SimCommand::MoveBase { request_id: 2, pose: Pose2 { x: 0.5, y: -1.0, yaw: 1.25 } },
+    );
     check_json("sim_command_execute", &SimCommand::Execute { request_id: 3, step: 1, trajectory: arm_trajectory() });
     check_json("sim_command_observe", &SimCommand::Observe { request_id: 4 });
     check_json("sim_command_shutdown", &SimCommand::Shutdown { request_id: 5 });
-    check_json("outcome", &Outcome {
-        request_id: 3, command: "execute".into(), ok: true, success: Some(false),
-        failure: Some(Failure { kind: "arm_collision".into(), detail: "at waypoint 2 (step 3/10): robot link arm_left_4_link penetrates table (body) by 0.009 m".into() }),
-        measured: [("lift_height_m".to_string(), 0.0), ("opening_m".to_string(), 0.375)].into_iter().collect(),
-    });
+    check_json(
+        "outcome",
+        &Outcome {
+            request_id: 3,
+            command: "execute".into(),
+            ok: true,
+            success: Some(false),
+            failure: Some(Failure {
+                kind: "arm_collision".into(),
+                detail: "at waypoint 2 (step 3/10): robot link arm_left_4_link penetrates table (body) by 0.009 m"
+                    .into(),
+            }),
+            measured: [("lift_height_m".to_string(), 0.0), ("opening_m".to_string(), 0.375)].into_iter().collect(),
+        },
+    );
 }
 
 #[test]
 fn golden_files_have_no_strays() {
     let expected = [
-        "camera_info", "depth_3x2", "ground_truth", "image_rgb8_3x2", "occupancy_4x3", "occupancy_heights_4x3", "outcome", "pose2", "segmentation_3x2",
-        "sim_command_execute", "sim_command_move_base", "sim_command_observe", "sim_command_reset", "sim_command_shutdown", "task",
+        "camera_info",
+        "depth_3x2",
+        "ground_truth",
+        "image_rgb8_3x2",
+        "occupancy_4x3",
+        "occupancy_heights_4x3",
+        "outcome",
+        "pose2",
+        "segmentation_3x2",
+        "sim_command_execute",
+        "sim_command_move_base",
+        "sim_command_observe",
+        "sim_command_reset",
+        "sim_command_shutdown",
+        "task",
     ];
     let mut found: Vec<String> = std::fs::read_dir(golden_dir())
         .unwrap()
@@ -173,7 +273,9 @@ fn python_bridge_messages_decode() {
     use dataflow_api::View;
     use dataflow_api::messages::sensor::{DepthView, ImageView, SegmentationView};
     let dir = golden_dir().join("from_python");
-    let read = |name: &str| std::fs::read(dir.join(format!("{name}.bin"))).unwrap_or_else(|e| panic!("from_python/{name}.bin: {e}"));
+    let read = |name: &str| {
+        std::fs::read(dir.join(format!("{name}.bin"))).unwrap_or_else(|e| panic!("from_python/{name}.bin: {e}"))
+    };
 
     let rgb = read("rgb");
     let image = ImageView::view_body(&rgb).unwrap();
@@ -205,13 +307,26 @@ fn python_bridge_messages_decode() {
     let task = Task::decode_body(&read("task")).unwrap();
     assert_eq!((task.task.as_str(), task.trial, task.steps.len()), ("throw_can", 0, 2));
     let truth = GroundTruth::decode_body(&read("ground_truth")).unwrap();
-    assert!(!truth.steps[0].grasps.is_empty() && truth.steps[0].free_yaw, "the can's grasp may turn about the vertical");
-    assert!(truth.steps.iter().all(|s| s.grasps.iter().chain(&s.motion).chain(&s.release).chain([&s.object_pose]).all(Pose3::is_valid)));
+    assert!(
+        !truth.steps[0].grasps.is_empty() && truth.steps[0].free_yaw,
+        "the can's grasp may turn about the vertical"
+    );
+    assert!(
+        truth.steps.iter().all(|s| s
+            .grasps
+            .iter()
+            .chain(&s.motion)
+            .chain(&s.release)
+            .chain([&s.object_pose])
+            .all(Pose3::is_valid))
+    );
     assert_eq!((truth.steps[1].held.as_deref(), truth.steps[1].release.len()), (Some("can"), 2));
     let names: Vec<&str> = truth.objects.iter().map(|o| o.name.as_str()).collect();
     assert_eq!(names, ["can", "trash_bin"]);
     assert!(truth.objects[0].movable && !truth.objects[1].movable && truth.objects[1].parts.len() == 5);
-    assert!(truth.judge.contact_tolerance_m > 0.0 && truth.judge.contact_tolerance_m < 0.02 && truth.judge.joint_step > 0.0);
+    assert!(
+        truth.judge.contact_tolerance_m > 0.0 && truth.judge.contact_tolerance_m < 0.02 && truth.judge.joint_step > 0.0
+    );
 
     let reset = Outcome::decode_body(&read("outcome")).unwrap();
     assert!(reset.ok && reset.command == "reset");

@@ -93,15 +93,26 @@ pub enum Action {
 enum Phase {
     Idle,
     Resetting,
-    Navigating { target: [f64; 2], attempts: u32 },
+    Navigating {
+        target: [f64; 2],
+        attempts: u32,
+    },
     MovingToGoal,
     Placing,
-    MovingToPlacement { pose: Pose2 },
+    MovingToPlacement {
+        pose: Pose2,
+    },
     /// Waiting for the answer to validation request `request` about base pose `pose`.
-    Validating { request: u64, pose: Pose2 },
+    Validating {
+        request: u64,
+        pose: Pose2,
+    },
     /// Waiting for the simulator's judgement of a validated trajectory; on success the arm ends
     /// at `end_configuration` (its last waypoint) holding `held_after`.
-    Executing { end_configuration: Vec<f64>, held_after: Option<HeldObject> },
+    Executing {
+        end_configuration: Vec<f64>,
+        held_after: Option<HeldObject>,
+    },
     ShuttingDown,
     Done,
 }
@@ -182,7 +193,9 @@ impl EpisodeExecutor {
     /// The step the method is working on (while it is placing the base), for image names.
     pub fn placing(&self) -> Option<StepLabel> {
         match (&self.phase, &self.episode) {
-            (Phase::Placing, Some(e)) => Some(StepLabel { task: e.task.clone(), trial: e.trial, step: self.step as u32 }),
+            (Phase::Placing, Some(e)) => {
+                Some(StepLabel { task: e.task.clone(), trial: e.trial, step: self.step as u32 })
+            }
             _ => None,
         }
     }
@@ -206,7 +219,10 @@ impl EpisodeExecutor {
                     self.simulated_vlm |= d.simulated;
                     self.direction = Some(d);
                 } else {
-                    out.push(Action::Log(format!("direction decision for step {} outside a placement: ignored", d.step)));
+                    out.push(Action::Log(format!(
+                        "direction decision for step {} outside a placement: ignored",
+                        d.step
+                    )));
                 }
             }
             Event::Point(p) => {
@@ -254,7 +270,8 @@ impl EpisodeExecutor {
 
     fn current_report(&mut self) -> &mut StepReport {
         if self.steps.len() <= self.step {
-            let object = self.task.as_ref().and_then(|t| t.steps.get(self.step)).map(|s| s.object.clone()).unwrap_or_default();
+            let object =
+                self.task.as_ref().and_then(|t| t.steps.get(self.step)).map(|s| s.object.clone()).unwrap_or_default();
             self.steps.push(StepReport {
                 step: self.step as u32,
                 object,
@@ -284,7 +301,9 @@ impl EpisodeExecutor {
             Some((kind, reason)) => (kind, Some(reason)),
             None => (String::new(), None),
         };
-        let reason = failure.map(|f| if self.task.is_some() { format!("step {}: {f}", self.step) } else { f }).unwrap_or_default();
+        let reason = failure
+            .map(|f| if self.task.is_some() { format!("step {}: {f}", self.step) } else { f })
+            .unwrap_or_default();
         let report = TrialReport {
             task: episode.task.clone(),
             trial: episode.trial,
@@ -316,7 +335,10 @@ impl EpisodeExecutor {
     fn on_reply(&mut self, reply: Reply, out: &mut Vec<Action>) {
         let Some(outcome) = reply.outcome else { return };
         if Some(outcome.request_id) != self.pending_request {
-            out.push(Action::Log(format!("outcome of request {} ({}) is not the one awaited: ignored", outcome.request_id, outcome.command)));
+            out.push(Action::Log(format!(
+                "outcome of request {} ({}) is not the one awaited: ignored",
+                outcome.request_id, outcome.command
+            )));
             return;
         }
         self.pending_request = None;
@@ -336,7 +358,11 @@ impl EpisodeExecutor {
                     return self.fail("reset", "reset: the bridge sent no task or ground truth".into(), out);
                 };
                 if task.steps.is_empty() || truth.steps.len() != task.steps.len() {
-                    return self.fail("reset", format!("reset: task has {} steps, ground truth {}", task.steps.len(), truth.steps.len()), out);
+                    return self.fail(
+                        "reset",
+                        format!("reset: task has {} steps, ground truth {}", task.steps.len(), truth.steps.len()),
+                        out,
+                    );
                 }
                 self.task = Some(task);
                 self.truth = Some(truth);
@@ -345,7 +371,11 @@ impl EpisodeExecutor {
             }
             Phase::MovingToGoal => {
                 if !outcome.ok {
-                    return self.fail("navigation", format!("coarse navigation goal refused by the simulator: {}", refused(&outcome)), out);
+                    return self.fail(
+                        "navigation",
+                        format!("coarse navigation goal refused by the simulator: {}", refused(&outcome)),
+                        out,
+                    );
                 }
                 let object = self.task.as_ref().expect("task").steps[self.step].object.clone();
                 let pixels = reply.visible_pixels.get(&object).copied().unwrap_or(0);
@@ -362,7 +392,11 @@ impl EpisodeExecutor {
             }
             Phase::MovingToPlacement { pose } => {
                 if !outcome.ok {
-                    return self.fail("placement_refused", format!("base placement ({}) refused by the simulator: {}", fmt_pose(&pose), refused(&outcome)), out);
+                    return self.fail(
+                        "placement_refused",
+                        format!("base placement ({}) refused by the simulator: {}", fmt_pose(&pose), refused(&outcome)),
+                        out,
+                    );
                 }
                 let at = self.base_pose.unwrap_or(pose);
                 let request = self.validation_request(at);
@@ -376,7 +410,11 @@ impl EpisodeExecutor {
                     return self.fail("execute_refused", format!("execute refused: {}", refused(&outcome)), out);
                 }
                 if outcome.success != Some(true) {
-                    let why = outcome.failure.as_ref().map(|f| format!("{}: {}", f.kind, f.detail)).unwrap_or_else(|| "success test not passed".into());
+                    let why = outcome
+                        .failure
+                        .as_ref()
+                        .map(|f| format!("{}: {}", f.kind, f.detail))
+                        .unwrap_or_else(|| "success test not passed".into());
                     let kind = format!("execution_{}", outcome.failure.as_ref().map_or("failed", |f| f.kind.as_str()));
                     return self.fail(&kind, format!("execution failed: {why}"), out);
                 }
@@ -414,11 +452,18 @@ impl EpisodeExecutor {
             // Planned from an older pose (the new one had not arrived yet): ask again.
             if attempts < self.navigation_retries {
                 self.phase = Phase::Navigating { target, attempts: attempts + 1 };
-                out.push(Action::Log(format!("navigation plan {} started from a stale pose: asking again", plan.request)));
+                out.push(Action::Log(format!(
+                    "navigation plan {} started from a stale pose: asking again",
+                    plan.request
+                )));
                 out.push(Action::Navigate { target });
                 return;
             }
-            return self.fail("navigation", format!("coarse navigation planned from a stale pose {} times", attempts + 1), out);
+            return self.fail(
+                "navigation",
+                format!("coarse navigation planned from a stale pose {} times", attempts + 1),
+                out,
+            );
         }
         match plan.outcome {
             NavigationOutcome::Reached(path) => {
@@ -427,7 +472,9 @@ impl EpisodeExecutor {
                 self.phase = Phase::MovingToGoal;
                 self.command(|request_id| SimCommand::MoveBase { request_id, pose: goal }, out);
             }
-            NavigationOutcome::Failed(f) => self.fail("navigation", format!("coarse navigation failed: {:?}: {}", f.kind, f.detail), out),
+            NavigationOutcome::Failed(f) => {
+                self.fail("navigation", format!("coarse navigation failed: {:?}: {}", f.kind, f.detail), out)
+            }
         }
     }
 
@@ -476,13 +523,21 @@ impl EpisodeExecutor {
                 return self.fail("ik_no_trajectory", "IK validation failed: ok without a trajectory".into(), out);
             }
             (false, _) => {
-                let validator_kind = result.failure.as_ref().and_then(|f| serde_json::to_value(f.kind).ok()).and_then(|v| v.as_str().map(String::from));
+                let validator_kind = result
+                    .failure
+                    .as_ref()
+                    .and_then(|f| serde_json::to_value(f.kind).ok())
+                    .and_then(|v| v.as_str().map(String::from));
                 let why = match &result.failure {
                     Some(f) => format!("{}: {}", validator_kind.as_deref().unwrap_or_default(), f.detail),
                     None => "no failure given".into(),
                 };
                 self.current_report().ik = Some(format!("failed {why}"));
-                return self.fail(&format!("ik_{}", validator_kind.as_deref().unwrap_or("no_trajectory")), format!("IK validation failed: {why}"), out);
+                return self.fail(
+                    &format!("ik_{}", validator_kind.as_deref().unwrap_or("no_trajectory")),
+                    format!("IK validation failed: {why}"),
+                    out,
+                );
             }
         };
         // The next step starts where this trajectory ends, so it must say where that is.
@@ -542,10 +597,18 @@ pub fn end_configuration(t: &ArmTrajectory, yaw_offset_rad: f64) -> Result<Vec<f
     }
     for (i, w) in t.waypoints.iter().enumerate() {
         if w.positions.len() != t.joint_names.len() {
-            return Err(BadValidationResult::PositionCount { waypoint: i, positions: w.positions.len(), joints: t.joint_names.len() });
+            return Err(BadValidationResult::PositionCount {
+                waypoint: i,
+                positions: w.positions.len(),
+                joints: t.joint_names.len(),
+            });
         }
         if let Some(j) = w.positions.iter().position(|p| !p.is_finite()) {
-            return Err(BadValidationResult::NotFinite { waypoint: i, joint: t.joint_names[j].clone(), value: w.positions[j] });
+            return Err(BadValidationResult::NotFinite {
+                waypoint: i,
+                joint: t.joint_names[j].clone(),
+                value: w.positions[j],
+            });
         }
     }
     if !yaw_offset_rad.is_finite() {
@@ -564,7 +627,11 @@ pub fn ik_ok_summary(grasp_index: Option<u32>, yaw_offset_rad: f64) -> String {
     if yaw_offset_rad != 0.0 {
         let deg = yaw_offset_rad.to_degrees();
         // Whole degrees as "+15"; a turn that is not a whole degree keeps one decimal.
-        let yaw = if (deg - deg.round()).abs() < 0.05 && deg.round() != 0.0 { format!("{deg:+.0}") } else { format!("{deg:+.1}") };
+        let yaw = if (deg - deg.round()).abs() < 0.05 && deg.round() != 0.0 {
+            format!("{deg:+.0}")
+        } else {
+            format!("{deg:+.1}")
+        };
         parts.push(format!("yaw {yaw} deg"));
     }
     if parts.is_empty() { "ok".into() } else { format!("ok ({})", parts.join(", ")) }
@@ -608,9 +675,13 @@ pub fn trial_line(e: &Episode, steps: &[StepReport], success: bool, reason: &str
 mod tests {
     use super::*;
     use dataflow_api::messages::kinematics::{ValidationFailure, ValidationFailureKind};
-    use dataflow_api::messages::planning::{PlacementMethod, Placed, PlannedPath, PathPlanner, PlanningFailure, PlanningFailureKind};
+    use dataflow_api::messages::planning::{
+        PathPlanner, Placed, PlacementMethod, PlannedPath, PlanningFailure, PlanningFailureKind,
+    };
     use dataflow_api::messages::sensor::Pose3;
-    use dataflow_api::messages::sim::{ArmWaypoint, Failure, GripperAction, JudgeSettings, ObjectGeometry, StepTruth, TaskStep};
+    use dataflow_api::messages::sim::{
+        ArmWaypoint, Failure, GripperAction, JudgeSettings, ObjectGeometry, StepTruth, TaskStep,
+    };
     use dataflow_api::messages::vlm::DirectionOutcome;
 
     const POSE: Pose3 = Pose3 { translation: [1.0, 0.0, 0.8], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] };
@@ -621,7 +692,15 @@ mod tests {
             trial: 0,
             seed: 1,
             instruction: "do it".into(),
-            steps: objects.iter().enumerate().map(|(i, o)| TaskStep { object: o.to_string(), sub_instruction: o.to_string(), position: [i as f64, 1.0] }).collect(),
+            steps: objects
+                .iter()
+                .enumerate()
+                .map(|(i, o)| TaskStep {
+                    object: o.to_string(),
+                    sub_instruction: o.to_string(),
+                    position: [i as f64, 1.0],
+                })
+                .collect(),
         }
     }
 
@@ -645,7 +724,13 @@ mod tests {
                 reference_base: None,
             })
             .collect();
-        let objects = vec![ObjectGeometry { name: objects[0].to_string(), pose: POSE, movable: true, parts: vec![], articulation: None }];
+        let objects = vec![ObjectGeometry {
+            name: objects[0].to_string(),
+            pose: POSE,
+            movable: true,
+            parts: vec![],
+            articulation: None,
+        }];
         GroundTruth { task: "t".into(), trial: 0, steps, objects, judge: JUDGE }
     }
 
@@ -653,7 +738,10 @@ mod tests {
 
     /// What the hand holds after picking `object`.
     fn held(object: &str) -> HeldObject {
-        HeldObject { object: object.into(), tool_from_object: Pose3 { translation: [0.0, 0.0, 0.05], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] } }
+        HeldObject {
+            object: object.into(),
+            tool_from_object: Pose3 { translation: [0.0, 0.0, 0.05], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] },
+        }
     }
 
     fn outcome(id: u64, command: &str, ok: bool, success: Option<bool>) -> Outcome {
@@ -662,7 +750,8 @@ mod tests {
             command: command.into(),
             ok,
             success,
-            failure: (!ok || success == Some(false)).then(|| Failure { kind: "base_collision".into(), detail: "x".into() }),
+            failure: (!ok || success == Some(false))
+                .then(|| Failure { kind: "base_collision".into(), detail: "x".into() }),
             measured: BTreeMap::from([("lift_height_m".to_string(), 0.15)]),
         }
     }
@@ -701,8 +790,13 @@ mod tests {
             start: Some(start),
             target,
             outcome: match goal {
-                Some(goal) => NavigationOutcome::Reached(PlannedPath { goal, waypoints: vec![], length_m: 1.0, effort: 1 }),
-                None => NavigationOutcome::Failed(PlanningFailure { kind: PlanningFailureKind::GoalUnreachable, detail: "walled in".into() }),
+                Some(goal) => {
+                    NavigationOutcome::Reached(PlannedPath { goal, waypoints: vec![], length_m: 1.0, effort: 1 })
+                }
+                None => NavigationOutcome::Failed(PlanningFailure {
+                    kind: PlanningFailureKind::GoalUnreachable,
+                    detail: "walled in".into(),
+                }),
             },
         })
     }
@@ -715,16 +809,37 @@ mod tests {
             affordance_point: Some([0.0, 0.0]),
             rounds_done: 4,
             outcome: match pose {
-                Some(pose) => PlacementOutcome::Placed(Placed { pose, kept: vec![1, 2, 3], dropped: vec![4, 5], fallback: None, affordance_point_in_x_free: false }),
-                None => PlacementOutcome::Failed(PlanningFailure { kind: PlanningFailureKind::NoFreeCellWithinRadius, detail: "no free cell".into() }),
+                Some(pose) => PlacementOutcome::Placed(Placed {
+                    pose,
+                    kept: vec![1, 2, 3],
+                    dropped: vec![4, 5],
+                    fallback: None,
+                    affordance_point_in_x_free: false,
+                }),
+                None => PlacementOutcome::Failed(PlanningFailure {
+                    kind: PlanningFailureKind::NoFreeCellWithinRadius,
+                    detail: "no free cell".into(),
+                }),
             },
         })
     }
 
     /// A validated trajectory whose last waypoint has every joint at `end`.
     fn trajectory(end: f64) -> ArmTrajectory {
-        let w = |p: f64, g: Option<GripperAction>, attach: Option<&str>| ArmWaypoint { positions: vec![p; 8], gripper: g, attach: attach.map(String::from), detach: false };
-        ArmTrajectory { joint_names: vec!["j".into(); 8], waypoints: vec![w(0.0, Some(GripperAction::Open), None), w(0.1, Some(GripperAction::Close), Some("can")), w(end, None, None)] }
+        let w = |p: f64, g: Option<GripperAction>, attach: Option<&str>| ArmWaypoint {
+            positions: vec![p; 8],
+            gripper: g,
+            attach: attach.map(String::from),
+            detach: false,
+        };
+        ArmTrajectory {
+            joint_names: vec!["j".into(); 8],
+            waypoints: vec![
+                w(0.0, Some(GripperAction::Open), None),
+                w(0.1, Some(GripperAction::Close), Some("can")),
+                w(end, None, None),
+            ],
+        }
     }
 
     fn result(request: u64, ok: bool, end: f64, held_after: Option<HeldObject>) -> ValidationResult {
@@ -737,7 +852,15 @@ mod tests {
             ok,
             trajectory: ok.then(|| trajectory(end)),
             grasp_index: ok.then_some(0),
-            failure: (!ok).then(|| ValidationFailure { kind: ValidationFailureKind::OutOfReach, waypoint: None, waypoint_label: None, link: None, other: None, detail: "1.4 m away".into(), self_collision: false }),
+            failure: (!ok).then(|| ValidationFailure {
+                kind: ValidationFailureKind::OutOfReach,
+                waypoint: None,
+                waypoint_label: None,
+                link: None,
+                other: None,
+                detail: "1.4 m away".into(),
+                self_collision: false,
+            }),
             checked_configurations: 10,
         }
     }
@@ -756,7 +879,12 @@ mod tests {
 
     /// Drives a step from its navigation request to its validation request; the robot stands
     /// at `start` (the pose of the last reply).
-    fn step_to_validation(ex: &mut EpisodeExecutor, target: [f64; 2], start: Pose2, objects: &[&str]) -> ValidationRequest {
+    fn step_to_validation(
+        ex: &mut EpisodeExecutor,
+        target: [f64; 2],
+        start: Pose2,
+        objects: &[&str],
+    ) -> ValidationRequest {
         let a = ex.handle(plan(target, start, Some(GOAL)));
         let a = ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, objects, 100));
         assert!(matches!(&a[..], [Action::RunMethod { .. }]), "{a:?}");
@@ -788,7 +916,11 @@ mod tests {
             let start = if step == 0 { START } else { PLACE };
             let request = step_to_validation(&mut ex, target, start, &objects);
             assert_eq!(ex.placing(), None, "validating, no longer placing");
-            assert_eq!((request.base_pose, request.step_index), (PLACE, step), "the reported pose, the real step index");
+            assert_eq!(
+                (request.base_pose, request.step_index),
+                (PLACE, step),
+                "the reported pose, the real step index"
+            );
             assert_eq!(request.step, truth.steps[step as usize], "the step's truth as is");
             assert_eq!((&request.objects, request.judge), (&truth.objects, JUDGE));
             // The pick ends with every joint at 0.25, holding the can; the place step at 0.75 with an empty hand.
@@ -798,7 +930,9 @@ mod tests {
                 (r.grasp_index, r.yaw_offset_rad) = (None, 15f64.to_radians());
             }
             let a = ex.handle(Event::Validation(r));
-            let Action::Command(SimCommand::Execute { step: s, trajectory, request_id }) = &a[0] else { panic!("{a:?}") };
+            let Action::Command(SimCommand::Execute { step: s, trajectory, request_id }) = &a[0] else {
+                panic!("{a:?}")
+            };
             assert_eq!(*s, step);
             assert_eq!(*trajectory, self::trajectory(end), "the validated trajectory goes to the bridge unchanged");
             requests.push(request);
@@ -811,8 +945,16 @@ mod tests {
                 assert_eq!(r.len(), 1);
                 assert!(r[0].success, "{r:?}");
                 assert!(r[0].line.ends_with("SUCCESS"), "{}", r[0].line);
-                assert!(r[0].line.contains("step 0 can: base (0.700, 0.600, 68.8 deg) ik ok (grasp 0) outcome success"), "{}", r[0].line);
-                assert!(r[0].line.contains("step 1 bin: base (0.700, 0.600, 68.8 deg) ik ok (yaw +15 deg) outcome success"), "{}", r[0].line);
+                assert!(
+                    r[0].line.contains("step 0 can: base (0.700, 0.600, 68.8 deg) ik ok (grasp 0) outcome success"),
+                    "{}",
+                    r[0].line
+                );
+                assert!(
+                    r[0].line.contains("step 1 bin: base (0.700, 0.600, 68.8 deg) ik ok (yaw +15 deg) outcome success"),
+                    "{}",
+                    r[0].line
+                );
                 assert_eq!(r[0].steps.len(), 2);
                 let id = last_request(&a);
                 assert!(matches!(a.last(), Some(Action::Command(SimCommand::Shutdown { .. }))));
@@ -837,7 +979,10 @@ mod tests {
         let request = step_to_validation(&mut ex, [0.0, 1.0], START, &objects);
         for stale in [request.request - 1, request.request + 1] {
             let a = ex.handle(Event::Validation(result(stale, false, 0.0, None)));
-            assert!(matches!(&a[..], [Action::Log(l)] if l.contains(&format!("request {stale}")) && l.contains("ignored")), "{a:?}");
+            assert!(
+                matches!(&a[..], [Action::Log(l)] if l.contains(&format!("request {stale}")) && l.contains("ignored")),
+                "{a:?}"
+            );
         }
         // Still waiting: the awaited result goes on to execution.
         let a = ex.handle(validation(request.request, true));
@@ -875,9 +1020,24 @@ mod tests {
         let cases: [(&str, Spoil, &str, &str); 6] = [
             ("no trajectory", |r| r.trajectory = None, "ok without a trajectory", "ik_no_trajectory"),
             ("no waypoints", |r| r.trajectory.as_mut().unwrap().waypoints.clear(), "no waypoints", "ik_bad_trajectory"),
-            ("short waypoint", |r| r.trajectory.as_mut().unwrap().waypoints[2].positions.pop().map_or((), drop), "waypoint 2 has 7 positions for 8 joints", "ik_bad_trajectory"),
-            ("NaN joint", |r| r.trajectory.as_mut().unwrap().waypoints[1].positions[3] = f64::NAN, "waypoint 1: `j` is NaN", "ik_bad_trajectory"),
-            ("no joint names", |r| r.trajectory.as_mut().unwrap().joint_names.clear(), "no joint names", "ik_bad_trajectory"),
+            (
+                "short waypoint",
+                |r| r.trajectory.as_mut().unwrap().waypoints[2].positions.pop().map_or((), drop),
+                "waypoint 2 has 7 positions for 8 joints",
+                "ik_bad_trajectory",
+            ),
+            (
+                "NaN joint",
+                |r| r.trajectory.as_mut().unwrap().waypoints[1].positions[3] = f64::NAN,
+                "waypoint 1: `j` is NaN",
+                "ik_bad_trajectory",
+            ),
+            (
+                "no joint names",
+                |r| r.trajectory.as_mut().unwrap().joint_names.clear(),
+                "no joint names",
+                "ik_bad_trajectory",
+            ),
             ("NaN yaw", |r| r.yaw_offset_rad = f64::NAN, "yaw offset NaN", "ik_bad_trajectory"),
         ];
         for (name, spoil, expect, kind) in cases {
@@ -913,39 +1073,82 @@ mod tests {
     fn failures_become_fail_lines_and_the_next_trial_starts() {
         type Drive = fn(&mut EpisodeExecutor, u64) -> Vec<Action>;
         let cases: [(&str, Drive, &str, &str); 7] = [
-            ("reset refused", |ex, id| ex.handle(reply(outcome(id, "reset", false, None), START, &["can"], 0)), "reset refused", "reset"),
-            ("navigation fails", |ex, id| {
-                ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
-                ex.handle(plan([0.0, 1.0], START, None))
-            }, "coarse navigation failed", "navigation"),
-            ("goal refused", |ex, id| {
-                ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
-                let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
-                ex.handle(reply(outcome(last_request(&a), "move_base", false, None), START, &["can"], 100))
-            }, "goal refused", "navigation"),
-            ("not in view", |ex, id| {
-                ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
-                let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
-                ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, &["can"], 3))
-            }, "not in view", "not_in_view"),
-            ("no free cell", |ex, id| {
-                ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
-                let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
-                ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, &["can"], 100));
-                ex.handle(Event::Direction(DirectionDecision { step: 0, votes: vec![Some(-1), Some(-1), Some(3)], outcome: DirectionOutcome::Uncertain, arrow: None, world_yaw: None, skip_trial: true, simulated: true }));
-                ex.handle(placement(None))
-            }, "no approach direction", "no_direction"),
-            ("ik fails", |ex, id| {
-                ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
-                let request = step_to_validation(ex, [0.0, 1.0], START, &["can"]);
-                ex.handle(validation(request.request, false))
-            }, "IK validation failed: out_of_reach", "ik_out_of_reach"),
-            ("execution fails", |ex, id| {
-                ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
-                let request = step_to_validation(ex, [0.0, 1.0], START, &["can"]);
-                let a = ex.handle(validation(request.request, true));
-                ex.handle(reply(outcome(last_request(&a), "execute", true, Some(false)), PLACE, &["can"], 100))
-            }, "execution failed: base_collision", "execution_base_collision"),
+            (
+                "reset refused",
+                |ex, id| ex.handle(reply(outcome(id, "reset", false, None), START, &["can"], 0)),
+                "reset refused",
+                "reset",
+            ),
+            (
+                "navigation fails",
+                |ex, id| {
+                    ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
+                    ex.handle(plan([0.0, 1.0], START, None))
+                },
+                "coarse navigation failed",
+                "navigation",
+            ),
+            (
+                "goal refused",
+                |ex, id| {
+                    ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
+                    let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
+                    ex.handle(reply(outcome(last_request(&a), "move_base", false, None), START, &["can"], 100))
+                },
+                "goal refused",
+                "navigation",
+            ),
+            (
+                "not in view",
+                |ex, id| {
+                    ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
+                    let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
+                    ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, &["can"], 3))
+                },
+                "not in view",
+                "not_in_view",
+            ),
+            (
+                "no free cell",
+                |ex, id| {
+                    ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
+                    let a = ex.handle(plan([0.0, 1.0], START, Some(GOAL)));
+                    ex.handle(reply(outcome(last_request(&a), "move_base", true, None), GOAL, &["can"], 100));
+                    ex.handle(Event::Direction(DirectionDecision {
+                        step: 0,
+                        votes: vec![Some(-1), Some(-1), Some(3)],
+                        outcome: DirectionOutcome::Uncertain,
+                        arrow: None,
+                        world_yaw: None,
+                        skip_trial: true,
+                        simulated: true,
+                    }));
+                    ex.handle(placement(None))
+                },
+                "no approach direction",
+                "no_direction",
+            ),
+            (
+                "ik fails",
+                |ex, id| {
+                    ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
+                    let request = step_to_validation(ex, [0.0, 1.0], START, &["can"]);
+                    ex.handle(validation(request.request, false))
+                },
+                "IK validation failed: out_of_reach",
+                "ik_out_of_reach",
+            ),
+            (
+                "execution fails",
+                |ex, id| {
+                    ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
+                    let request = step_to_validation(ex, [0.0, 1.0], START, &["can"]);
+                    let a = ex.handle(validation(request.request, true));
+                    ex.handle(reply(outcome(last_request(&a), "execute", true, Some(false)), PLACE, &["can"], 100))
+                },
+                "execution failed: base_collision",
+                "execution_base_collision",
+            ),
         ];
         for (name, drive, expect, kind) in cases {
             let episodes = vec![Episode { task: "t".into(), trial: 0 }, Episode { task: "u".into(), trial: 3 }];
@@ -957,7 +1160,10 @@ mod tests {
             assert!(!r[0].success && r[0].reason.contains(expect), "{name}: {}", r[0].reason);
             assert_eq!(r[0].failure_kind, kind, "{name}");
             assert!(r[0].line.contains("FAIL") && r[0].line.contains(expect), "{name}: {}", r[0].line);
-            assert!(matches!(a.last(), Some(Action::Command(SimCommand::Reset { trial: 3, .. }))), "{name}: next trial starts: {a:?}");
+            assert!(
+                matches!(a.last(), Some(Action::Command(SimCommand::Reset { trial: 3, .. }))),
+                "{name}: next trial starts: {a:?}"
+            );
         }
     }
 
@@ -966,7 +1172,10 @@ mod tests {
         let mut ex = EpisodeExecutor::new(vec![Episode { task: "t".into(), trial: 0 }], 50, 1);
         let id = last_request(&ex.handle(Event::Start));
         // An outcome of another request, a placement or an IK result nobody waits for.
-        assert!(matches!(ex.handle(reply(outcome(id + 7, "reset", true, None), START, &["can"], 100))[..], [Action::Log(_)]));
+        assert!(matches!(
+            ex.handle(reply(outcome(id + 7, "reset", true, None), START, &["can"], 100))[..],
+            [Action::Log(_)]
+        ));
         assert!(matches!(ex.handle(placement(Some(PLACE)))[..], [Action::Log(_)]));
         assert!(matches!(ex.handle(validation(1, true))[..], [Action::Log(_)]));
         ex.handle(reply(outcome(id, "reset", true, None), START, &["can"], 100));
@@ -983,7 +1192,8 @@ mod tests {
     #[test]
     fn without_coarse_navigation_each_step_goes_straight_to_the_method() {
         let objects = ["can", "bin"];
-        let mut ex = EpisodeExecutor::new(vec![Episode { task: "t".into(), trial: 0 }], 50, 2).without_coarse_navigation();
+        let mut ex =
+            EpisodeExecutor::new(vec![Episode { task: "t".into(), trial: 0 }], 50, 2).without_coarse_navigation();
         let a = ex.handle(Event::Start);
         // The object is not in view (0 px): no matter.
         let a = ex.handle(reply(outcome(last_request(&a), "reset", true, None), START, &objects, 0));

@@ -44,8 +44,8 @@ use dataflow_api::messages::executor::TrialReport;
 use dataflow_api::messages::kinematics::{ValidationRequest, ValidationResult};
 use dataflow_api::messages::planning::{BasePlacement, CandidateRanking, NavigationPlan};
 use dataflow_api::messages::sensor::{
-    CameraInfo, DEPTH, ENCODED_IMAGE, EncodedImage, IMAGE, OCCUPANCY_GRID, POINTS, PointFrame, Points, Pose2, SEGMENTATION,
-    SegmentationView,
+    CameraInfo, DEPTH, ENCODED_IMAGE, EncodedImage, IMAGE, OCCUPANCY_GRID, POINTS, PointFrame, Points, Pose2,
+    SEGMENTATION, SegmentationView,
 };
 use dataflow_api::messages::sim::{GroundTruth, Outcome, SimCommand, Task};
 use dataflow_api::messages::vlm::{DirectionDecision, PointChoice};
@@ -223,8 +223,15 @@ impl ExecutorOp {
         file.write_all(&line).and_then(|_| file.flush()).map_err(|e| failed(format!("writing {}: {e}", path.display())))
     }
 
-    fn forward(&self, input: &str, output: &str, kind: &'static KindInfo, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
-        let body = self.frames.get(input).ok_or_else(|| failed(format!("no `{input}` frame received yet to forward")))?;
+    fn forward(
+        &self,
+        input: &str,
+        output: &str,
+        kind: &'static KindInfo,
+        ctx: &mut Context<'_>,
+    ) -> Result<(), OperatorError> {
+        let body =
+            self.frames.get(input).ok_or_else(|| failed(format!("no `{input}` frame received yet to forward")))?;
         ctx.send_with(output, kind, body.len(), &mut |buf| buf.copy_from_slice(body))?;
         Ok(())
     }
@@ -250,7 +257,11 @@ impl ExecutorOp {
                     self.forward("occupancy", "nav_map", &OCCUPANCY_GRID, ctx)?;
                     self.forward("base_pose", "nav_pose", &<Pose2 as Message>::KIND, ctx)?;
                     std::thread::sleep(self.trigger_delay);
-                    let points = Points { frame: PointFrame::World, invalid_count: 0, points: vec![[target[0] as f32, target[1] as f32, 0.0]] };
+                    let points = Points {
+                        frame: PointFrame::World,
+                        invalid_count: 0,
+                        points: vec![[target[0] as f32, target[1] as f32, 0.0]],
+                    };
                     ctx.send("nav_target", &points)?;
                 }
                 Action::RunMethod { object_center } => {
@@ -262,7 +273,11 @@ impl ExecutorOp {
                         self.forward(name, name, kind, ctx)?;
                     }
                     // After the frames: it is the Object Center baselines' trigger.
-                    let center = Points { frame: PointFrame::World, invalid_count: 0, points: vec![[object_center[0] as f32, object_center[1] as f32, 0.0]] };
+                    let center = Points {
+                        frame: PointFrame::World,
+                        invalid_count: 0,
+                        points: vec![[object_center[0] as f32, object_center[1] as f32, 0.0]],
+                    };
                     ctx.send("object_center", &center)?;
                 }
                 Action::Validate { request } => ctx.send("validator_request", request.as_ref())?,
@@ -281,7 +296,10 @@ impl ExecutorOp {
     /// Whether this outcome comes with a fresh set of frames (the bridge republishes its
     /// sensors after every command it carries out, and the task and truth after a reset).
     fn expected_frames(outcome: &Outcome) -> Vec<&'static str> {
-        let unparsed = outcome.failure.as_ref().is_some_and(|f| f.kind == "bad_command" || f.kind == "no_trial" || f.kind == "unknown_task");
+        let unparsed = outcome
+            .failure
+            .as_ref()
+            .is_some_and(|f| f.kind == "bad_command" || f.kind == "no_trial" || f.kind == "unknown_task");
         let mut names: Vec<&'static str> = match outcome.command.as_str() {
             "move_base" | "execute" | "observe" if !unparsed => SENSORS.iter().map(|(n, _)| *n).collect(),
             "reset" if outcome.ok => SENSORS.iter().map(|(n, _)| *n).collect(),
@@ -318,7 +336,8 @@ impl ExecutorOp {
 
     /// Lets the points of a step go to the sampler (those held and those still to come).
     fn release_points(&mut self, key: (String, u32, u32), ctx: &mut Context<'_>) -> Result<(), OperatorError> {
-        let (ready, held): (Vec<PointChoice>, Vec<PointChoice>) = std::mem::take(&mut self.held_points).into_iter().partition(|p| self.step_key(p.step) == key);
+        let (ready, held): (Vec<PointChoice>, Vec<PointChoice>) =
+            std::mem::take(&mut self.held_points).into_iter().partition(|p| self.step_key(p.step) == key);
         self.held_points = held;
         self.points_ready.insert(key);
         for p in ready {
@@ -338,7 +357,10 @@ impl ExecutorOp {
         let image: EncodedImage = msg.decode()?;
         // Images of a step may arrive after its placement (the final round's heat map is drawn
         // by another node): they belong to the step placed last.
-        let (Some(dir), Some(label)) = (&self.output_dir, self.core.placing().or_else(|| self.last_placing.clone())) else { return Ok(()) };
+        let (Some(dir), Some(label)) = (&self.output_dir, self.core.placing().or_else(|| self.last_placing.clone()))
+        else {
+            return Ok(());
+        };
         if self.image_trials.as_ref().is_some_and(|t| !t.contains(&label.trial)) {
             return Ok(());
         }
@@ -372,7 +394,8 @@ impl Operator for ExecutorOp {
             if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir).map_err(|e| failed(format!("creating {}: {e}", dir.display())))?;
             }
-            let file = std::fs::File::create(path).map_err(|e| failed(format!("report_file {}: {e}", path.display())))?;
+            let file =
+                std::fs::File::create(path).map_err(|e| failed(format!("report_file {}: {e}", path.display())))?;
             self.report_file = Some(file);
         }
         self.run(Event::Start, ctx)
@@ -380,7 +403,8 @@ impl Operator for ExecutorOp {
 
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         if let Some((name, kind)) = SENSORS.iter().find(|(n, _)| *n == msg.input) {
-            dataflow_api::message::expect_kind(kind, msg.header.kind).map_err(|source| OperatorError::Decode { input: msg.input.to_string(), source })?;
+            dataflow_api::message::expect_kind(kind, msg.header.kind)
+                .map_err(|source| OperatorError::Decode { input: msg.input.to_string(), source })?;
             let buf = self.frames.entry(name).or_default();
             buf.clear();
             buf.extend_from_slice(msg.body);
@@ -489,7 +513,15 @@ mod tests {
 
     /// One frame set, as the bridge publishes it after a command; the target has `pixels` px.
     fn frames(op: &mut ExecutorOp, out: &mut Captured, pixels: usize) {
-        let grid = OccupancyGrid { width: 4, height: 4, resolution: 0.05, origin_x: 0.0, origin_y: 0.0, cells: vec![0; 16], heights: None };
+        let grid = OccupancyGrid {
+            width: 4,
+            height: 4,
+            resolution: 0.05,
+            origin_x: 0.0,
+            origin_y: 0.0,
+            cells: vec![0; 16],
+            heights: None,
+        };
         feed(op, out, "occupancy", &grid);
         feed(op, out, "base_pose", &Pose2 { x: 0.0, y: 0.0, yaw: 0.0 });
         feed_body(op, out, "camera_info", &<CameraInfo as Message>::KIND, b"{}");
@@ -503,7 +535,14 @@ mod tests {
 
     fn op_config() -> ExecutorConfig {
         let episodes = vec![Episode { task: "open_cabinet".into(), trial: 0 }];
-        ExecutorConfig { episodes, output_dir: None, min_target_pixels: 5, navigation_retries: 1, trigger_delay_ms: 0, ..ExecutorConfig::default() }
+        ExecutorConfig {
+            episodes,
+            output_dir: None,
+            min_target_pixels: 5,
+            navigation_retries: 1,
+            trigger_delay_ms: 0,
+            ..ExecutorConfig::default()
+        }
     }
 
     fn op() -> ExecutorOp {
@@ -521,7 +560,8 @@ mod tests {
     }
 
     fn truth() -> GroundTruth {
-        let pose = dataflow_api::messages::sensor::Pose3 { translation: [1.0, 2.0, 0.8], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] };
+        let pose =
+            dataflow_api::messages::sensor::Pose3 { translation: [1.0, 2.0, 0.8], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] };
         let step = StepTruth {
             object: "cabinet".into(),
             part: "handle".into(),
@@ -534,13 +574,27 @@ mod tests {
             free_axis_rotation: false,
             free_yaw: false,
             held: None,
-            release: vec![], reference_base: None,
+            release: vec![],
+            reference_base: None,
         };
-        GroundTruth { task: "open_cabinet".into(), trial: 0, steps: vec![step], objects: vec![], judge: dataflow_api::messages::sim::JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 } }
+        GroundTruth {
+            task: "open_cabinet".into(),
+            trial: 0,
+            steps: vec![step],
+            objects: vec![],
+            judge: dataflow_api::messages::sim::JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 },
+        }
     }
 
     fn outcome(id: u64, command: &str) -> Outcome {
-        Outcome { request_id: id, command: command.into(), ok: true, success: None, failure: None, measured: BTreeMap::new() }
+        Outcome {
+            request_id: id,
+            command: command.into(),
+            ok: true,
+            success: None,
+            failure: None,
+            measured: BTreeMap::new(),
+        }
     }
 
     #[test]
@@ -568,13 +622,30 @@ mod tests {
         frames(&mut op, &mut out, 50);
         feed(&mut op, &mut out, "outcome", &outcome(2, "move_base"));
         // The observation after navigation goes to the method, its trigger last.
-        assert_eq!(sent(&out), ["validator_map", "occupancy", "base_pose", "camera_info", "depth", "rgb", "segmentation", "object_center"]);
+        assert_eq!(
+            sent(&out),
+            ["validator_map", "occupancy", "base_pose", "camera_info", "depth", "rgb", "segmentation", "object_center"]
+        );
 
         // The point waits until the renderer has drawn the direction.
         out.sent.clear();
-        let point = PointChoice { step: 0, index: Some(2), point_in_world: Some([1.0, 2.0, 0.8]), failure: None, simulated: true };
+        let point = PointChoice {
+            step: 0,
+            index: Some(2),
+            point_in_world: Some([1.0, 2.0, 0.8]),
+            failure: None,
+            simulated: true,
+        };
         feed(&mut op, &mut out, "affordance_point", &point);
-        let direction = DirectionDecision { step: 0, votes: vec![Some(3); 3], outcome: DirectionOutcome::Majority, arrow: Some(3), world_yaw: Some(0.0), skip_trial: false, simulated: true };
+        let direction = DirectionDecision {
+            step: 0,
+            votes: vec![Some(3); 3],
+            outcome: DirectionOutcome::Majority,
+            arrow: Some(3),
+            world_yaw: Some(0.0),
+            skip_trial: false,
+            simulated: true,
+        };
         feed(&mut op, &mut out, "direction", &direction);
         assert_eq!(sent(&out), ["direction"]);
         let png = EncodedImage { format: ImageFormat::Png, data: b"\x89PNG\r\n\x1a\n".to_vec() };
@@ -592,7 +663,12 @@ mod tests {
             label: "coarse_navigation".into(),
             start: Some(Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }),
             target: [1.0, 2.0],
-            outcome: NavigationOutcome::Reached(PlannedPath { goal: Pose2 { x: 0.5, y: 1.0, yaw: 1.0 }, waypoints: vec![], length_m: 1.0, effort: 1 }),
+            outcome: NavigationOutcome::Reached(PlannedPath {
+                goal: Pose2 { x: 0.5, y: 1.0, yaw: 1.0 },
+                waypoints: vec![],
+                length_m: 1.0,
+                effort: 1,
+            }),
         }
     }
 
@@ -613,9 +689,14 @@ mod tests {
         feed(&mut op, &mut out, "outcome", &outcome(2, "move_base"));
         assert!(!sent(&out).contains(&"segmentation"), "{:?}", sent(&out));
         let reports: Vec<TrialReport> = out.decoded("report");
-        assert!(reports[0].reason.contains("not in view after coarse navigation (2 px < 5 px)"), "{}", reports[0].reason);
+        assert!(
+            reports[0].reason.contains("not in view after coarse navigation (2 px < 5 px)"),
+            "{}",
+            reports[0].reason
+        );
         // The same report, as one JSON line of the report file, written as the trial ended.
-        let lines: Vec<TrialReport> = std::fs::read_to_string(&report_file).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        let lines: Vec<TrialReport> =
+            std::fs::read_to_string(&report_file).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
         assert_eq!(lines, reports);
         // Then the shutdown; its outcome ends the node.
         assert!(matches!(out.decoded::<SimCommand>("sim_command")[..], [SimCommand::Shutdown { request_id: 3 }]));
@@ -625,7 +706,11 @@ mod tests {
     /// The request id of the last command sent to the bridge.
     fn last_command(out: &Captured) -> u64 {
         match out.decoded::<SimCommand>("sim_command").last() {
-            Some(SimCommand::Reset { request_id, .. } | SimCommand::MoveBase { request_id, .. } | SimCommand::Execute { request_id, .. }) => *request_id,
+            Some(
+                SimCommand::Reset { request_id, .. }
+                | SimCommand::MoveBase { request_id, .. }
+                | SimCommand::Execute { request_id, .. },
+            ) => *request_id,
             other => panic!("no reset / move_base / execute sent: {other:?}"),
         }
     }
@@ -635,10 +720,29 @@ mod tests {
         use dataflow_api::messages::sensor::Pose3;
         use dataflow_api::messages::sim::ObjectGeometry;
         let pose = Pose3 { translation: [1.0, 2.0, 0.8], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] };
-        let step = |object: &str, position| TaskStep { object: object.into(), sub_instruction: format!("the {object}"), position };
-        let task = Task { task: "mug_on_shelf".into(), trial: 0, seed: 1, instruction: "put the mug on the shelf".into(), steps: vec![step("mug", [1.0, 2.0]), step("shelf", [3.0, 2.0])] };
+        let step = |object: &str, position| TaskStep {
+            object: object.into(),
+            sub_instruction: format!("the {object}"),
+            position,
+        };
+        let task = Task {
+            task: "mug_on_shelf".into(),
+            trial: 0,
+            seed: 1,
+            instruction: "put the mug on the shelf".into(),
+            steps: vec![step("mug", [1.0, 2.0]), step("shelf", [3.0, 2.0])],
+        };
         let pick = StepTruth { object: "mug".into(), primitive: "pick".into(), ..truth().steps[0].clone() };
-        let place = StepTruth { object: "shelf".into(), primitive: "place".into(), grasps: vec![], motion: vec![], free_yaw: true, held: Some("mug".into()), release: vec![pose, pose], ..pick.clone() };
+        let place = StepTruth {
+            object: "shelf".into(),
+            primitive: "place".into(),
+            grasps: vec![],
+            motion: vec![],
+            free_yaw: true,
+            held: Some("mug".into()),
+            release: vec![pose, pose],
+            ..pick.clone()
+        };
         let mug = ObjectGeometry { name: "mug".into(), pose, movable: true, parts: vec![], articulation: None };
         (task, GroundTruth { task: "mug_on_shelf".into(), steps: vec![pick, place], objects: vec![mug], ..truth() })
     }
@@ -650,9 +754,10 @@ mod tests {
     #[test]
     fn validation_requests_carry_the_arm_from_step_to_step() {
         use dataflow_api::messages::kinematics::HeldObject;
-        use dataflow_api::messages::planning::{PlacementMethod, PlacementOutcome, Placed};
+        use dataflow_api::messages::planning::{Placed, PlacementMethod, PlacementOutcome};
         use dataflow_api::messages::sim::{ArmTrajectory, ArmWaypoint};
-        let config = ExecutorConfig { episodes: vec![Episode { task: "mug_on_shelf".into(), trial: 0 }], ..op_config() };
+        let config =
+            ExecutorConfig { episodes: vec![Episode { task: "mug_on_shelf".into(), trial: 0 }], ..op_config() };
         let (mut op, mut out) = (ExecutorOp::new(config), Captured::default());
         let (task, truth) = pick_place();
         op.on_start(&mut Context::new("executor", 1, &mut out)).unwrap();
@@ -669,8 +774,21 @@ mod tests {
             frames(&mut op, &mut out, 50);
             let id = last_command(&out);
             feed(&mut op, &mut out, "outcome", &outcome(id, "move_base"));
-            let placed = Placed { pose: here, kept: vec![1], dropped: vec![], fallback: None, affordance_point_in_x_free: false };
-            let placement = BasePlacement { optimisation: 1, method: PlacementMethod::CoarseToFine, label: "ours".into(), affordance_point: None, rounds_done: 4, outcome: PlacementOutcome::Placed(placed) };
+            let placed = Placed {
+                pose: here,
+                kept: vec![1],
+                dropped: vec![],
+                fallback: None,
+                affordance_point_in_x_free: false,
+            };
+            let placement = BasePlacement {
+                optimisation: 1,
+                method: PlacementMethod::CoarseToFine,
+                label: "ours".into(),
+                affordance_point: None,
+                rounds_done: 4,
+                outcome: PlacementOutcome::Placed(placed),
+            };
             feed(&mut op, &mut out, "placement", &placement);
             let id = last_command(&out);
             out.sent.clear();
@@ -679,9 +797,15 @@ mod tests {
             let sent_now: Vec<&str> = sent(&out).into_iter().filter(|o| !SENSORS.iter().any(|(n, _)| n == o)).collect();
             assert_eq!(sent_now, ["validator_request"]);
             let request: ValidationRequest = out.decoded("validator_request").remove(0);
-            assert_eq!((request.step_index, &request.step, &request.objects, request.base_pose), (step, &truth.steps[step as usize], &truth.objects, here));
+            assert_eq!(
+                (request.step_index, &request.step, &request.objects, request.base_pose),
+                (step, &truth.steps[step as usize], &truth.objects, here)
+            );
             let waypoint = |p: f64| ArmWaypoint { positions: vec![p; 3], gripper: None, attach: None, detach: false };
-            let trajectory = ArmTrajectory { joint_names: vec!["torso".into(), "a1".into(), "a2".into()], waypoints: vec![waypoint(0.1), waypoint(end)] };
+            let trajectory = ArmTrajectory {
+                joint_names: vec!["torso".into(), "a1".into(), "a2".into()],
+                waypoints: vec![waypoint(0.1), waypoint(end)],
+            };
             let result = ValidationResult {
                 request: request.request,
                 base_pose: here,
@@ -698,7 +822,9 @@ mod tests {
             feed(&mut op, &mut out, "validation", &ValidationResult { request: request.request + 1, ..result.clone() });
             assert!(out.sent.is_empty(), "a stale result is ignored: {:?}", sent(&out));
             feed(&mut op, &mut out, "validation", &result);
-            assert!(matches!(&out.decoded::<SimCommand>("sim_command")[..], [SimCommand::Execute { step: s, trajectory: t, .. }] if *s == step && *t == trajectory));
+            assert!(
+                matches!(&out.decoded::<SimCommand>("sim_command")[..], [SimCommand::Execute { step: s, trajectory: t, .. }] if *s == step && *t == trajectory)
+            );
             requests.push(request);
             frames(&mut op, &mut out, 50);
             let id = last_command(&out);

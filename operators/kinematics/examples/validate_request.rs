@@ -15,7 +15,16 @@ fn main() {
     // How far the arm reaches out horizontally at the end of the motion (the carry posture).
     if let Some(t) = &r.trajectory {
         let q = &t.waypoints.last().expect("waypoints").positions;
-        let far = v.solver.model.links.iter().filter(|l| ["arm_left", "hand_left", "wrist_left"].iter().any(|p| l.name.starts_with(p))).filter_map(|l| v.solver.model.link_pose(&l.name, q).map(|p| (l.name.clone(), p.translation.x.hypot(p.translation.y)))).fold((String::new(), 0.0), |m, (n, d)| if d > m.1 { (n, d) } else { m });
+        let far = v
+            .solver
+            .model
+            .links
+            .iter()
+            .filter(|l| ["arm_left", "hand_left", "wrist_left"].iter().any(|p| l.name.starts_with(p)))
+            .filter_map(|l| {
+                v.solver.model.link_pose(&l.name, q).map(|p| (l.name.clone(), p.translation.x.hypot(p.translation.y)))
+            })
+            .fold((String::new(), 0.0), |m, (n, d)| if d > m.1 { (n, d) } else { m });
         println!("end posture: farthest link origin {} at {:.3} m from the base axis", far.0, far.1);
     }
     let free = v.plan_ignoring_collisions(&req, None, None);

@@ -35,7 +35,15 @@ pub struct IkBenchParams {
 
 impl Default for IkBenchParams {
     fn default() -> Self {
-        IkBenchParams { trials: 10_000, pybullet_subset: 500, pybullet_restarts: 10, collision_checks: 20_000, seed: 1, ik: IkConfig::default(), repo: None }
+        IkBenchParams {
+            trials: 10_000,
+            pybullet_subset: 500,
+            pybullet_restarts: 10,
+            collision_checks: 20_000,
+            seed: 1,
+            ik: IkConfig::default(),
+            repo: None,
+        }
     }
 }
 
@@ -49,14 +57,19 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 
 /// Runs the benchmark; `params` is a JSON object of [`IkBenchParams`] fields (`null` = defaults).
 pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String> {
-    let p: IkBenchParams = if params.is_null() { IkBenchParams::default() } else { serde_json::from_value(params.clone()).map_err(|e| format!("bench params: {e}"))? };
+    let p: IkBenchParams = if params.is_null() {
+        IkBenchParams::default()
+    } else {
+        serde_json::from_value(params.clone()).map_err(|e| format!("bench params: {e}"))?
+    };
     let repo = p.repo.clone().unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.."));
     let urdf = find_tiago_urdf(None, Some(&repo)).map_err(|e| e.to_string())?;
     let model = RobotModel::tiago_left(&urdf).map_err(|e| e.to_string())?;
     let config = p.ik.clone();
     let mut solver = IkSolver::new(model.clone(), default_tip_from_tool(), config.clone(), p.seed);
     let mut rng = StdRng::seed_from_u64(p.seed ^ 0x5eed);
-    let random_q = |rng: &mut StdRng| -> Vec<f64> { model.joints.iter().map(|j| rng.random_range(j.lower..=j.upper)).collect() };
+    let random_q =
+        |rng: &mut StdRng| -> Vec<f64> { model.joints.iter().map(|j| rng.random_range(j.lower..=j.upper)).collect() };
 
     // IK trials.
     let mut times = Vec::with_capacity(p.trials);
@@ -80,7 +93,10 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
         if let Ok(s) = r {
             // Independent check of the returned solution.
             let (dp, dr) = IkSolver::pose_error(&target, &solver.fk_tool(&s.q));
-            if dp <= config.position_tolerance_m && dr <= config.rotation_tolerance_rad && model.within_limits(&s.q, 1e-12) {
+            if dp <= config.position_tolerance_m
+                && dr <= config.rotation_tolerance_rad
+                && model.within_limits(&s.q, 1e-12)
+            {
                 ok += 1;
                 pos_err_max = pos_err_max.max(dp);
             }
@@ -115,18 +131,46 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
         }
     }
     let heights = cells.iter().map(|&c| if c == 100 { 0.75 } else { 0.0 }).collect();
-    let grid = dataflow_api::messages::sensor::OccupancyGrid { width: w as u32, height: h as u32, resolution: res as f32, origin_x: -2.0, origin_y: -2.0, cells, heights: Some(heights) };
+    let grid = dataflow_api::messages::sensor::OccupancyGrid {
+        width: w as u32,
+        height: h as u32,
+        resolution: res as f32,
+        origin_x: -2.0,
+        origin_y: -2.0,
+        cells,
+        heights: Some(heights),
+    };
     use dataflow_api::messages::sim::{JudgeSettings, ObjectGeometry, PartGeometry, PrimitiveShape};
     let boxed = ObjectGeometry {
         name: "box".into(),
-        pose: dataflow_api::messages::sensor::Pose3 { translation: [0.5, 0.4, 0.9], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] },
+        pose: dataflow_api::messages::sensor::Pose3 {
+            translation: [0.5, 0.4, 0.9],
+            rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
+        },
         movable: false,
-        parts: vec![PartGeometry { name: "box".into(), shape: PrimitiveShape::Box, size: [0.2, 0.2, 0.2], pose: dataflow_api::messages::sensor::Pose3 { translation: [0.5, 0.4, 1.0], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] } }],
+        parts: vec![PartGeometry {
+            name: "box".into(),
+            shape: PrimitiveShape::Box,
+            size: [0.2, 0.2, 0.2],
+            pose: dataflow_api::messages::sensor::Pose3 {
+                translation: [0.5, 0.4, 1.0],
+                rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            },
+        }],
         articulation: None,
     };
     let judge = JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 };
     let far = Isometry3::translation(9.0, 9.0, 0.0);
-    let world = crate::scene::World::build(Some(&grid), &[boxed], &judge, None, "none", &far, &[], &crate::scene::SceneSettings::default())?;
+    let world = crate::scene::World::build(
+        Some(&grid),
+        &[boxed],
+        &judge,
+        None,
+        "none",
+        &far,
+        &[],
+        &crate::scene::SceneSettings::default(),
+    )?;
     let situation = crate::scene::Situation::default();
     let configs: Vec<Vec<f64>> = (0..p.collision_checks).map(|_| random_q(&mut rng)).collect();
     let world_from_base = Isometry3::identity();
@@ -134,7 +178,8 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
     let mut colliding = 0usize;
     for q in &configs {
         let tool = world_from_base * solver.fk_tool(q);
-        colliding += collision.check_world(&model, q, &world_from_base, &tool, &world, &situation, true).is_some() as usize;
+        colliding +=
+            collision.check_world(&model, q, &world_from_base, &tool, &world, &situation, true).is_some() as usize;
     }
     let cpu_secs = (thread_cpu_ns() - c0) as f64 / 1e9;
     let secs = t0.elapsed().as_secs_f64();
@@ -143,7 +188,8 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
 
     // One reachability query as the planner would ask it: 2.4 m square at 0.1 m, 8 yaws.
     let reach_config = crate::operators::ReachabilityConfig::default();
-    let validator = crate::validator::Validator::from_model(model.clone(), reach_config.model.clone()).map_err(|e| e.to_string())?;
+    let validator = crate::validator::Validator::from_model(model.clone(), reach_config.model.clone())
+        .map_err(|e| e.to_string())?;
     let mut reach = crate::reachability::Reachability::new(validator);
     let grasp_q = [0.2, 0.5, 0.3, 0.0, 1.2, 0.0, 0.0, 0.0];
     let world_from_grasp = solver.fk_tool(&grasp_q);
@@ -161,7 +207,9 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
     let reach_cpu_ms = (thread_cpu_ns() - c0) as f64 / 1e6;
     let reach_wall_ms = t0.elapsed().as_secs_f64() * 1e3;
     let t1 = Instant::now();
-    let cached = reach.query(&dataflow_api::messages::kinematics::ReachabilityQuery { query_id: 2, ..query }, None).map_err(|e| e.to_string())?;
+    let cached = reach
+        .query(&dataflow_api::messages::kinematics::ReachabilityQuery { query_id: 2, ..query }, None)
+        .map_err(|e| e.to_string())?;
     let cached_us = t1.elapsed().as_secs_f64() * 1e6;
 
     // pybullet peer on a random subset of the same targets.
@@ -203,7 +251,9 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
         if !status.success() {
             return Err(format!("{} {} failed: {status}", python.display(), script.display()));
         }
-        let out: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&out_path).map_err(|e| e.to_string())?).map_err(|e| e.to_string())?;
+        let out: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&out_path).map_err(|e| e.to_string())?)
+                .map_err(|e| e.to_string())?;
         let _ = std::fs::remove_dir_all(&dir);
         (out["success_rate"].clone(), out["p50_us"].clone(), out["mean_us"].clone(), out["n"].clone())
     } else {

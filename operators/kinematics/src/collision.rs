@@ -31,7 +31,7 @@ use nalgebra::Isometry3;
 use parry3d::bounding_volume::{Aabb, BoundingVolume};
 use parry3d::math::{Pose, Vec3};
 use parry3d::query::intersection_test;
-use parry3d::shape::{Ball, Capsule, ConvexPolyhedron, Cuboid, SharedShape, Shape};
+use parry3d::shape::{Ball, Capsule, ConvexPolyhedron, Cuboid, Shape, SharedShape};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -93,10 +93,18 @@ impl Default for CollisionConfig {
             first_arm_joint: 1,
             excluded_subtrees: vec!["arm_right_1_joint".into()],
             excluded_links: vec!["hand_left_safety_box".into(), "hand_right_safety_box".into()],
-            excluded_link_prefixes: ["thumb", "index", "mrl", "middle", "ring", "little"].iter().flat_map(|f| [format!("hand_left_{f}"), format!("hand_right_{f}")]).collect(),
+            excluded_link_prefixes: ["thumb", "index", "mrl", "middle", "ring", "little"]
+                .iter()
+                .flat_map(|f| [format!("hand_left_{f}"), format!("hand_right_{f}")])
+                .collect(),
             default_configurations: vec![vec![0.0; 8], vec![0.15, 0.2, -1.17, -0.2, 1.94, -1.57, 1.37, 0.0]],
             disabled_pairs: vec![("arm_left_tool_link".into(), "arm_left_5_link".into())],
-            hand_links: vec!["arm_left_7_link".into(), "arm_left_tool_link".into(), "wrist_left_".into(), "hand_left_".into()],
+            hand_links: vec![
+                "arm_left_7_link".into(),
+                "arm_left_tool_link".into(),
+                "wrist_left_".into(),
+                "hand_left_".into(),
+            ],
             acm_samples: 200,
             acm_always_fraction: 0.95,
             acm_seed: 7,
@@ -181,7 +189,18 @@ const FLAT_PART_PAD_M: f32 = 0.001;
 fn part_hull(pts: &[Vec3]) -> Option<ConvexPolyhedron> {
     ConvexPolyhedron::from_convex_hull(pts).or_else(|| {
         let d = FLAT_PART_PAD_M;
-        let padded: Vec<Vec3> = pts.iter().flat_map(|p| (0..8).map(move |k| *p + Vec3::new(if k & 1 == 0 { -d } else { d }, if k & 2 == 0 { -d } else { d }, if k & 4 == 0 { -d } else { d }))).collect();
+        let padded: Vec<Vec3> = pts
+            .iter()
+            .flat_map(|p| {
+                (0..8).map(move |k| {
+                    *p + Vec3::new(
+                        if k & 1 == 0 { -d } else { d },
+                        if k & 2 == 0 { -d } else { d },
+                        if k & 4 == 0 { -d } else { d },
+                    )
+                })
+            })
+            .collect();
         ConvexPolyhedron::from_convex_hull(&padded)
     })
 }
@@ -190,9 +209,13 @@ fn part_hull(pts: &[Vec3]) -> Option<ConvexPolyhedron> {
 fn geometry_shapes(g: &urdf_rs::Geometry, link: &str, model: &RobotModel) -> Result<Vec<SharedShape>, ModelError> {
     let bad = |uri: &str, reason: String| ModelError::Mesh { link: link.to_string(), uri: uri.to_string(), reason };
     Ok(vec![match g {
-        urdf_rs::Geometry::Box { size } => SharedShape::new(Cuboid::new(Vec3::new(size[0] as f32 / 2.0, size[1] as f32 / 2.0, size[2] as f32 / 2.0))),
+        urdf_rs::Geometry::Box { size } => {
+            SharedShape::new(Cuboid::new(Vec3::new(size[0] as f32 / 2.0, size[1] as f32 / 2.0, size[2] as f32 / 2.0)))
+        }
         urdf_rs::Geometry::Sphere { radius } => SharedShape::new(Ball::new(*radius as f32)),
-        urdf_rs::Geometry::Capsule { radius, length } => SharedShape::new(Capsule::new_z(*length as f32 / 2.0, *radius as f32)),
+        urdf_rs::Geometry::Capsule { radius, length } => {
+            SharedShape::new(Capsule::new_z(*length as f32 / 2.0, *radius as f32))
+        }
         urdf_rs::Geometry::Cylinder { radius, length } => {
             // Circumscribed prism: contains the cylinder.
             let n = 16;
@@ -204,7 +227,10 @@ fn geometry_shapes(g: &urdf_rs::Geometry, link: &str, model: &RobotModel) -> Res
                     pts.push(Vec3::new((r * a.cos()) as f32, (r * a.sin()) as f32, z as f32));
                 }
             }
-            SharedShape::new(ConvexPolyhedron::from_convex_hull(&pts).ok_or_else(|| bad("cylinder", "degenerate cylinder".into()))?)
+            SharedShape::new(
+                ConvexPolyhedron::from_convex_hull(&pts)
+                    .ok_or_else(|| bad("cylinder", "degenerate cylinder".into()))?,
+            )
         }
         urdf_rs::Geometry::Mesh { filename, scale } => {
             let path = mesh::resolve_uri(filename, &model.urdf_path).map_err(|e| bad(filename, e))?;
@@ -212,8 +238,13 @@ fn geometry_shapes(g: &urdf_rs::Geometry, link: &str, model: &RobotModel) -> Res
             let parts = mesh::read_parts(&path).map_err(|e| bad(filename, e))?;
             let mut shapes = Vec::with_capacity(parts.len());
             for (i, part) in parts.iter().enumerate() {
-                let pts: Vec<Vec3> = part.iter().map(|v| Vec3::new((v[0] * s[0]) as f32, (v[1] * s[1]) as f32, (v[2] * s[2]) as f32)).collect();
-                let hull = part_hull(&pts).ok_or_else(|| bad(filename, format!("convex hull of part {i} ({} vertices) failed (degenerate)", pts.len())))?;
+                let pts: Vec<Vec3> = part
+                    .iter()
+                    .map(|v| Vec3::new((v[0] * s[0]) as f32, (v[1] * s[1]) as f32, (v[2] * s[2]) as f32))
+                    .collect();
+                let hull = part_hull(&pts).ok_or_else(|| {
+                    bad(filename, format!("convex hull of part {i} ({} vertices) failed (degenerate)", pts.len()))
+                })?;
                 shapes.push(SharedShape::new(hull));
             }
             return Ok(shapes);
@@ -227,7 +258,12 @@ impl CollisionModel {
         // Links under excluded subtrees.
         let mut excluded: Vec<String> = Vec::new();
         for j in &config.excluded_subtrees {
-            let joint = model.urdf.joints.iter().find(|x| &x.name == j).ok_or_else(|| ModelError::MissingJoint { joint: j.clone(), path: model.urdf_path.clone() })?;
+            let joint = model
+                .urdf
+                .joints
+                .iter()
+                .find(|x| &x.name == j)
+                .ok_or_else(|| ModelError::MissingJoint { joint: j.clone(), path: model.urdf_path.clone() })?;
             excluded.push(joint.child.link.clone());
         }
         let is_excluded = |name: &str| -> bool {
@@ -244,7 +280,11 @@ impl CollisionModel {
         for placed in &model.links {
             let Some(ul) = model.urdf.links.iter().find(|l| l.name == placed.name) else { continue };
             let by_prefix = config.excluded_link_prefixes.iter().any(|p| placed.name.starts_with(p.as_str()));
-            if ul.collision.is_empty() || is_excluded(&placed.name) || config.excluded_links.contains(&placed.name) || by_prefix {
+            if ul.collision.is_empty()
+                || is_excluded(&placed.name)
+                || config.excluded_links.contains(&placed.name)
+                || by_prefix
+            {
                 continue;
             }
             let is_arm = matches!(placed.anchor, Anchor::Joint(k) if k >= config.first_arm_joint);
@@ -252,9 +292,15 @@ impl CollisionModel {
             // element (the torso's shoulder shell, not the whole torso).
             for (i, c) in ul.collision.iter().enumerate() {
                 let anchor_from_shape = placed.anchor_from_link * origin_to_iso(&c.origin);
-                let shapes = geometry_shapes(&c.geometry, &placed.name, model)?.into_iter().map(|shape| (anchor_from_shape, shape)).collect();
+                let shapes = geometry_shapes(&c.geometry, &placed.name, model)?
+                    .into_iter()
+                    .map(|shape| (anchor_from_shape, shape))
+                    .collect();
                 let name = if ul.collision.len() > 1 { format!("{}#{i}", placed.name) } else { placed.name.clone() };
-                let is_hand = is_arm && config.hand_links.iter().any(|h| if h.ends_with('_') { placed.name.starts_with(h.as_str()) } else { placed.name == *h });
+                let is_hand = is_arm
+                    && config.hand_links.iter().any(|h| {
+                        if h.ends_with('_') { placed.name.starts_with(h.as_str()) } else { placed.name == *h }
+                    });
                 links.push(CollisionLink { name, anchor: placed.anchor, shapes, is_arm, is_hand });
             }
         }
@@ -280,7 +326,10 @@ impl CollisionModel {
             poses: links.iter().map(|l| vec![Pose::IDENTITY; l.shapes.len()]).collect(),
             aabbs: links.iter().map(|l| vec![Aabb::new_invalid(); l.shapes.len()]).collect(),
             link_aabb: vec![Aabb::new_invalid(); n],
-            local_aabbs: links.iter().map(|l| l.shapes.iter().map(|(_, sh)| sh.compute_local_aabb()).collect()).collect(),
+            local_aabbs: links
+                .iter()
+                .map(|l| l.shapes.iter().map(|(_, sh)| sh.compute_local_aabb()).collect())
+                .collect(),
             anchor_aabb: vec![Aabb::new_invalid(); model.dof() + 1],
             anchor_of: links.iter().map(|l| anchor_index(l.anchor)).collect(),
             links,
@@ -293,7 +342,10 @@ impl CollisionModel {
         let mut at_zero = vec![false; candidate_pairs.len()];
         for q in &config.default_configurations {
             if q.len() != model.dof() || !model.within_limits(q, 1e-9) {
-                return Err(ModelError::BadJoint { joint: "default_configurations".into(), reason: format!("{q:?} is not {} values within the joint limits", model.dof()) });
+                return Err(ModelError::BadJoint {
+                    joint: "default_configurations".into(),
+                    reason: format!("{q:?} is not {} values within the joint limits", model.dof()),
+                });
             }
             model.chain_frames(q, &mut frames);
             cm.place(&frames, &Isometry3::identity());
@@ -350,13 +402,16 @@ impl CollisionModel {
     }
 
     fn pair_intersects(&self, a: usize, b: usize) -> bool {
-        if !self.anchor_aabb[self.anchor_of[a]].intersects(&self.anchor_aabb[self.anchor_of[b]]) || !self.link_aabb[a].intersects(&self.link_aabb[b]) {
+        if !self.anchor_aabb[self.anchor_of[a]].intersects(&self.anchor_aabb[self.anchor_of[b]])
+            || !self.link_aabb[a].intersects(&self.link_aabb[b])
+        {
             return false;
         }
         for (sa, (_, shape_a)) in self.links[a].shapes.iter().enumerate() {
             for (sb, (_, shape_b)) in self.links[b].shapes.iter().enumerate() {
                 if self.aabbs[a][sa].intersects(&self.aabbs[b][sb])
-                    && intersection_test(&self.poses[a][sa], shape_a.as_ref(), &self.poses[b][sb], shape_b.as_ref()).is_ok_and(|r| r.intersecting)
+                    && intersection_test(&self.poses[a][sa], shape_a.as_ref(), &self.poses[b][sb], shape_b.as_ref())
+                        .is_ok_and(|r| r.intersecting)
                 {
                     return true;
                 }
@@ -370,7 +425,8 @@ impl CollisionModel {
             return false;
         }
         self.links[a].shapes.iter().enumerate().any(|(sa, (_, s))| {
-            self.aabbs[a][sa].intersects(aabb) && intersection_test(&self.poses[a][sa], s.as_ref(), pose, shape).is_ok_and(|r| r.intersecting)
+            self.aabbs[a][sa].intersects(aabb)
+                && intersection_test(&self.poses[a][sa], s.as_ref(), pose, shape).is_ok_and(|r| r.intersecting)
         })
     }
 
@@ -381,7 +437,11 @@ impl CollisionModel {
         let mut frames = vec![Isometry3::identity(); model.dof()];
         model.chain_frames(q, &mut frames);
         self.place(&frames, &Isometry3::identity());
-        self.pairs.iter().filter(|&&(a, b)| self.pair_intersects(a, b)).map(|&(a, b)| (self.links[a].name.clone(), self.links[b].name.clone())).collect()
+        self.pairs
+            .iter()
+            .filter(|&&(a, b)| self.pair_intersects(a, b))
+            .map(|&(a, b)| (self.links[a].name.clone(), self.links[b].name.clone()))
+            .collect()
     }
 
     /// How far the arm (its links' shapes) reaches out horizontally from the base's vertical
@@ -407,7 +467,16 @@ impl CollisionModel {
     /// against the map's columns, then against the objects, the held object against both, then
     /// the robot against itself.
     #[allow(clippy::too_many_arguments)] // the configuration, where it stands, and what it may touch
-    pub fn check_world(&mut self, model: &RobotModel, q: &[f64], world_from_base: &Isometry3<f64>, tool: &Isometry3<f64>, world: &World, situation: &Situation, self_collision: bool) -> Option<Contact> {
+    pub fn check_world(
+        &mut self,
+        model: &RobotModel,
+        q: &[f64],
+        world_from_base: &Isometry3<f64>,
+        tool: &Isometry3<f64>,
+        world: &World,
+        situation: &Situation,
+        self_collision: bool,
+    ) -> Option<Contact> {
         let mut frames = [Isometry3::identity(); 16];
         let frames = &mut frames[..model.dof()];
         model.chain_frames(q, frames);
@@ -420,25 +489,47 @@ impl CollisionModel {
                     let aabb = cuboid.compute_aabb(&pose);
                     if self.link_hits(a, &pose, &cuboid, &aabb) {
                         let c = columns.frame.cell_at(i);
-                        return Some(Contact { link: self.links[a].name.clone(), other: format!("grid cell ({}, {}) to {:.2} m", c.col, c.row, columns.top[i]), self_collision: false });
+                        return Some(Contact {
+                            link: self.links[a].name.clone(),
+                            other: format!("grid cell ({}, {}) to {:.2} m", c.col, c.row, columns.top[i]),
+                            self_collision: false,
+                        });
                     }
                 }
             }
         }
         let placed = scene::place_objects(world, situation, tool, Sizing::Grown);
-        let grazed = if situation.hand_grazes.is_empty() { Vec::new() } else { scene::place_objects(world, situation, tool, Sizing::Shrunk) };
+        let grazed = if situation.hand_grazes.is_empty() {
+            Vec::new()
+        } else {
+            scene::place_objects(world, situation, tool, Sizing::Shrunk)
+        };
         for &a in &self.arm_links {
             let hand = self.links[a].is_hand;
-            let hit = |(o, p): &&(usize, scene::Placed<'_>)| self.link_hits(a, &p.pose, p.solid.shape.as_ref(), &p.aabb).then(|| (*o, p.solid.part.clone()));
+            let hit = |(o, p): &&(usize, scene::Placed<'_>)| {
+                self.link_hits(a, &p.pose, p.solid.shape.as_ref(), &p.aabb).then(|| (*o, p.solid.part.clone()))
+            };
             let found = if hand {
                 let grazes = |o: &usize| situation.hand_grazes.contains(o);
-                placed.iter().filter(|(o, _)| !situation.hand_may_touch.contains(o) && !grazes(o)).find_map(|x| hit(&x))
-                    .or_else(|| grazed.iter().filter(|(o, _)| grazes(o) && !situation.hand_may_touch.contains(o)).find_map(|x| hit(&x)))
+                placed
+                    .iter()
+                    .filter(|(o, _)| !situation.hand_may_touch.contains(o) && !grazes(o))
+                    .find_map(|x| hit(&x))
+                    .or_else(|| {
+                        grazed
+                            .iter()
+                            .filter(|(o, _)| grazes(o) && !situation.hand_may_touch.contains(o))
+                            .find_map(|x| hit(&x))
+                    })
             } else {
                 placed.iter().find_map(|x| hit(&x))
             };
             if let Some((o, part)) = found {
-                return Some(Contact { link: self.links[a].name.clone(), other: format!("object {} ({part})", world.objects[o].name), self_collision: false });
+                return Some(Contact {
+                    link: self.links[a].name.clone(),
+                    other: format!("object {} ({part})", world.objects[o].name),
+                    self_collision: false,
+                });
             }
         }
         if let Some(held_object) = world.held.as_ref().filter(|_| situation.holding) {
@@ -449,15 +540,28 @@ impl CollisionModel {
                 if let Some(columns) = &world.columns {
                     for i in scene::cells_under(columns, &h.aabb, 0.0, 0.0) {
                         let (cuboid, pose) = scene::column_solid(columns, i, 0.0, 0.0);
-                        if intersection_test(&h.pose, h.solid.shape.as_ref(), &pose, &cuboid).is_ok_and(|r| r.intersecting) {
+                        if intersection_test(&h.pose, h.solid.shape.as_ref(), &pose, &cuboid)
+                            .is_ok_and(|r| r.intersecting)
+                        {
                             let c = columns.frame.cell_at(i);
-                            return Some(Contact { link: format!("held {name}"), other: format!("grid cell ({}, {}) to {:.2} m", c.col, c.row, columns.top[i]), self_collision: false });
+                            return Some(Contact {
+                                link: format!("held {name}"),
+                                other: format!("grid cell ({}, {}) to {:.2} m", c.col, c.row, columns.top[i]),
+                                self_collision: false,
+                            });
                         }
                     }
                 }
                 for (o, p) in &exact {
-                    if h.aabb.intersects(&p.aabb) && intersection_test(&h.pose, h.solid.shape.as_ref(), &p.pose, p.solid.shape.as_ref()).is_ok_and(|r| r.intersecting) {
-                        return Some(Contact { link: format!("held {name}"), other: format!("object {} ({})", world.objects[*o].name, p.solid.part), self_collision: false });
+                    if h.aabb.intersects(&p.aabb)
+                        && intersection_test(&h.pose, h.solid.shape.as_ref(), &p.pose, p.solid.shape.as_ref())
+                            .is_ok_and(|r| r.intersecting)
+                    {
+                        return Some(Contact {
+                            link: format!("held {name}"),
+                            other: format!("object {} ({})", world.objects[*o].name, p.solid.part),
+                            self_collision: false,
+                        });
                     }
                 }
             }
@@ -465,7 +569,11 @@ impl CollisionModel {
         if self_collision {
             for &(a, b) in &self.pairs {
                 if self.pair_intersects(a, b) {
-                    return Some(Contact { link: self.links[a].name.clone(), other: self.links[b].name.clone(), self_collision: true });
+                    return Some(Contact {
+                        link: self.links[a].name.clone(),
+                        other: self.links[b].name.clone(),
+                        self_collision: true,
+                    });
                 }
             }
         }

@@ -6,7 +6,6 @@
 //! The target is the *tool* frame: the URDF grasp frame rotated by `tip_from_tool` so that the
 //! tool z axis is the approach axis (the task's grasp convention: z from the hand into the part).
 
-
 use nalgebra::{Isometry3, Matrix6, Matrix6xX, UnitQuaternion, Vector3, Vector6};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
@@ -81,7 +80,9 @@ pub struct IkSolution {
 pub enum IkError {
     #[error("target out of reach: {distance_m:.3} m from the shoulder axis, reach bound {reach_m:.3} m")]
     OutOfReach { distance_m: f64, reach_m: f64 },
-    #[error("best attempt stalled against the limits of {joints:?} ({position_error_m:.4} m, {rotation_error_rad:.4} rad left after {attempts} attempts)")]
+    #[error(
+        "best attempt stalled against the limits of {joints:?} ({position_error_m:.4} m, {rotation_error_rad:.4} rad left after {attempts} attempts)"
+    )]
     JointLimits { joints: Vec<String>, position_error_m: f64, rotation_error_rad: f64, attempts: u32 },
     #[error("no convergence: best {position_error_m:.4} m, {rotation_error_rad:.4} rad after {attempts} attempts")]
     NoConvergence { position_error_m: f64, rotation_error_rad: f64, attempts: u32 },
@@ -190,12 +191,20 @@ impl IkSolver {
             attempts += 1;
             let (done, eval, pinned) = self.attempt(target, &mut q, &mut iterations, start, budget);
             if done {
-                return Ok(IkSolution { q, position_error_m: eval.pos, rotation_error_rad: eval.rot, attempts, iterations });
+                return Ok(IkSolution {
+                    q,
+                    position_error_m: eval.pos,
+                    rotation_error_rad: eval.rot,
+                    attempts,
+                    iterations,
+                });
             }
             if best.as_ref().is_none_or(|b| eval.cost < b.0) {
                 best = Some((eval.cost, eval.pos, eval.rot, pinned));
             }
-            if (budget != u64::MAX && thread_cpu_us().saturating_sub(start) >= budget) || attempts >= self.config.max_attempts {
+            if (budget != u64::MAX && thread_cpu_us().saturating_sub(start) >= budget)
+                || attempts >= self.config.max_attempts
+            {
                 return Err(failure(best.expect("one attempt ran"), attempts));
             }
             q = self.random_q();
@@ -207,7 +216,14 @@ impl IkSolver {
     /// (radians, metres for the torso; clamped to the limits), no global restarts. A solution
     /// is accepted only if no joint is more than `max_step` from `seed`; among accepted ones the
     /// first is returned (attempts are in a fixed order from the solver's seeded generator).
-    pub fn solve_near(&mut self, target: &IkTarget, seed: &[f64], restarts: u32, spread: f64, max_step: f64) -> Result<IkSolution, IkError> {
+    pub fn solve_near(
+        &mut self,
+        target: &IkTarget,
+        seed: &[f64],
+        restarts: u32,
+        spread: f64,
+        max_step: f64,
+    ) -> Result<IkSolution, IkError> {
         let clamped = self.checked_seed(target, seed)?;
         let mut iterations = 0u32;
         let mut best: Option<(f64, f64, f64, Vec<String>)> = None;
@@ -222,7 +238,13 @@ impl IkSolver {
             let (done, eval, pinned) = self.attempt(target, &mut q, &mut iterations, 0, u64::MAX);
             let jump = q.iter().zip(&clamped).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
             if done && jump <= max_step {
-                return Ok(IkSolution { q, position_error_m: eval.pos, rotation_error_rad: eval.rot, attempts: attempt + 1, iterations });
+                return Ok(IkSolution {
+                    q,
+                    position_error_m: eval.pos,
+                    rotation_error_rad: eval.rot,
+                    attempts: attempt + 1,
+                    iterations,
+                });
             }
             if best.as_ref().is_none_or(|b| eval.cost < b.0) {
                 best = Some((eval.cost, eval.pos, eval.rot, if done { Vec::new() } else { pinned }));
@@ -261,7 +283,14 @@ impl IkSolver {
     /// One damped-least-squares descent from `q`.
     #[allow(clippy::needless_range_loop)] // joint k indexes q, limits, the Jacobian and the active set together Returns (converged, last evaluation, joints
     /// pinned at a limit by the last step).
-    fn attempt(&mut self, target: &IkTarget, q: &mut [f64], iterations: &mut u32, start: u64, budget: u64) -> (bool, Eval, Vec<String>) {
+    fn attempt(
+        &mut self,
+        target: &IkTarget,
+        q: &mut [f64],
+        iterations: &mut u32,
+        start: u64,
+        budget: u64,
+    ) -> (bool, Eval, Vec<String>) {
         let n = q.len();
         let w = self.config.rotation_weight_m_per_rad;
         let (tol_p, tol_r) = (self.config.position_tolerance_m, self.config.rotation_tolerance_rad);

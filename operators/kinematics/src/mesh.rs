@@ -150,10 +150,15 @@ fn attr<'a>(tag: &'a str, name: &str) -> Option<&'a str> {
 /// The numbers of `<float_array>` of `<source id="id">`.
 fn dae_source(s: &str, id: &str) -> Result<Vec<f64>, String> {
     let source_at = s.find(&format!("<source id=\"{id}\"")).ok_or_else(|| format!("source `{id}` not found"))?;
-    let fa = s[source_at..].find("<float_array").ok_or_else(|| format!("source `{id}` has no float_array"))? + source_at;
+    let fa =
+        s[source_at..].find("<float_array").ok_or_else(|| format!("source `{id}` has no float_array"))? + source_at;
     let open_end = s[fa..].find('>').ok_or("unterminated float_array")? + fa + 1;
     let close = s[open_end..].find("</float_array>").ok_or("unterminated float_array")? + open_end;
-    s[open_end..close].split_whitespace().map(str::parse::<f64>).collect::<Result<_, _>>().map_err(|e| format!("bad number in `{id}`: {e}"))
+    s[open_end..close]
+        .split_whitespace()
+        .map(str::parse::<f64>)
+        .collect::<Result<_, _>>()
+        .map_err(|e| format!("bad number in `{id}`: {e}"))
 }
 
 /// Vertices referenced by the triangles / polylists (several primitives may share one
@@ -184,7 +189,8 @@ fn dae_faces(s: &str) -> Result<Vec<Vec<[f64; 3]>>, String> {
             while let Some(i) = cur.find("<input") {
                 let tag_end = cur[i..].find('>').ok_or("unterminated <input>")? + i;
                 let tag = &cur[i..tag_end];
-                let offset: usize = attr(tag, "offset").unwrap_or("0").parse().map_err(|e| format!("bad input offset: {e}"))?;
+                let offset: usize =
+                    attr(tag, "offset").unwrap_or("0").parse().map_err(|e| format!("bad input offset: {e}"))?;
                 stride = stride.max(offset + 1);
                 if attr(tag, "semantic") == Some("VERTEX") {
                     let src = attr(tag, "source").ok_or("VERTEX input without source")?.trim_start_matches('#');
@@ -194,16 +200,24 @@ fn dae_faces(s: &str) -> Result<Vec<Vec<[f64; 3]>>, String> {
             }
             let (voff, vid) = vertex.ok_or_else(|| format!("{prim}> without a VERTEX input"))?;
             // <vertices id="vid"><input semantic="POSITION" source="#pos"/></vertices>
-            let vat = s.find(&format!("<vertices id=\"{vid}\"")).ok_or_else(|| format!("vertices `{vid}` not found"))?;
+            let vat =
+                s.find(&format!("<vertices id=\"{vid}\"")).ok_or_else(|| format!("vertices `{vid}` not found"))?;
             let vend = s[vat..].find("</vertices>").ok_or("unterminated <vertices>")? + vat;
-            let pos_in = s[vat..vend].find("semantic=\"POSITION\"").ok_or_else(|| format!("vertices `{vid}` has no POSITION"))? + vat;
+            let pos_in = s[vat..vend]
+                .find("semantic=\"POSITION\"")
+                .ok_or_else(|| format!("vertices `{vid}` has no POSITION"))?
+                + vat;
             let tag_start = s[..pos_in].rfind('<').unwrap_or(vat);
             let tag_end = s[pos_in..].find('>').ok_or("unterminated <input>")? + pos_in;
             let pid = attr(&s[tag_start..tag_end], "source").ok_or("POSITION without source")?.trim_start_matches('#');
             let pos = dae_source(s, pid)?;
             let p_at = body.find("<p>").ok_or_else(|| format!("{prim}> without <p>"))? + 3;
             let p_end = body[p_at..].find("</p>").ok_or("unterminated <p>")? + p_at;
-            let idx: Vec<usize> = body[p_at..p_end].split_whitespace().map(str::parse::<usize>).collect::<Result<_, _>>().map_err(|e| format!("bad index: {e}"))?;
+            let idx: Vec<usize> = body[p_at..p_end]
+                .split_whitespace()
+                .map(str::parse::<usize>)
+                .collect::<Result<_, _>>()
+                .map_err(|e| format!("bad index: {e}"))?;
             let mut vertices = Vec::new();
             for k in (voff..idx.len()).step_by(stride.max(1)) {
                 let v = idx[k];
@@ -216,7 +230,11 @@ fn dae_faces(s: &str) -> Result<Vec<Vec<[f64; 3]>>, String> {
                 vec![3; vertices.len().div_ceil(3)]
             } else if let Some(vc) = body.find("<vcount>") {
                 let vc_end = body[vc..].find("</vcount>").ok_or("unterminated <vcount>")? + vc;
-                body[vc + 8..vc_end].split_whitespace().map(str::parse::<usize>).collect::<Result<_, _>>().map_err(|e| format!("bad vcount: {e}"))?
+                body[vc + 8..vc_end]
+                    .split_whitespace()
+                    .map(str::parse::<usize>)
+                    .collect::<Result<_, _>>()
+                    .map_err(|e| format!("bad vcount: {e}"))?
             } else {
                 vec![vertices.len()]
             };

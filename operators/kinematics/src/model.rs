@@ -30,8 +30,7 @@ pub const TIAGO_LEFT_CHAIN: [&str; 8] = [
 pub const TIAGO_LEFT_TIP: &str = "hand_left_grasping_frame";
 
 /// Where the URDF lives inside the venv of the repository (example-robot-data 6.0.0, cmeel).
-const URDF_IN_VENV: &str =
-    "cmeel.prefix/share/example-robot-data/robots/tiago_description/robots/tiago_dual.urdf";
+const URDF_IN_VENV: &str = "cmeel.prefix/share/example-robot-data/robots/tiago_description/robots/tiago_dual.urdf";
 
 /// Finds `tiago_dual.urdf`: `explicit` if given, else `$TIAGO_URDF`, else
 /// `<repo>/.venv/lib/python3*/site-packages/<URDF_IN_VENV>` with `repo` given or found from
@@ -150,8 +149,12 @@ fn kind_name(k: &urdf_rs::JointType) -> &'static str {
 
 fn joint_motion(kind: JointKind, axis: &Unit<Vector3<f64>>, q: f64) -> Isometry3<f64> {
     match kind {
-        JointKind::Revolute => Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(axis, q)),
-        JointKind::Prismatic => Isometry3::from_parts(Translation3::from(axis.into_inner() * q), UnitQuaternion::identity()),
+        JointKind::Revolute => {
+            Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(axis, q))
+        }
+        JointKind::Prismatic => {
+            Isometry3::from_parts(Translation3::from(axis.into_inner() * q), UnitQuaternion::identity())
+        }
     }
 }
 
@@ -196,9 +199,13 @@ impl RobotModel {
                 }
             }
         }
-        let roots: Vec<&str> = urdf.links.iter().map(|l| l.name.as_str()).filter(|n| !parent_joint.contains_key(n)).collect();
+        let roots: Vec<&str> =
+            urdf.links.iter().map(|l| l.name.as_str()).filter(|n| !parent_joint.contains_key(n)).collect();
         if roots.len() != 1 {
-            return Err(ModelError::UrdfMalformed { path: path.to_path_buf(), reason: format!("expected one root link, found {roots:?}") });
+            return Err(ModelError::UrdfMalformed {
+                path: path.to_path_buf(),
+                reason: format!("expected one root link, found {roots:?}"),
+            });
         }
         let root_link = roots[0].to_string();
 
@@ -210,15 +217,23 @@ impl RobotModel {
             let kind = match j.joint_type {
                 urdf_rs::JointType::Revolute => JointKind::Revolute,
                 urdf_rs::JointType::Prismatic => JointKind::Prismatic,
-                ref other => return Err(ModelError::UnsupportedJoint { joint: j.name.clone(), kind: kind_name(other).into() }),
+                ref other => {
+                    return Err(ModelError::UnsupportedJoint { joint: j.name.clone(), kind: kind_name(other).into() });
+                }
             };
             let a = Vector3::new(j.axis.xyz[0], j.axis.xyz[1], j.axis.xyz[2]);
             if !(a.norm() > 1e-9 && a.iter().all(|v| v.is_finite())) {
-                return Err(ModelError::BadJoint { joint: j.name.clone(), reason: format!("axis {a:?} is not a direction") });
+                return Err(ModelError::BadJoint {
+                    joint: j.name.clone(),
+                    reason: format!("axis {a:?} is not a direction"),
+                });
             }
             let (lower, upper) = (j.limit.lower, j.limit.upper);
             if !(lower.is_finite() && upper.is_finite() && lower < upper) {
-                return Err(ModelError::BadJoint { joint: j.name.clone(), reason: format!("limits [{lower}, {upper}] are not a finite interval") });
+                return Err(ModelError::BadJoint {
+                    joint: j.name.clone(),
+                    reason: format!("limits [{lower}, {upper}] are not a finite interval"),
+                });
             }
             joints[k] = Some(ChainJoint {
                 name: j.name.clone(),
@@ -280,7 +295,10 @@ impl RobotModel {
         while let Some(&ji) = parent_joint.get(cur) {
             let j = &urdf.joints[ji];
             if !matches!(j.joint_type, urdf_rs::JointType::Fixed) && !chain_index.contains_key(j.name.as_str()) {
-                return Err(ModelError::NotSerial(format!("movable joint `{}` lies between the root and the tip `{tip_link}` but is not in the chain", j.name)));
+                return Err(ModelError::NotSerial(format!(
+                    "movable joint `{}` lies between the root and the tip `{tip_link}` but is not in the chain",
+                    j.name
+                )));
             }
             cur = j.parent.link.as_str();
         }
@@ -299,7 +317,15 @@ impl RobotModel {
                 PlacedLink { name: n.clone(), anchor, anchor_from_link, parent }
             })
             .collect();
-        Ok(RobotModel { urdf_path: path.to_path_buf(), root_link, joints, tip_link: tip_link.to_string(), last_from_tip, links, urdf })
+        Ok(RobotModel {
+            urdf_path: path.to_path_buf(),
+            root_link,
+            joints,
+            tip_link: tip_link.to_string(),
+            last_from_tip,
+            links,
+            urdf,
+        })
     }
 
     /// Loads the default TIAGo++ model (torso + left arm to the grasping frame).

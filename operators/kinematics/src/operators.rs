@@ -11,7 +11,9 @@ use std::collections::VecDeque;
 use dataflow_api::messages::kinematics::{ReachabilityQuery, ReachabilityResult, ValidationRequest, ValidationResult};
 use dataflow_api::messages::sensor::OccupancyGrid;
 use dataflow_api::operator::{ConfigError, parse_config};
-use dataflow_api::{Context, Flow, Message, Operator, OperatorDescriptor, OperatorError, PortSpec, Ports, Received, Registry};
+use dataflow_api::{
+    Context, Flow, Message, Operator, OperatorDescriptor, OperatorError, PortSpec, Ports, Received, Registry,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::reachability::Reachability;
@@ -36,7 +38,10 @@ pub fn register(registry: &mut Registry) {
 fn validator_ports(config: &serde_json::Value) -> Result<Ports, ConfigError> {
     let _: ValidatorConfig = parse_config(config)?;
     Ok(Ports {
-        inputs: vec![PortSpec::new("request", &<ValidationRequest as Message>::KIND), PortSpec::new("occupancy", &<OccupancyGrid as Message>::KIND)],
+        inputs: vec![
+            PortSpec::new("request", &<ValidationRequest as Message>::KIND),
+            PortSpec::new("occupancy", &<OccupancyGrid as Message>::KIND),
+        ],
         outputs: vec![PortSpec::new("result", &<ValidationResult as Message>::KIND)],
     })
 }
@@ -82,7 +87,10 @@ impl Operator for IkValidatorOp {
 
     fn on_upstream_closed(&mut self, _ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         if !self.pending.is_empty() {
-            return Err(OperatorError::failed(format!("{} validation request(s) never answered: no occupancy grid arrived before the inputs ended", self.pending.len())));
+            return Err(OperatorError::failed(format!(
+                "{} validation request(s) never answered: no occupancy grid arrived before the inputs ended",
+                self.pending.len()
+            )));
         }
         Ok(Flow::Finish)
     }
@@ -122,7 +130,12 @@ fn reachability_ports(config: &serde_json::Value) -> Result<Ports, ConfigError> 
 fn build_reachability(config: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
     let c: ReachabilityConfig = parse_config(config)?;
     let validator = Validator::new(c.model).map_err(|e| ConfigError(e.to_string()))?;
-    Ok(Box::new(IkReachabilityOp { core: Reachability::new(validator), use_occupancy: c.use_occupancy, grid: None, pending: VecDeque::new() }))
+    Ok(Box::new(IkReachabilityOp {
+        core: Reachability::new(validator),
+        use_occupancy: c.use_occupancy,
+        grid: None,
+        pending: VecDeque::new(),
+    }))
 }
 
 /// The `ik-reachability` operator.
@@ -153,7 +166,10 @@ impl Operator for IkReachabilityOp {
             return Ok(Flow::Continue);
         }
         while let Some(q) = self.pending.pop_front() {
-            let r = self.core.query(&q, self.grid.as_ref()).map_err(|e| OperatorError::failed(format!("query {}: {e}", q.query_id)))?;
+            let r = self
+                .core
+                .query(&q, self.grid.as_ref())
+                .map_err(|e| OperatorError::failed(format!("query {}: {e}", q.query_id)))?;
             ctx.send("result", &r)?;
         }
         Ok(Flow::Continue)
@@ -161,7 +177,10 @@ impl Operator for IkReachabilityOp {
 
     fn on_upstream_closed(&mut self, _ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         if !self.pending.is_empty() {
-            return Err(OperatorError::failed(format!("{} reachability queries never answered: no occupancy grid arrived", self.pending.len())));
+            return Err(OperatorError::failed(format!(
+                "{} reachability queries never answered: no occupancy grid arrived",
+                self.pending.len()
+            )));
         }
         Ok(Flow::Finish)
     }

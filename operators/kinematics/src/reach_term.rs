@@ -110,13 +110,18 @@ impl ReachTermConfig {
             ("quantum_m", positive(self.quantum_m)),
             ("quantum_rad", positive(self.quantum_rad)),
             ("release_height_m", self.release_height_m.is_finite()),
-            ("contact_tolerance_m", self.contact_tolerance_m.is_finite() && (0.0..0.1).contains(&self.contact_tolerance_m)),
+            (
+                "contact_tolerance_m",
+                self.contact_tolerance_m.is_finite() && (0.0..0.1).contains(&self.contact_tolerance_m),
+            ),
             ("ik.max_attempts", self.ik.max_attempts >= 1),
             ("ik.time_budget_us", self.ik.time_budget_us.is_none()),
             ("transit_step_rad", self.transit_step_rad.is_none_or(|s| positive(s) && s <= 1.0)),
         ];
         if let Some((name, _)) = checks.iter().find(|(_, ok)| !ok) {
-            return Err(ReachError::Config(format!("{name} is out of range (see the field's documentation; no time budget: scores must not depend on the machine)")));
+            return Err(ReachError::Config(format!(
+                "{name} is out of range (see the field's documentation; no time budget: scores must not depend on the machine)"
+            )));
         }
         self.scene.check().map_err(ReachError::Config)
     }
@@ -129,7 +134,9 @@ pub enum ReachError {
     Config(String),
     #[error("reachability term: the robot model: {0}")]
     Model(String),
-    #[error("reachability term: the obstacle map has no heights layer (wire `local_map/obstacles`, the map with the perceived heights, not the plain occupancy grid)")]
+    #[error(
+        "reachability term: the obstacle map has no heights layer (wire `local_map/obstacles`, the map with the perceived heights, not the plain occupancy grid)"
+    )]
     ObstaclesWithoutHeights,
     #[error("reachability term: the obstacle map is unusable: {0}")]
     BadObstacles(String),
@@ -211,11 +218,11 @@ pub struct ReachStats {
     pub cached: usize,
 }
 
-
 impl ReachTerm {
     /// Loads the URDF and builds the models.
     pub fn new(config: ReachTermConfig) -> Result<ReachTerm, ReachError> {
-        let path = find_tiago_urdf(config.urdf_path.as_deref(), config.repo_root.as_deref()).map_err(|e| ReachError::Model(e.to_string()))?;
+        let path = find_tiago_urdf(config.urdf_path.as_deref(), config.repo_root.as_deref())
+            .map_err(|e| ReachError::Model(e.to_string()))?;
         let model = RobotModel::tiago_left(&path).map_err(|e| ReachError::Model(e.to_string()))?;
         Self::from_model(model, config)
     }
@@ -226,11 +233,15 @@ impl ReachTerm {
             0 => std::thread::available_parallelism().map_or(1, |n| n.get()).min(8),
             n => n,
         };
-        let collision = CollisionModel::build(&model, &CollisionConfig::default()).map_err(|e| ReachError::Model(e.to_string()))?;
+        let collision =
+            CollisionModel::build(&model, &CollisionConfig::default()).map_err(|e| ReachError::Model(e.to_string()))?;
         let mid_range = model.joints.iter().map(|j| 0.5 * (j.lower + j.upper)).collect();
         let limits = model.joints.iter().map(|j| (j.lower, j.upper)).collect();
         let workers = (0..threads)
-            .map(|_| Worker { solver: IkSolver::new(model.clone(), default_tip_from_tool(), config.ik.clone(), 0), collision: collision.clone() })
+            .map(|_| Worker {
+                solver: IkSolver::new(model.clone(), default_tip_from_tool(), config.ik.clone(), 0),
+                collision: collision.clone(),
+            })
             .collect();
         Ok(ReachTerm { config, workers, mid_range, limits, step: None, evaluated: 0 })
     }
@@ -254,18 +265,35 @@ impl ReachTerm {
         self.evaluated = 0;
         let heights = step.obstacles.heights.as_ref().ok_or(ReachError::ObstaclesWithoutHeights)?;
         if heights.len() != step.obstacles.cells.len() || step.obstacles.cells.is_empty() {
-            return Err(ReachError::BadObstacles(format!("{} cells and {} heights for {}x{}", step.obstacles.cells.len(), heights.len(), step.obstacles.width, step.obstacles.height)));
+            return Err(ReachError::BadObstacles(format!(
+                "{} cells and {} heights for {}x{}",
+                step.obstacles.cells.len(),
+                heights.len(),
+                step.obstacles.width,
+                step.obstacles.height
+            )));
         }
         if !step.yaw_axis.iter().all(|v| v.is_finite()) {
-            return Err(ReachError::NonFinite { what: "the step's object position p_t", value: step.yaw_axis.to_vec() });
+            return Err(ReachError::NonFinite {
+                what: "the step's object position p_t",
+                value: step.yaw_axis.to_vec(),
+            });
         }
         let goal = if step.grasps.is_empty() {
             if !step.target_point.iter().all(|v| v.is_finite()) {
-                return Err(ReachError::NonFinite { what: "the affordance point g (a step without grasps is scored above it)", value: step.target_point.to_vec() });
+                return Err(ReachError::NonFinite {
+                    what: "the affordance point g (a step without grasps is scored above it)",
+                    value: step.target_point.to_vec(),
+                });
             }
             Goal::Release(Vector3::from(step.target_point) + Vector3::new(0.0, 0.0, self.config.release_height_m))
         } else {
-            let grasps = step.grasps.iter().enumerate().map(|(index, g)| pose3_to_iso(g).map_err(|detail| ReachError::BadGrasp { index, detail })).collect::<Result<Vec<_>, _>>()?;
+            let grasps = step
+                .grasps
+                .iter()
+                .enumerate()
+                .map(|(index, g)| pose3_to_iso(g).map_err(|detail| ReachError::BadGrasp { index, detail }))
+                .collect::<Result<Vec<_>, _>>()?;
             Goal::Grasps(grasps)
         };
         let turns = if step.free_yaw && matches!(goal, Goal::Grasps(_)) {
@@ -276,12 +304,32 @@ impl ReachTerm {
         // The cells around every target the hand may go for are the grasped part's own (the map
         // knows no object models): cleared to the floor, as the reachability query does.
         let targets: Vec<Isometry3<f64>> = match &goal {
-            Goal::Grasps(g) => turns.iter().flat_map(|&t| g.iter().map(move |w| turn_about(step.yaw_axis, t) * w)).collect(),
+            Goal::Grasps(g) => {
+                turns.iter().flat_map(|&t| g.iter().map(move |w| turn_about(step.yaw_axis, t) * w)).collect()
+            }
             Goal::Release(p) => vec![Isometry3::translation(p.x, p.y, p.z)],
         };
         let judge = JudgeSettings { contact_tolerance_m: self.config.contact_tolerance_m, joint_step: 0.03 };
-        let world = World::build(Some(step.obstacles), &[], &judge, None, "", &Isometry3::identity(), &targets, &self.config.scene).map_err(ReachError::BadObstacles)?;
-        self.step = Some(StepState { world, goal, free_axis_rotation: step.free_axis_rotation, turns, yaw_axis: step.yaw_axis, seed: step.seed, cache: HashMap::new() });
+        let world = World::build(
+            Some(step.obstacles),
+            &[],
+            &judge,
+            None,
+            "",
+            &Isometry3::identity(),
+            &targets,
+            &self.config.scene,
+        )
+        .map_err(ReachError::BadObstacles)?;
+        self.step = Some(StepState {
+            world,
+            goal,
+            free_axis_rotation: step.free_axis_rotation,
+            turns,
+            yaw_axis: step.yaw_axis,
+            seed: step.seed,
+            cache: HashMap::new(),
+        });
         Ok(())
     }
 
@@ -294,7 +342,9 @@ impl ReachTerm {
     /// Scores `bases` (each with the yaw the placement would take there), in [0, 1], in order.
     /// Bases not in the cache are scored in parallel.
     pub fn scores(&mut self, bases: &[Pose2]) -> Result<Vec<f64>, ReachError> {
-        if let Some((index, pose)) = bases.iter().enumerate().find(|(_, p)| !(p.x.is_finite() && p.y.is_finite() && p.yaw.is_finite())) {
+        if let Some((index, pose)) =
+            bases.iter().enumerate().find(|(_, p)| !(p.x.is_finite() && p.y.is_finite() && p.yaw.is_finite()))
+        {
             return Err(ReachError::NonFiniteBase { index, pose: *pose });
         }
         let keys: Vec<[i64; 3]> = bases.iter().map(|p| self.key(p)).collect();
@@ -310,7 +360,11 @@ impl ReachTerm {
                     .workers
                     .iter_mut()
                     .zip(missing.chunks(chunk))
-                    .map(|(worker, keys)| s.spawn(move || keys.iter().map(|k| score_one(worker, config, step, mid, limits, k)).collect::<Vec<f64>>()))
+                    .map(|(worker, keys)| {
+                        s.spawn(move || {
+                            keys.iter().map(|k| score_one(worker, config, step, mid, limits, k)).collect::<Vec<f64>>()
+                        })
+                    })
                     .collect();
                 handles.into_iter().map(|h| h.join().expect("a scoring thread panicked")).collect()
             });
@@ -335,13 +389,28 @@ fn turn_about(axis: [f64; 2], yaw: f64) -> Isometry3<f64> {
 /// The smallest distance of `q` to a joint limit, normalised by the joint's range, scaled from
 /// [0, 0.5] to [0, 1] (1: every joint mid-range).
 pub fn limit_margin(q: &[f64], limits: &[(f64, f64)]) -> f64 {
-    let m = limits.iter().zip(q).map(|(&(lo, hi), &v)| ((v - lo).min(hi - v) / (hi - lo)).max(0.0)).fold(f64::INFINITY, f64::min);
+    let m = limits
+        .iter()
+        .zip(q)
+        .map(|(&(lo, hi), &v)| ((v - lo).min(hi - v) / (hi - lo)).max(0.0))
+        .fold(f64::INFINITY, f64::min);
     (2.0 * m).clamp(0.0, 1.0)
 }
 
 /// The score of one quantised base (see the module docs).
-fn score_one(worker: &mut Worker, config: &ReachTermConfig, step: &StepState, mid: &[f64], limits: &[(f64, f64)], key: &[i64; 3]) -> f64 {
-    let base = Pose2 { x: key[0] as f64 * config.quantum_m, y: key[1] as f64 * config.quantum_m, yaw: key[2] as f64 * config.quantum_rad };
+fn score_one(
+    worker: &mut Worker,
+    config: &ReachTermConfig,
+    step: &StepState,
+    mid: &[f64],
+    limits: &[(f64, f64)],
+    key: &[i64; 3],
+) -> f64 {
+    let base = Pose2 {
+        x: key[0] as f64 * config.quantum_m,
+        y: key[1] as f64 * config.quantum_m,
+        yaw: key[2] as f64 * config.quantum_rad,
+    };
     let Ok(world_from_base) = pose2_to_iso(&base) else { return 0.0 };
     let base_from_world = world_from_base.inverse();
     worker.solver.reseed(mix_seed(step.seed, &format!("reach-term/{}/{}/{}", key[0], key[1], key[2])));
@@ -354,7 +423,11 @@ fn score_one(worker: &mut Worker, config: &ReachTermConfig, step: &StepState, mi
         let target = IkTarget { base_from_tool: base_from_world * world_from_tool, free_axis_rotation };
         let sol = worker.solver.solve(&target, mid).ok()?;
         let tool = world_from_base * worker.solver.fk_tool(&sol.q);
-        if worker.collision.check_world(&worker.solver.model, &sol.q, &world_from_base, &tool, &step.world, &situation, true).is_some() {
+        if worker
+            .collision
+            .check_world(&worker.solver.model, &sol.q, &world_from_base, &tool, &step.world, &situation, true)
+            .is_some()
+        {
             return None;
         }
         if let Some(max_step) = transit {
@@ -362,7 +435,11 @@ fn score_one(worker: &mut Worker, config: &ReachTermConfig, step: &StepState, mi
             let steps = judge_steps(&HOME, &sol.q, max_step);
             for q in &steps[..steps.len() - 1] {
                 let tool = world_from_base * worker.solver.fk_tool(q);
-                if worker.collision.check_world(&worker.solver.model, q, &world_from_base, &tool, &step.world, &situation, true).is_some() {
+                if worker
+                    .collision
+                    .check_world(&worker.solver.model, q, &world_from_base, &tool, &step.world, &situation, true)
+                    .is_some()
+                {
                     return None;
                 }
             }
@@ -380,7 +457,8 @@ fn score_one(worker: &mut Worker, config: &ReachTermConfig, step: &StepState, mi
             let z = Vector3::new(dx, dy, 0.0).normalize();
             let x = Vector3::z();
             let r = Rotation3::from_basis_unchecked(&[x, z.cross(&x), z]);
-            let world_from_tool = Isometry3::from_parts(Translation3::from(*p), UnitQuaternion::from_rotation_matrix(&r));
+            let world_from_tool =
+                Isometry3::from_parts(Translation3::from(*p), UnitQuaternion::from_rotation_matrix(&r));
             solve(&world_from_tool, true).unwrap_or(0.0)
         }
         Goal::Grasps(grasps) => {
@@ -422,6 +500,8 @@ mod tests {
         let p = t * nalgebra::Point3::new(1.0, 2.0, 0.5);
         assert!((p - nalgebra::Point3::new(1.0, 2.0, 0.5)).norm() < 1e-12);
         let q = t * nalgebra::Point3::new(2.0, 2.0, 0.0);
-        assert!(((q.x - 1.0).hypot(q.y - 2.0) - 1.0).abs() < 1e-12 && ((q.y - 2.0).atan2(q.x - 1.0) - 0.7).abs() < 1e-12);
+        assert!(
+            ((q.x - 1.0).hypot(q.y - 2.0) - 1.0).abs() < 1e-12 && ((q.y - 2.0).atan2(q.x - 1.0) - 0.7).abs() < 1e-12
+        );
     }
 }

@@ -9,7 +9,9 @@
 
 use std::collections::HashMap;
 
-use dataflow_api::messages::kinematics::{ReachabilityCell, ReachabilityQuery, ReachabilityResult, ValidationFailureKind};
+use dataflow_api::messages::kinematics::{
+    ReachabilityCell, ReachabilityQuery, ReachabilityResult, ValidationFailureKind,
+};
 use dataflow_api::messages::sensor::{OccupancyGrid, Pose2};
 
 use dataflow_api::messages::sim::JudgeSettings;
@@ -47,7 +49,11 @@ impl Reachability {
 
     /// Answers `q`; `grid` (if any) is part of the cache key only through its identity
     /// as given: the cache is cleared when the caller passes a different grid (see the operator).
-    pub fn query(&mut self, q: &ReachabilityQuery, grid: Option<&OccupancyGrid>) -> Result<ReachabilityResult, QueryError> {
+    pub fn query(
+        &mut self,
+        q: &ReachabilityQuery,
+        grid: Option<&OccupancyGrid>,
+    ) -> Result<ReachabilityResult, QueryError> {
         let mut key_q = q.clone();
         key_q.query_id = 0;
         let key = serde_json::to_string(&key_q).map_err(|e| QueryError::Invalid(e.to_string()))?;
@@ -58,8 +64,16 @@ impl Reachability {
             return Ok(r);
         }
         let world_from_grasp = pose3_to_iso(&q.grasp).map_err(QueryError::Invalid)?;
-        if !(q.step_m.is_finite() && q.step_m > 0.0 && q.half_extent_m.is_finite() && q.half_extent_m >= 0.0 && q.center.iter().all(|v| v.is_finite())) {
-            return Err(QueryError::Invalid(format!("grid centre {:?}, half extent {}, step {} must be finite, step > 0", q.center, q.half_extent_m, q.step_m)));
+        if !(q.step_m.is_finite()
+            && q.step_m > 0.0
+            && q.half_extent_m.is_finite()
+            && q.half_extent_m >= 0.0
+            && q.center.iter().all(|v| v.is_finite()))
+        {
+            return Err(QueryError::Invalid(format!(
+                "grid centre {:?}, half extent {}, step {} must be finite, step > 0",
+                q.center, q.half_extent_m, q.step_m
+            )));
         }
         if q.yaws.iter().any(|y| !y.is_finite()) {
             return Err(QueryError::Invalid(format!("yaws {:?} not finite", q.yaws)));
@@ -74,7 +88,9 @@ impl Reachability {
         // cells: the query knows no object models); the judge's default tolerance.
         let judge = JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 };
         let floor = Isometry3::translation(world_from_grasp.translation.x, world_from_grasp.translation.y, 0.0);
-        let world = World::build(grid, &[], &judge, None, "", &floor, &[world_from_grasp], &self.validator.config.scene).map_err(QueryError::Invalid)?;
+        let world =
+            World::build(grid, &[], &judge, None, "", &floor, &[world_from_grasp], &self.validator.config.scene)
+                .map_err(QueryError::Invalid)?;
         let situation = Situation::default();
         let seed = self.validator.mid_range();
         self.validator.solver.reseed(dataflow_api::operator::mix_seed(self.validator.config.seed, &key));
@@ -89,11 +105,27 @@ impl Reachability {
                 for &yaw in yaws {
                     let base_pose = Pose2 { x, y, yaw };
                     let world_from_base = pose2_to_iso(&base_pose).map_err(QueryError::Invalid)?;
-                    let target = IkTarget { base_from_tool: world_from_base.inverse() * world_from_grasp, free_axis_rotation: q.free_axis_rotation };
+                    let target = IkTarget {
+                        base_from_tool: world_from_base.inverse() * world_from_grasp,
+                        free_axis_rotation: q.free_axis_rotation,
+                    };
                     let reason = match self.validator.solver.solve(&target, &seed) {
                         Ok(sol) => {
                             let tool = world_from_base * self.validator.solver.fk_tool(&sol.q);
-                            if self.validator.collision.check_world(&self.validator.solver.model, &sol.q, &world_from_base, &tool, &world, &situation, true).is_some() {
+                            if self
+                                .validator
+                                .collision
+                                .check_world(
+                                    &self.validator.solver.model,
+                                    &sol.q,
+                                    &world_from_base,
+                                    &tool,
+                                    &world,
+                                    &situation,
+                                    true,
+                                )
+                                .is_some()
+                            {
                                 Some(ValidationFailureKind::Collision)
                             } else {
                                 None

@@ -56,14 +56,23 @@ pub struct SceneSettings {
 
 impl Default for SceneSettings {
     fn default() -> Self {
-        SceneSettings { cell_margin_m: 0.0125, unknown_height_m: 2.5, unknown_is_obstacle: false, target_clearance_radius_m: 0.15 }
+        SceneSettings {
+            cell_margin_m: 0.0125,
+            unknown_height_m: 2.5,
+            unknown_is_obstacle: false,
+            target_clearance_radius_m: 0.15,
+        }
     }
 }
 
 impl SceneSettings {
     pub fn check(&self) -> Result<(), String> {
         let ok = |v: f64| v.is_finite() && v >= 0.0;
-        if !(ok(self.cell_margin_m) && ok(self.unknown_height_m) && self.unknown_height_m > 0.0 && ok(self.target_clearance_radius_m)) {
+        if !(ok(self.cell_margin_m)
+            && ok(self.unknown_height_m)
+            && self.unknown_height_m > 0.0
+            && ok(self.target_clearance_radius_m))
+        {
             return Err(format!(
                 "scene settings: cell_margin_m {}, unknown_height_m {}, target_clearance_radius_m {} must be finite and >= 0 (the height > 0)",
                 self.cell_margin_m, self.unknown_height_m, self.target_clearance_radius_m
@@ -103,7 +112,11 @@ impl Columns {
             if !obstacle {
                 continue;
             }
-            let h = grid.height_at(i).map(f64::from).filter(|h| h.is_finite() && c == CELL_OCCUPIED).unwrap_or(settings.unknown_height_m);
+            let h = grid
+                .height_at(i)
+                .map(f64::from)
+                .filter(|h| h.is_finite() && c == CELL_OCCUPIED)
+                .unwrap_or(settings.unknown_height_m);
             // An occupied cell the bridge measured at the floor still holds something.
             top[i] = h.max(0.01);
         }
@@ -216,16 +229,27 @@ pub struct Solid {
 
 /// The shape of a primitive grown (`grow` > 0) or shrunk (< 0) by `grow` on every side.
 fn solid(part: &PartGeometry, grow: f64) -> Result<(Solid, Isometry3<f64>), String> {
-    let world_from_part = crate::validator::pose3_to_iso(&part.pose).map_err(|e| format!("part `{}`: {e}", part.name))?;
+    let world_from_part =
+        crate::validator::pose3_to_iso(&part.pose).map_err(|e| format!("part `{}`: {e}", part.name))?;
     if !part.size.iter().all(|v| v.is_finite() && *v > 0.0) {
         return Err(format!("part `{}`: size {:?} must be finite and > 0", part.name, part.size));
     }
     let g = |v: f64| ((v + grow) as f32).max(1e-4);
     let (shape, part_from_shape) = match part.shape {
-        PrimitiveShape::Box => (SharedShape::new(Cuboid::new(parry3d::math::Vec3::new(g(part.size[0] / 2.0), g(part.size[1] / 2.0), g(part.size[2] / 2.0)))), Isometry3::identity()),
+        PrimitiveShape::Box => (
+            SharedShape::new(Cuboid::new(parry3d::math::Vec3::new(
+                g(part.size[0] / 2.0),
+                g(part.size[1] / 2.0),
+                g(part.size[2] / 2.0),
+            ))),
+            Isometry3::identity(),
+        ),
         PrimitiveShape::Cylinder => (
             SharedShape::new(Cylinder::new(g(part.size[2] / 2.0), g(part.size[0] / 2.0))),
-            Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2)),
+            Isometry3::from_parts(
+                Translation3::identity(),
+                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2),
+            ),
         ),
     };
     let local_aabb = shape.compute_local_aabb();
@@ -248,7 +272,8 @@ pub struct SolidSet {
 
 impl SolidSet {
     fn of(parts: &[PartGeometry], tolerance: f64) -> Result<SolidSet, String> {
-        let mut set = SolidSet { grown: Vec::new(), exact: Vec::new(), shrunk: Vec::new(), world_from_part: Vec::new() };
+        let mut set =
+            SolidSet { grown: Vec::new(), exact: Vec::new(), shrunk: Vec::new(), world_from_part: Vec::new() };
         for p in parts {
             let (grown, pose) = solid(p, tolerance)?;
             set.grown.push(grown);
@@ -274,12 +299,23 @@ pub struct Door {
 
 impl Door {
     fn of(a: &ArticulationGeometry, tolerance: f64) -> Result<Door, String> {
-        let finite = a.hinge_point.iter().chain(&a.hinge_axis).chain(&a.limits).all(|v| v.is_finite()) && a.angle.is_finite();
+        let finite =
+            a.hinge_point.iter().chain(&a.hinge_axis).chain(&a.limits).all(|v| v.is_finite()) && a.angle.is_finite();
         let axis = Vector3::from(a.hinge_axis);
         if !finite || axis.norm() < 1e-9 || a.limits[0] > a.limits[1] {
-            return Err(format!("articulation `{}`: hinge {:?} axis {:?} limits {:?} angle {} must be finite, the axis non-zero", a.link, a.hinge_point, a.hinge_axis, a.limits, a.angle));
+            return Err(format!(
+                "articulation `{}`: hinge {:?} axis {:?} limits {:?} angle {} must be finite, the axis non-zero",
+                a.link, a.hinge_point, a.hinge_axis, a.limits, a.angle
+            ));
         }
-        Ok(Door { link: a.link.clone(), hinge_point: Vector3::from(a.hinge_point), axis: Unit::new_normalize(axis), limits: a.limits, angle0: a.angle, parts: SolidSet::of(&a.parts, tolerance)? })
+        Ok(Door {
+            link: a.link.clone(),
+            hinge_point: Vector3::from(a.hinge_point),
+            axis: Unit::new_normalize(axis),
+            limits: a.limits,
+            angle0: a.angle,
+            parts: SolidSet::of(&a.parts, tolerance)?,
+        })
     }
 
     /// `world_from_world'`: the door's parts at `angle` from their pose at `angle0`.
@@ -325,7 +361,11 @@ impl HeldSolids {
     pub fn attach(world: &World, index: usize, world_from_tool: &Isometry3<f64>) -> HeldSolids {
         let body = &world.objects[index].body;
         let tool_from_world = world_from_tool.inverse();
-        HeldSolids { object: index, solids: body.shrunk.clone(), tool_from_part: body.world_from_part.iter().map(|w| tool_from_world * w).collect() }
+        HeldSolids {
+            object: index,
+            solids: body.shrunk.clone(),
+            tool_from_part: body.world_from_part.iter().map(|w| tool_from_world * w).collect(),
+        }
     }
 }
 
@@ -373,19 +413,33 @@ impl World {
         if !(tolerance.is_finite() && (0.0..0.1).contains(&tolerance)) {
             return Err(format!("judge contact tolerance {tolerance} m must be finite, in [0, 0.1)"));
         }
-        let mut world = World { columns: grid.map(|g| Columns::from_grid(g, settings)).transpose()?, objects: Vec::new(), held: None, tolerance };
+        let mut world = World {
+            columns: grid.map(|g| Columns::from_grid(g, settings)).transpose()?,
+            objects: Vec::new(),
+            held: None,
+            tolerance,
+        };
         for o in objects {
             if world.objects.iter().any(|x| x.name == o.name) {
                 return Err(format!("object `{}` given twice", o.name));
             }
-            let world_from_object = crate::validator::pose3_to_iso(&o.pose).map_err(|e| format!("object `{}`: {e}", o.name))?;
+            let world_from_object =
+                crate::validator::pose3_to_iso(&o.pose).map_err(|e| format!("object `{}`: {e}", o.name))?;
             let body = SolidSet::of(&o.parts, tolerance).map_err(|e| format!("object `{}`: {e}", o.name))?;
-            let door = o.articulation.as_ref().map(|a| Door::of(a, tolerance)).transpose().map_err(|e| format!("object `{}`: {e}", o.name))?;
+            let door = o
+                .articulation
+                .as_ref()
+                .map(|a| Door::of(a, tolerance))
+                .transpose()
+                .map_err(|e| format!("object `{}`: {e}", o.name))?;
             world.objects.push(SceneObject { name: o.name.clone(), world_from_object, movable: o.movable, body, door });
         }
         if let Some((name, tool_from_object)) = held {
-            let index = world.object_index(name).ok_or_else(|| format!("the held object `{name}` is not among the modelled objects"))?;
-            let tool_from_object = crate::validator::pose3_to_iso(tool_from_object).map_err(|e| format!("held `{name}`: {e}"))?;
+            let index = world
+                .object_index(name)
+                .ok_or_else(|| format!("the held object `{name}` is not among the modelled objects"))?;
+            let tool_from_object =
+                crate::validator::pose3_to_iso(tool_from_object).map_err(|e| format!("held `{name}`: {e}"))?;
             let world_from_tool = world.objects[index].world_from_object * tool_from_object.inverse();
             world.held = Some(HeldSolids::attach(&world, index, &world_from_tool));
         }
@@ -444,7 +498,12 @@ pub enum Sizing {
 }
 
 /// The world's object solids at one situation: (object index, placed solid).
-pub fn place_objects<'a>(world: &'a World, situation: &Situation, tool: &Isometry3<f64>, sizing: Sizing) -> Vec<(usize, Placed<'a>)> {
+pub fn place_objects<'a>(
+    world: &'a World,
+    situation: &Situation,
+    tool: &Isometry3<f64>,
+    sizing: Sizing,
+) -> Vec<(usize, Placed<'a>)> {
     let mut out = Vec::new();
     for (i, o) in world.objects.iter().enumerate() {
         if world.held.as_ref().is_some_and(|h| h.object == i) && situation.holding {

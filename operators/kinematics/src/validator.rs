@@ -32,7 +32,9 @@
 use std::path::PathBuf;
 
 use dataflow_api::geometry::wrap_angle;
-use dataflow_api::messages::kinematics::{HeldObject, ValidationFailure, ValidationFailureKind, ValidationRequest, ValidationResult};
+use dataflow_api::messages::kinematics::{
+    HeldObject, ValidationFailure, ValidationFailureKind, ValidationRequest, ValidationResult,
+};
 use dataflow_api::messages::sensor::{OccupancyGrid, Pose2, Pose3};
 use dataflow_api::messages::sim::{ArmTrajectory, ArmWaypoint, GripperAction};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
@@ -265,7 +267,6 @@ fn turn_about_vertical(x: f64, y: f64, yaw: f64) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::from(c - r * c), r)
 }
 
-
 /// The turns about the vertical a free-yaw step may take: every `step_deg`, all round, in
 /// (-pi, pi], starting at 0.
 pub fn yaw_turns(step_deg: f64) -> Vec<f64> {
@@ -279,7 +280,9 @@ pub fn yaw_turns(step_deg: f64) -> Vec<f64> {
 pub fn sort_turns_facing(turns: &mut [f64], approach: &Vector3<f64>, bearing: f64) {
     if approach.x.hypot(approach.y) > 1e-3 {
         let heading = approach.y.atan2(approach.x);
-        turns.sort_by(|a, b| wrap_angle(heading + a - bearing).abs().total_cmp(&wrap_angle(heading + b - bearing).abs()));
+        turns.sort_by(|a, b| {
+            wrap_angle(heading + a - bearing).abs().total_cmp(&wrap_angle(heading + b - bearing).abs())
+        });
     }
 }
 
@@ -326,7 +329,10 @@ impl Validator {
     pub fn from_model(model: RobotModel, config: ValidatorConfig) -> Result<Validator, ModelError> {
         let bad = |joint: &str, reason: String| ModelError::BadJoint { joint: joint.into(), reason };
         if config.start_configuration.len() != model.dof() || !model.within_limits(&config.start_configuration, 1e-9) {
-            return Err(bad("start_configuration", format!("{:?} is not {} values within the joint limits", config.start_configuration, model.dof())));
+            return Err(bad(
+                "start_configuration",
+                format!("{:?} is not {} values within the joint limits", config.start_configuration, model.dof()),
+            ));
         }
         let positive = |v: f64| v.is_finite() && v > 0.0;
         let checks = [
@@ -338,7 +344,11 @@ impl Validator {
             ("yaw_step_deg", positive(config.yaw_step_deg) && config.yaw_step_deg <= 180.0),
             ("carry_distance_m", config.carry_distance_m.is_finite() && config.carry_distance_m >= 0.0),
             ("carry_radius_m", config.carry_radius_m.is_none_or(|r| r.is_finite() && r >= 0.0)),
-            ("carry_height_m", config.carry_height_m.iter().all(|v| v.is_finite()) && config.carry_height_m[0] <= config.carry_height_m[1]),
+            (
+                "carry_height_m",
+                config.carry_height_m.iter().all(|v| v.is_finite())
+                    && config.carry_height_m[0] <= config.carry_height_m[1],
+            ),
             ("pregrasp_candidates", config.pregrasp_candidates >= 1),
             ("ik.max_attempts", config.ik.max_attempts >= 1),
         ];
@@ -348,7 +358,9 @@ impl Validator {
         config.scene.check().map_err(|e| bad("scene", e))?;
         let tip_from_tool = pose3_to_iso(&config.grasp_frame_from_tool).map_err(|e| bad("grasp_frame_from_tool", e))?;
         let mut collision = CollisionModel::build(&model, &config.collision)?;
-        let carry_radius_m = config.carry_radius_m.unwrap_or_else(|| collision.arm_reach(&model, &config.start_configuration, &Isometry3::identity()));
+        let carry_radius_m = config
+            .carry_radius_m
+            .unwrap_or_else(|| collision.arm_reach(&model, &config.start_configuration, &Isometry3::identity()));
         let solver = IkSolver::new(model, tip_from_tool, config.ik.clone(), config.seed);
         Ok(Validator { config, solver, collision, carry_radius_m })
     }
@@ -368,9 +380,14 @@ impl Validator {
         let start = req.start_configuration.clone().unwrap_or_else(|| self.config.start_configuration.clone());
         let model = &self.solver.model;
         if start.len() != model.dof() || start.iter().any(|v| !v.is_finite()) || !model.within_limits(&start, 1e-6) {
-            return Err(format!("start configuration {start:?} is not {} finite values within the joint limits", model.dof()));
+            return Err(format!(
+                "start configuration {start:?} is not {} finite values within the joint limits",
+                model.dof()
+            ));
         }
-        let poses = |what: &str, v: &[Pose3]| -> Result<Vec<Isometry3<f64>>, String> { v.iter().map(|p| pose3_to_iso(p).map_err(|e| format!("{what}: {e}"))).collect() };
+        let poses = |what: &str, v: &[Pose3]| -> Result<Vec<Isometry3<f64>>, String> {
+            v.iter().map(|p| pose3_to_iso(p).map_err(|e| format!("{what}: {e}"))).collect()
+        };
         let step = &req.step;
         let grasps = poses("grasp", &step.grasps)?;
         let motion = poses("motion", &step.motion)?;
@@ -383,15 +400,40 @@ impl Validator {
         let object_from_tool = match (&step.held, &req.held) {
             (Some(name), Some(h)) if *name == h.object => {
                 if release.len() < 2 {
-                    return Err(format!("place step `{}` has {} release poses, expected 2 (above, at)", step.object, release.len()));
+                    return Err(format!(
+                        "place step `{}` has {} release poses, expected 2 (above, at)",
+                        step.object,
+                        release.len()
+                    ));
                 }
                 Some(pose3_to_iso(&h.tool_from_object).map_err(|e| format!("held `{name}`: {e}"))?.inverse())
             }
-            (Some(name), held) => return Err(format!("step `{}` puts down `{name}`, but the hand holds {}", step.object, held.as_ref().map_or("nothing".to_string(), |h| format!("`{}`", h.object)))),
-            (None, _) if grasps.is_empty() => return Err(format!("step `{}` of `{}` has no grasps (G_t is empty) and nothing to put down", step.part, step.object)),
+            (Some(name), held) => {
+                return Err(format!(
+                    "step `{}` puts down `{name}`, but the hand holds {}",
+                    step.object,
+                    held.as_ref().map_or("nothing".to_string(), |h| format!("`{}`", h.object))
+                ));
+            }
+            (None, _) if grasps.is_empty() => {
+                return Err(format!(
+                    "step `{}` of `{}` has no grasps (G_t is empty) and nothing to put down",
+                    step.part, step.object
+                ));
+            }
             (None, _) => None,
         };
-        Ok(Parsed { base_from_world: world_from_base.inverse(), world_from_base, start, grasps, motion, release, object_pose, object_from_tool, joint_step })
+        Ok(Parsed {
+            base_from_world: world_from_base.inverse(),
+            world_from_base,
+            start,
+            grasps,
+            motion,
+            release,
+            object_pose,
+            object_from_tool,
+            joint_step,
+        })
     }
 
     /// Validates one request against the obstacle map `grid` (with or without heights).
@@ -400,17 +442,33 @@ impl Validator {
     }
 
     /// Validates `req` restricted to grasp `grasp` of G_t (all when `None`).
-    pub fn validate_grasp(&mut self, req: &ValidationRequest, grid: Option<&OccupancyGrid>, grasp: Option<u32>) -> ValidationResult {
+    pub fn validate_grasp(
+        &mut self,
+        req: &ValidationRequest,
+        grid: Option<&OccupancyGrid>,
+        grasp: Option<u32>,
+    ) -> ValidationResult {
         self.answer(req, grid, Collisions::Enforce, grasp)
     }
 
     /// Plans `req` by IK alone (collisions ignored), restricted to grasp `grasp` if given; the
     /// agreement benchmark checks the motion with [`Validator::first_contact`] and executes it.
-    pub fn plan_ignoring_collisions(&mut self, req: &ValidationRequest, grid: Option<&OccupancyGrid>, grasp: Option<u32>) -> ValidationResult {
+    pub fn plan_ignoring_collisions(
+        &mut self,
+        req: &ValidationRequest,
+        grid: Option<&OccupancyGrid>,
+        grasp: Option<u32>,
+    ) -> ValidationResult {
         self.answer(req, grid, Collisions::Ignore, grasp)
     }
 
-    fn answer(&mut self, req: &ValidationRequest, grid: Option<&OccupancyGrid>, mode: Collisions, only_grasp: Option<u32>) -> ValidationResult {
+    fn answer(
+        &mut self,
+        req: &ValidationRequest,
+        grid: Option<&OccupancyGrid>,
+        mode: Collisions,
+        only_grasp: Option<u32>,
+    ) -> ValidationResult {
         let mut result = ValidationResult {
             request: req.request,
             base_pose: req.base_pose,
@@ -423,7 +481,15 @@ impl Validator {
             failure: None,
             checked_configurations: 0,
         };
-        let invalid = |detail: String| ValidationFailure { kind: ValidationFailureKind::InvalidInput, waypoint: None, waypoint_label: None, link: None, other: None, detail, self_collision: false };
+        let invalid = |detail: String| ValidationFailure {
+            kind: ValidationFailureKind::InvalidInput,
+            waypoint: None,
+            waypoint_label: None,
+            link: None,
+            other: None,
+            detail,
+            self_collision: false,
+        };
         let parsed = match self.parse(req) {
             Ok(p) => p,
             Err(e) => {
@@ -433,7 +499,16 @@ impl Validator {
         };
         let targets_for_map: Vec<Isometry3<f64>> = parsed.grasps.iter().chain(&parsed.motion).copied().collect();
         let held = req.held.as_ref().map(|h| (h.object.as_str(), &h.tool_from_object));
-        let mut world = match World::build(grid, &req.objects, &req.judge, held, &req.step.object, &parsed.object_pose, &targets_for_map, &self.config.scene) {
+        let mut world = match World::build(
+            grid,
+            &req.objects,
+            &req.judge,
+            held,
+            &req.step.object,
+            &parsed.object_pose,
+            &targets_for_map,
+            &self.config.scene,
+        ) {
             Ok(w) => w,
             Err(e) => {
                 result.failure = Some(invalid(e));
@@ -441,7 +516,10 @@ impl Validator {
             }
         };
         // Deterministic restarts: the seed mixed with the request's inputs.
-        let mix = req.base_pose.x.to_bits() ^ req.base_pose.y.to_bits().rotate_left(21) ^ req.base_pose.yaw.to_bits().rotate_left(42) ^ req.step_index as u64;
+        let mix = req.base_pose.x.to_bits()
+            ^ req.base_pose.y.to_bits().rotate_left(21)
+            ^ req.base_pose.yaw.to_bits().rotate_left(42)
+            ^ req.step_index as u64;
         self.solver.reseed(dataflow_api::operator::mix_seed(self.config.seed ^ mix, "ik-validator"));
         let mut checked = 0u32;
         let mut best: Option<Fail> = None;
@@ -461,7 +539,11 @@ impl Validator {
                         Some(g) => format!("grasp {g} of {}", parsed.grasps.len()),
                         None => "release".to_string(),
                     };
-                    let turn = if req.step.free_yaw { format!(", turned {:+.0} deg", yaw.to_degrees()) } else { String::new() };
+                    let turn = if req.step.free_yaw {
+                        format!(", turned {:+.0} deg", yaw.to_degrees())
+                    } else {
+                        String::new()
+                    };
                     f.failure.detail = format!("{what}{turn}: {}", f.failure.detail);
                     if best.as_ref().is_none_or(|b| f.at > b.at) {
                         best = Some(f);
@@ -475,18 +557,29 @@ impl Validator {
     }
 
     /// The (turn, grasp, tool targets) combinations to try, in order.
-    fn variants(&self, req: &ValidationRequest, p: &Parsed, only_grasp: Option<u32>) -> Vec<(f64, Option<u32>, Vec<Target>)> {
+    fn variants(
+        &self,
+        req: &ValidationRequest,
+        p: &Parsed,
+        only_grasp: Option<u32>,
+    ) -> Vec<(f64, Option<u32>, Vec<Target>)> {
         let c = &self.config;
         // The vertical axis a free-yaw step turns about: the object's (a pick), the release
         // point's (a place).
-        let axis = if let Some(at) = p.release.get(1) { [at.translation.x, at.translation.y] } else { [p.object_pose.translation.x, p.object_pose.translation.y] };
+        let axis = if let Some(at) = p.release.get(1) {
+            [at.translation.x, at.translation.y]
+        } else {
+            [p.object_pose.translation.x, p.object_pose.translation.y]
+        };
         let mut yaws = vec![0.0];
         if req.step.free_yaw {
             yaws = yaw_turns(c.yaw_step_deg);
             // Nearest to facing the robot first, by the first key pose's approach.
-            let first = p.grasps.first().copied().or_else(|| p.release.first().zip(p.object_from_tool).map(|(r, oft)| r * oft));
+            let first =
+                p.grasps.first().copied().or_else(|| p.release.first().zip(p.object_from_tool).map(|(r, oft)| r * oft));
             if let Some(first) = first {
-                let bearing = (axis[1] - p.world_from_base.translation.y).atan2(axis[0] - p.world_from_base.translation.x);
+                let bearing =
+                    (axis[1] - p.world_from_base.translation.y).atan2(axis[0] - p.world_from_base.translation.x);
                 sort_turns_facing(&mut yaws, &(first.rotation * Vector3::z()), bearing);
             }
         }
@@ -518,7 +611,11 @@ impl Validator {
                 if k == last {
                     out.push(Target { pose, ..key.clone() });
                 } else {
-                    out.push(Target { pose, label: format!("toward {} ({}/{})", key.label, k + 1, last + 1), event: Event::None });
+                    out.push(Target {
+                        pose,
+                        label: format!("toward {} ({}/{})", key.label, k + 1, last + 1),
+                        event: Event::None,
+                    });
                 }
             }
         }
@@ -526,10 +623,20 @@ impl Validator {
     }
 
     /// Pick / opening: pre-grasp, approach, grasp, motion, and the carry after a pick.
-    fn grasp_targets(&self, req: &ValidationRequest, p: &Parsed, turn: &Isometry3<f64>, gi: usize, grasp: &Isometry3<f64>) -> Vec<Target> {
+    fn grasp_targets(
+        &self,
+        req: &ValidationRequest,
+        p: &Parsed,
+        turn: &Isometry3<f64>,
+        gi: usize,
+        grasp: &Isometry3<f64>,
+    ) -> Vec<Target> {
         let grasp = turn * grasp;
         let pre = grasp * Translation3::new(0.0, 0.0, -self.config.pregrasp_distance_m);
-        let mut keys = vec![Target { pose: pre, label: "pre_grasp".into(), event: Event::Open }, Target { pose: grasp, label: "grasp".into(), event: Event::Attach }];
+        let mut keys = vec![
+            Target { pose: pre, label: "pre_grasp".into(), event: Event::Open },
+            Target { pose: grasp, label: "grasp".into(), event: Event::Attach },
+        ];
         // The motion is given for the first grasp; the object moves rigidly with the hand, so for
         // grasp i it is m_k * g_0^-1 * g_i (and turned with the grasp).
         let first_from_this = p.grasps[0].inverse() * p.grasps[gi];
@@ -543,7 +650,11 @@ impl Validator {
             let dist = d.norm();
             if dist > self.config.carry_distance_m {
                 let back = d * ((self.config.carry_distance_m - dist) / dist);
-                keys.push(Target { pose: Translation3::from(back) * last, label: "retreat".into(), event: Event::None });
+                keys.push(Target {
+                    pose: Translation3::from(back) * last,
+                    label: "retreat".into(),
+                    event: Event::None,
+                });
             }
         }
         self.densified(&keys)
@@ -566,7 +677,9 @@ impl Validator {
     fn first_solutions(&mut self, target: &IkTarget, start: &[f64]) -> Result<Vec<Vec<f64>>, IkError> {
         let first = self.solver.solve(target, start)?;
         let limits: Vec<(f64, f64)> = self.solver.model.joints.iter().map(|j| (j.lower, j.upper)).collect();
-        let margin = |q: &[f64]| -> f64 { limits.iter().zip(q).map(|(&(lo, hi), &v)| (v - lo).min(hi - v) / (hi - lo)).fold(f64::INFINITY, f64::min) };
+        let margin = |q: &[f64]| -> f64 {
+            limits.iter().zip(q).map(|(&(lo, hi), &v)| (v - lo).min(hi - v) / (hi - lo)).fold(f64::INFINITY, f64::min)
+        };
         let mut found = vec![first.q];
         for _ in 1..self.config.pregrasp_candidates {
             let seed = self.solver.random_q();
@@ -584,13 +697,29 @@ impl Validator {
     /// Solves `to` from `from_q` (whose tool pose is `from_pose`) on its branch: directly, with
     /// restarts near it, then by halving the Cartesian step. Returns the (pose, q) of every
     /// target reached, ending at `to`.
-    fn track(&mut self, from_q: &[f64], from_pose: &Isometry3<f64>, to: &Isometry3<f64>, base_from_world: &Isometry3<f64>, free_axis: bool, halvings: u32) -> Result<Vec<Reached>, IkError> {
+    fn track(
+        &mut self,
+        from_q: &[f64],
+        from_pose: &Isometry3<f64>,
+        to: &Isometry3<f64>,
+        base_from_world: &Isometry3<f64>,
+        free_axis: bool,
+        halvings: u32,
+    ) -> Result<Vec<Reached>, IkError> {
         let target = IkTarget { base_from_tool: base_from_world * to, free_axis_rotation: free_axis };
         let c = &self.config;
         let (restarts, spread, max_step) = (c.tracking_restarts, c.tracking_spread, c.max_joint_step);
         match self.solver.solve_near(&target, from_q, restarts, spread, max_step) {
             Ok(s) => Ok(vec![(*to, s.q)]),
-            Err(e) if halvings == 0 || matches!(e, IkError::OutOfReach { .. } | IkError::InvalidTarget(_) | IkError::InvalidSeed(_)) => Err(e),
+            Err(e)
+                if halvings == 0
+                    || matches!(
+                        e,
+                        IkError::OutOfReach { .. } | IkError::InvalidTarget(_) | IkError::InvalidSeed(_)
+                    ) =>
+            {
+                Err(e)
+            }
             Err(_) => {
                 let mid = interpolate(from_pose, to, 0.5);
                 let mut first = self.track(from_q, from_pose, &mid, base_from_world, free_axis, halvings - 1)?;
@@ -604,7 +733,17 @@ impl Validator {
 
     /// Plans one variant: branches of the first target, each tracked through the rest.
     #[allow(clippy::too_many_arguments)] // the request, its parsed form, the world and the variant
-    fn plan(&mut self, req: &ValidationRequest, p: &Parsed, world: &mut World, targets: &[Target], grasp: Option<u32>, yaw: f64, mode: Collisions, checked: &mut u32) -> Result<Motion, Fail> {
+    fn plan(
+        &mut self,
+        req: &ValidationRequest,
+        p: &Parsed,
+        world: &mut World,
+        targets: &[Target],
+        grasp: Option<u32>,
+        yaw: f64,
+        mode: Collisions,
+        checked: &mut u32,
+    ) -> Result<Motion, Fail> {
         let modes: &[bool] = if req.step.free_axis_rotation { &[false, true] } else { &[false] };
         let mut best: Option<Fail> = None;
         for &free_axis in modes {
@@ -621,7 +760,9 @@ impl Validator {
             };
             for q0 in starts {
                 match self.branch(req, p, world, targets, q0, free_axis, mode, checked) {
-                    Ok((waypoints, events, attach_at)) => return Ok(Motion { waypoints, events, attach_at, grasp_index: grasp, yaw_offset_rad: yaw }),
+                    Ok((waypoints, events, attach_at)) => {
+                        return Ok(Motion { waypoints, events, attach_at, grasp_index: grasp, yaw_offset_rad: yaw });
+                    }
                     Err(f) => {
                         if best.as_ref().is_none_or(|b| f.at > b.at) {
                             best = Some(f);
@@ -637,7 +778,17 @@ impl Validator {
     /// judge's checks of every segment from the start configuration on.
     #[allow(clippy::too_many_arguments)]
     #[allow(clippy::type_complexity)]
-    fn branch(&mut self, req: &ValidationRequest, p: &Parsed, world: &mut World, targets: &[Target], q0: Vec<f64>, free_axis: bool, mode: Collisions, checked: &mut u32) -> Result<(Vec<Vec<f64>>, Vec<Event>, Option<usize>), Fail> {
+    fn branch(
+        &mut self,
+        req: &ValidationRequest,
+        p: &Parsed,
+        world: &mut World,
+        targets: &[Target],
+        q0: Vec<f64>,
+        free_axis: bool,
+        mode: Collisions,
+        checked: &mut u32,
+    ) -> Result<(Vec<Vec<f64>>, Vec<Event>, Option<usize>), Fail> {
         let step_object = world.object_index(&req.step.object);
         let mut situation = initial_situation(world);
         let initially_held = world.held.clone();
@@ -648,7 +799,17 @@ impl Validator {
         // The transit from the start configuration to the first waypoint.
         if mode == Collisions::Enforce {
             let self_collision = self.config.check_start_self_collision;
-            if let Err(f) = self.check_segment(p, world, &situation, &p.start.clone(), &waypoints[0].clone(), 0, &targets[0].label, self_collision, checked) {
+            if let Err(f) = self.check_segment(
+                p,
+                world,
+                &situation,
+                &p.start.clone(),
+                &waypoints[0].clone(),
+                0,
+                &targets[0].label,
+                self_collision,
+                checked,
+            ) {
                 restore(world);
                 return Err(f);
             }
@@ -657,7 +818,14 @@ impl Validator {
         approaching(&mut situation, world, req);
         for (i, t) in targets.iter().enumerate().skip(1) {
             let from = waypoints.last().expect("first").clone();
-            let reached = match self.track(&from, &pose_prev, &t.pose, &p.base_from_world, free_axis, self.config.tracking_halvings) {
+            let reached = match self.track(
+                &from,
+                &pose_prev,
+                &t.pose,
+                &p.base_from_world,
+                free_axis,
+                self.config.tracking_halvings,
+            ) {
                 Ok(r) => r,
                 Err(e) => {
                     restore(world);
@@ -672,7 +840,11 @@ impl Validator {
             let last = reached.len() - 1;
             for (k, (pose, q)) in reached.into_iter().enumerate() {
                 // The segment into the attach waypoint may touch the object to grasp.
-                let (event, label) = if k == last { (t.event, t.label.clone()) } else { (Event::None, format!("{} (halved {}/{})", t.label, k + 1, last + 1)) };
+                let (event, label) = if k == last {
+                    (t.event, t.label.clone())
+                } else {
+                    (Event::None, format!("{} (halved {}/{})", t.label, k + 1, last + 1))
+                };
                 let mut seg = situation.clone();
                 if event == Event::Attach
                     && let Some(o) = step_object
@@ -681,7 +853,9 @@ impl Validator {
                 }
                 if mode == Collisions::Enforce {
                     let from = waypoints.last().expect("first").clone();
-                    if let Err(f) = self.check_segment(p, world, &seg, &from, &q, waypoints.len(), &label, true, checked) {
+                    if let Err(f) =
+                        self.check_segment(p, world, &seg, &from, &q, waypoints.len(), &label, true, checked)
+                    {
                         restore(world);
                         return Err(f);
                     }
@@ -726,14 +900,25 @@ impl Validator {
     /// the first whose joint-space move from `from` is free and whose arm and object reach no
     /// farther than the carry radius, else the most compact of the first `carry_candidates`
     /// free ones. A fixed order, so the answer is deterministic.
-    fn fold_to_carry(&mut self, p: &Parsed, world: &World, situation: &Situation, from: &[f64], mode: Collisions, checked: &mut u32) -> Result<Vec<f64>, String> {
+    fn fold_to_carry(
+        &mut self,
+        p: &Parsed,
+        world: &World,
+        situation: &Situation,
+        from: &[f64],
+        mode: Collisions,
+        checked: &mut u32,
+    ) -> Result<Vec<f64>, String> {
         let base_from_tool = self.solver.fk_tool(from);
         let [lo, hi] = self.config.carry_height_m;
         let z = base_from_tool.translation.z.clamp(lo, hi);
         // Where the held object sits from the tool (the centre of its parts), to try first the
         // turns that bring it over the base.
         let held_offset = match (&world.held, situation.holding) {
-            (Some(h), true) if !h.tool_from_part.is_empty() => h.tool_from_part.iter().map(|t| t.translation.vector).sum::<Vector3<f64>>() / h.tool_from_part.len() as f64,
+            (Some(h), true) if !h.tool_from_part.is_empty() => {
+                h.tool_from_part.iter().map(|t| t.translation.vector).sum::<Vector3<f64>>()
+                    / h.tool_from_part.len() as f64
+            }
             _ => Vector3::zeros(),
         };
         let mut candidates = Vec::new();
@@ -753,7 +938,10 @@ impl Validator {
             if free >= self.config.carry_candidates {
                 break;
             }
-            let target = IkTarget { base_from_tool: Isometry3::from_parts(Translation3::new(x, y, z), rotation), free_axis_rotation: false };
+            let target = IkTarget {
+                base_from_tool: Isometry3::from_parts(Translation3::new(x, y, z), rotation),
+                free_axis_rotation: false,
+            };
             let Ok(sol) = self.solver.solve(&target, from) else { continue };
             if mode == Collisions::Enforce
                 && let Err(f) = self.check_segment(p, world, situation, from, &sol.q, 0, "carry", true, checked)
@@ -777,20 +965,51 @@ impl Validator {
                 best = Some((reach, sol.q));
             }
         }
-        best.map(|b| b.1).ok_or_else(|| format!("no carry posture over the base is reachable without contact (last: {last_contact})"))
+        best.map(|b| b.1).ok_or_else(|| {
+            format!("no carry posture over the base is reachable without contact (last: {last_contact})")
+        })
     }
 
     /// The judge's steps from `from` to `to`, each checked; the failure names the waypoint.
     #[allow(clippy::too_many_arguments)]
-    fn check_segment(&mut self, p: &Parsed, world: &World, situation: &Situation, from: &[f64], to: &[f64], at: usize, label: &str, self_collision: bool, checked: &mut u32) -> Result<(), Fail> {
+    fn check_segment(
+        &mut self,
+        p: &Parsed,
+        world: &World,
+        situation: &Situation,
+        from: &[f64],
+        to: &[f64],
+        at: usize,
+        label: &str,
+        self_collision: bool,
+        checked: &mut u32,
+    ) -> Result<(), Fail> {
         let steps = judge_steps(from, to, p.joint_step);
         let n = steps.len();
         for (s, q) in steps.into_iter().enumerate() {
             *checked += 1;
             let tool = p.world_from_base * self.solver.fk_tool(&q);
-            if let Some(c) = self.collision.check_world(&self.solver.model, &q, &p.world_from_base, &tool, world, situation, self_collision) {
-                let where_ = if s + 1 == n { "at the waypoint".to_string() } else { format!("on the way to it (step {}/{n})", s + 1) };
-                return Err(fail(at, label, ValidationFailureKind::Collision, format!("{} hits {} {where_}", c.link, c.other), Some(&c)));
+            if let Some(c) = self.collision.check_world(
+                &self.solver.model,
+                &q,
+                &p.world_from_base,
+                &tool,
+                world,
+                situation,
+                self_collision,
+            ) {
+                let where_ = if s + 1 == n {
+                    "at the waypoint".to_string()
+                } else {
+                    format!("on the way to it (step {}/{n})", s + 1)
+                };
+                return Err(fail(
+                    at,
+                    label,
+                    ValidationFailureKind::Collision,
+                    format!("{} hits {} {where_}", c.link, c.other),
+                    Some(&c),
+                ));
             }
         }
         Ok(())
@@ -798,11 +1017,25 @@ impl Validator {
 
     /// The first contact of a motion, as the judge would meet it (every segment from `start`,
     /// world and self-collision as in [`Validator::validate`]); `None` if it is free.
-    pub fn first_contact(&mut self, req: &ValidationRequest, grid: Option<&OccupancyGrid>, trajectory: &ArmTrajectory) -> Result<Option<ValidationFailure>, String> {
+    pub fn first_contact(
+        &mut self,
+        req: &ValidationRequest,
+        grid: Option<&OccupancyGrid>,
+        trajectory: &ArmTrajectory,
+    ) -> Result<Option<ValidationFailure>, String> {
         let p = self.parse(req)?;
         let targets: Vec<Isometry3<f64>> = p.grasps.iter().chain(&p.motion).copied().collect();
         let held = req.held.as_ref().map(|h| (h.object.as_str(), &h.tool_from_object));
-        let mut world = World::build(grid, &req.objects, &req.judge, held, &req.step.object, &p.object_pose, &targets, &self.config.scene)?;
+        let mut world = World::build(
+            grid,
+            &req.objects,
+            &req.judge,
+            held,
+            &req.step.object,
+            &p.object_pose,
+            &targets,
+            &self.config.scene,
+        )?;
         let step_object = world.object_index(&req.step.object);
         let mut situation = initial_situation(&world);
         let mut from = p.start.clone();
@@ -817,7 +1050,17 @@ impl Validator {
                 seg.hand_may_touch.push(o);
             }
             let self_collision = i > 0 || self.config.check_start_self_collision;
-            if let Err(f) = self.check_segment(&p, &world, &seg, &from, &w.positions, i, &format!("waypoint {i}"), self_collision, &mut checked) {
+            if let Err(f) = self.check_segment(
+                &p,
+                &world,
+                &seg,
+                &from,
+                &w.positions,
+                i,
+                &format!("waypoint {i}"),
+                self_collision,
+                &mut checked,
+            ) {
                 return Ok(Some(f.failure));
             }
             if attach {
@@ -839,7 +1082,12 @@ impl Validator {
         }
         let at = motion.attach_at?;
         let tool = p.world_from_base * self.solver.fk_tool(&motion.waypoints[at]);
-        let object = req.objects.iter().find(|o| o.name == req.step.object).and_then(|o| pose3_to_iso(&o.pose).ok()).unwrap_or(p.object_pose);
+        let object = req
+            .objects
+            .iter()
+            .find(|o| o.name == req.step.object)
+            .and_then(|o| pose3_to_iso(&o.pose).ok())
+            .unwrap_or(p.object_pose);
         Some(HeldObject { object: req.step.object.clone(), tool_from_object: iso_to_pose3(&(tool.inverse() * object)) })
     }
 

@@ -9,15 +9,17 @@ use std::sync::OnceLock;
 use dataflow_api::messages::sensor::{OccupancyGrid, Pose3};
 use dataflow_api::messages::sim::{JudgeSettings, ObjectGeometry, PartGeometry, PrimitiveShape};
 use dataflow_kinematics::collision::{CollisionConfig, CollisionModel, Contact};
-use dataflow_kinematics::scene::{SceneSettings, Situation, World};
 use dataflow_kinematics::error::ModelError;
 use dataflow_kinematics::ik::{IkConfig, IkError, IkSolver, IkTarget, default_tip_from_tool};
 use dataflow_kinematics::model::{RobotModel, TIAGO_LEFT_CHAIN, TIAGO_LEFT_TIP, find_tiago_urdf};
+use dataflow_kinematics::scene::{SceneSettings, Situation, World};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
 fn model() -> &'static RobotModel {
     static M: OnceLock<RobotModel> = OnceLock::new();
-    M.get_or_init(|| RobotModel::tiago_left(&find_tiago_urdf(None, None).expect("URDF installed")).expect("model loads"))
+    M.get_or_init(|| {
+        RobotModel::tiago_left(&find_tiago_urdf(None, None).expect("URDF installed")).expect("model loads")
+    })
 }
 
 fn collision() -> CollisionModel {
@@ -28,12 +30,16 @@ fn collision() -> CollisionModel {
 fn pose(v: &serde_json::Value) -> Isometry3<f64> {
     let t: Vec<f64> = serde_json::from_value(v["translation"].clone()).unwrap();
     let r: Vec<f64> = serde_json::from_value(v["rotation_xyzw"].clone()).unwrap();
-    Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), UnitQuaternion::from_quaternion(Quaternion::new(r[3], r[0], r[1], r[2])))
+    Isometry3::from_parts(
+        Translation3::new(t[0], t[1], t[2]),
+        UnitQuaternion::from_quaternion(Quaternion::new(r[3], r[0], r[1], r[2])),
+    )
 }
 
 #[test]
 fn fk_matches_pybullet_fixture() {
-    let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fk_pybullet.json")).unwrap();
+    let text =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fk_pybullet.json")).unwrap();
     let fixture: serde_json::Value = serde_json::from_str(&text).unwrap();
     let m = model();
     let samples = fixture["samples"].as_array().unwrap();
@@ -90,7 +96,9 @@ fn target_3m_away_is_out_of_reach() {
     for (x, y, z) in [(3.0, 0.0, 1.0), (0.0, 3.0, 0.8), (-2.1, -2.1, 1.0)] {
         let target = IkTarget { base_from_tool: Isometry3::translation(x, y, z), free_axis_rotation: false };
         match s.solve(&target, &seed) {
-            Err(IkError::OutOfReach { distance_m, reach_m }) => assert!(distance_m > reach_m && reach_m < 1.5, "{distance_m} {reach_m}"),
+            Err(IkError::OutOfReach { distance_m, reach_m }) => {
+                assert!(distance_m > reach_m && reach_m < 1.5, "{distance_m} {reach_m}")
+            }
             other => panic!("expected out of reach, got {other:?}"),
         }
     }
@@ -176,13 +184,31 @@ fn hand_inside_a_box_collides_and_a_free_pose_is_free() {
     let grasping = Situation { hand_may_touch: vec![1], ..Situation::default() };
     assert_eq!(c.check_world(m, &FREE_Q, &base, &tool, &both, &grasping, true), None);
     // The same box moved with the base: a base 1 m further along x moves the hand out of it.
-    assert_eq!(check(&mut c, &FREE_Q, &Isometry3::translation(1.0, 0.0, 0.0), &world(None, std::slice::from_ref(&around_hand))), None);
+    assert_eq!(
+        check(
+            &mut c,
+            &FREE_Q,
+            &Isometry3::translation(1.0, 0.0, 0.0),
+            &world(None, std::slice::from_ref(&around_hand))
+        ),
+        None
+    );
     // One contact tolerance: moved up out of the hand, the box is free from some height d0
     // without a margin; with the judge's 5 mm it is still hit at d0 and free 6 mm higher.
     let raised = |d: f64| box_object("near", [palm_centre.x, palm_centre.y, palm_centre.z + d], 0.02);
     let free_with = |tol: f64, d: f64| {
         let judge = JudgeSettings { contact_tolerance_m: tol, ..JUDGE };
-        let w = World::build(None, &[raised(d)], &judge, None, "none", &Isometry3::translation(50.0, 50.0, 0.0), &[], &SceneSettings::default()).unwrap();
+        let w = World::build(
+            None,
+            &[raised(d)],
+            &judge,
+            None,
+            "none",
+            &Isometry3::translation(50.0, 50.0, 0.0),
+            &[],
+            &SceneSettings::default(),
+        )
+        .unwrap();
         check(&mut collision(), &FREE_Q, &base, &w).is_none()
     };
     let d0 = (0..400).map(|k| 0.001 * k as f64).find(|&d| free_with(0.0, d)).expect("a box high enough is free");
@@ -224,19 +250,29 @@ fn the_torso_core_is_checked_as_its_parts_not_as_their_hull() {
         groups
             .iter()
             .filter_map(|g| {
-                let pts: Vec<Vec3> = g.iter().map(|v| Vec3::new((v[0] * scale[0]) as f32, (v[1] * scale[1]) as f32, (v[2] * scale[2]) as f32)).collect();
+                let pts: Vec<Vec3> = g
+                    .iter()
+                    .map(|v| Vec3::new((v[0] * scale[0]) as f32, (v[1] * scale[1]) as f32, (v[2] * scale[2]) as f32))
+                    .collect();
                 ConvexPolyhedron::from_convex_hull(&pts)
             })
             .collect()
     };
     let arm_2 = &hull("arm/arm_2_collision.dae", [1.0, 1.0, -1.0], false)[0];
     let hits = |torso: &[ConvexPolyhedron]| {
-        let (t, a) = (to_parry_pose(&m.link_pose("torso_lift_link", &TORSO_GAP_Q).unwrap()), to_parry_pose(&m.link_pose("arm_left_2_link", &TORSO_GAP_Q).unwrap()));
+        let (t, a) = (
+            to_parry_pose(&m.link_pose("torso_lift_link", &TORSO_GAP_Q).unwrap()),
+            to_parry_pose(&m.link_pose("arm_left_2_link", &TORSO_GAP_Q).unwrap()),
+        );
         torso.iter().any(|s| parry3d::query::intersection_test(&t, s, &a, arm_2).is_ok_and(|r| r.intersecting))
     };
-    assert!(hits(&hull("torso/torso_lift_collision_core.dae", [1.0; 3], false)), "the hull of the whole core swallows arm_left_2 here");
+    assert!(
+        hits(&hull("torso/torso_lift_collision_core.dae", [1.0; 3], false)),
+        "the hull of the whole core swallows arm_left_2 here"
+    );
     assert!(!hits(&hull("torso/torso_lift_collision_core.dae", [1.0; 3], true)), "its parts do not");
-    let checked = c.pairs.iter().any(|&(a, b)| c.links[a].name == "arm_left_2_link" && c.links[b].name == "torso_lift_link#0");
+    let checked =
+        c.pairs.iter().any(|&(a, b)| c.links[a].name == "arm_left_2_link" && c.links[b].name == "torso_lift_link#0");
     assert!(checked, "the pair stays checked (no exclusion)");
     let contacts = c.self_contacts(m, &TORSO_GAP_Q);
     assert!(!contacts.iter().any(|(a, b)| a == "arm_left_2_link" && b.starts_with("torso_lift_link")), "{contacts:?}");
@@ -264,7 +300,11 @@ fn occupied_grid_cell_under_the_hand_collides_up_to_its_height() {
     let hit = check(&mut c, &FREE_Q, &base, &world(Some(&tall), &[])).expect("column through the hand");
     assert!(hit.other.starts_with(&format!("grid cell ({col}, {row})")), "{}", hit.other);
     let (low, _, _) = one_cell_grid(Some((hand.z - 0.25) as f32));
-    assert_eq!(check(&mut c, &FREE_Q, &base, &world(Some(&low), &[])), None, "a low obstacle under the hand is not hit");
+    assert_eq!(
+        check(&mut c, &FREE_Q, &base, &world(Some(&low), &[])),
+        None,
+        "a low obstacle under the hand is not hit"
+    );
     // Without heights (or NaN) a column is as tall as anything.
     let (plain, _, _) = one_cell_grid(None);
     assert!(check(&mut c, &FREE_Q, &base, &world(Some(&plain), &[])).is_some());
@@ -285,7 +325,11 @@ fn occupied_grid_cell_under_the_hand_collides_up_to_its_height() {
 #[test]
 fn bad_urdfs_give_clear_errors() {
     let missing = find_tiago_urdf(Some(Path::new("/nonexistent/tiago_dual.urdf")), None).unwrap_err();
-    assert!(matches!(missing, ModelError::UrdfNotFound { .. }) && missing.to_string().contains("/nonexistent/tiago_dual.urdf"), "{missing}");
+    assert!(
+        matches!(missing, ModelError::UrdfNotFound { .. })
+            && missing.to_string().contains("/nonexistent/tiago_dual.urdf"),
+        "{missing}"
+    );
     let no_repo = find_tiago_urdf(None, Some(Path::new("/nonexistent-repo")));
     if std::env::var_os("TIAGO_URDF").is_none() {
         let e = no_repo.unwrap_err().to_string();
@@ -295,9 +339,15 @@ fn bad_urdfs_give_clear_errors() {
     assert!(matches!(unreadable, ModelError::UrdfRead { .. }), "{unreadable}");
 
     let p = Path::new("bad.urdf");
-    let malformed = RobotModel::from_urdf_str("<robot name='x'><link name='a'>", p, &TIAGO_LEFT_CHAIN, TIAGO_LEFT_TIP).err().expect("refused");
-    assert!(matches!(malformed, ModelError::UrdfMalformed { .. }) && malformed.to_string().contains("bad.urdf"), "{malformed}");
-    let not_xml = RobotModel::from_urdf_str("this is not xml", p, &TIAGO_LEFT_CHAIN, TIAGO_LEFT_TIP).err().expect("refused");
+    let malformed = RobotModel::from_urdf_str("<robot name='x'><link name='a'>", p, &TIAGO_LEFT_CHAIN, TIAGO_LEFT_TIP)
+        .err()
+        .expect("refused");
+    assert!(
+        matches!(malformed, ModelError::UrdfMalformed { .. }) && malformed.to_string().contains("bad.urdf"),
+        "{malformed}"
+    );
+    let not_xml =
+        RobotModel::from_urdf_str("this is not xml", p, &TIAGO_LEFT_CHAIN, TIAGO_LEFT_TIP).err().expect("refused");
     assert!(matches!(not_xml, ModelError::UrdfMalformed { .. }), "{not_xml}");
 
     let text = std::fs::read_to_string(&model().urdf_path).unwrap();
@@ -307,12 +357,16 @@ fn bad_urdfs_give_clear_errors() {
     assert!(matches!(&e, ModelError::MissingJoint { joint, .. } if joint == "arm_left_9_joint"), "{e}");
     // A joint renamed away in the file itself.
     let renamed = text.replace("\"arm_left_4_joint\"", "\"arm_left_4_joint_renamed\"");
-    let e = RobotModel::from_urdf_str(&renamed, p, &TIAGO_LEFT_CHAIN, TIAGO_LEFT_TIP).err().expect("renamed joint refused");
+    let e =
+        RobotModel::from_urdf_str(&renamed, p, &TIAGO_LEFT_CHAIN, TIAGO_LEFT_TIP).err().expect("renamed joint refused");
     assert!(e.to_string().contains("arm_left_4_joint"), "{e}");
     // Chain out of order, and a tip that does not ride on the last joint.
     let mut swapped = TIAGO_LEFT_CHAIN.to_vec();
     swapped.swap(2, 3);
-    assert!(matches!(RobotModel::from_urdf_str(&text, p, &swapped, TIAGO_LEFT_TIP).err(), Some(ModelError::NotSerial(_))));
+    assert!(matches!(
+        RobotModel::from_urdf_str(&text, p, &swapped, TIAGO_LEFT_TIP).err(),
+        Some(ModelError::NotSerial(_))
+    ));
     match RobotModel::from_urdf_str(&text, p, &TIAGO_LEFT_CHAIN[..7], TIAGO_LEFT_TIP) {
         Err(ModelError::NotSerial(e)) => assert!(e.contains("arm_left_7_joint"), "{e}"),
         Err(e) => panic!("wrong error {e}"),

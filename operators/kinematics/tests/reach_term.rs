@@ -34,7 +34,11 @@ fn recorded(file: &str) -> Recorded {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../recordings").join(file);
     let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let (mut task, mut truth, mut obstacles) = (None, None, Vec::new());
-    let mut messages: Vec<_> = mcap::MessageStream::new(&bytes).unwrap().map(|m| m.unwrap()).filter(|m| !m.channel.metadata.contains_key("view_of")).collect();
+    let mut messages: Vec<_> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| !m.channel.metadata.contains_key("view_of"))
+        .collect();
     messages.sort_by_key(|m| m.log_time);
     for m in messages {
         match m.channel.topic.as_str() {
@@ -81,7 +85,10 @@ fn ik_failure(r: &Recorded, k: usize, base: &Pose2) -> Option<IkError> {
     let s = &r.truth.steps[k];
     let mut solver = IkSolver::new(model(), default_tip_from_tool(), ReachTermConfig::default().ik, 7);
     let mid: Vec<f64> = model().joints.iter().map(|j| 0.5 * (j.lower + j.upper)).collect();
-    let target = IkTarget { base_from_tool: pose2_to_iso(base).unwrap().inverse() * pose3_to_iso(&s.grasps[0]).unwrap(), free_axis_rotation: s.free_axis_rotation };
+    let target = IkTarget {
+        base_from_tool: pose2_to_iso(base).unwrap().inverse() * pose3_to_iso(&s.grasps[0]).unwrap(),
+        free_axis_rotation: s.free_axis_rotation,
+    };
     solver.solve(&target, &mid).err()
 }
 
@@ -96,7 +103,10 @@ fn a_base_beyond_the_arms_reach_scores_zero() {
     let away = [reference.x - g[0], reference.y - g[1]];
     let n = away[0].hypot(away[1]);
     let far = Pose2 { x: g[0] + 2.0 * away[0] / n, y: g[1] + 2.0 * away[1] / n, yaw: reference.yaw };
-    assert!(matches!(ik_failure(r, 0, &far), Some(IkError::OutOfReach { .. })), "the far base is beyond the reach bound");
+    assert!(
+        matches!(ik_failure(r, 0, &far), Some(IkError::OutOfReach { .. })),
+        "the far base is beyond the reach bound"
+    );
     assert_eq!(t.scores(&[far]).unwrap(), vec![0.0]);
 }
 
@@ -126,7 +136,10 @@ fn scores_are_smooth_near_the_reference_and_fall_with_distance() {
     // Bases on the line from the handle through the reference, facing the handle.
     let dir = [good.x - g[0], good.y - g[1]];
     let n = dir[0].hypot(dir[1]);
-    let bases: Vec<Pose2> = (0..12).map(|i| 0.4 + 0.05 * i as f64).map(|d| Pose2 { x: g[0] + d * dir[0] / n, y: g[1] + d * dir[1] / n, yaw: good.yaw }).collect();
+    let bases: Vec<Pose2> = (0..12)
+        .map(|i| 0.4 + 0.05 * i as f64)
+        .map(|d| Pose2 { x: g[0] + d * dir[0] / n, y: g[1] + d * dir[1] / n, yaw: good.yaw })
+        .collect();
     let s = t.scores(&bases).unwrap();
     let distinct: std::collections::BTreeSet<u64> = s.iter().filter(|v| **v > 0.0).map(|v| v.to_bits()).collect();
     assert!(distinct.len() >= 3, "not a step function: {s:?}");
@@ -175,7 +188,11 @@ fn the_term_is_deterministic_for_a_seed_in_any_order_and_thread_count() {
     let evaluated = t.stats().evaluated;
     assert_eq!(t.scores(&bases).unwrap(), one);
     assert_eq!(&t.scores(&bases[..40]).unwrap(), &first);
-    assert_eq!(t.stats().evaluated, bases.len() as u64, "each quantised base scored once ({evaluated} in the first call)");
+    assert_eq!(
+        t.stats().evaluated,
+        bases.len() as u64,
+        "each quantised base scored once ({evaluated} in the first call)"
+    );
     // A fresh term with the same seed: the same scores.
     let mut again = term(2);
     again.begin_step(&step_of(r, 0, &r.obstacles[0])).unwrap();
@@ -237,5 +254,8 @@ fn bad_input_gives_errors_that_name_the_cause() {
     // Configs: a time budget would make scores depend on the machine.
     let timed = ReachTermConfig { ik: dataflow_kinematics::ik::IkConfig::default(), ..ReachTermConfig::default() };
     assert!(matches!(ReachTerm::from_model(model(), timed), Err(ReachError::Config(_))));
-    assert!(matches!(ReachTerm::from_model(model(), ReachTermConfig { quantum_m: 0.0, ..ReachTermConfig::default() }), Err(ReachError::Config(_))));
+    assert!(matches!(
+        ReachTerm::from_model(model(), ReachTermConfig { quantum_m: 0.0, ..ReachTermConfig::default() }),
+        Err(ReachError::Config(_))
+    ));
 }

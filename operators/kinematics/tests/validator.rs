@@ -3,9 +3,13 @@
 
 use std::sync::OnceLock;
 
-use dataflow_api::messages::kinematics::{HeldObject, ReachabilityQuery, ReachabilityResult, ValidationFailureKind, ValidationRequest, ValidationResult};
+use dataflow_api::messages::kinematics::{
+    HeldObject, ReachabilityQuery, ReachabilityResult, ValidationFailureKind, ValidationRequest, ValidationResult,
+};
 use dataflow_api::messages::sensor::{OccupancyGrid, Pose2, Pose3};
-use dataflow_api::messages::sim::{GripperAction, JudgeSettings, ObjectGeometry, PartGeometry, PrimitiveShape, StepTruth};
+use dataflow_api::messages::sim::{
+    GripperAction, JudgeSettings, ObjectGeometry, PartGeometry, PrimitiveShape, StepTruth,
+};
 use dataflow_api::operator::testing::{Captured, received};
 use dataflow_api::{Context, Encode, Message, Operator, Registry};
 use dataflow_kinematics::model::{RobotModel, find_tiago_urdf};
@@ -55,16 +59,34 @@ fn pick_step(v: &Validator, base: &Pose2) -> StepTruth {
         free_axis_rotation: false,
         free_yaw: false,
         held: None,
-        release: vec![], reference_base: None,
+        release: vec![],
+        reference_base: None,
     }
 }
 
 fn request(base: Pose2, step: StepTruth) -> ValidationRequest {
-    ValidationRequest { request: 7, base_pose: base, step_index: 0, step, objects: vec![], judge: JUDGE, start_configuration: None, held: None }
+    ValidationRequest {
+        request: 7,
+        base_pose: base,
+        step_index: 0,
+        step,
+        objects: vec![],
+        judge: JUDGE,
+        start_configuration: None,
+        held: None,
+    }
 }
 
 fn empty_grid() -> OccupancyGrid {
-    OccupancyGrid { width: 100, height: 100, resolution: 0.05, origin_x: -2.5, origin_y: -2.5, cells: vec![0; 10_000], heights: Some(vec![0.0; 10_000]) }
+    OccupancyGrid {
+        width: 100,
+        height: 100,
+        resolution: 0.05,
+        origin_x: -2.5,
+        origin_y: -2.5,
+        cells: vec![0; 10_000],
+        heights: Some(vec![0.0; 10_000]),
+    }
 }
 
 /// `grid` with the cells whose centres lie within `r` of (x, y) occupied up to `top`.
@@ -108,7 +130,11 @@ fn reachable_pick_gives_a_trajectory_that_ends_in_the_carry_posture() {
     // The carry: the arm folded over the base, no wider than the tucked home, the object upright.
     let q_end = &t.waypoints.last().unwrap().positions;
     let reach = v.collision.arm_reach(&v.solver.model, q_end, &world_from_base);
-    assert!(reach <= v.carry_radius_m + 1e-9 && v.carry_radius_m < 0.6, "carry reach {reach} (radius {})", v.carry_radius_m);
+    assert!(
+        reach <= v.carry_radius_m + 1e-9 && v.carry_radius_m < 0.6,
+        "carry reach {reach} (radius {})",
+        v.carry_radius_m
+    );
     let up = |q: &[f64]| (world_from_base * v.solver.fk_tool(q)).rotation * Vector3::z();
     let (lift_axis, end_axis) = (up(&t.waypoints[close + 4].positions), up(q_end));
     assert!((lift_axis.z - end_axis.z).abs() < 0.02, "turned about the vertical only: {lift_axis:?} vs {end_axis:?}");
@@ -171,7 +197,10 @@ fn failures_name_the_first_reason() {
     // Base 3 m away: out of reach at the pre-grasp.
     let far = Pose2 { x: -3.0, y: 0.0, yaw: 0.0 };
     let f = v.validate(&request(far, step.clone()), None).failure.unwrap();
-    assert_eq!((f.kind, f.waypoint, f.waypoint_label.as_deref()), (ValidationFailureKind::OutOfReach, Some(0), Some("pre_grasp")));
+    assert_eq!(
+        (f.kind, f.waypoint, f.waypoint_label.as_deref()),
+        (ValidationFailureKind::OutOfReach, Some(0), Some("pre_grasp"))
+    );
     // A small modelled box where the lift ends: grasping is free, the lift collides.
     let mut high_lift = step.clone();
     high_lift.motion[0].translation[2] = step.grasps[0].translation[2] + 0.3;
@@ -185,7 +214,10 @@ fn failures_name_the_first_reason() {
     assert!(f.link.is_some());
     // Bad input: NaN pose, no grasps, a zero quaternion, a bad start, a place with nothing held.
     let nan = Pose2 { x: f64::NAN, y: 0.0, yaw: 0.0 };
-    assert_eq!(v.validate(&request(nan, step.clone()), None).failure.unwrap().kind, ValidationFailureKind::InvalidInput);
+    assert_eq!(
+        v.validate(&request(nan, step.clone()), None).failure.unwrap().kind,
+        ValidationFailureKind::InvalidInput
+    );
     let mut no_grasps = step.clone();
     no_grasps.grasps.clear();
     let f = v.validate(&request(base, no_grasps), None).failure.unwrap();
@@ -219,7 +251,13 @@ fn a_yaw_free_release_is_accepted_where_the_fixed_yaw_is_refused() {
     let tool_from_object = Isometry3::translation(0.0, 0.0, 0.04);
     let good = tool * tool_from_object;
     let p = good.translation.vector;
-    let half_turn = Isometry3::from_parts(Translation3::from(Vector3::new(p.x, p.y, 0.0) - UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::PI) * Vector3::new(p.x, p.y, 0.0)), UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::PI));
+    let half_turn = Isometry3::from_parts(
+        Translation3::from(
+            Vector3::new(p.x, p.y, 0.0)
+                - UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::PI) * Vector3::new(p.x, p.y, 0.0),
+        ),
+        UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::PI),
+    );
     let release_at = half_turn * good;
     let above = Isometry3::translation(0.0, 0.0, 0.06) * release_at;
     let object = box_object("block", true, [p.x, p.y, p.z], [0.04, 0.04, 0.04]);
@@ -276,10 +314,16 @@ fn a_door_arc_that_needs_a_reseed_is_solved_on_one_branch() {
     let mut step = pick_step(&v0, &base);
     step.primitive = "open_revolute".into();
     step.motion = arc;
-    let coarse = ValidatorConfig { max_cartesian_step_m: 1.0, max_cartesian_step_rad: 1.0, max_joint_step: 0.3, ..ValidatorConfig::default() };
+    let coarse = ValidatorConfig {
+        max_cartesian_step_m: 1.0,
+        max_cartesian_step_rad: 1.0,
+        max_joint_step: 0.3,
+        ..ValidatorConfig::default()
+    };
     let plain = ValidatorConfig { tracking_restarts: 0, tracking_halvings: 0, ..coarse.clone() };
     let mut v = Validator::from_model(model(), plain).unwrap();
-    let f = v.validate(&request(base, step.clone()), Some(&empty_grid())).failure.expect("plain seeding loses the branch");
+    let f =
+        v.validate(&request(base, step.clone()), Some(&empty_grid())).failure.expect("plain seeding loses the branch");
     assert!(f.detail.contains("no continuous IK branch"), "{f:?}");
     let mut v = Validator::from_model(model(), coarse).unwrap();
     let r = v.validate(&request(base, step), Some(&empty_grid()));
@@ -327,7 +371,11 @@ fn validator_operator_waits_for_the_map_then_answers_in_order() {
     let results: Vec<ValidationResult> = out.decoded("result");
     assert_eq!(results.len(), 2);
     assert!(results[0].ok && results[0].request == 1 && results[0].base_pose == base_a);
-    assert!(!results[1].ok && results[1].request == 2 && results[1].failure.as_ref().unwrap().kind == ValidationFailureKind::OutOfReach);
+    assert!(
+        !results[1].ok
+            && results[1].request == 2
+            && results[1].failure.as_ref().unwrap().kind == ValidationFailureKind::OutOfReach
+    );
     // A request left pending when the inputs end is an error naming what was missing.
     let mut op = IkValidatorOp::new(validator());
     let mut out = Captured::default();
@@ -359,7 +407,15 @@ fn reachability_query_finds_the_base_poses_that_reach_and_caches() {
     let v = validator();
     let base = Pose2 { x: 0.0, y: 0.0, yaw: 0.0 };
     let grasp = pick_step(&v, &base).grasps[0];
-    let query = ReachabilityQuery { query_id: 1, grasp, free_axis_rotation: false, center: [0.0, 0.0], half_extent_m: 1.0, step_m: 0.25, yaws: vec![0.0] };
+    let query = ReachabilityQuery {
+        query_id: 1,
+        grasp,
+        free_axis_rotation: false,
+        center: [0.0, 0.0],
+        half_extent_m: 1.0,
+        step_m: 0.25,
+        yaws: vec![0.0],
+    };
     let mut op = IkReachabilityOp::new(Reachability::new(v), false);
     let mut out = Captured::default();
     send(&mut op, "query", &query, &mut out);
@@ -392,7 +448,11 @@ fn the_home_configuration_is_free_and_tool_frame_matches_the_simulator() {
     let tool = v.solver.fk_tool(&HOME);
     let hand_rot = hand.rotation.to_rotation_matrix();
     let tool_rot = tool.rotation.to_rotation_matrix();
-    let (hx, hy, hz) = (hand_rot.matrix().column(0).into_owned(), hand_rot.matrix().column(1).into_owned(), hand_rot.matrix().column(2).into_owned());
+    let (hx, hy, hz) = (
+        hand_rot.matrix().column(0).into_owned(),
+        hand_rot.matrix().column(1).into_owned(),
+        hand_rot.matrix().column(2).into_owned(),
+    );
     assert!((tool_rot.matrix().column(0) - hz).norm() < 1e-12);
     assert!((tool_rot.matrix().column(1) - hx).norm() < 1e-12);
     assert!((tool_rot.matrix().column(2) - hy).norm() < 1e-12);
@@ -408,7 +468,11 @@ fn the_home_configuration_is_free_and_tool_frame_matches_the_simulator() {
 fn the_transit_from_the_start_configuration_is_checked_against_the_world() {
     let base = Pose2 { x: 0.0, y: 0.0, yaw: 0.0 };
     // One branch, so that the box cannot be avoided by starting on another.
-    let mut v = Validator::from_model(model(), ValidatorConfig { pregrasp_candidates: 1, carry_distance_m: 0.0, ..ValidatorConfig::default() }).unwrap();
+    let mut v = Validator::from_model(
+        model(),
+        ValidatorConfig { pregrasp_candidates: 1, carry_distance_m: 0.0, ..ValidatorConfig::default() },
+    )
+    .unwrap();
     let step = pick_step(&v, &base);
     let free = v.validate(&request(base, step.clone()), None);
     assert!(free.ok, "{:?}", free.failure);
@@ -419,7 +483,10 @@ fn the_transit_from_the_start_configuration_is_checked_against_the_world() {
     let mut req = request(base, step);
     req.objects = vec![box_object("in_the_way", false, [hand.x, hand.y, hand.z], [0.06; 3])];
     let f = v.validate(&req, None).failure.expect("transit collides");
-    assert_eq!((f.kind, f.waypoint, f.other.as_deref()), (ValidationFailureKind::Collision, Some(0), Some("object in_the_way (body)")));
+    assert_eq!(
+        (f.kind, f.waypoint, f.other.as_deref()),
+        (ValidationFailureKind::Collision, Some(0), Some("object in_the_way (body)"))
+    );
     assert!(f.detail.contains("on the way to it"), "{}", f.detail);
     // From another start the same box is not on the way.
     let mut from_elsewhere = req.clone();

@@ -9,7 +9,9 @@
 
 use dataflow_api::geometry::GridFrame;
 use dataflow_api::message::Decode;
-use dataflow_api::messages::sensor::{CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, CameraInfo, DepthImage, DepthView, OccupancyGrid};
+use dataflow_api::messages::sensor::{
+    CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, CameraInfo, DepthImage, DepthView, OccupancyGrid,
+};
 use dataflow_perception::backproject::{Backprojector, SurfaceSettings};
 use dataflow_perception::bench::compare_heights;
 use dataflow_perception::local_map::obstacles;

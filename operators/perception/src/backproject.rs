@@ -54,7 +54,9 @@
 
 use dataflow_api::geometry::{Cell, GridFrame, InvalidCamera};
 use dataflow_api::messages::perception::Footprint;
-use dataflow_api::messages::sensor::{CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, CameraInfo, DepthView, MaskView, OccupancyGrid, Pose3};
+use dataflow_api::messages::sensor::{
+    CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, CameraInfo, DepthView, MaskView, OccupancyGrid, Pose3,
+};
 use thiserror::Error;
 
 /// Why a back-projection could not be done. Every variant names the cause.
@@ -72,11 +74,15 @@ pub enum BackprojectError {
     MaskBytes { width: u32, height: u32, bytes: usize },
     #[error("the mask of `{object}` is empty: no pixel to back-project")]
     EmptyMask { object: String },
-    #[error("all {masked} masked pixels of `{object}` have invalid depth (0, NaN, inf or outside [{depth_min}, {depth_max}] m)")]
+    #[error(
+        "all {masked} masked pixels of `{object}` have invalid depth (0, NaN, inf or outside [{depth_min}, {depth_max}] m)"
+    )]
     AllDepthInvalid { object: String, masked: u32, depth_min: f64, depth_max: f64 },
     #[error("all {pixels} depth pixels are invalid (0, NaN, inf or outside [{depth_min}, {depth_max}] m)")]
     FrameDepthInvalid { pixels: u32, depth_min: f64, depth_max: f64 },
-    #[error("all {points} points of `{object}` fall outside the map ({width}x{height} cells of {resolution} m from ({origin_x}, {origin_y})); nearest point ({x:.3}, {y:.3})")]
+    #[error(
+        "all {points} points of `{object}` fall outside the map ({width}x{height} cells of {resolution} m from ({origin_x}, {origin_y})); nearest point ({x:.3}, {y:.3})"
+    )]
     ObjectOutsideMap {
         object: String,
         points: u32,
@@ -92,7 +98,9 @@ pub enum BackprojectError {
     InvalidGrid { resolution: f64, origin_x: f64, origin_y: f64 },
     #[error("the map is empty (0 cells)")]
     EmptyGrid,
-    #[error("all {points} valid points of the frame fall outside the map ({width}x{height} cells of {resolution} m from ({origin_x}, {origin_y})): the camera pose or the map is wrong")]
+    #[error(
+        "all {points} valid points of the frame fall outside the map ({width}x{height} cells of {resolution} m from ({origin_x}, {origin_y})): the camera pose or the map is wrong"
+    )]
     FrameOutsideMap { points: u32, width: u32, height: u32, resolution: f64, origin_x: f64, origin_y: f64 },
     #[error("floor_tolerance_m = {value}: must be finite and >= 0")]
     FloorTolerance { value: f64 },
@@ -228,9 +236,21 @@ impl Backprojector {
         }
         let expected = depth.width as usize * depth.height as usize * 4;
         if depth.bytes.len() != expected {
-            return Err(BackprojectError::DepthBytes { width: depth.width, height: depth.height, bytes: depth.bytes.len(), expected });
+            return Err(BackprojectError::DepthBytes {
+                width: depth.width,
+                height: depth.height,
+                bytes: depth.bytes.len(),
+                expected,
+            });
         }
-        let key = (camera.width, camera.height, camera.fx.to_bits(), camera.fy.to_bits(), camera.cx.to_bits(), camera.cy.to_bits());
+        let key = (
+            camera.width,
+            camera.height,
+            camera.fx.to_bits(),
+            camera.fy.to_bits(),
+            camera.cx.to_bits(),
+            camera.cy.to_bits(),
+        );
         if self.rays.key != Some(key) {
             self.rays.x = (0..camera.width).map(|u| camera.ray_of_pixel(u, 0)[0] as f32).collect();
             self.rays.y = (0..camera.height).map(|v| camera.ray_of_pixel(0, v)[1] as f32).collect();
@@ -263,14 +283,22 @@ impl Backprojector {
     }
 
     /// Back-projects every pixel of a frame to the world frame (the full-frame path).
-    pub fn full_frame(&mut self, depth: &DepthView<'_>, camera: &CameraInfo) -> Result<FullFrame<'_>, BackprojectError> {
+    pub fn full_frame(
+        &mut self,
+        depth: &DepthView<'_>,
+        camera: &CameraInfo,
+    ) -> Result<FullFrame<'_>, BackprojectError> {
         let (_, n, invalid_count) = self.fill_frame(depth, camera)?;
         Ok(FullFrame { points: &self.frame_points[..n], invalid_count })
     }
 
     /// The full-frame loop: fills `frame_points[..n]`; returns the frame's transform, `n` and
     /// the invalid count.
-    fn fill_frame(&mut self, depth: &DepthView<'_>, camera: &CameraInfo) -> Result<(FrameTransform, usize, u32), BackprojectError> {
+    fn fill_frame(
+        &mut self,
+        depth: &DepthView<'_>,
+        camera: &CameraInfo,
+    ) -> Result<(FrameTransform, usize, u32), BackprojectError> {
         let tf = self.prepare(depth, camera)?;
         let (w, h) = (depth.width as usize, depth.height as usize);
         let (lo, hi) = camera.depth_bounds_f32();
@@ -289,17 +317,17 @@ impl Backprojector {
             for (b, c) in row.chunks_exact(4).zip(&self.column_dirs) {
                 let d = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
                 let valid = d >= lo && d <= hi;
-                out[n] = [
-                    d * (c[0] + r[0]) + t[0],
-                    d * (c[1] + r[1]) + t[1],
-                    d * (c[2] + r[2]) + t[2],
-                ];
+                out[n] = [d * (c[0] + r[0]) + t[0], d * (c[1] + r[1]) + t[1], d * (c[2] + r[2]) + t[2]];
                 n += valid as usize;
             }
         }
         let invalid_count = (w * h - n) as u32;
         if n == 0 {
-            return Err(BackprojectError::FrameDepthInvalid { pixels: (w * h) as u32, depth_min: camera.depth_min, depth_max: camera.depth_max });
+            return Err(BackprojectError::FrameDepthInvalid {
+                pixels: (w * h) as u32,
+                depth_min: camera.depth_min,
+                depth_max: camera.depth_max,
+            });
         }
         Ok((tf, n, invalid_count))
     }
@@ -312,9 +340,19 @@ impl Backprojector {
     ///
     /// Errors: the full frame's (camera, sizes, every depth invalid), an unusable or empty
     /// grid, a bad tolerance, and every valid point off the map.
-    pub fn surface(&mut self, depth: &DepthView<'_>, camera: &CameraInfo, grid: &GridFrame, settings: &SurfaceSettings) -> Result<Surface<'_>, BackprojectError> {
+    pub fn surface(
+        &mut self,
+        depth: &DepthView<'_>,
+        camera: &CameraInfo,
+        grid: &GridFrame,
+        settings: &SurfaceSettings,
+    ) -> Result<Surface<'_>, BackprojectError> {
         if !grid.is_valid() {
-            return Err(BackprojectError::InvalidGrid { resolution: grid.resolution, origin_x: grid.origin_x, origin_y: grid.origin_y });
+            return Err(BackprojectError::InvalidGrid {
+                resolution: grid.resolution,
+                origin_x: grid.origin_x,
+                origin_y: grid.origin_y,
+            });
         }
         if grid.is_empty() {
             return Err(BackprojectError::EmptyGrid);
@@ -329,7 +367,8 @@ impl Backprojector {
 
         // Taken out while it is filled (a move, not an allocation) and put back before returning.
         let mut out = self.surface.take().unwrap_or_else(|| OccupancyGrid::new(0, 0, 1.0, 0.0, 0.0, Vec::new()));
-        (out.width, out.height, out.resolution, out.origin_x, out.origin_y) = (grid.width, grid.height, grid.resolution as f32, grid.origin_x, grid.origin_y);
+        (out.width, out.height, out.resolution, out.origin_x, out.origin_y) =
+            (grid.width, grid.height, grid.resolution as f32, grid.origin_x, grid.origin_y);
         out.cells.clear();
         out.cells.resize(grid.len(), CELL_UNKNOWN);
         let heights = out.heights.get_or_insert_with(Vec::new);
@@ -372,7 +411,11 @@ impl Backprojector {
         }
         if valid == 0 {
             self.surface = Some(out);
-            return Err(BackprojectError::FrameDepthInvalid { pixels: (w * h) as u32, depth_min: camera.depth_min, depth_max: camera.depth_max });
+            return Err(BackprojectError::FrameDepthInvalid {
+                pixels: (w * h) as u32,
+                depth_min: camera.depth_min,
+                depth_max: camera.depth_max,
+            });
         }
         if outside == valid {
             self.surface = Some(out);
@@ -464,7 +507,14 @@ impl Backprojector {
     /// tolerance is one pixel's footprint at the sample plus [`COLUMN_DEPTH_MARGIN_M`]. The
     /// walk goes on above an empty stretch: a shelf's board above the gap the camera saw its
     /// bottom through still counts.
-    fn column_top(&self, tf: &FrameTransform, depth: &DepthView<'_>, camera: &CameraInfo, camera_from_world: &Pose3, walk: &Column<'_>) -> Option<f32> {
+    fn column_top(
+        &self,
+        tf: &FrameTransform,
+        depth: &DepthView<'_>,
+        camera: &CameraInfo,
+        camera_from_world: &Pose3,
+        walk: &Column<'_>,
+    ) -> Option<f32> {
         let (lo, hi) = camera.depth_bounds_f32();
         let (w, h) = (depth.width as i64, depth.height as i64);
         let [x, y] = walk.xy;
@@ -548,7 +598,11 @@ impl Backprojector {
         grid: &GridFrame,
     ) -> Result<ObjectProjection, BackprojectError> {
         if !grid.is_valid() {
-            return Err(BackprojectError::InvalidGrid { resolution: grid.resolution, origin_x: grid.origin_x, origin_y: grid.origin_y });
+            return Err(BackprojectError::InvalidGrid {
+                resolution: grid.resolution,
+                origin_x: grid.origin_x,
+                origin_y: grid.origin_y,
+            });
         }
         if grid.is_empty() {
             return Err(BackprojectError::EmptyGrid);
@@ -744,7 +798,11 @@ mod tests {
         assert_eq!(frame.invalid_count as usize, (w * h) as usize - hits.len());
         let worst = frame.points.iter().zip(&hits).map(|(p, q)| dist(*p, *q)).fold(0.0, f64::max);
         assert!(worst < 1e-3, "worst point error {worst} m");
-        let off_plane = frame.points.iter().map(|p| (n[0] * p[0] as f64 + n[1] * p[1] as f64 + n[2] * p[2] as f64 - (n[0] * 2.5 + n[2] * 0.2)).abs()).fold(0.0, f64::max);
+        let off_plane = frame
+            .points
+            .iter()
+            .map(|p| (n[0] * p[0] as f64 + n[1] * p[1] as f64 + n[2] * p[2] as f64 - (n[0] * 2.5 + n[2] * 0.2)).abs())
+            .fold(0.0, f64::max);
         assert!(off_plane < 1e-3, "{off_plane}");
     }
 
@@ -753,7 +811,11 @@ mod tests {
         let scene = scene_with_box();
         let (depth, truth) = scene.render();
         let (bytes, w, h) = depth_view(&depth);
-        let mask = Mask { width: w, height: h, data: truth.iter().map(|t| matches!(t, Some(t) if t.shape == 1) as u8).collect() };
+        let mask = Mask {
+            width: w,
+            height: h,
+            data: truth.iter().map(|t| matches!(t, Some(t) if t.shape == 1) as u8).collect(),
+        };
         let mut bp = Backprojector::new();
         let out = bp.object("box", &view(&bytes, w, h), &mask_view(&mask), &scene.camera, &GRID).unwrap();
 
@@ -767,9 +829,8 @@ mod tests {
         // Footprint: exactly the cells the box's (x, y) extent overlaps.
         let (c0, r0) = GRID.cell_coords(BOX_MIN[0], BOX_MIN[1]);
         let (c1, r1) = GRID.cell_coords(BOX_MAX[0], BOX_MAX[1]);
-        let expected: Vec<Cell> = (r0..=r1)
-            .flat_map(|r| (c0..=c1).map(move |c| Cell { col: c as u32, row: r as u32 }))
-            .collect();
+        let expected: Vec<Cell> =
+            (r0..=r1).flat_map(|r| (c0..=c1).map(move |c| Cell { col: c as u32, row: r as u32 })).collect();
         assert_eq!(out.footprint.cells().collect::<Vec<_>>(), expected);
         assert_eq!(expected.len(), 7 * 9);
 
@@ -780,7 +841,9 @@ mod tests {
             GRID.origin_x + (c0 + c1 + 1) as f64 / 2.0 * GRID.resolution,
             GRID.origin_y + (r0 + r1 + 1) as f64 / 2.0 * GRID.resolution,
         ];
-        assert!((out.footprint.centroid[0] - mid[0]).abs() < 1e-12 && (out.footprint.centroid[1] - mid[1]).abs() < 1e-12);
+        assert!(
+            (out.footprint.centroid[0] - mid[0]).abs() < 1e-12 && (out.footprint.centroid[1] - mid[1]).abs() < 1e-12
+        );
         assert_eq!(out.footprint.point_count as usize, hits.len());
         assert_eq!(out.footprint.masked_pixel_count as usize, hits.len());
         assert_eq!((out.footprint.invalid_count, out.footprint.outside_map_count), (0, 0));
@@ -790,14 +853,19 @@ mod tests {
     fn invalid_depths_in_the_mask_are_skipped_and_counted() {
         let scene = scene_with_box();
         let (mut depth, truth) = scene.render();
-        let box_pixels: Vec<usize> = truth.iter().enumerate().filter(|(_, t)| matches!(t, Some(t) if t.shape == 1)).map(|(i, _)| i).collect();
+        let box_pixels: Vec<usize> =
+            truth.iter().enumerate().filter(|(_, t)| matches!(t, Some(t) if t.shape == 1)).map(|(i, _)| i).collect();
         let spoilers = [0.0f32, f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -1.0, 0.05, 50.0];
         for (k, &i) in box_pixels.iter().step_by(97).enumerate() {
             depth.data[i] = spoilers[k % spoilers.len()];
         }
         let spoiled = box_pixels.iter().step_by(97).count() as u32;
         let (bytes, w, h) = depth_view(&depth);
-        let mask = Mask { width: w, height: h, data: truth.iter().map(|t| matches!(t, Some(t) if t.shape == 1) as u8).collect() };
+        let mask = Mask {
+            width: w,
+            height: h,
+            data: truth.iter().map(|t| matches!(t, Some(t) if t.shape == 1) as u8).collect(),
+        };
         let mut cam = scene.camera.clone();
         cam.depth_min = 0.1;
         cam.depth_max = 10.0;
@@ -831,7 +899,10 @@ mod tests {
         wide.cx += 3.0;
         let again = bp.full_frame(&view(&bytes, w, h), &wide).unwrap();
         let wfc = wide.world_from_camera();
-        let (u, v) = (0..h).flat_map(|v| (0..w).map(move |u| (u, v))).find(|&(u, v)| wide.depth_is_valid(depth.get(u, v))).unwrap();
+        let (u, v) = (0..h)
+            .flat_map(|v| (0..w).map(move |u| (u, v)))
+            .find(|&(u, v)| wide.depth_is_valid(depth.get(u, v)))
+            .unwrap();
         let first = wfc.transform_point(wide.back_project_pixel(u, v, depth.get(u, v) as f64));
         assert!(dist(again.points[0], first) < 1e-5);
     }
@@ -841,10 +912,15 @@ mod tests {
         let scene = scene_with_box();
         let (depth, truth) = scene.render();
         let (bytes, w, h) = depth_view(&depth);
-        let box_mask = Mask { width: w, height: h, data: truth.iter().map(|t| matches!(t, Some(t) if t.shape == 1) as u8).collect() };
+        let box_mask = Mask {
+            width: w,
+            height: h,
+            data: truth.iter().map(|t| matches!(t, Some(t) if t.shape == 1) as u8).collect(),
+        };
         let empty = Mask { width: w, height: h, data: vec![0; (w * h) as usize] };
         let small_mask = Mask { width: w - 1, height: h, data: vec![1; ((w - 1) * h) as usize] };
-        let invalid_depth: Vec<u8> = (0..w * h).flat_map(|i| [0.0f32, f32::NAN, f32::INFINITY][i as usize % 3].to_le_bytes()).collect();
+        let invalid_depth: Vec<u8> =
+            (0..w * h).flat_map(|i| [0.0f32, f32::NAN, f32::INFINITY][i as usize % 3].to_le_bytes()).collect();
         let far_grid = GridFrame { origin_x: 100.0, ..GRID };
         let nan_grid = GridFrame { resolution: f64::NAN, ..GRID };
         let mut nan_cam = scene.camera.clone();
@@ -855,12 +931,39 @@ mod tests {
         type Case<'a> = (&'a str, &'a [u8], &'a Mask, &'a CameraInfo, &'a GridFrame, fn(&BackprojectError) -> bool);
         let cases: [Case; 7] = [
             ("empty mask", &bytes, &empty, &scene.camera, &GRID, |e| matches!(e, BackprojectError::EmptyMask { .. })),
-            ("all invalid depth", &invalid_depth, &box_mask, &scene.camera, &GRID, |e| matches!(e, BackprojectError::AllDepthInvalid { masked, .. } if *masked > 0)),
-            ("object outside the map", &bytes, &box_mask, &scene.camera, &far_grid, |e| matches!(e, BackprojectError::ObjectOutsideMap { points, .. } if *points > 0)),
-            ("mask size", &bytes, &small_mask, &scene.camera, &GRID, |e| matches!(e, BackprojectError::MaskSizeMismatch { .. })),
-            ("depth size", &bytes, &box_mask, &small_cam, &GRID, |e| matches!(e, BackprojectError::DepthSizeMismatch { .. })),
-            ("NaN camera info", &bytes, &box_mask, &nan_cam, &GRID, |e| matches!(e, BackprojectError::Camera(c) if c.field == "fx")),
-            ("NaN grid", &bytes, &box_mask, &scene.camera, &nan_grid, |e| matches!(e, BackprojectError::InvalidGrid { .. })),
+            (
+                "all invalid depth",
+                &invalid_depth,
+                &box_mask,
+                &scene.camera,
+                &GRID,
+                |e| matches!(e, BackprojectError::AllDepthInvalid { masked, .. } if *masked > 0),
+            ),
+            (
+                "object outside the map",
+                &bytes,
+                &box_mask,
+                &scene.camera,
+                &far_grid,
+                |e| matches!(e, BackprojectError::ObjectOutsideMap { points, .. } if *points > 0),
+            ),
+            ("mask size", &bytes, &small_mask, &scene.camera, &GRID, |e| {
+                matches!(e, BackprojectError::MaskSizeMismatch { .. })
+            }),
+            ("depth size", &bytes, &box_mask, &small_cam, &GRID, |e| {
+                matches!(e, BackprojectError::DepthSizeMismatch { .. })
+            }),
+            (
+                "NaN camera info",
+                &bytes,
+                &box_mask,
+                &nan_cam,
+                &GRID,
+                |e| matches!(e, BackprojectError::Camera(c) if c.field == "fx"),
+            ),
+            ("NaN grid", &bytes, &box_mask, &scene.camera, &nan_grid, |e| {
+                matches!(e, BackprojectError::InvalidGrid { .. })
+            }),
         ];
         let mut bp = Backprojector::new();
         for (name, depth_bytes, mask, cam, grid, expect) in cases {
@@ -872,7 +975,8 @@ mod tests {
         assert!(matches!(err, BackprojectError::FrameDepthInvalid { .. }), "{err:?}");
         assert!(err.to_string().contains("invalid"));
         // The error names the object and the map.
-        let err = bp.object("dishwasher", &view(&bytes, w, h), &mask_view(&box_mask), &scene.camera, &far_grid).unwrap_err();
+        let err =
+            bp.object("dishwasher", &view(&bytes, w, h), &mask_view(&box_mask), &scene.camera, &far_grid).unwrap_err();
         assert!(err.to_string().contains("dishwasher") && err.to_string().contains("outside the map"), "{err}");
     }
 
@@ -881,10 +985,15 @@ mod tests {
         let scene = scene_with_box();
         let (depth, truth) = scene.render();
         let (bytes, w, h) = depth_view(&depth);
-        let mask = Mask { width: w, height: h, data: truth.iter().map(|t| matches!(t, Some(t) if t.shape == 1) as u8).collect() };
+        let mask = Mask {
+            width: w,
+            height: h,
+            data: truth.iter().map(|t| matches!(t, Some(t) if t.shape == 1) as u8).collect(),
+        };
         // The map ends at x = 1.70: the box's far part is off the map.
         let grid = GridFrame { width: 134, ..GRID };
-        let out = Backprojector::new().object("box", &view(&bytes, w, h), &mask_view(&mask), &scene.camera, &grid).unwrap();
+        let out =
+            Backprojector::new().object("box", &view(&bytes, w, h), &mask_view(&mask), &scene.camera, &grid).unwrap();
         assert!(out.footprint.outside_map_count > 0);
         assert_eq!(out.footprint.point_count + out.footprint.outside_map_count, out.footprint.masked_pixel_count);
         assert!(out.footprint.cells().all(|c| c.col < 134));
@@ -944,7 +1053,8 @@ mod tests {
         // Analytic: every cell the box overlaps is occupied at the box top, within 3 mm.
         let (c0, r0) = GRID.cell_coords(BOX_MIN[0], BOX_MIN[1]);
         let (c1, r1) = GRID.cell_coords(BOX_MAX[0], BOX_MAX[1]);
-        let box_cells: Vec<usize> = (r0..=r1).flat_map(|r| (c0..=c1).map(move |c| GRID.index(Cell { col: c as u32, row: r as u32 }))).collect();
+        let box_cells: Vec<usize> =
+            (r0..=r1).flat_map(|r| (c0..=c1).map(move |c| GRID.index(Cell { col: c as u32, row: r as u32 }))).collect();
         for &i in &box_cells {
             assert_eq!(g.cells[i], CELL_OCCUPIED, "box cell {:?}", GRID.cell_at(i));
             assert!((heights[i] as f64 - BOX_MAX[2]).abs() < 3e-3, "box cell {:?}: {}", GRID.cell_at(i), heights[i]);
@@ -1001,7 +1111,9 @@ mod tests {
         assert_eq!(s.grid.cells[wall], CELL_OCCUPIED);
         assert!(heights[wall].is_nan(), "{}", heights[wall]);
         // Every seen cell of the wall: not measured.
-        let wall_cells: Vec<usize> = (0..GRID.len()).filter(|&i| s.grid.cells[i] == CELL_OCCUPIED && GRID.cell_center(GRID.cell_at(i))[0] > 2.0).collect();
+        let wall_cells: Vec<usize> = (0..GRID.len())
+            .filter(|&i| s.grid.cells[i] == CELL_OCCUPIED && GRID.cell_center(GRID.cell_at(i))[0] > 2.0)
+            .collect();
         assert!(wall_cells.len() >= 20, "{}", wall_cells.len());
         assert!(wall_cells.iter().all(|&i| heights[i].is_nan()));
         assert_eq!(s.unmeasured_top_count as usize, wall_cells.len());
@@ -1064,7 +1176,8 @@ mod tests {
         let mut worst_step = 0.0f64;
         for scene_index in 0..24 {
             let mut scene = Scene::looking_down(240, 180, rng.range(0.2, 0.9));
-            scene.camera.world_from_base = Pose3::from_translation_yaw([rng.range(-0.5, 0.5), rng.range(-0.5, 0.5), 0.0], rng.range(-0.4, 0.4));
+            scene.camera.world_from_base =
+                Pose3::from_translation_yaw([rng.range(-0.5, 0.5), rng.range(-0.5, 0.5), 0.0], rng.range(-0.4, 0.4));
             scene.shapes.push(Shape::Floor);
             let mut boxes: Vec<([f64; 3], [f64; 3])> = Vec::new();
             while boxes.len() < 5 {
@@ -1072,7 +1185,9 @@ mod tests {
                 // a sliver of a box into a cell that its points, rounded, may miss.
                 let away = |v: f64| {
                     let cells = ((v - GRID.origin_x) / GRID.resolution).floor();
-                    GRID.origin_x + cells * GRID.resolution + (v - GRID.origin_x - cells * GRID.resolution).clamp(0.005, GRID.resolution - 0.005)
+                    GRID.origin_x
+                        + cells * GRID.resolution
+                        + (v - GRID.origin_x - cells * GRID.resolution).clamp(0.005, GRID.resolution - 0.005)
                 };
                 let (x, y) = (away(rng.range(1.0, 4.0)), away(rng.range(-2.0, 2.0)));
                 let (sx, sy) = (away(x + rng.range(0.05, 0.8)) - x, away(y + rng.range(0.05, 0.8)) - y);
@@ -1081,7 +1196,9 @@ mod tests {
                 let bottom = if floating { rng.range(0.3, top - 0.15) } else { 0.0 };
                 let (min, max) = ([x, y, bottom], [x + sx, y + sy, top]);
                 // Apart from each other (no cell shared by two boxes).
-                if boxes.iter().all(|(a, b)| min[0] > b[0] + 0.15 || max[0] < a[0] - 0.15 || min[1] > b[1] + 0.15 || max[1] < a[1] - 0.15) {
+                if boxes.iter().all(|(a, b)| {
+                    min[0] > b[0] + 0.15 || max[0] < a[0] - 0.15 || min[1] > b[1] + 0.15 || max[1] < a[1] - 0.15
+                }) {
                     boxes.push((min, max));
                 }
             }
@@ -1117,7 +1234,11 @@ mod tests {
                 let eye = scene.camera.world_from_camera().translation;
                 let distance = ((cx - eye[0]).powi(2) + (cy - eye[1]).powi(2) + (top - eye[2]).powi(2)).sqrt();
                 let step = (2.0 * (COLUMN_DEPTH_MARGIN_M + (distance + 0.1) / scene.camera.fx)).max(COLUMN_STEP_M);
-                assert!(z >= top - step - 5e-3 && z <= top + step + 5e-3, "scene {scene_index}, cell {:?}: checked {z}, true top {top}, step {step}", GRID.cell_at(i));
+                assert!(
+                    z >= top - step - 5e-3 && z <= top + step + 5e-3,
+                    "scene {scene_index}, cell {:?}: checked {z}, true top {top}, step {step}",
+                    GRID.cell_at(i)
+                );
                 worst_step = worst_step.max(step);
             }
         }
@@ -1206,7 +1327,10 @@ mod tests {
             let got = reused.surface(&view(&bytes, w, h), &scene.camera, grid, &SETTINGS).unwrap().grid.clone();
             let mut fresh = Backprojector::new();
             let want = fresh.surface(&view(&bytes, w, h), &scene.camera, grid, &SETTINGS).unwrap().grid.clone();
-            assert_eq!((got.width, got.height, got.resolution, got.cells), (want.width, want.height, want.resolution, want.cells));
+            assert_eq!(
+                (got.width, got.height, got.resolution, got.cells),
+                (want.width, want.height, want.resolution, want.cells)
+            );
             assert!(same_heights(got.heights.as_ref().unwrap(), want.heights.as_ref().unwrap()));
         }
     }
@@ -1228,18 +1352,128 @@ mod tests {
         let negative = SurfaceSettings { floor_tolerance_m: -0.01, ..SETTINGS };
         let nan_tol = SurfaceSettings { floor_tolerance_m: f64::NAN, ..SETTINGS };
 
-        type Case<'a> = (&'a str, &'a [u8], u32, u32, &'a CameraInfo, &'a GridFrame, &'a SurfaceSettings, fn(&BackprojectError) -> bool, &'a str);
+        type Case<'a> = (
+            &'a str,
+            &'a [u8],
+            u32,
+            u32,
+            &'a CameraInfo,
+            &'a GridFrame,
+            &'a SurfaceSettings,
+            fn(&BackprojectError) -> bool,
+            &'a str,
+        );
         let cases: [Case; 10] = [
-            ("nothing in range", &nothing, w, h, &scene.camera, &GRID, &SETTINGS, |e| matches!(e, BackprojectError::FrameDepthInvalid { .. }), "invalid"),
-            ("all NaN", &all_nan, w, h, &scene.camera, &GRID, &SETTINGS, |e| matches!(e, BackprojectError::FrameDepthInvalid { pixels, .. } if *pixels > 0), "invalid"),
-            ("empty frame", &[], 0, 0, &empty_cam, &GRID, &SETTINGS, |e| matches!(e, BackprojectError::Camera(c) if c.field == "width"), "width"),
-            ("depth vs camera size", &bytes, w, h, &small_cam, &GRID, &SETTINGS, |e| matches!(e, BackprojectError::DepthSizeMismatch { .. }), "camera info says"),
-            ("bytes vs size", &bytes[..bytes.len() - 4], w, h, &scene.camera, &GRID, &SETTINGS, |e| matches!(e, BackprojectError::DepthBytes { .. }), "bytes"),
-            ("frame off the map", &bytes, w, h, &scene.camera, &far, &SETTINGS, |e| matches!(e, BackprojectError::FrameOutsideMap { points, .. } if *points > 0), "outside the map"),
-            ("NaN grid", &bytes, w, h, &scene.camera, &nan_grid, &SETTINGS, |e| matches!(e, BackprojectError::InvalidGrid { .. }), "georeference"),
-            ("empty grid", &bytes, w, h, &scene.camera, &empty_grid, &SETTINGS, |e| matches!(e, BackprojectError::EmptyGrid), "empty"),
-            ("negative tolerance", &bytes, w, h, &scene.camera, &GRID, &negative, |e| matches!(e, BackprojectError::FloorTolerance { .. }), "floor_tolerance_m"),
-            ("NaN tolerance", &bytes, w, h, &scene.camera, &GRID, &nan_tol, |e| matches!(e, BackprojectError::FloorTolerance { .. }), "floor_tolerance_m"),
+            (
+                "nothing in range",
+                &nothing,
+                w,
+                h,
+                &scene.camera,
+                &GRID,
+                &SETTINGS,
+                |e| matches!(e, BackprojectError::FrameDepthInvalid { .. }),
+                "invalid",
+            ),
+            (
+                "all NaN",
+                &all_nan,
+                w,
+                h,
+                &scene.camera,
+                &GRID,
+                &SETTINGS,
+                |e| matches!(e, BackprojectError::FrameDepthInvalid { pixels, .. } if *pixels > 0),
+                "invalid",
+            ),
+            (
+                "empty frame",
+                &[],
+                0,
+                0,
+                &empty_cam,
+                &GRID,
+                &SETTINGS,
+                |e| matches!(e, BackprojectError::Camera(c) if c.field == "width"),
+                "width",
+            ),
+            (
+                "depth vs camera size",
+                &bytes,
+                w,
+                h,
+                &small_cam,
+                &GRID,
+                &SETTINGS,
+                |e| matches!(e, BackprojectError::DepthSizeMismatch { .. }),
+                "camera info says",
+            ),
+            (
+                "bytes vs size",
+                &bytes[..bytes.len() - 4],
+                w,
+                h,
+                &scene.camera,
+                &GRID,
+                &SETTINGS,
+                |e| matches!(e, BackprojectError::DepthBytes { .. }),
+                "bytes",
+            ),
+            (
+                "frame off the map",
+                &bytes,
+                w,
+                h,
+                &scene.camera,
+                &far,
+                &SETTINGS,
+                |e| matches!(e, BackprojectError::FrameOutsideMap { points, .. } if *points > 0),
+                "outside the map",
+            ),
+            (
+                "NaN grid",
+                &bytes,
+                w,
+                h,
+                &scene.camera,
+                &nan_grid,
+                &SETTINGS,
+                |e| matches!(e, BackprojectError::InvalidGrid { .. }),
+                "georeference",
+            ),
+            (
+                "empty grid",
+                &bytes,
+                w,
+                h,
+                &scene.camera,
+                &empty_grid,
+                &SETTINGS,
+                |e| matches!(e, BackprojectError::EmptyGrid),
+                "empty",
+            ),
+            (
+                "negative tolerance",
+                &bytes,
+                w,
+                h,
+                &scene.camera,
+                &GRID,
+                &negative,
+                |e| matches!(e, BackprojectError::FloorTolerance { .. }),
+                "floor_tolerance_m",
+            ),
+            (
+                "NaN tolerance",
+                &bytes,
+                w,
+                h,
+                &scene.camera,
+                &GRID,
+                &nan_tol,
+                |e| matches!(e, BackprojectError::FloorTolerance { .. }),
+                "floor_tolerance_m",
+            ),
         ];
         let mut bp = Backprojector::new();
         for (name, bytes, w, h, cam, grid, settings, expect, says) in cases {
@@ -1249,7 +1483,10 @@ mod tests {
         }
         // After the errors the same back-projector still gives the right surface.
         let good = bp.surface(&view(&bytes, w, h), &scene.camera, &GRID, &SETTINGS).unwrap().grid.clone();
-        assert_eq!(good.cells, Backprojector::new().surface(&view(&bytes, w, h), &scene.camera, &GRID, &SETTINGS).unwrap().grid.cells);
+        assert_eq!(
+            good.cells,
+            Backprojector::new().surface(&view(&bytes, w, h), &scene.camera, &GRID, &SETTINGS).unwrap().grid.cells
+        );
         // A mask whose bytes do not match its size is named too.
         let mask = MaskView { width: w, height: h, pixel_count: 0, bbox: None, data: &[1, 1, 1] };
         let err = bp.object("box", &view(&bytes, w, h), &mask, &scene.camera, &GRID).unwrap_err();

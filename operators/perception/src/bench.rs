@@ -112,7 +112,8 @@ pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, S
 
     // Ours, masked path (the box's pixels, with the footprint on a 200 x 200 map at 0.05 m).
     let (_, hits) = scene.render();
-    let mask: Vec<u8> = hits.iter().zip(&depth).map(|(h, d)| (matches!(h, Some(h) if h.shape == 1) && d.is_finite()) as u8).collect();
+    let mask: Vec<u8> =
+        hits.iter().zip(&depth).map(|(h, d)| (matches!(h, Some(h) if h.shape == 1) && d.is_finite()) as u8).collect();
     let mask_view = MaskView { width: opts.width, height: opts.height, pixel_count: 0, bbox: None, data: &mask };
     let grid = GridFrame { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0 };
     let mut masked_ms = Vec::with_capacity(opts.repetitions);
@@ -149,7 +150,11 @@ pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, S
     });
 
     // numpy, in a child process, on the same frame.
-    let dir = std::env::temp_dir().join(format!("bench_backproject_{}_{}", std::process::id(), Instant::now().elapsed().as_nanos()));
+    let dir = std::env::temp_dir().join(format!(
+        "bench_backproject_{}_{}",
+        std::process::id(),
+        Instant::now().elapsed().as_nanos()
+    ));
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let result = (|| {
         let world_from_camera = cam.world_from_camera();
@@ -186,12 +191,8 @@ pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, S
     if numpy_points.len() != ours_points.len() * 3 {
         return Err(format!("numpy gave {} points, ours {}", numpy_points.len() / 3, ours_points.len()));
     }
-    let max_abs_diff = ours_points
-        .iter()
-        .flatten()
-        .zip(&numpy_points)
-        .map(|(a, b)| (a - b).abs() as f64)
-        .fold(0.0, f64::max);
+    let max_abs_diff =
+        ours_points.iter().flatten().zip(&numpy_points).map(|(a, b)| (a - b).abs() as f64).fold(0.0, f64::max);
     if max_abs_diff.is_nan() || max_abs_diff > 1e-4 {
         return Err(format!("ours and numpy disagree: largest coordinate difference {max_abs_diff} m > 1e-4 m"));
     }
@@ -327,7 +328,11 @@ fn error_summary(errors: &[f64], comparisons: &[&HeightComparison]) -> serde_jso
 /// `surface_raw_p50_ms` (without the column checks).
 pub fn bench_surface(opts: &SurfaceBench) -> Result<serde_json::Value, String> {
     let python = find_python(&opts.python)?;
-    let dir = std::env::temp_dir().join(format!("bench_surface_{}_{}", std::process::id(), Instant::now().elapsed().as_nanos()));
+    let dir = std::env::temp_dir().join(format!(
+        "bench_surface_{}_{}",
+        std::process::id(),
+        Instant::now().elapsed().as_nanos()
+    ));
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     let result = (|| {
         let out = Command::new(&python)
@@ -339,8 +344,9 @@ pub fn bench_surface(opts: &SurfaceBench) -> Result<serde_json::Value, String> {
         if !out.status.success() {
             return Err(format!("surface_frames.py failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr)));
         }
-        let listing: serde_json::Value = serde_json::from_slice(&out.stdout)
-            .map_err(|e| format!("surface_frames.py printed no JSON ({e}): {}", String::from_utf8_lossy(&out.stdout)))?;
+        let listing: serde_json::Value = serde_json::from_slice(&out.stdout).map_err(|e| {
+            format!("surface_frames.py printed no JSON ({e}): {}", String::from_utf8_lossy(&out.stdout))
+        })?;
         let frames = listing["frames"].as_array().ok_or("surface_frames.py JSON lacks frames")?.clone();
         let mut bp = Backprojector::new();
         let checked = SurfaceSettings::default();
@@ -348,7 +354,8 @@ pub fn bench_surface(opts: &SurfaceBench) -> Result<serde_json::Value, String> {
         let (mut timings, mut raw_timings) = (Vec::new(), Vec::new());
         let mut rows = Vec::new();
         for f in &frames {
-            let (task, trial) = (f["task"].as_str().ok_or("frame without task")?.to_string(), f["trial"].as_u64().unwrap_or(0));
+            let (task, trial) =
+                (f["task"].as_str().ok_or("frame without task")?.to_string(), f["trial"].as_u64().unwrap_or(0));
             let frame_dir = PathBuf::from(f["dir"].as_str().ok_or("frame without dir")?);
             let depth: DepthImage = decode_file(&frame_dir.join("depth.bin"))?;
             let camera: CameraInfo = decode_file(&frame_dir.join("camera_info.bin"))?;
@@ -377,9 +384,11 @@ pub fn bench_surface(opts: &SurfaceBench) -> Result<serde_json::Value, String> {
     let (listing, timings, raw_timings, rows) = result?;
 
     let mut per_task = serde_json::Map::new();
-    let tasks: Vec<String> = listing["tasks"].as_array().into_iter().flatten().filter_map(|t| t.as_str().map(String::from)).collect();
+    let tasks: Vec<String> =
+        listing["tasks"].as_array().into_iter().flatten().filter_map(|t| t.as_str().map(String::from)).collect();
     let summarise = |filter: &dyn Fn(&str) -> bool| {
-        let chosen: Vec<&(String, HeightComparison, HeightComparison)> = rows.iter().filter(|(t, _, _)| filter(t)).collect();
+        let chosen: Vec<&(String, HeightComparison, HeightComparison)> =
+            rows.iter().filter(|(t, _, _)| filter(t)).collect();
         let checked: Vec<&HeightComparison> = chosen.iter().map(|(_, c, _)| c).collect();
         let raw: Vec<&HeightComparison> = chosen.iter().map(|(_, _, r)| r).collect();
         let errors: Vec<f64> = checked.iter().flat_map(|c| c.errors_m.iter().copied()).collect();

@@ -25,7 +25,9 @@
 
 use dataflow_api::geometry::{Cell, GridFrame, LocalGridFrame};
 use dataflow_api::messages::perception::{Footprint, LocalMap};
-use dataflow_api::messages::sensor::{CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, Image, OccupancyGrid, PixelEncoding, Pose2};
+use dataflow_api::messages::sensor::{
+    CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, Image, OccupancyGrid, PixelEncoding, Pose2,
+};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -50,7 +52,11 @@ pub enum LocalMapError {
     FootprintGrid { object: String, footprint: GridFrame, map: GridFrame },
     #[error("footprint of `{object}` has cell ({col}, {row}) outside the {width}x{height} map")]
     FootprintCell { object: String, col: u32, row: u32, width: u32, height: u32 },
-    #[error("the surface is on grid {} but the map is on grid {}: the surface must be back-projected on the map's grid", show_frame(surface), show_frame(map))]
+    #[error(
+        "the surface is on grid {} but the map is on grid {}: the surface must be back-projected on the map's grid",
+        show_frame(surface),
+        show_frame(map)
+    )]
     SurfaceGrid { surface: GridFrame, map: GridFrame },
     #[error("the surface has no heights layer (it must come from `backproject`'s `surface` output)")]
     SurfaceWithoutHeights,
@@ -88,7 +94,14 @@ pub struct LocalMapConfig {
 
 impl Default for LocalMapConfig {
     fn default() -> Self {
-        LocalMapConfig { clearance_m: 0.4, footprint_is_obstacle: true, local_width: 200, local_height: 200, local_resolution: 0.05, obstacle_heights: false }
+        LocalMapConfig {
+            clearance_m: 0.4,
+            footprint_is_obstacle: true,
+            local_width: 200,
+            local_height: 200,
+            local_resolution: 0.05,
+            obstacle_heights: false,
+        }
     }
 }
 
@@ -98,7 +111,10 @@ impl LocalMapConfig {
             return Err(LocalMapError::Config(format!("clearance_m = {}: must be finite and >= 0", self.clearance_m)));
         }
         if !(self.local_resolution.is_finite() && self.local_resolution > 0.0) {
-            return Err(LocalMapError::Config(format!("local_resolution = {}: must be finite and > 0", self.local_resolution)));
+            return Err(LocalMapError::Config(format!(
+                "local_resolution = {}: must be finite and > 0",
+                self.local_resolution
+            )));
         }
         if self.local_width == 0 || self.local_height == 0 || self.local_width > 4096 || self.local_height > 4096 {
             return Err(LocalMapError::Config(format!(
@@ -198,9 +214,15 @@ pub fn check_grid(grid: &OccupancyGrid) -> Result<GridFrame, LocalMapError> {
         return Err(LocalMapError::EmptyGrid);
     }
     if !frame.is_valid() {
-        return Err(LocalMapError::InvalidGrid { resolution: frame.resolution, origin_x: frame.origin_x, origin_y: frame.origin_y });
+        return Err(LocalMapError::InvalidGrid {
+            resolution: frame.resolution,
+            origin_x: frame.origin_x,
+            origin_y: frame.origin_y,
+        });
     }
-    if let Some((index, &value)) = grid.cells.iter().enumerate().find(|(_, c)| !matches!(**c, CELL_FREE | CELL_OCCUPIED | CELL_UNKNOWN)) {
+    if let Some((index, &value)) =
+        grid.cells.iter().enumerate().find(|(_, c)| !matches!(**c, CELL_FREE | CELL_OCCUPIED | CELL_UNKNOWN))
+    {
         return Err(LocalMapError::BadCell { index, value });
     }
     Ok(frame)
@@ -217,7 +239,11 @@ pub struct FreeSpace {
 }
 
 /// Computes X_free from the global map (and optionally the object footprint).
-pub fn free_space(map: &OccupancyGrid, footprint: Option<&Footprint>, config: &LocalMapConfig) -> Result<FreeSpace, LocalMapError> {
+pub fn free_space(
+    map: &OccupancyGrid,
+    footprint: Option<&Footprint>,
+    config: &LocalMapConfig,
+) -> Result<FreeSpace, LocalMapError> {
     config.check()?;
     let frame = check_grid(map)?;
     let (w, h) = (map.width as usize, map.height as usize);
@@ -236,7 +262,13 @@ pub fn free_space(map: &OccupancyGrid, footprint: Option<&Footprint>, config: &L
         }
         for Cell { col, row } in fp.cells() {
             if col >= map.width || row >= map.height {
-                return Err(LocalMapError::FootprintCell { object: fp.object.clone(), col, row, width: map.width, height: map.height });
+                return Err(LocalMapError::FootprintCell {
+                    object: fp.object.clone(),
+                    col,
+                    row,
+                    width: map.width,
+                    height: map.height,
+                });
             }
             obstacle[(row as usize + 1) * pw + col as usize + 1] = true;
         }
@@ -257,7 +289,15 @@ pub fn free_space(map: &OccupancyGrid, footprint: Option<&Footprint>, config: &L
         }
     }
     Ok(FreeSpace {
-        grid: OccupancyGrid { width: map.width, height: map.height, resolution: map.resolution, origin_x: map.origin_x, origin_y: map.origin_y, cells, heights: None },
+        grid: OccupancyGrid {
+            width: map.width,
+            height: map.height,
+            resolution: map.resolution,
+            origin_x: map.origin_x,
+            origin_y: map.origin_y,
+            cells,
+            heights: None,
+        },
         clearance_m,
     })
 }
@@ -277,7 +317,9 @@ pub fn obstacles(map: &OccupancyGrid, surface: &OccupancyGrid) -> Result<Occupan
         let e = LocalMapError::GridSize { width: surface.width, height: surface.height, cells: surface_heights.len() };
         return Err(LocalMapError::Surface(Box::new(e)));
     }
-    if let Some((index, &value)) = surface_heights.iter().enumerate().find(|(_, h)| !(h.is_nan() || (h.is_finite() && **h >= 0.0))) {
+    if let Some((index, &value)) =
+        surface_heights.iter().enumerate().find(|(_, h)| !(h.is_nan() || (h.is_finite() && **h >= 0.0)))
+    {
         return Err(LocalMapError::SurfaceHeight { index, value });
     }
     let heights = map
@@ -306,7 +348,12 @@ pub fn obstacles(map: &OccupancyGrid, surface: &OccupancyGrid) -> Result<Occupan
 /// M_local: the occupancy map and X_free resampled (nearest cell) into the egocentric,
 /// heading-aligned grid centred on `world_from_base`. Local cells whose centre is outside the
 /// global map are unknown (255) and not in X_free (100).
-pub fn local_map(map: &OccupancyGrid, x_free: &OccupancyGrid, world_from_base: &Pose2, config: &LocalMapConfig) -> Result<LocalMap, LocalMapError> {
+pub fn local_map(
+    map: &OccupancyGrid,
+    x_free: &OccupancyGrid,
+    world_from_base: &Pose2,
+    config: &LocalMapConfig,
+) -> Result<LocalMap, LocalMapError> {
     config.check()?;
     let frame = check_grid(map)?;
     if !world_from_base.is_finite() {
@@ -386,11 +433,15 @@ mod tests {
     }
 
     fn brute_force(w: usize, h: usize, obstacle: &[bool]) -> Vec<f64> {
-        let obstacles: Vec<(i64, i64)> = (0..w * h).filter(|&i| obstacle[i]).map(|i| ((i % w) as i64, (i / w) as i64)).collect();
+        let obstacles: Vec<(i64, i64)> =
+            (0..w * h).filter(|&i| obstacle[i]).map(|i| ((i % w) as i64, (i / w) as i64)).collect();
         (0..w * h)
             .map(|i| {
                 let (x, y) = ((i % w) as i64, (i / w) as i64);
-                obstacles.iter().map(|&(ox, oy)| ((x - ox).pow(2) + (y - oy).pow(2)) as f64).fold(f64::INFINITY, f64::min)
+                obstacles
+                    .iter()
+                    .map(|&(ox, oy)| ((x - ox).pow(2) + (y - oy).pow(2)) as f64)
+                    .fold(f64::INFINITY, f64::min)
             })
             .collect()
     }
@@ -434,14 +485,21 @@ mod tests {
             let map = grid(w, h, cells);
             let fs = free_space(&map, None, &config).unwrap();
             let frame = GridFrame::of(&map);
-            let obstacles: Vec<[f64; 2]> = (0..map.cells.len()).filter(|&i| map.cells[i] != CELL_FREE).map(|i| frame.cell_center(frame.cell_at(i))).collect();
+            let obstacles: Vec<[f64; 2]> = (0..map.cells.len())
+                .filter(|&i| map.cells[i] != CELL_FREE)
+                .map(|i| frame.cell_center(frame.cell_at(i)))
+                .collect();
             for i in 0..map.cells.len() {
                 let p = frame.cell_center(frame.cell_at(i));
                 // Nearest obstacle: map obstacles and the ring of cells just outside the map.
                 let cell = frame.cell_at(i);
                 let res = frame.resolution;
-                let to_edge = [cell.col + 1, w - cell.col, cell.row + 1, h - cell.row].into_iter().min().unwrap() as f64 * res;
-                let nearest = obstacles.iter().map(|o| ((p[0] - o[0]).powi(2) + (p[1] - o[1]).powi(2)).sqrt()).fold(to_edge, f64::min);
+                let to_edge =
+                    [cell.col + 1, w - cell.col, cell.row + 1, h - cell.row].into_iter().min().unwrap() as f64 * res;
+                let nearest = obstacles
+                    .iter()
+                    .map(|o| ((p[0] - o[0]).powi(2) + (p[1] - o[1]).powi(2)).sqrt())
+                    .fold(to_edge, f64::min);
                 let expect = map.cells[i] == CELL_FREE && nearest >= 0.4 - 1e-9;
                 assert_eq!(fs.grid.cells[i] == IN_X_FREE, expect, "cell {cell:?}: nearest obstacle {nearest} m");
                 assert!((fs.clearance_m[i] - nearest).abs() < 1e-9);
@@ -503,7 +561,10 @@ mod tests {
         let c = LocalMapConfig::default();
         assert!(matches!(free_space(&grid(3, 2, vec![0; 5]), None, &c), Err(LocalMapError::GridSize { .. })));
         assert!(matches!(free_space(&grid(0, 0, vec![]), None, &c), Err(LocalMapError::EmptyGrid)));
-        assert!(matches!(free_space(&grid(3, 2, vec![0, 0, 7, 0, 0, 0]), None, &c), Err(LocalMapError::BadCell { index: 2, value: 7 })));
+        assert!(matches!(
+            free_space(&grid(3, 2, vec![0, 0, 7, 0, 0, 0]), None, &c),
+            Err(LocalMapError::BadCell { index: 2, value: 7 })
+        ));
         let nan = OccupancyGrid { resolution: f32::NAN, ..ok.clone() };
         assert!(matches!(free_space(&nan, None, &c), Err(LocalMapError::InvalidGrid { .. })));
         let bad = LocalMapConfig { clearance_m: f64::NAN, ..Default::default() };
@@ -568,7 +629,8 @@ mod tests {
 
     // ------------------------------------------------------------ obstacles
 
-    const MAP_FRAME: GridFrame = GridFrame { width: 120, height: 100, resolution: 0.05f32 as f64, origin_x: -2.0, origin_y: -2.5 };
+    const MAP_FRAME: GridFrame =
+        GridFrame { width: 120, height: 100, resolution: 0.05f32 as f64, origin_x: -2.0, origin_y: -2.5 };
     /// The table: a 0.04 m top at 0.72 m on legs too thin to matter, 1.5-2.0 m ahead.
     const TABLE_MIN: [f64; 3] = [1.512, -0.388, 0.68];
     const TABLE_MAX: [f64; 3] = [1.988, 0.412, 0.72];
@@ -668,18 +730,43 @@ mod tests {
         let (negative, infinite, nan) = (with(3, -0.2), with(5, f32::INFINITY), with(1, f32::NAN));
         let shifted = OccupancyGrid { origin_x: 1.05, ..good.clone() };
         let wider = OccupancyGrid { width: 6, cells: vec![0; 18], heights: Some(vec![0.0; 18]), ..good.clone() };
-        let bad_cell = OccupancyGrid { cells: { let mut c = good.cells.clone(); c[7] = 42; c }, ..good.clone() };
+        let bad_cell = OccupancyGrid {
+            cells: {
+                let mut c = good.cells.clone();
+                c[7] = 42;
+                c
+            },
+            ..good.clone()
+        };
         let short_heights = OccupancyGrid { heights: Some(vec![0.0; 11]), ..good.clone() };
         let bad_map = plain(vec![CELL_OCCUPIED; 11], None);
 
         type Case<'a> = (&'a str, &'a OccupancyGrid, &'a OccupancyGrid, fn(&LocalMapError) -> bool, &'a str);
         let cases: [Case; 8] = [
             ("shifted origin", &map, &shifted, |e| matches!(e, LocalMapError::SurfaceGrid { .. }), "(1.05, 2)"),
-            ("other size", &map, &wider, |e| matches!(e, LocalMapError::SurfaceGrid { surface, .. } if surface.width == 6), "6x3"),
+            (
+                "other size",
+                &map,
+                &wider,
+                |e| matches!(e, LocalMapError::SurfaceGrid { surface, .. } if surface.width == 6),
+                "6x3",
+            ),
             ("no heights", &map, &map, |e| matches!(e, LocalMapError::SurfaceWithoutHeights), "heights layer"),
-            ("negative height", &map, &negative, |e| matches!(e, LocalMapError::SurfaceHeight { index: 3, .. }), "-0.2"),
+            (
+                "negative height",
+                &map,
+                &negative,
+                |e| matches!(e, LocalMapError::SurfaceHeight { index: 3, .. }),
+                "-0.2",
+            ),
             ("infinite height", &map, &infinite, |e| matches!(e, LocalMapError::SurfaceHeight { index: 5, .. }), "inf"),
-            ("bad surface cell", &map, &bad_cell, |e| matches!(e, LocalMapError::Surface(b) if matches!(**b, LocalMapError::BadCell { index: 7, value: 42 })), "surface: "),
+            (
+                "bad surface cell",
+                &map,
+                &bad_cell,
+                |e| matches!(e, LocalMapError::Surface(b) if matches!(**b, LocalMapError::BadCell { index: 7, value: 42 })),
+                "surface: ",
+            ),
             ("short heights", &map, &short_heights, |e| matches!(e, LocalMapError::Surface(_)), "11"),
             ("bad map", &bad_map, &good, |e| matches!(e, LocalMapError::GridSize { cells: 11, .. }), "11 cells"),
         ];

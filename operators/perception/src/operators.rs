@@ -51,8 +51,8 @@ use dataflow_api::geometry::GridFrame;
 use dataflow_api::message::Message;
 use dataflow_api::messages::perception::{Footprint, LocalMap, MaskInfo};
 use dataflow_api::messages::sensor::{
-    CameraInfo, DEPTH, DepthView, IMAGE, Image, MASK, Mask, MaskView, OCCUPANCY_GRID, OccupancyGrid, POINTS, PointFrame,
-    Points, Pose2, SEGMENTATION, SegmentationView,
+    CameraInfo, DEPTH, DepthView, IMAGE, Image, MASK, Mask, MaskView, OCCUPANCY_GRID, OccupancyGrid, POINTS,
+    PointFrame, Points, Pose2, SEGMENTATION, SegmentationView,
 };
 use dataflow_api::messages::sim::{Outcome, Task};
 use dataflow_api::operator::{ConfigError, parse_config};
@@ -106,7 +106,10 @@ impl SegmentationConfig {
     fn ports(&self) -> Ports {
         let mut inputs = vec![PortSpec::new("rgb", &IMAGE), PortSpec::new("segmentation", &SEGMENTATION)];
         step_ports(&self.step, &mut inputs);
-        Ports { inputs, outputs: vec![PortSpec::new("mask_info", &<MaskInfo as Message>::KIND), PortSpec::new("mask", &MASK)] }
+        Ports {
+            inputs,
+            outputs: vec![PortSpec::new("mask_info", &<MaskInfo as Message>::KIND), PortSpec::new("mask", &MASK)],
+        }
     }
 }
 
@@ -143,7 +146,12 @@ impl SegmentationOp {
             Frame::Sim(width, height, id_bytes, names) => {
                 sim_mask(&SegmentationView { width, height, id_bytes: &id_bytes, names }, &object).map_err(failed)?
             }
-            Frame::Http(image) => self.http.as_ref().expect("http backend has a client").segment(&image.as_view(), &object).map_err(failed)?,
+            Frame::Http(image) => self
+                .http
+                .as_ref()
+                .expect("http backend has a client")
+                .segment(&image.as_view(), &object)
+                .map_err(failed)?,
         };
         ctx.send("mask_info", &out.info)?;
         ctx.send("mask", &out.mask)?;
@@ -199,14 +207,22 @@ pub struct BackprojectConfig {
 impl Default for BackprojectConfig {
     fn default() -> Self {
         let s = SurfaceSettings::default();
-        BackprojectConfig { step: StepConfig::default(), surface: false, floor_tolerance_m: s.floor_tolerance_m, check_tops: s.check_tops }
+        BackprojectConfig {
+            step: StepConfig::default(),
+            surface: false,
+            floor_tolerance_m: s.floor_tolerance_m,
+            check_tops: s.check_tops,
+        }
     }
 }
 
 impl BackprojectConfig {
     fn check(&self) -> Result<(), ConfigError> {
         if !(self.floor_tolerance_m.is_finite() && self.floor_tolerance_m >= 0.0) {
-            return Err(ConfigError(format!("floor_tolerance_m = {}: must be finite and >= 0", self.floor_tolerance_m)));
+            return Err(ConfigError(format!(
+                "floor_tolerance_m = {}: must be finite and >= 0",
+                self.floor_tolerance_m
+            )));
         }
         Ok(())
     }
@@ -246,11 +262,21 @@ impl BackprojectOp {
         let surface = config
             .surface
             .then_some(SurfaceSettings { floor_tolerance_m: config.floor_tolerance_m, check_tops: config.check_tops });
-        BackprojectOp { core: Backprojector::new(), surface, steps: StepTracker::new(config.step), depth: None, camera: None, grid: None, pending_mask: None }
+        BackprojectOp {
+            core: Backprojector::new(),
+            surface,
+            steps: StepTracker::new(config.step),
+            depth: None,
+            camera: None,
+            grid: None,
+            pending_mask: None,
+        }
     }
 
     fn pump(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
-        let (Some(mask), Some((w, h, bytes)), Some(camera), Some(grid)) = (&self.pending_mask, &self.depth, &self.camera, &self.grid) else {
+        let (Some(mask), Some((w, h, bytes)), Some(camera), Some(grid)) =
+            (&self.pending_mask, &self.depth, &self.camera, &self.grid)
+        else {
             return Ok(());
         };
         if !self.steps.has_task() {
@@ -258,10 +284,12 @@ impl BackprojectOp {
         }
         let object = self.steps.current().map_err(failed)?.object.clone();
         let depth = DepthView { width: *w, height: *h, bytes };
-        let mask_view = MaskView { width: mask.width, height: mask.height, pixel_count: 0, bbox: None, data: &mask.data };
+        let mask_view =
+            MaskView { width: mask.width, height: mask.height, pixel_count: 0, bbox: None, data: &mask.data };
         let out = self.core.object(&object, &depth, &mask_view, camera, grid).map_err(failed)?;
         self.pending_mask = None;
-        let points = Points { frame: PointFrame::World, invalid_count: out.footprint.invalid_count, points: out.points };
+        let points =
+            Points { frame: PointFrame::World, invalid_count: out.footprint.invalid_count, points: out.points };
         ctx.send("points", &points)?;
         // The same frame's surface, before the footprint (a consumer triggered by the
         // footprint alone then already holds this observation's surface).
@@ -310,7 +338,8 @@ impl Operator for BackprojectOp {
 
 impl LocalMapConfig {
     fn ports(&self) -> Ports {
-        let mut inputs = vec![PortSpec::new("occupancy", &OCCUPANCY_GRID), PortSpec::new("base_pose", &<Pose2 as Message>::KIND)];
+        let mut inputs =
+            vec![PortSpec::new("occupancy", &OCCUPANCY_GRID), PortSpec::new("base_pose", &<Pose2 as Message>::KIND)];
         if self.footprint_is_obstacle {
             inputs.push(PortSpec::new("footprint", &<Footprint as Message>::KIND));
         }
@@ -319,7 +348,10 @@ impl LocalMapConfig {
             inputs.push(PortSpec::new("surface", &OCCUPANCY_GRID));
             outputs.push(PortSpec::new("obstacles", &OCCUPANCY_GRID));
         }
-        outputs.extend([PortSpec::new("local_map", &<LocalMap as Message>::KIND), PortSpec::new("local_map_image", &IMAGE)]);
+        outputs.extend([
+            PortSpec::new("local_map", &<LocalMap as Message>::KIND),
+            PortSpec::new("local_map_image", &IMAGE),
+        ]);
         Ports { inputs, outputs }
     }
 }
@@ -340,13 +372,23 @@ pub struct LocalMapOp {
 
 impl LocalMapOp {
     pub fn new(config: LocalMapConfig) -> Self {
-        LocalMapOp { config, map: None, base: None, footprint: None, surface: None, fresh_footprint: false, fresh_surface: false, free: None }
+        LocalMapOp {
+            config,
+            map: None,
+            base: None,
+            footprint: None,
+            surface: None,
+            fresh_footprint: false,
+            fresh_surface: false,
+            free: None,
+        }
     }
 
     /// Every configured once-per-observation input has arrived since the last send (with
     /// none configured, always).
     fn triggered(&self) -> bool {
-        (!self.config.footprint_is_obstacle || self.fresh_footprint) && (!self.config.obstacle_heights || self.fresh_surface)
+        (!self.config.footprint_is_obstacle || self.fresh_footprint)
+            && (!self.config.obstacle_heights || self.fresh_surface)
     }
 
     fn pump(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
@@ -489,7 +531,9 @@ mod tests {
         assert!((seg.ports)(&serde_json::json!({"backend": "sam"})).is_err());
         assert!((seg.ports)(&serde_json::json!({"bakend": "sim"})).is_err(), "unknown fields are errors");
         assert!((seg.build)(&serde_json::json!({"backend": "http"})).is_err(), "http needs a url");
-        assert!((seg.build)(&serde_json::json!({"backend": "http", "http": {"url": "http://127.0.0.1:1/segment"}})).is_ok());
+        assert!(
+            (seg.build)(&serde_json::json!({"backend": "http", "http": {"url": "http://127.0.0.1:1/segment"}})).is_ok()
+        );
         let lm = r.get("local-map").unwrap();
         assert!((lm.ports)(&serde_json::json!({"clearance_m": -1.0})).is_err());
         let ports = (lm.ports)(&serde_json::json!({"footprint_is_obstacle": false})).unwrap();
@@ -500,10 +544,19 @@ mod tests {
         let names = |p: &[PortSpec]| p.iter().map(|p| p.name.clone()).collect::<Vec<_>>();
         let bp = r.get("backproject").unwrap();
         let ports = (bp.ports)(&serde_json::Value::Null).unwrap();
-        assert_eq!(names(&ports.outputs), ["points", "footprint"], "off by default: today's graphs and recordings stay valid");
+        assert_eq!(
+            names(&ports.outputs),
+            ["points", "footprint"],
+            "off by default: today's graphs and recordings stay valid"
+        );
         let ports = (bp.ports)(&serde_json::json!({"surface": true})).unwrap();
         assert_eq!(names(&ports.outputs), ["points", "surface", "footprint"]);
-        assert!((bp.ports)(&serde_json::json!({"floor_tolerance_m": -0.1})).unwrap_err().to_string().contains("floor_tolerance_m"));
+        assert!(
+            (bp.ports)(&serde_json::json!({"floor_tolerance_m": -0.1}))
+                .unwrap_err()
+                .to_string()
+                .contains("floor_tolerance_m")
+        );
         assert!((bp.build)(&serde_json::json!({"floor_tolerance_m": -0.1})).is_err());
         assert!((bp.build)(&serde_json::json!({"floor_tolerance_m": 0.05, "check_tops": false})).is_ok());
         let plain = (lm.ports)(&serde_json::Value::Null).unwrap();
@@ -521,14 +574,26 @@ mod tests {
         let mut scene = Scene::looking_down(160, 120, 0.8);
         scene.shapes.extend([Shape::Floor, Shape::Box { min: [1.512, -0.188, 0.0], max: [1.838, 0.237, 0.27] }]);
         let (depth, hits) = scene.render();
-        let mask = Mask { width: 160, height: 120, data: hits.iter().map(|h| matches!(h, Some(h) if h.shape == 1) as u8).collect() };
+        let mask = Mask {
+            width: 160,
+            height: 120,
+            data: hits.iter().map(|h| matches!(h, Some(h) if h.shape == 1) as u8).collect(),
+        };
         let frame = GridFrame { width: 200, height: 200, resolution: 0.05f32 as f64, origin_x: -5.0, origin_y: -5.0 };
         let box_cell = frame.index(frame.cell_of(1.7, 0.0).unwrap());
         let behind = frame.index(frame.cell_of(-2.0, 0.0).unwrap());
         let mut cells = vec![CELL_FREE; frame.len()];
         cells[box_cell] = CELL_OCCUPIED;
         cells[behind] = CELL_OCCUPIED;
-        let map = OccupancyGrid { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells, heights: None };
+        let map = OccupancyGrid {
+            width: 200,
+            height: 200,
+            resolution: 0.05,
+            origin_x: -5.0,
+            origin_y: -5.0,
+            cells,
+            heights: None,
+        };
 
         let mut bp = BackprojectOp::new(BackprojectConfig { surface: true, ..Default::default() });
         let mut out = Captured::default();
@@ -575,11 +640,18 @@ mod tests {
             feed(&mut lm, &mut out, "footprint", &footprint).unwrap();
             assert_eq!(out.decoded::<OccupancyGrid>("x_free").len(), 1);
             feed(&mut lm, &mut out, "surface", &surface).unwrap();
-            assert_eq!((out.decoded::<OccupancyGrid>("x_free").len(), out.decoded::<OccupancyGrid>("obstacles").len()), (2, 2));
+            assert_eq!(
+                (out.decoded::<OccupancyGrid>("x_free").len(), out.decoded::<OccupancyGrid>("obstacles").len()),
+                (2, 2)
+            );
         }
 
         // A surface on another grid than the map: the error names both.
-        let mut lm = LocalMapOp::new(LocalMapConfig { obstacle_heights: true, footprint_is_obstacle: false, ..Default::default() });
+        let mut lm = LocalMapOp::new(LocalMapConfig {
+            obstacle_heights: true,
+            footprint_is_obstacle: false,
+            ..Default::default()
+        });
         let mut out = Captured::default();
         feed(&mut lm, &mut out, "occupancy", &map).unwrap();
         feed(&mut lm, &mut out, "base_pose", &Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }).unwrap();
@@ -625,7 +697,15 @@ mod tests {
         assert!(infos[0].simulated && infos[0].backend == "sim");
         let mask = masks[0].clone();
 
-        let map = OccupancyGrid { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells: vec![CELL_FREE; 40_000], heights: None };
+        let map = OccupancyGrid {
+            width: 200,
+            height: 200,
+            resolution: 0.05,
+            origin_x: -5.0,
+            origin_y: -5.0,
+            cells: vec![CELL_FREE; 40_000],
+            heights: None,
+        };
         let mut bp = BackprojectOp::new(BackprojectConfig::default());
         let mut out = Captured::default();
         feed(&mut bp, &mut out, "mask", &mask).unwrap();
@@ -670,7 +750,8 @@ mod tests {
     fn operator_errors_name_the_cause() {
         let mut out = Captured::default();
         let mut op = SegmentationOp::new(SegmentationConfig::default()).unwrap();
-        let seg = Segmentation { width: 2, height: 1, ids: vec![0, 0], names: BTreeMap::from([("can".to_string(), 3)]) };
+        let seg =
+            Segmentation { width: 2, height: 1, ids: vec![0, 0], names: BTreeMap::from([("can".to_string(), 3)]) };
         feed(&mut op, &mut out, "task", &task(&["box"])).unwrap();
         let err = feed(&mut op, &mut out, "segmentation", &seg).unwrap_err();
         assert!(err.to_string().contains("`box` is not in"), "{err}");
@@ -680,7 +761,21 @@ mod tests {
         let mut cam = Scene::looking_down(2, 1, 0.5).camera;
         feed(&mut bp, &mut out, "task", &task(&["box"])).unwrap();
         feed(&mut bp, &mut out, "depth", &depth).unwrap();
-        feed(&mut bp, &mut out, "occupancy", &OccupancyGrid { width: 1, height: 1, resolution: 0.05, origin_x: 0.0, origin_y: 0.0, cells: vec![0], heights: None }).unwrap();
+        feed(
+            &mut bp,
+            &mut out,
+            "occupancy",
+            &OccupancyGrid {
+                width: 1,
+                height: 1,
+                resolution: 0.05,
+                origin_x: 0.0,
+                origin_y: 0.0,
+                cells: vec![0],
+                heights: None,
+            },
+        )
+        .unwrap();
         // NaN cannot travel in JSON (serde_json writes null): the input's decode names it.
         cam.cx = f64::NAN;
         let err = feed(&mut bp, &mut out, "camera_info", &cam).unwrap_err();

@@ -91,17 +91,18 @@ fn info(object: &str, prompt: &str, backend: &str, simulated: bool, score: Optio
 pub fn sim_mask(seg: &SegmentationView<'_>, object: &str) -> Result<Segmented, SegmentationError> {
     let n = seg.width as usize * seg.height as usize;
     if seg.id_bytes.len() != n * 4 {
-        return Err(SegmentationError::SegmentationSize { width: seg.width, height: seg.height, ids: seg.id_bytes.len() / 4 });
+        return Err(SegmentationError::SegmentationSize {
+            width: seg.width,
+            height: seg.height,
+            ids: seg.id_bytes.len() / 4,
+        });
     }
     let id = *seg.names.get(object).ok_or_else(|| SegmentationError::UnknownObject {
         object: object.to_string(),
         known: seg.names.keys().cloned().collect(),
     })?;
-    let data: Vec<u8> = seg
-        .id_bytes
-        .chunks_exact(4)
-        .map(|b| (u32::from_le_bytes([b[0], b[1], b[2], b[3]]) == id) as u8)
-        .collect();
+    let data: Vec<u8> =
+        seg.id_bytes.chunks_exact(4).map(|b| (u32::from_le_bytes([b[0], b[1], b[2], b[3]]) == id) as u8).collect();
     let mask = Mask { width: seg.width, height: seg.height, data };
     if mask.data.iter().all(|&m| m == 0) {
         return Err(SegmentationError::NotVisible { object: object.to_string(), id });
@@ -200,16 +201,26 @@ impl HttpSegmenter {
         let url = &self.config.url;
         let prompt = self.prompt_for(object);
         let png = encode_png(image)?;
-        let body = serde_json::to_string(&Request { prompt: &prompt, width: image.width, height: image.height, image_png_base64: BASE64.encode(png) })
-            .map_err(|e| SegmentationError::Encode(e.to_string()))?;
+        let body = serde_json::to_string(&Request {
+            prompt: &prompt,
+            width: image.width,
+            height: image.height,
+            image_png_base64: BASE64.encode(png),
+        })
+        .map_err(|e| SegmentationError::Encode(e.to_string()))?;
         let transport = |e: ureq::Error| match e {
-            ureq::Error::Timeout(_) => SegmentationError::Timeout { url: url.clone(), timeout_ms: self.config.timeout_ms },
-            ureq::Error::Io(io) if matches!(io.kind(), std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock) => {
+            ureq::Error::Timeout(_) => {
+                SegmentationError::Timeout { url: url.clone(), timeout_ms: self.config.timeout_ms }
+            }
+            ureq::Error::Io(io)
+                if matches!(io.kind(), std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock) =>
+            {
                 SegmentationError::Timeout { url: url.clone(), timeout_ms: self.config.timeout_ms }
             }
             other => SegmentationError::Transport { url: url.clone(), reason: other.to_string() },
         };
-        let mut response = self.agent.post(url).header("Content-Type", "application/json").send(&body).map_err(transport)?;
+        let mut response =
+            self.agent.post(url).header("Content-Type", "application/json").send(&body).map_err(transport)?;
         let status = response.status().as_u16();
         let text = response
             .body_mut()
@@ -222,7 +233,8 @@ impl HttpSegmenter {
             return Err(SegmentationError::Status { url: url.clone(), status, body: head });
         }
         let malformed = |reason: String| SegmentationError::Malformed { url: url.clone(), reason };
-        let answer: Response = serde_json::from_str(&text).map_err(|e| malformed(format!("not the expected JSON: {e}")))?;
+        let answer: Response =
+            serde_json::from_str(&text).map_err(|e| malformed(format!("not the expected JSON: {e}")))?;
         if let Some(score) = answer.score
             && !(0.0..=1.0).contains(&score)
         {
@@ -238,7 +250,13 @@ impl HttpSegmenter {
             (None, None) => return Err(malformed("no mask_png_base64 or mask_rle".into())),
         };
         if (w, h) != (image.width, image.height) {
-            return Err(SegmentationError::MaskSize { url: url.clone(), width: image.width, height: image.height, got_width: w, got_height: h });
+            return Err(SegmentationError::MaskSize {
+                url: url.clone(),
+                width: image.width,
+                height: image.height,
+                got_width: w,
+                got_height: h,
+            });
         }
         let mask = Mask { width: w, height: h, data };
         if mask.data.iter().all(|&m| m == 0) {
@@ -359,7 +377,10 @@ mod tests {
                 buf.extend_from_slice(&chunk[..n]);
                 if let Some(p) = buf.windows(4).position(|w| w == b"\r\n\r\n") {
                     let head = String::from_utf8_lossy(&buf[..p]).to_lowercase();
-                    let len = head.lines().find_map(|l| l.strip_prefix("content-length:").map(|v| v.trim().parse::<usize>().unwrap())).unwrap_or(0);
+                    let len = head
+                        .lines()
+                        .find_map(|l| l.strip_prefix("content-length:").map(|v| v.trim().parse::<usize>().unwrap()))
+                        .unwrap_or(0);
                     break (p + 4, len);
                 }
             };
@@ -372,7 +393,11 @@ mod tests {
             }
             std::thread::sleep(delay);
             let reason = if status == 200 { "OK" } else { "Internal Server Error" };
-            let _ = write!(stream, "HTTP/1.1 {status} {reason}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}", body.len());
+            let _ = write!(
+                stream,
+                "HTTP/1.1 {status} {reason}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+                body.len()
+            );
             let _ = stream.flush();
             String::from_utf8_lossy(&buf[head_end..]).into_owned()
         });
@@ -388,7 +413,8 @@ mod tests {
     }
 
     fn mask_png(w: u32, h: u32, inside: impl Fn(u32, u32) -> bool) -> String {
-        let data: Vec<u8> = (0..h).flat_map(|v| (0..w).map(move |u| (u, v))).map(|(u, v)| if inside(u, v) { 255 } else { 0 }).collect();
+        let data: Vec<u8> =
+            (0..h).flat_map(|v| (0..w).map(move |u| (u, v))).map(|(u, v)| if inside(u, v) { 255 } else { 0 }).collect();
         let png = encode_png(&ImageView { width: w, height: h, encoding: PixelEncoding::Mono8, data: &data }).unwrap();
         BASE64.encode(png)
     }
@@ -431,15 +457,49 @@ mod tests {
         let good_png = mask_png(w, h, |u, _| u == 1);
         type Check = fn(&SegmentationError) -> bool;
         let cases: Vec<(&str, u16, String, Check)> = vec![
-            ("malformed JSON", 200, "{\"mask_png_base64\": ".into(), |e| matches!(e, SegmentationError::Malformed { reason, .. } if reason.contains("JSON"))),
-            ("not base64", 200, r#"{"mask_png_base64": "***"}"#.into(), |e| matches!(e, SegmentationError::Malformed { reason, .. } if reason.contains("base64"))),
-            ("not a PNG", 200, format!(r#"{{"mask_png_base64": "{}"}}"#, BASE64.encode(b"hello")), |e| matches!(e, SegmentationError::Malformed { reason, .. } if reason.contains("PNG"))),
+            (
+                "malformed JSON",
+                200,
+                "{\"mask_png_base64\": ".into(),
+                |e| matches!(e, SegmentationError::Malformed { reason, .. } if reason.contains("JSON")),
+            ),
+            (
+                "not base64",
+                200,
+                r#"{"mask_png_base64": "***"}"#.into(),
+                |e| matches!(e, SegmentationError::Malformed { reason, .. } if reason.contains("base64")),
+            ),
+            (
+                "not a PNG",
+                200,
+                format!(r#"{{"mask_png_base64": "{}"}}"#, BASE64.encode(b"hello")),
+                |e| matches!(e, SegmentationError::Malformed { reason, .. } if reason.contains("PNG")),
+            ),
             ("no mask", 200, r#"{"score": 0.5}"#.into(), |e| matches!(e, SegmentationError::Malformed { .. })),
-            ("bad RLE sum", 200, r#"{"mask_rle": {"size": [6, 8], "counts": [3, 4]}}"#.into(), |e| matches!(e, SegmentationError::Malformed { reason, .. } if reason.contains("sum"))),
-            ("score out of range", 200, format!(r#"{{"mask_png_base64": "{good_png}", "score": 7}}"#), |e| matches!(e, SegmentationError::Malformed { reason, .. } if reason.contains("score"))),
-            ("wrong size", 200, format!(r#"{{"mask_png_base64": "{}"}}"#, mask_png(4, 4, |_, _| true)), |e| matches!(e, SegmentationError::MaskSize { got_width: 4, .. })),
-            ("empty mask", 200, format!(r#"{{"mask_png_base64": "{}"}}"#, mask_png(w, h, |_, _| false)), |e| matches!(e, SegmentationError::NotFound { .. })),
-            ("server error", 500, r#"{"error": "CUDA out of memory"}"#.into(), |e| matches!(e, SegmentationError::Status { status: 500, body, .. } if body.contains("CUDA"))),
+            (
+                "bad RLE sum",
+                200,
+                r#"{"mask_rle": {"size": [6, 8], "counts": [3, 4]}}"#.into(),
+                |e| matches!(e, SegmentationError::Malformed { reason, .. } if reason.contains("sum")),
+            ),
+            (
+                "score out of range",
+                200,
+                format!(r#"{{"mask_png_base64": "{good_png}", "score": 7}}"#),
+                |e| matches!(e, SegmentationError::Malformed { reason, .. } if reason.contains("score")),
+            ),
+            ("wrong size", 200, format!(r#"{{"mask_png_base64": "{}"}}"#, mask_png(4, 4, |_, _| true)), |e| {
+                matches!(e, SegmentationError::MaskSize { got_width: 4, .. })
+            }),
+            ("empty mask", 200, format!(r#"{{"mask_png_base64": "{}"}}"#, mask_png(w, h, |_, _| false)), |e| {
+                matches!(e, SegmentationError::NotFound { .. })
+            }),
+            (
+                "server error",
+                500,
+                r#"{"error": "CUDA out of memory"}"#.into(),
+                |e| matches!(e, SegmentationError::Status { status: 500, body, .. } if body.contains("CUDA")),
+            ),
         ];
         for (name, status, body, check) in cases {
             let (url, server) = serve_once(status, body, Duration::ZERO);
@@ -471,8 +531,13 @@ mod tests {
         let err = client(format!("http://127.0.0.1:{port}/segment"), 2_000).segment(&image, "can").unwrap_err();
         assert!(matches!(err, SegmentationError::Transport { .. }), "{err:?}");
         assert!(HttpSegmenter::new(HttpConfig { url: "ftp://x".into(), ..Default::default() }).is_err());
-        assert!(HttpSegmenter::new(HttpConfig { url: "http://x".into(), timeout_ms: 0, ..Default::default() }).is_err());
+        assert!(
+            HttpSegmenter::new(HttpConfig { url: "http://x".into(), timeout_ms: 0, ..Default::default() }).is_err()
+        );
         let short = ImageView { width: 3, height: 2, encoding: PixelEncoding::Rgb8, data: &pixels };
-        assert!(matches!(client("http://127.0.0.1:9/".into(), 100).segment(&short, "can"), Err(SegmentationError::BadImage { .. })));
+        assert!(matches!(
+            client("http://127.0.0.1:9/".into(), 100).segment(&short, "can"),
+            Err(SegmentationError::BadImage { .. })
+        ));
     }
 }

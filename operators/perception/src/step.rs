@@ -23,7 +23,9 @@ pub struct StepConfig {
 pub enum StepError {
     #[error("no task received yet: the object to look for is unknown")]
     NoTask,
-    #[error("task `{task}` has {steps} steps; the current step is {index} (first_step {first} + {completed} completed)")]
+    #[error(
+        "task `{task}` has {steps} steps; the current step is {index} (first_step {first} + {completed} completed)"
+    )]
     OutOfRange { task: String, steps: usize, index: u32, first: u32, completed: u32 },
 }
 
@@ -85,13 +87,24 @@ pub(crate) mod tests {
             instruction: "put the can in the bin".into(),
             steps: objects
                 .iter()
-                .map(|o| TaskStep { object: o.to_string(), sub_instruction: format!("go to the {o}"), position: [1.0, 0.0] })
+                .map(|o| TaskStep {
+                    object: o.to_string(),
+                    sub_instruction: format!("go to the {o}"),
+                    position: [1.0, 0.0],
+                })
                 .collect(),
         }
     }
 
     fn outcome(command: &str, success: Option<bool>) -> Outcome {
-        Outcome { request_id: 1, command: command.into(), ok: true, success, failure: None, measured: Default::default() }
+        Outcome {
+            request_id: 1,
+            command: command.into(),
+            ok: true,
+            success,
+            failure: None,
+            measured: Default::default(),
+        }
     }
 
     #[test]

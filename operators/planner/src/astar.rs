@@ -69,13 +69,19 @@ impl Goal {
             let what = match &shape {
                 GoalShape::Cell(c) => format!("goal cell ({}, {}) is blocked", c.col, c.row),
                 GoalShape::Annulus { centre, r_in, r_out } => match restrict_to {
-                    None => format!("none of the {in_shape} cells at {r_in:.2}..{r_out:.2} m from ({:.3}, {:.3}) is traversable", centre[0], centre[1]),
+                    None => format!(
+                        "none of the {in_shape} cells at {r_in:.2}..{r_out:.2} m from ({:.3}, {:.3}) is traversable",
+                        centre[0], centre[1]
+                    ),
                     Some(fs) => format!(
                         "none of the {in_shape} cells at {r_in:.2}..{r_out:.2} m from ({:.3}, {:.3}) is both traversable ({traversable} are) and in X_free ({in_x_free} are); {}",
                         centre[0],
                         centre[1],
                         match nearest_allowed_distance(nav, fs, *centre, *r_in, *r_out) {
-                            Some(d) => format!("the traversable X_free cells nearest to that ring are {d:.2} m from ({:.3}, {:.3})", centre[0], centre[1]),
+                            Some(d) => format!(
+                                "the traversable X_free cells nearest to that ring are {d:.2} m from ({:.3}, {:.3})",
+                                centre[0], centre[1]
+                            ),
                             None => "no cell of the map is both traversable and in X_free".to_string(),
                         }
                     ),
@@ -143,14 +149,23 @@ pub struct GridPath {
 }
 
 /// The 8 moves: (dcol, drow, is_diagonal).
-const MOVES: [(i64, i64, bool); 8] =
-    [(1, 0, false), (-1, 0, false), (0, 1, false), (0, -1, false), (1, 1, true), (1, -1, true), (-1, 1, true), (-1, -1, true)];
+const MOVES: [(i64, i64, bool); 8] = [
+    (1, 0, false),
+    (-1, 0, false),
+    (0, 1, false),
+    (0, -1, false),
+    (1, 1, true),
+    (1, -1, true),
+    (-1, 1, true),
+    (-1, -1, true),
+];
 
 /// The traversable neighbours of a cell with their move costs.
 pub fn neighbours(nav: &NavGrid, cell: Cell) -> impl Iterator<Item = (Cell, f64)> + '_ {
     let (w, h) = (nav.frame.width as i64, nav.frame.height as i64);
     let res = nav.frame.resolution;
-    let free = move |c: i64, r: i64| c >= 0 && r >= 0 && c < w && r < h && nav.is_free(Cell { col: c as u32, row: r as u32 });
+    let free =
+        move |c: i64, r: i64| c >= 0 && r >= 0 && c < w && r < h && nav.is_free(Cell { col: c as u32, row: r as u32 });
     MOVES.iter().filter_map(move |&(dc, dr, diagonal)| {
         let (c, r) = (cell.col as i64 + dc, cell.row as i64 + dr);
         if !free(c, r) {
@@ -187,7 +202,10 @@ impl PartialOrd for Open {
 pub fn astar(nav: &NavGrid, start: Cell, goal: &Goal) -> Result<GridPath, PlannerError> {
     let f = nav.frame;
     if !nav.is_free(start) {
-        return Err(PlannerError::StartNotFree { start: f.cell_center(start), why: "in an obstacle or within the robot radius of one" });
+        return Err(PlannerError::StartNotFree {
+            start: f.cell_center(start),
+            why: "in an obstacle or within the robot radius of one",
+        });
     }
     let n = f.len();
     let mut g_cost = vec![f64::INFINITY; n];
@@ -245,7 +263,8 @@ mod tests {
         dist[f.index(start)] = 0.0;
         loop {
             // O(n^2) selection: simple and independent of the heap code under test.
-            let next = (0..f.len()).filter(|&i| !done[i] && dist[i].is_finite()).min_by(|&a, &b| dist[a].total_cmp(&dist[b]));
+            let next =
+                (0..f.len()).filter(|&i| !done[i] && dist[i].is_finite()).min_by(|&a, &b| dist[a].total_cmp(&dist[b]));
             let Some(i) = next else { break };
             done[i] = true;
             for (c, step) in neighbours(nav, f.cell_at(i)) {
@@ -271,8 +290,22 @@ mod tests {
         for trial in 0..300 {
             // Every third grid: a random occupancy map (with unknown cells) inflated by 0.1 m.
             let nav = if trial % 3 == 0 {
-                let cells = (0..24 * 18).map(|_| match rng.random::<f64>() { u if u < 0.06 => 100, u if u < 0.08 => 255, _ => 0 }).collect();
-                let map = OccupancyGrid { width: 24, height: 18, resolution: 0.05, origin_x: -1.0, origin_y: 2.0, cells, heights: None };
+                let cells = (0..24 * 18)
+                    .map(|_| match rng.random::<f64>() {
+                        u if u < 0.06 => 100,
+                        u if u < 0.08 => 255,
+                        _ => 0,
+                    })
+                    .collect();
+                let map = OccupancyGrid {
+                    width: 24,
+                    height: 18,
+                    resolution: 0.05,
+                    origin_x: -1.0,
+                    origin_y: 2.0,
+                    cells,
+                    heights: None,
+                };
                 NavGrid::inflate(&map, InflationConfig { robot_radius: 0.1, unknown_is_free: false }).unwrap()
             } else {
                 random_nav(&mut rng, 24, 18, 0.3)
@@ -296,7 +329,10 @@ mod tests {
                     // The path is connected, traversable and costs what it says.
                     let mut cost = 0.0;
                     for pair in path.cells.windows(2) {
-                        let step = neighbours(&nav, pair[0]).find(|(c, _)| *c == pair[1]).expect("consecutive cells are neighbours").1;
+                        let step = neighbours(&nav, pair[0])
+                            .find(|(c, _)| *c == pair[1])
+                            .expect("consecutive cells are neighbours")
+                            .1;
                         cost += step;
                     }
                     assert!((cost - path.cost).abs() < 1e-9);
@@ -308,7 +344,10 @@ mod tests {
                 (a, d) => panic!("trial {trial}: A* {a:?} but Dijkstra {d:?}"),
             }
         }
-        assert!(compared > 100 && unreachable > 5, "both outcomes exercised: {compared} paths, {unreachable} unreachable");
+        assert!(
+            compared > 100 && unreachable > 5,
+            "both outcomes exercised: {compared} paths, {unreachable} unreachable"
+        );
     }
 
     #[test]
@@ -319,13 +358,19 @@ mod tests {
         let nav = NavGrid::from_blocked(frame, blocked);
         let goal = Goal::new(&nav, GoalShape::Cell(Cell { col: 8, row: 3 }), None).unwrap();
         assert!(matches!(astar(&nav, Cell { col: 1, row: 1 }, &goal), Err(PlannerError::GoalUnreachable { .. })));
-        assert!(matches!(Goal::new(&nav, GoalShape::Cell(Cell { col: 5, row: 3 }), None), Err(PlannerError::NoGoalCell(_))));
+        assert!(matches!(
+            Goal::new(&nav, GoalShape::Cell(Cell { col: 5, row: 3 }), None),
+            Err(PlannerError::NoGoalCell(_))
+        ));
         assert!(matches!(astar(&nav, Cell { col: 5, row: 1 }, &goal), Err(PlannerError::StartNotFree { .. })));
         // No corner cutting between diagonal obstacles.
         let mut blocked = vec![false; 4];
         blocked[1] = true;
         blocked[2] = true;
-        let nav = NavGrid::from_blocked(GridFrame { width: 2, height: 2, resolution: 1.0, origin_x: 0.0, origin_y: 0.0 }, blocked);
+        let nav = NavGrid::from_blocked(
+            GridFrame { width: 2, height: 2, resolution: 1.0, origin_x: 0.0, origin_y: 0.0 },
+            blocked,
+        );
         let goal = Goal::new(&nav, GoalShape::Cell(Cell { col: 1, row: 1 }), None).unwrap();
         assert!(matches!(astar(&nav, Cell { col: 0, row: 0 }, &goal), Err(PlannerError::GoalUnreachable { .. })));
     }

@@ -19,8 +19,8 @@ use dataflow_api::messages::sensor::{OccupancyGrid, Pose2};
 use crate::astar::{Goal, GoalShape, astar};
 use crate::grid::{InflationConfig, NavGrid};
 use crate::navigation::{PlannerSettings, coarse_navigation};
-use crate::rrt_star::{RrtStarConfig, rrt_star};
 use crate::reach::ReachInputs;
+use crate::rrt_star::{RrtStarConfig, rrt_star};
 use crate::sampler::{GeometricTerm, Next, Sampler, SamplerConfig};
 use dataflow_api::messages::sensor::Pose3;
 use dataflow_kinematics::reach_term::{ReachTerm, ReachTermConfig};
@@ -45,12 +45,21 @@ pub fn bench_map() -> OccupancyGrid {
             if wall || furniture { 100 } else { 0 }
         })
         .collect();
-    OccupancyGrid { width: 200, height: 200, resolution: res as f32, origin_x: 0.0, origin_y: 0.0, cells, heights: None }
+    OccupancyGrid {
+        width: 200,
+        height: 200,
+        resolution: res as f32,
+        origin_x: 0.0,
+        origin_y: 0.0,
+        cells,
+        heights: None,
+    }
 }
 
 /// X_free of the bench map: cells at least 0.4 m from every obstacle.
 pub fn bench_x_free(map: &OccupancyGrid) -> OccupancyGrid {
-    let nav = NavGrid::inflate(map, InflationConfig { robot_radius: 0.4, unknown_is_free: false }).expect("bench map is valid");
+    let nav = NavGrid::inflate(map, InflationConfig { robot_radius: 0.4, unknown_is_free: false })
+        .expect("bench map is valid");
     OccupancyGrid { cells: nav.blocked.iter().map(|&b| if b { 100 } else { 0 }).collect(), ..map.clone() }
 }
 
@@ -113,7 +122,15 @@ pub fn reach_rounds(optimisations: u64) -> Result<(Vec<f64>, usize, Vec<f64>), S
     let mut sampler = Sampler::with_reach(config, Box::new(term)).map_err(|e| e.to_string())?;
     let (mut rounds, mut setup) = (Vec::new(), Vec::new());
     for seed in 0..optimisations {
-        let inputs = ReachInputs { obstacles: &obstacles, grasps: &grasps, free_axis_rotation: false, free_yaw: false, yaw_axis: [5.0, 6.0], target_point: [g[0], g[1], 0.66], seed };
+        let inputs = ReachInputs {
+            obstacles: &obstacles,
+            grasps: &grasps,
+            free_axis_rotation: false,
+            free_yaw: false,
+            yaw_axis: [5.0, 6.0],
+            target_point: [g[0], g[1], 0.66],
+            seed,
+        };
         let t = Instant::now();
         sampler.begin_reach(&inputs).map_err(|e| e.to_string())?;
         setup.push(ms(t));
@@ -165,7 +182,8 @@ pub fn bench_planner() -> Result<serde_json::Value, String> {
         last_pose = Some(placement.outcome);
     }
 
-    let nav = NavGrid::inflate(&map, InflationConfig { robot_radius: 0.3, unknown_is_free: false }).map_err(|e| e.to_string())?;
+    let nav = NavGrid::inflate(&map, InflationConfig { robot_radius: 0.3, unknown_is_free: false })
+        .map_err(|e| e.to_string())?;
     let frame: GridFrame = nav.frame;
     let start = frame.cell_of(0.8, 0.8).ok_or("start off the map")?;
     let goal_cell = frame.cell_of(9.2, 9.2).ok_or("goal off the map")?;
@@ -184,10 +202,12 @@ pub fn bench_planner() -> Result<serde_json::Value, String> {
     let mut nav_ms = Vec::new();
     for _ in 0..21 {
         let t = Instant::now();
-        coarse_navigation(&map, &start_pose, [5.0, 6.0], [0.0, 1.5], &PlannerSettings::default(), 0).map_err(|e| e.to_string())?;
+        coarse_navigation(&map, &start_pose, [5.0, 6.0], [0.0, 1.5], &PlannerSettings::default(), 0)
+            .map_err(|e| e.to_string())?;
         nav_ms.push(ms(t));
     }
-    let rrt_goal = Goal::new(&nav, GoalShape::Annulus { centre: [9.2, 9.2], r_in: 0.0, r_out: 0.2 }, None).map_err(|e| e.to_string())?;
+    let rrt_goal = Goal::new(&nav, GoalShape::Annulus { centre: [9.2, 9.2], r_in: 0.0, r_out: 0.2 }, None)
+        .map_err(|e| e.to_string())?;
     let mut rrt_ms = Vec::new();
     let mut rrt_cost = 0.0;
     let rrt_config = RrtStarConfig::default();

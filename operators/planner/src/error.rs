@@ -23,7 +23,9 @@ pub enum PlannerError {
     RankingUnknownIndex { round: u32, index: u32, max: usize },
     #[error("round {round}: the ranking names index {index} twice")]
     RankingDuplicateIndex { round: u32, index: u32 },
-    #[error("ranking for optimisation {got_optimisation} round {got_round}, expected optimisation {expected_optimisation} round {expected_round}")]
+    #[error(
+        "ranking for optimisation {got_optimisation} round {got_round}, expected optimisation {expected_optimisation} round {expected_round}"
+    )]
     RankingOutOfOrder { expected_optimisation: u64, expected_round: u32, got_optimisation: u64, got_round: u32 },
     #[error("a ranking arrived but no optimisation is in flight")]
     NotInFlight,
@@ -35,7 +37,9 @@ pub enum PlannerError {
     GoalUnreachable { searched: String },
     /// RRT* ran its whole iteration budget without a tree node in the goal. Not a proof that
     /// the goal is unreachable (its wire kind is still `goal_unreachable`, the nearest one).
-    #[error("RRT* found no path to the goal region: stopped by iterations after {iterations} (max_iterations), {nodes} tree nodes, {goal_cells} goal cells; the goal may still be reachable")]
+    #[error(
+        "RRT* found no path to the goal region: stopped by iterations after {iterations} (max_iterations), {nodes} tree nodes, {goal_cells} goal cells; the goal may still be reachable"
+    )]
     NoPathWithinIterations { iterations: u64, nodes: usize, goal_cells: usize },
     #[error("the placement ({:.3}, {:.3}) coincides with g: no heading", at[0], at[1])]
     DegenerateHeading { at: [f64; 2] },

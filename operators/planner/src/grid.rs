@@ -16,10 +16,17 @@ fn frame_of(grid: &OccupancyGrid, what: &'static str) -> Result<GridFrame, Plann
             detail: format!("{}x{} grid with {} cells", grid.width, grid.height, grid.cells.len()),
         });
     }
-    if !(frame.resolution.is_finite() && frame.resolution > 0.0 && frame.origin_x.is_finite() && frame.origin_y.is_finite()) {
+    if !(frame.resolution.is_finite()
+        && frame.resolution > 0.0
+        && frame.origin_x.is_finite()
+        && frame.origin_y.is_finite())
+    {
         return Err(PlannerError::EmptyMap {
             what,
-            detail: format!("resolution {} / origin ({}, {}) not finite and positive", frame.resolution, frame.origin_x, frame.origin_y),
+            detail: format!(
+                "resolution {} / origin ({}, {}) not finite and positive",
+                frame.resolution, frame.origin_x, frame.origin_y
+            ),
         });
     }
     Ok(frame)
@@ -64,8 +71,8 @@ impl FreeSpace {
         let clamp = |v: i64, n: u32| v.clamp(0, n as i64 - 1) as u32;
         let empty = c1 < 0 || r1 < 0 || c0 >= f.width as i64 || r0 >= f.height as i64 || c0 == i64::MIN;
         let (c0, c1, r0, r1) = (clamp(c0, f.width), clamp(c1, f.width), clamp(r0, f.height), clamp(r1, f.height));
-        (r0..=r1).filter(move |_| !empty).flat_map(move |row| (c0..=c1).map(move |col| Cell { col, row }))
-            .filter(move |&cell| {
+        (r0..=r1).filter(move |_| !empty).flat_map(move |row| (c0..=c1).map(move |col| Cell { col, row })).filter(
+            move |&cell| {
                 if !self.cell_is_free(cell) {
                     return false;
                 }
@@ -75,7 +82,8 @@ impl FreeSpace {
                 let dx = (x0 - centre[0]).max(0.0).max(centre[0] - (x0 + res));
                 let dy = (y0 - centre[1]).max(0.0).max(centre[1] - (y0 + res));
                 dx * dx + dy * dy <= r * r
-            })
+            },
+        )
     }
 }
 
@@ -101,7 +109,10 @@ impl NavGrid {
     pub fn inflate(grid: &OccupancyGrid, config: InflationConfig) -> Result<NavGrid, PlannerError> {
         let frame = frame_of(grid, "global map")?;
         if !(config.robot_radius.is_finite() && config.robot_radius >= 0.0) {
-            return Err(PlannerError::InvalidConfig(format!("robot_radius {} must be finite and >= 0", config.robot_radius)));
+            return Err(PlannerError::InvalidConfig(format!(
+                "robot_radius {} must be finite and >= 0",
+                config.robot_radius
+            )));
         }
         let (w, h) = (frame.width as i64, frame.height as i64);
         let reach = (config.robot_radius / frame.resolution).ceil() as i64;
@@ -110,9 +121,12 @@ impl NavGrid {
         // Offsets of the cells whose centres are within the radius.
         let offsets: Vec<(i64, i64)> = (-reach..=reach)
             .flat_map(|dr| (-reach..=reach).map(move |dc| (dc, dr)))
-            .filter(|&(dc, dr)| ((dc * dc + dr * dr) as f64).sqrt() * frame.resolution <= config.robot_radius + tolerance)
+            .filter(|&(dc, dr)| {
+                ((dc * dc + dr * dr) as f64).sqrt() * frame.resolution <= config.robot_radius + tolerance
+            })
             .collect();
-        let is_blocking = |v: u8| v != CELL_FREE && !(config.unknown_is_free && v == dataflow_api::messages::sensor::CELL_UNKNOWN);
+        let is_blocking =
+            |v: u8| v != CELL_FREE && !(config.unknown_is_free && v == dataflow_api::messages::sensor::CELL_UNKNOWN);
         let mut blocked = vec![false; frame.len()];
         for row in 0..h {
             for col in 0..w {
@@ -187,7 +201,10 @@ mod tests {
         assert!(matches!(FreeSpace::from_grid(&grid(3, 3, vec![0; 4])), Err(PlannerError::EmptyMap { .. })));
         let mut g = grid(2, 2, vec![0; 4]);
         g.resolution = f32::NAN;
-        assert!(matches!(NavGrid::inflate(&g, InflationConfig { robot_radius: 0.3, unknown_is_free: false }), Err(PlannerError::EmptyMap { .. })));
+        assert!(matches!(
+            NavGrid::inflate(&g, InflationConfig { robot_radius: 0.3, unknown_is_free: false }),
+            Err(PlannerError::EmptyMap { .. })
+        ));
     }
 
     #[test]
@@ -195,7 +212,8 @@ mod tests {
         let mut cells = vec![0; 11 * 11];
         cells[5 * 11 + 5] = 100;
         cells[0] = 255;
-        let nav = NavGrid::inflate(&grid(11, 11, cells), InflationConfig { robot_radius: 0.2, unknown_is_free: true }).unwrap();
+        let nav = NavGrid::inflate(&grid(11, 11, cells), InflationConfig { robot_radius: 0.2, unknown_is_free: true })
+            .unwrap();
         let blocked = |c, r| !nav.is_free(Cell { col: c, row: r });
         assert!(blocked(5, 5) && blocked(7, 5) && blocked(5, 3) && blocked(6, 6));
         assert!(!blocked(8, 5) && !blocked(7, 7), "(2,2) cells away is 0.28 m > 0.2 m");

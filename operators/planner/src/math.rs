@@ -75,7 +75,10 @@ mod tests {
         for (d, mu, sigma, delta) in cases {
             let direct = normal_cdf((d + delta - mu) / sigma) - normal_cdf((d - delta - mu) / sigma);
             let ours = phi_window(d, mu, sigma, delta);
-            assert!((ours - direct).abs() <= 1e-12 + 1e-9 * direct, "Phi({d}; {mu}, {sigma}) = {ours}, direct {direct}");
+            assert!(
+                (ours - direct).abs() <= 1e-12 + 1e-9 * direct,
+                "Phi({d}; {mu}, {sigma}) = {ours}, direct {direct}"
+            );
         }
         // A known value: the window around the mean of N(0.7, 0.1) with delta 0.05 is
         // 2 Phi(0.5) - 1 = 0.38292492254802624.

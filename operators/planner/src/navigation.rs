@@ -32,25 +32,44 @@ pub struct PlannerSettings {
 
 impl Default for PlannerSettings {
     fn default() -> Self {
-        PlannerSettings { robot_radius: 0.3, unknown_is_free: false, planner: PathPlanner::Astar, rrt_star: RrtStarConfig::default() }
+        PlannerSettings {
+            robot_radius: 0.3,
+            unknown_is_free: false,
+            planner: PathPlanner::Astar,
+            rrt_star: RrtStarConfig::default(),
+        }
     }
 }
 
 impl PlannerSettings {
     pub fn inflate(&self, map: &OccupancyGrid) -> Result<NavGrid, PlannerError> {
-        NavGrid::inflate(map, InflationConfig { robot_radius: self.robot_radius, unknown_is_free: self.unknown_is_free })
+        NavGrid::inflate(
+            map,
+            InflationConfig { robot_radius: self.robot_radius, unknown_is_free: self.unknown_is_free },
+        )
     }
 }
 
 /// Plans from `start` to `goal` with the configured planner; the goal pose faces `face` with an
 /// arm mounted `arm_lateral_offset_m` left of the base axis (0: with the base centre, the camera).
-pub fn plan(nav: &NavGrid, start: &Pose2, goal: &Goal, face: [f64; 2], arm_lateral_offset_m: f64, settings: &PlannerSettings, seed: u64) -> Result<PlannedPath, PlannerError> {
+pub fn plan(
+    nav: &NavGrid,
+    start: &Pose2,
+    goal: &Goal,
+    face: [f64; 2],
+    arm_lateral_offset_m: f64,
+    settings: &PlannerSettings,
+    seed: u64,
+) -> Result<PlannedPath, PlannerError> {
     finite("start pose", &[start.x, start.y, start.yaw])?;
     finite("target point", &face)?;
     let s = [start.x, start.y];
     let (waypoints, effort) = match settings.planner {
         PathPlanner::Astar => {
-            let cell = nav.frame.cell_of(start.x, start.y).ok_or(PlannerError::StartNotFree { start: s, why: "outside the map" })?;
+            let cell = nav
+                .frame
+                .cell_of(start.x, start.y)
+                .ok_or(PlannerError::StartNotFree { start: s, why: "outside the map" })?;
             let path = astar(nav, cell, goal)?;
             let mut waypoints = vec![s];
             waypoints.extend(path.cells.iter().skip(1).map(|&c| nav.frame.cell_center(c)));
@@ -130,7 +149,10 @@ mod tests {
             assert!((g.yaw - (4.0 - g.y).atan2(3.0 - g.x)).abs() < 1e-12, "faces the object");
             assert_eq!(path.waypoints[0], [1.0, 1.0]);
             let nav = settings.inflate(&room()).unwrap();
-            assert!(path.waypoints.windows(2).all(|w| nav.segment_is_free(w[0], w[1])), "{planner:?}: path is collision-free");
+            assert!(
+                path.waypoints.windows(2).all(|w| nav.segment_is_free(w[0], w[1])),
+                "{planner:?}: path is collision-free"
+            );
             // A* is optimal to the reach disk: about |start - p_t| - 1.5 here.
             if planner == PathPlanner::Astar {
                 let lower = (2.0f64.hypot(3.0)) - 1.5;
@@ -160,7 +182,9 @@ mod tests {
         let x_free = grid_from(120, 120, 0.05, [0.0, 0.0], |_, y| y > 4.0);
         for planner in [PathPlanner::Astar, PathPlanner::RrtStar] {
             let settings = PlannerSettings { planner, ..PlannerSettings::default() };
-            let path = fixed_distance_placement(&room(), Some(&x_free), &start, [3.0, 4.3], 0.7, 0.05, 0.0, &settings, 1).unwrap();
+            let path =
+                fixed_distance_placement(&room(), Some(&x_free), &start, [3.0, 4.3], 0.7, 0.05, 0.0, &settings, 1)
+                    .unwrap();
             let d = (path.goal.x - 3.0).hypot(path.goal.y - 4.3);
             assert!((d - 0.7).abs() <= 0.05 + 0.04, "{planner:?}: distance {d}");
             assert!(path.goal.y > 4.0, "{planner:?}: restricted to X_free: {:?}", path.goal);
@@ -173,18 +197,39 @@ mod tests {
         let start = Pose2 { x: 1.0, y: 1.0, yaw: 0.0 };
         // The object enclosed by a ring wall: the goal disk exists but cannot be reached.
         let closed = grid_from(120, 120, 0.05, [0.0, 0.0], |x, y| ((x - 3.0).hypot(y - 4.0) - 1.2).abs() > 0.1);
-        assert!(matches!(coarse_navigation(&closed, &start, [3.0, 4.0], [0.0, 1.0], &settings, 0), Err(PlannerError::GoalUnreachable { .. })));
+        assert!(matches!(
+            coarse_navigation(&closed, &start, [3.0, 4.0], [0.0, 1.0], &settings, 0),
+            Err(PlannerError::GoalUnreachable { .. })
+        ));
         // Everything near p_t is blocked.
         let solid = grid_from(120, 120, 0.05, [0.0, 0.0], |x, y| (x - 3.0).hypot(y - 4.0) > 2.0);
-        assert!(matches!(coarse_navigation(&solid, &start, [3.0, 4.0], [0.0, 1.5], &settings, 0), Err(PlannerError::NoGoalCell(_))));
+        assert!(matches!(
+            coarse_navigation(&solid, &start, [3.0, 4.0], [0.0, 1.5], &settings, 0),
+            Err(PlannerError::NoGoalCell(_))
+        ));
         // Start in a wall, outside the map, NaN.
-        assert!(matches!(coarse_navigation(&room(), &Pose2 { x: 0.05, y: 1.0, yaw: 0.0 }, [3.0, 4.0], [0.0, 1.5], &settings, 0), Err(PlannerError::StartNotFree { .. })));
-        assert!(matches!(coarse_navigation(&room(), &Pose2 { x: -9.0, y: 1.0, yaw: 0.0 }, [3.0, 4.0], [0.0, 1.5], &settings, 0), Err(PlannerError::StartNotFree { .. })));
-        assert!(matches!(coarse_navigation(&room(), &start, [f64::NAN, 4.0], [0.0, 1.5], &settings, 0), Err(PlannerError::NonFinite { .. })));
+        assert!(matches!(
+            coarse_navigation(&room(), &Pose2 { x: 0.05, y: 1.0, yaw: 0.0 }, [3.0, 4.0], [0.0, 1.5], &settings, 0),
+            Err(PlannerError::StartNotFree { .. })
+        ));
+        assert!(matches!(
+            coarse_navigation(&room(), &Pose2 { x: -9.0, y: 1.0, yaw: 0.0 }, [3.0, 4.0], [0.0, 1.5], &settings, 0),
+            Err(PlannerError::StartNotFree { .. })
+        ));
+        assert!(matches!(
+            coarse_navigation(&room(), &start, [f64::NAN, 4.0], [0.0, 1.5], &settings, 0),
+            Err(PlannerError::NonFinite { .. })
+        ));
         let rrt = PlannerSettings { planner: PathPlanner::RrtStar, ..PlannerSettings::default() };
-        assert!(matches!(coarse_navigation(&closed, &start, [3.0, 4.0], [0.0, 1.0], &rrt, 0), Err(PlannerError::NoPathWithinIterations { iterations: 3000, .. })));
+        assert!(matches!(
+            coarse_navigation(&closed, &start, [3.0, 4.0], [0.0, 1.0], &rrt, 0),
+            Err(PlannerError::NoPathWithinIterations { iterations: 3000, .. })
+        ));
         // X_free that excludes the whole ring.
         let none = grid_from(120, 120, 0.05, [0.0, 0.0], |_, _| false);
-        assert!(matches!(fixed_distance_placement(&room(), Some(&none), &start, [3.0, 4.0], 0.7, 0.05, 0.0, &settings, 0), Err(PlannerError::NoGoalCell(_))));
+        assert!(matches!(
+            fixed_distance_placement(&room(), Some(&none), &start, [3.0, 4.0], 0.7, 0.05, 0.0, &settings, 0),
+            Err(PlannerError::NoGoalCell(_))
+        ));
     }
 }

@@ -52,7 +52,10 @@ fn point_kind(input: PointInput) -> &'static dataflow_api::message::KindInfo {
 /// A target point from a message: `Ok(Ok((step, xy, z)))`, `Ok(Err(failure))` for a failed
 /// choice upstream (a trial-level failure, published), `Err` for malformed input (an operator
 /// error).
-fn read_point(msg: &Received<'_>, input: PointInput) -> Result<Result<(u32, [f64; 2], f64), PlanningFailure>, OperatorError> {
+fn read_point(
+    msg: &Received<'_>,
+    input: PointInput,
+) -> Result<Result<(u32, [f64; 2], f64), PlanningFailure>, OperatorError> {
     match input {
         PointInput::PointChoice => {
             let choice: PointChoice = msg.decode()?;
@@ -60,18 +63,28 @@ fn read_point(msg: &Received<'_>, input: PointInput) -> Result<Result<(u32, [f64
                 (Some(p), None) => Ok((choice.step, [p[0], p[1]], p[2])),
                 (_, failure) => Err(PlanningFailure {
                     kind: PlanningFailureKind::MissingInput,
-                    detail: format!("step {}: no affordance point: {}", choice.step, failure.unwrap_or_else(|| "point_in_world absent".into())),
+                    detail: format!(
+                        "step {}: no affordance point: {}",
+                        choice.step,
+                        failure.unwrap_or_else(|| "point_in_world absent".into())
+                    ),
                 }),
             })
         }
         PointInput::Points => {
             let points: Points = msg.decode()?;
             if points.frame != PointFrame::World {
-                return Err(OperatorError::failed(format!("input `{}`: points in the {:?} frame, expected world", msg.input, points.frame)));
+                return Err(OperatorError::failed(format!(
+                    "input `{}`: points in the {:?} frame, expected world",
+                    msg.input, points.frame
+                )));
             }
             Ok(match points.points.first() {
                 Some(p) => Ok((0, [p[0] as f64, p[1] as f64], p[2] as f64)),
-                None => Err(PlanningFailure { kind: PlanningFailureKind::MissingInput, detail: format!("input `{}`: empty point set", msg.input) }),
+                None => Err(PlanningFailure {
+                    kind: PlanningFailureKind::MissingInput,
+                    detail: format!("input `{}`: empty point set", msg.input),
+                }),
             })
         }
     }
@@ -309,7 +322,9 @@ impl<C: LoopCore> LoopOperator<C> {
     }
 
     fn ready(&self) -> bool {
-        self.x_free.is_some() && (self.images != PromptImages::Rgb || self.camera.is_some()) && self.missing_reach_input().is_none()
+        self.x_free.is_some()
+            && (self.images != PromptImages::Rgb || self.camera.is_some())
+            && self.missing_reach_input().is_none()
     }
 
     /// What the reachability term still waits for (`None`: nothing, or the term is off). The
@@ -321,12 +336,16 @@ impl<C: LoopCore> LoopOperator<C> {
         }
         match &self.obstacles {
             None => return Some("the obstacle map (input `obstacles`)"),
-            Some((_, ns)) if *ns < self.x_free_published_ns => return Some("the obstacle map of the latest X_free (input `obstacles`)"),
+            Some((_, ns)) if *ns < self.x_free_published_ns => {
+                return Some("the obstacle map of the latest X_free (input `obstacles`)");
+            }
             _ => {}
         }
         match (&self.ground_truth, &self.trial) {
             (None, _) => Some("the ground truth's G_t (input `ground_truth`)"),
-            (Some(gt), Some((task, trial))) if gt.task != *task || gt.trial != *trial => Some("the ground truth of the current trial (input `ground_truth`)"),
+            (Some(gt), Some((task, trial))) if gt.task != *task || gt.trial != *trial => {
+                Some("the ground truth of the current trial (input `ground_truth`)")
+            }
             _ => None,
         }
     }
@@ -340,10 +359,18 @@ impl<C: LoopCore> LoopOperator<C> {
             return Err(missing("the reachability term's inputs never arrived"));
         };
         let Some(truth) = gt.steps.get(step as usize) else {
-            return Err(missing(format!("step {step}: the ground truth of `{}` trial {} has {} steps", gt.task, gt.trial, gt.steps.len())));
+            return Err(missing(format!(
+                "step {step}: the ground truth of `{}` trial {} has {} steps",
+                gt.task,
+                gt.trial,
+                gt.steps.len()
+            )));
         };
         let Some(&object_position) = self.step_positions.get(step as usize) else {
-            return Err(missing(format!("step {step}: the task has {} steps (input `task`)", self.step_positions.len())));
+            return Err(missing(format!(
+                "step {step}: the task has {} steps (input `task`)",
+                self.step_positions.len()
+            )));
         };
         let inputs = ReachInputs {
             obstacles,
@@ -397,7 +424,13 @@ impl<C: LoopCore> LoopOperator<C> {
             candidates: set
                 .candidates
                 .iter()
-                .map(|c| CandidatePoint { index: c.index, x: c.x, y: c.y, z: None, visible_in: self.visible_in(c.x, c.y) })
+                .map(|c| CandidatePoint {
+                    index: c.index,
+                    x: c.x,
+                    y: c.y,
+                    z: None,
+                    visible_in: self.visible_in(c.x, c.y),
+                })
                 .collect(),
         };
         ctx.send("ranking_request", &request)?;
@@ -443,7 +476,11 @@ impl<C: LoopCore> LoopOperator<C> {
     }
 
     fn flow(&self) -> Flow {
-        if self.upstream_closed && self.core.current().is_none() && self.pending.is_none() { Flow::Finish } else { Flow::Continue }
+        if self.upstream_closed && self.core.current().is_none() && self.pending.is_none() {
+            Flow::Finish
+        } else {
+            Flow::Continue
+        }
     }
 }
 
@@ -493,7 +530,8 @@ impl<C: LoopCore> Operator for LoopOperator<C> {
                         }
                         if r.ranked.is_empty() {
                             // The vlm-ranker's signal for a failed query (details on its `ranking`).
-                            let detail = format!("round {}: the ranker returned no indices (a failed VLM query)", r.round);
+                            let detail =
+                                format!("round {}: the ranker returned no indices (a failed VLM query)", r.round);
                             self.fail_current(PlanningFailure { kind: PlanningFailureKind::VlmFailure, detail }, ctx)?;
                             return Ok(self.flow());
                         }
@@ -501,7 +539,9 @@ impl<C: LoopCore> Operator for LoopOperator<C> {
                     }
                     RankingInput::VlmRanking => {
                         let r: Ranking = msg.decode()?;
-                        let (Some(id), Some((step, _))) = (self.core.current(), self.current) else { return Ok(self.flow()) };
+                        let (Some(id), Some((step, _))) = (self.core.current(), self.current) else {
+                            return Ok(self.flow());
+                        };
                         if r.step != step {
                             return Ok(self.flow());
                         }
@@ -531,7 +571,11 @@ impl<C: LoopCore> Operator for LoopOperator<C> {
             } else {
                 "the camera info"
             };
-            let failed = self.placement_failure(self.core.last_optimisation() + 1, Some(g), missing(format!("{what} never arrived")));
+            let failed = self.placement_failure(
+                self.core.last_optimisation() + 1,
+                Some(g),
+                missing(format!("{what} never arrived")),
+            );
             ctx.send("placement", &failed)?;
         }
         Ok(self.flow())
@@ -581,7 +625,15 @@ pub struct CoarseNavigationConfig {
 
 impl Default for CoarseNavigationConfig {
     fn default() -> Self {
-        CoarseNavigationConfig { reach_m: 1.5, min_distance_m: 0.0, target_input: TargetInput::Task, step: 0, planning: PlannerSettings::default(), seed: None, label: None }
+        CoarseNavigationConfig {
+            reach_m: 1.5,
+            min_distance_m: 0.0,
+            target_input: TargetInput::Task,
+            step: 0,
+            planning: PlannerSettings::default(),
+            seed: None,
+            label: None,
+        }
     }
 }
 
@@ -644,7 +696,10 @@ impl CoarseNavigation {
             return Err(ConfigError(format!("reach_m = {} must be finite and > 0", config.reach_m)));
         }
         if !(config.min_distance_m.is_finite() && (0.0..config.reach_m).contains(&config.min_distance_m)) {
-            return Err(ConfigError(format!("min_distance_m = {} must be finite, >= 0 and < reach_m ({})", config.min_distance_m, config.reach_m)));
+            return Err(ConfigError(format!(
+                "min_distance_m = {} must be finite, >= 0 and < reach_m ({})",
+                config.min_distance_m, config.reach_m
+            )));
         }
         config.planning.rrt_star.validate().map_err(|e| ConfigError(e.to_string()))?;
         Ok(CoarseNavigation { config, map: None, pose: None, pending: None, requests: 0 })
@@ -656,8 +711,15 @@ impl CoarseNavigation {
             TargetInput::Points => PortSpec::new("target", &POINTS),
         };
         Ports {
-            inputs: vec![PortSpec::new("map", &OCCUPANCY_GRID), PortSpec::new("base_pose", &<Pose2 as Message>::KIND), target],
-            outputs: vec![PortSpec::new("plan", &<NavigationPlan as Message>::KIND), PortSpec::new("goal", &<Pose2 as Message>::KIND)],
+            inputs: vec![
+                PortSpec::new("map", &OCCUPANCY_GRID),
+                PortSpec::new("base_pose", &<Pose2 as Message>::KIND),
+                target,
+            ],
+            outputs: vec![
+                PortSpec::new("plan", &<NavigationPlan as Message>::KIND),
+                PortSpec::new("goal", &<Pose2 as Message>::KIND),
+            ],
         }
     }
 
@@ -666,8 +728,23 @@ impl CoarseNavigation {
         let Some(target) = self.pending.take() else { return Ok(()) };
         self.requests += 1;
         let seed = mix_seed(self.config.seed.unwrap_or_else(|| ctx.node_seed()), &format!("request-{}", self.requests));
-        let result = coarse_navigation(map, &pose, target, [self.config.min_distance_m, self.config.reach_m], &self.config.planning, seed);
-        send_plan(ctx, self.requests, &self.config.planning, self.config.label.clone().unwrap_or_else(|| "coarse_navigation".into()), Some(pose), target, result.as_ref().map_err(|e| e.to_failure()))
+        let result = coarse_navigation(
+            map,
+            &pose,
+            target,
+            [self.config.min_distance_m, self.config.reach_m],
+            &self.config.planning,
+            seed,
+        );
+        send_plan(
+            ctx,
+            self.requests,
+            &self.config.planning,
+            self.config.label.clone().unwrap_or_else(|| "coarse_navigation".into()),
+            Some(pose),
+            target,
+            result.as_ref().map_err(|e| e.to_failure()),
+        )
     }
 }
 
@@ -700,14 +777,21 @@ impl Operator for CoarseNavigation {
             "task" => {
                 let task: Task = msg.decode()?;
                 let Some(step) = task.steps.get(self.config.step) else {
-                    return Err(OperatorError::failed(format!("task `{}` has {} steps, config asks for step {}", task.task, task.steps.len(), self.config.step)));
+                    return Err(OperatorError::failed(format!(
+                        "task `{}` has {} steps, config asks for step {}",
+                        task.task,
+                        task.steps.len(),
+                        self.config.step
+                    )));
                 };
                 self.pending = Some(step.position);
             }
             "target" => {
                 let points: Points = msg.decode()?;
                 let Some(p) = points.points.first().filter(|_| points.frame == PointFrame::World) else {
-                    return Err(OperatorError::failed("input `target`: expected at least one point in the world frame"));
+                    return Err(OperatorError::failed(
+                        "input `target`: expected at least one point in the world frame",
+                    ));
                 };
                 self.pending = Some([p[0] as f64, p[1] as f64]);
             }
@@ -722,7 +806,15 @@ impl Operator for CoarseNavigation {
             self.requests += 1;
             let what = if self.map.is_none() { "the global map" } else { "the base pose" };
             let failure = missing(format!("{what} never arrived"));
-            send_plan(ctx, self.requests, &self.config.planning, "coarse_navigation".into(), self.pose, target, Err(failure))?;
+            send_plan(
+                ctx,
+                self.requests,
+                &self.config.planning,
+                "coarse_navigation".into(),
+                self.pose,
+                target,
+                Err(failure),
+            )?;
         }
         Ok(Flow::Finish)
     }
@@ -753,11 +845,24 @@ pub struct FixedDistancePlacement {
 
 impl FixedDistancePlacement {
     pub fn new(config: FixedDistanceConfig) -> Result<Self, ConfigError> {
-        if !(config.r_star.is_finite() && config.r_star > 0.0 && config.tolerance.is_finite() && config.tolerance > 0.0) {
-            return Err(ConfigError(format!("r_star {} and tolerance {} must be finite and > 0", config.r_star, config.tolerance)));
+        if !(config.r_star.is_finite() && config.r_star > 0.0 && config.tolerance.is_finite() && config.tolerance > 0.0)
+        {
+            return Err(ConfigError(format!(
+                "r_star {} and tolerance {} must be finite and > 0",
+                config.r_star, config.tolerance
+            )));
         }
         config.planning.rrt_star.validate().map_err(|e| ConfigError(e.to_string()))?;
-        Ok(FixedDistancePlacement { config, map: None, map_published_ns: 0, x_free: None, x_free_published_ns: 0, pose: None, pending: None, requests: 0 })
+        Ok(FixedDistancePlacement {
+            config,
+            map: None,
+            map_published_ns: 0,
+            x_free: None,
+            x_free_published_ns: 0,
+            pose: None,
+            pending: None,
+            requests: 0,
+        })
     }
 
     fn ports(config: &FixedDistanceConfig) -> Ports {
@@ -780,10 +885,18 @@ impl FixedDistancePlacement {
     }
 
     fn label(&self) -> String {
-        self.config.label.clone().unwrap_or_else(|| format!("fixed_distance+{}", planner_name(self.config.planning.planner)))
+        self.config
+            .label
+            .clone()
+            .unwrap_or_else(|| format!("fixed_distance+{}", planner_name(self.config.planning.planner)))
     }
 
-    fn send_failure(&mut self, target: Option<[f64; 2]>, failure: PlanningFailure, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+    fn send_failure(
+        &mut self,
+        target: Option<[f64; 2]>,
+        failure: PlanningFailure,
+        ctx: &mut Context<'_>,
+    ) -> Result<(), OperatorError> {
         let placement = BasePlacement {
             optimisation: self.requests,
             method: PlacementMethod::FixedDistance,
@@ -813,7 +926,9 @@ impl FixedDistancePlacement {
         if self.config.use_x_free {
             match (&self.x_free, self.current_x_free()) {
                 (None, _) => missing.push("X_free"),
-                (Some(_), None) => missing.push("the X_free of the latest map (the last X_free was published before that map)"),
+                (Some(_), None) => {
+                    missing.push("the X_free of the latest map (the last X_free was published before that map)")
+                }
                 _ => {}
             }
         }
@@ -821,7 +936,8 @@ impl FixedDistancePlacement {
     }
 
     fn try_plan(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
-        let ready = self.map.is_some() && self.pose.is_some() && (!self.config.use_x_free || self.current_x_free().is_some());
+        let ready =
+            self.map.is_some() && self.pose.is_some() && (!self.config.use_x_free || self.current_x_free().is_some());
         if !ready {
             return Ok(());
         }
@@ -831,11 +947,31 @@ impl FixedDistancePlacement {
         let seed = mix_seed(self.config.seed.unwrap_or_else(|| ctx.node_seed()), &format!("request-{}", self.requests));
         let c = &self.config;
         let x_free = self.current_x_free().filter(|_| c.use_x_free);
-        let result = fixed_distance_placement(map, x_free, &pose, target, c.r_star, c.tolerance, c.arm_lateral_offset_m, &c.planning, seed);
-        send_plan(ctx, self.requests, &c.planning, self.label(), Some(pose), target, result.as_ref().map_err(|e| e.to_failure()))?;
+        let result = fixed_distance_placement(
+            map,
+            x_free,
+            &pose,
+            target,
+            c.r_star,
+            c.tolerance,
+            c.arm_lateral_offset_m,
+            &c.planning,
+            seed,
+        );
+        send_plan(
+            ctx,
+            self.requests,
+            &c.planning,
+            self.label(),
+            Some(pose),
+            target,
+            result.as_ref().map_err(|e| e.to_failure()),
+        )?;
         let outcome = match result {
             Ok(path) => {
-                let in_free = x_free.and_then(|g| crate::grid::FreeSpace::from_grid(g).ok()).is_some_and(|fs| fs.contains(target[0], target[1]));
+                let in_free = x_free
+                    .and_then(|g| crate::grid::FreeSpace::from_grid(g).ok())
+                    .is_some_and(|fs| fs.contains(target[0], target[1]));
                 PlacementOutcome::Placed(dataflow_api::messages::planning::Placed {
                     pose: path.goal,
                     kept: vec![],
@@ -846,7 +982,14 @@ impl FixedDistancePlacement {
             }
             Err(e) => PlacementOutcome::Failed(e.to_failure()),
         };
-        let placement = BasePlacement { optimisation: self.requests, method: PlacementMethod::FixedDistance, label: self.label(), affordance_point: Some(target), rounds_done: 0, outcome };
+        let placement = BasePlacement {
+            optimisation: self.requests,
+            method: PlacementMethod::FixedDistance,
+            label: self.label(),
+            affordance_point: Some(target),
+            rounds_done: 0,
+            outcome,
+        };
         ctx.send("placement", &placement)?;
         Ok(())
     }
@@ -932,10 +1075,10 @@ pub(crate) fn fixed_distance_build(value: &serde_json::Value) -> Result<Box<dyn 
 mod tests {
     use super::*;
     use crate::testutil::grid_from;
+    use dataflow_api::Registry;
     use dataflow_api::message::{Encode, KindInfo};
     use dataflow_api::messages::sim::TaskStep;
     use dataflow_api::operator::testing::{Captured, received};
-    use dataflow_api::Registry;
 
     fn feed<M: Encode>(op: &mut dyn Operator, input: &str, msg: &M, out: &mut Captured) -> Flow {
         let body = msg.encode_body().unwrap().to_vec();
@@ -945,7 +1088,13 @@ mod tests {
     }
 
     /// `feed` with a frame publish stamp (what the runtime writes in every frame's header).
-    fn feed_at<M: Encode>(op: &mut dyn Operator, input: &str, msg: &M, publish_time_ns: u64, out: &mut Captured) -> Flow {
+    fn feed_at<M: Encode>(
+        op: &mut dyn Operator,
+        input: &str,
+        msg: &M,
+        publish_time_ns: u64,
+        out: &mut Captured,
+    ) -> Flow {
         let body = msg.encode_body().unwrap().to_vec();
         let kind: &KindInfo = &M::KIND;
         let header = dataflow_api::frame::FrameHeader { kind: kind.id, flags: 0, seq: 0, publish_time_ns };
@@ -958,14 +1107,28 @@ mod tests {
     }
 
     fn choice(step: u32, p: Option<[f64; 3]>) -> PointChoice {
-        PointChoice { step, index: p.map(|_| 4), point_in_world: p, failure: p.is_none().then(|| "the VLM gave no keypoint".into()), simulated: true }
+        PointChoice {
+            step,
+            index: p.map(|_| 4),
+            point_in_world: p,
+            failure: p.is_none().then(|| "the VLM gave no keypoint".into()),
+            simulated: true,
+        }
     }
 
     /// Answers every ranking request with the candidates closest to +y.
     fn answer(req: &RankingRequest) -> Ranking {
         let mut c = req.candidates.clone();
         c.sort_by(|a, b| b.y.total_cmp(&a.y));
-        Ranking { step: req.step, round: req.round, final_round: req.final_round, k: req.k, indices: c.iter().take(req.k as usize).map(|c| c.index).collect(), failure: None, simulated: true }
+        Ranking {
+            step: req.step,
+            round: req.round,
+            final_round: req.final_round,
+            k: req.k,
+            indices: c.iter().take(req.k as usize).map(|c| c.index).collect(),
+            failure: None,
+            simulated: true,
+        }
     }
 
     /// The sampler wired to the vlm-ranker's `Ranking` output.
@@ -980,17 +1143,30 @@ mod tests {
         feed(op.as_mut(), "x_free", &open_x_free(), &mut out);
         feed(op.as_mut(), "affordance_point", &choice(0, Some([0.0, 0.0, 0.8])), &mut out);
         let set = out.decoded::<CandidateSet>("candidates")[0].clone();
-        let stale = CandidateRanking { optimisation: set.optimisation + 5, round: 1, ranked: vec![1, 2, 3], backend: None };
+        let stale =
+            CandidateRanking { optimisation: set.optimisation + 5, round: 1, ranked: vec![1, 2, 3], backend: None };
         feed(op.as_mut(), "ranking", &stale, &mut out);
-        assert_eq!(out.decoded::<CandidateSet>("candidates").len(), 1, "an answer to another optimisation is not this round's");
-        let ok = CandidateRanking { optimisation: set.optimisation, round: 1, ranked: vec![3, 1, 2], backend: Some("simulated".into()) };
+        assert_eq!(
+            out.decoded::<CandidateSet>("candidates").len(),
+            1,
+            "an answer to another optimisation is not this round's"
+        );
+        let ok = CandidateRanking {
+            optimisation: set.optimisation,
+            round: 1,
+            ranked: vec![3, 1, 2],
+            backend: Some("simulated".into()),
+        };
         feed(op.as_mut(), "ranking", &ok, &mut out);
         let second = out.decoded::<CandidateSet>("candidates")[1].clone();
         assert_eq!(second.round, 2);
         let empty = CandidateRanking { optimisation: set.optimisation, round: 2, ranked: vec![], backend: None };
         feed(op.as_mut(), "ranking", &empty, &mut out);
         let failed = &out.decoded::<BasePlacement>("placement")[0];
-        assert!(matches!(&failed.outcome, PlacementOutcome::Failed(f) if f.kind == PlanningFailureKind::VlmFailure), "{failed:?}");
+        assert!(
+            matches!(&failed.outcome, PlacementOutcome::Failed(f) if f.kind == PlanningFailureKind::VlmFailure),
+            "{failed:?}"
+        );
     }
 
     #[test]
@@ -1034,7 +1210,10 @@ mod tests {
         short.indices.truncate(2);
         feed(op.as_mut(), "ranking", &short, &mut out);
         let failed = &out.decoded::<BasePlacement>("placement")[0];
-        assert!(matches!(&failed.outcome, PlacementOutcome::Failed(f) if f.kind == PlanningFailureKind::RankingTooShort), "{failed:?}");
+        assert!(
+            matches!(&failed.outcome, PlacementOutcome::Failed(f) if f.kind == PlanningFailureKind::RankingTooShort),
+            "{failed:?}"
+        );
         // A late answer to the failed optimisation is ignored.
         feed(op.as_mut(), "ranking", &answer(&req), &mut out);
         assert_eq!(out.decoded::<BasePlacement>("placement").len(), 1);
@@ -1057,7 +1236,14 @@ mod tests {
                 other => panic!("{other:?}"),
             })
             .collect();
-        assert_eq!(kinds, [PlanningFailureKind::VlmFailure, PlanningFailureKind::MissingInput, PlanningFailureKind::NoFreeCellWithinRadius]);
+        assert_eq!(
+            kinds,
+            [
+                PlanningFailureKind::VlmFailure,
+                PlanningFailureKind::MissingInput,
+                PlanningFailureKind::NoFreeCellWithinRadius
+            ]
+        );
 
         // g arrives, X_free never does.
         let mut op = sampler_op();
@@ -1066,7 +1252,9 @@ mod tests {
         let mut ctx = Context::new("planner-under-test", 7, &mut out);
         assert_eq!(op.on_upstream_closed(&mut ctx).unwrap(), Flow::Finish);
         let failed = &out.decoded::<BasePlacement>("placement")[0];
-        assert!(matches!(&failed.outcome, PlacementOutcome::Failed(f) if f.kind == PlanningFailureKind::MissingInput && f.detail.contains("X_free")));
+        assert!(
+            matches!(&failed.outcome, PlacementOutcome::Failed(f) if f.kind == PlanningFailureKind::MissingInput && f.detail.contains("X_free"))
+        );
     }
 
     #[test]
@@ -1091,8 +1279,13 @@ mod tests {
 
     /// The candidates of round 1 of (task, trial, step), after `before` (other problems run
     /// to completion first in the same operator instance).
-    fn round_one_after(config: &serde_json::Value, before: &[(&str, u32, u32)], problem: (&str, u32, u32)) -> Vec<(u32, f64, f64)> {
-        let mut op = if config.get("pivot").is_some() { pivot_build(config).unwrap() } else { sampler_build(config).unwrap() };
+    fn round_one_after(
+        config: &serde_json::Value,
+        before: &[(&str, u32, u32)],
+        problem: (&str, u32, u32),
+    ) -> Vec<(u32, f64, f64)> {
+        let mut op =
+            if config.get("pivot").is_some() { pivot_build(config).unwrap() } else { sampler_build(config).unwrap() };
         let mut out = Captured::default();
         feed(op.as_mut(), "x_free", &open_x_free(), &mut out);
         for &(name, trial, step) in before {
@@ -1113,7 +1306,10 @@ mod tests {
 
     #[test]
     fn an_optimisation_draws_the_same_candidates_whatever_ran_before_it() {
-        for config in [serde_json::json!({"wiring": {"ranking_input": "vlm_ranking"}}), serde_json::json!({"pivot": {"images": "map_and_affordance_rgb"}, "wiring": {"ranking_input": "vlm_ranking"}})] {
+        for config in [
+            serde_json::json!({"wiring": {"ranking_input": "vlm_ranking"}}),
+            serde_json::json!({"pivot": {"images": "map_and_affordance_rgb"}, "wiring": {"ranking_input": "vlm_ranking"}}),
+        ] {
             let alone = round_one_after(&config, &[], ("move_pot", 2, 1));
             let after_others = round_one_after(&config, &[("throw_can", 0, 0), ("move_pot", 2, 0)], ("move_pot", 2, 1));
             assert_eq!(alone, after_others, "{config}: the episodes before do not change the stream");
@@ -1136,13 +1332,32 @@ mod tests {
         let mut op = pivot_build(&config).unwrap();
         let mut out = Captured::default();
         feed(op.as_mut(), "x_free", &open_x_free(), &mut out);
-        feed(op.as_mut(), "affordance_point", &Points { frame: PointFrame::World, invalid_count: 0, points: vec![[0.0, 0.0, 0.5]] }, &mut out);
+        feed(
+            op.as_mut(),
+            "affordance_point",
+            &Points { frame: PointFrame::World, invalid_count: 0, points: vec![[0.0, 0.0, 0.5]] },
+            &mut out,
+        );
         assert!(out.sent.is_empty(), "waits for the camera");
         // A camera at (-2, 0, 1) looking along +x (optical z = world x, optical x = -world y,
         // optical y = -world z): candidates behind it (x < -2) are off-screen.
         let world_from_base = dataflow_api::messages::sensor::Pose3::from_planar(-2.0, 0.0, 0.0);
-        let base_from_camera = dataflow_api::messages::sensor::Pose3 { translation: [0.0, 0.0, 1.0], rotation_xyzw: [-0.5, 0.5, -0.5, 0.5] };
-        let camera = CameraInfo { width: 640, height: 480, fx: 300.0, fy: 300.0, cx: 320.0, cy: 240.0, depth_min: 0.1, depth_max: 10.0, base_from_camera, world_from_base };
+        let base_from_camera = dataflow_api::messages::sensor::Pose3 {
+            translation: [0.0, 0.0, 1.0],
+            rotation_xyzw: [-0.5, 0.5, -0.5, 0.5],
+        };
+        let camera = CameraInfo {
+            width: 640,
+            height: 480,
+            fx: 300.0,
+            fy: 300.0,
+            cx: 320.0,
+            cy: 240.0,
+            depth_min: 0.1,
+            depth_max: 10.0,
+            base_from_camera,
+            world_from_base,
+        };
         feed(op.as_mut(), "camera", &camera, &mut out);
         let req = out.decoded::<RankingRequest>("ranking_request")[0].clone();
         assert_eq!(req.candidates.len(), 10);
@@ -1162,13 +1377,19 @@ mod tests {
 
     #[test]
     fn coarse_navigation_and_fixed_distance_operators_plan_or_fail_typed() {
-        let map = grid_from(120, 120, 0.05, [0.0, 0.0], |x, y| (0.1..5.9).contains(&x) && (0.1..5.9).contains(&y) && !((x - 3.0).abs() < 0.5 && (y - 4.0).abs() < 0.3));
+        let map = grid_from(120, 120, 0.05, [0.0, 0.0], |x, y| {
+            (0.1..5.9).contains(&x) && (0.1..5.9).contains(&y) && !((x - 3.0).abs() < 0.5 && (y - 4.0).abs() < 0.3)
+        });
         let task = Task {
             task: "open_dishwasher".into(),
             trial: 0,
             seed: 1,
             instruction: "open the dishwasher".into(),
-            steps: vec![TaskStep { object: "dishwasher".into(), sub_instruction: "pull the handle".into(), position: [3.0, 4.0] }],
+            steps: vec![TaskStep {
+                object: "dishwasher".into(),
+                sub_instruction: "pull the handle".into(),
+                position: [3.0, 4.0],
+            }],
         };
         let mut nav = navigation_build(&serde_json::Value::Null).unwrap();
         let mut out = Captured::default();
@@ -1185,7 +1406,11 @@ mod tests {
         feed(nav.as_mut(), "map", &walled, &mut out);
         feed(nav.as_mut(), "task", &task, &mut out);
         let plans = out.decoded::<NavigationPlan>("plan");
-        assert!(matches!(&plans[1].outcome, NavigationOutcome::Failed(f) if f.kind == PlanningFailureKind::GoalUnreachable), "{:?}", plans[1]);
+        assert!(
+            matches!(&plans[1].outcome, NavigationOutcome::Failed(f) if f.kind == PlanningFailureKind::GoalUnreachable),
+            "{:?}",
+            plans[1]
+        );
         assert_eq!(out.decoded::<Pose2>("goal").len(), 1, "no goal for a failed plan");
 
         for planner in ["astar", "rrt_star"] {
@@ -1195,7 +1420,12 @@ mod tests {
             feed(fixed.as_mut(), "map", &map, &mut out);
             feed(fixed.as_mut(), "x_free", &grid_from(120, 120, 0.05, [0.0, 0.0], |_, y| y < 3.6), &mut out);
             feed(fixed.as_mut(), "base_pose", &Pose2 { x: 1.0, y: 1.0, yaw: 0.0 }, &mut out);
-            feed(fixed.as_mut(), "target", &Points { frame: PointFrame::World, invalid_count: 0, points: vec![[3.0, 3.7, 0.5]] }, &mut out);
+            feed(
+                fixed.as_mut(),
+                "target",
+                &Points { frame: PointFrame::World, invalid_count: 0, points: vec![[3.0, 3.7, 0.5]] },
+                &mut out,
+            );
             let placement = &out.decoded::<BasePlacement>("placement")[0];
             let PlacementOutcome::Placed(p) = &placement.outcome else { panic!("{planner}: {placement:?}") };
             assert!(((p.pose.x - 3.0).hypot(p.pose.y - 3.7) - 0.7).abs() < 0.1, "{planner}: {:?}", p.pose);
@@ -1205,7 +1435,9 @@ mod tests {
 
     /// A 6 m x 6 m room with a 1 m x 0.6 m object centred at (3, 4).
     fn room_with_object() -> OccupancyGrid {
-        grid_from(120, 120, 0.05, [0.0, 0.0], |x, y| (0.1..5.9).contains(&x) && (0.1..5.9).contains(&y) && !((x - 3.0).abs() < 0.5 && (y - 4.0).abs() < 0.3))
+        grid_from(120, 120, 0.05, [0.0, 0.0], |x, y| {
+            (0.1..5.9).contains(&x) && (0.1..5.9).contains(&y) && !((x - 3.0).abs() < 0.5 && (y - 4.0).abs() < 0.3)
+        })
     }
 
     fn placed_pose(out: &Captured, i: usize) -> Pose2 {
@@ -1236,7 +1468,11 @@ mod tests {
             // The next observation: a new map, then the target, before its X_free.
             feed_at(fixed.as_mut(), "map", &room_with_object(), 200, &mut out);
             feed_at(fixed.as_mut(), "target", &target, 250, &mut out);
-            assert_eq!(out.decoded::<BasePlacement>("placement").len(), 1, "{planner}: the old X_free is not used for the new map");
+            assert_eq!(
+                out.decoded::<BasePlacement>("placement").len(),
+                1,
+                "{planner}: the old X_free is not used for the new map"
+            );
             // Its X_free arrives: the placement is planned in it.
             feed_at(fixed.as_mut(), "x_free", &right, 210, &mut out);
             let pose = placed_pose(&out, 1);
@@ -1259,7 +1495,11 @@ mod tests {
         let failed = &out.decoded::<BasePlacement>("placement")[0];
         let PlacementOutcome::Failed(f) = &failed.outcome else { panic!("{failed:?}") };
         assert_eq!(f.kind, PlanningFailureKind::MissingInput);
-        assert!(f.detail.contains("the base pose") && f.detail.contains("the X_free of the latest map"), "{}", f.detail);
+        assert!(
+            f.detail.contains("the base pose") && f.detail.contains("the X_free of the latest map"),
+            "{}",
+            f.detail
+        );
         // Without X_free (use_x_free: false) no X_free is waited for.
         let mut free_only = fixed_distance_build(&serde_json::json!({"use_x_free": false})).unwrap();
         let mut out = Captured::default();
@@ -1288,7 +1528,13 @@ mod tests {
         assert_eq!(f.kind, PlanningFailureKind::NoGoalCell);
         assert!(f.detail.contains("(0 are)") && f.detail.contains("in X_free"), "{}", f.detail);
         // The nearest usable X_free cells are just beyond 1.0 m (cell centres, 0.05 m cells).
-        let at: f64 = f.detail.split("nearest to that ring are ").nth(1).and_then(|t| t.split(' ').next()).and_then(|t| t.parse().ok()).unwrap_or_else(|| panic!("{}", f.detail));
+        let at: f64 = f
+            .detail
+            .split("nearest to that ring are ")
+            .nth(1)
+            .and_then(|t| t.split(' ').next())
+            .and_then(|t| t.parse().ok())
+            .unwrap_or_else(|| panic!("{}", f.detail));
         assert!((1.0..1.06).contains(&at), "{at}: {}", f.detail);
         let plans = out.decoded::<NavigationPlan>("plan");
         assert!(matches!(&plans[0].outcome, NavigationOutcome::Failed(p) if p.kind == PlanningFailureKind::NoGoalCell));
@@ -1305,14 +1551,25 @@ mod tests {
     /// are the paper's method's.
     #[test]
     fn the_reachability_inputs_are_ports_only_when_the_option_is_on() {
-        let names = |v: serde_json::Value| sampler_ports(&v).unwrap().inputs.iter().map(|p| p.name.clone()).collect::<Vec<_>>();
+        let names =
+            |v: serde_json::Value| sampler_ports(&v).unwrap().inputs.iter().map(|p| p.name.clone()).collect::<Vec<_>>();
         assert_eq!(names(serde_json::Value::Null), ["task", "affordance_point", "x_free", "ranking"]);
-        assert_eq!(names(serde_json::json!({"sampler": {"semantic": false}})), ["task", "affordance_point", "x_free", "ranking"]);
+        assert_eq!(
+            names(serde_json::json!({"sampler": {"semantic": false}})),
+            ["task", "affordance_point", "x_free", "ranking"]
+        );
         for geometric in ["reachability", "distance_times_reachability"] {
             let on = names(serde_json::json!({"sampler": {"geometric": geometric}, "reach": {"threads": 1}}));
-            assert_eq!(on, ["task", "affordance_point", "x_free", "ranking", "obstacles", "ground_truth"], "{geometric}");
+            assert_eq!(
+                on,
+                ["task", "affordance_point", "x_free", "ranking", "obstacles", "ground_truth"],
+                "{geometric}"
+            );
         }
-        assert!(sampler_ports(&serde_json::json!({"reach": {"no_such": 1}})).is_err(), "the term's config is checked too");
+        assert!(
+            sampler_ports(&serde_json::json!({"reach": {"no_such": 1}})).is_err(),
+            "the term's config is checked too"
+        );
     }
 
     #[test]

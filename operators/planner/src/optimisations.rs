@@ -65,7 +65,15 @@ impl<R: InFlight> Optimisations<R> {
 
 /// The candidate set of an optimisation before its first round is drawn: every field the
 /// round fills is empty.
-pub(crate) fn unstarted_set(optimisation: u64, method: PlacementMethod, label: &str, rounds: u32, images: PromptImages, point: [f64; 2], std: f64) -> CandidateSet {
+pub(crate) fn unstarted_set(
+    optimisation: u64,
+    method: PlacementMethod,
+    label: &str,
+    rounds: u32,
+    images: PromptImages,
+    point: [f64; 2],
+    std: f64,
+) -> CandidateSet {
     CandidateSet {
         optimisation,
         method,

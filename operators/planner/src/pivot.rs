@@ -10,7 +10,7 @@
 //! Same state machine shape and messages as the coarse-to-fine sampler.
 
 use dataflow_api::messages::planning::{
-    BasePlacement, Candidate, CandidateRanking, CandidateSet, PlacementMethod, PlacementOutcome, Placed, PromptImages,
+    BasePlacement, Candidate, CandidateRanking, CandidateSet, Placed, PlacementMethod, PlacementOutcome, PromptImages,
     RoundRecord,
 };
 use dataflow_api::messages::sensor::OccupancyGrid;
@@ -163,7 +163,15 @@ impl Pivot {
             target,
             free,
             rng: StdRng::seed_from_u64(seed),
-            set: unstarted_set(optimisation, PlacementMethod::Pivot, &self.label, self.config.rounds, self.config.images, target, self.config.initial_std),
+            set: unstarted_set(
+                optimisation,
+                PlacementMethod::Pivot,
+                &self.label,
+                self.config.rounds,
+                self.config.images,
+                target,
+                self.config.initial_std,
+            ),
             drawn: 0,
         };
         self.run_round(&mut running, 1)?;
@@ -260,7 +268,7 @@ impl Pivot {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testutil::{grid_from, rank_by, random_x_free};
+    use crate::testutil::{grid_from, random_x_free, rank_by};
 
     #[test]
     fn gaussian_fit_matches_hand_computed_values() {
@@ -304,14 +312,23 @@ mod tests {
     fn pivot_errors_are_typed() {
         let none = grid_from(10, 10, 0.1, [0.0, 0.0], |_, _| false);
         let small = PivotConfig { max_draws: 100, ..PivotConfig::default() };
-        assert!(matches!(Pivot::new(small).unwrap().start([0.5, 0.5], &none, 1), Err(PlannerError::NoCandidateAccepted { .. })));
+        assert!(matches!(
+            Pivot::new(small).unwrap().start([0.5, 0.5], &none, 1),
+            Err(PlannerError::NoCandidateAccepted { .. })
+        ));
         let bounded = PivotConfig { max_radius: Some(1.0), ..PivotConfig::default() };
-        assert!(matches!(Pivot::new(bounded).unwrap().start([0.5, 0.5], &none, 1), Err(PlannerError::NoFreeCellWithinRadius { .. })));
+        assert!(matches!(
+            Pivot::new(bounded).unwrap().start([0.5, 0.5], &none, 1),
+            Err(PlannerError::NoFreeCellWithinRadius { .. })
+        ));
         let open = grid_from(40, 40, 0.1, [-2.0, -2.0], |_, _| true);
         let mut pivot = Pivot::new(PivotConfig::default()).unwrap();
         let set = pivot.start([0.0, 0.0], &open, 1).unwrap();
         let short = CandidateRanking { optimisation: set.optimisation, round: 1, ranked: vec![1], backend: None };
-        assert_eq!(pivot.on_ranking(&short).unwrap_err(), PlannerError::RankingTooShort { round: 1, got: 1, needed: 3 });
+        assert_eq!(
+            pivot.on_ranking(&short).unwrap_err(),
+            PlannerError::RankingTooShort { round: 1, got: 1, needed: 3 }
+        );
         assert!(Pivot::new(PivotConfig { initial_std: 0.0, ..PivotConfig::default() }).is_err());
     }
 }

@@ -49,7 +49,9 @@ impl RrtStarConfig {
             && self.gamma_factor.is_finite()
             && self.gamma_factor > 0.0;
         if !ok {
-            return Err(PlannerError::InvalidConfig(format!("rrt_star: {self:?} (iterations >= 1, step > 0, goal_bias in [0, 1], gamma_factor > 0)")));
+            return Err(PlannerError::InvalidConfig(format!(
+                "rrt_star: {self:?} (iterations >= 1, step > 0, goal_bias in [0, 1], gamma_factor > 0)"
+            )));
         }
         Ok(())
     }
@@ -154,11 +156,20 @@ fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
 /// Plans from `start` (world x, y) to the cheapest tree node in a goal cell after exactly
 /// `config.max_iterations` iterations. Fails with [`PlannerError::NoPathWithinIterations`]
 /// when no node reached the goal in that many (which does not prove the goal unreachable).
-pub fn rrt_star(nav: &NavGrid, start: [f64; 2], goal: &Goal, config: &RrtStarConfig, seed: u64) -> Result<TreePath, PlannerError> {
+pub fn rrt_star(
+    nav: &NavGrid,
+    start: [f64; 2],
+    goal: &Goal,
+    config: &RrtStarConfig,
+    seed: u64,
+) -> Result<TreePath, PlannerError> {
     config.validate()?;
     finite("RRT* start", &start)?;
     if !nav.point_is_free(start[0], start[1]) {
-        return Err(PlannerError::StartNotFree { start, why: "outside the map, in an obstacle or within the robot radius of one" });
+        return Err(PlannerError::StartNotFree {
+            start,
+            why: "outside the map, in an obstacle or within the robot radius of one",
+        });
     }
     let f = nav.frame;
     let mut rng = StdRng::seed_from_u64(seed);
@@ -185,7 +196,11 @@ pub fn rrt_star(nav: &NavGrid, start: [f64; 2], goal: &Goal, config: &RrtStarCon
         let nearest = buckets.nearest(&nodes, sample);
         let from = nodes[nearest].p;
         let d = dist(from, sample);
-        let new = if d <= config.step { sample } else { [from[0] + (sample[0] - from[0]) * config.step / d, from[1] + (sample[1] - from[1]) * config.step / d] };
+        let new = if d <= config.step {
+            sample
+        } else {
+            [from[0] + (sample[0] - from[0]) * config.step / d, from[1] + (sample[1] - from[1]) * config.step / d]
+        };
         if !nav.segment_is_free(from, new) {
             continue;
         }
@@ -285,7 +300,12 @@ mod tests {
     fn bucket_queries_equal_brute_force() {
         let mut rng = StdRng::seed_from_u64(5);
         let nodes: Vec<Node> = (0..500)
-            .map(|_| Node { p: [rng.random::<f64>() * 7.0, rng.random::<f64>() * 4.0], parent: 0, cost: 0.0, children: vec![] })
+            .map(|_| Node {
+                p: [rng.random::<f64>() * 7.0, rng.random::<f64>() * 4.0],
+                parent: 0,
+                cost: 0.0,
+                children: vec![],
+            })
             .collect();
         let mut buckets = Buckets::new([0.0, 0.0], [7.0, 4.0], 0.8);
         for (i, n) in nodes.iter().enumerate() {
@@ -377,7 +397,10 @@ mod tests {
         let busy = busy.unwrap();
         assert!(spins > 0, "the burner ran beside the planner");
         assert_eq!(bits(&quiet), bits(&busy), "same seed, same waypoints under load");
-        assert_eq!((quiet.cost.to_bits(), quiet.nodes, quiet.iterations), (busy.cost.to_bits(), busy.nodes, busy.iterations));
+        assert_eq!(
+            (quiet.cost.to_bits(), quiet.nodes, quiet.iterations),
+            (busy.cost.to_bits(), busy.nodes, busy.iterations)
+        );
         assert_eq!(busy.iterations, 20_000);
     }
 
@@ -396,10 +419,16 @@ mod tests {
         assert_eq!(err.kind(), dataflow_api::messages::planning::PlanningFailureKind::GoalUnreachable);
         // A goal behind a closed wall: the whole budget runs, then the same honest error.
         let frame = nav.frame;
-        let closed = NavGrid::from_blocked(frame, (0..frame.len()).map(|i| (2.8..3.2).contains(&frame.cell_center(frame.cell_at(i))[0])).collect());
+        let closed = NavGrid::from_blocked(
+            frame,
+            (0..frame.len()).map(|i| (2.8..3.2).contains(&frame.cell_center(frame.cell_at(i))[0])).collect(),
+        );
         let goal = Goal::new(&closed, GoalShape::Annulus { centre: [5.0, 1.0], r_in: 0.0, r_out: 0.2 }, None).unwrap();
         let config = RrtStarConfig { max_iterations: 500, ..RrtStarConfig::default() };
-        assert!(matches!(rrt_star(&closed, [1.0, 1.0], &goal, &config, 7), Err(PlannerError::NoPathWithinIterations { iterations: 500, .. })));
+        assert!(matches!(
+            rrt_star(&closed, [1.0, 1.0], &goal, &config, 7),
+            Err(PlannerError::NoPathWithinIterations { iterations: 500, .. })
+        ));
     }
 
     #[test]

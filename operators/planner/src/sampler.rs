@@ -8,8 +8,8 @@
 //! the crate docs ("Choices where the paper is ambiguous").
 
 use dataflow_api::messages::planning::{
-    BasePlacement, Candidate, CandidateRanking, CandidateSet, FallbackReason, PlacementFallback, PlacementMethod,
-    PlacementOutcome, Placed, PromptImages, RoundRecord,
+    BasePlacement, Candidate, CandidateRanking, CandidateSet, FallbackReason, Placed, PlacementFallback,
+    PlacementMethod, PlacementOutcome, PromptImages, RoundRecord,
 };
 use dataflow_api::messages::sensor::{OccupancyGrid, Pose2};
 use rand::rngs::StdRng;
@@ -175,10 +175,10 @@ impl SamplerConfig {
             return bad(format!("final_top = {} must exceed final_drop = {}", self.final_top, self.final_drop));
         }
         match self.alpha {
-            AlphaSchedule::Fixed(a) if !(0.0..=1.0).contains(&a) => return bad(format!("fixed alpha {a} must be in [0, 1]")),
-            AlphaSchedule::Sigmoid { alpha_max, gamma }
-                if !((0.0..=1.0).contains(&alpha_max) && gamma.is_finite()) =>
-            {
+            AlphaSchedule::Fixed(a) if !(0.0..=1.0).contains(&a) => {
+                return bad(format!("fixed alpha {a} must be in [0, 1]"));
+            }
+            AlphaSchedule::Sigmoid { alpha_max, gamma } if !((0.0..=1.0).contains(&alpha_max) && gamma.is_finite()) => {
                 return bad(format!("sigmoid alpha_max {alpha_max} must be in [0, 1], gamma {gamma} finite"));
             }
             _ => {}
@@ -194,7 +194,9 @@ impl SamplerConfig {
     /// alpha_t of a round.
     pub fn alpha_at(&self, round: u32) -> f64 {
         match self.alpha {
-            AlphaSchedule::Sigmoid { alpha_max, gamma } => alpha_sigmoid(self.schedule_t(round), self.rounds as f64, alpha_max, gamma),
+            AlphaSchedule::Sigmoid { alpha_max, gamma } => {
+                alpha_sigmoid(self.schedule_t(round), self.rounds as f64, alpha_max, gamma)
+            }
             AlphaSchedule::Fixed(a) => a,
         }
     }
@@ -458,7 +460,9 @@ impl Sampler {
         if !self.config.uses_reachability() {
             return Ok(());
         }
-        let reach = self.reach.as_mut().ok_or_else(|| PlannerError::Reachability("the config uses reachability but the sampler has no reachability term".into()))?;
+        let reach = self.reach.as_mut().ok_or_else(|| {
+            PlannerError::Reachability("the config uses reachability but the sampler has no reachability term".into())
+        })?;
         reach.begin_step(inputs).map_err(PlannerError::Reachability)?;
         self.reach_ready = true;
         Ok(())
@@ -494,7 +498,9 @@ impl Sampler {
         let optimisation = self.optimisations.begin();
         finite("affordance point g", &g)?;
         if self.config.uses_reachability() && !std::mem::take(&mut self.reach_ready) {
-            return Err(PlannerError::Reachability("the step's reachability inputs were not given before the start (begin_reach)".into()));
+            return Err(PlannerError::Reachability(
+                "the step's reachability inputs were not given before the start (begin_reach)".into(),
+            ));
         }
         let free = FreeSpace::from_grid(x_free)?;
         if !free.any_free_within(g, self.config.r_max) {
@@ -505,7 +511,15 @@ impl Sampler {
             free,
             rng: StdRng::seed_from_u64(seed),
             mu: None,
-            set: unstarted_set(optimisation, PlacementMethod::CoarseToFine, &self.label, self.config.rounds, self.config.images, g, self.config.sigma_sample),
+            set: unstarted_set(
+                optimisation,
+                PlacementMethod::CoarseToFine,
+                &self.label,
+                self.config.rounds,
+                self.config.images,
+                g,
+                self.config.sigma_sample,
+            ),
             drawn: 0,
             scored: Vec::new(),
             reach: Vec::new(),
@@ -521,7 +535,15 @@ impl Sampler {
         let c = &self.config;
         let alpha = c.alpha_at(round);
         let sigma_s = c.sigma_s_at(round);
-        let draws = draw_in_free_space(&mut r.rng, &r.free, r.g, [c.sigma_sample; 2], Some((r.g, c.r_max)), c.candidates, c.max_draws);
+        let draws = draw_in_free_space(
+            &mut r.rng,
+            &r.free,
+            r.g,
+            [c.sigma_sample; 2],
+            Some((r.g, c.r_max)),
+            c.candidates,
+            c.max_draws,
+        );
         if draws.points.is_empty() {
             return Err(PlannerError::NoCandidateAccepted { centre: r.g, drawn: draws.drawn });
         }
@@ -529,13 +551,25 @@ impl Sampler {
         // the arm); a candidate on g itself (no heading) is scored facing +x.
         let reach = match (c.uses_reachability(), self.reach.as_mut()) {
             (false, _) => None,
-            (true, None) => return Err(PlannerError::Reachability("the config uses reachability but the sampler has no reachability term".into())),
+            (true, None) => {
+                return Err(PlannerError::Reachability(
+                    "the config uses reachability but the sampler has no reachability term".into(),
+                ));
+            }
             (true, Some(term)) => {
                 let offset = c.arm_lateral_offset_m;
-                let poses: Vec<Pose2> = draws.points.iter().map(|&p| facing_with_arm(p, r.g, offset).unwrap_or(Pose2 { x: p[0], y: p[1], yaw: 0.0 })).collect();
+                let poses: Vec<Pose2> = draws
+                    .points
+                    .iter()
+                    .map(|&p| facing_with_arm(p, r.g, offset).unwrap_or(Pose2 { x: p[0], y: p[1], yaw: 0.0 }))
+                    .collect();
                 let scores = term.scores(&poses).map_err(PlannerError::Reachability)?;
                 if scores.len() != poses.len() || scores.iter().any(|v| !(0.0..=1.0).contains(v)) {
-                    return Err(PlannerError::Reachability(format!("the term returned {} scores for {} candidates, or one outside [0, 1]", scores.len(), poses.len())));
+                    return Err(PlannerError::Reachability(format!(
+                        "the term returned {} scores for {} candidates, or one outside [0, 1]",
+                        scores.len(),
+                        poses.len()
+                    )));
                 }
                 Some(scores)
             }
@@ -654,7 +688,10 @@ impl Sampler {
                     da.total_cmp(&db)
                 })
                 .unwrap_or(0);
-            (positions[nearest], Some(PlacementFallback { reason, rejected: average, candidate_index: label_of(nearest) }))
+            (
+                positions[nearest],
+                Some(PlacementFallback { reason, rejected: average, candidate_index: label_of(nearest) }),
+            )
         };
         let outcome = match facing_with_arm(at, r.g, self.config.arm_lateral_offset_m) {
             Ok(pose) => PlacementOutcome::Placed(Placed {
@@ -682,7 +719,7 @@ impl Sampler {
 mod tests {
     use super::*;
     use crate::math::phi_window;
-    use crate::testutil::{grid_from, rank_by, rank_randomly, random_x_free};
+    use crate::testutil::{grid_from, random_x_free, rank_by, rank_randomly};
 
     /// Runs a whole optimisation with a ranker; returns the records and the placement.
     fn run(
@@ -727,21 +764,30 @@ mod tests {
             }
             maps += 1;
             for seed in 0..2u64 {
-                let (sets, records, placement) = run(&mut sampler, g, &x_free, seed * 1000 + map_seed, |s| rank_randomly(s, &mut ranker_rng));
+                let (sets, records, placement) =
+                    run(&mut sampler, g, &x_free, seed * 1000 + map_seed, |s| rank_randomly(s, &mut ranker_rng));
                 assert_eq!(sets.len(), 4);
                 for (set, record) in sets.iter().zip(&records) {
                     let t = set.round as f64;
                     assert_eq!(set.alpha, Some(0.6 / (1.0 + (-2.0 * (t - 2.0)).exp())), "alpha_t closed form");
                     assert_eq!(set.sigma_s, Some(0.2 * 0.8f64.powf(t)), "sigma_s closed form");
                     assert_eq!(set.final_round, set.round == 4);
-                    assert_eq!(set.ranking_size as usize, if set.final_round { 5 } else { 3 }.min(set.candidates.len()));
+                    assert_eq!(
+                        set.ranking_size as usize,
+                        if set.final_round { 5 } else { 3 }.min(set.candidates.len())
+                    );
                     // Shown candidates: distinct, labelled 1..n, in X_free and within r_max.
                     let labels: Vec<u32> = set.candidates.iter().map(|c| c.index).collect();
                     assert_eq!(labels, (1..=set.candidates.len() as u32).collect::<Vec<_>>());
                     for c in &set.candidates {
                         assert!((c.x - g[0]).hypot(c.y - g[1]) <= config.r_max);
                         assert!(free.contains(c.x, c.y));
-                        assert!(c.weight.is_finite() && c.weight >= 0.0 && c.probability.is_finite() && c.probability >= 0.0);
+                        assert!(
+                            c.weight.is_finite()
+                                && c.weight >= 0.0
+                                && c.probability.is_finite()
+                                && c.probability >= 0.0
+                        );
                     }
                     let mut seen = set.candidates.iter().map(|c| (c.x.to_bits(), c.y.to_bits())).collect::<Vec<_>>();
                     seen.sort_unstable();
@@ -754,7 +800,9 @@ mod tests {
                         assert!(w.is_finite() && w >= 0.0);
                         let a = set.alpha.unwrap();
                         let w_geo = phi_window((x - g[0]).hypot(y - g[1]), 0.7, 0.1, 0.05);
-                        let w_sem = set.semantic_centre.map_or(1.0, |mu| phi_window((x - mu[0]).hypot(y - mu[1]), 0.0, set.sigma_s.unwrap(), 0.05));
+                        let w_sem = set.semantic_centre.map_or(1.0, |mu| {
+                            phi_window((x - mu[0]).hypot(y - mu[1]), 0.0, set.sigma_s.unwrap(), 0.05)
+                        });
                         let closed = w_geo.powf(a) * w_sem.powf(1.0 - a);
                         assert!((w - closed).abs() <= 1e-12 + 1e-9 * closed, "w({x}, {y}) = {w}, closed form {closed}");
                     }
@@ -765,8 +813,10 @@ mod tests {
                 }
                 // mu_t = mean of the top K after every round t < T.
                 for (set, record) in sets.iter().zip(&records).take(3) {
-                    let picks: Vec<&Candidate> = record.ranked.iter().take(3).map(|&i| &set.candidates[i as usize - 1]).collect();
-                    let mu = [picks.iter().map(|c| c.x).sum::<f64>() / 3.0, picks.iter().map(|c| c.y).sum::<f64>() / 3.0];
+                    let picks: Vec<&Candidate> =
+                        record.ranked.iter().take(3).map(|&i| &set.candidates[i as usize - 1]).collect();
+                    let mu =
+                        [picks.iter().map(|c| c.x).sum::<f64>() / 3.0, picks.iter().map(|c| c.y).sum::<f64>() / 3.0];
                     assert_eq!(record.semantic_centre_after, Some(mu));
                 }
                 let p = placed(&placement);
@@ -777,7 +827,10 @@ mod tests {
                 let (c, s) = (p.pose.yaw.cos(), p.pose.yaw.sin());
                 let (dx, dy) = (g[0] - p.pose.x, g[1] - p.pose.y);
                 let g_in_base = [c * dx + s * dy, -s * dx + c * dy];
-                assert!(g_in_base[0] > 0.0 && (g_in_base[1] - TIAGO_LEFT_ARM_OFFSET_M).abs() < 1e-9, "faces g with the arm: {g_in_base:?}");
+                assert!(
+                    g_in_base[0] > 0.0 && (g_in_base[1] - TIAGO_LEFT_ARM_OFFSET_M).abs() < 1e-9,
+                    "faces g with the arm: {g_in_base:?}"
+                );
                 assert!(!p.affordance_point_in_x_free);
             }
         }
@@ -806,7 +859,15 @@ mod tests {
     }
 
     fn reach_inputs(grid: &OccupancyGrid) -> ReachInputs<'_> {
-        ReachInputs { obstacles: grid, grasps: &[], free_axis_rotation: false, free_yaw: false, yaw_axis: [0.0, 0.0], target_point: [0.0, 0.0, 0.8], seed: 1 }
+        ReachInputs {
+            obstacles: grid,
+            grasps: &[],
+            free_axis_rotation: false,
+            free_yaw: false,
+            yaw_axis: [0.0, 0.0],
+            target_point: [0.0, 0.0, 0.8],
+            seed: 1,
+        }
     }
 
     fn reach_sampler(config: SamplerConfig) -> (Sampler, std::sync::Arc<std::sync::Mutex<Vec<Pose2>>>) {
@@ -828,14 +889,23 @@ mod tests {
         let window = crate::math::phi_window(0.55, 0.7, 0.1, 0.05);
         assert_eq!(ln_geometric(&c(GeometricTerm::Distance), 0.55, None), ln_phi_window(0.55, 0.7, 0.1, 0.05));
         assert!((ln_geometric(&c(GeometricTerm::Reachability), 0.55, Some(0.8)).exp() - 0.8).abs() < 1e-15);
-        assert!((ln_geometric(&c(GeometricTerm::Reachability), 0.55, Some(0.0)).exp() - 1e-3).abs() < 1e-15, "the floor");
-        assert!((ln_geometric(&c(GeometricTerm::DistanceTimesReachability), 0.55, Some(0.8)).exp() - 0.8 * window).abs() < 1e-12);
+        assert!(
+            (ln_geometric(&c(GeometricTerm::Reachability), 0.55, Some(0.0)).exp() - 1e-3).abs() < 1e-15,
+            "the floor"
+        );
+        assert!(
+            (ln_geometric(&c(GeometricTerm::DistanceTimesReachability), 0.55, Some(0.8)).exp() - 0.8 * window).abs()
+                < 1e-12
+        );
 
         // In a run: alpha 1 with R replacing w_geo, every scored candidate's weight is
         // max(R, floor) exactly; alpha 0 ignores R (round 1: w = 1 everywhere).
         let x_free = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| x.hypot(y) > 0.3);
         for (alpha, want) in [(1.0, None), (0.0, Some(1.0))] {
-            let (mut sampler, asked) = reach_sampler(SamplerConfig { geometric: GeometricTerm::Reachability, ..SamplerConfig::fixed_alpha(alpha) });
+            let (mut sampler, asked) = reach_sampler(SamplerConfig {
+                geometric: GeometricTerm::Reachability,
+                ..SamplerConfig::fixed_alpha(alpha)
+            });
             sampler.begin_reach(&reach_inputs(&x_free)).unwrap();
             let (sets, records, _) = run(&mut sampler, [0.0, 0.0], &x_free, 3, |s| rank_by(s, |x, y| x + y));
             for record in &records {
@@ -856,7 +926,11 @@ mod tests {
             if alpha == 1.0 {
                 let shown: Vec<&Candidate> = sets.iter().flat_map(|s| &s.candidates).collect();
                 let reachable = shown.iter().filter(|c| c.x > 0.0).count();
-                assert!(reachable * 100 >= shown.len() * 95, "alpha 1: {reachable} of {} shown candidates reachable", shown.len());
+                assert!(
+                    reachable * 100 >= shown.len() * 95,
+                    "alpha 1: {reachable} of {} shown candidates reachable",
+                    shown.len()
+                );
             }
             // The term is asked about the pose the placement would take: facing g with the arm.
             let asked = asked.lock().unwrap();
@@ -870,7 +944,8 @@ mod tests {
     #[test]
     fn with_the_semantic_term_off_the_picks_are_the_heaviest_shown_candidates() {
         let x_free = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| x.hypot(y) > 0.3);
-        let config = SamplerConfig { geometric: GeometricTerm::Reachability, semantic: false, ..SamplerConfig::default() };
+        let config =
+            SamplerConfig { geometric: GeometricTerm::Reachability, semantic: false, ..SamplerConfig::default() };
         assert_eq!(config.label(), "alpha=sigmoid+reachability+no_semantic");
         let (mut sampler, _) = reach_sampler(config);
         sampler.begin_reach(&reach_inputs(&x_free)).unwrap();
@@ -894,7 +969,10 @@ mod tests {
     fn the_reachability_options_default_off_and_need_their_inputs() {
         let d = SamplerConfig::default();
         assert_eq!((d.geometric, d.semantic, d.label()), (GeometricTerm::Distance, true, "alpha=sigmoid".to_string()));
-        assert_eq!(SamplerConfig { geometric: GeometricTerm::Reachability, ..SamplerConfig::fixed_alpha(0.5) }.label(), "alpha=0.5+reachability");
+        assert_eq!(
+            SamplerConfig { geometric: GeometricTerm::Reachability, ..SamplerConfig::fixed_alpha(0.5) }.label(),
+            "alpha=0.5+reachability"
+        );
         let x_free = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| x.hypot(y) > 0.3);
         let reach = SamplerConfig { geometric: GeometricTerm::Reachability, ..SamplerConfig::default() };
         // Without a term, or without the step's inputs: typed errors, nothing in flight.
@@ -914,8 +992,13 @@ mod tests {
         sampler.start([0.0, 0.0], &x_free, 1).unwrap();
         assert!(sampler.start([0.0, 0.0], &x_free, 1).is_err());
         // The floor's range; YAML names.
-        assert!(matches!(Sampler::new(SamplerConfig { reach_floor: 0.0, ..reach.clone() }), Err(PlannerError::InvalidConfig(_))));
-        let c: SamplerConfig = serde_json::from_value(serde_json::json!({"geometric": "distance_times_reachability", "semantic": false})).unwrap();
+        assert!(matches!(
+            Sampler::new(SamplerConfig { reach_floor: 0.0, ..reach.clone() }),
+            Err(PlannerError::InvalidConfig(_))
+        ));
+        let c: SamplerConfig =
+            serde_json::from_value(serde_json::json!({"geometric": "distance_times_reachability", "semantic": false}))
+                .unwrap();
         assert_eq!((c.geometric, c.semantic), (GeometricTerm::DistanceTimesReachability, false));
     }
 
@@ -933,7 +1016,10 @@ mod tests {
             let (avg, kept, dropped) = final_rule(points, 2);
             assert_eq!(kept, kept_want, "{points:?}");
             assert_eq!(dropped.len(), 2);
-            assert!((avg[0] - avg_want[0]).abs() < 1e-12 && (avg[1] - avg_want[1]).abs() < 1e-12, "{avg:?} vs {avg_want:?}");
+            assert!(
+                (avg[0] - avg_want[0]).abs() < 1e-12 && (avg[1] - avg_want[1]).abs() < 1e-12,
+                "{avg:?} vs {avg_want:?}"
+            );
         }
         // Fewer picks than 5: never drop everything.
         let (avg, kept, _) = final_rule(&[[1.0, 2.0]], 2);
@@ -947,7 +1033,8 @@ mod tests {
         let (sets, _, placement) = run(&mut sampler, [0.0, 0.0], &x_free, 5, |s| rank_by(s, |x, _| x));
         let last = sets.last().unwrap();
         let top5 = rank_by(last, |x, _| x).ranked;
-        let pts: Vec<[f64; 2]> = top5.iter().map(|&i| [last.candidates[i as usize - 1].x, last.candidates[i as usize - 1].y]).collect();
+        let pts: Vec<[f64; 2]> =
+            top5.iter().map(|&i| [last.candidates[i as usize - 1].x, last.candidates[i as usize - 1].y]).collect();
         let (avg, kept, _) = final_rule(&pts, 2);
         let p = placed(&placement);
         assert_eq!(p.kept, kept.iter().map(|&k| top5[k]).collect::<Vec<_>>());
@@ -966,7 +1053,11 @@ mod tests {
             assert!(mu[1] > 0.5 && mu[0].abs() < 0.4, "seed {seed}: mu after round T-1 is {mu:?}");
             let last = sets.last().unwrap();
             let on_side = last.candidates.iter().filter(|c| c.y > 0.2).count();
-            assert!(on_side * 10 >= last.candidates.len() * 8, "seed {seed}: {on_side}/{} final candidates on +y", last.candidates.len());
+            assert!(
+                on_side * 10 >= last.candidates.len() * 8,
+                "seed {seed}: {on_side}/{} final candidates on +y",
+                last.candidates.len()
+            );
             let p = placed(&placement);
             let bearing = p.pose.y.atan2(p.pose.x).to_degrees();
             assert!((bearing - 90.0).abs() < 30.0, "seed {seed}: placement bearing {bearing} deg");
@@ -979,7 +1070,8 @@ mod tests {
         let near_ring_fraction = |alpha: f64| {
             let (mut near, mut all) = (0, 0);
             for seed in 0..10 {
-                let set = Sampler::new(SamplerConfig::fixed_alpha(alpha)).unwrap().start([0.0, 0.0], &x_free, seed).unwrap();
+                let set =
+                    Sampler::new(SamplerConfig::fixed_alpha(alpha)).unwrap().start([0.0, 0.0], &x_free, seed).unwrap();
                 assert_eq!(set.alpha, Some(alpha));
                 near += set.candidates.iter().filter(|c| (c.x.hypot(c.y) - 0.7).abs() < 0.2).count();
                 all += set.candidates.len();
@@ -1036,14 +1128,17 @@ mod tests {
                     .candidates
                     .iter()
                     .filter(|c| !ranked.contains(&c.index))
-                    .min_by(|p, q| (p.x - a.cos()).hypot(p.y - a.sin()).total_cmp(&(q.x - a.cos()).hypot(q.y - a.sin())))
+                    .min_by(|p, q| {
+                        (p.x - a.cos()).hypot(p.y - a.sin()).total_cmp(&(q.x - a.cos()).hypot(q.y - a.sin()))
+                    })
                     .unwrap();
                 ranked.push(best.index);
             }
             CandidateRanking { optimisation: s.optimisation, round: s.round, ranked, backend: None }
         };
         // Rounds t < T: three picks 120 deg apart keep mu near g; round T: five picks 72 deg apart.
-        let (_, _, placement) = run(&mut sampler, [0.0, 0.0], &x_free, 2, |s| spread(s, if s.final_round { 5 } else { 3 }));
+        let (_, _, placement) =
+            run(&mut sampler, [0.0, 0.0], &x_free, 2, |s| spread(s, if s.final_round { 5 } else { 3 }));
         let p = placed(&placement);
         let fb = p.fallback.as_ref().expect("fallback used");
         assert_eq!(fb.reason, FallbackReason::AverageNotInXFree);
@@ -1058,28 +1153,61 @@ mod tests {
         let mut sampler = Sampler::new(SamplerConfig::default()).unwrap();
         // No free cell within r_max: g deep inside a large obstacle.
         let walled = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| x.hypot(y) > 1.5);
-        assert_eq!(sampler.start([0.0, 0.0], &walled, 1), Err(PlannerError::NoFreeCellWithinRadius { g: [0.0, 0.0], r_max: 1.2 }));
+        assert_eq!(
+            sampler.start([0.0, 0.0], &walled, 1),
+            Err(PlannerError::NoFreeCellWithinRadius { g: [0.0, 0.0], r_max: 1.2 })
+        );
         // g inside a small obstacle is the normal case: candidates avoid it, and it is reported.
         let set = sampler.start([0.0, 0.0], &open, 1).unwrap();
         assert!(set.candidates.iter().all(|c| c.x.hypot(c.y) > 0.3 - 0.05));
         // g outside the X_free grid and far from it.
         assert!(matches!(sampler.start([50.0, 0.0], &open, 1), Err(PlannerError::NoFreeCellWithinRadius { .. })));
-        assert_eq!(sampler.start([f64::NAN, 0.0], &open, 1), Err(PlannerError::NonFinite { what: "affordance point g" }));
+        assert_eq!(
+            sampler.start([f64::NAN, 0.0], &open, 1),
+            Err(PlannerError::NonFinite { what: "affordance point g" })
+        );
         assert!(!sampler.in_flight(), "a failed start leaves nothing in flight");
-        let empty = OccupancyGrid { width: 0, height: 0, resolution: 0.05, origin_x: 0.0, origin_y: 0.0, cells: vec![], heights: None };
+        let empty = OccupancyGrid {
+            width: 0,
+            height: 0,
+            resolution: 0.05,
+            origin_x: 0.0,
+            origin_y: 0.0,
+            cells: vec![],
+            heights: None,
+        };
         assert!(matches!(sampler.start([0.0, 0.0], &empty, 1), Err(PlannerError::EmptyMap { .. })));
 
         // Rankings: not in flight, too short, unknown, duplicate, out of order.
-        let ranking = |opt, round, ranked: Vec<u32>| CandidateRanking { optimisation: opt, round, ranked, backend: None };
+        let ranking =
+            |opt, round, ranked: Vec<u32>| CandidateRanking { optimisation: opt, round, ranked, backend: None };
         assert_eq!(sampler.on_ranking(&ranking(1, 1, vec![1, 2, 3])), Err(PlannerError::NotInFlight));
         let set = sampler.start([0.0, 0.0], &open, 1).unwrap();
         let opt = set.optimisation;
-        assert_eq!(sampler.on_ranking(&ranking(opt, 1, vec![4, 2])), Err(PlannerError::RankingTooShort { round: 1, got: 2, needed: 3 }));
-        assert_eq!(sampler.on_ranking(&ranking(opt, 1, vec![4, 2, 21])), Err(PlannerError::RankingUnknownIndex { round: 1, index: 21, max: 20 }));
-        assert_eq!(sampler.on_ranking(&ranking(opt, 1, vec![0, 2, 3])), Err(PlannerError::RankingUnknownIndex { round: 1, index: 0, max: 20 }));
-        assert_eq!(sampler.on_ranking(&ranking(opt, 1, vec![4, 2, 4])), Err(PlannerError::RankingDuplicateIndex { round: 1, index: 4 }));
-        assert!(matches!(sampler.on_ranking(&ranking(opt, 2, vec![1, 2, 3])), Err(PlannerError::RankingOutOfOrder { .. })));
-        assert!(matches!(sampler.on_ranking(&ranking(opt + 1, 1, vec![1, 2, 3])), Err(PlannerError::RankingOutOfOrder { .. })));
+        assert_eq!(
+            sampler.on_ranking(&ranking(opt, 1, vec![4, 2])),
+            Err(PlannerError::RankingTooShort { round: 1, got: 2, needed: 3 })
+        );
+        assert_eq!(
+            sampler.on_ranking(&ranking(opt, 1, vec![4, 2, 21])),
+            Err(PlannerError::RankingUnknownIndex { round: 1, index: 21, max: 20 })
+        );
+        assert_eq!(
+            sampler.on_ranking(&ranking(opt, 1, vec![0, 2, 3])),
+            Err(PlannerError::RankingUnknownIndex { round: 1, index: 0, max: 20 })
+        );
+        assert_eq!(
+            sampler.on_ranking(&ranking(opt, 1, vec![4, 2, 4])),
+            Err(PlannerError::RankingDuplicateIndex { round: 1, index: 4 })
+        );
+        assert!(matches!(
+            sampler.on_ranking(&ranking(opt, 2, vec![1, 2, 3])),
+            Err(PlannerError::RankingOutOfOrder { .. })
+        ));
+        assert!(matches!(
+            sampler.on_ranking(&ranking(opt + 1, 1, vec![1, 2, 3])),
+            Err(PlannerError::RankingOutOfOrder { .. })
+        ));
         // The optimisation survives bad answers: a valid one continues it.
         let step = sampler.on_ranking(&ranking(opt, 1, vec![4, 2, 3, 9])).unwrap();
         assert!(matches!(step.next, Next::Round(ref s) if s.round == 2));
@@ -1100,7 +1228,8 @@ mod tests {
     #[test]
     fn a_tiny_free_space_ends_the_draw_budget_with_a_typed_error() {
         // One free cell just inside r_max: reachable in principle, rarely hit by the Gaussian.
-        let one_cell = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| (x - 1.175).abs() < 0.025 && (y - 0.025).abs() < 0.025);
+        let one_cell =
+            grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| (x - 1.175).abs() < 0.025 && (y - 0.025).abs() < 0.025);
         let config = SamplerConfig { max_draws: 50, ..SamplerConfig::default() };
         let err = Sampler::new(config).unwrap().start([0.0, 0.0], &one_cell, 1).unwrap_err();
         assert_eq!(err, PlannerError::NoCandidateAccepted { centre: [0.0, 0.0], drawn: 50 });
@@ -1109,11 +1238,15 @@ mod tests {
 
     #[test]
     fn config_parses_from_yaml_shaped_json_with_paper_defaults() {
-        let c: SamplerConfig = serde_json::from_value(serde_json::json!({"alpha": {"fixed": 0.5}, "rounds": 3})).unwrap();
+        let c: SamplerConfig =
+            serde_json::from_value(serde_json::json!({"alpha": {"fixed": 0.5}, "rounds": 3})).unwrap();
         assert_eq!((c.alpha, c.rounds, c.candidates, c.r_star), (AlphaSchedule::Fixed(0.5), 3, 1000, 0.7));
         assert!(serde_json::from_value::<SamplerConfig>(serde_json::json!({"roundz": 3})).is_err());
         let d = SamplerConfig::default();
-        assert_eq!((d.candidates, d.shown, d.rounds, d.r_max, d.sigma_sample, d.sigma_g, d.delta, d.top_k), (1000, 20, 4, 1.2, 1.0, 0.1, 0.05, 3));
+        assert_eq!(
+            (d.candidates, d.shown, d.rounds, d.r_max, d.sigma_sample, d.sigma_g, d.delta, d.top_k),
+            (1000, 20, 4, 1.2, 1.0, 0.1, 0.05, 3)
+        );
         assert_eq!(d.alpha, AlphaSchedule::Sigmoid { alpha_max: 0.6, gamma: 2.0 });
     }
 }

@@ -6,7 +6,13 @@ use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 
 /// A grid whose cell (col, row) is `0` where `free(x, y)` holds at the cell centre, else 100.
-pub fn grid_from(width: u32, height: u32, resolution: f32, origin: [f64; 2], free: impl Fn(f64, f64) -> bool) -> OccupancyGrid {
+pub fn grid_from(
+    width: u32,
+    height: u32,
+    resolution: f32,
+    origin: [f64; 2],
+    free: impl Fn(f64, f64) -> bool,
+) -> OccupancyGrid {
     let res = resolution as f64;
     let cells = (0..height)
         .flat_map(|row| (0..width).map(move |col| (col, row)))
@@ -24,13 +30,24 @@ pub fn grid_from(width: u32, height: u32, resolution: f32, origin: [f64; 2], fre
 pub fn random_x_free(seed: u64, n: usize) -> OccupancyGrid {
     let mut rng = StdRng::seed_from_u64(seed);
     let shapes: Vec<(f64, f64, f64, bool)> = (0..n)
-        .map(|_| (rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0), rng.random_range(0.05..0.5), rng.random::<bool>()))
+        .map(|_| {
+            (
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-2.0..2.0),
+                rng.random_range(0.05..0.5),
+                rng.random::<bool>(),
+            )
+        })
         .collect();
     grid_from(80, 80, 0.05, [-2.0, -2.0], move |x, y| {
         if x.hypot(y) < 0.3 {
             return false;
         }
-        !shapes.iter().any(|&(cx, cy, r, is_disc)| if is_disc { (x - cx).hypot(y - cy) < r } else { (x - cx).abs() < r && (y - cy).abs() < r })
+        !shapes.iter().any(
+            |&(cx, cy, r, is_disc)| {
+                if is_disc { (x - cx).hypot(y - cy) < r } else { (x - cx).abs() < r && (y - cy).abs() < r }
+            },
+        )
     })
 }
 

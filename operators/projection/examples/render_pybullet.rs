@@ -27,7 +27,11 @@ fn main() -> Result<(), String> {
     let f = CapturedFrame::load(&dir)?;
     std::fs::create_dir_all(&out).map_err(|e| e.to_string())?;
     let depth = f.depth_bytes();
-    let frame = RgbFrame { rgb: f.rgb.as_view(), depth: DepthView { width: f.depth.width, height: f.depth.height, bytes: &depth }, camera: &f.camera };
+    let frame = RgbFrame {
+        rgb: f.rgb.as_view(),
+        depth: DepthView { width: f.depth.width, height: f.depth.height, bytes: &depth },
+        camera: &f.camera,
+    };
     let inputs = RenderInputs {
         frame,
         occupancy: &f.occupancy,
@@ -68,9 +72,16 @@ fn main() -> Result<(), String> {
     }
     let (pivot, _) = render_candidates_rgb(&frame, &candidates, &Default::default()).map_err(|e| e.to_string())?;
     write("candidate_rgb", &pivot)?;
-    let mask = MaskView { width: f.mask.width, height: f.mask.height, pixel_count: f.mask.pixel_count(), bbox: f.mask.bbox(), data: &f.mask.data };
+    let mask = MaskView {
+        width: f.mask.width,
+        height: f.mask.height,
+        pixel_count: f.mask.pixel_count(),
+        bbox: f.mask.bbox(),
+        data: &f.mask.data,
+    };
     let ff = FeatureFrame { rgb: f.rgb.as_view(), depth: frame.depth, camera: &f.camera };
-    let kp = cluster_keypoints(&ff, &mask, &SensorFeatures::default(), &ClusterConfig::default(), 7).map_err(|e| e.to_string())?;
+    let kp = cluster_keypoints(&ff, &mask, &SensorFeatures::default(), &ClusterConfig::default(), 7)
+        .map_err(|e| e.to_string())?;
     write("keypoints", &kp.annotated)?;
     println!(
         "object `{}`: {} masked px, {} footprint cells, c_t {:?}, A = arrow {selected}, {} keypoints ({} pruned)",

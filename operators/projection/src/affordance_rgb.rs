@@ -198,7 +198,13 @@ fn clip_near(polygon: &[[f64; 3]], near: f64) -> Vec<[f64; 3]> {
 }
 
 /// The floor polygons of an arrow (shaft quad, head triangle), widened by `grow` metres.
-pub(crate) fn arrow_polygons(arrow: &FloorArrow, shaft_width: f64, head_length: f64, head_width: f64, grow: f64) -> Vec<Vec<[f64; 2]>> {
+pub(crate) fn arrow_polygons(
+    arrow: &FloorArrow,
+    shaft_width: f64,
+    head_length: f64,
+    head_width: f64,
+    grow: f64,
+) -> Vec<Vec<[f64; 2]>> {
     let [dx, dy] = arrow.direction();
     let (nx, ny) = (-dy, dx);
     let length = arrow.length_m;
@@ -229,7 +235,13 @@ fn check_frame(frame: &RgbFrame<'_>) -> Result<(), ProjectionError> {
         if (w, h) == (c.width, c.height) {
             Ok(())
         } else {
-            Err(ProjectionError::SizeMismatch { what, got_width: w, got_height: h, want_width: c.width, want_height: c.height })
+            Err(ProjectionError::SizeMismatch {
+                what,
+                got_width: w,
+                got_height: h,
+                want_width: c.width,
+                want_height: c.height,
+            })
         }
     };
     size("the RGB image", frame.rgb.width, frame.rgb.height)?;
@@ -243,13 +255,21 @@ fn label_scale(style: &RgbStyle, height: u32) -> u32 {
 
 /// Checks that the target (a world point of the object) is in front of the camera and inside
 /// the image.
-pub fn check_target_in_image(camera: &CameraInfo, target_point_in_world: [f64; 3]) -> Result<[f64; 2], ProjectionError> {
+pub fn check_target_in_image(
+    camera: &CameraInfo,
+    target_point_in_world: [f64; 3],
+) -> Result<[f64; 2], ProjectionError> {
     finite("target point", &target_point_in_world)?;
     let pc = camera.world_from_camera().inverse().transform_point(target_point_in_world);
     let pixel = camera.project(pc);
     match pixel {
         Some(uv) if camera.in_image(uv) => Ok(uv),
-        _ => Err(ProjectionError::TargetOutsideImage { point: target_point_in_world, pixel, width: camera.width, height: camera.height }),
+        _ => Err(ProjectionError::TargetOutsideImage {
+            point: target_point_in_world,
+            pixel,
+            width: camera.width,
+            height: camera.height,
+        }),
     }
 }
 
@@ -299,7 +319,13 @@ pub fn render_affordance_rgb(
         let Some(anchor) = visibility[slot].label_pixel else { continue };
         let number = LabelSpec { text: arrow.index.to_string(), at: anchor, scale, fill: arrow.colour, rim: None };
         if Some(arrow.index) == drawing.selected {
-            labels.push(LabelSpec { text: "A".into(), at: anchor, scale: (scale * 3).div_ceil(2), fill: WHITE, rim: Some(arrow.colour) });
+            labels.push(LabelSpec {
+                text: "A".into(),
+                at: anchor,
+                scale: (scale * 3).div_ceil(2),
+                fill: WHITE,
+                rim: Some(arrow.colour),
+            });
             number_of.push(None);
             if drawing.numbered
                 && let Some(mid) = visible_midpoint(&floor, arrow)
@@ -325,7 +351,11 @@ pub fn render_affordance_rgb(
 /// The plain RGB image with numbered candidate base positions drawn where they stand on the
 /// floor (the PIVOT(I) prompt image). Returns the image and, per candidate, whether it was
 /// drawn (in view and not hidden behind closer geometry).
-pub fn render_candidates_rgb(frame: &RgbFrame<'_>, candidates: &[(u32, [f64; 2])], style: &RgbStyle) -> Result<(Canvas, Vec<bool>), ProjectionError> {
+pub fn render_candidates_rgb(
+    frame: &RgbFrame<'_>,
+    candidates: &[(u32, [f64; 2])],
+    style: &RgbStyle,
+) -> Result<(Canvas, Vec<bool>), ProjectionError> {
     check_frame(frame)?;
     if let Some(&(i, p)) = candidates.iter().find(|(_, p)| !(p[0].is_finite() && p[1].is_finite())) {
         return Err(ProjectionError::NonFinite { what: "candidate position", value: format!("{i}: {p:?}") });
@@ -338,7 +368,14 @@ pub fn render_candidates_rgb(frame: &RgbFrame<'_>, candidates: &[(u32, [f64; 2])
         match floor.visible_pixel(p) {
             Some(uv) => {
                 canvas.fill_disc(uv[0], uv[1], 2.0 * scale as f64 + 1.0, BLACK, 1.0);
-                draw_image_label(&mut canvas, &index.to_string(), [uv[0], uv[1] - 6.0 * scale as f64], scale, WHITE, None)?;
+                draw_image_label(
+                    &mut canvas,
+                    &index.to_string(),
+                    [uv[0], uv[1] - 6.0 * scale as f64],
+                    scale,
+                    WHITE,
+                    None,
+                )?;
                 drawn.push(true);
             }
             None => drawn.push(false),
@@ -348,7 +385,14 @@ pub fn render_candidates_rgb(frame: &RgbFrame<'_>, candidates: &[(u32, [f64; 2])
 }
 
 /// A label disc kept fully inside the image; `rim` draws a coloured ring inside the black rim.
-fn draw_image_label(canvas: &mut Canvas, text: &str, at: [f64; 2], scale: u32, fill: [u8; 3], rim: Option<[u8; 3]>) -> Result<(), ProjectionError> {
+fn draw_image_label(
+    canvas: &mut Canvas,
+    text: &str,
+    at: [f64; 2],
+    scale: u32,
+    fill: [u8; 3],
+    rim: Option<[u8; 3]>,
+) -> Result<(), ProjectionError> {
     let (w, h) = crate::font::text_size(text, scale);
     let r = (w.max(h) as f64) / 2.0 + 3.0 * scale as f64;
     let cx = at[0].clamp(r, (canvas.width as f64 - r).max(r));
@@ -386,7 +430,8 @@ fn arrow_visibility(floor: &FloorCamera<'_>, arrow: &FloorArrow) -> ArrowVisibil
 /// The visible sample nearest the middle of the arrow's visible stretch.
 fn visible_midpoint(floor: &FloorCamera<'_>, arrow: &FloorArrow) -> Option<[f64; 2]> {
     let n = ((arrow.length_m / SAMPLE_STEP_M).ceil() as usize).max(1);
-    let seen: Vec<[f64; 2]> = (0..=n).filter_map(|i| floor.visible_pixel(arrow.at(arrow.length_m * i as f64 / n as f64))).collect();
+    let seen: Vec<[f64; 2]> =
+        (0..=n).filter_map(|i| floor.visible_pixel(arrow.at(arrow.length_m * i as f64 / n as f64))).collect();
     seen.get(seen.len() / 2).copied()
 }
 
@@ -407,7 +452,14 @@ pub(crate) mod tests {
         let y = [z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]];
         let m = [[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]];
         CameraInfo {
-            width: 320, height: 240, fx: 250.0, fy: 250.0, cx: 160.0, cy: 120.0, depth_min: 0.05, depth_max: 20.0,
+            width: 320,
+            height: 240,
+            fx: 250.0,
+            fy: 250.0,
+            cx: 160.0,
+            cy: 120.0,
+            depth_min: 0.05,
+            depth_max: 20.0,
             base_from_camera: Pose3::from_rotation_matrix(m, [0.0, 0.0, 1.2]),
             world_from_base: Pose3::IDENTITY,
         }
@@ -451,11 +503,24 @@ pub(crate) mod tests {
     }
 
     pub(crate) fn grey_image(camera: &CameraInfo) -> Image {
-        Image { width: camera.width, height: camera.height, encoding: PixelEncoding::Rgb8, data: vec![128; (camera.width * camera.height * 3) as usize] }
+        Image {
+            width: camera.width,
+            height: camera.height,
+            encoding: PixelEncoding::Rgb8,
+            data: vec![128; (camera.width * camera.height * 3) as usize],
+        }
     }
 
     fn open_floor() -> OccupancyGrid {
-        OccupancyGrid { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells: vec![CELL_FREE; 40_000], heights: None }
+        OccupancyGrid {
+            width: 200,
+            height: 200,
+            resolution: 0.05,
+            origin_x: -5.0,
+            origin_y: -5.0,
+            cells: vec![CELL_FREE; 40_000],
+            heights: None,
+        }
     }
 
     #[test]
@@ -466,10 +531,23 @@ pub(crate) mod tests {
         let footprint = [Cell { col: 150, row: 100 }];
         let centroid = [2.525, 0.025];
         let config = ArrowLayoutConfig { length_m: 0.8, ..Default::default() };
-        let arrows = layout_arrows(&ArrowScene { centroid, footprint: &footprint, occupancy: &grid, heading_yaw: 0.0 }, &config).unwrap();
-        let frame = RgbFrame { rgb: rgb.as_view(), depth: DepthView { width: depth.width, height: depth.height, bytes: bytemuck_f32(&depth.data) }, camera: &camera };
+        let arrows =
+            layout_arrows(&ArrowScene { centroid, footprint: &footprint, occupancy: &grid, heading_yaw: 0.0 }, &config)
+                .unwrap();
+        let frame = RgbFrame {
+            rgb: rgb.as_view(),
+            depth: DepthView { width: depth.width, height: depth.height, bytes: bytemuck_f32(&depth.data) },
+            camera: &camera,
+        };
         let style = RgbStyle { outline_m: 0.0, ..Default::default() };
-        let out = render_affordance_rgb(&frame, [2.5, 0.0, 0.0], &arrows, ArrowDrawing { numbered: false, selected: Some(3) }, &style).unwrap();
+        let out = render_affordance_rgb(
+            &frame,
+            [2.5, 0.0, 0.0],
+            &arrows,
+            ArrowDrawing { numbered: false, selected: Some(3) },
+            &style,
+        )
+        .unwrap();
         for (a, vis) in arrows.iter().zip(&out.visibility) {
             let want = analytic_pixel(a.end);
             let got = vis.tip_pixel.unwrap();
@@ -493,7 +571,8 @@ pub(crate) mod tests {
             for v in 0..camera.height {
                 for u in 0..camera.width {
                     if canvas.get(u, v) == a3.colour {
-                        best = best.max(((u as f64 + 0.5 - from[0]) * dir[0] + (v as f64 + 0.5 - from[1]) * dir[1]) / norm);
+                        best = best
+                            .max(((u as f64 + 0.5 - from[0]) * dir[0] + (v as f64 + 0.5 - from[1]) * dir[1]) / norm);
                     }
                 }
             }
@@ -518,14 +597,22 @@ pub(crate) mod tests {
         let grid = open_floor();
         let footprint = [Cell { col: 140, row: 100 }];
         let centroid = [2.025, 0.025];
-        let arrows = layout_arrows(&ArrowScene { centroid, footprint: &footprint, occupancy: &grid, heading_yaw: 0.0 }, &ArrowLayoutConfig::default()).unwrap();
+        let arrows = layout_arrows(
+            &ArrowScene { centroid, footprint: &footprint, occupancy: &grid, heading_yaw: 0.0 },
+            &ArrowLayoutConfig::default(),
+        )
+        .unwrap();
         let draw = ArrowDrawing::DIRECTION_QUERY;
         let style = RgbStyle::default();
         // Arrow 12 runs from x = 2.0 to 5.0 along +x. A 0.6 m box face at x = 2.6 hides its far part.
         let bare = floor_depth(&camera, None);
         let boxed = floor_depth(&camera, Some(2.6));
         let render = |d: &DepthImage| {
-            let frame = RgbFrame { rgb: rgb.as_view(), depth: DepthView { width: d.width, height: d.height, bytes: bytemuck_f32(&d.data) }, camera: &camera };
+            let frame = RgbFrame {
+                rgb: rgb.as_view(),
+                depth: DepthView { width: d.width, height: d.height, bytes: bytemuck_f32(&d.data) },
+                camera: &camera,
+            };
             render_affordance_rgb(&frame, [2.0, 0.0, 0.3], &arrows, draw, &style).unwrap()
         };
         let (open, hidden) = (render(&bare), render(&boxed));
@@ -548,15 +635,24 @@ pub(crate) mod tests {
         let rgb = grey_image(&camera);
         let grid = open_floor();
         let footprint = [Cell { col: 140, row: 100 }];
-        let arrows = layout_arrows(&ArrowScene { centroid: [2.025, 0.025], footprint: &footprint, occupancy: &grid, heading_yaw: 0.0 }, &ArrowLayoutConfig::default()).unwrap();
+        let arrows = layout_arrows(
+            &ArrowScene { centroid: [2.025, 0.025], footprint: &footprint, occupancy: &grid, heading_yaw: 0.0 },
+            &ArrowLayoutConfig::default(),
+        )
+        .unwrap();
         let bare = floor_depth(&camera, None);
         let mut invalid = bare.clone();
         for (i, d) in invalid.data.iter_mut().enumerate() {
             *d = [f32::NAN, 0.0, f32::INFINITY, 1e6][i % 4];
         }
         let render = |d: &DepthImage| {
-            let frame = RgbFrame { rgb: rgb.as_view(), depth: DepthView { width: d.width, height: d.height, bytes: bytemuck_f32(&d.data) }, camera: &camera };
-            render_affordance_rgb(&frame, [2.0, 0.0, 0.3], &arrows, ArrowDrawing::DIRECTION_QUERY, &RgbStyle::default()).unwrap()
+            let frame = RgbFrame {
+                rgb: rgb.as_view(),
+                depth: DepthView { width: d.width, height: d.height, bytes: bytemuck_f32(&d.data) },
+                camera: &camera,
+            };
+            render_affordance_rgb(&frame, [2.0, 0.0, 0.3], &arrows, ArrowDrawing::DIRECTION_QUERY, &RgbStyle::default())
+                .unwrap()
         };
         let (a, b) = (render(&bare), render(&invalid));
         assert_eq!(a.canvas, b.canvas);
@@ -576,17 +672,32 @@ pub(crate) mod tests {
         let style = RgbStyle::default();
         // Behind the camera, and off to the side.
         for target in [[-2.0, 0.0, 0.0], [2.0, 9.0, 0.0]] {
-            assert!(matches!(render_affordance_rgb(&frame, target, &[], draw, &style), Err(ProjectionError::TargetOutsideImage { .. })));
+            assert!(matches!(
+                render_affordance_rgb(&frame, target, &[], draw, &style),
+                Err(ProjectionError::TargetOutsideImage { .. })
+            ));
         }
-        assert!(matches!(render_affordance_rgb(&frame, [f64::NAN, 0.0, 0.0], &[], draw, &style), Err(ProjectionError::NonFinite { .. })));
+        assert!(matches!(
+            render_affordance_rgb(&frame, [f64::NAN, 0.0, 0.0], &[], draw, &style),
+            Err(ProjectionError::NonFinite { .. })
+        ));
         let small = Image { width: 10, height: 10, encoding: PixelEncoding::Rgb8, data: vec![0; 300] };
         let bad = RgbFrame { rgb: small.as_view(), ..frame };
-        assert!(matches!(render_affordance_rgb(&bad, [2.0, 0.0, 0.0], &[], draw, &style), Err(ProjectionError::SizeMismatch { what: "the RGB image", .. })));
+        assert!(matches!(
+            render_affordance_rgb(&bad, [2.0, 0.0, 0.0], &[], draw, &style),
+            Err(ProjectionError::SizeMismatch { what: "the RGB image", .. })
+        ));
         let mut broken = camera.clone();
         broken.fx = f64::NAN;
         let bad = RgbFrame { camera: &broken, ..frame };
-        assert!(matches!(render_affordance_rgb(&bad, [2.0, 0.0, 0.0], &[], draw, &style), Err(ProjectionError::InvalidCamera(_))));
+        assert!(matches!(
+            render_affordance_rgb(&bad, [2.0, 0.0, 0.0], &[], draw, &style),
+            Err(ProjectionError::InvalidCamera(_))
+        ));
         let bad_sel = ArrowDrawing { numbered: true, selected: Some(13) };
-        assert_eq!(render_affordance_rgb(&frame, [2.0, 0.0, 0.0], &[], bad_sel, &style).unwrap_err(), ProjectionError::BadDirection(13));
+        assert_eq!(
+            render_affordance_rgb(&frame, [2.0, 0.0, 0.0], &[], bad_sel, &style).unwrap_err(),
+            ProjectionError::BadDirection(13)
+        );
     }
 }

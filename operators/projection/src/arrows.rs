@@ -113,16 +113,26 @@ pub struct ArrowLayoutConfig {
 
 impl Default for ArrowLayoutConfig {
     fn default() -> Self {
-        ArrowLayoutConfig { length_m: 3.0, object_margin_m: 0.3, support_crossing_m: 1.2, fan_half_angle_deg: FRAC_PI_3.to_degrees() }
+        ArrowLayoutConfig {
+            length_m: 3.0,
+            object_margin_m: 0.3,
+            support_crossing_m: 1.2,
+            fan_half_angle_deg: FRAC_PI_3.to_degrees(),
+        }
     }
 }
 
 impl ArrowLayoutConfig {
     pub fn validate(&self) -> Result<(), ProjectionError> {
-        let ok = self.length_m.is_finite() && self.length_m > 0.0
-            && self.object_margin_m.is_finite() && self.object_margin_m >= 0.0
-            && self.support_crossing_m.is_finite() && self.support_crossing_m >= 0.0
-            && self.fan_half_angle_deg.is_finite() && self.fan_half_angle_deg > 0.0 && self.fan_half_angle_deg <= 180.0;
+        let ok = self.length_m.is_finite()
+            && self.length_m > 0.0
+            && self.object_margin_m.is_finite()
+            && self.object_margin_m >= 0.0
+            && self.support_crossing_m.is_finite()
+            && self.support_crossing_m >= 0.0
+            && self.fan_half_angle_deg.is_finite()
+            && self.fan_half_angle_deg > 0.0
+            && self.fan_half_angle_deg <= 180.0;
         if ok {
             Ok(())
         } else {
@@ -182,14 +192,22 @@ pub(crate) fn check_scene(scene: &ArrowScene<'_>) -> Result<GridFrame, Projectio
         return Err(ProjectionError::InvalidGrid(format!("{} cells for {}x{}", g.cells.len(), g.width, g.height)));
     }
     if !(g.resolution.is_finite() && g.resolution > 0.0 && g.origin_x.is_finite() && g.origin_y.is_finite()) {
-        return Err(ProjectionError::InvalidGrid(format!("resolution {} / origin ({}, {})", g.resolution, g.origin_x, g.origin_y)));
+        return Err(ProjectionError::InvalidGrid(format!(
+            "resolution {} / origin ({}, {})",
+            g.resolution, g.origin_x, g.origin_y
+        )));
     }
     let frame = GridFrame::of(g);
     if scene.footprint.is_empty() {
         return Err(ProjectionError::EmptyFootprint);
     }
     if let Some(c) = scene.footprint.iter().find(|c| c.col >= g.width || c.row >= g.height) {
-        return Err(ProjectionError::FootprintCellOutsideMap { col: c.col, row: c.row, width: g.width, height: g.height });
+        return Err(ProjectionError::FootprintCellOutsideMap {
+            col: c.col,
+            row: c.row,
+            width: g.width,
+            height: g.height,
+        });
     }
     if frame.cell_of(scene.centroid[0], scene.centroid[1]).is_none() {
         return Err(ProjectionError::ObjectOutsideMap { centroid: scene.centroid });
@@ -279,7 +297,15 @@ pub(crate) mod tests {
     /// A 100x100 grid at 0.05 m (5 m square, origin at 0, 0), all free, with a 0.4 m square
     /// object centred at (2.5, 2.5) and a wall along x = 4.0.
     pub(crate) fn test_grid() -> (OccupancyGrid, Vec<Cell>) {
-        let mut g = OccupancyGrid { width: 100, height: 100, resolution: 0.05, origin_x: 0.0, origin_y: 0.0, cells: vec![CELL_FREE; 10_000], heights: None };
+        let mut g = OccupancyGrid {
+            width: 100,
+            height: 100,
+            resolution: 0.05,
+            origin_x: 0.0,
+            origin_y: 0.0,
+            cells: vec![CELL_FREE; 10_000],
+            heights: None,
+        };
         let mut footprint = Vec::new();
         for row in 46..54 {
             for col in 46..54 {
@@ -323,7 +349,15 @@ pub(crate) mod tests {
 
     #[test]
     fn an_unclipped_arrow_is_three_metres() {
-        let grid = OccupancyGrid { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells: vec![CELL_FREE; 40_000], heights: None };
+        let grid = OccupancyGrid {
+            width: 200,
+            height: 200,
+            resolution: 0.05,
+            origin_x: -5.0,
+            origin_y: -5.0,
+            cells: vec![CELL_FREE; 40_000],
+            heights: None,
+        };
         let footprint = [Cell { col: 100, row: 100 }];
         let scene = ArrowScene { centroid: [0.025, 0.025], footprint: &footprint, occupancy: &grid, heading_yaw: 1.0 };
         for a in layout_arrows(&scene, &ArrowLayoutConfig::default()).unwrap() {
@@ -349,7 +383,15 @@ pub(crate) mod tests {
                 }
             }
         }
-        let grid = OccupancyGrid { width: 200, height: 200, resolution: res as f32, origin_x: 0.0, origin_y: 0.0, cells, heights: None };
+        let grid = OccupancyGrid {
+            width: 200,
+            height: 200,
+            resolution: res as f32,
+            origin_x: 0.0,
+            origin_y: 0.0,
+            cells,
+            heights: None,
+        };
         let footprint = [Cell { col: 100, row: 100 }];
         let scene = ArrowScene { centroid: [5.025, 5.025], footprint: &footprint, occupancy: &grid, heading_yaw: 0.0 };
         let arrows = layout_arrows(&scene, &ArrowLayoutConfig::default()).unwrap();
@@ -363,7 +405,9 @@ pub(crate) mod tests {
         let a12 = &arrows[11];
         assert!(a12.clipped && a12.end[0] > 5.6 && a12.end[0] <= 5.7 + 1e-6, "{a12:?}");
         // Without a crossing allowance the arrows end at the table edge past the exempt disc.
-        let strict = layout_arrows(&scene, &ArrowLayoutConfig { support_crossing_m: 0.0, ..ArrowLayoutConfig::default() }).unwrap();
+        let strict =
+            layout_arrows(&scene, &ArrowLayoutConfig { support_crossing_m: 0.0, ..ArrowLayoutConfig::default() })
+                .unwrap();
         assert!(strict[5].clipped && strict[5].length_m < 0.6, "{:?}", strict[5]);
     }
 
@@ -382,7 +426,10 @@ pub(crate) mod tests {
         let bad_cell = ArrowScene { footprint: &far_cell, ..base };
         assert!(matches!(layout_arrows(&bad_cell, &cfg), Err(ProjectionError::FootprintCellOutsideMap { .. })));
         let short = OccupancyGrid { cells: vec![0; 3], ..grid.clone() };
-        assert!(matches!(layout_arrows(&ArrowScene { occupancy: &short, ..base }, &cfg), Err(ProjectionError::InvalidGrid(_))));
+        assert!(matches!(
+            layout_arrows(&ArrowScene { occupancy: &short, ..base }, &cfg),
+            Err(ProjectionError::InvalidGrid(_))
+        ));
         let bad_cfg = ArrowLayoutConfig { length_m: f64::NAN, ..cfg };
         assert!(matches!(layout_arrows(&base, &bad_cfg), Err(ProjectionError::InvalidConfig(_))));
     }

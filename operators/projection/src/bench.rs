@@ -101,7 +101,13 @@ pub fn bench_projection(frame_dir: Option<&Path>, runs: usize) -> Result<serde_j
     let runs = runs.max(1);
     let b = load(frame_dir)?;
     let depth = DepthView { width: b.depth_size.0, height: b.depth_size.1, bytes: &b.depth };
-    let mask = MaskView { width: b.mask.width, height: b.mask.height, pixel_count: b.mask.pixel_count(), bbox: b.mask.bbox(), data: &b.mask.data };
+    let mask = MaskView {
+        width: b.mask.width,
+        height: b.mask.height,
+        pixel_count: b.mask.pixel_count(),
+        bbox: b.mask.bbox(),
+        data: &b.mask.data,
+    };
     let ff = FeatureFrame { rgb: b.rgb.as_view(), depth, camera: &b.camera };
     let features = SensorFeatures::default();
 
@@ -131,10 +137,16 @@ pub fn bench_projection(frame_dir: Option<&Path>, runs: usize) -> Result<serde_j
     let all_cfg = ClusterConfig { max_pixels: 0, ..ClusterConfig::default() };
     let mut kept = 0;
     let clusterer_ms = median_ms(runs, || {
-        kept = cluster_keypoints(&ff, &mask, &features, &default_cfg, 7).map_err(|e| e.to_string())?.keypoints.keypoints.len();
+        kept = cluster_keypoints(&ff, &mask, &features, &default_cfg, 7)
+            .map_err(|e| e.to_string())?
+            .keypoints
+            .keypoints
+            .len();
         Ok(())
     })?;
-    let clusterer_all_ms = median_ms(runs.min(5), || cluster_keypoints(&ff, &mask, &features, &all_cfg, 7).map(|_| ()).map_err(|e| e.to_string()))?;
+    let clusterer_all_ms = median_ms(runs.min(5), || {
+        cluster_keypoints(&ff, &mask, &features, &all_cfg, 7).map(|_| ()).map_err(|e| e.to_string())
+    })?;
 
     let inputs = RenderInputs {
         frame: RgbFrame { rgb: b.rgb.as_view(), depth, camera: &b.camera },
@@ -146,14 +158,23 @@ pub fn bench_projection(frame_dir: Option<&Path>, runs: usize) -> Result<serde_j
     };
     let core = ArrowRenderer { config: ArrowRendererConfig::default() };
     let arrows = core.arrows(&inputs).map_err(|e| e.to_string())?;
-    let candidates: Vec<(u32, [f64; 2])> = (1..=20).map(|i| (i, [b.centroid[0] - 0.05 * i as f64, b.centroid[1]])).collect();
+    let candidates: Vec<(u32, [f64; 2])> =
+        (1..=20).map(|i| (i, [b.centroid[0] - 0.05 * i as f64, b.centroid[1]])).collect();
     let layout_ms = median_ms(runs, || core.arrows(&inputs).map(|_| ()).map_err(|e| e.to_string()))?;
-    let rgb_ms = median_ms(runs, || core.rgb(&inputs, &arrows, ArrowDrawing { numbered: true, selected: Some(6) }).map(|_| ()).map_err(|e| e.to_string()))?;
+    let rgb_ms = median_ms(runs, || {
+        core.rgb(&inputs, &arrows, ArrowDrawing { numbered: true, selected: Some(6) })
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    })?;
     let rgb_png_ms = median_ms(runs, || {
-        let r = core.rgb(&inputs, &arrows, ArrowDrawing { numbered: true, selected: Some(6) }).map_err(|e| e.to_string())?;
+        let r = core
+            .rgb(&inputs, &arrows, ArrowDrawing { numbered: true, selected: Some(6) })
+            .map_err(|e| e.to_string())?;
         r.canvas.encode_png().map(|_| ()).map_err(|e| e.to_string())
     })?;
-    let map_ms = median_ms(runs, || core.obstacle_map(&inputs, &arrows, Some(6), &candidates).map(|_| ()).map_err(|e| e.to_string()))?;
+    let map_ms = median_ms(runs, || {
+        core.obstacle_map(&inputs, &arrows, Some(6), &candidates).map(|_| ()).map_err(|e| e.to_string())
+    })?;
     let map_png_ms = median_ms(runs, || {
         let m = core.obstacle_map(&inputs, &arrows, Some(6), &candidates).map_err(|e| e.to_string())?;
         m.encode_png().map(|_| ()).map_err(|e| e.to_string())
@@ -219,7 +240,9 @@ fn sklearn_peer(feats: &[f32], dim: usize, iterations: usize, runs: usize) -> se
             let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or(serde_json::Value::Null);
             serde_json::json!({ "peer": "scikit-learn KMeans (lloyd, 1 thread)", "p50_ms": v["p50_ms"], "iterations": iterations })
         }
-        Ok(o) => serde_json::json!({ "peer": "scikit-learn KMeans", "p50_ms": null, "reason": String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("").to_string() }),
+        Ok(o) => {
+            serde_json::json!({ "peer": "scikit-learn KMeans", "p50_ms": null, "reason": String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("").to_string() })
+        }
         Err(e) => serde_json::json!({ "peer": "scikit-learn KMeans", "p50_ms": null, "reason": e.to_string() }),
     }
 }

@@ -67,7 +67,13 @@ impl Canvas {
     /// Fills a simple polygon (even-odd rule, pixel centres) with `colour` at `alpha`, where
     /// `accept(x, y)` also holds. Vertices are continuous pixel coordinates; non-finite ones
     /// make the call a no-op.
-    pub fn fill_polygon(&mut self, points: &[[f64; 2]], colour: Rgb, alpha: f32, mut accept: impl FnMut(u32, u32) -> bool) {
+    pub fn fill_polygon(
+        &mut self,
+        points: &[[f64; 2]],
+        colour: Rgb,
+        alpha: f32,
+        mut accept: impl FnMut(u32, u32) -> bool,
+    ) {
         if points.len() < 3 || points.iter().any(|p| !p[0].is_finite() || !p[1].is_finite()) {
             return;
         }
@@ -135,7 +141,15 @@ impl Canvas {
     }
 
     /// Draws `text` at `scale` centred on (cx, cy), in `colour` with a 1-font-pixel `outline`.
-    pub fn text_centered(&mut self, text: &str, cx: f64, cy: f64, scale: u32, colour: Rgb, outline: Option<Rgb>) -> Result<(), ProjectionError> {
+    pub fn text_centered(
+        &mut self,
+        text: &str,
+        cx: f64,
+        cy: f64,
+        scale: u32,
+        colour: Rgb,
+        outline: Option<Rgb>,
+    ) -> Result<(), ProjectionError> {
         if !font::can_render(text) {
             return Err(ProjectionError::NoGlyph(text.to_string()));
         }
@@ -214,7 +228,8 @@ impl LabelSpec {
 /// the wanted points (clamped inside), overlapping pairs are pushed apart along the line between
 /// them (to the right for coincident ones), for a bounded number of rounds. Deterministic.
 pub fn place_labels(width: u32, height: u32, labels: &[LabelSpec]) -> Vec<[f64; 2]> {
-    let clamp = |p: [f64; 2], r: f64| [p[0].clamp(r, (width as f64 - r).max(r)), p[1].clamp(r, (height as f64 - r).max(r))];
+    let clamp =
+        |p: [f64; 2], r: f64| [p[0].clamp(r, (width as f64 - r).max(r)), p[1].clamp(r, (height as f64 - r).max(r))];
     let radii: Vec<f64> = labels.iter().map(LabelSpec::radius).collect();
     let mut at: Vec<[f64; 2]> = labels.iter().zip(&radii).map(|(l, &r)| clamp(l.at, r)).collect();
     for _ in 0..100 {
@@ -267,7 +282,8 @@ mod tests {
     fn polygon_fill_covers_pixel_centres_exactly() {
         let mut c = Canvas::new(10, 10, BLACK);
         c.fill_polygon(&[[2.0, 2.0], [6.0, 2.0], [6.0, 5.0], [2.0, 5.0]], WHITE, 1.0, |_, _| true);
-        let lit: usize = (0..10).flat_map(|y| (0..10).map(move |x| (x, y))).filter(|&(x, y)| c.get(x, y) == WHITE).count();
+        let lit: usize =
+            (0..10).flat_map(|y| (0..10).map(move |x| (x, y))).filter(|&(x, y)| c.get(x, y) == WHITE).count();
         assert_eq!(lit, 12, "a 4x3 rectangle on pixel edges covers 12 pixels");
         assert_eq!(c.get(2, 2), WHITE);
         assert_eq!(c.get(6, 2), BLACK);

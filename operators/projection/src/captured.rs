@@ -51,8 +51,12 @@ impl CapturedFrame {
         let base: Pose2 = read(dir, "base_pose")?;
         let seg: Segmentation = read(dir, "segmentation")?;
         let object = task.steps.first().ok_or("the task has no steps")?.object.clone();
-        let id = *seg.names.get(&object).ok_or_else(|| format!("object `{object}` is not in the segmentation table {:?}", seg.names))?;
-        let mask = Mask { width: seg.width, height: seg.height, data: seg.ids.iter().map(|&i| (i == id) as u8).collect() };
+        let id = *seg
+            .names
+            .get(&object)
+            .ok_or_else(|| format!("object `{object}` is not in the segmentation table {:?}", seg.names))?;
+        let mask =
+            Mask { width: seg.width, height: seg.height, data: seg.ids.iter().map(|&i| (i == id) as u8).collect() };
         let grid = GridFrame::of(&occupancy);
         let world_from_camera = camera.world_from_camera();
         let mut cells = BTreeSet::new();
@@ -76,7 +80,20 @@ impl CapturedFrame {
         let footprint: Vec<Cell> = cells.into_iter().map(|(row, col)| Cell { col, row }).collect();
         let s = footprint.iter().map(|&c| grid.cell_center(c)).fold([0.0; 2], |a, p| [a[0] + p[0], a[1] + p[1]]);
         let centroid = [s[0] / footprint.len() as f64, s[1] / footprint.len() as f64];
-        Ok(CapturedFrame { task, truth, camera, rgb, depth, occupancy, base, object, mask, footprint, centroid, points_mean: sum.map(|x| x / n as f64) })
+        Ok(CapturedFrame {
+            task,
+            truth,
+            camera,
+            rgb,
+            depth,
+            occupancy,
+            base,
+            object,
+            mask,
+            footprint,
+            centroid,
+            points_mean: sum.map(|x| x / n as f64),
+        })
     }
 
     /// The depth as little-endian bytes, for a `DepthView`.

@@ -77,13 +77,19 @@ impl Default for HeatmapStyle {
 impl HeatmapStyle {
     pub fn validate(&self) -> Result<(), ProjectionError> {
         if !(self.crop_radius_m.is_finite() && self.crop_radius_m > 0.0) {
-            return Err(ProjectionError::InvalidConfig(format!("crop_radius_m must be finite and > 0, got {}", self.crop_radius_m)));
+            return Err(ProjectionError::InvalidConfig(format!(
+                "crop_radius_m must be finite and > 0, got {}",
+                self.crop_radius_m
+            )));
         }
         if !(32..=4096).contains(&self.size_px) {
             return Err(ProjectionError::InvalidConfig(format!("size_px must be in 32..=4096, got {}", self.size_px)));
         }
         if self.blur_cells > 16 {
-            return Err(ProjectionError::InvalidConfig(format!("blur_cells must be at most 16, got {}", self.blur_cells)));
+            return Err(ProjectionError::InvalidConfig(format!(
+                "blur_cells must be at most 16, got {}",
+                self.blur_cells
+            )));
         }
         Ok(())
     }
@@ -123,12 +129,18 @@ impl CropView {
 
     /// Continuous canvas coordinates of a world point.
     pub fn pixel_of_world(&self, p: [f64; 2]) -> [f64; 2] {
-        [(p[0] - self.top_left[0]) * self.pixels_per_m + self.x_offset, (self.top_left[1] - p[1]) * self.pixels_per_m + self.y_offset]
+        [
+            (p[0] - self.top_left[0]) * self.pixels_per_m + self.x_offset,
+            (self.top_left[1] - p[1]) * self.pixels_per_m + self.y_offset,
+        ]
     }
 
     /// World point at continuous canvas coordinates.
     pub fn world_of_pixel(&self, uv: [f64; 2]) -> [f64; 2] {
-        [self.top_left[0] + (uv[0] - self.x_offset) / self.pixels_per_m, self.top_left[1] - (uv[1] - self.y_offset) / self.pixels_per_m]
+        [
+            self.top_left[0] + (uv[0] - self.x_offset) / self.pixels_per_m,
+            self.top_left[1] - (uv[1] - self.y_offset) / self.pixels_per_m,
+        ]
     }
 }
 
@@ -182,7 +194,10 @@ pub fn check_record(record: &RoundRecord) -> Result<(), ProjectionError> {
             return Err(ProjectionError::NonFinite { what: "scored", value: format!("entry {i}: {s:?}") });
         }
         if s[2] < 0.0 {
-            return Err(ProjectionError::InvalidRoundRecord(format!("scored entry {i} has a negative weight w(x) = {}", s[2])));
+            return Err(ProjectionError::InvalidRoundRecord(format!(
+                "scored entry {i} has a negative weight w(x) = {}",
+                s[2]
+            )));
         }
     }
     if !record.reach.is_empty() {
@@ -194,13 +209,18 @@ pub fn check_record(record: &RoundRecord) -> Result<(), ProjectionError> {
             )));
         }
         if let Some((i, v)) = record.reach.iter().enumerate().find(|(_, v)| !(0.0..=1.0).contains(*v)) {
-            return Err(ProjectionError::InvalidRoundRecord(format!("reach[{i}] = {v} is not a reachability score in [0, 1]")));
+            return Err(ProjectionError::InvalidRoundRecord(format!(
+                "reach[{i}] = {v} is not a reachability score in [0, 1]"
+            )));
         }
     }
     // Weights are finite and >= 0 here, so the sum is 0 exactly when every weight is.
     let total: f64 = record.scored.iter().map(|s| s[2]).sum();
     if !total.is_finite() {
-        return Err(ProjectionError::NonFinite { what: "scored", value: format!("the sum of the {} weights overflows to {total}", record.scored.len()) });
+        return Err(ProjectionError::NonFinite {
+            what: "scored",
+            value: format!("the sum of the {} weights overflows to {total}", record.scored.len()),
+        });
     }
     if !record.scored.is_empty() && total <= 0.0 {
         return Err(ProjectionError::InvalidRoundRecord(format!(
@@ -210,19 +230,29 @@ pub fn check_record(record: &RoundRecord) -> Result<(), ProjectionError> {
     }
     for c in &record.candidates {
         if ![c.x, c.y, c.weight, c.probability].iter().all(|v| v.is_finite()) {
-            return Err(ProjectionError::NonFinite { what: "candidates", value: format!("candidate {}: {c:?}", c.index) });
+            return Err(ProjectionError::NonFinite {
+                what: "candidates",
+                value: format!("candidate {}: {c:?}", c.index),
+            });
         }
     }
     for (rank, index) in record.ranked.iter().enumerate() {
         if !record.candidates.iter().any(|c| c.index == *index) {
-            return Err(ProjectionError::InvalidRoundRecord(format!("ranked[{rank}] = {index} is not a shown candidate's index")));
+            return Err(ProjectionError::InvalidRoundRecord(format!(
+                "ranked[{rank}] = {index} is not a shown candidate's index"
+            )));
         }
     }
     Ok(())
 }
 
 /// The normalised, blurred density of `scored` over the cells the crop around g touches.
-pub fn cell_density(frame: &GridFrame, scored: &[[f64; 3]], g: [f64; 2], style: &HeatmapStyle) -> Result<CellDensity, ProjectionError> {
+pub fn cell_density(
+    frame: &GridFrame,
+    scored: &[[f64; 3]],
+    g: [f64; 2],
+    style: &HeatmapStyle,
+) -> Result<CellDensity, ProjectionError> {
     let r = style.crop_radius_m;
     let (col_lo, row_lo) = frame.cell_coords(g[0] - r, g[1] - r);
     let (col_hi, row_hi) = frame.cell_coords(g[0] + r, g[1] + r);
@@ -328,14 +358,23 @@ pub fn cell_reach(frame: &GridFrame, scored: &[[f64; 3]], reach: &[f64], density
 }
 
 /// Renders the heat map of one round on the X_free grid.
-pub fn render_round_heatmap(x_free: &OccupancyGrid, record: &RoundRecord, style: &HeatmapStyle) -> Result<Canvas, ProjectionError> {
+pub fn render_round_heatmap(
+    x_free: &OccupancyGrid,
+    record: &RoundRecord,
+    style: &HeatmapStyle,
+) -> Result<Canvas, ProjectionError> {
     style.validate()?;
     let frame = GridFrame::of(x_free);
     if frame.is_empty() {
         return Err(ProjectionError::InvalidGrid(format!("X_free is {}x{}: no cells", x_free.width, x_free.height)));
     }
     if x_free.cells.len() != frame.len() {
-        return Err(ProjectionError::InvalidGrid(format!("X_free has {} cells for {}x{}", x_free.cells.len(), x_free.width, x_free.height)));
+        return Err(ProjectionError::InvalidGrid(format!(
+            "X_free has {} cells for {}x{}",
+            x_free.cells.len(),
+            x_free.width,
+            x_free.height
+        )));
     }
     if !frame.is_valid() {
         return Err(ProjectionError::InvalidGrid(format!(
@@ -574,7 +613,10 @@ pub const MAX_HELD_RECORDS: usize = 64;
 impl RoundHeatmapConfig {
     pub fn ports(&self) -> Ports {
         Ports {
-            inputs: vec![PortSpec::new("x_free", &OCCUPANCY_GRID), PortSpec::new("rounds", &<RoundRecord as Message>::KIND)],
+            inputs: vec![
+                PortSpec::new("x_free", &OCCUPANCY_GRID),
+                PortSpec::new("rounds", &<RoundRecord as Message>::KIND),
+            ],
             outputs: vec![PortSpec::new("heatmap", &ENCODED_IMAGE)],
         }
     }
@@ -597,7 +639,10 @@ impl RoundHeatmapOp {
         let Some(x_free) = &self.x_free else { return Ok(()) };
         while let Some(record) = self.held.pop_front() {
             let canvas = render_round_heatmap(x_free, &record, &self.style).map_err(|e| {
-                OperatorError::failed(format!("round-heatmap: optimisation {} round {}: {e}", record.optimisation, record.round))
+                OperatorError::failed(format!(
+                    "round-heatmap: optimisation {} round {}: {e}",
+                    record.optimisation, record.round
+                ))
             })?;
             let data = canvas.encode_png().map_err(|e| OperatorError::failed(e.to_string()))?;
             ctx.send("heatmap", &EncodedImage { format: ImageFormat::Png, data })?;
@@ -724,7 +769,10 @@ mod tests {
 
     /// The map pixels (below the title band, which holds the colour bar) of a colour.
     fn pixels_with(canvas: &Canvas, colour: Rgb) -> Vec<(u32, u32)> {
-        (HeatmapStyle::default().title_height()..canvas.height).flat_map(|y| (0..canvas.width).map(move |x| (x, y))).filter(|&(x, y)| canvas.get(x, y) == colour).collect()
+        (HeatmapStyle::default().title_height()..canvas.height)
+            .flat_map(|y| (0..canvas.width).map(move |x| (x, y)))
+            .filter(|&(x, y)| canvas.get(x, y) == colour)
+            .collect()
     }
 
     #[test]
@@ -748,9 +796,15 @@ mod tests {
             // that cell, and the point's own pixel is a peak pixel (within 1 px).
             let cell_px = view.pixels_per_m * 0.05;
             for &(x, y) in &peak {
-                assert!((x as f64 + 0.5 - want[0]).abs() <= cell_px + 1.0 && (y as f64 + 0.5 - want[1]).abs() <= cell_px + 1.0, "blur {blur}: peak pixel ({x}, {y}) far from {want:?}");
+                assert!(
+                    (x as f64 + 0.5 - want[0]).abs() <= cell_px + 1.0
+                        && (y as f64 + 0.5 - want[1]).abs() <= cell_px + 1.0,
+                    "blur {blur}: peak pixel ({x}, {y}) far from {want:?}"
+                );
             }
-            let near = peak.iter().any(|&(x, y)| (x as f64 + 0.5 - want[0]).abs() <= 1.0 && (y as f64 + 0.5 - want[1]).abs() <= 1.0);
+            let near = peak
+                .iter()
+                .any(|&(x, y)| (x as f64 + 0.5 - want[0]).abs() <= 1.0 && (y as f64 + 0.5 - want[1]).abs() <= 1.0);
             assert!(near, "blur {blur}: the point's pixel {want:?} is not at the peak {peak:?}");
         }
     }
@@ -808,7 +862,8 @@ mod tests {
         };
         let centre_of_cell_with = |pred: &dyn Fn(&[f64; 3]) -> bool| {
             // A scored point alone in its cell's neighbourhood of markers: the cell centre.
-            let s = r.scored.iter().find(|s| pred(s) && (s[1] - 0.2).abs() > 0.35 && (s[0] + 0.35).abs() > 0.35).unwrap();
+            let s =
+                r.scored.iter().find(|s| pred(s) && (s[1] - 0.2).abs() > 0.35 && (s[0] + 0.35).abs() > 0.35).unwrap();
             frame.cell_center(frame.cell_of(s[0], s[1]).unwrap())
         };
         assert_eq!(at(centre_of_cell_with(&|s| s[0] < -0.9)), viridis(1.0));
@@ -821,7 +876,10 @@ mod tests {
         two.scored = vec![[-1.0, -1.0, 1.0], [-1.01, -1.01, 1.0]];
         two.reach = vec![0.2, 0.9];
         let d = cell_density(&frame, &two.scored, two.affordance_point, &style).unwrap();
-        assert_eq!(cell_reach(&frame, &two.scored, &two.reach, &d).iter().flatten().copied().collect::<Vec<_>>(), [0.9]);
+        assert_eq!(
+            cell_reach(&frame, &two.scored, &two.reach, &d).iter().flatten().copied().collect::<Vec<_>>(),
+            [0.9]
+        );
         // Bad reach values are typed errors naming the field.
         let mut short = reach_record();
         short.reach.pop();
@@ -883,13 +941,19 @@ mod tests {
         }
         let mut huge = record();
         huge.scored.iter_mut().for_each(|s| s[2] = f64::MAX);
-        assert!(matches!(render_round_heatmap(&grid, &huge, &style), Err(ProjectionError::NonFinite { what: "scored", .. })));
+        assert!(matches!(
+            render_round_heatmap(&grid, &huge, &style),
+            Err(ProjectionError::NonFinite { what: "scored", .. })
+        ));
         let mut zero = record();
         zero.scored.iter_mut().for_each(|s| s[2] = 0.0);
         assert!(matches!(render_round_heatmap(&grid, &zero, &style), Err(ProjectionError::InvalidRoundRecord(_))));
         let mut outside = record();
         outside.affordance_point = [5.0, 0.0];
-        assert_eq!(render_round_heatmap(&grid, &outside, &style), Err(ProjectionError::AffordancePointOutsideMap { point: [5.0, 0.0] }));
+        assert_eq!(
+            render_round_heatmap(&grid, &outside, &style),
+            Err(ProjectionError::AffordancePointOutsideMap { point: [5.0, 0.0] })
+        );
         let empty = OccupancyGrid { width: 0, height: 0, cells: vec![], ..x_free() };
         assert!(matches!(render_round_heatmap(&empty, &record(), &style), Err(ProjectionError::InvalidGrid(_))));
         let short = OccupancyGrid { cells: vec![0; 10], ..x_free() };
@@ -903,7 +967,10 @@ mod tests {
             HeatmapStyle { blur_cells: 1000, ..style.clone() },
             HeatmapStyle { crop_radius_m: 1e6, ..style.clone() },
         ] {
-            assert!(matches!(render_round_heatmap(&grid, &record(), &bad), Err(ProjectionError::InvalidConfig(_))), "{bad:?}");
+            assert!(
+                matches!(render_round_heatmap(&grid, &record(), &bad), Err(ProjectionError::InvalidConfig(_))),
+                "{bad:?}"
+            );
         }
     }
 
@@ -933,7 +1000,13 @@ mod tests {
         m.encode_body().unwrap().to_vec()
     }
 
-    fn feed(op: &mut dyn Operator, out: &mut Captured, input: &str, kind: &dataflow_api::message::KindInfo, body: Vec<u8>) -> Result<(), String> {
+    fn feed(
+        op: &mut dyn Operator,
+        out: &mut Captured,
+        input: &str,
+        kind: &dataflow_api::message::KindInfo,
+        body: Vec<u8>,
+    ) -> Result<(), String> {
         let mut ctx = Context::new("heatmap", 1, out);
         op.on_input(received(input, kind, &body), &mut ctx).map(|_| ()).map_err(|e| e.to_string())
     }
@@ -962,7 +1035,10 @@ mod tests {
         feed(op.as_mut(), &mut out, "x_free", &OCCUPANCY_GRID, body(&x_free())).unwrap();
         let pngs: Vec<EncodedImage> = out.decoded("heatmap");
         assert_eq!(pngs.len(), 2);
-        let want: Vec<Canvas> = [record(), second.clone()].iter().map(|r| render_round_heatmap(&x_free(), r, &HeatmapStyle::default()).unwrap()).collect();
+        let want: Vec<Canvas> = [record(), second.clone()]
+            .iter()
+            .map(|r| render_round_heatmap(&x_free(), r, &HeatmapStyle::default()).unwrap())
+            .collect();
         for (png, want) in pngs.iter().zip(&want) {
             assert_eq!(png.format, ImageFormat::Png);
             assert_eq!(&Canvas::decode_png(&png.data).unwrap(), want);
@@ -1006,10 +1082,16 @@ mod tests {
             std::fs::write(&path, canvas.encode_png().unwrap()).unwrap();
             return;
         }
-        let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e} (regenerate with UPDATE_GOLDEN=1)", path.display()));
+        let bytes = std::fs::read(&path)
+            .unwrap_or_else(|e| panic!("{}: {e} (regenerate with UPDATE_GOLDEN=1)", path.display()));
         let want = Canvas::decode_png(&bytes).unwrap();
         assert_eq!((canvas.width, canvas.height), (want.width, want.height));
         let differing = canvas.data.chunks_exact(3).zip(want.data.chunks_exact(3)).filter(|(a, b)| a != b).count();
-        assert_eq!(differing, 0, "{differing} pixels differ from {} (regenerate with UPDATE_GOLDEN=1 if intended)", path.display());
+        assert_eq!(
+            differing,
+            0,
+            "{differing} pixels differ from {} (regenerate with UPDATE_GOLDEN=1 if intended)",
+            path.display()
+        );
     }
 }

@@ -34,7 +34,8 @@ pub trait FeatureExtractor: Send {
     /// Appends `pixels.len() * dim()` values (row-major) to `out`: the features of `pixels`
     /// (`[u, v]`, all inside the image, all with valid depth). Features are compared by cosine
     /// similarity; they need not be normalised.
-    fn extract(&self, frame: &FeatureFrame<'_>, pixels: &[[u32; 2]], out: &mut Vec<f32>) -> Result<(), ProjectionError>;
+    fn extract(&self, frame: &FeatureFrame<'_>, pixels: &[[u32; 2]], out: &mut Vec<f32>)
+    -> Result<(), ProjectionError>;
 }
 
 /// Weights of the blocks of [`SensorFeatures`].
@@ -74,7 +75,12 @@ impl FeatureExtractor for SensorFeatures {
     fn dim(&self) -> usize {
         9
     }
-    fn extract(&self, frame: &FeatureFrame<'_>, pixels: &[[u32; 2]], out: &mut Vec<f32>) -> Result<(), ProjectionError> {
+    fn extract(
+        &self,
+        frame: &FeatureFrame<'_>,
+        pixels: &[[u32; 2]],
+        out: &mut Vec<f32>,
+    ) -> Result<(), ProjectionError> {
         let cam = frame.camera;
         let point = |u: u32, v: u32| -> Option<[f64; 3]> {
             let d = frame.depth.get(u, v);
@@ -90,13 +96,15 @@ impl FeatureExtractor for SensorFeatures {
                 reason: format!("pixel [{u}, {v}] has no valid depth"),
             })?;
             // Normal from central differences where the neighbours are valid, else one-sided.
-            let du = match (u.checked_sub(1).and_then(|a| point(a, v)), (u + 1 < w).then(|| point(u + 1, v)).flatten()) {
+            let du = match (u.checked_sub(1).and_then(|a| point(a, v)), (u + 1 < w).then(|| point(u + 1, v)).flatten())
+            {
                 (Some(a), Some(b)) => sub(b, a),
                 (None, Some(b)) => sub(b, p),
                 (Some(a), None) => sub(p, a),
                 (None, None) => [0.0; 3],
             };
-            let dv = match (v.checked_sub(1).and_then(|a| point(u, a)), (v + 1 < h).then(|| point(u, v + 1)).flatten()) {
+            let dv = match (v.checked_sub(1).and_then(|a| point(u, a)), (v + 1 < h).then(|| point(u, v + 1)).flatten())
+            {
                 (Some(a), Some(b)) => sub(b, a),
                 (None, Some(b)) => sub(b, p),
                 (Some(a), None) => sub(p, a),
@@ -210,7 +218,10 @@ pub fn cluster_keypoints(
     config.validate()?;
     let cam = frame.camera;
     if !cam.is_valid() {
-        return Err(ProjectionError::InvalidCamera(format!("fx {} fy {} cx {} cy {} size {}x{}", cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height)));
+        return Err(ProjectionError::InvalidCamera(format!(
+            "fx {} fy {} cx {} cy {} size {}x{}",
+            cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height
+        )));
     }
     for (what, w, h) in [
         ("the RGB image", frame.rgb.width, frame.rgb.height),
@@ -218,7 +229,13 @@ pub fn cluster_keypoints(
         ("the mask", mask.width, mask.height),
     ] {
         if (w, h) != (cam.width, cam.height) {
-            return Err(ProjectionError::SizeMismatch { what, got_width: w, got_height: h, want_width: cam.width, want_height: cam.height });
+            return Err(ProjectionError::SizeMismatch {
+                what,
+                got_width: w,
+                got_height: h,
+                want_width: cam.width,
+                want_height: cam.height,
+            });
         }
     }
     let width = mask.width as usize;
@@ -257,7 +274,10 @@ pub fn cluster_keypoints(
         });
     }
     if let Some(bad) = feats.iter().find(|x| !x.is_finite()) {
-        return Err(ProjectionError::Features { backend: features.name().into(), reason: format!("non-finite feature value {bad}") });
+        return Err(ProjectionError::Features {
+            backend: features.name().into(),
+            reason: format!("non-finite feature value {bad}"),
+        });
     }
     for row in feats.chunks_exact_mut(dim) {
         let n = row.iter().map(|x| x * x).sum::<f32>().sqrt();
@@ -274,7 +294,11 @@ pub fn cluster_keypoints(
     for (i, &c) in clustering.assignment.iter().enumerate() {
         let c = c as usize;
         sizes[c] += 1;
-        let s: f32 = feats[i * dim..(i + 1) * dim].iter().zip(&clustering.centres[c * dim..(c + 1) * dim]).map(|(a, b)| a * b).sum();
+        let s: f32 = feats[i * dim..(i + 1) * dim]
+            .iter()
+            .zip(&clustering.centres[c * dim..(c + 1) * dim])
+            .map(|(a, b)| a * b)
+            .sum();
         if best[c].is_none_or(|(_, bs)| s > bs) {
             best[c] = Some((i, s));
         }
@@ -326,7 +350,12 @@ pub fn cluster_keypoints(
 }
 
 /// The RGB image with the mask's outline and the numbered keypoints.
-fn annotate(frame: &FeatureFrame<'_>, mask: &MaskView<'_>, keypoints: &[Keypoint], config: &ClusterConfig) -> Result<Canvas, ProjectionError> {
+fn annotate(
+    frame: &FeatureFrame<'_>,
+    mask: &MaskView<'_>,
+    keypoints: &[Keypoint],
+    config: &ClusterConfig,
+) -> Result<Canvas, ProjectionError> {
     let mut canvas = Canvas::from_image(&frame.rgb);
     let (w, h) = (mask.width, mask.height);
     let inside = |u: i64, v: i64| u >= 0 && v >= 0 && u < w as i64 && v < h as i64 && mask.get(u as u32, v as u32);
@@ -378,15 +407,30 @@ pub(crate) mod tests {
                 }
             }
         }
-        (camera, Image { width: w, height: h, encoding: PixelEncoding::Rgb8, data: rgb }, depth, Mask { width: w, height: h, data })
+        (
+            camera,
+            Image { width: w, height: h, encoding: PixelEncoding::Rgb8, data: rgb },
+            depth,
+            Mask { width: w, height: h, data },
+        )
     }
 
     fn mask_view(m: &Mask) -> MaskView<'_> {
         MaskView { width: m.width, height: m.height, pixel_count: m.pixel_count(), bbox: m.bbox(), data: &m.data }
     }
 
-    fn run(camera: &CameraInfo, rgb: &Image, depth: &DepthImage, mask: &Mask, seed: u64) -> Result<KeypointResult, ProjectionError> {
-        let frame = FeatureFrame { rgb: rgb.as_view(), depth: DepthView { width: depth.width, height: depth.height, bytes: bytemuck_f32(&depth.data) }, camera };
+    fn run(
+        camera: &CameraInfo,
+        rgb: &Image,
+        depth: &DepthImage,
+        mask: &Mask,
+        seed: u64,
+    ) -> Result<KeypointResult, ProjectionError> {
+        let frame = FeatureFrame {
+            rgb: rgb.as_view(),
+            depth: DepthView { width: depth.width, height: depth.height, bytes: bytemuck_f32(&depth.data) },
+            camera,
+        };
         cluster_keypoints(&frame, &mask_view(mask), &SensorFeatures::default(), &ClusterConfig::default(), seed)
     }
 
@@ -426,14 +470,24 @@ pub(crate) mod tests {
         depth.data.iter_mut().enumerate().for_each(|(i, d)| *d = if i % 2 == 0 { f32::NAN } else { 0.0 });
         assert_eq!(run(&camera, &rgb, &depth, &mask, 1).unwrap_err(), ProjectionError::NoValidDepth { masked: 100 });
         let small = Mask { width: 4, height: 4, data: vec![1; 16] };
-        assert!(matches!(run(&camera, &rgb, &depth, &small, 1), Err(ProjectionError::SizeMismatch { what: "the mask", .. })));
+        assert!(matches!(
+            run(&camera, &rgb, &depth, &small, 1),
+            Err(ProjectionError::SizeMismatch { what: "the mask", .. })
+        ));
         // A one-pixel mask: one keypoint, no panic.
         let (camera, rgb, depth, mask) = wall_scene(Some((50, 50, 51, 51)));
         let one = run(&camera, &rgb, &depth, &mask, 1).unwrap();
         assert_eq!(one.keypoints.keypoints.len(), 1);
         assert_eq!(one.keypoints.keypoints[0].pixel, [50, 50]);
         let bad = ClusterConfig { k: 0, ..Default::default() };
-        let frame = FeatureFrame { rgb: rgb.as_view(), depth: DepthView { width: depth.width, height: depth.height, bytes: bytemuck_f32(&depth.data) }, camera: &camera };
-        assert!(matches!(cluster_keypoints(&frame, &mask_view(&mask), &SensorFeatures::default(), &bad, 1), Err(ProjectionError::InvalidConfig(_))));
+        let frame = FeatureFrame {
+            rgb: rgb.as_view(),
+            depth: DepthView { width: depth.width, height: depth.height, bytes: bytemuck_f32(&depth.data) },
+            camera: &camera,
+        };
+        assert!(matches!(
+            cluster_keypoints(&frame, &mask_view(&mask), &SensorFeatures::default(), &bad, 1),
+            Err(ProjectionError::InvalidConfig(_))
+        ));
     }
 }

@@ -15,8 +15,8 @@
 //! encoded to PNG; no system font, no GPU.
 
 pub mod affordance_rgb;
-pub mod bench;
 pub mod arrows;
+pub mod bench;
 pub mod canvas;
 pub mod captured;
 pub mod error;

@@ -65,11 +65,14 @@ impl Default for MapStyle {
 
 impl MapStyle {
     pub fn validate(&self) -> Result<(), ProjectionError> {
-        let ok = self.view_size_m.is_finite() && self.view_size_m > 0.0
+        let ok = self.view_size_m.is_finite()
+            && self.view_size_m > 0.0
             && (16..=4096).contains(&self.image_px)
-            && self.robot_radius_m.is_finite() && self.robot_radius_m >= 0.0
+            && self.robot_radius_m.is_finite()
+            && self.robot_radius_m >= 0.0
             && [self.shaft_px, self.head_length_px, self.head_width_px].iter().all(|v| v.is_finite() && *v > 0.0)
-            && (1..=8).contains(&self.label_scale) && (1..=8).contains(&self.candidate_scale)
+            && (1..=8).contains(&self.label_scale)
+            && (1..=8).contains(&self.candidate_scale)
             && (0.0..=1.0).contains(&self.fan_alpha);
         if ok { Ok(()) } else { Err(ProjectionError::InvalidConfig(format!("map style out of range: {self:?}"))) }
     }
@@ -139,7 +142,9 @@ pub fn render_obstacle_map(
         draw_robot(&mut canvas, &view, base, style);
         let labels: Vec<LabelSpec> = drawn
             .iter()
-            .flat_map(|a| map_labels(&view, a, Some(a.index) == overlay.drawing.selected, overlay.drawing.numbered, style))
+            .flat_map(|a| {
+                map_labels(&view, a, Some(a.index) == overlay.drawing.selected, overlay.drawing.numbered, style)
+            })
             .collect();
         canvas.draw_labels(&labels)?;
     }
@@ -207,16 +212,18 @@ fn paint_background(
     }
 }
 
-fn paint_footprint(canvas: &mut Canvas, view: &LocalGridFrame, grid: &GridFrame, footprint: &[dataflow_api::geometry::Cell]) {
+fn paint_footprint(
+    canvas: &mut Canvas,
+    view: &LocalGridFrame,
+    grid: &GridFrame,
+    footprint: &[dataflow_api::geometry::Cell],
+) {
     let mut in_footprint = vec![false; grid.len()];
     for &cell in footprint {
         in_footprint[grid.index(cell)] = true;
     }
     // Only the pixels near the footprint: its bounding box in the view.
-    let corners: Vec<[f64; 2]> = footprint
-        .iter()
-        .map(|&c| view.pixel_of_world(grid.cell_center(c)))
-        .collect();
+    let corners: Vec<[f64; 2]> = footprint.iter().map(|&c| view.pixel_of_world(grid.cell_center(c))).collect();
     let pad = grid.resolution / view.resolution + 1.0;
     let u0 = corners.iter().map(|p| p[0]).fold(f64::INFINITY, f64::min) - pad;
     let u1 = corners.iter().map(|p| p[0]).fold(f64::NEG_INFINITY, f64::max) + pad;
@@ -307,7 +314,13 @@ fn draw_map_arrow(canvas: &mut Canvas, view: &LocalGridFrame, a: &FloorArrow, se
 
 /// The labels of one arrow: its number just beyond the tip; for "A", "A" there (one size
 /// larger, ringed in the arrow's colour) and the number along the arrow.
-fn map_labels(view: &LocalGridFrame, a: &FloorArrow, selected: bool, numbered: bool, style: &MapStyle) -> Vec<LabelSpec> {
+fn map_labels(
+    view: &LocalGridFrame,
+    a: &FloorArrow,
+    selected: bool,
+    numbered: bool,
+    style: &MapStyle,
+) -> Vec<LabelSpec> {
     let from = view.pixel_of_world(a.at(a.exit_m));
     let to = view.pixel_of_world(a.end);
     let (dx, dy) = (to[0] - from[0], to[1] - from[1]);
@@ -319,7 +332,13 @@ fn map_labels(view: &LocalGridFrame, a: &FloorArrow, selected: bool, numbered: b
     };
     let number = LabelSpec { text: a.index.to_string(), at: to, scale: style.label_scale, fill: a.colour, rim: None };
     if selected {
-        let mut out = vec![beyond(LabelSpec { text: "A".into(), at: to, scale: style.label_scale + 1, fill: WHITE, rim: Some(a.colour) })];
+        let mut out = vec![beyond(LabelSpec {
+            text: "A".into(),
+            at: to,
+            scale: style.label_scale + 1,
+            fill: WHITE,
+            rim: Some(a.colour),
+        })];
         if numbered {
             out.push(LabelSpec { at: [from[0] + dx * 0.4, from[1] + dy * 0.4], ..number });
         }
@@ -342,7 +361,12 @@ mod tests {
         let scene = ArrowScene { centroid: [2.3, 2.5], footprint: &footprint, occupancy: &grid, heading_yaw: PI / 2.0 };
         let arrows = layout_arrows(&scene, &ArrowLayoutConfig::default()).unwrap();
         let base = Pose2 { x: 2.3, y: 1.0, yaw: PI / 2.0 };
-        let overlay = MapOverlay { projection: true, drawing: ArrowDrawing { numbered: true, selected: Some(3) }, fan_half_angle: PI / 3.0, candidates: &[(1, [2.0, 1.5])] };
+        let overlay = MapOverlay {
+            projection: true,
+            drawing: ArrowDrawing { numbered: true, selected: Some(3) },
+            fan_half_angle: PI / 3.0,
+            candidates: &[(1, [2.0, 1.5])],
+        };
         let style = MapStyle::default();
         let canvas = render_obstacle_map(&scene, &base, &arrows, &overlay, &style).unwrap();
         let view = style.view(scene.centroid, scene.heading_yaw);
@@ -376,7 +400,12 @@ mod tests {
         let scene = ArrowScene { centroid: [2.3, 2.5], footprint: &footprint, occupancy: &grid, heading_yaw: 0.0 };
         let arrows = layout_arrows(&scene, &ArrowLayoutConfig::default()).unwrap();
         let base = Pose2 { x: 1.0, y: 2.5, yaw: 0.0 };
-        let raw = MapOverlay { projection: false, drawing: ArrowDrawing { numbered: false, selected: None }, fan_half_angle: PI / 3.0, candidates: &[] };
+        let raw = MapOverlay {
+            projection: false,
+            drawing: ArrowDrawing { numbered: false, selected: None },
+            fan_half_angle: PI / 3.0,
+            candidates: &[],
+        };
         let style = MapStyle::default();
         let canvas = render_obstacle_map(&scene, &base, &arrows, &raw, &style).unwrap();
         let mut colours = std::collections::BTreeSet::new();
@@ -385,12 +414,24 @@ mod tests {
         }
         assert_eq!(colours, [FREE_COLOUR, OCCUPIED_COLOUR, UNKNOWN_COLOUR].into_iter().collect());
         let nan_base = Pose2 { x: f64::NAN, ..base };
-        assert!(matches!(render_obstacle_map(&scene, &nan_base, &arrows, &raw, &style), Err(ProjectionError::NonFinite { .. })));
+        assert!(matches!(
+            render_obstacle_map(&scene, &nan_base, &arrows, &raw, &style),
+            Err(ProjectionError::NonFinite { .. })
+        ));
         let nan_cand = MapOverlay { candidates: &[(3, [f64::INFINITY, 0.0])], ..raw };
-        assert!(matches!(render_obstacle_map(&scene, &base, &arrows, &nan_cand, &style), Err(ProjectionError::NonFinite { .. })));
+        assert!(matches!(
+            render_obstacle_map(&scene, &base, &arrows, &nan_cand, &style),
+            Err(ProjectionError::NonFinite { .. })
+        ));
         let outside = ArrowScene { centroid: [-3.0, 2.5], ..scene };
-        assert!(matches!(render_obstacle_map(&outside, &base, &arrows, &raw, &style), Err(ProjectionError::ObjectOutsideMap { .. })));
+        assert!(matches!(
+            render_obstacle_map(&outside, &base, &arrows, &raw, &style),
+            Err(ProjectionError::ObjectOutsideMap { .. })
+        ));
         let bad_style = MapStyle { image_px: 0, ..MapStyle::default() };
-        assert!(matches!(render_obstacle_map(&scene, &base, &arrows, &raw, &bad_style), Err(ProjectionError::InvalidConfig(_))));
+        assert!(matches!(
+            render_obstacle_map(&scene, &base, &arrows, &raw, &bad_style),
+            Err(ProjectionError::InvalidConfig(_))
+        ));
     }
 }

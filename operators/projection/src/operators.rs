@@ -54,7 +54,9 @@ use dataflow_api::operator::{ConfigError, parse_config};
 use dataflow_api::{Context, Flow, Operator, OperatorDescriptor, OperatorError, PortSpec, Ports, Received, View};
 use serde::{Deserialize, Serialize};
 
-use crate::affordance_rgb::{ArrowDrawing, RgbFrame, RgbRendering, RgbStyle, render_affordance_rgb, render_candidates_rgb};
+use crate::affordance_rgb::{
+    ArrowDrawing, RgbFrame, RgbRendering, RgbStyle, render_affordance_rgb, render_candidates_rgb,
+};
 use crate::arrows::{ArrowLayoutConfig, ArrowScene, FloorArrow, Variant, layout_arrows};
 use crate::canvas::Canvas;
 use crate::error::ProjectionError;
@@ -193,7 +195,12 @@ pub struct RenderInputs<'a> {
 
 impl ArrowRenderer {
     fn scene<'a>(&self, inputs: &RenderInputs<'a>) -> ArrowScene<'a> {
-        ArrowScene { centroid: inputs.centroid, footprint: inputs.footprint_cells, occupancy: inputs.occupancy, heading_yaw: inputs.base.yaw }
+        ArrowScene {
+            centroid: inputs.centroid,
+            footprint: inputs.footprint_cells,
+            occupancy: inputs.occupancy,
+            heading_yaw: inputs.base.yaw,
+        }
     }
 
     /// Lays out the 12 arrows.
@@ -202,23 +209,47 @@ impl ArrowRenderer {
     }
 
     /// The RGB image with the given drawing (plain RGB for `no_projection`).
-    pub fn rgb(&self, inputs: &RenderInputs<'_>, arrows: &[FloorArrow], drawing: ArrowDrawing) -> Result<RgbRendering, ProjectionError> {
+    pub fn rgb(
+        &self,
+        inputs: &RenderInputs<'_>,
+        arrows: &[FloorArrow],
+        drawing: ArrowDrawing,
+    ) -> Result<RgbRendering, ProjectionError> {
         render_affordance_rgb(&inputs.frame, inputs.target_point_in_world, arrows, drawing, &self.config.rgb)
     }
 
     /// The variant's Affordance RGB.
-    pub fn affordance_rgb(&self, inputs: &RenderInputs<'_>, arrows: &[FloorArrow], selected: Option<u8>) -> Result<RgbRendering, ProjectionError> {
+    pub fn affordance_rgb(
+        &self,
+        inputs: &RenderInputs<'_>,
+        arrows: &[FloorArrow],
+        selected: Option<u8>,
+    ) -> Result<RgbRendering, ProjectionError> {
         let v = self.config.variant;
-        let drawing = if v.projects() { ArrowDrawing::for_variant(v, selected) } else { ArrowDrawing { numbered: false, selected: None } };
+        let drawing = if v.projects() {
+            ArrowDrawing::for_variant(v, selected)
+        } else {
+            ArrowDrawing { numbered: false, selected: None }
+        };
         self.rgb(inputs, arrows, drawing)
     }
 
     /// The variant's Obstacle Map+ with candidates.
-    pub fn obstacle_map(&self, inputs: &RenderInputs<'_>, arrows: &[FloorArrow], selected: Option<u8>, candidates: &[(u32, [f64; 2])]) -> Result<Canvas, ProjectionError> {
+    pub fn obstacle_map(
+        &self,
+        inputs: &RenderInputs<'_>,
+        arrows: &[FloorArrow],
+        selected: Option<u8>,
+        candidates: &[(u32, [f64; 2])],
+    ) -> Result<Canvas, ProjectionError> {
         let v = self.config.variant;
         let overlay = MapOverlay {
             projection: v.projects(),
-            drawing: if v.projects() { ArrowDrawing::for_variant(v, selected) } else { ArrowDrawing { numbered: false, selected: None } },
+            drawing: if v.projects() {
+                ArrowDrawing::for_variant(v, selected)
+            } else {
+                ArrowDrawing { numbered: false, selected: None }
+            },
             fan_half_angle: self.config.layout.fan_half_angle_deg.to_radians(),
             candidates,
         };
@@ -226,7 +257,13 @@ impl ArrowRenderer {
     }
 
     /// The `ArrowSet` message for arrows and their visibility in the direction image.
-    pub fn arrow_set(&self, inputs: &RenderInputs<'_>, arrows: &[FloorArrow], rendering: &RgbRendering, selected: Option<u8>) -> ArrowSet {
+    pub fn arrow_set(
+        &self,
+        inputs: &RenderInputs<'_>,
+        arrows: &[FloorArrow],
+        rendering: &RgbRendering,
+        selected: Option<u8>,
+    ) -> ArrowSet {
         ArrowSet {
             variant: self.config.variant.name().to_string(),
             centroid: inputs.centroid,
@@ -313,7 +350,10 @@ impl ArrowRendererOp {
             && (footprint.grid.origin_x - grid.origin_x).abs() < 1e-6
             && (footprint.grid.origin_y - grid.origin_y).abs() < 1e-6;
         if !same_grid {
-            return Err(core_error(ProjectionError::GridMismatch { footprint: format!("{:?}", footprint.grid), occupancy: format!("{grid:?}") }));
+            return Err(core_error(ProjectionError::GridMismatch {
+                footprint: format!("{:?}", footprint.grid),
+                occupancy: format!("{grid:?}"),
+            }));
         }
         let inputs = RenderInputs {
             frame: RgbFrame { rgb: rgb.as_view(), depth: depth.view(), camera },
@@ -331,7 +371,10 @@ impl ArrowRendererOp {
             let query = core.rgb(&inputs, &arrows, ArrowDrawing::DIRECTION_QUERY).map_err(core_error)?;
             let arrow_set = core.arrow_set(&inputs, &arrows, &query, None);
             if core.config.vlm_requests {
-                ctx.send("direction_request", &DirectionRequest { step: self.steps.current(), arrows: arrow_set.vlm_arrows() })?;
+                ctx.send(
+                    "direction_request",
+                    &DirectionRequest { step: self.steps.current(), arrows: arrow_set.vlm_arrows() },
+                )?;
             }
             ctx.send("direction_rgb", &png(&query.canvas)?)?;
             ctx.send("arrows", &arrow_set)?;
@@ -356,11 +399,14 @@ impl ArrowRendererOp {
             let points: Vec<(u32, [f64; 2])> = set.candidates.iter().map(|c| (c.index, [c.x, c.y])).collect();
             match set.images {
                 PromptImages::MapAndAffordanceRgb => {
-                    let map = core.obstacle_map(&inputs, &laid.arrows, self.direction.flatten(), &points).map_err(core_error)?;
+                    let map = core
+                        .obstacle_map(&inputs, &laid.arrows, self.direction.flatten(), &points)
+                        .map_err(core_error)?;
                     ctx.send("obstacle_map_plus", &png(&map)?)?;
                 }
                 PromptImages::Rgb => {
-                    let (canvas, _) = render_candidates_rgb(&inputs.frame, &points, &core.config.rgb).map_err(core_error)?;
+                    let (canvas, _) =
+                        render_candidates_rgb(&inputs.frame, &points, &core.config.rgb).map_err(core_error)?;
                     ctx.send("candidate_rgb", &png(&canvas)?)?;
                 }
             }
@@ -441,7 +487,8 @@ impl KeypointClustererConfig {
             PortSpec::new("camera_info", &<CameraInfo as Message>::KIND),
             PortSpec::new("mask", &MASK),
         ];
-        let mut outputs = vec![PortSpec::new("keypoints", &<Keypoints as Message>::KIND), PortSpec::new("annotated", &ENCODED_IMAGE)];
+        let mut outputs =
+            vec![PortSpec::new("keypoints", &<Keypoints as Message>::KIND), PortSpec::new("annotated", &ENCODED_IMAGE)];
         if self.vlm_requests {
             StepCounter { config: self.step.clone(), completed: 0 }.ports(&mut inputs);
             outputs.push(PortSpec::new("point_request", &<PointRequest as Message>::KIND));
@@ -470,7 +517,13 @@ impl KeypointClustererOp {
         let (Some(rgb), Some(depth), Some(camera)) = (&self.rgb, &self.depth, &self.camera) else { return Ok(()) };
         let Some(mask) = self.mask.take() else { return Ok(()) };
         let frame = FeatureFrame { rgb: rgb.as_view(), depth: depth.view(), camera };
-        let view = MaskView { width: mask.width, height: mask.height, pixel_count: mask.pixel_count(), bbox: mask.bbox(), data: &mask.data };
+        let view = MaskView {
+            width: mask.width,
+            height: mask.height,
+            pixel_count: mask.pixel_count(),
+            bbox: mask.bbox(),
+            data: &mask.data,
+        };
         let features = match self.config.features {
             FeatureBackend::SensorFeatures => SensorFeatures { config: self.config.sensor_features.clone() },
         };
@@ -504,7 +557,11 @@ impl Operator for KeypointClustererOp {
             "depth" => self.depth = Some(DepthBytes::from_msg(&msg)?),
             "camera_info" => self.camera = Some(msg.decode()?),
             "mask" => {
-                self.mask = Some(MaskView::view_body(msg.body).map_err(|source| OperatorError::Decode { input: msg.input.into(), source })?.to_owned());
+                self.mask = Some(
+                    MaskView::view_body(msg.body)
+                        .map_err(|source| OperatorError::Decode { input: msg.input.into(), source })?
+                        .to_owned(),
+                );
             }
             "task" => {
                 let _task: Task = msg.decode()?;

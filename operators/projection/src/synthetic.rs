@@ -62,7 +62,14 @@ pub struct SyntheticFrame {
 
 /// A head camera on the base: `camera_height_m` up, looking along the base's heading, pitched
 /// down by `pitch`.
-pub fn head_camera(width: u32, height: u32, focal_px: f64, base: Pose2, camera_height_m: f64, pitch: f64) -> CameraInfo {
+pub fn head_camera(
+    width: u32,
+    height: u32,
+    focal_px: f64,
+    base: Pose2,
+    camera_height_m: f64,
+    pitch: f64,
+) -> CameraInfo {
     CameraInfo::pitched_head(width, height, focal_px, camera_height_m, pitch, 10.0, base.to_pose3())
 }
 
@@ -97,7 +104,8 @@ fn ray_box(o: [f64; 3], d: [f64; 3], lo: [f64; 3], hi: [f64; 3]) -> Option<(f64,
 
 /// Renders the scene.
 pub fn render(spec: &SceneSpec) -> SyntheticFrame {
-    let camera = head_camera(spec.width, spec.height, spec.focal_px, spec.base, spec.camera_height_m, spec.camera_pitch);
+    let camera =
+        head_camera(spec.width, spec.height, spec.focal_px, spec.base, spec.camera_height_m, spec.camera_pitch);
     let world_from_camera = camera.world_from_camera();
     let origin = world_from_camera.translation;
     let [bx0, by0, bx1, by1] = spec.cabinet;
@@ -127,7 +135,10 @@ pub fn render(spec: &SceneSpec) -> SyntheticFrame {
             if let Some((t, nrm)) = ray_box(origin, d, cab_lo, cab_hi) {
                 let p = [origin[0] + t * d[0], origin[1] + t * d[1], origin[2] + t * d[2]];
                 // The front face (facing -x, the robot) has a handle bar near its top.
-                let handle = nrm[0] < -0.5 && p[2] > spec.cabinet_height_m - 0.15 && p[2] < spec.cabinet_height_m - 0.08 && (p[1] - (by0 + by1) / 2.0).abs() < 0.2;
+                let handle = nrm[0] < -0.5
+                    && p[2] > spec.cabinet_height_m - 0.15
+                    && p[2] < spec.cabinet_height_m - 0.08
+                    && (p[1] - (by0 + by1) / 2.0).abs() < 0.2;
                 let colour = if handle {
                     [40, 40, 48]
                 } else if nrm[2] > 0.5 {
@@ -155,7 +166,15 @@ pub fn render(spec: &SceneSpec) -> SyntheticFrame {
             }
         }
     }
-    let mut occupancy = OccupancyGrid { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0, cells: vec![CELL_FREE; 40_000], heights: None };
+    let mut occupancy = OccupancyGrid {
+        width: 200,
+        height: 200,
+        resolution: 0.05,
+        origin_x: -5.0,
+        origin_y: -5.0,
+        cells: vec![CELL_FREE; 40_000],
+        heights: None,
+    };
     let grid = GridFrame::of(&occupancy);
     for i in 0..grid.len() {
         let c = grid.cell_center(grid.cell_at(i));

@@ -27,11 +27,17 @@ fn check(name: &str, canvas: &Canvas) {
         std::fs::write(&path, canvas.encode_png().unwrap()).unwrap();
         return;
     }
-    let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e} (regenerate with UPDATE_GOLDEN=1)", path.display()));
+    let bytes =
+        std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e} (regenerate with UPDATE_GOLDEN=1)", path.display()));
     let want = Canvas::decode_png(&bytes).unwrap();
     assert_eq!((canvas.width, canvas.height), (want.width, want.height), "{name}: size");
     let differing = canvas.data.chunks_exact(3).zip(want.data.chunks_exact(3)).filter(|(a, b)| a != b).count();
-    assert_eq!(differing, 0, "{name}: {differing} pixels differ from {} (regenerate with UPDATE_GOLDEN=1 if intended)", path.display());
+    assert_eq!(
+        differing,
+        0,
+        "{name}: {differing} pixels differ from {} (regenerate with UPDATE_GOLDEN=1 if intended)",
+        path.display()
+    );
 }
 
 /// The chosen direction in the golden scene: arrow 6 points back at the robot, towards the
@@ -44,7 +50,11 @@ fn affordance_rgb_and_obstacle_map_in_every_variant() {
     let depth = frame.depth_bytes();
     let base = SceneSpec::default().base;
     let inputs = RenderInputs {
-        frame: RgbFrame { rgb: frame.rgb.as_view(), depth: DepthView { width: frame.depth.width, height: frame.depth.height, bytes: &depth }, camera: &frame.camera },
+        frame: RgbFrame {
+            rgb: frame.rgb.as_view(),
+            depth: DepthView { width: frame.depth.width, height: frame.depth.height, bytes: &depth },
+            camera: &frame.camera,
+        },
         occupancy: &frame.occupancy,
         base: &base,
         footprint_cells: &frame.footprint,
@@ -76,7 +86,11 @@ fn affordance_rgb_and_obstacle_map_in_every_variant() {
             for (index, right) in [(3usize, true), (9, false)] {
                 let in_rgb = rgb.visibility[index - 1].label_pixel.unwrap();
                 let in_map = map_view.pixel_of_world(arrows[index - 1].end);
-                assert_eq!(in_rgb[0] > frame.camera.width as f64 / 2.0, right, "arrow {index} in the RGB image: {in_rgb:?}");
+                assert_eq!(
+                    in_rgb[0] > frame.camera.width as f64 / 2.0,
+                    right,
+                    "arrow {index} in the RGB image: {in_rgb:?}"
+                );
                 assert_eq!(in_map[0] > map_view.width as f64 / 2.0, right, "arrow {index} in the map: {in_map:?}");
             }
         }
@@ -90,7 +104,11 @@ fn affordance_rgb_and_obstacle_map_in_every_variant() {
 fn keypoints_annotated_image() {
     let frame = render(&SceneSpec::default());
     let depth = frame.depth_bytes();
-    let ff = FeatureFrame { rgb: frame.rgb.as_view(), depth: DepthView { width: frame.depth.width, height: frame.depth.height, bytes: &depth }, camera: &frame.camera };
+    let ff = FeatureFrame {
+        rgb: frame.rgb.as_view(),
+        depth: DepthView { width: frame.depth.width, height: frame.depth.height, bytes: &depth },
+        camera: &frame.camera,
+    };
     let mask = dataflow_api::messages::sensor::MaskView {
         width: frame.mask.width,
         height: frame.mask.height,

@@ -1,15 +1,17 @@
 //! The `arrow-renderer` and `keypoint-clusterer` operators, driven without a transport.
 
+use dataflow_api::geometry::GridFrame;
 use dataflow_api::message::{Decode, Encode, Message};
 use dataflow_api::messages::perception::Footprint;
 use dataflow_api::messages::planning::{Candidate, CandidateSet, PlacementMethod, PromptImages};
 use dataflow_api::messages::projection::{ArrowSet, Keypoints};
-use dataflow_api::messages::sensor::{CameraInfo, DEPTH, ENCODED_IMAGE, EncodedImage, IMAGE, ImageFormat, MASK, OCCUPANCY_GRID, Pose2};
+use dataflow_api::messages::sensor::{
+    CameraInfo, DEPTH, ENCODED_IMAGE, EncodedImage, IMAGE, ImageFormat, MASK, OCCUPANCY_GRID, Pose2,
+};
 use dataflow_api::messages::sim::Task;
 use dataflow_api::messages::vlm::{DirectionDecision, DirectionOutcome, DirectionRequest, PointRequest};
 use dataflow_api::operator::testing::{Captured, received};
 use dataflow_api::{Context, Operator, Registry};
-use dataflow_api::geometry::GridFrame;
 use dataflow_projection::canvas::Canvas;
 use dataflow_projection::synthetic::{SceneSpec, SyntheticFrame, render};
 
@@ -21,7 +23,13 @@ fn build(name: &str, config: serde_json::Value) -> Box<dyn Operator> {
     (d.build)(&config).unwrap()
 }
 
-fn feed(op: &mut dyn Operator, out: &mut Captured, input: &str, kind: &dataflow_api::message::KindInfo, body: Vec<u8>) -> Result<(), String> {
+fn feed(
+    op: &mut dyn Operator,
+    out: &mut Captured,
+    input: &str,
+    kind: &dataflow_api::message::KindInfo,
+    body: Vec<u8>,
+) -> Result<(), String> {
     let mut ctx = Context::new("node", 1, out);
     op.on_input(received(input, kind, &body), &mut ctx).map(|_| ()).map_err(|e| e.to_string())
 }
@@ -90,16 +98,37 @@ fn arrow_renderer_runs_a_step_direction_then_candidates() {
     assert_eq!(set.selected, None);
     assert_eq!(decode_png(&out, "direction_rgb")[0].width, 320);
 
-    let decision = DirectionDecision { step: 0, votes: vec![Some(6), Some(6), Some(5)], outcome: DirectionOutcome::Majority, arrow: Some(6), world_yaw: Some(std::f64::consts::PI), skip_trial: false, simulated: true };
+    let decision = DirectionDecision {
+        step: 0,
+        votes: vec![Some(6), Some(6), Some(5)],
+        outcome: DirectionOutcome::Majority,
+        arrow: Some(6),
+        world_yaw: Some(std::f64::consts::PI),
+        skip_trial: false,
+        simulated: true,
+    };
     feed(op.as_mut(), &mut out, "direction", &<DirectionDecision as Message>::KIND, body(&decision)).unwrap();
     assert_eq!(&outputs(&out)[3..], ["arrows", "affordance_rgb"]);
     assert_eq!(out.decoded::<ArrowSet>("arrows")[1].selected, Some(6));
 
     let candidates = CandidateSet {
-        optimisation: 1, method: PlacementMethod::CoarseToFine, label: "alpha=sigmoid".into(), round: 1, rounds: 4, final_round: false,
-        ranking_size: 3, images: PromptImages::MapAndAffordanceRgb, affordance_point: [1.5, 0.0], alpha: None, sigma_s: None,
-        semantic_centre: None, sampling_mean: [1.5, 0.0], sampling_std: [1.0, 1.0],
-        candidates: (1..=5).map(|i| Candidate { index: i, x: 0.8, y: -0.4 + 0.2 * i as f64, weight: 1.0, probability: 0.2 }).collect(),
+        optimisation: 1,
+        method: PlacementMethod::CoarseToFine,
+        label: "alpha=sigmoid".into(),
+        round: 1,
+        rounds: 4,
+        final_round: false,
+        ranking_size: 3,
+        images: PromptImages::MapAndAffordanceRgb,
+        affordance_point: [1.5, 0.0],
+        alpha: None,
+        sigma_s: None,
+        semantic_centre: None,
+        sampling_mean: [1.5, 0.0],
+        sampling_std: [1.0, 1.0],
+        candidates: (1..=5)
+            .map(|i| Candidate { index: i, x: 0.8, y: -0.4 + 0.2 * i as f64, weight: 1.0, probability: 0.2 })
+            .collect(),
     };
     feed(op.as_mut(), &mut out, "candidates", &<CandidateSet as Message>::KIND, body(&candidates)).unwrap();
     let pivot = CandidateSet { images: PromptImages::Rgb, ..candidates.clone() };
@@ -125,11 +154,20 @@ fn arrow_renderer_errors_name_the_cause() {
     let mut turned = frame.clone();
     turned.camera.world_from_base = Pose2 { x: 0.0, y: 0.0, yaw: std::f64::consts::PI }.to_pose3();
     sensors(op.as_mut(), &mut out, &turned, true);
-    let err = feed(op.as_mut(), &mut out, "footprint", &<Footprint as Message>::KIND, body(&footprint_of(&frame))).unwrap_err();
+    let err = feed(op.as_mut(), &mut out, "footprint", &<Footprint as Message>::KIND, body(&footprint_of(&frame)))
+        .unwrap_err();
     assert!(err.contains("is not in the image"), "{err}");
     // A direction that is not an arrow; malformed bodies; unknown config fields.
     let mut op = build("arrow-renderer", serde_json::Value::Null);
-    let bad = DirectionDecision { step: 0, votes: vec![], outcome: DirectionOutcome::Majority, arrow: Some(13), world_yaw: None, skip_trial: false, simulated: true };
+    let bad = DirectionDecision {
+        step: 0,
+        votes: vec![],
+        outcome: DirectionOutcome::Majority,
+        arrow: Some(13),
+        world_yaw: None,
+        skip_trial: false,
+        simulated: true,
+    };
     let err = feed(op.as_mut(), &mut out, "direction", &<DirectionDecision as Message>::KIND, body(&bad)).unwrap_err();
     assert!(err.contains("13") && err.contains("1-12"), "{err}");
     assert!(feed(op.as_mut(), &mut out, "footprint", &<Footprint as Message>::KIND, b"{".to_vec()).is_err());
@@ -175,7 +213,11 @@ fn variants_without_a_send_their_rgb_at_once_and_no_direction_sends_none() {
         let mut out = Captured::default();
         sensors(op.as_mut(), &mut out, &frame, true);
         feed(op.as_mut(), &mut out, "footprint", &<Footprint as Message>::KIND, body(&footprint_of(&frame))).unwrap();
-        let want: Vec<&str> = if expect_aff { vec!["direction_rgb", "arrows", "affordance_rgb"] } else { vec!["direction_rgb", "arrows"] };
+        let want: Vec<&str> = if expect_aff {
+            vec!["direction_rgb", "arrows", "affordance_rgb"]
+        } else {
+            vec!["direction_rgb", "arrows"]
+        };
         assert_eq!(outputs(&out), want, "{variant}");
         if variant == "no_projection" {
             assert_eq!(decode_png(&out, "affordance_rgb")[0].data, frame.rgb.data, "plain RGB");
@@ -186,7 +228,15 @@ fn variants_without_a_send_their_rgb_at_once_and_no_direction_sends_none() {
     let mut out = Captured::default();
     sensors(op.as_mut(), &mut out, &frame, true);
     feed(op.as_mut(), &mut out, "footprint", &<Footprint as Message>::KIND, body(&footprint_of(&frame))).unwrap();
-    let none = DirectionDecision { step: 0, votes: vec![Some(1), Some(2), Some(3)], outcome: DirectionOutcome::NoMajority, arrow: None, world_yaw: None, skip_trial: true, simulated: true };
+    let none = DirectionDecision {
+        step: 0,
+        votes: vec![Some(1), Some(2), Some(3)],
+        outcome: DirectionOutcome::NoMajority,
+        arrow: None,
+        world_yaw: None,
+        skip_trial: true,
+        simulated: true,
+    };
     feed(op.as_mut(), &mut out, "direction", &<DirectionDecision as Message>::KIND, body(&none)).unwrap();
     assert_eq!(outputs(&out), ["direction_rgb", "arrows", "arrows"]);
     assert_eq!(out.decoded::<ArrowSet>("arrows")[1].selected, None);
@@ -196,12 +246,22 @@ fn variants_without_a_send_their_rgb_at_once_and_no_direction_sends_none() {
 fn request_steps_follow_the_perception_rule() {
     use dataflow_api::messages::sim::Outcome;
     let frame = render(&SceneSpec::default());
-    let mut op = build("keypoint-clusterer", serde_json::json!({ "vlm_requests": true, "step": { "advance_on_success": true } }));
+    let mut op = build(
+        "keypoint-clusterer",
+        serde_json::json!({ "vlm_requests": true, "step": { "advance_on_success": true } }),
+    );
     let mut out = Captured::default();
     feed(op.as_mut(), &mut out, "task", &<Task as Message>::KIND, body(&task())).unwrap();
     sensors(op.as_mut(), &mut out, &frame, false);
     feed(op.as_mut(), &mut out, "mask", &MASK, body(&frame.mask)).unwrap();
-    let done = |success| Outcome { request_id: 3, command: "execute".into(), ok: true, success: Some(success), failure: None, measured: Default::default() };
+    let done = |success| Outcome {
+        request_id: 3,
+        command: "execute".into(),
+        ok: true,
+        success: Some(success),
+        failure: None,
+        measured: Default::default(),
+    };
     feed(op.as_mut(), &mut out, "outcome", &<Outcome as Message>::KIND, body(&done(false))).unwrap();
     feed(op.as_mut(), &mut out, "mask", &MASK, body(&frame.mask)).unwrap();
     feed(op.as_mut(), &mut out, "outcome", &<Outcome as Message>::KIND, body(&done(true))).unwrap();

@@ -147,10 +147,11 @@ fn allowed_text(allowed: &[u32], with_minus_one: bool) -> String {
 }
 
 fn check_allowed(field: &'static str, value: i64, allowed: &[u32]) -> Result<u32, AnswerProblem> {
-    u32::try_from(value)
-        .ok()
-        .filter(|v| allowed.contains(v))
-        .ok_or_else(|| AnswerProblem::OutOfRange { field, value, allowed: allowed_text(allowed, false) })
+    u32::try_from(value).ok().filter(|v| allowed.contains(v)).ok_or_else(|| AnswerProblem::OutOfRange {
+        field,
+        value,
+        allowed: allowed_text(allowed, false),
+    })
 }
 
 /// Parses and validates a reply's text.
@@ -173,7 +174,11 @@ pub fn validate(json: &Value, expected: &Expected) -> Result<Parsed, AnswerProbl
                 return Ok(Parsed::Direction(-1));
             }
             let idx = u32::try_from(v).ok().filter(|a| expected.allowed.contains(a)).ok_or_else(|| {
-                AnswerProblem::OutOfRange { field: "direction", value: v, allowed: allowed_text(&expected.allowed, true) }
+                AnswerProblem::OutOfRange {
+                    field: "direction",
+                    value: v,
+                    allowed: allowed_text(&expected.allowed, true),
+                }
             })?;
             Ok(Parsed::Direction(idx as i32))
         }
@@ -261,16 +266,64 @@ mod tests {
             ("I think 3 is best", ranking(3), AnswerProblem::NoJson),
             ("{\"ranking\": [1, 2,", ranking(3), AnswerProblem::MalformedJson("unbalanced braces".into())),
             ("{\"rank\": [1]}", ranking(3), AnswerProblem::MissingField("ranking")),
-            ("{\"ranking\": [1, 2, 25]}", ranking(3), AnswerProblem::OutOfRange { field: "ranking", value: 25, allowed: (0..20).map(|i| i.to_string()).collect::<Vec<_>>().join(", ") }),
-            ("{\"ranking\": [1, 2, -4]}", ranking(3), AnswerProblem::OutOfRange { field: "ranking", value: -4, allowed: (0..20).map(|i| i.to_string()).collect::<Vec<_>>().join(", ") }),
+            (
+                "{\"ranking\": [1, 2, 25]}",
+                ranking(3),
+                AnswerProblem::OutOfRange {
+                    field: "ranking",
+                    value: 25,
+                    allowed: (0..20).map(|i| i.to_string()).collect::<Vec<_>>().join(", "),
+                },
+            ),
+            (
+                "{\"ranking\": [1, 2, -4]}",
+                ranking(3),
+                AnswerProblem::OutOfRange {
+                    field: "ranking",
+                    value: -4,
+                    allowed: (0..20).map(|i| i.to_string()).collect::<Vec<_>>().join(", "),
+                },
+            ),
             ("{\"ranking\": [1, 2, 2]}", ranking(3), AnswerProblem::Duplicate(2)),
             ("{\"ranking\": [1, 2]}", ranking(3), AnswerProblem::WrongCount { expected: 3, got: 2 }),
             ("{\"ranking\": [1, 2, 3, 4]}", ranking(3), AnswerProblem::WrongCount { expected: 3, got: 4 }),
-            ("{\"ranking\": \"1,2,3\"}", ranking(3), AnswerProblem::WrongType { field: "ranking", expected: "an array of integers", found: "\"1,2,3\"".into() }),
-            ("{\"ranking\": [1.5, 2, 3]}", ranking(3), AnswerProblem::WrongType { field: "ranking", expected: "an integer", found: "1.5".into() }),
-            ("{\"direction\": 13}", direction(), AnswerProblem::OutOfRange { field: "direction", value: 13, allowed: "1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, -1".into() }),
-            ("{\"direction\": 0}", direction(), AnswerProblem::OutOfRange { field: "direction", value: 0, allowed: "1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, -1".into() }),
-            ("[3]", direction(), AnswerProblem::WrongType { field: "(answer)", expected: "a JSON object", found: "[3]".into() }),
+            (
+                "{\"ranking\": \"1,2,3\"}",
+                ranking(3),
+                AnswerProblem::WrongType {
+                    field: "ranking",
+                    expected: "an array of integers",
+                    found: "\"1,2,3\"".into(),
+                },
+            ),
+            (
+                "{\"ranking\": [1.5, 2, 3]}",
+                ranking(3),
+                AnswerProblem::WrongType { field: "ranking", expected: "an integer", found: "1.5".into() },
+            ),
+            (
+                "{\"direction\": 13}",
+                direction(),
+                AnswerProblem::OutOfRange {
+                    field: "direction",
+                    value: 13,
+                    allowed: "1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, -1".into(),
+                },
+            ),
+            (
+                "{\"direction\": 0}",
+                direction(),
+                AnswerProblem::OutOfRange {
+                    field: "direction",
+                    value: 0,
+                    allowed: "1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, -1".into(),
+                },
+            ),
+            (
+                "[3]",
+                direction(),
+                AnswerProblem::WrongType { field: "(answer)", expected: "a JSON object", found: "[3]".into() },
+            ),
         ];
         for (text, exp, problem) in cases {
             assert_eq!(parse_answer(text, &exp), Err(problem), "{text}");
@@ -291,7 +344,10 @@ mod tests {
             Ok(Parsed::Steps(s)) => assert_eq!(s[1].object, "shelf"),
             other => panic!("{other:?}"),
         }
-        assert_eq!(parse_answer(r#"{"steps": [{"object": " ", "sub_instruction": "x"}]}"#, &exp), Err(AnswerProblem::EmptyStep(0)));
+        assert_eq!(
+            parse_answer(r#"{"steps": [{"object": " ", "sub_instruction": "x"}]}"#, &exp),
+            Err(AnswerProblem::EmptyStep(0))
+        );
         assert!(parse_answer(r#"{"steps": []}"#, &exp).is_err());
     }
 }

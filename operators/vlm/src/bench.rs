@@ -11,7 +11,9 @@ use dataflow_api::message::{Encode, Message};
 use dataflow_api::messages::planning::{Candidate, CandidateSet, PlacementMethod, PromptImages};
 use dataflow_api::messages::sensor::{EncodedImage, ImageFormat};
 use dataflow_api::messages::sim::{GroundTruth, StepTruth, Task, TaskStep};
-use dataflow_api::messages::vlm::{Arrow, CandidatePoint, DecisionSummary, DirectionRequest, ImageRole, PointRequest, RankingRequest};
+use dataflow_api::messages::vlm::{
+    Arrow, CandidatePoint, DecisionSummary, DirectionRequest, ImageRole, PointRequest, RankingRequest,
+};
 use dataflow_api::operator::testing::{Captured, received};
 use dataflow_api::{Context, Operator};
 use serde_json::json;
@@ -54,7 +56,8 @@ pub fn example_truth() -> GroundTruth {
             free_axis_rotation: false,
             free_yaw: false,
             held: None,
-            release: vec![], reference_base: None,
+            release: vec![],
+            reference_base: None,
         }],
         objects: vec![],
         judge: dataflow_api::messages::sim::JudgeSettings { contact_tolerance_m: 0.005, joint_step: 0.03 },
@@ -63,13 +66,25 @@ pub fn example_truth() -> GroundTruth {
 
 /// The 12 arrows, arrow i at world yaw (i - 1) x 30 deg, all visible.
 pub fn arrows12() -> Vec<Arrow> {
-    (0..12).map(|i| Arrow { index: i + 1, world_yaw: dataflow_api::geometry::wrap_angle((i as f64 * 30.0).to_radians()), visible: true }).collect()
+    (0..12)
+        .map(|i| Arrow {
+            index: i + 1,
+            world_yaw: dataflow_api::geometry::wrap_angle((i as f64 * 30.0).to_radians()),
+            visible: true,
+        })
+        .collect()
 }
 
 /// Eight keypoints along the dishwasher front; number 3 is nearest the handle.
 pub fn keypoints() -> Vec<CandidatePoint> {
     (0..8)
-        .map(|i| CandidatePoint { index: i, x: 1.7 + 0.05 * (i as f64 - 3.0).abs(), y: -0.35 + 0.1 * i as f64, z: Some(0.8), visible_in: vec![ImageRole::KeypointRgb] })
+        .map(|i| CandidatePoint {
+            index: i,
+            x: 1.7 + 0.05 * (i as f64 - 3.0).abs(),
+            y: -0.35 + 0.1 * i as f64,
+            z: Some(0.8),
+            visible_in: vec![ImageRole::KeypointRgb],
+        })
         .collect()
 }
 
@@ -79,7 +94,13 @@ pub fn candidates(round: u32) -> Vec<CandidatePoint> {
         .map(|i| {
             let a = i as f64 * std::f64::consts::TAU / 20.0;
             let r = 0.5 + 0.05 * round as f64;
-            CandidatePoint { index: i, x: 1.7 + r * a.cos(), y: r * a.sin(), z: None, visible_in: vec![ImageRole::ObstacleMapPlus] }
+            CandidatePoint {
+                index: i,
+                x: 1.7 + r * a.cos(),
+                y: r * a.sin(),
+                z: None,
+                visible_in: vec![ImageRole::ObstacleMapPlus],
+            }
         })
         .collect()
 }
@@ -120,7 +141,15 @@ fn body<M: Encode>(m: &M) -> Vec<u8> {
 /// Feeds one whole decision of [`example_task`] to `op` (ground truth included when
 /// `with_truth`), T = `rounds` rounds asked as the sampler's `CandidateSet`s (or as our
 /// `RankingRequest`s), every image `png`.
-pub fn drive_decision(op: &mut VlmRanker, out: &mut Captured, seed: u64, with_truth: bool, use_candidate_set: bool, rounds: u32, png: &[u8]) -> Result<(), String> {
+pub fn drive_decision(
+    op: &mut VlmRanker,
+    out: &mut Captured,
+    seed: u64,
+    with_truth: bool,
+    use_candidate_set: bool,
+    rounds: u32,
+    png: &[u8],
+) -> Result<(), String> {
     let mut ctx = Context::new("vlm", seed, out);
     let e = |e: dataflow_api::OperatorError| e.to_string();
     op.on_start(&mut ctx).map_err(e)?;
@@ -144,7 +173,13 @@ pub fn drive_decision(op: &mut VlmRanker, out: &mut Captured, seed: u64, with_tr
             let set = body(&candidate_set(round, rounds));
             op.on_input(received("candidate_set", &CandidateSet::KIND, &set), &mut ctx).map_err(e)?;
         } else {
-            let req = body(&RankingRequest { step: 0, round, final_round: last, k: if last { 5 } else { 3 }, candidates: candidates(round) });
+            let req = body(&RankingRequest {
+                step: 0,
+                round,
+                final_round: last,
+                k: if last { 5 } else { 3 },
+                candidates: candidates(round),
+            });
             op.on_input(received("ranking_request", &RankingRequest::KIND, &req), &mut ctx).map_err(e)?;
         }
         op.on_input(received("obstacle_map", &EncodedImage::KIND, &img), &mut ctx).map_err(e)?;
@@ -161,7 +196,13 @@ fn median(mut xs: Vec<f64>) -> f64 {
 /// after the other (the peer), all against a mock answering after `latency`.
 fn measure(latency: Duration, repeats: usize, png: &[u8]) -> Result<serde_json::Value, String> {
     let server = MockServer::start(valid_answers(latency)).map_err(|e| e.to_string())?;
-    let openai = OpenAiConfig { base_url: server.base_url(), api_key_env: None, model: "mock".into(), timeout_ms: 10_000, ..Default::default() };
+    let openai = OpenAiConfig {
+        base_url: server.base_url(),
+        api_key_env: None,
+        model: "mock".into(),
+        timeout_ms: 10_000,
+        ..Default::default()
+    };
     let config = VlmRankerConfig { backend: BackendKind::Openai, openai: openai.clone(), ..Default::default() };
     let rounds = 4;
     let mut walls = Vec::new();
@@ -183,16 +224,30 @@ fn measure(latency: Duration, repeats: usize, png: &[u8]) -> Result<serde_json::
     let client = OpenAiClient::new(openai).map_err(|e| e.to_string())?;
     let t = Templates::default();
     let task = example_task();
-    let sc = StepContext { task: task.task.clone(), trial: 0, step: 0, object: task.steps[0].object.clone(), sub_instruction: task.steps[0].sub_instruction.clone() };
+    let sc = StepContext {
+        task: task.task.clone(),
+        trial: 0,
+        step: 0,
+        object: task.steps[0].object.clone(),
+        sub_instruction: task.steps[0].sub_instruction.clone(),
+    };
     let t0 = Instant::now();
     for vote in 1..=3 {
-        decision::ask(&client, decision::direction_query(&sc, vote, &arrows12(), png, &t).map_err(|e| e.to_string())?, None);
+        decision::ask(
+            &client,
+            decision::direction_query(&sc, vote, &arrows12(), png, &t).map_err(|e| e.to_string())?,
+            None,
+        );
     }
     decision::ask(&client, decision::point_query(&sc, &keypoints(), png, &t).map_err(|e| e.to_string())?, None);
     for round in 1..=rounds {
         let imgs = [(ImageRole::AffordanceRgb, png), (ImageRole::ObstacleMapPlus, png)];
         let k = if round == rounds { 5 } else { 3 };
-        decision::ask(&client, decision::ranking_query(&sc, round, k, &candidates(round), &imgs, &t).map_err(|e| e.to_string())?, None);
+        decision::ask(
+            &client,
+            decision::ranking_query(&sc, round, k, &candidates(round), &imgs, &t).map_err(|e| e.to_string())?,
+            None,
+        );
     }
     let sequential_ms = t0.elapsed().as_secs_f64() * 1e3;
     let wall = median(walls.clone());

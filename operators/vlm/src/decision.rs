@@ -57,7 +57,13 @@ fn check_points(what: &str, points: &[CandidatePoint]) -> Result<Vec<u32>, VlmEr
 }
 
 fn slots<'a>(ctx: &'a StepContext, ids: &'a str, k: &'a str, schema: &'a str) -> [(&'static str, &'a str); 5] {
-    [("object", &ctx.object), ("instruction", &ctx.sub_instruction), ("candidate_ids", ids), ("k", k), ("schema", schema)]
+    [
+        ("object", &ctx.object),
+        ("instruction", &ctx.sub_instruction),
+        ("candidate_ids", ids),
+        ("k", k),
+        ("schema", schema),
+    ]
 }
 
 fn pretty(schema: &Value) -> String {
@@ -65,14 +71,23 @@ fn pretty(schema: &Value) -> String {
 }
 
 /// The direction query of vote `vote` (1..=votes).
-pub fn direction_query(ctx: &StepContext, vote: u32, arrows: &[Arrow], png: &[u8], templates: &Templates) -> Result<VlmQuery, VlmError> {
+pub fn direction_query(
+    ctx: &StepContext,
+    vote: u32,
+    arrows: &[Arrow],
+    png: &[u8],
+    templates: &Templates,
+) -> Result<VlmQuery, VlmError> {
     if arrows.is_empty() {
         return Err(VlmError::BadQuery("no arrows".into()));
     }
     let mut seen = BTreeSet::new();
     for a in arrows {
         if !(1..=12).contains(&a.index) || !seen.insert(a.index) || !a.world_yaw.is_finite() {
-            return Err(VlmError::BadQuery(format!("arrow {} is out of 1-12, repeated, or has a non-finite yaw", a.index)));
+            return Err(VlmError::BadQuery(format!(
+                "arrow {} is out of 1-12, repeated, or has a non-finite yaw",
+                a.index
+            )));
         }
     }
     let ids: Vec<u32> = arrows.iter().map(|a| a.index).collect();
@@ -94,12 +109,18 @@ pub fn direction_query(ctx: &StepContext, vote: u32, arrows: &[Arrow], png: &[u8
 }
 
 /// The affordance-point query.
-pub fn point_query(ctx: &StepContext, keypoints: &[CandidatePoint], png: &[u8], templates: &Templates) -> Result<VlmQuery, VlmError> {
+pub fn point_query(
+    ctx: &StepContext,
+    keypoints: &[CandidatePoint],
+    png: &[u8],
+    templates: &Templates,
+) -> Result<VlmQuery, VlmError> {
     let ids = check_points("keypoint", keypoints)?;
     let schema = prompts::point_schema(&ids);
     let (id_text, schema_text) = (prompts::id_list(&ids), pretty(&schema));
-    let prompt = prompts::render("affordance_point", &templates.affordance_point, &slots(ctx, &id_text, "1", &schema_text))
-        .map_err(|e| VlmError::Config(e.to_string()))?;
+    let prompt =
+        prompts::render("affordance_point", &templates.affordance_point, &slots(ctx, &id_text, "1", &schema_text))
+            .map_err(|e| VlmError::Config(e.to_string()))?;
     Ok(VlmQuery {
         id: ctx.id(QueryKind::AffordancePoint, 0, 0),
         object: ctx.object.clone(),
@@ -133,8 +154,13 @@ pub fn ranking_query(
     }
     let schema = prompts::ranking_schema(&ids, k);
     let (id_text, k_text, schema_text) = (prompts::id_list(&ids), k.to_string(), pretty(&schema));
-    let (name, template) = if images.len() >= 2 { ("ranking", &templates.ranking) } else { ("ranking_rgb_only", &templates.ranking_rgb_only) };
-    let prompt = prompts::render(name, template, &slots(ctx, &id_text, &k_text, &schema_text)).map_err(|e| VlmError::Config(e.to_string()))?;
+    let (name, template) = if images.len() >= 2 {
+        ("ranking", &templates.ranking)
+    } else {
+        ("ranking_rgb_only", &templates.ranking_rgb_only)
+    };
+    let prompt = prompts::render(name, template, &slots(ctx, &id_text, &k_text, &schema_text))
+        .map_err(|e| VlmError::Config(e.to_string()))?;
     Ok(VlmQuery {
         id: ctx.id(QueryKind::Ranking, round, 0),
         object: ctx.object.clone(),
@@ -149,14 +175,23 @@ pub fn ranking_query(
 }
 
 /// The instruction-parsing query (text only).
-pub fn instruction_query(task: &str, trial: u32, instruction: &str, templates: &Templates) -> Result<VlmQuery, VlmError> {
+pub fn instruction_query(
+    task: &str,
+    trial: u32,
+    instruction: &str,
+    templates: &Templates,
+) -> Result<VlmQuery, VlmError> {
     if instruction.trim().is_empty() {
         return Err(VlmError::BadQuery("the instruction is empty".into()));
     }
     let schema = prompts::instruction_schema();
     let schema_text = pretty(&schema);
-    let prompt = prompts::render("instruction", &templates.instruction, &[("instruction", instruction), ("schema", &schema_text)])
-        .map_err(|e| VlmError::Config(e.to_string()))?;
+    let prompt = prompts::render(
+        "instruction",
+        &templates.instruction,
+        &[("instruction", instruction), ("schema", &schema_text)],
+    )
+    .map_err(|e| VlmError::Config(e.to_string()))?;
     Ok(VlmQuery {
         id: QueryId { task: task.to_string(), trial, step: 0, kind: QueryKind::Instruction, round: 0, vote: 0 },
         object: String::new(),

@@ -38,12 +38,22 @@ pub fn parse_scene(task: &Task) -> Result<ParsedInstruction, VlmError> {
             }
         })
         .collect::<Result<Vec<_>, _>>()?;
-    Ok(ParsedInstruction { task: task.task.clone(), trial: task.trial, instruction: task.instruction.clone(), backend: "scene".into(), steps })
+    Ok(ParsedInstruction {
+        task: task.task.clone(),
+        trial: task.trial,
+        instruction: task.instruction.clone(),
+        backend: "scene".into(),
+        steps,
+    })
 }
 
 /// Asks `llm` to decompose the instruction. Returns what was asked (for the recording) and
 /// the parse, or the failure.
-pub fn parse_with_llm(llm: &dyn VlmBackend, task: &Task, templates: &Templates) -> Result<(Asked, ParsedInstruction), VlmError> {
+pub fn parse_with_llm(
+    llm: &dyn VlmBackend,
+    task: &Task,
+    templates: &Templates,
+) -> Result<(Asked, ParsedInstruction), VlmError> {
     let query = instruction_query(&task.task, task.trial, &task.instruction, templates)?;
     let asked = ask(llm, query, None);
     if let Some(f) = &asked.failure {
@@ -73,7 +83,11 @@ mod tests {
             instruction: "put the mug on the shelf".into(),
             steps: vec![
                 TaskStep { object: "mug".into(), sub_instruction: "pick up the mug.".into(), position: [1.0, 0.0] },
-                TaskStep { object: "shelf".into(), sub_instruction: "put the mug on the shelf.".into(), position: [2.0, 0.0] },
+                TaskStep {
+                    object: "shelf".into(),
+                    sub_instruction: "put the mug on the shelf.".into(),
+                    position: [2.0, 0.0],
+                },
             ],
         };
         let p = parse_scene(&task).unwrap();

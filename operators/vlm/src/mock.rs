@@ -79,7 +79,9 @@ impl std::fmt::Debug for MockServer {
 impl MockServer {
     /// Starts a server on 127.0.0.1 (a free port). `handler(request, call_index)` decides each
     /// reply; `call_index` counts requests from 0 in arrival order.
-    pub fn start(handler: impl Fn(&RecordedRequest, usize) -> MockReply + Send + Sync + 'static) -> std::io::Result<MockServer> {
+    pub fn start(
+        handler: impl Fn(&RecordedRequest, usize) -> MockReply + Send + Sync + 'static,
+    ) -> std::io::Result<MockServer> {
         let listener = TcpListener::bind("127.0.0.1:0")?;
         let addr = listener.local_addr()?;
         let requests = Arc::new(Mutex::new(Vec::new()));
@@ -123,7 +125,12 @@ impl Drop for MockServer {
     }
 }
 
-fn serve(stream: TcpStream, handler: &Handler, reqs: &Mutex<Vec<RecordedRequest>>, counter: &AtomicUsize) -> std::io::Result<()> {
+fn serve(
+    stream: TcpStream,
+    handler: &Handler,
+    reqs: &Mutex<Vec<RecordedRequest>>,
+    counter: &AtomicUsize,
+) -> std::io::Result<()> {
     stream.set_read_timeout(Some(Duration::from_secs(10)))?;
     let mut reader = BufReader::new(stream.try_clone()?);
     let mut line = String::new();

@@ -140,7 +140,9 @@ fn ranking_image_port(role: ImageRole) -> Result<&'static str, ConfigError> {
         ImageRole::AffordanceRgb => Ok("affordance_rgb"),
         ImageRole::ObstacleMapPlus => Ok("obstacle_map"),
         ImageRole::PlainRgb => Ok("ranking_rgb"),
-        other => Err(ConfigError(format!("`ranking_images`: {other:?} is not a ranking image (use affordance_rgb, obstacle_map_plus, plain_rgb)"))),
+        other => Err(ConfigError(format!(
+            "`ranking_images`: {other:?} is not a ranking image (use affordance_rgb, obstacle_map_plus, plain_rgb)"
+        ))),
     }
 }
 
@@ -154,7 +156,8 @@ impl VlmRankerConfig {
             if self.ranking_images.is_empty() {
                 return Err(ConfigError("`ranking_images` is empty".into()));
             }
-            let mut ports: Vec<&str> = self.ranking_images.iter().map(|r| ranking_image_port(*r)).collect::<Result<_, _>>()?;
+            let mut ports: Vec<&str> =
+                self.ranking_images.iter().map(|r| ranking_image_port(*r)).collect::<Result<_, _>>()?;
             ports.sort();
             ports.dedup();
             if ports.len() != self.ranking_images.len() {
@@ -216,7 +219,11 @@ pub fn build_backend(config: &VlmRankerConfig, seed: u64) -> Result<Arc<dyn VlmB
         BackendKind::Simulated => Arc::new(SimulatedVlm::new(config.simulated.clone(), seed)?),
         BackendKind::Openai => Arc::new(OpenAiClient::new(config.openai.clone())?),
         BackendKind::Replay => {
-            let path = config.replay.recording.as_ref().ok_or_else(|| VlmError::Config("backend `replay` needs `replay.recording`".into()))?;
+            let path = config
+                .replay
+                .recording
+                .as_ref()
+                .ok_or_else(|| VlmError::Config("backend `replay` needs `replay.recording`".into()))?;
             let reader = RECORDING_READER.get().ok_or_else(|| {
                 VlmError::Config("backend `replay`: no recording reader installed (the runtime installs one with dataflow_vlm::set_recording_reader)".into())
             })?;
@@ -257,7 +264,15 @@ struct PendingRanking {
 
 impl From<RankingRequest> for PendingRanking {
     fn from(r: RankingRequest) -> Self {
-        PendingRanking { step: r.step, round: r.round, final_round: r.final_round, k: r.k, candidates: r.candidates, optimisation: None, needs_camera: false }
+        PendingRanking {
+            step: r.step,
+            round: r.round,
+            final_round: r.final_round,
+            k: r.k,
+            candidates: r.candidates,
+            optimisation: None,
+            needs_camera: false,
+        }
     }
 }
 
@@ -310,7 +325,10 @@ impl std::fmt::Debug for VlmRanker {
 
 fn png_of(img: EncodedImage, input: &str) -> Result<Vec<u8>, OperatorError> {
     if img.format != ImageFormat::Png {
-        return Err(OperatorError::failed(format!("input `{input}`: the VLM takes PNG images, got {}", img.format.name())));
+        return Err(OperatorError::failed(format!(
+            "input `{input}`: the VLM takes PNG images, got {}",
+            img.format.name()
+        )));
     }
     Ok(img.data)
 }
@@ -327,7 +345,11 @@ impl VlmRanker {
             Some(dir) => Templates::from_dir(dir).map_err(|e| ConfigError(e.to_string()))?,
             None => Templates::default(),
         };
-        let ranking_images = config.ranking_images.iter().map(|r| (ranking_image_port(*r).expect("validated"), VecDeque::new())).collect();
+        let ranking_images = config
+            .ranking_images
+            .iter()
+            .map(|r| (ranking_image_port(*r).expect("validated"), VecDeque::new()))
+            .collect();
         Ok(VlmRanker {
             config,
             templates,
@@ -372,7 +394,13 @@ impl VlmRanker {
     fn step_context(&self, step: u32) -> Option<StepContext> {
         let task = self.task.as_ref()?;
         let s = self.steps.get(step as usize)?;
-        Some(StepContext { task: task.task.clone(), trial: task.trial, step, object: s.object.clone(), sub_instruction: s.sub_instruction.clone() })
+        Some(StepContext {
+            task: task.task.clone(),
+            trial: task.trial,
+            step,
+            object: s.object.clone(),
+            sub_instruction: s.sub_instruction.clone(),
+        })
     }
 
     /// The step's ground truth, if it belongs to the current trial.
@@ -389,7 +417,11 @@ impl VlmRanker {
     fn step_ready(&self, step: u32) -> Result<bool, OperatorError> {
         let Some(task) = &self.task else { return Ok(false) };
         if step as usize >= self.steps.len() {
-            return Err(OperatorError::failed(format!("request for step {step}, but task `{}` has {} steps", task.task, self.steps.len())));
+            return Err(OperatorError::failed(format!(
+                "request for step {step}, but task `{}` has {} steps",
+                task.task,
+                self.steps.len()
+            )));
         }
         let needs_truth = self.backend.as_ref().is_some_and(|b| b.name() == "simulated");
         Ok(!needs_truth || self.step_truth(step).is_some())
@@ -412,7 +444,10 @@ impl VlmRanker {
     fn on_task(&mut self, task: Task, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         let pending = self.direction_requests.len() + self.point_requests.len() + self.ranking_requests.len();
         if pending > 0 {
-            self.log(format!("new task `{}` trial {}: dropping {pending} unanswered requests of the previous one", task.task, task.trial));
+            self.log(format!(
+                "new task `{}` trial {}: dropping {pending} unanswered requests of the previous one",
+                task.task, task.trial
+            ));
         }
         self.direction_requests.clear();
         self.direction_images.clear();
@@ -429,8 +464,10 @@ impl VlmRanker {
         let parsed = match self.config.instruction_parser {
             InstructionParser::Scene => instruction::parse_scene(&task).map_err(failed)?,
             InstructionParser::Openai => {
-                let llm = self.llm.clone().ok_or_else(|| OperatorError::failed("vlm-ranker: instruction LLM not started"))?;
-                let (asked, parsed) = instruction::parse_with_llm(llm.as_ref(), &task, &self.templates).map_err(failed)?;
+                let llm =
+                    self.llm.clone().ok_or_else(|| OperatorError::failed("vlm-ranker: instruction LLM not started"))?;
+                let (asked, parsed) =
+                    instruction::parse_with_llm(llm.as_ref(), &task, &self.templates).map_err(failed)?;
                 self.publish(&asked, ctx)?;
                 parsed
             }
@@ -485,8 +522,11 @@ impl VlmRanker {
             (Some(r), false) => self.step_ready(r.step)?,
             _ => false,
         };
-        let together = self.config.concurrent_direction_and_point && self.config.queries.direction && self.config.queries.affordance_point;
-        let (take_dir, take_point) = if together { (dir_ready && point_ready, dir_ready && point_ready) } else { (dir_ready, point_ready) };
+        let together = self.config.concurrent_direction_and_point
+            && self.config.queries.direction
+            && self.config.queries.affordance_point;
+        let (take_dir, take_point) =
+            if together { (dir_ready && point_ready, dir_ready && point_ready) } else { (dir_ready, point_ready) };
         if !take_dir && !take_point {
             return Ok(false);
         }
@@ -518,7 +558,10 @@ impl VlmRanker {
         // One truth per step; the direction and point requests may be for different steps.
         let dir_truth = dir_step.as_ref().and_then(|(s, _)| self.step_truth(*s));
         let point_truth = point_req.as_ref().and_then(|r| self.step_truth(r.step));
-        let asked = if dir_step.is_some() && point_req.is_some() && dir_step.as_ref().map(|d| d.0) != point_req.as_ref().map(|p| p.step) {
+        let asked = if dir_step.is_some()
+            && point_req.is_some()
+            && dir_step.as_ref().map(|d| d.0) != point_req.as_ref().map(|p| p.step)
+        {
             // Different steps: still concurrent, each with its own truth.
             let point_q = queries.pop().expect("point query");
             let (dir_asked, point_asked) = std::thread::scope(|s| {
@@ -569,21 +612,23 @@ impl VlmRanker {
                     DirectionOutcome::Uncertain => "the majority answered -1 (uncertain)",
                     _ => "the votes have no majority",
                 };
-                state.skipped = Some(format!("no direction: {why} (votes {vote_values:?}); the trial is skipped, as in the paper"));
+                state.skipped =
+                    Some(format!("no direction: {why} (votes {vote_values:?}); the trial is skipped, as in the paper"));
             }
             steps_touched.push(step);
         }
         if let Some(req) = point_req {
             let a = asked.next().expect("point answered");
             let index = a.answer.indices.first().copied();
-            let point_in_world = index
-                .and_then(|i| req.keypoints.iter().find(|k| k.index == i))
-                .map(|k| [k.x, k.y, k.z.unwrap_or(0.0)]);
+            let point_in_world =
+                index.and_then(|i| req.keypoints.iter().find(|k| k.index == i)).map(|k| [k.x, k.y, k.z.unwrap_or(0.0)]);
             // Without a direction the paper skips the trial: the point of that step carries the
             // skip as its failure, so the sampler does not optimise a skipped trial.
             let no_direction = self.decided_directions.get(&req.step).is_some_and(|d| d.skip_trial);
             let failure = a.answer.failure.clone().or_else(|| {
-                no_direction.then(|| self.states.get(&req.step).and_then(|s| s.skipped.clone()).unwrap_or_else(|| "no direction".into()))
+                no_direction.then(|| {
+                    self.states.get(&req.step).and_then(|s| s.skipped.clone()).unwrap_or_else(|| "no direction".into())
+                })
             });
             let choice = PointChoice { step: req.step, index, point_in_world, failure, simulated };
             ctx.send("affordance_point", &choice)?;
@@ -662,7 +707,8 @@ impl VlmRanker {
         }
         let sc = self.step_context(req.step).expect("step checked");
         let image_refs: Vec<(ImageRole, &[u8])> = images.iter().map(|(r, b)| (*r, b.as_slice())).collect();
-        let query = decision::ranking_query(&sc, req.round, req.k, &req.candidates, &image_refs, &self.templates).map_err(failed)?;
+        let query = decision::ranking_query(&sc, req.round, req.k, &req.candidates, &image_refs, &self.templates)
+            .map_err(failed)?;
         let backend = self.backend()?;
         let truth = self.step_truth(req.step);
         let asked = decision::ask(backend.as_ref(), query, truth.as_ref());
@@ -678,7 +724,12 @@ impl VlmRanker {
         };
         ctx.send("ranking", &ranking)?;
         if let Some(optimisation) = req.optimisation {
-            let answer = CandidateRanking { optimisation, round: req.round, ranked: ranking.indices.clone(), backend: Some(asked.answer.backend.clone()) };
+            let answer = CandidateRanking {
+                optimisation,
+                round: req.round,
+                ranked: ranking.indices.clone(),
+                backend: Some(asked.answer.backend.clone()),
+            };
             ctx.send("candidate_ranking", &answer)?;
         }
         let state = self.states.entry(req.step).or_default();
@@ -766,8 +817,13 @@ impl Operator for VlmRanker {
                 "backend: SIMULATED VLM (a noise model over the simulator's ground truth, not a VLM); every answer is marked simulated; params {:?}",
                 self.config.simulated
             ),
-            "openai" => format!("backend: openai, model `{}` at {}", self.config.openai.model, self.config.openai.base_url),
-            name => format!("backend: {name} (recorded answers{})", if backend.simulated() { ", which were SIMULATED" } else { "" }),
+            "openai" => {
+                format!("backend: openai, model `{}` at {}", self.config.openai.model, self.config.openai.base_url)
+            }
+            name => format!(
+                "backend: {name} (recorded answers{})",
+                if backend.simulated() { ", which were SIMULATED" } else { "" }
+            ),
         };
         self.log(line);
         Ok(Flow::Continue)
@@ -803,10 +859,9 @@ impl Operator for VlmRanker {
             "camera_info" => self.camera = Some(msg.decode()?),
             port @ ("affordance_rgb" | "obstacle_map" | "ranking_rgb") => {
                 let png = png_of(msg.decode()?, port)?;
-                let queue = self
-                    .ranking_images
-                    .get_mut(port)
-                    .ok_or_else(|| OperatorError::failed(format!("input `{port}` is not configured (see `ranking_images`)")))?;
+                let queue = self.ranking_images.get_mut(port).ok_or_else(|| {
+                    OperatorError::failed(format!("input `{port}` is not configured (see `ranking_images`)"))
+                })?;
                 queue.push_back(png);
             }
             other => return Err(OperatorError::failed(format!("vlm-ranker has no input `{other}`"))),

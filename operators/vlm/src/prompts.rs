@@ -174,7 +174,13 @@ mod tests {
     fn every_default_template_renders_with_its_slots() {
         let t = Templates::default();
         let schema = "{}";
-        let vals = [("object", "mug"), ("instruction", "pick up the mug"), ("candidate_ids", "0, 1"), ("k", "3"), ("schema", schema)];
+        let vals = [
+            ("object", "mug"),
+            ("instruction", "pick up the mug"),
+            ("candidate_ids", "0, 1"),
+            ("k", "3"),
+            ("schema", schema),
+        ];
         for (name, tpl) in [
             ("direction", &t.direction),
             ("affordance_point", &t.affordance_point),
@@ -190,7 +196,8 @@ mod tests {
 
     #[test]
     fn slot_values_are_not_expanded_again() {
-        let out = render("t", "say {{instruction}} / {{schema}}", &[("instruction", "{{schema}}"), ("schema", "S")]).unwrap();
+        let out =
+            render("t", "say {{instruction}} / {{schema}}", &[("instruction", "{{schema}}"), ("schema", "S")]).unwrap();
         assert_eq!(out, "say {{schema}} / S");
     }
 

@@ -60,9 +60,18 @@ mod tests {
             counts[r.below(5)] += 1;
         }
         assert!(counts.iter().all(|&c| (c as f64 / n as f64 - 0.2).abs() < 0.01), "{counts:?}");
-        let a: Vec<u64> = { let mut g = SplitMix64::for_query(1, "q"); (0..4).map(|_| g.next_u64()).collect() };
-        let b: Vec<u64> = { let mut g = SplitMix64::for_query(1, "q"); (0..4).map(|_| g.next_u64()).collect() };
-        let c: Vec<u64> = { let mut g = SplitMix64::for_query(1, "q2"); (0..4).map(|_| g.next_u64()).collect() };
+        let a: Vec<u64> = {
+            let mut g = SplitMix64::for_query(1, "q");
+            (0..4).map(|_| g.next_u64()).collect()
+        };
+        let b: Vec<u64> = {
+            let mut g = SplitMix64::for_query(1, "q");
+            (0..4).map(|_| g.next_u64()).collect()
+        };
+        let c: Vec<u64> = {
+            let mut g = SplitMix64::for_query(1, "q2");
+            (0..4).map(|_| g.next_u64()).collect()
+        };
         assert_eq!(a, b);
         assert_ne!(a, c);
     }

@@ -40,16 +40,16 @@ mod tests {
     #[test]
     fn table() {
         let cases: &[Case] = &[
-            (&[Some(4), Some(4), Some(4)], Majority, Some(4)),    // unanimity
-            (&[Some(4), Some(5), Some(4)], Majority, Some(4)),    // 2-1
-            (&[Some(5), Some(4), Some(4)], Majority, Some(4)),    // 2-1, order does not matter
-            (&[Some(1), Some(2), Some(3)], NoMajority, None),     // all different
-            (&[Some(-1), Some(-1), Some(3)], Uncertain, None),    // majority says "uncertain"
+            (&[Some(4), Some(4), Some(4)], Majority, Some(4)), // unanimity
+            (&[Some(4), Some(5), Some(4)], Majority, Some(4)), // 2-1
+            (&[Some(5), Some(4), Some(4)], Majority, Some(4)), // 2-1, order does not matter
+            (&[Some(1), Some(2), Some(3)], NoMajority, None),  // all different
+            (&[Some(-1), Some(-1), Some(3)], Uncertain, None), // majority says "uncertain"
             (&[Some(-1), Some(-1), Some(-1)], Uncertain, None),
-            (&[Some(7), Some(7), Some(-1)], Majority, Some(7)),   // one -1 is outvoted
-            (&[Some(7), Some(-1), Some(2)], NoMajority, None),    // -1 and two different arrows
-            (&[Some(7), None, Some(7)], Majority, Some(7)),       // one failed vote, 2 agree
-            (&[Some(7), None, None], NoMajority, None),           // two failed votes
+            (&[Some(7), Some(7), Some(-1)], Majority, Some(7)), // one -1 is outvoted
+            (&[Some(7), Some(-1), Some(2)], NoMajority, None),  // -1 and two different arrows
+            (&[Some(7), None, Some(7)], Majority, Some(7)),     // one failed vote, 2 agree
+            (&[Some(7), None, None], NoMajority, None),         // two failed votes
             (&[None, None, None], NoMajority, None),
             (&[], NoMajority, None),
         ];

@@ -39,11 +39,14 @@ fn the_key_is_sent_and_never_leaks() {
         max_backoff_ms: 5,
         ..Default::default()
     };
-    let mut op = VlmRanker::new(VlmRankerConfig { backend: BackendKind::Openai, openai: openai.clone(), ..Default::default() }).unwrap();
+    let mut op =
+        VlmRanker::new(VlmRankerConfig { backend: BackendKind::Openai, openai: openai.clone(), ..Default::default() })
+            .unwrap();
     let mut out = Captured::default();
     drive_decision(&mut op, &mut out, 0, false, true, 4, &dataflow_vlm::mock::synthetic_png(8, 8, 0)).unwrap();
 
-    let mut texts: Vec<String> = out.sent.iter().map(|(port, _, body)| format!("{port}: {}", String::from_utf8_lossy(body))).collect();
+    let mut texts: Vec<String> =
+        out.sent.iter().map(|(port, _, body)| format!("{port}: {}", String::from_utf8_lossy(body))).collect();
     texts.extend(op.log_lines.iter().cloned());
     texts.push(format!("{op:?}"));
     // Errors of every kind, Display and Debug: a failing server, a missing key, the client.
@@ -56,7 +59,9 @@ fn the_key_is_sent_and_never_leaks() {
     let q = dataflow_vlm::decision::instruction_query("t", 0, "open the dishwasher", &Default::default()).unwrap();
     let f = dataflow_vlm::backend::VlmBackend::ask(&client, &q, None).unwrap_err();
     texts.push(format!("{} / {:?}", f.error, f));
-    let dead = OpenAiClient::new(OpenAiConfig { base_url: "http://127.0.0.1:9".into(), max_retries: 0, ..openai.clone() }).unwrap();
+    let dead =
+        OpenAiClient::new(OpenAiConfig { base_url: "http://127.0.0.1:9".into(), max_retries: 0, ..openai.clone() })
+            .unwrap();
     let f = dataflow_vlm::backend::VlmBackend::ask(&dead, &q, None).unwrap_err();
     texts.push(format!("{} / {:?}", f.error, f));
     let mut bad_start = VlmRanker::new(VlmRankerConfig {

@@ -18,7 +18,13 @@ use serde_json::{Value, json};
 
 fn ctx() -> StepContext {
     let t = example_task();
-    StepContext { task: t.task, trial: 0, step: 0, object: t.steps[0].object.clone(), sub_instruction: t.steps[0].sub_instruction.clone() }
+    StepContext {
+        task: t.task,
+        trial: 0,
+        step: 0,
+        object: t.steps[0].object.clone(),
+        sub_instruction: t.steps[0].sub_instruction.clone(),
+    }
 }
 
 fn client(server: &MockServer, tweak: impl FnOnce(&mut OpenAiConfig)) -> OpenAiClient {
@@ -33,7 +39,8 @@ fn client(server: &MockServer, tweak: impl FnOnce(&mut OpenAiConfig)) -> OpenAiC
         ..Default::default()
     };
     tweak(&mut cfg);
-    OpenAiClient::with_key_lookup(cfg, |name| (name == "TEST_KEY_VAR").then(|| "sk-mock-key-0123".to_string())).expect("client builds")
+    OpenAiClient::with_key_lookup(cfg, |name| (name == "TEST_KEY_VAR").then(|| "sk-mock-key-0123".to_string()))
+        .expect("client builds")
 }
 
 fn ranking_query(k: u32) -> dataflow_api::messages::vlm::VlmQuery {
@@ -44,7 +51,9 @@ fn ranking_query(k: u32) -> dataflow_api::messages::vlm::VlmQuery {
 }
 
 fn answering(contents: Vec<MockReply>) -> impl Fn(&RecordedRequest, usize) -> MockReply + Send + Sync + 'static {
-    move |_, i| contents.get(i).cloned().unwrap_or_else(|| MockReply::status(599, "{\"error\": \"no more scripted replies\"}"))
+    move |_, i| {
+        contents.get(i).cloned().unwrap_or_else(|| MockReply::status(599, "{\"error\": \"no more scripted replies\"}"))
+    }
 }
 
 /// Decodes every image data URL of a request into PNGs (and checks they decode as images).
@@ -71,7 +80,9 @@ fn prompt_text(req: &Value) -> String {
 
 #[test]
 fn good_answer_and_what_the_request_carries() {
-    let server = MockServer::start(answering(vec![MockReply::content(r#"{"reasoning": "front", "ranking": [4, 7, 1]}"#)])).unwrap();
+    let server =
+        MockServer::start(answering(vec![MockReply::content(r#"{"reasoning": "front", "ranking": [4, 7, 1]}"#)]))
+            .unwrap();
     let c = client(&server, |_| {});
     let q = ranking_query(3);
     let a = c.ask(&q, None).unwrap();
@@ -97,7 +108,8 @@ fn good_answer_and_what_the_request_carries() {
 
 #[test]
 fn one_image_per_message_layout() {
-    let server = MockServer::start(answering(vec![MockReply::content(r#"{"reasoning": "", "ranking": [1, 2, 3]}"#)])).unwrap();
+    let server =
+        MockServer::start(answering(vec![MockReply::content(r#"{"reasoning": "", "ranking": [1, 2, 3]}"#)])).unwrap();
     let c = client(&server, |c| c.images = ImageLayout::MessagePerImage);
     c.ask(&ranking_query(3), None).unwrap();
     let body = server.requests()[0].json();
@@ -110,7 +122,8 @@ fn one_image_per_message_layout() {
 
 #[test]
 fn fenced_json_parses_without_response_format() {
-    let reply = "Looking at the map, the best are:\n```json\n{\"reasoning\": \"in the fan\", \"ranking\": [3, 2, 9]}\n```";
+    let reply =
+        "Looking at the map, the best are:\n```json\n{\"reasoning\": \"in the fan\", \"ranking\": [3, 2, 9]}\n```";
     let server = MockServer::start(answering(vec![MockReply::content(reply)])).unwrap();
     let c = client(&server, |c| c.response_format = ResponseFormat::None);
     let a = c.ask(&ranking_query(3), None).unwrap();
@@ -161,7 +174,13 @@ fn a_second_invalid_answer_is_a_typed_error() {
     .unwrap();
     let f = client(&server, |_| {}).ask(&ranking_query(3), None).unwrap_err();
     let allowed = (0..20).map(|i| i.to_string()).collect::<Vec<_>>().join(", ");
-    assert_eq!(f.error, VlmError::InvalidAnswer { problem: AnswerProblem::OutOfRange { field: "ranking", value: 40, allowed }, reasked: true });
+    assert_eq!(
+        f.error,
+        VlmError::InvalidAnswer {
+            problem: AnswerProblem::OutOfRange { field: "ranking", value: 40, allowed },
+            reasked: true
+        }
+    );
     assert_eq!(f.attempts, 2);
     assert_eq!(server.requests().len(), 2, "exactly one re-ask");
 }
@@ -171,7 +190,9 @@ fn http_500_is_retried_then_a_typed_error() {
     let server = MockServer::start(|_, _| MockReply::status(500, "{\"error\": \"boom\"}")).unwrap();
     let f = client(&server, |c| c.max_retries = 2).ask(&ranking_query(3), None).unwrap_err();
     match &f.error {
-        VlmError::RetriesExhausted { attempts: 3, last } => assert!(matches!(**last, VlmError::Http { status: 500, .. })),
+        VlmError::RetriesExhausted { attempts: 3, last } => {
+            assert!(matches!(**last, VlmError::Http { status: 500, .. }))
+        }
         other => panic!("{other:?}"),
     }
     assert_eq!(server.requests().len(), 3);
@@ -181,7 +202,11 @@ fn http_500_is_retried_then_a_typed_error() {
 #[test]
 fn http_429_then_success() {
     let server = MockServer::start(answering(vec![
-        MockReply::Status { status: 429, body: "{\"error\": \"slow down\"}".into(), headers: vec![("Retry-After".into(), "0".into())] },
+        MockReply::Status {
+            status: 429,
+            body: "{\"error\": \"slow down\"}".into(),
+            headers: vec![("Retry-After".into(), "0".into())],
+        },
         MockReply::content(r#"{"reasoning": "", "ranking": [0, 1, 2]}"#),
     ]))
     .unwrap();
@@ -211,7 +236,9 @@ fn a_timeout_is_bounded_and_typed() {
     let f = c.ask(&ranking_query(3), None).unwrap_err();
     assert!(t0.elapsed() < Duration::from_millis(2_500), "no hang: {:?}", t0.elapsed());
     match &f.error {
-        VlmError::RetriesExhausted { attempts: 2, last } => assert!(matches!(**last, VlmError::Timeout { timeout_ms: 200, .. }), "{last:?}"),
+        VlmError::RetriesExhausted { attempts: 2, last } => {
+            assert!(matches!(**last, VlmError::Timeout { timeout_ms: 200, .. }), "{last:?}")
+        }
         other => panic!("{other:?}"),
     }
 }
@@ -220,12 +247,24 @@ fn a_timeout_is_bounded_and_typed() {
 fn a_dropped_connection_and_a_dead_server_are_connection_errors() {
     let server = MockServer::start(|_, _| MockReply::Close).unwrap();
     let f = client(&server, |c| c.max_retries = 1).ask(&ranking_query(3), None).unwrap_err();
-    assert!(matches!(&f.error, VlmError::RetriesExhausted { last, .. } if matches!(**last, VlmError::Connection { .. })), "{:?}", f.error);
+    assert!(
+        matches!(&f.error, VlmError::RetriesExhausted { last, .. } if matches!(**last, VlmError::Connection { .. })),
+        "{:?}",
+        f.error
+    );
     let url = server.base_url();
     drop(server);
-    let c = OpenAiClient::with_key_lookup(OpenAiConfig { base_url: url, api_key_env: None, max_retries: 0, ..Default::default() }, |_| None).unwrap();
+    let c = OpenAiClient::with_key_lookup(
+        OpenAiConfig { base_url: url, api_key_env: None, max_retries: 0, ..Default::default() },
+        |_| None,
+    )
+    .unwrap();
     let f = c.ask(&ranking_query(3), None).unwrap_err();
-    assert!(matches!(&f.error, VlmError::RetriesExhausted { attempts: 1, last } if matches!(**last, VlmError::Connection { .. })), "{:?}", f.error);
+    assert!(
+        matches!(&f.error, VlmError::RetriesExhausted { attempts: 1, last } if matches!(**last, VlmError::Connection { .. })),
+        "{:?}",
+        f.error
+    );
 }
 
 #[test]
@@ -246,7 +285,9 @@ fn direction_votes_run_in_parallel() {
     .unwrap();
     let c = client(&server, |_| {});
     let png = synthetic_png(16, 16, 0);
-    let qs: Vec<_> = (1..=3).map(|v| decision::direction_query(&ctx(), v, &arrows12(), &png, &Templates::default()).unwrap()).collect();
+    let qs: Vec<_> = (1..=3)
+        .map(|v| decision::direction_query(&ctx(), v, &arrows12(), &png, &Templates::default()).unwrap())
+        .collect();
     let t0 = Instant::now();
     let asked = decision::ask_concurrently(&c, qs, None);
     let elapsed = t0.elapsed();

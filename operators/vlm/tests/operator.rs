@@ -9,7 +9,8 @@ use dataflow_api::messages::planning::CandidateRanking;
 use dataflow_api::messages::sensor::{EncodedImage, ImageFormat};
 use dataflow_api::messages::sim::Task;
 use dataflow_api::messages::vlm::{
-    DecisionSummary, DirectionDecision, DirectionOutcome, DirectionRequest, PointChoice, QueryKind, Ranking, RankingRequest, VlmAnswer, VlmQuery,
+    DecisionSummary, DirectionDecision, DirectionOutcome, DirectionRequest, PointChoice, QueryKind, Ranking,
+    RankingRequest, VlmAnswer, VlmQuery,
 };
 use dataflow_api::operator::testing::{Captured, received};
 use dataflow_api::{Context, Flow, Operator, Registry};
@@ -43,7 +44,10 @@ fn a_whole_simulated_decision() {
     assert_eq!(answers.iter().filter(|a| a.id.kind == QueryKind::Direction).count(), 3);
     // Every query carries its images.
     assert!(queries.iter().all(|q| !q.images.is_empty()));
-    assert_eq!(queries.iter().filter(|q| q.id.kind == QueryKind::Ranking).map(|q| q.images.len()).collect::<Vec<_>>(), vec![2; 4]);
+    assert_eq!(
+        queries.iter().filter(|q| q.id.kind == QueryKind::Ranking).map(|q| q.images.len()).collect::<Vec<_>>(),
+        vec![2; 4]
+    );
     let dir = &out.decoded::<DirectionDecision>("direction")[0];
     assert!(dir.simulated && dir.votes.len() == 3);
     let point = &out.decoded::<PointChoice>("affordance_point")[0];
@@ -77,7 +81,11 @@ fn a_recorded_decision_replays_to_identical_outputs() {
     let frames: Vec<(u16, &[u8])> = recorded.sent.iter().map(|(_, k, b)| (*k, b.as_slice())).collect();
     let replay = ReplayVlm::from_frames(frames).unwrap();
     assert_eq!(replay.len(), 8);
-    let mut op = VlmRanker::with_backend(VlmRankerConfig { backend: BackendKind::Replay, ..Default::default() }, Arc::new(replay)).unwrap();
+    let mut op = VlmRanker::with_backend(
+        VlmRankerConfig { backend: BackendKind::Replay, ..Default::default() },
+        Arc::new(replay),
+    )
+    .unwrap();
     let mut out = Captured::default();
     // No ground truth is needed to replay.
     drive_decision(&mut op, &mut out, 999, false, true, 4, &png()).unwrap();
@@ -88,12 +96,18 @@ fn a_recorded_decision_replays_to_identical_outputs() {
 fn replay_refuses_a_changed_query() {
     let (_, recorded) = run_simulated(21, SimulatedVlmParams::default());
     let frames: Vec<(u16, &[u8])> = recorded.sent.iter().map(|(_, k, b)| (*k, b.as_slice())).collect();
-    let mut op = VlmRanker::with_backend(VlmRankerConfig::default(), Arc::new(ReplayVlm::from_frames(frames).unwrap())).unwrap();
+    let mut op =
+        VlmRanker::with_backend(VlmRankerConfig::default(), Arc::new(ReplayVlm::from_frames(frames).unwrap())).unwrap();
     let mut out = Captured::default();
     // Other images than recorded: every answer fails with a mismatch naming the field.
     drive_decision(&mut op, &mut out, 1, false, true, 4, &synthetic_png(24, 16, 41)).unwrap();
     let answers = out.decoded::<VlmAnswer>("answers");
-    assert!(answers.iter().all(|a| a.failure.as_deref().is_some_and(|f| f.contains("differs from the recorded one in `images`"))), "{answers:?}");
+    assert!(
+        answers
+            .iter()
+            .all(|a| a.failure.as_deref().is_some_and(|f| f.contains("differs from the recorded one in `images`"))),
+        "{answers:?}"
+    );
 }
 
 #[test]
@@ -110,13 +124,25 @@ fn uncertain_majority_skips_the_trial() {
     assert!(op.log_lines.iter().any(|l| l.contains("no direction")));
     // The point was chosen, but carries the skip so that the sampler does not optimise.
     let point = &out.decoded::<PointChoice>("affordance_point")[0];
-    assert!(point.index.is_some() && point.failure.as_deref().is_some_and(|f| f.contains("trial is skipped")), "{point:?}");
+    assert!(
+        point.index.is_some() && point.failure.as_deref().is_some_and(|f| f.contains("trial is skipped")),
+        "{point:?}"
+    );
 }
 
 fn openai_config(server: &MockServer) -> VlmRankerConfig {
     VlmRankerConfig {
         backend: BackendKind::Openai,
-        openai: OpenAiConfig { base_url: server.base_url(), api_key_env: None, model: "m".into(), max_retries: 1, backoff_ms: 5, max_backoff_ms: 10, timeout_ms: 3000, ..Default::default() },
+        openai: OpenAiConfig {
+            base_url: server.base_url(),
+            api_key_env: None,
+            model: "m".into(),
+            max_retries: 1,
+            backoff_ms: 5,
+            max_backoff_ms: 10,
+            timeout_ms: 3000,
+            ..Default::default()
+        },
         ..Default::default()
     }
 }
@@ -194,7 +220,8 @@ fn started(config: VlmRankerConfig) -> (VlmRanker, Captured) {
         let task = body(&example_task());
         op.on_input(received("task", &Task::KIND, &task), &mut ctx).unwrap();
         let truth = body(&dataflow_vlm::bench::example_truth());
-        op.on_input(received("ground_truth", &dataflow_api::messages::sim::GroundTruth::KIND, &truth), &mut ctx).unwrap();
+        op.on_input(received("ground_truth", &dataflow_api::messages::sim::GroundTruth::KIND, &truth), &mut ctx)
+            .unwrap();
     }
     (op, out)
 }
@@ -210,7 +237,21 @@ fn bad_input_is_a_typed_error_naming_the_cause() {
             vec![
                 ("affordance_rgb", &EncodedImage::KIND, img.clone()),
                 ("obstacle_map", &EncodedImage::KIND, img.clone()),
-                ("ranking_request", &RankingRequest::KIND, body(&RankingRequest { step: 0, round: 1, final_round: false, k: 3, candidates: { let mut c = candidates(1); c[1].index = 0; c } })),
+                (
+                    "ranking_request",
+                    &RankingRequest::KIND,
+                    body(&RankingRequest {
+                        step: 0,
+                        round: 1,
+                        final_round: false,
+                        k: 3,
+                        candidates: {
+                            let mut c = candidates(1);
+                            c[1].index = 0;
+                            c
+                        },
+                    }),
+                ),
             ],
             "appears twice",
         ),
@@ -219,7 +260,21 @@ fn bad_input_is_a_typed_error_naming_the_cause() {
             vec![
                 ("affordance_rgb", &EncodedImage::KIND, img.clone()),
                 ("obstacle_map", &EncodedImage::KIND, img.clone()),
-                ("ranking_request", &RankingRequest::KIND, body(&RankingRequest { step: 0, round: 1, final_round: false, k: 3, candidates: { let mut c = candidates(1); c[4].x = f64::NAN; c } })),
+                (
+                    "ranking_request",
+                    &RankingRequest::KIND,
+                    body(&RankingRequest {
+                        step: 0,
+                        round: 1,
+                        final_round: false,
+                        k: 3,
+                        candidates: {
+                            let mut c = candidates(1);
+                            c[4].x = f64::NAN;
+                            c
+                        },
+                    }),
+                ),
             ],
             "expected f64",
         ),
@@ -228,33 +283,86 @@ fn bad_input_is_a_typed_error_naming_the_cause() {
             vec![
                 ("affordance_rgb", &EncodedImage::KIND, img.clone()),
                 ("obstacle_map", &EncodedImage::KIND, img.clone()),
-                ("ranking_request", &RankingRequest::KIND, body(&RankingRequest { step: 0, round: 1, final_round: false, k: 30, candidates: candidates(1) })),
+                (
+                    "ranking_request",
+                    &RankingRequest::KIND,
+                    body(&RankingRequest { step: 0, round: 1, final_round: false, k: 30, candidates: candidates(1) }),
+                ),
             ],
             "top 30 of 20",
         ),
         (
             "unknown step",
-            vec![("ranking_request", &RankingRequest::KIND, body(&RankingRequest { step: 4, round: 1, final_round: false, k: 3, candidates: candidates(1) }))],
+            vec![(
+                "ranking_request",
+                &RankingRequest::KIND,
+                body(&RankingRequest { step: 4, round: 1, final_round: false, k: 3, candidates: candidates(1) }),
+            )],
             "step 4",
         ),
         (
             "not a PNG",
             vec![
                 ("direction_request", &DirectionRequest::KIND, body(&DirectionRequest { step: 0, arrows: arrows12() })),
-                ("direction_image", &EncodedImage::KIND, body(&EncodedImage { format: ImageFormat::Png, data: b"garbage".to_vec() })),
-                ("point_request", &dataflow_api::messages::vlm::PointRequest::KIND, body(&dataflow_api::messages::vlm::PointRequest { step: 0, keypoints: dataflow_vlm::bench::keypoints() })),
+                (
+                    "direction_image",
+                    &EncodedImage::KIND,
+                    body(&EncodedImage { format: ImageFormat::Png, data: b"garbage".to_vec() }),
+                ),
+                (
+                    "point_request",
+                    &dataflow_api::messages::vlm::PointRequest::KIND,
+                    body(&dataflow_api::messages::vlm::PointRequest {
+                        step: 0,
+                        keypoints: dataflow_vlm::bench::keypoints(),
+                    }),
+                ),
                 ("keypoint_image", &EncodedImage::KIND, img.clone()),
             ],
             "not a PNG",
         ),
-        ("a JPEG", vec![("direction_image", &EncodedImage::KIND, body(&EncodedImage { format: ImageFormat::Jpeg, data: vec![1, 2] }))], "got jpeg"),
-        ("malformed JSON", vec![("ranking_request", &RankingRequest::KIND, b"{\"step\": ".to_vec())], "ranking_request"),
-        ("repeated arrow", vec![
-                ("direction_request", &DirectionRequest::KIND, body(&DirectionRequest { step: 0, arrows: { let mut a = arrows12(); a[2].index = 2; a } })),
+        (
+            "a JPEG",
+            vec![(
+                "direction_image",
+                &EncodedImage::KIND,
+                body(&EncodedImage { format: ImageFormat::Jpeg, data: vec![1, 2] }),
+            )],
+            "got jpeg",
+        ),
+        (
+            "malformed JSON",
+            vec![("ranking_request", &RankingRequest::KIND, b"{\"step\": ".to_vec())],
+            "ranking_request",
+        ),
+        (
+            "repeated arrow",
+            vec![
+                (
+                    "direction_request",
+                    &DirectionRequest::KIND,
+                    body(&DirectionRequest {
+                        step: 0,
+                        arrows: {
+                            let mut a = arrows12();
+                            a[2].index = 2;
+                            a
+                        },
+                    }),
+                ),
                 ("direction_image", &EncodedImage::KIND, img.clone()),
-                ("point_request", &dataflow_api::messages::vlm::PointRequest::KIND, body(&dataflow_api::messages::vlm::PointRequest { step: 0, keypoints: dataflow_vlm::bench::keypoints() })),
+                (
+                    "point_request",
+                    &dataflow_api::messages::vlm::PointRequest::KIND,
+                    body(&dataflow_api::messages::vlm::PointRequest {
+                        step: 0,
+                        keypoints: dataflow_vlm::bench::keypoints(),
+                    }),
+                ),
                 ("keypoint_image", &EncodedImage::KIND, img.clone()),
-            ], "repeated"),
+            ],
+            "repeated",
+        ),
     ];
     for (name, inputs, expected) in cases {
         let (mut op, mut out) = started(rr.clone());
@@ -287,11 +395,28 @@ fn ports_follow_the_config_and_the_descriptor_is_registered() {
     let names = |v: &[dataflow_api::PortSpec]| v.iter().map(|p| p.name.clone()).collect::<Vec<_>>();
     assert_eq!(
         names(&ports.inputs),
-        ["task", "ground_truth", "direction_request", "direction_image", "point_request", "keypoint_image", "candidate_set", "affordance_rgb", "obstacle_map"]
+        [
+            "task",
+            "ground_truth",
+            "direction_request",
+            "direction_image",
+            "point_request",
+            "keypoint_image",
+            "candidate_set",
+            "affordance_rgb",
+            "obstacle_map"
+        ]
     );
-    assert_eq!(names(&ports.outputs), ["steps", "queries", "answers", "direction", "affordance_point", "ranking", "candidate_ranking", "decisions"]);
+    assert_eq!(
+        names(&ports.outputs),
+        ["steps", "queries", "answers", "direction", "affordance_point", "ranking", "candidate_ranking", "decisions"]
+    );
     let pivot = (d.ports)(&json!({"backend": "openai", "ranking_images": ["plain_rgb"], "queries": {"direction": false, "affordance_point": false}})).unwrap();
-    assert_eq!(names(&pivot.inputs), ["task", "ground_truth", "candidate_set", "ranking_rgb", "camera_info"], "ground truth is a port of every backend, read only by the simulated one");
+    assert_eq!(
+        names(&pivot.inputs),
+        ["task", "ground_truth", "candidate_set", "ranking_rgb", "camera_info"],
+        "ground truth is a port of every backend, read only by the simulated one"
+    );
     assert!((d.ports)(&json!({"backend": "gpt"})).is_err());
     assert!((d.ports)(&json!({"simulated": {"direction_eror_rate": 0.1}})).is_err(), "typos are errors");
     assert!((d.ports)(&json!({"ranking_images": ["keypoint_rgb"]})).is_err());
@@ -314,7 +439,11 @@ fn missing_api_key_fails_at_start_with_the_variable_name() {
 
 #[test]
 fn replay_without_a_reader_is_a_clear_error() {
-    let cfg = VlmRankerConfig { backend: BackendKind::Replay, replay: dataflow_vlm::operator::ReplayConfig { recording: Some("x.mcap".into()) }, ..Default::default() };
+    let cfg = VlmRankerConfig {
+        backend: BackendKind::Replay,
+        replay: dataflow_vlm::operator::ReplayConfig { recording: Some("x.mcap".into()) },
+        ..Default::default()
+    };
     let mut op = VlmRanker::new(cfg).unwrap();
     let mut out = Captured::default();
     let e = op.on_start(&mut Context::new("vlm", 0, &mut out)).unwrap_err().to_string();
@@ -347,7 +476,10 @@ fn the_majority_over_seeds_matches_the_vote_model() {
 fn rgb_only_candidates_are_visible_where_they_project_into_the_image() {
     use dataflow_api::messages::planning::{CandidateSet, PromptImages};
     use dataflow_api::messages::sensor::{CameraInfo, Pose3};
-    let cfg = VlmRankerConfig { ranking_images: vec![dataflow_api::messages::vlm::ImageRole::PlainRgb], ..Default::default() };
+    let cfg = VlmRankerConfig {
+        ranking_images: vec![dataflow_api::messages::vlm::ImageRole::PlainRgb],
+        ..Default::default()
+    };
     let (mut op, mut out) = started(cfg);
     // Camera 1.2 m up at the origin, looking along world +x (optical z), image 64 x 48.
     let r = [[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]];
@@ -407,10 +539,16 @@ fn the_openai_instruction_parser_decomposes_the_instruction() {
     op.on_input(received("task", &Task::KIND, &body(&task)), &mut ctx).unwrap();
     let parsed = &out.decoded::<dataflow_api::messages::vlm::ParsedInstruction>("steps")[0];
     assert_eq!(parsed.backend, "openai");
-    assert_eq!(parsed.steps.iter().map(|s| (s.object.as_str(), s.sub_instruction.as_str())).collect::<Vec<_>>(), [("mug", "pick up the mug."), ("shelf", "put the mug on the shelf.")]);
+    assert_eq!(
+        parsed.steps.iter().map(|s| (s.object.as_str(), s.sub_instruction.as_str())).collect::<Vec<_>>(),
+        [("mug", "pick up the mug."), ("shelf", "put the mug on the shelf.")]
+    );
     let q = &out.decoded::<VlmQuery>("queries")[0];
     assert_eq!(q.id.kind, QueryKind::Instruction);
-    assert!(q.prompt.contains("put the mug on the shelf") && server.requests()[0].json()["messages"][0]["content"][0]["text"] == q.prompt);
+    assert!(
+        q.prompt.contains("put the mug on the shelf")
+            && server.requests()[0].json()["messages"][0]["content"][0]["text"] == q.prompt
+    );
     assert_eq!(out.decoded::<VlmAnswer>("answers")[0].steps.len(), 2);
 }
 
@@ -420,7 +558,15 @@ fn a_repeated_request_for_a_decided_step_gets_the_same_decision() {
     let asked_before = out.decoded::<VlmQuery>("queries").len();
     let img = body(&EncodedImage { format: ImageFormat::Png, data: png() });
     let mut ctx = Context::new("vlm", 4, &mut out);
-    op.on_input(received("direction_request", &DirectionRequest::KIND, &body(&DirectionRequest { step: 0, arrows: arrows12() })), &mut ctx).unwrap();
+    op.on_input(
+        received(
+            "direction_request",
+            &DirectionRequest::KIND,
+            &body(&DirectionRequest { step: 0, arrows: arrows12() }),
+        ),
+        &mut ctx,
+    )
+    .unwrap();
     op.on_input(received("direction_image", &EncodedImage::KIND, &img), &mut ctx).unwrap();
     let dirs = out.decoded::<DirectionDecision>("direction");
     assert_eq!(dirs.len(), 2);

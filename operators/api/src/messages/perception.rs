@@ -15,11 +15,10 @@ use serde::{Deserialize, Serialize};
 use super::sensor::{PixelBox, Pose2};
 use crate::geometry::{Cell, GridFrame, LocalGridFrame};
 use crate::json_message;
-use crate::message::{
-    Body, BodyEncoding, Decode, DecodeError, Encode, EncodeError, KindInfo, Message, Reader, View,
-};
+use crate::message::{Body, BodyEncoding, Decode, DecodeError, Encode, EncodeError, KindInfo, Message, Reader, View};
 
-pub const LOCAL_MAP: KindInfo = KindInfo { id: 152, name: "LocalMap", encoding: BodyEncoding::Binary, json_schema: || None };
+pub const LOCAL_MAP: KindInfo =
+    KindInfo { id: 152, name: "LocalMap", encoding: BodyEncoding::Binary, json_schema: || None };
 
 pub(crate) const KINDS: &[KindInfo] = &[<Footprint as Message>::KIND, <MaskInfo as Message>::KIND, LOCAL_MAP];
 
@@ -143,7 +142,10 @@ impl Encode for LocalMap {
             });
         }
         if !self.frame.is_valid() {
-            return Err(EncodeError::Invalid { kind: "LocalMap", reason: "resolution must be finite and > 0, base pose finite".into() });
+            return Err(EncodeError::Invalid {
+                kind: "LocalMap",
+                reason: "resolution must be finite and > 0, base pose finite".into(),
+            });
         }
         let f = &self.frame;
         let mut header = Vec::with_capacity(48);
@@ -205,7 +207,12 @@ mod tests {
 
     #[test]
     fn local_map_round_trips_and_rejects_hostile_bodies() {
-        let frame = LocalGridFrame { width: 3, height: 2, resolution: 0.05, world_from_base: Pose2 { x: 1.0, y: -2.0, yaw: 0.5 } };
+        let frame = LocalGridFrame {
+            width: 3,
+            height: 2,
+            resolution: 0.05,
+            world_from_base: Pose2 { x: 1.0, y: -2.0, yaw: 0.5 },
+        };
         let map = LocalMap { frame, occupancy: vec![0, 100, 255, 0, 0, 100], x_free: vec![0, 100, 100, 0, 100, 100] };
         let body = map.encode_body().unwrap().to_vec();
         assert_eq!(body.len(), 48 + 12);

@@ -323,7 +323,11 @@ mod tests {
                 pose: Pose2 { x: 0.3, y: 2.0, yaw: 0.0 },
                 kept: vec![1, 4, 7],
                 dropped: vec![2, 9],
-                fallback: Some(PlacementFallback { reason: FallbackReason::AverageNotInXFree, rejected: [0.1, 0.2], candidate_index: 4 }),
+                fallback: Some(PlacementFallback {
+                    reason: FallbackReason::AverageNotInXFree,
+                    rejected: [0.1, 0.2],
+                    candidate_index: 4,
+                }),
                 affordance_point_in_x_free: false,
             }),
         };

@@ -102,7 +102,11 @@ impl ArrowSet {
     pub fn vlm_arrows(&self) -> Vec<super::vlm::Arrow> {
         self.arrows
             .iter()
-            .map(|a| super::vlm::Arrow { index: a.index as u32, world_yaw: a.yaw_in_world, visible: a.label_pixel.is_some() })
+            .map(|a| super::vlm::Arrow {
+                index: a.index as u32,
+                world_yaw: a.yaw_in_world,
+                visible: a.label_pixel.is_some(),
+            })
             .collect()
     }
 }

@@ -11,9 +11,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::json_message;
-use crate::message::{
-    Body, BodyEncoding, Decode, DecodeError, Encode, EncodeError, KindInfo, Message, Reader, View,
-};
+use crate::message::{Body, BodyEncoding, Decode, DecodeError, Encode, EncodeError, KindInfo, Message, Reader, View};
 
 const fn binary(id: u16, name: &'static str) -> KindInfo {
     KindInfo { id, name, encoding: BodyEncoding::Binary, json_schema: || None }
@@ -86,7 +84,9 @@ impl PixelEncoding {
             1 => Ok(PixelEncoding::Rgb8),
             2 => Ok(PixelEncoding::Rgba8),
             3 => Ok(PixelEncoding::Mono8),
-            other => Err(DecodeError::Invalid(format!("unknown pixel encoding {other}, expected 1 (rgb8), 2 (rgba8) or 3 (mono8)"))),
+            other => Err(DecodeError::Invalid(format!(
+                "unknown pixel encoding {other}, expected 1 (rgb8), 2 (rgba8) or 3 (mono8)"
+            ))),
         }
     }
 }
@@ -137,7 +137,13 @@ impl Encode for Image {
         if self.data.len() != step as usize * self.height as usize {
             return Err(EncodeError::Invalid {
                 kind: "Image",
-                reason: format!("{} bytes for {}x{} {}", self.data.len(), self.width, self.height, self.encoding.name()),
+                reason: format!(
+                    "{} bytes for {}x{} {}",
+                    self.data.len(),
+                    self.width,
+                    self.height,
+                    self.encoding.name()
+                ),
             });
         }
         let header = u32s(&[self.width, self.height, self.encoding as u32, step]);
@@ -152,7 +158,10 @@ impl<'a> View<'a> for ImageView<'a> {
         let encoding = PixelEncoding::from_u32(r.u32()?)?;
         let step = r.u32()?;
         if step as usize != width as usize * encoding.bytes_per_pixel() {
-            return Err(DecodeError::Invalid(format!("Image step {step} != width {width} * {}", encoding.bytes_per_pixel())));
+            return Err(DecodeError::Invalid(format!(
+                "Image step {step} != width {width} * {}",
+                encoding.bytes_per_pixel()
+            )));
         }
         let data = r.rest();
         dims_check("Image pixels", width, height, encoding.bytes_per_pixel(), data.len())?;
@@ -299,7 +308,12 @@ impl Mask {
             let (u, v) = ((i % w) as u32, (i / w) as u32);
             b = Some(match b {
                 None => PixelBox { u_min: u, v_min: v, u_max: u, v_max: v },
-                Some(b) => PixelBox { u_min: b.u_min.min(u), v_min: b.v_min.min(v), u_max: b.u_max.max(u), v_max: b.v_max.max(v) },
+                Some(b) => PixelBox {
+                    u_min: b.u_min.min(u),
+                    v_min: b.v_min.min(v),
+                    u_max: b.u_max.max(u),
+                    v_max: b.v_max.max(v),
+                },
             });
         }
         b
@@ -324,7 +338,10 @@ impl Message for Mask {
 impl Encode for Mask {
     fn encode_body(&self) -> Result<Body<'_>, EncodeError> {
         if self.data.len() != self.width as usize * self.height as usize {
-            return Err(EncodeError::Invalid { kind: "Mask", reason: format!("{} bytes for {}x{}", self.data.len(), self.width, self.height) });
+            return Err(EncodeError::Invalid {
+                kind: "Mask",
+                reason: format!("{} bytes for {}x{}", self.data.len(), self.width, self.height),
+            });
         }
         if let Some(bad) = self.data.iter().find(|&&m| m > 1) {
             return Err(EncodeError::Invalid { kind: "Mask", reason: format!("mask byte {bad}, expected 0 or 1") });
@@ -397,11 +414,21 @@ impl Message for Segmentation {
 impl Encode for Segmentation {
     fn encode_body(&self) -> Result<Body<'_>, EncodeError> {
         if self.ids.len() != self.width as usize * self.height as usize {
-            return Err(EncodeError::Invalid { kind: "Segmentation", reason: format!("{} ids for {}x{}", self.ids.len(), self.width, self.height) });
+            return Err(EncodeError::Invalid {
+                kind: "Segmentation",
+                reason: format!("{} ids for {}x{}", self.ids.len(), self.width, self.height),
+            });
         }
-        let table = serde_json::to_vec(&self.names).map_err(|e| EncodeError::Invalid { kind: "Segmentation", reason: e.to_string() })?;
+        let table = serde_json::to_vec(&self.names)
+            .map_err(|e| EncodeError::Invalid { kind: "Segmentation", reason: e.to_string() })?;
         let ids: Vec<u8> = self.ids.iter().flat_map(|v| v.to_le_bytes()).collect();
-        Ok(Body { parts: vec![Cow::Owned(u32s(&[self.width, self.height, table.len() as u32, 0])), Cow::Owned(ids), Cow::Owned(table)] })
+        Ok(Body {
+            parts: vec![
+                Cow::Owned(u32s(&[self.width, self.height, table.len() as u32, 0])),
+                Cow::Owned(ids),
+                Cow::Owned(table),
+            ],
+        })
     }
 }
 impl<'a> View<'a> for SegmentationView<'a> {
@@ -410,7 +437,9 @@ impl<'a> View<'a> for SegmentationView<'a> {
         let mut r = Reader::new(body, "Segmentation");
         let (width, height, table_len) = (r.u32()?, r.u32()?, r.u32()?);
         r.take(4)?;
-        let n = (width as usize).checked_mul(height as usize).and_then(|n| n.checked_mul(4))
+        let n = (width as usize)
+            .checked_mul(height as usize)
+            .and_then(|n| n.checked_mul(4))
             .ok_or_else(|| DecodeError::Invalid(format!("Segmentation {width}x{height} overflows")))?;
         let id_bytes = r.take(n)?;
         let table = r.take(table_len as usize)?;
@@ -418,7 +447,8 @@ impl<'a> View<'a> for SegmentationView<'a> {
         if !rest.is_empty() {
             return Err(DecodeError::Invalid(format!("Segmentation has {} trailing bytes", rest.len())));
         }
-        let names = serde_json::from_slice(table).map_err(|e| DecodeError::Json { kind: "Segmentation table", reason: e.to_string() })?;
+        let names = serde_json::from_slice(table)
+            .map_err(|e| DecodeError::Json { kind: "Segmentation table", reason: e.to_string() })?;
         Ok(SegmentationView { width, height, id_bytes, names })
     }
 }
@@ -465,7 +495,14 @@ pub struct OccupancyGrid {
 
 impl OccupancyGrid {
     /// A plain 2-D grid (no heights layer).
-    pub fn new(width: u32, height: u32, resolution: f32, origin_x: f64, origin_y: f64, cells: Vec<u8>) -> OccupancyGrid {
+    pub fn new(
+        width: u32,
+        height: u32,
+        resolution: f32,
+        origin_x: f64,
+        origin_y: f64,
+        cells: Vec<u8>,
+    ) -> OccupancyGrid {
         OccupancyGrid { width, height, resolution, origin_x, origin_y, cells, heights: None }
     }
 
@@ -487,17 +524,33 @@ impl Encode for OccupancyGrid {
     fn encode_body(&self) -> Result<Body<'_>, EncodeError> {
         let n = self.width as usize * self.height as usize;
         if self.cells.len() != n {
-            return Err(EncodeError::Invalid { kind: "OccupancyGrid", reason: format!("{} cells for {}x{}", self.cells.len(), self.width, self.height) });
+            return Err(EncodeError::Invalid {
+                kind: "OccupancyGrid",
+                reason: format!("{} cells for {}x{}", self.cells.len(), self.width, self.height),
+            });
         }
-        if !(self.resolution.is_finite() && self.resolution > 0.0 && self.origin_x.is_finite() && self.origin_y.is_finite()) {
-            return Err(EncodeError::Invalid { kind: "OccupancyGrid", reason: "resolution must be finite and > 0, origin finite".into() });
+        if !(self.resolution.is_finite()
+            && self.resolution > 0.0
+            && self.origin_x.is_finite()
+            && self.origin_y.is_finite())
+        {
+            return Err(EncodeError::Invalid {
+                kind: "OccupancyGrid",
+                reason: "resolution must be finite and > 0, origin finite".into(),
+            });
         }
         if let Some(h) = &self.heights {
             if h.len() != n {
-                return Err(EncodeError::Invalid { kind: "OccupancyGrid", reason: format!("{} heights for {} cells", h.len(), n) });
+                return Err(EncodeError::Invalid {
+                    kind: "OccupancyGrid",
+                    reason: format!("{} heights for {} cells", h.len(), n),
+                });
             }
             if let Some(bad) = h.iter().find(|v| v.is_infinite()) {
-                return Err(EncodeError::Invalid { kind: "OccupancyGrid", reason: format!("height {bad} is infinite (NaN marks an unknown height)") });
+                return Err(EncodeError::Invalid {
+                    kind: "OccupancyGrid",
+                    reason: format!("height {bad} is infinite (NaN marks an unknown height)"),
+                });
             }
         }
         let layers = if self.heights.is_some() { GRID_LAYER_HEIGHTS } else { 0 };
@@ -522,10 +575,14 @@ impl Decode for OccupancyGrid {
         let layers = r.u32()?;
         let (origin_x, origin_y) = (r.f64()?, r.f64()?);
         if !(resolution.is_finite() && resolution > 0.0 && origin_x.is_finite() && origin_y.is_finite()) {
-            return Err(DecodeError::Invalid(format!("OccupancyGrid resolution {resolution} / origin ({origin_x}, {origin_y}) not finite and positive")));
+            return Err(DecodeError::Invalid(format!(
+                "OccupancyGrid resolution {resolution} / origin ({origin_x}, {origin_y}) not finite and positive"
+            )));
         }
         if layers & !GRID_LAYER_HEIGHTS != 0 {
-            return Err(DecodeError::Invalid(format!("OccupancyGrid layers word {layers:#x}: only bit 0 (heights) is defined")));
+            return Err(DecodeError::Invalid(format!(
+                "OccupancyGrid layers word {layers:#x}: only bit 0 (heights) is defined"
+            )));
         }
         let n = (width as usize)
             .checked_mul(height as usize)
@@ -541,7 +598,9 @@ impl Decode for OccupancyGrid {
         dims_check("OccupancyGrid heights", width, height, 4, rest.len())?;
         let heights: Vec<f32> = rest.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
         if let Some(bad) = heights.iter().position(|v| v.is_infinite()) {
-            return Err(DecodeError::Invalid(format!("OccupancyGrid height of cell {bad} is infinite (NaN marks an unknown height)")));
+            return Err(DecodeError::Invalid(format!(
+                "OccupancyGrid height of cell {bad} is infinite (NaN marks an unknown height)"
+            )));
         }
         Ok(OccupancyGrid { width, height, resolution, origin_x, origin_y, cells, heights: Some(heights) })
     }
@@ -591,7 +650,11 @@ impl Decode for Points {
             0 => PointFrame::World,
             1 => PointFrame::Base,
             2 => PointFrame::Camera,
-            f => return Err(DecodeError::Invalid(format!("Points frame {f}, expected 0 (world), 1 (base) or 2 (camera)"))),
+            f => {
+                return Err(DecodeError::Invalid(format!(
+                    "Points frame {f}, expected 0 (world), 1 (base) or 2 (camera)"
+                )));
+            }
         };
         let data = r.rest();
         if data.len() != count as usize * 12 {
@@ -768,14 +831,18 @@ mod tests {
     #[test]
     fn occupancy_heights_layer_round_trips_aligned_and_old_bodies_still_decode() {
         // 3 cells: the heights start after 32 + 3 bytes, padded to 40.
-        let grid = OccupancyGrid { heights: Some(vec![0.0, 0.74, 1.25]), ..OccupancyGrid::new(3, 1, 0.05, -5.0, -5.0, vec![0, 100, 100]) };
+        let grid = OccupancyGrid {
+            heights: Some(vec![0.0, 0.74, 1.25]),
+            ..OccupancyGrid::new(3, 1, 0.05, -5.0, -5.0, vec![0, 100, 100])
+        };
         let body = grid.encode_body().unwrap().to_vec();
         assert_eq!(body.len(), 40 + 12);
         assert_eq!(&body[12..16], &1u32.to_le_bytes(), "layers word says heights");
         assert_eq!(&body[35..40], &[0u8; 5], "zero padding");
         assert_eq!(OccupancyGrid::decode_body(&body).unwrap(), grid);
         // NaN (unknown height) survives; infinity is refused both ways.
-        let nan = OccupancyGrid { heights: Some(vec![f32::NAN]), ..OccupancyGrid::new(1, 1, 0.05, 0.0, 0.0, vec![255]) };
+        let nan =
+            OccupancyGrid { heights: Some(vec![f32::NAN]), ..OccupancyGrid::new(1, 1, 0.05, 0.0, 0.0, vec![255]) };
         let back = OccupancyGrid::decode_body(&nan.encode_body().unwrap().to_vec()).unwrap();
         assert!(back.heights.unwrap()[0].is_nan());
         let inf = OccupancyGrid { heights: Some(vec![f32::INFINITY]), ..nan.clone() };

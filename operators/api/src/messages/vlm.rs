@@ -370,7 +370,13 @@ mod tests {
             images: vec![QueryImage { role: ImageRole::ObstacleMapPlus, png_base64: "AA==".into() }],
             answer_count: 3,
             arrows: vec![],
-            candidates: vec![CandidatePoint { index: 0, x: 1.0, y: 2.0, z: None, visible_in: vec![ImageRole::ObstacleMapPlus] }],
+            candidates: vec![CandidatePoint {
+                index: 0,
+                x: 1.0,
+                y: 2.0,
+                z: None,
+                visible_in: vec![ImageRole::ObstacleMapPlus],
+            }],
         };
         let body = q.encode_body().unwrap().to_vec();
         assert_eq!(VlmQuery::decode_body(&body).unwrap(), q);

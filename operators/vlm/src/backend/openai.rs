@@ -139,7 +139,11 @@ pub fn completions_url(base_url: &str) -> String {
 fn is_loopback(base_url: &str) -> bool {
     let rest = base_url.split_once("://").map(|(_, r)| r).unwrap_or(base_url);
     let host = rest.split(['/', '?']).next().unwrap_or_default();
-    let host = if let Some(v6) = host.strip_prefix('[') { v6.split(']').next().unwrap_or_default() } else { host.rsplit_once(':').map(|(h, _)| h).unwrap_or(host) };
+    let host = if let Some(v6) = host.strip_prefix('[') {
+        v6.split(']').next().unwrap_or_default()
+    } else {
+        host.rsplit_once(':').map(|(h, _)| h).unwrap_or(host)
+    };
     host == "localhost" || host.parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback())
 }
 
@@ -218,8 +222,12 @@ impl OpenAiClient {
 
     fn redact_error(&self, e: VlmError) -> VlmError {
         match e {
-            VlmError::Http { status, url, body } => VlmError::Http { status, url: self.redact(&url), body: self.redact(&body) },
-            VlmError::Connection { url, reason } => VlmError::Connection { url: self.redact(&url), reason: self.redact(&reason) },
+            VlmError::Http { status, url, body } => {
+                VlmError::Http { status, url: self.redact(&url), body: self.redact(&body) }
+            }
+            VlmError::Connection { url, reason } => {
+                VlmError::Connection { url: self.redact(&url), reason: self.redact(&reason) }
+            }
             VlmError::BadResponse(s) => VlmError::BadResponse(self.redact(&s)),
             VlmError::Timeout { url, timeout_ms } => VlmError::Timeout { url: self.redact(&url), timeout_ms },
             other => other,
@@ -258,7 +266,11 @@ impl OpenAiClient {
         let timeout = VlmError::Timeout { url: url.clone(), timeout_ms: self.config.timeout_ms };
         match e {
             ureq::Error::Timeout(_) => timeout,
-            ureq::Error::Io(io) if matches!(io.kind(), std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock) => timeout,
+            ureq::Error::Io(io)
+                if matches!(io.kind(), std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock) =>
+            {
+                timeout
+            }
             other => VlmError::Connection { url, reason: self.redact(&other.to_string()) },
         }
     }
@@ -272,7 +284,8 @@ impl OpenAiClient {
                 Ok(text) => return Ok(text),
                 Err((e, retry_after)) if e.is_retryable() && retry < self.config.max_retries => {
                     errors.push(e.to_string());
-                    let backoff = self.config.backoff_ms.saturating_mul(1 << retry.min(20)).min(self.config.max_backoff_ms);
+                    let backoff =
+                        self.config.backoff_ms.saturating_mul(1 << retry.min(20)).min(self.config.max_backoff_ms);
                     let wait = retry_after
                         .map(|d| d.max(Duration::from_millis(backoff)))
                         .unwrap_or(Duration::from_millis(backoff))
@@ -304,7 +317,10 @@ impl OpenAiClient {
         match self.config.response_format {
             ResponseFormat::JsonSchema => {
                 out.extend_from_slice(b",\"response_format\":");
-                json(&mut out, &json!({"type": "json_schema", "json_schema": {"name": schema_name, "strict": true, "schema": schema}}));
+                json(
+                    &mut out,
+                    &json!({"type": "json_schema", "json_schema": {"name": schema_name, "strict": true, "schema": schema}}),
+                );
             }
             ResponseFormat::JsonObject => {
                 out.extend_from_slice(b",\"response_format\":");
@@ -319,7 +335,13 @@ impl OpenAiClient {
     }
 
     /// Runs a conversation: the request, and one re-ask if the answer is invalid.
-    pub fn chat(&self, mut messages: Vec<ChatMessage<'_>>, schema_name: &str, schema: &Value, expected: &Expected) -> Result<ChatOutcome, QueryFailure> {
+    pub fn chat(
+        &self,
+        mut messages: Vec<ChatMessage<'_>>,
+        schema_name: &str,
+        schema: &Value,
+        expected: &Expected,
+    ) -> Result<ChatOutcome, QueryFailure> {
         let mut attempts = 0;
         let mut errors = Vec::new();
         let mut raw_replies: Vec<String> = Vec::new();
@@ -327,7 +349,9 @@ impl OpenAiClient {
             let body = self.request_body(&messages, schema_name, schema);
             let reply = match self.post_with_retries(&body, &mut attempts, &mut errors) {
                 Ok(r) => self.redact(&r),
-                Err(error) => return Err(QueryFailure { error: self.redact_error(error), attempts, errors, raw_replies }),
+                Err(error) => {
+                    return Err(QueryFailure { error: self.redact_error(error), attempts, errors, raw_replies });
+                }
             };
             raw_replies.push(reply.clone());
             match parse_answer(&reply, expected) {
@@ -485,7 +509,9 @@ pub fn reply_content(body: &str) -> Result<String, VlmError> {
     match message.get("content") {
         Some(Value::String(s)) => Ok(s.clone()),
         // Some servers send content as a list of parts.
-        Some(Value::Array(parts)) => Ok(parts.iter().filter_map(|p| p.get("text").and_then(Value::as_str)).collect::<Vec<_>>().join("")),
+        Some(Value::Array(parts)) => {
+            Ok(parts.iter().filter_map(|p| p.get("text").and_then(Value::as_str)).collect::<Vec<_>>().join(""))
+        }
         // A refusal or an empty message: no JSON, which the re-ask handles.
         Some(Value::Null) | None => Ok(message.get("refusal").and_then(Value::as_str).unwrap_or("").to_string()),
         Some(other) => Err(VlmError::BadResponse(format!("`content` is {other}"))),
@@ -566,7 +592,11 @@ mod tests {
         assert_eq!(completions_url("http://h:1"), "http://h:1/v1/chat/completions");
         assert_eq!(completions_url("http://h:1/v1/"), "http://h:1/v1/chat/completions");
         assert_eq!(reply_content(r#"{"choices":[{"message":{"content":"hi"}}]}"#).unwrap(), "hi");
-        assert_eq!(reply_content(r#"{"choices":[{"message":{"content":[{"type":"text","text":"a"},{"text":"b"}]}}]}"#).unwrap(), "ab");
+        assert_eq!(
+            reply_content(r#"{"choices":[{"message":{"content":[{"type":"text","text":"a"},{"text":"b"}]}}]}"#)
+                .unwrap(),
+            "ab"
+        );
         assert!(matches!(reply_content("<html>"), Err(VlmError::BadResponse(_))));
         assert!(matches!(reply_content(r#"{"error":"x"}"#), Err(VlmError::BadResponse(_))));
     }
@@ -597,9 +627,17 @@ mod tests {
 
     #[test]
     fn the_hand_written_request_body_is_the_json_it_should_be() {
-        let c = OpenAiClient::with_key_lookup(OpenAiConfig { api_key_env: None, ..Default::default() }, |_| None).unwrap();
+        let c =
+            OpenAiClient::with_key_lookup(OpenAiConfig { api_key_env: None, ..Default::default() }, |_| None).unwrap();
         let msgs = vec![
-            ChatMessage { role: "user", content: Content::Parts(vec![Part::Text("say \"hi\"\n\u{e9}\u{0}".into()), Part::PngBase64("iVBORw0K+/=="), Part::PngBase64("not\"base64")]) },
+            ChatMessage {
+                role: "user",
+                content: Content::Parts(vec![
+                    Part::Text("say \"hi\"\n\u{e9}\u{0}".into()),
+                    Part::PngBase64("iVBORw0K+/=="),
+                    Part::PngBase64("not\"base64"),
+                ]),
+            },
             ChatMessage::text("assistant", "{\"x\": 1}"),
         ];
         let schema = json!({"type": "object"});

@@ -104,8 +104,10 @@ impl VlmBackend for ReplayVlm {
         "replay".into()
     }
     fn ask(&self, query: &VlmQuery, _truth: Option<&StepTruth>) -> Result<VlmAnswer, QueryFailure> {
-        let (recorded_query, answer) =
-            self.recorded.get(&query.id).ok_or_else(|| QueryFailure::new(VlmError::ReplayMissing(query.id.to_string())))?;
+        let (recorded_query, answer) = self
+            .recorded
+            .get(&query.id)
+            .ok_or_else(|| QueryFailure::new(VlmError::ReplayMissing(query.id.to_string())))?;
         if let Some(rq) = recorded_query
             && let Some(field) = first_difference(rq, query)
         {

@@ -116,7 +116,10 @@ impl SimulatedVlmParams {
         if self.direction_error_rate + self.direction_uncertain_rate > 1.0 {
             return Err(VlmError::Config("simulated `direction_error_rate` + `direction_uncertain_rate` > 1".into()));
         }
-        for (name, v) in [("semantic_angle_noise_deg", self.semantic_angle_noise_deg), ("distance_log_noise", self.distance_log_noise)] {
+        for (name, v) in [
+            ("semantic_angle_noise_deg", self.semantic_angle_noise_deg),
+            ("distance_log_noise", self.distance_log_noise),
+        ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(VlmError::Config(format!("simulated `{name}` = {v} must be finite and >= 0")));
             }
@@ -177,7 +180,9 @@ impl SimulatedVlm {
         let truth_yaw = arrows[truth].world_yaw;
         let mut others: Vec<usize> = visible.iter().copied().filter(|&i| i != truth).collect();
         others.sort_by(|&a, &b| {
-            wrap_angle(arrows[a].world_yaw - truth_yaw).abs().total_cmp(&wrap_angle(arrows[b].world_yaw - truth_yaw).abs())
+            wrap_angle(arrows[a].world_yaw - truth_yaw)
+                .abs()
+                .total_cmp(&wrap_angle(arrows[b].world_yaw - truth_yaw).abs())
         });
         if others.is_empty() {
             return -1;
@@ -189,7 +194,12 @@ impl SimulatedVlm {
 
     /// The affordance-point answer: the keypoint nearest the true point, or with
     /// `point_error_rate` a random other one. Only visible keypoints are candidates.
-    pub fn choose_point(&self, keypoints: &[CandidatePoint], truth: [f64; 3], rng: &mut SplitMix64) -> Result<u32, VlmError> {
+    pub fn choose_point(
+        &self,
+        keypoints: &[CandidatePoint],
+        truth: [f64; 3],
+        rng: &mut SplitMix64,
+    ) -> Result<u32, VlmError> {
         let visible: Vec<&CandidatePoint> = keypoints.iter().filter(|k| !k.visible_in.is_empty()).collect();
         let dist = |k: &CandidatePoint| {
             let dz = k.z.map(|z| z - truth[2]).unwrap_or(0.0);
@@ -218,7 +228,13 @@ impl SimulatedVlm {
 
     /// The full ranking of `candidates` (indices, best first). Visible candidates are ordered
     /// by perceived cost; each candidate visible in no image is put at a uniformly random place.
-    pub fn rank(&self, candidates: &[CandidatePoint], part: [f64; 2], approach_yaw: f64, rng: &mut SplitMix64) -> Vec<u32> {
+    pub fn rank(
+        &self,
+        candidates: &[CandidatePoint],
+        part: [f64; 2],
+        approach_yaw: f64,
+        rng: &mut SplitMix64,
+    ) -> Vec<u32> {
         let p = &self.params;
         let mut judged: Vec<(f64, u32)> = Vec::new();
         let mut unjudged: Vec<u32> = Vec::new();
@@ -246,7 +262,10 @@ fn step_truth<'a>(query: &VlmQuery, truth: Option<&'a StepTruth>) -> Result<&'a 
     let t = truth.ok_or_else(|| QueryFailure::new(VlmError::MissingGroundTruth { step: query.id.step }))?;
     let finite = t.approach_yaw.is_finite() && t.affordance_point.iter().all(|v| v.is_finite());
     if !finite {
-        return Err(QueryFailure::new(VlmError::BadQuery(format!("ground truth of step {} is not finite", query.id.step))));
+        return Err(QueryFailure::new(VlmError::BadQuery(format!(
+            "ground truth of step {} is not finite",
+            query.id.step
+        ))));
     }
     Ok(t)
 }
@@ -292,7 +311,9 @@ impl VlmBackend for SimulatedVlm {
             }
             QueryKind::AffordancePoint => {
                 let t = step_truth(query, truth)?;
-                let i = self.choose_point(&query.candidates, t.affordance_point, &mut rng).map_err(|e| QueryFailure { attempts: 1, ..QueryFailure::new(e) })?;
+                let i = self
+                    .choose_point(&query.candidates, t.affordance_point, &mut rng)
+                    .map_err(|e| QueryFailure { attempts: 1, ..QueryFailure::new(e) })?;
                 answer.indices = vec![i];
             }
             QueryKind::Ranking => {
@@ -307,7 +328,9 @@ impl VlmBackend for SimulatedVlm {
                 answer.indices = order;
             }
             QueryKind::Instruction => {
-                return Err(bad("the simulated VLM does not parse instructions (use the `scene` instruction backend)".into()));
+                return Err(bad(
+                    "the simulated VLM does not parse instructions (use the `scene` instruction backend)".into()
+                ));
             }
         }
         Ok(answer)
@@ -320,7 +343,9 @@ mod tests {
     use dataflow_api::messages::vlm::ImageRole;
 
     fn arrows() -> Vec<Arrow> {
-        (0..12).map(|i| Arrow { index: i + 1, world_yaw: wrap_angle(i as f64 * 30f64.to_radians()), visible: true }).collect()
+        (0..12)
+            .map(|i| Arrow { index: i + 1, world_yaw: wrap_angle(i as f64 * 30f64.to_radians()), visible: true })
+            .collect()
     }
 
     /// Binomial tolerance: 4.5 standard deviations of a rate p measured over n trials.
@@ -330,7 +355,12 @@ mod tests {
 
     #[test]
     fn measured_direction_rates_match_the_parameters() {
-        let params = SimulatedVlmParams { direction_error_rate: 0.2, direction_uncertain_rate: 0.1, direction_neighbour_share: 0.6, ..Default::default() };
+        let params = SimulatedVlmParams {
+            direction_error_rate: 0.2,
+            direction_uncertain_rate: 0.1,
+            direction_neighbour_share: 0.6,
+            ..Default::default()
+        };
         let sim = SimulatedVlm::new(params.clone(), 42).unwrap();
         let arrows = arrows();
         let n = 40_000;
@@ -389,7 +419,11 @@ mod tests {
 
     #[test]
     fn measured_perception_noise_matches() {
-        let sim = SimulatedVlm::new(SimulatedVlmParams { semantic_angle_noise_deg: 15.0, distance_log_noise: 0.4, ..Default::default() }, 5).unwrap();
+        let sim = SimulatedVlm::new(
+            SimulatedVlmParams { semantic_angle_noise_deg: 15.0, distance_log_noise: 0.4, ..Default::default() },
+            5,
+        )
+        .unwrap();
         let c = CandidatePoint { index: 0, x: 1.0, y: 0.0, z: None, visible_in: vec![ImageRole::ObstacleMapPlus] };
         let n = 20_000;
         let mut rng = SplitMix64::new(5);
@@ -407,7 +441,8 @@ mod tests {
 
     #[test]
     fn noiseless_ranking_prefers_the_front_at_the_preferred_distance() {
-        let params = SimulatedVlmParams { semantic_angle_noise_deg: 0.0, distance_log_noise: 0.0, ..Default::default() };
+        let params =
+            SimulatedVlmParams { semantic_angle_noise_deg: 0.0, distance_log_noise: 0.0, ..Default::default() };
         let sim = SimulatedVlm::new(params, 0).unwrap();
         let vis = vec![ImageRole::ObstacleMapPlus];
         let c = |index, x: f64, y: f64| CandidatePoint { index, x, y, z: None, visible_in: vis.clone() };
@@ -421,7 +456,13 @@ mod tests {
     fn invisible_candidates_are_ranked_at_random() {
         let sim = SimulatedVlm::new(SimulatedVlmParams::default(), 9).unwrap();
         let mut cands: Vec<CandidatePoint> = (0..10)
-            .map(|i| CandidatePoint { index: i, x: 0.65 * (i as f64 * 0.3).cos(), y: 0.65 * (i as f64 * 0.3).sin(), z: None, visible_in: vec![ImageRole::PlainRgb] })
+            .map(|i| CandidatePoint {
+                index: i,
+                x: 0.65 * (i as f64 * 0.3).cos(),
+                y: 0.65 * (i as f64 * 0.3).sin(),
+                z: None,
+                visible_in: vec![ImageRole::PlainRgb],
+            })
             .collect();
         cands[0].visible_in.clear(); // the best-placed candidate, but off-screen
         let n = 20_000;
@@ -453,7 +494,10 @@ mod tests {
     fn scaled_noise_multiplies_the_error_sources_and_stays_valid() {
         let d = SimulatedVlmParams::default();
         let zero = d.scaled(0.0).unwrap();
-        assert_eq!((zero.direction_error_rate, zero.point_error_rate, zero.semantic_angle_noise_deg, zero.distance_log_noise), (0.0, 0.0, 0.0, 0.0));
+        assert_eq!(
+            (zero.direction_error_rate, zero.point_error_rate, zero.semantic_angle_noise_deg, zero.distance_log_noise),
+            (0.0, 0.0, 0.0, 0.0)
+        );
         assert_eq!(zero.preferred_distance_m, d.preferred_distance_m);
         let two = d.scaled(2.0).unwrap();
         assert!((two.direction_error_rate - 0.30).abs() < 1e-12 && (two.semantic_angle_noise_deg - 40.0).abs() < 1e-12);
