@@ -8,6 +8,8 @@ cd "$root"
 bash scripts/setup-system.sh
 bash scripts/setup-python.sh
 export PATH="$root/.venv/bin:$PATH"
+# The workspace's one style (rustfmt.toml): an unformatted file fails here, before the build.
+cargo fmt --all --check
 cargo build --release --locked --bin dataflow
 cargo test --release --locked --workspace
 status=0
