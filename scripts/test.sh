@@ -10,6 +10,8 @@ bash scripts/setup-python.sh
 export PATH="$root/.venv/bin:$PATH"
 # The workspace's one style (rustfmt.toml): an unformatted file fails here, before the build.
 cargo fmt --all --check
+# Lints as errors, tests and examples included.
+cargo clippy --workspace --release --locked --all-targets -- -D warnings
 cargo build --release --locked --bin dataflow
 cargo test --release --locked --workspace
 status=0

@@ -926,16 +926,16 @@ mod tests {
             .join("\n");
         std::fs::write(job.report_file(), text + "\n").unwrap();
         let r = collect(&o, &job, (Some(0), 3.0)).unwrap();
-        let md = markdown(&o, &[r.clone()], 60.0);
+        let md = markdown(&o, std::slice::from_ref(&r), 60.0);
         assert!(md.contains("| Our method (increasing alpha_t) | 1/2 | 50% (9-91 %) |"), "{md}");
         assert!(md.contains("| Our method (increasing alpha_t) | 1 | 1/1, 100% (21-100 %) |"), "{md}");
         // The oracle's ceiling of the same trials stands beside Table 1; of other trials, not.
         let oracle = |trials_per_task: u32| serde_json::json!({"seed": 0, "first_trial": 0, "trials_per_task": trials_per_task, "tasks": {"open_cabinet": {"feasible": 2, "trials": 2}}});
         std::fs::write(dir.join("oracle.json"), oracle(2).to_string()).unwrap();
-        let md = markdown(&o, &[r.clone()], 60.0);
+        let md = markdown(&o, std::slice::from_ref(&r), 60.0);
         assert!(md.contains("| *Oracle ceiling (some base succeeds)* | 2/2 | 100% (34-100 %) |"), "{md}");
         std::fs::write(dir.join("oracle.json"), oracle(20).to_string()).unwrap();
-        assert!(markdown(&o, &[r.clone()], 60.0).contains("No oracle ceiling beside it"));
+        assert!(markdown(&o, std::slice::from_ref(&r), 60.0).contains("No oracle ceiling beside it"));
         // --from-reports: the same tables again from the reports and the previous tasks.json.
         let o = TasksOptions {
             methods: vec!["ours".into()],

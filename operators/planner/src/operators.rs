@@ -49,13 +49,13 @@ fn point_kind(input: PointInput) -> &'static dataflow_api::message::KindInfo {
     }
 }
 
+/// A target read from a message: `(step, xy, z)`, or the upstream failure it carries.
+type PointRead = Result<(u32, [f64; 2], f64), PlanningFailure>;
+
 /// A target point from a message: `Ok(Ok((step, xy, z)))`, `Ok(Err(failure))` for a failed
 /// choice upstream (a trial-level failure, published), `Err` for malformed input (an operator
 /// error).
-fn read_point(
-    msg: &Received<'_>,
-    input: PointInput,
-) -> Result<Result<(u32, [f64; 2], f64), PlanningFailure>, OperatorError> {
+fn read_point(msg: &Received<'_>, input: PointInput) -> Result<PointRead, OperatorError> {
     match input {
         PointInput::PointChoice => {
             let choice: PointChoice = msg.decode()?;
@@ -564,13 +564,8 @@ impl<C: LoopCore> Operator for LoopOperator<C> {
     fn on_upstream_closed(&mut self, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         self.upstream_closed = true;
         if let Some((_, g, _)) = self.pending.take() {
-            let what = if self.x_free.is_none() {
-                "X_free"
-            } else if let Some(what) = self.missing_reach_input() {
-                what
-            } else {
-                "the camera info"
-            };
+            let what =
+                if self.x_free.is_none() { "X_free" } else { self.missing_reach_input().unwrap_or("the camera info") };
             let failed = self.placement_failure(
                 self.core.last_optimisation() + 1,
                 Some(g),
