@@ -14,6 +14,7 @@ pub mod geometry;
 pub mod message;
 pub mod messages;
 pub mod operator;
+pub mod rng;
 
 pub use frame::{FRAME_HEADER_LEN, FrameHeader};
 pub use message::{Body, BodyEncoding, Decode, DecodeError, Encode, KindInfo, Message, View};

@@ -1,27 +1,8 @@
 //! Spherical k-means: k-means under cosine distance (`1 - cos`) on unit vectors, with seeded
-//! k-means++ initialisation. Deterministic for a seed: the generator is a local SplitMix64, so
-//! results do not change with a `rand` release.
+//! k-means++ initialisation. Deterministic for a seed: the generator is the project's
+//! SplitMix64 (`dataflow_api::rng`), so results do not change with a `rand` release.
 
-/// A small deterministic generator (SplitMix64).
-#[derive(Debug, Clone)]
-pub struct SplitMix64(u64);
-
-impl SplitMix64 {
-    pub fn new(seed: u64) -> Self {
-        SplitMix64(seed)
-    }
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn next_f64(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
+use dataflow_api::rng::SplitMix64;
 
 /// The result of a clustering.
 #[derive(Debug, Clone, PartialEq)]
@@ -70,7 +51,7 @@ pub fn spherical_kmeans(points: &[f32], dim: usize, k: usize, max_iterations: us
     for _ in 1..k {
         let total: f64 = nearest.iter().sum();
         let pick = if total > 0.0 {
-            let mut target = rng.next_f64() * total;
+            let mut target = rng.uniform() * total;
             let mut chosen = n - 1;
             for (i, &d) in nearest.iter().enumerate() {
                 if target < d {
@@ -177,7 +158,7 @@ mod tests {
         let mut rng = SplitMix64::new(7);
         for bundle in 0..3 {
             for _ in 0..50 {
-                let a = bundle as f64 * 2.094 + (rng.next_f64() - 0.5) * 0.3;
+                let a = bundle as f64 * 2.094 + (rng.uniform() - 0.5) * 0.3;
                 pts.extend(unit([a.cos() as f32, a.sin() as f32]));
             }
         }

@@ -100,7 +100,6 @@ pub mod instruction;
 pub mod mock;
 pub mod operator;
 pub mod prompts;
-pub mod rng;
 pub mod vote;
 
 use dataflow_api::operator::{ConfigError, OperatorDescriptor, parse_config};

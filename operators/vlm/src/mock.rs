@@ -195,7 +195,7 @@ pub fn synthetic_png(width: u32, height: u32, tint: u8) -> Vec<u8> {
 /// Like [`synthetic_png`] with +/- `noise` of pixel noise, so the PNG compresses about as
 /// badly as a camera image does.
 pub fn textured_png(width: u32, height: u32, tint: u8, noise: u8) -> Vec<u8> {
-    let mut rng = crate::rng::SplitMix64::new(tint as u64);
+    let mut rng = dataflow_api::rng::SplitMix64::new(tint as u64);
     let img = image::RgbImage::from_fn(width, height, |x, y| {
         let mut n = || if noise == 0 { 0 } else { rng.below(2 * noise as usize + 1) as i32 - noise as i32 };
         let c = |v: u32, n: i32| (v as i32 + n).clamp(0, 255) as u8;

@@ -18,7 +18,7 @@ use dataflow_api::messages::vlm::{Arrow, CandidatePoint, QueryKind, VlmAnswer, V
 use serde::{Deserialize, Serialize};
 
 use super::{QueryFailure, VlmBackend, VlmError};
-use crate::rng::SplitMix64;
+use dataflow_api::rng::SplitMix64;
 
 /// The simulated VLM's noise model: every parameter in one place.
 ///

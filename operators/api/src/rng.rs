@@ -1,8 +1,9 @@
-//! A small seeded generator (SplitMix64) for the simulated VLM. Written out here rather than
-//! taken from `rand` so a recorded run's answers stay reproducible across dependency upgrades:
-//! the stream is fixed by this file alone.
+//! The project's small seeded generator (SplitMix64), for every operator whose outputs are
+//! replayed byte for byte (the simulated VLM, the keypoint clusterer's k-means++). Written out
+//! here rather than taken from `rand` so a recorded run stays reproducible across dependency
+//! upgrades: the stream is fixed by this file alone (the golden vector below pins it).
 
-use dataflow_api::operator::mix_seed;
+use crate::operator::mix_seed;
 
 /// SplitMix64 (Steele, Lea, Flood 2014).
 #[derive(Debug, Clone)]
@@ -74,5 +75,22 @@ mod tests {
         };
         assert_eq!(a, b);
         assert_ne!(a, c);
+    }
+
+    #[test]
+    fn the_stream_is_the_reference_splitmix64() {
+        // The first outputs of SplitMix64 from state 0 (Vigna's reference implementation).
+        let mut g = SplitMix64::new(0);
+        assert_eq!(
+            [g.next_u64(), g.next_u64(), g.next_u64()],
+            [0xe220_a839_7b1d_cdaf, 0x6e78_9e6a_a1b9_65f4, 0x06c4_5d18_8009_454f]
+        );
+        // uniform() is the top 53 bits times 2^-53: exact, so it is the same as dividing.
+        let mut a = SplitMix64::new(9);
+        let mut b = SplitMix64::new(9);
+        for _ in 0..1000 {
+            let x = (b.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+            assert_eq!(a.uniform().to_bits(), x.to_bits());
+        }
     }
 }
