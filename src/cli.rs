@@ -154,11 +154,11 @@ enum BenchCmd {
     /// Tables 1 and 2, the reachability ablation and the noise sweep on the simulator.
     Tasks(TasksArgs),
     /// The manipulation stack's ceiling: some validated base per step, executed.
-    Oracle(OracleArgs),
+    Oracle(TrialArgs),
     /// The IK validator against the simulator's judge.
     Agreement {
         #[command(flatten)]
-        trials: OracleArgs,
+        trials: TrialArgs,
         /// Random validator-vs-simulator cases per step.
         #[arg(long, default_value_t = 4)]
         cases: u32,
@@ -182,9 +182,9 @@ impl BenchCmd {
     }
 }
 
-/// The trials of `dataflow bench oracle` and `agreement`.
+/// The trials every simulator bench runs (`tasks`, `oracle`, `agreement`): one set of flags.
 #[derive(clap::Args, Debug)]
-pub struct OracleArgs {
+pub struct TrialArgs {
     /// Trials per task (trials first-trial .. first-trial + N).
     #[arg(long, default_value_t = 20)]
     trials: u32,
@@ -205,13 +205,18 @@ pub struct OracleArgs {
     repo: PathBuf,
 }
 
-impl OracleArgs {
-    fn options(&self, cases_per_step: u32) -> Result<crate::bench_oracle::OracleOptions> {
-        let tasks = if self.task_names.is_empty() {
-            dataflow_executor::core::TASKS.iter().map(|t| t.to_string()).collect()
+impl TrialArgs {
+    /// `--tasks` in the benchmarks' task order, or all five.
+    fn tasks(&self) -> Result<Vec<String>> {
+        if self.task_names.is_empty() {
+            Ok(dataflow_executor::core::TASKS.iter().map(|t| t.to_string()).collect())
         } else {
-            crate::bench_tasks::ordered_tasks(&self.task_names).context("--tasks")?
-        };
+            crate::bench_tasks::ordered_tasks(&self.task_names).context("--tasks")
+        }
+    }
+
+    fn oracle_options(&self, cases_per_step: u32) -> Result<crate::bench_oracle::OracleOptions> {
+        let tasks = self.tasks()?;
         Ok(crate::bench_oracle::OracleOptions {
             repo: self.repo.clone(),
             trials: self.trials,
@@ -228,55 +233,40 @@ impl OracleArgs {
 /// Options of `dataflow bench tasks` (Tables 1 and 2 on the simulator).
 #[derive(clap::Args, Debug)]
 pub struct TasksArgs {
-    /// tasks: trials per task (trials first-trial .. first-trial + N).
-    #[arg(long, default_value_t = 20)]
-    trials: u32,
-    /// tasks: the first trial index.
-    #[arg(long, default_value_t = 0)]
-    first_trial: u32,
-    /// tasks: methods (graphs/<id>.yml), comma-separated; default all of them.
+    #[command(flatten)]
+    trials: TrialArgs,
+    /// methods (graphs/<id>.yml), comma-separated; default all of them.
     #[arg(long, value_delimiter = ',')]
     methods: Vec<String>,
-    /// tasks: tasks, comma-separated; default all five.
-    #[arg(long = "tasks", value_delimiter = ',')]
-    task_names: Vec<String>,
-    /// tasks: the run seed passed to every graph run.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// tasks: graph runs at once.
-    #[arg(long, default_value_t = 2)]
-    jobs: usize,
-    /// tasks: noise scales of the simulated VLM for the sweep (1 = its defaults); default 0,1,2.
+    /// noise scales of the simulated VLM for the sweep (1 = its defaults); default 0,1,2.
     #[arg(long, value_delimiter = ',')]
     noise_levels: Vec<f64>,
-    /// tasks: methods swept over the noise levels; `none` for no sweep; default ours, ours-reach,
+    /// methods swept over the noise levels; `none` for no sweep; default ours, ours-reach,
     /// pivot-m-iaff, pivot-i. (The defaults live in `TasksOptions::new`, the one place for them.)
     #[arg(long, value_delimiter = ',')]
     sweep_methods: Vec<String>,
-    /// tasks: camera size WxH for every run (default: the graphs' 1280x720).
+    /// camera size WxH for every run (default: the graphs' 1280x720).
     #[arg(long)]
     camera: Option<String>,
-    /// tasks: the repository root (where graphs/ is).
-    #[arg(long, default_value = ".")]
-    repo: PathBuf,
-    /// tasks: run nothing; write tasks.json and tasks.md again from the reports the last run left in target/bench/tasks/.
+    /// run nothing; write tasks.json and tasks.md again from the reports the last run left in target/bench/tasks/.
     #[arg(long)]
     from_reports: bool,
 }
 
 impl TasksArgs {
     fn options(&self) -> Result<crate::bench_tasks::TasksOptions> {
-        let mut o = crate::bench_tasks::TasksOptions::new(self.repo.clone(), bench::out_dir());
-        o.trials = self.trials;
-        o.first_trial = self.first_trial;
+        let t = &self.trials;
+        let mut o = crate::bench_tasks::TasksOptions::new(t.repo.clone(), bench::out_dir());
+        o.trials = t.trials;
+        o.first_trial = t.first_trial;
         if !self.methods.is_empty() {
             o.methods = self.methods.clone();
         }
-        if !self.task_names.is_empty() {
-            o.tasks = crate::bench_tasks::ordered_tasks(&self.task_names).context("--tasks")?;
+        if !t.task_names.is_empty() {
+            o.tasks = t.tasks()?;
         }
-        o.seed = self.seed;
-        o.jobs = self.jobs;
+        o.seed = t.seed;
+        o.jobs = t.jobs;
         if !self.noise_levels.is_empty() {
             o.noise_levels = self.noise_levels.clone();
         }
@@ -449,27 +439,25 @@ fn dispatch(cmd: Cmd) -> Result<i32> {
     }
 }
 
+/// The end of a bench that runs graphs on the simulator: its summary and the table it wrote
+/// (`<name>.md`), printed; exit code 1 if any graph run failed.
+fn finish_simulator_bench(name: &str, summary: &serde_json::Value) -> Result<i32> {
+    let path = bench::write_summary(name, summary)?;
+    let md = bench::out_dir().join(format!("{name}.md"));
+    eprintln!("wrote {} and {}", path.display(), md.display());
+    print!("{}", std::fs::read_to_string(md)?);
+    Ok(if summary["runs_failed"].as_array().is_some_and(|a| a.is_empty()) { 0 } else { 1 })
+}
+
 fn run_bench(which: BenchCmd) -> Result<i32> {
     let name = which.name();
     let summary = match which {
-        BenchCmd::Tasks(args) => {
-            let summary = crate::bench_tasks::run(&args.options()?)?;
-            let path = bench::write_summary(name, &summary)?;
-            eprintln!("wrote {} and {}", path.display(), bench::out_dir().join("tasks.md").display());
-            print!("{}", std::fs::read_to_string(bench::out_dir().join("tasks.md"))?);
-            return Ok(if summary["runs_failed"].as_array().is_some_and(|a| a.is_empty()) { 0 } else { 1 });
+        BenchCmd::Tasks(args) => return finish_simulator_bench(name, &crate::bench_tasks::run(&args.options()?)?),
+        BenchCmd::Oracle(trials) => {
+            return finish_simulator_bench(name, &crate::bench_oracle::oracle(&trials.oracle_options(0)?)?);
         }
-        BenchCmd::Oracle(_) | BenchCmd::Agreement { .. } => {
-            let summary = match &which {
-                BenchCmd::Oracle(trials) => crate::bench_oracle::oracle(&trials.options(0)?)?,
-                BenchCmd::Agreement { trials, cases } => crate::bench_oracle::agreement(&trials.options(*cases)?)?,
-                _ => unreachable!("matched above"),
-            };
-            let path = bench::write_summary(name, &summary)?;
-            let md = bench::out_dir().join(format!("{name}.md"));
-            eprintln!("wrote {} and {}", path.display(), md.display());
-            print!("{}", std::fs::read_to_string(md)?);
-            return Ok(if summary["runs_failed"].as_array().is_some_and(|a| a.is_empty()) { 0 } else { 1 });
+        BenchCmd::Agreement { trials, cases } => {
+            return finish_simulator_bench(name, &crate::bench_oracle::agreement(&trials.oracle_options(cases)?)?);
         }
         BenchCmd::Surface { samples } => {
             let mut opts = dataflow_perception::bench::SurfaceBench::default();
@@ -559,7 +547,7 @@ mod tests {
         }
         let cli = parse(&["agreement", "--cases", "2", "--trials", "3"]).unwrap();
         let Cmd::Bench { bench: BenchCmd::Agreement { trials, cases } } = cli.command else { panic!("agreement") };
-        let o = trials.options(cases).unwrap();
+        let o = trials.oracle_options(cases).unwrap();
         assert_eq!((o.cases_per_step, o.trials), (2, 3));
     }
 

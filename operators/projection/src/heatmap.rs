@@ -158,12 +158,15 @@ pub struct CellDensity {
 }
 
 impl CellDensity {
-    pub fn at(&self, col: i64, row: i64) -> f64 {
+    /// Index of a grid cell in `mass` (and in [`cell_reach`]'s list); `None` outside the crop.
+    pub fn index(&self, col: i64, row: i64) -> Option<usize> {
         let (c, r) = (col - self.col0, row - self.row0);
-        if c < 0 || r < 0 || c as usize >= self.cols || r as usize >= self.rows {
-            return 0.0;
-        }
-        self.mass[r as usize * self.cols + c as usize]
+        (c >= 0 && r >= 0 && (c as usize) < self.cols && (r as usize) < self.rows)
+            .then(|| r as usize * self.cols + c as usize)
+    }
+
+    pub fn at(&self, col: i64, row: i64) -> f64 {
+        self.index(col, row).map_or(0.0, |i| self.mass[i])
     }
 
     pub fn max(&self) -> f64 {
@@ -343,15 +346,14 @@ pub const PANEL_GAP_PX: u32 = 8;
 /// Title of the reachability panel.
 pub const REACH_TITLE: &str = "REACHABILITY R(X), 0 TO 1";
 
-/// The largest R(x) of the candidates in each cell of the crop (`None`: no candidate there).
+/// The largest R(x) of the candidates in each cell of the crop, indexed as the density's cells
+/// ([`CellDensity::index`]; `None`: no candidate there).
 pub fn cell_reach(frame: &GridFrame, scored: &[[f64; 3]], reach: &[f64], density: &CellDensity) -> Vec<Option<f64>> {
     let mut best: Vec<Option<f64>> = vec![None; density.cols * density.rows];
     for (s, &r) in scored.iter().zip(reach) {
-        let (c, row) = frame.cell_coords(s[0], s[1]);
-        let (dc, dr) = (c - density.col0, row - density.row0);
-        if dc >= 0 && dr >= 0 && (dc as usize) < density.cols && (dr as usize) < density.rows {
-            let slot = &mut best[dr as usize * density.cols + dc as usize];
-            *slot = Some(slot.map_or(r, |b: f64| b.max(r)));
+        let (col, row) = frame.cell_coords(s[0], s[1]);
+        if let Some(i) = density.index(col, row) {
+            best[i] = Some(best[i].map_or(r, |b| b.max(r)));
         }
     }
     best
@@ -409,11 +411,7 @@ pub fn render_round_heatmap(
     if let Some(reach_view) = reach_panel {
         let best = cell_reach(&frame, &record.scored, &record.reach, &density);
         draw_map(&mut canvas, x_free, &frame, &reach_view, style, |c, r| {
-            let (dc, dr) = (c - density.col0, r - density.row0);
-            if dc < 0 || dr < 0 || dc as usize >= density.cols || dr as usize >= density.rows {
-                return None;
-            }
-            best[dr as usize * density.cols + dc as usize].map(|v| (viridis(v), 1.0))
+            density.index(c, r).and_then(|i| best[i]).map(|v| (viridis(v), 1.0))
         });
         draw_markers(&mut canvas, record, &reach_view)?;
         draw_title_band(&mut canvas, REACH_TITLE, panel + PANEL_GAP_PX, panel, style);
