@@ -16,7 +16,7 @@ from typing import Any
 import pybullet as pb
 
 from . import occupancy, sensors, truth, wire
-from .executor import CommandError, Executor
+from .actuation import Actuator, CommandError
 from .robot import Robot, load_robot
 from .scene import DEFAULT_SEED, SCENES_DIR, SceneError, generate_trial, load_task
 from .world import World, build_world
@@ -60,7 +60,7 @@ class Bridge:
         self.robot: Robot = load_robot(self.client)
         self.camera = sensors.CameraSpec(self.config.width, self.config.height, self.config.fov_y_deg)
         self.world: World | None = None
-        self.executor: Executor | None = None
+        self.actuator: Actuator | None = None
         # The GroundTruth value sent at the last reset (the trial's start), for the scripted demo.
         self.truth: dict[str, Any] | None = None
         self.stopped = False
@@ -96,17 +96,17 @@ class Bridge:
         if cmd.type == "shutdown":
             self.stopped = True
             return [self._outcome(cmd.request_id, "shutdown", True)]
-        if self.world is None or self.executor is None:
+        if self.world is None or self.actuator is None:
             return [self._outcome(cmd.request_id, cmd.type, False, failure=("no_trial", "no trial loaded: send reset first"))]
         if cmd.type == "observe":
             return self.observe() + [self._outcome(cmd.request_id, "observe", True)]
         if cmd.type == "move_base":
             assert cmd.pose is not None
-            r = self.executor.move_base(*cmd.pose)
+            r = self.actuator.move_base(*cmd.pose)
             return self.observe() + [self._outcome(cmd.request_id, "move_base", r.ok, None, r.failure, r.measured)]
         if cmd.type == "execute":
             assert cmd.step is not None and cmd.trajectory is not None
-            r = self.executor.execute(cmd.step, cmd.trajectory)
+            r = self.actuator.execute(cmd.step, cmd.trajectory)
             self._grid = None
             return self.observe() + [self._outcome(cmd.request_id, "execute", r.ok, r.success, r.failure, r.measured)]
         raise CommandError(f"unhandled command {cmd.type}")
@@ -115,7 +115,7 @@ class Bridge:
         if self.world is not None:
             self.world.remove()
         self.world = build_world(self.client, self.robot, generate_trial(scene, trial, self.config.seed))
-        self.executor = Executor(self.world)
+        self.actuator = Actuator(self.world)
         self._grid = None
         self.truth = truth.ground_truth(self.world)
         return ([("task", wire.KIND_TASK, wire.encode_json(truth.task_message(self.world))),
@@ -141,7 +141,7 @@ class Bridge:
 
     def _held_free_objects(self) -> list[str]:
         """The free object in the hand (moves with the robot, so it is no obstacle of the grid)."""
-        held = self.executor.held if self.executor is not None else None
+        held = self.actuator.held if self.actuator is not None else None
         return [held.name] if held is not None and held.link is None else []
 
     def _outcome(self, request_id: int, command: str, ok: bool, success: bool | None = None,

@@ -164,7 +164,7 @@ def plan_step(bridge: Bridge, step_index: int, rng: np.random.Generator, request
     aligned with the heading first, until every waypoint has an accurate collision-free solution
     (else the best plan found)."""
     world = bridge.world
-    assert world is not None and bridge.executor is not None
+    assert world is not None and bridge.actuator is not None
     step = world.trial.scene.steps[step_index]
     x, y, yaw = world.robot.base_pose()
     forward = np.array([math.cos(yaw), math.sin(yaw), 0.0])
@@ -175,7 +175,7 @@ def plan_step(bridge: Bridge, step_index: int, rng: np.random.Generator, request
         grasps.sort(key=lambda m: -((m[:3, 2] @ forward) if abs(m[2, 2]) < 0.7 else (m[:3, 0] @ forward)))
         plans = [_targets_for_grasp(world, step, g) for g in grasps[:GRASP_CANDIDATES]]
     else:
-        held = bridge.executor.held
+        held = bridge.actuator.held
         if held is None or held.hand_from_object is None:
             raise ValueError(f"step {step_index} places an object but the hand holds nothing")
         assert bridge.truth is not None
@@ -184,11 +184,11 @@ def plan_step(bridge: Bridge, step_index: int, rng: np.random.Generator, request
                   (motion[1], {"gripper": "open", "detach": True}),
                   (_shift(motion[1], -0.12 * motion[1][:3, 2] + np.array([0, 0, 0.05])), {})]]
     start = world.robot.joints()
-    executor = bridge.executor
+    actuator = bridge.actuator
 
     def collides() -> bool:
-        executor._carry()  # the held object follows the scratch arm state
-        return executor._contacts(step.object) is not None
+        actuator._carry()  # the held object follows the scratch arm state
+        return actuator._contacts(step.object) is not None
 
     best: tuple[float, list[dict[str, Any]]] = (math.inf, [])
     for targets in plans:
@@ -205,7 +205,7 @@ def plan_step(bridge: Bridge, step_index: int, rng: np.random.Generator, request
         if worst < PLAN_ACCEPT:
             break  # accurate and collision-free at every waypoint: the best-aligned grasp that works
     world.robot.set_joints(ARM_JOINTS, start)  # the bridge executes from its own state
-    executor._carry()
+    actuator._carry()
     return {"type": "execute", "request_id": request_id, "step": step_index,
             "trajectory": {"joint_names": list(ARM_JOINTS), "waypoints": best[1]}}
 

@@ -3,7 +3,7 @@
 Trap (DESIGN.md section 6): the URDF as shipped has 129 links and pybullet's ``getLinkState``
 fails on it; ``URDF_MERGE_FIXED_LINKS`` would merge the grasp frames into ``arm_left_7_link``.
 We instead strip the Hey5 finger links and joints (passive/mimic joints we do not simulate:
-grasping is an attachment, see :mod:`sim_bridge.executor`) and fix the wheels, casters and
+grasping is an attachment, see :mod:`sim_bridge.actuation`) and fix the wheels, casters and
 suspension and drop the collision box of the virtual ``*_safety_box`` links, which leaves 57 joints with every frame (``hand_left_grasping_frame``, the
 ``xtion`` optical frames) available. ``package://`` mesh paths are resolved to absolute paths.
 """

@@ -58,15 +58,15 @@ def measure(runs: int = 5) -> dict[str, Any]:
     execute_s, ik_s = [], []
     for trial in range(runs):
         run_demo(small, "open_cabinet", trial, steps=0)
-        assert small.world is not None and small.executor is not None
+        assert small.world is not None and small.actuator is not None
         x, y, yaw = base_for(small.world, 0)
-        small.executor.move_base(x, y, yaw)
+        small.actuator.move_base(x, y, yaw)
         t0 = time.perf_counter()
         cmd = wire.parse_command(wire.encode_json(plan_step(small, 0, np.random.default_rng(trial), 2)))
         ik_s.append(time.perf_counter() - t0)
         assert cmd.trajectory is not None
         t0 = time.perf_counter()
-        small.executor.execute(0, cmd.trajectory)
+        small.actuator.execute(0, cmd.trajectory)
         execute_s.append(time.perf_counter() - t0)
     bridge.close()
     small.close()

@@ -153,8 +153,8 @@ def object_geometry(world: World, name: str) -> dict[str, Any]:
 
 
 def judge_settings() -> dict[str, float]:
-    """The constants the judge uses (one place: world.PENETRATION_TOL_M, executor.MAX_STEP_RAD)."""
-    from .executor import MAX_STEP_RAD  # executor imports this module
+    """The constants the judge uses (one place: world.PENETRATION_TOL_M, actuation.MAX_STEP_RAD)."""
+    from .actuation import MAX_STEP_RAD  # actuation imports this module
     return {"contact_tolerance_m": PENETRATION_TOL_M, "joint_step": MAX_STEP_RAD}
 
 

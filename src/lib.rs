@@ -1,39 +1,28 @@
-//! `dataflow`: a declarative dataflow runtime for affordance-guided base placement.
-//!
-//! A YAML graph ([`spec`]) is validated into a [`plan`]; the [`supervisor`] runs one process
-//! per node ([`node`] for built-in operators, any program for external nodes), moving frames
-//! over iceoryx2 shared memory locally and Zenoh to other languages and machines
-//! ([`transport`]), and records every edge to MCAP ([`record`]).
-//!
-//! The binary is a thin `main` around [`cli::main`], so the whole CLI is testable in-process.
+//! `dataflow`: the application. It composes the product's operators into one [`registry`] and
+//! mounts the runtime's commands (`dataflow-runtime`) beside the benchmarks (`dataflow-bench`);
+//! the binary is a thin `main` around [`cli::main`].
 
-pub mod bench;
-pub mod bench_oracle;
-pub mod bench_tasks;
 pub mod cli;
-pub mod graph;
-pub mod node;
-pub mod oracle;
-pub mod plan;
-pub mod record;
-pub mod recorded_sensors;
-pub mod replay;
-pub mod spec;
-pub mod supervisor;
-pub mod test_ops;
-pub mod transport;
 
-/// Every built-in operator of this build.
+/// Every built-in operator of the product: what `dataflow operators` lists and graphs may use.
 pub fn registry() -> dataflow_api::Registry {
     let mut r = dataflow_api::Registry::new();
-    test_ops::register(&mut r);
     dataflow_perception::register(&mut r);
     dataflow_projection::register(&mut r);
     dataflow_planner::register(&mut r);
     dataflow_vlm::register(&mut r);
     dataflow_kinematics::register(&mut r);
-    dataflow_executor::register(&mut r);
-    recorded_sensors::register(&mut r);
-    oracle::register(&mut r);
+    dataflow_episode::register(&mut r);
+    dataflow_bench::register(&mut r);
     r
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_product_registry_has_no_test_operator() {
+        let names: Vec<_> = super::registry().names().collect();
+        assert!(names.len() >= 15, "{names:?}");
+        assert!(names.iter().all(|n| !n.starts_with("test-")), "{names:?}");
+    }
 }

@@ -83,7 +83,7 @@ def test_unknown_task_and_no_trial(bridge: Bridge) -> None:
                    "failure": {"kind": "unknown_task", "detail": out["failure"]["detail"]}, "measured": {}}
     assert "juggle" in out["failure"]["detail"]
     fresh = Bridge.__new__(Bridge)  # a bridge that never saw a reset, without loading a robot
-    fresh.world, fresh.executor, fresh.stopped = None, None, False
+    fresh.world, fresh.actuator, fresh.stopped = None, None, False
     out = outcome_of(fresh.handle(wire.encode_json({"type": "observe", "request_id": 2})))
     assert out["failure"]["kind"] == "no_trial"
 

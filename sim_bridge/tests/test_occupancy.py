@@ -73,7 +73,7 @@ def test_the_held_can_is_no_obstacle_after_a_scripted_pick() -> None:
         assert outcomes[-1]["success"] is True, outcomes[-1]
         world = bridge.world
         assert world is not None
-        assert bridge.executor is not None and bridge.executor.held is not None and bridge.executor.held.name == "can"
+        assert bridge.actuator is not None and bridge.actuator.held is not None and bridge.actuator.held.name == "can"
         after_pick = wire.decode_grid([b for name, _, b in bridge.observe() if name == "occupancy"][0])
         # The can's cells are gone (its old place is the bare table top) and it is nowhere else.
         assert np.array_equal(after_pick.cells, without_can.cells)

@@ -13,7 +13,7 @@ import numpy as np
 import pybullet as pb
 import pytest
 
-from sim_bridge import executor, truth, wire, world as world_module
+from sim_bridge import actuation, truth, wire, world as world_module
 from sim_bridge.bridge import Bridge
 from sim_bridge.demo import _targets_for_grasp, base_for, solve_ik
 from sim_bridge.robot import ARM_JOINTS, matrix
@@ -112,7 +112,7 @@ def test_steps_have_exactly_the_rust_fields_and_the_judge_constants(bridge: Brid
     bridge.reset_scene(load_task(task), 1)
     gt = bridge.truth
     assert gt is not None and set(gt) == {"task", "trial", "steps", "objects", "judge"}
-    assert gt["judge"] == {"contact_tolerance_m": world_module.PENETRATION_TOL_M, "joint_step": executor.MAX_STEP_RAD}
+    assert gt["judge"] == {"contact_tolerance_m": world_module.PENETRATION_TOL_M, "joint_step": actuation.MAX_STEP_RAD}
     assert gt["judge"] == {"contact_tolerance_m": 0.005, "joint_step": 0.03}
     scene = bridge.world.trial.scene  # type: ignore[union-attr]
     for spec, step in zip(scene.steps, gt["steps"]):
@@ -229,7 +229,7 @@ def _pick_turned_by_50_deg(bridge: Bridge, scene: Scene) -> dict:
     (pre-grasp, grasp with attach, lift) planned for grasp 0 turned by 50 deg about the can's
     axis; returns the outcome."""
     bridge.reset_scene(scene, 0)
-    world, ex = bridge.world, bridge.executor
+    world, ex = bridge.world, bridge.actuator
     assert world is not None and ex is not None
     assert ex.move_base(*base_for(world, 0, "good", bridge.truth)).ok
     g0 = truth.world_grasps(world, scene.steps[0])[0]

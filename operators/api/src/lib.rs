@@ -4,6 +4,7 @@
 //! * [`message`]: the [`Message`]/[`Encode`]/[`Decode`] traits and the registry of message kinds.
 //! * [`messages`]: the message types (sensor tensors, poses, grids, tasks, candidates, VLM traffic).
 //! * [`operator`]: the [`Operator`] trait, typed ports and the operator registry.
+//! * [`step`]: which step of a task is current, the one rule every operator follows.
 //!
 //! Nothing here does I/O: the runtime moves frames, operators turn frames into frames.
 //! The byte layouts are specified in `docs/wire-format.md` and pinned by golden vectors
@@ -15,9 +16,11 @@ pub mod message;
 pub mod messages;
 pub mod operator;
 pub mod rng;
+pub mod step;
 
 pub use frame::{FRAME_HEADER_LEN, FrameHeader};
 pub use message::{Body, BodyEncoding, Decode, DecodeError, Encode, KindInfo, Message, View};
 pub use operator::{
-    Context, Flow, Operator, OperatorDescriptor, OperatorError, Outputs, PortSpec, Ports, Received, Registry, SendError,
+    BuiltinOperator, ConfigError, Context, Flow, Operator, OperatorDescriptor, OperatorError, Output, Outputs,
+    PortSpec, Ports, Received, Registry, SendError, Validate,
 };

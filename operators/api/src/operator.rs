@@ -2,8 +2,15 @@
 //! named outputs through a [`Context`]. The runtime owns the transport; operators never see it,
 //! so every operator is unit-testable with an in-memory [`Outputs`] (see [`testing`]).
 //!
+//! An operator type is one [`BuiltinOperator`] impl: its YAML name, its typed config (parsed and
+//! [`Validate`]d once), its [`Ports`] for that config, its constructor. `Registry::add::<T>()`
+//! registers it; `dataflow check` parses, validates and constructs every built-in node exactly
+//! as `dataflow run` does before it starts anything. Output ports are typed constants
+//! ([`Output`]), declared once and used by `ports` and by [`Context::send`] alike; input names are
+//! `&str` constants used by `ports` and by the `match` in `on_input`.
+//!
 //! Life cycle, driven by the runtime in the operator's own process:
-//! 1. `OperatorDescriptor::build` from the node's typed config (`config:` in YAML);
+//! 1. [`BuiltinOperator::new`] from the node's typed config (`config:` in YAML);
 //! 2. `on_start`, once, after every edge is connected;
 //! 3. sources (no inputs): `on_tick` repeatedly until it returns [`Flow::Finish`];
 //!    others: `on_input` per message, in arrival order per input;
@@ -16,11 +23,13 @@
 //! pending; the others end when their inputs end.
 
 use std::collections::BTreeMap;
+use std::marker::PhantomData;
 
+use serde::de::DeserializeOwned;
 use thiserror::Error;
 
 use crate::frame::FrameHeader;
-use crate::message::{Decode, DecodeError, Encode, EncodeError, KindInfo, View, expect_kind};
+use crate::message::{Decode, DecodeError, Encode, EncodeError, KindInfo, Message, View, expect_kind};
 
 /// What an operator wants after a callback.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -83,6 +92,58 @@ pub struct Ports {
     pub outputs: Vec<PortSpec>,
 }
 
+impl Ports {
+    pub fn new() -> Self {
+        Self::default()
+    }
+    /// Adds an input named by the operator's input constant, carrying `M`.
+    pub fn input<M: Message>(mut self, name: &str) -> Self {
+        self.inputs.push(PortSpec::new(name, &M::KIND));
+        self
+    }
+    /// Adds an output from its typed constant.
+    pub fn output<M: Message>(mut self, port: &Output<M>) -> Self {
+        self.outputs.push(port.spec());
+        self
+    }
+    /// Adds an untyped port (generic operators: relays, recorders, recorded sources).
+    pub fn with_input(mut self, spec: PortSpec) -> Self {
+        self.inputs.push(spec);
+        self
+    }
+    pub fn with_output(mut self, spec: PortSpec) -> Self {
+        self.outputs.push(spec);
+        self
+    }
+}
+
+/// A typed output port, declared once as a constant and used by the operator's `ports` and by
+/// [`Context::send`]: a message of another type cannot be sent on it, and a misspelt port
+/// name is a compile error rather than a run-time one.
+pub struct Output<M> {
+    pub name: &'static str,
+    message: PhantomData<fn(M)>,
+}
+
+impl<M> Output<M> {
+    pub const fn new(name: &'static str) -> Self {
+        Output { name, message: PhantomData }
+    }
+}
+
+impl<M: Message> Output<M> {
+    /// The port as declared in [`Ports`].
+    pub fn spec(&self) -> PortSpec {
+        PortSpec::new(self.name, &M::KIND)
+    }
+}
+
+impl<M> std::fmt::Debug for Output<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Output({})", self.name)
+    }
+}
+
 /// A received frame, borrowed from the transport (shared memory for local edges).
 #[derive(Debug, Clone, Copy)]
 pub struct Received<'a> {
@@ -133,15 +194,29 @@ impl<'a> Context<'a> {
         Context { node_id, seed, outputs }
     }
 
-    /// Encodes and sends a message; the body is copied once, into the transport's buffer.
-    pub fn send<M: Encode>(&mut self, output: &str, msg: &M) -> Result<(), SendError> {
+    /// Encodes and sends a message on a typed output; the body is copied once, into the
+    /// transport's buffer.
+    pub fn send<M: Encode>(&mut self, output: &Output<M>, msg: &M) -> Result<(), SendError> {
         let body = msg.encode_body()?;
         let len = body.len();
-        self.outputs.publish(output, &M::KIND, len, &mut |buf| body.write_into(buf))
+        self.outputs.publish(output.name, &M::KIND, len, &mut |buf| body.write_into(buf))
     }
 
-    /// Sends a message of `kind` whose body the caller writes in place (`len` bytes).
-    pub fn send_with(
+    /// Sends a message on a typed output whose body the caller writes in place (`len` bytes:
+    /// a tensor straight into shared memory).
+    pub fn send_with<M: Message>(
+        &mut self,
+        output: &Output<M>,
+        len: usize,
+        write: &mut dyn FnMut(&mut [u8]),
+    ) -> Result<(), SendError> {
+        self.outputs.publish(output.name, &M::KIND, len, write)
+    }
+
+    /// Sends an already-encoded body of `kind` on an output named at run time: for generic
+    /// operators only (relays, recorded sources), whose ports come from their config. The
+    /// runtime refuses an output the node did not declare, naming the node.
+    pub fn send_raw(
         &mut self,
         output: &str,
         kind: &'static KindInfo,
@@ -192,20 +267,89 @@ pub trait Operator: Send {
     }
 }
 
-/// Error in a node's `config:`, reported by `dataflow check` with the node's location.
-#[derive(Debug, Error)]
-#[error("{0}")]
-pub struct ConfigError(pub String);
+/// Error in a node's `config:`, reported by `dataflow check` at the line and column of the
+/// offending key (`path`, e.g. `sampler.r_star` or `episodes[0].task`; empty = the config as a
+/// whole).
+#[derive(Debug, Clone, PartialEq, Error)]
+#[error("{}", self.describe())]
+pub struct ConfigError {
+    pub path: String,
+    pub message: String,
+}
 
-/// A built-in operator: its name in YAML (`operator: <name>`), its ports for a config, and a
-/// constructor. Configs arrive as JSON values (transcoded from the YAML); operators parse them
-/// into a typed struct with `deny_unknown_fields`.
+impl ConfigError {
+    /// An error about the config as a whole.
+    pub fn new(message: impl Into<String>) -> Self {
+        ConfigError { path: String::new(), message: message.into() }
+    }
+    /// An error about the value at `path` (`a.b[2].c`).
+    pub fn at(path: impl Into<String>, message: impl Into<String>) -> Self {
+        ConfigError { path: path.into(), message: message.into() }
+    }
+    /// The same error inside the config's field `prefix` (for nested configs that validate
+    /// themselves: `c.sampler.validate().map_err(|e| e.within("sampler"))`).
+    pub fn within(mut self, prefix: &str) -> Self {
+        self.path = match (prefix.is_empty(), self.path.is_empty(), self.path.starts_with('[')) {
+            (true, _, _) => self.path,
+            (false, true, _) => prefix.to_string(),
+            (false, false, true) => format!("{prefix}{}", self.path),
+            (false, false, false) => format!("{prefix}.{}", self.path),
+        };
+        self
+    }
+    fn describe(&self) -> String {
+        if self.path.is_empty() { self.message.clone() } else { format!("`{}`: {}", self.path, self.message) }
+    }
+}
+
+/// A config's own rules beyond its types (ranges, consistency between fields). `dataflow check`
+/// runs them, so a config that validates builds; an error names the field
+/// ([`ConfigError::at`]).
+pub trait Validate {
+    fn validate(&self) -> Result<(), ConfigError> {
+        Ok(())
+    }
+}
+
+/// A built-in operator type: the one contract between an operator crate and the runtime.
+///
+/// `Config` is parsed from the node's `config:` (a missing `config:` is an empty mapping, so
+/// fields take their serde defaults) and validated once; `ports` and `new` see only a
+/// validated config. `new` may still fail for what only construction can know (a file named by
+/// the config, a robot model); `dataflow check` constructs every built-in node, so those errors
+/// surface before anything starts too.
+pub trait BuiltinOperator: Operator + Sized + 'static {
+    /// The name in YAML: `operator: <NAME>`.
+    const NAME: &'static str;
+    /// One line for `dataflow operators`.
+    const SUMMARY: &'static str;
+    type Config: DeserializeOwned + Validate;
+    fn ports(config: &Self::Config) -> Ports;
+    fn new(config: Self::Config) -> Result<Self, ConfigError>;
+}
+
+/// A registered operator type, erased: what the runtime calls. Made only by
+/// [`OperatorDescriptor::of`], so ports and construction always parse and validate the config
+/// the same way.
 #[derive(Clone, Copy)]
 pub struct OperatorDescriptor {
     pub name: &'static str,
     pub summary: &'static str,
+    /// Parses and validates a config and gives the ports it implies.
     pub ports: fn(&serde_json::Value) -> Result<Ports, ConfigError>,
+    /// Parses and validates a config and constructs the operator.
     pub build: fn(&serde_json::Value) -> Result<Box<dyn Operator>, ConfigError>,
+}
+
+impl OperatorDescriptor {
+    pub fn of<T: BuiltinOperator>() -> Self {
+        OperatorDescriptor {
+            name: T::NAME,
+            summary: T::SUMMARY,
+            ports: |v| Ok(T::ports(&validated_config::<T::Config>(v)?)),
+            build: |v| Ok(Box::new(T::new(validated_config::<T::Config>(v)?)?)),
+        }
+    }
 }
 
 impl std::fmt::Debug for OperatorDescriptor {
@@ -214,12 +358,37 @@ impl std::fmt::Debug for OperatorDescriptor {
     }
 }
 
-/// Parses an operator config (JSON value, `null` = all defaults) into its typed struct.
-pub fn parse_config<C: serde::de::DeserializeOwned + Default>(value: &serde_json::Value) -> Result<C, ConfigError> {
-    if value.is_null() {
-        return Ok(C::default());
-    }
-    serde_json::from_value(value.clone()).map_err(|e| ConfigError(e.to_string()))
+/// Parses an operator config (a JSON value; `null`, no `config:`, is an empty mapping) into its
+/// typed struct, naming the path of the offending value.
+pub fn parse_config<C: DeserializeOwned>(value: &serde_json::Value) -> Result<C, ConfigError> {
+    let empty = serde_json::Value::Object(Default::default());
+    let value = if value.is_null() { &empty } else { value };
+    serde_path_to_error::deserialize(value).map_err(|e| {
+        let mut path = String::new();
+        for segment in e.path() {
+            use serde_path_to_error::Segment;
+            match segment {
+                Segment::Seq { index } => path.push_str(&format!("[{index}]")),
+                Segment::Map { key } => {
+                    if !path.is_empty() {
+                        path.push('.');
+                    }
+                    path.push_str(key);
+                }
+                Segment::Enum { .. } => {}
+                Segment::Unknown => break,
+            }
+        }
+        // For an unknown key the path ends with that key (the plan then points at the key).
+        ConfigError::at(path, e.into_inner().to_string())
+    })
+}
+
+/// [`parse_config`], then [`Validate::validate`].
+pub fn validated_config<C: DeserializeOwned + Validate>(value: &serde_json::Value) -> Result<C, ConfigError> {
+    let c: C = parse_config(value)?;
+    c.validate()?;
+    Ok(c)
 }
 
 /// The set of built-in operators known to the runtime.
@@ -232,11 +401,12 @@ impl Registry {
     pub fn new() -> Self {
         Self::default()
     }
-    /// Adds an operator.
+    /// Registers an operator type.
     ///
     /// # Panics
     /// If the name is already taken (a build-time wiring bug, not user input).
-    pub fn add(&mut self, d: OperatorDescriptor) {
+    pub fn add<T: BuiltinOperator>(&mut self) {
+        let d = OperatorDescriptor::of::<T>();
         assert!(self.operators.insert(d.name, d).is_none(), "operator `{}` registered twice", d.name);
     }
     pub fn get(&self, name: &str) -> Option<&OperatorDescriptor> {
@@ -244,6 +414,58 @@ impl Registry {
     }
     pub fn names(&self) -> impl Iterator<Item = &'static str> + '_ {
         self.operators.keys().copied()
+    }
+}
+
+#[cfg(test)]
+mod config_tests {
+    use super::*;
+    use serde::Deserialize;
+
+    #[derive(Debug, Default, Deserialize)]
+    #[serde(deny_unknown_fields, default)]
+    struct Inner {
+        radius: f64,
+    }
+
+    #[derive(Debug, Default, Deserialize)]
+    #[serde(deny_unknown_fields, default)]
+    struct Outer {
+        count: u32,
+        inner: Inner,
+        list: Vec<Inner>,
+    }
+
+    impl Validate for Outer {
+        fn validate(&self) -> Result<(), ConfigError> {
+            if self.inner.radius < 0.0 {
+                return Err(ConfigError::at("radius", "must be >= 0").within("inner"));
+            }
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn config_errors_name_the_path_of_the_offending_value() {
+        let cases = [
+            (serde_json::json!({"count": "many"}), "count", "invalid type: string \"many\", expected u32"),
+            (serde_json::json!({"inner": {"radius": true}}), "inner.radius", "invalid type: boolean"),
+            (serde_json::json!({"list": [{}, {"radius": "x"}]}), "list[1].radius", "invalid type: string"),
+            (serde_json::json!({"colour": 1}), "colour", "unknown field `colour`"),
+            (serde_json::json!({"inner": {"radiu": 1}}), "inner.radiu", "unknown field `radiu`"),
+            (serde_json::json!({"inner": {"radius": -1.0}}), "inner.radius", "must be >= 0"),
+            (serde_json::json!(3), "", "invalid type: integer `3`"),
+        ];
+        for (value, path, message) in cases {
+            let e = validated_config::<Outer>(&value).expect_err(&value.to_string());
+            assert_eq!(e.path, path, "{value}: {e}");
+            assert!(e.message.starts_with(message), "{value}: {e}");
+        }
+        // No `config:` is an empty mapping: every field takes its default.
+        let c = validated_config::<Outer>(&serde_json::Value::Null).unwrap();
+        assert_eq!((c.count, c.inner.radius, c.list.len()), (0, 0.0, 0));
+        assert_eq!(ConfigError::at("[2].x", "m").within("list").path, "list[2].x");
+        assert_eq!(ConfigError::new("m").within("a").to_string(), "`a`: m");
     }
 }
 

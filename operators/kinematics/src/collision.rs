@@ -27,6 +27,7 @@
 //! **Math boundary.** parry3d 0.31 is built on glam f32 (`glamx`); the kinematics is nalgebra
 //! f64. [`to_parry_pose`] is the one conversion.
 
+use dataflow_api::ConfigError;
 use nalgebra::Isometry3;
 use parry3d::bounding_volume::{Aabb, BoundingVolume};
 use parry3d::math::{Pose, Vec3};
@@ -257,13 +258,13 @@ impl CollisionModel {
     pub fn build(model: &RobotModel, config: &CollisionConfig) -> Result<CollisionModel, ModelError> {
         // Links under excluded subtrees.
         let mut excluded: Vec<String> = Vec::new();
-        for j in &config.excluded_subtrees {
-            let joint = model
-                .urdf
-                .joints
-                .iter()
-                .find(|x| &x.name == j)
-                .ok_or_else(|| ModelError::MissingJoint { joint: j.clone(), path: model.urdf_path.clone() })?;
+        for (i, j) in config.excluded_subtrees.iter().enumerate() {
+            let joint = model.urdf.joints.iter().find(|x| &x.name == j).ok_or_else(|| {
+                ConfigError::at(
+                    format!("excluded_subtrees[{i}]"),
+                    format!("joint `{j}` is not in the URDF {}", model.urdf_path.display()),
+                )
+            })?;
             excluded.push(joint.child.link.clone());
         }
         let is_excluded = |name: &str| -> bool {
@@ -340,12 +341,13 @@ impl CollisionModel {
         // Pairs colliding at a default configuration (MoveIt's "default" rule) or almost always.
         let mut frames = vec![Isometry3::identity(); model.dof()];
         let mut at_zero = vec![false; candidate_pairs.len()];
-        for q in &config.default_configurations {
+        for (i, q) in config.default_configurations.iter().enumerate() {
             if q.len() != model.dof() || !model.within_limits(q, 1e-9) {
-                return Err(ModelError::BadJoint {
-                    joint: "default_configurations".into(),
-                    reason: format!("{q:?} is not {} values within the joint limits", model.dof()),
-                });
+                return Err(ConfigError::at(
+                    format!("default_configurations[{i}]"),
+                    format!("{q:?} is not {} values within the joint limits", model.dof()),
+                )
+                .into());
             }
             model.chain_frames(q, &mut frames);
             cm.place(&frames, &Isometry3::identity());

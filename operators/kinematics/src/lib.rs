@@ -35,6 +35,7 @@ pub mod model;
 pub mod operators;
 pub mod reach_term;
 pub mod reachability;
+mod rules;
 pub mod scene;
 pub mod validator;
 

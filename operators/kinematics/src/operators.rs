@@ -10,9 +10,8 @@ use std::collections::VecDeque;
 
 use dataflow_api::messages::kinematics::{ReachabilityQuery, ReachabilityResult, ValidationRequest, ValidationResult};
 use dataflow_api::messages::sensor::OccupancyGrid;
-use dataflow_api::operator::{ConfigError, parse_config};
 use dataflow_api::{
-    Context, Flow, Message, Operator, OperatorDescriptor, OperatorError, PortSpec, Ports, Received, Registry,
+    BuiltinOperator, ConfigError, Context, Flow, Operator, OperatorError, Output, Ports, Received, Registry, Validate,
 };
 use serde::{Deserialize, Serialize};
 
@@ -21,35 +20,26 @@ use crate::validator::{Validator, ValidatorConfig};
 
 /// Registers `ik-validator` and `ik-reachability`.
 pub fn register(registry: &mut Registry) {
-    registry.add(OperatorDescriptor {
-        name: "ik-validator",
-        summary: "TIAGo++ torso + left arm IK validator: validation request (base pose, step, objects, arm start, held object) + obstacle map with heights -> a trajectory the simulator executes without contact, or the first failing reason",
-        ports: validator_ports,
-        build: build_validator,
-    });
-    registry.add(OperatorDescriptor {
-        name: "ik-reachability",
-        summary: "which base poses of a grid admit a collision-free IK solution for a grasp (cached per query)",
-        ports: reachability_ports,
-        build: build_reachability,
-    });
+    registry.add::<IkValidatorOp>();
+    registry.add::<IkReachabilityOp>();
 }
 
-fn validator_ports(config: &serde_json::Value) -> Result<Ports, ConfigError> {
-    let _: ValidatorConfig = parse_config(config)?;
-    Ok(Ports {
-        inputs: vec![
-            PortSpec::new("request", &<ValidationRequest as Message>::KIND),
-            PortSpec::new("occupancy", &<OccupancyGrid as Message>::KIND),
-        ],
-        outputs: vec![PortSpec::new("result", &<ValidationResult as Message>::KIND)],
-    })
+/// Builds the validator of a node's config, naming the field at fault.
+fn build_validator(config: ValidatorConfig) -> Result<Validator, ConfigError> {
+    let urdf_configured = config.urdf_path.is_some();
+    Validator::new(config).map_err(|e| e.into_config_error(urdf_configured))
 }
 
-fn build_validator(config: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
-    let config: ValidatorConfig = parse_config(config)?;
-    let validator = Validator::new(config).map_err(|e| ConfigError(e.to_string()))?;
-    Ok(Box::new(IkValidatorOp::new(validator)))
+/// Ports of `ik-validator`.
+pub mod validator_port {
+    use super::{Output, ValidationResult};
+
+    /// ValidationRequest: answered in arrival order once a map has come.
+    pub const REQUEST: &str = "request";
+    /// OccupancyGrid with heights; the latest is kept.
+    pub const OCCUPANCY: &str = "occupancy";
+    /// ValidationResult, echoing the request's id.
+    pub const RESULT: Output<ValidationResult> = Output::new("result");
 }
 
 /// The `ik-validator` operator.
@@ -60,7 +50,8 @@ pub struct IkValidatorOp {
 }
 
 impl IkValidatorOp {
-    pub fn new(validator: Validator) -> Self {
+    /// The operator around an already built validator (tests, benchmarks).
+    pub fn with_validator(validator: Validator) -> Self {
         IkValidatorOp { validator, grid: None, pending: VecDeque::new() }
     }
 
@@ -68,18 +59,35 @@ impl IkValidatorOp {
         let Some(grid) = &self.grid else { return Ok(()) };
         while let Some(request) = self.pending.pop_front() {
             let result = self.validator.validate(&request, Some(grid));
-            ctx.send("result", &result)?;
+            ctx.send(&validator_port::RESULT, &result)?;
         }
         Ok(())
+    }
+}
+
+impl BuiltinOperator for IkValidatorOp {
+    const NAME: &'static str = "ik-validator";
+    const SUMMARY: &'static str = "TIAGo++ torso + left arm IK validator: validation request (base pose, step, objects, arm start, held object) + obstacle map with heights -> a trajectory the simulator executes without contact, or the first failing reason";
+    type Config = ValidatorConfig;
+
+    fn ports(_config: &ValidatorConfig) -> Ports {
+        Ports::new()
+            .input::<ValidationRequest>(validator_port::REQUEST)
+            .input::<OccupancyGrid>(validator_port::OCCUPANCY)
+            .output(&validator_port::RESULT)
+    }
+
+    fn new(config: ValidatorConfig) -> Result<Self, ConfigError> {
+        Ok(IkValidatorOp::with_validator(build_validator(config)?))
     }
 }
 
 impl Operator for IkValidatorOp {
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         match msg.input {
-            "request" => self.pending.push_back(msg.decode()?),
-            "occupancy" => self.grid = Some(msg.decode()?),
-            other => return Err(OperatorError::failed(format!("ik-validator has no input `{other}`"))),
+            validator_port::REQUEST => self.pending.push_back(msg.decode()?),
+            validator_port::OCCUPANCY => self.grid = Some(msg.decode()?),
+            other => return Err(OperatorError::failed(format!("{} has no input `{other}`", Self::NAME))),
         }
         self.drain(ctx)?;
         Ok(Flow::Continue)
@@ -118,24 +126,21 @@ impl Default for ReachabilityConfig {
     }
 }
 
-fn reachability_ports(config: &serde_json::Value) -> Result<Ports, ConfigError> {
-    let c: ReachabilityConfig = parse_config(config)?;
-    let mut inputs = vec![PortSpec::new("query", &<ReachabilityQuery as Message>::KIND)];
-    if c.use_occupancy {
-        inputs.push(PortSpec::new("occupancy", &<OccupancyGrid as Message>::KIND));
+impl Validate for ReachabilityConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        self.model.validate().map_err(|e| e.within("model"))
     }
-    Ok(Ports { inputs, outputs: vec![PortSpec::new("result", &<ReachabilityResult as Message>::KIND)] })
 }
 
-fn build_reachability(config: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
-    let c: ReachabilityConfig = parse_config(config)?;
-    let validator = Validator::new(c.model).map_err(|e| ConfigError(e.to_string()))?;
-    Ok(Box::new(IkReachabilityOp {
-        core: Reachability::new(validator),
-        use_occupancy: c.use_occupancy,
-        grid: None,
-        pending: VecDeque::new(),
-    }))
+/// Ports of `ik-reachability`.
+pub mod reachability_port {
+    use super::{Output, ReachabilityResult};
+
+    /// ReachabilityQuery: answered in arrival order (once a grid has come, with `use_occupancy`).
+    pub const QUERY: &str = "query";
+    /// OccupancyGrid with heights, only with `use_occupancy`; a new grid clears the cache.
+    pub const OCCUPANCY: &str = "occupancy";
+    pub const RESULT: Output<ReachabilityResult> = Output::new("result");
 }
 
 /// The `ik-reachability` operator.
@@ -147,20 +152,43 @@ pub struct IkReachabilityOp {
 }
 
 impl IkReachabilityOp {
-    pub fn new(core: Reachability, use_occupancy: bool) -> Self {
+    /// The operator around an already built query core (tests, benchmarks).
+    pub fn with_core(core: Reachability, use_occupancy: bool) -> Self {
         IkReachabilityOp { core, use_occupancy, grid: None, pending: VecDeque::new() }
+    }
+}
+
+impl BuiltinOperator for IkReachabilityOp {
+    const NAME: &'static str = "ik-reachability";
+    const SUMMARY: &'static str =
+        "which base poses of a grid admit a collision-free IK solution for a grasp (cached per query)";
+    type Config = ReachabilityConfig;
+
+    fn ports(config: &ReachabilityConfig) -> Ports {
+        let ports = Ports::new().input::<ReachabilityQuery>(reachability_port::QUERY);
+        let ports =
+            if config.use_occupancy { ports.input::<OccupancyGrid>(reachability_port::OCCUPANCY) } else { ports };
+        ports.output(&reachability_port::RESULT)
+    }
+
+    fn new(config: ReachabilityConfig) -> Result<Self, ConfigError> {
+        // The model's errors are its fields' (`model.urdf_path`); the environment's stay the
+        // config's as a whole.
+        let validator =
+            build_validator(config.model).map_err(|e| if e.path.is_empty() { e } else { e.within("model") })?;
+        Ok(IkReachabilityOp::with_core(Reachability::new(validator), config.use_occupancy))
     }
 }
 
 impl Operator for IkReachabilityOp {
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         match msg.input {
-            "query" => self.pending.push_back(msg.decode()?),
-            "occupancy" if self.use_occupancy => {
+            reachability_port::QUERY => self.pending.push_back(msg.decode()?),
+            reachability_port::OCCUPANCY if self.use_occupancy => {
                 self.grid = Some(msg.decode()?);
                 self.core.clear_cache();
             }
-            other => return Err(OperatorError::failed(format!("ik-reachability has no input `{other}`"))),
+            other => return Err(OperatorError::failed(format!("{} has no input `{other}`", Self::NAME))),
         }
         if self.use_occupancy && self.grid.is_none() {
             return Ok(Flow::Continue);
@@ -170,7 +198,7 @@ impl Operator for IkReachabilityOp {
                 .core
                 .query(&q, self.grid.as_ref())
                 .map_err(|e| OperatorError::failed(format!("query {}: {e}", q.query_id)))?;
-            ctx.send("result", &r)?;
+            ctx.send(&reachability_port::RESULT, &r)?;
         }
         Ok(Flow::Continue)
     }

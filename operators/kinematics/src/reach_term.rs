@@ -32,12 +32,14 @@ use dataflow_api::geometry::wrap_angle;
 use dataflow_api::messages::sensor::{OccupancyGrid, Pose2, Pose3};
 use dataflow_api::messages::sim::JudgeSettings;
 use dataflow_api::operator::mix_seed;
+use dataflow_api::{ConfigError, Validate};
 use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::collision::{CollisionConfig, CollisionModel};
 use crate::ik::{IkConfig, IkSolver, IkTarget, default_tip_from_tool};
 use crate::model::{RobotModel, find_tiago_urdf};
+use crate::rules::{at_least_one, positive, positive_at_most};
 use crate::scene::{SceneSettings, Situation, World};
 use crate::validator::{HOME, judge_steps, pose2_to_iso, pose3_to_iso, sort_turns_facing, yaw_turns};
 
@@ -101,29 +103,32 @@ impl Default for ReachTermConfig {
     }
 }
 
-impl ReachTermConfig {
-    fn check(&self) -> Result<(), ReachError> {
-        let positive = |v: f64| v.is_finite() && v > 0.0;
-        let checks = [
-            ("yaw_step_deg", positive(self.yaw_step_deg) && self.yaw_step_deg <= 180.0),
-            ("max_turns", self.max_turns >= 1),
-            ("quantum_m", positive(self.quantum_m)),
-            ("quantum_rad", positive(self.quantum_rad)),
-            ("release_height_m", self.release_height_m.is_finite()),
-            (
-                "contact_tolerance_m",
-                self.contact_tolerance_m.is_finite() && (0.0..0.1).contains(&self.contact_tolerance_m),
-            ),
-            ("ik.max_attempts", self.ik.max_attempts >= 1),
-            ("ik.time_budget_us", self.ik.time_budget_us.is_none()),
-            ("transit_step_rad", self.transit_step_rad.is_none_or(|s| positive(s) && s <= 1.0)),
-        ];
-        if let Some((name, _)) = checks.iter().find(|(_, ok)| !ok) {
-            return Err(ReachError::Config(format!(
-                "{name} is out of range (see the field's documentation; no time budget: scores must not depend on the machine)"
-            )));
+impl Validate for ReachTermConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        positive_at_most("yaw_step_deg", self.yaw_step_deg, 180.0)?;
+        at_least_one("max_turns", self.max_turns)?;
+        positive("quantum_m", self.quantum_m)?;
+        positive("quantum_rad", self.quantum_rad)?;
+        if !self.release_height_m.is_finite() {
+            return Err(ConfigError::at("release_height_m", format!("must be finite, got {}", self.release_height_m)));
         }
-        self.scene.check().map_err(ReachError::Config)
+        if !(self.contact_tolerance_m.is_finite() && (0.0..0.1).contains(&self.contact_tolerance_m)) {
+            return Err(ConfigError::at(
+                "contact_tolerance_m",
+                format!("must be in [0, 0.1), got {}", self.contact_tolerance_m),
+            ));
+        }
+        at_least_one("ik.max_attempts", self.ik.max_attempts)?;
+        if let Some(budget) = self.ik.time_budget_us {
+            return Err(ConfigError::at(
+                "ik.time_budget_us",
+                format!("must be unset (null), got {budget}: scores must not depend on the machine's speed"),
+            ));
+        }
+        if let Some(step) = self.transit_step_rad {
+            positive_at_most("transit_step_rad", step, 1.0)?;
+        }
+        self.scene.validate().map_err(|e| e.within("scene"))
     }
 }
 
@@ -131,7 +136,7 @@ impl ReachTermConfig {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ReachError {
     #[error("reachability term config: {0}")]
-    Config(String),
+    Config(ConfigError),
     #[error("reachability term: the robot model: {0}")]
     Model(String),
     #[error(
@@ -148,6 +153,19 @@ pub enum ReachError {
     NonFiniteBase { index: usize, pose: Pose2 },
     #[error("reachability term: no step begun (call begin_step first)")]
     NoStep,
+}
+
+impl ReachError {
+    /// An error of [`ReachTerm::new`] as an error of its config: a fault of the URDF is the
+    /// config's `urdf_path` when the config names the file (`urdf_configured`), else the
+    /// environment's (`$TIAGO_URDF`, the venv) and the config's as a whole.
+    pub fn into_config_error(self, urdf_configured: bool) -> ConfigError {
+        match self {
+            ReachError::Config(e) => e,
+            e if urdf_configured => ConfigError::at("urdf_path", e.to_string()),
+            e => ConfigError::new(e.to_string()),
+        }
+    }
 }
 
 /// The inputs of one step (see the module docs for why these and only these).
@@ -228,7 +246,7 @@ impl ReachTerm {
     }
 
     pub fn from_model(model: RobotModel, config: ReachTermConfig) -> Result<ReachTerm, ReachError> {
-        config.check()?;
+        config.validate().map_err(ReachError::Config)?;
         let threads = match config.threads {
             0 => std::thread::available_parallelism().map_or(1, |n| n.get()).min(8),
             n => n,

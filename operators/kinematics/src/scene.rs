@@ -1,5 +1,5 @@
 //! The world the validator checks the arm against, built so that what it accepts the
-//! simulator's judge (`sim_bridge/executor.py`) executes without contact.
+//! simulator's judge (`sim_bridge/actuation.py`) executes without contact.
 //!
 //! * **Obstacle columns** from a 2.5-D obstacle map (an [`OccupancyGrid`] with a heights
 //!   layer): every occupied cell is a box from the floor to the top of what stands in it, the
@@ -26,6 +26,7 @@
 use dataflow_api::geometry::{Cell, GridFrame};
 use dataflow_api::messages::sensor::{CELL_OCCUPIED, CELL_UNKNOWN, OccupancyGrid, Pose3};
 use dataflow_api::messages::sim::{ArticulationGeometry, JudgeSettings, ObjectGeometry, PartGeometry, PrimitiveShape};
+use dataflow_api::{ConfigError, Validate};
 use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 use parry3d::bounding_volume::Aabb;
 use parry3d::math::Pose;
@@ -33,6 +34,7 @@ use parry3d::shape::{Cuboid, Cylinder, SharedShape};
 use serde::{Deserialize, Serialize};
 
 use crate::collision::to_parry_pose;
+use crate::rules::{non_negative, positive};
 
 /// How the obstacle map is read.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -65,20 +67,11 @@ impl Default for SceneSettings {
     }
 }
 
-impl SceneSettings {
-    pub fn check(&self) -> Result<(), String> {
-        let ok = |v: f64| v.is_finite() && v >= 0.0;
-        if !(ok(self.cell_margin_m)
-            && ok(self.unknown_height_m)
-            && self.unknown_height_m > 0.0
-            && ok(self.target_clearance_radius_m))
-        {
-            return Err(format!(
-                "scene settings: cell_margin_m {}, unknown_height_m {}, target_clearance_radius_m {} must be finite and >= 0 (the height > 0)",
-                self.cell_margin_m, self.unknown_height_m, self.target_clearance_radius_m
-            ));
-        }
-        Ok(())
+impl Validate for SceneSettings {
+    fn validate(&self) -> Result<(), ConfigError> {
+        non_negative("cell_margin_m", self.cell_margin_m)?;
+        positive("unknown_height_m", self.unknown_height_m)?;
+        non_negative("target_clearance_radius_m", self.target_clearance_radius_m)
     }
 }
 
@@ -408,7 +401,7 @@ impl World {
         step_targets: &[Isometry3<f64>],
         settings: &SceneSettings,
     ) -> Result<World, String> {
-        settings.check()?;
+        settings.validate().map_err(|e| format!("scene settings: {e}"))?;
         let tolerance = judge.contact_tolerance_m;
         if !(tolerance.is_finite() && (0.0..0.1).contains(&tolerance)) {
             return Err(format!("judge contact tolerance {tolerance} m must be finite, in [0, 0.1)"));

@@ -23,7 +23,7 @@
 //! bound is a count (attempts, restarts, halvings), never a time, so an answer depends only on
 //! the request and the seed.
 //!
-//! **The check** mirrors the simulator's judge (`sim_bridge/executor.py`): it moves the joints
+//! **The check** mirrors the simulator's judge (`sim_bridge/actuation.py`): it moves the joints
 //! linearly from the start configuration through every waypoint in steps of at most the
 //! judge's `joint_step` and checks each configuration against [`crate::scene::World`] with the
 //! judge's contact tolerance; the robot's self-collision (which the judge does not model) is
@@ -37,6 +37,7 @@ use dataflow_api::messages::kinematics::{
 };
 use dataflow_api::messages::sensor::{OccupancyGrid, Pose2, Pose3};
 use dataflow_api::messages::sim::{ArmTrajectory, ArmWaypoint, GripperAction};
+use dataflow_api::{ConfigError, Validate};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -44,6 +45,7 @@ use crate::collision::{CollisionConfig, CollisionModel, Contact};
 use crate::error::ModelError;
 use crate::ik::{IkConfig, IkError, IkSolver, IkTarget, default_tip_from_tool};
 use crate::model::{RobotModel, find_tiago_urdf};
+use crate::rules::{at_least_one, non_negative, positive, positive_at_most};
 use crate::scene::{HeldSolids, SceneSettings, Situation, World};
 
 /// Where the model comes from and how the validator works. Defaults documented per field.
@@ -139,6 +141,33 @@ impl Default for ValidatorConfig {
             carry_height_m: [0.95, 1.05],
             seed: 0,
         }
+    }
+}
+
+impl Validate for ValidatorConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        non_negative("pregrasp_distance_m", self.pregrasp_distance_m)?;
+        positive("max_cartesian_step_m", self.max_cartesian_step_m)?;
+        positive("max_cartesian_step_rad", self.max_cartesian_step_rad)?;
+        positive("max_joint_step", self.max_joint_step)?;
+        non_negative("tracking_spread", self.tracking_spread)?;
+        positive_at_most("yaw_step_deg", self.yaw_step_deg, 180.0)?;
+        non_negative("carry_distance_m", self.carry_distance_m)?;
+        if let Some(r) = self.carry_radius_m {
+            non_negative("carry_radius_m", r)?;
+        }
+        let [low, high] = self.carry_height_m;
+        if !(low.is_finite() && high.is_finite() && low <= high) {
+            return Err(ConfigError::at(
+                "carry_height_m",
+                format!("must be a finite [low, high], got [{low}, {high}]"),
+            ));
+        }
+        at_least_one("pregrasp_candidates", self.pregrasp_candidates)?;
+        at_least_one("ik.max_attempts", self.ik.max_attempts)?;
+        self.scene.validate().map_err(|e| e.within("scene"))?;
+        pose3_to_iso(&self.grasp_frame_from_tool).map_err(|e| ConfigError::at("grasp_frame_from_tool", e))?;
+        Ok(())
     }
 }
 
@@ -326,38 +355,20 @@ impl Validator {
         Self::from_model(model, config)
     }
 
+    /// Builds the validator on `model`; the config is validated here too, for callers that
+    /// did not parse it as a node's config.
     pub fn from_model(model: RobotModel, config: ValidatorConfig) -> Result<Validator, ModelError> {
-        let bad = |joint: &str, reason: String| ModelError::BadJoint { joint: joint.into(), reason };
+        config.validate()?;
         if config.start_configuration.len() != model.dof() || !model.within_limits(&config.start_configuration, 1e-9) {
-            return Err(bad(
+            return Err(ConfigError::at(
                 "start_configuration",
                 format!("{:?} is not {} values within the joint limits", config.start_configuration, model.dof()),
-            ));
+            )
+            .into());
         }
-        let positive = |v: f64| v.is_finite() && v > 0.0;
-        let checks = [
-            ("pregrasp_distance_m", config.pregrasp_distance_m.is_finite() && config.pregrasp_distance_m >= 0.0),
-            ("max_cartesian_step_m", positive(config.max_cartesian_step_m)),
-            ("max_cartesian_step_rad", positive(config.max_cartesian_step_rad)),
-            ("max_joint_step", positive(config.max_joint_step)),
-            ("tracking_spread", config.tracking_spread.is_finite() && config.tracking_spread >= 0.0),
-            ("yaw_step_deg", positive(config.yaw_step_deg) && config.yaw_step_deg <= 180.0),
-            ("carry_distance_m", config.carry_distance_m.is_finite() && config.carry_distance_m >= 0.0),
-            ("carry_radius_m", config.carry_radius_m.is_none_or(|r| r.is_finite() && r >= 0.0)),
-            (
-                "carry_height_m",
-                config.carry_height_m.iter().all(|v| v.is_finite())
-                    && config.carry_height_m[0] <= config.carry_height_m[1],
-            ),
-            ("pregrasp_candidates", config.pregrasp_candidates >= 1),
-            ("ik.max_attempts", config.ik.max_attempts >= 1),
-        ];
-        if let Some((name, _)) = checks.iter().find(|(_, ok)| !ok) {
-            return Err(bad(name, "out of range (see the field's documentation)".into()));
-        }
-        config.scene.check().map_err(|e| bad("scene", e))?;
-        let tip_from_tool = pose3_to_iso(&config.grasp_frame_from_tool).map_err(|e| bad("grasp_frame_from_tool", e))?;
-        let mut collision = CollisionModel::build(&model, &config.collision)?;
+        let tip_from_tool =
+            pose3_to_iso(&config.grasp_frame_from_tool).map_err(|e| ConfigError::at("grasp_frame_from_tool", e))?;
+        let mut collision = CollisionModel::build(&model, &config.collision).map_err(|e| e.within("collision"))?;
         let carry_radius_m = config
             .carry_radius_m
             .unwrap_or_else(|| collision.arm_reach(&model, &config.start_configuration, &Isometry3::identity()));

@@ -362,7 +362,7 @@ fn validator_operator_waits_for_the_map_then_answers_in_order() {
     let base_a = Pose2 { x: 0.0, y: 0.0, yaw: 0.0 };
     let base_b = Pose2 { x: 5.0, y: 0.0, yaw: 0.0 };
     let step = pick_step(&v, &base_a);
-    let mut op = IkValidatorOp::new(v);
+    let mut op = IkValidatorOp::with_validator(v);
     let mut out = Captured::default();
     send(&mut op, "request", &ValidationRequest { request: 1, ..request(base_a, step.clone()) }, &mut out);
     send(&mut op, "request", &ValidationRequest { request: 2, ..request(base_b, step.clone()) }, &mut out);
@@ -377,7 +377,7 @@ fn validator_operator_waits_for_the_map_then_answers_in_order() {
             && results[1].failure.as_ref().unwrap().kind == ValidationFailureKind::OutOfReach
     );
     // A request left pending when the inputs end is an error naming what was missing.
-    let mut op = IkValidatorOp::new(validator());
+    let mut op = IkValidatorOp::with_validator(validator());
     let mut out = Captured::default();
     send(&mut op, "request", &request(base_a, step), &mut out);
     let mut ctx = Context::new("ik", 1, &mut out);
@@ -394,10 +394,10 @@ fn registry_knows_both_operators_and_rejects_bad_configs() {
     let names: Vec<&str> = ports.inputs.iter().map(|p| p.name.as_str()).collect();
     assert_eq!(names, ["request", "occupancy"]);
     assert!((d.ports)(&serde_json::json!({"bogus": 1})).is_err());
-    let e = (d.build)(&serde_json::json!({"urdf_path": "/nonexistent/t.urdf"})).err().expect("missing URDF refused").0;
-    assert!(e.contains("/nonexistent/t.urdf"), "{e}");
-    let e = (d.build)(&serde_json::json!({"max_joint_step": -1.0})).err().expect("a negative step refused").0;
-    assert!(e.contains("max_joint_step"), "{e}");
+    let e = (d.build)(&serde_json::json!({"urdf_path": "/nonexistent/t.urdf"})).err().expect("missing URDF refused");
+    assert!(e.path == "urdf_path" && e.message.contains("/nonexistent/t.urdf"), "{e}");
+    let e = (d.build)(&serde_json::json!({"max_joint_step": -1.0})).err().expect("a negative step refused");
+    assert_eq!(e.path, "max_joint_step", "{e}");
     let q = r.get("ik-reachability").unwrap();
     assert_eq!((q.ports)(&serde_json::json!({"use_occupancy": true})).unwrap().inputs.len(), 2);
 }
@@ -416,7 +416,7 @@ fn reachability_query_finds_the_base_poses_that_reach_and_caches() {
         step_m: 0.25,
         yaws: vec![0.0],
     };
-    let mut op = IkReachabilityOp::new(Reachability::new(v), false);
+    let mut op = IkReachabilityOp::with_core(Reachability::new(v), false);
     let mut out = Captured::default();
     send(&mut op, "query", &query, &mut out);
     send(&mut op, "query", &ReachabilityQuery { query_id: 2, ..query.clone() }, &mut out);

@@ -7,6 +7,7 @@
 //! | `segmentation` | [`segmentation`] | object mask by name: `sim` (simulated: ground-truth instance mask) or `http` (Grounded-SAM-style service) |
 //! | `backproject` | [`backproject`] | masked depth -> world points -> footprint R_t (grid cells) and centroid c_t; with `surface: true`, the whole frame -> `surface`, the perceived surface (highest point per map cell) |
 //! | `local-map` | [`local_map`] | X_free (>= 0.4 m clearance, exact Euclidean distance transform, unknown = obstacle) and M_local (egocentric, heading up); with `obstacle_heights`, `obstacles`: the map's cells with the perceived heights |
+//! | `recorded-sensors` | [`recorded_sensors`] | a recording as the sensor source in place of the simulator bridge: the bridge's ports, each command answered with the recorded outputs that followed it, byte for byte |
 //!
 //! Obstacle heights (issue 12; `backproject` with `surface: true` and `local-map` with
 //! `obstacle_heights: true`, both off by default): `backproject`'s `surface` is an
@@ -21,7 +22,7 @@
 //! Ports, triggers and configs: [`operators`]. The current task step (which object) follows
 //! one rule in every operator: [`step`]. Frames and conversions come from
 //! `dataflow_api::geometry`; message types from `dataflow_api::messages::{sensor, perception}`.
-//! Benchmarks: [`bench`] (`cargo run --release -p dataflow-perception --example bench_backproject`,
+//! Benchmarks: [`bench`](mod@bench) (`cargo run --release -p dataflow-perception --example bench_backproject`,
 //! and `--example bench_surface`: perceived heights against the simulator's ground truth).
 //!
 //! ```
@@ -54,15 +55,17 @@ pub mod backproject;
 pub mod bench;
 pub mod local_map;
 pub mod operators;
+pub mod recorded_sensors;
 pub mod segmentation;
-pub mod step;
 pub mod synthetic;
 
 use dataflow_api::Registry;
 
-/// Registers this crate's built-in operators: `segmentation`, `backproject`, `local-map`.
+/// Registers this crate's built-in operators: `segmentation`, `backproject`, `local-map` and
+/// `recorded-sensors`.
 pub fn register(registry: &mut Registry) {
-    for d in operators::descriptors() {
-        registry.add(d);
-    }
+    registry.add::<operators::SegmentationOp>();
+    registry.add::<operators::BackprojectOp>();
+    registry.add::<operators::LocalMapOp>();
+    registry.add::<recorded_sensors::RecordedSensors>();
 }

@@ -28,6 +28,7 @@ use dataflow_api::messages::perception::{Footprint, LocalMap};
 use dataflow_api::messages::sensor::{
     CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, Image, OccupancyGrid, PixelEncoding, Pose2,
 };
+use dataflow_api::operator::{ConfigError, Validate};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -65,7 +66,7 @@ pub enum LocalMapError {
     #[error("surface: {0}")]
     Surface(Box<LocalMapError>),
     #[error("config: {0}")]
-    Config(String),
+    Config(ConfigError),
 }
 
 fn show_frame(f: &GridFrame) -> String {
@@ -105,22 +106,21 @@ impl Default for LocalMapConfig {
     }
 }
 
-impl LocalMapConfig {
-    pub fn check(&self) -> Result<(), LocalMapError> {
+impl Validate for LocalMapConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
         if !(self.clearance_m.is_finite() && self.clearance_m >= 0.0) {
-            return Err(LocalMapError::Config(format!("clearance_m = {}: must be finite and >= 0", self.clearance_m)));
+            return Err(ConfigError::at("clearance_m", format!("must be finite and >= 0, got {}", self.clearance_m)));
         }
         if !(self.local_resolution.is_finite() && self.local_resolution > 0.0) {
-            return Err(LocalMapError::Config(format!(
-                "local_resolution = {}: must be finite and > 0",
-                self.local_resolution
-            )));
+            return Err(ConfigError::at(
+                "local_resolution",
+                format!("must be finite and > 0, got {}", self.local_resolution),
+            ));
         }
-        if self.local_width == 0 || self.local_height == 0 || self.local_width > 4096 || self.local_height > 4096 {
-            return Err(LocalMapError::Config(format!(
-                "local size {}x{}: each side must be 1..=4096 cells",
-                self.local_width, self.local_height
-            )));
+        for (field, cells) in [("local_width", self.local_width), ("local_height", self.local_height)] {
+            if !(1..=4096).contains(&cells) {
+                return Err(ConfigError::at(field, format!("must be 1..=4096 cells, got {cells}")));
+            }
         }
         Ok(())
     }
@@ -244,7 +244,7 @@ pub fn free_space(
     footprint: Option<&Footprint>,
     config: &LocalMapConfig,
 ) -> Result<FreeSpace, LocalMapError> {
-    config.check()?;
+    config.validate().map_err(LocalMapError::Config)?;
     let frame = check_grid(map)?;
     let (w, h) = (map.width as usize, map.height as usize);
     // Pad by one ring of unknown cells: outside the map counts as an obstacle. The nearest
@@ -354,7 +354,7 @@ pub fn local_map(
     world_from_base: &Pose2,
     config: &LocalMapConfig,
 ) -> Result<LocalMap, LocalMapError> {
-    config.check()?;
+    config.validate().map_err(LocalMapError::Config)?;
     let frame = check_grid(map)?;
     if !world_from_base.is_finite() {
         return Err(LocalMapError::BadPose { x: world_from_base.x, y: world_from_base.y, yaw: world_from_base.yaw });
@@ -568,7 +568,7 @@ mod tests {
         let nan = OccupancyGrid { resolution: f32::NAN, ..ok.clone() };
         assert!(matches!(free_space(&nan, None, &c), Err(LocalMapError::InvalidGrid { .. })));
         let bad = LocalMapConfig { clearance_m: f64::NAN, ..Default::default() };
-        assert!(matches!(free_space(&ok, None, &bad), Err(LocalMapError::Config(_))));
+        assert!(matches!(free_space(&ok, None, &bad), Err(LocalMapError::Config(e)) if e.path == "clearance_m"));
         let fp = Footprint {
             object: "box".into(),
             grid: GridFrame::of(&ok),

@@ -1,7 +1,9 @@
 //! The thin `Operator` wrappers: `segmentation`, `backproject` and `local-map`. Each keeps the
 //! latest message of each input, runs its core when its trigger has arrived and every input it
 //! needs is there, and sends what the core returns. Core errors stop the graph with the core's
-//! message (which names the cause).
+//! message (which names the cause). The port names below are each operator's constants
+//! (`SegmentationOp::MASK`, `LocalMapOp::FOOTPRINT`, ...), the ones its `ports`, its
+//! `on_input` and its sends use.
 //!
 //! # `segmentation`
 //! Config: `backend` (`sim` | `http`), `http` ([`HttpConfig`]), `step` ([`StepConfig`]).
@@ -48,21 +50,20 @@
 //! stored footprint and surface (they belong to the old map) until the next ones arrive.
 
 use dataflow_api::geometry::GridFrame;
-use dataflow_api::message::Message;
 use dataflow_api::messages::perception::{Footprint, LocalMap, MaskInfo};
 use dataflow_api::messages::sensor::{
-    CameraInfo, DEPTH, DepthView, IMAGE, Image, MASK, Mask, MaskView, OCCUPANCY_GRID, OccupancyGrid, POINTS,
-    PointFrame, Points, Pose2, SEGMENTATION, SegmentationView,
+    CameraInfo, DepthImage, DepthView, Image, Mask, MaskView, OccupancyGrid, PointFrame, Points, Pose2, Segmentation,
+    SegmentationView,
 };
-use dataflow_api::messages::sim::{Outcome, Task};
-use dataflow_api::operator::{ConfigError, parse_config};
-use dataflow_api::{Context, Flow, Operator, OperatorDescriptor, OperatorError, PortSpec, Ports, Received};
+use dataflow_api::messages::sim::Outcome;
+use dataflow_api::operator::{ConfigError, Validate};
+use dataflow_api::{BuiltinOperator, Context, Flow, Operator, OperatorError, Output, Ports, Received};
 use serde::{Deserialize, Serialize};
 
 use crate::backproject::{Backprojector, SurfaceSettings};
 use crate::local_map::{FreeSpace, LocalMapConfig, free_space, local_map, local_map_image, obstacles};
 use crate::segmentation::{HttpConfig, HttpSegmenter, sim_mask};
-use crate::step::{StepConfig, StepTracker};
+use dataflow_api::step::{self, StepConfig, StepTracker};
 
 fn failed(e: impl std::fmt::Display) -> OperatorError {
     OperatorError::failed(e.to_string())
@@ -72,11 +73,9 @@ fn unknown_input(op: &str, input: &str) -> OperatorError {
     OperatorError::failed(format!("{op} has no input `{input}`"))
 }
 
-fn step_ports(step: &StepConfig, inputs: &mut Vec<PortSpec>) {
-    inputs.push(PortSpec::new("task", &<Task as Message>::KIND));
-    if step.advance_on_success {
-        inputs.push(PortSpec::new("outcome", &<Outcome as Message>::KIND));
-    }
+/// The inputs the step rule reads ([`step`]): `task`, and `outcome` when it advances on success.
+fn with_step_inputs(ports: Ports, step: &StepConfig) -> Ports {
+    step.inputs(ports)
 }
 
 // ---------------------------------------------------------------- segmentation
@@ -102,14 +101,13 @@ pub struct SegmentationConfig {
     pub step: StepConfig,
 }
 
-impl SegmentationConfig {
-    fn ports(&self) -> Ports {
-        let mut inputs = vec![PortSpec::new("rgb", &IMAGE), PortSpec::new("segmentation", &SEGMENTATION)];
-        step_ports(&self.step, &mut inputs);
-        Ports {
-            inputs,
-            outputs: vec![PortSpec::new("mask_info", &<MaskInfo as Message>::KIND), PortSpec::new("mask", &MASK)],
+impl Validate for SegmentationConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        // The `sim` backend never reads `http`, so its settings are not held against it.
+        if self.backend == Backend::Http {
+            self.http.validate().map_err(|e| e.within("http"))?;
         }
+        Ok(())
     }
 }
 
@@ -129,13 +127,15 @@ pub struct SegmentationOp {
 }
 
 impl SegmentationOp {
-    pub fn new(config: SegmentationConfig) -> Result<Self, ConfigError> {
-        let http = match config.backend {
-            Backend::Http => Some(HttpSegmenter::new(config.http).map_err(ConfigError)?),
-            Backend::Sim => None,
-        };
-        Ok(SegmentationOp { backend: config.backend, http, steps: StepTracker::new(config.step), pending: None })
-    }
+    /// The frame of the `http` backend.
+    pub const RGB: &str = "rgb";
+    /// The frame of the `sim` backend.
+    pub const SEGMENTATION: &str = "segmentation";
+    pub const TASK: &str = step::TASK;
+    pub const OUTCOME: &str = step::OUTCOME;
+    /// What produced the mask; sent before the mask.
+    pub const MASK_INFO: Output<MaskInfo> = Output::new("mask_info");
+    pub const MASK: Output<Mask> = Output::new("mask");
 
     fn pump(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         if !self.steps.has_task() || self.pending.is_none() {
@@ -153,31 +153,51 @@ impl SegmentationOp {
                 .segment(&image.as_view(), &object)
                 .map_err(failed)?,
         };
-        ctx.send("mask_info", &out.info)?;
-        ctx.send("mask", &out.mask)?;
+        ctx.send(&Self::MASK_INFO, &out.info)?;
+        ctx.send(&Self::MASK, &out.mask)?;
         Ok(())
+    }
+}
+
+impl BuiltinOperator for SegmentationOp {
+    const NAME: &'static str = "segmentation";
+    const SUMMARY: &'static str =
+        "object mask by name: `sim` (simulated, ground-truth instance mask) or `http` (Grounded-SAM-style service)";
+    type Config = SegmentationConfig;
+
+    fn ports(config: &SegmentationConfig) -> Ports {
+        let ports = Ports::new().input::<Image>(Self::RGB).input::<Segmentation>(Self::SEGMENTATION);
+        with_step_inputs(ports, &config.step).output(&Self::MASK_INFO).output(&Self::MASK)
+    }
+
+    fn new(config: SegmentationConfig) -> Result<Self, ConfigError> {
+        let http = match config.backend {
+            Backend::Http => Some(HttpSegmenter::new(config.http).map_err(|e| e.within("http"))?),
+            Backend::Sim => None,
+        };
+        Ok(SegmentationOp { backend: config.backend, http, steps: StepTracker::new(config.step), pending: None })
     }
 }
 
 impl Operator for SegmentationOp {
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         match msg.input {
-            "task" => self.steps.on_task(msg.decode()?),
-            "outcome" => {
+            Self::TASK => self.steps.on_task(msg.decode()?),
+            Self::OUTCOME => {
                 self.steps.on_outcome(&msg.decode::<Outcome>()?);
             }
-            "segmentation" => {
+            Self::SEGMENTATION => {
                 if self.backend == Backend::Sim {
                     let v: SegmentationView<'_> = msg.view()?;
                     self.pending = Some(Frame::Sim(v.width, v.height, v.id_bytes.to_vec(), v.names));
                 }
             }
-            "rgb" => {
+            Self::RGB => {
                 if self.backend == Backend::Http {
                     self.pending = Some(Frame::Http(msg.decode()?));
                 }
             }
-            other => return Err(unknown_input("segmentation", other)),
+            other => return Err(unknown_input(Self::NAME, other)),
         }
         self.pump(ctx)?;
         Ok(Flow::Continue)
@@ -216,31 +236,16 @@ impl Default for BackprojectConfig {
     }
 }
 
-impl BackprojectConfig {
-    fn check(&self) -> Result<(), ConfigError> {
+impl Validate for BackprojectConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        // Checked with `surface` off too: turning it on later must not reveal a bad value.
         if !(self.floor_tolerance_m.is_finite() && self.floor_tolerance_m >= 0.0) {
-            return Err(ConfigError(format!(
-                "floor_tolerance_m = {}: must be finite and >= 0",
-                self.floor_tolerance_m
-            )));
+            return Err(ConfigError::at(
+                "floor_tolerance_m",
+                format!("must be finite and >= 0, got {}", self.floor_tolerance_m),
+            ));
         }
         Ok(())
-    }
-
-    fn ports(&self) -> Ports {
-        let mut inputs = vec![
-            PortSpec::new("depth", &DEPTH),
-            PortSpec::new("mask", &MASK),
-            PortSpec::new("camera_info", &<CameraInfo as Message>::KIND),
-            PortSpec::new("occupancy", &OCCUPANCY_GRID),
-        ];
-        step_ports(&self.step, &mut inputs);
-        let mut outputs = vec![PortSpec::new("points", &POINTS)];
-        if self.surface {
-            outputs.push(PortSpec::new("surface", &OCCUPANCY_GRID));
-        }
-        outputs.push(PortSpec::new("footprint", &<Footprint as Message>::KIND));
-        Ports { inputs, outputs }
     }
 }
 
@@ -258,20 +263,20 @@ pub struct BackprojectOp {
 }
 
 impl BackprojectOp {
-    pub fn new(config: BackprojectConfig) -> Self {
-        let surface = config
-            .surface
-            .then_some(SurfaceSettings { floor_tolerance_m: config.floor_tolerance_m, check_tops: config.check_tops });
-        BackprojectOp {
-            core: Backprojector::new(),
-            surface,
-            steps: StepTracker::new(config.step),
-            depth: None,
-            camera: None,
-            grid: None,
-            pending_mask: None,
-        }
-    }
+    pub const DEPTH: &str = "depth";
+    /// The object's mask: the trigger, one per observation.
+    pub const MASK: &str = "mask";
+    pub const CAMERA_INFO: &str = "camera_info";
+    /// The map whose grid the footprint and the surface are on.
+    pub const OCCUPANCY: &str = "occupancy";
+    pub const TASK: &str = step::TASK;
+    pub const OUTCOME: &str = step::OUTCOME;
+    /// The object's points, world frame, those on the map.
+    pub const POINTS: Output<Points> = Output::new("points");
+    /// The perceived surface of the whole frame (with `surface`), on the `occupancy` grid.
+    pub const SURFACE: Output<OccupancyGrid> = Output::new("surface");
+    /// R_t, c_t and the counts; sent last.
+    pub const FOOTPRINT: Output<Footprint> = Output::new("footprint");
 
     fn pump(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         let (Some(mask), Some((w, h, bytes)), Some(camera), Some(grid)) =
@@ -290,26 +295,58 @@ impl BackprojectOp {
         self.pending_mask = None;
         let points =
             Points { frame: PointFrame::World, invalid_count: out.footprint.invalid_count, points: out.points };
-        ctx.send("points", &points)?;
+        ctx.send(&Self::POINTS, &points)?;
         // The same frame's surface, before the footprint (a consumer triggered by the
         // footprint alone then already holds this observation's surface).
         if let Some(settings) = &self.surface {
             let surface = self.core.surface(&depth, camera, grid, settings).map_err(failed)?;
-            ctx.send("surface", surface.grid)?;
+            ctx.send(&Self::SURFACE, surface.grid)?;
         }
-        ctx.send("footprint", &out.footprint)?;
+        ctx.send(&Self::FOOTPRINT, &out.footprint)?;
         Ok(())
+    }
+}
+
+impl BuiltinOperator for BackprojectOp {
+    const NAME: &'static str = "backproject";
+    const SUMMARY: &'static str = "masked depth -> world points, object footprint R_t and centroid c_t on the map grid; the frame's perceived surface (highest point per cell)";
+    type Config = BackprojectConfig;
+
+    fn ports(config: &BackprojectConfig) -> Ports {
+        let ports = Ports::new()
+            .input::<DepthImage>(Self::DEPTH)
+            .input::<Mask>(Self::MASK)
+            .input::<CameraInfo>(Self::CAMERA_INFO)
+            .input::<OccupancyGrid>(Self::OCCUPANCY);
+        let ports = with_step_inputs(ports, &config.step).output(&Self::POINTS);
+        let ports = if config.surface { ports.output(&Self::SURFACE) } else { ports };
+        ports.output(&Self::FOOTPRINT)
+    }
+
+    fn new(config: BackprojectConfig) -> Result<Self, ConfigError> {
+        let surface = config
+            .surface
+            .then_some(SurfaceSettings { floor_tolerance_m: config.floor_tolerance_m, check_tops: config.check_tops });
+        Ok(BackprojectOp {
+            core: Backprojector::new(),
+            surface,
+            steps: StepTracker::new(config.step),
+            depth: None,
+            camera: None,
+            grid: None,
+            pending_mask: None,
+        })
     }
 }
 
 impl Operator for BackprojectOp {
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         match msg.input {
-            "task" => self.steps.on_task(msg.decode()?),
-            "outcome" => {
+            Self::TASK => self.steps.on_task(msg.decode()?),
+            Self::OUTCOME => {
                 self.steps.on_outcome(&msg.decode::<Outcome>()?);
             }
-            "depth" => {
+            Self::DEPTH => {
                 let v: DepthView<'_> = msg.view()?;
                 match &mut self.depth {
                     // Reuse the buffer: frames keep their size.
@@ -321,13 +358,13 @@ impl Operator for BackprojectOp {
                     None => self.depth = Some((v.width, v.height, v.bytes.to_vec())),
                 }
             }
-            "mask" => self.pending_mask = Some(msg.decode()?),
-            "camera_info" => self.camera = Some(msg.decode()?),
-            "occupancy" => {
+            Self::MASK => self.pending_mask = Some(msg.decode()?),
+            Self::CAMERA_INFO => self.camera = Some(msg.decode()?),
+            Self::OCCUPANCY => {
                 let grid: OccupancyGrid = msg.decode()?;
                 self.grid = Some(GridFrame::of(&grid));
             }
-            other => return Err(unknown_input("backproject", other)),
+            other => return Err(unknown_input(Self::NAME, other)),
         }
         self.pump(ctx)?;
         Ok(Flow::Continue)
@@ -335,26 +372,6 @@ impl Operator for BackprojectOp {
 }
 
 // ---------------------------------------------------------------- local-map
-
-impl LocalMapConfig {
-    fn ports(&self) -> Ports {
-        let mut inputs =
-            vec![PortSpec::new("occupancy", &OCCUPANCY_GRID), PortSpec::new("base_pose", &<Pose2 as Message>::KIND)];
-        if self.footprint_is_obstacle {
-            inputs.push(PortSpec::new("footprint", &<Footprint as Message>::KIND));
-        }
-        let mut outputs = vec![PortSpec::new("x_free", &OCCUPANCY_GRID)];
-        if self.obstacle_heights {
-            inputs.push(PortSpec::new("surface", &OCCUPANCY_GRID));
-            outputs.push(PortSpec::new("obstacles", &OCCUPANCY_GRID));
-        }
-        outputs.extend([
-            PortSpec::new("local_map", &<LocalMap as Message>::KIND),
-            PortSpec::new("local_map_image", &IMAGE),
-        ]);
-        Ports { inputs, outputs }
-    }
-}
 
 /// The `local-map` operator.
 pub struct LocalMapOp {
@@ -371,18 +388,20 @@ pub struct LocalMapOp {
 }
 
 impl LocalMapOp {
-    pub fn new(config: LocalMapConfig) -> Self {
-        LocalMapOp {
-            config,
-            map: None,
-            base: None,
-            footprint: None,
-            surface: None,
-            fresh_footprint: false,
-            fresh_surface: false,
-            free: None,
-        }
-    }
+    pub const OCCUPANCY: &str = "occupancy";
+    pub const BASE_POSE: &str = "base_pose";
+    /// R_t, marked as obstacles (with `footprint_is_obstacle`).
+    pub const FOOTPRINT: &str = "footprint";
+    /// `backproject`'s perceived surface (with `obstacle_heights`).
+    pub const SURFACE: &str = "surface";
+    /// X_free on the map's grid: 0 = in X_free, 100 = not.
+    pub const X_FREE: Output<OccupancyGrid> = Output::new("x_free");
+    /// The map's cells with the perceived heights (with `obstacle_heights`).
+    pub const OBSTACLES: Output<OccupancyGrid> = Output::new("obstacles");
+    /// M_local and X_free, egocentric and heading up.
+    pub const LOCAL_MAP: Output<LocalMap> = Output::new("local_map");
+    /// `local_map` drawn for viewing (RGB8).
+    pub const LOCAL_MAP_IMAGE: Output<Image> = Output::new("local_map_image");
 
     /// Every configured once-per-observation input has arrived since the last send (with
     /// none configured, always).
@@ -406,21 +425,52 @@ impl LocalMapOp {
         }
         let free = self.free.as_ref().expect("computed above");
         let local = local_map(map, &free.grid, base, &self.config).map_err(failed)?;
-        ctx.send("x_free", &free.grid)?;
+        ctx.send(&Self::X_FREE, &free.grid)?;
         if let Some(obstacles) = &obstacles {
-            ctx.send("obstacles", obstacles)?;
+            ctx.send(&Self::OBSTACLES, obstacles)?;
         }
-        ctx.send("local_map", &local)?;
-        ctx.send("local_map_image", &local_map_image(&local))?;
+        ctx.send(&Self::LOCAL_MAP, &local)?;
+        ctx.send(&Self::LOCAL_MAP_IMAGE, &local_map_image(&local))?;
         (self.fresh_footprint, self.fresh_surface) = (false, false);
         Ok(())
+    }
+}
+
+impl BuiltinOperator for LocalMapOp {
+    const NAME: &'static str = "local-map";
+    const SUMMARY: &'static str = "X_free (>= 0.4 m clearance, exact EDT, unknown = obstacle), the egocentric heading-up M_local, and with obstacle_heights the obstacle map with perceived heights";
+    type Config = LocalMapConfig;
+
+    fn ports(config: &LocalMapConfig) -> Ports {
+        let mut ports = Ports::new().input::<OccupancyGrid>(Self::OCCUPANCY).input::<Pose2>(Self::BASE_POSE);
+        if config.footprint_is_obstacle {
+            ports = ports.input::<Footprint>(Self::FOOTPRINT);
+        }
+        ports = ports.output(&Self::X_FREE);
+        if config.obstacle_heights {
+            ports = ports.input::<OccupancyGrid>(Self::SURFACE).output(&Self::OBSTACLES);
+        }
+        ports.output(&Self::LOCAL_MAP).output(&Self::LOCAL_MAP_IMAGE)
+    }
+
+    fn new(config: LocalMapConfig) -> Result<Self, ConfigError> {
+        Ok(LocalMapOp {
+            config,
+            map: None,
+            base: None,
+            footprint: None,
+            surface: None,
+            fresh_footprint: false,
+            fresh_surface: false,
+            free: None,
+        })
     }
 }
 
 impl Operator for LocalMapOp {
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         match msg.input {
-            "occupancy" => {
+            Self::OCCUPANCY => {
                 let map: OccupancyGrid = msg.decode()?;
                 // A footprint or surface on another grid belongs to an older map: wait for new ones.
                 let frame = GridFrame::of(&map);
@@ -433,17 +483,17 @@ impl Operator for LocalMapOp {
                 self.map = Some(map);
                 self.free = None;
             }
-            "base_pose" => self.base = Some(msg.decode()?),
-            "footprint" if self.config.footprint_is_obstacle => {
+            Self::BASE_POSE => self.base = Some(msg.decode()?),
+            Self::FOOTPRINT if self.config.footprint_is_obstacle => {
                 self.footprint = Some(msg.decode()?);
                 self.fresh_footprint = true;
                 self.free = None;
             }
-            "surface" if self.config.obstacle_heights => {
+            Self::SURFACE if self.config.obstacle_heights => {
                 self.surface = Some(msg.decode()?);
                 self.fresh_surface = true;
             }
-            other => return Err(unknown_input("local-map", other)),
+            other => return Err(unknown_input(Self::NAME, other)),
         }
         // The footprint and the surface come once per observation, after that observation's
         // map and pose, so they are the triggers: X_free, the obstacles and M_local are sent
@@ -457,59 +507,37 @@ impl Operator for LocalMapOp {
     }
 }
 
-// ---------------------------------------------------------------- registration
-
-pub(crate) fn descriptors() -> [OperatorDescriptor; 3] {
-    [
-        OperatorDescriptor {
-            name: "segmentation",
-            summary: "object mask by name: `sim` (simulated, ground-truth instance mask) or `http` (Grounded-SAM-style service)",
-            ports: |v| Ok(parse_config::<SegmentationConfig>(v)?.ports()),
-            build: |v| Ok(Box::new(SegmentationOp::new(parse_config(v)?)?)),
-        },
-        OperatorDescriptor {
-            name: "backproject",
-            summary: "masked depth -> world points, object footprint R_t and centroid c_t on the map grid; the frame's perceived surface (highest point per cell)",
-            ports: |v| {
-                let c: BackprojectConfig = parse_config(v)?;
-                c.check()?;
-                Ok(c.ports())
-            },
-            build: |v| {
-                let c: BackprojectConfig = parse_config(v)?;
-                c.check()?;
-                Ok(Box::new(BackprojectOp::new(c)))
-            },
-        },
-        OperatorDescriptor {
-            name: "local-map",
-            summary: "X_free (>= 0.4 m clearance, exact EDT, unknown = obstacle), the egocentric heading-up M_local, and with obstacle_heights the obstacle map with perceived heights",
-            ports: |v| {
-                let c: LocalMapConfig = parse_config(v)?;
-                c.check().map_err(failed_config)?;
-                Ok(c.ports())
-            },
-            build: |v| {
-                let c: LocalMapConfig = parse_config(v)?;
-                c.check().map_err(failed_config)?;
-                Ok(Box::new(LocalMapOp::new(c)))
-            },
-        },
-    ]
-}
-
-fn failed_config(e: impl std::fmt::Display) -> ConfigError {
-    ConfigError(e.to_string())
-}
-
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
-    use crate::step::tests::task;
+    use dataflow_api::messages::sim::{Task, TaskStep};
+
+    /// A task whose steps look for `objects`.
+    pub(crate) fn task(objects: &[&str]) -> Task {
+        Task {
+            task: "pick_and_place".into(),
+            trial: 0,
+            seed: 1,
+            instruction: "put the can in the bin".into(),
+            steps: objects
+                .iter()
+                .map(|o| TaskStep {
+                    object: o.to_string(),
+                    sub_instruction: format!("go to the {o}"),
+                    position: [1.0, 0.0],
+                })
+                .collect(),
+        }
+    }
     use crate::synthetic::{Scene, Shape};
-    use dataflow_api::message::{Decode, Encode};
-    use dataflow_api::messages::sensor::{CELL_FREE, CELL_OCCUPIED, DepthImage, Segmentation};
+    use dataflow_api::message::{Decode, Encode, Message};
+    use dataflow_api::messages::sensor::{
+        CELL_FREE, CELL_OCCUPIED, DEPTH, IMAGE, MASK, OCCUPANCY_GRID, POINTS, SEGMENTATION,
+    };
+    use dataflow_api::operator::parse_config;
     use dataflow_api::operator::testing::{Captured, received};
+    use dataflow_api::{OperatorDescriptor, PortSpec};
+    use serde_json::{Value, json};
     use std::collections::BTreeMap;
 
     fn feed<M: Encode>(op: &mut dyn Operator, out: &mut Captured, input: &str, msg: &M) -> Result<Flow, OperatorError> {
@@ -518,54 +546,181 @@ mod tests {
         op.on_input(received(input, &M::KIND, &body), &mut ctx)
     }
 
+    /// Each config of `rows` is refused by `dataflow check` (the descriptor's `ports`) with an
+    /// error at the given path, or accepted (`None`); construction refuses the same configs
+    /// at the same paths.
+    pub(crate) fn assert_config_errors<T: BuiltinOperator>(rows: &[(Value, Option<&str>)]) {
+        let d = OperatorDescriptor::of::<T>();
+        for (config, path) in rows {
+            let checked = (d.ports)(config).map(|_| ());
+            assert_eq!(checked.as_ref().err().map(|e| e.path.as_str()), *path, "{} {config}: {checked:?}", T::NAME);
+            if let Some(path) = path {
+                let built = (d.build)(config).err();
+                assert_eq!(built.map(|e| e.path), Some(path.to_string()), "{} {config}: built", T::NAME);
+            }
+        }
+    }
+
+    fn names(ports: &[PortSpec]) -> Vec<&str> {
+        ports.iter().map(|p| p.name.as_str()).collect()
+    }
+
     #[test]
     fn registry_names_ports_and_configs() {
         let mut r = dataflow_api::Registry::new();
         crate::register(&mut r);
-        assert_eq!(r.names().collect::<Vec<_>>(), vec!["backproject", "local-map", "segmentation"]);
+        assert_eq!(r.names().collect::<Vec<_>>(), ["backproject", "local-map", "recorded-sensors", "segmentation"]);
         let seg = r.get("segmentation").unwrap();
-        let ports = (seg.ports)(&serde_json::Value::Null).unwrap();
-        assert_eq!(ports.inputs.iter().map(|p| p.name.as_str()).collect::<Vec<_>>(), ["rgb", "segmentation", "task"]);
-        let ports = (seg.ports)(&serde_json::json!({"step": {"advance_on_success": true}})).unwrap();
-        assert!(ports.inputs.iter().any(|p| p.name == "outcome"));
-        assert!((seg.ports)(&serde_json::json!({"backend": "sam"})).is_err());
-        assert!((seg.ports)(&serde_json::json!({"bakend": "sim"})).is_err(), "unknown fields are errors");
-        assert!((seg.build)(&serde_json::json!({"backend": "http"})).is_err(), "http needs a url");
+        let ports = (seg.ports)(&json!({"step": {"advance_on_success": true}})).unwrap();
+        assert_eq!(names(&ports.inputs), ["rgb", "segmentation", "task", "outcome"]);
         assert!(
-            (seg.build)(&serde_json::json!({"backend": "http", "http": {"url": "http://127.0.0.1:1/segment"}})).is_ok()
+            (seg.build)(&json!({"backend": "http", "http": {"url": "http://127.0.0.1:1/segment"}})).is_ok(),
+            "the service is not contacted before the first frame"
         );
         let lm = r.get("local-map").unwrap();
-        assert!((lm.ports)(&serde_json::json!({"clearance_m": -1.0})).is_err());
-        let ports = (lm.ports)(&serde_json::json!({"footprint_is_obstacle": false})).unwrap();
-        assert_eq!(ports.inputs.len(), 2);
-        assert!((r.get("backproject").unwrap().build)(&serde_json::Value::Null).is_ok());
+        let ports = (lm.ports)(&json!({"footprint_is_obstacle": false})).unwrap();
+        assert_eq!(names(&ports.inputs), ["occupancy", "base_pose"]);
+        assert!((r.get("backproject").unwrap().build)(&Value::Null).is_ok());
 
         // The surface and the obstacles.
-        let names = |p: &[PortSpec]| p.iter().map(|p| p.name.clone()).collect::<Vec<_>>();
         let bp = r.get("backproject").unwrap();
-        let ports = (bp.ports)(&serde_json::Value::Null).unwrap();
-        assert_eq!(
-            names(&ports.outputs),
-            ["points", "footprint"],
-            "off by default: today's graphs and recordings stay valid"
-        );
-        let ports = (bp.ports)(&serde_json::json!({"surface": true})).unwrap();
+        let ports = (bp.ports)(&json!({"surface": true})).unwrap();
         assert_eq!(names(&ports.outputs), ["points", "surface", "footprint"]);
-        assert!(
-            (bp.ports)(&serde_json::json!({"floor_tolerance_m": -0.1}))
-                .unwrap_err()
-                .to_string()
-                .contains("floor_tolerance_m")
-        );
-        assert!((bp.build)(&serde_json::json!({"floor_tolerance_m": -0.1})).is_err());
-        assert!((bp.build)(&serde_json::json!({"floor_tolerance_m": 0.05, "check_tops": false})).is_ok());
-        let plain = (lm.ports)(&serde_json::Value::Null).unwrap();
-        assert_eq!(names(&plain.inputs), ["occupancy", "base_pose", "footprint"]);
-        assert_eq!(names(&plain.outputs), ["x_free", "local_map", "local_map_image"]);
-        let heights = (lm.ports)(&serde_json::json!({"obstacle_heights": true})).unwrap();
+        assert!((bp.build)(&json!({"floor_tolerance_m": 0.05, "check_tops": false})).is_ok());
+        let heights = (lm.ports)(&json!({"obstacle_heights": true})).unwrap();
         assert_eq!(names(&heights.inputs), ["occupancy", "base_pose", "footprint", "surface"]);
         assert_eq!(names(&heights.outputs), ["x_free", "obstacles", "local_map", "local_map_image"]);
-        assert!((lm.build)(&serde_json::json!({"obstacle_heights": true})).is_ok());
+        assert!((lm.build)(&json!({"obstacle_heights": true})).is_ok());
+    }
+
+    /// No `config:` (null) and an empty one are the defaults, and give the ports the
+    /// operators had before their port constants (names and kinds as graphs and recordings
+    /// have them).
+    #[test]
+    fn a_missing_config_is_the_default_with_the_same_ports() {
+        assert_eq!(parse_config::<SegmentationConfig>(&json!({})).unwrap(), SegmentationConfig::default());
+        assert_eq!(parse_config::<BackprojectConfig>(&json!({})).unwrap(), BackprojectConfig::default());
+        assert_eq!(parse_config::<LocalMapConfig>(&json!({})).unwrap(), LocalMapConfig::default());
+        let task = PortSpec::new("task", &<Task as Message>::KIND);
+        let expected = [
+            (
+                OperatorDescriptor::of::<SegmentationOp>(),
+                Ports {
+                    inputs: vec![
+                        PortSpec::new("rgb", &IMAGE),
+                        PortSpec::new("segmentation", &SEGMENTATION),
+                        task.clone(),
+                    ],
+                    outputs: vec![
+                        PortSpec::new("mask_info", &<MaskInfo as Message>::KIND),
+                        PortSpec::new("mask", &MASK),
+                    ],
+                },
+            ),
+            (
+                OperatorDescriptor::of::<BackprojectOp>(),
+                Ports {
+                    inputs: vec![
+                        PortSpec::new("depth", &DEPTH),
+                        PortSpec::new("mask", &MASK),
+                        PortSpec::new("camera_info", &<CameraInfo as Message>::KIND),
+                        PortSpec::new("occupancy", &OCCUPANCY_GRID),
+                        task,
+                    ],
+                    // No surface by default: today's graphs and recordings stay valid.
+                    outputs: vec![
+                        PortSpec::new("points", &POINTS),
+                        PortSpec::new("footprint", &<Footprint as Message>::KIND),
+                    ],
+                },
+            ),
+            (
+                OperatorDescriptor::of::<LocalMapOp>(),
+                Ports {
+                    inputs: vec![
+                        PortSpec::new("occupancy", &OCCUPANCY_GRID),
+                        PortSpec::new("base_pose", &<Pose2 as Message>::KIND),
+                        PortSpec::new("footprint", &<Footprint as Message>::KIND),
+                    ],
+                    outputs: vec![
+                        PortSpec::new("x_free", &OCCUPANCY_GRID),
+                        PortSpec::new("local_map", &<LocalMap as Message>::KIND),
+                        PortSpec::new("local_map_image", &IMAGE),
+                    ],
+                },
+            ),
+        ];
+        for (d, ports) in expected {
+            for config in [Value::Null, json!({})] {
+                assert_eq!((d.ports)(&config).unwrap(), ports, "{} {config}", d.name);
+                assert!((d.build)(&config).is_ok(), "{} {config}", d.name);
+            }
+        }
+    }
+
+    #[test]
+    fn segmentation_config_errors_name_the_field() {
+        let url = "http://127.0.0.1:1/segment";
+        assert_config_errors::<SegmentationOp>(&[
+            (json!({"backend": "http"}), Some("http.url")),
+            (json!({"backend": "http", "http": {"url": ""}}), Some("http.url")),
+            (json!({"backend": "http", "http": {"url": "ftp://x"}}), Some("http.url")),
+            (json!({"backend": "http", "http": {"url": url, "timeout_ms": 0}}), Some("http.timeout_ms")),
+            (json!({"backend": "http", "http": {"url": url}}), None),
+            (json!({"backend": "http", "http": {"url": "https://x/segment", "timeout_ms": 1}}), None),
+            // The `sim` backend never reads `http`.
+            (json!({"http": {"url": "ftp://x", "timeout_ms": 0}}), None),
+            (json!({"backend": "sam"}), Some("backend")),
+            (json!({"step": {"first_step": -1}}), Some("step.first_step")),
+            (json!({"step": {"advance_on_success": true}}), None),
+        ]);
+    }
+
+    #[test]
+    fn backproject_config_errors_name_the_field() {
+        assert_config_errors::<BackprojectOp>(&[
+            (json!({"floor_tolerance_m": -0.1}), Some("floor_tolerance_m")),
+            (json!({"floor_tolerance_m": -0.1, "surface": true}), Some("floor_tolerance_m")),
+            (json!({"floor_tolerance_m": 0.0, "surface": true}), None),
+            (json!({"floor_tolerance_m": "low"}), Some("floor_tolerance_m")),
+            (json!({"surface": "yes"}), Some("surface")),
+            (json!({"check_tops": false, "surface": true}), None),
+        ]);
+    }
+
+    #[test]
+    fn local_map_config_errors_name_the_field() {
+        assert_config_errors::<LocalMapOp>(&[
+            (json!({"clearance_m": -1.0}), Some("clearance_m")),
+            (json!({"clearance_m": 0.0}), None),
+            (json!({"local_resolution": 0.0}), Some("local_resolution")),
+            (json!({"local_resolution": -0.05}), Some("local_resolution")),
+            (json!({"local_width": 0}), Some("local_width")),
+            (json!({"local_width": 4097}), Some("local_width")),
+            (json!({"local_height": 0}), Some("local_height")),
+            (json!({"local_width": 4096, "local_height": 1}), None),
+            (json!({"local_width": -1}), Some("local_width")),
+            (json!({"obstacle_heights": true, "footprint_is_obstacle": false}), None),
+        ]);
+    }
+
+    /// A misspelt key is reported at that key (serde's error, before `validate`), nested
+    /// keys at their path.
+    #[test]
+    fn unknown_keys_are_reported_at_the_key() {
+        let recording = json!({"recording": "run.mcap", "nodes": "sim"});
+        let rows = [
+            (OperatorDescriptor::of::<SegmentationOp>(), json!({"bakend": "sim"}), "bakend"),
+            (OperatorDescriptor::of::<SegmentationOp>(), json!({"http": {"urll": "http://x"}}), "http.urll"),
+            (OperatorDescriptor::of::<BackprojectOp>(), json!({"step": {"advance": true}}), "step.advance"),
+            (OperatorDescriptor::of::<LocalMapOp>(), json!({"clearence_m": 0.4}), "clearence_m"),
+            (OperatorDescriptor::of::<crate::recorded_sensors::RecordedSensors>(), recording, "nodes"),
+        ];
+        for (d, config, path) in rows {
+            let err = (d.ports)(&config).unwrap_err();
+            assert_eq!(err.path, path, "{} {config}: {err}", d.name);
+            assert!(err.message.contains("unknown field"), "{} {config}: {err}", d.name);
+        }
     }
 
     #[test]
@@ -595,7 +750,7 @@ mod tests {
             heights: None,
         };
 
-        let mut bp = BackprojectOp::new(BackprojectConfig { surface: true, ..Default::default() });
+        let mut bp = BackprojectOp::new(BackprojectConfig { surface: true, ..Default::default() }).unwrap();
         let mut out = Captured::default();
         feed(&mut bp, &mut out, "task", &task(&["box"])).unwrap();
         feed(&mut bp, &mut out, "camera_info", &scene.camera).unwrap();
@@ -614,7 +769,7 @@ mod tests {
         // local-map: nothing until both the footprint and the surface are there, in either order.
         let config = LocalMapConfig { obstacle_heights: true, ..Default::default() };
         for first_surface in [false, true] {
-            let mut lm = LocalMapOp::new(config.clone());
+            let mut lm = LocalMapOp::new(config.clone()).unwrap();
             let mut out = Captured::default();
             feed(&mut lm, &mut out, "occupancy", &map).unwrap();
             feed(&mut lm, &mut out, "base_pose", &Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }).unwrap();
@@ -651,7 +806,8 @@ mod tests {
             obstacle_heights: true,
             footprint_is_obstacle: false,
             ..Default::default()
-        });
+        })
+        .unwrap();
         let mut out = Captured::default();
         feed(&mut lm, &mut out, "occupancy", &map).unwrap();
         feed(&mut lm, &mut out, "base_pose", &Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }).unwrap();
@@ -672,7 +828,8 @@ mod tests {
         // An input that is not configured is refused.
         let err = feed(&mut lm, &mut out, "footprint", &footprint).unwrap_err();
         assert!(err.to_string().contains("no input `footprint`"), "{err}");
-        let err = feed(&mut LocalMapOp::new(LocalMapConfig::default()), &mut out, "surface", &surface).unwrap_err();
+        let err =
+            feed(&mut LocalMapOp::new(LocalMapConfig::default()).unwrap(), &mut out, "surface", &surface).unwrap_err();
         assert!(err.to_string().contains("no input `surface`"), "{err}");
     }
 
@@ -706,7 +863,7 @@ mod tests {
             cells: vec![CELL_FREE; 40_000],
             heights: None,
         };
-        let mut bp = BackprojectOp::new(BackprojectConfig::default());
+        let mut bp = BackprojectOp::new(BackprojectConfig::default()).unwrap();
         let mut out = Captured::default();
         feed(&mut bp, &mut out, "mask", &mask).unwrap();
         feed(&mut bp, &mut out, "task", &task(&["box"])).unwrap();
@@ -723,7 +880,7 @@ mod tests {
         assert_eq!(points[0].frame, PointFrame::World);
         assert_eq!(footprints[0].cells.len(), 63);
 
-        let mut lm = LocalMapOp::new(LocalMapConfig::default());
+        let mut lm = LocalMapOp::new(LocalMapConfig::default()).unwrap();
         let mut out = Captured::default();
         feed(&mut lm, &mut out, "occupancy", &map).unwrap();
         feed(&mut lm, &mut out, "base_pose", &Pose2 { x: 0.0, y: 0.0, yaw: 0.0 }).unwrap();
@@ -756,7 +913,7 @@ mod tests {
         let err = feed(&mut op, &mut out, "segmentation", &seg).unwrap_err();
         assert!(err.to_string().contains("`box` is not in"), "{err}");
 
-        let mut bp = BackprojectOp::new(BackprojectConfig::default());
+        let mut bp = BackprojectOp::new(BackprojectConfig::default()).unwrap();
         let depth = DepthImage { width: 2, height: 1, data: vec![f32::NAN, 0.0] };
         let mut cam = Scene::looking_down(2, 1, 0.5).camera;
         feed(&mut bp, &mut out, "task", &task(&["box"])).unwrap();

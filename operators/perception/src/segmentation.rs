@@ -34,6 +34,7 @@ use base64::Engine as _;
 use base64::engine::general_purpose::STANDARD as BASE64;
 use dataflow_api::messages::perception::MaskInfo;
 use dataflow_api::messages::sensor::{ImageView, Mask, PixelEncoding, SegmentationView};
+use dataflow_api::operator::{ConfigError, Validate};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -133,6 +134,21 @@ impl Default for HttpConfig {
     }
 }
 
+impl Validate for HttpConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        if self.url.is_empty() {
+            return Err(ConfigError::at("url", "required: the service endpoint, e.g. `http://127.0.0.1:8000/segment`"));
+        }
+        if !(self.url.starts_with("http://") || self.url.starts_with("https://")) {
+            return Err(ConfigError::at("url", format!("`{}` must start with http:// or https://", self.url)));
+        }
+        if self.timeout_ms == 0 {
+            return Err(ConfigError::at("timeout_ms", "must be > 0"));
+        }
+        Ok(())
+    }
+}
+
 #[derive(Debug, Serialize)]
 struct Request<'a> {
     prompt: &'a str,
@@ -165,13 +181,10 @@ pub struct HttpSegmenter {
 }
 
 impl HttpSegmenter {
-    pub fn new(config: HttpConfig) -> Result<Self, String> {
-        if !(config.url.starts_with("http://") || config.url.starts_with("https://")) {
-            return Err(format!("http.url `{}` must start with http:// or https://", config.url));
-        }
-        if config.timeout_ms == 0 {
-            return Err("http.timeout_ms must be > 0".into());
-        }
+    /// A client of the service `config` names; refuses a config that does not
+    /// [validate](Validate::validate) (paths relative to the [`HttpConfig`]).
+    pub fn new(config: HttpConfig) -> Result<Self, ConfigError> {
+        config.validate()?;
         // ring's provider is deprecated in rustls 0.23.4x only for lacking post-quantum key
         // exchange; it is what keeps the build free of aws-lc's C toolchain.
         #[allow(deprecated)]
@@ -530,10 +543,11 @@ mod tests {
         let image = ImageView { width: 2, height: 2, encoding: PixelEncoding::Rgb8, data: &pixels };
         let err = client(format!("http://127.0.0.1:{port}/segment"), 2_000).segment(&image, "can").unwrap_err();
         assert!(matches!(err, SegmentationError::Transport { .. }), "{err:?}");
-        assert!(HttpSegmenter::new(HttpConfig { url: "ftp://x".into(), ..Default::default() }).is_err());
-        assert!(
-            HttpSegmenter::new(HttpConfig { url: "http://x".into(), timeout_ms: 0, ..Default::default() }).is_err()
-        );
+        // The client refuses what the config's `validate` refuses, naming the field.
+        let refused = |config: HttpConfig| HttpSegmenter::new(config).unwrap_err().path;
+        assert_eq!(refused(HttpConfig::default()), "url", "no url");
+        assert_eq!(refused(HttpConfig { url: "ftp://x".into(), ..Default::default() }), "url");
+        assert_eq!(refused(HttpConfig { url: "http://x".into(), timeout_ms: 0, ..Default::default() }), "timeout_ms");
         let short = ImageView { width: 3, height: 2, encoding: PixelEncoding::Rgb8, data: &pixels };
         assert!(matches!(
             client("http://127.0.0.1:9/".into(), 100).segment(&short, "can"),

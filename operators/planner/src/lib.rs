@@ -84,6 +84,12 @@
 //!
 //! # Operators
 //!
+//! Each is one [`BuiltinOperator`](dataflow_api::BuiltinOperator) type (the table in
+//! [`operators`]); its config's [`Validate`](dataflow_api::Validate) checks every range the
+//! cores check, at the field's path (`sampler.r_star`, `planning.rrt_star.step`), so
+//! `dataflow check` reports them; its port names are constants ([`operators::loop_port`],
+//! [`operators::navigation_port`], [`operators::fixed_distance_port`]).
+//!
 //! ## `coarse-to-fine-sampler` (config [`operators::SamplerNodeConfig`]: `sampler:` + `wiring:`)
 //! and `pivot-sampler` (config [`operators::PivotNodeConfig`]: `pivot:` + `wiring:`)
 //!
@@ -147,7 +153,6 @@
 //! Benchmark: [`bench::bench_planner`] (`cargo run --release -p dataflow-planner --example bench_planner`).
 
 use dataflow_api::Registry;
-use dataflow_api::operator::OperatorDescriptor;
 
 pub mod astar;
 pub mod bench;
@@ -169,28 +174,8 @@ pub use error::PlannerError;
 /// Registers `coarse-to-fine-sampler`, `pivot-sampler`, `coarse-navigation` and
 /// `fixed-distance-placement`.
 pub fn register(registry: &mut Registry) {
-    registry.add(OperatorDescriptor {
-        name: "coarse-to-fine-sampler",
-        summary: "The paper's coarse-to-fine base placement optimisation (Algorithm 1) in a loop with the VLM ranker",
-        ports: operators::sampler_ports,
-        build: operators::sampler_build,
-    });
-    registry.add(OperatorDescriptor {
-        name: "pivot-sampler",
-        summary: "PIVOT baselines: iterative visual prompting with Gaussian refits, candidates restricted to X_free",
-        ports: operators::pivot_ports,
-        build: operators::pivot_build,
-    });
-    registry.add(OperatorDescriptor {
-        name: "coarse-navigation",
-        summary: "A* (or RRT*) on the inflated global map to a waypoint within 1.5 m of the object, facing it",
-        ports: operators::navigation_ports,
-        build: operators::navigation_build,
-    });
-    registry.add(OperatorDescriptor {
-        name: "fixed-distance-placement",
-        summary: "Object Center / Affordance Point + A* / RRT* baselines: a free pose at r* from the target, reached by the planner",
-        ports: operators::fixed_distance_ports,
-        build: operators::fixed_distance_build,
-    });
+    registry.add::<operators::CoarseToFineSampler>();
+    registry.add::<operators::PivotSampler>();
+    registry.add::<operators::CoarseNavigation>();
+    registry.add::<operators::FixedDistancePlacement>();
 }

@@ -8,6 +8,7 @@
 
 use dataflow_api::messages::planning::{PathPlanner, PlannedPath};
 use dataflow_api::messages::sensor::{OccupancyGrid, Pose2};
+use dataflow_api::operator::{ConfigError, Validate};
 use serde::{Deserialize, Serialize};
 
 use crate::astar::{Goal, GoalShape, astar};
@@ -38,6 +39,18 @@ impl Default for PlannerSettings {
             planner: PathPlanner::Astar,
             rrt_star: RrtStarConfig::default(),
         }
+    }
+}
+
+/// The inflation radius's range and RRT*'s parameters (`rrt_star.*`, whichever planner runs), so
+/// that `dataflow check` refuses them rather than every plan failing at run time.
+/// [`NavGrid::inflate`] still checks its radius: it takes any [`InflationConfig`].
+impl Validate for PlannerSettings {
+    fn validate(&self) -> Result<(), ConfigError> {
+        if !(self.robot_radius.is_finite() && self.robot_radius >= 0.0) {
+            return Err(ConfigError::at("robot_radius", format!("must be finite and >= 0, got {}", self.robot_radius)));
+        }
+        self.rrt_star.validate().map_err(|e| e.within("rrt_star"))
     }
 }
 

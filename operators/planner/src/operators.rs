@@ -1,16 +1,23 @@
 //! The thin `Operator` wrappers: they decode inputs, call the pure cores, and send what the
-//! cores return. Ports and behaviour are documented in the crate docs.
+//! cores return. Ports and behaviour are documented in the crate docs; each operator's port
+//! names are the constants of its `*_port` module.
+//!
+//! | operator | type | config |
+//! |---|---|---|
+//! | `coarse-to-fine-sampler` | [`CoarseToFineSampler`] | [`SamplerNodeConfig`] |
+//! | `pivot-sampler` | [`PivotSampler`] | [`PivotNodeConfig`] |
+//! | `coarse-navigation` | [`CoarseNavigation`] | [`CoarseNavigationConfig`] |
+//! | `fixed-distance-placement` | [`FixedDistancePlacement`] | [`FixedDistanceConfig`] |
 
-use dataflow_api::message::Message;
 use dataflow_api::messages::planning::{
     BasePlacement, CandidateRanking, CandidateSet, NavigationOutcome, NavigationPlan, PathPlanner, PlacementMethod,
-    PlacementOutcome, PlannedPath, PlanningFailure, PlanningFailureKind, PromptImages, RoundRecord,
+    PlacementOutcome, PlannedPath, PlanningFailure, PlanningFailureKind, PromptImages,
 };
-use dataflow_api::messages::sensor::{CameraInfo, OCCUPANCY_GRID, OccupancyGrid, POINTS, PointFrame, Points, Pose2};
+use dataflow_api::messages::sensor::{CameraInfo, OccupancyGrid, PointFrame, Points, Pose2};
 use dataflow_api::messages::sim::{GroundTruth, Task};
 use dataflow_api::messages::vlm::{CandidatePoint, ImageRole, PointChoice, Ranking, RankingRequest};
-use dataflow_api::operator::{ConfigError, mix_seed, parse_config};
-use dataflow_api::{Context, Flow, Operator, OperatorError, PortSpec, Ports, Received};
+use dataflow_api::operator::{ConfigError, Validate, mix_seed};
+use dataflow_api::{BuiltinOperator, Context, Flow, Operator, OperatorError, Ports, Received};
 use serde::{Deserialize, Serialize};
 
 use crate::error::PlannerError;
@@ -19,6 +26,78 @@ use crate::pivot::{Pivot, PivotConfig};
 use crate::reach::{ReachInputs, ReachScorer};
 use crate::sampler::{Next, Sampler, SamplerConfig, Step};
 use dataflow_kinematics::reach_term::{ReachTerm, ReachTermConfig};
+
+// ---------------------------------------------------------------- ports
+
+/// The ports of `coarse-to-fine-sampler` and `pivot-sampler` (both a [`LoopOperator`]).
+pub mod loop_port {
+    use dataflow_api::Output;
+    use dataflow_api::messages::planning::{BasePlacement, CandidateSet, RoundRecord};
+    use dataflow_api::messages::vlm::RankingRequest;
+
+    /// The trial being run (its (task, trial) seed the optimisations; p_t of its steps).
+    pub const TASK: &str = "task";
+    /// g: a `PointChoice` or `Points` (`wiring.point_input`).
+    pub const AFFORDANCE_POINT: &str = "affordance_point";
+    pub const X_FREE: &str = "x_free";
+    /// The round's picks: a `CandidateRanking` or the `vlm-ranker`'s `Ranking` (`wiring.ranking_input`).
+    pub const RANKING: &str = "ranking";
+    /// `images: rgb` only (PIVOT(I)): which candidates the RGB image shows.
+    pub const CAMERA: &str = "camera";
+    /// The reachability term's only (issue 13): the perceived obstacle map with heights.
+    pub const OBSTACLES: &str = "obstacles";
+    /// The reachability term's only: G_t of the step.
+    pub const GROUND_TRUTH: &str = "ground_truth";
+
+    /// Each round's candidate set.
+    pub const CANDIDATES: Output<CandidateSet> = Output::new("candidates");
+    /// The same round in the `vlm-ranker`'s `ranking_request` form.
+    pub const RANKING_REQUEST: Output<RankingRequest> = Output::new("ranking_request");
+    /// The final pose facing g, or a typed failure.
+    pub const PLACEMENT: Output<BasePlacement> = Output::new("placement");
+    /// Each answered round's record.
+    pub const ROUNDS: Output<RoundRecord> = Output::new("rounds");
+}
+
+/// The ports of `coarse-navigation`.
+pub mod navigation_port {
+    use dataflow_api::Output;
+    use dataflow_api::messages::planning::NavigationPlan;
+    use dataflow_api::messages::sensor::Pose2;
+
+    /// The global map: 0 free, 100 occupied, 255 unknown.
+    pub const MAP: &str = "map";
+    pub const BASE_POSE: &str = "base_pose";
+    /// `target_input: task` only: p_t is `steps[step].position`.
+    pub const TASK: &str = "task";
+    /// `target_input: points` only: the first world point is p_t.
+    pub const TARGET: &str = "target";
+
+    /// The path, its length, or a typed failure.
+    pub const PLAN: Output<NavigationPlan> = Output::new("plan");
+    /// The plan's goal pose, on success only.
+    pub const GOAL: Output<Pose2> = Output::new("goal");
+}
+
+/// The ports of `fixed-distance-placement`.
+pub mod fixed_distance_port {
+    use dataflow_api::Output;
+    use dataflow_api::messages::planning::BasePlacement;
+
+    /// The plan and the goal as `coarse-navigation` publishes them (both go through `send_plan`).
+    pub use super::navigation_port::{GOAL, PLAN};
+
+    /// The global map: 0 free, 100 occupied, 255 unknown.
+    pub const MAP: &str = "map";
+    pub const BASE_POSE: &str = "base_pose";
+    /// c_t or g: `Points` or a `PointChoice` (`target_input`).
+    pub const TARGET: &str = "target";
+    /// `use_x_free` only.
+    pub const X_FREE: &str = "x_free";
+
+    /// The pose reached at r* from the target, or a typed failure.
+    pub const PLACEMENT: Output<BasePlacement> = Output::new("placement");
+}
 
 // ---------------------------------------------------------------- shared input handling
 
@@ -42,10 +121,13 @@ pub enum RankingInput {
     CandidateRanking,
 }
 
-fn point_kind(input: PointInput) -> &'static dataflow_api::message::KindInfo {
-    match input {
-        PointInput::PointChoice => &<PointChoice as Message>::KIND,
-        PointInput::Points => &POINTS,
+impl PointInput {
+    /// Declares the input `name` with the kind this option reads.
+    fn declare(self, ports: Ports, name: &str) -> Ports {
+        match self {
+            PointInput::PointChoice => ports.input::<PointChoice>(name),
+            PointInput::Points => ports.input::<Points>(name),
+        }
     }
 }
 
@@ -196,37 +278,21 @@ impl Default for LoopWiring {
 
 impl LoopWiring {
     fn ports(&self, images: PromptImages, reach: bool) -> Ports {
-        let mut inputs = vec![
-            // First, so a trial's Task is taken before its affordance point when both wait.
-            PortSpec::new("task", &<Task as Message>::KIND),
-            PortSpec { name: "affordance_point".into(), kind: Some(point_kind(self.point_input)) },
-            PortSpec::new("x_free", &OCCUPANCY_GRID),
-            PortSpec::new(
-                "ranking",
-                match self.ranking_input {
-                    RankingInput::VlmRanking => &<Ranking as Message>::KIND,
-                    RankingInput::CandidateRanking => &<CandidateRanking as Message>::KIND,
-                },
-            ),
-        ];
+        use loop_port as port;
+        // The task first, so a trial's Task is taken before its affordance point when both wait.
+        let ports = self.point_input.declare(Ports::new().input::<Task>(port::TASK), port::AFFORDANCE_POINT);
+        let ports = ports.input::<OccupancyGrid>(port::X_FREE);
+        let mut ports = match self.ranking_input {
+            RankingInput::VlmRanking => ports.input::<Ranking>(port::RANKING),
+            RankingInput::CandidateRanking => ports.input::<CandidateRanking>(port::RANKING),
+        };
         if images == PromptImages::Rgb {
-            inputs.push(PortSpec::new("camera", &<CameraInfo as Message>::KIND));
+            ports = ports.input::<CameraInfo>(port::CAMERA);
         }
         if reach {
-            // The reachability term's inputs (issue 13): the perceived obstacle map with
-            // heights and the ground truth's G_t.
-            inputs.push(PortSpec::new("obstacles", &OCCUPANCY_GRID));
-            inputs.push(PortSpec::new("ground_truth", &<GroundTruth as Message>::KIND));
+            ports = ports.input::<OccupancyGrid>(port::OBSTACLES).input::<GroundTruth>(port::GROUND_TRUTH);
         }
-        Ports {
-            inputs,
-            outputs: vec![
-                PortSpec::new("candidates", &<CandidateSet as Message>::KIND),
-                PortSpec::new("ranking_request", &<RankingRequest as Message>::KIND),
-                PortSpec::new("placement", &<BasePlacement as Message>::KIND),
-                PortSpec::new("rounds", &<RoundRecord as Message>::KIND),
-            ],
-        }
+        ports.output(&port::CANDIDATES).output(&port::RANKING_REQUEST).output(&port::PLACEMENT).output(&port::ROUNDS)
     }
 }
 
@@ -239,6 +305,18 @@ pub struct SamplerNodeConfig {
     pub sampler: SamplerConfig,
     pub wiring: LoopWiring,
     pub reach: ReachTermConfig,
+}
+
+/// `reach` is validated only when the sampler uses the term: otherwise it is not read (and a
+/// graph that leaves it with values the term refuses has always run).
+impl Validate for SamplerNodeConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        self.sampler.validate().map_err(|e| e.within("sampler"))?;
+        if self.sampler.uses_reachability() {
+            self.reach.validate().map_err(|e| e.within("reach"))?;
+        }
+        Ok(())
+    }
 }
 
 /// The kinematics crate's term behind the planner's seam (see [`crate::reach`]).
@@ -257,6 +335,61 @@ impl ReachScorer for ReachTerm {
 pub struct PivotNodeConfig {
     pub pivot: PivotConfig,
     pub wiring: LoopWiring,
+}
+
+impl Validate for PivotNodeConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        self.pivot.validate().map_err(|e| e.within("pivot"))
+    }
+}
+
+/// `coarse-to-fine-sampler`: the loop around the [`Sampler`] (Algorithm 1).
+pub type CoarseToFineSampler = LoopOperator<Sampler>;
+
+/// `pivot-sampler`: the loop around [`Pivot`].
+pub type PivotSampler = LoopOperator<Pivot>;
+
+impl BuiltinOperator for CoarseToFineSampler {
+    const NAME: &'static str = "coarse-to-fine-sampler";
+    const SUMMARY: &'static str =
+        "The paper's coarse-to-fine base placement optimisation (Algorithm 1) in a loop with the VLM ranker";
+    type Config = SamplerNodeConfig;
+
+    fn ports(c: &SamplerNodeConfig) -> Ports {
+        c.wiring.ports(c.sampler.images, c.sampler.uses_reachability())
+    }
+
+    fn new(c: SamplerNodeConfig) -> Result<Self, ConfigError> {
+        let images = c.sampler.images;
+        let core = if c.sampler.uses_reachability() {
+            // Only construction knows whether the URDF is there and builds a robot model.
+            let urdf_configured = c.reach.urdf_path.is_some();
+            let term = ReachTerm::new(c.reach).map_err(|e| e.into_config_error(urdf_configured).within("reach"))?;
+            Sampler::with_reach(c.sampler, Box::new(term))
+        } else {
+            Sampler::new(c.sampler)
+        }
+        // Cannot fail: the core checks its config with the `validate` the runtime already ran.
+        .map_err(|e| ConfigError::at("sampler", e.to_string()))?;
+        Ok(LoopOperator::with_core(core, images, c.wiring))
+    }
+}
+
+impl BuiltinOperator for PivotSampler {
+    const NAME: &'static str = "pivot-sampler";
+    const SUMMARY: &'static str =
+        "PIVOT baselines: iterative visual prompting with Gaussian refits, candidates restricted to X_free";
+    type Config = PivotNodeConfig;
+
+    fn ports(c: &PivotNodeConfig) -> Ports {
+        c.wiring.ports(c.pivot.images, false)
+    }
+
+    fn new(c: PivotNodeConfig) -> Result<Self, ConfigError> {
+        let images = c.pivot.images;
+        let core = Pivot::new(c.pivot).map_err(|e| ConfigError::at("pivot", e.to_string()))?;
+        Ok(LoopOperator::with_core(core, images, c.wiring))
+    }
 }
 
 /// The operator around a [`LoopCore`]: starts an optimisation when g and X_free are known,
@@ -285,7 +418,8 @@ pub struct LoopOperator<C: LoopCore> {
 }
 
 impl<C: LoopCore> LoopOperator<C> {
-    pub fn new(core: C, images: PromptImages, wiring: LoopWiring) -> Self {
+    /// The operator around a core built from its config; `images` and `wiring` as configured.
+    pub fn with_core(core: C, images: PromptImages, wiring: LoopWiring) -> Self {
         LoopOperator {
             core,
             images,
@@ -316,7 +450,7 @@ impl<C: LoopCore> LoopOperator<C> {
 
     fn fail_current(&mut self, failure: PlanningFailure, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         if let (Some(id), Some((_, g))) = (self.core.abort(), self.current.take()) {
-            ctx.send("placement", &self.placement_failure(id, Some(g), failure))?;
+            ctx.send(&loop_port::PLACEMENT, &self.placement_failure(id, Some(g), failure))?;
         }
         Ok(())
     }
@@ -397,7 +531,7 @@ impl<C: LoopCore> LoopOperator<C> {
         let seed = optimisation_seed(base, self.trial.as_ref().map(|(task, trial)| (task.as_str(), *trial)), step);
         if let Err(failure) = self.begin_reach(step, g, z, seed) {
             let id = self.core.last_optimisation() + 1;
-            ctx.send("placement", &self.placement_failure(id, Some(g), failure))?;
+            ctx.send(&loop_port::PLACEMENT, &self.placement_failure(id, Some(g), failure))?;
             return Ok(());
         }
         let x_free = self.x_free.as_ref().expect("ready() checked X_free");
@@ -408,14 +542,14 @@ impl<C: LoopCore> LoopOperator<C> {
             }
             Err(e) => {
                 let id = self.core.last_optimisation();
-                ctx.send("placement", &self.placement_failure(id, Some(g), e.to_failure()))?;
+                ctx.send(&loop_port::PLACEMENT, &self.placement_failure(id, Some(g), e.to_failure()))?;
             }
         }
         Ok(())
     }
 
     fn send_round(&self, set: &CandidateSet, step: u32, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
-        ctx.send("candidates", set)?;
+        ctx.send(&loop_port::CANDIDATES, set)?;
         let request = RankingRequest {
             step,
             round: set.round,
@@ -433,7 +567,7 @@ impl<C: LoopCore> LoopOperator<C> {
                 })
                 .collect(),
         };
-        ctx.send("ranking_request", &request)?;
+        ctx.send(&loop_port::RANKING_REQUEST, &request)?;
         Ok(())
     }
 
@@ -456,7 +590,7 @@ impl<C: LoopCore> LoopOperator<C> {
     fn on_ranking_msg(&mut self, ranking: CandidateRanking, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         match self.core.on_ranking(&ranking) {
             Ok(Step { record, next }) => {
-                ctx.send("rounds", &record)?;
+                ctx.send(&loop_port::ROUNDS, &record)?;
                 match next {
                     Next::Round(set) => {
                         let step = self.current.map_or(0, |(s, _)| s);
@@ -464,7 +598,7 @@ impl<C: LoopCore> LoopOperator<C> {
                     }
                     Next::Done(placement) => {
                         self.current = None;
-                        ctx.send("placement", &placement)?;
+                        ctx.send(&loop_port::PLACEMENT, &placement)?;
                         // A target that arrived meanwhile has superseded nothing: start it now.
                         self.try_start(ctx)?;
                     }
@@ -486,30 +620,31 @@ impl<C: LoopCore> LoopOperator<C> {
 
 impl<C: LoopCore> Operator for LoopOperator<C> {
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        use loop_port as port;
         match msg.input {
-            "x_free" => {
+            port::X_FREE => {
                 self.x_free = Some(msg.decode()?);
                 self.x_free_published_ns = msg.header.publish_time_ns;
                 self.try_start(ctx)?;
             }
-            "obstacles" => {
+            port::OBSTACLES => {
                 self.obstacles = Some((msg.decode()?, msg.header.publish_time_ns));
                 self.try_start(ctx)?;
             }
-            "ground_truth" => {
+            port::GROUND_TRUTH => {
                 self.ground_truth = Some(msg.decode()?);
                 self.try_start(ctx)?;
             }
-            "camera" => {
+            port::CAMERA => {
                 self.camera = Some(msg.decode()?);
                 self.try_start(ctx)?;
             }
-            "task" => {
+            port::TASK => {
                 let task: Task = msg.decode()?;
                 self.step_positions = task.steps.iter().map(|s| s.position).collect();
                 self.trial = Some((task.task, task.trial));
             }
-            "affordance_point" => match read_point(&msg, self.wiring.point_input)? {
+            port::AFFORDANCE_POINT => match read_point(&msg, self.wiring.point_input)? {
                 Ok(target) => {
                     self.pending = Some(target);
                     self.try_start(ctx)?;
@@ -517,10 +652,10 @@ impl<C: LoopCore> Operator for LoopOperator<C> {
                 Err(failure) => {
                     // Report under a fresh id so the trial's outcome is recorded.
                     let failed = self.placement_failure(self.core.last_optimisation() + 1, None, failure);
-                    ctx.send("placement", &failed)?;
+                    ctx.send(&port::PLACEMENT, &failed)?;
                 }
             },
-            "ranking" => {
+            port::RANKING => {
                 let ranking = match self.wiring.ranking_input {
                     RankingInput::CandidateRanking => {
                         let r: CandidateRanking = msg.decode()?;
@@ -571,13 +706,13 @@ impl<C: LoopCore> Operator for LoopOperator<C> {
                 Some(g),
                 missing(format!("{what} never arrived")),
             );
-            ctx.send("placement", &failed)?;
+            ctx.send(&loop_port::PLACEMENT, &failed)?;
         }
         Ok(self.flow())
     }
 
     fn on_input_closed(&mut self, input: &str, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
-        if input == "ranking" && self.core.current().is_some() {
+        if input == loop_port::RANKING && self.core.current().is_some() {
             self.fail_current(missing("the ranking input ended while a round was waiting for its answer"), ctx)?;
         }
         Ok(self.flow())
@@ -618,6 +753,22 @@ pub struct CoarseNavigationConfig {
     pub label: Option<String>,
 }
 
+/// The goal ring's radii and the planner's settings (`planning.*`).
+impl Validate for CoarseNavigationConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        if !(self.reach_m.is_finite() && self.reach_m > 0.0) {
+            return Err(ConfigError::at("reach_m", format!("must be finite and > 0, got {}", self.reach_m)));
+        }
+        if !(self.min_distance_m.is_finite() && (0.0..self.reach_m).contains(&self.min_distance_m)) {
+            return Err(ConfigError::at(
+                "min_distance_m",
+                format!("must be finite, >= 0 and < reach_m ({}), got {}", self.reach_m, self.min_distance_m),
+            ));
+        }
+        self.planning.validate().map_err(|e| e.within("planning"))
+    }
+}
+
 impl Default for CoarseNavigationConfig {
     fn default() -> Self {
         CoarseNavigationConfig {
@@ -654,6 +805,18 @@ pub struct FixedDistanceConfig {
     pub label: Option<String>,
 }
 
+/// The ring's radius and width, and the planner's settings (`planning.*`).
+impl Validate for FixedDistanceConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        for (name, v) in [("r_star", self.r_star), ("tolerance", self.tolerance)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ConfigError::at(name, format!("must be finite and > 0, got {v}")));
+            }
+        }
+        self.planning.validate().map_err(|e| e.within("planning"))
+    }
+}
+
 impl Default for FixedDistanceConfig {
     fn default() -> Self {
         FixedDistanceConfig {
@@ -685,39 +848,28 @@ pub struct CoarseNavigation {
     requests: u64,
 }
 
-impl CoarseNavigation {
-    pub fn new(config: CoarseNavigationConfig) -> Result<Self, ConfigError> {
-        if !(config.reach_m.is_finite() && config.reach_m > 0.0) {
-            return Err(ConfigError(format!("reach_m = {} must be finite and > 0", config.reach_m)));
-        }
-        if !(config.min_distance_m.is_finite() && (0.0..config.reach_m).contains(&config.min_distance_m)) {
-            return Err(ConfigError(format!(
-                "min_distance_m = {} must be finite, >= 0 and < reach_m ({})",
-                config.min_distance_m, config.reach_m
-            )));
-        }
-        config.planning.rrt_star.validate().map_err(|e| ConfigError(e.to_string()))?;
-        Ok(CoarseNavigation { config, map: None, pose: None, pending: None, requests: 0 })
-    }
+impl BuiltinOperator for CoarseNavigation {
+    const NAME: &'static str = "coarse-navigation";
+    const SUMMARY: &'static str =
+        "A* (or RRT*) on the inflated global map to a waypoint within 1.5 m of the object, facing it";
+    type Config = CoarseNavigationConfig;
 
     fn ports(config: &CoarseNavigationConfig) -> Ports {
-        let target = match config.target_input {
-            TargetInput::Task => PortSpec::new("task", &<Task as Message>::KIND),
-            TargetInput::Points => PortSpec::new("target", &POINTS),
+        use navigation_port as port;
+        let ports = Ports::new().input::<OccupancyGrid>(port::MAP).input::<Pose2>(port::BASE_POSE);
+        let ports = match config.target_input {
+            TargetInput::Task => ports.input::<Task>(port::TASK),
+            TargetInput::Points => ports.input::<Points>(port::TARGET),
         };
-        Ports {
-            inputs: vec![
-                PortSpec::new("map", &OCCUPANCY_GRID),
-                PortSpec::new("base_pose", &<Pose2 as Message>::KIND),
-                target,
-            ],
-            outputs: vec![
-                PortSpec::new("plan", &<NavigationPlan as Message>::KIND),
-                PortSpec::new("goal", &<Pose2 as Message>::KIND),
-            ],
-        }
+        ports.output(&port::PLAN).output(&port::GOAL)
     }
 
+    fn new(config: CoarseNavigationConfig) -> Result<Self, ConfigError> {
+        Ok(CoarseNavigation { config, map: None, pose: None, pending: None, requests: 0 })
+    }
+}
+
+impl CoarseNavigation {
     fn try_plan(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         let (Some(map), Some(pose)) = (&self.map, self.pose) else { return Ok(()) };
         let Some(target) = self.pending.take() else { return Ok(()) };
@@ -757,19 +909,20 @@ fn send_plan(
         Err(f) => NavigationOutcome::Failed(f),
     };
     let plan = NavigationPlan { request, planner: planning.planner, label, start, target, outcome };
-    ctx.send("plan", &plan)?;
+    ctx.send(&navigation_port::PLAN, &plan)?;
     if let NavigationOutcome::Reached(path) = &plan.outcome {
-        ctx.send("goal", &path.goal)?;
+        ctx.send(&navigation_port::GOAL, &path.goal)?;
     }
     Ok(())
 }
 
 impl Operator for CoarseNavigation {
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        use navigation_port as port;
         match msg.input {
-            "map" => self.map = Some(msg.decode()?),
-            "base_pose" => self.pose = Some(msg.decode()?),
-            "task" => {
+            port::MAP => self.map = Some(msg.decode()?),
+            port::BASE_POSE => self.pose = Some(msg.decode()?),
+            port::TASK => {
                 let task: Task = msg.decode()?;
                 let Some(step) = task.steps.get(self.config.step) else {
                     return Err(OperatorError::failed(format!(
@@ -781,7 +934,7 @@ impl Operator for CoarseNavigation {
                 };
                 self.pending = Some(step.position);
             }
-            "target" => {
+            port::TARGET => {
                 let points: Points = msg.decode()?;
                 let Some(p) = points.points.first().filter(|_| points.frame == PointFrame::World) else {
                     return Err(OperatorError::failed(
@@ -838,16 +991,22 @@ pub struct FixedDistancePlacement {
     requests: u64,
 }
 
-impl FixedDistancePlacement {
-    pub fn new(config: FixedDistanceConfig) -> Result<Self, ConfigError> {
-        if !(config.r_star.is_finite() && config.r_star > 0.0 && config.tolerance.is_finite() && config.tolerance > 0.0)
-        {
-            return Err(ConfigError(format!(
-                "r_star {} and tolerance {} must be finite and > 0",
-                config.r_star, config.tolerance
-            )));
+impl BuiltinOperator for FixedDistancePlacement {
+    const NAME: &'static str = "fixed-distance-placement";
+    const SUMMARY: &'static str = "Object Center / Affordance Point + A* / RRT* baselines: a free pose at r* from the target, reached by the planner";
+    type Config = FixedDistanceConfig;
+
+    fn ports(config: &FixedDistanceConfig) -> Ports {
+        use fixed_distance_port as port;
+        let ports = Ports::new().input::<OccupancyGrid>(port::MAP).input::<Pose2>(port::BASE_POSE);
+        let mut ports = config.target_input.declare(ports, port::TARGET);
+        if config.use_x_free {
+            ports = ports.input::<OccupancyGrid>(port::X_FREE);
         }
-        config.planning.rrt_star.validate().map_err(|e| ConfigError(e.to_string()))?;
+        ports.output(&port::PLACEMENT).output(&port::PLAN).output(&port::GOAL)
+    }
+
+    fn new(config: FixedDistanceConfig) -> Result<Self, ConfigError> {
         Ok(FixedDistancePlacement {
             config,
             map: None,
@@ -859,26 +1018,9 @@ impl FixedDistancePlacement {
             requests: 0,
         })
     }
+}
 
-    fn ports(config: &FixedDistanceConfig) -> Ports {
-        let mut inputs = vec![
-            PortSpec::new("map", &OCCUPANCY_GRID),
-            PortSpec::new("base_pose", &<Pose2 as Message>::KIND),
-            PortSpec { name: "target".into(), kind: Some(point_kind(config.target_input)) },
-        ];
-        if config.use_x_free {
-            inputs.push(PortSpec::new("x_free", &OCCUPANCY_GRID));
-        }
-        Ports {
-            inputs,
-            outputs: vec![
-                PortSpec::new("placement", &<BasePlacement as Message>::KIND),
-                PortSpec::new("plan", &<NavigationPlan as Message>::KIND),
-                PortSpec::new("goal", &<Pose2 as Message>::KIND),
-            ],
-        }
-    }
-
+impl FixedDistancePlacement {
     fn label(&self) -> String {
         self.config
             .label
@@ -900,7 +1042,7 @@ impl FixedDistancePlacement {
             rounds_done: 0,
             outcome: PlacementOutcome::Failed(failure),
         };
-        ctx.send("placement", &placement)?;
+        ctx.send(&fixed_distance_port::PLACEMENT, &placement)?;
         Ok(())
     }
 
@@ -985,24 +1127,25 @@ impl FixedDistancePlacement {
             rounds_done: 0,
             outcome,
         };
-        ctx.send("placement", &placement)?;
+        ctx.send(&fixed_distance_port::PLACEMENT, &placement)?;
         Ok(())
     }
 }
 
 impl Operator for FixedDistancePlacement {
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        use fixed_distance_port as port;
         match msg.input {
-            "map" => {
+            port::MAP => {
                 self.map = Some(msg.decode()?);
                 self.map_published_ns = msg.header.publish_time_ns;
             }
-            "x_free" => {
+            port::X_FREE => {
                 self.x_free = Some(msg.decode()?);
                 self.x_free_published_ns = msg.header.publish_time_ns;
             }
-            "base_pose" => self.pose = Some(msg.decode()?),
-            "target" => match read_point(&msg, self.config.target_input)? {
+            port::BASE_POSE => self.pose = Some(msg.decode()?),
+            port::TARGET => match read_point(&msg, self.config.target_input)? {
                 Ok((_, p, _)) => self.pending = Some(p),
                 Err(failure) => {
                     self.requests += 1;
@@ -1025,55 +1168,25 @@ impl Operator for FixedDistancePlacement {
     }
 }
 
-// ---------------------------------------------------------------- descriptors
-
-pub(crate) fn sampler_ports(value: &serde_json::Value) -> Result<Ports, ConfigError> {
-    let c: SamplerNodeConfig = parse_config(value)?;
-    Ok(c.wiring.ports(c.sampler.images, c.sampler.uses_reachability()))
-}
-pub(crate) fn sampler_build(value: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
-    let c: SamplerNodeConfig = parse_config(value)?;
-    let images = c.sampler.images;
-    let core = if c.sampler.uses_reachability() {
-        let term = ReachTerm::new(c.reach).map_err(|e| ConfigError(e.to_string()))?;
-        Sampler::with_reach(c.sampler, Box::new(term))
-    } else {
-        Sampler::new(c.sampler)
-    }
-    .map_err(|e| ConfigError(e.to_string()))?;
-    Ok(Box::new(LoopOperator::new(core, images, c.wiring)))
-}
-pub(crate) fn pivot_ports(value: &serde_json::Value) -> Result<Ports, ConfigError> {
-    let c: PivotNodeConfig = parse_config(value)?;
-    Ok(c.wiring.ports(c.pivot.images, false))
-}
-pub(crate) fn pivot_build(value: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
-    let c: PivotNodeConfig = parse_config(value)?;
-    let images = c.pivot.images;
-    let core = Pivot::new(c.pivot).map_err(|e| ConfigError(e.to_string()))?;
-    Ok(Box::new(LoopOperator::new(core, images, c.wiring)))
-}
-pub(crate) fn navigation_ports(value: &serde_json::Value) -> Result<Ports, ConfigError> {
-    Ok(CoarseNavigation::ports(&parse_config(value)?))
-}
-pub(crate) fn navigation_build(value: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
-    Ok(Box::new(CoarseNavigation::new(parse_config(value)?)?))
-}
-pub(crate) fn fixed_distance_ports(value: &serde_json::Value) -> Result<Ports, ConfigError> {
-    Ok(FixedDistancePlacement::ports(&parse_config(value)?))
-}
-pub(crate) fn fixed_distance_build(value: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
-    Ok(Box::new(FixedDistancePlacement::new(parse_config(value)?)?))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::testutil::grid_from;
-    use dataflow_api::Registry;
     use dataflow_api::message::{Encode, KindInfo};
+    use dataflow_api::messages::planning::RoundRecord;
     use dataflow_api::messages::sim::TaskStep;
     use dataflow_api::operator::testing::{Captured, received};
+    use dataflow_api::{OperatorDescriptor, Registry};
+
+    /// What the runtime builds from a node's config (`dataflow run` and `dataflow check` alike).
+    fn build<T: BuiltinOperator>(config: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
+        (OperatorDescriptor::of::<T>().build)(config)
+    }
+
+    /// The ports `dataflow check` derives from a node's config (parsed and validated).
+    fn ports<T: BuiltinOperator>(config: &serde_json::Value) -> Result<Ports, ConfigError> {
+        (OperatorDescriptor::of::<T>().ports)(config)
+    }
 
     fn feed<M: Encode>(op: &mut dyn Operator, input: &str, msg: &M, out: &mut Captured) -> Flow {
         let body = msg.encode_body().unwrap().to_vec();
@@ -1128,12 +1241,12 @@ mod tests {
 
     /// The sampler wired to the vlm-ranker's `Ranking` output.
     fn sampler_op() -> Box<dyn Operator> {
-        sampler_build(&serde_json::json!({"wiring": {"ranking_input": "vlm_ranking"}})).unwrap()
+        build::<CoarseToFineSampler>(&serde_json::json!({"wiring": {"ranking_input": "vlm_ranking"}})).unwrap()
     }
 
     #[test]
     fn by_default_the_sampler_takes_candidate_rankings_by_optimisation_id() {
-        let mut op = sampler_build(&serde_json::Value::Null).unwrap();
+        let mut op = build::<CoarseToFineSampler>(&serde_json::Value::Null).unwrap();
         let mut out = Captured::default();
         feed(op.as_mut(), "x_free", &open_x_free(), &mut out);
         feed(op.as_mut(), "affordance_point", &choice(0, Some([0.0, 0.0, 0.8])), &mut out);
@@ -1279,8 +1392,11 @@ mod tests {
         before: &[(&str, u32, u32)],
         problem: (&str, u32, u32),
     ) -> Vec<(u32, f64, f64)> {
-        let mut op =
-            if config.get("pivot").is_some() { pivot_build(config).unwrap() } else { sampler_build(config).unwrap() };
+        let mut op = if config.get("pivot").is_some() {
+            build::<PivotSampler>(config).unwrap()
+        } else {
+            build::<CoarseToFineSampler>(config).unwrap()
+        };
         let mut out = Captured::default();
         feed(op.as_mut(), "x_free", &open_x_free(), &mut out);
         for &(name, trial, step) in before {
@@ -1322,9 +1438,9 @@ mod tests {
     #[test]
     fn pivot_rgb_needs_the_camera_and_marks_off_screen_candidates() {
         let config = serde_json::json!({"pivot": {"images": "rgb"}, "wiring": {"point_input": "points"}});
-        let ports = pivot_ports(&config).unwrap();
+        let ports = ports::<PivotSampler>(&config).unwrap();
         assert!(ports.inputs.iter().any(|p| p.name == "camera"));
-        let mut op = pivot_build(&config).unwrap();
+        let mut op = build::<PivotSampler>(&config).unwrap();
         let mut out = Captured::default();
         feed(op.as_mut(), "x_free", &open_x_free(), &mut out);
         feed(
@@ -1386,7 +1502,7 @@ mod tests {
                 position: [3.0, 4.0],
             }],
         };
-        let mut nav = navigation_build(&serde_json::Value::Null).unwrap();
+        let mut nav = build::<CoarseNavigation>(&serde_json::Value::Null).unwrap();
         let mut out = Captured::default();
         feed(nav.as_mut(), "task", &task, &mut out);
         feed(nav.as_mut(), "map", &map, &mut out);
@@ -1410,7 +1526,7 @@ mod tests {
 
         for planner in ["astar", "rrt_star"] {
             let config = serde_json::json!({"planning": {"planner": planner}});
-            let mut fixed = fixed_distance_build(&config).unwrap();
+            let mut fixed = build::<FixedDistancePlacement>(&config).unwrap();
             let mut out = Captured::default();
             feed(fixed.as_mut(), "map", &map, &mut out);
             feed(fixed.as_mut(), "x_free", &grid_from(120, 120, 0.05, [0.0, 0.0], |_, y| y < 3.6), &mut out);
@@ -1452,7 +1568,8 @@ mod tests {
         let below = grid_from(120, 120, 0.05, [0.0, 0.0], |_, y| y < 3.6);
         let right = grid_from(120, 120, 0.05, [0.0, 0.0], |x, _| x > 3.6);
         for planner in ["astar", "rrt_star"] {
-            let mut fixed = fixed_distance_build(&serde_json::json!({"planning": {"planner": planner}})).unwrap();
+            let mut fixed =
+                build::<FixedDistancePlacement>(&serde_json::json!({"planning": {"planner": planner}})).unwrap();
             let mut out = Captured::default();
             // The previous observation: its map, its X_free (below the object), a placement.
             feed_at(fixed.as_mut(), "map", &room_with_object(), 100, &mut out);
@@ -1480,7 +1597,7 @@ mod tests {
             assert!(placed_pose(&out, 2).y < 3.6, "{planner}: {:?}", placed_pose(&out, 2));
         }
         // The stream ends while only an older X_free is there: a failure that names it.
-        let mut fixed = fixed_distance_build(&serde_json::Value::Null).unwrap();
+        let mut fixed = build::<FixedDistancePlacement>(&serde_json::Value::Null).unwrap();
         let mut out = Captured::default();
         feed_at(fixed.as_mut(), "x_free", &below, 10, &mut out);
         feed_at(fixed.as_mut(), "map", &room_with_object(), 20, &mut out);
@@ -1496,7 +1613,7 @@ mod tests {
             f.detail
         );
         // Without X_free (use_x_free: false) no X_free is waited for.
-        let mut free_only = fixed_distance_build(&serde_json::json!({"use_x_free": false})).unwrap();
+        let mut free_only = build::<FixedDistancePlacement>(&serde_json::json!({"use_x_free": false})).unwrap();
         let mut out = Captured::default();
         feed_at(free_only.as_mut(), "map", &room_with_object(), 20, &mut out);
         feed_at(free_only.as_mut(), "base_pose", &Pose2 { x: 1.0, y: 1.0, yaw: 0.0 }, 20, &mut out);
@@ -1512,7 +1629,7 @@ mod tests {
         let target = Points { frame: PointFrame::World, invalid_count: 0, points: vec![[3.0, 4.0, 0.5]] };
         // X_free only farther than 1.0 m from the object's centre.
         let far = grid_from(120, 120, 0.05, [0.0, 0.0], |x, y| (x - 3.0).hypot(y - 4.0) > 1.0);
-        let mut fixed = fixed_distance_build(&serde_json::Value::Null).unwrap();
+        let mut fixed = build::<FixedDistancePlacement>(&serde_json::Value::Null).unwrap();
         let mut out = Captured::default();
         feed(fixed.as_mut(), "map", &room_with_object(), &mut out);
         feed(fixed.as_mut(), "x_free", &far, &mut out);
@@ -1546,8 +1663,9 @@ mod tests {
     /// are the paper's method's.
     #[test]
     fn the_reachability_inputs_are_ports_only_when_the_option_is_on() {
-        let names =
-            |v: serde_json::Value| sampler_ports(&v).unwrap().inputs.iter().map(|p| p.name.clone()).collect::<Vec<_>>();
+        let names = |v: serde_json::Value| {
+            ports::<CoarseToFineSampler>(&v).unwrap().inputs.iter().map(|p| p.name.clone()).collect::<Vec<_>>()
+        };
         assert_eq!(names(serde_json::Value::Null), ["task", "affordance_point", "x_free", "ranking"]);
         assert_eq!(
             names(serde_json::json!({"sampler": {"semantic": false}})),
@@ -1562,7 +1680,7 @@ mod tests {
             );
         }
         assert!(
-            sampler_ports(&serde_json::json!({"reach": {"no_such": 1}})).is_err(),
+            ports::<CoarseToFineSampler>(&serde_json::json!({"reach": {"no_such": 1}})).is_err(),
             "the term's config is checked too"
         );
     }
@@ -1580,8 +1698,199 @@ mod tests {
             assert!((d.build)(&serde_json::json!({"no_such_field": 1})).is_err(), "{name}: unknown fields are errors");
         }
         let ablation = serde_json::json!({"sampler": {"alpha": {"fixed": 0.5}}});
-        assert!(sampler_build(&ablation).is_ok());
+        assert!(build::<CoarseToFineSampler>(&ablation).is_ok());
         let bad = serde_json::json!({"sampler": {"r_max": -1.0}});
-        assert!(sampler_build(&bad).err().unwrap().0.contains("r_max"));
+        assert_eq!(build::<CoarseToFineSampler>(&bad).err().unwrap().path, "sampler.r_max");
+    }
+
+    /// Each case: a node config and the path of the field `dataflow check` must blame.
+    type ConfigCase = (serde_json::Value, String);
+
+    /// Every rule of a config (its own and its nested cores') is raised by the ports
+    /// `dataflow check` derives, at the field's path, and construction refuses it the same way.
+    fn assert_config_errors<T: BuiltinOperator>(cases: &[ConfigCase]) {
+        for (config, path) in cases {
+            let err = ports::<T>(config).expect_err(&format!("{}: {config} is refused", T::NAME));
+            assert_eq!(err.path, *path, "{}: {config}: {err}", T::NAME);
+            let err = build::<T>(config).err().unwrap_or_else(|| panic!("{}: {config} builds", T::NAME));
+            assert_eq!(err.path, *path, "{}: {config}: {err}", T::NAME);
+        }
+    }
+
+    /// (name, kind name) of each input and output.
+    fn port_list(ports: &Ports) -> [Vec<(String, &'static str)>; 2] {
+        let list = |specs: &[dataflow_api::PortSpec]| {
+            specs.iter().map(|p| (p.name.clone(), p.kind.map_or("any", |k| k.name))).collect::<Vec<_>>()
+        };
+        [list(&ports.inputs), list(&ports.outputs)]
+    }
+
+    /// A missing config (`null`) and an empty one give the ports the operator always had.
+    fn assert_default_ports<T: BuiltinOperator>(inputs: &[(&str, &str)], outputs: &[(&str, &str)]) {
+        let expected = [inputs, outputs].map(|l| l.iter().map(|&(n, k)| (n.to_string(), k)).collect::<Vec<_>>());
+        for config in [serde_json::Value::Null, serde_json::json!({})] {
+            assert_eq!(port_list(&ports::<T>(&config).unwrap()), expected, "{}: {config}", T::NAME);
+        }
+    }
+
+    #[test]
+    fn sampler_config_errors_name_their_field() {
+        use serde_json::json;
+        let sampler = |fields: serde_json::Value| json!({ "sampler": fields });
+        let mut cases = vec![
+            (sampler(json!({"r_star": -1.0})), "sampler.r_star".into()),
+            (sampler(json!({"alpha": {"fixed": 1.5}})), "sampler.alpha.fixed".into()),
+            (
+                sampler(json!({"alpha": {"sigmoid": {"alpha_max": -0.1, "gamma": 2.0}}})),
+                "sampler.alpha.sigmoid.alpha_max".into(),
+            ),
+            (sampler(json!({"final_top": 2, "final_drop": 2})), "sampler.final_top".into()),
+            (sampler(json!({"reach_floor": 0.0})), "sampler.reach_floor".into()),
+            (sampler(json!({"reach_floor": 1.5})), "sampler.reach_floor".into()),
+            (json!({"sampler": {"geometric": "reachability"}, "reach": {"max_turns": 0}}), "reach.max_turns".into()),
+            (
+                json!({"sampler": {"geometric": "distance_times_reachability"}, "reach": {"quantum_m": 0.0}}),
+                "reach.quantum_m".into(),
+            ),
+        ];
+        for field in ["r_max", "sigma_sample", "sigma_g", "sigma_s0", "sigma_s_decay", "delta"] {
+            cases.push((sampler(json!({ field: 0.0 })), format!("sampler.{field}")));
+            cases.push((sampler(json!({ field: -1.0 })), format!("sampler.{field}")));
+        }
+        for field in ["candidates", "max_draws", "shown", "rounds", "top_k"] {
+            cases.push((sampler(json!({ field: 0 })), format!("sampler.{field}")));
+        }
+        assert_config_errors::<CoarseToFineSampler>(&cases);
+        // JSON has no infinity: the sigmoid's gamma is checked on the typed config.
+        let infinite_gamma = SamplerConfig {
+            alpha: crate::sampler::AlphaSchedule::Sigmoid { alpha_max: 0.6, gamma: f64::INFINITY },
+            ..SamplerConfig::default()
+        };
+        assert_eq!(infinite_gamma.validate().unwrap_err().path, "alpha.sigmoid.gamma");
+        // The term's config is not read (nor checked) when w_geo is the paper's distance window.
+        ports::<CoarseToFineSampler>(&json!({"reach": {"max_turns": 0}})).unwrap();
+        // Only construction can find that the URDF is not there: at the field naming it.
+        let absent =
+            json!({"sampler": {"geometric": "reachability"}, "reach": {"urdf_path": "/nonexistent/tiago.urdf"}});
+        ports::<CoarseToFineSampler>(&absent).unwrap();
+        assert_eq!(build::<CoarseToFineSampler>(&absent).err().unwrap().path, "reach.urdf_path");
+    }
+
+    #[test]
+    fn sampler_default_ports_are_unchanged() {
+        assert_default_ports::<CoarseToFineSampler>(
+            &[
+                ("task", "Task"),
+                ("affordance_point", "PointChoice"),
+                ("x_free", "OccupancyGrid"),
+                ("ranking", "CandidateRanking"),
+            ],
+            &[
+                ("candidates", "CandidateSet"),
+                ("ranking_request", "RankingRequest"),
+                ("placement", "BasePlacement"),
+                ("rounds", "RoundRecord"),
+            ],
+        );
+        let wired = serde_json::json!({"wiring": {"point_input": "points", "ranking_input": "vlm_ranking"}});
+        let [inputs, _] = port_list(&ports::<CoarseToFineSampler>(&wired).unwrap());
+        assert_eq!(inputs[1], ("affordance_point".to_string(), "Points"));
+        assert_eq!(inputs[3], ("ranking".to_string(), "Ranking"));
+    }
+
+    #[test]
+    fn pivot_config_errors_name_their_field() {
+        use serde_json::json;
+        let mut cases = vec![];
+        for field in ["rounds", "candidates", "top_k", "max_draws"] {
+            cases.push((json!({"pivot": { field: 0 }}), format!("pivot.{field}")));
+        }
+        for field in ["initial_std", "min_std", "max_radius"] {
+            cases.push((json!({"pivot": { field: 0.0 }}), format!("pivot.{field}")));
+            cases.push((json!({"pivot": { field: -1.0 }}), format!("pivot.{field}")));
+        }
+        assert_config_errors::<PivotSampler>(&cases);
+    }
+
+    #[test]
+    fn pivot_default_ports_are_unchanged() {
+        // PIVOT(I) by default: the camera tells which candidates the RGB image shows.
+        assert_default_ports::<PivotSampler>(
+            &[
+                ("task", "Task"),
+                ("affordance_point", "PointChoice"),
+                ("x_free", "OccupancyGrid"),
+                ("ranking", "CandidateRanking"),
+                ("camera", "CameraInfo"),
+            ],
+            &[
+                ("candidates", "CandidateSet"),
+                ("ranking_request", "RankingRequest"),
+                ("placement", "BasePlacement"),
+                ("rounds", "RoundRecord"),
+            ],
+        );
+    }
+
+    /// The planner's settings are nested in both navigation operators' configs.
+    fn planning_cases() -> Vec<ConfigCase> {
+        use serde_json::json;
+        vec![
+            (json!({"planning": {"robot_radius": -0.1}}), "planning.robot_radius".into()),
+            (json!({"planning": {"rrt_star": {"max_iterations": 0}}}), "planning.rrt_star.max_iterations".into()),
+            (json!({"planning": {"rrt_star": {"step": 0.0}}}), "planning.rrt_star.step".into()),
+            (json!({"planning": {"rrt_star": {"goal_bias": 1.5}}}), "planning.rrt_star.goal_bias".into()),
+            (json!({"planning": {"rrt_star": {"gamma_factor": -1.0}}}), "planning.rrt_star.gamma_factor".into()),
+        ]
+    }
+
+    #[test]
+    fn coarse_navigation_config_errors_name_their_field() {
+        use serde_json::json;
+        let mut cases = vec![
+            (json!({"reach_m": 0.0}), "reach_m".into()),
+            (json!({"reach_m": -1.5}), "reach_m".into()),
+            (json!({"min_distance_m": -0.1}), "min_distance_m".into()),
+            (json!({"min_distance_m": 1.5}), "min_distance_m".into()),
+            (json!({"reach_m": 1.0, "min_distance_m": 1.2}), "min_distance_m".into()),
+        ];
+        cases.extend(planning_cases());
+        assert_config_errors::<CoarseNavigation>(&cases);
+    }
+
+    #[test]
+    fn coarse_navigation_default_ports_are_unchanged() {
+        assert_default_ports::<CoarseNavigation>(
+            &[("map", "OccupancyGrid"), ("base_pose", "Pose2"), ("task", "Task")],
+            &[("plan", "NavigationPlan"), ("goal", "Pose2")],
+        );
+        let points = serde_json::json!({"target_input": "points"});
+        let [inputs, _] = port_list(&ports::<CoarseNavigation>(&points).unwrap());
+        assert_eq!(inputs[2], ("target".to_string(), "Points"));
+    }
+
+    #[test]
+    fn fixed_distance_config_errors_name_their_field() {
+        use serde_json::json;
+        let mut cases = vec![
+            (json!({"r_star": 0.0}), "r_star".into()),
+            (json!({"r_star": -0.7}), "r_star".into()),
+            (json!({"tolerance": 0.0}), "tolerance".into()),
+            (json!({"tolerance": -0.05}), "tolerance".into()),
+        ];
+        cases.extend(planning_cases());
+        assert_config_errors::<FixedDistancePlacement>(&cases);
+    }
+
+    #[test]
+    fn fixed_distance_default_ports_are_unchanged() {
+        assert_default_ports::<FixedDistancePlacement>(
+            &[("map", "OccupancyGrid"), ("base_pose", "Pose2"), ("target", "Points"), ("x_free", "OccupancyGrid")],
+            &[("placement", "BasePlacement"), ("plan", "NavigationPlan"), ("goal", "Pose2")],
+        );
+        let choice = serde_json::json!({"target_input": "point_choice", "use_x_free": false});
+        let [inputs, _] = port_list(&ports::<FixedDistancePlacement>(&choice).unwrap());
+        assert_eq!(inputs.len(), 3);
+        assert_eq!(inputs[2], ("target".to_string(), "PointChoice"));
     }
 }

@@ -14,6 +14,7 @@ use dataflow_api::messages::planning::{
     RoundRecord,
 };
 use dataflow_api::messages::sensor::OccupancyGrid;
+use dataflow_api::operator::{ConfigError, Validate};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use serde::{Deserialize, Serialize};
@@ -69,20 +70,32 @@ impl Default for PivotConfig {
     }
 }
 
-impl PivotConfig {
-    pub fn validate(&self) -> Result<(), PlannerError> {
-        let ok = self.rounds >= 1
-            && self.candidates >= 1
-            && self.top_k >= 1
-            && self.max_draws >= 1
-            && self.initial_std.is_finite()
-            && self.initial_std > 0.0
-            && self.min_std.is_finite()
-            && self.min_std > 0.0
-            && self.max_radius.is_none_or(|r| r.is_finite() && r > 0.0);
-        if ok { Ok(()) } else { Err(PlannerError::InvalidConfig(format!("pivot: {self:?}"))) }
+/// Every parameter's range, each error at its field.
+impl Validate for PivotConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let counts = [
+            ("rounds", u64::from(self.rounds)),
+            ("candidates", self.candidates as u64),
+            ("top_k", self.top_k as u64),
+            ("max_draws", self.max_draws),
+        ];
+        if let Some((name, _)) = counts.iter().find(|(_, n)| *n == 0) {
+            return Err(ConfigError::at(*name, "must be >= 1, got 0"));
+        }
+        let positive =
+            [("initial_std", Some(self.initial_std)), ("min_std", Some(self.min_std)), ("max_radius", self.max_radius)];
+        for (name, v) in positive {
+            if let Some(v) = v
+                && !(v.is_finite() && v > 0.0)
+            {
+                return Err(ConfigError::at(name, format!("must be finite and > 0, got {v}")));
+            }
+        }
+        Ok(())
     }
+}
 
+impl PivotConfig {
     pub fn label(&self) -> String {
         self.label.clone().unwrap_or_else(|| match self.images {
             PromptImages::Rgb => "pivot(I)".into(),
@@ -123,7 +136,7 @@ impl InFlight for Running {
 
 impl Pivot {
     pub fn new(config: PivotConfig) -> Result<Pivot, PlannerError> {
-        config.validate()?;
+        config.validate().map_err(|e| PlannerError::InvalidConfig(e.to_string()))?;
         let label = config.label();
         Ok(Pivot { config, label, optimisations: Optimisations::new() })
     }

@@ -9,6 +9,7 @@
 //! distances are `sqrt(dx^2 + dy^2)` (IEEE-exact square root, no platform `hypot`) and the
 //! logarithm of the rewiring radius is `libm::log` (pure Rust, the same bits everywhere).
 
+use dataflow_api::operator::{ConfigError, Validate};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -40,18 +41,20 @@ impl Default for RrtStarConfig {
     }
 }
 
-impl RrtStarConfig {
-    pub fn validate(&self) -> Result<(), PlannerError> {
-        let ok = self.max_iterations > 0
-            && self.step.is_finite()
-            && self.step > 0.0
-            && (0.0..=1.0).contains(&self.goal_bias)
-            && self.gamma_factor.is_finite()
-            && self.gamma_factor > 0.0;
-        if !ok {
-            return Err(PlannerError::InvalidConfig(format!(
-                "rrt_star: {self:?} (iterations >= 1, step > 0, goal_bias in [0, 1], gamma_factor > 0)"
-            )));
+/// The ranges of the parameters, each error at its field.
+impl Validate for RrtStarConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        if self.max_iterations == 0 {
+            return Err(ConfigError::at("max_iterations", "must be >= 1, got 0"));
+        }
+        if !(self.step.is_finite() && self.step > 0.0) {
+            return Err(ConfigError::at("step", format!("must be finite and > 0, got {}", self.step)));
+        }
+        if !(0.0..=1.0).contains(&self.goal_bias) {
+            return Err(ConfigError::at("goal_bias", format!("must be in [0, 1], got {}", self.goal_bias)));
+        }
+        if !(self.gamma_factor.is_finite() && self.gamma_factor > 0.0) {
+            return Err(ConfigError::at("gamma_factor", format!("must be finite and > 0, got {}", self.gamma_factor)));
         }
         Ok(())
     }
@@ -163,7 +166,7 @@ pub fn rrt_star(
     config: &RrtStarConfig,
     seed: u64,
 ) -> Result<TreePath, PlannerError> {
-    config.validate()?;
+    config.validate().map_err(|e| PlannerError::InvalidConfig(format!("rrt_star: {e}")))?;
     finite("RRT* start", &start)?;
     if !nav.point_is_free(start[0], start[1]) {
         return Err(PlannerError::StartNotFree {

@@ -12,6 +12,7 @@ use dataflow_api::messages::planning::{
     PlacementMethod, PlacementOutcome, PromptImages, RoundRecord,
 };
 use dataflow_api::messages::sensor::{OccupancyGrid, Pose2};
+use dataflow_api::operator::{ConfigError, Validate};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 use rand_distr::StandardNormal;
@@ -146,46 +147,6 @@ impl SamplerConfig {
         SamplerConfig { alpha: AlphaSchedule::Fixed(alpha), ..SamplerConfig::default() }
     }
 
-    /// Checks every parameter's range.
-    pub fn validate(&self) -> Result<(), PlannerError> {
-        let bad = |m: String| Err(PlannerError::InvalidConfig(m));
-        let positive = [
-            ("r_max", self.r_max),
-            ("sigma_sample", self.sigma_sample),
-            ("sigma_g", self.sigma_g),
-            ("sigma_s0", self.sigma_s0),
-            ("sigma_s_decay", self.sigma_s_decay),
-            ("delta", self.delta),
-        ];
-        for (name, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return bad(format!("{name} = {v} must be finite and > 0"));
-            }
-        }
-        if !(self.r_star.is_finite() && self.r_star >= 0.0) {
-            return bad(format!("r_star = {} must be finite and >= 0", self.r_star));
-        }
-        if self.candidates == 0 || self.shown == 0 || self.rounds == 0 || self.top_k == 0 || self.max_draws == 0 {
-            return bad("candidates, max_draws, shown, rounds and top_k must be >= 1".into());
-        }
-        if !(self.reach_floor.is_finite() && self.reach_floor > 0.0 && self.reach_floor <= 1.0) {
-            return bad(format!("reach_floor = {} must be in (0, 1]", self.reach_floor));
-        }
-        if self.final_top <= self.final_drop {
-            return bad(format!("final_top = {} must exceed final_drop = {}", self.final_top, self.final_drop));
-        }
-        match self.alpha {
-            AlphaSchedule::Fixed(a) if !(0.0..=1.0).contains(&a) => {
-                return bad(format!("fixed alpha {a} must be in [0, 1]"));
-            }
-            AlphaSchedule::Sigmoid { alpha_max, gamma } if !((0.0..=1.0).contains(&alpha_max) && gamma.is_finite()) => {
-                return bad(format!("sigmoid alpha_max {alpha_max} must be in [0, 1], gamma {gamma} finite"));
-            }
-            _ => {}
-        }
-        Ok(())
-    }
-
     /// The schedule index t of round `round` (1-based).
     pub fn schedule_t(&self, round: u32) -> f64 {
         (round - 1 + self.round_index_origin) as f64
@@ -226,6 +187,60 @@ impl SamplerConfig {
     /// Whether w_geo needs the reachability term.
     pub fn uses_reachability(&self) -> bool {
         self.geometric != GeometricTerm::Distance
+    }
+}
+
+/// Every parameter's range, each error at its field (`alpha.fixed`, `alpha.sigmoid.gamma`: the
+/// schedule's YAML keys).
+impl Validate for SamplerConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let positive = [
+            ("r_max", self.r_max),
+            ("sigma_sample", self.sigma_sample),
+            ("sigma_g", self.sigma_g),
+            ("sigma_s0", self.sigma_s0),
+            ("sigma_s_decay", self.sigma_s_decay),
+            ("delta", self.delta),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ConfigError::at(name, format!("must be finite and > 0, got {v}")));
+            }
+        }
+        if !(self.r_star.is_finite() && self.r_star >= 0.0) {
+            return Err(ConfigError::at("r_star", format!("must be finite and >= 0, got {}", self.r_star)));
+        }
+        let counts = [
+            ("candidates", self.candidates as u64),
+            ("max_draws", self.max_draws),
+            ("shown", self.shown as u64),
+            ("rounds", u64::from(self.rounds)),
+            ("top_k", self.top_k as u64),
+        ];
+        if let Some((name, _)) = counts.iter().find(|(_, n)| *n == 0) {
+            return Err(ConfigError::at(*name, "must be >= 1, got 0"));
+        }
+        if !(self.reach_floor.is_finite() && self.reach_floor > 0.0 && self.reach_floor <= 1.0) {
+            return Err(ConfigError::at("reach_floor", format!("must be in (0, 1], got {}", self.reach_floor)));
+        }
+        if self.final_top <= self.final_drop {
+            return Err(ConfigError::at(
+                "final_top",
+                format!("must exceed final_drop ({}), got {}", self.final_drop, self.final_top),
+            ));
+        }
+        match self.alpha {
+            AlphaSchedule::Fixed(a) if !(0.0..=1.0).contains(&a) => {
+                Err(ConfigError::at("alpha.fixed", format!("must be in [0, 1], got {a}")))
+            }
+            AlphaSchedule::Sigmoid { alpha_max, .. } if !(0.0..=1.0).contains(&alpha_max) => {
+                Err(ConfigError::at("alpha.sigmoid.alpha_max", format!("must be in [0, 1], got {alpha_max}")))
+            }
+            AlphaSchedule::Sigmoid { gamma, .. } if !gamma.is_finite() => {
+                Err(ConfigError::at("alpha.sigmoid.gamma", format!("must be finite, got {gamma}")))
+            }
+            _ => Ok(()),
+        }
     }
 }
 
@@ -440,7 +455,7 @@ impl InFlight for Running {
 
 impl Sampler {
     pub fn new(config: SamplerConfig) -> Result<Sampler, PlannerError> {
-        config.validate()?;
+        config.validate().map_err(|e| PlannerError::InvalidConfig(e.to_string()))?;
         let label = config.label();
         Ok(Sampler { config, label, optimisations: Optimisations::new(), reach: None, reach_ready: false })
     }

@@ -25,10 +25,11 @@ use std::f64::consts::FRAC_PI_3;
 use dataflow_api::geometry::{Cell, GridFrame};
 use dataflow_api::messages::projection::{ARROW_COUNT, arrow_yaw_in_world};
 use dataflow_api::messages::sensor::{CELL_FREE, OccupancyGrid};
+use dataflow_api::{ConfigError, Validate};
 use serde::{Deserialize, Serialize};
 
 use crate::canvas::Rgb;
-use crate::error::{ProjectionError, finite};
+use crate::error::{ProjectionError, finite, non_negative, positive};
 
 /// The fixed colour of each arrow, index 1-12 at position 0-11. Direction 1 is red and 2 blue
 /// as in the paper; no arrow is orange (the fan F_t), grey or black (the map).
@@ -122,24 +123,16 @@ impl Default for ArrowLayoutConfig {
     }
 }
 
-impl ArrowLayoutConfig {
-    pub fn validate(&self) -> Result<(), ProjectionError> {
-        let ok = self.length_m.is_finite()
-            && self.length_m > 0.0
-            && self.object_margin_m.is_finite()
-            && self.object_margin_m >= 0.0
-            && self.support_crossing_m.is_finite()
-            && self.support_crossing_m >= 0.0
-            && self.fan_half_angle_deg.is_finite()
-            && self.fan_half_angle_deg > 0.0
-            && self.fan_half_angle_deg <= 180.0;
-        if ok {
-            Ok(())
-        } else {
-            Err(ProjectionError::InvalidConfig(format!(
-                "arrow layout needs length_m > 0, object_margin_m >= 0, support_crossing_m >= 0, 0 < fan_half_angle_deg <= 180: {self:?}"
-            )))
+impl Validate for ArrowLayoutConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        positive("length_m", self.length_m)?;
+        non_negative("object_margin_m", self.object_margin_m)?;
+        non_negative("support_crossing_m", self.support_crossing_m)?;
+        let fan = self.fan_half_angle_deg;
+        if !(fan.is_finite() && fan > 0.0 && fan <= 180.0) {
+            return Err(ConfigError::at("fan_half_angle_deg", format!("must be in (0, 180] degrees, got {fan}")));
         }
+        Ok(())
     }
 }
 

@@ -1,5 +1,6 @@
 //! The typed errors of the projection cores. Each names the cause and the offending value.
 
+use dataflow_api::ConfigError;
 use thiserror::Error;
 
 #[derive(Debug, Error, PartialEq)]
@@ -48,5 +49,43 @@ pub(crate) fn finite(what: &'static str, values: &[f64]) -> Result<(), Projectio
         Ok(())
     } else {
         Err(ProjectionError::NonFinite { what, value: format!("{values:?}") })
+    }
+}
+
+/// A config rule broken by a direct caller of a core; the operators validate their config
+/// before they build, so there it is reported by `dataflow check` instead.
+impl From<ConfigError> for ProjectionError {
+    fn from(e: ConfigError) -> Self {
+        ProjectionError::InvalidConfig(e.to_string())
+    }
+}
+
+/// The config rule "finite and > 0" for the field at `path`.
+pub(crate) fn positive(path: &str, value: f64) -> Result<(), ConfigError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::at(path, format!("must be finite and > 0, got {value}")))
+    }
+}
+
+/// The config rule "finite and >= 0" for the field at `path`.
+pub(crate) fn non_negative(path: &str, value: f64) -> Result<(), ConfigError> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::at(path, format!("must be finite and >= 0, got {value}")))
+    }
+}
+
+/// The config rule "in `range`" (bounds included) for the field at `path`.
+pub(crate) fn within<T>(path: &str, value: T, range: std::ops::RangeInclusive<T>) -> Result<(), ConfigError>
+where
+    T: PartialOrd + std::fmt::Display,
+{
+    if range.contains(&value) {
+        Ok(())
+    } else {
+        Err(ConfigError::at(path, format!("must be in {}..={}, got {value}", range.start(), range.end())))
     }
 }

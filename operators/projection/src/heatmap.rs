@@ -11,7 +11,7 @@
 //! reader sees where the arm can act and how the distribution on the left follows it.
 //!
 //! * [`render_round_heatmap`]: the pure core (one [`RoundRecord`] + X_free -> [`Canvas`]).
-//! * [`RoundHeatmapOp`]: the `round-heatmap` operator (registered in [`crate::operators`]).
+//! * [`RoundHeatmapOp`]: the `round-heatmap` operator (registered by [`crate::register`]).
 //!
 //! Drawing conventions:
 //! * the crop is world-aligned: +x to the right, +y up; pixel centres at +0.5;
@@ -30,14 +30,13 @@
 use std::collections::VecDeque;
 
 use dataflow_api::geometry::GridFrame;
-use dataflow_api::message::Message;
 use dataflow_api::messages::planning::RoundRecord;
-use dataflow_api::messages::sensor::{ENCODED_IMAGE, EncodedImage, ImageFormat, OCCUPANCY_GRID, OccupancyGrid};
-use dataflow_api::{Context, Flow, Operator, OperatorError, PortSpec, Ports, Received};
+use dataflow_api::messages::sensor::{EncodedImage, ImageFormat, OccupancyGrid};
+use dataflow_api::{BuiltinOperator, ConfigError, Context, Flow, Operator, OperatorError, Ports, Received, Validate};
 use serde::{Deserialize, Serialize};
 
 use crate::canvas::{BLACK, Canvas, Rgb, WHITE};
-use crate::error::{ProjectionError, finite};
+use crate::error::{ProjectionError, finite, positive, within};
 use crate::font;
 
 /// How many of the VLM's picks (best first) are ringed and numbered.
@@ -74,26 +73,15 @@ impl Default for HeatmapStyle {
     }
 }
 
-impl HeatmapStyle {
-    pub fn validate(&self) -> Result<(), ProjectionError> {
-        if !(self.crop_radius_m.is_finite() && self.crop_radius_m > 0.0) {
-            return Err(ProjectionError::InvalidConfig(format!(
-                "crop_radius_m must be finite and > 0, got {}",
-                self.crop_radius_m
-            )));
-        }
-        if !(32..=4096).contains(&self.size_px) {
-            return Err(ProjectionError::InvalidConfig(format!("size_px must be in 32..=4096, got {}", self.size_px)));
-        }
-        if self.blur_cells > 16 {
-            return Err(ProjectionError::InvalidConfig(format!(
-                "blur_cells must be at most 16, got {}",
-                self.blur_cells
-            )));
-        }
-        Ok(())
+impl Validate for HeatmapStyle {
+    fn validate(&self) -> Result<(), ConfigError> {
+        positive("crop_radius_m", self.crop_radius_m)?;
+        within("size_px", self.size_px, 32..=4096)?;
+        within("blur_cells", self.blur_cells, 0..=16)
     }
+}
 
+impl HeatmapStyle {
     /// Height of the title band above the map, pixels.
     pub fn title_height(&self) -> u32 {
         font::GLYPH_HEIGHT * 2 + 8
@@ -498,7 +486,7 @@ fn draw_title_band(canvas: &mut Canvas, title: &str, x0: u32, panel: u32, style:
     }
 }
 
-/// "<LABEL> ROUND r/R ALPHA=a SIGMA_S=s" (values with 2 decimals, "-" when absent).
+/// `<LABEL> ROUND r/R ALPHA=a SIGMA_S=s` (values with 2 decimals, "-" when absent).
 pub fn title_of(record: &RoundRecord) -> String {
     let num = |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{v:.2}"));
     format!(
@@ -608,16 +596,17 @@ pub type RoundHeatmapConfig = HeatmapStyle;
 /// How many `RoundRecord`s are held while no X_free has arrived yet; one more is an error.
 pub const MAX_HELD_RECORDS: usize = 64;
 
-impl RoundHeatmapConfig {
-    pub fn ports(&self) -> Ports {
-        Ports {
-            inputs: vec![
-                PortSpec::new("x_free", &OCCUPANCY_GRID),
-                PortSpec::new("rounds", &<RoundRecord as Message>::KIND),
-            ],
-            outputs: vec![PortSpec::new("heatmap", &ENCODED_IMAGE)],
-        }
-    }
+/// The ports of `round-heatmap`.
+pub mod round_heatmap_port {
+    use dataflow_api::Output;
+    use dataflow_api::messages::sensor::EncodedImage;
+
+    /// X_free (OccupancyGrid: 0 = free, 100 = not, 255 = unknown); the latest one is drawn on.
+    pub const X_FREE: &str = "x_free";
+    /// The sampler's RoundRecords; each one triggers a heat map.
+    pub const ROUNDS: &str = "rounds";
+    /// One PNG per RoundRecord.
+    pub const HEATMAP: Output<EncodedImage> = Output::new("heatmap");
 }
 
 /// The `round-heatmap` operator: one PNG on `heatmap` per `RoundRecord` on `rounds`, drawn on
@@ -628,11 +617,22 @@ pub struct RoundHeatmapOp {
     held: VecDeque<RoundRecord>,
 }
 
-impl RoundHeatmapOp {
-    pub fn new(style: HeatmapStyle) -> Self {
-        RoundHeatmapOp { style, x_free: None, held: VecDeque::new() }
+impl BuiltinOperator for RoundHeatmapOp {
+    const NAME: &'static str = "round-heatmap";
+    const SUMMARY: &'static str = "heat map PNG of a round's candidate distribution p(x) on X_free around g, with shown candidates, VLM picks, g and mu";
+    type Config = RoundHeatmapConfig;
+
+    fn ports(_config: &RoundHeatmapConfig) -> Ports {
+        use round_heatmap_port as port;
+        Ports::new().input::<OccupancyGrid>(port::X_FREE).input::<RoundRecord>(port::ROUNDS).output(&port::HEATMAP)
     }
 
+    fn new(style: RoundHeatmapConfig) -> Result<Self, ConfigError> {
+        Ok(RoundHeatmapOp { style, x_free: None, held: VecDeque::new() })
+    }
+}
+
+impl RoundHeatmapOp {
     fn pump(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
         let Some(x_free) = &self.x_free else { return Ok(()) };
         while let Some(record) = self.held.pop_front() {
@@ -643,7 +643,7 @@ impl RoundHeatmapOp {
                 ))
             })?;
             let data = canvas.encode_png().map_err(|e| OperatorError::failed(e.to_string()))?;
-            ctx.send("heatmap", &EncodedImage { format: ImageFormat::Png, data })?;
+            ctx.send(&round_heatmap_port::HEATMAP, &EncodedImage { format: ImageFormat::Png, data })?;
         }
         Ok(())
     }
@@ -651,9 +651,10 @@ impl RoundHeatmapOp {
 
 impl Operator for RoundHeatmapOp {
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        use round_heatmap_port as port;
         match msg.input {
-            "x_free" => self.x_free = Some(msg.decode()?),
-            "rounds" => {
+            port::X_FREE => self.x_free = Some(msg.decode()?),
+            port::ROUNDS => {
                 if self.held.len() >= MAX_HELD_RECORDS {
                     return Err(OperatorError::failed(format!(
                         "round-heatmap: {} RoundRecords arrived and no X_free (`x_free`) yet; at most {MAX_HELD_RECORDS} are held",
@@ -683,8 +684,9 @@ impl Operator for RoundHeatmapOp {
 mod tests {
     use std::path::PathBuf;
 
-    use dataflow_api::message::Encode;
+    use dataflow_api::message::{Encode, Message};
     use dataflow_api::messages::planning::{Candidate, PlacementMethod};
+    use dataflow_api::messages::sensor::OCCUPANCY_GRID;
     use dataflow_api::operator::testing::{Captured, received};
 
     use super::*;
@@ -1010,9 +1012,7 @@ mod tests {
     }
 
     fn build(config: serde_json::Value) -> Result<Box<dyn Operator>, String> {
-        let mut registry = dataflow_api::Registry::new();
-        crate::register(&mut registry);
-        let d = registry.get("round-heatmap").expect("round-heatmap registered");
+        let d = dataflow_api::OperatorDescriptor::of::<RoundHeatmapOp>();
         let ports = (d.ports)(&config).map_err(|e| e.to_string())?;
         assert_eq!(ports.inputs.iter().map(|p| p.name.as_str()).collect::<Vec<_>>(), ["x_free", "rounds"]);
         assert_eq!(ports.outputs.iter().map(|p| p.name.as_str()).collect::<Vec<_>>(), ["heatmap"]);

@@ -11,10 +11,11 @@
 
 use dataflow_api::messages::projection::{Keypoint, Keypoints};
 use dataflow_api::messages::sensor::{CameraInfo, DepthView, ImageView, MaskView};
+use dataflow_api::{ConfigError, Validate};
 use serde::{Deserialize, Serialize};
 
 use crate::canvas::{Canvas, WHITE};
-use crate::error::ProjectionError;
+use crate::error::{ProjectionError, non_negative};
 use crate::kmeans::spherical_kmeans;
 
 /// One camera frame as the feature extractors see it.
@@ -189,12 +190,14 @@ impl Default for ClusterConfig {
     }
 }
 
-impl ClusterConfig {
-    pub fn validate(&self) -> Result<(), ProjectionError> {
-        if self.k == 0 || self.max_iterations == 0 || !(self.min_distance_m.is_finite() && self.min_distance_m >= 0.0) {
-            return Err(ProjectionError::InvalidConfig(format!(
-                "keypoint clusterer needs k >= 1, max_iterations >= 1, finite min_distance_m >= 0: {self:?}"
-            )));
+impl Validate for ClusterConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        if self.k == 0 {
+            return Err(ConfigError::at("k", "must be >= 1, got 0"));
+        }
+        non_negative("min_distance_m", self.min_distance_m)?;
+        if self.max_iterations == 0 {
+            return Err(ConfigError::at("max_iterations", "must be >= 1, got 0"));
         }
         Ok(())
     }

@@ -32,9 +32,10 @@ pub use error::ProjectionError;
 
 use dataflow_api::Registry;
 
-/// Registers this crate's built-in operators.
+/// Registers this crate's built-in operators: `arrow-renderer`, `keypoint-clusterer` and
+/// `round-heatmap`.
 pub fn register(registry: &mut Registry) {
-    for d in operators::descriptors() {
-        registry.add(d);
-    }
+    registry.add::<operators::ArrowRendererOp>();
+    registry.add::<operators::KeypointClustererOp>();
+    registry.add::<heatmap::RoundHeatmapOp>();
 }

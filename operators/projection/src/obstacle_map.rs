@@ -13,12 +13,13 @@ use std::f64::consts::PI;
 
 use dataflow_api::geometry::{GridFrame, LocalGridFrame, wrap_angle};
 use dataflow_api::messages::sensor::{CELL_FREE, CELL_OCCUPIED, Pose2};
+use dataflow_api::{ConfigError, Validate};
 use serde::{Deserialize, Serialize};
 
 use crate::affordance_rgb::ArrowDrawing;
 use crate::arrows::{ArrowScene, FAN_COLOUR, FloorArrow, check_scene};
 use crate::canvas::{BLACK, Canvas, LabelSpec, Rgb, WHITE};
-use crate::error::{ProjectionError, finite};
+use crate::error::{ProjectionError, finite, non_negative, positive, within};
 
 pub const FREE_COLOUR: Rgb = WHITE;
 pub const OCCUPIED_COLOUR: Rgb = [60, 60, 60];
@@ -63,20 +64,21 @@ impl Default for MapStyle {
     }
 }
 
-impl MapStyle {
-    pub fn validate(&self) -> Result<(), ProjectionError> {
-        let ok = self.view_size_m.is_finite()
-            && self.view_size_m > 0.0
-            && (16..=4096).contains(&self.image_px)
-            && self.robot_radius_m.is_finite()
-            && self.robot_radius_m >= 0.0
-            && [self.shaft_px, self.head_length_px, self.head_width_px].iter().all(|v| v.is_finite() && *v > 0.0)
-            && (1..=8).contains(&self.label_scale)
-            && (1..=8).contains(&self.candidate_scale)
-            && (0.0..=1.0).contains(&self.fan_alpha);
-        if ok { Ok(()) } else { Err(ProjectionError::InvalidConfig(format!("map style out of range: {self:?}"))) }
+impl Validate for MapStyle {
+    fn validate(&self) -> Result<(), ConfigError> {
+        positive("view_size_m", self.view_size_m)?;
+        within("image_px", self.image_px, 16..=4096)?;
+        non_negative("robot_radius_m", self.robot_radius_m)?;
+        positive("shaft_px", self.shaft_px)?;
+        positive("head_length_px", self.head_length_px)?;
+        positive("head_width_px", self.head_width_px)?;
+        within("label_scale", self.label_scale, 1..=8)?;
+        within("candidate_scale", self.candidate_scale, 1..=8)?;
+        within("fan_alpha", self.fan_alpha, 0.0..=1.0)
     }
+}
 
+impl MapStyle {
     /// The view frame for a scene: centred on c_t, aligned with the robot's heading.
     pub fn view(&self, centroid: [f64; 2], heading_yaw: f64) -> LocalGridFrame {
         LocalGridFrame {

@@ -3,6 +3,9 @@
 //! They keep the latest sensor messages, run a core when its trigger arrives (and every input it
 //! needs is there), and send what the core returns.
 //!
+//! Each operator's port names are the constants of its `*_port` module ([`arrow_renderer_port`],
+//! [`keypoint_clusterer_port`], [`crate::heatmap::round_heatmap_port`]).
+//!
 //! # `arrow-renderer`
 //! Inputs: `rgb` (Image), `depth` (DepthImage), `camera_info` (CameraInfo), `occupancy`
 //! (OccupancyGrid, the global map), `base_pose` (Pose2), `footprint` (Footprint: R_t, c_t),
@@ -40,18 +43,17 @@
 //! (`crop_radius_m` 2.5, `size_px` 400, `blur_cells` 1).
 
 use dataflow_api::geometry::{Cell, GridFrame};
-use dataflow_api::message::Message;
 use dataflow_api::messages::perception::Footprint;
 use dataflow_api::messages::planning::{CandidateSet, PromptImages};
-use dataflow_api::messages::projection::{ArrowInfo, ArrowSet, Keypoints};
+use dataflow_api::messages::projection::{ArrowInfo, ArrowSet};
 use dataflow_api::messages::sensor::{
-    CameraInfo, DEPTH, DepthView, ENCODED_IMAGE, EncodedImage, IMAGE, Image, ImageFormat, MASK, MaskView,
-    OCCUPANCY_GRID, OccupancyGrid, Pose2,
+    CameraInfo, DepthImage, DepthView, EncodedImage, Image, ImageFormat, Mask, MaskView, OccupancyGrid, Pose2,
 };
-use dataflow_api::messages::sim::{Outcome, Task};
 use dataflow_api::messages::vlm::{CandidatePoint, DirectionDecision, DirectionRequest, ImageRole, PointRequest};
-use dataflow_api::operator::{ConfigError, parse_config};
-use dataflow_api::{Context, Flow, Operator, OperatorDescriptor, OperatorError, PortSpec, Ports, Received, View};
+use dataflow_api::step::{StepConfig, StepTracker};
+use dataflow_api::{
+    BuiltinOperator, ConfigError, Context, Flow, Operator, OperatorError, Ports, Received, Validate, View,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::affordance_rgb::{
@@ -60,44 +62,13 @@ use crate::affordance_rgb::{
 use crate::arrows::{ArrowLayoutConfig, ArrowScene, FloorArrow, Variant, layout_arrows};
 use crate::canvas::Canvas;
 use crate::error::ProjectionError;
-use crate::heatmap::{RoundHeatmapConfig, RoundHeatmapOp};
 use crate::keypoints::{ClusterConfig, FeatureFrame, SensorFeatures, SensorFeaturesConfig, cluster_keypoints};
 use crate::obstacle_map::{MapOverlay, MapStyle, render_obstacle_map};
 
-/// Which task step is current, by the same rule as the perception operators
-/// (`dataflow_perception::step`): `first_step` plus the successful `execute` outcomes since the
-/// latest `Task` (counted only with `advance_on_success`, which adds an `outcome` input).
-#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct StepConfig {
-    pub first_step: u32,
-    pub advance_on_success: bool,
-}
-
-#[derive(Debug, Default)]
-struct StepCounter {
-    config: StepConfig,
-    completed: u32,
-}
-
-impl StepCounter {
-    fn ports(&self, inputs: &mut Vec<PortSpec>) {
-        inputs.push(PortSpec::new("task", &<Task as Message>::KIND));
-        if self.config.advance_on_success {
-            inputs.push(PortSpec::new("outcome", &<Outcome as Message>::KIND));
-        }
-    }
-    fn on_task(&mut self) {
-        self.completed = 0;
-    }
-    fn on_outcome(&mut self, outcome: &Outcome) {
-        if self.config.advance_on_success && outcome.command == "execute" && outcome.success == Some(true) {
-            self.completed += 1;
-        }
-    }
-    fn current(&self) -> u32 {
-        self.config.first_step.saturating_add(self.completed)
-    }
+/// The inputs of the step count, shared by both operators that send VLM requests (the rule is
+/// `dataflow_api::step`, the one every operator follows).
+pub mod step_port {
+    pub use dataflow_api::step::{OUTCOME, TASK};
 }
 
 fn core_error(e: ProjectionError) -> OperatorError {
@@ -143,36 +114,47 @@ pub struct ArrowRendererConfig {
     pub step: StepConfig,
 }
 
-impl ArrowRendererConfig {
+impl Validate for ArrowRendererConfig {
     fn validate(&self) -> Result<(), ConfigError> {
-        self.layout.validate().map_err(|e| ConfigError(e.to_string()))?;
-        self.map.validate().map_err(|e| ConfigError(e.to_string()))
+        self.layout.validate().map_err(|e| e.within("layout"))?;
+        self.map.validate().map_err(|e| e.within("map"))
     }
+}
 
-    fn ports(&self) -> Ports {
-        let mut inputs = vec![
-            PortSpec::new("rgb", &IMAGE),
-            PortSpec::new("depth", &DEPTH),
-            PortSpec::new("camera_info", &<CameraInfo as Message>::KIND),
-            PortSpec::new("occupancy", &OCCUPANCY_GRID),
-            PortSpec::new("base_pose", &<Pose2 as Message>::KIND),
-            PortSpec::new("footprint", &<Footprint as Message>::KIND),
-            PortSpec::new("direction", &<DirectionDecision as Message>::KIND),
-            PortSpec::new("candidates", &<CandidateSet as Message>::KIND),
-        ];
-        let mut outputs = vec![
-            PortSpec::new("direction_rgb", &ENCODED_IMAGE),
-            PortSpec::new("affordance_rgb", &ENCODED_IMAGE),
-            PortSpec::new("obstacle_map_plus", &ENCODED_IMAGE),
-            PortSpec::new("candidate_rgb", &ENCODED_IMAGE),
-            PortSpec::new("arrows", &<ArrowSet as Message>::KIND),
-        ];
-        if self.vlm_requests {
-            StepCounter { config: self.step.clone(), completed: 0 }.ports(&mut inputs);
-            outputs.push(PortSpec::new("direction_request", &<DirectionRequest as Message>::KIND));
-        }
-        Ports { inputs, outputs }
-    }
+/// The ports of `arrow-renderer` (what each image is and when it is sent: see the module docs).
+pub mod arrow_renderer_port {
+    use dataflow_api::Output;
+    use dataflow_api::messages::projection::ArrowSet;
+    use dataflow_api::messages::sensor::EncodedImage;
+    use dataflow_api::messages::vlm::DirectionRequest;
+
+    pub use super::step_port::{OUTCOME, TASK};
+
+    pub const RGB: &str = "rgb";
+    pub const DEPTH: &str = "depth";
+    pub const CAMERA_INFO: &str = "camera_info";
+    /// The global occupancy grid.
+    pub const OCCUPANCY: &str = "occupancy";
+    pub const BASE_POSE: &str = "base_pose";
+    /// R_t and c_t; each one starts a new rendering.
+    pub const FOOTPRINT: &str = "footprint";
+    /// The VLM ranker's chosen arrow "A".
+    pub const DIRECTION: &str = "direction";
+    /// The sampler's candidates of a round.
+    pub const CANDIDATES: &str = "candidates";
+
+    /// The RGB image with the 12 numbered arrows and no "A" (the direction query's image).
+    pub const DIRECTION_RGB: Output<EncodedImage> = Output::new("direction_rgb");
+    /// I_aff in the configured variant.
+    pub const AFFORDANCE_RGB: Output<EncodedImage> = Output::new("affordance_rgb");
+    /// M_local^+ with the round's numbered candidates.
+    pub const OBSTACLE_MAP_PLUS: Output<EncodedImage> = Output::new("obstacle_map_plus");
+    /// The plain RGB image with the numbered candidates (PIVOT(I)).
+    pub const CANDIDATE_RGB: Output<EncodedImage> = Output::new("candidate_rgb");
+    /// The arrows as drawn.
+    pub const ARROWS: Output<ArrowSet> = Output::new("arrows");
+    /// The VLM ranker's request (only with `vlm_requests`).
+    pub const DIRECTION_REQUEST: Output<DirectionRequest> = Output::new("direction_request");
 }
 
 /// The pure core of `arrow-renderer` for one footprint: the arrows, then the images.
@@ -312,13 +294,37 @@ pub struct ArrowRendererOp {
     direction: Option<Option<u8>>,
     direction_pending: bool,
     candidates: std::collections::VecDeque<CandidateSet>,
-    steps: StepCounter,
+    steps: StepTracker,
 }
 
-impl ArrowRendererOp {
-    pub fn new(config: ArrowRendererConfig) -> Self {
-        let steps = StepCounter { config: config.step.clone(), completed: 0 };
-        ArrowRendererOp {
+impl BuiltinOperator for ArrowRendererOp {
+    const NAME: &'static str = "arrow-renderer";
+    const SUMMARY: &'static str =
+        "Affordance RGB and Obstacle Map+ (12 numbered arrows, \"A\", fan F_t, candidates; ablation variants)";
+    type Config = ArrowRendererConfig;
+
+    fn ports(config: &ArrowRendererConfig) -> Ports {
+        use arrow_renderer_port as port;
+        let ports = Ports::new()
+            .input::<Image>(port::RGB)
+            .input::<DepthImage>(port::DEPTH)
+            .input::<CameraInfo>(port::CAMERA_INFO)
+            .input::<OccupancyGrid>(port::OCCUPANCY)
+            .input::<Pose2>(port::BASE_POSE)
+            .input::<Footprint>(port::FOOTPRINT)
+            .input::<DirectionDecision>(port::DIRECTION)
+            .input::<CandidateSet>(port::CANDIDATES)
+            .output(&port::DIRECTION_RGB)
+            .output(&port::AFFORDANCE_RGB)
+            .output(&port::OBSTACLE_MAP_PLUS)
+            .output(&port::CANDIDATE_RGB)
+            .output(&port::ARROWS);
+        if config.vlm_requests { config.step.inputs(ports).output(&port::DIRECTION_REQUEST) } else { ports }
+    }
+
+    fn new(config: ArrowRendererConfig) -> Result<Self, ConfigError> {
+        let steps = StepTracker::new(config.step.clone());
+        Ok(ArrowRendererOp {
             core: ArrowRenderer { config },
             rgb: None,
             depth: None,
@@ -332,11 +338,14 @@ impl ArrowRendererOp {
             direction_pending: false,
             candidates: Default::default(),
             steps,
-        }
+        })
     }
+}
 
+impl ArrowRendererOp {
     /// Runs whatever is pending and possible now.
     fn pump(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        use arrow_renderer_port as port;
         let (Some(rgb), Some(depth), Some(camera), Some(occupancy), Some(base), Some(footprint)) =
             (&self.rgb, &self.depth, &self.camera, &self.occupancy, &self.base, &self.footprint)
         else {
@@ -372,15 +381,15 @@ impl ArrowRendererOp {
             let arrow_set = core.arrow_set(&inputs, &arrows, &query, None);
             if core.config.vlm_requests {
                 ctx.send(
-                    "direction_request",
-                    &DirectionRequest { step: self.steps.current(), arrows: arrow_set.vlm_arrows() },
+                    &port::DIRECTION_REQUEST,
+                    &DirectionRequest { step: self.steps.index(), arrows: arrow_set.vlm_arrows() },
                 )?;
             }
-            ctx.send("direction_rgb", &png(&query.canvas)?)?;
-            ctx.send("arrows", &arrow_set)?;
+            ctx.send(&port::DIRECTION_RGB, &png(&query.canvas)?)?;
+            ctx.send(&port::ARROWS, &arrow_set)?;
             if !variant.draws_direction() {
                 let aff = core.affordance_rgb(&inputs, &arrows, None).map_err(core_error)?;
-                ctx.send("affordance_rgb", &png(&aff.canvas)?)?;
+                ctx.send(&port::AFFORDANCE_RGB, &png(&aff.canvas)?)?;
             }
             self.laid = Some(Laid { arrows, arrow_set });
         }
@@ -389,10 +398,10 @@ impl ArrowRendererOp {
             self.direction_pending = false;
             let selected = self.direction.flatten();
             laid.arrow_set.selected = if variant.draws_direction() { selected } else { None };
-            ctx.send("arrows", &laid.arrow_set)?;
+            ctx.send(&port::ARROWS, &laid.arrow_set)?;
             if variant.draws_direction() && selected.is_some() {
                 let aff = core.affordance_rgb(&inputs, &laid.arrows, selected).map_err(core_error)?;
-                ctx.send("affordance_rgb", &png(&aff.canvas)?)?;
+                ctx.send(&port::AFFORDANCE_RGB, &png(&aff.canvas)?)?;
             }
         }
         while let Some(set) = self.candidates.pop_front() {
@@ -402,12 +411,12 @@ impl ArrowRendererOp {
                     let map = core
                         .obstacle_map(&inputs, &laid.arrows, self.direction.flatten(), &points)
                         .map_err(core_error)?;
-                    ctx.send("obstacle_map_plus", &png(&map)?)?;
+                    ctx.send(&port::OBSTACLE_MAP_PLUS, &png(&map)?)?;
                 }
                 PromptImages::Rgb => {
                     let (canvas, _) =
                         render_candidates_rgb(&inputs.frame, &points, &core.config.rgb).map_err(core_error)?;
-                    ctx.send("candidate_rgb", &png(&canvas)?)?;
+                    ctx.send(&port::CANDIDATE_RGB, &png(&canvas)?)?;
                 }
             }
         }
@@ -417,20 +426,21 @@ impl ArrowRendererOp {
 
 impl Operator for ArrowRendererOp {
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        use arrow_renderer_port as port;
         match msg.input {
-            "rgb" => self.rgb = Some(msg.view::<dataflow_api::messages::sensor::ImageView<'_>>()?.to_owned()),
-            "depth" => self.depth = Some(DepthBytes::from_msg(&msg)?),
-            "camera_info" => self.camera = Some(msg.decode()?),
-            "occupancy" => self.occupancy = Some(msg.decode()?),
-            "base_pose" => self.base = Some(msg.decode()?),
-            "footprint" => {
+            port::RGB => self.rgb = Some(msg.view::<dataflow_api::messages::sensor::ImageView<'_>>()?.to_owned()),
+            port::DEPTH => self.depth = Some(DepthBytes::from_msg(&msg)?),
+            port::CAMERA_INFO => self.camera = Some(msg.decode()?),
+            port::OCCUPANCY => self.occupancy = Some(msg.decode()?),
+            port::BASE_POSE => self.base = Some(msg.decode()?),
+            port::FOOTPRINT => {
                 self.footprint = Some(msg.decode()?);
                 self.footprint_pending = true;
                 self.laid = None;
                 self.direction = None;
                 self.direction_pending = false;
             }
-            "direction" => {
+            port::DIRECTION => {
                 let d: DirectionDecision = msg.decode()?;
                 let arrow = match d.arrow {
                     Some(a) if (1..=12).contains(&a) => Some(a as u8),
@@ -440,12 +450,13 @@ impl Operator for ArrowRendererOp {
                 self.direction = Some(arrow);
                 self.direction_pending = true;
             }
-            "candidates" => self.candidates.push_back(msg.decode()?),
-            "task" => {
-                let _task: Task = msg.decode()?;
-                self.steps.on_task();
+            port::CANDIDATES => self.candidates.push_back(msg.decode()?),
+            port::TASK => {
+                self.steps.on_task(msg.decode()?);
             }
-            "outcome" => self.steps.on_outcome(&msg.decode()?),
+            port::OUTCOME => {
+                self.steps.on_outcome(&msg.decode()?);
+            }
             other => return Err(OperatorError::failed(format!("arrow-renderer has no input `{other}`"))),
         }
         self.pump(ctx)?;
@@ -479,22 +490,32 @@ pub struct KeypointClustererConfig {
     pub step: StepConfig,
 }
 
-impl KeypointClustererConfig {
-    fn ports(&self) -> Ports {
-        let mut inputs = vec![
-            PortSpec::new("rgb", &IMAGE),
-            PortSpec::new("depth", &DEPTH),
-            PortSpec::new("camera_info", &<CameraInfo as Message>::KIND),
-            PortSpec::new("mask", &MASK),
-        ];
-        let mut outputs =
-            vec![PortSpec::new("keypoints", &<Keypoints as Message>::KIND), PortSpec::new("annotated", &ENCODED_IMAGE)];
-        if self.vlm_requests {
-            StepCounter { config: self.step.clone(), completed: 0 }.ports(&mut inputs);
-            outputs.push(PortSpec::new("point_request", &<PointRequest as Message>::KIND));
-        }
-        Ports { inputs, outputs }
+impl Validate for KeypointClustererConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        self.cluster.validate().map_err(|e| e.within("cluster"))
     }
+}
+
+/// The ports of `keypoint-clusterer`.
+pub mod keypoint_clusterer_port {
+    use dataflow_api::Output;
+    use dataflow_api::messages::projection::Keypoints;
+    use dataflow_api::messages::sensor::EncodedImage;
+    use dataflow_api::messages::vlm::PointRequest;
+
+    pub use super::step_port::{OUTCOME, TASK};
+
+    pub const RGB: &str = "rgb";
+    pub const DEPTH: &str = "depth";
+    pub const CAMERA_INFO: &str = "camera_info";
+    /// The object mask; each one triggers a clustering.
+    pub const MASK: &str = "mask";
+
+    pub const KEYPOINTS: Output<Keypoints> = Output::new("keypoints");
+    /// The RGB image with the numbered keypoints (PNG).
+    pub const ANNOTATED: Output<EncodedImage> = Output::new("annotated");
+    /// The VLM ranker's request (only with `vlm_requests`).
+    pub const POINT_REQUEST: Output<PointRequest> = Output::new("point_request");
 }
 
 /// The `keypoint-clusterer` operator.
@@ -503,17 +524,36 @@ pub struct KeypointClustererOp {
     rgb: Option<Image>,
     depth: Option<DepthBytes>,
     camera: Option<CameraInfo>,
-    mask: Option<dataflow_api::messages::sensor::Mask>,
-    steps: StepCounter,
+    mask: Option<Mask>,
+    steps: StepTracker,
+}
+
+impl BuiltinOperator for KeypointClustererOp {
+    const NAME: &'static str = "keypoint-clusterer";
+    const SUMMARY: &'static str = "affordance-point candidates: per-pixel features in the mask, cosine k-means (k=20), 0.08 m pruning, annotated image";
+    type Config = KeypointClustererConfig;
+
+    fn ports(config: &KeypointClustererConfig) -> Ports {
+        use keypoint_clusterer_port as port;
+        let ports = Ports::new()
+            .input::<Image>(port::RGB)
+            .input::<DepthImage>(port::DEPTH)
+            .input::<CameraInfo>(port::CAMERA_INFO)
+            .input::<Mask>(port::MASK)
+            .output(&port::KEYPOINTS)
+            .output(&port::ANNOTATED);
+        if config.vlm_requests { config.step.inputs(ports).output(&port::POINT_REQUEST) } else { ports }
+    }
+
+    fn new(config: KeypointClustererConfig) -> Result<Self, ConfigError> {
+        let steps = StepTracker::new(config.step.clone());
+        Ok(KeypointClustererOp { config, rgb: None, depth: None, camera: None, mask: None, steps })
+    }
 }
 
 impl KeypointClustererOp {
-    pub fn new(config: KeypointClustererConfig) -> Self {
-        let steps = StepCounter { config: config.step.clone(), completed: 0 };
-        KeypointClustererOp { config, rgb: None, depth: None, camera: None, mask: None, steps }
-    }
-
     fn pump(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+        use keypoint_clusterer_port as port;
         let (Some(rgb), Some(depth), Some(camera)) = (&self.rgb, &self.depth, &self.camera) else { return Ok(()) };
         let Some(mask) = self.mask.take() else { return Ok(()) };
         let frame = FeatureFrame { rgb: rgb.as_view(), depth: depth.view(), camera };
@@ -529,7 +569,7 @@ impl KeypointClustererOp {
         };
         let seed = self.config.seed.unwrap_or_else(|| ctx.node_seed());
         let out = cluster_keypoints(&frame, &view, &features, &self.config.cluster, seed).map_err(core_error)?;
-        ctx.send("keypoints", &out.keypoints)?;
+        ctx.send(&port::KEYPOINTS, &out.keypoints)?;
         if self.config.vlm_requests {
             let keypoints = out
                 .keypoints
@@ -543,83 +583,36 @@ impl KeypointClustererOp {
                     visible_in: vec![ImageRole::KeypointRgb],
                 })
                 .collect();
-            ctx.send("point_request", &PointRequest { step: self.steps.current(), keypoints })?;
+            ctx.send(&port::POINT_REQUEST, &PointRequest { step: self.steps.index(), keypoints })?;
         }
-        ctx.send("annotated", &png(&out.annotated)?)?;
+        ctx.send(&port::ANNOTATED, &png(&out.annotated)?)?;
         Ok(())
     }
 }
 
 impl Operator for KeypointClustererOp {
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        use keypoint_clusterer_port as port;
         match msg.input {
-            "rgb" => self.rgb = Some(msg.view::<dataflow_api::messages::sensor::ImageView<'_>>()?.to_owned()),
-            "depth" => self.depth = Some(DepthBytes::from_msg(&msg)?),
-            "camera_info" => self.camera = Some(msg.decode()?),
-            "mask" => {
+            port::RGB => self.rgb = Some(msg.view::<dataflow_api::messages::sensor::ImageView<'_>>()?.to_owned()),
+            port::DEPTH => self.depth = Some(DepthBytes::from_msg(&msg)?),
+            port::CAMERA_INFO => self.camera = Some(msg.decode()?),
+            port::MASK => {
                 self.mask = Some(
                     MaskView::view_body(msg.body)
                         .map_err(|source| OperatorError::Decode { input: msg.input.into(), source })?
                         .to_owned(),
                 );
             }
-            "task" => {
-                let _task: Task = msg.decode()?;
-                self.steps.on_task();
+            port::TASK => {
+                self.steps.on_task(msg.decode()?);
             }
-            "outcome" => self.steps.on_outcome(&msg.decode()?),
+            port::OUTCOME => {
+                self.steps.on_outcome(&msg.decode()?);
+            }
             other => return Err(OperatorError::failed(format!("keypoint-clusterer has no input `{other}`"))),
         }
         self.pump(ctx)?;
         Ok(Flow::Continue)
     }
-}
-
-// ---------------------------------------------------------------- registration
-
-pub(crate) fn descriptors() -> [OperatorDescriptor; 3] {
-    [
-        OperatorDescriptor {
-            name: "arrow-renderer",
-            summary: "Affordance RGB and Obstacle Map+ (12 numbered arrows, \"A\", fan F_t, candidates; ablation variants)",
-            ports: |v| {
-                let c: ArrowRendererConfig = parse_config(v)?;
-                c.validate()?;
-                Ok(c.ports())
-            },
-            build: |v| {
-                let c: ArrowRendererConfig = parse_config(v)?;
-                c.validate()?;
-                Ok(Box::new(ArrowRendererOp::new(c)))
-            },
-        },
-        OperatorDescriptor {
-            name: "keypoint-clusterer",
-            summary: "affordance-point candidates: per-pixel features in the mask, cosine k-means (k=20), 0.08 m pruning, annotated image",
-            ports: |v| {
-                let c: KeypointClustererConfig = parse_config(v)?;
-                c.cluster.validate().map_err(|e| ConfigError(e.to_string()))?;
-                Ok(c.ports())
-            },
-            build: |v| {
-                let c: KeypointClustererConfig = parse_config(v)?;
-                c.cluster.validate().map_err(|e| ConfigError(e.to_string()))?;
-                Ok(Box::new(KeypointClustererOp::new(c)))
-            },
-        },
-        OperatorDescriptor {
-            name: "round-heatmap",
-            summary: "heat map PNG of a round's candidate distribution p(x) on X_free around g, with shown candidates, VLM picks, g and mu",
-            ports: |v| {
-                let c: RoundHeatmapConfig = parse_config(v)?;
-                c.validate().map_err(|e| ConfigError(e.to_string()))?;
-                Ok(c.ports())
-            },
-            build: |v| {
-                let c: RoundHeatmapConfig = parse_config(v)?;
-                c.validate().map_err(|e| ConfigError(e.to_string()))?;
-                Ok(Box::new(RoundHeatmapOp::new(c)))
-            },
-        },
-    ]
 }

@@ -15,13 +15,13 @@ use dataflow_api::messages::vlm::{
     Arrow, CandidatePoint, DecisionSummary, DirectionRequest, ImageRole, PointRequest, RankingRequest,
 };
 use dataflow_api::operator::testing::{Captured, received};
-use dataflow_api::{Context, Operator};
+use dataflow_api::{BuiltinOperator, Context, Operator};
 use serde_json::json;
 
 use crate::backend::openai::{OpenAiClient, OpenAiConfig};
 use crate::decision::{self, StepContext};
 use crate::mock::{MockServer, textured_png, valid_answers};
-use crate::operator::{BackendKind, VlmRanker, VlmRankerConfig};
+use crate::operator::{BackendKind, VlmRanker, VlmRankerConfig, input, output};
 use crate::prompts::Templates;
 
 /// A one-step task: open the dishwasher (object at (2, 0)).
@@ -154,24 +154,24 @@ pub fn drive_decision(
     let e = |e: dataflow_api::OperatorError| e.to_string();
     op.on_start(&mut ctx).map_err(e)?;
     let task = body(&example_task());
-    op.on_input(received("task", &Task::KIND, &task), &mut ctx).map_err(e)?;
+    op.on_input(received(input::TASK, &Task::KIND, &task), &mut ctx).map_err(e)?;
     if with_truth {
         let truth = body(&example_truth());
-        op.on_input(received("ground_truth", &GroundTruth::KIND, &truth), &mut ctx).map_err(e)?;
+        op.on_input(received(input::GROUND_TRUTH, &GroundTruth::KIND, &truth), &mut ctx).map_err(e)?;
     }
     let img = encoded(png);
     let dir = body(&DirectionRequest { step: 0, arrows: arrows12() });
-    op.on_input(received("direction_request", &DirectionRequest::KIND, &dir), &mut ctx).map_err(e)?;
-    op.on_input(received("direction_image", &EncodedImage::KIND, &img), &mut ctx).map_err(e)?;
+    op.on_input(received(input::DIRECTION_REQUEST, &DirectionRequest::KIND, &dir), &mut ctx).map_err(e)?;
+    op.on_input(received(input::DIRECTION_IMAGE, &EncodedImage::KIND, &img), &mut ctx).map_err(e)?;
     let pt = body(&PointRequest { step: 0, keypoints: keypoints() });
-    op.on_input(received("point_request", &PointRequest::KIND, &pt), &mut ctx).map_err(e)?;
-    op.on_input(received("keypoint_image", &EncodedImage::KIND, &img), &mut ctx).map_err(e)?;
-    op.on_input(received("affordance_rgb", &EncodedImage::KIND, &img), &mut ctx).map_err(e)?;
+    op.on_input(received(input::POINT_REQUEST, &PointRequest::KIND, &pt), &mut ctx).map_err(e)?;
+    op.on_input(received(input::KEYPOINT_IMAGE, &EncodedImage::KIND, &img), &mut ctx).map_err(e)?;
+    op.on_input(received(input::AFFORDANCE_RGB, &EncodedImage::KIND, &img), &mut ctx).map_err(e)?;
     for round in 1..=rounds {
         let last = round == rounds;
         if use_candidate_set {
             let set = body(&candidate_set(round, rounds));
-            op.on_input(received("candidate_set", &CandidateSet::KIND, &set), &mut ctx).map_err(e)?;
+            op.on_input(received(input::CANDIDATE_SET, &CandidateSet::KIND, &set), &mut ctx).map_err(e)?;
         } else {
             let req = body(&RankingRequest {
                 step: 0,
@@ -180,9 +180,9 @@ pub fn drive_decision(
                 k: if last { 5 } else { 3 },
                 candidates: candidates(round),
             });
-            op.on_input(received("ranking_request", &RankingRequest::KIND, &req), &mut ctx).map_err(e)?;
+            op.on_input(received(input::RANKING_REQUEST, &RankingRequest::KIND, &req), &mut ctx).map_err(e)?;
         }
-        op.on_input(received("obstacle_map", &EncodedImage::KIND, &img), &mut ctx).map_err(e)?;
+        op.on_input(received(input::OBSTACLE_MAP, &EncodedImage::KIND, &img), &mut ctx).map_err(e)?;
     }
     Ok(())
 }
@@ -213,7 +213,7 @@ fn measure(latency: Duration, repeats: usize, png: &[u8]) -> Result<serde_json::
         let t0 = Instant::now();
         drive_decision(&mut op, &mut out, 1, false, true, rounds, png)?;
         walls.push(t0.elapsed().as_secs_f64() * 1e3);
-        let s = out.decoded::<DecisionSummary>("decisions");
+        let s = out.decoded::<DecisionSummary>(output::DECISIONS.name);
         summary = Some(s.into_iter().next().ok_or("the decision produced no summary")?);
     }
     let summary = summary.expect("at least one run");

@@ -102,25 +102,11 @@ pub mod operator;
 pub mod prompts;
 pub mod vote;
 
-use dataflow_api::operator::{ConfigError, OperatorDescriptor, parse_config};
-use dataflow_api::{Operator, Ports, Registry};
+use dataflow_api::Registry;
 
 pub use operator::{RecordingReader, VlmRanker, VlmRankerConfig, set_recording_reader};
 
-fn ports(config: &serde_json::Value) -> Result<Ports, ConfigError> {
-    parse_config::<VlmRankerConfig>(config)?.ports()
-}
-
-fn build(config: &serde_json::Value) -> Result<Box<dyn Operator>, ConfigError> {
-    Ok(Box::new(VlmRanker::new(parse_config::<VlmRankerConfig>(config)?)?))
-}
-
 /// Registers `vlm-ranker`.
 pub fn register(registry: &mut Registry) {
-    registry.add(OperatorDescriptor {
-        name: "vlm-ranker",
-        summary: "Asks a VLM (openai / simulated / replay) the approach direction (3-vote majority), the affordance point and the per-round top-K base candidates",
-        ports,
-        build,
-    });
+    registry.add::<VlmRanker>();
 }

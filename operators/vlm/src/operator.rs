@@ -6,7 +6,6 @@ use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
 
-use dataflow_api::message::Message;
 use dataflow_api::messages::planning::{CandidateRanking, CandidateSet, PromptImages};
 use dataflow_api::messages::sensor::{CameraInfo, EncodedImage, ImageFormat};
 use dataflow_api::messages::sim::{GroundTruth, StepTruth, Task};
@@ -14,8 +13,9 @@ use dataflow_api::messages::vlm::{
     CandidatePoint, DecisionSummary, DirectionDecision, DirectionOutcome, DirectionRequest, ImageRole, InstructionStep,
     ParsedInstruction, PointChoice, PointRequest, Ranking, RankingRequest, VlmAnswer, VlmQuery,
 };
-use dataflow_api::operator::ConfigError;
-use dataflow_api::{Context, Flow, Operator, OperatorError, PortSpec, Ports, Received};
+use dataflow_api::{
+    BuiltinOperator, ConfigError, Context, Flow, Operator, OperatorError, Output, Ports, Received, Validate,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::backend::openai::{OpenAiClient, OpenAiConfig};
@@ -134,82 +134,109 @@ pub fn set_recording_reader(reader: RecordingReader) -> bool {
     RECORDING_READER.set(reader).is_ok()
 }
 
-/// The input port that carries ranking images of `role`.
-fn ranking_image_port(role: ImageRole) -> Result<&'static str, ConfigError> {
+/// Input ports; which of them a node has depends on its config (see the crate docs).
+pub mod input {
+    pub const TASK: &str = "task";
+    /// Read by the simulated backend only; the others drop its frames unread.
+    pub const GROUND_TRUTH: &str = "ground_truth";
+    pub const DIRECTION_REQUEST: &str = "direction_request";
+    /// The 12-arrow image (PNG), one per direction request.
+    pub const DIRECTION_IMAGE: &str = "direction_image";
+    pub const POINT_REQUEST: &str = "point_request";
+    /// The annotated keypoint image (PNG), one per point request.
+    pub const KEYPOINT_IMAGE: &str = "keypoint_image";
+    /// Our RankingRequest (`ranking_input: ranking_request`).
+    pub const RANKING_REQUEST: &str = "ranking_request";
+    /// The sampler's CandidateSet (`ranking_input: candidate_set`).
+    pub const CANDIDATE_SET: &str = "candidate_set";
+    /// Tells which candidates of a CandidateSet project into the plain RGB image.
+    pub const CAMERA_INFO: &str = "camera_info";
+    /// Ranking images (PNG), one port per [`ImageRole`](super::ImageRole) in `ranking_images`.
+    pub const AFFORDANCE_RGB: &str = "affordance_rgb";
+    pub const OBSTACLE_MAP: &str = "obstacle_map";
+    pub const RANKING_RGB: &str = "ranking_rgb";
+}
+
+/// Output ports.
+pub mod output {
+    use super::{
+        CandidateRanking, DecisionSummary, DirectionDecision, Output, ParsedInstruction, PointChoice, Ranking,
+        VlmAnswer, VlmQuery,
+    };
+
+    /// The task's ordered (object, sub-instruction) steps.
+    pub const STEPS: Output<ParsedInstruction> = Output::new("steps");
+    /// Every query, with its prompt and images (for the recording).
+    pub const QUERIES: Output<VlmQuery> = Output::new("queries");
+    /// Every answer (each direction vote separately), failures included.
+    pub const ANSWERS: Output<VlmAnswer> = Output::new("answers");
+    pub const DIRECTION: Output<DirectionDecision> = Output::new("direction");
+    pub const AFFORDANCE_POINT: Output<PointChoice> = Output::new("affordance_point");
+    pub const RANKING: Output<Ranking> = Output::new("ranking");
+    /// The answer to a CandidateSet, for the sampler.
+    pub const CANDIDATE_RANKING: Output<CandidateRanking> = Output::new("candidate_ranking");
+    /// One summary per step, after its final round or when it is skipped.
+    pub const DECISIONS: Output<DecisionSummary> = Output::new("decisions");
+}
+
+/// The input port that carries ranking images of `role`; `None` for a role that is no
+/// ranking image.
+fn ranking_image_port(role: ImageRole) -> Option<&'static str> {
     match role {
-        ImageRole::AffordanceRgb => Ok("affordance_rgb"),
-        ImageRole::ObstacleMapPlus => Ok("obstacle_map"),
-        ImageRole::PlainRgb => Ok("ranking_rgb"),
-        other => Err(ConfigError(format!(
-            "`ranking_images`: {other:?} is not a ranking image (use affordance_rgb, obstacle_map_plus, plain_rgb)"
-        ))),
+        ImageRole::AffordanceRgb => Some(input::AFFORDANCE_RGB),
+        ImageRole::ObstacleMapPlus => Some(input::OBSTACLE_MAP),
+        ImageRole::PlainRgb => Some(input::RANKING_RGB),
+        _ => None,
     }
 }
 
 impl VlmRankerConfig {
-    pub fn validate(&self) -> Result<(), ConfigError> {
-        self.simulated.validate().map_err(|e| ConfigError(e.to_string()))?;
+    /// Every rule but those of the settings that build the backend (`openai` for backend
+    /// `openai`, `replay.recording`): what a ranker given its backend needs.
+    fn validate_given_a_backend(&self) -> Result<(), ConfigError> {
+        self.simulated.validate().map_err(|e| e.within("simulated"))?;
+        if self.instruction_parser == InstructionParser::Openai {
+            self.openai.validate().map_err(|e| e.within("openai"))?;
+        }
         if self.direction_votes == 0 {
-            return Err(ConfigError("`direction_votes` must be >= 1".into()));
+            return Err(ConfigError::at("direction_votes", "must be >= 1, got 0"));
         }
         if self.queries.ranking {
             if self.ranking_images.is_empty() {
-                return Err(ConfigError("`ranking_images` is empty".into()));
+                return Err(ConfigError::at("ranking_images", "is empty; a ranking query shows at least one image"));
             }
-            let mut ports: Vec<&str> =
-                self.ranking_images.iter().map(|r| ranking_image_port(*r)).collect::<Result<_, _>>()?;
-            ports.sort();
-            ports.dedup();
-            if ports.len() != self.ranking_images.len() {
-                return Err(ConfigError("`ranking_images` names an image twice".into()));
+            for (i, role) in self.ranking_images.iter().enumerate() {
+                if ranking_image_port(*role).is_none() {
+                    return Err(ConfigError::at(
+                        format!("ranking_images[{i}]"),
+                        format!("{role:?} is not a ranking image (use affordance_rgb, obstacle_map_plus, plain_rgb)"),
+                    ));
+                }
+                if self.ranking_images[..i].contains(role) {
+                    return Err(ConfigError::at(format!("ranking_images[{i}]"), format!("names {role:?} twice")));
+                }
             }
         }
         if !(self.queries.direction || self.queries.affordance_point || self.queries.ranking) {
-            return Err(ConfigError("`queries` enables no query".into()));
+            return Err(ConfigError::at("queries", "enables no query"));
         }
         Ok(())
     }
+}
 
-    /// The node's ports for this config.
-    pub fn ports(&self) -> Result<Ports, ConfigError> {
-        self.validate()?;
-        let image = &EncodedImage::KIND;
-        // `ground_truth` is a port of every backend so that one graph serves them all
-        // (`--set vlm.backend=openai`); only the simulated VLM reads it, the others drop its
-        // frames unread (see `on_input`).
-        let mut inputs = vec![PortSpec::new("task", &Task::KIND), PortSpec::new("ground_truth", &GroundTruth::KIND)];
-        if self.queries.direction {
-            inputs.push(PortSpec::new("direction_request", &DirectionRequest::KIND));
-            inputs.push(PortSpec::new("direction_image", image));
-        }
-        if self.queries.affordance_point {
-            inputs.push(PortSpec::new("point_request", &PointRequest::KIND));
-            inputs.push(PortSpec::new("keypoint_image", image));
-        }
-        if self.queries.ranking {
-            match self.ranking_input {
-                RankingInput::CandidateSet => inputs.push(PortSpec::new("candidate_set", &CandidateSet::KIND)),
-                RankingInput::RankingRequest => inputs.push(PortSpec::new("ranking_request", &RankingRequest::KIND)),
+impl Validate for VlmRankerConfig {
+    /// The `openai` settings are checked only where they are used (backend or instruction
+    /// parser `openai`), so that a graph can carry them unused with another backend. The API
+    /// key is the environment's, not the config's: it is read when the node starts.
+    fn validate(&self) -> Result<(), ConfigError> {
+        self.validate_given_a_backend()?;
+        match self.backend {
+            BackendKind::Openai => self.openai.validate().map_err(|e| e.within("openai")),
+            BackendKind::Replay if self.replay.recording.is_none() => {
+                Err(ConfigError::at("replay.recording", "backend `replay` needs the recording to answer from"))
             }
-            for role in &self.ranking_images {
-                inputs.push(PortSpec::new(ranking_image_port(*role)?, image));
-            }
-            if self.ranking_input == RankingInput::CandidateSet && self.ranking_images.contains(&ImageRole::PlainRgb) {
-                // To tell which candidates of a CandidateSet are inside the RGB image.
-                inputs.push(PortSpec::new("camera_info", &CameraInfo::KIND));
-            }
+            BackendKind::Replay | BackendKind::Simulated => Ok(()),
         }
-        let outputs = vec![
-            PortSpec::new("steps", &ParsedInstruction::KIND),
-            PortSpec::new("queries", &VlmQuery::KIND),
-            PortSpec::new("answers", &VlmAnswer::KIND),
-            PortSpec::new("direction", &DirectionDecision::KIND),
-            PortSpec::new("affordance_point", &PointChoice::KIND),
-            PortSpec::new("ranking", &Ranking::KIND),
-            PortSpec::new("candidate_ranking", &CandidateRanking::KIND),
-            PortSpec::new("decisions", &DecisionSummary::KIND),
-        ];
-        Ok(Ports { inputs, outputs })
     }
 }
 
@@ -338,11 +365,21 @@ fn failed(e: VlmError) -> OperatorError {
 }
 
 impl VlmRanker {
-    /// A ranker whose backend is built in `on_start` from the config.
-    pub fn new(config: VlmRankerConfig) -> Result<Self, ConfigError> {
-        config.validate()?;
+    /// A ranker with a given backend (replay from a recording the runtime has opened, tests):
+    /// the config's settings for building one (`openai` for backend `openai`,
+    /// `replay.recording`) are not used, so not required.
+    pub fn with_backend(config: VlmRankerConfig, backend: Arc<dyn VlmBackend>) -> Result<Self, ConfigError> {
+        config.validate_given_a_backend()?;
+        let mut r = Self::from_valid(config)?;
+        r.backend = Some(backend);
+        Ok(r)
+    }
+
+    /// The ranker of a config whose rules hold (all but the backend's own, when the backend is
+    /// given); fails only on what it reads (`prompt_dir`).
+    fn from_valid(config: VlmRankerConfig) -> Result<Self, ConfigError> {
         let templates = match &config.prompt_dir {
-            Some(dir) => Templates::from_dir(dir).map_err(|e| ConfigError(e.to_string()))?,
+            Some(dir) => Templates::from_dir(dir).map_err(|e| ConfigError::at("prompt_dir", e.to_string()))?,
             None => Templates::default(),
         };
         let ranking_images = config
@@ -373,13 +410,6 @@ impl VlmRanker {
             decided_points: BTreeMap::new(),
             log_lines: vec![],
         })
-    }
-
-    /// A ranker with a given backend (replay from a recording the runtime has opened, tests).
-    pub fn with_backend(config: VlmRankerConfig, backend: Arc<dyn VlmBackend>) -> Result<Self, ConfigError> {
-        let mut r = Self::new(config)?;
-        r.backend = Some(backend);
-        Ok(r)
     }
 
     fn log(&mut self, line: String) {
@@ -433,8 +463,8 @@ impl VlmRanker {
             state.answered_by = Some(asked.answer.backend.clone());
             state.simulated = Some(asked.answer.simulated);
         }
-        ctx.send("queries", &asked.query)?;
-        ctx.send("answers", &asked.answer)?;
+        ctx.send(&output::QUERIES, &asked.query)?;
+        ctx.send(&output::ANSWERS, &asked.answer)?;
         if let Some(f) = &asked.failure {
             self.log(format!("query {} failed: {}", asked.query.id, f.error));
         }
@@ -473,7 +503,7 @@ impl VlmRanker {
             }
         };
         self.steps = parsed.steps.clone();
-        ctx.send("steps", &parsed)?;
+        ctx.send(&output::STEPS, &parsed)?;
         self.task = Some(task);
         Ok(())
     }
@@ -496,7 +526,7 @@ impl VlmRanker {
             self.direction_requests.pop_front();
             self.direction_images.pop_front();
             self.log(format!("direction of step {} was already decided; sent the same decision again", d.step));
-            ctx.send("direction", &d)?;
+            ctx.send(&output::DIRECTION, &d)?;
             progressed = true;
         }
         while let (Some(r), false) = (self.point_requests.front(), self.keypoint_images.is_empty()) {
@@ -504,7 +534,7 @@ impl VlmRanker {
             self.point_requests.pop_front();
             self.keypoint_images.pop_front();
             self.log(format!("affordance point of step {} was already decided; sent the same choice again", p.step));
-            ctx.send("affordance_point", &p)?;
+            ctx.send(&output::AFFORDANCE_POINT, &p)?;
             progressed = true;
         }
         Ok(progressed)
@@ -603,7 +633,7 @@ impl VlmRanker {
                 skip_trial: result.arrow.is_none(),
                 simulated,
             };
-            ctx.send("direction", &decision)?;
+            ctx.send(&output::DIRECTION, &decision)?;
             let state = self.states.entry(step).or_default();
             self.decided_directions.insert(step, decision.clone());
             state.direction = Some(decision);
@@ -631,7 +661,7 @@ impl VlmRanker {
                 })
             });
             let choice = PointChoice { step: req.step, index, point_in_world, failure, simulated };
-            ctx.send("affordance_point", &choice)?;
+            ctx.send(&output::AFFORDANCE_POINT, &choice)?;
             let state = self.states.entry(req.step).or_default();
             if choice.failure.is_some() && state.skipped.is_none() {
                 state.skipped = Some(format!("no affordance point: {}", choice.failure.clone().unwrap_or_default()));
@@ -722,7 +752,7 @@ impl VlmRanker {
             failure: asked.answer.failure.clone(),
             simulated: asked.answer.simulated,
         };
-        ctx.send("ranking", &ranking)?;
+        ctx.send(&output::RANKING, &ranking)?;
         if let Some(optimisation) = req.optimisation {
             let answer = CandidateRanking {
                 optimisation,
@@ -730,7 +760,7 @@ impl VlmRanker {
                 ranked: ranking.indices.clone(),
                 backend: Some(asked.answer.backend.clone()),
             };
-            ctx.send("candidate_ranking", &answer)?;
+            ctx.send(&output::CANDIDATE_RANKING, &answer)?;
         }
         let state = self.states.entry(req.step).or_default();
         state.calls_total += asked.attempts();
@@ -798,8 +828,59 @@ impl VlmRanker {
             calls_on_critical_path: state.calls_on_critical_path,
             skipped: state.skipped,
         };
-        ctx.send("decisions", &summary)?;
+        ctx.send(&output::DECISIONS, &summary)?;
         Ok(())
+    }
+}
+
+impl BuiltinOperator for VlmRanker {
+    const NAME: &'static str = "vlm-ranker";
+    const SUMMARY: &'static str = "Asks a VLM (openai / simulated / replay) the approach direction (3-vote majority), the affordance point and the per-round top-K base candidates";
+    type Config = VlmRankerConfig;
+
+    fn ports(config: &VlmRankerConfig) -> Ports {
+        let image = |ports: Ports, name: &str| ports.input::<EncodedImage>(name);
+        // `ground_truth` is a port of every backend so that one graph serves them all
+        // (`--set vlm.backend=openai`); only the simulated VLM reads it, the others drop its
+        // frames unread (see `on_input`).
+        let mut ports = Ports::new().input::<Task>(input::TASK).input::<GroundTruth>(input::GROUND_TRUTH);
+        if config.queries.direction {
+            ports = image(ports.input::<DirectionRequest>(input::DIRECTION_REQUEST), input::DIRECTION_IMAGE);
+        }
+        if config.queries.affordance_point {
+            ports = image(ports.input::<PointRequest>(input::POINT_REQUEST), input::KEYPOINT_IMAGE);
+        }
+        if config.queries.ranking {
+            ports = match config.ranking_input {
+                RankingInput::CandidateSet => ports.input::<CandidateSet>(input::CANDIDATE_SET),
+                RankingInput::RankingRequest => ports.input::<RankingRequest>(input::RANKING_REQUEST),
+            };
+            for role in &config.ranking_images {
+                ports = image(ports, ranking_image_port(*role).expect("validated"));
+            }
+            if config.ranking_input == RankingInput::CandidateSet
+                && config.ranking_images.contains(&ImageRole::PlainRgb)
+            {
+                // To tell which candidates of a CandidateSet are inside the RGB image.
+                ports = ports.input::<CameraInfo>(input::CAMERA_INFO);
+            }
+        }
+        ports
+            .output(&output::STEPS)
+            .output(&output::QUERIES)
+            .output(&output::ANSWERS)
+            .output(&output::DIRECTION)
+            .output(&output::AFFORDANCE_POINT)
+            .output(&output::RANKING)
+            .output(&output::CANDIDATE_RANKING)
+            .output(&output::DECISIONS)
+    }
+
+    /// A ranker whose backend is built in `on_start` from the config. The config is validated
+    /// here too, for callers that did not parse it as a node's config (tests, benchmarks).
+    fn new(config: VlmRankerConfig) -> Result<Self, ConfigError> {
+        config.validate()?;
+        Self::from_valid(config)
     }
 }
 
@@ -831,40 +912,40 @@ impl Operator for VlmRanker {
 
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         match msg.input {
-            "task" => {
+            input::TASK => {
                 let task: Task = msg.decode()?;
                 self.on_task(task, ctx)?;
             }
-            "ground_truth" if self.config.backend == BackendKind::Simulated => self.truth = Some(msg.decode()?),
+            input::GROUND_TRUTH if self.config.backend == BackendKind::Simulated => self.truth = Some(msg.decode()?),
             // A real (or replayed) VLM must not see the simulator's ground truth.
-            "ground_truth" => {}
-            "direction_request" => {
+            input::GROUND_TRUTH => {}
+            input::DIRECTION_REQUEST => {
                 let r: DirectionRequest = msg.decode()?;
                 self.current_step = r.step;
                 self.direction_requests.push_back(r);
             }
-            "direction_image" => self.direction_images.push_back(png_of(msg.decode()?, msg.input)?),
-            "point_request" => {
+            input::DIRECTION_IMAGE => self.direction_images.push_back(png_of(msg.decode()?, msg.input)?),
+            input::POINT_REQUEST => {
                 let r: PointRequest = msg.decode()?;
                 self.current_step = r.step;
                 self.point_requests.push_back(r);
             }
-            "keypoint_image" => self.keypoint_images.push_back(png_of(msg.decode()?, msg.input)?),
-            "ranking_request" => self.ranking_requests.push_back(msg.decode::<RankingRequest>()?.into()),
-            "candidate_set" => {
+            input::KEYPOINT_IMAGE => self.keypoint_images.push_back(png_of(msg.decode()?, msg.input)?),
+            input::RANKING_REQUEST => self.ranking_requests.push_back(msg.decode::<RankingRequest>()?.into()),
+            input::CANDIDATE_SET => {
                 let set: CandidateSet = msg.decode()?;
                 let pending = self.pending_of_candidate_set(set)?;
                 self.ranking_requests.push_back(pending);
             }
-            "camera_info" => self.camera = Some(msg.decode()?),
-            port @ ("affordance_rgb" | "obstacle_map" | "ranking_rgb") => {
+            input::CAMERA_INFO => self.camera = Some(msg.decode()?),
+            port @ (input::AFFORDANCE_RGB | input::OBSTACLE_MAP | input::RANKING_RGB) => {
                 let png = png_of(msg.decode()?, port)?;
                 let queue = self.ranking_images.get_mut(port).ok_or_else(|| {
                     OperatorError::failed(format!("input `{port}` is not configured (see `ranking_images`)"))
                 })?;
                 queue.push_back(png);
             }
-            other => return Err(OperatorError::failed(format!("vlm-ranker has no input `{other}`"))),
+            other => return Err(OperatorError::failed(format!("{} has no input `{other}`", Self::NAME))),
         }
         self.pump(ctx)?;
         Ok(Flow::Continue)

@@ -5,8 +5,8 @@
 
 use std::time::Duration;
 
+use dataflow_api::BuiltinOperator;
 use dataflow_api::operator::testing::Captured;
-use dataflow_api::{Context, Operator};
 use dataflow_vlm::backend::openai::{OpenAiClient, OpenAiConfig};
 use dataflow_vlm::bench::drive_decision;
 use dataflow_vlm::mock::{MockReply, MockServer, valid_answers};
@@ -64,14 +64,13 @@ fn the_key_is_sent_and_never_leaks() {
             .unwrap();
     let f = dataflow_vlm::backend::VlmBackend::ask(&dead, &q, None).unwrap_err();
     texts.push(format!("{} / {:?}", f.error, f));
-    let mut bad_start = VlmRanker::new(VlmRankerConfig {
+    let bad_config = VlmRanker::new(VlmRankerConfig {
         backend: BackendKind::Openai,
         openai: OpenAiConfig { temperature: 9.0, ..openai },
         ..Default::default()
     })
-    .unwrap();
-    let mut sink = Captured::default();
-    texts.push(bad_start.on_start(&mut Context::new("vlm", 0, &mut sink)).unwrap_err().to_string());
+    .expect_err("a temperature of 9 is refused");
+    texts.push(format!("{bad_config} / {bad_config:?}"));
 
     // The key was used ...
     assert!(server.requests().iter().all(|r| r.header("authorization") == Some(&format!("Bearer {KEY}"))));

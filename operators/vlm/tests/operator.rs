@@ -9,11 +9,11 @@ use dataflow_api::messages::planning::CandidateRanking;
 use dataflow_api::messages::sensor::{EncodedImage, ImageFormat};
 use dataflow_api::messages::sim::Task;
 use dataflow_api::messages::vlm::{
-    DecisionSummary, DirectionDecision, DirectionOutcome, DirectionRequest, PointChoice, QueryKind, Ranking,
-    RankingRequest, VlmAnswer, VlmQuery,
+    DecisionSummary, DirectionDecision, DirectionOutcome, DirectionRequest, ParsedInstruction, PointChoice, QueryKind,
+    Ranking, RankingRequest, VlmAnswer, VlmQuery,
 };
 use dataflow_api::operator::testing::{Captured, received};
-use dataflow_api::{Context, Flow, Operator, Registry};
+use dataflow_api::{BuiltinOperator, Context, Flow, Operator, Registry};
 use dataflow_vlm::backend::openai::OpenAiConfig;
 use dataflow_vlm::backend::replay::ReplayVlm;
 use dataflow_vlm::backend::simulated::SimulatedVlmParams;
@@ -422,6 +422,82 @@ fn ports_follow_the_config_and_the_descriptor_is_registered() {
     assert!((d.ports)(&json!({"ranking_images": ["keypoint_rgb"]})).is_err());
     assert!((d.build)(&json!({"direction_votes": 0})).is_err());
     assert!((d.build)(&serde_json::Value::Null).is_ok());
+    // A missing `config:` is an empty mapping: the same ports, kinds included, as the defaults'.
+    assert_eq!((d.ports)(&json!({})).unwrap(), ports);
+    assert_eq!(ports, <VlmRanker as BuiltinOperator>::ports(&VlmRankerConfig::default()));
+    assert_eq!(
+        ports.outputs.iter().map(|p| p.kind.map(|k| k.id)).collect::<Vec<_>>(),
+        [
+            ParsedInstruction::KIND.id,
+            VlmQuery::KIND.id,
+            VlmAnswer::KIND.id,
+            DirectionDecision::KIND.id,
+            PointChoice::KIND.id,
+            Ranking::KIND.id,
+            CandidateRanking::KIND.id,
+            DecisionSummary::KIND.id
+        ]
+        .map(Some)
+    );
+}
+
+/// Every rule of the config, as `dataflow check` reports it: by the path of the field at fault.
+#[test]
+fn each_config_error_names_its_field() {
+    let d = dataflow_api::OperatorDescriptor::of::<VlmRanker>();
+    let openai = |settings: serde_json::Value| json!({"backend": "openai", "openai": settings});
+    let cases: Vec<(serde_json::Value, &str)> = vec![
+        (json!({"backend": "gpt"}), "backend"),
+        (json!({"direction_votes": -1}), "direction_votes"),
+        (json!({"simulated": {"direction_error_rate": 1.5}}), "simulated.direction_error_rate"),
+        (json!({"simulated": {"direction_neighbour_share": -0.1}}), "simulated.direction_neighbour_share"),
+        (json!({"simulated": {"direction_uncertain_rate": 2.0}}), "simulated.direction_uncertain_rate"),
+        (
+            json!({"simulated": {"direction_error_rate": 0.6, "direction_uncertain_rate": 0.6}}),
+            "simulated.direction_uncertain_rate",
+        ),
+        (json!({"simulated": {"point_error_rate": 1.01}}), "simulated.point_error_rate"),
+        (json!({"simulated": {"semantic_angle_noise_deg": -1.0}}), "simulated.semantic_angle_noise_deg"),
+        (json!({"simulated": {"distance_log_noise": -0.5}}), "simulated.distance_log_noise"),
+        (json!({"simulated": {"preferred_distance_m": 0.0}}), "simulated.preferred_distance_m"),
+        (json!({"simulated": {"angle_tolerance_deg": 0.0}}), "simulated.angle_tolerance_deg"),
+        (json!({"simulated": {"distance_tolerance_m": -1.0}}), "simulated.distance_tolerance_m"),
+        (openai(json!({"model": ""})), "openai.model"),
+        (openai(json!({"model": "  "})), "openai.model"),
+        (openai(json!({"temperature": 2.5})), "openai.temperature"),
+        (openai(json!({"timeout_ms": 0})), "openai.timeout_ms"),
+        (openai(json!({"base_url": ""})), "openai.base_url"),
+        (openai(json!({"base_url": "ftp://example.org"})), "openai.base_url"),
+        (openai(json!({"api_key_env": ""})), "openai.api_key_env"),
+        (openai(json!({"max_tokens": -1})), "openai.max_tokens"),
+        // The instruction parser uses the `openai` server and model too.
+        (json!({"instruction_parser": "openai", "openai": {"model": ""}}), "openai.model"),
+        (json!({"backend": "replay"}), "replay.recording"),
+        (json!({"direction_votes": 0}), "direction_votes"),
+        (json!({"ranking_images": []}), "ranking_images"),
+        (json!({"ranking_images": ["affordance_rgb", "keypoint_rgb"]}), "ranking_images[1]"),
+        (json!({"ranking_images": ["plain_rgb", "obstacle_map_plus", "plain_rgb"]}), "ranking_images[2]"),
+        (json!({"queries": {"direction": false, "affordance_point": false, "ranking": false}}), "queries"),
+    ];
+    for (config, path) in cases {
+        let e = (d.ports)(&config).expect_err(&format!("{config} is refused"));
+        assert_eq!(e.path, path, "{config}: {e}");
+        assert_eq!((d.build)(&config).err().map(|e| e.path), Some(path.to_string()), "{config}");
+    }
+    // What only construction can tell: the prompt templates named by the config.
+    let missing = json!({"prompt_dir": "/nonexistent/prompts"});
+    assert!((d.ports)(&missing).is_ok());
+    let e = (d.build)(&missing).err().expect("a missing prompt directory is refused");
+    assert!(e.path == "prompt_dir" && e.message.contains("/nonexistent/prompts"), "{e}");
+    // Settings that are not used are not checked: unused `openai` settings, ranking images
+    // without the ranking query.
+    for unused in [
+        json!({"openai": {"model": "", "base_url": ""}}),
+        json!({"queries": {"ranking": false}, "ranking_images": []}),
+        json!({"backend": "replay", "replay": {"recording": "r.mcap"}}),
+    ] {
+        assert!((d.build)(&unused).is_ok(), "{unused}");
+    }
 }
 
 #[test]
@@ -431,6 +507,10 @@ fn missing_api_key_fails_at_start_with_the_variable_name() {
         openai: OpenAiConfig { api_key_env: Some("DATAFLOW_VLM_SURELY_UNSET_KEY_VAR".into()), ..Default::default() },
         ..Default::default()
     };
+    // The key is the environment's, not the config's: `dataflow check` (which builds the node)
+    // passes without it, and the node fails when it starts.
+    let d = dataflow_api::OperatorDescriptor::of::<VlmRanker>();
+    assert!((d.build)(&serde_json::to_value(&cfg).unwrap()).is_ok());
     let mut op = VlmRanker::new(cfg).unwrap();
     let mut out = Captured::default();
     let e = op.on_start(&mut Context::new("vlm", 0, &mut out)).unwrap_err().to_string();

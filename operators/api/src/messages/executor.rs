@@ -1,4 +1,4 @@
-//! Messages of the episode executor (`operators/executor`), kind ids 400-449: the report of
+//! Messages of the episode executor (`operators/episode`), kind ids 400-449: the report of
 //! one trial, as printed on its one stdout line and recorded.
 
 use schemars::JsonSchema;

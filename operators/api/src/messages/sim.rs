@@ -160,7 +160,7 @@ pub struct ObjectGeometry {
     pub articulation: Option<ArticulationGeometry>,
 }
 
-/// How the simulator judges an arm motion (`sim_bridge/executor.py`). The IK validator checks
+/// How the simulator judges an arm motion (`sim_bridge/actuation.py`). The IK validator checks
 /// the same configurations against the same margin, so what it accepts the simulator executes
 /// without contact: one place for both numbers.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -248,7 +248,7 @@ json_message!(SimCommand, 102, "SimCommand");
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct Failure {
-    /// One of (as the bridge `sim_bridge/executor.py` uses them): "base_collision",
+    /// One of (as the bridge `sim_bridge/actuation.py` uses them): "base_collision",
     /// "arm_collision" (detail names waypoint, interpolation step, robot link, body, depth),
     /// "unreachable" (the hand is not at a grasp pose of G_t when attaching), "grasp_slipped",
     /// "not_lifted", "not_opened", "not_placed", "bad_command", "unknown_task", "no_trial".

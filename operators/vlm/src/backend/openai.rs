@@ -28,6 +28,7 @@ use std::time::Duration;
 use base64::Engine as _;
 use dataflow_api::messages::sim::StepTruth;
 use dataflow_api::messages::vlm::{QueryKind, VlmAnswer, VlmQuery};
+use dataflow_api::{ConfigError, Validate};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
@@ -102,6 +103,32 @@ impl Default for OpenAiConfig {
     }
 }
 
+impl Validate for OpenAiConfig {
+    /// The server and model must be named; the API key is not checked here: it is read from
+    /// the environment when the client is built (the node's start), not from the config.
+    fn validate(&self) -> Result<(), ConfigError> {
+        if self.model.trim().is_empty() {
+            return Err(ConfigError::at("model", "is empty; name the served model (e.g. gpt-4o)"));
+        }
+        if !(self.temperature.is_finite() && (0.0..=2.0).contains(&self.temperature)) {
+            return Err(ConfigError::at("temperature", format!("must be in [0, 2], got {}", self.temperature)));
+        }
+        if self.timeout_ms == 0 {
+            return Err(ConfigError::at("timeout_ms", "must be > 0, got 0"));
+        }
+        if !(self.base_url.starts_with("http://") || self.base_url.starts_with("https://")) {
+            return Err(ConfigError::at("base_url", format!("`{}` is not an http(s) URL", self.base_url)));
+        }
+        if self.api_key_env.as_deref().is_some_and(|var| var.trim().is_empty()) {
+            return Err(ConfigError::at(
+                "api_key_env",
+                "is empty; name the environment variable that holds the key, or null for a server without authentication",
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// The API key. Its `Debug` prints nothing of it and it has no `Display`.
 struct ApiKey(String);
 
@@ -165,18 +192,7 @@ impl OpenAiClient {
 
     /// Builds the client with `lookup` standing in for the environment (tests).
     pub fn with_key_lookup(config: OpenAiConfig, lookup: impl Fn(&str) -> Option<String>) -> Result<Self, VlmError> {
-        if config.model.trim().is_empty() {
-            return Err(VlmError::Config("`model` is empty".into()));
-        }
-        if !(config.temperature.is_finite() && (0.0..=2.0).contains(&config.temperature)) {
-            return Err(VlmError::Config(format!("`temperature` {} is not in [0, 2]", config.temperature)));
-        }
-        if config.timeout_ms == 0 {
-            return Err(VlmError::Config("`timeout_ms` must be > 0".into()));
-        }
-        if !(config.base_url.starts_with("http://") || config.base_url.starts_with("https://")) {
-            return Err(VlmError::Config(format!("`base_url` `{}` is not an http(s) URL", config.base_url)));
-        }
+        config.validate().map_err(|e| VlmError::Config(e.to_string()))?;
         let key = match &config.api_key_env {
             None => None,
             Some(var) => match lookup(var) {

@@ -15,6 +15,7 @@
 use dataflow_api::geometry::wrap_angle;
 use dataflow_api::messages::sim::StepTruth;
 use dataflow_api::messages::vlm::{Arrow, CandidatePoint, QueryKind, VlmAnswer, VlmQuery};
+use dataflow_api::{ConfigError, Validate};
 use serde::{Deserialize, Serialize};
 
 use super::{QueryFailure, VlmBackend, VlmError};
@@ -96,12 +97,15 @@ impl SimulatedVlmParams {
         p.point_error_rate = (self.point_error_rate * scale).min(1.0);
         p.semantic_angle_noise_deg = self.semantic_angle_noise_deg * scale;
         p.distance_log_noise = self.distance_log_noise * scale;
-        p.validate()?;
+        p.validate().map_err(simulated_config)?;
         Ok(p)
     }
+}
 
-    /// Checks every parameter (probabilities in [0, 1], noises finite and >= 0, scales > 0).
-    pub fn validate(&self) -> Result<(), VlmError> {
+impl Validate for SimulatedVlmParams {
+    /// Probabilities in [0, 1] (error + uncertain at most 1), noises finite and >= 0, scales
+    /// finite and > 0.
+    fn validate(&self) -> Result<(), ConfigError> {
         let prob = [
             ("direction_error_rate", self.direction_error_rate),
             ("direction_neighbour_share", self.direction_neighbour_share),
@@ -110,18 +114,24 @@ impl SimulatedVlmParams {
         ];
         for (name, p) in prob {
             if !(p.is_finite() && (0.0..=1.0).contains(&p)) {
-                return Err(VlmError::Config(format!("simulated `{name}` = {p} is not a probability")));
+                return Err(ConfigError::at(name, format!("{p} is not a probability")));
             }
         }
         if self.direction_error_rate + self.direction_uncertain_rate > 1.0 {
-            return Err(VlmError::Config("simulated `direction_error_rate` + `direction_uncertain_rate` > 1".into()));
+            return Err(ConfigError::at(
+                "direction_uncertain_rate",
+                format!(
+                    "direction_error_rate + direction_uncertain_rate = {} > 1",
+                    self.direction_error_rate + self.direction_uncertain_rate
+                ),
+            ));
         }
         for (name, v) in [
             ("semantic_angle_noise_deg", self.semantic_angle_noise_deg),
             ("distance_log_noise", self.distance_log_noise),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(VlmError::Config(format!("simulated `{name}` = {v} must be finite and >= 0")));
+                return Err(ConfigError::at(name, format!("must be finite and >= 0, got {v}")));
             }
         }
         for (name, v) in [
@@ -130,11 +140,16 @@ impl SimulatedVlmParams {
             ("distance_tolerance_m", self.distance_tolerance_m),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(VlmError::Config(format!("simulated `{name}` = {v} must be finite and > 0")));
+                return Err(ConfigError::at(name, format!("must be finite and > 0, got {v}")));
             }
         }
         Ok(())
     }
+}
+
+/// A parameter error as the backend reports it (the operator's config names it `simulated.<field>`).
+fn simulated_config(e: ConfigError) -> VlmError {
+    VlmError::Config(format!("simulated {e}"))
 }
 
 /// The simulated VLM.
@@ -146,7 +161,7 @@ pub struct SimulatedVlm {
 
 impl SimulatedVlm {
     pub fn new(params: SimulatedVlmParams, seed: u64) -> Result<Self, VlmError> {
-        params.validate()?;
+        params.validate().map_err(simulated_config)?;
         Ok(SimulatedVlm { params, seed })
     }
 

@@ -1,0 +1,267 @@
+//! The runtime's commands (`run`, `check`, `graph`, `replay`, `record-info`, `operators`,
+//! `kinds`, and the hidden `__node` that node processes run), over the registry a program
+//! brings. An application adds its own commands beside them by flattening [`Command`] into its
+//! own clap enum and calling [`dispatch`] (see the `dataflow` binary); a program with nothing
+//! to add calls [`main`].
+//!
+//! Exit codes: 0 success, 1 a node or a command failed, 2 an invalid graph file (nothing was
+//! started), 128 + signal when stopped by SIGINT / SIGTERM.
+
+use std::path::PathBuf;
+
+use anyhow::{Context as _, Result};
+use clap::{Parser, Subcommand};
+
+use dataflow_api::Registry;
+
+use crate::supervisor::{self, RunOptions};
+use crate::{graph, plan, record};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "dataflow",
+    version,
+    about = "Run, check and record dataflow graphs of operator processes (iceoryx2 + Zenoh + MCAP)."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// The runtime's commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run a graph until its nodes finish (Ctrl-C stops it gracefully).
+    Run {
+        file: PathBuf,
+        /// Record every edge to this MCAP file.
+        #[arg(long)]
+        record: Option<PathBuf>,
+        /// The run's seed: every random choice of every node derives from it.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Run the nodes' `build:` steps even if cached.
+        #[arg(long)]
+        rebuild: bool,
+        /// Seconds the nodes may take to become ready.
+        #[arg(long, default_value_t = 120)]
+        ready_timeout: u64,
+        /// Stop the graph (as SIGTERM would: nodes stopped, recording finalised) if it has not
+        /// ended this many seconds after it started; exit code 124. Default: no limit.
+        #[arg(long, value_name = "SECONDS")]
+        timeout: Option<f64>,
+        /// Override a node's config: `node.key[.key...]=value` (YAML value); repeatable.
+        #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
+        overrides: Vec<String>,
+    },
+    /// Validate a graph file without starting anything (exit code 2 on errors).
+    Check {
+        file: PathBuf,
+        /// Override a node's config, as for `run`.
+        #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
+        overrides: Vec<String>,
+        /// Print the resolved plan (every node, config, edge and transport, after `extends`,
+        /// `nodes`, `remove` and `set`) as JSON instead of the one-line summary.
+        #[arg(long)]
+        print_plan: bool,
+    },
+    /// Print a graph as a Mermaid flowchart.
+    Graph { file: PathBuf },
+    /// Re-run the graph's built-in operators on their recorded inputs and compare their
+    /// outputs with the recorded ones (exit code 1 on any difference).
+    Replay {
+        recording: PathBuf,
+        file: PathBuf,
+        /// The seed of the recorded run.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Only this node.
+        #[arg(long)]
+        node: Option<String>,
+        /// Override a node's config, as for `run` (a perturbed operator must not replay).
+        #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
+        overrides: Vec<String>,
+    },
+    /// Summarise a recording: channels, schemas, message counts.
+    RecordInfo { file: PathBuf },
+    /// List the built-in operators and their ports.
+    Operators,
+    /// List the message kinds (ids, names, encodings); `--schemas` prints JSON schemas too.
+    Kinds {
+        #[arg(long)]
+        schemas: bool,
+    },
+    #[command(name = "__node", hide = true)]
+    Node {
+        #[arg(long)]
+        plan: PathBuf,
+        #[arg(long)]
+        run_id: String,
+        #[arg(long)]
+        node: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        zenoh: Vec<String>,
+    },
+}
+
+/// The whole command line of a program whose commands are the runtime's: parses the arguments,
+/// runs the command over `registry`, returns the exit code.
+pub fn main(registry: Registry) -> i32 {
+    let cli = Cli::parse();
+    init();
+    exit_code(dispatch(cli.command, &registry))
+}
+
+/// Process-wide set-up every program built on the runtime does before a command.
+pub fn init() {
+    // iceoryx2 warns on every start that it runs on its built-in defaults; we configure every
+    // service explicitly, so only its errors are news.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+}
+
+/// A command's result as the exit code (an error is printed, and is 1).
+pub fn exit_code(result: Result<i32>) -> i32 {
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            1
+        }
+    }
+}
+
+fn load(file: &std::path::Path, registry: &Registry, overrides: &[String]) -> Result<plan::Plan, i32> {
+    plan::load_with_overrides(file, registry, overrides).map_err(|d| {
+        eprint!("{d}");
+        eprintln!("{} error(s); nothing was started", d.items.len());
+        2
+    })
+}
+
+/// Runs one of the runtime's commands over `registry`; returns the exit code.
+pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
+    match cmd {
+        Command::Check { file, overrides, print_plan } => {
+            let plan = match load(&file, registry, &overrides) {
+                Ok(p) => p,
+                Err(code) => return Ok(code),
+            };
+            if print_plan {
+                println!("{}", serde_json::to_string_pretty(&plan)?);
+                return Ok(0);
+            }
+            let edges: usize = plan.nodes.iter().map(|n| n.inputs.len()).sum();
+            println!("{}: ok ({} nodes, {} edges)", file.display(), plan.nodes.len(), edges);
+            Ok(0)
+        }
+        Command::Graph { file } => match load(&file, registry, &[]) {
+            Ok(p) => {
+                print!("{}", graph::mermaid(&p));
+                Ok(0)
+            }
+            Err(code) => Ok(code),
+        },
+        Command::Run { file, record, seed, rebuild, ready_timeout, timeout, overrides } => {
+            let plan = match load(&file, registry, &overrides) {
+                Ok(p) => p,
+                Err(code) => return Ok(code),
+            };
+            let timeout = match timeout {
+                Some(t) if !(t.is_finite() && t > 0.0) => {
+                    eprintln!("dataflow: --timeout {t}: expected a positive number of seconds");
+                    return Ok(2);
+                }
+                t => t.map(std::time::Duration::from_secs_f64),
+            };
+            let opts = RunOptions {
+                record,
+                seed,
+                rebuild,
+                ready_timeout: std::time::Duration::from_secs(ready_timeout),
+                timeout,
+                ..RunOptions::default()
+            };
+            let report = supervisor::run(&plan, &opts)?;
+            eprintln!("dataflow: {}", supervisor::describe(&report.end));
+            if let Some((path, stats)) = &report.recording {
+                eprintln!(
+                    "dataflow: recorded {} messages on {} channels to {}",
+                    stats.messages,
+                    stats.per_topic.len(),
+                    path.display()
+                );
+            }
+            Ok(report.exit_code())
+        }
+        Command::Replay { recording, file, seed, node, overrides } => {
+            let plan = match load(&file, registry, &overrides) {
+                Ok(p) => p,
+                Err(code) => return Ok(code),
+            };
+            let reports = crate::replay::replay(&recording, &plan, registry, seed, node.as_deref())?;
+            let mut failed = 0;
+            for r in &reports {
+                let verdict = if r.ok() { "same" } else { "DIFFERS" };
+                println!(
+                    "{:<16} {verdict}: {} inputs fed, {} recorded outputs compared",
+                    r.node, r.inputs_fed, r.outputs_compared
+                );
+                if let Some(e) = &r.error {
+                    println!("    error: {e}");
+                }
+                for m in &r.mismatches {
+                    println!("    {m}");
+                }
+                failed += usize::from(!r.ok());
+            }
+            println!("replay: {} of {} nodes reproduced their recorded outputs", reports.len() - failed, reports.len());
+            Ok(if failed == 0 { 0 } else { 1 })
+        }
+        Command::RecordInfo { file } => {
+            print!("{}", record::info(&file)?);
+            Ok(0)
+        }
+        Command::Operators => {
+            let reg = registry;
+            for name in reg.names() {
+                let d = reg.get(name).expect("listed");
+                let ports = (d.ports)(&serde_json::Value::Null);
+                let fmt = |ps: &[dataflow_api::PortSpec]| {
+                    ps.iter()
+                        .map(|p| format!("{}: {}", p.name, p.kind.map(|k| k.name).unwrap_or("any")))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                };
+                match ports {
+                    Ok(p) => {
+                        println!("{name}\n    {}\n    in:  {}\n    out: {}", d.summary, fmt(&p.inputs), fmt(&p.outputs))
+                    }
+                    Err(e) => println!("{name}\n    {}\n    (ports depend on config: {e})", d.summary),
+                }
+            }
+            Ok(0)
+        }
+        Command::Kinds { schemas } => {
+            for k in dataflow_api::message::kinds() {
+                println!("{:>4}  {:<24} {:?}", k.id, k.name, k.encoding);
+                if schemas && let Some(s) = (k.json_schema)() {
+                    println!("{}", serde_json::to_string_pretty(&s)?);
+                }
+            }
+            Ok(0)
+        }
+        Command::Node { plan, run_id, node, seed, zenoh } => {
+            let text = std::fs::read_to_string(&plan).with_context(|| format!("reading plan {}", plan.display()))?;
+            let plan: plan::Plan = serde_json::from_str(&text).context("parsing plan")?;
+            match crate::node::run_node(&plan, &run_id, &node, seed, &zenoh, registry) {
+                Ok(()) => Ok(0),
+                Err(e) => {
+                    eprintln!("node `{node}` failed: {e:#}");
+                    Ok(1)
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,407 @@
+//! The recorder: every edge of a run into one MCAP file (zstd chunks, summary, index).
+//!
+//! One channel per output, topic `/<node>/<output>`, log time = publish time of the frame.
+//! JSON kinds are recorded as their JSON body with the kind's JSON schema (`jsonschema`);
+//! binary kinds (images, depth, masks, grids, points) as their exact wire body
+//! (`dataflow.binary`, schema = the kind's layout description), so a replay feeds operators
+//! the very bytes they saw. Images, depth, masks, grids, PNGs and planar poses are also written
+//! to a Foxglove view channel (`/<node>/<output>/foxglove`, `foxglove.RawImage`,
+//! `foxglove.CompressedImage`, `foxglove.Grid`, `foxglove.PoseInFrame`, JSON encoding) so that
+//! Foxglove displays them.
+//!
+//! The recorder runs inside the supervisor: a reader thread takes frames off the transports
+//! (copying them out of shared memory at once, so producers are not held back by compression)
+//! and a writer thread encodes. The file is finalised on a normal end, on Ctrl-C, and when a
+//! node fails: the supervisor always calls [`Recorder::finish`].
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, mpsc};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use anyhow::{Context as _, Result, anyhow};
+use base64::Engine as _;
+use dataflow_api::frame::FrameHeader;
+use dataflow_api::message::{BodyEncoding, Decode, View, kind_by_id};
+use dataflow_api::messages::sensor::{
+    DEPTH, DepthView, ENCODED_IMAGE, EncodedImage, IMAGE, ImageView, MASK, MaskView, OCCUPANCY_GRID, OccupancyGrid,
+    Pose2,
+};
+use dataflow_recording::{META_KIND_ID, META_NODE, META_OPERATOR, META_OUTPUT, META_VIEW_OF};
+
+use crate::plan::{NodeKind, Plan};
+use crate::transport::{self, IceNode, IceSubscriber};
+
+/// Message encoding of binary kinds' channels.
+pub const BINARY_ENCODING: &str = "dataflow.binary";
+
+/// A frame copied off a transport.
+struct Captured {
+    topic: usize,
+    frame: Vec<u8>,
+}
+
+/// One recorded output.
+#[derive(Debug, Clone)]
+pub struct Topic {
+    pub node: String,
+    pub output: String,
+    pub kind: Option<u16>,
+    pub operator: String,
+}
+
+/// A running recorder.
+pub struct Recorder {
+    stop: Arc<AtomicBool>,
+    reader: Option<JoinHandle<Result<()>>>,
+    writer: Option<JoinHandle<Result<RecordStats>>>,
+    path: PathBuf,
+}
+
+/// What was recorded.
+#[derive(Debug, Clone, Default)]
+pub struct RecordStats {
+    pub messages: u64,
+    pub per_topic: BTreeMap<String, u64>,
+}
+
+impl Recorder {
+    /// Subscribes to every output of the plan and starts writing `path`. Must be called before
+    /// the nodes are told to start, so no frame is missed.
+    pub fn start(path: &Path, plan: &Plan, run_id: &str, zenoh: Option<&zenoh::Session>) -> Result<Recorder> {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create the folder of recording {}", path.display()))?;
+        }
+        let file = File::create(path).with_context(|| format!("cannot create recording {}", path.display()))?;
+        let mut topics = Vec::new();
+        for n in &plan.nodes {
+            let operator = match &n.kind {
+                NodeKind::Operator { name, .. } => name.clone(),
+                NodeKind::External { path, .. } => format!("external:{path}"),
+            };
+            for o in &n.outputs {
+                topics.push(Topic {
+                    node: n.id.clone(),
+                    output: o.name.clone(),
+                    kind: o.kind,
+                    operator: operator.clone(),
+                });
+            }
+        }
+        // iceoryx2 ports are not `Send`: the reader thread opens its own and reports back
+        // once every subscriber exists.
+        let (tx, rx) = mpsc::channel::<Captured>();
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = mpsc::channel::<Result<()>>();
+        let (ztx, zrx) = mpsc::channel::<(usize, Vec<u8>)>();
+        let mut zen_subs = Vec::new();
+        let mut ice_topics = Vec::new();
+        for (t, topic) in topics.iter().enumerate() {
+            let node = plan.node(&topic.node).expect("plan node");
+            let out = node.output(&topic.output).expect("plan output");
+            if out.iceoryx2 {
+                ice_topics.push((
+                    t,
+                    transport::ice_service_name(run_id, plan, &topic.node, &topic.output),
+                    transport::shape_of(plan, &topic.node, &topic.output),
+                ));
+            } else {
+                let session =
+                    zenoh.ok_or_else(|| anyhow!("recording an external node's output needs the zenoh router"))?;
+                zen_subs.push(transport::zenoh_subscriber(
+                    session,
+                    &plan.key(&topic.node, &topic.output),
+                    ztx.clone(),
+                    t,
+                )?);
+            }
+        }
+        drop(ztx);
+        let stop_r = stop.clone();
+        let reader = std::thread::Builder::new().name("recorder-read".into()).spawn(move || {
+            let _zenoh_subscribers = zen_subs;
+            let opened = (|| -> Result<_> {
+                let ice = transport::ice_node("recorder")?;
+                let mut subs = Vec::new();
+                for (t, name, shape) in &ice_topics {
+                    subs.push((*t, transport::ice_subscriber(&ice, name, *shape)?));
+                }
+                Ok((ice, subs))
+            })();
+            let (ice, subs) = match opened {
+                Ok(x) => {
+                    let _ = ready_tx.send(Ok(()));
+                    x
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(anyhow!("{e:#}")));
+                    return Err(e);
+                }
+            };
+            read_loop(&subs, &zrx, &tx, &stop_r, &ice)
+        })?;
+        ready_rx.recv().map_err(|_| anyhow!("recorder thread ended before it was ready"))??;
+        let writer_topics = topics.clone();
+        let writer = std::thread::Builder::new()
+            .name("recorder-write".into())
+            .spawn(move || write_loop(file, &writer_topics, rx))?;
+        Ok(Recorder { stop, reader: Some(reader), writer: Some(writer), path: path.to_path_buf() })
+    }
+
+    /// Drains what the transports still hold, writes the summary and closes the file.
+    pub fn finish(mut self) -> Result<RecordStats> {
+        self.stop.store(true, Ordering::SeqCst);
+        let read = self.reader.take().expect("reader").join().map_err(|_| anyhow!("recorder reader panicked"))?;
+        let stats = self.writer.take().expect("writer").join().map_err(|_| anyhow!("recorder writer panicked"))?;
+        read?;
+        stats.with_context(|| format!("finalising {}", self.path.display()))
+    }
+}
+
+fn read_loop(
+    ice_subs: &[(usize, IceSubscriber)],
+    zrx: &mpsc::Receiver<(usize, Vec<u8>)>,
+    tx: &mpsc::Sender<Captured>,
+    stop: &AtomicBool,
+    _ice: &IceNode,
+) -> Result<()> {
+    let mut idle = 0u32;
+    loop {
+        // Read the flag before draining: after it is set, one more full pass takes what is left.
+        let stopping = stop.load(Ordering::SeqCst);
+        let mut got = false;
+        for (topic, sub) in ice_subs {
+            while let Some(sample) = sub.receive().map_err(|e| anyhow!("recorder receive: {e:?}"))? {
+                got = true;
+                let _ = tx.send(Captured { topic: *topic, frame: sample.payload().to_vec() });
+            }
+        }
+        while let Ok((topic, frame)) = zrx.try_recv() {
+            got = true;
+            let _ = tx.send(Captured { topic, frame });
+        }
+        if stopping && !got {
+            return Ok(());
+        }
+        if got {
+            idle = 0;
+        } else {
+            idle += 1;
+            if idle > 200 {
+                std::thread::sleep(Duration::from_micros(200));
+            } else {
+                std::thread::yield_now();
+            }
+        }
+    }
+}
+
+fn write_loop(file: File, topics: &[Topic], rx: mpsc::Receiver<Captured>) -> Result<RecordStats> {
+    let options = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .compression_level(3)
+        .chunk_size(Some(4 * 1024 * 1024))
+        .profile("dataflow")
+        .library(concat!("dataflow ", env!("CARGO_PKG_VERSION")));
+    let mut w = options.create(BufWriter::new(file)).context("starting MCAP writer")?;
+    let mut schemas: BTreeMap<String, u16> = BTreeMap::new();
+    let mut channels: Vec<Option<u16>> = vec![None; topics.len()];
+    let mut views: Vec<Option<u16>> = vec![None; topics.len()];
+    let mut seqs: Vec<u32> = vec![0; topics.len()];
+    let mut stats = RecordStats::default();
+    let mut first_error: Option<anyhow::Error> = None;
+
+    let mut schema_id =
+        |w: &mut mcap::Writer<BufWriter<File>>, name: &str, encoding: &str, data: &[u8]| -> Result<u16> {
+            if let Some(id) = schemas.get(name) {
+                return Ok(*id);
+            }
+            let id = w.add_schema(name, encoding, data)?;
+            schemas.insert(name.to_string(), id);
+            Ok(id)
+        };
+
+    for Captured { topic: t, frame } in rx {
+        let topic = &topics[t];
+        let (header, body) = match FrameHeader::parse(&frame) {
+            Ok(x) => x,
+            Err(e) => {
+                first_error.get_or_insert_with(|| anyhow!("/{}/{}: unreadable frame: {e}", topic.node, topic.output));
+                continue;
+            }
+        };
+        if header.is_end_of_stream() {
+            continue;
+        }
+        let kind = kind_by_id(header.kind);
+        let channel = match channels[t] {
+            Some(c) => c,
+            None => {
+                let mut meta = BTreeMap::new();
+                meta.insert(META_NODE.to_string(), topic.node.clone());
+                meta.insert(META_OUTPUT.to_string(), topic.output.clone());
+                meta.insert(META_OPERATOR.to_string(), topic.operator.clone());
+                meta.insert(META_KIND_ID.to_string(), header.kind.to_string());
+                let (schema, encoding) = match kind {
+                    Some(k) if k.encoding == BodyEncoding::Json => {
+                        let schema = (k.json_schema)().map(|s| s.to_string()).unwrap_or_default();
+                        (schema_id(&mut w, k.name, "jsonschema", schema.as_bytes())?, "json")
+                    }
+                    Some(k) => {
+                        (schema_id(&mut w, k.name, BINARY_ENCODING, layout_doc(k.name).as_bytes())?, BINARY_ENCODING)
+                    }
+                    None => (0, BINARY_ENCODING),
+                };
+                let c =
+                    w.add_channel(schema, &dataflow_recording::topic(&topic.node, &topic.output), encoding, &meta)?;
+                channels[t] = Some(c);
+                c
+            }
+        };
+        let sequence = seqs[t];
+        seqs[t] += 1;
+        let mh = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence,
+            log_time: header.publish_time_ns,
+            publish_time: header.publish_time_ns,
+        };
+        w.write_to_known_channel(&mh, body)?;
+        stats.messages += 1;
+        *stats.per_topic.entry(dataflow_recording::topic(&topic.node, &topic.output)).or_default() += 1;
+
+        // Foxglove view.
+        match foxglove_view(header.kind, body, header.publish_time_ns, &topic.node) {
+            Ok(Some((schema_name, schema, json))) => {
+                let view = match views[t] {
+                    Some(v) => v,
+                    None => {
+                        let sid = schema_id(&mut w, schema_name, "jsonschema", schema.as_bytes())?;
+                        let mut meta = BTreeMap::new();
+                        meta.insert(META_VIEW_OF.to_string(), dataflow_recording::topic(&topic.node, &topic.output));
+                        let v =
+                            w.add_channel(sid, &format!("/{}/{}/foxglove", topic.node, topic.output), "json", &meta)?;
+                        views[t] = Some(v);
+                        v
+                    }
+                };
+                let mh = mcap::records::MessageHeader {
+                    channel_id: view,
+                    sequence,
+                    log_time: header.publish_time_ns,
+                    publish_time: header.publish_time_ns,
+                };
+                w.write_to_known_channel(&mh, json.as_bytes())?;
+            }
+            Ok(None) => {}
+            Err(e) => {
+                first_error.get_or_insert_with(|| anyhow!("/{}/{}: {e}", topic.node, topic.output));
+            }
+        }
+    }
+    w.finish().context("writing MCAP summary")?;
+    if let Some(e) = first_error {
+        // Everything readable was recorded; report what was not.
+        eprintln!("recorder: some frames could not be interpreted: {e:#}");
+    }
+    Ok(stats)
+}
+
+/// A one-line description of a binary kind's layout, stored as its MCAP schema.
+fn layout_doc(kind: &str) -> String {
+    format!("dataflow binary body of kind {kind}; layout: docs/wire-format.md (frame header stripped)")
+}
+
+fn stamp(ns: u64) -> serde_json::Value {
+    serde_json::json!({ "sec": ns / 1_000_000_000, "nsec": ns % 1_000_000_000 })
+}
+
+const RAW_IMAGE_SCHEMA: &str = r#"{"title":"foxglove.RawImage","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"width":{"type":"integer"},"height":{"type":"integer"},"encoding":{"type":"string"},"step":{"type":"integer"},"data":{"type":"string","contentEncoding":"base64"}}}"#;
+const COMPRESSED_IMAGE_SCHEMA: &str = r#"{"title":"foxglove.CompressedImage","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"data":{"type":"string","contentEncoding":"base64"},"format":{"type":"string"}}}"#;
+const GRID_SCHEMA: &str = r#"{"title":"foxglove.Grid","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"pose":{"type":"object","properties":{"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}},"column_count":{"type":"integer"},"cell_size":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"}}},"row_stride":{"type":"integer"},"cell_stride":{"type":"integer"},"fields":{"type":"array","items":{"type":"object","properties":{"name":{"type":"string"},"offset":{"type":"integer"},"type":{"type":"integer"}}}},"data":{"type":"string","contentEncoding":"base64"}}}"#;
+const POSE_IN_FRAME_SCHEMA: &str = r#"{"title":"foxglove.PoseInFrame","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"pose":{"type":"object","properties":{"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#;
+
+/// The Foxglove view of a frame, if its kind has one: (schema name, schema, JSON message).
+fn foxglove_view(kind: u16, body: &[u8], t: u64, node: &str) -> Result<Option<(&'static str, &'static str, String)>> {
+    let b64 = |d: &[u8]| base64::engine::general_purpose::STANDARD.encode(d);
+    let frame_id = format!("{node}_camera");
+    let raw = |w: u32, h: u32, enc: &str, step: u32, data: &[u8]| {
+        serde_json::json!({"timestamp": stamp(t), "frame_id": frame_id, "width": w, "height": h, "encoding": enc, "step": step, "data": b64(data)}).to_string()
+    };
+    Ok(Some(match kind {
+        k if k == IMAGE.id => {
+            let v = ImageView::view_body(body)?;
+            let bpp = v.encoding.bytes_per_pixel() as u32;
+            ("foxglove.RawImage", RAW_IMAGE_SCHEMA, raw(v.width, v.height, v.encoding.name(), v.width * bpp, v.data))
+        }
+        k if k == DEPTH.id => {
+            let v = DepthView::view_body(body)?;
+            ("foxglove.RawImage", RAW_IMAGE_SCHEMA, raw(v.width, v.height, "32FC1", v.width * 4, v.bytes))
+        }
+        k if k == MASK.id => {
+            let v = MaskView::view_body(body)?;
+            let visible: Vec<u8> = v.data.iter().map(|&m| if m != 0 { 255 } else { 0 }).collect();
+            ("foxglove.RawImage", RAW_IMAGE_SCHEMA, raw(v.width, v.height, "mono8", v.width, &visible))
+        }
+        k if k == ENCODED_IMAGE.id => {
+            let v = EncodedImage::decode_body(body)?;
+            let json = serde_json::json!({"timestamp": stamp(t), "frame_id": frame_id, "format": v.format.name(), "data": b64(&v.data)}).to_string();
+            ("foxglove.CompressedImage", COMPRESSED_IMAGE_SCHEMA, json)
+        }
+        k if k == OCCUPANCY_GRID.id => {
+            let g = OccupancyGrid::decode_body(body)?;
+            let json = serde_json::json!({
+                "timestamp": stamp(t), "frame_id": "world",
+                "pose": {"position": {"x": g.origin_x, "y": g.origin_y, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+                "column_count": g.width, "cell_size": {"x": g.resolution, "y": g.resolution},
+                "row_stride": g.width, "cell_stride": 1,
+                "fields": [{"name": "occupancy", "offset": 0, "type": 1}],
+                "data": b64(&g.cells),
+            }).to_string();
+            ("foxglove.Grid", GRID_SCHEMA, json)
+        }
+        k if k == <Pose2 as dataflow_api::Message>::KIND.id => {
+            let p = Pose2::decode_body(body)?;
+            let json = serde_json::json!({
+                "timestamp": stamp(t), "frame_id": "world",
+                "pose": {"position": {"x": p.x, "y": p.y, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": (p.yaw / 2.0).sin(), "w": (p.yaw / 2.0).cos()}},
+            }).to_string();
+            ("foxglove.PoseInFrame", POSE_IN_FRAME_SCHEMA, json)
+        }
+        _ => return Ok(None),
+    }))
+}
+
+pub use dataflow_recording::{RecordedMessage, read_messages};
+
+/// A summary of a recording for `dataflow record-info`.
+pub fn info(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let summary = mcap::Summary::read(&bytes)
+        .with_context(|| format!("{}: unreadable MCAP summary", path.display()))?
+        .ok_or_else(|| anyhow!("{}: no summary section (the recording was not finalised)", path.display()))?;
+    let mut out = String::new();
+    let stats = summary.stats.as_ref();
+    use std::fmt::Write;
+    if let Some(s) = stats {
+        let secs = (s.message_end_time.saturating_sub(s.message_start_time)) as f64 / 1e9;
+        writeln!(
+            out,
+            "messages: {}  channels: {}  schemas: {}  chunks: {}  duration: {:.3} s",
+            s.message_count, s.channel_count, s.schema_count, s.chunk_count, secs
+        )?;
+    }
+    let mut chans: Vec<_> = summary.channels.values().collect();
+    chans.sort_by(|a, b| a.topic.cmp(&b.topic));
+    for c in chans {
+        let count = stats.and_then(|s| s.channel_message_counts.get(&c.id)).copied().unwrap_or(0);
+        let schema = c.schema.as_ref().map(|s| s.name.as_str()).unwrap_or("-");
+        writeln!(out, "{:<48} {:>7}  {:<26} {}", c.topic, count, schema, c.message_encoding)?;
+    }
+    Ok(out)
+}

@@ -1,0 +1,435 @@
+//! Graph runs: processes, cycles, shared-memory frames, external Python nodes, failures,
+//! signals, and recordings read back by the Python `mcap` package.
+
+use std::time::{Duration, Instant};
+
+use serde_json::json;
+
+use crate::{check_mcap, dataflow, graph, repo, run, serial, text, tmp};
+
+/// Runs `tests/graphs/<name>` with `extra` arguments, recorded to a fresh temporary file;
+/// returns what it printed and the recording.
+fn run_recorded(name: &str, extra: &[&str]) -> (std::process::Output, std::path::PathBuf) {
+    let rec = tmp(&name.replace(".yml", ".mcap"));
+    let g = graph(name);
+    let mut args = vec!["run", g.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    args.extend(["--record", rec.to_str().unwrap()]);
+    (run(&args), rec)
+}
+
+#[test]
+fn pipeline_with_cycle_runs_to_completion_in_order() {
+    let _turn = serial();
+    let (o, rec) = run_recorded("pipeline.yml", &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("graph completed"), "{}", text(&o));
+    // Every message of every edge is in the recording, readable by the official reader.
+    check_mcap(
+        &rec,
+        json!({
+            "/source/value": {"count": 200, "schema": "Counter", "encoding": "json"},
+            "/relay/out": {"count": 200},
+            "/sink/seen": {"count": 200},
+            "/pinger/ping": {"count": 200},
+            "/ponger/pong": {"count": 200},
+            "/pinger/done": {"count": 200},
+            "/sink2/seen": {"count": 200},
+        }),
+    );
+    let info = run(&["record-info", rec.to_str().unwrap()]);
+    assert!(info.status.success(), "{}", text(&info));
+    assert!(text(&info).contains("/ponger/pong"), "{}", text(&info));
+}
+
+#[test]
+fn frames_cross_processes_bit_identical_in_shared_memory() {
+    let _turn = serial();
+    let (o, rec) = run_recorded("frames.yml", &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    let summary = check_mcap(
+        &rec,
+        json!({
+            "/camera/rgb": {"count": 5, "schema": "Image", "encoding": "dataflow.binary"},
+            "/camera/depth": {"count": 5, "schema": "DepthImage"},
+            "/camera/rgb/foxglove": {"count": 5, "schema": "foxglove.RawImage", "encoding": "json"},
+            "/checker/checked": {"count": 5},
+        }),
+    );
+    assert_eq!(summary["counts"]["/checker/checked"], 5);
+    // The checker read every frame in place in shared memory and found it bit-identical
+    // (it fails the run otherwise); its verdicts are in the recording.
+    let msgs = dataflow_recording::read_messages(&rec).unwrap();
+    let checked: Vec<serde_json::Value> = msgs
+        .iter()
+        .filter(|m| m.topic == "/checker/checked")
+        .map(|m| serde_json::from_slice(&m.body).unwrap())
+        .collect();
+    assert_eq!(checked.len(), 5);
+    for (i, c) in checked.iter().enumerate() {
+        assert_eq!(c["index"], i as u64);
+        assert_eq!(c["bytes"], 1280 * 720 * 7);
+        assert_eq!(c["zero_copy"], true, "frame {i} was not read in place: {c}");
+    }
+}
+
+/// A producer that finishes and exits before its consumer has read anything: iceoryx2 unlinks a
+/// publisher's data segments with its process, so the consumer lost every queued frame and
+/// the end of stream, and waited forever (1 run in 14 of `frames.yml` here, and a CI timeout).
+/// Finished nodes now stay alive until the whole graph has finished.
+#[test]
+fn frames_reach_a_consumer_that_starts_after_its_producer_finished() {
+    let _turn = serial();
+    let (o, rec) = run_recorded("frames-late-consumer.yml", &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    let summary = check_mcap(&rec, json!({"/camera/rgb": {"count": 5}, "/checker/checked": {"count": 5}}));
+    assert_eq!(summary["counts"]["/checker/checked"], 5);
+}
+
+/// The other side of lingering: a consumer that finishes early drops its subscriptions, so a
+/// producer that goes on is not held up by its full queue (it was, until they were dropped).
+#[test]
+fn a_consumer_that_finishes_early_does_not_hold_up_its_producer() {
+    let _turn = serial();
+    let (o, rec) = run_recorded("early-finish.yml", &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    check_mcap(
+        &rec,
+        json!({"/source/value": {"count": 500}, "/quitter/seen": {"count": 5}, "/sink/seen": {"count": 500}}),
+    );
+}
+
+#[test]
+fn external_python_node_publishes_into_and_receives_from_the_graph() {
+    let _turn = serial();
+    crate::venv_python();
+    let (o, rec) = run_recorded("external.yml", &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("[py-sink] received 50 messages in order"), "{}", text(&o));
+    check_mcap(
+        &rec,
+        json!({
+            "/py-source/value": {"count": 50, "schema": "Counter"},
+            "/relay/out": {"count": 50, "schema": "Counter"},
+        }),
+    );
+}
+
+#[test]
+fn failing_node_stops_the_graph_and_the_recording_keeps_what_was_published() {
+    let _turn = serial();
+    let (o, rec) = run_recorded("failing.yml", &[]);
+    let out = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(out.contains("node `broken` failed: it exited with code 1"), "{out}");
+    assert!(out.contains("failing after 20 messages, as configured"), "stderr tail names the cause: {out}");
+    let summary = check_mcap(&rec, json!({"/broken/out": {"count": 20}, "/sink/seen": {"count": 20}}));
+    assert!(summary["counts"]["/source/value"].as_u64().unwrap() >= 21, "{summary}");
+}
+
+#[test]
+fn crashing_node_is_named() {
+    let _turn = serial();
+    let o = run(&["run", graph("crashing.yml").to_str().unwrap()]);
+    let out = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(out.contains("node `broken` failed: it was killed by signal 6"), "{out}");
+    assert!(out.contains("aborting after 20 messages"), "{out}");
+}
+
+/// Starts `slow.yml`, waits until the supervisor says the graph started and a little more,
+/// sends `signal`, and returns the run's exit status, its stderr and how long the stop took.
+fn interrupt_slow_run(signal: i32, record: Option<&std::path::Path>) -> (std::process::ExitStatus, String, Duration) {
+    use std::io::BufRead;
+    let mut args = vec!["run".to_string(), graph("slow.yml").to_string_lossy().into_owned()];
+    if let Some(r) = record {
+        args.extend(["--record".to_string(), r.to_string_lossy().into_owned()]);
+    }
+    let mut child = dataflow()
+        .args(&args)
+        .current_dir(repo())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
+            if line.contains("graph started") {
+                let _ = tx.send(());
+            }
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    rx.recv_timeout(Duration::from_secs(60)).expect("the graph started");
+    std::thread::sleep(Duration::from_millis(500));
+    // SAFETY: plain kill(2) on our own child.
+    unsafe { libc::kill(child.id() as i32, signal) };
+    let start = Instant::now();
+    let status = child.wait().unwrap();
+    let took = start.elapsed();
+    (status, reader.join().unwrap(), took)
+}
+
+#[test]
+fn sigint_stops_gracefully_and_finalises_the_recording() {
+    let _turn = serial();
+    let rec = tmp("sigint.mcap");
+    let (status, err, took) = interrupt_slow_run(libc::SIGINT, Some(&rec));
+    assert!(took < Duration::from_secs(10), "stopping took {took:?}");
+    assert_eq!(status.code(), Some(130), "{err}");
+    assert!(err.contains("graph stopped by signal 2"), "{err}");
+    let summary = check_mcap(&rec, json!({}));
+    let sent = summary["counts"]["/source/value"].as_u64().unwrap();
+    let seen = summary["counts"]["/sink/seen"].as_u64().unwrap();
+    assert!(sent > 10, "{summary}");
+    assert!(seen + 2 >= sent, "the sink saw what was sent up to the stop: {summary}");
+}
+
+#[test]
+fn sigterm_stops_gracefully_too() {
+    let _turn = serial();
+    let (status, err, _) = interrupt_slow_run(libc::SIGTERM, None);
+    assert_eq!(status.code(), Some(143), "{err}");
+    assert!(err.contains("graph stopped by signal 15"), "{err}");
+}
+
+/// `--timeout`: a graph still running after it is stopped like SIGTERM would (exit code 124, as
+/// timeout(1)), names what had not finished, and keeps what was recorded.
+#[test]
+fn a_run_past_its_timeout_stops_and_keeps_its_recording() {
+    let _turn = serial();
+    let (o, rec) = run_recorded("slow.yml", &["--timeout", "1"]);
+    let out = text(&o);
+    assert_eq!(o.status.code(), Some(124), "{out}");
+    assert!(out.contains("still running after the --timeout of 1s (not finished: source, sink)"), "{out}");
+    let summary = check_mcap(&rec, json!({}));
+    assert!(summary["counts"]["/source/value"].as_u64().unwrap() > 0, "{summary}");
+    let o = run(&["run", graph("slow.yml").to_str().unwrap(), "--timeout", "0"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("--timeout 0: expected a positive number of seconds"), "{}", text(&o));
+}
+
+#[test]
+fn stale_shared_memory_of_a_killed_run_is_cleaned_at_start() {
+    let _turn = serial();
+    // SIGKILL the supervisor: its nodes die with it (PDEATHSIG) and leave their iceoryx2
+    // resources behind.
+    let (status, _, _) = interrupt_slow_run(libc::SIGKILL, None);
+    assert_eq!(status.code(), None, "killed");
+    std::thread::sleep(Duration::from_millis(300));
+    let dead_before = dead_iceoryx2_nodes();
+    assert!(dead_before > 0, "the killed run left dead iceoryx2 nodes behind");
+    let o = run(&["run", graph("pipeline.yml").to_str().unwrap()]);
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    assert!(out.contains("removed stale iceoryx2 resources of"), "the next run cleans up after the killed one: {out}");
+    // Other programs on the machine may die meanwhile; ours must be gone.
+    assert!(dead_iceoryx2_nodes() < dead_before, "dead nodes: {} before, {} after", dead_before, dead_iceoryx2_nodes());
+}
+
+fn dead_iceoryx2_nodes() -> usize {
+    dataflow_runtime::transport::dead_iceoryx2_nodes()
+}
+
+#[test]
+fn sim_bridge_runs_as_a_graph_node_and_rust_decodes_its_messages() {
+    let _turn = serial();
+    crate::venv_python();
+    let (o, rec) = run_recorded("sim.yml", &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    let summary = check_mcap(
+        &rec,
+        json!({
+            "/sim/rgb": {"count": 1, "schema": "Image"},
+            "/sim/depth": {"count": 1, "schema": "DepthImage"},
+            "/sim/task": {"count": 1, "schema": "Task"},
+            "/sim/ground_truth": {"count": 1, "schema": "GroundTruth"},
+            "/sim/occupancy/foxglove": {"count": 1, "schema": "foxglove.Grid"},
+        }),
+    );
+    // One decoded message per message the bridge published.
+    let published: u64 =
+        ["rgb", "depth", "segmentation", "camera_info", "base_pose", "occupancy", "task", "ground_truth", "outcome"]
+            .iter()
+            .map(|o| summary["counts"][format!("/sim/{o}")].as_u64().unwrap_or(0))
+            .sum();
+    assert!(published >= 9, "{summary}");
+    assert_eq!(summary["counts"]["/decode/decoded"].as_u64(), Some(published), "{summary}");
+}
+
+/// The reference recordings (recordings/README.md; `scripts/record-references.sh` makes them):
+/// file and the episode it holds.
+const REFERENCES: [(&str, &str); 3] = [
+    ("open_cabinet_t0_320x180.mcap", "{task: open_cabinet, trial: 0}"),
+    ("throw_can_t0_320x180.mcap", "{task: throw_can, trial: 0}"),
+    ("open_dishwasher_t1_320x180.mcap", "{task: open_dishwasher, trial: 1}"),
+];
+
+#[test]
+fn reference_recordings_replay_and_a_perturbed_operator_does_not() {
+    let _turn = serial();
+    let g = graph("../../graphs/ours-small.yml");
+    for (file, episode) in REFERENCES {
+        let rec = repo().join("recordings").join(file);
+        let episodes = format!("executor.episodes=[{episode}]");
+        let o = run(&["replay", rec.to_str().unwrap(), g.to_str().unwrap(), "--set", &episodes]);
+        let out = text(&o);
+        assert!(o.status.success(), "{file}: {out}");
+        assert!(out.contains("replay: 11 of 11 nodes reproduced their recorded outputs"), "{file}: {out}");
+        // The sampler with r* = 0.6 m instead of the paper's 0.7 m: its candidates differ from
+        // the first message on, and only its outputs (the others are fed the recorded messages).
+        let o = run(&[
+            "replay",
+            rec.to_str().unwrap(),
+            g.to_str().unwrap(),
+            "--set",
+            &episodes,
+            "--set",
+            "sampler.sampler.r_star=0.6",
+        ]);
+        let out = text(&o);
+        assert_eq!(o.status.code(), Some(1), "{file}: {out}");
+        assert!(out.contains("sampler          DIFFERS"), "{file}: {out}");
+        assert!(out.contains("output `candidates`: message 0 differs"), "{file}: {out}");
+        assert!(out.contains("replay: 10 of 11 nodes reproduced their recorded outputs"), "{file}: {out}");
+    }
+}
+
+/// The same graph with a recording as the sensor source: `graphs/ours-recorded-sensors.yml`
+/// is the default graph with node `sim` swapped for `recorded-sensors`. It reproduces the
+/// recorded episode's trial report exactly; a changed method asks the recording for a command
+/// it never saw, and the run stops naming both.
+#[test]
+fn the_default_graph_runs_on_a_recording_in_place_of_the_simulator() {
+    let _turn = serial();
+    // Every node but `sim` is the default graph's, as resolved (operator, inputs, config; but
+    // the executor's episodes and output folder, and the transports: the stand-in is a built-in
+    // operator, so its edges are iceoryx2 where the Python bridge's are Zenoh).
+    let plan = |file: &str| -> Vec<serde_json::Value> {
+        let o = run(&["check", "--print-plan", file]);
+        assert!(o.status.success(), "{}", text(&o));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        v["nodes"].as_array().unwrap().clone()
+    };
+    let (default, recorded) = (plan("dataflow.yml"), plan("graphs/ours-recorded-sensors.yml"));
+    assert_eq!(default.len(), recorded.len());
+    for (d, r) in default.iter().zip(&recorded) {
+        assert_eq!(d["id"], r["id"]);
+        if d["id"] == "sim" {
+            assert_eq!(r["kind"]["name"].as_str(), Some("recorded-sensors"), "{r}");
+            continue;
+        }
+        let own = |n: &serde_json::Value| {
+            let mut n = n.clone();
+            if let Some(c) = n["config"].as_object_mut() {
+                for k in ["episodes", "output_dir"] {
+                    c.remove(k);
+                }
+            }
+            for ports in ["inputs", "outputs"] {
+                for port in n[ports].as_array_mut().unwrap() {
+                    let port = port.as_object_mut().unwrap();
+                    for k in ["transport", "iceoryx2", "zenoh"] {
+                        port.remove(k);
+                    }
+                }
+            }
+            n
+        };
+        assert_eq!(own(d), own(r), "{:?}", d["id"]);
+    }
+
+    let rec = repo().join("recordings/open_cabinet_t0_320x180.mcap");
+    let recorded_report = dataflow_recording::read_messages(&rec)
+        .unwrap()
+        .into_iter()
+        .find(|m| m.topic == "/executor/report")
+        .expect("a recorded report");
+    let report: serde_json::Value = serde_json::from_slice(&recorded_report.body).unwrap();
+    let g = repo().join("graphs/ours-recorded-sensors.yml");
+    let o = run(&["run", g.to_str().unwrap()]);
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    assert!(out.contains("sensors from the RECORDING"), "the stand-in says what it is: {out}");
+    let line = report["line"].as_str().unwrap();
+    assert!(out.contains(&format!("[executor] {line}")), "expected the recorded line `{line}` in:\n{out}");
+
+    let o = run(&["run", g.to_str().unwrap(), "--set", "sampler.sampler.r_star=0.6"]);
+    let out = text(&o);
+    assert_ne!(o.status.code(), Some(0), "{out}");
+    assert!(out.contains("differs from the recording: recorded {\"type\":\"move_base\""), "{out}");
+}
+
+/// `dataflow bench tasks` on a small subset (CI): two methods on one trial of one task at
+/// 320x180, plus a two-level noise sweep; tasks.json and tasks.md have the tables' shape.
+#[test]
+fn bench_tasks_runs_a_small_subset_and_writes_the_tables() {
+    let _turn = serial();
+    crate::venv_python();
+    let target = tmp("bench-target");
+    let mut cmd = crate::dataflow();
+    cmd.args([
+        "bench",
+        "tasks",
+        "--trials",
+        "1",
+        "--tasks",
+        "open_cabinet",
+        "--methods",
+        "object-center-astar,ours",
+        "--sweep-methods",
+        "ours",
+        "--noise-levels",
+        "0,1",
+        "--camera",
+        "320x180",
+    ])
+    .env("CARGO_TARGET_DIR", &target)
+    .current_dir(repo());
+    let o = crate::output_within(cmd, crate::RUN_LIMIT);
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(target.join("bench/tasks.json")).unwrap()).unwrap();
+    assert_eq!(summary["backend"]["vlm_backend"], "simulated");
+    let methods = summary["methods"].as_array().unwrap();
+    assert_eq!(
+        methods.iter().map(|m| m["method"].as_str().unwrap()).collect::<Vec<_>>(),
+        ["object-center-astar", "ours"]
+    );
+    for m in methods {
+        let t = &m["tasks"]["open_cabinet"];
+        assert_eq!(t["trials"], 1, "{m}");
+        let failures: u64 = t["failures"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+        assert_eq!(
+            t["successes"].as_u64().unwrap() + failures,
+            1,
+            "every trial is a success or a failure of a named kind: {m}"
+        );
+        assert!(!t["failures"].as_object().unwrap().contains_key("run_failed"), "{m}");
+    }
+    assert_eq!(summary["noise_sweep"].as_array().unwrap().len(), 2, "{summary}");
+    let md = std::fs::read_to_string(target.join("bench/tasks.md")).unwrap();
+    assert!(
+        md.contains("| Object Center + A* |") && md.contains("| Open Cabinet |") && md.contains("SIMULATED"),
+        "{md}"
+    );
+    assert!(md.contains("Projection ablation") && md.contains("Needs a real VLM"), "{md}");
+    // The first trial's figures of the ranked method: a heat map per round.
+    let heatmaps = methods[1]["figures"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|f| f.as_str().unwrap().contains("heatmap_round"))
+        .count();
+    assert!(
+        heatmaps == 4
+            || methods[1]["tasks"]["open_cabinet"]["failures"].as_object().unwrap().contains_key("no_direction"),
+        "{summary}"
+    );
+}
