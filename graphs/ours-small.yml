@@ -1,4 +1,4 @@
-# A short run of the default graph for the whole-system test (tests/it/pipeline.rs) and the
+# A short run of the default graph for the whole-system test (testkit/tests/it/pipeline.rs) and the
 # reference recording (recordings/): one episode (open_cabinet trial 0, one step) at 320x180.
 extends: ../dataflow.yml
 set:

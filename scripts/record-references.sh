@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Records the reference episodes in recordings/ again (run after an intended behaviour change;
-# the replay tests in tests/it/runs.rs then pass on the new files). Each one is the default
+# the replay tests in testkit/tests/it/runs.rs then pass on the new files). Each one is the default
 # graph at 320x180 (graphs/ours-small.yml) on one episode, seed 0, simulated VLM.
 set -euo pipefail
 cd "$(dirname "$0")/.."
