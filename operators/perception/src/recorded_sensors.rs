@@ -402,7 +402,7 @@ mod tests {
         mislabelled[2].1 = <Pose2 as Message>::KIND.id;
         let rows = [
             (json!({ "recording": scratch("missing.mcap") }), "recording", "cannot read"),
-            (json!({ "recording": text }), "recording", "Bad magic"),
+            (json!({ "recording": text }), "recording", "is not an MCAP file"),
             (json!({ "recording": recording("kind.mcap", &mislabelled) }), "recording", "`/sim/rgb` has kind id"),
             (
                 json!({ "recording": file, "commands": "executor/command" }),
