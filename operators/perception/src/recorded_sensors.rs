@@ -73,6 +73,8 @@ pub struct RecordedSensors {
     outputs: Vec<(String, &'static KindInfo)>,
     answers: VecDeque<Answer>,
     answered: usize,
+    /// Messages of the recorded node before its first command (not replayed).
+    unprompted: usize,
 }
 
 impl RecordedSensors {
@@ -163,21 +165,27 @@ impl BuiltinOperator for RecordedSensors {
                 format!("recording {recording}: no `{}` messages: nothing to answer", config.commands),
             ));
         }
-        if unprompted > 0 {
-            eprintln!(
-                "[recorded-sensors] {unprompted} message(s) of `{}` came before the first command and are not replayed",
-                config.node
-            );
-        }
-        eprintln!(
-            "[recorded-sensors] sensors from the RECORDING {recording} ({} commands answered there), not a live simulator",
-            answers.len()
-        );
-        Ok(RecordedSensors { config, outputs, answers, answered: 0 })
+        // Said when the node starts, not at construction: `dataflow check` constructs it too.
+        Ok(RecordedSensors { config, outputs, answers, answered: 0, unprompted })
     }
 }
 
 impl Operator for RecordedSensors {
+    fn on_start(&mut self, _ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        if self.unprompted > 0 {
+            eprintln!(
+                "[recorded-sensors] {} message(s) of `{}` came before the first command and are not replayed",
+                self.unprompted, self.config.node
+            );
+        }
+        eprintln!(
+            "[recorded-sensors] sensors from the RECORDING {} ({} commands answered there), not a live simulator",
+            self.config.recording.display(),
+            self.answers.len()
+        );
+        Ok(Flow::Continue)
+    }
+
     fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         if msg.input != Self::COMMAND {
             return Err(OperatorError::failed(format!("{} has no input `{}`", Self::NAME, msg.input)));

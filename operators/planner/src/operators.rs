@@ -111,10 +111,12 @@ pub enum PointInput {
     Points,
 }
 
-/// The message kind carrying rankings.
+/// Which message kind the sampler reads its rankings from (its `ranking` input). Not the VLM
+/// ranker's `RankingRequestKind`, which says what asks for a ranking: the ranker sends `Ranking`
+/// with either, so the two are chosen independently.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum RankingInput {
+pub enum RankingKind {
     /// The VLM ranker's `Ranking` (matched by step and round).
     VlmRanking,
     /// This crate's `CandidateRanking` (matched by optimisation and round).
@@ -265,14 +267,14 @@ pub struct LoopWiring {
     pub point_input: PointInput,
     /// Kind of the `ranking` input. Default `candidate_ranking` (the `vlm-ranker`'s
     /// `candidate_ranking` output, matched by optimisation id).
-    pub ranking_input: RankingInput,
+    pub ranking_input: RankingKind,
     /// Seed of the node's draws; default: the run's seed mixed with the node id.
     pub seed: Option<u64>,
 }
 
 impl Default for LoopWiring {
     fn default() -> Self {
-        LoopWiring { point_input: PointInput::PointChoice, ranking_input: RankingInput::CandidateRanking, seed: None }
+        LoopWiring { point_input: PointInput::PointChoice, ranking_input: RankingKind::CandidateRanking, seed: None }
     }
 }
 
@@ -283,8 +285,8 @@ impl LoopWiring {
         let ports = self.point_input.declare(Ports::new().input::<Task>(port::TASK), port::AFFORDANCE_POINT);
         let ports = ports.input::<OccupancyGrid>(port::X_FREE);
         let mut ports = match self.ranking_input {
-            RankingInput::VlmRanking => ports.input::<Ranking>(port::RANKING),
-            RankingInput::CandidateRanking => ports.input::<CandidateRanking>(port::RANKING),
+            RankingKind::VlmRanking => ports.input::<Ranking>(port::RANKING),
+            RankingKind::CandidateRanking => ports.input::<CandidateRanking>(port::RANKING),
         };
         if images == PromptImages::Rgb {
             ports = ports.input::<CameraInfo>(port::CAMERA);
@@ -657,7 +659,7 @@ impl<C: LoopCore> Operator for LoopOperator<C> {
             },
             port::RANKING => {
                 let ranking = match self.wiring.ranking_input {
-                    RankingInput::CandidateRanking => {
+                    RankingKind::CandidateRanking => {
                         let r: CandidateRanking = msg.decode()?;
                         if Some(r.optimisation) != self.core.current() {
                             // An answer to a superseded or failed optimisation: nothing waits for it.
@@ -672,7 +674,7 @@ impl<C: LoopCore> Operator for LoopOperator<C> {
                         }
                         r
                     }
-                    RankingInput::VlmRanking => {
+                    RankingKind::VlmRanking => {
                         let r: Ranking = msg.decode()?;
                         let (Some(id), Some((step, _))) = (self.core.current(), self.current) else {
                             return Ok(self.flow());

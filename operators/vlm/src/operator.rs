@@ -49,10 +49,11 @@ pub struct ReplayConfig {
     pub recording: Option<PathBuf>,
 }
 
-/// Which message asks for a ranking.
+/// Which message asks for a ranking (the sampler's `RankingKind` is what it reads the answer
+/// from; the ranker sends `Ranking` for either request).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum RankingInput {
+pub enum RankingRequestKind {
     /// The sampler's `CandidateSet` on input `candidate_set`, answered with a
     /// `CandidateRanking` on output `candidate_ranking` (and a `Ranking` on `ranking`). The
     /// step is the one of the latest direction / point request.
@@ -93,7 +94,7 @@ pub struct VlmRankerConfig {
     /// Direction votes per step (the paper: 3, majority vote).
     pub direction_votes: u32,
     pub queries: QuerySet,
-    pub ranking_input: RankingInput,
+    pub ranking_input: RankingRequestKind,
     /// Images of a ranking query, in the order they are shown. The method (and PIVOT(M+,
     /// I_aff)): `[affordance_rgb, obstacle_map_plus]`; PIVOT(I) / no projection: `[plain_rgb]`.
     pub ranking_images: Vec<ImageRole>,
@@ -114,7 +115,7 @@ impl Default for VlmRankerConfig {
             instruction_parser: InstructionParser::Scene,
             direction_votes: 3,
             queries: QuerySet::default(),
-            ranking_input: RankingInput::CandidateSet,
+            ranking_input: RankingRequestKind::CandidateSet,
             ranking_images: vec![ImageRole::AffordanceRgb, ImageRole::ObstacleMapPlus],
             concurrent_direction_and_point: true,
             prompt_dir: None,
@@ -852,13 +853,13 @@ impl BuiltinOperator for VlmRanker {
         }
         if config.queries.ranking {
             ports = match config.ranking_input {
-                RankingInput::CandidateSet => ports.input::<CandidateSet>(input::CANDIDATE_SET),
-                RankingInput::RankingRequest => ports.input::<RankingRequest>(input::RANKING_REQUEST),
+                RankingRequestKind::CandidateSet => ports.input::<CandidateSet>(input::CANDIDATE_SET),
+                RankingRequestKind::RankingRequest => ports.input::<RankingRequest>(input::RANKING_REQUEST),
             };
             for role in &config.ranking_images {
                 ports = image(ports, ranking_image_port(*role).expect("validated"));
             }
-            if config.ranking_input == RankingInput::CandidateSet
+            if config.ranking_input == RankingRequestKind::CandidateSet
                 && config.ranking_images.contains(&ImageRole::PlainRgb)
             {
                 // To tell which candidates of a CandidateSet are inside the RGB image.

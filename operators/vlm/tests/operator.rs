@@ -19,7 +19,7 @@ use dataflow_vlm::backend::replay::ReplayVlm;
 use dataflow_vlm::backend::simulated::SimulatedVlmParams;
 use dataflow_vlm::bench::{arrows12, candidates, drive_decision, example_task};
 use dataflow_vlm::mock::{MockReply, MockServer, synthetic_png, valid_answers};
-use dataflow_vlm::operator::{BackendKind, RankingInput, VlmRanker, VlmRankerConfig};
+use dataflow_vlm::operator::{BackendKind, RankingRequestKind, VlmRanker, VlmRankerConfig};
 use serde_json::json;
 
 fn png() -> Vec<u8> {
@@ -228,7 +228,7 @@ fn started(config: VlmRankerConfig) -> (VlmRanker, Captured) {
 
 #[test]
 fn bad_input_is_a_typed_error_naming_the_cause() {
-    let rr = VlmRankerConfig { ranking_input: RankingInput::RankingRequest, ..Default::default() };
+    let rr = VlmRankerConfig { ranking_input: RankingRequestKind::RankingRequest, ..Default::default() };
     let img = body(&EncodedImage { format: ImageFormat::Png, data: png() });
     type Input = (&'static str, &'static dataflow_api::KindInfo, Vec<u8>);
     let cases: Vec<(&str, Vec<Input>, &str)> = vec![
