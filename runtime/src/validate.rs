@@ -48,12 +48,13 @@ pub fn validate(
             decl
         })
         .collect();
-    let (mut bound, input_errs) = bind_inputs(spec, map, &decls);
+    let index = node_index(spec);
+    let (mut bound, input_errs) = bind_inputs(spec, map, &decls, &index);
     errs.extend(input_errs);
     if !errs.is_empty() {
         return Err(errs);
     }
-    mark_cycles(spec, &mut bound);
+    mark_cycles(&index, &mut bound);
     Ok(assemble(spec, base_dir, decls, bound))
 }
 
@@ -258,15 +259,20 @@ fn external_outputs(i: usize, node: &NodeSpec, map: &SourceMap) -> (Vec<(String,
     (outputs, errs)
 }
 
+/// Node id -> its index in the graph (a duplicated id, an error of its own, maps to its last node).
+fn node_index(spec: &GraphSpec) -> BTreeMap<&str, usize> {
+    spec.nodes.iter().enumerate().map(|(i, n)| (n.id.as_str(), i)).collect()
+}
+
 /// Pass 2: binds every node's inputs to producers' outputs, checking names and kinds.
 pub(crate) fn bind_inputs(
     spec: &GraphSpec,
     map: &SourceMap,
     decls: &[NodeDecl],
+    index: &BTreeMap<&str, usize>,
 ) -> (Vec<Vec<PlanInput>>, Vec<Diagnostic>) {
     let mut errs = Vec::new();
     let mut err = |pos: Pos, message: String| errs.push(Diagnostic { pos, message });
-    let index: BTreeMap<&str, usize> = spec.nodes.iter().enumerate().map(|(i, n)| (n.id.as_str(), i)).collect();
     let mut bound: Vec<Vec<PlanInput>> = vec![Vec::new(); spec.nodes.len()];
     for (i, node) in spec.nodes.iter().enumerate() {
         for (name, input) in &node.inputs {
@@ -353,9 +359,8 @@ pub(crate) fn bind_inputs(
 
 /// A producer is "in the cycle" of a consumer when both are in one strongly connected
 /// component (the sampler <-> VLM loop): the loop's driver then decides when the loop ends.
-pub(crate) fn mark_cycles(spec: &GraphSpec, bound: &mut [Vec<PlanInput>]) {
-    let index: BTreeMap<&str, usize> = spec.nodes.iter().enumerate().map(|(i, n)| (n.id.as_str(), i)).collect();
-    let edges: Vec<Vec<usize>> = (0..spec.nodes.len())
+pub(crate) fn mark_cycles(index: &BTreeMap<&str, usize>, bound: &mut [Vec<PlanInput>]) {
+    let edges: Vec<Vec<usize>> = (0..bound.len())
         .map(|i| {
             bound
                 .iter()

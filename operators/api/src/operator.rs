@@ -106,15 +106,6 @@ impl Ports {
         self.outputs.push(port.spec());
         self
     }
-    /// Adds an untyped port (generic operators: relays, recorders, recorded sources).
-    pub fn with_input(mut self, spec: PortSpec) -> Self {
-        self.inputs.push(spec);
-        self
-    }
-    pub fn with_output(mut self, spec: PortSpec) -> Self {
-        self.outputs.push(spec);
-        self
-    }
 }
 
 /// A typed output port, declared once as a constant and used by the operator's `ports` and by
@@ -502,6 +493,25 @@ pub mod testing {
             write(&mut buf);
             self.sent.push((output.to_string(), kind.id, buf));
             Ok(())
+        }
+    }
+
+    /// A task whose steps look for `objects` in order (pick-and-place wording; steps at (1, 0)).
+    pub fn task(objects: &[&str]) -> crate::messages::sim::Task {
+        use crate::messages::sim::{Task, TaskStep};
+        Task {
+            task: "pick_and_place".into(),
+            trial: 0,
+            seed: 1,
+            instruction: "put the can in the bin".into(),
+            steps: objects
+                .iter()
+                .map(|o| TaskStep {
+                    object: o.to_string(),
+                    sub_instruction: format!("go to the {o}"),
+                    position: [1.0, 0.0],
+                })
+                .collect(),
         }
     }
 

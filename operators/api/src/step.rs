@@ -99,23 +99,7 @@ impl StepTracker {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn task(objects: &[&str]) -> Task {
-        Task {
-            task: "pick_and_place".into(),
-            trial: 0,
-            seed: 1,
-            instruction: "put the can in the bin".into(),
-            steps: objects
-                .iter()
-                .map(|o| TaskStep {
-                    object: o.to_string(),
-                    sub_instruction: format!("go to the {o}"),
-                    position: [1.0, 0.0],
-                })
-                .collect(),
-        }
-    }
+    use crate::operator::testing::task;
 
     fn outcome(command: &str, success: Option<bool>) -> Outcome {
         Outcome {

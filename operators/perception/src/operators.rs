@@ -73,11 +73,6 @@ fn unknown_input(op: &str, input: &str) -> OperatorError {
     OperatorError::failed(format!("{op} has no input `{input}`"))
 }
 
-/// The inputs the step rule reads ([`step`]): `task`, and `outcome` when it advances on success.
-fn with_step_inputs(ports: Ports, step: &StepConfig) -> Ports {
-    step.inputs(ports)
-}
-
 // ---------------------------------------------------------------- segmentation
 
 /// Which segmentation backend.
@@ -167,7 +162,7 @@ impl BuiltinOperator for SegmentationOp {
 
     fn ports(config: &SegmentationConfig) -> Ports {
         let ports = Ports::new().input::<Image>(Self::RGB).input::<Segmentation>(Self::SEGMENTATION);
-        with_step_inputs(ports, &config.step).output(&Self::MASK_INFO).output(&Self::MASK)
+        config.step.inputs(ports).output(&Self::MASK_INFO).output(&Self::MASK)
     }
 
     fn new(config: SegmentationConfig) -> Result<Self, ConfigError> {
@@ -318,7 +313,7 @@ impl BuiltinOperator for BackprojectOp {
             .input::<Mask>(Self::MASK)
             .input::<CameraInfo>(Self::CAMERA_INFO)
             .input::<OccupancyGrid>(Self::OCCUPANCY);
-        let ports = with_step_inputs(ports, &config.step).output(&Self::POINTS);
+        let ports = config.step.inputs(ports).output(&Self::POINTS);
         let ports = if config.surface { ports.output(&Self::SURFACE) } else { ports };
         ports.output(&Self::FOOTPRINT)
     }
@@ -510,31 +505,14 @@ impl Operator for LocalMapOp {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use dataflow_api::messages::sim::{Task, TaskStep};
-
-    /// A task whose steps look for `objects`.
-    pub(crate) fn task(objects: &[&str]) -> Task {
-        Task {
-            task: "pick_and_place".into(),
-            trial: 0,
-            seed: 1,
-            instruction: "put the can in the bin".into(),
-            steps: objects
-                .iter()
-                .map(|o| TaskStep {
-                    object: o.to_string(),
-                    sub_instruction: format!("go to the {o}"),
-                    position: [1.0, 0.0],
-                })
-                .collect(),
-        }
-    }
     use crate::synthetic::{Scene, Shape};
     use dataflow_api::message::{Decode, Encode, Message};
     use dataflow_api::messages::sensor::{
         CELL_FREE, CELL_OCCUPIED, DEPTH, IMAGE, MASK, OCCUPANCY_GRID, POINTS, SEGMENTATION,
     };
+    use dataflow_api::messages::sim::Task;
     use dataflow_api::operator::parse_config;
+    use dataflow_api::operator::testing::task;
     use dataflow_api::operator::testing::{Captured, received};
     use dataflow_api::{OperatorDescriptor, PortSpec};
     use serde_json::{Value, json};

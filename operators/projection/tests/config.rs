@@ -28,13 +28,11 @@ fn spelt(inputs: &[(&str, &'static KindInfo)], outputs: &[(&str, &'static KindIn
     Ports { inputs: specs(inputs), outputs: specs(outputs) }
 }
 
-/// Asserts that every config with a key the operator does not know is refused, naming the key.
-/// Only the start of the path is pinned: dataflow-api's `parse_config` decides how the unknown
-/// key itself is appended.
+/// Asserts that every config with a key the operator does not know is refused at that key's path.
 fn assert_unknown_keys_refused<T: BuiltinOperator>(cases: &[(Value, &str, &str)]) {
     for (config, path, key) in cases {
         let e = ports::<T>(config.clone()).expect_err(&config.to_string());
-        assert!(e.path.starts_with(path), "{}: {config}: {e}", T::NAME);
+        assert_eq!(e.path, *path, "{}: {config}: {e}", T::NAME);
         assert!(e.message.contains(&format!("unknown field `{key}`")), "{}: {config}: {e}", T::NAME);
     }
 }
