@@ -737,7 +737,6 @@ impl OracleCore {
 
     /// The agreement cases of the current step (the reference base, then random bases).
     fn draw_cases(&mut self, grid: &OccupancyGrid, x_free: &OccupancyGrid, target: [f64; 2]) -> Vec<Case> {
-        use rand::{RngExt, SeedableRng};
         let a = self.config.agreement.clone();
         if a.cases_per_step == 0 {
             return Vec::new();
@@ -752,16 +751,16 @@ impl OracleCore {
         {
             cases.push(c);
         }
-        let mut rng = rand::rngs::StdRng::seed_from_u64(self.seed("agreement"));
+        let mut rng = dataflow_api::rng::SplitMix64::new(self.seed("agreement"));
         let mut made = 0;
         for _ in 0..a.max_draws_per_step {
             if made >= a.cases_per_step {
                 break;
             }
-            let r = rng.random_range(a.min_radius_m..a.max_radius_m);
-            let angle = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
-            let turn = rng.random_range(-a.max_turn_deg..=a.max_turn_deg).to_radians();
-            let grasp = (!step.grasps.is_empty()).then(|| rng.random_range(0..step.grasps.len() as u32));
+            let r = rng.range(a.min_radius_m, a.max_radius_m);
+            let angle = rng.range(-std::f64::consts::PI, std::f64::consts::PI);
+            let turn = rng.range(-a.max_turn_deg, a.max_turn_deg).to_radians();
+            let grasp = (!step.grasps.is_empty()).then(|| rng.below(step.grasps.len()) as u32);
             let (x, y) = (target[0] + r * angle.cos(), target[1] + r * angle.sin());
             if frame.cell_of(x, y).is_none_or(|c| x_free.cells[frame.index(c)] != IN_X_FREE) {
                 continue;

@@ -1,7 +1,13 @@
-//! The project's small seeded generator (SplitMix64), for every operator whose outputs are
-//! replayed byte for byte (the simulated VLM, the keypoint clusterer's k-means++). Written out
-//! here rather than taken from `rand` so a recorded run stays reproducible across dependency
-//! upgrades: the stream is fixed by this file alone (the golden vector below pins it).
+//! The project's one seeded generator (SplitMix64). Every random draw of the workspace comes
+//! from it: the sampler's Gaussian draws and Gumbel top-k, PIVOT's draws, RRT*, the IK solver's
+//! restarts, the collision model's allowed-collision sampling, the simulated VLM, the keypoint
+//! clusterer's k-means++, the benchmarks and the tests. Written out here rather than taken from
+//! `rand` (whose `StdRng` may change its algorithm in any release) so a recorded run replays
+//! byte for byte across dependency upgrades: the stream is fixed by this file alone, and the
+//! golden vectors below pin it, the derived draws (uniform, range, below, normal) included.
+//!
+//! Not for cryptography, and not for statistics beyond what a planner and a test need: 64 bits
+//! of state, period 2^64.
 
 use crate::operator::mix_seed;
 
@@ -31,12 +37,21 @@ impl SplitMix64 {
     pub fn uniform(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
+    /// Uniform in [lo, hi) (or [hi, lo) when hi < lo); `lo` when the two are equal.
+    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.uniform()
+    }
+    /// True with probability 1/2 (the top bit).
+    pub fn coin(&mut self) -> bool {
+        self.next_u64() >> 63 == 1
+    }
     /// Uniform integer in 0..n (n > 0); Lemire's multiply-shift, bias below 2^-32 for our n.
     pub fn below(&mut self, n: usize) -> usize {
         debug_assert!(n > 0);
         ((self.next_u64() as u128 * n as u128) >> 64) as usize
     }
-    /// Standard normal (Box-Muller).
+    /// Standard normal (Box-Muller, the cosine branch only: two uniforms per draw, no state
+    /// kept between draws, so a draw's value depends only on the stream position).
     pub fn normal(&mut self) -> f64 {
         let u1 = 1.0 - self.uniform(); // (0, 1]
         let u2 = self.uniform();
@@ -77,6 +92,9 @@ mod tests {
         assert_ne!(a, c);
     }
 
+    /// The first normal draw of `SplitMix64::new(0)` after one uniform and one range draw.
+    const NORMAL_FROM_0: f64 = 0.227_607_935_463_605_25;
+
     #[test]
     fn the_stream_is_the_reference_splitmix64() {
         // The first outputs of SplitMix64 from state 0 (Vigna's reference implementation).
@@ -85,6 +103,17 @@ mod tests {
             [g.next_u64(), g.next_u64(), g.next_u64()],
             [0xe220_a839_7b1d_cdaf, 0x6e78_9e6a_a1b9_65f4, 0x06c4_5d18_8009_454f]
         );
+        // The derived draws, pinned so a change of their formulas is seen (these values are
+        // what the recorded references were made with).
+        let mut g = SplitMix64::new(0);
+        assert_eq!(g.uniform(), 0.883_310_808_213_642_6);
+        assert_eq!(g.range(-2.0, 2.0), -0.273_888_011_805_960_1);
+        // ln and cos come from the platform's libm, which may differ in the last bit.
+        assert!((g.normal() - NORMAL_FROM_0).abs() < 1e-12);
+        let mut g = SplitMix64::new(0);
+        assert_eq!([g.below(10), g.below(10), g.below(10)], [8, 4, 0]);
+        let mut g = SplitMix64::new(0);
+        assert_eq!([g.coin(), g.coin(), g.coin()], [true, false, false]);
         // uniform() is the top 53 bits times 2^-53: exact, so it is the same as dividing.
         let mut a = SplitMix64::new(9);
         let mut b = SplitMix64::new(9);

@@ -7,9 +7,8 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
+use dataflow_api::rng::SplitMix64;
 use nalgebra::Isometry3;
-use rand::rngs::StdRng;
-use rand::{RngExt, SeedableRng};
 use serde::Deserialize;
 
 use crate::collision::{CollisionConfig, CollisionModel};
@@ -67,9 +66,9 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
     let model = RobotModel::tiago_left(&urdf).map_err(|e| e.to_string())?;
     let config = p.ik.clone();
     let mut solver = IkSolver::new(model.clone(), default_tip_from_tool(), config.clone(), p.seed);
-    let mut rng = StdRng::seed_from_u64(p.seed ^ 0x5eed);
+    let mut rng = SplitMix64::new(p.seed ^ 0x5eed);
     let random_q =
-        |rng: &mut StdRng| -> Vec<f64> { model.joints.iter().map(|j| rng.random_range(j.lower..=j.upper)).collect() };
+        |rng: &mut SplitMix64| -> Vec<f64> { model.joints.iter().map(|j| rng.range(j.lower, j.upper)).collect() };
 
     // IK trials.
     let mut times = Vec::with_capacity(p.trials);
@@ -217,7 +216,7 @@ pub fn bench_ik(params: &serde_json::Value) -> Result<serde_json::Value, String>
         let mut idx: Vec<usize> = (0..targets.len()).collect();
         // Fisher-Yates with the bench's generator.
         for i in (1..idx.len()).rev() {
-            let j = rng.random_range(0..=i);
+            let j = rng.below(i + 1);
             idx.swap(i, j);
         }
         idx.truncate(p.pybullet_subset.min(targets.len()));

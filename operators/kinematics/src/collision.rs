@@ -28,13 +28,12 @@
 //! f64. [`to_parry_pose`] is the one conversion.
 
 use dataflow_api::ConfigError;
+use dataflow_api::rng::SplitMix64;
 use nalgebra::Isometry3;
 use parry3d::bounding_volume::{Aabb, BoundingVolume};
 use parry3d::math::{Pose, Vec3};
 use parry3d::query::intersection_test;
 use parry3d::shape::{Ball, Capsule, ConvexPolyhedron, Cuboid, Shape, SharedShape};
-use rand::rngs::StdRng;
-use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 use crate::error::ModelError;
@@ -355,10 +354,10 @@ impl CollisionModel {
                 at_zero[i] |= cm.pair_intersects(a, b);
             }
         }
-        let mut rng = StdRng::seed_from_u64(config.acm_seed);
+        let mut rng = SplitMix64::new(config.acm_seed);
         let mut hits = vec![0u32; candidate_pairs.len()];
         for _ in 0..config.acm_samples {
-            let q: Vec<f64> = model.joints.iter().map(|j| rng.random_range(j.lower..=j.upper)).collect();
+            let q: Vec<f64> = model.joints.iter().map(|j| rng.range(j.lower, j.upper)).collect();
             model.chain_frames(&q, &mut frames);
             cm.place(&frames, &Isometry3::identity());
             for (i, &(a, b)) in candidate_pairs.iter().enumerate() {

@@ -6,9 +6,8 @@
 //! The target is the *tool* frame: the URDF grasp frame rotated by `tip_from_tool` so that the
 //! tool z axis is the approach axis (the task's grasp convention: z from the hand into the part).
 
+use dataflow_api::rng::SplitMix64;
 use nalgebra::{Isometry3, Matrix6, Matrix6xX, UnitQuaternion, Vector3, Vector6};
-use rand::rngs::StdRng;
-use rand::{RngExt, SeedableRng};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -103,7 +102,7 @@ pub struct IkSolver {
     upper: Vec<f64>,
     frames: Vec<Isometry3<f64>>,
     jac: Matrix6xX<f64>,
-    rng: StdRng,
+    rng: SplitMix64,
 }
 
 /// The default tool frame in the URDF grasp frame (`hand_left_grasping_frame`), the convention
@@ -135,7 +134,7 @@ impl IkSolver {
             upper: model.upper(),
             frames: vec![Isometry3::identity(); n],
             jac: Matrix6xX::zeros(n),
-            rng: StdRng::seed_from_u64(seed),
+            rng: SplitMix64::new(seed),
             reach,
             model,
             tip_from_tool,
@@ -145,7 +144,7 @@ impl IkSolver {
 
     /// Re-seeds the restart generator (a solve's result depends on the seed and the call order).
     pub fn reseed(&mut self, seed: u64) {
-        self.rng = StdRng::seed_from_u64(seed);
+        self.rng = SplitMix64::new(seed);
     }
 
     pub fn reach_bound(&self) -> ReachBound {
@@ -159,7 +158,7 @@ impl IkSolver {
 
     /// A uniformly random joint vector within the limits.
     pub fn random_q(&mut self) -> Vec<f64> {
-        (0..self.lower.len()).map(|k| self.rng.random_range(self.lower[k]..=self.upper[k])).collect()
+        (0..self.lower.len()).map(|k| self.rng.range(self.lower[k], self.upper[k])).collect()
     }
 
     /// Position and rotation error of `tool` against `target` (free-axis aware).
@@ -231,7 +230,7 @@ impl IkSolver {
         for attempt in 0..=restarts {
             if attempt > 0 {
                 for k in 0..q.len() {
-                    let d = self.rng.random_range(-spread..=spread);
+                    let d = self.rng.range(-spread, spread);
                     q[k] = (clamped[k] + d).clamp(self.lower[k], self.upper[k]);
                 }
             }

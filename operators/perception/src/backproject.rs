@@ -748,8 +748,8 @@ fn grid_centre(grid: &GridFrame) -> [f64; 2] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synthetic::{Scene, Shape};
     use dataflow_api::messages::sensor::{DepthImage, Mask, Pose3};
+    use dataflow_synthetic::ray::{Scene, Shape};
 
     const GRID: GridFrame = GridFrame { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0 };
     const BOX_MIN: [f64; 3] = [1.512, -0.188, 0.0];
@@ -1150,28 +1150,13 @@ mod tests {
         }
     }
 
-    /// A small deterministic generator (splitmix64).
-    struct Rng(u64);
-    impl Rng {
-        fn unit(&mut self) -> f64 {
-            self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
-        }
-        fn range(&mut self, lo: f64, hi: f64) -> f64 {
-            lo + (hi - lo) * self.unit()
-        }
-    }
-
     #[test]
     fn checked_heights_are_never_below_the_true_top_on_random_scenes() {
         // Random boxes (0.1-2 m tall, some floating like shelves and cabinets) in front of a
         // randomly pitched and turned head camera. True top of a cell: the highest box whose
         // footprint (grown by 1 mm for rounding) meets it. Checked heights: at least the true
         // top minus one step, at most a step above it; the raw highest point falls short often.
-        let mut rng = Rng(12);
+        let mut rng = dataflow_api::rng::SplitMix64::new(12);
         let (mut measured, mut raw_short, mut unmeasured, mut raised) = (0, 0, 0u32, 0u32);
         let mut worst_step = 0.0f64;
         for scene_index in 0..24 {
@@ -1192,7 +1177,7 @@ mod tests {
                 let (x, y) = (away(rng.range(1.0, 4.0)), away(rng.range(-2.0, 2.0)));
                 let (sx, sy) = (away(x + rng.range(0.05, 0.8)) - x, away(y + rng.range(0.05, 0.8)) - y);
                 let top = rng.range(0.1, 2.0);
-                let floating = top > 0.5 && rng.unit() < 0.3;
+                let floating = top > 0.5 && rng.uniform() < 0.3;
                 let bottom = if floating { rng.range(0.3, top - 0.15) } else { 0.0 };
                 let (min, max) = ([x, y, bottom], [x + sx, y + sy, top]);
                 // Apart from each other (no cell shared by two boxes).

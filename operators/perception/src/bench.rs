@@ -13,7 +13,7 @@ use serde_json::json;
 
 use crate::backproject::{Backprojector, SurfaceSettings};
 use crate::local_map::obstacles;
-use crate::synthetic::{Scene, Shape};
+use dataflow_synthetic::ray::{Scene, Shape};
 
 /// Options of [`bench_backproject`].
 #[derive(Debug, Clone)]

@@ -29,7 +29,7 @@
 //! use dataflow_api::geometry::GridFrame;
 //! use dataflow_api::messages::sensor::{DepthView, MaskView};
 //! use dataflow_perception::backproject::Backprojector;
-//! use dataflow_perception::synthetic::{Scene, Shape};
+//! use dataflow_synthetic::ray::{Scene, Shape};
 //!
 //! // A box on the floor, seen from a head camera 1.3 m up, pitched down 0.8 rad.
 //! let mut scene = Scene::looking_down(320, 240, 0.8);
@@ -57,7 +57,6 @@ pub mod local_map;
 pub mod operators;
 pub mod recorded_sensors;
 pub mod segmentation;
-pub mod synthetic;
 
 use dataflow_api::Registry;
 

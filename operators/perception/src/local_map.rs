@@ -417,21 +417,6 @@ pub fn local_map_image(local: &LocalMap) -> Image {
 mod tests {
     use super::*;
 
-    /// A small deterministic generator (splitmix64) so the tests need no RNG crate.
-    struct Rng(u64);
-    impl Rng {
-        fn next(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-            z ^ (z >> 31)
-        }
-        fn unit(&mut self) -> f64 {
-            (self.next() >> 11) as f64 / (1u64 << 53) as f64
-        }
-    }
-
     fn brute_force(w: usize, h: usize, obstacle: &[bool]) -> Vec<f64> {
         let obstacles: Vec<(i64, i64)> =
             (0..w * h).filter(|&i| obstacle[i]).map(|i| ((i % w) as i64, (i / w) as i64)).collect();
@@ -448,14 +433,14 @@ mod tests {
 
     #[test]
     fn distance_transform_equals_brute_force_on_random_maps() {
-        let mut rng = Rng(7);
+        let mut rng = dataflow_api::rng::SplitMix64::new(7);
         for trial in 0..60 {
-            let w = 1 + (rng.next() % 40) as usize;
-            let h = 1 + (rng.next() % 40) as usize;
+            let w = 1 + (rng.next_u64() % 40) as usize;
+            let h = 1 + (rng.next_u64() % 40) as usize;
             let density = [0.002, 0.02, 0.1, 0.5, 0.95][trial % 5];
-            let mut obstacle: Vec<bool> = (0..w * h).map(|_| rng.unit() < density).collect();
+            let mut obstacle: Vec<bool> = (0..w * h).map(|_| rng.uniform() < density).collect();
             if !obstacle.iter().any(|&o| o) {
-                obstacle[(rng.next() as usize) % (w * h)] = true;
+                obstacle[(rng.next_u64() as usize) % (w * h)] = true;
             }
             let fast = squared_distance_transform(w, h, &obstacle);
             let slow = brute_force(w, h, &obstacle);
@@ -471,12 +456,12 @@ mod tests {
 
     #[test]
     fn x_free_respects_the_clearance_on_random_maps() {
-        let mut rng = Rng(11);
+        let mut rng = dataflow_api::rng::SplitMix64::new(11);
         let config = LocalMapConfig::default();
         for _ in 0..10 {
             let (w, h) = (60u32, 50u32);
             let cells: Vec<u8> = (0..w * h)
-                .map(|_| match rng.unit() {
+                .map(|_| match rng.uniform() {
                     u if u < 0.01 => CELL_OCCUPIED,
                     u if u < 0.015 => CELL_UNKNOWN,
                     _ => CELL_FREE,
@@ -645,8 +630,8 @@ mod tests {
     /// the table top, not the floor under it), on the map's grid.
     fn table_surface() -> OccupancyGrid {
         use crate::backproject::{Backprojector, SurfaceSettings};
-        use crate::synthetic::{Scene, Shape};
         use dataflow_api::messages::sensor::DepthView;
+        use dataflow_synthetic::ray::{Scene, Shape};
         let mut scene = Scene::looking_down(320, 240, 0.5);
         scene.shapes.extend([Shape::Floor, Shape::Box { min: TABLE_MIN, max: TABLE_MAX }]);
         let (depth, _) = scene.render();

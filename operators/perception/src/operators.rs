@@ -505,7 +505,6 @@ impl Operator for LocalMapOp {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::synthetic::{Scene, Shape};
     use dataflow_api::message::{Decode, Encode, Message};
     use dataflow_api::messages::sensor::{
         CELL_FREE, CELL_OCCUPIED, DEPTH, IMAGE, MASK, OCCUPANCY_GRID, POINTS, SEGMENTATION,
@@ -515,6 +514,7 @@ pub(crate) mod tests {
     use dataflow_api::operator::testing::task;
     use dataflow_api::operator::testing::{Captured, received};
     use dataflow_api::{OperatorDescriptor, PortSpec};
+    use dataflow_synthetic::ray::{Scene, Shape};
     use serde_json::{Value, json};
     use std::collections::BTreeMap;
 

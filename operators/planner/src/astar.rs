@@ -252,8 +252,7 @@ mod tests {
     use crate::grid::InflationConfig;
     use dataflow_api::geometry::GridFrame;
     use dataflow_api::messages::sensor::OccupancyGrid;
-    use rand::rngs::StdRng;
-    use rand::{RngExt, SeedableRng};
+    use dataflow_api::rng::SplitMix64;
 
     /// Reference: plain Dijkstra from the start over the same moves; the cheapest goal cell.
     fn dijkstra(nav: &NavGrid, start: Cell, goal: &Goal) -> Option<f64> {
@@ -277,21 +276,21 @@ mod tests {
         (0..f.len()).filter(|&i| goal.mask[i]).map(|i| dist[i]).filter(|d| d.is_finite()).min_by(f64::total_cmp)
     }
 
-    fn random_nav(rng: &mut StdRng, w: u32, h: u32, density: f64) -> NavGrid {
+    fn random_nav(rng: &mut SplitMix64, w: u32, h: u32, density: f64) -> NavGrid {
         let frame = GridFrame { width: w, height: h, resolution: 0.05, origin_x: -1.0, origin_y: 2.0 };
-        let blocked = (0..frame.len()).map(|_| rng.random::<f64>() < density).collect();
+        let blocked = (0..frame.len()).map(|_| rng.uniform() < density).collect();
         NavGrid::from_blocked(frame, blocked)
     }
 
     #[test]
     fn astar_cost_equals_dijkstra_on_random_grids() {
-        let mut rng = StdRng::seed_from_u64(42);
+        let mut rng = SplitMix64::new(42);
         let (mut compared, mut unreachable) = (0, 0);
         for trial in 0..300 {
             // Every third grid: a random occupancy map (with unknown cells) inflated by 0.1 m.
             let nav = if trial % 3 == 0 {
                 let cells = (0..24 * 18)
-                    .map(|_| match rng.random::<f64>() {
+                    .map(|_| match rng.uniform() {
                         u if u < 0.06 => 100,
                         u if u < 0.08 => 255,
                         _ => 0,
@@ -314,13 +313,13 @@ mod tests {
                 continue;
             }
             let free: Vec<usize> = (0..nav.frame.len()).filter(|&i| !nav.blocked[i]).collect();
-            let start = nav.frame.cell_at(free[rng.random_range(0..free.len())]);
+            let start = nav.frame.cell_at(free[rng.below(free.len())]);
             let shape = if trial % 2 == 0 {
-                GoalShape::Cell(nav.frame.cell_at(free[rng.random_range(0..free.len())]))
+                GoalShape::Cell(nav.frame.cell_at(free[rng.below(free.len())]))
             } else {
-                let c = nav.frame.cell_center(nav.frame.cell_at(rng.random_range(0..nav.frame.len())));
-                let r_in = rng.random_range(0.0..0.3);
-                GoalShape::Annulus { centre: c, r_in, r_out: r_in + rng.random_range(0.03..0.3) }
+                let c = nav.frame.cell_center(nav.frame.cell_at(rng.below(nav.frame.len())));
+                let r_in = rng.range(0.0, 0.3);
+                GoalShape::Annulus { centre: c, r_in, r_out: r_in + rng.range(0.03, 0.3) }
             };
             let Ok(goal) = Goal::new(&nav, shape, None) else { continue };
             match (astar(&nav, start, &goal), dijkstra(&nav, start, &goal)) {

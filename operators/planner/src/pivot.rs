@@ -15,8 +15,7 @@ use dataflow_api::messages::planning::{
 };
 use dataflow_api::messages::sensor::OccupancyGrid;
 use dataflow_api::operator::{ConfigError, Validate};
-use rand::SeedableRng;
-use rand::rngs::StdRng;
+use dataflow_api::rng::SplitMix64;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{PlannerError, finite};
@@ -116,7 +115,7 @@ pub fn fit_gaussian(points: &[[f64; 2]], min_std: f64) -> ([f64; 2], [f64; 2]) {
 struct Running {
     target: [f64; 2],
     free: FreeSpace,
-    rng: StdRng,
+    rng: SplitMix64,
     set: CandidateSet,
     drawn: u64,
 }
@@ -175,7 +174,7 @@ impl Pivot {
         let mut running = Running {
             target,
             free,
-            rng: StdRng::seed_from_u64(seed),
+            rng: SplitMix64::new(seed),
             set: unstarted_set(
                 optimisation,
                 PlacementMethod::Pivot,

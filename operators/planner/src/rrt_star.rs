@@ -10,8 +10,7 @@
 //! logarithm of the rewiring radius is `libm::log` (pure Rust, the same bits everywhere).
 
 use dataflow_api::operator::{ConfigError, Validate};
-use rand::rngs::StdRng;
-use rand::{RngExt, SeedableRng};
+use dataflow_api::rng::SplitMix64;
 use serde::{Deserialize, Serialize};
 
 use crate::astar::Goal;
@@ -175,7 +174,7 @@ pub fn rrt_star(
         });
     }
     let f = nav.frame;
-    let mut rng = StdRng::seed_from_u64(seed);
+    let mut rng = SplitMix64::new(seed);
     let goal_cells: Vec<usize> = (0..f.len()).filter(|&i| goal.mask[i]).collect();
     let free_cells = nav.blocked.iter().filter(|b| !**b).count();
     let area = free_cells as f64 * f.resolution * f.resolution;
@@ -191,10 +190,10 @@ pub fn rrt_star(
     let mut near: Vec<usize> = Vec::new();
     while iterations < config.max_iterations as u64 {
         iterations += 1;
-        let sample = if rng.random::<f64>() < config.goal_bias {
-            f.cell_center(f.cell_at(goal_cells[rng.random_range(0..goal_cells.len())]))
+        let sample = if rng.uniform() < config.goal_bias {
+            f.cell_center(f.cell_at(goal_cells[rng.below(goal_cells.len())]))
         } else {
-            [f.origin_x + rng.random::<f64>() * w, f.origin_y + rng.random::<f64>() * h]
+            [f.origin_x + rng.uniform() * w, f.origin_y + rng.uniform() * h]
         };
         let nearest = buckets.nearest(&nodes, sample);
         let from = nodes[nearest].p;
@@ -301,14 +300,9 @@ mod tests {
 
     #[test]
     fn bucket_queries_equal_brute_force() {
-        let mut rng = StdRng::seed_from_u64(5);
+        let mut rng = SplitMix64::new(5);
         let nodes: Vec<Node> = (0..500)
-            .map(|_| Node {
-                p: [rng.random::<f64>() * 7.0, rng.random::<f64>() * 4.0],
-                parent: 0,
-                cost: 0.0,
-                children: vec![],
-            })
+            .map(|_| Node { p: [rng.uniform() * 7.0, rng.uniform() * 4.0], parent: 0, cost: 0.0, children: vec![] })
             .collect();
         let mut buckets = Buckets::new([0.0, 0.0], [7.0, 4.0], 0.8);
         for (i, n) in nodes.iter().enumerate() {
@@ -316,7 +310,7 @@ mod tests {
         }
         let mut near = vec![];
         for _ in 0..300 {
-            let q = [rng.random::<f64>() * 7.0, rng.random::<f64>() * 4.0];
+            let q = [rng.uniform() * 7.0, rng.uniform() * 4.0];
             let brute = (0..nodes.len()).min_by(|&a, &b| dist(nodes[a].p, q).total_cmp(&dist(nodes[b].p, q))).unwrap();
             assert_eq!(dist(nodes[buckets.nearest(&nodes, q)].p, q), dist(nodes[brute].p, q));
             buckets.within(&nodes, q, 0.7, &mut near);

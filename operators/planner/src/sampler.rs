@@ -13,9 +13,7 @@ use dataflow_api::messages::planning::{
 };
 use dataflow_api::messages::sensor::{OccupancyGrid, Pose2};
 use dataflow_api::operator::{ConfigError, Validate};
-use rand::rngs::StdRng;
-use rand::{RngExt, SeedableRng};
-use rand_distr::StandardNormal;
+use dataflow_api::rng::SplitMix64;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{PlannerError, finite};
@@ -288,7 +286,7 @@ pub(crate) struct Draws {
 /// Draws from `N(mean, diag(std^2))` until `wanted` points are accepted or `max_draws` are
 /// spent. A point is accepted when it is within `radius` of `centre` (if given) and in X_free.
 pub(crate) fn draw_in_free_space(
-    rng: &mut StdRng,
+    rng: &mut SplitMix64,
     free: &FreeSpace,
     mean: [f64; 2],
     std: [f64; 2],
@@ -300,8 +298,8 @@ pub(crate) fn draw_in_free_space(
     let mut drawn = 0;
     while points.len() < wanted && drawn < max_draws {
         drawn += 1;
-        let zx: f64 = rng.sample(StandardNormal);
-        let zy: f64 = rng.sample(StandardNormal);
+        let zx: f64 = rng.normal();
+        let zy: f64 = rng.normal();
         let p = [mean[0] + std[0] * zx, mean[1] + std[1] * zy];
         if let Some((c, r)) = truncation {
             let (dx, dy) = (p[0] - c[0], p[1] - c[1]);
@@ -319,14 +317,14 @@ pub(crate) fn draw_in_free_space(
 /// Indices of `k` items drawn without replacement with probabilities proportional to
 /// `exp(ln_weights)`, in draw order (Gumbel-top-k, equivalent to sequential draws without
 /// replacement). Items of weight zero (`-inf`) are never drawn.
-pub(crate) fn sample_without_replacement(rng: &mut StdRng, ln_weights: &[f64], k: usize) -> Vec<usize> {
+pub(crate) fn sample_without_replacement(rng: &mut SplitMix64, ln_weights: &[f64], k: usize) -> Vec<usize> {
     let mut keyed: Vec<(f64, usize)> = ln_weights
         .iter()
         .enumerate()
         .filter(|(_, lw)| **lw > f64::NEG_INFINITY)
         .map(|(i, &lw)| {
             // u in (0, 1]: -ln(-ln u) is a standard Gumbel draw.
-            let u: f64 = 1.0 - rng.random::<f64>();
+            let u: f64 = 1.0 - rng.uniform();
             let u = u.max(f64::MIN_POSITIVE);
             (lw - (-u.ln()).max(f64::MIN_POSITIVE).ln(), i)
         })
@@ -426,7 +424,7 @@ pub(crate) fn validate_ranking(set: &CandidateSet, ranking: &CandidateRanking) -
 struct Running {
     g: [f64; 2],
     free: FreeSpace,
-    rng: StdRng,
+    rng: SplitMix64,
     /// mu after the last answered round (`None` before the first ranking).
     mu: Option<[f64; 2]>,
     set: CandidateSet,
@@ -524,7 +522,7 @@ impl Sampler {
         let mut running = Running {
             g,
             free,
-            rng: StdRng::seed_from_u64(seed),
+            rng: SplitMix64::new(seed),
             mu: None,
             set: unstarted_set(
                 optimisation,
@@ -769,7 +767,7 @@ mod tests {
         let config = SamplerConfig::default();
         let mut sampler = Sampler::new(config.clone()).unwrap();
         let g = [0.25, 0.0]; // on the object's edge
-        let mut ranker_rng = StdRng::seed_from_u64(99);
+        let mut ranker_rng = SplitMix64::new(99);
         let mut maps = 0;
         for map_seed in 0..30u64 {
             let x_free = random_x_free(map_seed, 8);

@@ -2,8 +2,7 @@
 
 use dataflow_api::messages::planning::{CandidateRanking, CandidateSet};
 use dataflow_api::messages::sensor::OccupancyGrid;
-use rand::rngs::StdRng;
-use rand::{RngExt, SeedableRng};
+use dataflow_api::rng::SplitMix64;
 
 /// A grid whose cell (col, row) is `0` where `free(x, y)` holds at the cell centre, else 100.
 pub fn grid_from(
@@ -28,17 +27,9 @@ pub fn grid_from(
 /// A 4 m x 4 m X_free grid (0.05 m cells) centred on the origin with `n` random disc and box
 /// obstacles, plus the object at the origin (a 0.3 m disc: g is on it).
 pub fn random_x_free(seed: u64, n: usize) -> OccupancyGrid {
-    let mut rng = StdRng::seed_from_u64(seed);
-    let shapes: Vec<(f64, f64, f64, bool)> = (0..n)
-        .map(|_| {
-            (
-                rng.random_range(-2.0..2.0),
-                rng.random_range(-2.0..2.0),
-                rng.random_range(0.05..0.5),
-                rng.random::<bool>(),
-            )
-        })
-        .collect();
+    let mut rng = SplitMix64::new(seed);
+    let shapes: Vec<(f64, f64, f64, bool)> =
+        (0..n).map(|_| (rng.range(-2.0, 2.0), rng.range(-2.0, 2.0), rng.range(0.05, 0.5), rng.coin())).collect();
     grid_from(80, 80, 0.05, [-2.0, -2.0], move |x, y| {
         if x.hypot(y) < 0.3 {
             return false;
@@ -64,8 +55,8 @@ pub fn rank_by(set: &CandidateSet, score: impl Fn(f64, f64) -> f64) -> Candidate
 }
 
 /// A ranking in a seeded random order.
-pub fn rank_randomly(set: &CandidateSet, rng: &mut StdRng) -> CandidateRanking {
-    let keys: Vec<f64> = set.candidates.iter().map(|_| rng.random::<f64>()).collect();
+pub fn rank_randomly(set: &CandidateSet, rng: &mut SplitMix64) -> CandidateRanking {
+    let keys: Vec<f64> = set.candidates.iter().map(|_| rng.uniform()).collect();
     let mut order: Vec<usize> = (0..set.candidates.len()).collect();
     order.sort_by(|&a, &b| keys[a].total_cmp(&keys[b]));
     CandidateRanking {

@@ -16,7 +16,7 @@ use crate::captured::CapturedFrame;
 use crate::keypoints::{ClusterConfig, FeatureExtractor, FeatureFrame, SensorFeatures, cluster_keypoints};
 use crate::kmeans::spherical_kmeans;
 use crate::operators::{ArrowRenderer, ArrowRendererConfig, RenderInputs};
-use crate::synthetic::{SceneSpec, render};
+use dataflow_synthetic::cabinet::{SceneSpec, render};
 
 struct BenchFrame {
     source: String,

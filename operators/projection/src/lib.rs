@@ -26,7 +26,6 @@ pub mod keypoints;
 pub mod kmeans;
 pub mod obstacle_map;
 pub mod operators;
-pub mod synthetic;
 
 pub use error::ProjectionError;
 

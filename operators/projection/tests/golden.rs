@@ -14,7 +14,7 @@ use dataflow_projection::canvas::Canvas;
 use dataflow_projection::keypoints::{ClusterConfig, FeatureFrame, SensorFeatures, cluster_keypoints};
 use dataflow_projection::obstacle_map::MapStyle;
 use dataflow_projection::operators::{ArrowRenderer, ArrowRendererConfig, RenderInputs};
-use dataflow_projection::synthetic::{SceneSpec, render};
+use dataflow_synthetic::cabinet::{SceneSpec, render};
 
 fn golden_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/golden")

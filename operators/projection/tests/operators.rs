@@ -13,7 +13,7 @@ use dataflow_api::messages::vlm::{DirectionDecision, DirectionOutcome, Direction
 use dataflow_api::operator::testing::{Captured, received};
 use dataflow_api::{Context, Operator, Registry};
 use dataflow_projection::canvas::Canvas;
-use dataflow_projection::synthetic::{SceneSpec, SyntheticFrame, render};
+use dataflow_synthetic::cabinet::{SceneSpec, SyntheticFrame, render};
 
 fn build(name: &str, config: serde_json::Value) -> Box<dyn Operator> {
     let mut registry = Registry::new();

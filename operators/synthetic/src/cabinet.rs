@@ -1,8 +1,9 @@
-//! Synthetic RGB-D scenes for tests, golden images and benchmarks: a robot's head camera looking
-//! at a box-shaped cabinet (with a darker handle bar on its front) standing on a tiled floor in
-//! front of a wall. Ray-cast exactly, so depth, colour, mask, occupancy grid and footprint agree.
-//! Not a simulator: the pybullet bridge (`sim_bridge/`) produces the real frames.
+//! The cabinet scene of the projection goldens and benchmarks: a robot's head camera looking at
+//! a box-shaped cabinet (with a darker handle bar on its front) standing on a tiled floor in
+//! front of a wall. Cast by [`crate::ray`], so depth, colour, mask, occupancy grid and
+//! footprint agree exactly.
 
+use crate::ray::{Scene, Shape};
 use dataflow_api::geometry::{Cell, GridFrame};
 use dataflow_api::messages::sensor::{
     CELL_FREE, CELL_OCCUPIED, CameraInfo, DepthImage, Image, Mask, OccupancyGrid, PixelEncoding, Pose2,
@@ -73,96 +74,60 @@ pub fn head_camera(
     CameraInfo::pitched_head(width, height, focal_px, camera_height_m, pitch, 10.0, base.to_pose3())
 }
 
-/// Slab intersection of a ray with an axis-aligned box: entry distance and entry face normal.
-fn ray_box(o: [f64; 3], d: [f64; 3], lo: [f64; 3], hi: [f64; 3]) -> Option<(f64, [f64; 3])> {
-    let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
-    let mut normal = [0.0; 3];
-    for a in 0..3 {
-        if d[a].abs() < 1e-12 {
-            if o[a] < lo[a] || o[a] > hi[a] {
-                return None;
-            }
-            continue;
-        }
-        let (mut near, mut far) = ((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]);
-        let mut n = [0.0; 3];
-        n[a] = -d[a].signum();
-        if near > far {
-            std::mem::swap(&mut near, &mut far);
-        }
-        if near > t0 {
-            t0 = near;
-            normal = n;
-        }
-        t1 = t1.min(far);
-        if t0 > t1 {
-            return None;
-        }
-    }
-    (t0 > 1e-9).then_some((t0, normal))
-}
+/// The floor, the cabinet and the wall, in this order (a tie goes to the first).
+const FLOOR: usize = 0;
+const CABINET: usize = 1;
 
 /// Renders the scene.
 pub fn render(spec: &SceneSpec) -> SyntheticFrame {
     let camera =
         head_camera(spec.width, spec.height, spec.focal_px, spec.base, spec.camera_height_m, spec.camera_pitch);
     let world_from_camera = camera.world_from_camera();
-    let origin = world_from_camera.translation;
     let [bx0, by0, bx1, by1] = spec.cabinet;
-    let cab_lo = [bx0, by0, 0.0];
-    let cab_hi = [bx1, by1, spec.cabinet_height_m];
-    let wall_lo = [spec.wall_x, -5.0, 0.0];
-    let wall_hi = [spec.wall_x + 0.1, 5.0, 2.5];
+    let scene = Scene {
+        camera: camera.clone(),
+        shapes: vec![
+            Shape::Floor,
+            Shape::Box { min: [bx0, by0, 0.0], max: [bx1, by1, spec.cabinet_height_m] },
+            Shape::Box { min: [spec.wall_x, -5.0, 0.0], max: [spec.wall_x + 0.1, 5.0, 2.5] },
+        ],
+    };
     let n = (spec.width * spec.height) as usize;
     let (mut rgb, mut depth, mut mask) = (Vec::with_capacity(n * 3), Vec::with_capacity(n), vec![0u8; n]);
-    for v in 0..spec.height {
-        for u in 0..spec.width {
-            // Ray with optical z = 1, so the hit distance is the optical depth.
-            let dc = camera.back_project_pixel(u, v, 1.0);
-            let d = world_from_camera.rotate_vector(dc);
-            let mut hit: Option<(f64, [u8; 3], bool)> = None;
-            let mut take = |t: f64, colour: [u8; 3], cabinet: bool| {
-                if hit.is_none_or(|(best, _, _)| t < best) {
-                    hit = Some((t, colour, cabinet));
-                }
-            };
-            if d[2] < 0.0 {
-                let t = -origin[2] / d[2];
-                let (x, y) = (origin[0] + t * d[0], origin[1] + t * d[1]);
-                let tile = ((x / 0.5).floor() as i64 + (y / 0.5).floor() as i64).rem_euclid(2) == 0;
-                take(t, if tile { [214, 200, 176] } else { [190, 176, 152] }, false);
-            }
-            if let Some((t, nrm)) = ray_box(origin, d, cab_lo, cab_hi) {
-                let p = [origin[0] + t * d[0], origin[1] + t * d[1], origin[2] + t * d[2]];
-                // The front face (facing -x, the robot) has a handle bar near its top.
-                let handle = nrm[0] < -0.5
-                    && p[2] > spec.cabinet_height_m - 0.15
-                    && p[2] < spec.cabinet_height_m - 0.08
-                    && (p[1] - (by0 + by1) / 2.0).abs() < 0.2;
-                let colour = if handle {
-                    [40, 40, 48]
-                } else if nrm[2] > 0.5 {
-                    [235, 235, 240]
-                } else if nrm[0].abs() > 0.5 {
-                    [200, 200, 210]
-                } else {
-                    [170, 170, 185]
+    for (i, hit) in scene.cast_all().into_iter().enumerate() {
+        match hit {
+            Some(hit) if hit.depth <= camera.depth_max => {
+                let (p, nrm) = (hit.point, hit.normal);
+                let colour = match hit.shape {
+                    FLOOR => {
+                        let tile = ((p[0] / 0.5).floor() as i64 + (p[1] / 0.5).floor() as i64).rem_euclid(2) == 0;
+                        if tile { [214, 200, 176] } else { [190, 176, 152] }
+                    }
+                    CABINET => {
+                        // The front face (facing -x, the robot) has a handle bar near its top.
+                        let handle = nrm[0] < -0.5
+                            && p[2] > spec.cabinet_height_m - 0.15
+                            && p[2] < spec.cabinet_height_m - 0.08
+                            && (p[1] - (by0 + by1) / 2.0).abs() < 0.2;
+                        if handle {
+                            [40, 40, 48]
+                        } else if nrm[2] > 0.5 {
+                            [235, 235, 240]
+                        } else if nrm[0].abs() > 0.5 {
+                            [200, 200, 210]
+                        } else {
+                            [170, 170, 185]
+                        }
+                    }
+                    _ => [150, 170, 190],
                 };
-                take(t, colour, true);
+                rgb.extend(colour);
+                depth.push(hit.depth as f32);
+                mask[i] = (hit.shape == CABINET) as u8;
             }
-            if let Some((t, _)) = ray_box(origin, d, wall_lo, wall_hi) {
-                take(t, [150, 170, 190], false);
-            }
-            match hit {
-                Some((t, colour, cabinet)) if t <= camera.depth_max => {
-                    rgb.extend(colour);
-                    depth.push(t as f32);
-                    mask[(v * spec.width + u) as usize] = cabinet as u8;
-                }
-                _ => {
-                    rgb.extend([90, 90, 100]);
-                    depth.push(f32::INFINITY);
-                }
+            _ => {
+                rgb.extend([90, 90, 100]);
+                depth.push(f32::INFINITY);
             }
         }
     }
