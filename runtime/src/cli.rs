@@ -53,6 +53,42 @@ pub enum Command {
         /// Override a node's config: `node.key[.key...]=value` (YAML value); repeatable.
         #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
         overrides: Vec<String>,
+        /// The machine this is: its nodes (`deploy: {machine: NAME}`) run here, every other
+        /// machine's on that machine's `dataflow daemon`.
+        #[arg(long, default_value = "local")]
+        machine: String,
+        /// A Zenoh endpoint to connect to (a daemon's `--listen`), beside the graph's
+        /// `zenoh: connect:`; repeatable.
+        #[arg(long, value_name = "ENDPOINT")]
+        connect: Vec<String>,
+        /// Seconds a daemon may go unheard (killed, link down) before the graph stops.
+        #[arg(long, default_value_t = 2.0, value_name = "SECONDS")]
+        loss_timeout: f64,
+    },
+    /// Run the nodes of one machine for the coordinators that ask (`dataflow run` on a graph
+    /// whose nodes are `deploy: {machine: NAME}`). Listens on loopback only unless given
+    /// `--listen`.
+    Daemon {
+        /// This machine's name, as the graphs' `deploy.machine` says it.
+        #[arg(long)]
+        machine: String,
+        /// A Zenoh endpoint to listen on for coordinators and other daemons, e.g.
+        /// `tcp/192.168.1.10:7447`; repeatable. Default: none beyond loopback.
+        #[arg(long, value_name = "ENDPOINT")]
+        listen: Vec<String>,
+        /// A Zenoh endpoint to connect to (a coordinator's or another daemon's); repeatable.
+        #[arg(long, value_name = "ENDPOINT")]
+        connect: Vec<String>,
+        /// Where the graph's relative paths resolve on this machine. Default: the
+        /// coordinator's graph folder, which must then exist here too.
+        #[arg(long)]
+        dir: Option<PathBuf>,
+        /// Serve this many runs, then exit. Default: serve until killed.
+        #[arg(long)]
+        runs: Option<usize>,
+        /// Do not print the nodes' stderr here (it goes to the coordinator in any case).
+        #[arg(long)]
+        quiet: bool,
     },
     /// Validate a graph file without starting anything (exit code 2 on errors).
     Check {
@@ -163,7 +199,23 @@ pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
             }
             Err(code) => Ok(code),
         },
-        Command::Run { file, record, seed, rebuild, ready_timeout, timeout, overrides } => {
+        Command::Daemon { machine, listen, connect, dir, runs, quiet } => {
+            let opts = crate::remote::DaemonOptions { machine, listen, connect, dir, echo_logs: !quiet, runs };
+            crate::remote::run_daemon(&opts)?;
+            Ok(0)
+        }
+        Command::Run {
+            file,
+            record,
+            seed,
+            rebuild,
+            ready_timeout,
+            timeout,
+            overrides,
+            machine,
+            connect,
+            loss_timeout,
+        } => {
             let plan = match load(&file, registry, &overrides) {
                 Ok(p) => p,
                 Err(code) => return Ok(code),
@@ -175,12 +227,23 @@ pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
                 }
                 t => t.map(std::time::Duration::from_secs_f64),
             };
+            if !(loss_timeout.is_finite() && loss_timeout > 0.0) {
+                eprintln!("dataflow: --loss-timeout {loss_timeout}: expected a positive number of seconds");
+                return Ok(2);
+            }
+            if !crate::remote::valid_machine_name(&machine) {
+                eprintln!("dataflow: --machine `{machine}`: expected letters, digits, `-` or `_`");
+                return Ok(2);
+            }
             let opts = RunOptions {
                 record,
                 seed,
                 rebuild,
                 ready_timeout: std::time::Duration::from_secs(ready_timeout),
                 timeout,
+                machine,
+                connect,
+                loss_timeout: std::time::Duration::from_secs_f64(loss_timeout),
                 ..RunOptions::default()
             };
             let report = supervisor::run(&plan, &opts)?;

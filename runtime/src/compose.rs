@@ -44,6 +44,7 @@ struct NodeEdits {
     map: SourceMap,
     remove: Vec<String>,
     nodes: Vec<spec::NodeSpec>,
+    deploy: std::collections::BTreeMap<String, String>,
 }
 
 /// Where a node of the edited graph was written: the extended file's node `i`, or node `j`
@@ -88,6 +89,32 @@ fn apply_node_edits(spec: &mut GraphSpec, map: &SourceMap, edits: &[NodeEdits]) 
                     spec.nodes.push(node.clone());
                     origins.push(Origin::Edit { e, j });
                 }
+            }
+        }
+        // Machines: named nodes, then `*` for every node the map does not name.
+        for (id, machine) in &edit.deploy {
+            let pos = maps[e].value(&format!("deploy.{id}"));
+            if !crate::remote::valid_machine_name(machine) {
+                errs.push(Diagnostic {
+                    pos,
+                    message: format!("deploy machine `{machine}`: expected a name of letters, digits, `-` or `_`"),
+                });
+                continue;
+            }
+            if id == "*" {
+                continue;
+            }
+            match spec.nodes.iter_mut().find(|n| &n.id == id) {
+                Some(n) => n.deploy = Some(spec::DeploySpec { machine: machine.clone() }),
+                None => errs.push(Diagnostic {
+                    pos,
+                    message: format!("`deploy:` names no node `{id}`; nodes: {}", node_ids(spec)),
+                }),
+            }
+        }
+        if let Some(machine) = edit.deploy.get("*") {
+            for n in spec.nodes.iter_mut().filter(|n| !edit.deploy.contains_key(&n.id)) {
+                n.deploy = Some(spec::DeploySpec { machine: machine.clone() });
             }
         }
     }
@@ -151,12 +178,13 @@ fn compose_inner(
                 ext.set.into_iter().map(|text| Override { text, origin: Some(file.to_path_buf()) }).collect();
             all.extend(overrides);
             let mut all_edits = Vec::new();
-            if !ext.remove.is_empty() || !ext.nodes.is_empty() {
+            if !ext.remove.is_empty() || !ext.nodes.is_empty() || !ext.deploy.is_empty() {
                 all_edits.push(NodeEdits {
                     file: file.to_path_buf(),
                     map: file_map,
                     remove: ext.remove,
                     nodes: ext.nodes,
+                    deploy: ext.deploy,
                 });
             }
             all_edits.extend(edits);
@@ -266,7 +294,7 @@ mod tests {
     fn edit(remove: &[&str], nodes: &str) -> NodeEdits {
         let text = format!("extends: base.yml\nremove: [{}]\nnodes: {nodes}\n", remove.join(", "));
         let (GraphFile::Extension(ext), map) = spec::parse_file(&text).unwrap() else { panic!("extension") };
-        NodeEdits { file: "ext.yml".into(), map, remove: ext.remove, nodes: ext.nodes }
+        NodeEdits { file: "ext.yml".into(), map, remove: ext.remove, nodes: ext.nodes, deploy: ext.deploy }
     }
 
     #[test]

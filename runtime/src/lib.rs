@@ -4,7 +4,8 @@
 //! operators that the application brings; the [`supervisor`] runs one process per node ([`node`]
 //! for built-in operators, any program for external nodes), moving frames over iceoryx2 shared
 //! memory locally and Zenoh to other languages and machines ([`transport`]), and records every
-//! edge to MCAP ([`record`]); [`replay`] re-runs built-in operators on a recording.
+//! edge to MCAP ([`record`]); [`replay`] re-runs built-in operators on a recording. Nodes
+//! deployed on other machines run under a `dataflow daemon` there ([`remote`]).
 //!
 //! A program with its own operators is a `main` of a few lines around [`cli::main`]:
 //!
@@ -26,6 +27,7 @@ pub mod graph;
 pub mod node;
 pub mod plan;
 pub mod record;
+pub mod remote;
 pub mod replay;
 pub mod spec;
 pub mod supervisor;

@@ -31,7 +31,10 @@ use dataflow_api::messages::sensor::{
     DEPTH, DepthView, ENCODED_IMAGE, EncodedImage, IMAGE, ImageView, MASK, MaskView, OCCUPANCY_GRID, OccupancyGrid,
     Pose2,
 };
-use dataflow_recording::{META_KIND_ID, META_NODE, META_OPERATOR, META_OUTPUT, META_VIEW_OF};
+use dataflow_recording::{
+    META_CLOCK_OFFSET_NS, META_CLOCK_UNCERTAINTY_NS, META_KIND_ID, META_MACHINE, META_NODE, META_OPERATOR, META_OUTPUT,
+    META_VIEW_OF,
+};
 
 use crate::plan::{NodeKind, Plan};
 use crate::transport::{self, IceNode, IceSubscriber};
@@ -52,6 +55,9 @@ pub struct Topic {
     pub output: String,
     pub kind: Option<u16>,
     pub operator: String,
+    pub machine: String,
+    /// The producer's clock minus the coordinator's (ns), and the estimate's error bound.
+    pub clock: (i64, u64),
 }
 
 /// A running recorder.
@@ -71,8 +77,17 @@ pub struct RecordStats {
 
 impl Recorder {
     /// Subscribes to every output of the plan and starts writing `path`. Must be called before
-    /// the nodes are told to start, so no frame is missed.
-    pub fn start(path: &Path, plan: &Plan, run_id: &str, zenoh: Option<&zenoh::Session>) -> Result<Recorder> {
+    /// the nodes are told to start, so no frame is missed. `machine` is the coordinator's: the
+    /// outputs of nodes on other machines are read over Zenoh, and their log times moved onto
+    /// this clock by `clocks` (machine -> offset ns, error bound ns).
+    pub fn start(
+        path: &Path,
+        plan: &Plan,
+        run_id: &str,
+        zenoh: Option<&zenoh::Session>,
+        machine: &str,
+        clocks: &BTreeMap<String, (i64, u64)>,
+    ) -> Result<Recorder> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir)
                 .with_context(|| format!("cannot create the folder of recording {}", path.display()))?;
@@ -90,6 +105,8 @@ impl Recorder {
                     output: o.name.clone(),
                     kind: o.kind,
                     operator: operator.clone(),
+                    machine: n.machine.clone(),
+                    clock: clocks.get(&n.machine).copied().unwrap_or((0, 0)),
                 });
             }
         }
@@ -104,15 +121,15 @@ impl Recorder {
         for (t, topic) in topics.iter().enumerate() {
             let node = plan.node(&topic.node).expect("plan node");
             let out = node.output(&topic.output).expect("plan output");
-            if out.iceoryx2 {
+            if out.iceoryx2 && node.machine == machine {
                 ice_topics.push((
                     t,
                     transport::ice_service_name(run_id, plan, &topic.node, &topic.output),
                     transport::shape_of(plan, &topic.node, &topic.output),
                 ));
             } else {
-                let session =
-                    zenoh.ok_or_else(|| anyhow!("recording an external node's output needs the zenoh router"))?;
+                let session = zenoh
+                    .ok_or_else(|| anyhow!("recording an external or remote node's output needs the zenoh router"))?;
                 zen_subs.push(transport::zenoh_subscriber(
                     session,
                     &plan.key(&topic.node, &topic.output),
@@ -247,6 +264,11 @@ fn write_loop(file: File, topics: &[Topic], rx: mpsc::Receiver<Captured>) -> Res
                 meta.insert(META_OUTPUT.to_string(), topic.output.clone());
                 meta.insert(META_OPERATOR.to_string(), topic.operator.clone());
                 meta.insert(META_KIND_ID.to_string(), header.kind.to_string());
+                meta.insert(META_MACHINE.to_string(), topic.machine.clone());
+                if topic.clock != (0, 0) {
+                    meta.insert(META_CLOCK_OFFSET_NS.to_string(), topic.clock.0.to_string());
+                    meta.insert(META_CLOCK_UNCERTAINTY_NS.to_string(), topic.clock.1.to_string());
+                }
                 let (schema, encoding) = match kind {
                     Some(k) if k.encoding == BodyEncoding::Json => {
                         let schema = (k.json_schema)().map(|s| s.to_string()).unwrap_or_default();
@@ -265,10 +287,12 @@ fn write_loop(file: File, topics: &[Topic], rx: mpsc::Receiver<Captured>) -> Res
         };
         let sequence = seqs[t];
         seqs[t] += 1;
+        // On the coordinator's clock (the offset is 0 on its own machine).
+        let log_time = header.publish_time_ns.saturating_add_signed(-topic.clock.0);
         let mh = mcap::records::MessageHeader {
             channel_id: channel,
             sequence,
-            log_time: header.publish_time_ns,
+            log_time,
             publish_time: header.publish_time_ns,
         };
         w.write_to_known_channel(&mh, body)?;
@@ -293,7 +317,7 @@ fn write_loop(file: File, topics: &[Topic], rx: mpsc::Receiver<Captured>) -> Res
                 let mh = mcap::records::MessageHeader {
                     channel_id: view,
                     sequence,
-                    log_time: header.publish_time_ns,
+                    log_time,
                     publish_time: header.publish_time_ns,
                 };
                 w.write_to_known_channel(&mh, json.as_bytes())?;

@@ -104,7 +104,9 @@ impl<'de> Deserialize<'de> for BuildSpec {
     }
 }
 
-/// Where a node runs (several machines come later; `local` is the default).
+/// Where a node runs: `local` (the default) is the machine of `dataflow run` (or the name it
+/// is given with `run --machine`); any other name is the machine of the `dataflow daemon
+/// --machine NAME` that runs the node (`crate::remote`).
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct DeploySpec {
@@ -365,9 +367,12 @@ pub fn parse(text: &str) -> Result<(GraphSpec, SourceMap), ParseFailure> {
 ///     config: {recording: recordings/open_cabinet_t0_320x180.mcap}
 /// set:                              # the same strings as `--set`, applied before the command line's
 ///   - "sampler.sampler.alpha={fixed: 0}"
+/// deploy:                           # machines: node id -> machine, `*` for every node not named
+///   sim: robot
+///   "*": server
 /// ```
 ///
-/// Removals, then nodes, then `set`, nearest the extended file first. The graph runs as the
+/// Removals, then nodes, then machines, then `set`, nearest the extended file first. The graph runs as the
 /// extended file does (every node's working directory, and relative paths in configs, are that
 /// file's folder). Chains are allowed, cycles are refused.
 #[derive(Debug, Clone, Deserialize)]
@@ -380,6 +385,10 @@ pub struct GraphExtension {
     pub nodes: Vec<NodeSpec>,
     #[serde(default)]
     pub set: Vec<String>,
+    /// Where nodes run: node id -> machine (`deploy: {machine: ...}` of each), `*` for every
+    /// node the map does not name. Applied after `remove` and `nodes`.
+    #[serde(default)]
+    pub deploy: std::collections::BTreeMap<String, String>,
 }
 
 /// A graph file: a whole graph, or an extension of another graph file.

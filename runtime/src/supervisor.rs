@@ -24,6 +24,7 @@ use sha2::Digest;
 use crate::node::{CONNECTED_LINE, FINISHED_LINE, READY_LINE};
 use crate::plan::{NodeKind, Plan, PlanNode};
 use crate::record::{RecordStats, Recorder};
+use crate::remote::{self, Cmd, Exit, LinkEvent, MachineLink, RemoteNode};
 use crate::transport;
 
 /// The last signal received (SIGINT / SIGTERM), 0 if none.
@@ -41,6 +42,9 @@ fn install_signal_handlers() {
     }
 }
 
+/// The machine of a node without `deploy:`: the one `dataflow run` runs on.
+pub const LOCAL_MACHINE: &str = "local";
+
 /// Options of `dataflow run`.
 #[derive(Debug, Clone)]
 pub struct RunOptions {
@@ -56,6 +60,13 @@ pub struct RunOptions {
     pub echo_logs: bool,
     /// Stop the graph if it has not ended this long after `start` (`None`: no limit).
     pub timeout: Option<Duration>,
+    /// The machine this coordinator is (`deploy.machine` of the nodes it runs itself); nodes
+    /// of every other machine go to that machine's daemon (`crate::remote`).
+    pub machine: String,
+    /// Zenoh endpoints to connect to beside the graph's `zenoh: connect:` (the daemons).
+    pub connect: Vec<String>,
+    /// How long a daemon may go unheard before its machine counts as lost.
+    pub loss_timeout: Duration,
 }
 
 impl Default for RunOptions {
@@ -68,6 +79,9 @@ impl Default for RunOptions {
             rebuild: false,
             echo_logs: true,
             timeout: None,
+            machine: LOCAL_MACHINE.to_string(),
+            connect: Vec::new(),
+            loss_timeout: remote::DEFAULT_LOSS_TIMEOUT,
         }
     }
 }
@@ -83,8 +97,11 @@ enum Phase {
 pub enum RunEnd {
     /// Every node finished by itself.
     Completed,
-    /// A node failed; its id, how, and the tail of its stderr.
-    NodeFailed { node: String, status: String, stderr_tail: Vec<String> },
+    /// A node failed; its id, how, and the tail of its stderr; its machine if a daemon ran it.
+    NodeFailed { node: String, status: String, stderr_tail: Vec<String>, machine: Option<String> },
+    /// A daemon went silent (killed, or the link to it is down): its machine, how long it had
+    /// been silent, and the nodes it was running that had not finished.
+    MachineLost { machine: String, silent_for: Duration, nodes: Vec<String> },
     /// SIGINT / SIGTERM.
     Interrupted { signal: i32 },
     /// Still running when `RunOptions::timeout` ran out; the nodes that had not finished.
@@ -102,7 +119,7 @@ impl RunReport {
     pub fn exit_code(&self) -> i32 {
         match self.end {
             RunEnd::Completed => 0,
-            RunEnd::NodeFailed { .. } => 1,
+            RunEnd::NodeFailed { .. } | RunEnd::MachineLost { .. } => 1,
             RunEnd::Interrupted { signal } => 128 + signal,
             // As timeout(1).
             RunEnd::TimedOut { .. } => 124,
@@ -114,16 +131,25 @@ enum Event {
     Ready(usize),
     Connected(usize),
     Output(usize, String),
+    /// A remote node's stderr line (local nodes' lines are printed by their reader).
+    Stderr(usize, String),
+}
+
+/// Where a node's process is.
+enum Proc {
+    /// A child of this process.
+    Local { child: Child, stdin: Option<ChildStdin> },
+    /// A child of a daemon (`links[link]`), known through its events.
+    Remote { link: usize, state: Arc<RemoteNode> },
 }
 
 struct Running {
     id: String,
-    child: Child,
-    stdin: Option<ChildStdin>,
+    proc: Proc,
     stderr_tail: Arc<Mutex<VecDeque<String>>>,
     /// Set by the stdout reader when the node prints `FINISHED_LINE`.
     finished: Arc<AtomicBool>,
-    exited: Option<std::process::ExitStatus>,
+    exited: Option<Exit>,
 }
 
 impl Running {
@@ -132,27 +158,73 @@ impl Running {
         self.exited.is_some() || self.finished.load(Ordering::SeqCst)
     }
 
-    fn kill(&mut self) {
-        let _ = self.child.kill();
-        self.exited = self.child.wait().ok();
+    fn machine<'a>(&self, links: &'a [MachineLink]) -> Option<&'a str> {
+        match &self.proc {
+            Proc::Local { .. } => None,
+            Proc::Remote { link, .. } => Some(links[*link].machine.as_str()),
+        }
+    }
+
+    /// Polls for an exit; records and returns it the first time it is seen.
+    fn poll_exit(&mut self) -> Result<Option<Exit>> {
+        if self.exited.is_some() {
+            return Ok(None);
+        }
+        let exit = match &mut self.proc {
+            Proc::Local { child, .. } => child.try_wait()?.map(Exit::of),
+            Proc::Remote { state, .. } => state.exit.lock().expect("exit lock").clone(),
+        };
+        self.exited = exit.clone();
+        Ok(exit)
+    }
+
+    fn control(&mut self, links: &[MachineLink], line: &str) {
+        match &mut self.proc {
+            Proc::Local { stdin: Some(stdin), .. } => {
+                let _ = writeln!(stdin, "{line}");
+                let _ = stdin.flush();
+            }
+            Proc::Local { stdin: None, .. } => {}
+            Proc::Remote { link, .. } => {
+                links[*link].send(&Cmd::Control { node: self.id.clone(), line: line.to_string() })
+            }
+        }
+    }
+
+    /// Closes the node's stdin: a finished node then exits.
+    fn release(&mut self, links: &[MachineLink]) {
+        match &mut self.proc {
+            Proc::Local { stdin, .. } => *stdin = None,
+            Proc::Remote { link, .. } => links[*link].send(&Cmd::Release { node: self.id.clone() }),
+        }
+    }
+
+    fn kill(&mut self, links: &[MachineLink]) {
+        match &mut self.proc {
+            Proc::Local { child, .. } => {
+                let _ = child.kill();
+                self.exited = child.wait().ok().map(Exit::of);
+            }
+            Proc::Remote { link, .. } => {
+                links[*link].send(&Cmd::Kill { node: self.id.clone() });
+                self.exited = Some(Exit { success: false, how: "was killed by its daemon".into() });
+            }
+        }
     }
 
     /// The last lines of the stderr of a node that has exited.
     fn stderr_tail(&self) -> Vec<String> {
         // Let the stderr reader catch the last lines.
         std::thread::sleep(Duration::from_millis(50));
-        self.stderr_tail.lock().expect("tail lock").iter().cloned().collect()
+        let tail = match &self.proc {
+            Proc::Local { .. } => self.stderr_tail.lock().expect("tail lock").clone(),
+            Proc::Remote { state, .. } => state.stderr_tail.lock().expect("tail lock").clone(),
+        };
+        tail.into_iter().collect()
     }
 }
 
-const STDERR_TAIL: usize = 20;
-
-fn send_control(r: &mut Running, line: &str) {
-    if let Some(stdin) = r.stdin.as_mut() {
-        let _ = writeln!(stdin, "{line}");
-        let _ = stdin.flush();
-    }
-}
+pub(crate) const STDERR_TAIL: usize = 20;
 
 /// Runs the nodes' `build:` steps (cached by the text of the commands).
 pub fn run_builds(plan: &Plan, rebuild: bool) -> Result<()> {
@@ -194,7 +266,7 @@ fn unique_run_id() -> String {
     format!("r{}x{:x}", std::process::id(), t & 0xffff_ffff)
 }
 
-fn node_command(
+pub(crate) fn node_command(
     plan_path: &Path,
     plan: &Plan,
     node: &PlanNode,
@@ -269,10 +341,35 @@ pub fn die_with_parent(cmd: &mut Command) {
     }
 }
 
+/// The plan as the coordinator of machine `machine` runs it: when it records, every output of
+/// a node on another machine is also published on Zenoh, so the recorder here receives it.
+pub fn for_coordinator(plan: &Plan, machine: &str, recording: bool) -> Plan {
+    let mut plan = plan.clone();
+    if !recording {
+        return plan;
+    }
+    for node in plan.nodes.iter_mut().filter(|n| n.machine != machine) {
+        for o in &mut node.outputs {
+            o.zenoh = true;
+        }
+    }
+    plan
+}
+
 /// Runs a validated plan to its end.
 pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
     install_signal_handlers();
-    run_builds(plan, opts.rebuild)?;
+    let plan = &for_coordinator(plan, &opts.machine, opts.record.is_some());
+    let remote_machines: Vec<String> = {
+        let mut m: Vec<String> =
+            plan.nodes.iter().filter(|n| n.machine != opts.machine).map(|n| n.machine.clone()).collect();
+        m.sort();
+        m.dedup();
+        m
+    };
+    let mut local_plan = plan.clone();
+    local_plan.nodes.retain(|n| n.machine == opts.machine);
+    run_builds(&local_plan, opts.rebuild)?;
 
     // Stale shared memory of killed earlier runs.
     let (cleaned, remaining, _ice) = transport::cleanup_stale_iceoryx2()?;
@@ -288,33 +385,101 @@ pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
     let plan_path = run_dir.join("plan.json");
     std::fs::write(&plan_path, serde_json::to_vec_pretty(plan)?)?;
 
-    // Zenoh router on loopback (only if an edge needs it).
-    let (router, endpoints) = if plan.uses_zenoh() {
+    // Zenoh router on loopback (only if an edge needs it), connected to the daemons.
+    let (router, endpoints) = if plan.uses_zenoh() || !remote_machines.is_empty() {
         let listen = if plan.zenoh_listen.is_empty() {
             vec![format!("tcp/127.0.0.1:{}", transport::free_loopback_port()?)]
         } else {
             plan.zenoh_listen.clone()
         };
-        let session = transport::zenoh_open(transport::zenoh_router_config(&listen, &plan.zenoh_connect)?)?;
+        let mut connect = plan.zenoh_connect.clone();
+        connect.extend(opts.connect.iter().cloned());
+        let session = transport::zenoh_open(transport::zenoh_router_config(&listen, &connect)?)?;
         (Some(session), listen)
     } else {
         (None, Vec::new())
     };
 
+    // The daemons: hello (and clock offset) before anything is recorded.
+    let (tx, rx) = mpsc::channel::<Event>();
+    let mut links: Vec<MachineLink> = Vec::new();
+    let mut remote_state: BTreeMap<String, Arc<RemoteNode>> = BTreeMap::new();
+    if !remote_machines.is_empty() {
+        let session = router.as_ref().expect("a router when there are remote machines");
+        let (ltx, lrx) = mpsc::channel::<LinkEvent>();
+        for machine in &remote_machines {
+            let nodes: BTreeMap<String, (usize, Arc<RemoteNode>)> = plan
+                .nodes
+                .iter()
+                .enumerate()
+                .filter(|(_, n)| &n.machine == machine)
+                .map(|(i, n)| {
+                    let state = Arc::new(RemoteNode::default());
+                    remote_state.insert(n.id.clone(), state.clone());
+                    (n.id.clone(), (i, state))
+                })
+                .collect();
+            match MachineLink::connect(session, machine, &run_id, nodes, ltx.clone(), opts.ready_timeout) {
+                Ok(link) => {
+                    eprintln!(
+                        "dataflow: machine `{machine}`: daemon found; clock offset {:+.3} ms (+/- {:.3} ms)",
+                        link.clock_offset_ns as f64 / 1e6,
+                        link.clock_uncertainty_ns as f64 / 1e6
+                    );
+                    links.push(link);
+                }
+                Err(e) => {
+                    let _ = std::fs::remove_dir_all(&run_dir);
+                    return Err(e);
+                }
+            }
+        }
+        // Link events join the supervisor's one event channel.
+        let tx = tx.clone();
+        std::thread::spawn(move || {
+            for ev in lrx {
+                let ev = match ev {
+                    LinkEvent::Ready(i) => Event::Ready(i),
+                    LinkEvent::Connected(i) => Event::Connected(i),
+                    LinkEvent::Stdout(i, line) => Event::Output(i, line),
+                    LinkEvent::Stderr(i, line) => Event::Stderr(i, line),
+                };
+                if tx.send(ev).is_err() {
+                    break;
+                }
+            }
+        });
+    }
+
     let recorder = match &opts.record {
-        Some(path) => Some(Recorder::start(path, plan, &run_id, router.as_ref())?),
+        Some(path) => {
+            let clocks: BTreeMap<String, (i64, u64)> =
+                links.iter().map(|l| (l.machine.clone(), (l.clock_offset_ns, l.clock_uncertainty_ns))).collect();
+            match Recorder::start(path, plan, &run_id, router.as_ref(), &opts.machine, &clocks) {
+                Ok(r) => Some(r),
+                Err(e) => {
+                    let _ = std::fs::remove_dir_all(&run_dir);
+                    return Err(e);
+                }
+            }
+        }
         None => None,
     };
 
     let mut nodes: Vec<Running> = Vec::new();
-    let result = supervise(plan, &plan_path, &run_id, &endpoints, opts, &mut nodes);
+    let run = Run { plan, plan_path: &plan_path, run_id: &run_id, zenoh: &endpoints, opts, links: &links };
+    let result = run.supervise(&tx, &rx, &remote_state, &mut nodes);
     // Finalise the recording whatever happened, while the finished nodes still hold their
     // shared memory (the recorder's last pass reads what is queued), then release them.
     let recording = match (recorder, &opts.record) {
         (Some(r), Some(path)) => Some(r.finish().map(|stats| (path.clone(), stats))),
         _ => None,
     };
-    let release_failure = release(&mut nodes, opts.stop_grace);
+    let release_failure = release(&mut nodes, &links, opts.stop_grace);
+    for link in &links {
+        link.send(&Cmd::End);
+    }
+    drop(links);
     drop(router);
     let _ = std::fs::remove_dir_all(&run_dir);
     let recording = recording.transpose()?;
@@ -325,33 +490,27 @@ pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
     Ok(RunReport { end, recording })
 }
 
-fn supervise(
-    plan: &Plan,
-    plan_path: &Path,
-    run_id: &str,
-    zenoh: &[String],
-    opts: &RunOptions,
-    nodes: &mut Vec<Running>,
-) -> Result<RunEnd> {
-    let (tx, rx) = mpsc::channel::<Event>();
-    for (i, node) in plan.nodes.iter().enumerate() {
-        let mut cmd = node_command(plan_path, plan, node, run_id, opts.seed, zenoh)?;
-        let mut child = match cmd.spawn() {
-            Ok(c) => c,
-            Err(e) => {
-                stop_all(nodes, opts.stop_grace);
-                return Ok(RunEnd::NodeFailed {
-                    node: node.id.clone(),
-                    status: format!("could not start: {e}"),
-                    stderr_tail: vec![],
-                });
-            }
-        };
+/// One run's fixed facts, for the supervision loop.
+struct Run<'a> {
+    plan: &'a Plan,
+    plan_path: &'a Path,
+    run_id: &'a str,
+    zenoh: &'a [String],
+    opts: &'a RunOptions,
+    links: &'a [MachineLink],
+}
+
+impl Run<'_> {
+    /// Starts the local nodes' processes (stdout and stderr readers feeding `tx`).
+    fn spawn_local(&self, i: usize, node: &PlanNode, tx: &mpsc::Sender<Event>) -> Result<Running, String> {
+        let mut cmd = node_command(self.plan_path, self.plan, node, self.run_id, self.opts.seed, self.zenoh)
+            .map_err(|e| format!("could not start: {e:#}"))?;
+        let mut child = cmd.spawn().map_err(|e| format!("could not start: {e}"))?;
         let stdout = child.stdout.take().expect("piped");
         let stderr = child.stderr.take().expect("piped");
         let tail = Arc::new(Mutex::new(VecDeque::new()));
-        let (txo, id) = (tx.clone(), node.id.clone());
-        let echo = opts.echo_logs;
+        let txo = tx.clone();
+        let echo = self.opts.echo_logs;
         let finished = Arc::new(AtomicBool::new(false));
         let finished_w = finished.clone();
         std::thread::spawn(move || {
@@ -367,7 +526,7 @@ fn supervise(
                 }
             }
         });
-        let (tail2, id2) = (tail.clone(), id.clone());
+        let (tail2, id2) = (tail.clone(), node.id.clone());
         std::thread::spawn(move || {
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
                 if echo {
@@ -381,93 +540,197 @@ fn supervise(
             }
         });
         let stdin = child.stdin.take();
-        nodes.push(Running { id, child, stdin, stderr_tail: tail, finished, exited: None });
+        Ok(Running {
+            id: node.id.clone(),
+            proc: Proc::Local { child, stdin },
+            stderr_tail: tail,
+            finished,
+            exited: None,
+        })
     }
 
-    // Start barrier, in two phases. 1: every node has opened its ports (`ready`). 2: the
-    // built-in nodes attach their iceoryx2 ports to the peers that now all exist (`connect` ->
-    // `connected`; external programs use Zenoh only and ignore `connect`). Then `start`.
-    let builtin: Vec<bool> = plan.nodes.iter().map(|n| !n.is_external()).collect();
-    for phase in [Phase::Ready, Phase::Connected] {
-        if phase == Phase::Connected {
-            for (n, _) in nodes.iter_mut().zip(&builtin).filter(|(_, b)| **b) {
-                send_control(n, "connect");
+    fn supervise(
+        &self,
+        tx: &mpsc::Sender<Event>,
+        rx: &mpsc::Receiver<Event>,
+        remote_state: &BTreeMap<String, Arc<RemoteNode>>,
+        nodes: &mut Vec<Running>,
+    ) -> Result<RunEnd> {
+        let (plan, opts, links) = (self.plan, self.opts, self.links);
+        // Remote machines first: their build steps may take a while, and a refusal stops the
+        // run before any local process exists.
+        for (l, link) in links.iter().enumerate() {
+            let request = remote::RunRequest {
+                run_id: self.run_id.to_string(),
+                plan: plan.clone(),
+                seed: opts.seed,
+                rebuild: opts.rebuild,
+                loss_timeout_ms: opts.loss_timeout.as_millis() as u64,
+                stop_grace_ms: opts.stop_grace.as_millis() as u64,
+            };
+            // Heartbeats keep the daemon's patience while the others are asked.
+            link.send(&Cmd::Heartbeat);
+            if let Err(e) = link.start(&request, opts.ready_timeout) {
+                for other in &links[..l] {
+                    other.send(&Cmd::End);
+                }
+                return Err(e);
             }
         }
-        let mut done: Vec<bool> = builtin.iter().map(|b| phase == Phase::Connected && !*b).collect();
-        let deadline = Instant::now() + opts.ready_timeout;
-        while !done.iter().all(|r| *r) {
-            if let Some(end) = check(nodes, false)? {
-                stop_all(nodes, opts.stop_grace);
+        let mut link_of: BTreeMap<&str, usize> = BTreeMap::new();
+        for (l, link) in links.iter().enumerate() {
+            link_of.insert(link.machine.as_str(), l);
+        }
+        for (i, node) in plan.nodes.iter().enumerate() {
+            if node.machine != opts.machine {
+                let state = remote_state.get(&node.id).expect("remote state of every remote node").clone();
+                nodes.push(Running {
+                    id: node.id.clone(),
+                    proc: Proc::Remote { link: link_of[node.machine.as_str()], state: state.clone() },
+                    stderr_tail: Arc::new(Mutex::new(VecDeque::new())),
+                    finished: Arc::new(AtomicBool::new(false)),
+                    exited: None,
+                });
+                continue;
+            }
+            match self.spawn_local(i, node, tx) {
+                Ok(r) => nodes.push(r),
+                Err(status) => {
+                    stop_all(nodes, links, opts.stop_grace);
+                    return Ok(RunEnd::NodeFailed {
+                        node: node.id.clone(),
+                        status,
+                        stderr_tail: vec![],
+                        machine: None,
+                    });
+                }
+            }
+        }
+        let mut beats = Heartbeats::new(links);
+        // The remote nodes' `finished` flags live in their shared state.
+        let sync_finished = |nodes: &mut [Running]| {
+            for n in nodes.iter_mut() {
+                if let Proc::Remote { state, .. } = &n.proc
+                    && state.finished.load(Ordering::SeqCst)
+                {
+                    n.finished.store(true, Ordering::SeqCst);
+                }
+            }
+        };
+
+        // Start barrier, in two phases. 1: every node has opened its ports (`ready`). 2: the
+        // built-in nodes attach their iceoryx2 ports to the peers that now all exist (`connect` ->
+        // `connected`; external programs use Zenoh only and ignore `connect`). Then `start`.
+        let builtin: Vec<bool> = plan.nodes.iter().map(|n| !n.is_external()).collect();
+        for phase in [Phase::Ready, Phase::Connected] {
+            if phase == Phase::Connected {
+                for (n, _) in nodes.iter_mut().zip(&builtin).filter(|(_, b)| **b) {
+                    n.control(links, "connect");
+                }
+            }
+            let mut done: Vec<bool> = builtin.iter().map(|b| phase == Phase::Connected && !*b).collect();
+            let deadline = Instant::now() + opts.ready_timeout;
+            while !done.iter().all(|r| *r) {
+                beats.tick();
+                if let Some(end) = check(nodes, links, false, opts.loss_timeout)? {
+                    stop_all(nodes, links, opts.stop_grace);
+                    return Ok(end);
+                }
+                if let Some(sig) = take_signal() {
+                    stop_all(nodes, links, opts.stop_grace);
+                    return Ok(RunEnd::Interrupted { signal: sig });
+                }
+                if Instant::now() > deadline {
+                    let waiting: Vec<_> =
+                        nodes.iter().zip(&done).filter(|(_, r)| !**r).map(|(n, _)| n.id.clone()).collect();
+                    stop_all(nodes, links, opts.stop_grace);
+                    bail!("nodes not {phase:?} after {:?}: {}", opts.ready_timeout, waiting.join(", "));
+                }
+                match rx.recv_timeout(Duration::from_millis(20)) {
+                    Ok(Event::Ready(i)) if phase == Phase::Ready => done[i] = true,
+                    Ok(Event::Connected(i)) if phase == Phase::Connected => done[i] = true,
+                    Ok(ev) => print_event(ev, nodes, opts.echo_logs),
+                    Err(_) => {}
+                }
+            }
+        }
+        // The recorder's reader polls continuously (every <= 0.2 ms); a few passes attach it too.
+        std::thread::sleep(Duration::from_millis(20));
+        for n in nodes.iter_mut() {
+            n.control(links, "start");
+        }
+        eprintln!("dataflow: graph started ({} nodes)", nodes.len());
+        let started = Instant::now();
+
+        loop {
+            beats.tick();
+            sync_finished(nodes);
+            while let Ok(ev) = rx.try_recv() {
+                print_event(ev, nodes, opts.echo_logs);
+            }
+            // Why the graph must stop now, if it must: a signal, a failed node or machine, or
+            // the time limit.
+            let stop = match take_signal() {
+                Some(signal) => Some(RunEnd::Interrupted { signal }),
+                None => match check(nodes, links, true, opts.loss_timeout)? {
+                    Some(failed) => Some(failed),
+                    None => opts
+                        .timeout
+                        .filter(|limit| started.elapsed() > *limit && !nodes.iter().all(Running::done))
+                        .map(|after| RunEnd::TimedOut {
+                            after,
+                            running: nodes.iter().filter(|n| !n.done()).map(|n| n.id.clone()).collect(),
+                        }),
+                },
+            };
+            if let Some(end) = stop {
+                stop_all(nodes, links, opts.stop_grace);
+                drain_logs(rx, nodes, opts.echo_logs);
                 return Ok(end);
             }
-            if let Some(sig) = take_signal() {
-                stop_all(nodes, opts.stop_grace);
-                return Ok(RunEnd::Interrupted { signal: sig });
+            if nodes.iter().all(Running::done) {
+                drain_logs(rx, nodes, opts.echo_logs);
+                return Ok(RunEnd::Completed);
             }
-            if Instant::now() > deadline {
-                let waiting: Vec<_> =
-                    nodes.iter().zip(&done).filter(|(_, r)| !**r).map(|(n, _)| n.id.clone()).collect();
-                stop_all(nodes, opts.stop_grace);
-                bail!("nodes not {phase:?} after {:?}: {}", opts.ready_timeout, waiting.join(", "));
+            if let Ok(ev) = rx.recv_timeout(Duration::from_millis(10)) {
+                print_event(ev, nodes, opts.echo_logs);
             }
-            match rx.recv_timeout(Duration::from_millis(20)) {
-                Ok(Event::Ready(i)) if phase == Phase::Ready => done[i] = true,
-                Ok(Event::Connected(i)) if phase == Phase::Connected => done[i] = true,
-                Ok(Event::Output(i, line)) => println!("[{}] {line}", nodes[i].id),
-                _ => {}
-            }
-        }
-    }
-    // The recorder's reader polls continuously (every <= 0.2 ms); a few passes attach it too.
-    std::thread::sleep(Duration::from_millis(20));
-    for n in nodes.iter_mut() {
-        send_control(n, "start");
-    }
-    eprintln!("dataflow: graph started ({} nodes)", nodes.len());
-    let started = Instant::now();
-
-    loop {
-        while let Ok(ev) = rx.try_recv() {
-            if let Event::Output(i, line) = ev {
-                println!("[{}] {line}", nodes[i].id);
-            }
-        }
-        // Why the graph must stop now, if it must: a signal, a failed node, or the time limit.
-        let stop = match take_signal() {
-            Some(signal) => Some(RunEnd::Interrupted { signal }),
-            None => match check(nodes, true)? {
-                Some(failed) => Some(failed),
-                None => opts
-                    .timeout
-                    .filter(|limit| started.elapsed() > *limit && !nodes.iter().all(Running::done))
-                    .map(|after| RunEnd::TimedOut {
-                        after,
-                        running: nodes.iter().filter(|n| !n.done()).map(|n| n.id.clone()).collect(),
-                    }),
-            },
-        };
-        if let Some(end) = stop {
-            stop_all(nodes, opts.stop_grace);
-            drain_logs(&rx, nodes);
-            return Ok(end);
-        }
-        if nodes.iter().all(Running::done) {
-            drain_logs(&rx, nodes);
-            return Ok(RunEnd::Completed);
-        }
-        if let Ok(Event::Output(i, line)) = rx.recv_timeout(Duration::from_millis(10)) {
-            println!("[{}] {line}", nodes[i].id);
         }
     }
 }
 
-fn drain_logs(rx: &mpsc::Receiver<Event>, nodes: &[Running]) {
+/// Sends each daemon a heartbeat every [`remote::HEARTBEAT`].
+struct Heartbeats<'a> {
+    links: &'a [MachineLink],
+    last: Instant,
+}
+
+impl<'a> Heartbeats<'a> {
+    fn new(links: &'a [MachineLink]) -> Self {
+        Heartbeats { links, last: Instant::now() - remote::HEARTBEAT }
+    }
+    fn tick(&mut self) {
+        if self.last.elapsed() >= remote::HEARTBEAT {
+            for link in self.links {
+                link.send(&Cmd::Heartbeat);
+            }
+            self.last = Instant::now();
+        }
+    }
+}
+
+fn print_event(ev: Event, nodes: &[Running], echo: bool) {
+    match ev {
+        Event::Output(i, line) if echo => println!("[{}] {line}", nodes[i].id),
+        Event::Stderr(i, line) if echo => eprintln!("[{}] {line}", nodes[i].id),
+        _ => {}
+    }
+}
+
+fn drain_logs(rx: &mpsc::Receiver<Event>, nodes: &[Running], echo: bool) {
     std::thread::sleep(Duration::from_millis(20));
     while let Ok(ev) = rx.try_recv() {
-        if let Event::Output(i, line) = ev {
-            println!("[{}] {line}", nodes[i].id);
-        }
+        print_event(ev, nodes, echo);
     }
 }
 
@@ -478,41 +741,51 @@ fn take_signal() -> Option<i32> {
     }
 }
 
-/// Polls the children; a non-zero exit (or a death by signal) is a failure of the graph.
-fn check(nodes: &mut [Running], started: bool) -> Result<Option<RunEnd>> {
+/// Polls the nodes; a non-zero exit (or a death by signal) is a failure of the graph, and so
+/// is a daemon silent for longer than `loss_timeout`.
+fn check(
+    nodes: &mut [Running],
+    links: &[MachineLink],
+    started: bool,
+    loss_timeout: Duration,
+) -> Result<Option<RunEnd>> {
     for n in nodes.iter_mut() {
-        if n.exited.is_some() {
-            continue;
+        if let Some(exit) = n.poll_exit()?
+            && (!exit.success || !started)
+        {
+            let how = exit.how;
+            return Ok(Some(RunEnd::NodeFailed {
+                node: n.id.clone(),
+                status: if started { how } else { format!("{how} before it was ready") },
+                stderr_tail: n.stderr_tail(),
+                machine: n.machine(links).map(str::to_string),
+            }));
         }
-        if let Some(status) = n.child.try_wait()? {
-            n.exited = Some(status);
-            if !status.success() || !started {
-                let how = describe_status(status);
-                return Ok(Some(RunEnd::NodeFailed {
-                    node: n.id.clone(),
-                    status: if started { how } else { format!("{how} before it was ready") },
-                    stderr_tail: n.stderr_tail(),
-                }));
+    }
+    for (l, link) in links.iter().enumerate() {
+        let silent_for = link.silent_for();
+        if silent_for > loss_timeout {
+            let mut lost = Vec::new();
+            for n in nodes.iter_mut() {
+                if matches!(n.proc, Proc::Remote { link, .. } if link == l) {
+                    if !n.done() {
+                        lost.push(n.id.clone());
+                    }
+                    // Nothing can reach them: they count as gone (their daemon stops them).
+                    n.exited.get_or_insert(Exit { success: false, how: "was lost with its machine".into() });
+                }
             }
+            return Ok(Some(RunEnd::MachineLost { machine: link.machine.clone(), silent_for, nodes: lost }));
         }
     }
     Ok(None)
 }
 
-fn describe_status(status: std::process::ExitStatus) -> String {
-    use std::os::unix::process::ExitStatusExt;
-    match (status.code(), status.signal()) {
-        (Some(c), _) => format!("exited with code {c}"),
-        (None, Some(s)) => format!("was killed by signal {s}"),
-        _ => format!("{status}"),
-    }
-}
-
 /// Tells every node still working to stop, and waits up to `grace` for each to finish (close
 /// its outputs) or exit. The nodes stay alive until [`release`].
-fn stop_all(nodes: &mut [Running], grace: Duration) {
+fn stop_all(nodes: &mut [Running], links: &[MachineLink], grace: Duration) {
     for n in nodes.iter_mut().filter(|n| !n.done()) {
-        send_control(n, "stop");
+        n.control(links, "stop");
     }
     let deadline = Instant::now() + grace;
     while Instant::now() < deadline && nodes.iter().any(|n| !n.done()) {
@@ -522,10 +795,13 @@ fn stop_all(nodes: &mut [Running], grace: Duration) {
 }
 
 fn poll_exits(nodes: &mut [Running]) {
-    for n in nodes.iter_mut().filter(|n| n.exited.is_none()) {
-        if let Ok(Some(s)) = n.child.try_wait() {
-            n.exited = Some(s);
+    for n in nodes.iter_mut() {
+        if let Proc::Remote { state, .. } = &n.proc
+            && state.finished.load(Ordering::SeqCst)
+        {
+            n.finished.store(true, Ordering::SeqCst);
         }
+        let _ = n.poll_exit();
     }
 }
 
@@ -534,13 +810,14 @@ fn poll_exits(nodes: &mut [Running]) {
 /// [`stop_all`], or the run ended with it working), after `grace` one that finished but does
 /// not exit. Returns the first failure seen here: a released node that exited non-zero or had
 /// to be killed.
-fn release(nodes: &mut [Running], grace: Duration) -> Option<RunEnd> {
+fn release(nodes: &mut [Running], links: &[MachineLink], grace: Duration) -> Option<RunEnd> {
     let mut failure = None;
+    poll_exits(nodes);
     for n in nodes.iter_mut() {
-        n.stdin = None;
+        n.release(links);
         if n.exited.is_none() && !n.finished.load(Ordering::SeqCst) {
             eprintln!("dataflow: node `{}` did not stop within {:?}; killing it", n.id, grace);
-            n.kill();
+            n.kill(links);
         }
     }
     let deadline = Instant::now() + grace;
@@ -549,24 +826,26 @@ fn release(nodes: &mut [Running], grace: Duration) -> Option<RunEnd> {
         std::thread::sleep(Duration::from_millis(2));
     }
     for n in nodes.iter_mut() {
-        let status = match n.exited {
-            Some(status) => status,
+        let exit = match &n.exited {
+            Some(exit) => exit.clone(),
             None => {
                 eprintln!("dataflow: node `{}` did not exit within {:?} of its release; killing it", n.id, grace);
-                n.kill();
+                n.kill(links);
                 failure.get_or_insert_with(|| RunEnd::NodeFailed {
                     node: n.id.clone(),
                     status: format!("did not exit within {grace:?} of its release"),
                     stderr_tail: vec![],
+                    machine: n.machine(links).map(str::to_string),
                 });
                 continue;
             }
         };
-        if !status.success() && n.finished.load(Ordering::SeqCst) && failure.is_none() {
+        if !exit.success && n.finished.load(Ordering::SeqCst) && failure.is_none() {
             failure = Some(RunEnd::NodeFailed {
                 node: n.id.clone(),
-                status: format!("{} after it finished", describe_status(status)),
+                status: format!("{} after it finished", exit.how),
                 stderr_tail: n.stderr_tail(),
+                machine: n.machine(links).map(str::to_string),
             });
         }
     }
@@ -582,8 +861,15 @@ pub fn describe(end: &RunEnd) -> String {
             "graph stopped: still running after the --timeout of {after:?} (not finished: {})",
             running.join(", ")
         ),
-        RunEnd::NodeFailed { node, status, stderr_tail } => {
-            let mut s = format!("node `{node}` failed: it {status}; the graph was stopped");
+        RunEnd::MachineLost { machine, silent_for, nodes } => format!(
+            "machine `{machine}` lost: its daemon has not been heard for {:.1} s (killed, or the link to it is down); \
+             the graph was stopped (its unfinished nodes: {})",
+            silent_for.as_secs_f64(),
+            if nodes.is_empty() { "none".to_string() } else { nodes.join(", ") }
+        ),
+        RunEnd::NodeFailed { node, status, stderr_tail, machine } => {
+            let on = machine.as_ref().map(|m| format!(" on machine `{m}`")).unwrap_or_default();
+            let mut s = format!("node `{node}`{on} failed: it {status}; the graph was stopped");
             if !stderr_tail.is_empty() {
                 s.push_str(&format!("\nlast stderr lines of `{node}`:"));
                 for l in stderr_tail {

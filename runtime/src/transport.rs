@@ -179,6 +179,7 @@ pub fn zenoh_client_config(connect: &[String]) -> Result<zenoh::Config> {
     set(&mut config, "scouting/multicast/enabled", "false")?;
     set(&mut config, "scouting/gossip/enabled", "false")?;
     set(&mut config, "listen/endpoints", "[]")?;
+    set_lease(&mut config)?;
     Ok(config)
 }
 
@@ -193,10 +194,38 @@ pub fn zenoh_router_config(listen: &[String], connect: &[String]) -> Result<zeno
     set(&mut config, "connect/endpoints", &serde_json::to_string(connect)?)?;
     set(&mut config, "scouting/multicast/enabled", "false")?;
     set(&mut config, "scouting/gossip/enabled", "false")?;
+    set_lease(&mut config)?;
     Ok(config)
 }
 
+/// A link whose peer has been silent for [`ZENOH_LEASE_MS`] is closed (Zenoh's default is
+/// 10 s), so a publisher blocked on a dead link to another machine is released soon after
+/// the daemon's loss is noticed (`crate::remote::DEFAULT_LOSS_TIMEOUT`), not 10 s later.
+fn set_lease(config: &mut zenoh::Config) -> Result<()> {
+    config
+        .insert_json5("transport/link/tx/lease", &ZENOH_LEASE_MS.to_string())
+        .map_err(|e| anyhow!("zenoh config transport/link/tx/lease: {e}"))?;
+    // Four keep-alives per lease (Zenoh's default ratio).
+    config.insert_json5("transport/link/tx/keep_alive", "4").map_err(|e| anyhow!("zenoh config keep_alive: {e}"))
+}
+
+/// Zenoh's lease on every link of a run, in milliseconds.
+pub const ZENOH_LEASE_MS: u64 = 2000;
+
 /// A free loopback TCP port for the router (bound and released; the router binds it next).
+/// Checks a Zenoh endpoint given to listen on: `<protocol>/<address>:<port>`. Listening beyond
+/// loopback is never a default: it happens only on an endpoint someone wrote.
+pub fn check_listen_endpoint(endpoint: &str) -> Result<()> {
+    let ok = endpoint.split_once('/').is_some_and(|(proto, addr)| {
+        !proto.is_empty()
+            && addr.rsplit_once(':').is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok())
+    });
+    if !ok {
+        anyhow::bail!("listen endpoint `{endpoint}`: expected <protocol>/<address>:<port>, e.g. tcp/192.168.1.10:7447");
+    }
+    Ok(())
+}
+
 pub fn free_loopback_port() -> Result<u16> {
     let l = std::net::TcpListener::bind("127.0.0.1:0").context("no free loopback port")?;
     Ok(l.local_addr()?.port())

@@ -179,12 +179,13 @@ pub(crate) fn declare_node(
         }
     }
     if let Some(d) = &node.deploy
-        && d.machine != "local"
+        && !crate::remote::valid_machine_name(&d.machine)
     {
         errs.push(Diagnostic {
             pos: at("deploy.machine"),
             message: format!(
-                "deploy machine `{}`: this version runs every node on the local machine, expected `local`",
+                "deploy machine `{}`: expected a name of letters, digits, `-` or `_` (the name a `dataflow daemon \
+                 --machine` was given, or `local`)",
                 d.machine
             ),
         });
@@ -342,6 +343,8 @@ pub(crate) fn bind_inputs(
                 err(vpos, format!("input `{name}`: queue_size 0, expected at least 1"));
             }
             let either_external = spec.nodes[pi].path.is_some() || node.path.is_some();
+            // Only shared memory on one machine; between machines, Zenoh.
+            let across_machines = machine_of(&spec.nodes[pi]) != machine_of(node);
             bound[i].push(PlanInput {
                 name: name.clone(),
                 producer: producer.to_string(),
@@ -349,7 +352,7 @@ pub(crate) fn bind_inputs(
                 kind: expected_kind.or(*declared_kind),
                 queue_size: input.queue_size.unwrap_or(DEFAULT_QUEUE),
                 drop: input.drop,
-                transport: if either_external { Transport::Zenoh } else { Transport::Iceoryx2 },
+                transport: if either_external || across_machines { Transport::Zenoh } else { Transport::Iceoryx2 },
                 in_cycle: false,
             });
         }
@@ -376,6 +379,11 @@ pub(crate) fn mark_cycles(index: &BTreeMap<&str, usize>, bound: &mut [Vec<PlanIn
             inp.in_cycle = scc[index[inp.producer.as_str()]] == scc[i];
         }
     }
+}
+
+/// The machine a node is deployed on (`local` without `deploy:`).
+fn machine_of(node: &crate::spec::NodeSpec) -> &str {
+    node.deploy.as_ref().map_or("local", |d| d.machine.as_str())
 }
 
 /// The plan of a graph that validated.
@@ -412,7 +420,7 @@ fn assemble(spec: &GraphSpec, base_dir: &Path, decls: Vec<NodeDecl>, bound: Vec<
                 outputs,
                 env: node.env.clone(),
                 build: node.build.clone().map(|b| b.0).unwrap_or_default(),
-                machine: node.deploy.as_ref().map(|d| d.machine.clone()).unwrap_or_else(|| "local".into()),
+                machine: machine_of(node).to_string(),
             }
         })
         .collect();
@@ -654,8 +662,10 @@ mod tests {
                 &["4:11 node `a`: `args:` belongs to `path:` nodes; built-in operators take `config:`"],
             ),
             (
-                "nodes:\n  - id: a\n    operator: source\n    deploy: {machine: robot}\n",
-                &["4:23 deploy machine `robot`: this version runs every node on the local machine, expected `local`"],
+                "nodes:\n  - id: a\n    operator: source\n    deploy: {machine: robot/arm}\n",
+                &[
+                    "4:23 deploy machine `robot/arm`: expected a name of letters, digits, `-` or `_` (the name a `dataflow daemon --machine` was given, or `local`)",
+                ],
             ),
             ("nodes: []\n", &["1:8 the graph has no nodes, expected at least one"]),
         ];
@@ -684,5 +694,28 @@ mod tests {
         let scc = strongly_connected(&edges);
         assert_eq!(scc[0], scc[1]);
         assert_ne!(scc[0], scc[2]);
+    }
+
+    #[test]
+    fn edges_between_machines_go_over_zenoh_and_within_one_stay_in_shared_memory() {
+        let text = "nodes:\n  - id: a\n    operator: source\n    deploy: {machine: robot}\n  - id: b\n    operator: sink\n    deploy: {machine: robot}\n    inputs: {in: a/value}\n  - id: c\n    operator: sink\n    inputs: {in: a/value}\n";
+        let (spec, map) = spec::parse(text).unwrap();
+        let plan = validate(&spec, &map, Path::new("."), &registry()).unwrap();
+        assert_eq!(plan.node("a").unwrap().machine, "robot");
+        assert_eq!(plan.node("c").unwrap().machine, "local");
+        assert_eq!(plan.node("b").unwrap().inputs[0].transport, Transport::Iceoryx2);
+        assert_eq!(plan.node("c").unwrap().inputs[0].transport, Transport::Zenoh);
+        let a = plan.node("a").unwrap();
+        assert_eq!((a.outputs[0].iceoryx2, a.outputs[0].zenoh), (true, true));
+        // A recording coordinator on `local` also reads `robot`'s outputs over Zenoh; one on
+        // `robot` reads `local`'s.
+        let text = "nodes:\n  - id: a\n    operator: source\n    deploy: {machine: robot}\n  - id: b\n    operator: sink\n    deploy: {machine: robot}\n    inputs: {in: a/value}\n";
+        let (spec, map) = spec::parse(text).unwrap();
+        let b_only = validate(&spec, &map, Path::new("."), &registry()).unwrap();
+        assert!(!b_only.node("a").unwrap().outputs[0].zenoh);
+        let coordinated = crate::supervisor::for_coordinator(&b_only, "local", true);
+        assert!(coordinated.node("a").unwrap().outputs[0].zenoh);
+        assert!(!crate::supervisor::for_coordinator(&b_only, "local", false).node("a").unwrap().outputs[0].zenoh);
+        assert!(!crate::supervisor::for_coordinator(&b_only, "robot", true).node("a").unwrap().outputs[0].zenoh);
     }
 }

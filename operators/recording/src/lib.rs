@@ -19,6 +19,13 @@ pub const META_OPERATOR: &str = "operator";
 pub const META_KIND_ID: &str = "kind_id";
 /// Channel metadata of a view channel: the native topic it shows.
 pub const META_VIEW_OF: &str = "view_of";
+/// Channel metadata: the machine whose node published the channel (`deploy.machine`).
+pub const META_MACHINE: &str = "machine";
+/// Channel metadata: that machine's clock minus the coordinator's, in nanoseconds, as measured
+/// at the start of the run, and the bound of that estimate's error. Log times are on the
+/// coordinator's clock (`log_time = publish_time - offset`); publish times are the machine's.
+pub const META_CLOCK_OFFSET_NS: &str = "clock_offset_ns";
+pub const META_CLOCK_UNCERTAINTY_NS: &str = "clock_uncertainty_ns";
 
 /// The topic of a node's output.
 pub fn topic(node: &str, output: &str) -> String {

@@ -3,6 +3,7 @@
 
 mod bad_specs;
 mod check_is_run;
+mod machines;
 mod oracle;
 mod pipeline;
 mod runs;
