@@ -78,7 +78,7 @@ fn measure(mode: Mode, frames: usize, len: usize) -> Result<Vec<f64>> {
     let endpoint = format!("tcp/127.0.0.1:{port}");
     // Zenoh: this process is the router, the child a client (as in a graph run).
     let session = if mode == Mode::Zenoh {
-        Some(transport::zenoh_open(transport::zenoh_router_config(std::slice::from_ref(&endpoint), &[])?)?)
+        Some(transport::zenoh_open(transport::zenoh_router_config(std::slice::from_ref(&endpoint), &[], None)?)?)
     } else {
         None
     };

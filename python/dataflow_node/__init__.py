@@ -10,6 +10,8 @@ The supervisor (`dataflow run`) starts an external node with these environment v
 * ``DATAFLOW_OUTPUT_KINDS``: JSON object, output name -> message kind id (or null).
 * ``DATAFLOW_CONFIG``: JSON of the node's ``config:`` (``null`` if none).
 * ``DATAFLOW_SEED``: the run's seed.
+* ``DATAFLOW_ZENOH_AUTH`` (only when the run uses authentication, ``--auth``): the path of a
+  file of ``user:password`` lines; the node presents the first line's credentials.
 
 Control protocol: once its subscribers and publishers exist, the node prints the line
 ``@@dataflow ready`` on stdout; the supervisor answers ``start`` on the node's stdin when every
@@ -55,6 +57,19 @@ def _env_json(name: str, default: Any) -> Any:
         raise NodeError(f"environment variable {name} is not valid JSON: {e}") from e
 
 
+def _credentials(path: str) -> tuple[str, str]:
+    """The first ``user:password`` line of a credentials file (the error never shows it)."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            first = f.readline().rstrip("\n")
+    except OSError as e:
+        raise NodeError(f"DATAFLOW_ZENOH_AUTH: cannot read the credentials file {path}: {e}") from e
+    user, sep, password = first.partition(":")
+    if not sep or not user or not password:
+        raise NodeError(f"{path}:1: expected `user:password`")
+    return user, password
+
+
 @dataclass
 class _Output:
     key: str
@@ -83,6 +98,11 @@ class Node:
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("scouting/gossip/enabled", "false")
         conf.insert_json5("listen/endpoints", "[]")
+        auth = os.environ.get("DATAFLOW_ZENOH_AUTH")
+        if auth:
+            user, password = _credentials(auth)
+            conf.insert_json5("transport/auth/usrpwd/user", json.dumps(user))
+            conf.insert_json5("transport/auth/usrpwd/password", json.dumps(password))
         self._session = zenoh.open(conf)
         self._subscribers = []
         for name, key in inputs.items():

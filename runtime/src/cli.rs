@@ -64,6 +64,10 @@ pub enum Command {
         /// Seconds a daemon may go unheard (killed, link down) before the graph stops.
         #[arg(long, default_value_t = 2.0, value_name = "SECONDS")]
         loss_timeout: f64,
+        /// Zenoh user/password authentication: a file of `user:password` lines; this run
+        /// presents the first and accepts only sessions with one of them (its nodes get it).
+        #[arg(long, value_name = "FILE")]
+        auth: Option<PathBuf>,
     },
     /// Run the nodes of one machine for the coordinators that ask (`dataflow run` on a graph
     /// whose nodes are `deploy: {machine: NAME}`). Listens on loopback only unless given
@@ -89,6 +93,11 @@ pub enum Command {
         /// Do not print the nodes' stderr here (it goes to the coordinator in any case).
         #[arg(long)]
         quiet: bool,
+        /// Zenoh user/password authentication: a file of `user:password` lines; the daemon
+        /// accepts only coordinators, daemons and nodes that present one of them, and presents
+        /// the first itself.
+        #[arg(long, value_name = "FILE")]
+        auth: Option<PathBuf>,
     },
     /// Validate a graph file without starting anything (exit code 2 on errors).
     Check {
@@ -199,8 +208,9 @@ pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
             }
             Err(code) => Ok(code),
         },
-        Command::Daemon { machine, listen, connect, dir, runs, quiet } => {
-            let opts = crate::remote::DaemonOptions { machine, listen, connect, dir, echo_logs: !quiet, runs };
+        Command::Daemon { machine, listen, connect, dir, runs, quiet, auth } => {
+            let auth = auth.map(|f| crate::transport::ZenohAuth::from_file(&f)).transpose()?;
+            let opts = crate::remote::DaemonOptions { machine, listen, connect, dir, echo_logs: !quiet, runs, auth };
             crate::remote::run_daemon(&opts)?;
             Ok(0)
         }
@@ -215,7 +225,9 @@ pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
             machine,
             connect,
             loss_timeout,
+            auth,
         } => {
+            let auth = auth.map(|f| crate::transport::ZenohAuth::from_file(&f)).transpose()?;
             let plan = match load(&file, registry, &overrides) {
                 Ok(p) => p,
                 Err(code) => return Ok(code),
@@ -244,6 +256,7 @@ pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
                 machine,
                 connect,
                 loss_timeout: std::time::Duration::from_secs_f64(loss_timeout),
+                auth,
                 ..RunOptions::default()
             };
             let report = supervisor::run(&plan, &opts)?;

@@ -226,7 +226,8 @@ impl MachineLink {
                 bail!(
                     "no daemon of machine `{machine}` answered within {timeout:?} (start `dataflow daemon --machine \
                      {machine}` there, and give the coordinator an endpoint that reaches it: the graph's `zenoh: connect:` \
-                     or `run --connect`)"
+                     or `run --connect`; a daemon started with `--auth` refuses a coordinator without the same \
+                     credentials, `run --auth FILE`)"
                 );
             }
             std::thread::sleep(Duration::from_millis(100));
@@ -349,6 +350,8 @@ pub struct DaemonOptions {
     pub echo_logs: bool,
     /// Serve this many runs, then exit (tests); `None`: forever.
     pub runs: Option<usize>,
+    /// User/password authentication of every Zenoh link (`daemon --auth FILE`).
+    pub auth: Option<transport::ZenohAuth>,
 }
 
 struct DaemonNode {
@@ -370,7 +373,7 @@ pub fn run_daemon(opts: &DaemonOptions) -> Result<()> {
     let local = format!("tcp/127.0.0.1:{}", transport::free_loopback_port()?);
     let mut listen = vec![local.clone()];
     listen.extend(opts.listen.iter().cloned());
-    let session = transport::zenoh_open(transport::zenoh_router_config(&listen, &opts.connect)?)?;
+    let session = transport::zenoh_open(transport::zenoh_router_config(&listen, &opts.connect, opts.auth.as_ref())?)?;
     let busy: Arc<Mutex<Option<String>>> = Arc::new(Mutex::new(None));
     let (run_tx, run_rx) = mpsc::channel::<(RunRequest, mpsc::Sender<RunReply>)>();
 
@@ -417,8 +420,14 @@ pub fn run_daemon(opts: &DaemonOptions) -> Result<()> {
         .wait()
         .map_err(|e| anyhow!("cannot declare the run queryable: {e}"))?;
     eprintln!(
-        "dataflow daemon: machine `{}` ready (nodes connect on {local}; listening on {:?}; connecting to {:?})",
-        opts.machine, opts.listen, opts.connect
+        "dataflow daemon: machine `{}` ready (nodes connect on {local}; listening on {:?}; connecting to {:?}; {})",
+        opts.machine,
+        opts.listen,
+        opts.connect,
+        match &opts.auth {
+            Some(a) => format!("user/password authentication from {}", a.file.display()),
+            None => "no authentication".to_string(),
+        }
     );
 
     let mut served = 0;
@@ -501,6 +510,7 @@ fn serve_run(
             &run_id,
             request.seed,
             &[local_endpoint.to_string()],
+            opts.auth.as_ref(),
         )
         .and_then(|mut c| c.spawn().with_context(|| format!("node `{}`: cannot start", node.id)));
         let mut child = match spawned {

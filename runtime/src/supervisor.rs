@@ -67,6 +67,8 @@ pub struct RunOptions {
     pub connect: Vec<String>,
     /// How long a daemon may go unheard before its machine counts as lost.
     pub loss_timeout: Duration,
+    /// User/password authentication of every Zenoh link of the run (`run --auth FILE`).
+    pub auth: Option<transport::ZenohAuth>,
 }
 
 impl Default for RunOptions {
@@ -82,6 +84,7 @@ impl Default for RunOptions {
             machine: LOCAL_MACHINE.to_string(),
             connect: Vec::new(),
             loss_timeout: remote::DEFAULT_LOSS_TIMEOUT,
+            auth: None,
         }
     }
 }
@@ -273,6 +276,7 @@ pub(crate) fn node_command(
     run_id: &str,
     seed: u64,
     zenoh: &[String],
+    auth: Option<&transport::ZenohAuth>,
 ) -> Result<Command> {
     let mut cmd = match &node.kind {
         NodeKind::Operator { .. } => {
@@ -318,6 +322,7 @@ pub(crate) fn node_command(
         .env("DATAFLOW_SEED", seed.to_string())
         .env("DATAFLOW_CONFIG", node.config.to_string())
         .envs(&node.env)
+        .envs(auth.map(|a| (transport::AUTH_ENV, a.file.as_os_str())))
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -394,7 +399,7 @@ pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
         };
         let mut connect = plan.zenoh_connect.clone();
         connect.extend(opts.connect.iter().cloned());
-        let session = transport::zenoh_open(transport::zenoh_router_config(&listen, &connect)?)?;
+        let session = transport::zenoh_open(transport::zenoh_router_config(&listen, &connect, opts.auth.as_ref())?)?;
         (Some(session), listen)
     } else {
         (None, Vec::new())
@@ -503,8 +508,16 @@ struct Run<'a> {
 impl Run<'_> {
     /// Starts the local nodes' processes (stdout and stderr readers feeding `tx`).
     fn spawn_local(&self, i: usize, node: &PlanNode, tx: &mpsc::Sender<Event>) -> Result<Running, String> {
-        let mut cmd = node_command(self.plan_path, self.plan, node, self.run_id, self.opts.seed, self.zenoh)
-            .map_err(|e| format!("could not start: {e:#}"))?;
+        let mut cmd = node_command(
+            self.plan_path,
+            self.plan,
+            node,
+            self.run_id,
+            self.opts.seed,
+            self.zenoh,
+            self.opts.auth.as_ref(),
+        )
+        .map_err(|e| format!("could not start: {e:#}"))?;
         let mut child = cmd.spawn().map_err(|e| format!("could not start: {e}"))?;
         let stdout = child.stdout.take().expect("piped");
         let stderr = child.stderr.take().expect("piped");

@@ -180,11 +180,15 @@ pub fn zenoh_client_config(connect: &[String]) -> Result<zenoh::Config> {
     set(&mut config, "scouting/gossip/enabled", "false")?;
     set(&mut config, "listen/endpoints", "[]")?;
     set_lease(&mut config)?;
+    if let Some(auth) = ZenohAuth::from_env()? {
+        auth.apply(&mut config, false)?;
+    }
     Ok(config)
 }
 
-/// The supervisor's router: listens on the given endpoints (loopback by default).
-pub fn zenoh_router_config(listen: &[String], connect: &[String]) -> Result<zenoh::Config> {
+/// The supervisor's (or a daemon's) router: listens on the given endpoints (loopback by
+/// default); with `auth`, presents its credentials and accepts only sessions that have them.
+pub fn zenoh_router_config(listen: &[String], connect: &[String], auth: Option<&ZenohAuth>) -> Result<zenoh::Config> {
     let mut config = zenoh::Config::default();
     let set = |c: &mut zenoh::Config, k: &str, v: &str| {
         c.insert_json5(k, v).map_err(|e| anyhow!("zenoh config {k}={v}: {e}"))
@@ -195,7 +199,72 @@ pub fn zenoh_router_config(listen: &[String], connect: &[String]) -> Result<zeno
     set(&mut config, "scouting/multicast/enabled", "false")?;
     set(&mut config, "scouting/gossip/enabled", "false")?;
     set_lease(&mut config)?;
+    if let Some(auth) = auth {
+        auth.apply(&mut config, true)?;
+    }
     Ok(config)
+}
+
+/// Zenoh user/password authentication for a deployment over several machines: a file of
+/// `user:password` lines (Zenoh's dictionary format). Every Zenoh session of a run that has one
+/// (the coordinator's router, each daemon's, and every node's, which get the file's path in
+/// `DATAFLOW_ZENOH_AUTH`) presents the first line's credentials and accepts only sessions that
+/// present one of the file's lines; a session without them is refused when its link opens.
+/// The passwords stay in the file: they are never in a plan, an environment variable, a log or
+/// a recording.
+#[derive(Debug, Clone)]
+pub struct ZenohAuth {
+    pub file: std::path::PathBuf,
+    user: String,
+    password: String,
+}
+
+/// The environment variable that gives a node process the credentials file's path.
+pub const AUTH_ENV: &str = "DATAFLOW_ZENOH_AUTH";
+
+impl ZenohAuth {
+    /// Reads and checks the file (the error names the file and line, never a password).
+    pub fn from_file(file: &std::path::Path) -> Result<ZenohAuth> {
+        let text = std::fs::read_to_string(file)
+            .with_context(|| format!("cannot read the Zenoh credentials file {}", file.display()))?;
+        let mut first = None;
+        for (n, line) in text.lines().enumerate() {
+            match line.split_once(':') {
+                Some((u, p)) if !u.is_empty() && !p.is_empty() && !u.contains(char::is_whitespace) => {
+                    first.get_or_insert((u.to_string(), p.to_string()));
+                }
+                _ => anyhow::bail!(
+                    "{}:{}: expected `user:password` (a non-empty user without spaces, a non-empty password)",
+                    file.display(),
+                    n + 1
+                ),
+            }
+        }
+        let (user, password) = first.ok_or_else(|| anyhow!("{}: no `user:password` line", file.display()))?;
+        let file = file.canonicalize().unwrap_or_else(|_| file.to_path_buf());
+        Ok(ZenohAuth { file, user, password })
+    }
+
+    /// The credentials of a node process, if its supervisor gave it a file.
+    pub fn from_env() -> Result<Option<ZenohAuth>> {
+        match std::env::var_os(AUTH_ENV) {
+            Some(p) if !p.is_empty() => Ok(Some(ZenohAuth::from_file(std::path::Path::new(&p))?)),
+            _ => Ok(None),
+        }
+    }
+
+    /// Credentials to present and, for a router, the users to accept.
+    pub fn apply(&self, config: &mut zenoh::Config, accept: bool) -> Result<()> {
+        let set = |c: &mut zenoh::Config, k: &str, v: String| {
+            c.insert_json5(k, &v).map_err(|e| anyhow!("zenoh config {k}: {e}"))
+        };
+        set(config, "transport/auth/usrpwd/user", serde_json::to_string(&self.user)?)?;
+        set(config, "transport/auth/usrpwd/password", serde_json::to_string(&self.password)?)?;
+        if accept {
+            set(config, "transport/auth/usrpwd/dictionary_file", serde_json::to_string(&self.file)?)?;
+        }
+        Ok(())
+    }
 }
 
 /// A link whose peer has been silent for [`ZENOH_LEASE_MS`] is closed (Zenoh's default is
@@ -419,5 +488,46 @@ impl NodePorts {
             inputs.push(InPort { name: i.name.clone(), source, in_cycle: i.in_cycle, closed: false });
         }
         Ok(NodePorts { ice, session, outputs, inputs, zenoh_rx, _zenoh_subs: subs })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn credentials_files_are_checked_and_their_errors_show_no_password() {
+        let dir = std::env::temp_dir().join(format!("dataflow-auth-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = |name: &str, text: &str| {
+            let p = dir.join(name);
+            std::fs::write(&p, text).unwrap();
+            p
+        };
+        let ok = ZenohAuth::from_file(&file("ok", "robot:s3cret\nother:pw2\n")).unwrap();
+        assert_eq!((ok.user.as_str(), ok.password.as_str()), ("robot", "s3cret"));
+        for (name, text, want) in [
+            ("empty", "", "no `user:password` line"),
+            ("no-colon", "robot s3cret\n", ":1: expected `user:password`"),
+            ("no-password", "robot:\n", ":1: expected `user:password`"),
+            ("second-line", "robot:s3cret\n:nouser\n", ":2: expected `user:password`"),
+        ] {
+            let e = format!("{:#}", ZenohAuth::from_file(&file(name, text)).unwrap_err());
+            assert!(e.contains(want), "{name}: {e}");
+            assert!(!e.contains("s3cret"), "{name}: the error shows a password: {e}");
+        }
+        assert!(ZenohAuth::from_file(&dir.join("missing")).is_err());
+        // The router accepts the file's users; a client only presents its credentials.
+        let mut router = zenoh::Config::default();
+        ok.apply(&mut router, true).unwrap();
+        assert!(router.get_json("transport/auth/usrpwd/dictionary_file").unwrap().contains("ok"));
+        let mut client = zenoh::Config::default();
+        ok.apply(&mut client, false).unwrap();
+        assert_eq!(client.get_json("transport/auth/usrpwd/dictionary_file").unwrap(), "null");
+        assert!(check_listen_endpoint("tcp/10.0.0.1:7447").is_ok());
+        for bad in ["10.0.0.1:7447", "tcp/10.0.0.1", "tcp/:7447", "tcp/10.0.0.1:port"] {
+            assert!(check_listen_endpoint(bad).is_err(), "{bad}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

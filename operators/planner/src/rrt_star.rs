@@ -198,6 +198,12 @@ pub fn rrt_star(
         let nearest = buckets.nearest(&nodes, sample);
         let from = nodes[nearest].p;
         let d = dist(from, sample);
+        // A sample on an existing node (the goal bias draws cell centres, so it happens) would
+        // add a zero-length edge; with two nodes at one point, rounding can make rewiring
+        // route a node through its own descendant, a cycle in the tree.
+        if d < MIN_EDGE {
+            continue;
+        }
         let new = if d <= config.step {
             sample
         } else {
@@ -226,7 +232,9 @@ pub fn rrt_star(
         // Rewire: route neighbours through the new node where that is cheaper.
         for &i in &near {
             let c = cost + dist(new, nodes[i].p);
-            if c < nodes[i].cost && nav.segment_is_free(new, nodes[i].p) {
+            // Strictly cheaper by more than rounding: an ancestor of `new` is never cheaper
+            // through it, but a tie broken by a last-bit difference would make a cycle.
+            if c + MIN_EDGE < nodes[i].cost && nav.segment_is_free(new, nodes[i].p) {
                 let delta = nodes[i].cost - c;
                 let old = nodes[i].parent;
                 nodes[old].children.retain(|&k| k != i);
@@ -256,10 +264,16 @@ pub fn rrt_star(
     while nodes[at].parent != usize::MAX {
         at = nodes[at].parent;
         waypoints.push(nodes[at].p);
+        // A path visits each node once at most; more would be a cycle (a bug), which must end
+        // in an error, not in a loop that eats the machine's memory.
+        assert!(waypoints.len() <= nodes.len(), "RRT*: the tree has a cycle through node {at}");
     }
     waypoints.reverse();
     Ok(TreePath { waypoints, cost: nodes[b].cost, iterations, nodes: nodes.len() })
 }
+
+/// Shorter edges are not added, and rewiring must gain more than this (metres).
+const MIN_EDGE: f64 = 1e-9;
 
 /// After node `root`'s cost dropped by `delta`, lowers every descendant's cost by the same.
 fn propagate_cost_decrease(nodes: &mut [Node], root: usize, delta: f64) {
@@ -399,6 +413,21 @@ mod tests {
             (busy.cost.to_bits(), busy.nodes, busy.iterations)
         );
         assert_eq!(busy.iterations, 20_000);
+    }
+
+    /// A one-cell goal and a strong goal bias: most samples fall on the same point, which once
+    /// made a zero-length edge and a rewiring cycle (a placement node then ran out of memory).
+    #[test]
+    fn repeated_samples_on_one_point_never_make_a_cycle() {
+        let nav = empty(40, 30);
+        let goal = Goal::new(&nav, GoalShape::Annulus { centre: [3.05, 2.05], r_in: 0.0, r_out: 0.04 }, None).unwrap();
+        let config = RrtStarConfig { goal_bias: 0.6, max_iterations: 2000, ..RrtStarConfig::default() };
+        for seed in 0..40 {
+            let path = rrt_star(&nav, [0.5, 0.5], &goal, &config, seed).unwrap();
+            let polyline: f64 = path.waypoints.windows(2).map(|w| dist(w[0], w[1])).sum();
+            assert!((polyline - path.cost).abs() < 1e-6, "seed {seed}: {polyline} vs {}", path.cost);
+            assert!(path.waypoints.windows(2).all(|w| dist(w[0], w[1]) >= MIN_EDGE), "seed {seed}: a zero-length edge");
+        }
     }
 
     #[test]

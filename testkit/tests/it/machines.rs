@@ -112,12 +112,19 @@ impl Machines {
     }
 
     /// Both daemons: `robot` listens on its veth address; `server` too, and connects to it.
-    fn start_daemons(&mut self) -> (usize, usize) {
+    /// With `auth`, both require (and present) its credentials.
+    fn start_daemons(&mut self, auth: Option<&Path>) -> (usize, usize) {
         let (robot, server) = (self.robot.clone(), self.server.clone());
-        let r = self.daemon(&robot, &["--machine", "robot", "--listen", &self.robot_endpoint()]);
+        let auth: Vec<String> = auth.map(|a| vec!["--auth".to_string(), a.display().to_string()]).unwrap_or_default();
+        let auth: Vec<&str> = auth.iter().map(String::as_str).collect();
+        let r = self.daemon(&robot, &[&["--machine", "robot", "--listen", &self.robot_endpoint()][..], &auth].concat());
         let s = self.daemon(
             &server,
-            &["--machine", "server", "--listen", &self.server_endpoint(), "--connect", &self.robot_endpoint()],
+            &[
+                &["--machine", "server", "--listen", &self.server_endpoint(), "--connect", &self.robot_endpoint()][..],
+                &auth,
+            ]
+            .concat(),
         );
         (r, s)
     }
@@ -157,11 +164,23 @@ fn topics(recording: &Path) -> Vec<String> {
     String::from_utf8_lossy(&o.stdout).lines().skip(1).map(str::to_string).collect()
 }
 
+/// A credentials file (Zenoh's dictionary format), readable by root only.
+fn credentials(name: &str, line: &str) -> std::path::PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let path = tmp(name);
+    std::fs::write(&path, format!("{line}\n")).unwrap();
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+    path
+}
+
+/// With authentication on every link: the daemons, the coordinator and every node (the Python
+/// bridge included) present the credentials.
 #[test]
 fn two_machines_print_the_same_trial_lines_and_record_every_edge() {
     let _g = serial();
     let mut m = Machines::new("a");
-    m.start_daemons();
+    let auth = credentials("auth-a", "dataflow:correct-horse-battery");
+    m.start_daemons(Some(&auth));
     let (one, two) = (tmp("one-machine.mcap"), tmp("two-machines.mcap"));
 
     let mut local = Command::new(product_binary());
@@ -170,7 +189,7 @@ fn two_machines_print_the_same_trial_lines_and_record_every_edge() {
     assert!(local.status.success(), "{}", text(&local));
 
     let mut remote = m.coordinator("graphs/two-machines.yml", &SMALL);
-    remote.arg("--record").arg(&two);
+    remote.arg("--record").arg(&two).arg("--auth").arg(&auth);
     let remote = crate::output_within(remote, crate::RUN_LIMIT);
     assert!(remote.status.success(), "{}", text(&remote));
     let all = text(&remote);
@@ -248,7 +267,7 @@ const STOPPED_WITHIN: Duration = Duration::from_secs(8);
 fn a_killed_daemon_is_named_and_the_recording_stays_readable() {
     let _g = serial();
     let mut m = Machines::new("k");
-    let (robot, _) = m.start_daemons();
+    let (robot, _) = m.start_daemons(None);
     let rec = tmp("killed-daemon.mcap");
     let daemon_pid = m.daemons[robot].id() as i32;
     let (o, took) = run_and_cut(&m, &rec, || {
@@ -271,7 +290,7 @@ fn a_killed_daemon_is_named_and_the_recording_stays_readable() {
 fn a_cut_link_is_named_within_the_stated_time() {
     let _g = serial();
     let mut m = Machines::new("l");
-    m.start_daemons();
+    m.start_daemons(None);
     let rec = tmp("cut-link.mcap");
     let (ns, dev) = (m.robot.clone(), format!("{}0", m.robot));
     let (o, took) = run_and_cut(&m, &rec, || ip(&["-n", &ns, "link", "set", &dev, "down"]));
@@ -282,4 +301,44 @@ fn a_cut_link_is_named_within_the_stated_time() {
     crate::check_mcap(&rec, serde_json::json!({}));
     eprintln!("cut link: the graph stopped {took:?} after the link went down");
     let _ = std::fs::remove_file(&rec);
+}
+
+/// A daemon started with credentials refuses a coordinator without them (and one with other
+/// credentials): nothing runs, and the coordinator says which machine did not answer and why
+/// that may be.
+#[test]
+fn a_daemon_refuses_a_coordinator_without_the_credentials() {
+    let _g = serial();
+    let mut m = Machines::new("u");
+    let auth = credentials("auth-u", "dataflow:correct-horse-battery");
+    let wrong = credentials("auth-u-wrong", "dataflow:not-the-password");
+    m.start_daemons(Some(&auth));
+    for extra in [vec![], vec!["--auth".to_string(), wrong.display().to_string()]] {
+        let mut c = m.coordinator("graphs/two-machines.yml", &SMALL);
+        c.args(["--ready-timeout", "4"]).args(&extra);
+        let o = crate::output_within(c, Duration::from_secs(60));
+        let all = text(&o);
+        assert_eq!(o.status.code(), Some(1), "{extra:?}: {all}");
+        assert!(all.contains("no daemon of machine `robot` answered within 4s"), "{extra:?}: {all}");
+        assert!(all.contains("refuses a coordinator without the same credentials"), "{all}");
+        assert!(!all.contains("graph started") && !all.contains("TASK"), "{all}");
+        assert!(!all.contains("correct-horse") && !all.contains("not-the-password"), "a password was printed: {all}");
+    }
+}
+
+/// A node that fails on another machine is named with that machine, with the tail of its
+/// stderr, relayed by its daemon.
+#[test]
+fn a_remote_node_that_fails_is_named_with_its_machine() {
+    let _g = serial();
+    let mut m = Machines::new("f");
+    m.start_daemons(None);
+    // A camera 0 pixels wide: the bridge raises (issue 19 will refuse it at `check`).
+    let c = m
+        .coordinator("graphs/two-machines.yml", &["--set", "sim.width=0", "--set", "executor.output_dir=out/machines"]);
+    let o = crate::output_within(c, Duration::from_secs(120));
+    let all = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{all}");
+    assert!(all.contains("node `sim` on machine `robot` failed"), "{all}");
+    assert!(all.contains("last stderr lines of `sim`"), "{all}");
 }
