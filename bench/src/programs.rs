@@ -43,49 +43,134 @@ fn frame_body_len() -> usize {
     16 + WIDTH * HEIGHT * 3 + 16 + WIDTH * HEIGHT * 4
 }
 
-/// Runs the transport benchmark; `frames` per transport.
+/// Runs the transport benchmark; `frames` per transport. The three series run in one process,
+/// one after another, on the same frames: iceoryx2, Zenoh over loopback, and Zenoh across a
+/// veth pair into a network namespace (another "machine" on this host; needs root, and says
+/// why it did not run otherwise).
 pub fn transport(frames: usize) -> Result<serde_json::Value> {
     let len = frame_body_len();
     let ice = measure(Mode::Iceoryx2, frames, len)?;
     let zen = measure(Mode::Zenoh, frames, len)?;
-    let (mut a, mut b) = (ice.clone(), zen.clone());
-    a.sort_by(f64::total_cmp);
-    b.sort_by(f64::total_cmp);
-    let ice_p50 = percentile(&a, 0.5);
-    let zen_p50 = percentile(&b, 0.5);
-    Ok(serde_json::json!({
+    let veth = match Veth::new() {
+        Ok(v) => Some(measure(Mode::Veth(&v), frames, len)?),
+        Err(e) => {
+            eprintln!("bench transport: the veth series did not run: {e:#}");
+            None
+        }
+    };
+    let series = |s: &Series| {
+        let mut sorted = s.latencies_us.clone();
+        sorted.sort_by(f64::total_cmp);
+        (percentile(&sorted, 0.5), percentile(&sorted, 0.99), s.frames_per_s)
+    };
+    let (ice_p50, ice_p99, ice_fps) = series(&ice);
+    let (zen_p50, zen_p99, zen_fps) = series(&zen);
+    let mut out = serde_json::json!({
         "payload_bytes": len + FRAME_HEADER_LEN,
         "frames": frames,
         "iceoryx2_p50_us": ice_p50,
-        "iceoryx2_p99_us": percentile(&a, 0.99),
+        "iceoryx2_p99_us": ice_p99,
+        "iceoryx2_frames_per_s": ice_fps,
         "zenoh_p50_us": zen_p50,
-        "zenoh_p99_us": percentile(&b, 0.99),
+        "zenoh_p99_us": zen_p99,
+        "zenoh_frames_per_s": zen_fps,
         "ratio_p50": zen_p50 / ice_p50,
-        "measure": "one-way latency from publish (frame header time, set just before send) to arrival in the subscriber process; payload written before the clock starts",
-    }))
+        "measure": "one-way latency from publish (frame header time, set just before send) to arrival in the subscriber process; payload written before the clock starts. frames_per_s: frames sent one at a time, each after the previous one's ack (one frame in flight), so a lower bound of the rate the transport sustains",
+    });
+    match veth {
+        Some(v) => {
+            let (p50, p99, fps) = series(&v);
+            out["veth_zenoh_p50_us"] = p50.into();
+            out["veth_zenoh_p99_us"] = p99.into();
+            out["veth_zenoh_frames_per_s"] = fps.into();
+            out["ratio_veth_to_zenoh_loopback_p50"] = (p50 / zen_p50).into();
+            out["veth"] = "Zenoh across a veth pair: this process's router on the host end, the subscriber in a network namespace on the other end (its own network stack; only loopback and the pair)".into();
+        }
+        None => out["veth"] = "not run: creating a network namespace needs root and iproute2".into(),
+    }
+    Ok(out)
 }
 
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum Mode {
+#[derive(Clone, Copy, Debug)]
+enum Mode<'a> {
     Iceoryx2,
     Zenoh,
+    /// Zenoh, the subscriber in the namespace of a veth pair.
+    Veth(&'a Veth),
 }
 
-fn measure(mode: Mode, frames: usize, len: usize) -> Result<Vec<f64>> {
+/// A veth pair from this host's network namespace into a new one; removed on drop.
+#[derive(Debug)]
+pub struct Veth {
+    namespace: String,
+    host_ip: String,
+}
+
+impl Veth {
+    fn new() -> Result<Veth> {
+        let ip = |args: &[&str]| -> Result<()> {
+            let o = Command::new("ip").args(args).output().context("cannot run `ip` (iproute2)")?;
+            if !o.status.success() {
+                bail!("`ip {}`: {}", args.join(" "), String::from_utf8_lossy(&o.stderr).trim());
+            }
+            Ok(())
+        };
+        let id = std::process::id() % 100_000;
+        let (namespace, host_if, ns_if) = (format!("dfb{id}"), format!("dfb{id}h"), format!("dfb{id}n"));
+        let subnet = format!("10.214.{}", id % 250);
+        let _ = Command::new("ip").args(["netns", "del", &namespace]).output();
+        let _ = Command::new("ip").args(["link", "del", &host_if]).output();
+        ip(&["netns", "add", &namespace])?;
+        let v = Veth { namespace: namespace.clone(), host_ip: format!("{subnet}.1") };
+        ip(&["link", "add", &host_if, "type", "veth", "peer", "name", &ns_if])?;
+        ip(&["link", "set", &ns_if, "netns", &namespace])?;
+        ip(&["addr", "add", &format!("{subnet}.1/24"), "dev", &host_if])?;
+        ip(&["-n", &namespace, "addr", "add", &format!("{subnet}.2/24"), "dev", &ns_if])?;
+        ip(&["link", "set", &host_if, "up"])?;
+        ip(&["-n", &namespace, "link", "set", "lo", "up"])?;
+        ip(&["-n", &namespace, "link", "set", &ns_if, "up"])?;
+        Ok(v)
+    }
+}
+
+impl Drop for Veth {
+    fn drop(&mut self) {
+        // Deleting the namespace deletes its end of the pair, and so the pair.
+        let _ = Command::new("ip").args(["netns", "del", &self.namespace]).output();
+    }
+}
+
+/// One measured series.
+struct Series {
+    latencies_us: Vec<f64>,
+    frames_per_s: f64,
+}
+
+fn measure(mode: Mode, frames: usize, len: usize) -> Result<Series> {
     let id = format!("bench{}x{:x}", std::process::id(), transport::now_ns() & 0xffffff);
     let exe = std::env::current_exe()?;
-    let port = transport::free_loopback_port()?;
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = match mode {
+        Mode::Veth(v) => format!("tcp/{}:{}", v.host_ip, transport::free_loopback_port()?),
+        _ => format!("tcp/127.0.0.1:{}", transport::free_loopback_port()?),
+    };
     // Zenoh: this process is the router, the child a client (as in a graph run).
-    let session = if mode == Mode::Zenoh {
+    let session = if matches!(mode, Mode::Zenoh | Mode::Veth(_)) {
         Some(transport::zenoh_open(transport::zenoh_router_config(std::slice::from_ref(&endpoint), &[], None)?)?)
     } else {
         None
     };
-    let mut child = Command::new(exe)
+    let mut command = match mode {
+        Mode::Veth(v) => {
+            let mut c = Command::new("ip");
+            c.args(["netns", "exec", &v.namespace]).arg(exe);
+            c
+        }
+        _ => Command::new(exe),
+    };
+    let mut child = command
         .args([
             "__bench-peer",
-            if mode == Mode::Zenoh { "zenoh" } else { "iceoryx2" },
+            if matches!(mode, Mode::Iceoryx2) { "iceoryx2" } else { "zenoh" },
             &id,
             &endpoint,
             &frames.to_string(),
@@ -105,7 +190,7 @@ fn measure(mode: Mode, frames: usize, len: usize) -> Result<Vec<f64>> {
     for (i, b) in payload.iter_mut().enumerate() {
         *b = (i * 31 % 251) as u8;
     }
-    let ice_pub = if mode == Mode::Iceoryx2 {
+    let ice_pub = if matches!(mode, Mode::Iceoryx2) {
         Some(transport::ice_publisher(&node, &format!("{id}/frames"), shape)?)
     } else {
         None
@@ -122,7 +207,11 @@ fn measure(mode: Mode, frames: usize, len: usize) -> Result<Vec<f64>> {
     // Let the child's subscriber connect.
     std::thread::sleep(Duration::from_millis(200));
     let warmup = 5;
+    let mut timed_from = Instant::now();
     for seq in 0..(frames + warmup) as u64 {
+        if seq == warmup as u64 {
+            timed_from = Instant::now();
+        }
         match (&ice_pub, &zen_pub) {
             (Some(p), _) => {
                 // Loan and fill first, then stamp and send: the clock covers the transfer only.
@@ -163,6 +252,7 @@ fn measure(mode: Mode, frames: usize, len: usize) -> Result<Vec<f64>> {
             std::thread::yield_now();
         }
     }
+    let timed_s = timed_from.elapsed().as_secs_f64();
     let mut latencies = Vec::new();
     for line in lines {
         let line = line?;
@@ -174,7 +264,7 @@ fn measure(mode: Mode, frames: usize, len: usize) -> Result<Vec<f64>> {
     if !status.success() {
         bail!("bench peer failed: {status}");
     }
-    Ok(latencies.split_off(warmup.min(latencies.len())))
+    Ok(Series { latencies_us: latencies.split_off(warmup.min(latencies.len())), frames_per_s: frames as f64 / timed_s })
 }
 
 /// The child side of the transport benchmark.
