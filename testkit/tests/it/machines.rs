@@ -29,6 +29,8 @@ struct Machines {
     robot_ip: String,
     server_ip: String,
     daemons: Vec<Child>,
+    /// Each daemon's stderr lines so far.
+    logs: Vec<std::sync::Arc<std::sync::Mutex<Vec<String>>>>,
 }
 
 fn ip(args: &[&str]) {
@@ -54,6 +56,7 @@ impl Machines {
             robot: robot.clone(),
             server: server.clone(),
             daemons: Vec::new(),
+            logs: Vec::new(),
         };
         // Leftovers of a killed earlier run of this test.
         for ns in [&robot, &server] {
@@ -105,8 +108,15 @@ impl Machines {
             }
             assert!(Instant::now() < deadline, "daemon {args:?} not ready in 20 s");
         }
-        // Keep reading its stderr, so it never blocks on a full pipe.
-        std::thread::spawn(move || for _ in lines {});
+        // Keep reading its stderr (so it never blocks on a full pipe), for the tests to look at.
+        let log = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let sink = log.clone();
+        std::thread::spawn(move || {
+            for l in lines.map_while(Result::ok) {
+                sink.lock().unwrap().push(l);
+            }
+        });
+        self.logs.push(log);
         self.daemons.push(child);
         self.daemons.len() - 1
     }
@@ -298,6 +308,20 @@ fn a_cut_link_is_named_within_the_stated_time() {
     assert_eq!(o.status.code(), Some(1), "{all}");
     assert!(all.contains("machine `robot` lost"), "{all}");
     assert!(took < STOPPED_WITHIN, "stopped {took:?} after the link went down: {all}");
+    // The robot's daemon, cut off from its coordinator, stops its nodes by itself.
+    let deadline = Instant::now() + STOPPED_WITHIN;
+    let abandoned = loop {
+        let log = m.logs[0].lock().unwrap().join("\n");
+        if log.contains("abandoned (coordinator lost); every node stopped") {
+            break true;
+        }
+        if Instant::now() > deadline {
+            eprintln!("robot daemon log:\n{log}");
+            break false;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(abandoned, "the robot's daemon did not stop its nodes after losing its coordinator");
     crate::check_mcap(&rec, serde_json::json!({}));
     eprintln!("cut link: the graph stopped {took:?} after the link went down");
     let _ = std::fs::remove_file(&rec);
