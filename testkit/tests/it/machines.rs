@@ -272,8 +272,10 @@ fn run_and_cut(m: &Machines, recording: &Path, cut: impl FnOnce()) -> (std::proc
 }
 
 /// The bound this runtime states for noticing a lost machine and stopping: the loss timeout
-/// (2 s), then the other nodes' stop (normally well under a second; at most the stop grace).
-const STOPPED_WITHIN: Duration = Duration::from_secs(8);
+/// (2 s), then the other nodes' stop and release, each at most the stop grace (5 s). Usually
+/// it takes 2-3.5 s; a node blocked in a Zenoh put towards the lost machine can take both
+/// graces (12.2 s seen once in CI).
+const STOPPED_WITHIN: Duration = Duration::from_secs(2 + 5 + 5 + 3);
 
 #[test]
 fn a_killed_daemon_is_named_and_the_recording_stays_readable() {
