@@ -1,6 +1,7 @@
 //! Operator mode: the process of one built-in node (`dataflow __node`). Opens the node's
 //! ports, reports ready to the supervisor, waits for `start`, then drives the operator:
-//! frames in arrival order per input, end-of-stream handling, cycle-aware finishing.
+//! frames in the order they were published across its inputs (see [`Inbox`]), end-of-stream
+//! handling, cycle-aware finishing.
 //!
 //! Control protocol with the supervisor (the same for external programs, see
 //! `python/dataflow_node`): the node prints the line [`READY_LINE`] on stdout once its ports
@@ -35,6 +36,26 @@ pub const CONNECTED_LINE: &str = "@@dataflow connected";
 /// The line a built-in node prints when it has finished (or stopped) and closed its outputs;
 /// it then waits for the release (stdin closed).
 pub const FINISHED_LINE: &str = "@@dataflow finished";
+
+/// A control line of the protocol above, as a node's reader (the supervisor's, a daemon's) sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ControlLine {
+    Ready,
+    Connected,
+    Finished,
+}
+
+impl ControlLine {
+    /// The control line `line` is, if it is one (anything else is the node's own output).
+    pub fn parse(line: &str) -> Option<ControlLine> {
+        match line.trim_end() {
+            READY_LINE => Some(ControlLine::Ready),
+            CONNECTED_LINE => Some(ControlLine::Connected),
+            FINISHED_LINE => Some(ControlLine::Finished),
+            _ => None,
+        }
+    }
+}
 
 const CONTROL_NONE: u8 = 0;
 const CONTROL_START: u8 = 1;
@@ -224,39 +245,23 @@ fn drive(op: &mut dyn Operator, node_id: &str, seed: u64, ports: &mut NodePorts,
     let has_external_inputs = ports.inputs.iter().any(|i| !i.in_cycle);
     let mut upstream_notified = false;
     let mut backoff = Backoff { idle_rounds: 0 };
+    let mut inbox = Inbox::new(ports.inputs.len());
     loop {
         if control.load(Ordering::SeqCst) == CONTROL_STOP {
             return Ok(());
         }
         let mut progressed = false;
-        // iceoryx2 inputs: a bounded batch per input per round, so no input starves the others.
-        for idx in 0..ports.inputs.len() {
-            for _ in 0..8 {
-                let InSource::Ice(sub) = &ports.inputs[idx].source else { break };
-                if ports.inputs[idx].closed {
-                    break;
-                }
-                let sample = sub.receive().map_err(|e| anyhow!("receive on `{}`: {e:?}", ports.inputs[idx].name))?;
-                let Some(sample) = sample else { break };
-                progressed = true;
-                let name = ports.inputs[idx].name.clone();
-                let (flow, eos) = handle_frame(op, node_id, seed, &mut ports.outputs, &name, sample.payload())?;
-                drop(sample);
-                ports.inputs[idx].closed |= eos;
-                if flow == Flow::Finish {
-                    return Ok(());
-                }
-            }
-        }
-        // Zenoh inputs.
-        for _ in 0..8 {
-            let Ok((idx, bytes)) = ports.zenoh_rx.try_recv() else { break };
+        // A bounded batch per round, so a stop is seen soon under a flood.
+        for _ in 0..DELIVERIES_PER_ROUND {
+            inbox.fill(ports)?;
+            let Some((idx, frame)) = inbox.take_earliest() else { break };
             progressed = true;
             if ports.inputs[idx].closed {
                 continue;
             }
             let name = ports.inputs[idx].name.clone();
-            let (flow, eos) = handle_frame(op, node_id, seed, &mut ports.outputs, &name, &bytes)?;
+            let (flow, eos) = handle_frame(op, node_id, seed, &mut ports.outputs, &name, frame.bytes())?;
+            drop(frame);
             ports.inputs[idx].closed |= eos;
             if flow == Flow::Finish {
                 return Ok(());
@@ -279,6 +284,84 @@ fn drive(op: &mut dyn Operator, node_id: &str, seed: u64, ports: &mut NodePorts,
     }
 }
 
+/// Frames handed to the operator per round of the input loop before the stop flag is read again.
+const DELIVERIES_PER_ROUND: usize = 16;
+
+/// A received frame not yet handed to the operator.
+enum Held {
+    /// An iceoryx2 sample: the frame in shared memory, borrowed until dropped.
+    Ice(crate::transport::IceSample),
+    Zenoh(Vec<u8>),
+}
+
+impl Held {
+    fn bytes(&self) -> &[u8] {
+        match self {
+            Held::Ice(sample) => sample.payload(),
+            Held::Zenoh(bytes) => bytes,
+        }
+    }
+}
+
+/// The frames a node has received, per input, handed to the operator in the order they were
+/// published across all its inputs (earliest `publish_time_ns` first; a tie goes to the input
+/// declared first). Why: a node whose inputs come from several producers used to take them
+/// input by input, so two frames that were both waiting reached the operator in declaration
+/// order, not in the order they were sent. The sampler took an affordance point before the
+/// X_free its producer had published earlier, and planned on the previous observation's X_free
+/// whenever it polled late (load-dependent results, and runs on two machines that differed
+/// from the same run on one). Frames are reordered only among those already received: nothing
+/// waits for a frame that has not arrived, so the order can never stall a node. Publish times
+/// of one machine share its clock; across machines they differ by the clocks' offset, so
+/// between a local and a remote input the order is as good as those clocks.
+///
+/// An iceoryx2 input holds at most one sample (its queue behind it keeps the producer's back
+/// pressure, and a subscriber may borrow only a few samples); a Zenoh input's frames, which
+/// arrive on one channel for all inputs, are sorted into a queue per input.
+struct Inbox {
+    held: Vec<std::collections::VecDeque<(u64, Held)>>,
+}
+
+impl Inbox {
+    fn new(inputs: usize) -> Inbox {
+        Inbox { held: (0..inputs).map(|_| std::collections::VecDeque::new()).collect() }
+    }
+
+    /// Receives what has arrived: the head of each iceoryx2 input that holds none, and every
+    /// Zenoh frame waiting on the channel.
+    fn fill(&mut self, ports: &mut NodePorts) -> Result<()> {
+        for (idx, input) in ports.inputs.iter().enumerate() {
+            let InSource::Ice(sub) = &input.source else { continue };
+            if input.closed || !self.held[idx].is_empty() {
+                continue;
+            }
+            let sample = sub.receive().map_err(|e| anyhow!("receive on `{}`: {e:?}", input.name))?;
+            if let Some(sample) = sample {
+                let held = Held::Ice(sample);
+                self.held[idx].push_back((publish_time_of(held.bytes()), held));
+            }
+        }
+        while let Ok((idx, bytes)) = ports.zenoh_rx.try_recv() {
+            let held = Held::Zenoh(bytes);
+            self.held[idx].push_back((publish_time_of(held.bytes()), held));
+        }
+        Ok(())
+    }
+
+    /// The held frame published first, and its input.
+    fn take_earliest(&mut self) -> Option<(usize, Held)> {
+        let idx =
+            (0..self.held.len()).filter_map(|i| self.held[i].front().map(|(t, _)| (*t, i))).min().map(|(_, i)| i)?;
+        self.held[idx].pop_front().map(|(_, frame)| (idx, frame))
+    }
+}
+
+/// A frame's publish time; 0 for a frame too short or malformed to say (handed on first, so its
+/// error is reported at once by [`handle_frame`]).
+fn publish_time_of(frame: &[u8]) -> u64 {
+    FrameHeader::parse(frame).map_or(0, |(header, _)| header.publish_time_ns)
+}
+
 /// Hands one frame to the operator. Returns its flow and whether the frame ended the input.
 fn handle_frame(
     op: &mut dyn Operator,
@@ -296,4 +379,34 @@ fn handle_frame(
         return Ok((op.on_input_closed(name, &mut ctx)?, true));
     }
     Ok((op.on_input(Received { input: name, header, body }, &mut ctx)?, false))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dataflow_api::frame::encode_frame;
+
+    fn frame(publish_time_ns: u64) -> Held {
+        Held::Zenoh(encode_frame(&FrameHeader { kind: 1, flags: 0, seq: 0, publish_time_ns }, b"x"))
+    }
+
+    fn push(inbox: &mut Inbox, input: usize, held: Held) {
+        inbox.held[input].push_back((publish_time_of(held.bytes()), held));
+    }
+
+    /// Earliest publish time first across inputs; each input's own frames keep their order; a
+    /// tie goes to the input declared first; a malformed frame goes first (its error at once).
+    #[test]
+    fn the_inbox_hands_on_frames_in_publish_order_across_inputs() {
+        let mut inbox = Inbox::new(3);
+        push(&mut inbox, 0, frame(30));
+        push(&mut inbox, 0, frame(10)); // behind 30 on its own input: stays behind it
+        push(&mut inbox, 1, frame(20));
+        push(&mut inbox, 1, frame(30));
+        push(&mut inbox, 2, Held::Zenoh(b"bad".to_vec()));
+        let order: Vec<(usize, u64)> =
+            std::iter::from_fn(|| inbox.take_earliest()).map(|(i, f)| (i, publish_time_of(f.bytes()))).collect();
+        assert_eq!(order, [(2, 0), (1, 20), (0, 30), (0, 10), (1, 30)]);
+        assert!(inbox.take_earliest().is_none());
+    }
 }

@@ -15,6 +15,7 @@ use dataflow_api::operator::{
 use serde::Deserialize;
 
 pub mod every_nth;
+pub mod ordering;
 
 pub fn register(r: &mut Registry) {
     r.add::<Source>();
@@ -27,6 +28,8 @@ pub fn register(r: &mut Registry) {
     r.add::<DecodeCheck>();
     r.add::<FrameSink>();
     r.add::<every_nth::EveryNth>();
+    r.add::<ordering::Alternator>();
+    r.add::<ordering::MergeSink>();
 }
 
 /// The config of the operators that take none: an empty mapping, so that a stray key is an error.

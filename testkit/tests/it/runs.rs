@@ -433,3 +433,14 @@ fn bench_tasks_runs_a_small_subset_and_writes_the_tables() {
         "{summary}"
     );
 }
+
+/// A node gets its inputs in the order they were published across them, not input by input:
+/// the consumer declares `odd` before `even` and starts with both queues full, and requires
+/// 0, 1, 2, ... (before, it got 1, 3, 5, ... first; the sampler likewise took an affordance
+/// point before the X_free published ahead of it, see `runtime/src/node.rs`, `Inbox`).
+#[test]
+fn a_node_gets_its_inputs_in_publish_order() {
+    let _turn = serial();
+    let o = run(&["run", graph("ordered-inputs.yml").to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+}
