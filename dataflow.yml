@@ -142,6 +142,8 @@ nodes:
       task: sim/task
       affordance_point: executor/affordance_point
       x_free: local_map/x_free
+      # The observation's map: an X_free published before it belongs to an earlier observation.
+      map: executor/occupancy
       ranking: executor/ranking
 
   - id: heatmap

@@ -21,6 +21,7 @@ nodes:
       task: sim/task
       affordance_point: executor/affordance_point
       x_free: local_map/x_free
+      map: executor/occupancy
       ranking: executor/ranking
       obstacles: local_map/obstacles
       ground_truth: sim/ground_truth

@@ -73,5 +73,6 @@ nodes:
       task: sim/task
       affordance_point: executor/affordance_point
       x_free: local_map/x_free
+      map: executor/occupancy
       ranking: executor/ranking
       camera: executor/camera_info

@@ -17,6 +17,7 @@ nodes:
       task: sim/task
       affordance_point: executor/affordance_point
       x_free: local_map/x_free
+      map: executor/occupancy
       ranking: executor/ranking
 set:
   - "executor.output_dir=out/pivot-m-iaff"

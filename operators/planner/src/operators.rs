@@ -40,6 +40,11 @@ pub mod loop_port {
     /// g: a `PointChoice` or `Points` (`wiring.point_input`).
     pub const AFFORDANCE_POINT: &str = "affordance_point";
     pub const X_FREE: &str = "x_free";
+    /// The map sent with each observation (the executor's `occupancy`): the freshness
+    /// reference of X_free. An X_free published before the latest map was made from an earlier
+    /// observation, and no optimisation starts on it. Optional: unwired, the latest X_free is
+    /// taken as it comes.
+    pub const MAP: &str = "map";
     /// The round's picks: a `CandidateRanking` or the `vlm-ranker`'s `Ranking` (`wiring.ranking_input`).
     pub const RANKING: &str = "ranking";
     /// `images: rgb` only (PIVOT(I)): which candidates the RGB image shows.
@@ -283,7 +288,7 @@ impl LoopWiring {
         use loop_port as port;
         // The task first, so a trial's Task is taken before its affordance point when both wait.
         let ports = self.point_input.declare(Ports::new().input::<Task>(port::TASK), port::AFFORDANCE_POINT);
-        let ports = ports.input::<OccupancyGrid>(port::X_FREE);
+        let ports = ports.input::<OccupancyGrid>(port::X_FREE).input::<OccupancyGrid>(port::MAP);
         let mut ports = match self.ranking_input {
             RankingKind::VlmRanking => ports.input::<Ranking>(port::RANKING),
             RankingKind::CandidateRanking => ports.input::<CandidateRanking>(port::RANKING),
@@ -409,6 +414,9 @@ pub struct LoopOperator<C: LoopCore> {
     pending: Option<(u32, [f64; 2], f64)>,
     /// `publish_time_ns` of the latest X_free (the obstacle map must be as new).
     x_free_published_ns: u64,
+    /// `publish_time_ns` of the latest observation's map (input `map`; 0 until one arrives):
+    /// the X_free must be as new.
+    map_published_ns: u64,
     /// The reachability term's inputs (only when the core uses it): the latest obstacle map
     /// with its `publish_time_ns`, the latest ground truth, p_t of the latest task's steps.
     obstacles: Option<(OccupancyGrid, u64)>,
@@ -431,6 +439,7 @@ impl<C: LoopCore> LoopOperator<C> {
             trial: None,
             pending: None,
             x_free_published_ns: 0,
+            map_published_ns: 0,
             obstacles: None,
             ground_truth: None,
             step_positions: Vec::new(),
@@ -458,9 +467,15 @@ impl<C: LoopCore> LoopOperator<C> {
     }
 
     fn ready(&self) -> bool {
-        self.x_free.is_some()
+        self.current_x_free().is_some()
             && (self.images != PromptImages::Rgb || self.camera.is_some())
             && self.missing_reach_input().is_none()
+    }
+
+    /// The X_free to plan in: the latest, if it was published no earlier than the latest
+    /// observation's map (the same rule as `fixed-distance-placement`'s).
+    fn current_x_free(&self) -> Option<&OccupancyGrid> {
+        self.x_free.as_ref().filter(|_| self.x_free_published_ns >= self.map_published_ns)
     }
 
     /// What the reachability term still waits for (`None`: nothing, or the term is off). The
@@ -536,6 +551,7 @@ impl<C: LoopCore> LoopOperator<C> {
             ctx.send(&loop_port::PLACEMENT, &self.placement_failure(id, Some(g), failure))?;
             return Ok(());
         }
+        // ready() checked that this X_free is the latest observation's.
         let x_free = self.x_free.as_ref().expect("ready() checked X_free");
         match self.core.start(g, x_free, seed) {
             Ok(set) => {
@@ -629,6 +645,11 @@ impl<C: LoopCore> Operator for LoopOperator<C> {
                 self.x_free_published_ns = msg.header.publish_time_ns;
                 self.try_start(ctx)?;
             }
+            port::MAP => {
+                // Only its time matters; decoding checks that it is a map.
+                let _: OccupancyGrid = msg.decode()?;
+                self.map_published_ns = msg.header.publish_time_ns;
+            }
             port::OBSTACLES => {
                 self.obstacles = Some((msg.decode()?, msg.header.publish_time_ns));
                 self.try_start(ctx)?;
@@ -701,8 +722,13 @@ impl<C: LoopCore> Operator for LoopOperator<C> {
     fn on_upstream_closed(&mut self, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         self.upstream_closed = true;
         if let Some((_, g, _)) = self.pending.take() {
-            let what =
-                if self.x_free.is_none() { "X_free" } else { self.missing_reach_input().unwrap_or("the camera info") };
+            let what = if self.x_free.is_none() {
+                "X_free"
+            } else if self.current_x_free().is_none() {
+                "the X_free of the latest observation (input `map`)"
+            } else {
+                self.missing_reach_input().unwrap_or("the camera info")
+            };
             let failed = self.placement_failure(
                 self.core.last_optimisation() + 1,
                 Some(g),
@@ -1623,6 +1649,41 @@ mod tests {
         placed_pose(&out, 0);
     }
 
+    /// The sampler plans in the X_free of the latest observation: an X_free published before
+    /// the observation's map (input `map`) is the previous observation's, and a point that
+    /// arrives with only that one waits for the new X_free (before, it started at once on the
+    /// old one whenever local-map was slower than the VLM's answer).
+    #[test]
+    fn the_sampler_waits_for_the_x_free_of_the_latest_observation() {
+        let below = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| y < -0.5 && x.hypot(y) > 0.3);
+        let above = grid_from(80, 80, 0.05, [-2.0, -2.0], |x, y| y > 0.5 && x.hypot(y) > 0.3);
+        let map = open_x_free();
+        let mut op = build::<CoarseToFineSampler>(&serde_json::Value::Null).unwrap();
+        let mut out = Captured::default();
+        feed_at(op.as_mut(), "map", &map, 100, &mut out);
+        feed_at(op.as_mut(), "x_free", &below, 110, &mut out);
+        // The next observation's map, then its point, before its X_free.
+        feed_at(op.as_mut(), "map", &map, 200, &mut out);
+        feed_at(op.as_mut(), "affordance_point", &choice(0, Some([0.0, 0.0, 0.8])), 250, &mut out);
+        assert!(out.sent.is_empty(), "no optimisation on the previous observation's X_free: {:?}", out.sent);
+        feed_at(op.as_mut(), "x_free", &above, 210, &mut out);
+        let set = &out.decoded::<CandidateSet>("candidates")[0];
+        assert!(set.candidates.iter().all(|c| c.y > 0.5), "candidates in the new X_free: {set:?}");
+
+        // The stream ends while only the older X_free is there: a failure that names it.
+        let mut op = build::<CoarseToFineSampler>(&serde_json::Value::Null).unwrap();
+        let mut out = Captured::default();
+        feed_at(op.as_mut(), "x_free", &below, 10, &mut out);
+        feed_at(op.as_mut(), "map", &map, 20, &mut out);
+        feed_at(op.as_mut(), "affordance_point", &choice(0, Some([0.0, 0.0, 0.8])), 30, &mut out);
+        let mut ctx = Context::new("planner-under-test", 7, &mut out);
+        assert_eq!(op.on_upstream_closed(&mut ctx).unwrap(), Flow::Finish);
+        let failed = &out.decoded::<BasePlacement>("placement")[0];
+        let PlacementOutcome::Failed(f) = &failed.outcome else { panic!("{failed:?}") };
+        assert_eq!(f.kind, PlanningFailureKind::MissingInput);
+        assert!(f.detail.contains("the X_free of the latest observation"), "{}", f.detail);
+    }
+
     /// Object Center's X_free (0.4 m clearance) can leave no cell at r* = 0.7 m from the centre
     /// of a large object: the failure says so with the counts and the distance at which X_free
     /// begins, so a trial lost to it is readable in the report.
@@ -1668,16 +1729,16 @@ mod tests {
         let names = |v: serde_json::Value| {
             ports::<CoarseToFineSampler>(&v).unwrap().inputs.iter().map(|p| p.name.clone()).collect::<Vec<_>>()
         };
-        assert_eq!(names(serde_json::Value::Null), ["task", "affordance_point", "x_free", "ranking"]);
+        assert_eq!(names(serde_json::Value::Null), ["task", "affordance_point", "x_free", "map", "ranking"]);
         assert_eq!(
             names(serde_json::json!({"sampler": {"semantic": false}})),
-            ["task", "affordance_point", "x_free", "ranking"]
+            ["task", "affordance_point", "x_free", "map", "ranking"]
         );
         for geometric in ["reachability", "distance_times_reachability"] {
             let on = names(serde_json::json!({"sampler": {"geometric": geometric}, "reach": {"threads": 1}}));
             assert_eq!(
                 on,
-                ["task", "affordance_point", "x_free", "ranking", "obstacles", "ground_truth"],
+                ["task", "affordance_point", "x_free", "map", "ranking", "obstacles", "ground_truth"],
                 "{geometric}"
             );
         }
@@ -1785,6 +1846,7 @@ mod tests {
                 ("task", "Task"),
                 ("affordance_point", "PointChoice"),
                 ("x_free", "OccupancyGrid"),
+                ("map", "OccupancyGrid"),
                 ("ranking", "CandidateRanking"),
             ],
             &[
@@ -1797,7 +1859,7 @@ mod tests {
         let wired = serde_json::json!({"wiring": {"point_input": "points", "ranking_input": "vlm_ranking"}});
         let [inputs, _] = port_list(&ports::<CoarseToFineSampler>(&wired).unwrap());
         assert_eq!(inputs[1], ("affordance_point".to_string(), "Points"));
-        assert_eq!(inputs[3], ("ranking".to_string(), "Ranking"));
+        assert_eq!(inputs[4], ("ranking".to_string(), "Ranking"));
     }
 
     #[test]
@@ -1822,6 +1884,7 @@ mod tests {
                 ("task", "Task"),
                 ("affordance_point", "PointChoice"),
                 ("x_free", "OccupancyGrid"),
+                ("map", "OccupancyGrid"),
                 ("ranking", "CandidateRanking"),
                 ("camera", "CameraInfo"),
             ],
