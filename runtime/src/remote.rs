@@ -44,7 +44,7 @@ use anyhow::{Context as _, Result, anyhow, bail};
 use serde::{Deserialize, Serialize};
 use zenoh::Wait;
 
-use crate::node::{CONNECTED_LINE, FINISHED_LINE, READY_LINE};
+use crate::node::ControlLine;
 use crate::plan::Plan;
 use crate::transport;
 
@@ -201,6 +201,9 @@ impl MachineLink {
     ) -> Result<MachineLink> {
         let deadline = Instant::now() + timeout;
         let key = daemon_key(machine, "hello");
+        // A daemon still busy with the run before (its nodes stopping) is asked again until
+        // the timeout: back-to-back runs must not fail on the previous run's tail.
+        let mut busy_with: Option<String> = None;
         let (hello, offset, uncertainty) = loop {
             let t0 = transport::now_ns();
             let replies = session
@@ -219,10 +222,18 @@ impl MachineLink {
                     break;
                 }
             }
-            if let Some(a) = answer {
-                break a;
+            match answer {
+                Some((hello, ..)) if hello.machine != machine => {
+                    bail!("the daemon asked for machine `{machine}` says it is `{}`", hello.machine)
+                }
+                Some((hello, ..)) if hello.busy_with.is_some() => busy_with = hello.busy_with,
+                Some(a) => break a,
+                None => {}
             }
             if Instant::now() > deadline {
+                if let Some(other) = busy_with {
+                    bail!("the daemon of machine `{machine}` was still busy with run `{other}` after {timeout:?}");
+                }
                 bail!(
                     "no daemon of machine `{machine}` answered within {timeout:?} (start `dataflow daemon --machine \
                      {machine}` there, and give the coordinator an endpoint that reaches it: the graph's `zenoh: connect:` \
@@ -232,12 +243,7 @@ impl MachineLink {
             }
             std::thread::sleep(Duration::from_millis(100));
         };
-        if hello.machine != machine {
-            bail!("the daemon asked for machine `{machine}` says it is `{}`", hello.machine);
-        }
-        if let Some(other) = &hello.busy_with {
-            bail!("the daemon of machine `{machine}` is busy with run `{other}`");
-        }
+        debug_assert!(hello.busy_with.is_none() && hello.machine == machine);
         let last_heard = Arc::new(Mutex::new(Instant::now()));
         let heard = last_heard.clone();
         let sub = session
@@ -530,11 +536,11 @@ fn serve_run(
         std::thread::spawn(move || {
             for line in BufReader::new(stdout).lines().map_while(Result::ok) {
                 let node = id.clone();
-                let ev = match line.trim_end() {
-                    READY_LINE => Event::Ready { node },
-                    CONNECTED_LINE => Event::Connected { node },
-                    FINISHED_LINE => Event::Finished { node },
-                    _ => Event::Stdout { node, line },
+                let ev = match ControlLine::parse(&line) {
+                    Some(ControlLine::Ready) => Event::Ready { node },
+                    Some(ControlLine::Connected) => Event::Connected { node },
+                    Some(ControlLine::Finished) => Event::Finished { node },
+                    None => Event::Stdout { node, line },
                 };
                 put_json(&s, &key, &ev);
             }
@@ -557,7 +563,7 @@ fn serve_run(
     let loss = Duration::from_millis(request.loss_timeout_ms);
     let grace = Duration::from_millis(request.stop_grace_ms);
     let mut last_beat = Instant::now() - HEARTBEAT;
-    let summary = loop {
+    let summary = 'run: loop {
         while let Ok(cmd) = cmd_rx.try_recv() {
             match cmd {
                 Cmd::Heartbeat => {}
@@ -579,7 +585,20 @@ fn serve_run(
                         let _ = n.child.kill();
                     }
                 }
-                Cmd::End => {}
+                Cmd::End => {
+                    // The coordinator has released every node it knows of; whatever is left
+                    // here (a node that missed its release, one that hangs) ends now, not
+                    // after the loss timeout.
+                    let left = nodes
+                        .iter_mut()
+                        .map(|n| !n.exited && n.child.try_wait().ok().flatten().is_none())
+                        .filter(|&running| running)
+                        .count();
+                    stop_local(&mut nodes, grace);
+                    break 'run format!(
+                        "run `{run_id}`: ended by the coordinator ({left} node(s) still running were stopped)"
+                    );
+                }
             }
         }
         for n in nodes.iter_mut().filter(|n| !n.exited) {

@@ -21,7 +21,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context as _, Result, bail};
 use sha2::Digest;
 
-use crate::node::{CONNECTED_LINE, FINISHED_LINE, READY_LINE};
+use crate::node::ControlLine;
 use crate::plan::{NodeKind, Plan, PlanNode};
 use crate::record::{RecordStats, Recorder};
 use crate::remote::{self, Cmd, Exit, LinkEvent, MachineLink, RemoteNode};
@@ -269,6 +269,30 @@ fn unique_run_id() -> String {
     format!("r{}x{:x}", std::process::id(), t & 0xffff_ffff)
 }
 
+/// The program a built-in node runs: this one. A daemon runs for days, and when its file is
+/// replaced (a rebuild), Linux names the running, now deleted, file `PATH (deleted)`; the
+/// program now at PATH is taken then, which is what the rebuild meant (a node of another
+/// version refuses a plan it cannot read, with an error).
+fn node_binary() -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("cannot find the dataflow binary")?;
+    if exe.exists() {
+        return Ok(exe);
+    }
+    match replaced_binary(&exe) {
+        Some(now) => {
+            eprintln!("dataflow: {} was replaced since this process started; nodes run the new one", now.display());
+            Ok(now)
+        }
+        None => bail!("the dataflow binary {} no longer exists", exe.display()),
+    }
+}
+
+/// `PATH` for a running program's `PATH (deleted)`, if a file is at PATH now.
+fn replaced_binary(exe: &Path) -> Option<PathBuf> {
+    let now = PathBuf::from(exe.to_str()?.strip_suffix(" (deleted)")?);
+    now.is_file().then_some(now)
+}
+
 pub(crate) fn node_command(
     plan_path: &Path,
     plan: &Plan,
@@ -280,8 +304,7 @@ pub(crate) fn node_command(
 ) -> Result<Command> {
     let mut cmd = match &node.kind {
         NodeKind::Operator { .. } => {
-            let exe = std::env::current_exe().context("cannot find the dataflow binary")?;
-            let mut c = Command::new(exe);
+            let mut c = Command::new(node_binary()?);
             c.arg("__node")
                 .arg("--plan")
                 .arg(plan_path)
@@ -399,6 +422,15 @@ pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
         };
         let mut connect = plan.zenoh_connect.clone();
         connect.extend(opts.connect.iter().cloned());
+        if !remote_machines.is_empty() && connect.len() > 1 {
+            eprintln!(
+                "dataflow: warning: the coordinator connects to {} Zenoh endpoints; if the daemons behind them are \
+                 connected to each other too, the routers form a loop, in which Zenoh 1.10 can lose a new \
+                 coordinator's query routes (no daemon answers): connect to one daemon (README, \"Running on several \
+                 machines\")",
+                connect.len()
+            );
+        }
         let session = transport::zenoh_open(transport::zenoh_router_config(&listen, &connect, opts.auth.as_ref())?)?;
         (Some(session), listen)
     } else {
@@ -528,14 +560,18 @@ impl Run<'_> {
         let finished_w = finished.clone();
         std::thread::spawn(move || {
             for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if line.trim_end() == READY_LINE {
-                    let _ = txo.send(Event::Ready(i));
-                } else if line.trim_end() == CONNECTED_LINE {
-                    let _ = txo.send(Event::Connected(i));
-                } else if line.trim_end() == FINISHED_LINE {
-                    finished_w.store(true, Ordering::SeqCst);
-                } else if echo {
-                    let _ = txo.send(Event::Output(i, line));
+                match ControlLine::parse(&line) {
+                    Some(ControlLine::Ready) => {
+                        let _ = txo.send(Event::Ready(i));
+                    }
+                    Some(ControlLine::Connected) => {
+                        let _ = txo.send(Event::Connected(i));
+                    }
+                    Some(ControlLine::Finished) => finished_w.store(true, Ordering::SeqCst),
+                    None if echo => {
+                        let _ = txo.send(Event::Output(i, line));
+                    }
+                    None => {}
                 }
             }
         });
@@ -621,16 +657,6 @@ impl Run<'_> {
         }
         let mut beats = Heartbeats::new(links);
         // The remote nodes' `finished` flags live in their shared state.
-        let sync_finished = |nodes: &mut [Running]| {
-            for n in nodes.iter_mut() {
-                if let Proc::Remote { state, .. } = &n.proc
-                    && state.finished.load(Ordering::SeqCst)
-                {
-                    n.finished.store(true, Ordering::SeqCst);
-                }
-            }
-        };
-
         // Start barrier, in two phases. 1: every node has opened its ports (`ready`). 2: the
         // built-in nodes attach their iceoryx2 ports to the peers that now all exist (`connect` ->
         // `connected`; external programs use Zenoh only and ignore `connect`). Then `start`.
@@ -677,7 +703,7 @@ impl Run<'_> {
 
         loop {
             beats.tick();
-            sync_finished(nodes);
+            sync_remote_finished(nodes);
             while let Ok(ev) = rx.try_recv() {
                 print_event(ev, nodes, opts.echo_logs);
             }
@@ -807,13 +833,21 @@ fn stop_all(nodes: &mut [Running], links: &[MachineLink], grace: Duration) {
     }
 }
 
-fn poll_exits(nodes: &mut [Running]) {
+/// Copies each remote node's `finished` (set by its machine link) to the node's own flag, which
+/// the supervisor reads for local and remote nodes alike.
+fn sync_remote_finished(nodes: &mut [Running]) {
     for n in nodes.iter_mut() {
         if let Proc::Remote { state, .. } = &n.proc
             && state.finished.load(Ordering::SeqCst)
         {
             n.finished.store(true, Ordering::SeqCst);
         }
+    }
+}
+
+fn poll_exits(nodes: &mut [Running]) {
+    sync_remote_finished(nodes);
+    for n in nodes.iter_mut() {
         let _ = n.poll_exit();
     }
 }
@@ -892,5 +926,25 @@ pub fn describe(end: &RunEnd) -> String {
             }
             s
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A rebuilt binary: the running file's name ends in ` (deleted)`, the new one is at the path.
+    #[test]
+    fn a_replaced_binary_is_found_at_its_path() {
+        let dir = std::env::temp_dir().join(format!("dataflow-replaced-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let now = dir.join("dataflow");
+        std::fs::write(&now, b"new").unwrap();
+        let deleted = PathBuf::from(format!("{} (deleted)", now.display()));
+        assert_eq!(replaced_binary(&deleted), Some(now.clone()));
+        assert_eq!(replaced_binary(&now), None, "not a replaced file's name");
+        std::fs::remove_file(&now).unwrap();
+        assert_eq!(replaced_binary(&deleted), None, "nothing at the path any more");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -10,19 +10,9 @@ use std::time::{Duration, Instant};
 
 use crate::{product_binary, repo, serial, text, tmp};
 
-/// The default graph, short: one episode at 320x180. (With a second episode the trial lines
-/// can differ: across machines the inputs of a node arrive in another order at the episode
-/// boundary, a runtime ordering issue recorded in the issue-15 note; one episode is stable.)
-const SMALL: [&str; 8] = [
-    "--set",
-    "sim.width=320",
-    "--set",
-    "sim.height=180",
-    "--set",
-    "executor.episodes=[{task: open_cabinet, trial: 0}]",
-    "--set",
-    "executor.output_dir=out/machines",
-];
+/// The default graph (its five episodes, seven steps) at 320x180.
+const SMALL: [&str; 6] =
+    ["--set", "sim.width=320", "--set", "sim.height=180", "--set", "executor.output_dir=out/machines"];
 
 /// Two namespaces, `robot` and `server`, with a veth pair between them; removed on drop.
 struct Machines {
@@ -141,12 +131,13 @@ impl Machines {
         (r, s)
     }
 
-    /// The coordinator (`dataflow run`) in the `server` namespace.
+    /// The coordinator (`dataflow run`) in the `server` namespace, connected to the `server` daemon.
     fn coordinator(&self, graph: &str, extra: &[&str]) -> Command {
         let mut c = Command::new("ip");
         c.args(["netns", "exec", &self.server])
             .arg(product_binary())
-            .args(["run", graph, "--connect", &self.robot_endpoint(), "--connect", &self.server_endpoint()])
+            // One endpoint: the routers form a tree (README, "Running on several machines").
+            .args(["run", graph, "--connect", &self.server_endpoint()])
             .args(extra)
             .current_dir(repo());
         c
@@ -208,7 +199,7 @@ fn two_machines_print_the_same_trial_lines_and_record_every_edge() {
     assert!(all.contains("machine `robot`: daemon found; clock offset"), "{all}");
 
     let (a, b) = (trial_lines(&text(&local)), trial_lines(&all));
-    assert_eq!(a.len(), 1, "{}", text(&local));
+    assert_eq!(a.len(), 5, "{}", text(&local));
     assert_eq!(a, b, "the two-machine run's trial lines differ from the one-machine run's");
 
     // Every edge is recorded, the remote ones (the robot's sensors, the server's commands to it)
@@ -224,14 +215,30 @@ fn two_machines_print_the_same_trial_lines_and_record_every_edge() {
     );
     let _ = std::fs::remove_file(&one);
     let _ = std::fs::remove_file(&two);
+
+    // Each daemon ended its part with the run (its nodes exited, or the coordinator's end
+    // stopped what was left), not by losing the coordinator, and the same daemons serve the
+    // next runs at once: back to back, one episode each.
+    for log in &m.logs {
+        let log = log.lock().unwrap().join("\n");
+        assert!(log.contains("has exited") || log.contains("ended by the coordinator"), "{log}");
+        assert!(!log.contains("abandoned"), "{log}");
+    }
+    for run in 0..2 {
+        let mut next = m.coordinator("graphs/two-machines.yml", &SMALL);
+        next.args(["--set", "executor.episodes=[{task: open_cabinet, trial: 0}]", "--auth"]).arg(&auth);
+        let next = crate::output_within(next, crate::RUN_LIMIT);
+        assert!(next.status.success(), "run {run} after the first: {}", text(&next));
+        assert_eq!(trial_lines(&text(&next)).len(), 1, "{}", text(&next));
+    }
 }
 
 /// Runs the two-machine graph (five episodes, long enough to be cut), calls `cut` once the
 /// graph has started, and returns the coordinator's output and the time from the cut to its
 /// exit.
 fn run_and_cut(m: &Machines, recording: &Path, cut: impl FnOnce()) -> (std::process::Output, Duration) {
-    let mut c = m.coordinator("graphs/two-machines.yml", &SMALL[..4]);
-    c.args(["--set", "executor.output_dir=out/machines"]).arg("--record").arg(recording);
+    let mut c = m.coordinator("graphs/two-machines.yml", &SMALL);
+    c.arg("--record").arg(recording);
     let mut child = c.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
     let mut stdout = child.stdout.take().unwrap();
     let out = std::thread::spawn(move || {
