@@ -286,7 +286,8 @@ impl Default for LoopWiring {
 impl LoopWiring {
     fn ports(&self, images: PromptImages, reach: bool) -> Ports {
         use loop_port as port;
-        // The task first, so a trial's Task is taken before its affordance point when both wait.
+        // The task first (declaration order breaks ties between frames published at the same
+        // nanosecond; otherwise inputs reach the operator in publish order).
         let ports = self.point_input.declare(Ports::new().input::<Task>(port::TASK), port::AFFORDANCE_POINT);
         let ports = ports.input::<OccupancyGrid>(port::X_FREE).input::<OccupancyGrid>(port::MAP);
         let mut ports = match self.ranking_input {
