@@ -5,10 +5,15 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cargo build --release --locked
+# Into a scratch folder first: each recording stores the commit of the checkout, marked
+# `-dirty` if a tracked file has changed, and the files in recordings/ are tracked.
+scratch=$(mktemp -d)
+trap 'rm -rf "$scratch"' EXIT
 record() { # file, episode
-    target/release/dataflow run graphs/ours-small.yml --set "executor.episodes=[$2]" --record "recordings/$1"
-    target/release/dataflow record-info "recordings/$1" | head -3
+    target/release/dataflow run graphs/ours-small.yml --set "executor.episodes=[$2]" --record "$scratch/$1"
+    target/release/dataflow record-info "$scratch/$1" | head -1
 }
 record open_cabinet_t0_320x180.mcap "{task: open_cabinet, trial: 0}"
 record throw_can_t0_320x180.mcap "{task: throw_can, trial: 0}"
 record open_dishwasher_t1_320x180.mcap "{task: open_dishwasher, trial: 1}"
+mv "$scratch"/*.mcap recordings/

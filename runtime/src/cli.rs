@@ -116,10 +116,19 @@ pub enum Command {
     /// outputs with the recorded ones (exit code 1 on any difference).
     Replay {
         recording: PathBuf,
-        file: PathBuf,
-        /// The seed of the recorded run.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
+        /// A graph to replay instead of the recording's own (its resolved plan, stored by
+        /// `run --record`): for replaying a changed graph, or a recording made before plans
+        /// were stored.
+        file: Option<PathBuf>,
+        /// The seed of the recorded run; default: the one the recording stores (0 for a
+        /// recording that stores none).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Without GRAPH: the folder the recorded graph ran in, where the relative paths of its
+        /// configs point (the repository root for this repository's graphs). Default: the
+        /// current folder.
+        #[arg(long)]
+        dir: Option<PathBuf>,
         /// Only this node.
         #[arg(long)]
         node: Option<String>,
@@ -257,6 +266,8 @@ pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
                 connect,
                 loss_timeout: std::time::Duration::from_secs_f64(loss_timeout),
                 auth,
+                graph: Some(file.clone()),
+                overrides: overrides.clone(),
                 ..RunOptions::default()
             };
             let report = supervisor::run(&plan, &opts)?;
@@ -271,11 +282,48 @@ pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
             }
             Ok(report.exit_code())
         }
-        Command::Replay { recording, file, seed, node, overrides } => {
-            let plan = match load(&file, registry, &overrides) {
-                Ok(p) => p,
-                Err(code) => return Ok(code),
+        Command::Replay { recording, file, seed, dir, node, overrides } => {
+            let made = dataflow_recording::read_run_info(&recording)?;
+            let plan = match &file {
+                Some(file) => match load(file, registry, &overrides) {
+                    Ok(p) => p,
+                    Err(code) => return Ok(code),
+                },
+                None => {
+                    if !overrides.is_empty() {
+                        eprintln!(
+                            "dataflow: replay --set needs a GRAPH: the recording's plan is already resolved (give the \
+                             graph file, and the run's own --set, to replay a changed config)"
+                        );
+                        return Ok(2);
+                    }
+                    let Some(json) = made.attachment(dataflow_recording::PLAN_ATTACHMENT) else {
+                        eprintln!(
+                            "dataflow: {} stores no plan (recorded before recordings stored how they were made): \
+                             give the graph, `dataflow replay REC GRAPH` with the run's --set",
+                            recording.display()
+                        );
+                        return Ok(2);
+                    };
+                    let mut plan: plan::Plan = serde_json::from_slice(json)
+                        .with_context(|| format!("{}: unreadable stored plan", recording.display()))?;
+                    plan.base_dir = match dir {
+                        Some(d) => d,
+                        None => std::env::current_dir()?,
+                    };
+                    plan
+                }
             };
+            let seed = match (seed, made.metadata.get(dataflow_recording::RUN_SEED)) {
+                (Some(s), _) => s,
+                (None, Some(s)) => s.parse().with_context(|| format!("{}: stored seed `{s}`", recording.display()))?,
+                (None, None) => 0,
+            };
+            eprintln!(
+                "dataflow: replaying {} with {} (seed {seed})",
+                recording.display(),
+                file.as_ref().map_or_else(|| "the plan it stores".to_string(), |f| f.display().to_string())
+            );
             let reports = crate::replay::replay(&recording, &plan, registry, seed, node.as_deref())?;
             let mut failed = 0;
             for r in &reports {

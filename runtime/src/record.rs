@@ -32,8 +32,9 @@ use dataflow_api::messages::sensor::{
     Pose2,
 };
 use dataflow_recording::{
-    META_CLOCK_OFFSET_NS, META_CLOCK_UNCERTAINTY_NS, META_KIND_ID, META_MACHINE, META_NODE, META_OPERATOR, META_OUTPUT,
-    META_VIEW_OF,
+    GRAPH_ATTACHMENT_PREFIX, META_CLOCK_OFFSET_NS, META_CLOCK_UNCERTAINTY_NS, META_KIND_ID, META_MACHINE, META_NODE,
+    META_OPERATOR, META_OUTPUT, META_VIEW_OF, PLAN_ATTACHMENT, RUN_GIT_COMMIT, RUN_GRAPH, RUN_ID, RUN_MACHINE,
+    RUN_METADATA, RUN_OVERRIDES, RUN_SEED, RUN_VERSION,
 };
 
 use crate::plan::{NodeKind, Plan};
@@ -58,6 +59,61 @@ pub struct Topic {
     pub machine: String,
     /// The producer's clock minus the coordinator's (ns), and the estimate's error bound.
     pub clock: (i64, u64),
+}
+
+/// How a recording was made, written at its start: the [`RUN_METADATA`] record, the resolved
+/// plan and the graph file as attachments.
+#[derive(Debug, Clone, Default)]
+pub struct Provenance {
+    pub metadata: BTreeMap<String, String>,
+    pub plan_json: Vec<u8>,
+    /// The graph file given to `run` (its name, its text), if it could be read.
+    pub graph: Option<(String, Vec<u8>)>,
+}
+
+impl Provenance {
+    /// What `dataflow run` knows of its run.
+    pub fn of_run(plan: &Plan, opts: &crate::supervisor::RunOptions, run_id: &str) -> Provenance {
+        let mut metadata = BTreeMap::new();
+        metadata.insert(RUN_SEED.to_string(), opts.seed.to_string());
+        metadata.insert(RUN_OVERRIDES.to_string(), serde_json::to_string(&opts.overrides).expect("strings serialise"));
+        metadata.insert(
+            RUN_GRAPH.to_string(),
+            opts.graph.as_ref().map_or_else(|| "-".to_string(), |g| g.display().to_string()),
+        );
+        metadata.insert(RUN_ID.to_string(), run_id.to_string());
+        metadata.insert(RUN_MACHINE.to_string(), opts.machine.clone());
+        metadata.insert(RUN_VERSION.to_string(), env!("CARGO_PKG_VERSION").to_string());
+        metadata.insert(RUN_GIT_COMMIT.to_string(), git_commit(&plan.base_dir));
+        let graph = opts.graph.as_ref().and_then(|g| {
+            let name = g.file_name()?.to_string_lossy().into_owned();
+            Some((name, std::fs::read(g).ok()?))
+        });
+        Provenance { metadata, plan_json: serde_json::to_vec_pretty(plan).expect("a plan serialises"), graph }
+    }
+}
+
+/// The commit checked out in `dir` (with `-dirty` if it has uncommitted changes), or `unknown`
+/// (no git, or not a checkout): a recording says which code made it when it can.
+fn git_commit(dir: &Path) -> String {
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .arg("-C")
+            .arg(dir)
+            .args(args)
+            .stderr(std::process::Stdio::null())
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    match git(&["rev-parse", "HEAD"]) {
+        Some(commit) if !commit.is_empty() => {
+            let dirty = git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
+            if dirty { format!("{commit}-dirty") } else { commit }
+        }
+        _ => "unknown".to_string(),
+    }
 }
 
 /// A running recorder.
@@ -87,6 +143,7 @@ impl Recorder {
         zenoh: Option<&zenoh::Session>,
         machine: &str,
         clocks: &BTreeMap<String, (i64, u64)>,
+        made: &Provenance,
     ) -> Result<Recorder> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir)
@@ -164,9 +221,10 @@ impl Recorder {
         })?;
         ready_rx.recv().map_err(|_| anyhow!("recorder thread ended before it was ready"))??;
         let writer_topics = topics.clone();
+        let made = made.clone();
         let writer = std::thread::Builder::new()
             .name("recorder-write".into())
-            .spawn(move || write_loop(file, &writer_topics, rx))?;
+            .spawn(move || write_loop(file, &writer_topics, &made, rx))?;
         Ok(Recorder { stop, reader: Some(reader), writer: Some(writer), path: path.to_path_buf() })
     }
 
@@ -218,7 +276,7 @@ fn read_loop(
     }
 }
 
-fn write_loop(file: File, topics: &[Topic], rx: mpsc::Receiver<Captured>) -> Result<RecordStats> {
+fn write_loop(file: File, topics: &[Topic], made: &Provenance, rx: mpsc::Receiver<Captured>) -> Result<RecordStats> {
     let options = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
         .compression_level(3)
@@ -226,6 +284,24 @@ fn write_loop(file: File, topics: &[Topic], rx: mpsc::Receiver<Captured>) -> Res
         .profile("dataflow")
         .library(concat!("dataflow ", env!("CARGO_PKG_VERSION")));
     let mut w = options.create(BufWriter::new(file)).context("starting MCAP writer")?;
+    // How the recording was made, before any message: readable even if the run is killed.
+    w.write_metadata(&mcap::records::Metadata { name: RUN_METADATA.to_string(), metadata: made.metadata.clone() })
+        .context("writing the run's metadata")?;
+    let now = transport::now_ns();
+    let attach = |w: &mut mcap::Writer<BufWriter<File>>, name: String, media_type: &str, data: &[u8]| {
+        w.attach(&mcap::Attachment {
+            log_time: now,
+            create_time: now,
+            name,
+            media_type: media_type.to_string(),
+            data: std::borrow::Cow::Borrowed(data),
+        })
+        .context("writing an attachment")
+    };
+    attach(&mut w, PLAN_ATTACHMENT.to_string(), "application/json", &made.plan_json)?;
+    if let Some((name, text)) = &made.graph {
+        attach(&mut w, format!("{GRAPH_ATTACHMENT_PREFIX}{name}"), "application/yaml", text)?;
+    }
     let mut schemas: BTreeMap<String, u16> = BTreeMap::new();
     let mut channels: Vec<Option<u16>> = vec![None; topics.len()];
     let mut views: Vec<Option<u16>> = vec![None; topics.len()];
@@ -426,6 +502,18 @@ pub fn info(path: &Path) -> Result<String> {
         let count = stats.and_then(|s| s.channel_message_counts.get(&c.id)).copied().unwrap_or(0);
         let schema = c.schema.as_ref().map(|s| s.name.as_str()).unwrap_or("-");
         writeln!(out, "{:<48} {:>7}  {:<26} {}", c.topic, count, schema, c.message_encoding)?;
+    }
+    let made = dataflow_recording::read_run_info(path)?;
+    if made.metadata.is_empty() {
+        writeln!(out, "run: not stored (recorded before recordings stored how they were made)")?;
+    } else {
+        writeln!(out, "run:")?;
+        for (k, v) in &made.metadata {
+            writeln!(out, "  {k}: {v}")?;
+        }
+    }
+    for (name, media_type, data) in &made.attachments {
+        writeln!(out, "attachment: {name} ({media_type}, {} bytes)", data.len())?;
     }
     Ok(out)
 }

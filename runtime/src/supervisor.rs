@@ -23,7 +23,7 @@ use sha2::Digest;
 
 use crate::node::ControlLine;
 use crate::plan::{NodeKind, Plan, PlanNode};
-use crate::record::{RecordStats, Recorder};
+use crate::record::{self, RecordStats, Recorder};
 use crate::remote::{self, Cmd, Exit, LinkEvent, MachineLink, RemoteNode};
 use crate::transport;
 
@@ -69,6 +69,10 @@ pub struct RunOptions {
     pub loss_timeout: Duration,
     /// User/password authentication of every Zenoh link of the run (`run --auth FILE`).
     pub auth: Option<transport::ZenohAuth>,
+    /// The graph file given to `run` and its `--set` overrides, stored in the recording (with
+    /// the seed and the resolved plan) so that it says how it was made.
+    pub graph: Option<PathBuf>,
+    pub overrides: Vec<String>,
 }
 
 impl Default for RunOptions {
@@ -85,6 +89,8 @@ impl Default for RunOptions {
             connect: Vec::new(),
             loss_timeout: remote::DEFAULT_LOSS_TIMEOUT,
             auth: None,
+            graph: None,
+            overrides: Vec::new(),
         }
     }
 }
@@ -492,7 +498,8 @@ pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
         Some(path) => {
             let clocks: BTreeMap<String, (i64, u64)> =
                 links.iter().map(|l| (l.machine.clone(), (l.clock_offset_ns, l.clock_uncertainty_ns))).collect();
-            match Recorder::start(path, plan, &run_id, router.as_ref(), &opts.machine, &clocks) {
+            let made = record::Provenance::of_run(plan, opts, &run_id);
+            match Recorder::start(path, plan, &run_id, router.as_ref(), &opts.machine, &clocks, &made) {
                 Ok(r) => Some(r),
                 Err(e) => {
                     let _ = std::fs::remove_dir_all(&run_dir);

@@ -164,7 +164,7 @@ fn trial_lines(out: &str) -> Vec<String> {
 fn topics(recording: &Path) -> Vec<String> {
     let o = Command::new(product_binary()).arg("record-info").arg(recording).output().unwrap();
     assert!(o.status.success(), "record-info {}: {}", recording.display(), text(&o));
-    String::from_utf8_lossy(&o.stdout).lines().skip(1).map(str::to_string).collect()
+    String::from_utf8_lossy(&o.stdout).lines().filter(|l| l.starts_with('/')).map(str::to_string).collect()
 }
 
 /// A credentials file (Zenoh's dictionary format), readable by root only.

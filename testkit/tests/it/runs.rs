@@ -281,6 +281,25 @@ fn reference_recordings_replay_and_a_perturbed_operator_does_not() {
         let out = text(&o);
         assert!(o.status.success(), "{file}: {out}");
         assert!(out.contains("replay: 11 of 11 nodes reproduced their recorded outputs"), "{file}: {out}");
+        // The recording says how it was made (graph, --set, seed, commit, the resolved plan) and
+        // replays with no other argument.
+        let info = text(&run(&["record-info", rec.to_str().unwrap()]));
+        let overrides = serde_json::to_string(&[&episodes]).unwrap();
+        for line in
+            ["  seed: 0", "  graph: graphs/ours-small.yml", &format!("  overrides: {overrides}"), "  git_commit: "]
+        {
+            assert!(info.contains(line), "{file}: no `{line}` in\n{info}");
+        }
+        assert!(info.contains("attachment: dataflow/plan.json (application/json"), "{file}: {info}");
+        assert!(info.contains("attachment: dataflow/graph/ours-small.yml (application/yaml"), "{file}: {info}");
+        let o = run(&["replay", rec.to_str().unwrap()]);
+        let out = text(&o);
+        assert!(o.status.success(), "{file}: {out}");
+        assert!(out.contains("replay: 11 of 11 nodes reproduced their recorded outputs"), "{file}: {out}");
+        // A changed config needs the graph: the stored plan is resolved already.
+        let o = run(&["replay", rec.to_str().unwrap(), "--set", "sampler.sampler.r_star=0.6"]);
+        assert_eq!(o.status.code(), Some(2), "{file}: {}", text(&o));
+        assert!(text(&o).contains("replay --set needs a GRAPH"), "{file}: {}", text(&o));
         // The sampler with r* = 0.6 m instead of the paper's 0.7 m: its candidates differ from
         // the first message on, and only its outputs (the others are fed the recorded messages).
         let o = run(&[
