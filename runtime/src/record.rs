@@ -427,6 +427,21 @@ const GRID_SCHEMA: &str = r#"{"title":"foxglove.Grid","type":"object","propertie
 const POSE_IN_FRAME_SCHEMA: &str = r#"{"title":"foxglove.PoseInFrame","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"pose":{"type":"object","properties":{"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#;
 
 /// The Foxglove view of a frame, if its kind has one: (schema name, schema, JSON message).
+/// The depth view: millimetres as 16UC1 (little-endian), ROS's depth convention, which the
+/// viewers' depth colour maps expect; metres as 32FC1 showed almost all white at the default
+/// range. 0 is "no reading" (NaN, infinite, not positive); beyond 65.535 m saturates. The
+/// native channel keeps the f32 metres.
+fn depth_view_mm(metres_le: &[u8]) -> Vec<u8> {
+    metres_le
+        .chunks_exact(4)
+        .flat_map(|b| {
+            let d = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+            let mm = if d.is_finite() && d > 0.0 { (d * 1000.0).round().min(65535.0) as u16 } else { 0 };
+            mm.to_le_bytes()
+        })
+        .collect()
+}
+
 fn foxglove_view(kind: u16, body: &[u8], t: u64, node: &str) -> Result<Option<(&'static str, &'static str, String)>> {
     let b64 = |d: &[u8]| base64::engine::general_purpose::STANDARD.encode(d);
     let frame_id = format!("{node}_camera");
@@ -441,7 +456,8 @@ fn foxglove_view(kind: u16, body: &[u8], t: u64, node: &str) -> Result<Option<(&
         }
         k if k == DEPTH.id => {
             let v = DepthView::view_body(body)?;
-            ("foxglove.RawImage", RAW_IMAGE_SCHEMA, raw(v.width, v.height, "32FC1", v.width * 4, v.bytes))
+            let millimetres = depth_view_mm(v.bytes);
+            ("foxglove.RawImage", RAW_IMAGE_SCHEMA, raw(v.width, v.height, "16UC1", v.width * 2, &millimetres))
         }
         k if k == MASK.id => {
             let v = MaskView::view_body(body)?;
@@ -516,4 +532,19 @@ pub fn info(path: &Path) -> Result<String> {
         writeln!(out, "attachment: {name} ({media_type}, {} bytes)", data.len())?;
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Metres to 16UC1 millimetres: rounded, saturated, and 0 for every depth with no reading.
+    #[test]
+    fn the_depth_view_is_millimetres_with_zero_for_no_reading() {
+        let metres = [1.2344f32, 0.0005, 70.0, f32::NAN, f32::INFINITY, -1.0, 0.0];
+        let bytes: Vec<u8> = metres.iter().flat_map(|d| d.to_le_bytes()).collect();
+        let mm: Vec<u16> =
+            depth_view_mm(&bytes).chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
+        assert_eq!(mm, [1234, 1, 65535, 0, 0, 0, 0]);
+    }
 }
