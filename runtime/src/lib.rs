@@ -33,3 +33,4 @@ pub mod spec;
 pub mod supervisor;
 pub mod transport;
 pub mod validate;
+pub mod viewer_schema;

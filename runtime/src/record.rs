@@ -29,7 +29,7 @@ use dataflow_api::frame::FrameHeader;
 use dataflow_api::message::{BodyEncoding, Decode, View, kind_by_id};
 use dataflow_api::messages::sensor::{
     DEPTH, DepthView, ENCODED_IMAGE, EncodedImage, IMAGE, ImageView, MASK, MaskView, OCCUPANCY_GRID, OccupancyGrid,
-    Pose2,
+    POINTS, PointFrame, Points, Pose2,
 };
 use dataflow_recording::{
     GRAPH_ATTACHMENT_PREFIX, META_CLOCK_OFFSET_NS, META_CLOCK_UNCERTAINTY_NS, META_KIND_ID, META_MACHINE, META_NODE,
@@ -347,7 +347,11 @@ fn write_loop(file: File, topics: &[Topic], made: &Provenance, rx: mpsc::Receive
                 }
                 let (schema, encoding) = match kind {
                     Some(k) if k.encoding == BodyEncoding::Json => {
-                        let schema = (k.json_schema)().map(|s| s.to_string()).unwrap_or_default();
+                        // In the subset the viewers' parser reads (`viewer_schema`): a schema it
+                        // refuses drops the channel from their topic lists.
+                        let schema = (k.json_schema)()
+                            .map(|s| crate::viewer_schema::for_viewer(&s).to_string())
+                            .unwrap_or_default();
                         (schema_id(&mut w, k.name, "jsonschema", schema.as_bytes())?, "json")
                     }
                     Some(k) => {
@@ -424,9 +428,11 @@ fn stamp(ns: u64) -> serde_json::Value {
 const RAW_IMAGE_SCHEMA: &str = r#"{"title":"foxglove.RawImage","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"width":{"type":"integer"},"height":{"type":"integer"},"encoding":{"type":"string"},"step":{"type":"integer"},"data":{"type":"string","contentEncoding":"base64"}}}"#;
 const COMPRESSED_IMAGE_SCHEMA: &str = r#"{"title":"foxglove.CompressedImage","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"data":{"type":"string","contentEncoding":"base64"},"format":{"type":"string"}}}"#;
 const GRID_SCHEMA: &str = r#"{"title":"foxglove.Grid","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"pose":{"type":"object","properties":{"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}},"column_count":{"type":"integer"},"cell_size":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"}}},"row_stride":{"type":"integer"},"cell_stride":{"type":"integer"},"fields":{"type":"array","items":{"type":"object","properties":{"name":{"type":"string"},"offset":{"type":"integer"},"type":{"type":"integer"}}}},"data":{"type":"string","contentEncoding":"base64"}}}"#;
+const POINT_CLOUD_SCHEMA: &str = r#"{"title":"foxglove.PointCloud","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"pose":{"type":"object","properties":{"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}},"point_stride":{"type":"integer"},"fields":{"type":"array","items":{"type":"object","properties":{"name":{"type":"string"},"offset":{"type":"integer"},"type":{"type":"integer"}}}},"data":{"type":"string","contentEncoding":"base64"}}}"#;
+/// At most this many points in a point cloud's view (every k-th point beyond it).
+const POINT_CLOUD_VIEW_MAX: usize = 20_000;
 const POSE_IN_FRAME_SCHEMA: &str = r#"{"title":"foxglove.PoseInFrame","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"pose":{"type":"object","properties":{"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#;
 
-/// The Foxglove view of a frame, if its kind has one: (schema name, schema, JSON message).
 /// The depth view: millimetres as 16UC1 (little-endian), ROS's depth convention, which the
 /// viewers' depth colour maps expect; metres as 32FC1 showed almost all white at the default
 /// range. 0 is "no reading" (NaN, infinite, not positive); beyond 65.535 m saturates. The
@@ -442,6 +448,7 @@ fn depth_view_mm(metres_le: &[u8]) -> Vec<u8> {
         .collect()
 }
 
+/// The Foxglove view of a frame, if its kind has one: (schema name, schema, JSON message).
 fn foxglove_view(kind: u16, body: &[u8], t: u64, node: &str) -> Result<Option<(&'static str, &'static str, String)>> {
     let b64 = |d: &[u8]| base64::engine::general_purpose::STANDARD.encode(d);
     let frame_id = format!("{node}_camera");
@@ -481,6 +488,26 @@ fn foxglove_view(kind: u16, body: &[u8], t: u64, node: &str) -> Result<Option<(&
             }).to_string();
             ("foxglove.Grid", GRID_SCHEMA, json)
         }
+        k if k == POINTS.id => {
+            let p = Points::decode_body(body)?;
+            let frame = match p.frame {
+                PointFrame::World => "world".to_string(),
+                PointFrame::Base => "base".to_string(),
+                PointFrame::Camera => frame_id.clone(),
+            };
+            let every = p.points.len().div_ceil(POINT_CLOUD_VIEW_MAX).max(1);
+            let data: Vec<u8> =
+                p.points.iter().step_by(every).flat_map(|xyz| xyz.iter().flat_map(|c| c.to_le_bytes())).collect();
+            let json = serde_json::json!({
+                "timestamp": stamp(t), "frame_id": frame,
+                "pose": {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+                "point_stride": 12,
+                // foxglove.NumericType FLOAT32 = 7.
+                "fields": [{"name": "x", "offset": 0, "type": 7}, {"name": "y", "offset": 4, "type": 7}, {"name": "z", "offset": 8, "type": 7}],
+                "data": b64(&data),
+            }).to_string();
+            ("foxglove.PointCloud", POINT_CLOUD_SCHEMA, json)
+        }
         k if k == <Pose2 as dataflow_api::Message>::KIND.id => {
             let p = Pose2::decode_body(body)?;
             let json = serde_json::json!({
@@ -514,10 +541,15 @@ pub fn info(path: &Path) -> Result<String> {
     }
     let mut chans: Vec<_> = summary.channels.values().collect();
     chans.sort_by(|a, b| a.topic.cmp(&b.topic));
-    for c in chans {
+    let viewed: std::collections::BTreeSet<&str> =
+        chans.iter().filter_map(|c| c.metadata.get(META_VIEW_OF).map(String::as_str)).collect();
+    for c in &chans {
         let count = stats.and_then(|s| s.channel_message_counts.get(&c.id)).copied().unwrap_or(0);
         let schema = c.schema.as_ref().map(|s| s.name.as_str()).unwrap_or("-");
-        writeln!(out, "{:<48} {:>7}  {:<26} {}", c.topic, count, schema, c.message_encoding)?;
+        // A binary channel no viewer decodes, without a view beside it: say so.
+        let raw_only = c.message_encoding == BINARY_ENCODING && !viewed.contains(c.topic.as_str());
+        let note = if raw_only { "  (raw only: no view channel)" } else { "" };
+        writeln!(out, "{:<48} {:>7}  {:<26} {}{note}", c.topic, count, schema, c.message_encoding)?;
     }
     let made = dataflow_recording::read_run_info(path)?;
     if made.metadata.is_empty() {
@@ -538,13 +570,37 @@ pub fn info(path: &Path) -> Result<String> {
 mod tests {
     use super::*;
 
+    /// Every view channel's schema is one the viewers' parser reads.
+    #[test]
+    fn view_schemas_are_in_the_viewer_subset() {
+        for schema in [RAW_IMAGE_SCHEMA, COMPRESSED_IMAGE_SCHEMA, GRID_SCHEMA, POINT_CLOUD_SCHEMA, POSE_IN_FRAME_SCHEMA]
+        {
+            let v: serde_json::Value = serde_json::from_str(schema).unwrap();
+            crate::viewer_schema::viewer_accepts(&v).unwrap_or_else(|e| panic!("{}: {e}", v["title"]));
+        }
+    }
+
+    /// A point cloud's view: world points as x, y, z float32, at most the view's maximum.
+    #[test]
+    fn points_get_a_point_cloud_view() {
+        use dataflow_api::message::Encode;
+        let points = Points { frame: PointFrame::World, invalid_count: 0, points: vec![[1.0, 2.0, 3.0]; 50_001] };
+        let body = points.encode_body().unwrap().to_vec();
+        let (name, _, json) = foxglove_view(POINTS.id, &body, 5, "backproject").unwrap().unwrap();
+        assert_eq!(name, "foxglove.PointCloud");
+        let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+        assert_eq!(v["frame_id"], "world");
+        let data = base64::engine::general_purpose::STANDARD.decode(v["data"].as_str().unwrap()).unwrap();
+        assert_eq!(data.len() / 12, 50_001usize.div_ceil(3), "every third point of 50,001");
+        assert_eq!(&data[..4], &1.0f32.to_le_bytes());
+    }
+
     /// Metres to 16UC1 millimetres: rounded, saturated, and 0 for every depth with no reading.
     #[test]
     fn the_depth_view_is_millimetres_with_zero_for_no_reading() {
         let metres = [1.2344f32, 0.0005, 70.0, f32::NAN, f32::INFINITY, -1.0, 0.0];
         let bytes: Vec<u8> = metres.iter().flat_map(|d| d.to_le_bytes()).collect();
-        let mm: Vec<u16> =
-            depth_view_mm(&bytes).chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
+        let mm: Vec<u16> = depth_view_mm(&bytes).chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
         assert_eq!(mm, [1234, 1, 65535, 0, 0, 0, 0]);
     }
 }
