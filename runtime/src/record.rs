@@ -28,8 +28,8 @@ use base64::Engine as _;
 use dataflow_api::frame::FrameHeader;
 use dataflow_api::message::{BodyEncoding, Decode, View, kind_by_id};
 use dataflow_api::messages::sensor::{
-    DEPTH, DepthView, ENCODED_IMAGE, EncodedImage, IMAGE, ImageView, MASK, MaskView, OCCUPANCY_GRID, OccupancyGrid,
-    POINTS, PointFrame, Points, Pose2,
+    CameraInfo, DEPTH, DepthView, ENCODED_IMAGE, EncodedImage, IMAGE, ImageView, MASK, MaskView, OCCUPANCY_GRID,
+    OccupancyGrid, POINTS, PointFrame, Points, Pose2, Pose3,
 };
 use dataflow_recording::{
     GRAPH_ATTACHMENT_PREFIX, META_CLOCK_OFFSET_NS, META_CLOCK_UNCERTAINTY_NS, META_KIND_ID, META_MACHINE, META_NODE,
@@ -304,7 +304,7 @@ fn write_loop(file: File, topics: &[Topic], made: &Provenance, rx: mpsc::Receive
     }
     let mut schemas: BTreeMap<String, u16> = BTreeMap::new();
     let mut channels: Vec<Option<u16>> = vec![None; topics.len()];
-    let mut views: Vec<Option<u16>> = vec![None; topics.len()];
+    let mut views: Vec<BTreeMap<&'static str, u16>> = vec![BTreeMap::new(); topics.len()];
     let mut seqs: Vec<u32> = vec![0; topics.len()];
     let mut stats = RecordStats::default();
     let mut first_error: Option<anyhow::Error> = None;
@@ -379,30 +379,34 @@ fn write_loop(file: File, topics: &[Topic], made: &Provenance, rx: mpsc::Receive
         stats.messages += 1;
         *stats.per_topic.entry(dataflow_recording::topic(&topic.node, &topic.output)).or_default() += 1;
 
-        // Foxglove view.
-        match foxglove_view(header.kind, body, header.publish_time_ns, &topic.node) {
-            Ok(Some((schema_name, schema, json))) => {
-                let view = match views[t] {
-                    Some(v) => v,
-                    None => {
-                        let sid = schema_id(&mut w, schema_name, "jsonschema", schema.as_bytes())?;
-                        let mut meta = BTreeMap::new();
-                        meta.insert(META_VIEW_OF.to_string(), dataflow_recording::topic(&topic.node, &topic.output));
-                        let v =
-                            w.add_channel(sid, &format!("/{}/{}/foxglove", topic.node, topic.output), "json", &meta)?;
-                        views[t] = Some(v);
-                        v
-                    }
-                };
-                let mh = mcap::records::MessageHeader {
-                    channel_id: view,
-                    sequence,
-                    log_time,
-                    publish_time: header.publish_time_ns,
-                };
-                w.write_to_known_channel(&mh, json.as_bytes())?;
+        // Foxglove views.
+        match foxglove_views(header.kind, body, header.publish_time_ns) {
+            Ok(list) => {
+                for ViewMessage { suffix, schema_name, schema, json } in list {
+                    let view = match views[t].get(suffix) {
+                        Some(v) => *v,
+                        None => {
+                            let sid = schema_id(&mut w, schema_name, "jsonschema", schema.as_bytes())?;
+                            let mut meta = BTreeMap::new();
+                            meta.insert(
+                                META_VIEW_OF.to_string(),
+                                dataflow_recording::topic(&topic.node, &topic.output),
+                            );
+                            let name = format!("/{}/{}/{suffix}", topic.node, topic.output);
+                            let v = w.add_channel(sid, &name, "json", &meta)?;
+                            views[t].insert(suffix, v);
+                            v
+                        }
+                    };
+                    let mh = mcap::records::MessageHeader {
+                        channel_id: view,
+                        sequence,
+                        log_time,
+                        publish_time: header.publish_time_ns,
+                    };
+                    w.write_to_known_channel(&mh, json.as_bytes())?;
+                }
             }
-            Ok(None) => {}
             Err(e) => {
                 first_error.get_or_insert_with(|| anyhow!("/{}/{}: {e}", topic.node, topic.output));
             }
@@ -431,6 +435,8 @@ const GRID_SCHEMA: &str = r#"{"title":"foxglove.Grid","type":"object","propertie
 const POINT_CLOUD_SCHEMA: &str = r#"{"title":"foxglove.PointCloud","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"pose":{"type":"object","properties":{"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}},"point_stride":{"type":"integer"},"fields":{"type":"array","items":{"type":"object","properties":{"name":{"type":"string"},"offset":{"type":"integer"},"type":{"type":"integer"}}}},"data":{"type":"string","contentEncoding":"base64"}}}"#;
 /// At most this many points in a point cloud's view (every k-th point beyond it).
 const POINT_CLOUD_VIEW_MAX: usize = 20_000;
+const CAMERA_CALIBRATION_SCHEMA: &str = r#"{"title":"foxglove.CameraCalibration","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"width":{"type":"integer"},"height":{"type":"integer"},"distortion_model":{"type":"string"},"D":{"type":"array","items":{"type":"number"}},"K":{"type":"array","items":{"type":"number"}},"R":{"type":"array","items":{"type":"number"}},"P":{"type":"array","items":{"type":"number"}}}}"#;
+const FRAME_TRANSFORMS_SCHEMA: &str = r#"{"title":"foxglove.FrameTransforms","type":"object","properties":{"transforms":{"type":"array","items":{"type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"parent_frame_id":{"type":"string"},"child_frame_id":{"type":"string"},"translation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"rotation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}}"#;
 const POSE_IN_FRAME_SCHEMA: &str = r#"{"title":"foxglove.PoseInFrame","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"pose":{"type":"object","properties":{"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#;
 
 /// The depth view: millimetres as 16UC1 (little-endian), ROS's depth convention, which the
@@ -448,10 +454,71 @@ fn depth_view_mm(metres_le: &[u8]) -> Vec<u8> {
         .collect()
 }
 
+/// One view message of a frame: its channel is `/<node>/<output>/<suffix>`.
+struct ViewMessage {
+    suffix: &'static str,
+    schema_name: &'static str,
+    schema: &'static str,
+    json: String,
+}
+
+/// The frames of the 3-D scene: the world (the map's frame), the robot's base, the head camera
+/// (the optical frame: x right, y down, z forward, as the viewers' camera frames are).
+const WORLD_FRAME: &str = "world";
+const BASE_FRAME: &str = "base";
+const CAMERA_FRAME: &str = "head_camera";
+
+/// The Foxglove views of a frame: the one of its kind (if it has one), and for camera info its
+/// calibration and the world -> base -> head camera transforms.
+fn foxglove_views(kind: u16, body: &[u8], t: u64) -> Result<Vec<ViewMessage>> {
+    if kind == <CameraInfo as dataflow_api::Message>::KIND.id {
+        let c = CameraInfo::decode_body(body)?;
+        let (fx, fy, cx, cy) = (c.fx, c.fy, c.cx, c.cy);
+        let calibration = serde_json::json!({
+            "timestamp": stamp(t), "frame_id": CAMERA_FRAME, "width": c.width, "height": c.height,
+            "distortion_model": "", "D": [],
+            "K": [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+            "R": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            "P": [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        });
+        let transform = |parent: &str, child: &str, p: &Pose3| {
+            let [x, y, z] = p.translation;
+            let [qx, qy, qz, qw] = p.rotation_xyzw;
+            serde_json::json!({
+                "timestamp": stamp(t), "parent_frame_id": parent, "child_frame_id": child,
+                "translation": {"x": x, "y": y, "z": z}, "rotation": {"x": qx, "y": qy, "z": qz, "w": qw},
+            })
+        };
+        let transforms = serde_json::json!({"transforms": [
+            transform(WORLD_FRAME, BASE_FRAME, &c.world_from_base),
+            transform(BASE_FRAME, CAMERA_FRAME, &c.base_from_camera),
+        ]});
+        return Ok(vec![
+            ViewMessage {
+                suffix: "foxglove",
+                schema_name: "foxglove.CameraCalibration",
+                schema: CAMERA_CALIBRATION_SCHEMA,
+                json: calibration.to_string(),
+            },
+            ViewMessage {
+                suffix: "foxglove_tf",
+                schema_name: "foxglove.FrameTransforms",
+                schema: FRAME_TRANSFORMS_SCHEMA,
+                json: transforms.to_string(),
+            },
+        ]);
+    }
+    Ok(foxglove_view(kind, body, t)?
+        .map(|(schema_name, schema, json)| ViewMessage { suffix: "foxglove", schema_name, schema, json })
+        .into_iter()
+        .collect())
+}
+
 /// The Foxglove view of a frame, if its kind has one: (schema name, schema, JSON message).
-fn foxglove_view(kind: u16, body: &[u8], t: u64, node: &str) -> Result<Option<(&'static str, &'static str, String)>> {
+fn foxglove_view(kind: u16, body: &[u8], t: u64) -> Result<Option<(&'static str, &'static str, String)>> {
     let b64 = |d: &[u8]| base64::engine::general_purpose::STANDARD.encode(d);
-    let frame_id = format!("{node}_camera");
+    // Every image of this world is the head camera's (the relays, the renderer's drawings on it).
+    let frame_id = CAMERA_FRAME.to_string();
     let raw = |w: u32, h: u32, enc: &str, step: u32, data: &[u8]| {
         serde_json::json!({"timestamp": stamp(t), "frame_id": frame_id, "width": w, "height": h, "encoding": enc, "step": step, "data": b64(data)}).to_string()
     };
@@ -586,13 +653,53 @@ mod tests {
         use dataflow_api::message::Encode;
         let points = Points { frame: PointFrame::World, invalid_count: 0, points: vec![[1.0, 2.0, 3.0]; 50_001] };
         let body = points.encode_body().unwrap().to_vec();
-        let (name, _, json) = foxglove_view(POINTS.id, &body, 5, "backproject").unwrap().unwrap();
+        let (name, _, json) = foxglove_view(POINTS.id, &body, 5).unwrap().unwrap();
         assert_eq!(name, "foxglove.PointCloud");
         let v: serde_json::Value = serde_json::from_str(&json).unwrap();
         assert_eq!(v["frame_id"], "world");
         let data = base64::engine::general_purpose::STANDARD.decode(v["data"].as_str().unwrap()).unwrap();
         assert_eq!(data.len() / 12, 50_001usize.div_ceil(3), "every third point of 50,001");
         assert_eq!(&data[..4], &1.0f32.to_le_bytes());
+    }
+
+    /// Camera info gives the calibration and the world -> base -> head camera transforms.
+    #[test]
+    fn camera_info_gives_the_calibration_and_the_transforms() {
+        use dataflow_api::message::Encode;
+        let pose = |x: f64| Pose3 { translation: [x, 0.0, 1.0], rotation_xyzw: [0.0, 0.0, 0.0, 1.0] };
+        let info = CameraInfo {
+            width: 320,
+            height: 180,
+            fx: 200.0,
+            fy: 201.0,
+            cx: 160.0,
+            cy: 90.0,
+            depth_min: 0.1,
+            depth_max: 10.0,
+            base_from_camera: pose(0.2),
+            world_from_base: pose(3.0),
+        };
+        let body = info.encode_body().unwrap().to_vec();
+        let views = foxglove_views(<CameraInfo as dataflow_api::Message>::KIND.id, &body, 5).unwrap();
+        let names: Vec<_> = views.iter().map(|v| (v.suffix, v.schema_name)).collect();
+        assert_eq!(names, [("foxglove", "foxglove.CameraCalibration"), ("foxglove_tf", "foxglove.FrameTransforms")]);
+        let k: serde_json::Value = serde_json::from_str(&views[0].json).unwrap();
+        assert_eq!(k["K"], serde_json::json!([200.0, 0.0, 160.0, 0.0, 201.0, 90.0, 0.0, 0.0, 1.0]));
+        assert_eq!(k["frame_id"], CAMERA_FRAME);
+        let tf: serde_json::Value = serde_json::from_str(&views[1].json).unwrap();
+        let chain: Vec<_> = tf["transforms"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| (t["parent_frame_id"].clone(), t["child_frame_id"].clone(), t["translation"]["x"].clone()))
+            .collect();
+        assert_eq!(
+            chain,
+            [
+                (WORLD_FRAME.into(), BASE_FRAME.into(), serde_json::json!(3.0)),
+                (BASE_FRAME.into(), CAMERA_FRAME.into(), serde_json::json!(0.2))
+            ]
+        );
     }
 
     /// Metres to 16UC1 millimetres: rounded, saturated, and 0 for every depth with no reading.
