@@ -27,6 +27,7 @@ use anyhow::{Context as _, Result, anyhow};
 use base64::Engine as _;
 use dataflow_api::frame::FrameHeader;
 use dataflow_api::message::{BodyEncoding, Decode, View, kind_by_id};
+use dataflow_api::messages::planning::{BasePlacement, CandidateSet, PlacementOutcome, TIAGO_BASE_RADIUS_M};
 use dataflow_api::messages::sensor::{
     CameraInfo, DEPTH, DepthView, ENCODED_IMAGE, EncodedImage, IMAGE, ImageView, MASK, MaskView, OCCUPANCY_GRID,
     OccupancyGrid, POINTS, PointFrame, Points, Pose2, Pose3,
@@ -437,6 +438,96 @@ const POINT_CLOUD_SCHEMA: &str = r#"{"title":"foxglove.PointCloud","type":"objec
 const POINT_CLOUD_VIEW_MAX: usize = 20_000;
 const CAMERA_CALIBRATION_SCHEMA: &str = r#"{"title":"foxglove.CameraCalibration","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"width":{"type":"integer"},"height":{"type":"integer"},"distortion_model":{"type":"string"},"D":{"type":"array","items":{"type":"number"}},"K":{"type":"array","items":{"type":"number"}},"R":{"type":"array","items":{"type":"number"}},"P":{"type":"array","items":{"type":"number"}}}}"#;
 const FRAME_TRANSFORMS_SCHEMA: &str = r#"{"title":"foxglove.FrameTransforms","type":"object","properties":{"transforms":{"type":"array","items":{"type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"parent_frame_id":{"type":"string"},"child_frame_id":{"type":"string"},"translation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"rotation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}}"#;
+/// foxglove.SceneUpdate, the fields the views use (entities with spheres, cylinders, arrows and
+/// texts).
+static SCENE_UPDATE_SCHEMA: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {
+    let number = serde_json::json!({"type": "number"});
+    let xyz = serde_json::json!({"type": "object", "properties": {"x": number, "y": number, "z": number}});
+    let pose = serde_json::json!({"type": "object", "properties": {
+        "position": xyz,
+        "orientation": {"type": "object", "properties": {"x": number, "y": number, "z": number, "w": number}},
+    }});
+    let color =
+        serde_json::json!({"type": "object", "properties": {"r": number, "g": number, "b": number, "a": number}});
+    let time =
+        serde_json::json!({"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}});
+    let list = |props: serde_json::Value| serde_json::json!({"type": "array", "items": {"type": "object", "properties": props}});
+    serde_json::json!({"title": "foxglove.SceneUpdate", "type": "object", "properties": {"entities": list(serde_json::json!({
+        "timestamp": time, "frame_id": {"type": "string"}, "id": {"type": "string"}, "lifetime": time,
+        "frame_locked": {"type": "boolean"},
+        "spheres": list(serde_json::json!({"pose": pose, "size": xyz, "color": color})),
+        "cylinders": list(serde_json::json!({"pose": pose, "size": xyz, "bottom_scale": number, "top_scale": number, "color": color})),
+        "arrows": list(serde_json::json!({"pose": pose, "shaft_length": number, "shaft_diameter": number, "head_length": number, "head_diameter": number, "color": color})),
+        "texts": list(serde_json::json!({"pose": pose, "billboard": {"type": "boolean"}, "font_size": number, "scale_invisible": {"type": "boolean"}, "color": color, "text": {"type": "string"}})),
+    }))}})
+    .to_string()
+});
+
+/// A pose in the world at (x, y, z) with heading `yaw` (about z).
+fn scene_pose(x: f64, y: f64, z: f64, yaw: f64) -> serde_json::Value {
+    serde_json::json!({"position": {"x": x, "y": y, "z": z},
+        "orientation": {"x": 0.0, "y": 0.0, "z": (yaw / 2.0).sin(), "w": (yaw / 2.0).cos()}})
+}
+
+fn rgba(r: f64, g: f64, b: f64, a: f64) -> serde_json::Value {
+    serde_json::json!({"r": r, "g": g, "b": b, "a": a})
+}
+
+/// A round's candidates as the VLM saw them: a sphere per candidate coloured by its weight
+/// (blue: low, red: the round's highest), its number above it, g (black) and the semantic
+/// centre (white). One entity, `candidates`, replaced every round.
+fn candidates_scene(set: &CandidateSet, t: u64) -> serde_json::Value {
+    let top = set.candidates.iter().map(|c| c.weight).fold(0.0f64, f64::max);
+    let mut spheres = Vec::new();
+    let mut texts = Vec::new();
+    for c in &set.candidates {
+        let w = if top > 0.0 { c.weight / top } else { 0.0 };
+        spheres.push(serde_json::json!({"pose": scene_pose(c.x, c.y, 0.05, 0.0), "size": {"x": 0.08, "y": 0.08, "z": 0.08}, "color": rgba(w, 0.2, 1.0 - w, 0.9)}));
+        texts.push(serde_json::json!({"pose": scene_pose(c.x, c.y, 0.2, 0.0), "billboard": true, "font_size": 14.0, "scale_invisible": true, "color": rgba(1.0, 1.0, 1.0, 1.0), "text": c.index.to_string()}));
+    }
+    let [gx, gy] = set.affordance_point;
+    spheres.push(serde_json::json!({"pose": scene_pose(gx, gy, 0.05, 0.0), "size": {"x": 0.1, "y": 0.1, "z": 0.1}, "color": rgba(0.0, 0.0, 0.0, 1.0)}));
+    texts.push(serde_json::json!({"pose": scene_pose(gx, gy, 0.25, 0.0), "billboard": true, "font_size": 14.0, "scale_invisible": true, "color": rgba(1.0, 1.0, 1.0, 1.0), "text": format!("g (round {} of {})", set.round, set.rounds)}));
+    if let Some([mx, my]) = set.semantic_centre {
+        spheres.push(serde_json::json!({"pose": scene_pose(mx, my, 0.05, 0.0), "size": {"x": 0.06, "y": 0.06, "z": 0.06}, "color": rgba(1.0, 1.0, 1.0, 1.0)}));
+    }
+    serde_json::json!({"entities": [{"timestamp": stamp(t), "frame_id": WORLD_FRAME, "id": "candidates",
+        "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false, "spheres": spheres, "texts": texts}]})
+}
+
+/// A placement: the base as a disc at the chosen pose with an arrow for its heading (green), or
+/// nothing but a label where g was (a failure, red).
+fn placement_scene(p: &BasePlacement, t: u64) -> serde_json::Value {
+    let (cylinders, arrows, texts) = match &p.outcome {
+        PlacementOutcome::Placed(placed) => {
+            let b = placed.pose;
+            (
+                vec![
+                    serde_json::json!({"pose": scene_pose(b.x, b.y, 0.05, b.yaw), "size": {"x": 2.0 * TIAGO_BASE_RADIUS_M, "y": 2.0 * TIAGO_BASE_RADIUS_M, "z": 0.1}, "bottom_scale": 1.0, "top_scale": 1.0, "color": rgba(0.1, 0.8, 0.2, 0.6)}),
+                ],
+                vec![
+                    serde_json::json!({"pose": scene_pose(b.x, b.y, 0.12, b.yaw), "shaft_length": 0.3, "shaft_diameter": 0.03, "head_length": 0.1, "head_diameter": 0.08, "color": rgba(0.1, 0.8, 0.2, 1.0)}),
+                ],
+                vec![
+                    serde_json::json!({"pose": scene_pose(b.x, b.y, 0.4, 0.0), "billboard": true, "font_size": 14.0, "scale_invisible": true, "color": rgba(1.0, 1.0, 1.0, 1.0), "text": format!("base (optimisation {})", p.optimisation)}),
+                ],
+            )
+        }
+        PlacementOutcome::Failed(f) => {
+            let [x, y] = p.affordance_point.unwrap_or([0.0, 0.0]);
+            (
+                vec![],
+                vec![],
+                vec![
+                    serde_json::json!({"pose": scene_pose(x, y, 0.4, 0.0), "billboard": true, "font_size": 14.0, "scale_invisible": true, "color": rgba(1.0, 0.2, 0.2, 1.0), "text": format!("placement failed: {:?}", f.kind)}),
+                ],
+            )
+        }
+    };
+    serde_json::json!({"entities": [{"timestamp": stamp(t), "frame_id": WORLD_FRAME, "id": "placement",
+        "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false, "cylinders": cylinders, "arrows": arrows, "texts": texts}]})
+}
+
 const POSE_IN_FRAME_SCHEMA: &str = r#"{"title":"foxglove.PoseInFrame","type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"frame_id":{"type":"string"},"pose":{"type":"object","properties":{"position":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"orientation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}"#;
 
 /// The depth view: millimetres as 16UC1 (little-endian), ROS's depth convention, which the
@@ -507,6 +598,24 @@ fn foxglove_views(kind: u16, body: &[u8], t: u64) -> Result<Vec<ViewMessage>> {
                 json: transforms.to_string(),
             },
         ]);
+    }
+    if kind == <CandidateSet as dataflow_api::Message>::KIND.id {
+        let set = CandidateSet::decode_body(body)?;
+        return Ok(vec![ViewMessage {
+            suffix: "foxglove",
+            schema_name: "foxglove.SceneUpdate",
+            schema: SCENE_UPDATE_SCHEMA.as_str(),
+            json: candidates_scene(&set, t).to_string(),
+        }]);
+    }
+    if kind == <BasePlacement as dataflow_api::Message>::KIND.id {
+        let placement = BasePlacement::decode_body(body)?;
+        return Ok(vec![ViewMessage {
+            suffix: "foxglove",
+            schema_name: "foxglove.SceneUpdate",
+            schema: SCENE_UPDATE_SCHEMA.as_str(),
+            json: placement_scene(&placement, t).to_string(),
+        }]);
     }
     Ok(foxglove_view(kind, body, t)?
         .map(|(schema_name, schema, json)| ViewMessage { suffix: "foxglove", schema_name, schema, json })
@@ -700,6 +809,32 @@ mod tests {
                 (BASE_FRAME.into(), CAMERA_FRAME.into(), serde_json::json!(0.2))
             ]
         );
+    }
+
+    /// A recorded run's candidate sets and placement become SceneUpdates in the world frame:
+    /// one sphere and one number per candidate plus g, and the base disc at the chosen pose.
+    #[test]
+    fn candidates_and_placements_become_scene_updates() {
+        let rec = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../recordings/open_cabinet_t0_320x180.mcap");
+        let messages = dataflow_recording::read_messages(&rec).unwrap();
+        let sets: Vec<_> = messages.iter().filter(|m| m.topic == "/sampler/candidates").collect();
+        assert_eq!(sets.len(), 4, "four rounds");
+        let views = foxglove_views(<CandidateSet as dataflow_api::Message>::KIND.id, &sets[0].body, 1).unwrap();
+        assert_eq!(views[0].schema_name, "foxglove.SceneUpdate");
+        let v: serde_json::Value = serde_json::from_str(&views[0].json).unwrap();
+        let entity = &v["entities"][0];
+        assert_eq!(entity["frame_id"], WORLD_FRAME);
+        let set: CandidateSet = serde_json::from_slice(&sets[0].body).unwrap();
+        assert_eq!(entity["texts"].as_array().unwrap().len(), set.candidates.len() + 1);
+        assert!(entity["spheres"].as_array().unwrap().len() > set.candidates.len());
+        let placement = messages.iter().find(|m| m.topic == "/sampler/placement").unwrap();
+        let views = foxglove_views(<BasePlacement as dataflow_api::Message>::KIND.id, &placement.body, 1).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&views[0].json).unwrap();
+        let p: BasePlacement = serde_json::from_slice(&placement.body).unwrap();
+        let PlacementOutcome::Placed(placed) = p.outcome else { panic!("the reference episode places its base") };
+        let disc = &v["entities"][0]["cylinders"][0];
+        assert!((disc["pose"]["position"]["x"].as_f64().unwrap() - placed.pose.x).abs() < 1e-12);
+        assert_eq!(disc["size"]["x"], 2.0 * TIAGO_BASE_RADIUS_M);
     }
 
     /// Metres to 16UC1 millimetres: rounded, saturated, and 0 for every depth with no reading.

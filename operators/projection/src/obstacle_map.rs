@@ -53,7 +53,7 @@ impl Default for MapStyle {
         MapStyle {
             view_size_m: 7.0,
             image_px: 448,
-            robot_radius_m: 0.27,
+            robot_radius_m: dataflow_api::messages::planning::TIAGO_BASE_RADIUS_M,
             shaft_px: 4.0,
             head_length_px: 16.0,
             head_width_px: 14.0,

@@ -206,6 +206,10 @@ pub enum PlacementOutcome {
     Failed(PlanningFailure),
 }
 
+/// TIAGo++'s base footprint radius, metres: the disc a placement's base is drawn as (the
+/// Obstacle Map+, the recordings' 3-D view).
+pub const TIAGO_BASE_RADIUS_M: f64 = 0.27;
+
 /// The final base placement of one optimisation (or its typed failure).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
