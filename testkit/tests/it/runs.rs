@@ -463,3 +463,37 @@ fn a_node_gets_its_inputs_in_publish_order() {
     let o = run(&["run", graph("ordered-inputs.yml").to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
 }
+
+/// The Foxglove / Lichtblick layout in `docs/` opens topics that a recording of the default
+/// graph has: every topic it names (image, calibration, the 3-D scene's, the reports) is a
+/// channel of the reference recording.
+#[test]
+fn the_viewer_layout_names_only_recorded_topics() {
+    let layout: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(repo().join("docs/foxglove-layout.json")).unwrap()).unwrap();
+    fn topics_of(v: &serde_json::Value, out: &mut Vec<String>) {
+        match v {
+            serde_json::Value::String(s) if s.starts_with('/') => out.push(s.clone()),
+            serde_json::Value::Object(m) => {
+                for (k, v) in m {
+                    if k.starts_with('/') {
+                        out.push(k.clone());
+                    }
+                    topics_of(v, out);
+                }
+            }
+            serde_json::Value::Array(a) => a.iter().for_each(|v| topics_of(v, out)),
+            _ => {}
+        }
+    }
+    let mut named = Vec::new();
+    topics_of(&layout, &mut named);
+    assert!(named.len() >= 10, "{named:?}");
+    let rec = repo().join("recordings/open_cabinet_t0_320x180.mcap");
+    let info = text(&run(&["record-info", rec.to_str().unwrap()]));
+    let recorded: Vec<&str> =
+        info.lines().filter(|l| l.starts_with('/')).filter_map(|l| l.split_whitespace().next()).collect();
+    for topic in &named {
+        assert!(recorded.contains(&topic.as_str()), "the layout names {topic}, which the recording does not have");
+    }
+}
