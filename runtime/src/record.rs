@@ -28,6 +28,7 @@ use base64::Engine as _;
 use dataflow_api::frame::FrameHeader;
 use dataflow_api::message::{BodyEncoding, Decode, View, kind_by_id};
 use dataflow_api::messages::planning::{BasePlacement, CandidateSet, PlacementOutcome, TIAGO_BASE_RADIUS_M};
+use dataflow_api::messages::projection::ArrowSet;
 use dataflow_api::messages::sensor::{
     CameraInfo, DEPTH, DepthView, ENCODED_IMAGE, EncodedImage, IMAGE, ImageView, MASK, MaskView, OCCUPANCY_GRID,
     OccupancyGrid, POINTS, PointFrame, Points, Pose2, Pose3,
@@ -495,6 +496,39 @@ fn candidates_scene(set: &CandidateSet, t: u64) -> serde_json::Value {
         "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false, "spheres": spheres, "texts": texts}]})
 }
 
+/// The 12 direction arrows as drawn on the floor (their colours and numbers), "A" (the chosen
+/// one) thicker, and the fan F_t around it as two headless arrows at +/- its half-angle. One
+/// entity, `arrows`, replaced with each new set.
+fn arrows_scene(set: &ArrowSet, t: u64) -> serde_json::Value {
+    let mut arrows = Vec::new();
+    let mut texts = Vec::new();
+    for a in &set.arrows {
+        let [r, g, b] = a.colour_rgb.map(|c| f64::from(c) / 255.0);
+        let chosen = set.selected == Some(a.index);
+        let head = (0.25 * a.length_m).min(0.12);
+        arrows.push(serde_json::json!({"pose": scene_pose(a.start[0], a.start[1], 0.02, a.yaw_in_world),
+            "shaft_length": (a.length_m - head).max(0.0), "shaft_diameter": if chosen { 0.05 } else { 0.025 },
+            "head_length": head, "head_diameter": if chosen { 0.1 } else { 0.06 }, "color": rgba(r, g, b, 1.0)}));
+        let label = if chosen { format!("{} (A)", a.index) } else { a.index.to_string() };
+        texts.push(
+            serde_json::json!({"pose": scene_pose(a.end[0], a.end[1], 0.1, 0.0), "billboard": true, "font_size": 14.0,
+            "scale_invisible": true, "color": rgba(r, g, b, 1.0), "text": label}),
+        );
+    }
+    if let Some(chosen) = set.selected.and_then(|i| set.arrows.iter().find(|a| a.index == i)) {
+        let [cx, cy] = set.centroid;
+        for side in [-1.0, 1.0] {
+            arrows.push(
+                serde_json::json!({"pose": scene_pose(cx, cy, 0.01, chosen.yaw_in_world + side * set.fan_half_angle),
+                "shaft_length": chosen.length_m, "shaft_diameter": 0.01, "head_length": 0.0, "head_diameter": 0.0,
+                "color": rgba(1.0, 1.0, 0.0, 0.8)}),
+            );
+        }
+    }
+    serde_json::json!({"entities": [{"timestamp": stamp(t), "frame_id": WORLD_FRAME, "id": "arrows",
+        "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": false, "arrows": arrows, "texts": texts}]})
+}
+
 /// A placement: the base as a disc at the chosen pose with an arrow for its heading (green), or
 /// nothing but a label where g was (a failure, red).
 fn placement_scene(p: &BasePlacement, t: u64) -> serde_json::Value {
@@ -606,6 +640,15 @@ fn foxglove_views(kind: u16, body: &[u8], t: u64) -> Result<Vec<ViewMessage>> {
             schema_name: "foxglove.SceneUpdate",
             schema: SCENE_UPDATE_SCHEMA.as_str(),
             json: candidates_scene(&set, t).to_string(),
+        }]);
+    }
+    if kind == <ArrowSet as dataflow_api::Message>::KIND.id {
+        let set = ArrowSet::decode_body(body)?;
+        return Ok(vec![ViewMessage {
+            suffix: "foxglove",
+            schema_name: "foxglove.SceneUpdate",
+            schema: SCENE_UPDATE_SCHEMA.as_str(),
+            json: arrows_scene(&set, t).to_string(),
         }]);
     }
     if kind == <BasePlacement as dataflow_api::Message>::KIND.id {
@@ -835,6 +878,23 @@ mod tests {
         let disc = &v["entities"][0]["cylinders"][0];
         assert!((disc["pose"]["position"]["x"].as_f64().unwrap() - placed.pose.x).abs() < 1e-12);
         assert_eq!(disc["size"]["x"], 2.0 * TIAGO_BASE_RADIUS_M);
+    }
+
+    /// The recorded arrow set: 12 arrows with their numbers, and the fan's two edges when a
+    /// direction was chosen.
+    #[test]
+    fn the_arrows_become_a_scene_update() {
+        let rec = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../recordings/open_cabinet_t0_320x180.mcap");
+        let messages = dataflow_recording::read_messages(&rec).unwrap();
+        let recorded = messages.iter().rfind(|m| m.topic == "/renderer/arrows").expect("an arrow set");
+        let set: ArrowSet = serde_json::from_slice(&recorded.body).unwrap();
+        let views = foxglove_views(<ArrowSet as dataflow_api::Message>::KIND.id, &recorded.body, 1).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&views[0].json).unwrap();
+        let entity = &v["entities"][0];
+        assert_eq!(set.arrows.len(), 12);
+        let fan = if set.selected.is_some() { 2 } else { 0 };
+        assert_eq!(entity["arrows"].as_array().unwrap().len(), 12 + fan, "{entity}");
+        assert_eq!(entity["texts"].as_array().unwrap().len(), 12);
     }
 
     /// Metres to 16UC1 millimetres: rounded, saturated, and 0 for every depth with no reading.
