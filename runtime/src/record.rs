@@ -633,31 +633,23 @@ fn foxglove_views(kind: u16, body: &[u8], t: u64) -> Result<Vec<ViewMessage>> {
             },
         ]);
     }
-    if kind == <CandidateSet as dataflow_api::Message>::KIND.id {
-        let set = CandidateSet::decode_body(body)?;
+    // The 3-D scene's own messages: a SceneUpdate each.
+    let scene = match kind {
+        k if k == <CandidateSet as dataflow_api::Message>::KIND.id => {
+            Some(candidates_scene(&CandidateSet::decode_body(body)?, t))
+        }
+        k if k == <ArrowSet as dataflow_api::Message>::KIND.id => Some(arrows_scene(&ArrowSet::decode_body(body)?, t)),
+        k if k == <BasePlacement as dataflow_api::Message>::KIND.id => {
+            Some(placement_scene(&BasePlacement::decode_body(body)?, t))
+        }
+        _ => None,
+    };
+    if let Some(scene) = scene {
         return Ok(vec![ViewMessage {
             suffix: "foxglove",
             schema_name: "foxglove.SceneUpdate",
             schema: SCENE_UPDATE_SCHEMA.as_str(),
-            json: candidates_scene(&set, t).to_string(),
-        }]);
-    }
-    if kind == <ArrowSet as dataflow_api::Message>::KIND.id {
-        let set = ArrowSet::decode_body(body)?;
-        return Ok(vec![ViewMessage {
-            suffix: "foxglove",
-            schema_name: "foxglove.SceneUpdate",
-            schema: SCENE_UPDATE_SCHEMA.as_str(),
-            json: arrows_scene(&set, t).to_string(),
-        }]);
-    }
-    if kind == <BasePlacement as dataflow_api::Message>::KIND.id {
-        let placement = BasePlacement::decode_body(body)?;
-        return Ok(vec![ViewMessage {
-            suffix: "foxglove",
-            schema_name: "foxglove.SceneUpdate",
-            schema: SCENE_UPDATE_SCHEMA.as_str(),
-            json: placement_scene(&placement, t).to_string(),
+            json: scene.to_string(),
         }]);
     }
     Ok(foxglove_view(kind, body, t)?
