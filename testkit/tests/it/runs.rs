@@ -497,3 +497,29 @@ fn the_viewer_layout_names_only_recorded_topics() {
         assert!(recorded.contains(&topic.as_str()), "the layout names {topic}, which the recording does not have");
     }
 }
+
+/// Each reference recording's 3-D scene, read with the official Python `mcap` package
+/// (`tests/python/check_scene.py`): the camera info's transforms chain world -> base ->
+/// head_camera, the point cloud view holds the back-projected points exactly, and each round's
+/// scene update shows as many numbered candidates as the sampler drew.
+#[test]
+fn recordings_hold_the_3d_scene() {
+    for (file, _) in REFERENCES {
+        let rec = repo().join("recordings").join(file);
+        let o = std::process::Command::new(crate::venv_python())
+            .arg(repo().join("tests/python/check_scene.py"))
+            .arg(&rec)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{file}: {}", text(&o));
+        let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(v["tf_chain"], json!([["world", "base"], ["base", "head_camera"]]), "{file}: {v}");
+        assert!(v["clouds"].as_u64().unwrap() >= 1, "{file}: {v}");
+        assert!(v["clouds_equal_points"].as_array().unwrap().iter().all(|e| e == true), "{file}: {v}");
+        let rounds = v["rounds"].as_array().unwrap();
+        assert!(rounds.len() >= 4, "{file}: {v}");
+        for r in rounds {
+            assert_eq!(r[0], r[1], "{file}: the scene shows another number of candidates than the sampler drew: {v}");
+        }
+    }
+}
