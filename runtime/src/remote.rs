@@ -436,6 +436,10 @@ pub fn run_daemon(opts: &DaemonOptions) -> Result<()> {
         }
     );
 
+    let removed = crate::supervisor::remove_stale_run_dirs(&std::env::temp_dir(), Some(&opts.machine));
+    if removed > 0 {
+        eprintln!("dataflow daemon: removed the temporary folders of {removed} earlier run(s) of this machine");
+    }
     let mut served = 0;
     while opts.runs.is_none_or(|n| served < n) {
         let Ok((request, answer)) = run_rx.recv() else { break };

@@ -275,6 +275,43 @@ fn unique_run_id() -> String {
     format!("r{}x{:x}", std::process::id(), t & 0xffff_ffff)
 }
 
+/// A run folder's name: `dataflow-r<pid>x<hex>` (the coordinator's, `pid` its process) or
+/// `dataflow-r<pid>x<hex>-<machine>` (a daemon's, `pid` the coordinator's, on another machine
+/// perhaps). `None` for any other name.
+fn parse_run_dir(name: &str) -> Option<(u32, Option<&str>)> {
+    let rest = name.strip_prefix("dataflow-r")?;
+    let (pid, tail) = rest.split_once('x')?;
+    let (hex, machine) = match tail.split_once('-') {
+        Some((hex, machine)) => (hex, Some(machine)),
+        None => (tail, None),
+    };
+    (!hex.is_empty() && hex.chars().all(|c| c.is_ascii_hexdigit())).then_some(())?;
+    Some((pid.parse().ok()?, machine))
+}
+
+/// Removes the run folders in `dir` left by runs that were killed (a run killed with SIGKILL
+/// cannot remove its own); returns how many. `daemon: None`: the coordinator's, whose process
+/// is gone (a folder whose process id is alive again, reused by another process, is kept: that
+/// costs a few kilobytes, removing a live run's plan would break it). `daemon: Some(machine)`:
+/// a daemon starting, every folder of its machine (no run of it can be going on yet).
+pub(crate) fn remove_stale_run_dirs(dir: &Path, daemon: Option<&str>) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else { return 0 };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let name = entry.file_name();
+        let Some((pid, machine)) = name.to_str().and_then(parse_run_dir) else { continue };
+        let stale = match (daemon, machine) {
+            (None, None) => !Path::new("/proc").join(pid.to_string()).exists(),
+            (Some(me), Some(machine)) => me == machine,
+            _ => false,
+        };
+        if stale && entry.path().is_dir() && std::fs::remove_dir_all(entry.path()).is_ok() {
+            removed += 1;
+        }
+    }
+    removed
+}
+
 /// The program a built-in node runs: this one. A daemon runs for days, and when its file is
 /// replaced (a rebuild), Linux names the running, now deleted, file `PATH (deleted)`; the
 /// program now at PATH is taken then, which is what the rebuild meant (a node of another
@@ -411,6 +448,12 @@ pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
         eprintln!(
             "dataflow: removed stale iceoryx2 resources of {cleaned} dead process(es) ({remaining} could not be removed)"
         );
+    }
+
+    // Temporary folders of killed earlier runs (their plan files), like their shared memory.
+    let removed = remove_stale_run_dirs(&std::env::temp_dir(), None);
+    if removed > 0 {
+        eprintln!("dataflow: removed the temporary folders of {removed} earlier run(s) that were killed");
     }
 
     let run_id = unique_run_id();
@@ -939,6 +982,36 @@ pub fn describe(end: &RunEnd) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Run folders are named by their process: a dead process's are removed, a live one's
+    /// and anything else are left.
+    #[test]
+    fn stale_run_folders_are_removed_and_nothing_else() {
+        assert_eq!(parse_run_dir("dataflow-r123x9a9024af"), Some((123, None)));
+        assert_eq!(parse_run_dir("dataflow-r123x9a9024af-robot"), Some((123, Some("robot"))));
+        for other in ["dataflow-recording-5", "dataflow-r12", "dataflow-rx1", "dataflow-r1xzz", "dataflow-it-7"] {
+            assert_eq!(parse_run_dir(other), None, "{other}");
+        }
+        let dir = std::env::temp_dir().join(format!("dataflow-stale-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // No process has this id (Linux's pid_max is at most 2^22).
+        let dead = dir.join("dataflow-r99999999x1f");
+        let live = dir.join(format!("dataflow-r{}x2e", std::process::id()));
+        let unrelated = dir.join("dataflow-recording-1");
+        let robot = dir.join("dataflow-r99999999x1f-robot");
+        let server = dir.join("dataflow-r99999999x1f-server");
+        for d in [&dead, &live, &unrelated, &robot, &server] {
+            std::fs::create_dir_all(d).unwrap();
+            std::fs::write(d.join("plan.json"), b"{}").unwrap();
+        }
+        // The coordinator: its own kind only, of dead processes only.
+        assert_eq!(remove_stale_run_dirs(&dir, None), 1);
+        assert!(!dead.exists() && live.exists() && unrelated.exists() && robot.exists());
+        // A daemon starting: its machine's.
+        assert_eq!(remove_stale_run_dirs(&dir, Some("robot")), 1);
+        assert!(!robot.exists() && server.exists());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     /// A rebuilt binary: the running file's name ends in ` (deleted)`, the new one is at the path.
     #[test]
