@@ -762,7 +762,7 @@ pub fn info(path: &Path) -> Result<String> {
         let note = if raw_only { "  (raw only: no view channel)" } else { "" };
         writeln!(out, "{:<48} {:>7}  {:<26} {}{note}", c.topic, count, schema, c.message_encoding)?;
     }
-    let made = dataflow_recording::read_run_info(path)?;
+    let made = dataflow_recording::run_info_in(&bytes, path)?;
     if made.metadata.is_empty() {
         writeln!(out, "run: not stored (recorded before recordings stored how they were made)")?;
     } else {

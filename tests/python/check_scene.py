@@ -16,7 +16,6 @@ from mcap.reader import make_reader
 def main(path: str) -> None:
     tf_chain = []
     cloud_vs_points = []
-    rounds = []
     native_points = []
     cloud_points = []
     candidates = []

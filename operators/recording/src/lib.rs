@@ -66,14 +66,12 @@ impl RunInfo {
 /// Reads how a recording was made. Scans the file's records in order, so it works on a file
 /// whose writer was killed too (the run's records are written first).
 pub fn read_run_info(path: &Path) -> Result<RunInfo, RecordingError> {
-    let bytes = std::fs::read(path).map_err(|source| RecordingError::Io { path: path.into(), source })?;
-    if !bytes.starts_with(mcap::MAGIC) {
-        return Err(RecordingError::NotMcap {
-            path: path.into(),
-            reason: "it does not start with MCAP's magic".into(),
-        });
-    }
-    let reader = mcap::read::LinearReader::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+    run_info_in(&mcap_bytes(path)?, path)
+}
+
+/// [`read_run_info`] of a recording already in memory (`path` names it in errors).
+pub fn run_info_in(bytes: &[u8], path: &Path) -> Result<RunInfo, RecordingError> {
+    let reader = mcap::read::LinearReader::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())
         .map_err(|e| RecordingError::NotMcap { path: path.into(), reason: e.to_string() })?;
     let mut info = RunInfo::default();
     for record in reader {
@@ -116,8 +114,8 @@ pub enum RecordingError {
     Damaged { path: PathBuf, source: mcap::McapError },
 }
 
-/// Reads every message of the native (non-view) channels of a recording, in log-time order.
-pub fn read_messages(path: &Path) -> Result<Vec<RecordedMessage>, RecordingError> {
+/// A file's bytes, if it is an MCAP file (by its magic).
+fn mcap_bytes(path: &Path) -> Result<Vec<u8>, RecordingError> {
     let bytes = std::fs::read(path).map_err(|source| RecordingError::Io { path: path.into(), source })?;
     if !bytes.starts_with(mcap::MAGIC) {
         return Err(RecordingError::NotMcap {
@@ -125,6 +123,12 @@ pub fn read_messages(path: &Path) -> Result<Vec<RecordedMessage>, RecordingError
             reason: "it does not start with MCAP's magic".into(),
         });
     }
+    Ok(bytes)
+}
+
+/// Reads every message of the native (non-view) channels of a recording, in log-time order.
+pub fn read_messages(path: &Path) -> Result<Vec<RecordedMessage>, RecordingError> {
+    let bytes = mcap_bytes(path)?;
     let stream = mcap::MessageStream::new(&bytes)
         .map_err(|e| RecordingError::NotMcap { path: path.into(), reason: e.to_string() })?;
     let mut out = Vec::new();
