@@ -37,6 +37,14 @@ pub enum Command {
         /// Record every edge to this MCAP file.
         #[arg(long)]
         record: Option<PathBuf>,
+        /// Serve the run live over the Foxglove WebSocket protocol (open `ws://ADDR` in
+        /// Foxglove or Lichtblick): the channels a recording would hold. Loopback by default.
+        #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = crate::live::DEFAULT_VIEW_ADDR, value_parser = crate::live::parse_view_addr)]
+        view: Option<std::net::SocketAddr>,
+        /// With --view: start the graph only once a viewer has subscribed (waits at most
+        /// --ready-timeout), so that it sees the run from its first message.
+        #[arg(long, requires = "view")]
+        view_wait: bool,
         /// The run's seed: every random choice of every node derives from it.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -226,6 +234,8 @@ pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
         Command::Run {
             file,
             record,
+            view,
+            view_wait,
             seed,
             rebuild,
             ready_timeout,
@@ -258,6 +268,8 @@ pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
             }
             let opts = RunOptions {
                 record,
+                view,
+                view_wait,
                 seed,
                 rebuild,
                 ready_timeout: std::time::Duration::from_secs(ready_timeout),

@@ -24,6 +24,7 @@ pub use dataflow_api::Registry;
 pub mod cli;
 pub mod compose;
 pub mod graph;
+pub mod live;
 pub mod node;
 pub mod plan;
 pub mod record;

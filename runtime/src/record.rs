@@ -63,6 +63,23 @@ pub struct Topic {
     pub clock: (i64, u64),
 }
 
+impl Topic {
+    /// The metadata of its channel: who produced it, its kind, its machine and clock.
+    pub(crate) fn channel_metadata(&self, kind: u16) -> BTreeMap<String, String> {
+        let mut meta = BTreeMap::new();
+        meta.insert(META_NODE.to_string(), self.node.clone());
+        meta.insert(META_OUTPUT.to_string(), self.output.clone());
+        meta.insert(META_OPERATOR.to_string(), self.operator.clone());
+        meta.insert(META_KIND_ID.to_string(), kind.to_string());
+        meta.insert(META_MACHINE.to_string(), self.machine.clone());
+        if self.clock != (0, 0) {
+            meta.insert(META_CLOCK_OFFSET_NS.to_string(), self.clock.0.to_string());
+            meta.insert(META_CLOCK_UNCERTAINTY_NS.to_string(), self.clock.1.to_string());
+        }
+        meta
+    }
+}
+
 /// How a recording was made, written at its start: the [`RUN_METADATA`] record, the resolved
 /// plan and the graph file as attachments.
 #[derive(Debug, Clone, Default)]
@@ -123,7 +140,7 @@ pub struct Recorder {
     stop: Arc<AtomicBool>,
     reader: Option<JoinHandle<Result<()>>>,
     writer: Option<JoinHandle<Result<RecordStats>>>,
-    path: PathBuf,
+    path: Option<PathBuf>,
 }
 
 /// What was recorded.
@@ -133,13 +150,23 @@ pub struct RecordStats {
     pub per_topic: BTreeMap<String, u64>,
 }
 
+/// Where a run's channels go: an MCAP file (`run --record`), a live view (`run --view`), or both.
+#[derive(Default)]
+pub struct RecordTo {
+    pub file: Option<PathBuf>,
+    pub view: Option<crate::live::LiveView>,
+    /// Wait (at most this long) for a viewer to subscribe to the live view, once its channels
+    /// are advertised (`run --view-wait`).
+    pub view_wait: Option<Duration>,
+}
+
 impl Recorder {
-    /// Subscribes to every output of the plan and starts writing `path`. Must be called before
+    /// Subscribes to every output of the plan and starts writing to `to`. Must be called before
     /// the nodes are told to start, so no frame is missed. `machine` is the coordinator's: the
     /// outputs of nodes on other machines are read over Zenoh, and their log times moved onto
     /// this clock by `clocks` (machine -> offset ns, error bound ns).
     pub fn start(
-        path: &Path,
+        to: RecordTo,
         plan: &Plan,
         run_id: &str,
         zenoh: Option<&zenoh::Session>,
@@ -147,11 +174,15 @@ impl Recorder {
         clocks: &BTreeMap<String, (i64, u64)>,
         made: &Provenance,
     ) -> Result<Recorder> {
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("cannot create the folder of recording {}", path.display()))?;
+        let mut sinks: Vec<Box<dyn Sink + Send>> = Vec::new();
+        if let Some(path) = &to.file {
+            if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("cannot create the folder of recording {}", path.display()))?;
+            }
+            let file = File::create(path).with_context(|| format!("cannot create recording {}", path.display()))?;
+            sinks.push(Box::new(McapSink::create(file, made)?));
         }
-        let file = File::create(path).with_context(|| format!("cannot create recording {}", path.display()))?;
         let mut topics = Vec::new();
         for n in &plan.nodes {
             let operator = match &n.kind {
@@ -168,6 +199,14 @@ impl Recorder {
                     clock: clocks.get(&n.machine).copied().unwrap_or((0, 0)),
                 });
             }
+        }
+        if let Some(mut view) = to.view {
+            view.advertise(&topics)?;
+            if let Some(limit) = to.view_wait {
+                eprintln!("dataflow: waiting for a viewer to subscribe (--view-wait)");
+                view.wait_for_viewer(limit)?;
+            }
+            sinks.push(Box::new(view));
         }
         // iceoryx2 ports are not `Send`: the reader thread opens its own and reports back
         // once every subscriber exists.
@@ -223,11 +262,10 @@ impl Recorder {
         })?;
         ready_rx.recv().map_err(|_| anyhow!("recorder thread ended before it was ready"))??;
         let writer_topics = topics.clone();
-        let made = made.clone();
         let writer = std::thread::Builder::new()
             .name("recorder-write".into())
-            .spawn(move || write_loop(file, &writer_topics, &made, rx))?;
-        Ok(Recorder { stop, reader: Some(reader), writer: Some(writer), path: path.to_path_buf() })
+            .spawn(move || write_loop(&writer_topics, sinks, rx))?;
+        Ok(Recorder { stop, reader: Some(reader), writer: Some(writer), path: to.file })
     }
 
     /// Drains what the transports still hold, writes the summary and closes the file.
@@ -236,7 +274,10 @@ impl Recorder {
         let read = self.reader.take().expect("reader").join().map_err(|_| anyhow!("recorder reader panicked"))?;
         let stats = self.writer.take().expect("writer").join().map_err(|_| anyhow!("recorder writer panicked"))?;
         read?;
-        stats.with_context(|| format!("finalising {}", self.path.display()))
+        match &self.path {
+            Some(path) => stats.with_context(|| format!("finalising {}", path.display())),
+            None => stats,
+        }
     }
 }
 
@@ -278,48 +319,149 @@ fn read_loop(
     }
 }
 
-fn write_loop(file: File, topics: &[Topic], made: &Provenance, rx: mpsc::Receiver<Captured>) -> Result<RecordStats> {
-    let options = mcap::WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
-        .compression_level(3)
-        .chunk_size(Some(4 * 1024 * 1024))
-        .profile("dataflow")
-        .library(concat!("dataflow ", env!("CARGO_PKG_VERSION")));
-    let mut w = options.create(BufWriter::new(file)).context("starting MCAP writer")?;
-    // How the recording was made, before any message: readable even if the run is killed.
-    w.write_metadata(&mcap::records::Metadata { name: RUN_METADATA.to_string(), metadata: made.metadata.clone() })
-        .context("writing the run's metadata")?;
-    let now = transport::now_ns();
-    let attach = |w: &mut mcap::Writer<BufWriter<File>>, name: String, media_type: &str, data: &[u8]| {
-        w.attach(&mcap::Attachment {
-            log_time: now,
-            create_time: now,
-            name,
-            media_type: media_type.to_string(),
-            data: std::borrow::Cow::Borrowed(data),
-        })
-        .context("writing an attachment")
-    };
-    attach(&mut w, PLAN_ATTACHMENT.to_string(), "application/json", &made.plan_json)?;
-    if let Some((name, text)) = &made.graph {
-        attach(&mut w, format!("{GRAPH_ATTACHMENT_PREFIX}{name}"), "application/yaml", text)?;
+/// A channel as the recorder declares it to its sinks: one output's native channel, or a view
+/// of it. `index` numbers the channels of a run in the order they first carry a message.
+pub(crate) struct ChannelDef<'a> {
+    pub index: usize,
+    pub topic: &'a str,
+    pub message_encoding: &'a str,
+    pub schema_name: &'a str,
+    pub schema_encoding: &'a str,
+    pub schema: &'a [u8],
+    pub metadata: &'a BTreeMap<String, String>,
+}
+
+/// Where the recorder's channels go: the MCAP file ([`McapSink`]), the live view
+/// ([`crate::live::LiveView`]), or both. The channels and their messages are interpreted once.
+pub(crate) trait Sink {
+    fn add_channel(&mut self, channel: &ChannelDef<'_>) -> Result<()>;
+    fn write(&mut self, channel: usize, header: &mcap::records::MessageHeader, data: &[u8]) -> Result<()>;
+    fn finish(self: Box<Self>) -> Result<()>;
+}
+
+/// The MCAP file: how the run was made (metadata, plan, graph) before any message, then every
+/// channel with its schema written once.
+struct McapSink {
+    w: mcap::Writer<BufWriter<File>>,
+    schemas: BTreeMap<String, u16>,
+    /// A [`ChannelDef::index`] -> the file's channel id.
+    channels: Vec<u16>,
+}
+
+impl McapSink {
+    fn create(file: File, made: &Provenance) -> Result<McapSink> {
+        let options = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(3)
+            .chunk_size(Some(4 * 1024 * 1024))
+            .profile("dataflow")
+            .library(concat!("dataflow ", env!("CARGO_PKG_VERSION")));
+        let mut w = options.create(BufWriter::new(file)).context("starting MCAP writer")?;
+        // How the recording was made, before any message: readable even if the run is killed.
+        w.write_metadata(&mcap::records::Metadata { name: RUN_METADATA.to_string(), metadata: made.metadata.clone() })
+            .context("writing the run's metadata")?;
+        let now = transport::now_ns();
+        let mut attach = |name: String, media_type: &str, data: &[u8]| {
+            w.attach(&mcap::Attachment {
+                log_time: now,
+                create_time: now,
+                name,
+                media_type: media_type.to_string(),
+                data: std::borrow::Cow::Borrowed(data),
+            })
+            .context("writing an attachment")
+        };
+        attach(PLAN_ATTACHMENT.to_string(), "application/json", &made.plan_json)?;
+        if let Some((name, text)) = &made.graph {
+            attach(format!("{GRAPH_ATTACHMENT_PREFIX}{name}"), "application/yaml", text)?;
+        }
+        Ok(McapSink { w, schemas: BTreeMap::new(), channels: Vec::new() })
     }
-    let mut schemas: BTreeMap<String, u16> = BTreeMap::new();
-    let mut channels: Vec<Option<u16>> = vec![None; topics.len()];
-    let mut views: Vec<BTreeMap<&'static str, u16>> = vec![BTreeMap::new(); topics.len()];
+}
+
+impl Sink for McapSink {
+    fn add_channel(&mut self, c: &ChannelDef<'_>) -> Result<()> {
+        let schema = match self.schemas.get(c.schema_name) {
+            Some(id) => *id,
+            None => {
+                let id = self.w.add_schema(c.schema_name, c.schema_encoding, c.schema)?;
+                self.schemas.insert(c.schema_name.to_string(), id);
+                id
+            }
+        };
+        debug_assert_eq!(c.index, self.channels.len(), "channels are declared in index order");
+        self.channels.push(self.w.add_channel(schema, c.topic, c.message_encoding, c.metadata)?);
+        Ok(())
+    }
+
+    fn write(&mut self, channel: usize, header: &mcap::records::MessageHeader, data: &[u8]) -> Result<()> {
+        let header = mcap::records::MessageHeader { channel_id: self.channels[channel], ..*header };
+        Ok(self.w.write_to_known_channel(&header, data)?)
+    }
+
+    fn finish(mut self: Box<Self>) -> Result<()> {
+        self.w.finish().context("writing MCAP summary")?;
+        Ok(())
+    }
+}
+
+/// An output's own channel, by its kind: JSON kinds with their JSON schema, binary kinds as
+/// `dataflow.binary` with their layout's description.
+pub(crate) struct NativeChannel {
+    pub schema_name: &'static str,
+    pub schema_encoding: &'static str,
+    pub schema: String,
+    pub message_encoding: &'static str,
+}
+
+impl NativeChannel {
+    pub(crate) fn of_kind(kind: u16) -> NativeChannel {
+        match kind_by_id(kind) {
+            Some(k) if k.encoding == BodyEncoding::Json => NativeChannel {
+                schema_name: k.name,
+                schema_encoding: "jsonschema",
+                // In the subset the viewers' parser reads (`viewer_schema`): a schema it refuses
+                // drops the channel from their topic lists.
+                schema: (k.json_schema)().map(|s| crate::viewer_schema::for_viewer(&s).to_string()).unwrap_or_default(),
+                message_encoding: "json",
+            },
+            Some(k) => NativeChannel {
+                schema_name: k.name,
+                schema_encoding: BINARY_ENCODING,
+                schema: layout_doc(k.name),
+                message_encoding: BINARY_ENCODING,
+            },
+            None => NativeChannel {
+                schema_name: "",
+                schema_encoding: BINARY_ENCODING,
+                schema: String::new(),
+                message_encoding: BINARY_ENCODING,
+            },
+        }
+    }
+}
+
+fn write_loop(
+    topics: &[Topic],
+    mut sinks: Vec<Box<dyn Sink + Send>>,
+    rx: mpsc::Receiver<Captured>,
+) -> Result<RecordStats> {
+    let mut channels: Vec<Option<usize>> = vec![None; topics.len()];
+    let mut views: Vec<BTreeMap<&'static str, usize>> = vec![BTreeMap::new(); topics.len()];
+    let mut next_channel = 0usize;
     let mut seqs: Vec<u32> = vec![0; topics.len()];
     let mut stats = RecordStats::default();
     let mut first_error: Option<anyhow::Error> = None;
 
-    let mut schema_id =
-        |w: &mut mcap::Writer<BufWriter<File>>, name: &str, encoding: &str, data: &[u8]| -> Result<u16> {
-            if let Some(id) = schemas.get(name) {
-                return Ok(*id);
-            }
-            let id = w.add_schema(name, encoding, data)?;
-            schemas.insert(name.to_string(), id);
-            Ok(id)
-        };
+    let mut declare = |sinks: &mut Vec<Box<dyn Sink + Send>>, def: ChannelDef<'_>| -> Result<usize> {
+        let index = next_channel;
+        next_channel += 1;
+        let def = ChannelDef { index, ..def };
+        for sink in sinks.iter_mut() {
+            sink.add_channel(&def)?;
+        }
+        Ok(index)
+    };
 
     for Captured { topic: t, frame } in rx {
         let topic = &topics[t];
@@ -333,36 +475,22 @@ fn write_loop(file: File, topics: &[Topic], made: &Provenance, rx: mpsc::Receive
         if header.is_end_of_stream() {
             continue;
         }
-        let kind = kind_by_id(header.kind);
+        let name = dataflow_recording::topic(&topic.node, &topic.output);
         let channel = match channels[t] {
             Some(c) => c,
             None => {
-                let mut meta = BTreeMap::new();
-                meta.insert(META_NODE.to_string(), topic.node.clone());
-                meta.insert(META_OUTPUT.to_string(), topic.output.clone());
-                meta.insert(META_OPERATOR.to_string(), topic.operator.clone());
-                meta.insert(META_KIND_ID.to_string(), header.kind.to_string());
-                meta.insert(META_MACHINE.to_string(), topic.machine.clone());
-                if topic.clock != (0, 0) {
-                    meta.insert(META_CLOCK_OFFSET_NS.to_string(), topic.clock.0.to_string());
-                    meta.insert(META_CLOCK_UNCERTAINTY_NS.to_string(), topic.clock.1.to_string());
-                }
-                let (schema, encoding) = match kind {
-                    Some(k) if k.encoding == BodyEncoding::Json => {
-                        // In the subset the viewers' parser reads (`viewer_schema`): a schema it
-                        // refuses drops the channel from their topic lists.
-                        let schema = (k.json_schema)()
-                            .map(|s| crate::viewer_schema::for_viewer(&s).to_string())
-                            .unwrap_or_default();
-                        (schema_id(&mut w, k.name, "jsonschema", schema.as_bytes())?, "json")
-                    }
-                    Some(k) => {
-                        (schema_id(&mut w, k.name, BINARY_ENCODING, layout_doc(k.name).as_bytes())?, BINARY_ENCODING)
-                    }
-                    None => (0, BINARY_ENCODING),
+                let meta = topic.channel_metadata(header.kind);
+                let native = NativeChannel::of_kind(header.kind);
+                let def = ChannelDef {
+                    index: 0,
+                    topic: &name,
+                    message_encoding: native.message_encoding,
+                    schema_name: native.schema_name,
+                    schema_encoding: native.schema_encoding,
+                    schema: native.schema.as_bytes(),
+                    metadata: &meta,
                 };
-                let c =
-                    w.add_channel(schema, &dataflow_recording::topic(&topic.node, &topic.output), encoding, &meta)?;
+                let c = declare(&mut sinks, def)?;
                 channels[t] = Some(c);
                 c
             }
@@ -371,15 +499,13 @@ fn write_loop(file: File, topics: &[Topic], made: &Provenance, rx: mpsc::Receive
         seqs[t] += 1;
         // On the coordinator's clock (the offset is 0 on its own machine).
         let log_time = header.publish_time_ns.saturating_add_signed(-topic.clock.0);
-        let mh = mcap::records::MessageHeader {
-            channel_id: channel,
-            sequence,
-            log_time,
-            publish_time: header.publish_time_ns,
-        };
-        w.write_to_known_channel(&mh, body)?;
+        let mh =
+            mcap::records::MessageHeader { channel_id: 0, sequence, log_time, publish_time: header.publish_time_ns };
+        for sink in sinks.iter_mut() {
+            sink.write(channel, &mh, body)?;
+        }
         stats.messages += 1;
-        *stats.per_topic.entry(dataflow_recording::topic(&topic.node, &topic.output)).or_default() += 1;
+        *stats.per_topic.entry(name.clone()).or_default() += 1;
 
         // Foxglove views.
         match foxglove_views(header.kind, body, header.publish_time_ns) {
@@ -388,33 +514,36 @@ fn write_loop(file: File, topics: &[Topic], made: &Provenance, rx: mpsc::Receive
                     let view = match views[t].get(suffix) {
                         Some(v) => *v,
                         None => {
-                            let sid = schema_id(&mut w, schema_name, "jsonschema", schema.as_bytes())?;
                             let mut meta = BTreeMap::new();
-                            meta.insert(
-                                META_VIEW_OF.to_string(),
-                                dataflow_recording::topic(&topic.node, &topic.output),
-                            );
-                            let name = format!("/{}/{}/{suffix}", topic.node, topic.output);
-                            let v = w.add_channel(sid, &name, "json", &meta)?;
+                            meta.insert(META_VIEW_OF.to_string(), name.clone());
+                            let view_topic = format!("{name}/{suffix}");
+                            let def = ChannelDef {
+                                index: 0,
+                                topic: &view_topic,
+                                message_encoding: "json",
+                                schema_name,
+                                schema_encoding: "jsonschema",
+                                schema: schema.as_bytes(),
+                                metadata: &meta,
+                            };
+                            let v = declare(&mut sinks, def)?;
                             views[t].insert(suffix, v);
                             v
                         }
                     };
-                    let mh = mcap::records::MessageHeader {
-                        channel_id: view,
-                        sequence,
-                        log_time,
-                        publish_time: header.publish_time_ns,
-                    };
-                    w.write_to_known_channel(&mh, json.as_bytes())?;
+                    for sink in sinks.iter_mut() {
+                        sink.write(view, &mh, json.as_bytes())?;
+                    }
                 }
             }
             Err(e) => {
-                first_error.get_or_insert_with(|| anyhow!("/{}/{}: {e}", topic.node, topic.output));
+                first_error.get_or_insert_with(|| anyhow!("{name}: {e}"));
             }
         }
     }
-    w.finish().context("writing MCAP summary")?;
+    for sink in sinks {
+        sink.finish()?;
+    }
     if let Some(e) = first_error {
         // Everything readable was recorded; report what was not.
         eprintln!("recorder: some frames could not be interpreted: {e:#}");
@@ -592,6 +721,36 @@ struct ViewMessage {
 const WORLD_FRAME: &str = "world";
 const BASE_FRAME: &str = "base";
 const CAMERA_FRAME: &str = "head_camera";
+
+/// The view channels a kind's frames get, as (suffix, schema name, schema): what
+/// [`foxglove_views`] makes of them, known before any frame (the live view advertises them
+/// when the run starts, so a viewer that subscribes then misses no first message).
+pub(crate) fn view_channels(kind: u16) -> Vec<(&'static str, &'static str, &'static str)> {
+    let id = |k: &dataflow_api::message::KindInfo| k.id;
+    let scene = ("foxglove", "foxglove.SceneUpdate", SCENE_UPDATE_SCHEMA.as_str());
+    match kind {
+        k if k == id(&<CameraInfo as dataflow_api::Message>::KIND) => vec![
+            ("foxglove", "foxglove.CameraCalibration", CAMERA_CALIBRATION_SCHEMA),
+            ("foxglove_tf", "foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA),
+        ],
+        k if k == id(&<CandidateSet as dataflow_api::Message>::KIND)
+            || k == id(&<ArrowSet as dataflow_api::Message>::KIND)
+            || k == id(&<BasePlacement as dataflow_api::Message>::KIND) =>
+        {
+            vec![scene]
+        }
+        k if k == IMAGE.id || k == DEPTH.id || k == MASK.id => {
+            vec![("foxglove", "foxglove.RawImage", RAW_IMAGE_SCHEMA)]
+        }
+        k if k == ENCODED_IMAGE.id => vec![("foxglove", "foxglove.CompressedImage", COMPRESSED_IMAGE_SCHEMA)],
+        k if k == OCCUPANCY_GRID.id => vec![("foxglove", "foxglove.Grid", GRID_SCHEMA)],
+        k if k == POINTS.id => vec![("foxglove", "foxglove.PointCloud", POINT_CLOUD_SCHEMA)],
+        k if k == id(&<Pose2 as dataflow_api::Message>::KIND) => {
+            vec![("foxglove", "foxglove.PoseInFrame", POSE_IN_FRAME_SCHEMA)]
+        }
+        _ => Vec::new(),
+    }
+}
 
 /// The Foxglove views of a frame: the one of its kind (if it has one), and for camera info its
 /// calibration and the world -> base -> head camera transforms.
@@ -789,6 +948,28 @@ mod tests {
             let v: serde_json::Value = serde_json::from_str(schema).unwrap();
             crate::viewer_schema::viewer_accepts(&v).unwrap_or_else(|e| panic!("{}: {e}", v["title"]));
         }
+    }
+
+    /// The view channels known before any frame (the live view's advertisements) are those the
+    /// frames of a whole reference episode get, kind by kind, with the same schemas.
+    #[test]
+    fn view_channels_are_those_the_frames_get() {
+        let rec = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../recordings/open_cabinet_t0_320x180.mcap");
+        let mut kinds_with_views = std::collections::BTreeSet::new();
+        for m in dataflow_recording::read_messages(&rec).unwrap() {
+            let Some(kind) = m.kind_id else { continue };
+            let made: Vec<_> = foxglove_views(kind, &m.body, m.log_time)
+                .unwrap()
+                .into_iter()
+                .map(|v| (v.suffix, v.schema_name, v.schema))
+                .collect();
+            assert_eq!(made, view_channels(kind), "{}", m.topic);
+            if !made.is_empty() {
+                kinds_with_views.insert(kind);
+            }
+        }
+        // Images, depth, masks, PNGs, grids, points, poses, camera info, candidates, arrows, placements.
+        assert!(kinds_with_views.len() >= 11, "{kinds_with_views:?}");
     }
 
     /// A point cloud's view: world points as x, y, z float32, at most the view's maximum.

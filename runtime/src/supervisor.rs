@@ -49,6 +49,11 @@ pub const LOCAL_MACHINE: &str = "local";
 #[derive(Debug, Clone)]
 pub struct RunOptions {
     pub record: Option<PathBuf>,
+    /// Serve the run's channels live over the Foxglove WebSocket protocol on this address
+    /// (`run --view`; `crate::live`).
+    pub view: Option<std::net::SocketAddr>,
+    /// Start the nodes only once a viewer has subscribed to the live view (`run --view-wait`).
+    pub view_wait: bool,
     pub seed: u64,
     /// How long nodes may take to open their ports and report ready.
     pub ready_timeout: Duration,
@@ -79,6 +84,8 @@ impl Default for RunOptions {
     fn default() -> Self {
         RunOptions {
             record: None,
+            view: None,
+            view_wait: false,
             seed: 0,
             ready_timeout: Duration::from_secs(120),
             stop_grace: Duration::from_secs(5),
@@ -430,7 +437,7 @@ pub fn for_coordinator(plan: &Plan, machine: &str, recording: bool) -> Plan {
 /// Runs a validated plan to its end.
 pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
     install_signal_handlers();
-    let plan = &for_coordinator(plan, &opts.machine, opts.record.is_some());
+    let plan = &for_coordinator(plan, &opts.machine, opts.record.is_some() || opts.view.is_some());
     let remote_machines: Vec<String> = {
         let mut m: Vec<String> =
             plan.nodes.iter().filter(|n| n.machine != opts.machine).map(|n| n.machine.clone()).collect();
@@ -537,20 +544,39 @@ pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
         });
     }
 
-    let recorder = match &opts.record {
-        Some(path) => {
-            let clocks: BTreeMap<String, (i64, u64)> =
-                links.iter().map(|l| (l.machine.clone(), (l.clock_offset_ns, l.clock_uncertainty_ns))).collect();
-            let made = record::Provenance::of_run(plan, opts, &run_id);
-            match Recorder::start(path, plan, &run_id, router.as_ref(), &opts.machine, &clocks, &made) {
-                Ok(r) => Some(r),
-                Err(e) => {
-                    let _ = std::fs::remove_dir_all(&run_dir);
-                    return Err(e);
+    let recorder = if opts.record.is_some() || opts.view.is_some() {
+        let clocks: BTreeMap<String, (i64, u64)> =
+            links.iter().map(|l| (l.machine.clone(), (l.clock_offset_ns, l.clock_uncertainty_ns))).collect();
+        let made = record::Provenance::of_run(plan, opts, &run_id);
+        let started = opts
+            .view
+            .map(|addr| {
+                let view = crate::live::LiveView::start(addr, &made)?;
+                if !view.addr().ip().is_loopback() {
+                    eprintln!(
+                        "dataflow: the live view listens on {}, reachable from other machines, without \
+                         authentication",
+                        view.addr()
+                    );
                 }
+                eprintln!("dataflow: live view at {} (Foxglove WebSocket)", view.url());
+                Ok(view)
+            })
+            .transpose()
+            .and_then(|view| {
+                let view_wait = opts.view_wait.then_some(opts.ready_timeout);
+                let to = record::RecordTo { file: opts.record.clone(), view, view_wait };
+                Recorder::start(to, plan, &run_id, router.as_ref(), &opts.machine, &clocks, &made)
+            });
+        match started {
+            Ok(r) => Some(r),
+            Err(e) => {
+                let _ = std::fs::remove_dir_all(&run_dir);
+                return Err(e);
             }
         }
-        None => None,
+    } else {
+        None
     };
 
     let mut nodes: Vec<Running> = Vec::new();
@@ -558,9 +584,10 @@ pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
     let result = run.supervise(&tx, &rx, &remote_state, &mut nodes);
     // Finalise the recording whatever happened, while the finished nodes still hold their
     // shared memory (the recorder's last pass reads what is queued), then release them.
-    let recording = match (recorder, &opts.record) {
-        (Some(r), Some(path)) => Some(r.finish().map(|stats| (path.clone(), stats))),
-        _ => None,
+    let recording = match (recorder.map(Recorder::finish), &opts.record) {
+        (Some(finished), Some(path)) => Some(finished.map(|stats| (path.clone(), stats))),
+        (Some(finished), None) => finished.err().map(Err),
+        (None, _) => None,
     };
     let release_failure = release(&mut nodes, &links, opts.stop_grace);
     for link in &links {

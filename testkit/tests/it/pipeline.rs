@@ -86,3 +86,113 @@ fn method_graph_runs_one_episode_end_to_end_and_records_the_main_edges() {
         assert!(counts["/ik/result"].as_u64().unwrap_or(0) == 1, "{summary}");
     }
 }
+
+/// `run --view`: a Foxglove WebSocket client (`tests/python/live_view_client.py`, over the
+/// `websockets` package) connects while the method's graph runs, sees the channel list
+/// advertised with their schemas, subscribes, and receives the camera images and the 3-D
+/// scene's updates as they are published; the server closes when the run ends. With
+/// `--view-wait` the graph starts once the client has subscribed, and the view carries every
+/// message of the recording's JSON channels (made beside it with `--record`), no binary one.
+#[test]
+fn live_view_serves_the_run_over_the_foxglove_websocket_protocol() {
+    use std::io::BufRead;
+    let _turn = serial();
+    crate::venv_python();
+    let rec = tmp("ours-small-live.mcap");
+    let graph = repo().join("graphs/ours-small.yml");
+    let mut cmd = crate::dataflow();
+    cmd.args([
+        "run",
+        graph.to_str().unwrap(),
+        "--view",
+        "127.0.0.1:0",
+        "--view-wait",
+        "--record",
+        rec.to_str().unwrap(),
+    ])
+    .current_dir(repo())
+    .stdout(std::process::Stdio::null())
+    .stderr(std::process::Stdio::piped());
+    let mut child = cmd.spawn().unwrap();
+    // Drain its stderr (node logs) in a thread; the first "live view at" line gives the URL.
+    let stderr = child.stderr.take().unwrap();
+    let (url_tx, url_rx) = std::sync::mpsc::channel();
+    let log = std::thread::spawn(move || {
+        let mut all = String::new();
+        for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
+            if let Some(at) = line.find("live view at ws://") {
+                let url = line[at + "live view at ".len()..].split_whitespace().next().unwrap().to_string();
+                let _ = url_tx.send(url);
+            }
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    let url = url_rx.recv_timeout(std::time::Duration::from_secs(60));
+    let Ok(url) = url else {
+        let _ = child.kill();
+        panic!("no live view address printed: {}", log.join().unwrap());
+    };
+    assert!(url.starts_with("ws://127.0.0.1:"), "{url}");
+    let mut client = std::process::Command::new(crate::venv_python());
+    client.arg(repo().join("tests/python/live_view_client.py")).arg(&url).args(["--timeout", "120"]);
+    let seen = crate::output_within(client, crate::RUN_LIMIT);
+    let status = child.wait().unwrap();
+    let logs = log.join().unwrap();
+    assert!(status.success(), "{logs}");
+    assert!(seen.status.success(), "client: {}", text(&seen));
+    let v: serde_json::Value = serde_json::from_slice(&seen.stdout).unwrap();
+    assert_eq!(v["errors"], json!([]), "{v}");
+    // The server says which run it serves.
+    let info = &v["server"]["metadata"];
+    assert_eq!(info["seed"], "0", "{v}");
+    assert_eq!(info["graph"].as_str().unwrap(), graph.to_str().unwrap(), "{v}");
+    assert!(info["run_id"].as_str().is_some_and(|r| !r.is_empty()), "{v}");
+    // Advertised with their schemas: images, the 3-D scene, transforms, a domain channel.
+    let channels = v["channels"].as_object().unwrap();
+    for (topic, schema) in [
+        ("/sim/rgb/foxglove", "foxglove.RawImage"),
+        ("/sim/camera_info/foxglove_tf", "foxglove.FrameTransforms"),
+        ("/sampler/candidates/foxglove", "foxglove.SceneUpdate"),
+        ("/renderer/arrows/foxglove", "foxglove.SceneUpdate"),
+        ("/sampler/placement/foxglove", "foxglove.SceneUpdate"),
+        ("/executor/report", "TrialReport"),
+    ] {
+        assert_eq!(channels[topic]["schema"], schema, "{topic}: {v}");
+        assert_eq!(channels[topic]["encoding"], "json", "{topic}: {v}");
+        assert!(channels[topic]["schema_bytes"].as_u64().unwrap() > 0, "{topic} has no schema: {v}");
+    }
+    // Received while the run went on.
+    let received = &v["received"];
+    for topic in
+        ["/sim/rgb/foxglove", "/sampler/candidates/foxglove", "/sampler/placement/foxglove", "/executor/report"]
+    {
+        assert!(received[topic].as_u64().unwrap_or(0) >= 1, "{topic} not received: {v}");
+    }
+    assert!(v["first"]["/sim/rgb/foxglove"]["encoding"] == "rgb8", "{v}");
+    assert!(v["first"]["/sampler/candidates/foxglove"]["entities"][0]["spheres"].as_array().is_some(), "{v}");
+    assert!(v["times"].as_u64().unwrap() >= 1, "no time broadcast: {v}");
+    // The same channels as the recording's JSON ones; its binary channels are not served.
+    let summary = check_mcap(&rec, json!({}));
+    let recorded: std::collections::BTreeMap<String, (String, u64)> = summary["encodings"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .map(|(t, e)| (t.clone(), (e.as_str().unwrap().to_string(), summary["counts"][t].as_u64().unwrap())))
+        .collect();
+    for (topic, (encoding, count)) in &recorded {
+        if encoding == "json" {
+            assert!(channels.contains_key(topic), "{topic} recorded, not served: {v}");
+            // Advertised at the start, subscribed before the graph started (--view-wait): the
+            // viewer got every message.
+            assert_eq!(received[topic].as_u64().unwrap_or(0), *count, "{topic}: served != recorded: {v}");
+        } else {
+            assert!(!channels.contains_key(topic), "binary {topic} served: {v}");
+        }
+    }
+    // Served and not recorded: advertised from the plan, never published in this run.
+    for topic in channels.keys().filter(|t| !recorded.contains_key(*t)) {
+        assert_eq!(received[topic].as_u64().unwrap_or(0), 0, "{topic}: served, not recorded: {v}");
+    }
+}
