@@ -27,6 +27,7 @@ use anyhow::{Context as _, Result, anyhow};
 use base64::Engine as _;
 use dataflow_api::frame::FrameHeader;
 use dataflow_api::message::{BodyEncoding, Decode, View, kind_by_id};
+use dataflow_api::messages::kinematics::RobotShapes;
 use dataflow_api::messages::planning::{BasePlacement, CandidateSet, PlacementOutcome, TIAGO_BASE_RADIUS_M};
 use dataflow_api::messages::projection::ArrowSet;
 use dataflow_api::messages::sensor::{
@@ -589,9 +590,38 @@ static SCENE_UPDATE_SCHEMA: std::sync::LazyLock<String> = std::sync::LazyLock::n
         "cylinders": list(serde_json::json!({"pose": pose, "size": xyz, "bottom_scale": number, "top_scale": number, "color": color})),
         "arrows": list(serde_json::json!({"pose": pose, "shaft_length": number, "shaft_diameter": number, "head_length": number, "head_diameter": number, "color": color})),
         "texts": list(serde_json::json!({"pose": pose, "billboard": {"type": "boolean"}, "font_size": number, "scale_invisible": {"type": "boolean"}, "color": color, "text": {"type": "string"}})),
+        "triangles": list(serde_json::json!({"pose": pose, "points": {"type": "array", "items": xyz}, "color": color, "colors": {"type": "array", "items": color}, "indices": {"type": "array", "items": {"type": "integer"}}})),
     }))}})
     .to_string()
 });
+
+/// The robot as the IK validator posed it: each collision body a triangle list (the arm in
+/// orange, the rest grey), in the world frame; its configuration's name above the base. One
+/// entity, `robot`, replaced at each validated trajectory.
+fn robot_scene(r: &RobotShapes, t: u64) -> serde_json::Value {
+    let triangles: Vec<serde_json::Value> = r
+        .bodies
+        .iter()
+        .map(|b| {
+            let [x, y, z] = b.world_from_body.translation;
+            let [qx, qy, qz, qw] = b.world_from_body.rotation_xyzw;
+            let colour = if b.is_arm { rgba(1.0, 0.55, 0.1, 0.9) } else { rgba(0.6, 0.6, 0.65, 0.6) };
+            serde_json::json!({
+                "pose": {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}},
+                "points": b.vertices.iter().map(|[x, y, z]| serde_json::json!({"x": x, "y": y, "z": z})).collect::<Vec<_>>(),
+                "color": colour, "colors": [],
+                "indices": b.triangles.iter().flatten().collect::<Vec<_>>(),
+            })
+        })
+        .collect();
+    let label = format!("validated {} (request {})", r.waypoint, r.request);
+    serde_json::json!({"entities": [{
+        "timestamp": stamp(t), "frame_id": WORLD_FRAME, "id": "robot", "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": false, "triangles": triangles,
+        "texts": [{"pose": scene_pose(r.base_pose.x, r.base_pose.y, 1.8, 0.0), "billboard": true, "font_size": 14.0,
+            "scale_invisible": true, "color": rgba(1.0, 1.0, 1.0, 1.0), "text": label}],
+    }]})
+}
 
 /// A pose in the world at (x, y, z) with heading `yaw` (about z).
 fn scene_pose(x: f64, y: f64, z: f64, yaw: f64) -> serde_json::Value {
@@ -735,7 +765,8 @@ pub(crate) fn view_channels(kind: u16) -> Vec<(&'static str, &'static str, &'sta
         ],
         k if k == id(&<CandidateSet as dataflow_api::Message>::KIND)
             || k == id(&<ArrowSet as dataflow_api::Message>::KIND)
-            || k == id(&<BasePlacement as dataflow_api::Message>::KIND) =>
+            || k == id(&<BasePlacement as dataflow_api::Message>::KIND)
+            || k == id(&<RobotShapes as dataflow_api::Message>::KIND) =>
         {
             vec![scene]
         }
@@ -800,6 +831,9 @@ fn foxglove_views(kind: u16, body: &[u8], t: u64) -> Result<Vec<ViewMessage>> {
         k if k == <ArrowSet as dataflow_api::Message>::KIND.id => Some(arrows_scene(&ArrowSet::decode_body(body)?, t)),
         k if k == <BasePlacement as dataflow_api::Message>::KIND.id => {
             Some(placement_scene(&BasePlacement::decode_body(body)?, t))
+        }
+        k if k == <RobotShapes as dataflow_api::Message>::KIND.id => {
+            Some(robot_scene(&RobotShapes::decode_body(body)?, t))
         }
         _ => None,
     };

@@ -1,6 +1,7 @@
 """Reads a recording's 3-D scene with the official `mcap` package (not our reader) and prints
 what it found as JSON: the transform chain, the point cloud against the back-projected points,
-and the candidates shown per round against the sampler's.
+the candidates shown per round against the sampler's, and the robot the IK validator posed
+(its bodies against the triangle lists drawn).
 
     check_scene.py REC.mcap
 """
@@ -20,6 +21,8 @@ def main(path: str) -> None:
     cloud_points = []
     candidates = []
     scene_labels = []
+    robot_bodies = []
+    robot_drawn = []
     with open(path, "rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages():
             topic = channel.topic
@@ -38,6 +41,16 @@ def main(path: str) -> None:
                 assert view["point_stride"] == 12 and view["frame_id"] == "world", view
             elif topic == "/sampler/candidates":
                 candidates.append(len(json.loads(message.data)["candidates"]))
+            elif topic == "/ik/robot":
+                robot_bodies.append([b["vertices"] for b in json.loads(message.data)["bodies"]])
+            elif topic == "/ik/robot/foxglove":
+                entity = json.loads(message.data)["entities"][0]
+                assert entity["frame_id"] == "world", entity["frame_id"]
+                drawn = []
+                for t in entity["triangles"]:
+                    assert len(t["indices"]) % 3 == 0 and max(t["indices"]) < len(t["points"]), t["indices"]
+                    drawn.append([[p["x"], p["y"], p["z"]] for p in t["points"]])
+                robot_drawn.append(drawn)
             elif topic == "/sampler/candidates/foxglove":
                 entity = json.loads(message.data)["entities"][0]
                 # One number per candidate, and g's label.
@@ -50,6 +63,15 @@ def main(path: str) -> None:
         shown = [cloud[i : i + 3] for i in range(0, len(cloud), 3)]
         cloud_vs_points.append(kept == shown)
     rounds = list(zip(candidates, scene_labels))
+    # Each validated trajectory's robot: (bodies, triangle lists drawn, every list's points are
+    # its body's vertices).
+    robots = []
+    for bodies, drawn in zip(robot_bodies, robot_drawn):
+        same = len(bodies) == len(drawn) and all(
+            len(b) == len(d) and all(abs(u - v) < 1e-6 for bv, dv in zip(b, d) for u, v in zip(bv, dv))
+            for b, d in zip(bodies, drawn)
+        )
+        robots.append([len(bodies), len(drawn), same])
     print(
         json.dumps(
             {
@@ -57,6 +79,7 @@ def main(path: str) -> None:
                 "clouds": len(cloud_points),
                 "clouds_equal_points": cloud_vs_points,
                 "rounds": rounds,
+                "robots": robots,
             },
             sort_keys=True,
         )

@@ -37,6 +37,7 @@ pub mod reach_term;
 pub mod reachability;
 mod rules;
 pub mod scene;
+pub mod shapes;
 pub mod validator;
 
 use dataflow_api::Registry;

@@ -2,13 +2,17 @@
 //!
 //! * `ik-validator`: inputs `request` (ValidationRequest) and `occupancy` (OccupancyGrid, the
 //!   obstacle map with heights; the latest is kept); output `result` (ValidationResult, echoing
-//!   the request's id). Requests that arrive before the first map wait, in order.
+//!   the request's id), and `robot` (RobotShapes: the collision bodies posed at the grasp or
+//!   release configuration of each trajectory found, for the 3-D view). Requests that arrive
+//!   before the first map wait, in order.
 //! * `ik-reachability`: input `query` (ReachabilityQuery), plus `occupancy` when
 //!   `use_occupancy` is set; output `result` (ReachabilityResult). A new grid clears the cache.
 
 use std::collections::VecDeque;
 
-use dataflow_api::messages::kinematics::{ReachabilityQuery, ReachabilityResult, ValidationRequest, ValidationResult};
+use dataflow_api::messages::kinematics::{
+    ReachabilityQuery, ReachabilityResult, RobotShapes, ValidationRequest, ValidationResult,
+};
 use dataflow_api::messages::sensor::OccupancyGrid;
 use dataflow_api::{
     BuiltinOperator, ConfigError, Context, Flow, Operator, OperatorError, Output, Ports, Received, Registry, Validate,
@@ -32,7 +36,7 @@ fn build_validator(config: ValidatorConfig) -> Result<Validator, ConfigError> {
 
 /// Ports of `ik-validator`.
 pub mod validator_port {
-    use super::{Output, ValidationResult};
+    use super::{Output, RobotShapes, ValidationResult};
 
     /// ValidationRequest: answered in arrival order once a map has come.
     pub const REQUEST: &str = "request";
@@ -40,6 +44,9 @@ pub mod validator_port {
     pub const OCCUPANCY: &str = "occupancy";
     /// ValidationResult, echoing the request's id.
     pub const RESULT: Output<ValidationResult> = Output::new("result");
+    /// RobotShapes: the robot at the trajectory's grasp (or release), after each result that
+    /// has a trajectory.
+    pub const ROBOT: Output<RobotShapes> = Output::new("robot");
 }
 
 /// The `ik-validator` operator.
@@ -60,6 +67,17 @@ impl IkValidatorOp {
         while let Some(request) = self.pending.pop_front() {
             let result = self.validator.validate(&request, Some(grid));
             ctx.send(&validator_port::RESULT, &result)?;
+            if let Some(trajectory) = &result.trajectory {
+                let robot = crate::shapes::robot_shapes(
+                    &self.validator.solver.model,
+                    &self.validator.collision,
+                    result.request,
+                    &result.base_pose,
+                    trajectory,
+                )
+                .map_err(|e| OperatorError::failed(format!("the robot of request {}: {e}", result.request)))?;
+                ctx.send(&validator_port::ROBOT, &robot)?;
+            }
         }
         Ok(())
     }
@@ -75,6 +93,7 @@ impl BuiltinOperator for IkValidatorOp {
             .input::<ValidationRequest>(validator_port::REQUEST)
             .input::<OccupancyGrid>(validator_port::OCCUPANCY)
             .output(&validator_port::RESULT)
+            .output(&validator_port::ROBOT)
     }
 
     fn new(config: ValidatorConfig) -> Result<Self, ConfigError> {

@@ -500,8 +500,9 @@ fn the_viewer_layout_names_only_recorded_topics() {
 
 /// Each reference recording's 3-D scene, read with the official Python `mcap` package
 /// (`tests/python/check_scene.py`): the camera info's transforms chain world -> base ->
-/// head_camera, the point cloud view holds the back-projected points exactly, and each round's
-/// scene update shows as many numbered candidates as the sampler drew.
+/// head_camera, the point cloud view holds the back-projected points exactly, each round's
+/// scene update shows as many numbered candidates as the sampler drew, and each validated
+/// trajectory's robot is drawn body by body.
 #[test]
 fn recordings_hold_the_3d_scene() {
     for (file, _) in REFERENCES {
@@ -520,6 +521,12 @@ fn recordings_hold_the_3d_scene() {
         assert!(rounds.len() >= 4, "{file}: {v}");
         for r in rounds {
             assert_eq!(r[0], r[1], "{file}: the scene shows another number of candidates than the sampler drew: {v}");
+        }
+        // The robot stands in the scene at each validated configuration: every body drawn.
+        let robots = v["robots"].as_array().unwrap();
+        assert!(!robots.is_empty(), "{file}: no validated robot in the scene: {v}");
+        for r in robots {
+            assert!(r[0].as_u64().unwrap() >= 10 && r[0] == r[1] && r[2] == true, "{file}: {v}");
         }
     }
 }

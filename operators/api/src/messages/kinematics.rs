@@ -14,6 +14,7 @@ pub(crate) const KINDS: &[KindInfo] = &[
     <ValidationResult as Message>::KIND,
     <ReachabilityQuery as Message>::KIND,
     <ReachabilityResult as Message>::KIND,
+    <RobotShapes as Message>::KIND,
 ];
 
 /// Why a base placement does not let the arm do the step (the first failure found).
@@ -210,4 +211,39 @@ mod tests {
         assert!(ValidationResult::decode_body(v.to_string().as_bytes()).is_err());
         assert!(crate::message::kind_by_name("ReachabilityQuery").is_some_and(|k| k.id == 301));
     }
+}
+
+/// The robot as the IK validator models it, posed at the configuration it validated (the
+/// grasp, or the release, of the trajectory it found): for the 3-D view, so that the robot
+/// stands in the scene with its arm where the validator put it. The bodies are the collision
+/// model's (convex hulls of the URDF collision meshes; the parts it leaves out, such as the right
+/// arm and the fingers, are not drawn).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RobotShapes {
+    /// The request answered (`ValidationRequest::request`).
+    pub request: u64,
+    /// The base pose validated (world frame).
+    pub base_pose: Pose2,
+    /// The configuration drawn, in the order of `joint_names` (radians / metres).
+    pub joint_names: Vec<String>,
+    pub positions: Vec<f64>,
+    /// Which waypoint of the trajectory it is (`grasp`, `release` or `last`).
+    pub waypoint: String,
+    pub bodies: Vec<RobotBody>,
+}
+json_message!(RobotShapes, 304, "RobotShapes");
+
+/// One collision body of a link, as a triangle mesh in its own frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RobotBody {
+    /// The URDF link (`link#i` for its i-th collision element).
+    pub link: String,
+    /// Moved by the validated joints (torso lift, left arm, hand), or the rest of the robot.
+    pub is_arm: bool,
+    pub world_from_body: Pose3,
+    /// Vertices (metres, body frame) and triangles (indices into `vertices`).
+    pub vertices: Vec<[f32; 3]>,
+    pub triangles: Vec<[u32; 3]>,
 }
