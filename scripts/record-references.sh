@@ -17,3 +17,5 @@ record open_cabinet_t0_320x180.mcap "{task: open_cabinet, trial: 0}"
 record throw_can_t0_320x180.mcap "{task: throw_can, trial: 0}"
 record open_dishwasher_t1_320x180.mcap "{task: open_dishwasher, trial: 1}"
 mv "$scratch"/*.mcap recordings/
+# The README's picture of a run: the first one's 3-D scene, rendered from its view channels.
+.venv/bin/python scripts/render_scene.py recordings/open_cabinet_t0_320x180.mcap docs/scene-open-cabinet.png

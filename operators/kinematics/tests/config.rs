@@ -2,7 +2,9 @@
 //! descriptor's `ports` (parse + validate) for the config's own rules, its `build` for what
 //! only the robot model can tell, each naming the field at fault.
 
-use dataflow_api::messages::kinematics::{ReachabilityQuery, ReachabilityResult, ValidationRequest, ValidationResult};
+use dataflow_api::messages::kinematics::{
+    ReachabilityQuery, ReachabilityResult, RobotShapes, ValidationRequest, ValidationResult,
+};
 use dataflow_api::messages::sensor::OccupancyGrid;
 use dataflow_api::{Message, OperatorDescriptor, PortSpec, Ports, Validate};
 use dataflow_kinematics::operators::{IkReachabilityOp, IkValidatorOp};
@@ -68,7 +70,10 @@ fn ik_validator_ports_are_the_same_for_a_missing_or_empty_config() {
             PortSpec::new("request", &<ValidationRequest as Message>::KIND),
             PortSpec::new("occupancy", &<OccupancyGrid as Message>::KIND),
         ],
-        outputs: vec![PortSpec::new("result", &<ValidationResult as Message>::KIND)],
+        outputs: vec![
+            PortSpec::new("result", &<ValidationResult as Message>::KIND),
+            PortSpec::new("robot", &<RobotShapes as Message>::KIND),
+        ],
     };
     for config in [Value::Null, json!({})] {
         assert_eq!((d.ports)(&config).unwrap(), expected, "{config}");

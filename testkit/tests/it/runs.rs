@@ -530,3 +530,28 @@ fn recordings_hold_the_3d_scene() {
         }
     }
 }
+
+/// The README's picture of a run renders from a reference recording's view channels alone
+/// (`scripts/render_scene.py`): a PNG of the asked size that is not the empty background.
+#[test]
+fn the_scene_of_a_recording_renders_to_a_png() {
+    let out = tmp("scene.png");
+    let o = std::process::Command::new(crate::venv_python())
+        .arg(repo().join("scripts/render_scene.py"))
+        .arg(repo().join("recordings/open_cabinet_t0_320x180.mcap"))
+        .arg(&out)
+        .args(["--width", "320", "--height", "180"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let png = std::fs::read(&out).unwrap();
+    assert!(png.starts_with(b"\x89PNG\r\n\x1a\n"), "not a PNG");
+    let (w, h) =
+        (u32::from_be_bytes(png[16..20].try_into().unwrap()), u32::from_be_bytes(png[20..24].try_into().unwrap()));
+    assert_eq!((w, h), (320, 180));
+    let pixels = image::load_from_memory(&png).unwrap().to_rgb8();
+    let colours: std::collections::BTreeSet<[u8; 3]> = pixels.pixels().map(|p| p.0).collect();
+    assert!(colours.len() > 50, "{} colours: an empty picture", colours.len());
+    // The robot's arm (orange, the arm's colour in the scene update) is in it.
+    assert!(pixels.pixels().any(|p| p.0[0] > 150 && p.0[1] > 60 && p.0[1] < 140 && p.0[2] < 60), "no arm drawn");
+}
