@@ -19,3 +19,6 @@ record open_dishwasher_t1_320x180.mcap "{task: open_dishwasher, trial: 1}"
 mv "$scratch"/*.mcap recordings/
 # The README's picture of a run: the first one's 3-D scene, rendered from its view channels.
 .venv/bin/python scripts/render_scene.py recordings/open_cabinet_t0_320x180.mcap docs/scene-open-cabinet.png
+# The ROS 2 bag of the first one's frames (graphs/ours-ros2-bag.yml).
+rm -rf recordings/ros2/open_cabinet_t0_320x180
+.venv/bin/python tests/python/recording_to_rosbag2.py recordings/open_cabinet_t0_320x180.mcap recordings/ros2/open_cabinet_t0_320x180

@@ -54,6 +54,12 @@ pub enum BenchCmd {
         #[arg(long)]
         trials: Option<usize>,
     },
+    /// ROS 2: a 1280x720 RGB + 16UC1 depth pair from CDR into our messages, against rosbags.
+    Ros2 {
+        /// Decodes per series.
+        #[arg(long, default_value_t = 101)]
+        samples: usize,
+    },
     /// Tables 1 and 2, the reachability ablation and the noise sweep on the simulator.
     Tasks(TasksArgs),
     /// The manipulation stack's ceiling: some validated base per step, executed.
@@ -79,6 +85,7 @@ impl BenchCmd {
             BenchCmd::Projection { .. } => "projection",
             BenchCmd::Vlm { .. } => "vlm",
             BenchCmd::Ik { .. } => "ik",
+            BenchCmd::Ros2 { .. } => "ros2",
             BenchCmd::Tasks(_) => "tasks",
             BenchCmd::Oracle(_) => "oracle",
             BenchCmd::Agreement { .. } => "agreement",
@@ -242,6 +249,7 @@ pub fn run(which: BenchCmd) -> Result<i32> {
             dataflow_projection::bench::bench_projection(None, samples).map_err(anyhow::Error::msg)?
         }
         BenchCmd::Vlm { samples } => dataflow_vlm::bench::bench_vlm(200, samples).map_err(anyhow::Error::msg)?,
+        BenchCmd::Ros2 { samples } => dataflow_ros2::bench::bench_ros2(samples).map_err(anyhow::Error::msg)?,
         BenchCmd::Ik { trials } => {
             let params = match trials {
                 Some(n) => serde_json::json!({ "trials": n }),

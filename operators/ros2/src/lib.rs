@@ -3,7 +3,11 @@
 //! the Python `rosbags` package (its CDR serialiser is the peer: `tests/golden/cdr.json`, made by
 //! `tests/python/ros2_golden.py`).
 
+pub mod bag;
+pub mod bench;
 pub mod cdr;
 pub mod msg;
+pub mod operator;
+pub mod tf;
 
 pub use cdr::{CdrError, Endianness, RosMessage, decode, encode};

@@ -26,6 +26,12 @@ const BAD_CONFIGS: &[(&str, &str, &str, &str)] = &[
     ("pivot-sampler", "      pivot:\n        rounds: 0\n", "6:17", "at `pivot.rounds`: must be >= 1"),
     // Found only by construction (the file is read), and still by `check`.
     ("recorded-sensors", "      recording: no-such.mcap\n", "5:18", "at `recording`: cannot read no-such.mcap"),
+    (
+        "ros2-bag-sensors",
+        "      bag: recordings/ros2/open_cabinet_t0_320x180\n      pair_tolerance_ms: -1\n",
+        "6:26",
+        "at `pair_tolerance_ms`: -1: expected a non-negative number of milliseconds",
+    ),
     ("round-heatmap", "      size_px: 0\n", "5:16", "at `size_px`: must be in 32..=4096"),
     // `http.url` is not in the file: the error points at the config that lacks it.
     ("segmentation", "      backend: http\n", "5:7", "at `http.url`: required"),

@@ -196,3 +196,48 @@ fn live_view_serves_the_run_over_the_foxglove_websocket_protocol() {
         assert_eq!(received[topic].as_u64().unwrap_or(0), 0, "{topic}: served, not recorded: {v}");
     }
 }
+
+/// The method on a ROS 2 robot's log: a rosbag2 written by the Python `rosbags` package (its CDR
+/// serialiser and rosbag2 writer; `tests/python/recording_to_rosbag2.py`) from the bridge's
+/// frames of a reference recording, with TIAGo's topic names and a tf tree (map -> odom ->
+/// base_footprint -> torso_lift_link -> camera), read by `ros2-bag-sensors`
+/// (`graphs/ours-ros2-bag.yml`, the simulator judging): the same trial line as that recording's.
+/// The bag the graph ships with is byte for byte the one the script makes.
+#[test]
+fn a_rosbag2_of_the_bridge_frames_gives_the_recorded_trial_line() {
+    let _turn = serial();
+    let rec = repo().join("recordings/open_cabinet_t0_320x180.mcap");
+    let bag = tmp("ros2").join("open_cabinet_t0_320x180");
+    let _ = std::fs::remove_dir_all(&bag);
+    std::fs::create_dir_all(bag.parent().unwrap()).unwrap();
+    let o = std::process::Command::new(crate::venv_python())
+        .arg(repo().join("tests/python/recording_to_rosbag2.py"))
+        .arg(&rec)
+        .arg(&bag)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let made: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(made["observations"], 4, "{made}");
+    // The checked-in bag of the graph is what the script makes.
+    let shipped = repo().join("recordings/ros2/open_cabinet_t0_320x180");
+    for file in ["open_cabinet_t0_320x180.mcap", "metadata.yaml"] {
+        assert!(std::fs::read(bag.join(file)).unwrap() == std::fs::read(shipped.join(file)).unwrap(), "{file} differs");
+    }
+    let graph = repo().join("graphs/ours-ros2-bag.yml");
+    let set_bag = format!("robot.bag={}", bag.display());
+    let o = run(&["run", graph.to_str().unwrap(), "--set", &set_bag, "--set", "executor.output_dir=out/ros2-test"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let lines: Vec<String> = text(&o)
+        .lines()
+        .filter(|l| l.starts_with("[executor] TASK "))
+        .map(|l| l["[executor] ".len()..].to_string())
+        .collect();
+    let recorded: Vec<String> = dataflow_recording::read_messages(&rec)
+        .unwrap()
+        .iter()
+        .filter(|m| m.topic == "/executor/report")
+        .map(|m| serde_json::from_slice::<serde_json::Value>(&m.body).unwrap()["line"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(lines, recorded);
+}
