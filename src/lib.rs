@@ -13,7 +13,7 @@ pub fn registry() -> dataflow_api::Registry {
     dataflow_vlm::register(&mut r);
     dataflow_kinematics::register(&mut r);
     dataflow_episode::register(&mut r);
-    dataflow_ros2::operator::register(&mut r);
+    dataflow_ros2::register(&mut r);
     dataflow_bench::register(&mut r);
     r
 }

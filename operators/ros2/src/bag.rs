@@ -142,10 +142,21 @@ pub enum BagError {
     Tf { topic: String, stamp_ns: u64, source: TfError },
 }
 
-/// A message of the bag: its header stamp (log time when it has none) and CDR payload.
-struct Raw {
-    stamp_ns: u64,
-    data: Vec<u8>,
+/// A message as logged or received: its log time (receive time, live) and CDR payload.
+#[derive(Debug, Clone)]
+pub struct Raw {
+    pub stamp_ns: u64,
+    pub data: Vec<u8>,
+}
+
+/// How [`assemble`] treats what does not make an observation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// A finished log: every message must be used; anything unpaired or unplaced is an error.
+    Bag,
+    /// Live topics: the newest images may still lack their depth pair or their transform, and
+    /// an old one may have lost its pair to a dropped message; those are left out, with why.
+    Live,
 }
 
 /// The MCAP files of a bag: a file, or a rosbag2 folder (its `*.mcap` splits in name order).
@@ -203,6 +214,14 @@ fn cdr_at<'a, T: Deserialize<'a> + RosMessage>(topic: &str, log_ns: u64, data: &
 
 fn pose3(r: &Rigid) -> Pose3 {
     Pose3 { translation: r.translation, rotation_xyzw: r.rotation }
+}
+
+/// The header stamp of an Image or CompressedImage payload.
+pub fn image_stamp(payload: &[u8]) -> Option<u64> {
+    decode::<msg::Image>(payload)
+        .map(|i| i.header.stamp.as_nanos())
+        .ok()
+        .or_else(|| decode::<msg::CompressedImage>(payload).ok().map(|i| i.header.stamp.as_nanos()))
 }
 
 /// Checks an image's step and size: `step >= width * bpp`, `data == step * height`.
@@ -398,26 +417,43 @@ fn grid(
     Ok(grid)
 }
 
-/// Reads a bag into its observations, in RGB stamp order.
-pub fn observations(path: &Path, settings: &BagSettings) -> Result<Vec<Observation>, BagError> {
-    let t = &settings.topics;
-    let image = msg::Image::TYPE_NAME;
-    let mut wanted: Vec<(&str, &[&str])> = vec![
-        (t.rgb.as_str(), &[msg::Image::TYPE_NAME, msg::CompressedImage::TYPE_NAME]),
-        (t.depth.as_str(), std::slice::from_ref(&image)),
-        (t.camera_info.as_str(), &[msg::CameraInfo::TYPE_NAME]),
-        (t.tf.as_str(), &[msg::TfMessage::TYPE_NAME]),
-        (t.tf_static.as_str(), &[msg::TfMessage::TYPE_NAME]),
-        (t.map.as_str(), &[msg::OccupancyGrid::TYPE_NAME]),
+/// The topics a bag or a live bridge reads, with their accepted types.
+pub fn wanted_topics(t: &Topics) -> Vec<(String, Vec<&'static str>)> {
+    let mut wanted = vec![
+        (t.rgb.clone(), vec![msg::Image::TYPE_NAME, msg::CompressedImage::TYPE_NAME]),
+        (t.depth.clone(), vec![msg::Image::TYPE_NAME]),
+        (t.camera_info.clone(), vec![msg::CameraInfo::TYPE_NAME]),
+        (t.tf.clone(), vec![msg::TfMessage::TYPE_NAME]),
+        (t.tf_static.clone(), vec![msg::TfMessage::TYPE_NAME]),
+        (t.map.clone(), vec![msg::OccupancyGrid::TYPE_NAME]),
     ];
     if !t.map_heights.is_empty() {
-        wanted.push((t.map_heights.as_str(), std::slice::from_ref(&image)));
+        wanted.push((t.map_heights.clone(), vec![msg::Image::TYPE_NAME]));
     }
-    let mut by_topic = read_topics(path, &wanted)?;
+    wanted
+}
+
+/// Reads a bag into its observations, in RGB stamp order.
+pub fn observations(path: &Path, settings: &BagSettings) -> Result<Vec<Observation>, BagError> {
+    let wanted = wanted_topics(&settings.topics);
+    let wanted: Vec<(&str, &[&str])> = wanted.iter().map(|(t, types)| (t.as_str(), types.as_slice())).collect();
+    let by_topic = read_topics(path, &wanted)?;
+    Ok(assemble(by_topic, settings, Mode::Bag)?.0)
+}
+
+/// Messages by topic into observations, in RGB stamp order; in [`Mode::Live`] also the reasons
+/// the images left out were left out.
+pub fn assemble(
+    mut by_topic: BTreeMap<String, Vec<Raw>>,
+    settings: &BagSettings,
+    mode: Mode,
+) -> Result<(Vec<Observation>, Vec<BagError>), BagError> {
+    let t = &settings.topics;
     let mut take = |topic: &str| by_topic.remove(topic).unwrap_or_default();
     let (rgb_raw, depth_raw, info_raw) = (take(&t.rgb), take(&t.depth), take(&t.camera_info));
     let (tf_raw, static_raw, map_raw, heights_raw) =
         (take(&t.tf), take(&t.tf_static), take(&t.map), take(&t.map_heights));
+    let mut left_out = Vec::new();
 
     let tolerance = |ms: f64| (ms * 1e6) as u64;
     let mut tf = TfBuffer::new(tolerance(settings.tf_tolerance_ms));
@@ -455,18 +491,22 @@ pub fn observations(path: &Path, settings: &BagSettings) -> Result<Vec<Observati
         match nearest {
             Some((i, _)) if depth_of[i].is_none() => depth_of[i] = Some(d),
             _ => {
-                return Err(BagError::Unpaired {
+                let e = BagError::Unpaired {
                     topic: t.depth.clone(),
                     stamp_ns: s,
                     other: format!("{} image (not already paired)", t.rgb),
                     tolerance_ms: settings.pair_tolerance_ms,
-                });
+                };
+                match mode {
+                    Mode::Bag => return Err(e),
+                    Mode::Live => left_out.push(e),
+                }
             }
         }
     }
     let f = &settings.frames;
     let mut out = Vec::new();
-    for (i, (stamp, frame_id, rgb)) in rgbs.into_iter().enumerate() {
+    let one = |i: usize, stamp: u64, frame_id: String, rgb: Image| -> Result<Observation, BagError> {
         let Some(d) = depth_of[i] else {
             return Err(BagError::Unpaired {
                 topic: t.rgb.clone(),
@@ -528,14 +568,21 @@ pub fn observations(path: &Path, settings: &BagSettings) -> Result<Vec<Observati
         }
         let base_pose =
             Pose2 { x: world_from_base.translation[0], y: world_from_base.translation[1], yaw: world_from_base.yaw() };
-        out.push(Observation {
+        Ok(Observation {
             stamp_ns: stamp,
             camera_info,
             rgb,
             depth,
             base_pose,
             occupancy: grid(settings, map, map_heights)?,
-        });
+        })
+    };
+    for (i, (stamp, frame_id, rgb)) in rgbs.into_iter().enumerate() {
+        match (one(i, stamp, frame_id, rgb), mode) {
+            (Ok(o), _) => out.push(o),
+            (Err(e), Mode::Bag) => return Err(e),
+            (Err(e), Mode::Live) => left_out.push(e),
+        }
     }
-    Ok(out)
+    Ok((out, left_out))
 }

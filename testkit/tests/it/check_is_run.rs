@@ -32,6 +32,7 @@ const BAD_CONFIGS: &[(&str, &str, &str, &str)] = &[
         "6:26",
         "at `pair_tolerance_ms`: -1: expected a non-negative number of milliseconds",
     ),
+    ("ros2-bridge", "      connect: []\n", "5:16", "at `connect`: is empty: give the robot's Zenoh endpoint"),
     ("round-heatmap", "      size_px: 0\n", "5:16", "at `size_px`: must be in 32..=4096"),
     // `http.url` is not in the file: the error points at the config that lacks it.
     ("segmentation", "      backend: http\n", "5:7", "at `http.url`: required"),

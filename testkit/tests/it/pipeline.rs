@@ -241,3 +241,83 @@ fn a_rosbag2_of_the_bridge_frames_gives_the_recorded_trial_line() {
         .collect();
     assert_eq!(lines, recorded);
 }
+
+/// The live bridge (`graphs/ros2-robot.yml`, operator `ros2-bridge`) against a ROS 2 robot as
+/// rmw_zenoh puts it on Zenoh: a Python process (`tests/python/fake_ros2_robot.py`, eclipse-zenoh
+/// and `rosbags`) publishes a reference recording's frames as CDR under rmw_zenoh's key
+/// expressions (Jazzy's RIHS01 hashes) and shows the next view when a goal or a trajectory comes.
+/// The run prints the recording's trial line, and what the robot received decodes with `rosbags`:
+/// two base goals in `map`, the arm's seven joints and the torso's on their controllers' topics,
+/// stamped during the run, each with rmw_zenoh's 32-byte attachment, and the trial's outcome.
+#[test]
+fn the_live_ros2_bridge_drives_a_zenoh_robot_to_the_recorded_trial_line() {
+    let _turn = serial();
+    let rec = repo().join("recordings/open_cabinet_t0_320x180.mcap");
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let out = tmp("fake_robot.json");
+    let mut robot = std::process::Command::new(crate::venv_python())
+        .arg(repo().join("tests/python/fake_ros2_robot.py"))
+        .arg(&rec)
+        .arg(port.to_string())
+        .arg(&out)
+        .args(["--timeout", "120"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The robot listens before the bridge connects (the bridge retries its connection anyway).
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let started = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64;
+    let graph = repo().join("graphs/ros2-robot.yml");
+    let connect = format!("robot.connect=[tcp/127.0.0.1:{port}]");
+    let o =
+        run(&["run", graph.to_str().unwrap(), "--set", &connect, "--set", "executor.output_dir=out/ros2-live-test"]);
+    let ended = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64;
+    let status = robot.wait().unwrap();
+    assert!(o.status.success(), "{}", text(&o));
+    let mut robot_err = String::new();
+    std::io::Read::read_to_string(&mut robot.stderr.take().unwrap(), &mut robot_err).unwrap();
+    assert!(status.success(), "the robot did not get the outcome: {robot_err}");
+    let lines: Vec<String> = text(&o)
+        .lines()
+        .filter(|l| l.starts_with("[executor] TASK "))
+        .map(|l| l["[executor] ".len()..].to_string())
+        .collect();
+    let recorded: Vec<String> = dataflow_recording::read_messages(&rec)
+        .unwrap()
+        .iter()
+        .filter(|m| m.topic == "/executor/report")
+        .map(|m| serde_json::from_slice::<serde_json::Value>(&m.body).unwrap()["line"].as_str().unwrap().to_string())
+        .collect();
+    assert_eq!(lines, recorded);
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let got = v["received"].as_array().unwrap();
+    let on = |topic: &str| got.iter().filter(|r| r["topic"] == topic).collect::<Vec<_>>();
+    let goals = on("/goal_pose");
+    assert_eq!(goals.len(), 2, "{v}");
+    let arm = on("/arm_left_controller/joint_trajectory");
+    let torso = on("/torso_controller/joint_trajectory");
+    assert_eq!((arm.len(), torso.len()), (1, 1), "{v}");
+    let arm_joints: Vec<String> = (1..=7).map(|k| format!("arm_left_{k}_joint")).collect();
+    assert_eq!(arm[0]["joint_names"], json!(arm_joints), "{v}");
+    assert_eq!(torso[0]["joint_names"], json!(["torso_lift_joint"]), "{v}");
+    for g in &goals {
+        assert_eq!(g["frame_id"], "map", "{v}");
+    }
+    for m in goals.iter().chain(&arm).chain(&torso) {
+        let stamp = m["stamp_ns"].as_u64().unwrap();
+        assert!(started <= stamp && stamp <= ended, "stamp {stamp} outside the run: {v}");
+        assert!(m["key"].as_str().unwrap().contains("/RIHS01_"), "{v}");
+    }
+    assert_eq!(arm[0]["frame_id"], "base_footprint", "{v}");
+    assert!(got.iter().all(|m| m["attachment_bytes"] == 32), "{v}");
+    let outcome = on("/dataflow/trial_outcome");
+    assert_eq!(outcome.len(), 1, "{v}");
+    assert_eq!(outcome[0]["data"]["success"], true, "{v}");
+    // The last goal is the chosen base of the trial line: (-0.364, 0.353).
+    let pose = goals[1]["pose"].as_array().unwrap();
+    assert!(
+        (pose[0].as_f64().unwrap() + 0.364).abs() < 5e-4 && (pose[1].as_f64().unwrap() - 0.353).abs() < 5e-4,
+        "{v}"
+    );
+}

@@ -1,0 +1,388 @@
+//! `ros2-bridge`: a live ROS 2 robot over Zenoh, rmw_zenoh's way ([`crate::rmw_zenoh`]), on
+//! the simulator bridge's sensor ports. It subscribes to the robot's topics (TIAGo's names by
+//! default, as [`crate::bag::Topics`]), and for each command of the episode executor it:
+//!
+//! * `move_base`: publishes the base goal as `geometry_msgs/PoseStamped` (frame `map`, stamped
+//!   now) on `/goal_pose`, Nav2's goal topic;
+//! * `execute`: publishes the validated motion as `trajectory_msgs/JointTrajectory` (stamped now,
+//!   frame the base): the left arm's joints on `/arm_left_controller/joint_trajectory`, the torso
+//!   lift on `/torso_controller/joint_trajectory`, `waypoint_duration_s` apart;
+//! * `reset` / `observe`: publishes nothing;
+//!
+//! then answers with the robot's next observation: the first RGB image stamped after the last
+//! one answered that has its depth pair, camera info, transforms and map (the same assembly as
+//! a bag's, [`crate::bag::assemble`], live mode). `shutdown` ends it. The trial reports it gets
+//! on input `report` go out as `std_msgs/String` JSON on `/dataflow/trial_outcome`.
+//!
+//! Not built: a Nav2 action client (the answer does not wait for the goal's result, only for a
+//! new observation), transient-local (latched) subscriptions: `/tf_static` and `/map` must be
+//! republished by the robot, or arrive after the bridge starts.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use dataflow_api::messages::executor::TrialReport;
+use dataflow_api::messages::sensor::{CameraInfo, DepthImage, Image, OccupancyGrid, Pose2};
+use dataflow_api::messages::sim::{ArmTrajectory, SimCommand};
+use dataflow_api::operator::{ConfigError, Validate};
+use dataflow_api::{BuiltinOperator, Context, Flow, Operator, OperatorError, Output, Ports, Received, Registry};
+use serde::{Deserialize, Serialize};
+
+use crate::bag::{BagSettings, Mode, Raw, assemble, wanted_topics};
+use crate::cdr::{Endianness, RosMessage, encode};
+use crate::msg;
+use crate::rmw_zenoh::{TypeHashes, attachment, topic_key, type_hash};
+
+/// Config of `ros2-bridge`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct Ros2BridgeConfig {
+    /// Zenoh endpoints of the robot's side (its rmw_zenoh router, `rmw_zenohd`, listens on
+    /// tcp/...:7447 by default). Loopback by default.
+    pub connect: Vec<String>,
+    /// ROS_DOMAIN_ID.
+    pub domain_id: u32,
+    /// The type hashes of the key expressions published on: `rihs01` (Jazzy and later) or
+    /// `not_supported` (Humble's rmw_zenoh). Subscriptions match any.
+    pub type_hashes: TypeHashes,
+    #[serde(flatten)]
+    pub settings: BagSettings,
+    pub goal_topic: String,
+    pub arm_topic: String,
+    pub torso_topic: String,
+    pub outcome_topic: String,
+    /// The trajectory's joint that goes to `torso_topic`; every other joint goes to `arm_topic`.
+    pub torso_joint: String,
+    /// Time between consecutive waypoints of a published trajectory (seconds).
+    pub waypoint_duration_s: f64,
+    /// How long a command may wait for the robot's next observation (seconds).
+    pub observation_timeout_s: f64,
+}
+
+impl Default for Ros2BridgeConfig {
+    fn default() -> Self {
+        Ros2BridgeConfig {
+            connect: vec!["tcp/127.0.0.1:7447".into()],
+            domain_id: 0,
+            type_hashes: TypeHashes::Rihs01,
+            settings: BagSettings::default(),
+            goal_topic: "/goal_pose".into(),
+            arm_topic: "/arm_left_controller/joint_trajectory".into(),
+            torso_topic: "/torso_controller/joint_trajectory".into(),
+            outcome_topic: "/dataflow/trial_outcome".into(),
+            torso_joint: "torso_lift_joint".into(),
+            waypoint_duration_s: 2.0,
+            observation_timeout_s: 30.0,
+        }
+    }
+}
+
+impl Validate for Ros2BridgeConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        if self.connect.is_empty() {
+            return Err(ConfigError::at("connect", "is empty: give the robot's Zenoh endpoint"));
+        }
+        for (field, v) in
+            [("waypoint_duration_s", self.waypoint_duration_s), ("observation_timeout_s", self.observation_timeout_s)]
+        {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ConfigError::at(field, format!("{v}: expected a positive number of seconds")));
+            }
+        }
+        for (field, t) in [
+            ("goal_topic", &self.goal_topic),
+            ("arm_topic", &self.arm_topic),
+            ("torso_topic", &self.torso_topic),
+            ("outcome_topic", &self.outcome_topic),
+        ] {
+            if !t.starts_with('/') {
+                return Err(ConfigError::at(field, format!("`{t}`: a ROS 2 topic name starts with `/`")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What arrives from Zenoh: the topic's index in the subscription list, receive time, payload.
+type Arrival = (usize, u64, Vec<u8>);
+
+struct Live {
+    session: zenoh::Session,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    rx: mpsc::Receiver<Arrival>,
+}
+
+/// The operator.
+pub struct Ros2Bridge {
+    config: Ros2BridgeConfig,
+    /// The subscribed topics, in subscription order.
+    topics: Vec<String>,
+    live: Option<Live>,
+    /// Received messages by topic (identical repeats dropped), trimmed as observations go out.
+    buffer: BTreeMap<String, VecDeque<Raw>>,
+    last_stamp: Option<u64>,
+    sequence: i64,
+    gid: [u8; 16],
+}
+
+impl Ros2Bridge {
+    pub const COMMAND: &str = "command";
+    pub const REPORT: &str = "report";
+    pub const CAMERA_INFO: Output<CameraInfo> = Output::new("camera_info");
+    pub const RGB: Output<Image> = Output::new("rgb");
+    pub const DEPTH: Output<DepthImage> = Output::new("depth");
+    pub const BASE_POSE: Output<Pose2> = Output::new("base_pose");
+    pub const OCCUPANCY: Output<OccupancyGrid> = Output::new("occupancy");
+
+    fn now_ns() -> u64 {
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+    }
+
+    fn publish<T: Serialize + RosMessage>(&mut self, topic: &str, message: &T) -> Result<(), OperatorError> {
+        use zenoh::Wait;
+        let live = self.live.as_ref().ok_or_else(|| OperatorError::failed("ros2-bridge: not started"))?;
+        let hash = type_hash(T::TYPE_NAME, self.config.type_hashes).map_err(OperatorError::failed)?;
+        let key = topic_key(self.config.domain_id, topic, T::TYPE_NAME, Some(hash));
+        let payload = encode(message, Endianness::Little).map_err(|e| OperatorError::failed(e.to_string()))?;
+        self.sequence += 1;
+        let att = attachment(self.sequence, Self::now_ns() as i64, &self.gid);
+        live.session
+            .put(key.clone(), payload)
+            .attachment(att.to_vec())
+            .wait()
+            .map_err(|e| OperatorError::failed(format!("ros2-bridge: publishing on {key}: {e}")))
+    }
+
+    fn header(&self, frame: &str) -> msg::Header {
+        msg::Header { stamp: msg::Time::from_nanos(Self::now_ns()), frame_id: frame.into() }
+    }
+
+    fn publish_goal(&mut self, pose: &Pose2) -> Result<(), OperatorError> {
+        let goal = msg::PoseStamped {
+            header: self.header(&self.config.settings.frames.map.clone()),
+            pose: msg::Pose {
+                position: msg::Point { x: pose.x, y: pose.y, z: 0.0 },
+                orientation: msg::Quaternion { x: 0.0, y: 0.0, z: (pose.yaw / 2.0).sin(), w: (pose.yaw / 2.0).cos() },
+            },
+        };
+        let topic = self.config.goal_topic.clone();
+        self.publish(&topic, &goal)
+    }
+
+    /// The arm's joints to the arm controller, the torso's to the torso controller.
+    fn publish_trajectory(&mut self, trajectory: &ArmTrajectory) -> Result<(), OperatorError> {
+        let torso = self.config.torso_joint.clone();
+        let base = self.config.settings.frames.base.clone();
+        for (topic, is_torso) in [(self.config.arm_topic.clone(), false), (self.config.torso_topic.clone(), true)] {
+            let columns: Vec<usize> = (0..trajectory.joint_names.len())
+                .filter(|&k| (trajectory.joint_names[k] == torso) == is_torso)
+                .collect();
+            if columns.is_empty() {
+                continue;
+            }
+            let points = trajectory
+                .waypoints
+                .iter()
+                .enumerate()
+                .map(|(i, w)| {
+                    let t = (i + 1) as f64 * self.config.waypoint_duration_s;
+                    msg::JointTrajectoryPoint {
+                        positions: columns.iter().map(|&k| w.positions.get(k).copied().unwrap_or(f64::NAN)).collect(),
+                        time_from_start: msg::Duration { sec: t.trunc() as i32, nanosec: (t.fract() * 1e9) as u32 },
+                        ..Default::default()
+                    }
+                })
+                .collect();
+            let message = msg::JointTrajectory {
+                header: self.header(&base),
+                joint_names: columns.iter().map(|&k| trajectory.joint_names[k].clone()).collect(),
+                points,
+            };
+            self.publish(&topic, &message)?;
+        }
+        Ok(())
+    }
+
+    /// Takes what has arrived into the buffer (dropping exact repeats of a recent message).
+    fn drain(&mut self, wait: Duration) -> bool {
+        let Some(live) = &self.live else { return false };
+        let mut got = false;
+        let mut first = true;
+        loop {
+            let next = if first { live.rx.recv_timeout(wait).ok() } else { live.rx.try_recv().ok() };
+            first = false;
+            let Some((topic, at, data)) = next else { break };
+            let queue = self.buffer.entry(self.topics[topic].clone()).or_default();
+            if queue.iter().rev().take(8).any(|r| r.data == data) {
+                continue;
+            }
+            queue.push_back(Raw { stamp_ns: at, data });
+            got = true;
+        }
+        got
+    }
+
+    /// Waits for the next complete observation.
+    fn next_observation(&mut self) -> Result<crate::bag::Observation, OperatorError> {
+        let deadline = Instant::now() + Duration::from_secs_f64(self.config.observation_timeout_s);
+        let mut why = String::from("nothing received yet");
+        let mut changed = true;
+        loop {
+            if changed {
+                let snapshot: BTreeMap<String, Vec<Raw>> =
+                    self.buffer.iter().map(|(t, q)| (t.clone(), q.iter().cloned().collect())).collect();
+                match assemble(snapshot, &self.config.settings, Mode::Live) {
+                    Ok((observations, left_out)) => {
+                        let newer = observations.into_iter().find(|o| self.last_stamp.is_none_or(|s| o.stamp_ns > s));
+                        if let Some(o) = newer {
+                            self.trim(o.stamp_ns);
+                            return Ok(o);
+                        }
+                        if let Some(e) = left_out.last() {
+                            why = e.to_string();
+                        }
+                    }
+                    // An undecodable message or a tf tree with two parents: the robot's data is
+                    // wrong, waiting will not fix it.
+                    Err(e) => return Err(OperatorError::failed(format!("ros2-bridge: {e}"))),
+                }
+            }
+            if Instant::now() >= deadline {
+                return Err(OperatorError::failed(format!(
+                    "ros2-bridge: no new observation within {} s on {} (last image left out: {why})",
+                    self.config.observation_timeout_s, self.config.settings.topics.rgb
+                )));
+            }
+            changed = self.drain(Duration::from_millis(50));
+        }
+    }
+
+    /// Forgets the images up to the one answered (transforms, camera info and maps stay).
+    fn trim(&mut self, answered: u64) {
+        self.last_stamp = Some(answered);
+        let t = &self.config.settings.topics;
+        for topic in [&t.rgb, &t.depth] {
+            if let Some(q) = self.buffer.get_mut(topic) {
+                let keep_from = q.iter().position(|r| crate::bag::image_stamp(&r.data).is_some_and(|s| s > answered));
+                match keep_from {
+                    Some(k) => {
+                        q.drain(..k);
+                    }
+                    None => q.clear(),
+                }
+            }
+        }
+    }
+}
+
+impl BuiltinOperator for Ros2Bridge {
+    const NAME: &'static str = "ros2-bridge";
+    const SUMMARY: &'static str = "a live ROS 2 robot over Zenoh (rmw_zenoh's key expressions, CDR): its RGB-D, camera info, tf and map in; base goals (PoseStamped), arm motions (JointTrajectory) and trial outcomes (String) out";
+    type Config = Ros2BridgeConfig;
+
+    fn ports(_: &Ros2BridgeConfig) -> Ports {
+        Ports::new()
+            .input::<SimCommand>(Self::COMMAND)
+            .input::<TrialReport>(Self::REPORT)
+            .output(&Self::CAMERA_INFO)
+            .output(&Self::RGB)
+            .output(&Self::DEPTH)
+            .output(&Self::BASE_POSE)
+            .output(&Self::OCCUPANCY)
+    }
+
+    /// Checks the config; the Zenoh session opens when the node starts (`check` connects to
+    /// nothing).
+    fn new(config: Ros2BridgeConfig) -> Result<Self, ConfigError> {
+        let topics = wanted_topics(&config.settings.topics).into_iter().map(|(t, _)| t).collect();
+        // A GID per bridge, stable for its config: the DDS-style identity of its publishers.
+        let mut gid = [0u8; 16];
+        let digest = dataflow_api::rng::SplitMix64::new(config.domain_id as u64 ^ 0x726f_7332).next_u64();
+        gid[..8].copy_from_slice(&digest.to_le_bytes());
+        gid[8..].copy_from_slice(b"dataflow");
+        Ok(Ros2Bridge { config, topics, live: None, buffer: BTreeMap::new(), last_stamp: None, sequence: 0, gid })
+    }
+}
+
+impl Operator for Ros2Bridge {
+    fn on_start(&mut self, _ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        use zenoh::Wait;
+        let fail = |what: &str, e: &dyn std::fmt::Display| OperatorError::failed(format!("ros2-bridge: {what}: {e}"));
+        let mut config = zenoh::Config::default();
+        let set = |c: &mut zenoh::Config, k: &str, v: &str| c.insert_json5(k, v).map_err(|e| fail(k, &e));
+        set(&mut config, "mode", "\"peer\"")?;
+        set(
+            &mut config,
+            "connect/endpoints",
+            &serde_json::to_string(&self.config.connect).map_err(|e| fail("connect", &e))?,
+        )?;
+        set(&mut config, "listen/endpoints", "[]")?;
+        set(&mut config, "scouting/multicast/enabled", "false")?;
+        let session = zenoh::open(config).wait().map_err(|e| fail("opening the Zenoh session", &e))?;
+        let (tx, rx) = mpsc::channel();
+        let mut subscribers = Vec::new();
+        let types = wanted_topics(&self.config.settings.topics);
+        for (index, (topic, accepted)) in types.iter().enumerate() {
+            for ty in accepted {
+                let key = topic_key(self.config.domain_id, topic, ty, None);
+                let tx = tx.clone();
+                let sub = session
+                    .declare_subscriber(key.clone())
+                    .callback(move |sample| {
+                        let _ = tx.send((index, Self::now_ns(), sample.payload().to_bytes().into_owned()));
+                    })
+                    .wait()
+                    .map_err(|e| fail(&format!("subscribing to {key}"), &e))?;
+                subscribers.push(sub);
+            }
+        }
+        eprintln!(
+            "[{}] ROS 2 over Zenoh: domain {}, {} topics from {}, publishing with {:?} type hashes",
+            Self::NAME,
+            self.config.domain_id,
+            types.len(),
+            self.config.connect.join(", "),
+            self.config.type_hashes
+        );
+        self.live = Some(Live { session, _subscribers: subscribers, rx });
+        Ok(Flow::Continue)
+    }
+
+    fn on_input(&mut self, msg: Received<'_>, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        match msg.input {
+            Self::REPORT => {
+                let report: TrialReport = msg.decode()?;
+                let data = serde_json::to_string(&report).map_err(|e| OperatorError::failed(e.to_string()))?;
+                let topic = self.config.outcome_topic.clone();
+                self.publish(&topic, &msg::StringMessage { data })?;
+                return Ok(Flow::Continue);
+            }
+            Self::COMMAND => {}
+            other => return Err(OperatorError::failed(format!("{} has no input `{other}`", Self::NAME))),
+        }
+        let command: SimCommand = msg.decode()?;
+        match &command {
+            SimCommand::Shutdown { .. } => return Ok(Flow::Finish),
+            SimCommand::MoveBase { pose, .. } => self.publish_goal(pose)?,
+            SimCommand::Execute { trajectory, .. } => self.publish_trajectory(trajectory)?,
+            SimCommand::Reset { .. } | SimCommand::Observe { .. } => {}
+        }
+        let o = self.next_observation()?;
+        ctx.send(&Self::CAMERA_INFO, &o.camera_info)?;
+        ctx.send(&Self::RGB, &o.rgb)?;
+        ctx.send(&Self::DEPTH, &o.depth)?;
+        ctx.send(&Self::BASE_POSE, &o.base_pose)?;
+        ctx.send(&Self::OCCUPANCY, &o.occupancy)?;
+        Ok(Flow::Continue)
+    }
+
+    fn on_upstream_closed(&mut self, _ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+        Ok(Flow::Finish)
+    }
+}
+
+/// Registers `ros2-bridge`.
+pub fn register(registry: &mut Registry) {
+    registry.add::<Ros2Bridge>();
+}

@@ -1,0 +1,150 @@
+"""A ROS 2 robot as rmw_zenoh puts it on Zenoh, for testing `ros2-bridge`: the sensor frames of
+one of our recordings, CDR-encoded by the `rosbags` package, published under rmw_zenoh's key
+expressions (`<domain>/<topic>/<DDS type>/<RIHS01 hash>`, ROS 2 Jazzy's hashes from rosbags),
+and the bridge's base goals, trajectories and outcomes received and decoded by `rosbags`:
+
+    fake_ros2_robot.py REC.mcap PORT OUT.json [--timeout S]
+
+It listens (a Zenoh peer) on tcp/127.0.0.1:PORT, publishes observation 0 (tf_static, tf, map,
+map heights, camera info, rgb, depth, all stamped as the recorded image) every 100 ms, and moves
+to the next observation when a base goal or an arm trajectory arrives, as a robot that has
+moved shows a new view. It stops when a trial outcome arrives (or after the timeout) and writes
+what it received to OUT.json: for each message its topic, key expression, decoded fields
+(frame id, stamp, joint names, ...) and attachment length.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+from rosbags.typesys import Stores, get_typestore
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import recording_to_rosbag2 as frames  # noqa: E402
+
+JAZZY = get_typestore(Stores.ROS2_JAZZY)
+
+
+def key(topic: str, typename: str) -> str:
+    pkg, kind, name = typename.split("/")
+    return f"0/{topic.lstrip('/')}/{pkg}::{kind}::dds_::{name}_/{JAZZY.hash_rihs01(typename)}"
+
+
+def observations(rec: Path):
+    """Each observation as [(topic, typename, message)], from the recording's bridge frames."""
+    out = []
+    for index, obs in enumerate(frames.observations(rec, "sim")):
+        ns, rgb = obs["rgb"]
+        info = json.loads(obs["camera_info"][1])
+        world_from_base = frames.pose3(info["world_from_base"])
+        odom_from_base = frames.compose(frames.inverse(frames.MAP_FROM_ODOM), world_from_base)
+        torso_from_camera = frames.compose(frames.inverse(frames.BASE_FROM_TORSO), frames.pose3(info["base_from_camera"]))
+        tf_msg = frames.T["tf2_msgs/msg/TFMessage"]
+        grid, heights = frames.grid_msgs(ns, obs["occupancy"][1])
+        messages = [
+            (frames.TF_STATIC, "tf2_msgs/msg/TFMessage",
+             tf_msg(transforms=[frames.transform(ns, "base_footprint", "torso_lift_link", frames.BASE_FROM_TORSO)])),
+            (frames.TF, "tf2_msgs/msg/TFMessage", tf_msg(transforms=[
+                frames.transform(ns, "map", "odom", frames.MAP_FROM_ODOM),
+                frames.transform(ns, "odom", "base_footprint", odom_from_base),
+                frames.transform(ns, "torso_lift_link", "xtion_rgb_optical_frame", torso_from_camera),
+            ])),
+            (frames.MAP, "nav_msgs/msg/OccupancyGrid", grid),
+        ]
+        if heights is not None:
+            messages.append((frames.HEIGHTS, "sensor_msgs/msg/Image", heights))
+        messages += [
+            (frames.INFO, "sensor_msgs/msg/CameraInfo", frames.info_msg(ns, info)),
+            (frames.RGB, "sensor_msgs/msg/Image", frames.image_msg(ns, rgb)),
+            (frames.DEPTH, "sensor_msgs/msg/Image", frames.depth_msg(ns, obs["depth"][1], "32FC1")),
+        ]
+        out.append([(t, ty, bytes(JAZZY.serialize_cdr(m, ty))) for t, ty, m in messages])
+    return out
+
+
+def stamp_of(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("recording", type=Path)
+    ap.add_argument("port", type=int)
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--timeout", type=float, default=120.0)
+    args = ap.parse_args()
+    obs = observations(args.recording)
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{args.port}"]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    session = zenoh.open(conf)
+
+    lock = threading.Lock()
+    state = {"current": 0, "done": False}
+    received = []
+
+    def on(topic: str, typename: str, advances: bool):
+        def callback(sample):
+            msg = JAZZY.deserialize_cdr(bytes(sample.payload.to_bytes()), typename)
+            entry = {"topic": topic, "key": str(sample.key_expr), "type": typename,
+                     "attachment_bytes": len(sample.attachment.to_bytes()) if sample.attachment is not None else 0}
+            if typename == "std_msgs/msg/String":
+                entry["data"] = json.loads(msg.data)
+            else:
+                entry["frame_id"] = msg.header.frame_id
+                entry["stamp_ns"] = stamp_of(msg)
+            if typename == "geometry_msgs/msg/PoseStamped":
+                p, q = msg.pose.position, msg.pose.orientation
+                entry["pose"] = [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
+            if typename == "trajectory_msgs/msg/JointTrajectory":
+                entry["joint_names"] = list(msg.joint_names)
+                entry["points"] = len(msg.points)
+                entry["last_time_from_start"] = [msg.points[-1].time_from_start.sec, msg.points[-1].time_from_start.nanosec]
+            with lock:
+                received.append(entry)
+                if advances:
+                    state["current"] = min(state["current"] + 1, len(obs) - 1)
+                if typename == "std_msgs/msg/String":
+                    state["done"] = True
+        return session.declare_subscriber(key(topic, typename), callback)
+
+    subs = [
+        on("/goal_pose", "geometry_msgs/msg/PoseStamped", True),
+        on("/arm_left_controller/joint_trajectory", "trajectory_msgs/msg/JointTrajectory", True),
+        on("/torso_controller/joint_trajectory", "trajectory_msgs/msg/JointTrajectory", False),
+        on("/dataflow/trial_outcome", "std_msgs/msg/String", False),
+    ]
+    publishers = {}
+    deadline = time.monotonic() + args.timeout
+    published = 0
+    while time.monotonic() < deadline:
+        with lock:
+            if state["done"]:
+                break
+            current = state["current"]
+        for topic, typename, payload in obs[current]:
+            k = key(topic, typename)
+            if k not in publishers:
+                publishers[k] = session.declare_publisher(k)
+            publishers[k].put(payload)
+        published += 1
+        time.sleep(0.1)
+    with lock:
+        summary = {"observations": len(obs), "last_observation": state["current"], "cycles": published,
+                   "finished": state["done"], "received": received}
+    args.out.write_text(json.dumps(summary, indent=1))
+    del subs
+    session.close()
+    return 0 if summary["finished"] else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
