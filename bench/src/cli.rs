@@ -317,7 +317,7 @@ mod tests {
             .get_subcommands()
             .map(|c| c.get_name().to_string())
             .collect();
-        assert_eq!(names.len(), 10, "{names:?}");
+        assert_eq!(names.len(), 11, "{names:?}");
         for name in &names {
             let cli = parse(&[name]).unwrap_or_else(|e| panic!("{name}: {e}"));
             let Cmd::Bench { bench } = cli.command;
