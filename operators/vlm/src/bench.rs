@@ -194,15 +194,21 @@ fn median(mut xs: Vec<f64>) -> f64 {
 
 /// One measurement: `repeats` decisions through the operator, then the same queries asked one
 /// after the other (the peer), all against a mock answering after `latency`.
-fn measure(latency: Duration, repeats: usize, png: &[u8]) -> Result<serde_json::Value, String> {
+fn measure(
+    latency: Duration,
+    repeats: usize,
+    png: &[u8],
+    tweak: impl Fn(&mut OpenAiConfig),
+) -> Result<serde_json::Value, String> {
     let server = MockServer::start(valid_answers(latency)).map_err(|e| e.to_string())?;
-    let openai = OpenAiConfig {
+    let mut openai = OpenAiConfig {
         base_url: server.base_url(),
         api_key_env: None,
         model: "mock".into(),
         timeout_ms: 10_000,
         ..Default::default()
     };
+    tweak(&mut openai);
     let config = VlmRankerConfig { backend: BackendKind::Openai, openai: openai.clone(), ..Default::default() };
     let rounds = 4;
     let mut walls = Vec::new();
@@ -221,7 +227,7 @@ fn measure(latency: Duration, repeats: usize, png: &[u8]) -> Result<serde_json::
         return Err(format!("the benchmark decision was skipped: {:?}", summary.skipped));
     }
     // Peer: the same 3 + 1 + 4 queries, one after the other, through the same client.
-    let client = OpenAiClient::new(openai).map_err(|e| e.to_string())?;
+    let client = OpenAiClient::new(openai.clone()).map_err(|e| e.to_string())?;
     let t = Templates::default();
     let task = example_task();
     let sc = StepContext {
@@ -251,6 +257,10 @@ fn measure(latency: Duration, repeats: usize, png: &[u8]) -> Result<serde_json::
     }
     let sequential_ms = t0.elapsed().as_secs_f64() * 1e3;
     let wall = median(walls.clone());
+    // Bytes per request, by query kind: a ranking request carries two images.
+    let bodies: Vec<usize> = server.requests().iter().map(|r| r.body.len()).collect();
+    let ranking: Vec<usize> =
+        server.requests().iter().filter(|r| r.body.contains("Obstacle Map+")).map(|r| r.body.len()).collect();
     let budget = 5.0 * latency.as_secs_f64() * 1e3 + 150.0;
     Ok(json!({
         "calls_total": summary.calls_total,
@@ -262,20 +272,34 @@ fn measure(latency: Duration, repeats: usize, png: &[u8]) -> Result<serde_json::
         "sequential_peer_wall_ms": sequential_ms,
         "speedup_vs_sequential": sequential_ms / wall,
         "image_png_bytes": png.len(),
+        "request_bytes_max": bodies.iter().max(),
+        "request_bytes_median": median(bodies.iter().map(|&b| b as f64).collect()),
+        "ranking_request_bytes_median": median(ranking.iter().map(|&b| b as f64).collect()),
+        "image_max_side": openai.image_max_side,
+        "image_format": openai.image_format,
     }))
 }
 
 /// Runs the benchmark. The top-level fields measure the decision with small (320x240) images,
 /// where the VLM latency is all that should count: the target. `camera_images` repeats it
-/// with camera-size (1280x720, camera-noisy, ~1.9 MB) PNGs, where moving ~5 MB of base64 per
-/// ranking request through JSON and loopback TCP adds to every call.
+/// with camera-size (1280x720, camera-noisy, ~1.9 MB) PNGs sent as the client's default bound
+/// makes them (1024 px JPEG, q90), `camera_images_unbounded` as rendered (~5 MB of base64 per
+/// ranking request through JSON and loopback TCP, which adds to every call). Each reports its
+/// bytes per request.
 pub fn bench_vlm(latency_ms: u64, repeats: usize) -> Result<serde_json::Value, String> {
     let latency = Duration::from_millis(latency_ms);
-    let mut small = measure(latency, repeats, &textured_png(320, 240, 90, 8))?;
-    let camera = measure(latency, repeats, &textured_png(1280, 720, 90, 8))?;
+    let mut small = measure(latency, repeats, &textured_png(320, 240, 90, 8), |_| {})?;
+    let camera_png = textured_png(1280, 720, 90, 8);
+    let camera = measure(latency, repeats, &camera_png, |_| {})?;
+    // The same with the images as rendered (PNG, no bound): what requests cost before the bound.
+    let unbounded = measure(latency, repeats, &camera_png, |c| {
+        c.image_max_side = None;
+        c.image_format = crate::backend::openai::WireImageFormat::Png;
+    })?;
     small["latency_per_call_ms"] = json!(latency_ms);
     small["image"] = json!("320x240 textured PNG in every query (ranking queries carry two)");
     small["server"] = json!("local mock chat-completions server on 127.0.0.1, in the same process");
     small["camera_images"] = camera;
+    small["camera_images_unbounded"] = unbounded;
     Ok(small)
 }

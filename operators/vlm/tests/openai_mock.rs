@@ -64,9 +64,15 @@ fn images_of(req: &Value) -> Vec<(u32, u32)> {
         for p in parts {
             if p["type"] == "image_url" {
                 let url = p["image_url"]["url"].as_str().unwrap();
-                let b64 = url.strip_prefix("data:image/png;base64,").expect("a PNG data URL");
-                let png = base64::engine::general_purpose::STANDARD.decode(b64).expect("valid base64");
-                let img = image::load_from_memory_with_format(&png, image::ImageFormat::Png).expect("a valid PNG");
+                let (b64, format) = match url.strip_prefix("data:image/jpeg;base64,") {
+                    Some(b) => (b, image::ImageFormat::Jpeg),
+                    None => (
+                        url.strip_prefix("data:image/png;base64,").expect("a PNG or JPEG data URL"),
+                        image::ImageFormat::Png,
+                    ),
+                };
+                let bytes = base64::engine::general_purpose::STANDARD.decode(b64).expect("valid base64");
+                let img = image::load_from_memory_with_format(&bytes, format).expect("a valid image");
                 out.push((img.width(), img.height()));
             }
         }
@@ -110,7 +116,7 @@ fn good_answer_and_what_the_request_carries() {
 fn one_image_per_message_layout() {
     let server =
         MockServer::start(answering(vec![MockReply::content(r#"{"reasoning": "", "ranking": [1, 2, 3]}"#)])).unwrap();
-    let c = client(&server, |c| c.images = ImageLayout::MessagePerImage);
+    let c = client(&server, |c| c.images = Some(ImageLayout::MessagePerImage));
     c.ask(&ranking_query(3), None).unwrap();
     let body = server.requests()[0].json();
     let msgs = body["messages"].as_array().unwrap();
@@ -125,7 +131,7 @@ fn fenced_json_parses_without_response_format() {
     let reply =
         "Looking at the map, the best are:\n```json\n{\"reasoning\": \"in the fan\", \"ranking\": [3, 2, 9]}\n```";
     let server = MockServer::start(answering(vec![MockReply::content(reply)])).unwrap();
-    let c = client(&server, |c| c.response_format = ResponseFormat::None);
+    let c = client(&server, |c| c.response_format = Some(ResponseFormat::None));
     let a = c.ask(&ranking_query(3), None).unwrap();
     assert_eq!(a.indices, vec![3, 2, 9]);
     assert!(server.requests()[0].json().get("response_format").is_none());
@@ -307,4 +313,36 @@ fn non_png_images_are_refused_before_sending() {
     let f = client(&server, |_| {}).ask(&q, None).unwrap_err();
     assert!(matches!(f.error, VlmError::BadQuery(_)));
     assert!(server.requests().is_empty());
+}
+
+/// Requests are bounded: a 1280x720 camera image goes as a 1024x576 JPEG by default (a small
+/// fraction of its PNG's bytes); with `image_format: png` and no bound it goes as it is, the
+/// query's own bytes; the bound and the quality are checked.
+#[test]
+fn images_are_bounded_and_encoded_for_the_wire() {
+    use dataflow_vlm::backend::openai::{Part, WireImageFormat};
+    let big = dataflow_vlm::mock::textured_png(1280, 720, 90, 8);
+    let b64 = base64::engine::general_purpose::STANDARD.encode(&big);
+    let server = MockServer::start(answering(vec![])).unwrap();
+    let bounded = client(&server, |_| {});
+    let Part::Image { mime, base64 } = bounded.wire_image(&b64).unwrap() else { panic!("an image part") };
+    assert_eq!(mime, "image/jpeg");
+    let jpeg = base64::engine::general_purpose::STANDARD.decode(base64.as_bytes()).unwrap();
+    let img = image::load_from_memory_with_format(&jpeg, image::ImageFormat::Jpeg).unwrap();
+    assert_eq!((img.width(), img.height()), (1024, 576));
+    assert!(jpeg.len() * 4 < big.len(), "JPEG {} bytes vs PNG {}", jpeg.len(), big.len());
+    let as_is = client(&server, |c| {
+        c.image_max_side = None;
+        c.image_format = WireImageFormat::Png;
+    });
+    let Part::Image { mime, base64 } = as_is.wire_image(&b64).unwrap() else { panic!("an image part") };
+    assert_eq!((mime, base64.as_ref()), ("image/png", b64.as_str()));
+    assert!(matches!(base64, std::borrow::Cow::Borrowed(_)), "not copied");
+    // A query image that is not a PNG is a bad query, named.
+    let e = bounded.wire_image("aGVsbG8=").map(|_| ()).unwrap_err();
+    assert!(matches!(e, VlmError::BadQuery(_)) && e.to_string().contains("not a PNG"), "{e}");
+    let bad = OpenAiConfig { image_max_side: Some(0), api_key_env: None, ..Default::default() };
+    assert!(matches!(OpenAiClient::with_key_lookup(bad, |_| None), Err(VlmError::Config(_))));
+    let bad = OpenAiConfig { jpeg_quality: 0, api_key_env: None, ..Default::default() };
+    assert!(matches!(OpenAiClient::with_key_lookup(bad, |_| None), Err(VlmError::Config(_))));
 }

@@ -10,6 +10,11 @@
 //!   response format; `json_object` asks for any JSON object; `none` sends nothing and the JSON
 //!   is extracted from the text (bare or in a Markdown fence). The schema is in the prompt in
 //!   every case.
+//! * Model families differ in the request fields they take ([`ModelPreset`]): `preset: gpt-4o`
+//!   (and vLLM, Ollama) sends `max_tokens` and `temperature`; `preset: o-series` (o1, o3,
+//!   o4-mini), which refuses both, sends `max_completion_tokens` and no temperature. Each field
+//!   can be set on its own (`token_limit`, `send_temperature`, `response_format`, `images`),
+//!   over the preset.
 //! * Every answer is validated ([`crate::answer`]); an invalid one gets exactly one re-ask that
 //!   says what was wrong, then a typed [`VlmError::InvalidAnswer`].
 //! * Proxies from the environment (`HTTPS_PROXY`, `ALL_PROXY`, `NO_PROXY`) are used, except
@@ -57,6 +62,58 @@ pub enum ImageLayout {
     MessagePerImage,
 }
 
+/// How the answer's length bound is sent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TokenLimit {
+    /// `max_tokens` (GPT-4o, vLLM, Ollama; deprecated by OpenAI for newer models).
+    MaxTokens,
+    /// `max_completion_tokens` (OpenAI's o-series requires it; it also counts their reasoning
+    /// tokens, so give them a larger `max_tokens` budget).
+    MaxCompletionTokens,
+    /// No bound sent: the server's default.
+    None,
+}
+
+/// The request fields of a model family, so that a request is one its server accepts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ModelPreset {
+    /// OpenAI GPT-4o (the paper's model): `max_tokens`, `temperature`, a strict JSON schema.
+    #[serde(rename = "gpt-4o")]
+    Gpt4o,
+    /// OpenAI o1 / o3 / o4-mini: `max_completion_tokens`, no `temperature` (only its default, 1,
+    /// is accepted: the three direction votes can still differ), a strict JSON schema.
+    #[serde(rename = "o-series")]
+    OSeries,
+    /// vLLM's OpenAI server: `max_tokens`, `temperature`, the JSON schema as guided decoding.
+    #[serde(rename = "vllm")]
+    Vllm,
+    /// Ollama's OpenAI endpoint: `max_tokens`, `temperature`, a JSON schema (structured outputs,
+    /// Ollama >= 0.5), and one image per message (llama3.2-vision refuses more).
+    #[serde(rename = "ollama")]
+    Ollama,
+}
+
+/// The request fields in effect: each set field of the config, else its preset's, else GPT-4o's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RequestFields {
+    pub token_limit: TokenLimit,
+    pub send_temperature: bool,
+    pub response_format: ResponseFormat,
+    pub images: ImageLayout,
+}
+
+impl ModelPreset {
+    pub fn fields(self) -> RequestFields {
+        let (token_limit, send_temperature, images) = match self {
+            ModelPreset::Gpt4o | ModelPreset::Vllm => (TokenLimit::MaxTokens, true, ImageLayout::OneMessage),
+            ModelPreset::OSeries => (TokenLimit::MaxCompletionTokens, false, ImageLayout::OneMessage),
+            ModelPreset::Ollama => (TokenLimit::MaxTokens, true, ImageLayout::MessagePerImage),
+        };
+        RequestFields { token_limit, send_temperature, response_format: ResponseFormat::JsonSchema, images }
+    }
+}
+
 /// Config of the `openai` backend.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -70,7 +127,15 @@ pub struct OpenAiConfig {
     /// Sampling temperature. Not 0: the three direction votes are only worth taking if they
     /// can differ.
     pub temperature: f64,
+    /// The answer's token budget, sent as `token_limit` says.
     pub max_tokens: u32,
+    /// The model family whose request fields are sent (`gpt-4o`, `o-series`, `vllm`, `ollama`);
+    /// default `gpt-4o`'s.
+    pub preset: Option<ModelPreset>,
+    /// Over the preset: `max_tokens`, `max_completion_tokens` or `none`.
+    pub token_limit: Option<TokenLimit>,
+    /// Over the preset: whether `temperature` is sent.
+    pub send_temperature: Option<bool>,
     /// Per-request timeout (connect, send, wait, read), milliseconds.
     pub timeout_ms: u64,
     /// Retries after the first request on 429 / 5xx / timeout / connection failure.
@@ -81,8 +146,40 @@ pub struct OpenAiConfig {
     /// *Name* of the environment variable holding the API key; `null` for servers without
     /// authentication (a local vLLM or Ollama).
     pub api_key_env: Option<String>,
-    pub response_format: ResponseFormat,
-    pub images: ImageLayout,
+    /// Over the preset: how the answer's JSON is requested.
+    pub response_format: Option<ResponseFormat>,
+    /// Over the preset: where the images go.
+    pub images: Option<ImageLayout>,
+    /// Images larger than this (their longer side, pixels) are scaled down to it before they
+    /// are sent (`null`: as rendered). GPT-4o scales a 1280x720 image to 1365x768 itself, so
+    /// 1024 costs it little detail, and a request a fraction of the bytes.
+    pub image_max_side: Option<u32>,
+    /// How images are sent: `jpeg` (default, at `jpeg_quality`) or `png` (lossless, about
+    /// 10x the bytes of a camera image).
+    pub image_format: WireImageFormat,
+    /// JPEG quality, 1-100.
+    pub jpeg_quality: u8,
+}
+
+/// The encoding of the images in a request.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WireImageFormat {
+    Png,
+    Jpeg,
+}
+
+impl OpenAiConfig {
+    /// The request fields in effect.
+    pub fn request_fields(&self) -> RequestFields {
+        let preset = self.preset.unwrap_or(ModelPreset::Gpt4o).fields();
+        RequestFields {
+            token_limit: self.token_limit.unwrap_or(preset.token_limit),
+            send_temperature: self.send_temperature.unwrap_or(preset.send_temperature),
+            response_format: self.response_format.unwrap_or(preset.response_format),
+            images: self.images.unwrap_or(preset.images),
+        }
+    }
 }
 
 impl Default for OpenAiConfig {
@@ -97,8 +194,14 @@ impl Default for OpenAiConfig {
             backoff_ms: 500,
             max_backoff_ms: 8_000,
             api_key_env: Some("OPENAI_API_KEY".into()),
-            response_format: ResponseFormat::JsonSchema,
-            images: ImageLayout::OneMessage,
+            preset: None,
+            token_limit: None,
+            send_temperature: None,
+            response_format: None,
+            images: None,
+            image_max_side: Some(1024),
+            image_format: WireImageFormat::Jpeg,
+            jpeg_quality: 90,
         }
     }
 }
@@ -112,6 +215,15 @@ impl Validate for OpenAiConfig {
         }
         if !(self.temperature.is_finite() && (0.0..=2.0).contains(&self.temperature)) {
             return Err(ConfigError::at("temperature", format!("must be in [0, 2], got {}", self.temperature)));
+        }
+        if self.image_max_side.is_some_and(|side| !(16..=8192).contains(&side)) {
+            return Err(ConfigError::at(
+                "image_max_side",
+                format!("must be in 16..=8192 pixels, got {:?}", self.image_max_side),
+            ));
+        }
+        if !(1..=100).contains(&self.jpeg_quality) {
+            return Err(ConfigError::at("jpeg_quality", format!("must be in 1..=100, got {}", self.jpeg_quality)));
         }
         if self.timeout_ms == 0 {
             return Err(ConfigError::at("timeout_ms", "must be > 0, got 0"));
@@ -141,6 +253,11 @@ impl std::fmt::Debug for ApiKey {
 /// An OpenAI-compatible chat-completions client.
 pub struct OpenAiClient {
     config: OpenAiConfig,
+    fields: RequestFields,
+    /// Images as sent, by their PNG's digest: a decision sends one image in several queries
+    /// (the three direction votes, every ranking round's Affordance RGB), encoded once; the
+    /// concurrent queries wait for the one encoding.
+    wire_images: std::sync::Mutex<WireCache>,
     url: String,
     key: Option<ApiKey>,
     agent: ureq::Agent,
@@ -153,6 +270,31 @@ impl std::fmt::Debug for OpenAiClient {
             .field("model", &self.config.model)
             .field("key", &self.key)
             .finish()
+    }
+}
+
+type WireSlot = std::sync::Arc<std::sync::OnceLock<Result<(&'static str, String), VlmError>>>;
+
+/// The wire images of the most recent PNGs ([`OpenAiClient::wire_image`]).
+#[derive(Default)]
+struct WireCache {
+    slots: std::collections::VecDeque<([u8; 32], WireSlot)>,
+}
+
+/// How many encoded images are kept: a decision's distinct images, with room.
+const WIRE_CACHE_LEN: usize = 16;
+
+impl WireCache {
+    fn slot(&mut self, digest: [u8; 32]) -> WireSlot {
+        if let Some((_, slot)) = self.slots.iter().find(|(d, _)| *d == digest) {
+            return slot.clone();
+        }
+        let slot = WireSlot::default();
+        self.slots.push_back((digest, slot.clone()));
+        if self.slots.len() > WIRE_CACHE_LEN {
+            self.slots.pop_front();
+        }
+        slot
     }
 }
 
@@ -221,7 +363,8 @@ impl OpenAiClient {
             .build()
             .into();
         let url = completions_url(&config.base_url);
-        Ok(OpenAiClient { config, url, key, agent })
+        let fields = config.request_fields();
+        Ok(OpenAiClient { config, fields, wire_images: Default::default(), url, key, agent })
     }
 
     pub fn config(&self) -> &OpenAiConfig {
@@ -324,13 +467,27 @@ impl OpenAiClient {
         let image_bytes: usize = messages.iter().map(ChatMessage::image_len).sum();
         let mut out = Vec::with_capacity(image_bytes + 16 * 1024);
         let json = |out: &mut Vec<u8>, v: &dyn erased::Ser| v.write(out);
-        out.extend_from_slice(b"{\"max_tokens\":");
-        json(&mut out, &self.config.max_tokens);
-        out.extend_from_slice(b",\"messages\":");
+        // Keys in sorted order, as serde_json writes them: max_completion_tokens < max_tokens <
+        // messages < model < response_format < temperature.
+        out.push(b'{');
+        match self.fields.token_limit {
+            TokenLimit::MaxCompletionTokens => {
+                out.extend_from_slice(b"\"max_completion_tokens\":");
+                json(&mut out, &self.config.max_tokens);
+                out.push(b',');
+            }
+            TokenLimit::MaxTokens => {
+                out.extend_from_slice(b"\"max_tokens\":");
+                json(&mut out, &self.config.max_tokens);
+                out.push(b',');
+            }
+            TokenLimit::None => {}
+        }
+        out.extend_from_slice(b"\"messages\":");
         write_messages(&mut out, messages);
         out.extend_from_slice(b",\"model\":");
         json(&mut out, &self.config.model);
-        match self.config.response_format {
+        match self.fields.response_format {
             ResponseFormat::JsonSchema => {
                 out.extend_from_slice(b",\"response_format\":");
                 json(
@@ -344,8 +501,10 @@ impl OpenAiClient {
             }
             ResponseFormat::None => {}
         }
-        out.extend_from_slice(b",\"temperature\":");
-        json(&mut out, &self.config.temperature);
+        if self.fields.send_temperature {
+            out.extend_from_slice(b",\"temperature\":");
+            json(&mut out, &self.config.temperature);
+        }
         out.push(b'}');
         out
     }
@@ -389,21 +548,95 @@ impl OpenAiClient {
         unreachable!("the loop returns on its second pass")
     }
 
-    /// The chat messages of a query: text, then its images per the configured layout.
-    pub fn query_messages<'q>(&self, query: &'q VlmQuery) -> Vec<ChatMessage<'q>> {
+    /// The chat messages of a query: text, then its images per the configured layout, each
+    /// bounded and encoded for the wire ([`OpenAiClient::wire_image`]).
+    pub fn query_messages<'q>(&self, query: &'q VlmQuery) -> Result<Vec<ChatMessage<'q>>, VlmError> {
         let label = |i: usize, role| Part::Text(format!("Image {}: {}", i + 1, role_name(role)));
         let mut first = vec![Part::Text(query.prompt.clone())];
         let mut out = Vec::new();
         for (i, img) in query.images.iter().enumerate() {
-            let parts = [label(i, img.role), Part::PngBase64(&img.png_base64)];
-            if i == 0 || self.config.images == ImageLayout::OneMessage {
+            let parts = [label(i, img.role), self.wire_image(&img.png_base64)?];
+            if i == 0 || self.fields.images == ImageLayout::OneMessage {
                 first.extend(parts);
             } else {
                 out.push(ChatMessage { role: "user", content: Content::Parts(parts.into()) });
             }
         }
         out.insert(0, ChatMessage { role: "user", content: Content::Parts(first) });
-        out
+        Ok(out)
+    }
+
+    /// A query's PNG as sent: as it is when it fits `image_max_side` and PNG is asked for,
+    /// else scaled down (its aspect kept, bilinear: the scale is at most a few times)
+    /// and encoded as `image_format`; each distinct PNG once ([`WireCache`]).
+    pub fn wire_image<'q>(&self, png_base64: &'q str) -> Result<Part<'q>, VlmError> {
+        let bad =
+            |what: &str, e: &dyn std::fmt::Display| VlmError::BadQuery(format!("an image of the query: {what}: {e}"));
+        // The size from the PNG's header (its first 24 bytes: 32 base64 characters), so that an
+        // image sent as it is, or one already encoded, is not decoded.
+        let head = base64::engine::general_purpose::STANDARD
+            .decode(png_base64.get(..32).unwrap_or(png_base64))
+            .map_err(|e| bad("not base64", &e))?;
+        let (w, h) = match head.get(..24) {
+            Some(b) if b.starts_with(b"\x89PNG\r\n\x1a\n") && &b[12..16] == b"IHDR" => {
+                (u32::from_be_bytes([b[16], b[17], b[18], b[19]]), u32::from_be_bytes([b[20], b[21], b[22], b[23]]))
+            }
+            _ => return Err(bad("not a PNG", &"no PNG signature and IHDR header")),
+        };
+        let side = self.config.image_max_side.unwrap_or(u32::MAX);
+        let fits = w.max(h) <= side;
+        if fits && self.config.image_format == WireImageFormat::Png {
+            return Ok(Part::png(png_base64));
+        }
+        let digest: [u8; 32] = {
+            use sha2::Digest as _;
+            sha2::Sha256::digest(png_base64.as_bytes()).into()
+        };
+        let slot = self.wire_images.lock().unwrap_or_else(|p| p.into_inner()).slot(digest);
+        let encoded = slot.get_or_init(|| {
+            let png =
+                base64::engine::general_purpose::STANDARD.decode(png_base64).map_err(|e| bad("not base64", &e))?;
+            let img = image::load_from_memory_with_format(&png, image::ImageFormat::Png)
+                .map_err(|e| bad("not a PNG", &e))?
+                .to_rgb8();
+            let (nw, nh) = if fits {
+                (w, h)
+            } else {
+                let scale = side as f64 / w.max(h) as f64;
+                (((w as f64 * scale).round() as u32).max(1), ((h as f64 * scale).round() as u32).max(1))
+            };
+            let pixels = if fits {
+                img.into_raw()
+            } else {
+                use fast_image_resize as fr;
+                let src = fr::images::ImageRef::new(w, h, img.as_raw(), fr::PixelType::U8x3)
+                    .map_err(|e| bad("resizing", &e))?;
+                let mut dst = fr::images::Image::new(nw, nh, fr::PixelType::U8x3);
+                let options = fr::ResizeOptions::new().resize_alg(fr::ResizeAlg::Convolution(fr::FilterType::Bilinear));
+                fr::Resizer::new().resize(&src, &mut dst, &options).map_err(|e| bad("resizing", &e))?;
+                dst.into_vec()
+            };
+            let mut bytes = Vec::new();
+            let mime = match self.config.image_format {
+                WireImageFormat::Png => {
+                    let img = image::RgbImage::from_raw(nw, nh, pixels).ok_or_else(|| bad("resizing", &"size"))?;
+                    img.write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png)
+                        .map_err(|e| bad("PNG encoding", &e))?;
+                    "image/png"
+                }
+                WireImageFormat::Jpeg => {
+                    let (jw, jh) = (u16::try_from(nw), u16::try_from(nh));
+                    let (Ok(jw), Ok(jh)) = (jw, jh) else { return Err(bad("JPEG encoding", &"wider than 65535 px")) };
+                    jpeg_encoder::Encoder::new(&mut bytes, self.config.jpeg_quality)
+                        .encode(&pixels, jw, jh, jpeg_encoder::ColorType::Rgb)
+                        .map_err(|e| bad("JPEG encoding", &e))?;
+                    "image/jpeg"
+                }
+            };
+            Ok((mime, base64::engine::general_purpose::STANDARD.encode(bytes)))
+        });
+        let (mime, b64) = encoded.clone()?;
+        Ok(Part::Image { mime, base64: std::borrow::Cow::Owned(b64) })
     }
 }
 
@@ -411,8 +644,19 @@ impl OpenAiClient {
 #[derive(Debug, Clone)]
 pub enum Part<'a> {
     Text(String),
-    /// PNG bytes, base64, sent as a `data:image/png;base64,` URL.
-    PngBase64(&'a str),
+    /// An image, base64, sent as a `data:<mime>;base64,` URL: the query's own PNG (borrowed)
+    /// or its re-encoding for the wire.
+    Image {
+        mime: &'static str,
+        base64: std::borrow::Cow<'a, str>,
+    },
+}
+
+impl<'a> Part<'a> {
+    /// A PNG, as it is.
+    pub fn png(base64: &'a str) -> Part<'a> {
+        Part::Image { mime: "image/png", base64: std::borrow::Cow::Borrowed(base64) }
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -434,7 +678,9 @@ impl<'a> ChatMessage<'a> {
     }
     fn image_len(&self) -> usize {
         match &self.content {
-            Content::Parts(ps) => ps.iter().map(|p| if let Part::PngBase64(b) = p { b.len() + 64 } else { 0 }).sum(),
+            Content::Parts(ps) => {
+                ps.iter().map(|p| if let Part::Image { base64, .. } = p { base64.len() + 64 } else { 0 }).sum()
+            }
             Content::Text(_) => 0,
         }
     }
@@ -478,15 +724,17 @@ fn write_messages(out: &mut Vec<u8>, messages: &[ChatMessage<'_>]) {
                             t.write(out);
                             out.extend_from_slice(b",\"type\":\"text\"}");
                         }
-                        Part::PngBase64(b64) => {
+                        Part::Image { mime, base64: b64 } => {
                             out.extend_from_slice(b"{\"image_url\":{\"url\":");
                             if is_base64(b64) {
-                                out.extend_from_slice(b"\"data:image/png;base64,");
+                                out.extend_from_slice(b"\"data:");
+                                out.extend_from_slice(mime.as_bytes());
+                                out.extend_from_slice(b";base64,");
                                 out.extend_from_slice(b64.as_bytes());
                                 out.push(b'"');
                             } else {
                                 // Not base64 (a hostile recording): escape it like any string.
-                                format!("data:image/png;base64,{b64}").write(out);
+                                format!("data:{mime};base64,{b64}").write(out);
                             }
                             out.extend_from_slice(b"},\"type\":\"image_url\"}");
                         }
@@ -594,7 +842,8 @@ impl VlmBackend for OpenAiClient {
             QueryKind::Ranking => "ranking_answer",
             QueryKind::Instruction => "instruction_answer",
         };
-        let out = self.chat(self.query_messages(query), name, &query.answer_schema, &expected_of(query))?;
+        let messages = self.query_messages(query).map_err(QueryFailure::new)?;
+        let out = self.chat(messages, name, &query.answer_schema, &expected_of(query))?;
         Ok(answer_message(query, "openai", false, &self.config.model, out))
     }
 }
@@ -650,8 +899,8 @@ mod tests {
                 role: "user",
                 content: Content::Parts(vec![
                     Part::Text("say \"hi\"\n\u{e9}\u{0}".into()),
-                    Part::PngBase64("iVBORw0K+/=="),
-                    Part::PngBase64("not\"base64"),
+                    Part::png("iVBORw0K+/=="),
+                    Part::png("not\"base64"),
                 ]),
             },
             ChatMessage::text("assistant", "{\"x\": 1}"),
