@@ -104,7 +104,7 @@ pub mod vote;
 
 use dataflow_api::Registry;
 
-pub use operator::{RecordingReader, VlmRanker, VlmRankerConfig, set_recording_reader};
+pub use operator::{VlmRanker, VlmRankerConfig};
 
 /// Registers `vlm-ranker`.
 pub fn register(registry: &mut Registry) {

@@ -4,7 +4,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
-use std::sync::{Arc, OnceLock};
+use std::sync::Arc;
 
 use dataflow_api::messages::planning::{CandidateRanking, CandidateSet, PromptImages};
 use dataflow_api::messages::sensor::{CameraInfo, EncodedImage, ImageFormat};
@@ -36,17 +36,19 @@ pub enum BackendKind {
     Simulated,
     /// An OpenAI-compatible server (`openai:` settings).
     Openai,
-    /// Answers from a recording (`replay.recording`).
+    /// Answers from a recording (`replay.recording`) or an answer cache (`replay.cache`).
     Replay,
 }
 
-/// Settings of the `replay` backend.
+/// Settings of the `replay` backend: one of the two.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReplayConfig {
-    /// The recording to take answers from, read by the runtime's recording reader
-    /// ([`set_recording_reader`]).
+    /// A recording (MCAP) whose `VlmQuery` / `VlmAnswer` messages answer, matched by query.
     pub recording: Option<PathBuf>,
+    /// An answer cache (`cache:` of an earlier run, [`crate::backend::cache`]); the requests
+    /// are keyed with the `openai:` settings, as when it was written.
+    pub cache: Option<PathBuf>,
 }
 
 /// Which message asks for a ranking (the sampler's `RankingKind` is what it reads the answer
@@ -90,6 +92,9 @@ pub struct VlmRankerConfig {
     /// `openai` instruction parser).
     pub openai: OpenAiConfig,
     pub replay: ReplayConfig,
+    /// With backend `openai`: an answer cache file (JSON lines; created if missing) keyed by the
+    /// exact request: a request answered before is not sent again. Never holds the API key.
+    pub cache: Option<PathBuf>,
     pub instruction_parser: InstructionParser,
     /// Direction votes per step (the paper: 3, majority vote).
     pub direction_votes: u32,
@@ -112,6 +117,7 @@ impl Default for VlmRankerConfig {
             simulated: SimulatedVlmParams::default(),
             openai: OpenAiConfig::default(),
             replay: ReplayConfig::default(),
+            cache: None,
             instruction_parser: InstructionParser::Scene,
             direction_votes: 3,
             queries: QuerySet::default(),
@@ -121,18 +127,6 @@ impl Default for VlmRankerConfig {
             prompt_dir: None,
         }
     }
-}
-
-/// Reads `(kind id, body)` frames out of a recording file; set by the runtime, which owns the
-/// recording format.
-pub type RecordingReader = fn(&std::path::Path) -> Result<Vec<(u16, Vec<u8>)>, String>;
-
-static RECORDING_READER: OnceLock<RecordingReader> = OnceLock::new();
-
-/// Installs the reader the `replay` backend uses to open `replay.recording`. Returns false if
-/// one was already installed.
-pub fn set_recording_reader(reader: RecordingReader) -> bool {
-    RECORDING_READER.set(reader).is_ok()
 }
 
 /// Input ports; which of them a node has depends on its config (see the crate docs).
@@ -233,10 +227,21 @@ impl Validate for VlmRankerConfig {
         self.validate_given_a_backend()?;
         match self.backend {
             BackendKind::Openai => self.openai.validate().map_err(|e| e.within("openai")),
-            BackendKind::Replay if self.replay.recording.is_none() => {
-                Err(ConfigError::at("replay.recording", "backend `replay` needs the recording to answer from"))
-            }
-            BackendKind::Replay | BackendKind::Simulated => Ok(()),
+            BackendKind::Replay => match (&self.replay.recording, &self.replay.cache) {
+                (None, None) => Err(ConfigError::at(
+                    "replay.recording",
+                    "backend `replay` needs a recording (`replay.recording`) or an answer cache (`replay.cache`) to answer from",
+                )),
+                (Some(_), Some(_)) => {
+                    Err(ConfigError::at("replay.cache", "give a recording or an answer cache, not both"))
+                }
+                _ => Ok(()),
+            },
+            BackendKind::Simulated if self.cache.is_some() => Err(ConfigError::at(
+                "cache",
+                "the answer cache is for backend `openai` (the simulated VLM costs nothing)",
+            )),
+            BackendKind::Simulated => Ok(()),
         }
     }
 }
@@ -245,19 +250,34 @@ impl Validate for VlmRankerConfig {
 pub fn build_backend(config: &VlmRankerConfig, seed: u64) -> Result<Arc<dyn VlmBackend>, VlmError> {
     Ok(match config.backend {
         BackendKind::Simulated => Arc::new(SimulatedVlm::new(config.simulated.clone(), seed)?),
-        BackendKind::Openai => Arc::new(OpenAiClient::new(config.openai.clone())?),
-        BackendKind::Replay => {
-            let path = config
-                .replay
-                .recording
-                .as_ref()
-                .ok_or_else(|| VlmError::Config("backend `replay` needs `replay.recording`".into()))?;
-            let reader = RECORDING_READER.get().ok_or_else(|| {
-                VlmError::Config("backend `replay`: no recording reader installed (the runtime installs one with dataflow_vlm::set_recording_reader)".into())
-            })?;
-            let frames = reader(path).map_err(|e| VlmError::ReplayRecording(format!("{}: {e}", path.display())))?;
-            Arc::new(ReplayVlm::from_frames(frames.iter().map(|(k, b)| (*k, b.as_slice())))?)
+        BackendKind::Openai => {
+            let client: Arc<dyn VlmBackend> = Arc::new(OpenAiClient::new(config.openai.clone())?);
+            match &config.cache {
+                Some(path) => Arc::new(crate::backend::cache::CachedVlm::new(
+                    path,
+                    client,
+                    config.openai.model.clone(),
+                    config.openai.request_parameters(),
+                )?),
+                None => client,
+            }
         }
+        BackendKind::Replay => match (&config.replay.recording, &config.replay.cache) {
+            (_, Some(cache)) => Arc::new(crate::backend::cache::CachedVlm::replay(
+                cache,
+                config.openai.model.clone(),
+                config.openai.request_parameters(),
+            )?),
+            (Some(path), None) => {
+                let messages =
+                    dataflow_recording::read_messages(path).map_err(|e| VlmError::ReplayRecording(e.to_string()))?;
+                let frames = messages.iter().filter_map(|m| m.kind_id.map(|k| (k, m.body.as_slice())));
+                Arc::new(ReplayVlm::from_frames(frames)?)
+            }
+            (None, None) => {
+                return Err(VlmError::Config("backend `replay` needs `replay.recording` or `replay.cache`".into()));
+            }
+        },
     })
 }
 

@@ -518,16 +518,27 @@ fn missing_api_key_fails_at_start_with_the_variable_name() {
 }
 
 #[test]
-fn replay_without_a_reader_is_a_clear_error() {
-    let cfg = VlmRankerConfig {
+fn replay_needs_exactly_one_source_and_reads_a_recording_itself() {
+    use dataflow_api::Validate;
+    let cfg = |recording: Option<&str>, cache: Option<&str>| VlmRankerConfig {
         backend: BackendKind::Replay,
-        replay: dataflow_vlm::operator::ReplayConfig { recording: Some("x.mcap".into()) },
+        replay: dataflow_vlm::operator::ReplayConfig {
+            recording: recording.map(Into::into),
+            cache: cache.map(Into::into),
+        },
         ..Default::default()
     };
-    let mut op = VlmRanker::new(cfg).unwrap();
+    assert!(cfg(None, None).validate().unwrap_err().to_string().contains("replay.recording"));
+    assert!(cfg(Some("a.mcap"), Some("c.jsonl")).validate().unwrap_err().to_string().contains("not both"));
+    // A missing file is named when the node starts.
+    let mut op = VlmRanker::new(cfg(Some("no-such.mcap"), None)).unwrap();
     let mut out = Captured::default();
     let e = op.on_start(&mut Context::new("vlm", 0, &mut out)).unwrap_err().to_string();
-    assert!(e.contains("set_recording_reader"), "{e}");
+    assert!(e.contains("no-such.mcap"), "{e}");
+    // A reference recording's answers load (its 8 queries per step).
+    let rec = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recordings/open_cabinet_t0_320x180.mcap");
+    let mut op = VlmRanker::new(cfg(Some(rec.to_str().unwrap()), None)).unwrap();
+    op.on_start(&mut Context::new("vlm", 0, &mut out)).unwrap();
 }
 
 /// Over many seeds, the 3-vote majority is right as often as the per-vote rates predict:

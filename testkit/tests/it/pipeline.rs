@@ -321,3 +321,41 @@ fn the_live_ros2_bridge_drives_a_zenoh_robot_to_the_recorded_trial_line() {
         "{v}"
     );
 }
+
+/// The `replay` VLM backend driven from a graph: `graphs/ours-recorded-sensors.yml` with
+/// `vlm.backend=replay` on the reference recording it replays answers every query from that
+/// recording (no ground truth, no simulated VLM), and the run's VLM answers and trial line are
+/// the recorded ones, byte for byte.
+#[test]
+fn the_replay_vlm_backend_reproduces_a_recorded_runs_answers_from_a_graph() {
+    let _turn = serial();
+    let rec = repo().join("recordings/open_cabinet_t0_320x180.mcap");
+    let out = tmp("vlm-replay.mcap");
+    let graph = repo().join("graphs/ours-recorded-sensors.yml");
+    let o = run(&[
+        "run",
+        graph.to_str().unwrap(),
+        "--set",
+        "vlm.backend=replay",
+        "--set",
+        "vlm.replay.recording=recordings/open_cabinet_t0_320x180.mcap",
+        "--set",
+        "executor.output_dir=out/vlm-replay-test",
+        "--record",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("backend: replay"), "{}", text(&o));
+    let bodies = |path: &std::path::Path, topic: &str| -> Vec<Vec<u8>> {
+        dataflow_recording::read_messages(path)
+            .unwrap()
+            .into_iter()
+            .filter(|m| m.topic == topic)
+            .map(|m| m.body)
+            .collect()
+    };
+    let answers = bodies(&out, "/vlm/answers");
+    assert_eq!(answers.len(), 8, "three votes, a point, four rounds");
+    assert_eq!(answers, bodies(&rec, "/vlm/answers"));
+    assert_eq!(bodies(&out, "/executor/report"), bodies(&rec, "/executor/report"));
+}

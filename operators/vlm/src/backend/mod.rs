@@ -1,6 +1,7 @@
 //! VLM backends: [`openai`] (any OpenAI-compatible chat-completions server), [`simulated`]
 //! (a noise model over the simulator's ground truth, not a VLM), [`replay`] (recorded answers).
 
+pub mod cache;
 pub mod openai;
 pub mod replay;
 pub mod simulated;
@@ -37,7 +38,7 @@ pub enum VlmError {
     #[error("replay: no recorded answer for query {0}")]
     ReplayMissing(String),
     #[error("replay: query {id} differs from the recorded one in `{field}`")]
-    ReplayMismatch { id: String, field: &'static str },
+    ReplayMismatch { id: String, field: String },
     #[error("replay: {0}")]
     ReplayRecording(String),
 }

@@ -170,6 +170,22 @@ pub enum WireImageFormat {
 }
 
 impl OpenAiConfig {
+    /// Everything of a request that is not the query's own (the answer cache's key has it):
+    /// sampling, length, format, layout and how images are sent.
+    pub fn request_parameters(&self) -> Value {
+        let f = self.request_fields();
+        json!({
+            "temperature": f.send_temperature.then_some(self.temperature),
+            "max_tokens": self.max_tokens,
+            "token_limit": f.token_limit,
+            "response_format": f.response_format,
+            "images": f.images,
+            "image_max_side": self.image_max_side,
+            "image_format": self.image_format,
+            "jpeg_quality": self.jpeg_quality,
+        })
+    }
+
     /// The request fields in effect.
     pub fn request_fields(&self) -> RequestFields {
         let preset = self.preset.unwrap_or(ModelPreset::Gpt4o).fields();

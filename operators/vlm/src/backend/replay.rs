@@ -111,7 +111,7 @@ impl VlmBackend for ReplayVlm {
         if let Some(rq) = recorded_query
             && let Some(field) = first_difference(rq, query)
         {
-            return Err(QueryFailure::new(VlmError::ReplayMismatch { id: query.id.to_string(), field }));
+            return Err(QueryFailure::new(VlmError::ReplayMismatch { id: query.id.to_string(), field: field.into() }));
         }
         Ok(answer.clone())
     }
