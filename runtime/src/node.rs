@@ -245,7 +245,7 @@ fn drive(op: &mut dyn Operator, node_id: &str, seed: u64, ports: &mut NodePorts,
     let has_external_inputs = ports.inputs.iter().any(|i| !i.in_cycle);
     let mut upstream_notified = false;
     let mut backoff = Backoff { idle_rounds: 0 };
-    let mut inbox = Inbox::new(ports.inputs.len());
+    let mut inbox = Inbox::new(ports.inputs.iter().map(|i| i.in_cycle).collect());
     loop {
         if control.load(Ordering::SeqCst) == CONTROL_STOP {
             return Ok(());
@@ -315,16 +315,25 @@ impl Held {
 /// of one machine share its clock; across machines they differ by the clocks' offset, so
 /// between a local and a remote input the order is as good as those clocks.
 ///
+/// Feedback first: a frame on an input in a cycle with this node goes before any frame on an
+/// input from outside the cycle, then publish order. Sends block while a consumer's queue is
+/// full, so a node in a cycle that kept taking new outside work (earlier-published) while its
+/// feedback queue filled blocked both sides of the cycle on their full queues: the pinger of
+/// `tests/graphs/pipeline.yml` sent pings for its source's ticks while the ponger, blocked on
+/// the pinger's full `pong` queue, could take no more pings (5 hangs in 150 runs under load).
+///
 /// An iceoryx2 input holds at most one sample (its queue behind it keeps the producer's back
 /// pressure, and a subscriber may borrow only a few samples); a Zenoh input's frames, which
 /// arrive on one channel for all inputs, are sorted into a queue per input.
 struct Inbox {
     held: Vec<std::collections::VecDeque<(u64, Held)>>,
+    /// Per input: whether it is in a cycle with this node (taken first).
+    feedback: Vec<bool>,
 }
 
 impl Inbox {
-    fn new(inputs: usize) -> Inbox {
-        Inbox { held: (0..inputs).map(|_| std::collections::VecDeque::new()).collect() }
+    fn new(feedback: Vec<bool>) -> Inbox {
+        Inbox { held: (0..feedback.len()).map(|_| std::collections::VecDeque::new()).collect(), feedback }
     }
 
     /// Receives what has arrived: the head of each iceoryx2 input that holds none, and every
@@ -348,10 +357,12 @@ impl Inbox {
         Ok(())
     }
 
-    /// The held frame published first, and its input.
+    /// The held frame to hand on: feedback first, then the one published first.
     fn take_earliest(&mut self) -> Option<(usize, Held)> {
-        let idx =
-            (0..self.held.len()).filter_map(|i| self.held[i].front().map(|(t, _)| (*t, i))).min().map(|(_, i)| i)?;
+        let idx = (0..self.held.len())
+            .filter_map(|i| self.held[i].front().map(|(t, _)| (!self.feedback[i], *t, i)))
+            .min()
+            .map(|(_, _, i)| i)?;
         self.held[idx].pop_front().map(|(_, frame)| (idx, frame))
     }
 }
@@ -398,7 +409,7 @@ mod tests {
     /// tie goes to the input declared first; a malformed frame goes first (its error at once).
     #[test]
     fn the_inbox_hands_on_frames_in_publish_order_across_inputs() {
-        let mut inbox = Inbox::new(3);
+        let mut inbox = Inbox::new(vec![false; 3]);
         push(&mut inbox, 0, frame(30));
         push(&mut inbox, 0, frame(10)); // behind 30 on its own input: stays behind it
         push(&mut inbox, 1, frame(20));
@@ -408,5 +419,12 @@ mod tests {
             std::iter::from_fn(|| inbox.take_earliest()).map(|(i, f)| (i, publish_time_of(f.bytes()))).collect();
         assert_eq!(order, [(2, 0), (1, 20), (0, 30), (0, 10), (1, 30)]);
         assert!(inbox.take_earliest().is_none());
+        // An input in a cycle with the node (feedback) goes first, whatever its publish time.
+        let mut inbox = Inbox::new(vec![false, true]);
+        push(&mut inbox, 0, frame(10));
+        push(&mut inbox, 1, frame(50));
+        let order: Vec<(usize, u64)> =
+            std::iter::from_fn(|| inbox.take_earliest()).map(|(i, f)| (i, publish_time_of(f.bytes()))).collect();
+        assert_eq!(order, [(1, 50), (0, 10)]);
     }
 }
