@@ -23,10 +23,10 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use dataflow_api::messages::executor::TrialReport;
-use dataflow_api::messages::sensor::{CameraInfo, DepthImage, Image, OccupancyGrid, Pose2};
+use dataflow_api::messages::sensor::Pose2;
 use dataflow_api::messages::sim::{ArmTrajectory, SimCommand};
 use dataflow_api::operator::{ConfigError, Validate};
-use dataflow_api::{BuiltinOperator, Context, Flow, Operator, OperatorError, Output, Ports, Received, Registry};
+use dataflow_api::{BuiltinOperator, Context, Flow, Operator, OperatorError, Ports, Received, Registry};
 use serde::{Deserialize, Serialize};
 
 use crate::bag::{BagSettings, Mode, Raw, assemble, wanted_topics};
@@ -129,11 +129,6 @@ pub struct Ros2Bridge {
 impl Ros2Bridge {
     pub const COMMAND: &str = "command";
     pub const REPORT: &str = "report";
-    pub const CAMERA_INFO: Output<CameraInfo> = Output::new("camera_info");
-    pub const RGB: Output<Image> = Output::new("rgb");
-    pub const DEPTH: Output<DepthImage> = Output::new("depth");
-    pub const BASE_POSE: Output<Pose2> = Output::new("base_pose");
-    pub const OCCUPANCY: Output<OccupancyGrid> = Output::new("occupancy");
 
     fn now_ns() -> u64 {
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
@@ -282,14 +277,9 @@ impl BuiltinOperator for Ros2Bridge {
     type Config = Ros2BridgeConfig;
 
     fn ports(_: &Ros2BridgeConfig) -> Ports {
-        Ports::new()
-            .input::<SimCommand>(Self::COMMAND)
-            .input::<TrialReport>(Self::REPORT)
-            .output(&Self::CAMERA_INFO)
-            .output(&Self::RGB)
-            .output(&Self::DEPTH)
-            .output(&Self::BASE_POSE)
-            .output(&Self::OCCUPANCY)
+        crate::operator::with_sensor_outputs(
+            Ports::new().input::<SimCommand>(Self::COMMAND).input::<TrialReport>(Self::REPORT),
+        )
     }
 
     /// Checks the config; the Zenoh session opens when the node starts (`check` connects to
@@ -369,11 +359,7 @@ impl Operator for Ros2Bridge {
             SimCommand::Reset { .. } | SimCommand::Observe { .. } => {}
         }
         let o = self.next_observation()?;
-        ctx.send(&Self::CAMERA_INFO, &o.camera_info)?;
-        ctx.send(&Self::RGB, &o.rgb)?;
-        ctx.send(&Self::DEPTH, &o.depth)?;
-        ctx.send(&Self::BASE_POSE, &o.base_pose)?;
-        ctx.send(&Self::OCCUPANCY, &o.occupancy)?;
+        crate::operator::send_observation(&o, ctx)?;
         Ok(Flow::Continue)
     }
 

@@ -78,11 +78,37 @@ pub struct Ros2BagSensors {
 
 impl Ros2BagSensors {
     pub const COMMAND: &str = "command";
+}
+
+/// The simulator bridge's sensor ports, which `ros2-bag-sensors` and `ros2-bridge` both have.
+pub mod sensor_port {
+    use super::{CameraInfo, DepthImage, Image, OccupancyGrid, Output, Pose2};
+
     pub const CAMERA_INFO: Output<CameraInfo> = Output::new("camera_info");
     pub const RGB: Output<Image> = Output::new("rgb");
     pub const DEPTH: Output<DepthImage> = Output::new("depth");
     pub const BASE_POSE: Output<Pose2> = Output::new("base_pose");
     pub const OCCUPANCY: Output<OccupancyGrid> = Output::new("occupancy");
+}
+
+/// The sensor ports of a node (after its inputs).
+pub(crate) fn with_sensor_outputs(ports: Ports) -> Ports {
+    ports
+        .output(&sensor_port::CAMERA_INFO)
+        .output(&sensor_port::RGB)
+        .output(&sensor_port::DEPTH)
+        .output(&sensor_port::BASE_POSE)
+        .output(&sensor_port::OCCUPANCY)
+}
+
+/// Sends an observation on the sensor ports, in the bridge's order.
+pub(crate) fn send_observation(o: &Observation, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
+    ctx.send(&sensor_port::CAMERA_INFO, &o.camera_info)?;
+    ctx.send(&sensor_port::RGB, &o.rgb)?;
+    ctx.send(&sensor_port::DEPTH, &o.depth)?;
+    ctx.send(&sensor_port::BASE_POSE, &o.base_pose)?;
+    ctx.send(&sensor_port::OCCUPANCY, &o.occupancy)?;
+    Ok(())
 }
 
 impl BuiltinOperator for Ros2BagSensors {
@@ -91,13 +117,7 @@ impl BuiltinOperator for Ros2BagSensors {
     type Config = Ros2BagConfig;
 
     fn ports(_: &Ros2BagConfig) -> Ports {
-        Ports::new()
-            .input::<SimCommand>(Self::COMMAND)
-            .output(&Self::CAMERA_INFO)
-            .output(&Self::RGB)
-            .output(&Self::DEPTH)
-            .output(&Self::BASE_POSE)
-            .output(&Self::OCCUPANCY)
+        with_sensor_outputs(Ports::new().input::<SimCommand>(Self::COMMAND))
     }
 
     /// Reads the whole bag: a bag that cannot give every observation is refused before the run.
@@ -140,11 +160,7 @@ impl Operator for Ros2BagSensors {
             )));
         };
         self.answered += 1;
-        ctx.send(&Self::CAMERA_INFO, &o.camera_info)?;
-        ctx.send(&Self::RGB, &o.rgb)?;
-        ctx.send(&Self::DEPTH, &o.depth)?;
-        ctx.send(&Self::BASE_POSE, &o.base_pose)?;
-        ctx.send(&Self::OCCUPANCY, &o.occupancy)?;
+        send_observation(&o, ctx)?;
         Ok(Flow::Continue)
     }
 

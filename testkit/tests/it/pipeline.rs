@@ -228,18 +228,8 @@ fn a_rosbag2_of_the_bridge_frames_gives_the_recorded_trial_line() {
     let set_bag = format!("robot.bag={}", bag.display());
     let o = run(&["run", graph.to_str().unwrap(), "--set", &set_bag, "--set", "executor.output_dir=out/ros2-test"]);
     assert!(o.status.success(), "{}", text(&o));
-    let lines: Vec<String> = text(&o)
-        .lines()
-        .filter(|l| l.starts_with("[executor] TASK "))
-        .map(|l| l["[executor] ".len()..].to_string())
-        .collect();
-    let recorded: Vec<String> = dataflow_recording::read_messages(&rec)
-        .unwrap()
-        .iter()
-        .filter(|m| m.topic == "/executor/report")
-        .map(|m| serde_json::from_slice::<serde_json::Value>(&m.body).unwrap()["line"].as_str().unwrap().to_string())
-        .collect();
-    assert_eq!(lines, recorded);
+    let lines = printed_trial_lines(&o);
+    assert_eq!(lines, recorded_trial_lines(&rec));
 }
 
 /// The live bridge (`graphs/ros2-robot.yml`, operator `ros2-bridge`) against a ROS 2 robot as
@@ -278,18 +268,8 @@ fn the_live_ros2_bridge_drives_a_zenoh_robot_to_the_recorded_trial_line() {
     let mut robot_err = String::new();
     std::io::Read::read_to_string(&mut robot.stderr.take().unwrap(), &mut robot_err).unwrap();
     assert!(status.success(), "the robot did not get the outcome: {robot_err}");
-    let lines: Vec<String> = text(&o)
-        .lines()
-        .filter(|l| l.starts_with("[executor] TASK "))
-        .map(|l| l["[executor] ".len()..].to_string())
-        .collect();
-    let recorded: Vec<String> = dataflow_recording::read_messages(&rec)
-        .unwrap()
-        .iter()
-        .filter(|m| m.topic == "/executor/report")
-        .map(|m| serde_json::from_slice::<serde_json::Value>(&m.body).unwrap()["line"].as_str().unwrap().to_string())
-        .collect();
-    assert_eq!(lines, recorded);
+    let lines = printed_trial_lines(&o);
+    assert_eq!(lines, recorded_trial_lines(&rec));
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
     let got = v["received"].as_array().unwrap();
     let on = |topic: &str| got.iter().filter(|r| r["topic"] == topic).collect::<Vec<_>>();
@@ -358,4 +338,24 @@ fn the_replay_vlm_backend_reproduces_a_recorded_runs_answers_from_a_graph() {
     assert_eq!(answers.len(), 8, "three votes, a point, four rounds");
     assert_eq!(answers, bodies(&rec, "/vlm/answers"));
     assert_eq!(bodies(&out, "/executor/report"), bodies(&rec, "/executor/report"));
+}
+
+/// The trial lines a run printed, without the executor's log prefix.
+fn printed_trial_lines(o: &std::process::Output) -> Vec<String> {
+    text(o)
+        .lines()
+        .filter_map(|l| l.strip_prefix("[executor] "))
+        .filter(|l| l.starts_with("TASK "))
+        .map(String::from)
+        .collect()
+}
+
+/// The trial lines a recording's reports hold.
+fn recorded_trial_lines(rec: &std::path::Path) -> Vec<String> {
+    dataflow_recording::read_messages(rec)
+        .unwrap()
+        .iter()
+        .filter(|m| m.topic == "/executor/report")
+        .map(|m| serde_json::from_slice::<serde_json::Value>(&m.body).unwrap()["line"].as_str().unwrap().to_string())
+        .collect()
 }
