@@ -237,6 +237,7 @@ pub fn run(which: BenchCmd) -> Result<i32> {
         BenchCmd::Planner { samples } => {
             let mut summary = dataflow_planner::bench::bench_planner().map_err(anyhow::Error::msg)?;
             summary["optimize_with_render_p50_ms"] = serde_json::json!(bench::planner_with_render(samples)?);
+            summary["obstacle_map_labels"] = bench::planner_label_coverage(samples)?;
             if let Some(o) = summary.as_object_mut() {
                 o.remove("optimize_with_render_note");
             }

@@ -342,7 +342,70 @@ pub fn transport_peer(mode: &str, id: &str, endpoint: &str, frames: usize) -> Re
 /// `planner` with rendering: the same optimisation as `dataflow_planner::bench` (its map, its
 /// X_free, g at the object's front), plus the Obstacle Map+ of every round (arrows, "A", fan,
 /// the 20 numbered candidates) encoded to PNG, as the VLM would be shown it. Instant ranker.
+/// Returns the median time, ms.
 pub fn planner_with_render(runs: usize) -> Result<f64> {
+    let mut times = Vec::with_capacity(runs);
+    for seed in 0..runs as u64 {
+        let t = Instant::now();
+        optimise_with_maps(seed, dataflow_projection::labels::LabelLayout::Placed, |_, map| {
+            std::hint::black_box(map.canvas.encode_png().map_err(|e| anyhow!("{e}"))?);
+            Ok(())
+        })?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    times.sort_by(f64::total_cmp);
+    Ok(percentile(&times, 0.5))
+}
+
+/// The labels of the same optimisations' Obstacle Maps+, per round: how many are covered by
+/// another drawing when numbers are drawn at their points (as before) and when placed. Placed
+/// maps that fail the legibility check are an error of the renderer, so "placed" is 0 or the
+/// bench fails.
+pub fn planner_label_coverage(runs: usize) -> Result<serde_json::Value> {
+    use dataflow_projection::labels::LabelLayout;
+    let mut per_round: Vec<[Vec<usize>; 2]> = Vec::new();
+    let mut shown = 0;
+    for seed in 0..runs as u64 {
+        for (slot, layout) in [LabelLayout::AtPoints, LabelLayout::Placed].into_iter().enumerate() {
+            optimise_with_maps(seed, layout, |round, map| {
+                let r = round as usize - 1;
+                if per_round.len() <= r {
+                    per_round.resize_with(r + 1, Default::default);
+                }
+                per_round[r][slot].push(map.labels.covered());
+                shown = shown.max(map.labels.shown);
+                Ok(())
+            })?;
+        }
+    }
+    let mean = |v: &[usize]| v.iter().sum::<usize>() as f64 / v.len().max(1) as f64;
+    let rounds: Vec<serde_json::Value> = per_round
+        .iter()
+        .enumerate()
+        .map(|(r, [before, placed])| {
+            serde_json::json!({
+                "round": r + 1,
+                "maps": before.len(),
+                "covered_at_points_mean": mean(before),
+                "covered_at_points_max": before.iter().max(),
+                "covered_placed_max": placed.iter().max(),
+            })
+        })
+        .collect();
+    Ok(serde_json::json!({
+        "what": "labels (arrow numbers, \"A\", 20 candidates) whose disc another drawing covers, per Obstacle Map+ of each round; at_points = numbers at their points in index order (before), placed = the renderer's layout",
+        "labels_per_map": shown,
+        "optimisations": runs,
+        "rounds": rounds,
+    }))
+}
+
+/// One optimisation of the planner bench with its Obstacle Map+ rendered in each round.
+fn optimise_with_maps(
+    seed: u64,
+    labels: dataflow_projection::labels::LabelLayout,
+    mut on_round: impl FnMut(u32, &dataflow_projection::obstacle_map::MapRendering) -> Result<()>,
+) -> Result<()> {
     use dataflow_api::geometry::GridFrame;
     use dataflow_api::messages::planning::CandidateRanking;
     use dataflow_api::messages::sensor::Pose2;
@@ -367,41 +430,32 @@ pub fn planner_with_render(runs: usize) -> Result<f64> {
     let base = Pose2 { x: 5.0, y: 4.5, yaw: std::f64::consts::FRAC_PI_2 };
     let scene = ArrowScene { centroid, footprint: &footprint, occupancy: &map, heading_yaw: base.yaw };
     let arrows = layout_arrows(&scene, &ArrowLayoutConfig::default()).map_err(|e| anyhow!("{e}"))?;
-    let style = MapStyle::default();
+    let style = MapStyle { labels, ..MapStyle::default() };
     let preferred = [5.0, 4.9];
-    let mut times = Vec::with_capacity(runs);
-    for seed in 0..runs as u64 {
-        let t = Instant::now();
-        let mut sampler = Sampler::new(SamplerConfig::default()).map_err(|e| anyhow!("{e}"))?;
-        let mut set = sampler.start(g, &x_free, seed).map_err(|e| anyhow!("{e}"))?;
-        loop {
-            let labelled: Vec<(u32, [f64; 2])> = set.candidates.iter().map(|c| (c.index, [c.x, c.y])).collect();
-            let overlay = MapOverlay {
-                projection: true,
-                drawing: ArrowDrawing { numbered: true, selected: Some(12) },
-                fan_half_angle: 60f64.to_radians(),
-                candidates: &labelled,
-            };
-            let png = render_obstacle_map(&scene, &base, &arrows, &overlay, &style)
-                .and_then(|c| c.encode_png())
-                .map_err(|e| anyhow!("{e}"))?;
-            std::hint::black_box(png);
-            let mut order: Vec<usize> = (0..set.candidates.len()).collect();
-            let d = |i: usize| (set.candidates[i].x - preferred[0]).hypot(set.candidates[i].y - preferred[1]);
-            order.sort_by(|&a, &b| d(a).total_cmp(&d(b)));
-            let ranking = CandidateRanking {
-                optimisation: set.optimisation,
-                round: set.round,
-                ranked: order.iter().take(set.ranking_size as usize).map(|&i| set.candidates[i].index).collect(),
-                backend: Some("bench-instant".into()),
-            };
-            match sampler.on_ranking(&ranking).map_err(|e| anyhow!("{e}"))?.next {
-                Next::Round(s) => set = s,
-                Next::Done(_) => break,
-            }
+    let mut sampler = Sampler::new(SamplerConfig::default()).map_err(|e| anyhow!("{e}"))?;
+    let mut set = sampler.start(g, &x_free, seed).map_err(|e| anyhow!("{e}"))?;
+    loop {
+        let labelled: Vec<(u32, [f64; 2])> = set.candidates.iter().map(|c| (c.index, [c.x, c.y])).collect();
+        let overlay = MapOverlay {
+            projection: true,
+            drawing: ArrowDrawing { numbered: true, selected: Some(12) },
+            fan_half_angle: 60f64.to_radians(),
+            candidates: &labelled,
+        };
+        let rendering = render_obstacle_map(&scene, &base, &arrows, &overlay, &style).map_err(|e| anyhow!("{e}"))?;
+        on_round(set.round, &rendering)?;
+        let mut order: Vec<usize> = (0..set.candidates.len()).collect();
+        let d = |i: usize| (set.candidates[i].x - preferred[0]).hypot(set.candidates[i].y - preferred[1]);
+        order.sort_by(|&a, &b| d(a).total_cmp(&d(b)));
+        let ranking = CandidateRanking {
+            optimisation: set.optimisation,
+            round: set.round,
+            ranked: order.iter().take(set.ranking_size as usize).map(|&i| set.candidates[i].index).collect(),
+            backend: Some("bench-instant".into()),
+        };
+        match sampler.on_ranking(&ranking).map_err(|e| anyhow!("{e}"))?.next {
+            Next::Round(s) => set = s,
+            Next::Done(_) => return Ok(()),
         }
-        times.push(t.elapsed().as_secs_f64() * 1e3);
     }
-    times.sort_by(f64::total_cmp);
-    Ok(percentile(&times, 0.5))
 }

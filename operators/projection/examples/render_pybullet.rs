@@ -68,7 +68,7 @@ fn main() -> Result<(), String> {
         let rgb = core.affordance_rgb(&inputs, &arrows, Some(selected)).map_err(|e| e.to_string())?;
         write(&format!("affordance_rgb_{}", variant.name()), &rgb.canvas)?;
         let map = core.obstacle_map(&inputs, &arrows, Some(selected), &candidates).map_err(|e| e.to_string())?;
-        write(&format!("obstacle_map_plus_{}", variant.name()), &map)?;
+        write(&format!("obstacle_map_plus_{}", variant.name()), &map.canvas)?;
     }
     let (pivot, _) = render_candidates_rgb(&frame, &candidates, &Default::default()).map_err(|e| e.to_string())?;
     write("candidate_rgb", &pivot)?;

@@ -18,6 +18,9 @@ use serde::{Deserialize, Serialize};
 use crate::arrows::{FloorArrow, Variant};
 use crate::canvas::{BLACK, Canvas, LabelSpec, WHITE};
 use crate::error::{ProjectionError, finite};
+use crate::labels::{
+    Label, LabelLayout, Legibility, Referent, check as check_labels, draw as draw_labels, place as place_labels,
+};
 
 /// How arrows look in the RGB image (sizes on the floor, metres).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -35,6 +38,8 @@ pub struct RgbStyle {
     pub occlusion_tolerance_rel: f64,
     /// Label font scale; 0 = from the image height (1 per 240 rows).
     pub label_scale: u32,
+    /// How the arrow numbers and candidates are laid out (`placed`: none covers another).
+    pub labels: LabelLayout,
 }
 
 impl Default for RgbStyle {
@@ -48,6 +53,7 @@ impl Default for RgbStyle {
             occlusion_tolerance_m: 0.03,
             occlusion_tolerance_rel: 0.02,
             label_scale: 0,
+            labels: LabelLayout::Placed,
         }
     }
 }
@@ -338,11 +344,22 @@ pub fn render_affordance_rgb(
             number_of.push(Some(slot));
         }
     }
-    let placed = canvas.draw_labels(&labels)?;
+    // Placed: "A" first (placed first); before, in drawing order.
+    let mut order: Vec<usize> = (0..labels.len()).collect();
+    if style.labels == LabelLayout::Placed {
+        order.sort_by_key(|&i| labels[i].text != "A");
+    }
+    let ordered: Vec<Label> = order.iter().map(|&i| Label::near(labels[i].clone())).collect();
+    let placed = place_labels(canvas.width, canvas.height, &ordered, style.labels)?;
+    draw_labels(&mut canvas, &placed)?;
+    let report = check_labels(&canvas, &placed, &Legibility::default())?;
+    if style.labels == LabelLayout::Placed {
+        report.require_legible("Affordance RGB")?;
+    }
     let mut visibility = visibility;
-    for (slot, p) in number_of.iter().zip(placed) {
-        if let Some(slot) = slot {
-            visibility[*slot].label_pixel = Some(p);
+    for (&i, p) in order.iter().zip(&placed) {
+        if let Some(slot) = number_of[i] {
+            visibility[slot].label_pixel = Some(p.centre);
         }
     }
     Ok(RgbRendering { canvas, visibility })
@@ -364,44 +381,38 @@ pub fn render_candidates_rgb(
     let mut canvas = Canvas::from_image(&frame.rgb);
     let scale = label_scale(style, frame.camera.height);
     let mut drawn = Vec::with_capacity(candidates.len());
+    let mut labels = Vec::new();
+    let mark = 2.0 * scale as f64 + 1.0;
     for &(index, p) in candidates {
         match floor.visible_pixel(p) {
             Some(uv) => {
-                canvas.fill_disc(uv[0], uv[1], 2.0 * scale as f64 + 1.0, BLACK, 1.0);
-                draw_image_label(
-                    &mut canvas,
-                    &index.to_string(),
-                    [uv[0], uv[1] - 6.0 * scale as f64],
-                    scale,
-                    WHITE,
-                    None,
-                )?;
+                canvas.fill_disc(uv[0], uv[1], mark, BLACK, 1.0);
+                // Wanted just above its point, inside the image; the point stays visible.
+                let spec = LabelSpec { text: index.to_string(), at: uv, scale, fill: WHITE, rim: None };
+                let r = spec.radius();
+                let at = [
+                    uv[0].clamp(r, (canvas.width as f64 - r).max(r)),
+                    (uv[1] - 6.0 * scale as f64).clamp(r, (canvas.height as f64 - r).max(r)),
+                ];
+                labels.push(Label {
+                    spec: LabelSpec { at, ..spec },
+                    referent: Some(Referent { at: uv, mark_radius: mark, may_cover: false }),
+                });
                 drawn.push(true);
             }
             None => drawn.push(false),
         }
     }
-    Ok((canvas, drawn))
-}
-
-/// A label disc kept fully inside the image; `rim` draws a coloured ring inside the black rim.
-fn draw_image_label(
-    canvas: &mut Canvas,
-    text: &str,
-    at: [f64; 2],
-    scale: u32,
-    fill: [u8; 3],
-    rim: Option<[u8; 3]>,
-) -> Result<(), ProjectionError> {
-    let (w, h) = crate::font::text_size(text, scale);
-    let r = (w.max(h) as f64) / 2.0 + 3.0 * scale as f64;
-    let cx = at[0].clamp(r, (canvas.width as f64 - r).max(r));
-    let cy = at[1].clamp(r, (canvas.height as f64 - r).max(r));
-    if let Some(rim) = rim {
-        canvas.fill_disc(cx, cy, r + scale as f64, rim, 1.0);
+    if style.labels == LabelLayout::Placed {
+        labels.sort_by_key(|l| l.spec.text.parse::<u32>().unwrap_or(u32::MAX));
     }
-    canvas.label(text, cx, cy, scale, fill)?;
-    Ok(())
+    let placed = place_labels(canvas.width, canvas.height, &labels, style.labels)?;
+    draw_labels(&mut canvas, &placed)?;
+    let report = check_labels(&canvas, &placed, &Legibility::default())?;
+    if style.labels == LabelLayout::Placed {
+        report.require_legible("candidate RGB")?;
+    }
+    Ok((canvas, drawn))
 }
 
 fn arrow_visibility(floor: &FloorCamera<'_>, arrow: &FloorArrow) -> ArrowVisibility {

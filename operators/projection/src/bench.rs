@@ -177,7 +177,7 @@ pub fn bench_projection(frame_dir: Option<&Path>, runs: usize) -> Result<serde_j
     })?;
     let map_png_ms = median_ms(runs, || {
         let m = core.obstacle_map(&inputs, &arrows, Some(6), &candidates).map_err(|e| e.to_string())?;
-        m.encode_png().map(|_| ()).map_err(|e| e.to_string())
+        m.canvas.encode_png().map(|_| ()).map_err(|e| e.to_string())
     })?;
 
     Ok(serde_json::json!({

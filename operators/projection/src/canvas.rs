@@ -173,14 +173,13 @@ impl Canvas {
     }
 
     /// A label: a disc in `fill` with a black rim, and `text` in black or white (whichever
-    /// reads better on `fill`), centred on (cx, cy). Returns the disc radius.
+    /// contrasts more with `fill`, [`ink_for`]), centred on (cx, cy). Returns the disc radius.
     pub fn label(&mut self, text: &str, cx: f64, cy: f64, scale: u32, fill: Rgb) -> Result<f64, ProjectionError> {
         let (w, h) = font::text_size(text, scale);
         let r = (w.max(h) as f64) / 2.0 + 2.0 * scale as f64;
         self.fill_disc(cx, cy, r + scale as f64, BLACK, 1.0);
         self.fill_disc(cx, cy, r, fill, 1.0);
-        let ink = if luminance(fill) > 140.0 { BLACK } else { WHITE };
-        self.text_centered(text, cx, cy, scale, ink, None)?;
+        self.text_centered(text, cx, cy, scale, ink_for(fill), None)?;
         Ok(r + scale as f64)
     }
 
@@ -272,6 +271,26 @@ impl Canvas {
 /// Perceived brightness of a colour (ITU-R BT.601 weights), 0-255.
 pub fn luminance(c: Rgb) -> f64 {
     0.299 * c[0] as f64 + 0.587 * c[1] as f64 + 0.114 * c[2] as f64
+}
+
+/// Relative luminance of an sRGB colour (WCAG 2), 0-1.
+pub fn relative_luminance(c: Rgb) -> f64 {
+    let linear = |v: u8| {
+        let v = v as f64 / 255.0;
+        if v <= 0.04045 { v / 12.92 } else { ((v + 0.055) / 1.055).powf(2.4) }
+    };
+    0.2126 * linear(c[0]) + 0.7152 * linear(c[1]) + 0.0722 * linear(c[2])
+}
+
+/// WCAG 2 contrast ratio of two colours, 1-21.
+pub fn contrast_ratio(a: Rgb, b: Rgb) -> f64 {
+    let (la, lb) = (relative_luminance(a), relative_luminance(b));
+    (la.max(lb) + 0.05) / (la.min(lb) + 0.05)
+}
+
+/// The ink, black or white, with the higher contrast on `fill` (at least 4.58 for any fill).
+pub fn ink_for(fill: Rgb) -> Rgb {
+    if contrast_ratio(BLACK, fill) >= contrast_ratio(WHITE, fill) { BLACK } else { WHITE }
 }
 
 #[cfg(test)]

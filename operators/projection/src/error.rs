@@ -39,6 +39,12 @@ pub enum ProjectionError {
     Features { backend: String, reason: String },
     #[error("cannot draw label {0:?}: the embedded font has no glyph for it")]
     NoGlyph(String),
+    #[error(
+        "cannot place {labels} labels in a {width}x{height} image without covering one another: no free spot for label {label:?}"
+    )]
+    LabelsDoNotFit { label: String, labels: usize, width: u32, height: u32 },
+    #[error("label {label:?} of the {image} is not legible: {why} ({illegible} of {shown} labels fail the check)")]
+    IllegibleLabel { image: &'static str, label: String, why: String, illegible: usize, shown: usize },
     #[error("PNG encoding failed: {0}")]
     Png(String),
 }

@@ -14,9 +14,12 @@ use dataflow_api::messages::sensor::{CameraInfo, DepthView, ImageView, MaskView}
 use dataflow_api::{ConfigError, Validate};
 use serde::{Deserialize, Serialize};
 
-use crate::canvas::{Canvas, WHITE};
+use crate::canvas::{Canvas, LabelSpec, WHITE};
 use crate::error::{ProjectionError, non_negative};
 use crate::kmeans::spherical_kmeans;
+use crate::labels::{
+    Label, LabelLayout, Legibility, Referent, check as check_labels, draw as draw_labels, place as place_labels,
+};
 
 /// One camera frame as the feature extractors see it.
 #[derive(Debug, Clone, Copy)]
@@ -182,11 +185,20 @@ pub struct ClusterConfig {
     pub max_pixels: usize,
     /// Label font scale on the annotated image; 0 = from the image height (1 per 240 rows).
     pub label_scale: u32,
+    /// How the keypoint numbers are laid out (`placed`: none covers another or a keypoint).
+    pub labels: LabelLayout,
 }
 
 impl Default for ClusterConfig {
     fn default() -> Self {
-        ClusterConfig { k: 20, min_distance_m: 0.08, max_iterations: 50, max_pixels: 20_000, label_scale: 0 }
+        ClusterConfig {
+            k: 20,
+            min_distance_m: 0.08,
+            max_iterations: 50,
+            max_pixels: 20_000,
+            label_scale: 0,
+            labels: LabelLayout::Placed,
+        }
     }
 }
 
@@ -370,16 +382,26 @@ fn annotate(
         }
     }
     let scale = if config.label_scale > 0 { config.label_scale } else { (h / 240).max(1) };
+    let mark = 2.0 * scale as f64 + 1.0;
+    let mut labels = Vec::with_capacity(keypoints.len());
     for k in keypoints {
         let (u, v) = (k.pixel[0] as f64 + 0.5, k.pixel[1] as f64 + 0.5);
-        canvas.fill_disc(u, v, 2.0 * scale as f64 + 1.0, [0, 0, 0], 1.0);
+        canvas.fill_disc(u, v, mark, [0, 0, 0], 1.0);
         canvas.fill_disc(u, v, 2.0 * scale as f64, [255, 40, 40], 1.0);
-        // The number sits just above-right of the point, so the point itself stays visible.
-        let (tw, th) = crate::font::text_size(&k.index.to_string(), scale);
-        let r = (tw.max(th) as f64) / 2.0 + 3.0 * scale as f64;
-        let cx = (u + r).clamp(r, (w as f64 - r).max(r));
-        let cy = (v - r).clamp(r, (h as f64 - r).max(r));
-        canvas.label(&k.index.to_string(), cx, cy, scale, WHITE)?;
+        // The number is wanted just above-right of the point, so the point itself stays visible.
+        let spec = LabelSpec { text: k.index.to_string(), at: [u, v], scale, fill: WHITE, rim: None };
+        let r = spec.radius();
+        let at = [(u + r).clamp(r, (w as f64 - r).max(r)), (v - r).clamp(r, (h as f64 - r).max(r))];
+        labels.push(Label {
+            spec: LabelSpec { at, ..spec },
+            referent: Some(Referent { at: [u, v], mark_radius: mark, may_cover: false }),
+        });
+    }
+    let placed = place_labels(w, h, &labels, config.labels)?;
+    draw_labels(&mut canvas, &placed)?;
+    let report = check_labels(&canvas, &placed, &Legibility::default())?;
+    if config.labels == LabelLayout::Placed {
+        report.require_legible("keypoint image")?;
     }
     Ok(canvas)
 }

@@ -9,6 +9,8 @@
 //! * [`keypoints`]: the keypoint clusterer (per-pixel features, cosine k-means, pruning).
 //! * [`heatmap`]: heat maps of a round's candidate distribution p(x) on X_free around g, with
 //!   the shown candidates, the VLM's picks, g and the semantic centre (the paper's figures).
+//! * [`labels`]: numbered labels placed so that none covers another's number, with leader lines,
+//!   and the check that every label of an image is legible.
 //! * [`operators`]: the `arrow-renderer`, `keypoint-clusterer` and `round-heatmap` operators.
 //!
 //! Everything draws with the embedded bitmap [`font`] on a plain RGB [`canvas`] and is
@@ -24,6 +26,7 @@ pub mod font;
 pub mod heatmap;
 pub mod keypoints;
 pub mod kmeans;
+pub mod labels;
 pub mod obstacle_map;
 pub mod operators;
 

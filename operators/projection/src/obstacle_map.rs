@@ -20,6 +20,10 @@ use crate::affordance_rgb::ArrowDrawing;
 use crate::arrows::{ArrowScene, FAN_COLOUR, FloorArrow, check_scene};
 use crate::canvas::{BLACK, Canvas, LabelSpec, Rgb, WHITE};
 use crate::error::{ProjectionError, finite, non_negative, positive, within};
+use crate::labels::{
+    DOT_RADIUS_PX, Label, LabelLayout, LabelReport, Legibility, Referent, check as check_labels, draw as draw_labels,
+    place as place_labels,
+};
 
 pub const FREE_COLOUR: Rgb = WHITE;
 pub const OCCUPIED_COLOUR: Rgb = [60, 60, 60];
@@ -46,6 +50,8 @@ pub struct MapStyle {
     pub candidate_scale: u32,
     /// Opacity of the fan F_t over free cells.
     pub fan_alpha: f32,
+    /// How the arrow numbers and candidates are laid out (`placed`: none covers another).
+    pub labels: LabelLayout,
 }
 
 impl Default for MapStyle {
@@ -60,6 +66,7 @@ impl Default for MapStyle {
             label_scale: 2,
             candidate_scale: 1,
             fan_alpha: 0.35,
+            labels: LabelLayout::Placed,
         }
     }
 }
@@ -109,7 +116,7 @@ pub fn render_obstacle_map(
     arrows: &[FloorArrow],
     overlay: &MapOverlay<'_>,
     style: &MapStyle,
-) -> Result<Canvas, ProjectionError> {
+) -> Result<MapRendering, ProjectionError> {
     style.validate()?;
     let grid_frame = check_scene(scene)?;
     finite("base pose", &[base.x, base.y, base.yaw])?;
@@ -124,6 +131,8 @@ pub fn render_obstacle_map(
     };
     let view = style.view(scene.centroid, scene.heading_yaw);
     let mut canvas = Canvas::new(view.width, view.height, UNKNOWN_COLOUR);
+    // Every label of the image, in priority order: "A", the arrow numbers, the candidates.
+    let mut labels: Vec<Label> = Vec::new();
     paint_background(&mut canvas, &view, &grid_frame, scene, overlay, selected, arrows_length(arrows), style);
 
     if overlay.projection {
@@ -142,24 +151,59 @@ pub fn render_obstacle_map(
         // the robot over the arrows that point at it.
         paint_footprint(&mut canvas, &view, &grid_frame, scene.footprint);
         draw_robot(&mut canvas, &view, base, style);
-        let labels: Vec<LabelSpec> = drawn
-            .iter()
-            .flat_map(|a| {
-                map_labels(&view, a, Some(a.index) == overlay.drawing.selected, overlay.drawing.numbered, style)
-            })
-            .collect();
-        canvas.draw_labels(&labels)?;
-    }
-    for &(index, p) in overlay.candidates {
-        let uv = view.pixel_of_world(p);
-        let (w, h) = crate::font::text_size(&index.to_string(), style.candidate_scale);
-        let r = (w.max(h) as f64) / 2.0 + 3.0 * style.candidate_scale as f64;
-        if uv[0] < -r || uv[1] < -r || uv[0] > view.width as f64 + r || uv[1] > view.height as f64 + r {
-            continue;
+        // Placed: the chosen direction's labels first (they are placed first); before, last.
+        let mut in_order = drawn.clone();
+        if style.labels == LabelLayout::Placed {
+            in_order.sort_by_key(|a| Some(a.index) != overlay.drawing.selected);
         }
-        canvas.label(&index.to_string(), uv[0], uv[1], style.candidate_scale, WHITE)?;
+        labels.extend(
+            in_order
+                .iter()
+                .flat_map(|a| {
+                    map_labels(&view, a, Some(a.index) == overlay.drawing.selected, overlay.drawing.numbered, style)
+                })
+                .map(Label::near),
+        );
     }
-    Ok(canvas)
+    // The candidates by index: index 1, the highest weight, is placed first.
+    let mut by_index: Vec<&(u32, [f64; 2])> = overlay.candidates.iter().collect();
+    if style.labels == LabelLayout::Placed {
+        by_index.sort_by_key(|(index, _)| *index);
+    }
+    for &&(index, p) in &by_index {
+        let uv = view.pixel_of_world(p);
+        let spec = LabelSpec { text: index.to_string(), at: uv, scale: style.candidate_scale, fill: WHITE, rim: None };
+        let shown = match style.labels {
+            // A candidate whose point is in the view; its label is pulled inside.
+            LabelLayout::Placed => {
+                uv[0] >= 0.0 && uv[1] >= 0.0 && uv[0] < view.width as f64 && uv[1] < view.height as f64
+            }
+            // Before: drawn (cut) while its disc reached into the view.
+            LabelLayout::AtPoints => {
+                let (w, h) = crate::font::text_size(&spec.text, spec.scale);
+                let r = (w.max(h) as f64) / 2.0 + 3.0 * spec.scale as f64;
+                !(uv[0] < -r || uv[1] < -r || uv[0] > view.width as f64 + r || uv[1] > view.height as f64 + r)
+            }
+        };
+        if shown {
+            labels
+                .push(Label { spec, referent: Some(Referent { at: uv, mark_radius: DOT_RADIUS_PX, may_cover: true }) });
+        }
+    }
+    let placed = place_labels(view.width, view.height, &labels, style.labels)?;
+    draw_labels(&mut canvas, &placed)?;
+    let report = check_labels(&canvas, &placed, &Legibility::default())?;
+    if style.labels == LabelLayout::Placed {
+        report.require_legible("Obstacle Map+")?;
+    }
+    Ok(MapRendering { canvas, labels: report })
+}
+
+/// An Obstacle Map+ and the check of its labels.
+#[derive(Debug, Clone)]
+pub struct MapRendering {
+    pub canvas: Canvas,
+    pub labels: LabelReport,
 }
 
 /// The configured arrow length (the longest arrow is never clipped below its start).
@@ -370,7 +414,7 @@ mod tests {
             candidates: &[(1, [2.0, 1.5])],
         };
         let style = MapStyle::default();
-        let canvas = render_obstacle_map(&scene, &base, &arrows, &overlay, &style).unwrap();
+        let canvas = render_obstacle_map(&scene, &base, &arrows, &overlay, &style).unwrap().canvas;
         let view = style.view(scene.centroid, scene.heading_yaw);
         if std::env::var_os("PROJECTION_DEBUG").is_some() {
             std::fs::write("/tmp/map.png", canvas.encode_png().unwrap()).unwrap();
@@ -409,7 +453,7 @@ mod tests {
             candidates: &[],
         };
         let style = MapStyle::default();
-        let canvas = render_obstacle_map(&scene, &base, &arrows, &raw, &style).unwrap();
+        let canvas = render_obstacle_map(&scene, &base, &arrows, &raw, &style).unwrap().canvas;
         let mut colours = std::collections::BTreeSet::new();
         for p in canvas.data.chunks_exact(3) {
             colours.insert([p[0], p[1], p[2]]);

@@ -63,7 +63,7 @@ use crate::arrows::{ArrowLayoutConfig, ArrowScene, FloorArrow, Variant, layout_a
 use crate::canvas::Canvas;
 use crate::error::ProjectionError;
 use crate::keypoints::{ClusterConfig, FeatureFrame, SensorFeatures, SensorFeaturesConfig, cluster_keypoints};
-use crate::obstacle_map::{MapOverlay, MapStyle, render_obstacle_map};
+use crate::obstacle_map::{MapOverlay, MapRendering, MapStyle, render_obstacle_map};
 
 /// The inputs of the step count, shared by both operators that send VLM requests (the rule is
 /// `dataflow_api::step`, the one every operator follows).
@@ -216,14 +216,14 @@ impl ArrowRenderer {
         self.rgb(inputs, arrows, drawing)
     }
 
-    /// The variant's Obstacle Map+ with candidates.
+    /// The variant's Obstacle Map+ with candidates, and the check of its labels.
     pub fn obstacle_map(
         &self,
         inputs: &RenderInputs<'_>,
         arrows: &[FloorArrow],
         selected: Option<u8>,
         candidates: &[(u32, [f64; 2])],
-    ) -> Result<Canvas, ProjectionError> {
+    ) -> Result<MapRendering, ProjectionError> {
         let v = self.config.variant;
         let overlay = MapOverlay {
             projection: v.projects(),
@@ -411,7 +411,7 @@ impl ArrowRendererOp {
                     let map = core
                         .obstacle_map(&inputs, &laid.arrows, self.direction.flatten(), &points)
                         .map_err(core_error)?;
-                    ctx.send(&port::OBSTACLE_MAP_PLUS, &png(&map)?)?;
+                    ctx.send(&port::OBSTACLE_MAP_PLUS, &png(&map.canvas)?)?;
                 }
                 PromptImages::Rgb => {
                     let (canvas, _) =

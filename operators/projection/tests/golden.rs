@@ -69,7 +69,7 @@ fn affordance_rgb_and_obstacle_map_in_every_variant() {
         let rgb = core.affordance_rgb(&inputs, &arrows, Some(SELECTED)).unwrap();
         check(&format!("affordance_rgb_{}", variant.name()), &rgb.canvas);
         let m = core.obstacle_map(&inputs, &arrows, Some(SELECTED), &candidates).unwrap();
-        check(&format!("obstacle_map_plus_{}", variant.name()), &m);
+        check(&format!("obstacle_map_plus_{}", variant.name()), &m.canvas);
         if variant == Variant::Full {
             let query = core.rgb(&inputs, &arrows, ArrowDrawing::DIRECTION_QUERY).unwrap();
             check("direction_rgb", &query.canvas);
@@ -119,4 +119,50 @@ fn keypoints_annotated_image() {
     let out = cluster_keypoints(&ff, &mask, &SensorFeatures::default(), &ClusterConfig::default(), 7).unwrap();
     assert!(out.keypoints.keypoints.len() >= 5);
     check("keypoints", &out.annotated);
+}
+
+/// A crowded late round: 20 candidates drawn around one point with the spread of round 4's
+/// sigma_s (0.2 m x 0.8^4 = 0.08 m), seeded. Placed, every label passes the legibility check
+/// (the renderer refuses the image otherwise); drawn at their points, as before, most are
+/// covered.
+#[test]
+fn a_crowded_round_keeps_every_label_legible() {
+    use dataflow_api::rng::SplitMix64;
+    use dataflow_projection::labels::LabelLayout;
+
+    let frame = render(&SceneSpec::default());
+    let depth = frame.depth_bytes();
+    let base = SceneSpec::default().base;
+    let inputs = RenderInputs {
+        frame: RgbFrame {
+            rgb: frame.rgb.as_view(),
+            depth: DepthView { width: frame.depth.width, height: frame.depth.height, bytes: &depth },
+            camera: &frame.camera,
+        },
+        occupancy: &frame.occupancy,
+        base: &base,
+        footprint_cells: &frame.footprint,
+        centroid: frame.centroid,
+        target_point_in_world: frame.points_mean,
+    };
+    let mut rng = SplitMix64::new(4);
+    let candidates: Vec<(u32, [f64; 2])> =
+        (1..=20).map(|i| (i, [0.95 + 0.08 * rng.normal(), 0.05 + 0.08 * rng.normal()])).collect();
+    let mut covered = Vec::new();
+    for labels in [LabelLayout::AtPoints, LabelLayout::Placed] {
+        let map = MapStyle { labels, ..MapStyle::default() };
+        let core = ArrowRenderer { config: ArrowRendererConfig { map, ..Default::default() } };
+        let arrows = core.arrows(&inputs).unwrap();
+        let m = core.obstacle_map(&inputs, &arrows, Some(SELECTED), &candidates).unwrap();
+        // 12 arrow numbers, "A" and 20 candidates.
+        assert_eq!(m.labels.shown, 12 + 1 + 20, "{labels:?}");
+        covered.push(m.labels.covered());
+        if labels == LabelLayout::Placed {
+            assert_eq!(m.labels.illegible, vec![], "placed: every label legible");
+            check("obstacle_map_plus_crowded", &m.canvas);
+        }
+    }
+    eprintln!("crowded round: {} of 33 labels covered at their points, {} placed", covered[0], covered[1]);
+    assert!(covered[0] >= 10, "drawn at their points, most candidate labels are covered: {}", covered[0]);
+    assert_eq!(covered[1], 0);
 }
