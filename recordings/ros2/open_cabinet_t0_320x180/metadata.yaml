@@ -3,20 +3,20 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 733605737
+    nanoseconds: 700010067
   files:
   - duration:
-      nanoseconds: 733605737
+      nanoseconds: 700010067
     message_count: 21
     path: open_cabinet_t0_320x180.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797463973552001364
+      nanoseconds_since_epoch: 1797474750089250947
   message_count: 21
   relative_file_paths:
   - open_cabinet_t0_320x180.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797463973552001364
+    nanoseconds_since_epoch: 1797474750089250947
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 4
