@@ -162,6 +162,10 @@ pub struct TasksArgs {
     /// run nothing; write tasks.json and tasks.md again from the reports the last run left in target/bench/tasks/.
     #[arg(long)]
     from_reports: bool,
+    /// `node.key=value` for every graph run (repeatable), after the benchmark's own: a VLM endpoint for the
+    /// projection ablation, e.g. `--set vlm.openai.base_url=http://127.0.0.1:8000 --set vlm.openai.api_key_env=null`.
+    #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
+    sets: Vec<String>,
 }
 
 impl TasksArgs {
@@ -171,8 +175,9 @@ impl TasksArgs {
         o.trials = t.trials;
         o.first_trial = t.first_trial;
         if !self.methods.is_empty() {
-            o.methods = self.methods.clone();
+            o.methods = crate::tasks::expand_methods(&self.methods)?;
         }
+        o.sets = self.sets.clone();
         if !t.task_names.is_empty() {
             o.tasks = t.tasks()?;
         }
@@ -182,7 +187,9 @@ impl TasksArgs {
             o.noise_levels = self.noise_levels.clone();
         }
         o.from_reports = self.from_reports;
-        if self.sweep_methods == ["none"] {
+        let only_ablation = o.methods.iter().all(|id| id.starts_with("ablation-"));
+        if self.sweep_methods == ["none"] || (self.sweep_methods.is_empty() && only_ablation) {
+            // The sweep scales the simulated VLM's noise: nothing to do with a real VLM's runs.
             o.sweep_methods.clear();
         } else if !self.sweep_methods.is_empty() {
             o.sweep_methods = self.sweep_methods.clone();

@@ -43,11 +43,16 @@ pub struct Method {
     /// The paper's successes per task (of 20), in [`TASKS`] order, for the reference table;
     /// `None` for the methods the paper does not have (issue 13's).
     pub paper: Option<[u32; 5]>,
+    /// Row of the projection ablation, with the paper's success rate (%, its figure gives only
+    /// the total). These need a real VLM: they are not run by default, and a run refuses to
+    /// start without an endpoint ([`require_real_vlm`]).
+    pub projection_ablation: Option<f64>,
 }
 
 /// The methods, in the paper's row order (Table 1, then the rows only in Table 2), then ours
-/// beyond the paper (issue 13: "Ours + reachability" in Table 1, its ablation).
-pub const METHODS: [Method; 15] = [
+/// beyond the paper (issue 13: "Ours + reachability" in Table 1, its ablation), then the
+/// projection ablation's variants (a real VLM only).
+pub const METHODS: [Method; 19] = [
     Method {
         id: "object-center-astar",
         name: "Object Center + A*",
@@ -55,6 +60,7 @@ pub const METHODS: [Method; 15] = [
         table1: true,
         table2: false,
         reach_ablation: false,
+        projection_ablation: None,
         paper: Some([20, 9, 8, 5, 5]),
     },
     Method {
@@ -64,6 +70,7 @@ pub const METHODS: [Method; 15] = [
         table1: true,
         table2: false,
         reach_ablation: false,
+        projection_ablation: None,
         paper: Some([19, 8, 3, 10, 10]),
     },
     Method {
@@ -73,6 +80,7 @@ pub const METHODS: [Method; 15] = [
         table1: true,
         table2: false,
         reach_ablation: false,
+        projection_ablation: None,
         paper: Some([16, 10, 13, 10, 9]),
     },
     Method {
@@ -82,6 +90,7 @@ pub const METHODS: [Method; 15] = [
         table1: true,
         table2: false,
         reach_ablation: false,
+        projection_ablation: None,
         paper: Some([18, 10, 10, 11, 12]),
     },
     Method {
@@ -91,6 +100,7 @@ pub const METHODS: [Method; 15] = [
         table1: true,
         table2: false,
         reach_ablation: false,
+        projection_ablation: None,
         paper: Some([0, 2, 1, 17, 6]),
     },
     Method {
@@ -100,6 +110,7 @@ pub const METHODS: [Method; 15] = [
         table1: true,
         table2: false,
         reach_ablation: false,
+        projection_ablation: None,
         paper: Some([2, 3, 2, 10, 6]),
     },
     Method {
@@ -109,6 +120,7 @@ pub const METHODS: [Method; 15] = [
         table1: true,
         table2: true,
         reach_ablation: false,
+        projection_ablation: None,
         paper: Some([17, 18, 17, 16, 17]),
     },
     Method {
@@ -118,6 +130,7 @@ pub const METHODS: [Method; 15] = [
         table1: false,
         table2: true,
         reach_ablation: false,
+        projection_ablation: None,
         paper: Some([10, 11, 5, 6, 11]),
     },
     Method {
@@ -127,6 +140,7 @@ pub const METHODS: [Method; 15] = [
         table1: false,
         table2: true,
         reach_ablation: false,
+        projection_ablation: None,
         paper: Some([18, 14, 14, 15, 15]),
     },
     Method {
@@ -136,6 +150,7 @@ pub const METHODS: [Method; 15] = [
         table1: false,
         table2: true,
         reach_ablation: false,
+        projection_ablation: None,
         paper: Some([20, 14, 18, 12, 16]),
     },
     Method {
@@ -145,6 +160,7 @@ pub const METHODS: [Method; 15] = [
         table1: true,
         table2: false,
         reach_ablation: true,
+        projection_ablation: None,
         paper: None,
     },
     Method {
@@ -154,6 +170,7 @@ pub const METHODS: [Method; 15] = [
         table1: false,
         table2: false,
         reach_ablation: true,
+        projection_ablation: None,
         paper: None,
     },
     Method {
@@ -163,6 +180,7 @@ pub const METHODS: [Method; 15] = [
         table1: false,
         table2: false,
         reach_ablation: true,
+        projection_ablation: None,
         paper: None,
     },
     Method {
@@ -172,6 +190,7 @@ pub const METHODS: [Method; 15] = [
         table1: false,
         table2: false,
         reach_ablation: true,
+        projection_ablation: None,
         paper: None,
     },
     Method {
@@ -181,6 +200,47 @@ pub const METHODS: [Method; 15] = [
         table1: false,
         table2: false,
         reach_ablation: true,
+        projection_ablation: None,
+        paper: None,
+    },
+    Method {
+        id: "ablation-full",
+        name: "Projection ablation: Full Method",
+        uses_vlm: true,
+        table1: false,
+        table2: false,
+        reach_ablation: false,
+        projection_ablation: Some(85.0),
+        paper: None,
+    },
+    Method {
+        id: "ablation-no-arrows",
+        name: "Projection ablation: No 12 Arrows",
+        uses_vlm: true,
+        table1: false,
+        table2: false,
+        reach_ablation: false,
+        projection_ablation: Some(80.0),
+        paper: None,
+    },
+    Method {
+        id: "ablation-no-direction",
+        name: "Projection ablation: No Direction \"A\"",
+        uses_vlm: true,
+        table1: false,
+        table2: false,
+        reach_ablation: false,
+        projection_ablation: Some(62.0),
+        paper: None,
+    },
+    Method {
+        id: "ablation-no-projection",
+        name: "Projection ablation: No Projection",
+        uses_vlm: true,
+        table1: false,
+        table2: false,
+        reach_ablation: false,
+        projection_ablation: Some(48.0),
         paper: None,
     },
 ];
@@ -214,6 +274,8 @@ pub struct TasksOptions {
     /// Run nothing: read the trial reports a previous run left in `<out>/tasks/` again and
     /// write tasks.json / tasks.md from them (wall times from the previous tasks.json).
     pub from_reports: bool,
+    /// `--set node.key=value` for every run (after the benchmark's own): a VLM endpoint, say.
+    pub sets: Vec<String>,
 }
 
 impl TasksOptions {
@@ -222,7 +284,8 @@ impl TasksOptions {
             repo,
             trials: 20,
             first_trial: 0,
-            methods: METHODS.iter().map(|m| m.id.to_string()).collect(),
+            // The projection ablation needs a real VLM: only on request.
+            methods: METHODS.iter().filter(|m| m.projection_ablation.is_none()).map(|m| m.id.to_string()).collect(),
             tasks: TASKS.iter().map(|t| t.to_string()).collect(),
             seed: 0,
             jobs: 2,
@@ -231,6 +294,7 @@ impl TasksOptions {
             camera: None,
             out_dir,
             from_reports: false,
+            sets: Vec::new(),
         }
     }
 }
@@ -242,6 +306,8 @@ struct Job {
     noise: f64,
     name: String,
     dir: PathBuf,
+    /// The real VLM that answers (projection ablation), as [`require_real_vlm`] found it.
+    vlm: Option<String>,
 }
 
 impl Job {
@@ -279,6 +345,9 @@ pub struct JobResult {
     pub log: String,
     /// Figures of the first trial of each task (relative to the output folder).
     pub figures: Vec<String>,
+    /// The VLM that answered, when it is not the simulated one (no key, ever).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vlm: Option<String>,
 }
 
 /// `names` as tasks, in the paper's column order whatever order they came in; an unknown name
@@ -296,21 +365,113 @@ fn method(id: &str) -> Result<Method> {
     })
 }
 
+/// Method names as given: ids, or a prefix ending in `*` (`ablation-*`), in [`METHODS`] order
+/// for a pattern; a pattern that matches nothing is an error.
+pub fn expand_methods(names: &[String]) -> Result<Vec<String>> {
+    let mut out: Vec<String> = Vec::new();
+    for name in names {
+        match name.strip_suffix('*') {
+            Some(prefix) => {
+                let matched: Vec<&str> = METHODS.iter().map(|m| m.id).filter(|id| id.starts_with(prefix)).collect();
+                if matched.is_empty() {
+                    bail!(
+                        "no method matches `{name}`; methods: {}",
+                        METHODS.iter().map(|m| m.id).collect::<Vec<_>>().join(", ")
+                    );
+                }
+                out.extend(matched.iter().map(|s| s.to_string()).filter(|id| !out.contains(id)).collect::<Vec<_>>());
+            }
+            None => {
+                method(name)?;
+                if !out.contains(name) {
+                    out.push(name.clone());
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// What answers the projection ablation's queries in `graph` with `o`'s settings, or why the run
+/// cannot start: the simulated VLM reads coordinates, not the images, so the variants would
+/// measure nothing; an `openai` endpoint needs its key (or `api_key_env: null`); `replay` needs
+/// its source. Never prints a key.
+pub fn require_real_vlm(o: &TasksOptions, m: &Method, graph: &Path) -> Result<String> {
+    use dataflow_vlm::backend::openai::OpenAiClient;
+    use dataflow_vlm::operator::{BackendKind, VlmRankerConfig};
+    let composed =
+        dataflow_runtime::compose::compose(graph, &o.sets).map_err(|d| anyhow::anyhow!("{}: {d}", graph.display()))?;
+    let node = composed
+        .spec
+        .nodes
+        .iter()
+        .find(|n| n.operator.as_deref() == Some("vlm-ranker"))
+        .with_context(|| format!("{}: no `vlm-ranker` node", graph.display()))?;
+    let config: VlmRankerConfig = match &node.config {
+        Some(v) => yaml_serde::from_value(v.clone())
+            .with_context(|| format!("{}: the `{}` node's config", graph.display(), node.id))?,
+        None => VlmRankerConfig::default(),
+    };
+    let how = "give an OpenAI-compatible endpoint: set OPENAI_API_KEY for https://api.openai.com (gpt-4o, the paper's \
+               model), or --set vlm.openai.base_url=http://HOST:PORT --set vlm.openai.model=NAME \
+               [--set vlm.openai.preset=vllm|ollama|o-series] [--set vlm.openai.api_key_env=null for a server without a key]; \
+               or answer from an earlier run's cache: --set vlm.backend=replay --set vlm.replay.cache=FILE";
+    match config.backend {
+        BackendKind::Simulated => bail!(
+            "method `{}` needs a real VLM, and its `{}` node would use the simulated one, which reads the simulator's \
+             coordinates, not the images, so the projection's variants cannot change its answers; {how}",
+            m.id,
+            node.id
+        ),
+        BackendKind::Openai => {
+            let c = &config.openai;
+            OpenAiClient::new(c.clone())
+                .map_err(|e| anyhow::anyhow!("no VLM endpoint configured for method `{}`: {e}; {how}", m.id))?;
+            Ok(format!(
+                "openai-compatible: model `{}` at {} (preset {}){}",
+                c.model,
+                c.base_url,
+                c.preset.map_or("gpt-4o (default)".to_string(), |p| serde_json::to_value(p)
+                    .map(|v| v.as_str().unwrap_or("?").to_string())
+                    .unwrap_or_default()),
+                config.cache.as_ref().map(|p| format!(", answer cache {}", p.display())).unwrap_or_default()
+            ))
+        }
+        BackendKind::Replay => match (&config.replay.cache, &config.replay.recording) {
+            (Some(cache), _) => Ok(format!("replay of the answer cache {}", cache.display())),
+            (None, Some(rec)) => Ok(format!("replay of the recording {}", rec.display())),
+            (None, None) => {
+                bail!("method `{}`: backend `replay` without `replay.cache` or `replay.recording`; {how}", m.id)
+            }
+        },
+    }
+}
+
 fn plan_jobs(o: &TasksOptions) -> Result<Vec<Job>> {
     let mut jobs = Vec::new();
     let dir = o.out_dir.join("tasks");
     for id in &o.methods {
         let m = method(id)?;
-        jobs.push(Job { method: m, noise: 1.0, name: m.id.to_string(), dir: dir.join(m.id) });
+        // Refused before anything runs; `--from-reports` reads what answered from tasks.json.
+        let vlm = match m.projection_ablation {
+            Some(_) if !o.from_reports => {
+                Some(require_real_vlm(o, &m, &o.repo.join("graphs").join(format!("{}.yml", m.id)))?)
+            }
+            _ => None,
+        };
+        jobs.push(Job { method: m, noise: 1.0, name: m.id.to_string(), dir: dir.join(m.id), vlm });
     }
     for id in &o.sweep_methods {
         let m = method(id)?;
         if !m.uses_vlm {
             bail!("`{id}` asks no VLM: it has no place in the noise sweep");
         }
+        if m.projection_ablation.is_some() {
+            bail!("`{id}` asks a real VLM: the noise sweep scales the simulated VLM's noise");
+        }
         for &noise in o.noise_levels.iter().filter(|&&n| n != 1.0) {
             let name = format!("{}@noise{noise}", m.id);
-            jobs.push(Job { method: m, noise, dir: dir.join(&name), name });
+            jobs.push(Job { method: m, noise, dir: dir.join(&name), name, vlm: None });
         }
     }
     Ok(jobs)
@@ -354,6 +515,9 @@ fn command(o: &TasksOptions, job: &Job) -> Result<Command> {
     if job.noise != 1.0 {
         let params = SimulatedVlmParams::default().scaled(job.noise).map_err(|e| anyhow::anyhow!("{e}"))?;
         set(format!("vlm.simulated={}", serde_json::to_string(&params)?));
+    }
+    for s in &o.sets {
+        set(s.clone());
     }
     c.current_dir(&o.repo);
     dataflow_runtime::supervisor::die_with_parent(&mut c);
@@ -518,7 +682,11 @@ fn rerender(o: &TasksOptions, jobs: &[Job]) -> Result<serde_json::Value> {
             }
             None => bail!("--from-reports: `{}` is not in {}", job.name, path.display()),
         };
-        results.push(collect(o, job, (code, wall))?);
+        let mut result = collect(o, job, (code, wall))?;
+        if job.method.projection_ablation.is_some() {
+            result.vlm = run.and_then(|m| m["vlm"].as_str()).map(String::from);
+        }
+        results.push(result);
     }
     let wall_s = previous["wall_s"].as_f64().unwrap_or(0.0);
     std::fs::write(o.out_dir.join("tasks.md"), markdown(o, &results, wall_s))?;
@@ -594,6 +762,7 @@ fn collect(o: &TasksOptions, job: &Job, (exit_code, wall_s): (Option<i32>, f64))
         error,
         log: job.log_file().strip_prefix(&o.out_dir).unwrap_or(&job.log_file()).display().to_string(),
         figures,
+        vlm: job.vlm.clone(),
     })
 }
 
@@ -622,7 +791,11 @@ fn summary_json(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> serde_j
         "methods": main,
         "noise_sweep": sweep.iter().map(|r| serde_json::json!({"method": r.method, "noise_scale": r.noise_scale, "successes": r.successes, "trials": r.trials, "success_rate": r.success_rate})).collect::<Vec<_>>(),
         "runs_failed": results.iter().filter(|r| r.error.is_some()).map(|r| serde_json::json!({"method": r.method, "noise_scale": r.noise_scale, "error": r.error})).collect::<Vec<_>>(),
-        "projection_ablation": "needs a real VLM: the simulated VLM answers from the ground truth and only uses which candidates are drawn, so the images' design (arrows, direction, projection) cannot change its answers as it would a VLM's",
+        "projection_ablation": if main.iter().any(|r| r.vlm.is_some()) {
+            serde_json::json!(main.iter().filter(|r| r.vlm.is_some()).map(|r| serde_json::json!({"method": r.method, "vlm": r.vlm, "successes": r.successes, "trials": r.trials, "success_rate": r.success_rate})).collect::<Vec<_>>())
+        } else {
+            serde_json::json!("needs a real VLM: the simulated VLM answers from the ground truth and only uses which candidates are drawn, so the images' design (arrows, direction, projection) cannot change its answers as it would a VLM's; `dataflow bench tasks --methods 'ablation-*'` with an endpoint")
+        },
     })
 }
 
@@ -685,6 +858,49 @@ fn skipped(r: &JobResult) -> u32 {
 
 fn row(o: &TasksOptions, r: &JobResult) -> Vec<(u32, u32)> {
     o.tasks.iter().map(|t| r.tasks.get(t).map_or((0, 0), |x| (x.successes, x.trials))).collect()
+}
+
+/// The projection ablation's section: its rows if they ran (with the VLM that answered), else
+/// why it needs a real VLM and how to run it.
+fn projection_ablation(o: &TasksOptions, main: &[&JobResult]) -> String {
+    let mut md =
+        String::from("\n## Projection ablation (the paper's \"Ablation on Affordance Guidance Projection\")\n\n");
+    let rows: Vec<(&JobResult, f64)> = main
+        .iter()
+        .filter_map(|r| Some((*r, METHODS.iter().find(|m| m.id == r.method)?.projection_ablation?)))
+        .collect();
+    if rows.is_empty() {
+        md.push_str(
+            "Needs a real VLM. The simulated VLM answers from the simulator's ground truth and uses only which candidates \
+             are drawn in the images it is shown, so removing the 12 arrows, the direction \"A\" or the projection changes \
+             nothing it reads; numbers from it would measure the stand-in, not the method. With an endpoint: \
+             `dataflow bench tasks --methods 'ablation-*'` (README, \"The projection ablation\").\n",
+        );
+        return md;
+    }
+    let mut vlms: Vec<&str> = rows.iter().filter_map(|(r, _)| r.vlm.as_deref()).collect();
+    vlms.dedup();
+    md.push_str(&format!(
+        "**VLM backend: {}**. Totals over the tasks run, with the binomial 95 % interval (Wilson); the paper's totals are \
+         of its 100 trials with GPT-4o.\n\n| Variant |",
+        if vlms.is_empty() { "not recorded".to_string() } else { vlms.join("; ") }
+    ));
+    let titles: Vec<&str> =
+        o.tasks.iter().map(|t| TASKS.iter().position(|x| x == t).map_or(t.as_str(), |i| TASK_TITLES[i])).collect();
+    for t in &titles {
+        md.push_str(&format!(" {t} |"));
+    }
+    md.push_str(" Total Success | Paper |\n|---|");
+    md.push_str(&"---|".repeat(titles.len() + 2));
+    md.push('\n');
+    for (r, paper) in rows {
+        md.push_str(&format!("| {} |", r.name.trim_start_matches("Projection ablation: ")));
+        for (s, n) in row(o, r) {
+            md.push_str(&format!(" {s}/{n} |"));
+        }
+        md.push_str(&format!(" {} | {paper:.0}% |\n", rate(r.successes, r.trials)));
+    }
+    md
 }
 
 fn markdown(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> String {
@@ -817,12 +1033,7 @@ fn markdown(o: &TasksOptions, results: &[JobResult], wall_s: f64) -> String {
             kinds.iter().map(|(k, n)| format!("{k} {n}")).collect::<Vec<_>>().join(", ")
         ));
     }
-    md.push_str(
-        "\n## Projection ablation\n\nNeeds a real VLM. The simulated VLM answers from the simulator's ground truth and uses \
-         only which candidates are drawn in the images it is shown, so removing the 12 arrows, the direction \"A\" or the \
-         projection changes nothing it reads; numbers from it would measure the stand-in, not the method. The variants run \
-         on the same graph: `--set renderer.variant=no_arrows|no_direction|no_projection --set vlm.backend=openai ...`.\n",
-    );
+    md.push_str(&projection_ablation(o, &main));
     let failed: Vec<&JobResult> = results.iter().filter(|r| r.error.is_some()).collect();
     if !failed.is_empty() {
         md.push_str("\n## Runs that failed (their reported trials are counted; the rest count as `run_failed`)\n\n");
@@ -862,8 +1073,11 @@ mod tests {
         // reachability rows are in their own table (Ours + reachability in Table 1 too).
         assert_eq!(METHODS.iter().filter(|m| m.paper.is_some()).count(), 10);
         for m in METHODS.iter().filter(|m| m.paper.is_none()) {
-            assert!(m.reach_ablation && !m.table2 && m.uses_vlm, "{}", m.id);
+            assert!((m.reach_ablation || m.projection_ablation.is_some()) && !m.table2 && m.uses_vlm, "{}", m.id);
         }
+        // The projection ablation: the paper's four variants, its totals (its figure).
+        let ablation: Vec<f64> = METHODS.iter().filter_map(|m| m.projection_ablation).collect();
+        assert_eq!(ablation, [85.0, 80.0, 62.0, 48.0]);
         assert!(METHODS.iter().any(|m| m.id == "ours-reach" && m.table1));
     }
 
@@ -871,7 +1085,14 @@ mod tests {
     fn jobs_cover_the_methods_and_the_sweep_without_repeating_the_default_level() {
         let mut o = TasksOptions::new(PathBuf::from("."), PathBuf::from("/tmp/x"));
         let jobs = plan_jobs(&o).unwrap();
-        assert_eq!(jobs.len(), METHODS.len() + 4 * 2);
+        // Every method but the projection ablation's four (a real VLM only), and the sweep.
+        assert_eq!(jobs.len(), METHODS.len() - 4 + 4 * 2);
+        assert!(!jobs.iter().any(|j| j.name.starts_with("ablation-")));
+        assert_eq!(
+            expand_methods(&["ablation-*".into(), "ours".into(), "ablation-full".into()]).unwrap(),
+            ["ablation-full", "ablation-no-arrows", "ablation-no-direction", "ablation-no-projection", "ours"]
+        );
+        assert!(expand_methods(&["nope-*".into()]).unwrap_err().to_string().contains("no method matches `nope-*`"));
         assert!(jobs.iter().any(|j| j.name == "ours@noise2"));
         o.sweep_methods = vec!["object-center-astar".into()];
         assert!(plan_jobs(&o).unwrap_err().to_string().contains("asks no VLM"));
@@ -888,7 +1109,7 @@ mod tests {
             out_dir: dir.clone(),
             ..TasksOptions::new(PathBuf::from("."), dir.clone())
         };
-        let job = Job { method: METHODS[6], noise: 1.0, name: "ours".into(), dir: dir.join("tasks/ours") };
+        let job = Job { method: METHODS[6], noise: 1.0, name: "ours".into(), dir: dir.join("tasks/ours"), vlm: None };
         std::fs::create_dir_all(&job.dir).unwrap();
         let report = |trial: u32, success: bool, kind: &str| TrialReport {
             task: "open_cabinet".into(),

@@ -15,9 +15,12 @@
 //! Outputs (PNG as `EncodedImage`):
 //! * `direction_rgb`: the RGB image with the 12 numbered arrows and no "A" (the direction
 //!   query's image), one per footprint;
-//! * `affordance_rgb`: I_aff in the configured variant, once per footprint: when the direction
-//!   arrives for the variants with "A" (`full`, `no_arrows`; none when the VLM had no
-//!   direction), right after `direction_rgb` for `no_direction` and `no_projection` (plain RGB);
+//! * `affordance_rgb`: I_aff in the configured variant, once per footprint, when the direction
+//!   arrives (none when the VLM had no direction), in every variant: with "A" for `full` and
+//!   `no_arrows`, without it for `no_direction`, the plain RGB for `no_projection`. The executor
+//!   holds the affordance point until it comes, so its timing is the same in every variant;
+//!   sent at once for the variants without "A", it came before the direction and the executor
+//!   waited for it for ever;
 //! * `obstacle_map_plus`: M_local^+ in the variant with the round's numbered candidates, one per
 //!   `CandidateSet` whose `images` is `map_and_affordance_rgb`;
 //! * `candidate_rgb`: the plain RGB image with the numbered candidates on the floor, one per
@@ -387,10 +390,6 @@ impl ArrowRendererOp {
             }
             ctx.send(&port::DIRECTION_RGB, &png(&query.canvas)?)?;
             ctx.send(&port::ARROWS, &arrow_set)?;
-            if !variant.draws_direction() {
-                let aff = core.affordance_rgb(&inputs, &arrows, None).map_err(core_error)?;
-                ctx.send(&port::AFFORDANCE_RGB, &png(&aff.canvas)?)?;
-            }
             self.laid = Some(Laid { arrows, arrow_set });
         }
         let Some(laid) = &mut self.laid else { return Ok(()) };
@@ -399,7 +398,8 @@ impl ArrowRendererOp {
             let selected = self.direction.flatten();
             laid.arrow_set.selected = if variant.draws_direction() { selected } else { None };
             ctx.send(&port::ARROWS, &laid.arrow_set)?;
-            if variant.draws_direction() && selected.is_some() {
+            if selected.is_some() {
+                // `affordance_rgb` draws "A" only in the variants that have it.
                 let aff = core.affordance_rgb(&inputs, &laid.arrows, selected).map_err(core_error)?;
                 ctx.send(&port::AFFORDANCE_RGB, &png(&aff.canvas)?)?;
             }

@@ -206,19 +206,29 @@ fn keypoint_clusterer_publishes_keypoints_and_an_annotated_image() {
 }
 
 #[test]
-fn variants_without_a_send_their_rgb_at_once_and_no_direction_sends_none() {
+fn every_variant_sends_its_rgb_when_the_direction_arrives_and_none_without_one() {
     let frame = render(&SceneSpec::default());
-    for (variant, expect_aff) in [("no_direction", true), ("no_projection", true), ("no_arrows", false)] {
+    let direction = DirectionDecision {
+        step: 0,
+        votes: vec![Some(6), Some(6), Some(3)],
+        outcome: DirectionOutcome::Majority,
+        arrow: Some(6),
+        world_yaw: Some(0.0),
+        skip_trial: false,
+        simulated: true,
+    };
+    for variant in ["full", "no_arrows", "no_direction", "no_projection"] {
         let mut op = build("arrow-renderer", serde_json::json!({ "variant": variant }));
         let mut out = Captured::default();
         sensors(op.as_mut(), &mut out, &frame, true);
         feed(op.as_mut(), &mut out, "footprint", &<Footprint as Message>::KIND, body(&footprint_of(&frame))).unwrap();
-        let want: Vec<&str> = if expect_aff {
-            vec!["direction_rgb", "arrows", "affordance_rgb"]
-        } else {
-            vec!["direction_rgb", "arrows"]
-        };
-        assert_eq!(outputs(&out), want, "{variant}");
+        // Nothing before the direction: the executor holds the affordance point until I_aff.
+        assert_eq!(outputs(&out), ["direction_rgb", "arrows"], "{variant}");
+        feed(op.as_mut(), &mut out, "direction", &<DirectionDecision as Message>::KIND, body(&direction)).unwrap();
+        assert_eq!(outputs(&out), ["direction_rgb", "arrows", "arrows", "affordance_rgb"], "{variant}");
+        let selected = out.decoded::<ArrowSet>("arrows")[1].selected;
+        let has_a = matches!(variant, "full" | "no_arrows");
+        assert_eq!(selected, if has_a { Some(6) } else { None }, "{variant}");
         if variant == "no_projection" {
             assert_eq!(decode_png(&out, "affordance_rgb")[0].data, frame.rgb.data, "plain RGB");
         }

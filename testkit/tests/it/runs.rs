@@ -453,6 +453,66 @@ fn bench_tasks_runs_a_small_subset_and_writes_the_tables() {
     );
 }
 
+/// The projection ablation (`--methods 'ablation-*'`) is refused without a VLM endpoint, before
+/// anything runs, naming what is missing; with one (the VLM crate's mock of an OpenAI-compatible
+/// server, answering every query validly from its schema) its four variants run, the answers
+/// come from the endpoint, and tasks.md has the ablation's table beside the paper's figures.
+#[test]
+fn bench_tasks_runs_the_projection_ablation_against_an_endpoint_and_refuses_without_one() {
+    use dataflow_vlm::mock::{MockServer, valid_answers};
+    let _turn = serial();
+    crate::venv_python();
+    let target = tmp("bench-ablation");
+    let bench = |extra: &[&str]| {
+        let mut cmd = crate::dataflow();
+        cmd.args(["bench", "tasks", "--methods", "ablation-*", "--trials", "1", "--tasks", "open_cabinet"])
+            .args(["--camera", "320x180"])
+            .args(extra)
+            .env_remove("OPENAI_API_KEY")
+            .env("CARGO_TARGET_DIR", &target)
+            .current_dir(repo());
+        crate::output_within(cmd, crate::RUN_LIMIT)
+    };
+    let o = bench(&[]);
+    let out = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(
+        out.contains("no VLM endpoint configured for method `ablation-full`")
+            && out.contains("OPENAI_API_KEY")
+            && out.contains("--set vlm.openai.base_url="),
+        "{out}"
+    );
+    assert!(!target.join("bench/tasks").exists(), "refused before any run");
+    let o = bench(&["--set", "vlm.backend=simulated"]);
+    assert!(text(&o).contains("needs a real VLM, and its `vlm` node would use the simulated one"), "{}", text(&o));
+
+    let server = MockServer::start(valid_answers(Duration::ZERO)).unwrap();
+    let url = format!("vlm.openai.base_url={}", server.base_url());
+    let o = bench(&["--set", &url, "--set", "vlm.openai.api_key_env=null"]);
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(target.join("bench/tasks.json")).unwrap()).unwrap();
+    let rows = summary["projection_ablation"].as_array().unwrap_or_else(|| panic!("{summary}"));
+    assert_eq!(
+        rows.iter().map(|r| r["method"].as_str().unwrap()).collect::<Vec<_>>(),
+        ["ablation-full", "ablation-no-arrows", "ablation-no-direction", "ablation-no-projection"]
+    );
+    for r in rows {
+        assert_eq!(r["trials"], 1, "{r}");
+        assert!(r["vlm"].as_str().unwrap().contains(&server.base_url()), "{r}");
+    }
+    for m in summary["methods"].as_array().unwrap() {
+        assert!(!m["tasks"]["open_cabinet"]["failures"].as_object().unwrap().contains_key("run_failed"), "{m}");
+    }
+    assert!(summary["noise_sweep"].as_array().unwrap().is_empty(), "no sweep of the simulated VLM: {summary}");
+    // Every variant asked the endpoint: at least the three direction votes of each.
+    let asked = server.requests().iter().filter(|r| r.path.ends_with("/chat/completions")).count();
+    assert!(asked >= 4 * 3, "{asked} requests");
+    let md = std::fs::read_to_string(target.join("bench/tasks.md")).unwrap();
+    assert!(md.contains("| No 12 Arrows |") && md.contains("| 80% |") && md.contains(&server.base_url()), "{md}");
+}
+
 /// A node gets its inputs in the order they were published across them, not input by input:
 /// the consumer declares `odd` before `even` and starts with both queues full, and requires
 /// 0, 1, 2, ... (before, it got 1, 3, 5, ... first; the sampler likewise took an affordance
