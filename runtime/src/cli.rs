@@ -366,7 +366,10 @@ pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
                 let ports = (d.ports)(&serde_json::Value::Null);
                 let fmt = |ps: &[dataflow_api::PortSpec]| {
                     ps.iter()
-                        .map(|p| format!("{}: {}", p.name, p.kind.map(|k| k.name).unwrap_or("any")))
+                        .map(|p| {
+                            let optional = if p.optional { " (optional)" } else { "" };
+                            format!("{}: {}{optional}", p.name, p.kind.map(|k| k.name).unwrap_or("any"))
+                        })
                         .collect::<Vec<_>>()
                         .join(", ")
                 };

@@ -69,6 +69,8 @@ pub(crate) struct NodeDecl {
     /// The inputs it accepts and their kind ids; `None` = any name (an external program, or a
     /// node whose ports are unknown).
     pub inputs: Option<BTreeMap<String, Option<u16>>>,
+    /// The inputs it needs (not declared optional), with their kind names, in declared order.
+    pub required: Vec<(String, &'static str)>,
 }
 
 pub(crate) fn valid_id(id: &str) -> Result<(), String> {
@@ -143,7 +145,7 @@ pub(crate) fn declare_node(
             serde_json::Value::Null
         }
     };
-    let mut decl = NodeDecl { kind: None, config, outputs: None, inputs: None };
+    let mut decl = NodeDecl { kind: None, config, outputs: None, inputs: None, required: Vec::new() };
     match (&node.operator, &node.path) {
         (Some(_), Some(_)) => {
             err(at("path"), format!("node `{}` has both `operator:` and `path:`, expected exactly one", node.id))
@@ -167,6 +169,12 @@ pub(crate) fn declare_node(
                             Some(ports.outputs.iter().map(|p| (p.name.clone(), p.kind.map(|k| k.id))).collect());
                         decl.inputs =
                             Some(ports.inputs.iter().map(|p| (p.name.clone(), p.kind.map(|k| k.id))).collect());
+                        decl.required = ports
+                            .inputs
+                            .iter()
+                            .filter(|p| !p.optional)
+                            .map(|p| (p.name.clone(), p.kind.map_or("any kind", |k| k.name)))
+                            .collect();
                     }
                 },
             }
@@ -276,6 +284,26 @@ pub(crate) fn bind_inputs(
     let mut err = |pos: Pos, message: String| errs.push(Diagnostic { pos, message });
     let mut bound: Vec<Vec<PlanInput>> = vec![Vec::new(); spec.nodes.len()];
     for (i, node) in spec.nodes.iter().enumerate() {
+        // A required input left unbound: the node would wait on it for ever. (Not reported
+        // beside an input name it does not have: most likely the same slip, named there.)
+        let misnamed = decls[i].inputs.as_ref().is_some_and(|a| node.inputs.keys().any(|n| !a.contains_key(n)));
+        let unbound = decls[i].required.iter().filter(|(name, _)| !misnamed && !node.inputs.contains_key(name));
+        for (name, kind) in unbound {
+            let pos = if node.inputs.is_empty() {
+                map.value(&format!("nodes[{i}]"))
+            } else {
+                map.key(&format!("nodes[{i}].inputs"))
+            };
+            err(
+                pos,
+                format!(
+                    "node `{}` leaves its required input `{name}` ({kind}) unbound: operator `{}` needs it to run; \
+                     bind it (`inputs: {{{name}: <node>/<output>}}`)",
+                    node.id,
+                    node.operator.as_deref().unwrap_or("?"),
+                ),
+            );
+        }
         for (name, input) in &node.inputs {
             let vpos = map.value(&format!("nodes[{i}].inputs.{name}"));
             let kpos = map.key(&format!("nodes[{i}].inputs.{name}"));

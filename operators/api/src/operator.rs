@@ -69,19 +69,27 @@ pub enum SendError {
 }
 
 /// A port: a name and the kind of message it carries (`None` = any kind, for generic
-/// operators such as relays and recorders).
+/// operators such as relays and recorders). An input is required unless declared optional:
+/// `dataflow check` refuses a graph that leaves a required input unbound, since the node would
+/// wait on it for ever.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PortSpec {
     pub name: String,
     pub kind: Option<&'static KindInfo>,
+    /// Inputs only: the operator works (differently, as its docs say) without it.
+    pub optional: bool,
 }
 
 impl PortSpec {
     pub fn new(name: &str, kind: &'static KindInfo) -> Self {
-        PortSpec { name: name.to_string(), kind: Some(kind) }
+        PortSpec { name: name.to_string(), kind: Some(kind), optional: false }
     }
     pub fn any(name: &str) -> Self {
-        PortSpec { name: name.to_string(), kind: None }
+        PortSpec { name: name.to_string(), kind: None, optional: false }
+    }
+    /// The same port, optional.
+    pub fn optional(self) -> Self {
+        PortSpec { optional: true, ..self }
     }
 }
 
@@ -96,10 +104,20 @@ impl Ports {
     pub fn new() -> Self {
         Self::default()
     }
-    /// Adds an input named by the operator's input constant, carrying `M`.
+    /// Adds a required input named by the operator's input constant, carrying `M`.
     pub fn input<M: Message>(mut self, name: &str) -> Self {
         self.inputs.push(PortSpec::new(name, &M::KIND));
         self
+    }
+    /// Adds an optional input: the operator runs without it (say what it does then).
+    pub fn optional_input<M: Message>(mut self, name: &str) -> Self {
+        self.inputs.push(PortSpec::new(name, &M::KIND).optional());
+        self
+    }
+    /// Adds a required input, or an optional one when `required` is false (inputs whose need
+    /// depends on the config).
+    pub fn input_if<M: Message>(self, name: &str, required: bool) -> Self {
+        if required { self.input::<M>(name) } else { self.optional_input::<M>(name) }
     }
     /// Adds an output from its typed constant.
     pub fn output<M: Message>(mut self, port: &Output<M>) -> Self {

@@ -194,7 +194,10 @@ impl BuiltinOperator for ExecutorOp {
     const SUMMARY: &'static str = "drives the simulator through trials: coarse navigation, the method's base placement, IK validation, execution; one line per trial";
     type Config = ExecutorConfig;
 
-    fn ports(_config: &ExecutorConfig) -> Ports {
+    fn ports(config: &ExecutorConfig) -> Ports {
+        // Required: the bridge's outputs, the placement and the validation; the plan with
+        // coarse navigation; the direction and the point when the point waits for the
+        // direction's drawing. The ranking is only relayed and the images only saved.
         Ports::new()
             .input::<Outcome>(input::OUTCOME)
             .input::<Task>(input::TASK)
@@ -205,16 +208,16 @@ impl BuiltinOperator for ExecutorOp {
             .input::<DepthImage>(input::DEPTH)
             .input::<Image>(input::RGB)
             .input::<Segmentation>(input::SEGMENTATION)
-            .input::<NavigationPlan>(input::PLAN)
-            .input::<DirectionDecision>(input::DIRECTION)
-            .input::<PointChoice>(input::AFFORDANCE_POINT)
-            .input::<CandidateRanking>(input::CANDIDATE_RANKING)
+            .input_if::<NavigationPlan>(input::PLAN, config.coarse_navigation)
+            .input_if::<DirectionDecision>(input::DIRECTION, config.await_direction)
+            .input_if::<PointChoice>(input::AFFORDANCE_POINT, config.await_direction)
+            .optional_input::<CandidateRanking>(input::CANDIDATE_RANKING)
             .input::<BasePlacement>(input::PLACEMENT)
             .input::<ValidationResult>(input::VALIDATION)
-            .input::<EncodedImage>(input::DIRECTION_RGB)
-            .input::<EncodedImage>(input::AFFORDANCE_RGB)
-            .input::<EncodedImage>(input::OBSTACLE_MAP_PLUS)
-            .input::<EncodedImage>(input::HEATMAP)
+            .optional_input::<EncodedImage>(input::DIRECTION_RGB)
+            .optional_input::<EncodedImage>(input::AFFORDANCE_RGB)
+            .optional_input::<EncodedImage>(input::OBSTACLE_MAP_PLUS)
+            .optional_input::<EncodedImage>(input::HEATMAP)
             .output(&output::SIM_COMMAND)
             .output(&output::OCCUPANCY)
             .output(&output::BASE_POSE)
@@ -992,9 +995,24 @@ mod tests {
             "coarse_navigation": false,
             "await_direction": false,
         });
-        for config in [serde_json::Value::Null, serde_json::json!({}), other] {
-            assert_eq!(ports(&config).unwrap(), ports_as_declared_before(), "{config}");
+        let required = |p: &Ports| p.inputs.iter().filter(|i| !i.optional).map(|i| i.name.clone()).collect::<Vec<_>>();
+        let all_required = |mut p: Ports| {
+            p.inputs.iter_mut().for_each(|i| i.optional = false);
+            p
+        };
+        for config in [serde_json::Value::Null, serde_json::json!({}), other.clone()] {
+            assert_eq!(all_required(ports(&config).unwrap()), ports_as_declared_before(), "{config}");
         }
+        // What `check` requires: the bridge's outputs, placement and validation; the plan with
+        // coarse navigation; the direction and the point when the point waits for it.
+        let sensors_and_method = ["outcome", "task", "ground_truth", "occupancy", "base_pose", "camera_info", "depth"];
+        let defaults = required(&ports(&serde_json::Value::Null).unwrap());
+        assert_eq!(&defaults[..7], sensors_and_method);
+        assert_eq!(
+            &defaults[7..],
+            ["rgb", "segmentation", "plan", "direction", "affordance_point", "placement", "validation"]
+        );
+        assert_eq!(&required(&ports(&other).unwrap())[7..], ["rgb", "segmentation", "placement", "validation"]);
         // A gated sensor goes out as it came in: same name, same kind, in forwarding order.
         let declared = ports(&serde_json::Value::Null).unwrap();
         let names = |specs: &[PortSpec]| specs.iter().map(|p| p.name.clone()).collect::<Vec<_>>();

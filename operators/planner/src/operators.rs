@@ -289,7 +289,7 @@ impl LoopWiring {
         // The task first (declaration order breaks ties between frames published at the same
         // nanosecond; otherwise inputs reach the operator in publish order).
         let ports = self.point_input.declare(Ports::new().input::<Task>(port::TASK), port::AFFORDANCE_POINT);
-        let ports = ports.input::<OccupancyGrid>(port::X_FREE).input::<OccupancyGrid>(port::MAP);
+        let ports = ports.input::<OccupancyGrid>(port::X_FREE).optional_input::<OccupancyGrid>(port::MAP);
         let mut ports = match self.ranking_input {
             RankingKind::VlmRanking => ports.input::<Ranking>(port::RANKING),
             RankingKind::CandidateRanking => ports.input::<CandidateRanking>(port::RANKING),

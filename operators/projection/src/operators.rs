@@ -315,8 +315,10 @@ impl BuiltinOperator for ArrowRendererOp {
             .input::<OccupancyGrid>(port::OCCUPANCY)
             .input::<Pose2>(port::BASE_POSE)
             .input::<Footprint>(port::FOOTPRINT)
-            .input::<DirectionDecision>(port::DIRECTION)
-            .input::<CandidateSet>(port::CANDIDATES)
+            // Without a direction: the direction query's image only, no Affordance RGB, and
+            // candidates drawn without "A"; without candidates: no map or candidate image.
+            .optional_input::<DirectionDecision>(port::DIRECTION)
+            .optional_input::<CandidateSet>(port::CANDIDATES)
             .output(&port::DIRECTION_RGB)
             .output(&port::AFFORDANCE_RGB)
             .output(&port::OBSTACLE_MAP_PLUS)

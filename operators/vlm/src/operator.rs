@@ -862,9 +862,10 @@ impl BuiltinOperator for VlmRanker {
     fn ports(config: &VlmRankerConfig) -> Ports {
         let image = |ports: Ports, name: &str| ports.input::<EncodedImage>(name);
         // `ground_truth` is a port of every backend so that one graph serves them all
-        // (`--set vlm.backend=openai`); only the simulated VLM reads it, the others drop its
-        // frames unread (see `on_input`).
-        let mut ports = Ports::new().input::<Task>(input::TASK).input::<GroundTruth>(input::GROUND_TRUTH);
+        // (`--set vlm.backend=openai`); only the simulated VLM reads it (it needs it), the
+        // others drop its frames unread (see `on_input`).
+        let simulated = config.backend == BackendKind::Simulated;
+        let mut ports = Ports::new().input::<Task>(input::TASK).input_if::<GroundTruth>(input::GROUND_TRUTH, simulated);
         if config.queries.direction {
             ports = image(ports.input::<DirectionRequest>(input::DIRECTION_REQUEST), input::DIRECTION_IMAGE);
         }

@@ -237,3 +237,55 @@ fn every_shipped_graph_checks() {
     }
     assert!(n >= 10, "{n} graphs in graphs/");
 }
+
+/// A graph that leaves a required input unbound is refused by `check` (exit 2), naming the
+/// node, the input and its kind: before, `check` said ok and the run waited for ever (the
+/// executor without `depth`, a node without `inputs:`), or ran differently (PIVOT(I)'s sampler
+/// without `task`). Optional inputs are marked in `dataflow operators`.
+#[test]
+fn unbound_required_inputs_are_refused_by_check() {
+    let dir = std::env::temp_dir().join(format!("dataflow-required-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let repo = crate::repo();
+    let main = std::fs::read_to_string(repo.join("dataflow.yml")).unwrap();
+    let write = |name: &str, text: String| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let refused = |path: &std::path::Path, want: &str| {
+        let o = run(&["check", path.to_str().unwrap()]);
+        assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+        assert!(text(&o).contains(want), "{}", text(&o));
+    };
+    // The default graph, with the executor's `depth: sim/depth` line dropped (in a folder of
+    // its own: the bridge's program by its absolute path).
+    assert_eq!(main.matches("      depth: sim/depth\n").count(), 1);
+    let python = repo.join(".venv/bin/python").display().to_string();
+    let no_depth =
+        write("no-depth.yml", main.replacen("      depth: sim/depth\n", "", 1).replace(".venv/bin/python", &python));
+    refused(
+        &no_depth,
+        "node `executor` leaves its required input `depth` (DepthImage) unbound: operator `episode-executor` needs it",
+    );
+    // A node with no `inputs:` at all: every required input named.
+    let bare = write(
+        "bare.yml",
+        "nodes:\n  - id: src\n    operator: test-source\n  - id: ik\n    operator: ik-validator\n".into(),
+    );
+    refused(&bare, "bare.yml:4:5: error: node `ik` leaves its required input `request` (ValidationRequest) unbound");
+    refused(&bare, "node `ik` leaves its required input `occupancy` (OccupancyGrid) unbound");
+    // PIVOT(I)'s sampler without its task (it ran, on another random stream).
+    let pivot = std::fs::read_to_string(repo.join("graphs/pivot-i.yml")).unwrap();
+    let at = pivot.find("  - id: sampler\n").unwrap();
+    let (head, sampler) = pivot.split_at(at);
+    assert!(sampler.contains("      task: sim/task\n"), "{sampler}");
+    let pivot = format!("{head}{}", sampler.replacen("      task: sim/task\n", "", 1))
+        .replace("extends: ../dataflow.yml", &format!("extends: {}", repo.join("dataflow.yml").display()));
+    refused(&write("pivot-i.yml", pivot), "node `sampler` leaves its required input `task` (Task) unbound");
+    // Optional inputs are marked as such.
+    let o = run(&["operators"]);
+    assert!(text(&o).contains("map: OccupancyGrid (optional)"), "{}", text(&o));
+    assert!(text(&o).contains("heatmap: EncodedImage (optional)"), "{}", text(&o));
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -5,7 +5,8 @@
 use crate::{product_binary, run, text, tmp};
 
 /// One bad config per product operator: (operator, the `config:` block, where the error points,
-/// what it says). The bad value is always on the block's last line.
+/// what it says). The bad value is on the block's last line, or before the wiring that the
+/// operator's required inputs need.
 const BAD_CONFIGS: &[(&str, &str, &str, &str)] = &[
     ("arrow-renderer", "      layout:\n        length_m: -1\n", "6:19", "at `layout.length_m`: must be finite and > 0"),
     ("backproject", "      floor_tolerance_m: -1\n", "5:26", "at `floor_tolerance_m`: must be finite and >= 0"),
@@ -25,7 +26,14 @@ const BAD_CONFIGS: &[(&str, &str, &str, &str)] = &[
     ("manipulation-oracle", "      validator:\n        max_joint_step: -1\n", "6:25", "at `validator.max_joint_step`"),
     ("pivot-sampler", "      pivot:\n        rounds: 0\n", "6:17", "at `pivot.rounds`: must be >= 1"),
     // Found only by construction (the file is read), and still by `check`.
-    ("recorded-sensors", "      recording: no-such.mcap\n", "5:18", "at `recording`: cannot read no-such.mcap"),
+    // Its required input bound (to an external node's declared output), so that the config's
+    // error is the only one.
+    (
+        "recorded-sensors",
+        "      recording: no-such.mcap\n    inputs: {command: cmd/sim_command}\n  - id: cmd\n    path: /bin/true\n    outputs: [sim_command: SimCommand]\n",
+        "5:18",
+        "at `recording`: cannot read no-such.mcap",
+    ),
     (
         "ros2-bag-sensors",
         "      bag: recordings/ros2/open_cabinet_t0_320x180\n      pair_tolerance_ms: -1\n",
