@@ -37,23 +37,100 @@ pub const CONNECTED_LINE: &str = "@@dataflow connected";
 /// it then waits for the release (stdin closed).
 pub const FINISHED_LINE: &str = "@@dataflow finished";
 
+/// The prefix of the line a running built-in node prints every [`STATUS_PERIOD`]: its
+/// [`NodeStatus`] as JSON. The supervisor's stall detector reads it.
+pub const STATUS_PREFIX: &str = "@@dataflow status ";
+/// How often a running built-in node prints its status.
+pub const STATUS_PERIOD: Duration = Duration::from_secs(1);
+
+/// What a running built-in node reports of itself.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct NodeStatus {
+    /// A source (no inputs): it waits on nothing.
+    pub source: bool,
+    /// In its operator's code when the line was printed (computing, or blocked sending).
+    pub busy: bool,
+    /// Frames received per input, in declared order.
+    pub received: Vec<(String, u64)>,
+}
+
 /// A control line of the protocol above, as a node's reader (the supervisor's, a daemon's) sees it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub enum ControlLine {
     Ready,
     Connected,
     Finished,
+    Status(NodeStatus),
 }
 
 impl ControlLine {
-    /// The control line `line` is, if it is one (anything else is the node's own output).
+    /// The control line `line` is, if it is one (anything else is the node's own output; a
+    /// status line that does not parse is dropped as one).
     pub fn parse(line: &str) -> Option<ControlLine> {
         match line.trim_end() {
             READY_LINE => Some(ControlLine::Ready),
             CONNECTED_LINE => Some(ControlLine::Connected),
             FINISHED_LINE => Some(ControlLine::Finished),
-            _ => None,
+            other => other
+                .strip_prefix(STATUS_PREFIX)
+                .and_then(|json| serde_json::from_str(json).ok())
+                .map(ControlLine::Status),
         }
+    }
+}
+
+/// What the node's loop does, shared with the thread that prints its status.
+struct Activity {
+    busy: std::sync::atomic::AtomicBool,
+    received: Vec<std::sync::atomic::AtomicU64>,
+    names: Vec<String>,
+    done: std::sync::atomic::AtomicBool,
+}
+
+impl Activity {
+    fn new(names: Vec<String>) -> Arc<Activity> {
+        Arc::new(Activity {
+            busy: false.into(),
+            received: names.iter().map(|_| 0.into()).collect(),
+            names,
+            done: false.into(),
+        })
+    }
+
+    fn status(&self) -> NodeStatus {
+        NodeStatus {
+            source: self.names.is_empty(),
+            busy: self.busy.load(Ordering::SeqCst),
+            received: self.names.iter().cloned().zip(self.received.iter().map(|c| c.load(Ordering::SeqCst))).collect(),
+        }
+    }
+
+    /// Prints the status every [`STATUS_PERIOD`] until `done`.
+    fn report(self: &Arc<Self>) {
+        let me = self.clone();
+        std::thread::spawn(move || {
+            use std::io::Write;
+            while !me.done.load(Ordering::SeqCst) {
+                if let Ok(json) = serde_json::to_string(&me.status()) {
+                    let mut out = std::io::stdout().lock();
+                    let _ = writeln!(out, "{STATUS_PREFIX}{json}");
+                    let _ = out.flush();
+                }
+                // Sleep in steps, so that the line stops soon after the node's work ends.
+                let until = std::time::Instant::now() + STATUS_PERIOD;
+                while std::time::Instant::now() < until && !me.done.load(Ordering::SeqCst) {
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+            }
+        });
+    }
+
+    /// Runs `f` marked busy.
+    fn busy<T>(&self, f: impl FnOnce() -> T) -> T {
+        self.busy.store(true, Ordering::SeqCst);
+        let out = f();
+        self.busy.store(false, Ordering::SeqCst);
+        out
     }
 }
 
@@ -205,7 +282,10 @@ pub fn run_node(
         }
     }
 
-    let result = drive(&mut *op, node_id, seed, &mut ports, &control.state);
+    let activity = Activity::new(ports.inputs.iter().map(|i| i.name.clone()).collect());
+    activity.report();
+    let result = drive(&mut *op, node_id, seed, &mut ports, &control.state, &activity);
+    activity.done.store(true, Ordering::SeqCst);
     let closed = close_all(&mut ports);
     // A failed node exits at once (non-zero): the supervisor stops the graph anyway.
     result.and(closed)?;
@@ -224,7 +304,14 @@ fn close_all(ports: &mut NodePorts) -> Result<()> {
     Ok(())
 }
 
-fn drive(op: &mut dyn Operator, node_id: &str, seed: u64, ports: &mut NodePorts, control: &AtomicU8) -> Result<()> {
+fn drive(
+    op: &mut dyn Operator,
+    node_id: &str,
+    seed: u64,
+    ports: &mut NodePorts,
+    control: &AtomicU8,
+    activity: &Activity,
+) -> Result<()> {
     macro_rules! ctx {
         () => {
             Context::new(node_id, seed, &mut PortOutputs { outputs: &mut ports.outputs })
@@ -260,7 +347,9 @@ fn drive(op: &mut dyn Operator, node_id: &str, seed: u64, ports: &mut NodePorts,
                 continue;
             }
             let name = ports.inputs[idx].name.clone();
-            let (flow, eos) = handle_frame(op, node_id, seed, &mut ports.outputs, &name, frame.bytes())?;
+            activity.received[idx].fetch_add(1, Ordering::SeqCst);
+            let (flow, eos) =
+                activity.busy(|| handle_frame(op, node_id, seed, &mut ports.outputs, &name, frame.bytes()))?;
             drop(frame);
             ports.inputs[idx].closed |= eos;
             if flow == Flow::Finish {
@@ -272,7 +361,7 @@ fn drive(op: &mut dyn Operator, node_id: &str, seed: u64, ports: &mut NodePorts,
         }
         if has_external_inputs && !upstream_notified && ports.inputs.iter().filter(|i| !i.in_cycle).all(|i| i.closed) {
             upstream_notified = true;
-            if op.on_upstream_closed(&mut ctx!())? == Flow::Finish {
+            if activity.busy(|| op.on_upstream_closed(&mut ctx!()))? == Flow::Finish {
                 return Ok(());
             }
         }

@@ -122,12 +122,33 @@ pub enum Cmd {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(tag = "event", rename_all = "snake_case")]
 pub enum Event {
-    Ready { node: String },
-    Connected { node: String },
-    Finished { node: String },
-    Stdout { node: String, line: String },
-    Stderr { node: String, line: String },
-    Exited { node: String, success: bool, how: String },
+    Ready {
+        node: String,
+    },
+    Connected {
+        node: String,
+    },
+    Finished {
+        node: String,
+    },
+    Stdout {
+        node: String,
+        line: String,
+    },
+    Stderr {
+        node: String,
+        line: String,
+    },
+    /// A running built-in node's status line (the stall detector's).
+    Status {
+        node: String,
+        status: crate::node::NodeStatus,
+    },
+    Exited {
+        node: String,
+        success: bool,
+        how: String,
+    },
     Heartbeat,
 }
 
@@ -185,6 +206,7 @@ pub enum LinkEvent {
     Connected(usize),
     Stdout(usize, String),
     Stderr(usize, String),
+    Status(usize, crate::node::NodeStatus),
 }
 
 impl MachineLink {
@@ -272,6 +294,11 @@ impl MachineLink {
                     Event::Stdout { node: id, line } => {
                         if let Some((i, _)) = node(&id) {
                             let _ = events.send(LinkEvent::Stdout(i, line));
+                        }
+                    }
+                    Event::Status { node: id, status } => {
+                        if let Some((i, _)) = node(&id) {
+                            let _ = events.send(LinkEvent::Status(i, status));
                         }
                     }
                     Event::Stderr { node: id, line } => {
@@ -544,6 +571,7 @@ fn serve_run(
                     Some(ControlLine::Ready) => Event::Ready { node },
                     Some(ControlLine::Connected) => Event::Connected { node },
                     Some(ControlLine::Finished) => Event::Finished { node },
+                    Some(ControlLine::Status(status)) => Event::Status { node, status },
                     None => Event::Stdout { node, line },
                 };
                 put_json(&s, &key, &ev);

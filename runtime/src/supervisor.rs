@@ -65,6 +65,9 @@ pub struct RunOptions {
     pub echo_logs: bool,
     /// Stop the graph if it has not ended this long after `start` (`None`: no limit).
     pub timeout: Option<Duration>,
+    /// Stop the graph, naming who waits on what, if nothing moves on any edge for this long
+    /// while nodes wait on inputs (`None`: never). See [`StallWatch`].
+    pub stall_timeout: Option<Duration>,
     /// The machine this coordinator is (`deploy.machine` of the nodes it runs itself); nodes
     /// of every other machine go to that machine's daemon (`crate::remote`).
     pub machine: String,
@@ -92,6 +95,7 @@ impl Default for RunOptions {
             rebuild: false,
             echo_logs: true,
             timeout: None,
+            stall_timeout: Some(DEFAULT_STALL_TIMEOUT),
             machine: LOCAL_MACHINE.to_string(),
             connect: Vec::new(),
             loss_timeout: remote::DEFAULT_LOSS_TIMEOUT,
@@ -108,6 +112,79 @@ enum Phase {
     Connected,
 }
 
+/// The stall detector's default time: far above the longest quiet spell of a healthy run here
+/// (a validation of a few seconds, a VLM answer within its own timeout keeps the node busy).
+pub const DEFAULT_STALL_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// The stall detector. Built-in nodes print their status every second (frames received per
+/// input, whether they are in their operator's code); the graph has stalled when no count has
+/// changed and no node has been busy for the stall time while some node waits on inputs. A
+/// node blocked sending into a full queue is in its operator's code, so a slow consumer is not
+/// a stall; external programs report nothing, and their edges are seen at the built-in end.
+struct StallWatch {
+    last: Vec<Option<crate::node::NodeStatus>>,
+    last_move: Instant,
+}
+
+impl StallWatch {
+    fn new(nodes: usize) -> StallWatch {
+        StallWatch { last: vec![None; nodes], last_move: Instant::now() }
+    }
+
+    fn on_status(&mut self, i: usize, status: crate::node::NodeStatus) {
+        let moved = match &self.last[i] {
+            Some(prev) => prev.received != status.received,
+            None => status.received.iter().any(|(_, n)| *n > 0),
+        };
+        if moved || status.busy {
+            self.last_move = Instant::now();
+        }
+        self.last[i] = Some(status);
+    }
+
+    /// The run's end if it has stalled for `limit`.
+    fn stalled(&self, limit: Duration, nodes: &[Running]) -> Option<RunEnd> {
+        if self.last_move.elapsed() < limit {
+            return None;
+        }
+        let mut waiting = Vec::new();
+        for (n, status) in nodes.iter().zip(&self.last).filter(|(n, _)| !n.done()) {
+            match status {
+                Some(s) if s.source || s.busy => {}
+                Some(s) => {
+                    let silent: Vec<&str> =
+                        s.received.iter().filter(|(_, c)| *c == 0).map(|(n, _)| n.as_str()).collect();
+                    let heard: Vec<String> =
+                        s.received.iter().filter(|(_, c)| *c > 0).map(|(n, c)| format!("{n} {c}")).collect();
+                    let so_far =
+                        if heard.is_empty() { String::new() } else { format!("; frames so far: {}", heard.join(", ")) };
+                    waiting.push(if silent.is_empty() {
+                        format!("`{}`: waits for more{so_far}", n.id)
+                    } else {
+                        format!("`{}`: has not heard from {}{so_far}", n.id, silent.join(", "))
+                    });
+                }
+                None => {}
+            }
+        }
+        if waiting.is_empty() {
+            return None;
+        }
+        let quiet: Vec<String> = nodes
+            .iter()
+            .zip(&self.last)
+            .filter(|(n, s)| !n.done() && s.as_ref().is_none_or(|s| s.source))
+            .map(|(n, s)| {
+                format!("`{}`{}", n.id, if s.is_some() { " (a source)" } else { " (no status: an external program)" })
+            })
+            .collect();
+        if !quiet.is_empty() {
+            waiting.push(format!("not waiting, and silent: {}", quiet.join(", ")));
+        }
+        Some(RunEnd::Stalled { after: self.last_move.elapsed(), waiting })
+    }
+}
+
 /// How a run ended.
 #[derive(Debug)]
 pub enum RunEnd {
@@ -122,6 +199,9 @@ pub enum RunEnd {
     Interrupted { signal: i32 },
     /// Still running when `RunOptions::timeout` ran out; the nodes that had not finished.
     TimedOut { after: Duration, running: Vec<String> },
+    /// Nothing moved on any edge for `after` while nodes waited on inputs
+    /// (`RunOptions::stall_timeout`); each waiting node and what it waits on.
+    Stalled { after: Duration, waiting: Vec<String> },
 }
 
 /// What a run produced.
@@ -135,7 +215,7 @@ impl RunReport {
     pub fn exit_code(&self) -> i32 {
         match self.end {
             RunEnd::Completed => 0,
-            RunEnd::NodeFailed { .. } | RunEnd::MachineLost { .. } => 1,
+            RunEnd::NodeFailed { .. } | RunEnd::MachineLost { .. } | RunEnd::Stalled { .. } => 1,
             RunEnd::Interrupted { signal } => 128 + signal,
             // As timeout(1).
             RunEnd::TimedOut { .. } => 124,
@@ -146,6 +226,8 @@ impl RunReport {
 enum Event {
     Ready(usize),
     Connected(usize),
+    /// A running built-in node's status (local or remote).
+    Status(usize, crate::node::NodeStatus),
     Output(usize, String),
     /// A remote node's stderr line (local nodes' lines are printed by their reader).
     Stderr(usize, String),
@@ -535,6 +617,7 @@ pub fn run(plan: &Plan, opts: &RunOptions) -> Result<RunReport> {
                     LinkEvent::Ready(i) => Event::Ready(i),
                     LinkEvent::Connected(i) => Event::Connected(i),
                     LinkEvent::Stdout(i, line) => Event::Output(i, line),
+                    LinkEvent::Status(i, status) => Event::Status(i, status),
                     LinkEvent::Stderr(i, line) => Event::Stderr(i, line),
                 };
                 if tx.send(ev).is_err() {
@@ -645,6 +728,9 @@ impl Run<'_> {
                         let _ = txo.send(Event::Connected(i));
                     }
                     Some(ControlLine::Finished) => finished_w.store(true, Ordering::SeqCst),
+                    Some(ControlLine::Status(status)) => {
+                        let _ = txo.send(Event::Status(i, status));
+                    }
                     None if echo => {
                         let _ = txo.send(Event::Output(i, line));
                     }
@@ -778,11 +864,12 @@ impl Run<'_> {
         eprintln!("dataflow: graph started ({} nodes)", nodes.len());
         let started = Instant::now();
 
+        let mut watch = StallWatch::new(nodes.len());
         loop {
             beats.tick();
             sync_remote_finished(nodes);
             while let Ok(ev) = rx.try_recv() {
-                print_event(ev, nodes, opts.echo_logs);
+                watch.event(ev, nodes, opts.echo_logs);
             }
             // Why the graph must stop now, if it must: a signal, a failed node or machine, or
             // the time limit.
@@ -796,7 +883,8 @@ impl Run<'_> {
                         .map(|after| RunEnd::TimedOut {
                             after,
                             running: nodes.iter().filter(|n| !n.done()).map(|n| n.id.clone()).collect(),
-                        }),
+                        })
+                        .or_else(|| opts.stall_timeout.and_then(|limit| watch.stalled(limit, nodes))),
                 },
             };
             if let Some(end) = stop {
@@ -809,8 +897,18 @@ impl Run<'_> {
                 return Ok(RunEnd::Completed);
             }
             if let Ok(ev) = rx.recv_timeout(Duration::from_millis(10)) {
-                print_event(ev, nodes, opts.echo_logs);
+                watch.event(ev, nodes, opts.echo_logs);
             }
+        }
+    }
+}
+
+impl StallWatch {
+    /// An event of the running graph: a status for the watch, the rest printed.
+    fn event(&mut self, ev: Event, nodes: &[Running], echo: bool) {
+        match ev {
+            Event::Status(i, status) => self.on_status(i, status),
+            other => print_event(other, nodes, echo),
         }
     }
 }
@@ -984,6 +1082,12 @@ pub fn describe(end: &RunEnd) -> String {
         RunEnd::TimedOut { after, running } => format!(
             "graph stopped: still running after the --timeout of {after:?} (not finished: {})",
             running.join(", ")
+        ),
+        RunEnd::Stalled { after, waiting } => format!(
+            "graph stalled: nothing moved on any edge for {:.0} s while nodes waited on inputs (--stall-timeout); \
+             the graph was stopped. Waiting:\n  {}",
+            after.as_secs_f64(),
+            waiting.join("\n  ")
         ),
         RunEnd::MachineLost { machine, silent_for, nodes } => format!(
             "machine `{machine}` lost: its daemon has not been heard for {:.1} s (killed, or the link to it is down); \

@@ -60,11 +60,14 @@ struct SourceConfig {
     count: u64,
     /// Pause between messages, ms.
     interval_ms: u64,
+    /// After the last message, stay without sending or finishing (a silent producer: the
+    /// stall detector's test).
+    hold: bool,
 }
 
 impl Default for SourceConfig {
     fn default() -> Self {
-        SourceConfig { count: 10, interval_ms: 0 }
+        SourceConfig { count: 10, interval_ms: 0, hold: false }
     }
 }
 
@@ -92,6 +95,10 @@ impl BuiltinOperator for Source {
 impl Operator for Source {
     fn on_tick(&mut self, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         if self.next >= self.cfg.count {
+            if self.cfg.hold {
+                std::thread::sleep(std::time::Duration::from_millis(10));
+                return Ok(Flow::Continue);
+            }
             return Ok(Flow::Finish);
         }
         ctx.send(&source_port::VALUE, &Counter { value: self.next, hops: 0 })?;
