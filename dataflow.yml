@@ -19,6 +19,7 @@ nodes:
     build: bash scripts/setup-python.sh
     env: {PYTHONPATH: python:.}
     config: {seed: 2026, width: 1280, height: 720}
+    config_schema: sim_bridge/config.schema.json
     inputs:
       command: executor/sim_command
     outputs: [rgb: Image, depth: DepthImage, segmentation: Segmentation, camera_info: CameraInfo,

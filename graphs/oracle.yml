@@ -18,6 +18,7 @@ nodes:
     build: bash scripts/setup-python.sh
     env: {PYTHONPATH: python:.}
     config: {seed: 2026, width: 64, height: 36}
+    config_schema: sim_bridge/config.schema.json
     inputs:
       command: oracle/sim_command
     outputs: [base_pose: Pose2, occupancy: OccupancyGrid, task: Task, ground_truth: GroundTruth, outcome: Outcome]

@@ -8,6 +8,8 @@ covers all the logic without Zenoh. Every command is answered by exactly one ``o
 
 from __future__ import annotations
 
+import json
+
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,10 +37,12 @@ class BridgeConfig:
 
     @staticmethod
     def from_dict(raw: dict[str, Any]) -> "BridgeConfig":
-        allowed = {"seed", "width", "height", "fov_y_deg", "scenes_dir", "occupancy", "episodes"}
+        schema = config_schema()
+        allowed = set(schema["properties"])
         unknown = set(raw) - allowed
         if unknown:
             raise ValueError(f"sim bridge config: unknown key(s) {sorted(unknown)}, allowed {sorted(allowed)}")
+        check_bounds(raw, schema)
         cfg = BridgeConfig()
         for k in ("seed", "width", "height"):
             if k in raw:
@@ -50,6 +54,35 @@ class BridgeConfig:
         if "occupancy" in raw:
             cfg.occupancy = bool(raw["occupancy"])
         return cfg
+
+
+CONFIG_SCHEMA = Path(__file__).with_name("config.schema.json")
+
+
+def config_schema() -> dict[str, Any]:
+    """The bridge's config schema, the one `dataflow check` validates the node's config with."""
+    return json.loads(CONFIG_SCHEMA.read_text())
+
+
+def check_bounds(raw: dict[str, Any], schema: dict[str, Any]) -> None:
+    """The schema's types and bounds of the top-level numbers and flags (`dataflow check` has
+    refused a graph that breaks them; this is for a bridge started some other way)."""
+    for key, value in raw.items():
+        rule = schema["properties"][key]
+        kind = rule.get("type")
+        if kind == "integer" and (isinstance(value, bool) or not isinstance(value, int)):
+            raise ValueError(f"sim bridge config: `{key}` must be an integer, got {value!r}")
+        if kind == "number" and (isinstance(value, bool) or not isinstance(value, (int, float))):
+            raise ValueError(f"sim bridge config: `{key}` must be a number, got {value!r}")
+        if kind == "boolean" and not isinstance(value, bool):
+            raise ValueError(f"sim bridge config: `{key}` must be true or false, got {value!r}")
+        if kind in ("integer", "number"):
+            lo, hi = rule.get("minimum"), rule.get("maximum")
+            xlo, xhi = rule.get("exclusiveMinimum"), rule.get("exclusiveMaximum")
+            if (lo is not None and value < lo) or (hi is not None and value > hi) or \
+                    (xlo is not None and value <= xlo) or (xhi is not None and value >= xhi):
+                bounds = f"[{lo if lo is not None else xlo}, {hi if hi is not None else xhi}]"
+                raise ValueError(f"sim bridge config: `{key}` = {value!r} is outside {bounds}")
 
 
 class Bridge:

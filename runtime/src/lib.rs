@@ -23,6 +23,7 @@ pub use dataflow_api::Registry;
 
 pub mod cli;
 pub mod compose;
+pub mod config_schema;
 pub mod graph;
 pub mod live;
 pub mod node;

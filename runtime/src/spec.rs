@@ -65,6 +65,10 @@ pub struct NodeSpec {
     pub args: Vec<String>,
     #[serde(default)]
     pub config: Option<yaml_serde::Value>,
+    /// External nodes: a JSON schema of `config:` that `check` validates it with (relative to
+    /// the folder the nodes run in); default `<path>.schema.json` beside the program, if any.
+    #[serde(default)]
+    pub config_schema: Option<String>,
     #[serde(default)]
     pub inputs: BTreeMap<String, InputSpec>,
     #[serde(default)]

@@ -45,6 +45,7 @@ pub fn validate(
         .map(|(i, node)| {
             let (decl, node_errs) = declare_node(i, node, map, registry);
             errs.extend(node_errs);
+            errs.extend(check_external_config(i, node, &decl.config, map, base_dir));
             decl
         })
         .collect();
@@ -116,6 +117,51 @@ pub(crate) fn config_pos(map: &SourceMap, node: usize, e: &ConfigError) -> Pos {
         p => format!("nodes[{node}].config.{p}"),
     };
     if e.message.starts_with("unknown field") { map.key(&path) } else { map.value(&path) }
+}
+
+/// An external node's config against its JSON schema ([`crate::config_schema`]).
+fn check_external_config(
+    i: usize,
+    node: &NodeSpec,
+    config: &serde_json::Value,
+    map: &SourceMap,
+    base_dir: &Path,
+) -> Vec<Diagnostic> {
+    if node.config_schema.is_some() && node.operator.is_some() {
+        return vec![Diagnostic {
+            pos: map.value(&format!("nodes[{i}].config_schema")),
+            message: format!(
+                "node `{}`: `config_schema:` belongs to `path:` nodes; built-in operators check their own config",
+                node.id
+            ),
+        }];
+    }
+    if node.path.is_none() {
+        return Vec::new();
+    }
+    let Some(path) = crate::config_schema::schema_path(node, base_dir) else { return Vec::new() };
+    let at_schema = if node.config_schema.is_some() { "config_schema" } else { "path" };
+    match crate::config_schema::ConfigSchema::load(&path) {
+        Err(message) => vec![Diagnostic {
+            pos: map.value(&format!("nodes[{i}].{at_schema}")),
+            message: format!("node `{}`: its config schema: {message}", node.id),
+        }],
+        Ok(schema) => {
+            let shown = node.config_schema.clone().unwrap_or_else(|| path.display().to_string());
+            schema
+                .check(config)
+                .into_iter()
+                .map(|(at, what)| {
+                    let e = ConfigError::at(at.clone(), what.clone());
+                    let at = if at.is_empty() { String::new() } else { format!(" at `{at}`") };
+                    Diagnostic {
+                        pos: config_pos(map, i, &e),
+                        message: format!("bad config for node `{}`{at}: {what} (schema {shown})", node.id),
+                    }
+                })
+                .collect()
+        }
+    }
 }
 
 /// A config error as a diagnostic of node `node`.

@@ -6,6 +6,7 @@ nodes:
     args: [-m, sim_bridge, node]
     env: {PYTHONPATH: "../../python:../.."}
     config: {episodes: [{task: throw_can, trial: 0}], width: 320, height: 180}
+    config_schema: ../../sim_bridge/config.schema.json
     outputs: [rgb: Image, depth: DepthImage, segmentation: Segmentation, camera_info: CameraInfo,
               base_pose: Pose2, occupancy: OccupancyGrid, task: Task, ground_truth: GroundTruth,
               outcome: Outcome]

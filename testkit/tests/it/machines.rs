@@ -368,12 +368,13 @@ fn a_remote_node_that_fails_is_named_with_its_machine() {
     let _g = serial();
     let mut m = Machines::new("f");
     m.start_daemons(None);
-    // A camera 0 pixels wide: the bridge raises (issue 19 will refuse it at `check`).
-    let c = m
-        .coordinator("graphs/two-machines.yml", &["--set", "sim.width=0", "--set", "executor.output_dir=out/machines"]);
+    // A `sim` that exits with an error at once on the robot machine. (Before, a camera 0
+    // pixels wide made the bridge raise; `check` refuses that config now.)
+    let c = m.coordinator("tests/graphs/two-machines-failing-sim.yml", &["--set", "executor.output_dir=out/machines"]);
     let o = crate::output_within(c, Duration::from_secs(120));
     let all = text(&o);
     assert_eq!(o.status.code(), Some(1), "{all}");
     assert!(all.contains("node `sim` on machine `robot` failed"), "{all}");
     assert!(all.contains("last stderr lines of `sim`"), "{all}");
+    assert!(all.contains("sim: cannot open the camera (the test failure)"), "{all}");
 }
