@@ -58,6 +58,11 @@ pub enum Command {
         /// ended this many seconds after it started; exit code 124. Default: no limit.
         #[arg(long, value_name = "SECONDS")]
         timeout: Option<f64>,
+        /// Stop the graph (nodes stopped, recording finalised, exit code 1), naming each waiting
+        /// node and the inputs it has not heard from, if nothing moves on any edge for this many
+        /// seconds while nodes wait on inputs; 0: never.
+        #[arg(long, default_value_t = 30.0, value_name = "SECONDS")]
+        stall_timeout: f64,
         /// Override a node's config: `node.key[.key...]=value` (YAML value); repeatable.
         #[arg(long = "set", value_name = "NODE.KEY=VALUE")]
         overrides: Vec<String>,
@@ -146,6 +151,9 @@ pub enum Command {
     },
     /// Summarise a recording: channels, schemas, message counts.
     RecordInfo { file: PathBuf },
+    /// Write a finalised copy of a recording whose writer was killed (or that is damaged):
+    /// its run records and every message of its complete, intact chunks, with a summary.
+    Recover { input: PathBuf, output: PathBuf },
     /// List the built-in operators and their ports.
     Operators,
     /// List the message kinds (ids, names, encodings); `--schemas` prints JSON schemas too.
@@ -240,6 +248,7 @@ pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
             rebuild,
             ready_timeout,
             timeout,
+            stall_timeout,
             overrides,
             machine,
             connect,
@@ -258,6 +267,11 @@ pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
                 }
                 t => t.map(std::time::Duration::from_secs_f64),
             };
+            if !(stall_timeout.is_finite() && stall_timeout >= 0.0) {
+                eprintln!("dataflow: --stall-timeout {stall_timeout}: expected a number of seconds, 0 for never");
+                return Ok(2);
+            }
+            let stall_timeout = (stall_timeout > 0.0).then(|| std::time::Duration::from_secs_f64(stall_timeout));
             if !(loss_timeout.is_finite() && loss_timeout > 0.0) {
                 eprintln!("dataflow: --loss-timeout {loss_timeout}: expected a positive number of seconds");
                 return Ok(2);
@@ -274,6 +288,7 @@ pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
                 rebuild,
                 ready_timeout: std::time::Duration::from_secs(ready_timeout),
                 timeout,
+                stall_timeout,
                 machine,
                 connect,
                 loss_timeout: std::time::Duration::from_secs_f64(loss_timeout),
@@ -295,6 +310,12 @@ pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
             Ok(report.exit_code())
         }
         Command::Replay { recording, file, seed, dir, node, overrides } => {
+            // A damaged or unfinished file is said to be one, never blamed on an operator.
+            let integrity = dataflow_recording::integrity::verify(&recording)?;
+            if !integrity.is_whole() {
+                eprintln!("dataflow: {}: {}", recording.display(), integrity.describe());
+                return Ok(1);
+            }
             let made = dataflow_recording::read_run_info(&recording)?;
             let plan = match &file {
                 Some(file) => match load(file, registry, &overrides) {
@@ -356,8 +377,37 @@ pub fn dispatch(cmd: Command, registry: &Registry) -> Result<i32> {
             Ok(if failed == 0 { 0 } else { 1 })
         }
         Command::RecordInfo { file } => {
+            let integrity = dataflow_recording::integrity::verify(&file)?;
+            println!("integrity: {}", integrity.describe());
+            if !integrity.is_whole() {
+                return Ok(1);
+            }
             print!("{}", record::info(&file)?);
             Ok(0)
+        }
+        Command::Recover { input, output } => {
+            let before = dataflow_recording::integrity::verify(&input)?;
+            eprintln!("dataflow: {}: {}", input.display(), before.describe());
+            match dataflow_recording::integrity::recover(&input, &output) {
+                Ok(r) => {
+                    println!(
+                        "recovered {} messages of {} complete chunks to {}{}",
+                        r.messages,
+                        r.chunks,
+                        r.out.display(),
+                        if r.chunks_dropped > 0 {
+                            format!(" ({} damaged chunks left out)", r.chunks_dropped)
+                        } else {
+                            String::new()
+                        }
+                    );
+                    Ok(0)
+                }
+                Err(e) => {
+                    eprintln!("dataflow: recover: {e}");
+                    Ok(1)
+                }
+            }
         }
         Command::Operators => {
             let reg = registry;

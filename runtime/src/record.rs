@@ -337,8 +337,20 @@ pub(crate) struct ChannelDef<'a> {
 pub(crate) trait Sink {
     fn add_channel(&mut self, channel: &ChannelDef<'_>) -> Result<()>;
     fn write(&mut self, channel: usize, header: &mcap::records::MessageHeader, data: &[u8]) -> Result<()>;
+    /// Called at least every [`TICK`]: time-based work (closing the MCAP chunk).
+    fn tick(&mut self) -> Result<()> {
+        Ok(())
+    }
     fn finish(self: Box<Self>) -> Result<()>;
 }
+
+/// How often the write loop ticks its sinks while no frame arrives.
+const TICK: Duration = Duration::from_millis(100);
+
+/// The recorder closes its MCAP chunk (and writes it to the file) at least this often while
+/// messages come in: a writer killed with SIGKILL loses at most the chunk it was filling, about
+/// this long of messages; `dataflow recover` keeps every complete chunk.
+pub const CHUNK_PERIOD: Duration = Duration::from_secs(1);
 
 /// The MCAP file: how the run was made (metadata, plan, graph) before any message, then every
 /// channel with its schema written once.
@@ -347,6 +359,8 @@ struct McapSink {
     schemas: BTreeMap<String, u16>,
     /// A [`ChannelDef::index`] -> the file's channel id.
     channels: Vec<u16>,
+    /// When the chunk now filling got its first message (none: no open chunk).
+    chunk_since: Option<std::time::Instant>,
 }
 
 impl McapSink {
@@ -376,7 +390,9 @@ impl McapSink {
         if let Some((name, text)) = &made.graph {
             attach(format!("{GRAPH_ATTACHMENT_PREFIX}{name}"), "application/yaml", text)?;
         }
-        Ok(McapSink { w, schemas: BTreeMap::new(), channels: Vec::new() })
+        // The run's records on disk before any message.
+        w.flush().context("writing the run's records")?;
+        Ok(McapSink { w, schemas: BTreeMap::new(), channels: Vec::new(), chunk_since: None })
     }
 }
 
@@ -397,7 +413,17 @@ impl Sink for McapSink {
 
     fn write(&mut self, channel: usize, header: &mcap::records::MessageHeader, data: &[u8]) -> Result<()> {
         let header = mcap::records::MessageHeader { channel_id: self.channels[channel], ..*header };
-        Ok(self.w.write_to_known_channel(&header, data)?)
+        self.w.write_to_known_channel(&header, data)?;
+        self.chunk_since.get_or_insert_with(std::time::Instant::now);
+        Ok(())
+    }
+
+    fn tick(&mut self) -> Result<()> {
+        if self.chunk_since.is_some_and(|t| t.elapsed() >= CHUNK_PERIOD) {
+            self.w.flush().context("closing an MCAP chunk")?;
+            self.chunk_since = None;
+        }
+        Ok(())
     }
 
     fn finish(mut self: Box<Self>) -> Result<()> {
@@ -464,7 +490,20 @@ fn write_loop(
         Ok(index)
     };
 
-    for Captured { topic: t, frame } in rx {
+    loop {
+        let Captured { topic: t, frame } = match rx.recv_timeout(TICK) {
+            Ok(c) => c,
+            Err(mpsc::RecvTimeoutError::Timeout) => {
+                for sink in sinks.iter_mut() {
+                    sink.tick()?;
+                }
+                continue;
+            }
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        };
+        for sink in sinks.iter_mut() {
+            sink.tick()?;
+        }
         let topic = &topics[t];
         let (header, body) = match FrameHeader::parse(&frame) {
             Ok(x) => x,

@@ -9,6 +9,8 @@
 
 use std::path::{Path, PathBuf};
 
+pub mod integrity;
+
 /// Channel metadata: the node that published the channel.
 pub const META_NODE: &str = "node";
 /// Channel metadata: the node's output.
@@ -71,6 +73,7 @@ pub fn read_run_info(path: &Path) -> Result<RunInfo, RecordingError> {
 
 /// [`read_run_info`] of a recording already in memory (`path` names it in errors).
 pub fn run_info_in(bytes: &[u8], path: &Path) -> Result<RunInfo, RecordingError> {
+    undamaged(bytes, path)?;
     let reader = mcap::read::LinearReader::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())
         .map_err(|e| RecordingError::NotMcap { path: path.into(), reason: e.to_string() })?;
     let mut info = RunInfo::default();
@@ -112,9 +115,12 @@ pub enum RecordingError {
     NotMcap { path: PathBuf, reason: String },
     #[error("{}: damaged message: {source}", path.display())]
     Damaged { path: PathBuf, source: mcap::McapError },
+    /// Found by [`integrity::verify_bytes`] before any reader sees the file.
+    #[error("{}: {}", path.display(), what)]
+    Corrupt { path: PathBuf, what: String },
 }
 
-/// A file's bytes, if it is an MCAP file (by its magic).
+/// A file's bytes, if it is an MCAP file (by its magic) with no damage [`integrity`] finds.
 fn mcap_bytes(path: &Path) -> Result<Vec<u8>, RecordingError> {
     let bytes = std::fs::read(path).map_err(|source| RecordingError::Io { path: path.into(), source })?;
     if !bytes.starts_with(mcap::MAGIC) {
@@ -123,13 +129,27 @@ fn mcap_bytes(path: &Path) -> Result<Vec<u8>, RecordingError> {
             reason: "it does not start with MCAP's magic".into(),
         });
     }
+    undamaged(&bytes, path)?;
     Ok(bytes)
+}
+
+/// The integrity check before the `mcap` crate's readers: they trust the file's lengths (a
+/// damaged chunk size made one ask for 40 PB and abort the process; found by
+/// `testkit/tests/fuzz.rs`), and they name no chunk.
+fn undamaged(bytes: &[u8], path: &Path) -> Result<(), RecordingError> {
+    let check = integrity::verify_bytes(bytes);
+    if check.corruption.is_empty() {
+        Ok(())
+    } else {
+        Err(RecordingError::Corrupt { path: path.into(), what: check.describe() })
+    }
 }
 
 /// Reads every message of the native (non-view) channels of a recording, in log-time order.
 pub fn read_messages(path: &Path) -> Result<Vec<RecordedMessage>, RecordingError> {
     let bytes = mcap_bytes(path)?;
-    let stream = mcap::MessageStream::new(&bytes)
+    // Chunk CRCs checked: a damaged chunk is an error, not messages that differ.
+    let stream = mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::ValidateChunkCrcs.into())
         .map_err(|e| RecordingError::NotMcap { path: path.into(), reason: e.to_string() })?;
     let mut out = Vec::new();
     for m in stream {
