@@ -245,23 +245,8 @@ impl HttpSegmenter {
             let head: String = text.chars().take(200).collect();
             return Err(SegmentationError::Status { url: url.clone(), status, body: head });
         }
-        let malformed = |reason: String| SegmentationError::Malformed { url: url.clone(), reason };
-        let answer: Response =
-            serde_json::from_str(&text).map_err(|e| malformed(format!("not the expected JSON: {e}")))?;
-        if let Some(score) = answer.score
-            && !(0.0..=1.0).contains(&score)
-        {
-            return Err(malformed(format!("score {score} outside [0, 1]")));
-        }
-        let (w, h, data) = match (answer.mask_png_base64, answer.mask_rle) {
-            (Some(b64), None) => {
-                let png = BASE64.decode(b64.as_bytes()).map_err(|e| malformed(format!("mask_png_base64: {e}")))?;
-                decode_png_mask(&png).map_err(|e| malformed(format!("mask PNG: {e}")))?
-            }
-            (None, Some(rle)) => decode_rle(&rle).map_err(|e| malformed(format!("mask_rle: {e}")))?,
-            (Some(_), Some(_)) => return Err(malformed("both mask_png_base64 and mask_rle given".into())),
-            (None, None) => return Err(malformed("no mask_png_base64 or mask_rle".into())),
-        };
+        let ServiceMask { score, width: w, height: h, data } =
+            parse_response(&text).map_err(|reason| SegmentationError::Malformed { url: url.clone(), reason })?;
         if (w, h) != (image.width, image.height) {
             return Err(SegmentationError::MaskSize {
                 url: url.clone(),
@@ -275,9 +260,39 @@ impl HttpSegmenter {
         if mask.data.iter().all(|&m| m == 0) {
             return Err(SegmentationError::NotFound { url: url.clone(), prompt });
         }
-        let info = info(object, &prompt, "http", false, answer.score, &mask);
+        let info = info(object, &prompt, "http", false, score, &mask);
         Ok(Segmented { mask, info })
     }
+}
+
+/// A segmentation service's answer, decoded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServiceMask {
+    pub score: Option<f64>,
+    pub width: u32,
+    pub height: u32,
+    pub data: Vec<u8>,
+}
+
+/// Decodes a segmentation service's JSON answer (a PNG or an RLE mask, an optional score in
+/// [0, 1]); the error says what is wrong with it. Pure, so that it is fuzzed on its own.
+pub fn parse_response(text: &str) -> Result<ServiceMask, String> {
+    let answer: Response = serde_json::from_str(text).map_err(|e| format!("not the expected JSON: {e}"))?;
+    if let Some(score) = answer.score
+        && !(0.0..=1.0).contains(&score)
+    {
+        return Err(format!("score {score} outside [0, 1]"));
+    }
+    let (width, height, data) = match (answer.mask_png_base64, answer.mask_rle) {
+        (Some(b64), None) => {
+            let png = BASE64.decode(b64.as_bytes()).map_err(|e| format!("mask_png_base64: {e}"))?;
+            decode_png_mask(&png).map_err(|e| format!("mask PNG: {e}"))?
+        }
+        (None, Some(rle)) => decode_rle(&rle).map_err(|e| format!("mask_rle: {e}"))?,
+        (Some(_), Some(_)) => return Err("both mask_png_base64 and mask_rle given".into()),
+        (None, None) => return Err("no mask_png_base64 or mask_rle".into()),
+    };
+    Ok(ServiceMask { score: answer.score, width, height, data })
 }
 
 fn check_image(image: &ImageView<'_>) -> Result<(), SegmentationError> {

@@ -25,7 +25,13 @@ fn ports<T: BuiltinOperator>(config: Value) -> Result<Ports, ConfigError> {
 /// names and kinds recorded graphs are wired by.
 fn spelt(inputs: &[(&str, &'static KindInfo)], outputs: &[(&str, &'static KindInfo)]) -> Ports {
     let specs = |ports: &[(&str, &'static KindInfo)]| ports.iter().map(|(n, k)| PortSpec::new(n, k)).collect();
-    Ports { inputs: specs(inputs), outputs: specs(outputs) }
+    // The renderer works without a direction (the direction query's image only) and without
+    // candidates (no map): those two are optional.
+    let mut inputs: Vec<PortSpec> = specs(inputs);
+    for p in inputs.iter_mut().filter(|p| matches!(p.name.as_str(), "direction" | "candidates")) {
+        p.optional = true;
+    }
+    Ports { inputs, outputs: specs(outputs) }
 }
 
 /// Asserts that every config with a key the operator does not know is refused at that key's path.

@@ -289,3 +289,38 @@ fn unbound_required_inputs_are_refused_by_check() {
     assert!(text(&o).contains("heatmap: EncodedImage (optional)"), "{}", text(&o));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// An external node's config is checked against the schema it ships (the simulator bridge's
+/// `sim_bridge/config.schema.json`, the node's `config_schema:`): before, `--set sim.width=0`
+/// passed `check` and the bridge died with a traceback (`-5`: `std::bad_alloc`), and an empty
+/// episode list ran nothing and exited 0.
+#[test]
+fn external_configs_are_checked_against_their_schema() {
+    let main = crate::repo().join("dataflow.yml");
+    let main = main.to_str().unwrap();
+    let refused = |set: &str, want: &[&str]| {
+        let o = run(&["check", main, "--set", set]);
+        let out = text(&o);
+        assert_eq!(o.status.code(), Some(2), "{set}: {out}");
+        for w in want {
+            assert!(out.contains(w), "{set}: expected `{w}` in:\n{out}");
+        }
+    };
+    refused(
+        "sim.width=0",
+        &[
+            "dataflow.yml:",
+            "bad config for node `sim` at `width`: 0 is less than the minimum of 16 (schema sim_bridge/config.schema.json)",
+        ],
+    );
+    refused("sim.height=-5", &["bad config for node `sim` at `height`: -5 is less than the minimum of 16"]);
+    refused("sim.width=320.5", &["at `width`: 320.5 is not of type \"integer\""]);
+    refused("sim.episodes=[{task: fly, trial: 0}]", &["at `episodes[0].task`"]);
+    refused(
+        "sim.widht=320",
+        &["bad config for node `sim`: Additional properties are not allowed ('widht' was unexpected; allowed: "],
+    );
+    refused("executor.episodes=[]", &["bad config for operator `episode-executor` at `episodes`: is empty"]);
+    let o = run(&["check", main, "--set", "sim.width=320", "--set", "sim.height=180"]);
+    assert!(o.status.success(), "{}", text(&o));
+}

@@ -140,6 +140,16 @@ fn crashing_node_is_named() {
 /// Starts `slow.yml`, waits until the supervisor says the graph started and a little more,
 /// sends `signal`, and returns the run's exit status, its stderr and how long the stop took.
 fn interrupt_slow_run(signal: i32, record: Option<&std::path::Path>) -> (std::process::ExitStatus, String, Duration) {
+    let (status, err, took, _) = interrupt_slow_run_after(signal, record, Duration::from_millis(500));
+    (status, err, took)
+}
+
+/// [`interrupt_slow_run`], `after` the graph started; also the supervisor's pid.
+fn interrupt_slow_run_after(
+    signal: i32,
+    record: Option<&std::path::Path>,
+    after: Duration,
+) -> (std::process::ExitStatus, String, Duration, u32) {
     use std::io::BufRead;
     let mut args = vec!["run".to_string(), graph("slow.yml").to_string_lossy().into_owned()];
     if let Some(r) = record {
@@ -166,13 +176,13 @@ fn interrupt_slow_run(signal: i32, record: Option<&std::path::Path>) -> (std::pr
         all
     });
     rx.recv_timeout(Duration::from_secs(60)).expect("the graph started");
-    std::thread::sleep(Duration::from_millis(500));
+    std::thread::sleep(after);
     // SAFETY: plain kill(2) on our own child.
     unsafe { libc::kill(child.id() as i32, signal) };
     let start = Instant::now();
     let status = child.wait().unwrap();
     let took = start.elapsed();
-    (status, reader.join().unwrap(), took)
+    (status, reader.join().unwrap(), took, child.id())
 }
 
 #[test]
@@ -214,6 +224,30 @@ fn a_run_past_its_timeout_stops_and_keeps_its_recording() {
     assert!(text(&o).contains("--timeout 0: expected a positive number of seconds"), "{}", text(&o));
 }
 
+/// The stall detector: a graph that stalls by design (`tests/graphs/stall.yml`: a producer that
+/// goes silent without finishing) is stopped once nothing has moved for `--stall-timeout`,
+/// names each waiting node and the inputs it has not heard from, exits 1 and keeps its
+/// recording. Before, such a run waited silently until a signal.
+#[test]
+fn a_stalled_graph_is_stopped_and_the_waiting_nodes_are_named() {
+    let _turn = serial();
+    let started = Instant::now();
+    let (o, rec) = run_recorded("stall.yml", &["--stall-timeout", "2"]);
+    let took = started.elapsed();
+    let out = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(took < Duration::from_secs(20), "stopped {took:?} after the start: {out}");
+    assert!(out.contains("graph stalled: nothing moved on any edge for 2 s while nodes waited on inputs"), "{out}");
+    assert!(out.contains("`lonely`: has not heard from in"), "{out}");
+    assert!(out.contains("`relay`: waits for more; frames so far: in 2"), "{out}");
+    assert!(out.contains("not waiting, and silent: `source` (a source), `silent` (a source)"), "{out}");
+    let summary = check_mcap(&rec, json!({}));
+    assert_eq!(summary["counts"]["/sink/seen"], 2, "{summary}");
+    let o = run(&["run", graph("stall.yml").to_str().unwrap(), "--stall-timeout=-1"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("--stall-timeout -1: expected a number of seconds, 0 for never"), "{}", text(&o));
+}
+
 #[test]
 fn stale_shared_memory_of_a_killed_run_is_cleaned_at_start() {
     let _turn = serial();
@@ -230,6 +264,81 @@ fn stale_shared_memory_of_a_killed_run_is_cleaned_at_start() {
     assert!(out.contains("removed stale iceoryx2 resources of"), "the next run cleans up after the killed one: {out}");
     // Other programs on the machine may die meanwhile; ours must be gone.
     assert!(dead_iceoryx2_nodes() < dead_before, "dead nodes: {} before, {} after", dead_before, dead_iceoryx2_nodes());
+}
+
+/// `kill -9` of the supervisor mid-run: `record-info` says the recording is not finalised and
+/// counts what is readable (the recorder closes a chunk every second, so 3.5 s of run leave
+/// complete chunks); the next start leaves no process and no temp folder of the killed run;
+/// `dataflow recover` writes a copy that the official Python reader opens with its summary,
+/// holding every message of the complete chunks. Before: "Bad magic number".
+#[test]
+fn a_killed_supervisor_s_recording_is_named_unfinished_and_recovers() {
+    let _turn = serial();
+    let rec = tmp("killed.mcap");
+    let (status, _, _, pid) = interrupt_slow_run_after(libc::SIGKILL, Some(&rec), Duration::from_millis(3500));
+    assert_eq!(status.code(), None, "killed");
+    let o = run(&["record-info", rec.to_str().unwrap()]);
+    let out = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{out}");
+    assert!(out.contains("NOT FINALISED"), "{out}");
+    let counted = |out: &str, before: &str| -> u64 {
+        let at = out.find(before).unwrap_or_else(|| panic!("`{before}` in {out}"));
+        out[..at].split_whitespace().last().unwrap().parse().unwrap()
+    };
+    let readable = counted(&out, " messages in ");
+    let chunks = counted(&out, " complete chunks");
+    assert!(chunks >= 2 && readable > 0, "a chunk closed each second: {out}");
+    // The next start cleans up after the killed run: no process, no temp folder of it.
+    std::thread::sleep(Duration::from_millis(300));
+    let o = run(&["run", graph("pipeline.yml").to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let marker = format!("dataflow-r{pid}x");
+    let left: Vec<String> = std::fs::read_dir(std::env::temp_dir())
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().into_owned()))
+        .filter(|n| n.starts_with(&marker))
+        .collect();
+    assert!(left.is_empty(), "temp folders of the killed run: {left:?}");
+    let alive: Vec<String> = std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| std::fs::read(e.ok()?.path().join("cmdline")).ok())
+        .map(|c| String::from_utf8_lossy(&c).replace('\0', " "))
+        .filter(|c| c.contains(&marker))
+        .collect();
+    assert!(alive.is_empty(), "processes of the killed run: {alive:?}");
+    // Recovered: finalised, every message of the complete chunks, readable by the official reader.
+    let copy = tmp("killed-recovered.mcap");
+    let _ = std::fs::remove_file(&copy);
+    let o = run(&["recover", rec.to_str().unwrap(), copy.to_str().unwrap()]);
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    assert!(out.contains(&format!("recovered {readable} messages of {chunks} complete chunks")), "{out}");
+    let summary = check_mcap(&copy, json!({}));
+    let total: u64 = summary["counts"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+    assert_eq!(total, readable, "{summary}");
+    let o = run(&["record-info", copy.to_str().unwrap()]);
+    assert!(o.status.success() && text(&o).contains("integrity: intact"), "{}", text(&o));
+}
+
+/// Three flipped bytes in a reference recording are reported as a damaged file, naming the
+/// chunk and its offset, by `record-info` and by `replay`; no operator is named. Before,
+/// `record-info` saw nothing and `replay` said `backproject DIFFERS`.
+#[test]
+fn a_corrupt_recording_is_reported_corrupt_never_as_an_operator_difference() {
+    let original = repo().join("recordings/open_cabinet_t0_320x180.mcap");
+    let mut bytes = std::fs::read(&original).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid..mid + 3].iter_mut().for_each(|b| *b ^= 0xFF);
+    let flipped = tmp("flipped.mcap");
+    std::fs::write(&flipped, &bytes).unwrap();
+    for command in ["record-info", "replay"] {
+        let o = run(&[command, flipped.to_str().unwrap()]);
+        let out = text(&o);
+        assert_eq!(o.status.code(), Some(1), "{command}: {out}");
+        assert!(out.contains("CORRUPT: ") && out.contains(" at byte "), "{command}: {out}");
+        assert!(out.contains("not a difference of any operator"), "{command}: {out}");
+        assert!(!out.contains("DIFFERS") && !out.contains("backproject"), "{command}: {out}");
+    }
 }
 
 fn dead_iceoryx2_nodes() -> usize {
