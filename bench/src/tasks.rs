@@ -809,16 +809,22 @@ fn pct(s: u32, n: u32) -> String {
     format!("{:.0}%", 100.0 * s as f64 / n.max(1) as f64)
 }
 
-fn table(o: &TasksOptions, rows: &[(String, Vec<(u32, u32)>)]) -> String {
-    let mut md = String::from("| Method |");
+/// A table's header and separator: `first`, the tasks' titles, then `last` columns.
+fn table_head(o: &TasksOptions, first: &str, last: &[&str]) -> String {
+    let mut md = format!("| {first} |");
     let titles: Vec<&str> =
         o.tasks.iter().map(|t| TASKS.iter().position(|x| x == t).map_or(t.as_str(), |i| TASK_TITLES[i])).collect();
-    for t in &titles {
+    for t in titles.iter().chain(last) {
         md.push_str(&format!(" {t} |"));
     }
-    md.push_str(" Total Success |\n|---|");
-    md.push_str(&"---|".repeat(titles.len() + 1));
+    md.push_str("\n|---|");
+    md.push_str(&"---|".repeat(titles.len() + last.len()));
     md.push('\n');
+    md
+}
+
+fn table(o: &TasksOptions, rows: &[(String, Vec<(u32, u32)>)]) -> String {
+    let mut md = table_head(o, "Method", &["Total Success"]);
     for (name, cells) in rows {
         md.push_str(&format!("| {name} |"));
         for (s, n) in cells {
@@ -882,17 +888,10 @@ fn projection_ablation(o: &TasksOptions, main: &[&JobResult]) -> String {
     vlms.dedup();
     md.push_str(&format!(
         "**VLM backend: {}**. Totals over the tasks run, with the binomial 95 % interval (Wilson); the paper's totals are \
-         of its 100 trials with GPT-4o.\n\n| Variant |",
+         of its 100 trials with GPT-4o.\n\n",
         if vlms.is_empty() { "not recorded".to_string() } else { vlms.join("; ") }
     ));
-    let titles: Vec<&str> =
-        o.tasks.iter().map(|t| TASKS.iter().position(|x| x == t).map_or(t.as_str(), |i| TASK_TITLES[i])).collect();
-    for t in &titles {
-        md.push_str(&format!(" {t} |"));
-    }
-    md.push_str(" Total Success | Paper |\n|---|");
-    md.push_str(&"---|".repeat(titles.len() + 2));
-    md.push('\n');
+    md.push_str(&table_head(o, "Variant", &["Total Success", "Paper"]));
     for (r, paper) in rows {
         md.push_str(&format!("| {} |", r.name.trim_start_matches("Projection ablation: ")));
         for (s, n) in row(o, r) {

@@ -8,13 +8,14 @@
 use std::path::PathBuf;
 
 use dataflow_api::messages::sensor::DepthView;
+use dataflow_api::messages::sensor::Pose2;
 use dataflow_projection::affordance_rgb::{ArrowDrawing, RgbFrame};
 use dataflow_projection::arrows::Variant;
 use dataflow_projection::canvas::Canvas;
 use dataflow_projection::keypoints::{ClusterConfig, FeatureFrame, SensorFeatures, cluster_keypoints};
 use dataflow_projection::obstacle_map::MapStyle;
 use dataflow_projection::operators::{ArrowRenderer, ArrowRendererConfig, RenderInputs};
-use dataflow_synthetic::cabinet::{SceneSpec, render};
+use dataflow_synthetic::cabinet::{SceneSpec, SyntheticFrame, render};
 
 fn golden_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/golden")
@@ -40,6 +41,22 @@ fn check(name: &str, canvas: &Canvas) {
     );
 }
 
+/// The renderer's inputs for the synthetic scene `frame` (its depth as bytes, the robot at `base`).
+fn scene_inputs<'a>(frame: &'a SyntheticFrame, depth: &'a [u8], base: &'a Pose2) -> RenderInputs<'a> {
+    RenderInputs {
+        frame: RgbFrame {
+            rgb: frame.rgb.as_view(),
+            depth: DepthView { width: frame.depth.width, height: frame.depth.height, bytes: depth },
+            camera: &frame.camera,
+        },
+        occupancy: &frame.occupancy,
+        base,
+        footprint_cells: &frame.footprint,
+        centroid: frame.centroid,
+        target_point_in_world: frame.points_mean,
+    }
+}
+
 /// The chosen direction in the golden scene: arrow 6 points back at the robot, towards the
 /// cabinet's front (handle) side.
 const SELECTED: u8 = 6;
@@ -49,18 +66,7 @@ fn affordance_rgb_and_obstacle_map_in_every_variant() {
     let frame = render(&SceneSpec::default());
     let depth = frame.depth_bytes();
     let base = SceneSpec::default().base;
-    let inputs = RenderInputs {
-        frame: RgbFrame {
-            rgb: frame.rgb.as_view(),
-            depth: DepthView { width: frame.depth.width, height: frame.depth.height, bytes: &depth },
-            camera: &frame.camera,
-        },
-        occupancy: &frame.occupancy,
-        base: &base,
-        footprint_cells: &frame.footprint,
-        centroid: frame.centroid,
-        target_point_in_world: frame.points_mean,
-    };
+    let inputs = scene_inputs(&frame, &depth, &base);
     let candidates = [(1, [1.0, 0.0]), (2, [0.9, 0.4]), (3, [1.1, -0.45]), (4, [0.6, 0.1])];
     let map = MapStyle::default();
     for variant in [Variant::Full, Variant::NoArrows, Variant::NoDirection, Variant::NoProjection] {
@@ -133,18 +139,7 @@ fn a_crowded_round_keeps_every_label_legible() {
     let frame = render(&SceneSpec::default());
     let depth = frame.depth_bytes();
     let base = SceneSpec::default().base;
-    let inputs = RenderInputs {
-        frame: RgbFrame {
-            rgb: frame.rgb.as_view(),
-            depth: DepthView { width: frame.depth.width, height: frame.depth.height, bytes: &depth },
-            camera: &frame.camera,
-        },
-        occupancy: &frame.occupancy,
-        base: &base,
-        footprint_cells: &frame.footprint,
-        centroid: frame.centroid,
-        target_point_in_world: frame.points_mean,
-    };
+    let inputs = scene_inputs(&frame, &depth, &base);
     let mut rng = SplitMix64::new(4);
     let candidates: Vec<(u32, [f64; 2])> =
         (1..=20).map(|i| (i, [0.95 + 0.08 * rng.normal(), 0.05 + 0.08 * rng.normal()])).collect();

@@ -68,7 +68,8 @@ impl RunInfo {
 /// Reads how a recording was made. Scans the file's records in order, so it works on a file
 /// whose writer was killed too (the run's records are written first).
 pub fn read_run_info(path: &Path) -> Result<RunInfo, RecordingError> {
-    run_info_in(&mcap_bytes(path)?, path)
+    // `run_info_in` runs the integrity check.
+    run_info_in(&magic_checked(path)?, path)
 }
 
 /// [`read_run_info`] of a recording already in memory (`path` names it in errors).
@@ -122,6 +123,13 @@ pub enum RecordingError {
 
 /// A file's bytes, if it is an MCAP file (by its magic) with no damage [`integrity`] finds.
 fn mcap_bytes(path: &Path) -> Result<Vec<u8>, RecordingError> {
+    let bytes = magic_checked(path)?;
+    undamaged(&bytes, path)?;
+    Ok(bytes)
+}
+
+/// A file's bytes, if it starts with MCAP's magic.
+fn magic_checked(path: &Path) -> Result<Vec<u8>, RecordingError> {
     let bytes = std::fs::read(path).map_err(|source| RecordingError::Io { path: path.into(), source })?;
     if !bytes.starts_with(mcap::MAGIC) {
         return Err(RecordingError::NotMcap {
@@ -129,7 +137,6 @@ fn mcap_bytes(path: &Path) -> Result<Vec<u8>, RecordingError> {
             reason: "it does not start with MCAP's magic".into(),
         });
     }
-    undamaged(&bytes, path)?;
     Ok(bytes)
 }
 
