@@ -79,11 +79,19 @@ def encode_depth(depth: np.ndarray) -> bytes:
 
 
 def decode_depth(body: bytes) -> np.ndarray:
+    """DepthImage body -> (H, W) float32 metres. A millimetre body (encoding 1, a ROS 2 camera's
+    16UC1) is converted as the Rust side reads it: ``float32(mm) * float32(0.001)``."""
     if len(body) < 16:
         raise WireError(f"truncated DepthImage header: needed 16 bytes, got {len(body)}")
-    width, height = struct.unpack_from("<2I", body, 0)
-    if len(body) - 16 != width * height * 4:
-        raise WireError(f"truncated DepthImage values: needed {width * height * 4} bytes, got {len(body) - 16}")
+    width, height, encoding = struct.unpack_from("<3I", body, 0)
+    if encoding not in (0, 1):
+        raise WireError(f"unknown depth encoding {encoding}, expected 0 (f32 metres) or 1 (u16 millimetres)")
+    bpp = 4 if encoding == 0 else 2
+    if len(body) - 16 != width * height * bpp:
+        raise WireError(f"truncated DepthImage values: needed {width * height * bpp} bytes, got {len(body) - 16}")
+    if encoding == 1:
+        mm = np.frombuffer(body, np.dtype("<u2"), offset=16).reshape(height, width)
+        return mm.astype(F32) * np.float32(0.001)
     return np.frombuffer(body, F32, offset=16).reshape(height, width)
 
 

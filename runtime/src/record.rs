@@ -14,6 +14,7 @@
 //! and a writer thread encodes. The file is finalised on a normal end, on Ctrl-C, and when a
 //! node fails: the supervisor always calls [`Recorder::finish`].
 
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
@@ -31,8 +32,8 @@ use dataflow_api::messages::kinematics::RobotShapes;
 use dataflow_api::messages::planning::{BasePlacement, CandidateSet, PlacementOutcome, TIAGO_BASE_RADIUS_M};
 use dataflow_api::messages::projection::ArrowSet;
 use dataflow_api::messages::sensor::{
-    CameraInfo, DEPTH, DepthView, ENCODED_IMAGE, EncodedImage, IMAGE, ImageView, MASK, MaskView, OCCUPANCY_GRID,
-    OccupancyGrid, POINTS, PointFrame, Points, Pose2, Pose3,
+    CameraInfo, DEPTH, DepthEncoding, DepthView, ENCODED_IMAGE, EncodedImage, IMAGE, ImageView, MASK, MaskView,
+    OCCUPANCY_GRID, OccupancyGrid, POINTS, PointFrame, Points, Pose2, Pose3,
 };
 use dataflow_recording::{
     GRAPH_ATTACHMENT_PREFIX, META_CLOCK_OFFSET_NS, META_CLOCK_UNCERTAINTY_NS, META_KIND_ID, META_MACHINE, META_NODE,
@@ -765,16 +766,21 @@ const POSE_IN_FRAME_SCHEMA: &str = r#"{"title":"foxglove.PoseInFrame","type":"ob
 /// The depth view: millimetres as 16UC1 (little-endian), ROS's depth convention, which the
 /// viewers' depth colour maps expect; metres as 32FC1 showed almost all white at the default
 /// range. 0 is "no reading" (NaN, infinite, not positive); beyond 65.535 m saturates. The
-/// native channel keeps the f32 metres.
-fn depth_view_mm(metres_le: &[u8]) -> Vec<u8> {
-    metres_le
-        .chunks_exact(4)
-        .flat_map(|b| {
-            let d = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-            let mm = if d.is_finite() && d > 0.0 { (d * 1000.0).round().min(65535.0) as u16 } else { 0 };
-            mm.to_le_bytes()
-        })
-        .collect()
+/// native channel keeps the values as sent. A millimetre frame (a ROS 2 camera's) is shown as
+/// it came.
+fn depth_view_mm<'a>(depth: &DepthView<'a>) -> Cow<'a, [u8]> {
+    if depth.encoding == DepthEncoding::U16Millimetres {
+        return Cow::Borrowed(depth.bytes);
+    }
+    Cow::Owned(
+        depth
+            .iter()
+            .flat_map(|d| {
+                let mm = if d.is_finite() && d > 0.0 { (d * 1000.0).round().min(65535.0) as u16 } else { 0 };
+                mm.to_le_bytes()
+            })
+            .collect(),
+    )
 }
 
 /// One view message of a frame: its channel is `/<node>/<output>/<suffix>`.
@@ -906,7 +912,7 @@ fn foxglove_view(kind: u16, body: &[u8], t: u64) -> Result<Option<(&'static str,
         }
         k if k == DEPTH.id => {
             let v = DepthView::view_body(body)?;
-            let millimetres = depth_view_mm(v.bytes);
+            let millimetres = depth_view_mm(&v);
             ("foxglove.RawImage", RAW_IMAGE_SCHEMA, raw(v.width, v.height, "16UC1", v.width * 2, &millimetres))
         }
         k if k == MASK.id => {
@@ -1148,7 +1154,12 @@ mod tests {
     fn the_depth_view_is_millimetres_with_zero_for_no_reading() {
         let metres = [1.2344f32, 0.0005, 70.0, f32::NAN, f32::INFINITY, -1.0, 0.0];
         let bytes: Vec<u8> = metres.iter().flat_map(|d| d.to_le_bytes()).collect();
-        let mm: Vec<u16> = depth_view_mm(&bytes).chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
+        let view = DepthView::metres(7, 1, &bytes);
+        let mm: Vec<u16> = depth_view_mm(&view).chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]])).collect();
         assert_eq!(mm, [1234, 1, 65535, 0, 0, 0, 0]);
+        // A millimetre frame (a ROS 2 camera's) is shown as it came, not converted twice.
+        let sent: Vec<u8> = [1234u16, 0, 65535].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let shown = depth_view_mm(&DepthView::millimetres(3, 1, &sent));
+        assert!(matches!(shown, Cow::Borrowed(b) if b == &sent[..]));
     }
 }

@@ -32,6 +32,16 @@ def test_depth_with_nan_and_zero() -> None:
     assert np.array_equal(back.view(np.uint32), depth.view(np.uint32))
 
 
+def test_depth_in_millimetres_reads_as_rust_reads_it() -> None:
+    back = wire.decode_depth(golden("depth_mm_3x2"))
+    expected = np.array([[1.0, 0.0, 65.535], [2.5, 0.001, 0.25]], np.float32)
+    assert back.dtype == np.float32 and np.array_equal(back.view(np.uint32), expected.view(np.uint32))
+    bad = bytearray(golden("depth_mm_3x2"))
+    bad[8] = 7
+    with pytest.raises(wire.WireError, match="unknown depth encoding 7"):
+        wire.decode_depth(bytes(bad))
+
+
 def test_segmentation() -> None:
     ids = np.array([[0, 1, 1], [2, 2, 0]], np.uint32)
     assert wire.encode_segmentation(ids, {"table": 1, "can": 2}) == golden("segmentation_3x2")

@@ -19,7 +19,7 @@ pub mod rng;
 pub mod step;
 
 pub use frame::{FRAME_HEADER_LEN, FrameHeader};
-pub use message::{Body, BodyEncoding, Decode, DecodeError, Encode, KindInfo, Message, View};
+pub use message::{Body, BodyEncoding, Decode, DecodeError, Encode, EncodeAs, KindInfo, Message, View};
 pub use operator::{
     BuiltinOperator, ConfigError, Context, Flow, Operator, OperatorDescriptor, OperatorError, Output, Outputs,
     PortSpec, Ports, Received, Registry, SendError, Validate,

@@ -78,6 +78,22 @@ pub trait Encode: Message {
     fn encode_body(&self) -> Result<Body<'_>, EncodeError>;
 }
 
+/// What can be sent as message `M`: `M` itself, and borrowed forms of it (an [`ImageView`] or a
+/// [`DepthView`] of a sensor's buffer), so that a driver's pixels go into the transport's
+/// buffer without an owned copy first. The body is `M`'s.
+///
+/// [`ImageView`]: crate::messages::sensor::ImageView
+/// [`DepthView`]: crate::messages::sensor::DepthView
+pub trait EncodeAs<M: Message> {
+    fn encode_as(&self) -> Result<Body<'_>, EncodeError>;
+}
+
+impl<M: Encode> EncodeAs<M> for M {
+    fn encode_as(&self) -> Result<Body<'_>, EncodeError> {
+        Encode::encode_body(self)
+    }
+}
+
 /// A message that can be decoded (copied) out of a body.
 pub trait Decode: Message + Sized {
     fn decode_body(body: &[u8]) -> Result<Self, DecodeError>;

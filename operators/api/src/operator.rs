@@ -29,7 +29,7 @@ use serde::de::DeserializeOwned;
 use thiserror::Error;
 
 use crate::frame::FrameHeader;
-use crate::message::{Decode, DecodeError, Encode, EncodeError, KindInfo, Message, View, expect_kind};
+use crate::message::{Decode, DecodeError, EncodeAs, EncodeError, KindInfo, Message, View, expect_kind};
 
 /// What an operator wants after a callback.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -205,8 +205,8 @@ impl<'a> Context<'a> {
 
     /// Encodes and sends a message on a typed output; the body is copied once, into the
     /// transport's buffer.
-    pub fn send<M: Encode>(&mut self, output: &Output<M>, msg: &M) -> Result<(), SendError> {
-        let body = msg.encode_body()?;
+    pub fn send<M: Message>(&mut self, output: &Output<M>, msg: &impl EncodeAs<M>) -> Result<(), SendError> {
+        let body = msg.encode_as()?;
         let len = body.len();
         self.outputs.publish(output.name, &M::KIND, len, &mut |buf| body.write_into(buf))
     }

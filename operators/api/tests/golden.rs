@@ -10,13 +10,13 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use dataflow_api::messages::sensor::{
-    CameraInfo, DepthImage, Image, OccupancyGrid, PixelEncoding, Pose2, Pose3, Segmentation,
+    CameraInfo, DepthEncoding, DepthImage, DepthView, Image, OccupancyGrid, PixelEncoding, Pose2, Pose3, Segmentation,
 };
 use dataflow_api::messages::sim::{
     ArmTrajectory, ArmWaypoint, ArticulationGeometry, Failure, GripperAction, GroundTruth, JudgeSettings,
     ObjectGeometry, Outcome, PartGeometry, PrimitiveShape, SimCommand, StepTruth, Task, TaskStep,
 };
-use dataflow_api::{Decode, Encode};
+use dataflow_api::{Decode, Encode, EncodeAs, View};
 
 fn golden_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests").join("golden")
@@ -93,6 +93,18 @@ fn binary_goldens() {
         back.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
         depth.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
     );
+    // Millimetres (a ROS 2 camera's 16UC1, sent as it came): 0 = no reading; read as
+    // `mm as f32 * 0.001`, the same f32 in Rust and in Python.
+    let mm: Vec<u8> = [1000u16, 0, 65535, 2500, 1, 250].iter().flat_map(|v| v.to_le_bytes()).collect();
+    let view = DepthView::millimetres(3, 2, &mm);
+    let body = EncodeAs::<DepthImage>::encode_as(&view).unwrap().to_vec();
+    let file = read_or_write("depth_mm_3x2", &body);
+    assert_eq!(body, file, "depth_mm_3x2: encoded bytes differ from the golden file");
+    let back = DepthView::view_body(&file).unwrap();
+    assert_eq!((back.width, back.height, back.encoding), (3, 2, DepthEncoding::U16Millimetres));
+    let metres: Vec<f32> = back.iter().collect();
+    assert_eq!(metres, [1.0, 0.0, 65.535, 2.5, 0.001, 0.25]);
+    assert_eq!(DepthImage::decode_body(&file).unwrap().data, metres, "decoding converts to metres");
     let names: BTreeMap<String, u32> = [("table".to_string(), 1), ("can".to_string(), 2)].into_iter().collect();
     check_binary("segmentation_3x2", &Segmentation { width: 3, height: 2, ids: vec![0, 1, 1, 2, 2, 0], names });
     let cells = vec![0, 0, 100, 255, 0, 100, 100, 0, 255, 0, 0, 100];
@@ -243,6 +255,7 @@ fn golden_files_have_no_strays() {
     let expected = [
         "camera_info",
         "depth_3x2",
+        "depth_mm_3x2",
         "ground_truth",
         "image_rgb8_3x2",
         "occupancy_4x3",
@@ -270,8 +283,7 @@ fn golden_files_have_no_strays() {
 /// 32x18 camera) decode with the Rust types, and their contents are consistent.
 #[test]
 fn python_bridge_messages_decode() {
-    use dataflow_api::View;
-    use dataflow_api::messages::sensor::{DepthView, ImageView, SegmentationView};
+    use dataflow_api::messages::sensor::{ImageView, SegmentationView};
     let dir = golden_dir().join("from_python");
     let read = |name: &str| {
         std::fs::read(dir.join(format!("{name}.bin"))).unwrap_or_else(|e| panic!("from_python/{name}.bin: {e}"))

@@ -43,7 +43,7 @@ fn run() -> Result<(), String> {
     let camera = CameraInfo::decode_body(&read(&camera)?).map_err(|e| e.to_string())?;
     let map = OccupancyGrid::decode_body(&read(&map)?).map_err(|e| e.to_string())?;
     let bytes: Vec<u8> = depth.data.iter().flat_map(|d| d.to_le_bytes()).collect();
-    let view = DepthView { width: depth.width, height: depth.height, bytes: &bytes };
+    let view = DepthView::metres(depth.width, depth.height, &bytes);
     let frame = GridFrame::of(&map);
     let mut bp = Backprojector::new();
     let s = bp.surface(&view, &camera, &frame, &SurfaceSettings::default()).map_err(|e| e.to_string())?;

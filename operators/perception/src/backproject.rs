@@ -55,7 +55,8 @@
 use dataflow_api::geometry::{Cell, GridFrame, InvalidCamera};
 use dataflow_api::messages::perception::Footprint;
 use dataflow_api::messages::sensor::{
-    CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, CameraInfo, DepthView, MaskView, OccupancyGrid, Pose3,
+    CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, CameraInfo, DepthEncoding, DepthSample, DepthView, F32Metres, MaskView,
+    OccupancyGrid, Pose3, U16Millimetres,
 };
 use thiserror::Error;
 
@@ -234,7 +235,7 @@ impl Backprojector {
                 camera_height: camera.height,
             });
         }
-        let expected = depth.width as usize * depth.height as usize * 4;
+        let expected = depth.expected_bytes();
         if depth.bytes.len() != expected {
             return Err(BackprojectError::DepthBytes {
                 width: depth.width,
@@ -292,6 +293,28 @@ impl Backprojector {
         Ok(FullFrame { points: &self.frame_points[..n], invalid_count })
     }
 
+    /// [`Self::fill_frame`]'s loop for one depth encoding (compiled for each): the frame's
+    /// points into `frame_points[..n]`, returning `n`.
+    fn fill_rows<S: DepthSample>(&mut self, depth: &DepthView<'_>, tf: &FrameTransform, lo: f32, hi: f32) -> usize {
+        debug_assert_eq!(depth.encoding, S::ENCODING);
+        let t = tf.t;
+        let mut n = 0usize;
+        for v in 0..depth.height as usize {
+            let r = self.row_dir(tf, v);
+            // Branch-free compaction: every pixel's point is written at `n`, and `n` moves on
+            // only for a valid depth, so an invalid point is overwritten by the next one.
+            // (NaN arithmetic is harmless here.) `n <= v * w + u < w * h` keeps the index in range.
+            let out = &mut self.frame_points[..];
+            for (b, c) in depth.row(v).chunks_exact(S::ENCODING.bytes_per_pixel()).zip(&self.column_dirs) {
+                let d = S::metres(b);
+                let valid = d >= lo && d <= hi;
+                out[n] = [d * (c[0] + r[0]) + t[0], d * (c[1] + r[1]) + t[1], d * (c[2] + r[2]) + t[2]];
+                n += valid as usize;
+            }
+        }
+        n
+    }
+
     /// The full-frame loop: fills `frame_points[..n]`; returns the frame's transform, `n` and
     /// the invalid count.
     fn fill_frame(
@@ -305,22 +328,10 @@ impl Backprojector {
         if self.frame_points.len() < w * h {
             self.frame_points.resize(w * h, [0.0; 3]);
         }
-        let t = tf.t;
-        let mut n = 0usize;
-        for v in 0..h {
-            let r = self.row_dir(&tf, v);
-            let row = &depth.bytes[v * w * 4..(v + 1) * w * 4];
-            // Branch-free compaction: every pixel's point is written at `n`, and `n` moves on
-            // only for a valid depth, so an invalid point is overwritten by the next one.
-            // (NaN arithmetic is harmless here.) `n <= v * w + u < w * h` keeps the index in range.
-            let out = &mut self.frame_points[..];
-            for (b, c) in row.chunks_exact(4).zip(&self.column_dirs) {
-                let d = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-                let valid = d >= lo && d <= hi;
-                out[n] = [d * (c[0] + r[0]) + t[0], d * (c[1] + r[1]) + t[1], d * (c[2] + r[2]) + t[2]];
-                n += valid as usize;
-            }
-        }
+        let n = match depth.encoding {
+            DepthEncoding::F32Metres => self.fill_rows::<F32Metres>(depth, &tf, lo, hi),
+            DepthEncoding::U16Millimetres => self.fill_rows::<U16Millimetres>(depth, &tf, lo, hi),
+        };
         let invalid_count = (w * h - n) as u32;
         if n == 0 {
             return Err(BackprojectError::FrameDepthInvalid {
@@ -330,6 +341,51 @@ impl Backprojector {
             });
         }
         Ok((tf, n, invalid_count))
+    }
+
+    /// [`Self::surface`]'s pass for one depth encoding (compiled for each): every valid pixel's
+    /// point binned into `heights` (the running maximum per cell, its pixel in `top_pixels`);
+    /// returns (valid, binned, outside the map, below the floor).
+    fn bin_rows<S: DepthSample>(
+        &mut self,
+        depth: &DepthView<'_>,
+        tf: &FrameTransform,
+        grid: &GridFrame,
+        heights: &mut [f32],
+        (lo, hi): (f32, f32),
+        floor: f32,
+    ) -> (u32, u32, u32, u32) {
+        debug_assert_eq!(depth.encoding, S::ENCODING);
+        let (w, h) = (depth.width as usize, depth.height as usize);
+        let t = tf.t;
+        let (mut valid, mut binned, mut outside, mut below) = (0u32, 0u32, 0u32, 0u32);
+        for v in 0..h {
+            let r = self.row_dir(tf, v);
+            let row = depth.row(v).chunks_exact(S::ENCODING.bytes_per_pixel());
+            for (u, (b, c)) in row.zip(&self.column_dirs).enumerate() {
+                let d = S::metres(b);
+                if !(d >= lo && d <= hi) {
+                    continue;
+                }
+                valid += 1;
+                let p = [d * (c[0] + r[0]) + t[0], d * (c[1] + r[1]) + t[1], d * (c[2] + r[2]) + t[2]];
+                let Some(cell) = grid.cell_of(p[0] as f64, p[1] as f64) else {
+                    outside += 1;
+                    continue;
+                };
+                if p[2] < -floor {
+                    below += 1;
+                    continue;
+                }
+                binned += 1;
+                let i = grid.index(cell);
+                if p[2] > heights[i] {
+                    heights[i] = p[2];
+                    self.top_pixels[i] = (v * w + u) as u32;
+                }
+            }
+        }
+        (valid, binned, outside, below)
     }
 
     /// The perceived surface of a frame on `grid` (the map's frame: same size, resolution and
@@ -381,34 +437,12 @@ impl Backprojector {
         // One pass over the pixels: the full-frame point (same arithmetic as `fill_frame`),
         // binned at once, so the cell's top pixel is known for the check.
         let floor = tolerance as f32;
-        let t = tf.t;
-        let (mut valid, mut binned, mut outside, mut below) = (0u32, 0u32, 0u32, 0u32);
-        for v in 0..h {
-            let r = self.row_dir(&tf, v);
-            let row = &depth.bytes[v * w * 4..(v + 1) * w * 4];
-            for (u, (b, c)) in row.chunks_exact(4).zip(&self.column_dirs).enumerate() {
-                let d = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-                if !(d >= lo && d <= hi) {
-                    continue;
-                }
-                valid += 1;
-                let p = [d * (c[0] + r[0]) + t[0], d * (c[1] + r[1]) + t[1], d * (c[2] + r[2]) + t[2]];
-                let Some(cell) = grid.cell_of(p[0] as f64, p[1] as f64) else {
-                    outside += 1;
-                    continue;
-                };
-                if p[2] < -floor {
-                    below += 1;
-                    continue;
-                }
-                binned += 1;
-                let i = grid.index(cell);
-                if p[2] > heights[i] {
-                    heights[i] = p[2];
-                    self.top_pixels[i] = (v * w + u) as u32;
-                }
+        let (valid, binned, outside, below) = match depth.encoding {
+            DepthEncoding::F32Metres => self.bin_rows::<F32Metres>(depth, &tf, grid, heights, (lo, hi), floor),
+            DepthEncoding::U16Millimetres => {
+                self.bin_rows::<U16Millimetres>(depth, &tf, grid, heights, (lo, hi), floor)
             }
-        }
+        };
         if valid == 0 {
             self.surface = Some(out);
             return Err(BackprojectError::FrameDepthInvalid {
@@ -760,7 +794,7 @@ mod tests {
     }
 
     fn view<'a>(bytes: &'a [u8], w: u32, h: u32) -> DepthView<'a> {
-        DepthView { width: w, height: h, bytes }
+        DepthView::metres(w, h, bytes)
     }
 
     fn mask_view(m: &Mask) -> MaskView<'_> {
@@ -1027,6 +1061,42 @@ mod tests {
 
     fn same_heights(a: &[f32], b: &[f32]) -> bool {
         a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits() || (x.is_nan() && y.is_nan()))
+    }
+
+    /// A ROS 2 camera's millimetres, read in place, back-project exactly as the same depths
+    /// converted to f32 metres first: the full frame, the surface and the object.
+    #[test]
+    fn millimetre_depth_back_projects_exactly_as_its_metres() {
+        let scene = scene_with_box();
+        let (depth, truth) = scene.render();
+        let (w, h) = (depth.width, depth.height);
+        let mm: Vec<u16> = depth
+            .data
+            .iter()
+            .map(|&d| if d.is_finite() && d > 0.0 { (d * 1000.0).round() as u16 } else { 0 })
+            .collect();
+        let mm_bytes: Vec<u8> = mm.iter().flat_map(|v| v.to_le_bytes()).collect();
+        let metres_bytes: Vec<u8> = mm.iter().flat_map(|&v| (v as f32 * 0.001).to_le_bytes()).collect();
+        let (in_mm, in_metres) = (DepthView::millimetres(w, h, &mm_bytes), view(&metres_bytes, w, h));
+        let mask = Mask {
+            width: w,
+            height: h,
+            data: truth.iter().map(|t| matches!(t, Some(t) if t.shape == 1) as u8).collect(),
+        };
+        let mut bp = Backprojector::new();
+        let frame_mm = bp.full_frame(&in_mm, &scene.camera).unwrap().points.to_vec();
+        let frame_m = bp.full_frame(&in_metres, &scene.camera).unwrap().points.to_vec();
+        assert!(frame_mm.len() > 100_000 && frame_mm == frame_m);
+        let surface_mm = bp.surface(&in_mm, &scene.camera, &GRID, &SETTINGS).unwrap().grid.clone();
+        let surface_m = bp.surface(&in_metres, &scene.camera, &GRID, &SETTINGS).unwrap().grid.clone();
+        assert_eq!(surface_mm.cells, surface_m.cells);
+        assert!(same_heights(surface_mm.heights.as_ref().unwrap(), surface_m.heights.as_ref().unwrap()));
+        let object_mm = bp.object("box", &in_mm, &mask_view(&mask), &scene.camera, &GRID).unwrap();
+        let object_m = bp.object("box", &in_metres, &mask_view(&mask), &scene.camera, &GRID).unwrap();
+        assert_eq!(object_mm, object_m);
+        // A body of the wrong length for its encoding is refused, naming the sizes.
+        let err = bp.full_frame(&DepthView::millimetres(w, h, &metres_bytes), &scene.camera).unwrap_err();
+        assert!(err.to_string().contains(&format!("{}", w as usize * h as usize * 2)), "{err}");
     }
 
     #[test]

@@ -95,7 +95,7 @@ pub fn bench_backproject(opts: &BackprojectBench) -> Result<serde_json::Value, S
     let (scene, depth) = benchmark_scene(opts.width, opts.height);
     let cam = &scene.camera;
     let bytes: Vec<u8> = depth.iter().flat_map(|d| d.to_le_bytes()).collect();
-    let view = DepthView { width: opts.width, height: opts.height, bytes: &bytes };
+    let view = DepthView::metres(opts.width, opts.height, &bytes);
 
     // Ours.
     let mut bp = Backprojector::new();
@@ -361,7 +361,7 @@ pub fn bench_surface(opts: &SurfaceBench) -> Result<serde_json::Value, String> {
             let camera: CameraInfo = decode_file(&frame_dir.join("camera_info.bin"))?;
             let map: OccupancyGrid = decode_file(&frame_dir.join("occupancy.bin"))?;
             let bytes: Vec<u8> = depth.data.iter().flat_map(|d| d.to_le_bytes()).collect();
-            let view = DepthView { width: depth.width, height: depth.height, bytes: &bytes };
+            let view = DepthView::metres(depth.width, depth.height, &bytes);
             let grid = GridFrame::of(&map);
             let err = |e: crate::backproject::BackprojectError| format!("{task} trial {trial}: {e}");
             for _ in 0..opts.repetitions {

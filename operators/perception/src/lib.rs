@@ -41,7 +41,7 @@
 //! let out = Backprojector::new()
 //!     .object(
 //!         "box",
-//!         &DepthView { width: 320, height: 240, bytes: &bytes },
+//!         &DepthView::metres(320, 240, &bytes),
 //!         &MaskView { width: 320, height: 240, pixel_count: 0, bbox: None, data: &mask },
 //!         &scene.camera,
 //!         &grid,

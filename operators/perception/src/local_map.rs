@@ -636,7 +636,7 @@ mod tests {
         scene.shapes.extend([Shape::Floor, Shape::Box { min: TABLE_MIN, max: TABLE_MAX }]);
         let (depth, _) = scene.render();
         let bytes: Vec<u8> = depth.data.iter().flat_map(|d| d.to_le_bytes()).collect();
-        let view = DepthView { width: depth.width, height: depth.height, bytes: &bytes };
+        let view = DepthView::metres(depth.width, depth.height, &bytes);
         let mut bp = Backprojector::new();
         let surface = bp.surface(&view, &scene.camera, &MAP_FRAME, &SurfaceSettings::default()).unwrap();
         assert_eq!(surface.unmeasured_top_count, 0, "the whole table is in view");

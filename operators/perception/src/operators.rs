@@ -52,8 +52,8 @@
 use dataflow_api::geometry::GridFrame;
 use dataflow_api::messages::perception::{Footprint, LocalMap, MaskInfo};
 use dataflow_api::messages::sensor::{
-    CameraInfo, DepthImage, DepthView, Image, Mask, MaskView, OccupancyGrid, PointFrame, Points, Pose2, Segmentation,
-    SegmentationView,
+    CameraInfo, DepthEncoding, DepthImage, DepthView, Image, Mask, MaskView, OccupancyGrid, PointFrame, Points, Pose2,
+    Segmentation, SegmentationView,
 };
 use dataflow_api::messages::sim::Outcome;
 use dataflow_api::operator::{ConfigError, Validate};
@@ -251,7 +251,7 @@ pub struct BackprojectOp {
     surface: Option<SurfaceSettings>,
     steps: StepTracker,
     /// The latest depth image as its body bytes (read through a `DepthView`).
-    depth: Option<(u32, u32, Vec<u8>)>,
+    depth: Option<(u32, u32, DepthEncoding, Vec<u8>)>,
     camera: Option<CameraInfo>,
     grid: Option<GridFrame>,
     pending_mask: Option<Mask>,
@@ -274,7 +274,7 @@ impl BackprojectOp {
     pub const FOOTPRINT: Output<Footprint> = Output::new("footprint");
 
     fn pump(&mut self, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
-        let (Some(mask), Some((w, h, bytes)), Some(camera), Some(grid)) =
+        let (Some(mask), Some((w, h, encoding, bytes)), Some(camera), Some(grid)) =
             (&self.pending_mask, &self.depth, &self.camera, &self.grid)
         else {
             return Ok(());
@@ -283,7 +283,7 @@ impl BackprojectOp {
             return Ok(());
         }
         let object = self.steps.current().map_err(failed)?.object.clone();
-        let depth = DepthView { width: *w, height: *h, bytes };
+        let depth = DepthView { width: *w, height: *h, encoding: *encoding, bytes };
         let mask_view =
             MaskView { width: mask.width, height: mask.height, pixel_count: 0, bbox: None, data: &mask.data };
         let out = self.core.object(&object, &depth, &mask_view, camera, grid).map_err(failed)?;
@@ -345,12 +345,12 @@ impl Operator for BackprojectOp {
                 let v: DepthView<'_> = msg.view()?;
                 match &mut self.depth {
                     // Reuse the buffer: frames keep their size.
-                    Some((w, h, buf)) => {
-                        (*w, *h) = (v.width, v.height);
+                    Some((w, h, encoding, buf)) => {
+                        (*w, *h, *encoding) = (v.width, v.height, v.encoding);
                         buf.clear();
                         buf.extend_from_slice(v.bytes);
                     }
-                    None => self.depth = Some((v.width, v.height, v.bytes.to_vec())),
+                    None => self.depth = Some((v.width, v.height, v.encoding, v.bytes.to_vec())),
                 }
             }
             Self::MASK => self.pending_mask = Some(msg.decode()?),

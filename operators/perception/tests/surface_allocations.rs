@@ -46,7 +46,7 @@ fn allocations() -> u64 {
 fn the_surface_allocates_only_on_the_first_frame() {
     let (scene, depth) = benchmark_scene(320, 180);
     let bytes: Vec<u8> = depth.iter().flat_map(|d| d.to_le_bytes()).collect();
-    let view = DepthView { width: 320, height: 180, bytes: &bytes };
+    let view = DepthView::metres(320, 180, &bytes);
     let grid = GridFrame { width: 200, height: 200, resolution: 0.05, origin_x: -5.0, origin_y: -5.0 };
     let settings = SurfaceSettings::default();
     let mut bp = Backprojector::new();

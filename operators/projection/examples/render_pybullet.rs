@@ -29,7 +29,7 @@ fn main() -> Result<(), String> {
     let depth = f.depth_bytes();
     let frame = RgbFrame {
         rgb: f.rgb.as_view(),
-        depth: DepthView { width: f.depth.width, height: f.depth.height, bytes: &depth },
+        depth: DepthView::metres(f.depth.width, f.depth.height, &depth),
         camera: &f.camera,
     };
     let inputs = RenderInputs {

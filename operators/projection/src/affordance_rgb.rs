@@ -545,11 +545,7 @@ pub(crate) mod tests {
         let arrows =
             layout_arrows(&ArrowScene { centroid, footprint: &footprint, occupancy: &grid, heading_yaw: 0.0 }, &config)
                 .unwrap();
-        let frame = RgbFrame {
-            rgb: rgb.as_view(),
-            depth: DepthView { width: depth.width, height: depth.height, bytes: bytemuck_f32(&depth.data) },
-            camera: &camera,
-        };
+        let frame = RgbFrame { rgb: rgb.as_view(), depth: depth.as_view(), camera: &camera };
         let style = RgbStyle { outline_m: 0.0, ..Default::default() };
         let out = render_affordance_rgb(
             &frame,
@@ -596,11 +592,6 @@ pub(crate) mod tests {
         assert!(best <= norm + 1.0 && best > norm - 6.0, "head: raster {best:.2} px along, analytic tip {norm:.2} px");
     }
 
-    pub(crate) fn bytemuck_f32(values: &[f32]) -> &'static [u8] {
-        let bytes: Vec<u8> = values.iter().flat_map(|v| v.to_le_bytes()).collect();
-        Box::leak(bytes.into_boxed_slice())
-    }
-
     #[test]
     fn an_arrow_behind_an_obstacle_is_hidden() {
         let camera = test_camera();
@@ -619,11 +610,7 @@ pub(crate) mod tests {
         let bare = floor_depth(&camera, None);
         let boxed = floor_depth(&camera, Some(2.6));
         let render = |d: &DepthImage| {
-            let frame = RgbFrame {
-                rgb: rgb.as_view(),
-                depth: DepthView { width: d.width, height: d.height, bytes: bytemuck_f32(&d.data) },
-                camera: &camera,
-            };
+            let frame = RgbFrame { rgb: rgb.as_view(), depth: d.as_view(), camera: &camera };
             render_affordance_rgb(&frame, [2.0, 0.0, 0.3], &arrows, draw, &style).unwrap()
         };
         let (open, hidden) = (render(&bare), render(&boxed));
@@ -657,11 +644,7 @@ pub(crate) mod tests {
             *d = [f32::NAN, 0.0, f32::INFINITY, 1e6][i % 4];
         }
         let render = |d: &DepthImage| {
-            let frame = RgbFrame {
-                rgb: rgb.as_view(),
-                depth: DepthView { width: d.width, height: d.height, bytes: bytemuck_f32(&d.data) },
-                camera: &camera,
-            };
+            let frame = RgbFrame { rgb: rgb.as_view(), depth: d.as_view(), camera: &camera };
             render_affordance_rgb(&frame, [2.0, 0.0, 0.3], &arrows, ArrowDrawing::DIRECTION_QUERY, &RgbStyle::default())
                 .unwrap()
         };
@@ -677,7 +660,7 @@ pub(crate) mod tests {
         let camera = test_camera();
         let depth = floor_depth(&camera, None);
         let rgb = grey_image(&camera);
-        let dv = DepthView { width: depth.width, height: depth.height, bytes: bytemuck_f32(&depth.data) };
+        let dv = depth.as_view();
         let frame = RgbFrame { rgb: rgb.as_view(), depth: dv, camera: &camera };
         let draw = ArrowDrawing::DIRECTION_QUERY;
         let style = RgbStyle::default();

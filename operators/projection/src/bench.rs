@@ -100,7 +100,7 @@ fn median_ms(runs: usize, mut f: impl FnMut() -> Result<(), String>) -> Result<s
 pub fn bench_projection(frame_dir: Option<&Path>, runs: usize) -> Result<serde_json::Value, String> {
     let runs = runs.max(1);
     let b = load(frame_dir)?;
-    let depth = DepthView { width: b.depth_size.0, height: b.depth_size.1, bytes: &b.depth };
+    let depth = DepthView::metres(b.depth_size.0, b.depth_size.1, &b.depth);
     let mask = MaskView {
         width: b.mask.width,
         height: b.mask.height,

@@ -409,7 +409,7 @@ fn annotate(
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::affordance_rgb::tests::{bytemuck_f32, test_camera};
+    use crate::affordance_rgb::tests::test_camera;
     use dataflow_api::messages::sensor::{DepthImage, Image, Mask, PixelEncoding};
 
     /// A frame of [`test_camera`] looking at a flat wall 2 m away (optical z = 2) whose left
@@ -451,11 +451,7 @@ pub(crate) mod tests {
         mask: &Mask,
         seed: u64,
     ) -> Result<KeypointResult, ProjectionError> {
-        let frame = FeatureFrame {
-            rgb: rgb.as_view(),
-            depth: DepthView { width: depth.width, height: depth.height, bytes: bytemuck_f32(&depth.data) },
-            camera,
-        };
+        let frame = FeatureFrame { rgb: rgb.as_view(), depth: depth.as_view(), camera };
         cluster_keypoints(&frame, &mask_view(mask), &SensorFeatures::default(), &ClusterConfig::default(), seed)
     }
 
@@ -505,11 +501,7 @@ pub(crate) mod tests {
         assert_eq!(one.keypoints.keypoints.len(), 1);
         assert_eq!(one.keypoints.keypoints[0].pixel, [50, 50]);
         let bad = ClusterConfig { k: 0, ..Default::default() };
-        let frame = FeatureFrame {
-            rgb: rgb.as_view(),
-            depth: DepthView { width: depth.width, height: depth.height, bytes: bytemuck_f32(&depth.data) },
-            camera: &camera,
-        };
+        let frame = FeatureFrame { rgb: rgb.as_view(), depth: depth.as_view(), camera: &camera };
         assert!(matches!(
             cluster_keypoints(&frame, &mask_view(&mask), &SensorFeatures::default(), &bad, 1),
             Err(ProjectionError::InvalidConfig(_))

@@ -50,7 +50,8 @@ use dataflow_api::messages::perception::Footprint;
 use dataflow_api::messages::planning::{CandidateSet, PromptImages};
 use dataflow_api::messages::projection::{ArrowInfo, ArrowSet};
 use dataflow_api::messages::sensor::{
-    CameraInfo, DepthImage, DepthView, EncodedImage, Image, ImageFormat, Mask, MaskView, OccupancyGrid, Pose2,
+    CameraInfo, DepthEncoding, DepthImage, DepthView, EncodedImage, Image, ImageFormat, Mask, MaskView, OccupancyGrid,
+    Pose2,
 };
 use dataflow_api::messages::vlm::{CandidatePoint, DirectionDecision, DirectionRequest, ImageRole, PointRequest};
 use dataflow_api::step::{StepConfig, StepTracker};
@@ -87,16 +88,17 @@ fn png(canvas: &Canvas) -> Result<EncodedImage, OperatorError> {
 struct DepthBytes {
     width: u32,
     height: u32,
+    encoding: DepthEncoding,
     bytes: Vec<u8>,
 }
 
 impl DepthBytes {
     fn from_msg(msg: &Received<'_>) -> Result<DepthBytes, OperatorError> {
         let v: DepthView<'_> = msg.view()?;
-        Ok(DepthBytes { width: v.width, height: v.height, bytes: v.bytes.to_vec() })
+        Ok(DepthBytes { width: v.width, height: v.height, encoding: v.encoding, bytes: v.bytes.to_vec() })
     }
     fn view(&self) -> DepthView<'_> {
-        DepthView { width: self.width, height: self.height, bytes: &self.bytes }
+        DepthView { width: self.width, height: self.height, encoding: self.encoding, bytes: &self.bytes }
     }
 }
 

@@ -46,7 +46,7 @@ fn scene_inputs<'a>(frame: &'a SyntheticFrame, depth: &'a [u8], base: &'a Pose2)
     RenderInputs {
         frame: RgbFrame {
             rgb: frame.rgb.as_view(),
-            depth: DepthView { width: frame.depth.width, height: frame.depth.height, bytes: depth },
+            depth: DepthView::metres(frame.depth.width, frame.depth.height, depth),
             camera: &frame.camera,
         },
         occupancy: &frame.occupancy,
@@ -112,7 +112,7 @@ fn keypoints_annotated_image() {
     let depth = frame.depth_bytes();
     let ff = FeatureFrame {
         rgb: frame.rgb.as_view(),
-        depth: DepthView { width: frame.depth.width, height: frame.depth.height, bytes: &depth },
+        depth: DepthView::metres(frame.depth.width, frame.depth.height, &depth),
         camera: &frame.camera,
     };
     let mask = dataflow_api::messages::sensor::MaskView {

@@ -7,11 +7,15 @@
 //! no RGB image within the pairing tolerance, an unknown encoding, a missing transform, an image
 //! whose step and size disagree, a truncated bag are typed errors naming the topic and stamp.
 
+use std::borrow::Cow;
 use std::collections::BTreeMap;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use dataflow_api::messages::sensor::{
-    CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, CameraInfo, DepthImage, Image, OccupancyGrid, PixelEncoding, Pose2, Pose3,
+    CELL_FREE, CELL_OCCUPIED, CELL_UNKNOWN, CameraInfo, DepthEncoding, DepthView, ImageView, OccupancyGrid,
+    PixelEncoding, Pose2, Pose3,
 };
 use serde::{Deserialize, Serialize};
 
@@ -103,14 +107,87 @@ impl Default for BagSettings {
     }
 }
 
+/// An RGB image as our `Image` (rgb8): its pixels `B`, borrowed from the CDR payload they came
+/// in where they are packed rgb8, converted once otherwise ([`rgb_image`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rgb<B> {
+    pub width: u32,
+    pub height: u32,
+    pub pixels: B,
+}
+
+/// A depth image as our `DepthImage`, in its camera's units: packed little-endian 16UC1 as
+/// millimetres and 32FC1 as metres, both read in place; anything else converted once to
+/// metres ([`depth_image`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Depth<B> {
+    pub width: u32,
+    pub height: u32,
+    pub encoding: DepthEncoding,
+    pub pixels: B,
+}
+
+impl<B: AsRef<[u8]>> Rgb<B> {
+    /// The message sent: a view of the pixels (sent without another copy).
+    pub fn view(&self) -> ImageView<'_> {
+        ImageView { width: self.width, height: self.height, encoding: PixelEncoding::Rgb8, data: self.pixels.as_ref() }
+    }
+}
+
+impl<B: AsRef<[u8]>> Depth<B> {
+    /// The message sent: a view of the values (sent without another copy).
+    pub fn view(&self) -> DepthView<'_> {
+        DepthView { width: self.width, height: self.height, encoding: self.encoding, bytes: self.pixels.as_ref() }
+    }
+}
+
+/// An RGB image just read from its payload (pixels borrowed where they can be).
+pub type RgbOf<'a> = Rgb<Cow<'a, [u8]>>;
+/// A depth image just read from its payload (values borrowed where they can be).
+pub type DepthOf<'a> = Depth<Cow<'a, [u8]>>;
+
+/// Pixels kept for later sending: the range of a message's CDR payload they lie in (shared,
+/// not copied), or the converted bytes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pixels {
+    buffer: Arc<Vec<u8>>,
+    range: Range<usize>,
+    in_payload: bool,
+}
+
+impl Pixels {
+    /// `pixels` as decoded from `payload`: a borrowed slice must lie inside it.
+    fn of(payload: &Arc<Vec<u8>>, pixels: Cow<'_, [u8]>) -> Pixels {
+        match pixels {
+            Cow::Borrowed(slice) => {
+                // Where the CDR decoder's borrowed slice starts in the payload.
+                let start = (slice.as_ptr() as usize).wrapping_sub(payload.as_ptr() as usize);
+                assert!(start <= payload.len() && slice.len() <= payload.len() - start, "pixels outside their payload");
+                Pixels { buffer: Arc::clone(payload), range: start..start + slice.len(), in_payload: true }
+            }
+            Cow::Owned(bytes) => Pixels { range: 0..bytes.len(), buffer: Arc::new(bytes), in_payload: false },
+        }
+    }
+    /// Whether the pixels are read in place in their message's payload (no conversion).
+    pub fn in_payload(&self) -> bool {
+        self.in_payload
+    }
+}
+
+impl AsRef<[u8]> for Pixels {
+    fn as_ref(&self) -> &[u8] {
+        &self.buffer[self.range.clone()]
+    }
+}
+
 /// One observation in the method's messages.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Observation {
     /// The RGB image's stamp (ns).
     pub stamp_ns: u64,
     pub camera_info: CameraInfo,
-    pub rgb: Image,
-    pub depth: DepthImage,
+    pub rgb: Rgb<Pixels>,
+    pub depth: Depth<Pixels>,
     pub base_pose: Pose2,
     pub occupancy: OccupancyGrid,
 }
@@ -247,8 +324,9 @@ fn check_size(topic: &str, stamp_ns: u64, img: &msg::Image<'_>, bpp: usize) -> R
 }
 
 /// An RGB image (rgb8, bgr8, or a PNG / JPEG CompressedImage) as our rgb8 image: (its stamp,
-/// its frame, the image). `log_ns` names the message in errors before its header is read.
-pub fn rgb_image(topic: &str, log_ns: u64, payload: &[u8]) -> Result<(u64, String, Image), BagError> {
+/// its frame, the image). Packed rgb8 pixels are borrowed from `payload`, not copied. `log_ns`
+/// names the message in errors before its header is read.
+pub fn rgb_image<'a>(topic: &str, log_ns: u64, payload: &'a [u8]) -> Result<(u64, String, RgbOf<'a>), BagError> {
     if let Ok(img) = decode::<msg::Image>(payload) {
         let stamp = img.header.stamp.as_nanos();
         let swap = match img.encoding.as_str() {
@@ -265,8 +343,8 @@ pub fn rgb_image(topic: &str, log_ns: u64, payload: &[u8]) -> Result<(u64, Strin
         };
         check_size(topic, stamp, &img, 3)?;
         let (w, h) = (img.width as usize, img.height as usize);
-        let data = if !swap && img.step as usize == w * 3 {
-            img.data.to_vec() // packed rows: one copy
+        let pixels = if !swap && img.step as usize == w * 3 {
+            Cow::Borrowed(img.data) // packed rgb8 rows: our Image's body as it is
         } else {
             let mut data = Vec::with_capacity(w * h * 3);
             for row in img.data.chunks_exact(img.step as usize) {
@@ -277,10 +355,9 @@ pub fn rgb_image(topic: &str, log_ns: u64, payload: &[u8]) -> Result<(u64, Strin
                     data.extend_from_slice(row);
                 }
             }
-            data
+            Cow::Owned(data)
         };
-        let image = Image { width: img.width, height: img.height, encoding: PixelEncoding::Rgb8, data };
-        return Ok((stamp, img.header.frame_id, image));
+        return Ok((stamp, img.header.frame_id, Rgb { width: img.width, height: img.height, pixels }));
     }
     let img: msg::CompressedImage = cdr_at(topic, log_ns, payload)?;
     let stamp = img.header.stamp.as_nanos();
@@ -299,17 +376,15 @@ pub fn rgb_image(topic: &str, log_ns: u64, payload: &[u8]) -> Result<(u64, Strin
     let decoded = image::load_from_memory_with_format(img.data, format)
         .map_err(|e| BagError::Image { topic: topic.into(), stamp_ns: stamp, reason: e.to_string() })?
         .to_rgb8();
-    let image = Image {
-        width: decoded.width(),
-        height: decoded.height(),
-        encoding: PixelEncoding::Rgb8,
-        data: decoded.into_raw(),
-    };
-    Ok((stamp, img.header.frame_id, image))
+    let rgb = Rgb { width: decoded.width(), height: decoded.height(), pixels: Cow::Owned(decoded.into_raw()) };
+    Ok((stamp, img.header.frame_id, rgb))
 }
 
-/// A depth image (16UC1 millimetres, 0 = no reading; 32FC1 metres) as our metres.
-pub fn depth_image(topic: &str, img: &msg::Image<'_>) -> Result<DepthImage, BagError> {
+/// A depth image (16UC1 millimetres, 0 = no reading; 32FC1 metres) as our depth image. Packed
+/// little-endian values are borrowed from the payload as they are, in their units (the
+/// consumers read millimetres as `mm as f32 * 0.001` metres); padded rows and big-endian
+/// payloads are converted to f32 metres.
+pub fn depth_image<'a>(topic: &str, img: &msg::Image<'a>) -> Result<DepthOf<'a>, BagError> {
     let stamp = img.header.stamp.as_nanos();
     let bytes = match img.encoding.as_str() {
         "16UC1" | "mono16" => 2,
@@ -326,27 +401,28 @@ pub fn depth_image(topic: &str, img: &msg::Image<'_>) -> Result<DepthImage, BagE
     check_size(topic, stamp, img, bytes)?;
     let (w, h) = (img.width as usize, img.height as usize);
     let big = img.is_bigendian != 0;
-    if bytes == 2 && !big && img.step as usize == w * 2 {
-        // The common case (packed little-endian millimetres), in one pass the compiler vectorises.
-        let data = img.data.chunks_exact(2).map(|b| u16::from_le_bytes([b[0], b[1]]) as f32 * 0.001).collect();
-        return Ok(DepthImage { width: img.width, height: img.height, data });
+    if !big && img.step as usize == w * bytes {
+        // The common case: packed little-endian values are our body as they are.
+        let encoding = if bytes == 2 { DepthEncoding::U16Millimetres } else { DepthEncoding::F32Metres };
+        return Ok(Depth { width: img.width, height: img.height, encoding, pixels: Cow::Borrowed(img.data) });
     }
-    let mut data = Vec::with_capacity(w * h);
+    let mut metres: Vec<f32> = Vec::with_capacity(w * h);
     for row in img.data.chunks_exact(img.step as usize) {
         let row = &row[..w * bytes];
         if bytes == 2 {
-            data.extend(row.chunks_exact(2).map(|b| {
+            metres.extend(row.chunks_exact(2).map(|b| {
                 let mm = if big { u16::from_be_bytes([b[0], b[1]]) } else { u16::from_le_bytes([b[0], b[1]]) };
                 mm as f32 * 0.001
             }));
         } else {
-            data.extend(row.chunks_exact(4).map(|b| {
+            metres.extend(row.chunks_exact(4).map(|b| {
                 let b = [b[0], b[1], b[2], b[3]];
                 if big { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) }
             }));
         }
     }
-    Ok(DepthImage { width: img.width, height: img.height, data })
+    let pixels = Cow::Owned(metres.iter().flat_map(|v| v.to_le_bytes()).collect());
+    Ok(Depth { width: img.width, height: img.height, encoding: DepthEncoding::F32Metres, pixels })
 }
 
 /// A map (and its heights, when a heights image has its stamp) as our grid.
@@ -450,7 +526,9 @@ pub fn assemble(
 ) -> Result<(Vec<Observation>, Vec<BagError>), BagError> {
     let t = &settings.topics;
     let mut take = |topic: &str| by_topic.remove(topic).unwrap_or_default();
-    let (rgb_raw, depth_raw, info_raw) = (take(&t.rgb), take(&t.depth), take(&t.camera_info));
+    // The images' payloads are shared by the observations that read their pixels in place.
+    let shared = |raws: Vec<Raw>| raws.into_iter().map(|r| (r.stamp_ns, Arc::new(r.data))).collect::<Vec<_>>();
+    let (rgb_raw, depth_raw, info_raw) = (shared(take(&t.rgb)), shared(take(&t.depth)), take(&t.camera_info));
     let (tf_raw, static_raw, map_raw, heights_raw) =
         (take(&t.tf), take(&t.tf_static), take(&t.map), take(&t.map_heights));
     let mut left_out = Vec::new();
@@ -474,8 +552,16 @@ pub fn assemble(
     let infos: Vec<msg::CameraInfo> = info_raw.iter().map(|r| cdr(&t.camera_info, r)).collect::<Result<_, _>>()?;
     let maps: Vec<msg::OccupancyGrid<'_>> = map_raw.iter().map(|r| cdr(&t.map, r)).collect::<Result<_, _>>()?;
     let heights: Vec<msg::Image<'_>> = heights_raw.iter().map(|r| cdr(&t.map_heights, r)).collect::<Result<_, _>>()?;
-    let depths: Vec<msg::Image<'_>> = depth_raw.iter().map(|r| cdr(&t.depth, r)).collect::<Result<_, _>>()?;
-    let mut rgbs = rgb_raw.iter().map(|r| rgb_image(&t.rgb, r.stamp_ns, &r.data)).collect::<Result<Vec<_>, _>>()?;
+    let depths: Vec<msg::Image<'_>> =
+        depth_raw.iter().map(|(log_ns, data)| cdr_at(&t.depth, *log_ns, data)).collect::<Result<_, _>>()?;
+    let mut rgbs = rgb_raw
+        .iter()
+        .map(|(log_ns, data)| {
+            let (stamp, frame_id, rgb) = rgb_image(&t.rgb, *log_ns, data)?;
+            let rgb = Rgb { width: rgb.width, height: rgb.height, pixels: Pixels::of(data, rgb.pixels) };
+            Ok((stamp, frame_id, rgb))
+        })
+        .collect::<Result<Vec<_>, BagError>>()?;
     rgbs.sort_by_key(|(stamp, _, _)| *stamp);
 
     // Pair each depth image with the nearest RGB image; every one must find its pair.
@@ -506,7 +592,7 @@ pub fn assemble(
     }
     let f = &settings.frames;
     let mut out = Vec::new();
-    let one = |i: usize, stamp: u64, frame_id: String, rgb: Image| -> Result<Observation, BagError> {
+    let one = |i: usize, stamp: u64, frame_id: String, rgb: Rgb<Pixels>| -> Result<Observation, BagError> {
         let Some(d) = depth_of[i] else {
             return Err(BagError::Unpaired {
                 topic: t.rgb.clone(),
@@ -516,6 +602,12 @@ pub fn assemble(
             });
         };
         let depth = depth_image(&t.depth, &depths[d])?;
+        let depth = Depth {
+            width: depth.width,
+            height: depth.height,
+            encoding: depth.encoding,
+            pixels: Pixels::of(&depth_raw[d].1, depth.pixels),
+        };
         if (depth.width, depth.height) != (rgb.width, rgb.height) {
             return Err(BagError::Image {
                 topic: t.depth.clone(),

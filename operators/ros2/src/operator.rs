@@ -104,8 +104,8 @@ pub(crate) fn with_sensor_outputs(ports: Ports) -> Ports {
 /// Sends an observation on the sensor ports, in the bridge's order.
 pub(crate) fn send_observation(o: &Observation, ctx: &mut Context<'_>) -> Result<(), OperatorError> {
     ctx.send(&sensor_port::CAMERA_INFO, &o.camera_info)?;
-    ctx.send(&sensor_port::RGB, &o.rgb)?;
-    ctx.send(&sensor_port::DEPTH, &o.depth)?;
+    ctx.send(&sensor_port::RGB, &o.rgb.view())?;
+    ctx.send(&sensor_port::DEPTH, &o.depth.view())?;
     ctx.send(&sensor_port::BASE_POSE, &o.base_pose)?;
     ctx.send(&sensor_port::OCCUPANCY, &o.occupancy)?;
     Ok(())

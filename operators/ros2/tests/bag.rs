@@ -3,7 +3,8 @@
 
 use std::path::{Path, PathBuf};
 
-use dataflow_ros2::bag::{BagError, BagSettings, observations};
+use dataflow_api::messages::sensor::DepthEncoding;
+use dataflow_ros2::bag::{BagError, BagSettings, depth_image, observations, rgb_image};
 use dataflow_ros2::msg::{
     CameraInfo, Header, Image, MapMetaData, OccupancyGrid, Pose, Quaternion, RegionOfInterest, TfMessage, Time,
     Transform, TransformStamped, Vector3,
@@ -139,9 +140,13 @@ fn a_bag_gives_its_observations_in_the_methods_messages() {
     assert_eq!(obs.len(), 1);
     let o = &obs[0];
     assert_eq!(o.stamp_ns, S);
-    // Rows repacked without the step's padding; 16UC1 millimetres as metres, 0 as no reading.
-    assert_eq!(o.rgb.data.len(), 18);
-    assert_eq!(o.depth.data, vec![1.0, 0.0, 2.5, 0.001, 0.002, 0.003]);
+    // Packed rgb8 and 16UC1 millimetres sent as they are, from the payload; the millimetres
+    // read as metres, 0 as no reading.
+    assert_eq!(o.rgb.view().data, [7u8; 18]);
+    assert!(o.rgb.pixels.in_payload());
+    assert_eq!(o.depth.encoding, DepthEncoding::U16Millimetres);
+    assert!(o.depth.pixels.in_payload());
+    assert_eq!(o.depth.view().to_owned().data, vec![1.0, 0.0, 2.5, 0.001, 0.002, 0.003]);
     // map -> odom -> base_footprint: x 3; the camera 0.25 ahead of the base.
     assert!((o.base_pose.x - 3.0).abs() < 1e-12 && o.base_pose.y.abs() < 1e-12);
     assert_eq!(o.camera_info.base_from_camera.translation, [0.25, 0.0, 0.0]);
@@ -152,11 +157,35 @@ fn a_bag_gives_its_observations_in_the_methods_messages() {
     assert!(o.occupancy.heights.is_none());
 }
 
+/// Packed rgb8 rows and packed little-endian depth are our messages' bodies as they are: the
+/// views point into the CDR payload (nothing copied between the log and the transport); padded
+/// rows and bgr8 are converted.
+#[test]
+fn packed_pixels_are_read_in_the_payload_and_the_rest_converted() {
+    use std::borrow::Cow;
+    let packed = rgb(S, "rgb8", 9, 18);
+    let (_, frame, img) = rgb_image("/rgb", S, &packed).unwrap();
+    assert_eq!(frame, "xtion_rgb_optical_frame");
+    let Cow::Borrowed(pixels) = img.pixels else { panic!("packed rgb8 was copied") };
+    let start = pixels.as_ptr() as usize - packed.as_ptr() as usize;
+    assert_eq!(&packed[start..start + 18], pixels);
+    assert!(matches!(rgb_image("/rgb", S, &rgb(S, "bgr8", 9, 18)).unwrap().2.pixels, Cow::Owned(_)));
+    assert!(matches!(rgb_image("/rgb", S, &rgb(S, "rgb8", 12, 24)).unwrap().2.pixels, Cow::Owned(_)));
+    let payload = depth_mm(S, false);
+    let img: Image<'_> = dataflow_ros2::decode(&payload).unwrap();
+    let depth = depth_image("/depth", &img).unwrap();
+    assert!(matches!(depth.pixels, Cow::Borrowed(_)) && depth.encoding == DepthEncoding::U16Millimetres);
+    assert_eq!(depth.view().iter().collect::<Vec<_>>(), [1.0, 0.0, 2.5, 0.001, 0.002, 0.003]);
+}
+
 #[test]
 fn a_big_endian_depth_image_reads_the_same() {
     let mut entries = good();
     entries[5].3 = depth_mm(S, true);
-    assert_eq!(read(&write("be.mcap", &entries)).unwrap()[0].depth.data, vec![1.0, 0.0, 2.5, 0.001, 0.002, 0.003]);
+    let o = &read(&write("be.mcap", &entries)).unwrap()[0];
+    // Converted once, to f32 metres: the same values as the little-endian millimetres.
+    assert_eq!((o.depth.encoding, o.depth.pixels.in_payload()), (DepthEncoding::F32Metres, false));
+    assert_eq!(o.depth.view().to_owned().data, vec![1.0, 0.0, 2.5, 0.001, 0.002, 0.003]);
 }
 
 #[test]

@@ -11,7 +11,9 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::json_message;
-use crate::message::{Body, BodyEncoding, Decode, DecodeError, Encode, EncodeError, KindInfo, Message, Reader, View};
+use crate::message::{
+    Body, BodyEncoding, Decode, DecodeError, Encode, EncodeAs, EncodeError, KindInfo, Message, Reader, View,
+};
 
 const fn binary(id: u16, name: &'static str) -> KindInfo {
     KindInfo { id, name, encoding: BodyEncoding::Binary, json_schema: || None }
@@ -133,22 +135,24 @@ impl Message for Image {
 }
 impl Encode for Image {
     fn encode_body(&self) -> Result<Body<'_>, EncodeError> {
-        let step = self.width * self.encoding.bytes_per_pixel() as u32;
-        if self.data.len() != step as usize * self.height as usize {
-            return Err(EncodeError::Invalid {
-                kind: "Image",
-                reason: format!(
-                    "{} bytes for {}x{} {}",
-                    self.data.len(),
-                    self.width,
-                    self.height,
-                    self.encoding.name()
-                ),
-            });
-        }
-        let header = u32s(&[self.width, self.height, self.encoding as u32, step]);
-        Ok(Body { parts: vec![Cow::Owned(header), Cow::Borrowed(&self.data)] })
+        image_body(self.width, self.height, self.encoding, &self.data)
     }
+}
+impl EncodeAs<Image> for ImageView<'_> {
+    fn encode_as(&self) -> Result<Body<'_>, EncodeError> {
+        image_body(self.width, self.height, self.encoding, self.data)
+    }
+}
+fn image_body(width: u32, height: u32, encoding: PixelEncoding, data: &[u8]) -> Result<Body<'_>, EncodeError> {
+    let step = width * encoding.bytes_per_pixel() as u32;
+    if data.len() != step as usize * height as usize {
+        return Err(EncodeError::Invalid {
+            kind: "Image",
+            reason: format!("{} bytes for {}x{} {}", data.len(), width, height, encoding.name()),
+        });
+    }
+    let header = u32s(&[width, height, encoding as u32, step]);
+    Ok(Body { parts: vec![Cow::Owned(header), Cow::Borrowed(data)] })
 }
 impl<'a> View<'a> for ImageView<'a> {
     const KIND: KindInfo = IMAGE;
@@ -176,9 +180,80 @@ impl Decode for Image {
 
 // ---------------------------------------------------------------- Depth
 
+/// How a [`DepthImage`] body stores its values: in the sensor's own units, so a depth camera's
+/// 16-bit millimetres (ROS 2's `16UC1`, what most RGB-D drivers publish) travel and are recorded
+/// as they came, at half the bytes, and are read as metres where they are used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+#[repr(u32)]
+pub enum DepthEncoding {
+    /// Little-endian f32 metres; 0, NaN and infinities mean "no measurement".
+    F32Metres = 0,
+    /// Little-endian u16 millimetres; 0 means "no measurement". Read as `mm as f32 * 0.001`.
+    U16Millimetres = 1,
+}
+
+impl DepthEncoding {
+    pub fn bytes_per_pixel(self) -> usize {
+        match self {
+            DepthEncoding::F32Metres => 4,
+            DepthEncoding::U16Millimetres => 2,
+        }
+    }
+    /// The encoding's name in ROS 2 and Foxglove (`32FC1`, `16UC1`).
+    pub fn name(self) -> &'static str {
+        match self {
+            DepthEncoding::F32Metres => "32FC1",
+            DepthEncoding::U16Millimetres => "16UC1",
+        }
+    }
+    fn from_u32(v: u32) -> Result<Self, DecodeError> {
+        match v {
+            0 => Ok(DepthEncoding::F32Metres),
+            1 => Ok(DepthEncoding::U16Millimetres),
+            other => Err(DecodeError::Invalid(format!(
+                "unknown depth encoding {other}, expected 0 (f32 metres) or 1 (u16 millimetres)"
+            ))),
+        }
+    }
+}
+
+/// One stored depth value, read as metres: the two [`DepthEncoding`]s as types, so a hot loop
+/// over a [`DepthView`] is written once, generic over `S: DepthSample`, and compiled for each:
+/// `view.row(v).chunks_exact(S::ENCODING.bytes_per_pixel()).map(S::metres)` (back-projection
+/// does this).
+pub trait DepthSample {
+    const ENCODING: DepthEncoding;
+    /// Metres from the value's `ENCODING.bytes_per_pixel()` little-endian bytes.
+    fn metres(bytes: &[u8]) -> f32;
+}
+
+/// [`DepthEncoding::F32Metres`] as a type.
+pub struct F32Metres;
+/// [`DepthEncoding::U16Millimetres`] as a type.
+pub struct U16Millimetres;
+
+impl DepthSample for F32Metres {
+    const ENCODING: DepthEncoding = DepthEncoding::F32Metres;
+    #[inline(always)]
+    fn metres(b: &[u8]) -> f32 {
+        f32::from_le_bytes([b[0], b[1], b[2], b[3]])
+    }
+}
+
+impl DepthSample for U16Millimetres {
+    const ENCODING: DepthEncoding = DepthEncoding::U16Millimetres;
+    #[inline(always)]
+    fn metres(b: &[u8]) -> f32 {
+        u16::from_le_bytes([b[0], b[1]]) as f32 * 0.001
+    }
+}
+
 /// Metric depth along the optical axis (z in the camera frame), f32 metres.
-/// 0, NaN and infinities mean "no measurement". Body: `width u32, height u32, 0u32, 0u32`,
-/// then `width * height` little-endian f32, rows top to bottom.
+/// 0, NaN and infinities mean "no measurement". Body: `width u32, height u32, encoding u32
+/// (0 = f32 metres, 1 = u16 millimetres: [`DepthEncoding`]), 0u32`, then `width * height`
+/// little-endian values, rows top to bottom. The owned form is always metres: decoding a
+/// millimetre body converts it; a [`DepthView`] reads either in place.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DepthImage {
     pub width: u32,
@@ -186,12 +261,15 @@ pub struct DepthImage {
     pub data: Vec<f32>,
 }
 
-/// A borrowed view of a [`DepthImage`] body. Values are read from the bytes with explicit
-/// little-endian loads, so the view works at any alignment.
+/// A borrowed view of a [`DepthImage`] body in either encoding. Values are read from the bytes
+/// with explicit little-endian loads, so the view works at any alignment; every accessor gives
+/// metres. A view is itself sendable ([`crate::message::EncodeAs`]): a sensor's buffer goes
+/// out without an owned copy.
 #[derive(Debug, Clone, Copy)]
 pub struct DepthView<'a> {
     pub width: u32,
     pub height: u32,
+    pub encoding: DepthEncoding,
     pub bytes: &'a [u8],
 }
 
@@ -199,29 +277,68 @@ impl DepthImage {
     pub fn get(&self, u: u32, v: u32) -> f32 {
         self.data[v as usize * self.width as usize + u as usize]
     }
+    /// The image as a view (its values' memory is the wire layout on little-endian targets).
+    #[cfg(target_endian = "little")]
+    pub fn as_view(&self) -> DepthView<'_> {
+        // SAFETY: f32 has no padding or invalid bit patterns; on a little-endian target its
+        // in-memory bytes are the little-endian wire bytes.
+        let bytes = unsafe {
+            std::slice::from_raw_parts(self.data.as_ptr().cast::<u8>(), std::mem::size_of_val(&self.data[..]))
+        };
+        DepthView::metres(self.width, self.height, bytes)
+    }
 }
 
 impl<'a> DepthView<'a> {
-    /// Depth at pixel (u, v).
+    /// A view of little-endian f32 metres (`bytes` must be `width * height * 4` long to send).
+    pub fn metres(width: u32, height: u32, bytes: &'a [u8]) -> Self {
+        DepthView { width, height, encoding: DepthEncoding::F32Metres, bytes }
+    }
+    /// A view of little-endian u16 millimetres (`bytes` must be `width * height * 2` long).
+    pub fn millimetres(width: u32, height: u32, bytes: &'a [u8]) -> Self {
+        DepthView { width, height, encoding: DepthEncoding::U16Millimetres, bytes }
+    }
+    /// The body length this view's size and encoding need.
+    pub fn expected_bytes(&self) -> usize {
+        self.width as usize * self.height as usize * self.encoding.bytes_per_pixel()
+    }
+    /// Depth at pixel (u, v), metres.
     #[inline]
     pub fn get(&self, u: u32, v: u32) -> f32 {
         self.at(v as usize * self.width as usize + u as usize)
     }
-    /// Depth at linear pixel index `i`.
+    /// Depth at linear pixel index `i`, metres.
     #[inline]
     pub fn at(&self, i: usize) -> f32 {
-        let b = &self.bytes[i * 4..i * 4 + 4];
-        f32::from_le_bytes([b[0], b[1], b[2], b[3]])
+        match self.encoding {
+            DepthEncoding::F32Metres => F32Metres::metres(&self.bytes[i * 4..i * 4 + 4]),
+            DepthEncoding::U16Millimetres => U16Millimetres::metres(&self.bytes[i * 2..i * 2 + 2]),
+        }
     }
-    /// All depths, row-major.
+    /// Row `v`'s stored bytes, for a loop compiled per encoding: with `S::ENCODING ==
+    /// self.encoding`, `row.chunks_exact(S::ENCODING.bytes_per_pixel()).map(S::metres)`.
+    #[inline]
+    pub fn row(&self, v: usize) -> &'a [u8] {
+        let n = self.width as usize * self.encoding.bytes_per_pixel();
+        &self.bytes[v * n..(v + 1) * n]
+    }
+    /// All depths, row-major, metres.
     pub fn iter(&self) -> impl Iterator<Item = f32> + 'a {
-        self.bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        let view = *self;
+        (0..self.bytes.len() / self.encoding.bytes_per_pixel()).map(move |i| view.at(i))
     }
+    /// The depths as an owned image in metres.
     pub fn to_owned(&self) -> DepthImage {
-        DepthImage { width: self.width, height: self.height, data: self.iter().collect() }
+        let data = match self.encoding {
+            DepthEncoding::F32Metres => self.bytes.chunks_exact(4).map(F32Metres::metres).collect(),
+            DepthEncoding::U16Millimetres => self.bytes.chunks_exact(2).map(U16Millimetres::metres).collect(),
+        };
+        DepthImage { width: self.width, height: self.height, data }
     }
 }
 
+/// The little-endian bytes of f32s: borrowed on a little-endian target (the wire layout is the
+/// memory layout), converted otherwise.
 fn f32_bytes(values: &[f32]) -> Cow<'_, [u8]> {
     if cfg!(target_endian = "little") {
         // SAFETY: f32 has no padding or invalid bit patterns; reading its bytes is sound, and on a
@@ -231,6 +348,10 @@ fn f32_bytes(values: &[f32]) -> Cow<'_, [u8]> {
     } else {
         Cow::Owned(values.iter().flat_map(|v| v.to_le_bytes()).collect())
     }
+}
+
+fn depth_header(width: u32, height: u32, encoding: DepthEncoding) -> Vec<u8> {
+    u32s(&[width, height, encoding as u32, 0])
 }
 
 impl Message for DepthImage {
@@ -244,7 +365,26 @@ impl Encode for DepthImage {
                 reason: format!("{} values for {}x{}", self.data.len(), self.width, self.height),
             });
         }
-        Ok(Body { parts: vec![Cow::Owned(u32s(&[self.width, self.height, 0, 0])), f32_bytes(&self.data)] })
+        let header = depth_header(self.width, self.height, DepthEncoding::F32Metres);
+        Ok(Body { parts: vec![Cow::Owned(header), f32_bytes(&self.data)] })
+    }
+}
+impl EncodeAs<DepthImage> for DepthView<'_> {
+    fn encode_as(&self) -> Result<Body<'_>, EncodeError> {
+        if self.bytes.len() != self.expected_bytes() {
+            return Err(EncodeError::Invalid {
+                kind: "DepthImage",
+                reason: format!(
+                    "{} bytes for {}x{} {}",
+                    self.bytes.len(),
+                    self.width,
+                    self.height,
+                    self.encoding.name()
+                ),
+            });
+        }
+        let header = depth_header(self.width, self.height, self.encoding);
+        Ok(Body { parts: vec![Cow::Owned(header), Cow::Borrowed(self.bytes)] })
     }
 }
 impl<'a> View<'a> for DepthView<'a> {
@@ -252,10 +392,15 @@ impl<'a> View<'a> for DepthView<'a> {
     fn view_body(body: &'a [u8]) -> Result<Self, DecodeError> {
         let mut r = Reader::new(body, "DepthImage");
         let (width, height) = (r.u32()?, r.u32()?);
-        r.take(8)?;
+        let encoding = DepthEncoding::from_u32(r.u32()?)?;
+        r.u32()?;
         let bytes = r.rest();
-        dims_check("DepthImage values", width, height, 4, bytes.len())?;
-        Ok(DepthView { width, height, bytes })
+        let what = match encoding {
+            DepthEncoding::F32Metres => "DepthImage values (f32 metres)",
+            DepthEncoding::U16Millimetres => "DepthImage values (u16 millimetres)",
+        };
+        dims_check(what, width, height, encoding.bytes_per_pixel(), bytes.len())?;
+        Ok(DepthView { width, height, encoding, bytes })
     }
 }
 impl Decode for DepthImage {
@@ -802,6 +947,35 @@ json_message!(CameraInfo, 8, "CameraInfo");
 mod tests {
     use super::*;
     use crate::message::Decode;
+
+    /// A view is sent as it is (its encoding in the header, its bytes borrowed); a body whose
+    /// length or encoding word is wrong is refused naming it; the owned image is metres.
+    #[test]
+    fn depth_views_send_in_their_encoding_and_bad_bodies_are_named() {
+        let mm: Vec<u8> = [2500u16, 0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let view = DepthView::millimetres(2, 1, &mm);
+        let body = EncodeAs::<DepthImage>::encode_as(&view).unwrap();
+        assert!(matches!(body.parts[1], Cow::Borrowed(b) if std::ptr::eq(b, &mm[..])), "sent without a copy");
+        let body = body.to_vec();
+        assert_eq!(&body[8..12], &1u32.to_le_bytes());
+        assert_eq!(DepthImage::decode_body(&body).unwrap().data, [2.5, 0.0]);
+        assert_eq!(DepthView::view_body(&body).unwrap().get(0, 0), 2.5);
+
+        let err = EncodeAs::<DepthImage>::encode_as(&DepthView::millimetres(3, 1, &mm)).unwrap_err();
+        assert!(err.to_string().contains("4 bytes for 3x1 16UC1"), "{err}");
+        let mut bad = body.clone();
+        bad[8] = 9;
+        let err = DepthView::view_body(&bad).unwrap_err();
+        assert!(err.to_string().contains("unknown depth encoding 9"), "{err}");
+        let err = DepthView::view_body(&body[..body.len() - 1]).unwrap_err();
+        assert!(err.to_string().contains("u16 millimetres"), "{err}");
+        // An f32 body read as the old layout: encoding word 0.
+        let metres = DepthImage { width: 1, height: 1, data: vec![2.0] };
+        let body = metres.encode_body().unwrap().to_vec();
+        assert_eq!(&body[8..16], &[0u8; 8]);
+        assert_eq!(DepthView::view_body(&body).unwrap().encoding, DepthEncoding::F32Metres);
+        assert_eq!(metres.as_view().get(0, 0), 2.0);
+    }
 
     #[test]
     fn tensors_round_trip_and_views_borrow() {
