@@ -3,12 +3,18 @@ one of our recordings, CDR-encoded by the `rosbags` package, published under rmw
 expressions (`<domain>/<topic>/<DDS type>/<RIHS01 hash>`, ROS 2 Jazzy's hashes from rosbags),
 and the bridge's base goals, trajectories and outcomes received and decoded by `rosbags`:
 
-    fake_ros2_robot.py REC.mcap PORT OUT.json [--timeout S]
+    fake_ros2_robot.py REC.mcap PORT OUT.json [--timeout S] [--latched TOPIC ...]
 
 It listens (a Zenoh peer) on tcp/127.0.0.1:PORT, publishes observation 0 (tf_static, tf, map,
 map heights, camera info, rgb, depth, all stamped as the recorded image) every 100 ms, and moves
 to the next observation when a base goal or an arm trajectory arrives, as a robot that has
-moved shows a new view. It stops when a trial outcome arrives (or after the timeout) and writes
+moved shows a new view.
+
+`--latched` topics are transient-local, as a robot's `/tf_static` and `/map` are: `/tf_static`
+is published once, the others when they change, each kept (its latest message) in a
+publication cache the way rmw_zenoh's is, a queryable on `<this session's id>/<key>` that
+answers with the publication's own key. They are published before any subscriber can be
+there, so a subscriber gets them from the cache or not at all. It stops when a trial outcome arrives (or after the timeout) and writes
 what it received to OUT.json: for each message its topic, key expression, decoded fields
 (frame id, stamp, joint names, ...) and attachment length.
 """
@@ -78,8 +84,10 @@ def main() -> int:
     ap.add_argument("port", type=int)
     ap.add_argument("out", type=Path)
     ap.add_argument("--timeout", type=float, default=120.0)
+    ap.add_argument("--latched", nargs="*", default=[])
     args = ap.parse_args()
     obs = observations(args.recording)
+    latched = set(args.latched)
 
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
@@ -122,6 +130,22 @@ def main() -> int:
         on("/torso_controller/joint_trajectory", "trajectory_msgs/msg/JointTrajectory", False),
         on("/dataflow/trial_outcome", "std_msgs/msg/String", False),
     ]
+    # The publication caches: key -> latest payload, answered from `<zid>/<key>`.
+    cache: dict[str, bytes] = {}
+    cache_replies: dict[str, int] = {}
+
+    def answer(topic: str, k: str):
+        def handler(query):
+            with lock:
+                payload = cache.get(k)
+                if payload is not None:
+                    cache_replies[topic] = cache_replies.get(topic, 0) + 1
+            if payload is not None:
+                query.reply(k, payload)
+        return handler
+
+    queryables = [session.declare_queryable(f"{session.zid()}/{key(topic, typename)}", answer(topic, key(topic, typename)), complete=True)
+                  for topic, typename, _ in obs[0] if topic in latched]
     publishers = {}
     deadline = time.monotonic() + args.timeout
     published = 0
@@ -132,6 +156,11 @@ def main() -> int:
             current = state["current"]
         for topic, typename, payload in obs[current]:
             k = key(topic, typename)
+            if topic in latched:
+                with lock:
+                    if k in cache and (topic == frames.TF_STATIC or cache[k] == payload):
+                        continue  # static: once; latched: on change
+                    cache[k] = payload
             if k not in publishers:
                 publishers[k] = session.declare_publisher(k)
             publishers[k].put(payload)
@@ -139,9 +168,9 @@ def main() -> int:
         time.sleep(0.1)
     with lock:
         summary = {"observations": len(obs), "last_observation": state["current"], "cycles": published,
-                   "finished": state["done"], "received": received}
+                   "finished": state["done"], "received": received, "cache_replies": cache_replies}
     args.out.write_text(json.dumps(summary, indent=1))
-    del subs
+    del subs, queryables
     session.close()
     return 0 if summary["finished"] else 1
 

@@ -14,9 +14,16 @@
 //! a bag's, [`crate::bag::assemble`], live mode). `shutdown` ends it. The trial reports it gets
 //! on input `report` go out as `std_msgs/String` JSON on `/dataflow/trial_outcome`.
 //!
+//! Transient-local (latched) topics, `/tf_static` and `/map` on most robots, were published
+//! before the bridge came: rmw_zenoh keeps them in each such publisher's publication cache, a
+//! queryable on `<publisher's session id>/<key>` that answers with the original key. The bridge
+//! asks every cache of every subscribed topic when it starts (`*/<key>`, as rmw_zenoh's
+//! querying subscriber does), and again each second for a topic it has heard nothing on while
+//! it waits for an observation (a cache declared after the first query). The answers join the
+//! subscriptions' messages.
+//!
 //! Not built: a Nav2 action client (the answer does not wait for the goal's result, only for a
-//! new observation), transient-local (latched) subscriptions: `/tf_static` and `/map` must be
-//! republished by the robot, or arrive after the bridge starts.
+//! new observation).
 
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::mpsc;
@@ -110,8 +117,15 @@ type Arrival = (usize, u64, Vec<u8>);
 struct Live {
     session: zenoh::Session,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    tx: mpsc::Sender<Arrival>,
     rx: mpsc::Receiver<Arrival>,
+    /// Per subscribed key: its topic's index and the key.
+    keys: Vec<(usize, String)>,
+    last_cache_query: Instant,
 }
+
+/// How often the publication caches of a topic not yet heard from are asked again.
+const CACHE_QUERY_PERIOD: Duration = Duration::from_secs(1);
 
 /// The operator.
 pub struct Ros2Bridge {
@@ -199,6 +213,34 @@ impl Ros2Bridge {
         Ok(())
     }
 
+    /// Asks the publication caches (transient-local publishers) of the subscribed topics for
+    /// what they hold: every topic, or only those nothing has arrived on yet.
+    fn query_caches(&mut self, only_unheard: bool) -> Result<(), OperatorError> {
+        use zenoh::Wait;
+        use zenoh::query::{ConsolidationMode, ReplyKeyExpr};
+        let Some(live) = &mut self.live else { return Ok(()) };
+        live.last_cache_query = Instant::now();
+        for (index, key) in &live.keys {
+            if only_unheard && self.buffer.get(&self.topics[*index]).is_some_and(|q| !q.is_empty()) {
+                continue;
+            }
+            let (tx, index) = (live.tx.clone(), *index);
+            // The caches answer with the publications' own keys, outside the `*/` selector.
+            live.session
+                .get(format!("*/{key}"))
+                .accept_replies(ReplyKeyExpr::Any)
+                .consolidation(ConsolidationMode::None)
+                .callback(move |reply| {
+                    if let Ok(sample) = reply.result() {
+                        let _ = tx.send((index, Self::now_ns(), sample.payload().to_bytes().into_owned()));
+                    }
+                })
+                .wait()
+                .map_err(|e| OperatorError::failed(format!("ros2-bridge: querying the caches of {key}: {e}")))?;
+        }
+        Ok(())
+    }
+
     /// Takes what has arrived into the buffer (dropping exact repeats of a recent message).
     fn drain(&mut self, wait: Duration) -> bool {
         let Some(live) = &self.live else { return false };
@@ -248,6 +290,9 @@ impl Ros2Bridge {
                     "ros2-bridge: no new observation within {} s on {} (last image left out: {why})",
                     self.config.observation_timeout_s, self.config.settings.topics.rgb
                 )));
+            }
+            if self.live.as_ref().is_some_and(|l| l.last_cache_query.elapsed() >= CACHE_QUERY_PERIOD) {
+                self.query_caches(true)?;
             }
             changed = self.drain(Duration::from_millis(50));
         }
@@ -312,10 +357,12 @@ impl Operator for Ros2Bridge {
         let session = zenoh::open(config).wait().map_err(|e| fail("opening the Zenoh session", &e))?;
         let (tx, rx) = mpsc::channel();
         let mut subscribers = Vec::new();
+        let mut keys = Vec::new();
         let types = wanted_topics(&self.config.settings.topics);
         for (index, (topic, accepted)) in types.iter().enumerate() {
             for ty in accepted {
                 let key = topic_key(self.config.domain_id, topic, ty, None);
+                keys.push((index, key.clone()));
                 let tx = tx.clone();
                 let sub = session
                     .declare_subscriber(key.clone())
@@ -335,7 +382,8 @@ impl Operator for Ros2Bridge {
             self.config.connect.join(", "),
             self.config.type_hashes
         );
-        self.live = Some(Live { session, _subscribers: subscribers, rx });
+        self.live = Some(Live { session, _subscribers: subscribers, tx, rx, keys, last_cache_query: Instant::now() });
+        self.query_caches(false)?;
         Ok(Flow::Continue)
     }
 

@@ -251,6 +251,9 @@ fn the_live_ros2_bridge_drives_a_zenoh_robot_to_the_recorded_trial_line() {
         .arg(port.to_string())
         .arg(&out)
         .args(["--timeout", "120"])
+        // Transient-local, as on a real robot: published before the bridge is there, then kept
+        // in publication caches the bridge must query.
+        .args(["--latched", "/tf_static", "/map", "/map_heights"])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
         .spawn()
@@ -293,6 +296,8 @@ fn the_live_ros2_bridge_drives_a_zenoh_robot_to_the_recorded_trial_line() {
     assert!(got.iter().all(|m| m["attachment_bytes"] == 32), "{v}");
     let outcome = on("/dataflow/trial_outcome");
     assert_eq!(outcome.len(), 1, "{v}");
+    // `/tf_static` was published once, before the bridge started: it came from the cache.
+    assert!(v["cache_replies"]["/tf_static"].as_u64().unwrap_or(0) >= 1, "{}", v["cache_replies"]);
     assert_eq!(outcome[0]["data"]["success"], true, "{v}");
     // The last goal is the chosen base of the trial line: (-0.364, 0.353).
     let pose = goals[1]["pose"].as_array().unwrap();
