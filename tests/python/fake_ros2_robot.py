@@ -3,12 +3,18 @@ one of our recordings, CDR-encoded by the `rosbags` package, published under rmw
 expressions (`<domain>/<topic>/<DDS type>/<RIHS01 hash>`, ROS 2 Jazzy's hashes from rosbags),
 and the bridge's base goals, trajectories and outcomes received and decoded by `rosbags`:
 
-    fake_ros2_robot.py REC.mcap PORT OUT.json [--timeout S] [--latched TOPIC ...]
+    fake_ros2_robot.py REC.mcap PORT OUT.json [--timeout S] [--latched TOPIC ...] [--drive-s S]
 
 It listens (a Zenoh peer) on tcp/127.0.0.1:PORT, publishes observation 0 (tf_static, tf, map,
 map heights, camera info, rgb, depth, all stamped as the recorded image) every 100 ms, and moves
 to the next observation when a base goal or an arm trajectory arrives, as a robot that has
 moved shows a new view.
+
+A base goal is driven the way Nav2 does it: the goal is listed ACCEPTED on
+`/navigate_to_pose/_action/status` (action_msgs/GoalStatusArray, a new goal id), the robot
+shows the view it had, stamped anew, for `--drive-s` seconds (the way there), then the goal is
+listed SUCCEEDED and the next observation is shown (`--abort-goals`: listed ABORTED, and the
+robot stays).
 
 `--latched` topics are transient-local, as a robot's `/tf_static` and `/map` are: `/tf_static`
 is published once, the others when they change, each kept (its latest message) in a
@@ -28,6 +34,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import zenoh
 from rosbags.typesys import Stores, get_typestore
 
@@ -35,6 +42,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import recording_to_rosbag2 as frames  # noqa: E402
 
 JAZZY = get_typestore(Stores.ROS2_JAZZY)
+NAV2_STATUS = "/navigate_to_pose/_action/status"
+ACCEPTED, SUCCEEDED, ABORTED = 1, 4, 6
 
 
 def key(topic: str, typename: str) -> str:
@@ -42,11 +51,13 @@ def key(topic: str, typename: str) -> str:
     return f"0/{topic.lstrip('/')}/{pkg}::{kind}::dds_::{name}_/{JAZZY.hash_rihs01(typename)}"
 
 
-def observations(rec: Path):
-    """Each observation as [(topic, typename, message)], from the recording's bridge frames."""
+def observations(rec: Path, delay_ns: int = 0):
+    """Each observation as [(topic, typename, message)], from the recording's bridge frames,
+    stamped `delay_ns` after the recorded image (a later view of the same scene)."""
     out = []
     for index, obs in enumerate(frames.observations(rec, "sim")):
         ns, rgb = obs["rgb"]
+        ns += delay_ns
         info = json.loads(obs["camera_info"][1])
         world_from_base = frames.pose3(info["world_from_base"])
         odom_from_base = frames.compose(frames.inverse(frames.MAP_FROM_ODOM), world_from_base)
@@ -85,8 +96,12 @@ def main() -> int:
     ap.add_argument("out", type=Path)
     ap.add_argument("--timeout", type=float, default=120.0)
     ap.add_argument("--latched", nargs="*", default=[])
+    ap.add_argument("--drive-s", type=float, default=0.5)
+    ap.add_argument("--abort-goals", action="store_true", help="Nav2 aborts every goal after the drive")
     args = ap.parse_args()
     obs = observations(args.recording)
+    # The views on the way: each observation's, stamped 1 ms later.
+    en_route = observations(args.recording, 1_000_000)
     latched = set(args.latched)
 
     conf = zenoh.Config()
@@ -96,8 +111,23 @@ def main() -> int:
     session = zenoh.open(conf)
 
     lock = threading.Lock()
-    state = {"current": 0, "done": False}
+    state = {"current": 0, "done": False, "arrive_at": None}
     received = []
+    status_key = key(NAV2_STATUS, "action_msgs/msg/GoalStatusArray")
+    status_pub = session.declare_publisher(status_key)
+    goals = []  # [(uuid bytes, accepted ns, status)]
+
+    def publish_status():
+        """Nav2's goal status list (the caller holds the lock)."""
+        T = JAZZY.types
+        msg = T["action_msgs/msg/GoalStatusArray"](status_list=[
+            T["action_msgs/msg/GoalStatus"](
+                goal_info=T["action_msgs/msg/GoalInfo"](
+                    goal_id=T["unique_identifier_msgs/msg/UUID"](uuid=np.frombuffer(uuid, np.uint8)),
+                    stamp=T["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)),
+                status=status)
+            for uuid, ns, status in goals])
+        status_pub.put(bytes(JAZZY.serialize_cdr(msg, "action_msgs/msg/GoalStatusArray")))
 
     def on(topic: str, typename: str, advances: bool):
         def callback(sample):
@@ -118,7 +148,12 @@ def main() -> int:
                 entry["last_time_from_start"] = [msg.points[-1].time_from_start.sec, msg.points[-1].time_from_start.nanosec]
             with lock:
                 received.append(entry)
-                if advances:
+                if typename == "geometry_msgs/msg/PoseStamped":
+                    # Nav2: accepted now, succeeded after the drive (the main loop).
+                    goals.append((len(goals).to_bytes(16, "little"), time.time_ns(), ACCEPTED))
+                    publish_status()
+                    state["arrive_at"] = time.monotonic() + args.drive_s
+                elif advances:
                     state["current"] = min(state["current"] + 1, len(obs) - 1)
                 if typename == "std_msgs/msg/String":
                     state["done"] = True
@@ -153,8 +188,19 @@ def main() -> int:
         with lock:
             if state["done"]:
                 break
+            driving = state["arrive_at"] is not None and time.monotonic() < state["arrive_at"]
+            if state["arrive_at"] is not None and not driving:
+                state["arrive_at"] = None
+                uuid, ns, _ = goals[-1]
+                if args.abort_goals:
+                    goals[-1] = (uuid, ns, ABORTED)
+                else:
+                    state["current"] = min(state["current"] + 1, len(obs) - 1)
+                    goals[-1] = (uuid, ns, SUCCEEDED)
+                publish_status()
             current = state["current"]
-        for topic, typename, payload in obs[current]:
+        view = en_route[current] if driving else obs[current]
+        for topic, typename, payload in view:
             k = key(topic, typename)
             if topic in latched:
                 with lock:

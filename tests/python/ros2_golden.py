@@ -11,6 +11,7 @@ bytes, and checks that this script still makes the checked-in file
 (`operators/ros2/tests/golden/cdr.json`).
 """
 
+import dataclasses
 import json
 import sys
 
@@ -101,6 +102,14 @@ def samples():
         ],
     )
     yield "outcome", "std_msgs/msg/String", T["std_msgs/msg/String"](data='{"success": true}')
+    goal = lambda first, sec, status: T["action_msgs/msg/GoalStatus"](  # noqa: E731
+        goal_info=T["action_msgs/msg/GoalInfo"](
+            goal_id=T["unique_identifier_msgs/msg/UUID"](uuid=u8(range(first, first + 16))), stamp=time(sec, 5)),
+        status=status,
+    )
+    yield "nav2 status", "action_msgs/msg/GoalStatusArray", T["action_msgs/msg/GoalStatusArray"](
+        status_list=[goal(0, 1700000000, 6), goal(100, 1700000009, 4)],
+    )
 
 
 def as_json(value):
@@ -111,8 +120,11 @@ def as_json(value):
         return [v.item() for v in value]
     if isinstance(value, list):
         return [as_json(v) for v in value]
-    if hasattr(value, "__dataclass_fields__"):
-        return {name: as_json(getattr(value, name)) for name in value.__dataclass_fields__ if name != "__msgtype__"}
+    if dataclasses.is_dataclass(value):
+        # Fields only: rosbags also lists __msgtype__ and a type's constants (GoalStatus.STATUS_*),
+        # which ROS 2 names in upper case (field names must be lower case).
+        return {f.name: as_json(getattr(value, f.name)) for f in dataclasses.fields(value)
+                if f.name != "__msgtype__" and not f.name.isupper()}
     if isinstance(value, (np.generic,)):
         return value.item()
     return value

@@ -22,10 +22,18 @@
 //! it waits for an observation (a cache declared after the first query). The answers join the
 //! subscriptions' messages.
 //!
-//! Not built: a Nav2 action client (the answer does not wait for the goal's result, only for a
-//! new observation).
+//! A base goal is answered once Nav2 lists it SUCCEEDED on `navigation_status_topic`
+//! (`action_msgs/GoalStatusArray` of `navigate_to_pose`, where bt_navigator also lists the goals
+//! it starts for `/goal_pose`): ours is the first goal id that was not listed before it was
+//! sent (no clock is compared, the robot's may differ from ours). The images received until
+//! then are dropped (taken on the way), so the answer is a view from where the robot stopped.
+//! A goal that ends ABORTED or CANCELED, or none within `navigation_timeout_s`, stops the node,
+//! naming the goal. Empty `navigation_status_topic`: the next view is the answer, as for
+//! `observe`.
+//!
+//! Not built: the arm's trajectory is not waited for (its controller's state is not read).
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -65,6 +73,13 @@ pub struct Ros2BridgeConfig {
     pub waypoint_duration_s: f64,
     /// How long a command may wait for the robot's next observation (seconds).
     pub observation_timeout_s: f64,
+    /// Nav2's goal status topic (`action_msgs/GoalStatusArray` of its `navigate_to_pose` action,
+    /// which lists the goals bt_navigator starts for `/goal_pose` too): a base goal is answered
+    /// once its goal has SUCCEEDED there, with a view taken after. Empty: answer with the next
+    /// view, whether the base has arrived or not (a robot without Nav2).
+    pub navigation_status_topic: String,
+    /// How long a base goal may take to succeed (seconds).
+    pub navigation_timeout_s: f64,
 }
 
 impl Default for Ros2BridgeConfig {
@@ -81,6 +96,8 @@ impl Default for Ros2BridgeConfig {
             torso_joint: "torso_lift_joint".into(),
             waypoint_duration_s: 2.0,
             observation_timeout_s: 30.0,
+            navigation_status_topic: "/navigate_to_pose/_action/status".into(),
+            navigation_timeout_s: 300.0,
         }
     }
 }
@@ -90,9 +107,11 @@ impl Validate for Ros2BridgeConfig {
         if self.connect.is_empty() {
             return Err(ConfigError::at("connect", "is empty: give the robot's Zenoh endpoint"));
         }
-        for (field, v) in
-            [("waypoint_duration_s", self.waypoint_duration_s), ("observation_timeout_s", self.observation_timeout_s)]
-        {
+        for (field, v) in [
+            ("waypoint_duration_s", self.waypoint_duration_s),
+            ("observation_timeout_s", self.observation_timeout_s),
+            ("navigation_timeout_s", self.navigation_timeout_s),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(ConfigError::at(field, format!("{v}: expected a positive number of seconds")));
             }
@@ -106,6 +125,13 @@ impl Validate for Ros2BridgeConfig {
             if !t.starts_with('/') {
                 return Err(ConfigError::at(field, format!("`{t}`: a ROS 2 topic name starts with `/`")));
             }
+        }
+        let status = &self.navigation_status_topic;
+        if !(status.is_empty() || status.starts_with('/')) {
+            return Err(ConfigError::at(
+                "navigation_status_topic",
+                format!("`{status}`: a ROS 2 topic name starts with `/` (empty: do not wait for Nav2)"),
+            ));
         }
         Ok(())
     }
@@ -138,6 +164,26 @@ pub struct Ros2Bridge {
     last_stamp: Option<u64>,
     sequence: i64,
     gid: [u8; 16],
+    /// Nav2's goals by id, their latest status.
+    goals: BTreeMap<msg::Uuid, i8>,
+    /// The base goal being waited for, while one is.
+    navigation: Option<Navigation>,
+}
+
+/// A base goal waited for: the goals Nav2 listed before it was sent (so ours is the new one),
+/// and how ours ended, once it has.
+struct Navigation {
+    known: BTreeSet<msg::Uuid>,
+    ended: Option<Result<(), String>>,
+}
+
+/// The topics a bridge subscribes to: a bag's, and Nav2's goal status when it waits for it.
+fn subscriptions(config: &Ros2BridgeConfig) -> Vec<(String, Vec<&'static str>)> {
+    let mut topics = wanted_topics(&config.settings.topics);
+    if !config.navigation_status_topic.is_empty() {
+        topics.push((config.navigation_status_topic.clone(), vec![msg::GoalStatusArray::TYPE_NAME]));
+    }
+    topics
 }
 
 impl Ros2Bridge {
@@ -221,7 +267,9 @@ impl Ros2Bridge {
         let Some(live) = &mut self.live else { return Ok(()) };
         live.last_cache_query = Instant::now();
         for (index, key) in &live.keys {
-            if only_unheard && self.buffer.get(&self.topics[*index]).is_some_and(|q| !q.is_empty()) {
+            // Nav2's status is asked once, at the start: it is published on every change.
+            let status = self.topics[*index] == self.config.navigation_status_topic;
+            if only_unheard && (status || self.buffer.get(&self.topics[*index]).is_some_and(|q| !q.is_empty())) {
                 continue;
             }
             let (tx, index) = (live.tx.clone(), *index);
@@ -243,13 +291,17 @@ impl Ros2Bridge {
 
     /// Takes what has arrived into the buffer (dropping exact repeats of a recent message).
     fn drain(&mut self, wait: Duration) -> bool {
-        let Some(live) = &self.live else { return false };
         let mut got = false;
         let mut first = true;
         loop {
+            let Some(live) = &self.live else { return false };
             let next = if first { live.rx.recv_timeout(wait).ok() } else { live.rx.try_recv().ok() };
             first = false;
             let Some((topic, at, data)) = next else { break };
+            if self.topics[topic] == self.config.navigation_status_topic {
+                self.on_goal_status(&data);
+                continue;
+            }
             let queue = self.buffer.entry(self.topics[topic].clone()).or_default();
             if queue.iter().rev().take(8).any(|r| r.data == data) {
                 continue;
@@ -258,6 +310,72 @@ impl Ros2Bridge {
             got = true;
         }
         got
+    }
+
+    /// A Nav2 goal status list: the goals' latest statuses; when a base goal is waited for and
+    /// a goal that was not listed before it was sent has ended, how it ended. On success the
+    /// images received so far are dropped: they may have been taken on the way.
+    fn on_goal_status(&mut self, payload: &[u8]) {
+        let topic = &self.config.navigation_status_topic;
+        let list: msg::GoalStatusArray = match crate::cdr::decode(payload) {
+            Ok(list) => list,
+            Err(e) => {
+                if let Some(n) = &mut self.navigation {
+                    n.ended.get_or_insert(Err(format!("{topic}: {e}")));
+                }
+                return;
+            }
+        };
+        for g in &list.status_list {
+            self.goals.insert(g.goal_info.goal_id, g.status);
+        }
+        let Some(n) = &mut self.navigation else { return };
+        if n.ended.is_some() {
+            return;
+        }
+        let ours = list.status_list.iter().find(|g| !n.known.contains(&g.goal_info.goal_id) && g.is_terminal());
+        let Some(g) = ours else { return };
+        if g.status == msg::GoalStatus::STATUS_SUCCEEDED {
+            n.ended = Some(Ok(()));
+            let t = &self.config.settings.topics;
+            for topic in [&t.rgb, &t.depth] {
+                if let Some(q) = self.buffer.get_mut(topic) {
+                    q.clear();
+                }
+            }
+        } else {
+            n.ended = Some(Err(format!(
+                "Nav2 ended the goal {} as {} on {topic}",
+                uuid_hex(&g.goal_info.goal_id),
+                msg::GoalStatus::status_name(g.status)
+            )));
+        }
+    }
+
+    /// Publishes a base goal and, with a Nav2 status topic, waits until the goal has succeeded.
+    fn navigate(&mut self, pose: &Pose2) -> Result<(), OperatorError> {
+        if self.config.navigation_status_topic.is_empty() {
+            return self.publish_goal(pose);
+        }
+        self.drain(Duration::ZERO);
+        self.navigation = Some(Navigation { known: self.goals.keys().copied().collect(), ended: None });
+        self.publish_goal(pose)?;
+        let goal = format!("the base goal ({:.3}, {:.3}, {:.1} deg)", pose.x, pose.y, pose.yaw.to_degrees());
+        let deadline = Instant::now() + Duration::from_secs_f64(self.config.navigation_timeout_s);
+        loop {
+            if let Some(ended) = self.navigation.as_mut().and_then(|n| n.ended.take()) {
+                self.navigation = None;
+                return ended.map_err(|why| OperatorError::failed(format!("ros2-bridge: {goal}: {why}")));
+            }
+            if Instant::now() >= deadline {
+                self.navigation = None;
+                return Err(OperatorError::failed(format!(
+                    "ros2-bridge: {goal}: no new goal ended on {} within {} s (is Nav2 running? `navigation_status_topic: \"\"` answers without waiting)",
+                    self.config.navigation_status_topic, self.config.navigation_timeout_s
+                )));
+            }
+            self.drain(Duration::from_millis(50));
+        }
     }
 
     /// Waits for the next complete observation.
@@ -330,13 +448,23 @@ impl BuiltinOperator for Ros2Bridge {
     /// Checks the config; the Zenoh session opens when the node starts (`check` connects to
     /// nothing).
     fn new(config: Ros2BridgeConfig) -> Result<Self, ConfigError> {
-        let topics = wanted_topics(&config.settings.topics).into_iter().map(|(t, _)| t).collect();
+        let topics = subscriptions(&config).into_iter().map(|(t, _)| t).collect();
         // A GID per bridge, stable for its config: the DDS-style identity of its publishers.
         let mut gid = [0u8; 16];
         let digest = dataflow_api::rng::SplitMix64::new(config.domain_id as u64 ^ 0x726f_7332).next_u64();
         gid[..8].copy_from_slice(&digest.to_le_bytes());
         gid[8..].copy_from_slice(b"dataflow");
-        Ok(Ros2Bridge { config, topics, live: None, buffer: BTreeMap::new(), last_stamp: None, sequence: 0, gid })
+        Ok(Ros2Bridge {
+            config,
+            topics,
+            live: None,
+            buffer: BTreeMap::new(),
+            last_stamp: None,
+            sequence: 0,
+            gid,
+            goals: BTreeMap::new(),
+            navigation: None,
+        })
     }
 }
 
@@ -358,7 +486,7 @@ impl Operator for Ros2Bridge {
         let (tx, rx) = mpsc::channel();
         let mut subscribers = Vec::new();
         let mut keys = Vec::new();
-        let types = wanted_topics(&self.config.settings.topics);
+        let types = subscriptions(&self.config);
         for (index, (topic, accepted)) in types.iter().enumerate() {
             for ty in accepted {
                 let key = topic_key(self.config.domain_id, topic, ty, None);
@@ -402,7 +530,7 @@ impl Operator for Ros2Bridge {
         let command: SimCommand = msg.decode()?;
         match &command {
             SimCommand::Shutdown { .. } => return Ok(Flow::Finish),
-            SimCommand::MoveBase { pose, .. } => self.publish_goal(pose)?,
+            SimCommand::MoveBase { pose, .. } => self.navigate(pose)?,
             SimCommand::Execute { trajectory, .. } => self.publish_trajectory(trajectory)?,
             SimCommand::Reset { .. } | SimCommand::Observe { .. } => {}
         }
@@ -414,6 +542,12 @@ impl Operator for Ros2Bridge {
     fn on_upstream_closed(&mut self, _ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         Ok(Flow::Finish)
     }
+}
+
+/// A goal id as ROS 2 tools print it (hex, 8-4-4-4-12).
+fn uuid_hex(id: &msg::Uuid) -> String {
+    let h: String = id.uuid.iter().map(|b| format!("{b:02x}")).collect();
+    format!("{}-{}-{}-{}-{}", &h[..8], &h[8..12], &h[12..16], &h[16..20], &h[20..])
 }
 
 /// Registers `ros2-bridge`.

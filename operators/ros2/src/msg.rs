@@ -212,3 +212,61 @@ pub struct StringMessage {
     pub data: String,
 }
 ros_message!(StringMessage, "std_msgs/msg/String");
+
+/// unique_identifier_msgs/msg/UUID.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default, Serialize, Deserialize)]
+pub struct Uuid {
+    pub uuid: [u8; 16],
+}
+
+/// action_msgs/msg/GoalInfo.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct GoalInfo {
+    pub goal_id: Uuid,
+    pub stamp: Time,
+}
+
+/// action_msgs/msg/GoalStatus: `status` is one of the `STATUS_*` constants.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct GoalStatus {
+    pub goal_info: GoalInfo,
+    pub status: i8,
+}
+
+impl GoalStatus {
+    pub const STATUS_UNKNOWN: i8 = 0;
+    pub const STATUS_ACCEPTED: i8 = 1;
+    pub const STATUS_EXECUTING: i8 = 2;
+    pub const STATUS_CANCELING: i8 = 3;
+    pub const STATUS_SUCCEEDED: i8 = 4;
+    pub const STATUS_CANCELED: i8 = 5;
+    pub const STATUS_ABORTED: i8 = 6;
+
+    /// The status's name in `action_msgs/msg/GoalStatus`.
+    pub fn status_name(status: i8) -> &'static str {
+        match status {
+            Self::STATUS_UNKNOWN => "UNKNOWN",
+            Self::STATUS_ACCEPTED => "ACCEPTED",
+            Self::STATUS_EXECUTING => "EXECUTING",
+            Self::STATUS_CANCELING => "CANCELING",
+            Self::STATUS_SUCCEEDED => "SUCCEEDED",
+            Self::STATUS_CANCELED => "CANCELED",
+            Self::STATUS_ABORTED => "ABORTED",
+            _ => "not a GoalStatus value",
+        }
+    }
+
+    /// Whether the goal has ended (succeeded, canceled or aborted).
+    pub fn is_terminal(&self) -> bool {
+        matches!(self.status, Self::STATUS_SUCCEEDED | Self::STATUS_CANCELED | Self::STATUS_ABORTED)
+    }
+}
+
+/// action_msgs/msg/GoalStatusArray: an action server's `<action>/_action/status` topic (Nav2's
+/// `/navigate_to_pose/_action/status`, which also lists the goals bt_navigator starts for
+/// `/goal_pose`).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct GoalStatusArray {
+    pub status_list: Vec<GoalStatus>,
+}
+ros_message!(GoalStatusArray, "action_msgs/msg/GoalStatusArray");

@@ -239,12 +239,18 @@ fn a_rosbag2_of_the_bridge_frames_gives_the_recorded_trial_line() {
 /// The run prints the recording's trial line, and what the robot received decodes with `rosbags`:
 /// two base goals in `map`, the arm's seven joints and the torso's on their controllers' topics,
 /// stamped during the run, each with rmw_zenoh's 32-byte attachment, and the trial's outcome.
-#[test]
-fn the_live_ros2_bridge_drives_a_zenoh_robot_to_the_recorded_trial_line() {
-    let _turn = serial();
+/// A run of `graphs/ros2-robot.yml` against the Python robot (`tests/python/fake_ros2_robot.py`
+/// with `robot_args`; `/tf_static` and the map transient-local), with `sets`: the run's output,
+/// whether the robot got the trial's outcome (with its stderr), what it received (null when the
+/// run failed: the robot is stopped before it writes it), and the run's start and end (ns).
+fn live_robot_run(
+    robot_args: &[&str],
+    sets: &[&str],
+) -> (std::process::Output, Result<(), String>, serde_json::Value, u64, u64) {
     let rec = repo().join("recordings/open_cabinet_t0_320x180.mcap");
     let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
     let out = tmp("fake_robot.json");
+    let _ = std::fs::remove_file(&out);
     let mut robot = std::process::Command::new(crate::venv_python())
         .arg(repo().join("tests/python/fake_ros2_robot.py"))
         .arg(&rec)
@@ -254,6 +260,7 @@ fn the_live_ros2_bridge_drives_a_zenoh_robot_to_the_recorded_trial_line() {
         // Transient-local, as on a real robot: published before the bridge is there, then kept
         // in publication caches the bridge must query.
         .args(["--latched", "/tf_static", "/map", "/map_heights"])
+        .args(robot_args)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
         .spawn()
@@ -263,17 +270,33 @@ fn the_live_ros2_bridge_drives_a_zenoh_robot_to_the_recorded_trial_line() {
     let started = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64;
     let graph = repo().join("graphs/ros2-robot.yml");
     let connect = format!("robot.connect=[tcp/127.0.0.1:{port}]");
-    let o =
-        run(&["run", graph.to_str().unwrap(), "--set", &connect, "--set", "executor.output_dir=out/ros2-live-test"]);
+    let mut args =
+        vec!["run", graph.to_str().unwrap(), "--set", &connect, "--set", "executor.output_dir=out/ros2-live-test"];
+    for set in sets {
+        args.extend(["--set", set]);
+    }
+    let o = run(&args);
     let ended = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64;
+    if !o.status.success() {
+        let _ = robot.kill();
+    }
     let status = robot.wait().unwrap();
-    assert!(o.status.success(), "{}", text(&o));
     let mut robot_err = String::new();
     std::io::Read::read_to_string(&mut robot.stderr.take().unwrap(), &mut robot_err).unwrap();
-    assert!(status.success(), "the robot did not get the outcome: {robot_err}");
+    let finished = if status.success() { Ok(()) } else { Err(robot_err) };
+    let received = std::fs::read(&out).map(|b| serde_json::from_slice(&b).unwrap()).unwrap_or(serde_json::Value::Null);
+    (o, finished, received, started, ended)
+}
+
+#[test]
+fn the_live_ros2_bridge_drives_a_zenoh_robot_to_the_recorded_trial_line() {
+    let _turn = serial();
+    let rec = repo().join("recordings/open_cabinet_t0_320x180.mcap");
+    let (o, finished, v, started, ended) = live_robot_run(&[], &[]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(finished.is_ok(), "the robot did not get the outcome: {finished:?}");
     let lines = printed_trial_lines(&o);
     assert_eq!(lines, recorded_trial_lines(&rec));
-    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
     let got = v["received"].as_array().unwrap();
     let on = |topic: &str| got.iter().filter(|r| r["topic"] == topic).collect::<Vec<_>>();
     let goals = on("/goal_pose");
@@ -304,6 +327,28 @@ fn the_live_ros2_bridge_drives_a_zenoh_robot_to_the_recorded_trial_line() {
     assert!(
         (pose[0].as_f64().unwrap() + 0.364).abs() < 5e-4 && (pose[1].as_f64().unwrap() - 0.353).abs() < 5e-4,
         "{v}"
+    );
+}
+
+/// A base goal is answered only once Nav2 lists it SUCCEEDED: the robot shows its old view,
+/// stamped anew, while it drives (0.5 s). Without waiting (`navigation_status_topic: ""`) the
+/// bridge answers with that view and the trial is judged from where the robot was: not the
+/// recorded line. A goal Nav2 aborts stops the run, naming the goal and the status.
+#[test]
+fn the_live_ros2_bridge_waits_for_nav2_to_succeed_and_stops_on_an_aborted_goal() {
+    let _turn = serial();
+    let rec = repo().join("recordings/open_cabinet_t0_320x180.mcap");
+    let (o, finished, _, _, _) = live_robot_run(&[], &["robot.navigation_status_topic=\"\""]);
+    assert!(o.status.success() && finished.is_ok(), "{}", text(&o));
+    let lines = printed_trial_lines(&o);
+    assert_ne!(lines, recorded_trial_lines(&rec), "the view on the way should not give the recorded trial");
+
+    let (o, _, _, _, _) = live_robot_run(&["--abort-goals"], &[]);
+    assert!(!o.status.success(), "{}", text(&o));
+    let err = text(&o);
+    assert!(
+        err.contains("ros2-bridge: the base goal (") && err.contains("as ABORTED on /navigate_to_pose/_action/status"),
+        "{err}"
     );
 }
 
