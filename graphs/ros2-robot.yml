@@ -5,10 +5,12 @@
 # topic names) in place of the simulator's camera, and sends the method's decisions out:
 #   base goals     geometry_msgs/PoseStamped        /goal_pose (Nav2)
 #   arm motions    trajectory_msgs/JointTrajectory  /arm_left_controller/joint_trajectory,
-#                                                   /torso_controller/joint_trajectory
+#                                                   /torso_controller/joint_trajectory,
+#                                                   /gripper_left_controller/joint_trajectory
 #   trial outcomes std_msgs/String (JSON)           /dataflow/trial_outcome
 # A base goal is answered once Nav2 lists it SUCCEEDED on /navigate_to_pose/_action/status
-# (`navigation_status_topic: ""` for a robot without Nav2); /tf_static and /map, transient-local
+# (`navigation_status_topic: ""` for a robot without Nav2), an arm motion once /joint_states
+# shows the arm at its last waypoint; /tf_static and /map, transient-local
 # on a robot, are asked of its publication caches.
 #
 #   target/release/dataflow run graphs/ros2-robot.yml --set "robot.connect=[tcp/ROBOT:7447]"

@@ -16,6 +16,11 @@ shows the view it had, stamped anew, for `--drive-s` seconds (the way there), th
 listed SUCCEEDED and the next observation is shown (`--abort-goals`: listed ABORTED, and the
 robot stays).
 
+A trajectory on a controller's topic (arm, torso, gripper) is executed in its own time: the
+robot's `/joint_states` (published every cycle) take the last point's positions once its
+`time_from_start` has passed; while the arm moves the robot shows the view it had, stamped
+anew, and the next observation once the motion is over.
+
 `--latched` topics are transient-local, as a robot's `/tf_static` and `/map` are: `/tf_static`
 is published once, the others when they change, each kept (its latest message) in a
 publication cache the way rmw_zenoh's is, a queryable on `<this session's id>/<key>` that
@@ -111,7 +116,10 @@ def main() -> int:
     session = zenoh.open(conf)
 
     lock = threading.Lock()
-    state = {"current": 0, "done": False, "arrive_at": None}
+    state = {"current": 0, "done": False, "arrive_at": None, "arm_done_at": None}
+    joints: dict[str, float] = {}  # the robot's joint positions, as /joint_states shows them
+    motions = []  # [(monotonic end, {joint: position})], applied when they end
+    joint_pub = session.declare_publisher(key("/joint_states", "sensor_msgs/msg/JointState"))
     received = []
     status_key = key(NAV2_STATUS, "action_msgs/msg/GoalStatusArray")
     status_pub = session.declare_publisher(status_key)
@@ -132,7 +140,7 @@ def main() -> int:
     def on(topic: str, typename: str, advances: bool):
         def callback(sample):
             msg = JAZZY.deserialize_cdr(bytes(sample.payload.to_bytes()), typename)
-            entry = {"topic": topic, "key": str(sample.key_expr), "type": typename,
+            entry = {"topic": topic, "key": str(sample.key_expr), "type": typename, "received_ns": time.time_ns(),
                      "attachment_bytes": len(sample.attachment.to_bytes()) if sample.attachment is not None else 0}
             if typename == "std_msgs/msg/String":
                 entry["data"] = json.loads(msg.data)
@@ -146,6 +154,8 @@ def main() -> int:
                 entry["joint_names"] = list(msg.joint_names)
                 entry["points"] = len(msg.points)
                 entry["last_time_from_start"] = [msg.points[-1].time_from_start.sec, msg.points[-1].time_from_start.nanosec]
+                entry["times"] = [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points]
+                entry["positions"] = [[float(x) for x in p.positions] for p in msg.points]
             with lock:
                 received.append(entry)
                 if typename == "geometry_msgs/msg/PoseStamped":
@@ -153,8 +163,12 @@ def main() -> int:
                     goals.append((len(goals).to_bytes(16, "little"), time.time_ns(), ACCEPTED))
                     publish_status()
                     state["arrive_at"] = time.monotonic() + args.drive_s
-                elif advances:
-                    state["current"] = min(state["current"] + 1, len(obs) - 1)
+                elif typename == "trajectory_msgs/msg/JointTrajectory":
+                    # The controller: at the last point once its time has passed.
+                    end = time.monotonic() + entry["times"][-1]
+                    motions.append((end, dict(zip(msg.joint_names, entry["positions"][-1]))))
+                    if advances:
+                        state["arm_done_at"] = end
                 if typename == "std_msgs/msg/String":
                     state["done"] = True
         return session.declare_subscriber(key(topic, typename), callback)
@@ -163,6 +177,7 @@ def main() -> int:
         on("/goal_pose", "geometry_msgs/msg/PoseStamped", True),
         on("/arm_left_controller/joint_trajectory", "trajectory_msgs/msg/JointTrajectory", True),
         on("/torso_controller/joint_trajectory", "trajectory_msgs/msg/JointTrajectory", False),
+        on("/gripper_left_controller/joint_trajectory", "trajectory_msgs/msg/JointTrajectory", False),
         on("/dataflow/trial_outcome", "std_msgs/msg/String", False),
     ]
     # The publication caches: key -> latest payload, answered from `<zid>/<key>`.
@@ -198,7 +213,24 @@ def main() -> int:
                     state["current"] = min(state["current"] + 1, len(obs) - 1)
                     goals[-1] = (uuid, ns, SUCCEEDED)
                 publish_status()
+            now = time.monotonic()
+            for end, positions in [m for m in motions if m[0] <= now]:
+                joints.update(positions)
+            motions[:] = [m for m in motions if m[0] > now]
+            if state["arm_done_at"] is not None and now >= state["arm_done_at"]:
+                state["arm_done_at"] = None
+                state["current"] = min(state["current"] + 1, len(obs) - 1)
+            # While the arm moves, the view it had, stamped anew.
+            driving = driving or state["arm_done_at"] is not None
             current = state["current"]
+            T = JAZZY.types
+            joint_state = T["sensor_msgs/msg/JointState"](
+                header=T["std_msgs/msg/Header"](
+                    stamp=T["builtin_interfaces/msg/Time"](sec=time.time_ns() // 10**9, nanosec=time.time_ns() % 10**9),
+                    frame_id=""),
+                name=list(joints), position=np.array(list(joints.values()), np.float64),
+                velocity=np.array([], np.float64), effort=np.array([], np.float64))
+            joint_pub.put(bytes(JAZZY.serialize_cdr(joint_state, "sensor_msgs/msg/JointState")))
         view = en_route[current] if driving else obs[current]
         for topic, typename, payload in view:
             k = key(topic, typename)

@@ -102,6 +102,10 @@ def samples():
         ],
     )
     yield "outcome", "std_msgs/msg/String", T["std_msgs/msg/String"](data='{"success": true}')
+    yield "joint states", "sensor_msgs/msg/JointState", T["sensor_msgs/msg/JointState"](
+        header=header(11, 12, ""), name=["torso_lift_joint", "arm_left_1_joint", "gripper_left_left_finger_joint"],
+        position=np.array([0.15, -1.25, 0.044]), velocity=np.array([0.0, 0.5, 0.0]), effort=np.array([], dtype=np.float64),
+    )
     goal = lambda first, sec, status: T["action_msgs/msg/GoalStatus"](  # noqa: E731
         goal_info=T["action_msgs/msg/GoalInfo"](
             goal_id=T["unique_identifier_msgs/msg/UUID"](uuid=u8(range(first, first + 16))), stamp=time(sec, 5)),

@@ -6,7 +6,10 @@
 //!   now) on `/goal_pose`, Nav2's goal topic;
 //! * `execute`: publishes the validated motion as `trajectory_msgs/JointTrajectory` (stamped now,
 //!   frame the base): the left arm's joints on `/arm_left_controller/joint_trajectory`, the torso
-//!   lift on `/torso_controller/joint_trajectory`, `waypoint_duration_s` apart;
+//!   lift on `/torso_controller/joint_trajectory`, `waypoint_duration_s` apart, the gripper's
+//!   opening and closing on `/gripper_left_controller/joint_trajectory`, the arm holding still
+//!   meanwhile ([`controller_trajectories`]); then waits for `/joint_states` to show the arm
+//!   there;
 //! * `reset` / `observe`: publishes nothing;
 //!
 //! then answers with the robot's next observation: the first RGB image stamped after the last
@@ -30,8 +33,7 @@
 //! A goal that ends ABORTED or CANCELED, or none within `navigation_timeout_s`, stops the node,
 //! naming the goal. Empty `navigation_status_topic`: the next view is the answer, as for
 //! `observe`.
-//!
-//! Not built: the arm's trajectory is not waited for (its controller's state is not read).
+
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::mpsc;
@@ -80,6 +82,24 @@ pub struct Ros2BridgeConfig {
     pub navigation_status_topic: String,
     /// How long a base goal may take to succeed (seconds).
     pub navigation_timeout_s: f64,
+    /// The gripper controller's `trajectory_msgs/JointTrajectory` topic: a waypoint's gripper
+    /// action goes there, the arm holding still for `gripper_duration_s` meanwhile. Empty: a
+    /// trajectory with a gripper action is refused (a robot would not grasp).
+    pub gripper_topic: String,
+    /// The gripper's joints, and their positions open and closed (TIAGo's PAL gripper, metres).
+    pub gripper_joints: Vec<String>,
+    pub gripper_open: Vec<f64>,
+    pub gripper_closed: Vec<f64>,
+    /// How long a gripper action takes, the arm holding still (seconds).
+    pub gripper_duration_s: f64,
+    /// `sensor_msgs/JointState` topic: an arm motion is answered once the motion's time has
+    /// passed and the robot's arm and torso joints are within `joint_tolerance` of the last
+    /// waypoint, with a view received after. Empty: answer with the next view at once.
+    pub joint_states_topic: String,
+    /// Radians (metres for the torso lift).
+    pub joint_tolerance: f64,
+    /// How long after the motion's own time the joints may take to arrive (seconds).
+    pub motion_timeout_s: f64,
 }
 
 impl Default for Ros2BridgeConfig {
@@ -98,6 +118,14 @@ impl Default for Ros2BridgeConfig {
             observation_timeout_s: 30.0,
             navigation_status_topic: "/navigate_to_pose/_action/status".into(),
             navigation_timeout_s: 300.0,
+            gripper_topic: "/gripper_left_controller/joint_trajectory".into(),
+            gripper_joints: vec!["gripper_left_left_finger_joint".into(), "gripper_left_right_finger_joint".into()],
+            gripper_open: vec![0.044, 0.044],
+            gripper_closed: vec![0.0, 0.0],
+            gripper_duration_s: 1.0,
+            joint_states_topic: "/joint_states".into(),
+            joint_tolerance: 0.02,
+            motion_timeout_s: 30.0,
         }
     }
 }
@@ -111,6 +139,8 @@ impl Validate for Ros2BridgeConfig {
             ("waypoint_duration_s", self.waypoint_duration_s),
             ("observation_timeout_s", self.observation_timeout_s),
             ("navigation_timeout_s", self.navigation_timeout_s),
+            ("gripper_duration_s", self.gripper_duration_s),
+            ("motion_timeout_s", self.motion_timeout_s),
         ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(ConfigError::at(field, format!("{v}: expected a positive number of seconds")));
@@ -126,11 +156,34 @@ impl Validate for Ros2BridgeConfig {
                 return Err(ConfigError::at(field, format!("`{t}`: a ROS 2 topic name starts with `/`")));
             }
         }
-        let status = &self.navigation_status_topic;
-        if !(status.is_empty() || status.starts_with('/')) {
+        for (field, t) in [
+            ("navigation_status_topic", &self.navigation_status_topic),
+            ("gripper_topic", &self.gripper_topic),
+            ("joint_states_topic", &self.joint_states_topic),
+        ] {
+            if !(t.is_empty() || t.starts_with('/')) {
+                return Err(ConfigError::at(
+                    field,
+                    format!("`{t}`: a ROS 2 topic name starts with `/` (or empty: none)"),
+                ));
+            }
+        }
+        let n = self.gripper_joints.len();
+        for (field, v) in [("gripper_open", &self.gripper_open), ("gripper_closed", &self.gripper_closed)] {
+            if v.len() != n || v.iter().any(|x| !x.is_finite()) {
+                return Err(ConfigError::at(
+                    field,
+                    format!("{v:?}: expected {n} finite positions, one per joint of `gripper_joints`"),
+                ));
+            }
+        }
+        if !self.gripper_topic.is_empty() && n == 0 {
+            return Err(ConfigError::at("gripper_joints", "is empty, but `gripper_topic` is set"));
+        }
+        if !(self.joint_tolerance.is_finite() && self.joint_tolerance > 0.0) {
             return Err(ConfigError::at(
-                "navigation_status_topic",
-                format!("`{status}`: a ROS 2 topic name starts with `/` (empty: do not wait for Nav2)"),
+                "joint_tolerance",
+                format!("{}: expected a positive number", self.joint_tolerance),
             ));
         }
         Ok(())
@@ -168,6 +221,9 @@ pub struct Ros2Bridge {
     goals: BTreeMap<msg::Uuid, i8>,
     /// The base goal being waited for, while one is.
     navigation: Option<Navigation>,
+    /// The robot's joints' latest positions (`joint_states_topic`), and when they last came.
+    joints: BTreeMap<String, f64>,
+    joints_at: Option<Instant>,
 }
 
 /// A base goal waited for: the goals Nav2 listed before it was sent (so ours is the new one),
@@ -183,7 +239,95 @@ fn subscriptions(config: &Ros2BridgeConfig) -> Vec<(String, Vec<&'static str>)> 
     if !config.navigation_status_topic.is_empty() {
         topics.push((config.navigation_status_topic.clone(), vec![msg::GoalStatusArray::TYPE_NAME]));
     }
+    if !config.joint_states_topic.is_empty() {
+        topics.push((config.joint_states_topic.clone(), vec![msg::JointState::TYPE_NAME]));
+    }
     topics
+}
+
+/// One arm motion as the robot's controllers take it: a `JointTrajectory` per controller
+/// (topic, message) on one timeline, and the motion's length (seconds). Waypoint `i` is reached
+/// `waypoint_duration_s` after the previous one; at a waypoint with a gripper action the arm and
+/// torso hold still for `gripper_duration_s` while the gripper moves from its previous state
+/// (from wherever it is, for the first action) to the new one.
+pub fn controller_trajectories(
+    config: &Ros2BridgeConfig,
+    trajectory: &ArmTrajectory,
+    header: &msg::Header,
+) -> Result<(Vec<(String, msg::JointTrajectory)>, f64), String> {
+    use dataflow_api::messages::sim::GripperAction;
+    let duration =
+        |t: f64| msg::Duration { sec: t.trunc() as i32, nanosec: (t.fract() * 1e9).round().min(999_999_999.0) as u32 };
+    let point = |positions: Vec<f64>, t: f64| msg::JointTrajectoryPoint {
+        positions,
+        time_from_start: duration(t),
+        ..Default::default()
+    };
+    // The timeline: when each waypoint is reached, and until when the arm holds there.
+    let mut t = 0.0;
+    let mut times = Vec::with_capacity(trajectory.waypoints.len());
+    for (i, w) in trajectory.waypoints.iter().enumerate() {
+        if w.positions.len() != trajectory.joint_names.len() {
+            return Err(format!(
+                "waypoint {i} has {} positions for {} joints",
+                w.positions.len(),
+                trajectory.joint_names.len()
+            ));
+        }
+        t += config.waypoint_duration_s;
+        let reached = t;
+        if let Some(action) = w.gripper {
+            if config.gripper_topic.is_empty() {
+                return Err(format!(
+                    "waypoint {i} has a gripper action ({action:?}) and `gripper_topic` is empty: the robot would not grasp"
+                ));
+            }
+            t += config.gripper_duration_s;
+        }
+        times.push((reached, t));
+    }
+    let mut out = Vec::new();
+    let torso = &config.torso_joint;
+    for (topic, is_torso) in [(&config.arm_topic, false), (&config.torso_topic, true)] {
+        let columns: Vec<usize> =
+            (0..trajectory.joint_names.len()).filter(|&k| (trajectory.joint_names[k] == *torso) == is_torso).collect();
+        if columns.is_empty() {
+            continue;
+        }
+        let mut points = Vec::new();
+        for (w, &(reached, held)) in trajectory.waypoints.iter().zip(&times) {
+            let positions: Vec<f64> = columns.iter().map(|&k| w.positions[k]).collect();
+            if held > reached {
+                points.push(point(positions.clone(), reached));
+            }
+            points.push(point(positions, held));
+        }
+        let joint_names = columns.iter().map(|&k| trajectory.joint_names[k].clone()).collect();
+        out.push((topic.clone(), msg::JointTrajectory { header: header.clone(), joint_names, points }));
+    }
+    let positions = |a: GripperAction| match a {
+        GripperAction::Open => config.gripper_open.clone(),
+        GripperAction::Close => config.gripper_closed.clone(),
+    };
+    let mut gripper = Vec::new();
+    let mut state = None;
+    for (w, &(reached, held)) in trajectory.waypoints.iter().zip(&times) {
+        let Some(action) = w.gripper else { continue };
+        if let Some(previous) = state {
+            gripper.push(point(positions(previous), reached));
+        }
+        gripper.push(point(positions(action), held));
+        state = Some(action);
+    }
+    if !gripper.is_empty() {
+        let message = msg::JointTrajectory {
+            header: header.clone(),
+            joint_names: config.gripper_joints.clone(),
+            points: gripper,
+        };
+        out.push((config.gripper_topic.clone(), message));
+    }
+    Ok((out, t))
 }
 
 impl Ros2Bridge {
@@ -225,38 +369,70 @@ impl Ros2Bridge {
         self.publish(&topic, &goal)
     }
 
-    /// The arm's joints to the arm controller, the torso's to the torso controller.
-    fn publish_trajectory(&mut self, trajectory: &ArmTrajectory) -> Result<(), OperatorError> {
-        let torso = self.config.torso_joint.clone();
-        let base = self.config.settings.frames.base.clone();
-        for (topic, is_torso) in [(self.config.arm_topic.clone(), false), (self.config.torso_topic.clone(), true)] {
-            let columns: Vec<usize> = (0..trajectory.joint_names.len())
-                .filter(|&k| (trajectory.joint_names[k] == torso) == is_torso)
-                .collect();
-            if columns.is_empty() {
-                continue;
-            }
-            let points = trajectory
-                .waypoints
-                .iter()
-                .enumerate()
-                .map(|(i, w)| {
-                    let t = (i + 1) as f64 * self.config.waypoint_duration_s;
-                    msg::JointTrajectoryPoint {
-                        positions: columns.iter().map(|&k| w.positions.get(k).copied().unwrap_or(f64::NAN)).collect(),
-                        time_from_start: msg::Duration { sec: t.trunc() as i32, nanosec: (t.fract() * 1e9) as u32 },
-                        ..Default::default()
-                    }
-                })
-                .collect();
-            let message = msg::JointTrajectory {
-                header: self.header(&base),
-                joint_names: columns.iter().map(|&k| trajectory.joint_names[k].clone()).collect(),
-                points,
-            };
-            self.publish(&topic, &message)?;
+    /// The motion to the arm, torso and gripper controllers ([`controller_trajectories`]);
+    /// with a joint states topic, waits until the arm and torso have arrived.
+    fn execute(&mut self, trajectory: &ArmTrajectory) -> Result<(), OperatorError> {
+        let header = self.header(&self.config.settings.frames.base.clone());
+        let (messages, duration_s) = controller_trajectories(&self.config, trajectory, &header)
+            .map_err(|e| OperatorError::failed(format!("ros2-bridge: the arm trajectory: {e}")))?;
+        for (topic, message) in &messages {
+            self.publish(topic, message)?;
         }
-        Ok(())
+        if self.config.joint_states_topic.is_empty() {
+            return Ok(());
+        }
+        let Some(last) = trajectory.waypoints.last() else { return Ok(()) };
+        let target: Vec<(String, f64)> =
+            trajectory.joint_names.iter().cloned().zip(last.positions.iter().copied()).collect();
+        let earliest = Instant::now() + Duration::from_secs_f64(duration_s);
+        let deadline = earliest + Duration::from_secs_f64(self.config.motion_timeout_s);
+        loop {
+            self.drain(Duration::from_millis(50));
+            let now = Instant::now();
+            // The worst joint of the newest joint states received once the motion's time is up.
+            let fresh = self.joints_at.is_some_and(|at| at >= earliest);
+            let worst = target
+                .iter()
+                .map(|(name, goal)| (name, goal, self.joints.get(name).map_or(f64::INFINITY, |p| (p - goal).abs())))
+                .max_by(|a, b| a.2.total_cmp(&b.2));
+            let arrived = worst.is_none_or(|(_, _, off)| off <= self.config.joint_tolerance);
+            if fresh && arrived {
+                // The views received until now may have been taken while the arm moved.
+                let t = &self.config.settings.topics;
+                for topic in [&t.rgb, &t.depth] {
+                    if let Some(q) = self.buffer.get_mut(topic) {
+                        q.clear();
+                    }
+                }
+                return Ok(());
+            }
+            if now >= deadline {
+                let none = String::new();
+                let (name, goal, off) = worst.map_or((&none, &0.0, 0.0), |w| (w.0, w.1, w.2));
+                let at = self.joints.get(name).map_or("never reported".to_string(), |p| format!("at {p:.3}"));
+                return Err(OperatorError::failed(format!(
+                    "ros2-bridge: the arm did not arrive within {:.1} s of its {:.1} s motion: {name} {at}, {off:.3} from the last waypoint's {goal:.3} (tolerance {}; on {})",
+                    self.config.motion_timeout_s,
+                    duration_s,
+                    self.config.joint_tolerance,
+                    self.config.joint_states_topic
+                )));
+            }
+        }
+    }
+
+    /// A joint states message: its positions by name. An undecodable one is an error: the
+    /// motion could not be followed.
+    fn on_joint_state(&mut self, payload: &[u8]) {
+        match crate::cdr::decode::<msg::JointState>(payload) {
+            Ok(state) => {
+                for (name, position) in state.name.iter().zip(&state.position) {
+                    self.joints.insert(name.clone(), *position);
+                }
+                self.joints_at = Some(Instant::now());
+            }
+            Err(e) => eprintln!("[ros2-bridge] {}: {e} (ignored)", self.config.joint_states_topic),
+        }
     }
 
     /// Asks the publication caches (transient-local publishers) of the subscribed topics for
@@ -267,8 +443,10 @@ impl Ros2Bridge {
         let Some(live) = &mut self.live else { return Ok(()) };
         live.last_cache_query = Instant::now();
         for (index, key) in &live.keys {
-            // Nav2's status is asked once, at the start: it is published on every change.
-            let status = self.topics[*index] == self.config.navigation_status_topic;
+            // Nav2's status and the joint states are asked once, at the start: they are
+            // published on every change.
+            let status = self.topics[*index] == self.config.navigation_status_topic
+                || self.topics[*index] == self.config.joint_states_topic;
             if only_unheard && (status || self.buffer.get(&self.topics[*index]).is_some_and(|q| !q.is_empty())) {
                 continue;
             }
@@ -300,6 +478,10 @@ impl Ros2Bridge {
             let Some((topic, at, data)) = next else { break };
             if self.topics[topic] == self.config.navigation_status_topic {
                 self.on_goal_status(&data);
+                continue;
+            }
+            if self.topics[topic] == self.config.joint_states_topic {
+                self.on_joint_state(&data);
                 continue;
             }
             let queue = self.buffer.entry(self.topics[topic].clone()).or_default();
@@ -464,6 +646,8 @@ impl BuiltinOperator for Ros2Bridge {
             gid,
             goals: BTreeMap::new(),
             navigation: None,
+            joints: BTreeMap::new(),
+            joints_at: None,
         })
     }
 }
@@ -531,7 +715,7 @@ impl Operator for Ros2Bridge {
         match &command {
             SimCommand::Shutdown { .. } => return Ok(Flow::Finish),
             SimCommand::MoveBase { pose, .. } => self.navigate(pose)?,
-            SimCommand::Execute { trajectory, .. } => self.publish_trajectory(trajectory)?,
+            SimCommand::Execute { trajectory, .. } => self.execute(trajectory)?,
             SimCommand::Reset { .. } | SimCommand::Observe { .. } => {}
         }
         let o = self.next_observation()?;
@@ -553,4 +737,77 @@ fn uuid_hex(id: &msg::Uuid) -> String {
 /// Registers `ros2-bridge`.
 pub fn register(registry: &mut Registry) {
     registry.add::<Ros2Bridge>();
+}
+
+#[cfg(test)]
+mod tests {
+    use dataflow_api::messages::sim::{ArmWaypoint, GripperAction};
+
+    use super::*;
+
+    fn waypoint(torso: f64, arm: f64, gripper: Option<GripperAction>) -> ArmWaypoint {
+        ArmWaypoint { positions: vec![torso, arm], gripper, attach: None, detach: false }
+    }
+
+    fn seconds(d: &msg::Duration) -> f64 {
+        d.sec as f64 + d.nanosec as f64 * 1e-9
+    }
+
+    /// Open on the way, close at the grasp: the arm and torso hold still while the gripper
+    /// moves, every controller on one timeline.
+    #[test]
+    fn gripper_actions_go_to_the_gripper_while_the_arm_holds() {
+        let config = Ros2BridgeConfig { waypoint_duration_s: 2.0, gripper_duration_s: 1.0, ..Default::default() };
+        let trajectory = ArmTrajectory {
+            joint_names: vec!["torso_lift_joint".into(), "arm_left_1_joint".into()],
+            waypoints: vec![
+                waypoint(0.1, 0.5, Some(GripperAction::Open)),
+                waypoint(0.2, 0.6, None),
+                waypoint(0.3, 0.7, Some(GripperAction::Close)),
+                waypoint(0.3, 0.4, None),
+            ],
+        };
+        let (out, duration) = controller_trajectories(&config, &trajectory, &msg::Header::default()).unwrap();
+        assert_eq!(duration, 10.0);
+        let by_topic: BTreeMap<&str, &msg::JointTrajectory> = out.iter().map(|(t, m)| (t.as_str(), m)).collect();
+        let times = |m: &msg::JointTrajectory| m.points.iter().map(|p| seconds(&p.time_from_start)).collect::<Vec<_>>();
+        let arm = by_topic["/arm_left_controller/joint_trajectory"];
+        assert_eq!(arm.joint_names, ["arm_left_1_joint"]);
+        assert_eq!(times(arm), [2.0, 3.0, 5.0, 7.0, 8.0, 10.0]);
+        assert_eq!(arm.points.iter().map(|p| p.positions[0]).collect::<Vec<_>>(), [0.5, 0.5, 0.6, 0.7, 0.7, 0.4]);
+        let torso = by_topic["/torso_controller/joint_trajectory"];
+        assert_eq!((torso.joint_names.clone(), times(torso)), (vec!["torso_lift_joint".to_string()], times(arm)));
+        let gripper = by_topic["/gripper_left_controller/joint_trajectory"];
+        assert_eq!(gripper.joint_names, ["gripper_left_left_finger_joint", "gripper_left_right_finger_joint"]);
+        assert_eq!(times(gripper), [3.0, 7.0, 8.0]);
+        let positions: Vec<Vec<f64>> = gripper.points.iter().map(|p| p.positions.clone()).collect();
+        assert_eq!(positions, [vec![0.044, 0.044], vec![0.044, 0.044], vec![0.0, 0.0]]);
+
+        // No gripper controller: a trajectory that grasps is refused, not sent without its grasp.
+        let none = Ros2BridgeConfig { gripper_topic: String::new(), ..config.clone() };
+        let err = controller_trajectories(&none, &trajectory, &msg::Header::default()).unwrap_err();
+        assert!(err.contains("waypoint 0 has a gripper action (Open) and `gripper_topic` is empty"), "{err}");
+        let bad = ArmTrajectory {
+            waypoints: vec![ArmWaypoint { positions: vec![0.1], gripper: None, attach: None, detach: false }],
+            ..trajectory
+        };
+        let err = controller_trajectories(&config, &bad, &msg::Header::default()).unwrap_err();
+        assert!(err.contains("waypoint 0 has 1 positions for 2 joints"), "{err}");
+    }
+
+    #[test]
+    fn bad_gripper_and_motion_configs_are_refused() {
+        let bad = |c: Ros2BridgeConfig| c.validate().unwrap_err().to_string();
+        let base = Ros2BridgeConfig::default();
+        assert!(bad(Ros2BridgeConfig { gripper_open: vec![0.04], ..base.clone() }).contains("gripper_open"));
+        assert!(
+            bad(Ros2BridgeConfig { gripper_closed: vec![f64::NAN, 0.0], ..base.clone() }).contains("gripper_closed")
+        );
+        assert!(
+            bad(Ros2BridgeConfig { joint_states_topic: "joint_states".into(), ..base.clone() })
+                .contains("joint_states_topic")
+        );
+        assert!(bad(Ros2BridgeConfig { joint_tolerance: 0.0, ..base.clone() }).contains("joint_tolerance"));
+        assert!(bad(Ros2BridgeConfig { motion_timeout_s: -1.0, ..base }).contains("motion_timeout_s"));
+    }
 }

@@ -270,3 +270,15 @@ pub struct GoalStatusArray {
     pub status_list: Vec<GoalStatus>,
 }
 ros_message!(GoalStatusArray, "action_msgs/msg/GoalStatusArray");
+
+/// sensor_msgs/msg/JointState (`/joint_states`): `position[k]` is joint `name[k]`'s; any of the
+/// value arrays may be empty.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct JointState {
+    pub header: Header,
+    pub name: Vec<String>,
+    pub position: Vec<f64>,
+    pub velocity: Vec<f64>,
+    pub effort: Vec<f64>,
+}
+ros_message!(JointState, "sensor_msgs/msg/JointState");

@@ -3,8 +3,8 @@
 //! rosbags serialised, and encodes back to the same bytes.
 
 use dataflow_ros2::msg::{
-    CameraInfo, CompressedImage, GoalStatusArray, Image, JointTrajectory, OccupancyGrid, PoseStamped, StringMessage,
-    TfMessage,
+    CameraInfo, CompressedImage, GoalStatusArray, Image, JointState, JointTrajectory, OccupancyGrid, PoseStamped,
+    StringMessage, TfMessage,
 };
 use dataflow_ros2::{CdrError, Endianness, RosMessage, decode, encode};
 use serde::{Deserialize, Serialize};
@@ -65,11 +65,12 @@ fn every_message_type_round_trips_against_rosbags_in_both_byte_orders() {
             "trajectory_msgs/msg/JointTrajectory" => check::<JointTrajectory>(entry, &le, &be),
             "std_msgs/msg/String" => check::<StringMessage>(entry, &le, &be),
             "action_msgs/msg/GoalStatusArray" => check::<GoalStatusArray>(entry, &le, &be),
+            "sensor_msgs/msg/JointState" => check::<JointState>(entry, &le, &be),
             other => panic!("no type for {other}"),
         }
         types.insert(ty.to_string());
     }
-    assert_eq!(types.len(), 9, "{types:?}");
+    assert_eq!(types.len(), 10, "{types:?}");
 }
 
 /// Decoding borrows the pixels: the image's data is a slice of the payload.

@@ -270,8 +270,19 @@ fn live_robot_run(
     let started = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64;
     let graph = repo().join("graphs/ros2-robot.yml");
     let connect = format!("robot.connect=[tcp/127.0.0.1:{port}]");
-    let mut args =
-        vec!["run", graph.to_str().unwrap(), "--set", &connect, "--set", "executor.output_dir=out/ros2-live-test"];
+    // The arm's motion at 0.1 s per waypoint (the robot takes its time from the trajectory).
+    let mut args = vec![
+        "run",
+        graph.to_str().unwrap(),
+        "--set",
+        &connect,
+        "--set",
+        "executor.output_dir=out/ros2-live-test",
+        "--set",
+        "robot.waypoint_duration_s=0.1",
+        "--set",
+        "robot.gripper_duration_s=0.2",
+    ];
     for set in sets {
         args.extend(["--set", set]);
     }
@@ -316,9 +327,30 @@ fn the_live_ros2_bridge_drives_a_zenoh_robot_to_the_recorded_trial_line() {
         assert!(m["key"].as_str().unwrap().contains("/RIHS01_"), "{v}");
     }
     assert_eq!(arm[0]["frame_id"], "base_footprint", "{v}");
+    // The grasp reaches the gripper: open on the way, closed at the handle (waypoint 6 of 30),
+    // the arm holding still 0.2 s for each; every controller on one 3.4 s timeline.
+    let gripper = on("/gripper_left_controller/joint_trajectory");
+    assert_eq!(gripper.len(), 1, "{v}");
+    assert_eq!(gripper[0]["joint_names"], json!(["gripper_left_left_finger_joint", "gripper_left_right_finger_joint"]));
+    assert_eq!(gripper[0]["positions"], json!([[0.044, 0.044], [0.044, 0.044], [0.0, 0.0]]), "{v}");
+    let times =
+        |m: &serde_json::Value| m["times"].as_array().unwrap().iter().map(|t| t.as_f64().unwrap()).collect::<Vec<_>>();
+    let near = |a: &[f64], b: &[f64]| a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6);
+    assert!(near(&times(gripper[0]), &[0.3, 0.8, 1.0]), "{:?}", times(gripper[0]));
+    assert_eq!(times(arm[0]).len(), 32, "{v}");
+    assert!(
+        near(&times(arm[0])[..3], &[0.1, 0.3, 0.4]) && (times(arm[0])[31] - 3.4).abs() < 1e-6,
+        "{:?}",
+        times(arm[0])
+    );
+    assert_eq!(times(arm[0]), times(torso[0]));
     assert!(got.iter().all(|m| m["attachment_bytes"] == 32), "{v}");
     let outcome = on("/dataflow/trial_outcome");
     assert_eq!(outcome.len(), 1, "{v}");
+    // The trial's outcome came once the arm had arrived (the robot's joint states at the last
+    // waypoint, 3.4 s after the trajectory), not at once.
+    let waited = outcome[0]["received_ns"].as_u64().unwrap() - arm[0]["received_ns"].as_u64().unwrap();
+    assert!(waited >= 3_400_000_000, "the outcome came {waited} ns after the trajectory: {v}");
     // `/tf_static` was published once, before the bridge started: it came from the cache.
     assert!(v["cache_replies"]["/tf_static"].as_u64().unwrap_or(0) >= 1, "{}", v["cache_replies"]);
     assert_eq!(outcome[0]["data"]["success"], true, "{v}");
