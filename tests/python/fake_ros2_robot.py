@@ -21,6 +21,10 @@ robot's `/joint_states` (published every cycle) take the last point's positions 
 `time_from_start` has passed; while the arm moves the robot shows the view it had, stamped
 anew, and the next observation once the motion is over.
 
+The ROS graph as the robot's rmw_zenoh sees it: the liveliness tokens under `@ros2_lv/0/**`,
+parsed as rmw_zenoh_cpp's `Entity::make` parses them (`liveliness_utils.cpp`: the
+`KeyexprIndex` layout, `%` for `/` in names, a 6-field QoS), go into OUT.json as `graph`.
+
 `--latched` topics are transient-local, as a robot's `/tf_static` and `/map` are: `/tf_static`
 is published once, the others when they change, each kept (its latest message) in a
 publication cache the way rmw_zenoh's is, a queryable on `<this session's id>/<key>` that
@@ -88,6 +92,29 @@ def observations(rec: Path, delay_ns: int = 0):
         ]
         out.append([(t, ty, bytes(JAZZY.serialize_cdr(m, ty))) for t, ty, m in messages])
     return out
+
+
+def parse_token(key: str):
+    """A liveliness token as rmw_zenoh reads it, or None where rmw_zenoh would refuse it."""
+    parts = key.split("/")
+    kinds = {"NN": "node", "MP": "publisher", "MS": "subscription", "SS": "service", "SC": "client"}
+    if len(parts) < 9 or parts[0] != "@ros2_lv" or parts[5] not in kinds or any(p == "" for p in parts):
+        return None
+    demangle = lambda name: name.replace("%", "/")  # noqa: E731
+    entity = {"domain": int(parts[1]), "session": parts[2], "node_id": parts[3], "id": parts[4],
+              "kind": kinds[parts[5]], "enclave": demangle(parts[6]), "namespace": demangle(parts[7]),
+              "node": demangle(parts[8])}
+    if entity["kind"] != "node":
+        if len(parts) != 13:
+            return None
+        # keyexpr_to_qos: 6 fields; history, deadline, lifespan with 2 parts, liveliness with 3.
+        qos = parts[12].split(":")
+        if len(qos) < 6 or any(len(q.split(",")) < n for q, n in zip(qos[2:6], [2, 2, 2, 3])):
+            return None
+        entity.update({"topic": demangle(parts[9]), "type": demangle(parts[10]), "hash": parts[11], "qos": parts[12]})
+    elif len(parts) != 9:
+        return None
+    return entity
 
 
 def stamp_of(msg) -> int:
@@ -173,6 +200,14 @@ def main() -> int:
                     state["done"] = True
         return session.declare_subscriber(key(topic, typename), callback)
 
+    graph = []
+
+    def on_token(sample):
+        if sample.kind == zenoh.SampleKind.PUT:
+            with lock:
+                graph.append(parse_token(str(sample.key_expr)) or {"refused": str(sample.key_expr)})
+
+    tokens = session.liveliness().declare_subscriber("@ros2_lv/0/**", on_token, history=True)
     subs = [
         on("/goal_pose", "geometry_msgs/msg/PoseStamped", True),
         on("/arm_left_controller/joint_trajectory", "trajectory_msgs/msg/JointTrajectory", True),
@@ -246,9 +281,10 @@ def main() -> int:
         time.sleep(0.1)
     with lock:
         summary = {"observations": len(obs), "last_observation": state["current"], "cycles": published,
-                   "finished": state["done"], "received": received, "cache_replies": cache_replies}
+                   "finished": state["done"], "received": received, "cache_replies": cache_replies,
+                   "graph": graph}
     args.out.write_text(json.dumps(summary, indent=1))
-    del subs, queryables
+    del subs, queryables, tokens
     session.close()
     return 0 if summary["finished"] else 1
 

@@ -34,7 +34,6 @@
 //! naming the goal. Empty `navigation_status_topic`: the next view is the answer, as for
 //! `observe`.
 
-
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
@@ -49,7 +48,7 @@ use serde::{Deserialize, Serialize};
 use crate::bag::{BagSettings, Mode, Raw, assemble, wanted_topics};
 use crate::cdr::{Endianness, RosMessage, encode};
 use crate::msg;
-use crate::rmw_zenoh::{TypeHashes, attachment, topic_key, type_hash};
+use crate::rmw_zenoh::{Entity, NodeIdentity, Qos, TypeHashes, attachment, liveliness_token, topic_key, type_hash};
 
 /// Config of `ros2-bridge`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
@@ -196,6 +195,8 @@ type Arrival = (usize, u64, Vec<u8>);
 struct Live {
     session: zenoh::Session,
     _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    /// The graph's liveliness tokens: the node, its publishers and subscriptions.
+    _tokens: Vec<zenoh::liveliness::LivelinessToken>,
     tx: mpsc::Sender<Arrival>,
     rx: mpsc::Receiver<Arrival>,
     /// Per subscribed key: its topic's index and the key.
@@ -467,6 +468,56 @@ impl Ros2Bridge {
         Ok(())
     }
 
+    /// Declares the bridge in the ROS graph, rmw_zenoh's way ([`liveliness_token`]): a node
+    /// token, and one per publisher and subscription (transient local for the latched topics,
+    /// rclcpp's default QoS for the rest), so `ros2 node list` and `ros2 topic info` show it.
+    fn declare_in_graph(
+        &self,
+        session: &zenoh::Session,
+        node_id: &str,
+        subscribed: &[(String, Vec<&'static str>)],
+    ) -> Result<Vec<zenoh::liveliness::LivelinessToken>, OperatorError> {
+        use zenoh::Wait;
+        let c = &self.config;
+        let node = NodeIdentity {
+            domain: c.domain_id,
+            session: session.zid().to_string(),
+            node_id: 0,
+            namespace: "/".into(),
+            name: ros_node_name(node_id),
+        };
+        let hash = |type_name: &str| type_hash(type_name, c.type_hashes).map_err(OperatorError::failed);
+        let latched = Qos { reliable: true, transient_local: true, depth: 1 };
+        let t = &c.settings.topics;
+        let latched_topics = [&t.tf_static, &t.map, &t.map_heights, &c.navigation_status_topic];
+        let mut keys = vec![liveliness_token(&node, 0, Entity::Node, None)];
+        let published = [
+            (&c.goal_topic, msg::PoseStamped::TYPE_NAME),
+            (&c.arm_topic, msg::JointTrajectory::TYPE_NAME),
+            (&c.torso_topic, msg::JointTrajectory::TYPE_NAME),
+            (&c.gripper_topic, msg::JointTrajectory::TYPE_NAME),
+            (&c.outcome_topic, msg::StringMessage::TYPE_NAME),
+        ];
+        for (topic, type_name) in published.into_iter().filter(|(t, _)| !t.is_empty()) {
+            let entity = Some((topic.as_str(), type_name, hash(type_name)?, Qos::DEFAULT));
+            keys.push(liveliness_token(&node, keys.len() as u32, Entity::Publisher, entity));
+        }
+        for (topic, types) in subscribed {
+            let qos = if latched_topics.contains(&topic) { latched } else { Qos::DEFAULT };
+            for type_name in types {
+                let entity = Some((topic.as_str(), *type_name, hash(type_name)?, qos));
+                keys.push(liveliness_token(&node, keys.len() as u32, Entity::Subscription, entity));
+            }
+        }
+        keys.iter()
+            .map(|key| {
+                session.liveliness().declare_token(key.as_str()).wait().map_err(|e| {
+                    OperatorError::failed(format!("ros2-bridge: declaring the liveliness token {key}: {e}"))
+                })
+            })
+            .collect()
+    }
+
     /// Takes what has arrived into the buffer (dropping exact repeats of a recent message).
     fn drain(&mut self, wait: Duration) -> bool {
         let mut got = false;
@@ -653,7 +704,7 @@ impl BuiltinOperator for Ros2Bridge {
 }
 
 impl Operator for Ros2Bridge {
-    fn on_start(&mut self, _ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
+    fn on_start(&mut self, ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         use zenoh::Wait;
         let fail = |what: &str, e: &dyn std::fmt::Display| OperatorError::failed(format!("ros2-bridge: {what}: {e}"));
         let mut config = zenoh::Config::default();
@@ -686,15 +737,25 @@ impl Operator for Ros2Bridge {
                 subscribers.push(sub);
             }
         }
+        let tokens = self.declare_in_graph(&session, ctx.node_id, &types)?;
         eprintln!(
-            "[{}] ROS 2 over Zenoh: domain {}, {} topics from {}, publishing with {:?} type hashes",
+            "[{}] ROS 2 over Zenoh: domain {}, {} topics from {}, publishing with {:?} type hashes; in the ROS graph as node /{}",
             Self::NAME,
             self.config.domain_id,
             types.len(),
             self.config.connect.join(", "),
-            self.config.type_hashes
+            self.config.type_hashes,
+            ros_node_name(ctx.node_id)
         );
-        self.live = Some(Live { session, _subscribers: subscribers, tx, rx, keys, last_cache_query: Instant::now() });
+        self.live = Some(Live {
+            session,
+            _subscribers: subscribers,
+            _tokens: tokens,
+            tx,
+            rx,
+            keys,
+            last_cache_query: Instant::now(),
+        });
         self.query_caches(false)?;
         Ok(Flow::Continue)
     }
@@ -726,6 +787,13 @@ impl Operator for Ros2Bridge {
     fn on_upstream_closed(&mut self, _ctx: &mut Context<'_>) -> Result<Flow, OperatorError> {
         Ok(Flow::Finish)
     }
+}
+
+/// The bridge's ROS node name: `dataflow_` and its node id, every character a ROS name cannot
+/// hold as `_`.
+fn ros_node_name(node_id: &str) -> String {
+    let id: String = node_id.chars().map(|c| if c.is_ascii_alphanumeric() { c } else { '_' }).collect();
+    format!("dataflow_{id}")
 }
 
 /// A goal id as ROS 2 tools print it (hex, 8-4-4-4-12).

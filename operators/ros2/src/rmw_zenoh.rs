@@ -11,9 +11,16 @@
 //!   bytes): 32 bytes.
 //!
 //! Subscriptions here match any type hash (`*`), so one bridge hears Humble and Jazzy robots.
-//! The graph-introspection liveliness tokens (`@ros2_lv/...`) are not declared: rmw_zenoh's
-//! subscriptions receive by key expression, so the data flows, but `ros2 topic list` on the
-//! robot does not list the bridge's publishers.
+//!
+//! Graph introspection ([`liveliness_token`]): each node, publisher and subscription declares a
+//! Zenoh liveliness token whose key says what it is, which `ros2 node list`, `ros2 topic list`
+//! / `info` and the matched-endpoint counts read:
+//! `@ros2_lv/<domain>/<session id>/<node id>/<entity id>/<NN|MP|MS>/<enclave>/<namespace>/<node
+//! name>[/<topic>/<DDS type name>/<type hash>/<QoS>]`, every `/` inside a name written `%`
+//! (rmw_zenoh_cpp's `liveliness_utils.cpp`, the `KeyexprIndex` layout of rmw_zenoh 0.2+), the
+//! QoS as `<reliability>:<durability>:<history>,<depth>:<deadline s>,<ns>:<lifespan s>,<ns>:
+//! <liveliness>,<lease s>,<ns>` with each value left empty where it is rmw_zenoh's default
+//! (reliable, transient local, keep last 42, infinite durations, automatic liveliness).
 
 use serde::{Deserialize, Serialize};
 
@@ -38,7 +45,86 @@ pub const RIHS01: &[(&str, &str)] = &[
     ("sensor_msgs/msg/CameraInfo", "RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275"),
     ("tf2_msgs/msg/TFMessage", "RIHS01_e369d0f05a23ae52508854b66f6aa0437f3449d652e8cbf22d5abe85d020f087"),
     ("nav_msgs/msg/OccupancyGrid", "RIHS01_8d348150c12913a31ee0ec170fbf25089e4745d17035792a1ba94d6f0bc0cfc7"),
+    ("action_msgs/msg/GoalStatusArray", "RIHS01_6c1684b00f177d37438febe6e709fc4e2b0d4248dca4854946f9ed8b30cda83e"),
+    ("sensor_msgs/msg/JointState", "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e"),
 ];
+
+/// What a liveliness token announces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Entity {
+    Node,
+    Publisher,
+    Subscription,
+}
+
+/// A topic's QoS as a token states it (what this side uses: deadline, lifespan and liveliness
+/// are always the defaults).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    pub reliable: bool,
+    pub transient_local: bool,
+    /// Keep-last depth.
+    pub depth: u32,
+}
+
+impl Qos {
+    /// rclcpp's default for publishers and subscriptions: reliable, volatile, keep last 10.
+    pub const DEFAULT: Qos = Qos { reliable: true, transient_local: false, depth: 10 };
+
+    /// The token's QoS segment: rmw's enum values (reliability 1 reliable / 2 best effort,
+    /// durability 1 transient local / 2 volatile), empty where rmw_zenoh's default.
+    pub fn keyexpr(&self) -> String {
+        let reliability = if self.reliable { String::new() } else { "2".into() };
+        let durability = if self.transient_local { String::new() } else { "2".into() };
+        let depth = if self.depth == 42 { String::new() } else { self.depth.to_string() };
+        format!("{reliability}:{durability}:,{depth}:,:,:,,")
+    }
+}
+
+/// A name inside a token: every `/` as `%`.
+fn mangle(name: &str) -> String {
+    name.replace('/', "%")
+}
+
+/// A node's identity in the graph: its domain, session, node id, namespace and name.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NodeIdentity {
+    pub domain: u32,
+    /// The Zenoh session id, as Zenoh prints it (lower-case hex).
+    pub session: String,
+    pub node_id: u32,
+    pub namespace: String,
+    pub name: String,
+}
+
+/// The liveliness token of `entity` (`entity_id` unique in the session; the node's own token
+/// uses its node id), with `topic` = (topic name, type name, type hash, QoS) for publishers and
+/// subscriptions.
+pub fn liveliness_token(
+    node: &NodeIdentity,
+    entity_id: u32,
+    entity: Entity,
+    topic: Option<(&str, &str, &str, Qos)>,
+) -> String {
+    let kind = match entity {
+        Entity::Node => "NN",
+        Entity::Publisher => "MP",
+        Entity::Subscription => "MS",
+    };
+    // The enclave: none ("/" mangled, as rcl gives it without security).
+    let mut token = format!(
+        "@ros2_lv/{}/{}/{}/{entity_id}/{kind}/%/{}/{}",
+        node.domain,
+        node.session,
+        node.node_id,
+        mangle(&node.namespace),
+        mangle(&node.name)
+    );
+    if let Some((name, type_name, hash, qos)) = topic {
+        token += &format!("/{}/{}/{}/{}", mangle(name), mangle(&dds_type_name(type_name)), mangle(hash), qos.keyexpr());
+    }
+    token
+}
 
 /// `pkg/msg/Name` -> `pkg::msg::dds_::Name_`.
 pub fn dds_type_name(type_name: &str) -> String {
@@ -95,5 +181,42 @@ mod tests {
         assert!(type_hash("x/msg/Y", TypeHashes::Rihs01).is_err());
         let a = attachment(5, 7, &[9; 16]);
         assert_eq!((&a[..8], &a[8..16], &a[16..]), (&5i64.to_le_bytes()[..], &7i64.to_le_bytes()[..], &[9u8; 16][..]));
+    }
+
+    /// The tokens as rmw_zenoh writes them (its `liveliness_utils.cpp`).
+    #[test]
+    fn liveliness_tokens_follow_rmw_zenoh() {
+        let node = NodeIdentity {
+            domain: 0,
+            session: "a1b2c3".into(),
+            node_id: 0,
+            namespace: "/".into(),
+            name: "dataflow_robot".into(),
+        };
+        assert_eq!(liveliness_token(&node, 0, Entity::Node, None), "@ros2_lv/0/a1b2c3/0/0/NN/%/%/dataflow_robot");
+        let hash = type_hash("geometry_msgs/msg/PoseStamped", TypeHashes::Rihs01).unwrap();
+        assert_eq!(
+            liveliness_token(
+                &node,
+                3,
+                Entity::Publisher,
+                Some(("/goal_pose", "geometry_msgs/msg/PoseStamped", hash, Qos::DEFAULT))
+            ),
+            format!(
+                "@ros2_lv/0/a1b2c3/0/3/MP/%/%/dataflow_robot/%goal_pose/geometry_msgs::msg::dds_::PoseStamped_/{hash}/:2:,10:,:,:,,"
+            )
+        );
+        let latched = Qos { reliable: true, transient_local: true, depth: 1 };
+        let token = liveliness_token(
+            &NodeIdentity { namespace: "/tiago".into(), ..node },
+            4,
+            Entity::Subscription,
+            Some(("/tf_static", "tf2_msgs/msg/TFMessage", "TypeHashNotSupported", latched)),
+        );
+        assert_eq!(
+            token,
+            "@ros2_lv/0/a1b2c3/0/4/MS/%/%tiago/dataflow_robot/%tf_static/tf2_msgs::msg::dds_::TFMessage_/TypeHashNotSupported/::,1:,:,:,,"
+        );
+        assert_eq!(Qos { reliable: false, transient_local: false, depth: 42 }.keyexpr(), "2:2:,:,:,:,,");
     }
 }

@@ -351,6 +351,27 @@ fn the_live_ros2_bridge_drives_a_zenoh_robot_to_the_recorded_trial_line() {
     // waypoint, 3.4 s after the trajectory), not at once.
     let waited = outcome[0]["received_ns"].as_u64().unwrap() - arm[0]["received_ns"].as_u64().unwrap();
     assert!(waited >= 3_400_000_000, "the outcome came {waited} ns after the trajectory: {v}");
+    // The bridge is in the robot's ROS graph: its node, its publishers and subscriptions, as
+    // rmw_zenoh parses liveliness tokens (none refused).
+    let graph = v["graph"].as_array().unwrap();
+    assert!(graph.iter().all(|e| e.get("refused").is_none()), "{}", v["graph"]);
+    let entity = |kind: &str, topic: &str| graph.iter().find(|e| e["kind"] == kind && e["topic"] == topic);
+    assert!(
+        graph.iter().any(|e| e["kind"] == "node" && e["node"] == "dataflow_robot" && e["namespace"] == "/"),
+        "{graph:?}"
+    );
+    let goal = entity("publisher", "/goal_pose").unwrap_or_else(|| panic!("{graph:?}"));
+    assert_eq!(goal["type"], "geometry_msgs::msg::dds_::PoseStamped_");
+    assert!(goals[0]["key"].as_str().unwrap().ends_with(goal["hash"].as_str().unwrap()), "{goal}");
+    assert_eq!(
+        entity("subscription", "/tf_static").unwrap()["qos"],
+        "::,1:,:,:,,",
+        "latched: transient local, depth 1"
+    );
+    assert!(
+        entity("subscription", "/xtion/rgb/image_raw").is_some()
+            && entity("publisher", "/gripper_left_controller/joint_trajectory").is_some()
+    );
     // `/tf_static` was published once, before the bridge started: it came from the cache.
     assert!(v["cache_replies"]["/tf_static"].as_u64().unwrap_or(0) >= 1, "{}", v["cache_replies"]);
     assert_eq!(outcome[0]["data"]["success"], true, "{v}");
