@@ -398,13 +398,7 @@ impl Ros2Bridge {
                 .max_by(|a, b| a.2.total_cmp(&b.2));
             let arrived = worst.is_none_or(|(_, _, off)| off <= self.config.joint_tolerance);
             if fresh && arrived {
-                // The views received until now may have been taken while the arm moved.
-                let t = &self.config.settings.topics;
-                for topic in [&t.rgb, &t.depth] {
-                    if let Some(q) = self.buffer.get_mut(topic) {
-                        q.clear();
-                    }
-                }
+                self.drop_views(); // they may have been taken while the arm moved
                 return Ok(());
             }
             if now >= deadline {
@@ -570,12 +564,7 @@ impl Ros2Bridge {
         let Some(g) = ours else { return };
         if g.status == msg::GoalStatus::STATUS_SUCCEEDED {
             n.ended = Some(Ok(()));
-            let t = &self.config.settings.topics;
-            for topic in [&t.rgb, &t.depth] {
-                if let Some(q) = self.buffer.get_mut(topic) {
-                    q.clear();
-                }
-            }
+            self.drop_views();
         } else {
             n.ended = Some(Err(format!(
                 "Nav2 ended the goal {} as {} on {topic}",
@@ -646,6 +635,16 @@ impl Ros2Bridge {
                 self.query_caches(true)?;
             }
             changed = self.drain(Duration::from_millis(50));
+        }
+    }
+
+    /// Forgets every image received so far: the next observation is one received after.
+    fn drop_views(&mut self) {
+        let t = &self.config.settings.topics;
+        for topic in [&t.rgb, &t.depth] {
+            if let Some(q) = self.buffer.get_mut(topic) {
+                q.clear();
+            }
         }
     }
 
