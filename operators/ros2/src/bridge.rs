@@ -546,9 +546,14 @@ impl Ros2Bridge {
         let topic = &self.config.navigation_status_topic;
         let list: msg::GoalStatusArray = match crate::cdr::decode(payload) {
             Ok(list) => list,
+            // While a goal is followed, an unreadable status ends the wait (its end could be in
+            // it); otherwise it is reported and skipped.
             Err(e) => {
-                if let Some(n) = &mut self.navigation {
-                    n.ended.get_or_insert(Err(format!("{topic}: {e}")));
+                match &mut self.navigation {
+                    Some(n) => {
+                        n.ended.get_or_insert(Err(format!("{topic}: {e}")));
+                    }
+                    None => eprintln!("[ros2-bridge] {topic}: {e} (skipped: no base goal is followed)"),
                 }
                 return;
             }
