@@ -406,22 +406,23 @@ pub fn depth_image<'a>(topic: &str, img: &msg::Image<'a>) -> Result<DepthOf<'a>,
         let encoding = if bytes == 2 { DepthEncoding::U16Millimetres } else { DepthEncoding::F32Metres };
         return Ok(Depth { width: img.width, height: img.height, encoding, pixels: Cow::Borrowed(img.data) });
     }
-    let mut metres: Vec<f32> = Vec::with_capacity(w * h);
+    // Our body's bytes: little-endian f32 metres.
+    let mut metres = Vec::with_capacity(w * h * 4);
     for row in img.data.chunks_exact(img.step as usize) {
         let row = &row[..w * bytes];
         if bytes == 2 {
-            metres.extend(row.chunks_exact(2).map(|b| {
+            metres.extend(row.chunks_exact(2).flat_map(|b| {
                 let mm = if big { u16::from_be_bytes([b[0], b[1]]) } else { u16::from_le_bytes([b[0], b[1]]) };
-                mm as f32 * 0.001
+                (mm as f32 * 0.001).to_le_bytes()
             }));
         } else {
-            metres.extend(row.chunks_exact(4).map(|b| {
+            metres.extend(row.chunks_exact(4).flat_map(|b| {
                 let b = [b[0], b[1], b[2], b[3]];
-                if big { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) }
+                if big { f32::from_be_bytes(b) } else { f32::from_le_bytes(b) }.to_le_bytes()
             }));
         }
     }
-    let pixels = Cow::Owned(metres.iter().flat_map(|v| v.to_le_bytes()).collect());
+    let pixels = Cow::Owned(metres);
     Ok(Depth { width: img.width, height: img.height, encoding: DepthEncoding::F32Metres, pixels })
 }
 

@@ -385,6 +385,9 @@ impl Ros2Bridge {
         let Some(last) = trajectory.waypoints.last() else { return Ok(()) };
         let target: Vec<(String, f64)> =
             trajectory.joint_names.iter().cloned().zip(last.positions.iter().copied()).collect();
+        if target.is_empty() {
+            return Ok(());
+        }
         let earliest = Instant::now() + Duration::from_secs_f64(duration_s);
         let deadline = earliest + Duration::from_secs_f64(self.config.motion_timeout_s);
         loop {
@@ -392,18 +395,16 @@ impl Ros2Bridge {
             let now = Instant::now();
             // The worst joint of the newest joint states received once the motion's time is up.
             let fresh = self.joints_at.is_some_and(|at| at >= earliest);
-            let worst = target
+            let (name, goal, off) = target
                 .iter()
                 .map(|(name, goal)| (name, goal, self.joints.get(name).map_or(f64::INFINITY, |p| (p - goal).abs())))
-                .max_by(|a, b| a.2.total_cmp(&b.2));
-            let arrived = worst.is_none_or(|(_, _, off)| off <= self.config.joint_tolerance);
-            if fresh && arrived {
+                .max_by(|a, b| a.2.total_cmp(&b.2))
+                .expect("the target has joints");
+            if fresh && off <= self.config.joint_tolerance {
                 self.drop_views(); // they may have been taken while the arm moved
                 return Ok(());
             }
             if now >= deadline {
-                let none = String::new();
-                let (name, goal, off) = worst.map_or((&none, &0.0, 0.0), |w| (w.0, w.1, w.2));
                 let at = self.joints.get(name).map_or("never reported".to_string(), |p| format!("at {p:.3}"));
                 return Err(OperatorError::failed(format!(
                     "ros2-bridge: the arm did not arrive within {:.1} s of its {:.1} s motion: {name} {at}, {off:.3} from the last waypoint's {goal:.3} (tolerance {}; on {})",
@@ -416,8 +417,8 @@ impl Ros2Bridge {
         }
     }
 
-    /// A joint states message: its positions by name. An undecodable one is an error: the
-    /// motion could not be followed.
+    /// A joint states message: its positions by name. An undecodable one is reported and
+    /// skipped (a wait for the arm then ends in its timeout, naming the joint).
     fn on_joint_state(&mut self, payload: &[u8]) {
         match crate::cdr::decode::<msg::JointState>(payload) {
             Ok(state) => {
@@ -439,10 +440,10 @@ impl Ros2Bridge {
         live.last_cache_query = Instant::now();
         for (index, key) in &live.keys {
             // Nav2's status and the joint states are asked once, at the start: they are
-            // published on every change.
-            let status = self.topics[*index] == self.config.navigation_status_topic
+            // published on every change (and kept outside the buffer).
+            let on_change = self.topics[*index] == self.config.navigation_status_topic
                 || self.topics[*index] == self.config.joint_states_topic;
-            if only_unheard && (status || self.buffer.get(&self.topics[*index]).is_some_and(|q| !q.is_empty())) {
+            if only_unheard && (on_change || self.buffer.get(&self.topics[*index]).is_some_and(|q| !q.is_empty())) {
                 continue;
             }
             let (tx, index) = (live.tx.clone(), *index);

@@ -280,12 +280,7 @@ impl DepthImage {
     /// The image as a view (its values' memory is the wire layout on little-endian targets).
     #[cfg(target_endian = "little")]
     pub fn as_view(&self) -> DepthView<'_> {
-        // SAFETY: f32 has no padding or invalid bit patterns; on a little-endian target its
-        // in-memory bytes are the little-endian wire bytes.
-        let bytes = unsafe {
-            std::slice::from_raw_parts(self.data.as_ptr().cast::<u8>(), std::mem::size_of_val(&self.data[..]))
-        };
-        DepthView::metres(self.width, self.height, bytes)
+        DepthView::metres(self.width, self.height, f32_memory_bytes(&self.data))
     }
 }
 
@@ -340,14 +335,17 @@ impl<'a> DepthView<'a> {
 /// The little-endian bytes of f32s: borrowed on a little-endian target (the wire layout is the
 /// memory layout), converted otherwise.
 fn f32_bytes(values: &[f32]) -> Cow<'_, [u8]> {
-    if cfg!(target_endian = "little") {
-        // SAFETY: f32 has no padding or invalid bit patterns; reading its bytes is sound, and on a
-        // little-endian target the in-memory layout is the wire layout.
-        let bytes = unsafe { std::slice::from_raw_parts(values.as_ptr().cast::<u8>(), std::mem::size_of_val(values)) };
-        Cow::Borrowed(bytes)
-    } else {
-        Cow::Owned(values.iter().flat_map(|v| v.to_le_bytes()).collect())
-    }
+    #[cfg(target_endian = "little")]
+    return Cow::Borrowed(f32_memory_bytes(values));
+    #[cfg(not(target_endian = "little"))]
+    Cow::Owned(values.iter().flat_map(|v| v.to_le_bytes()).collect())
+}
+
+/// The in-memory bytes of f32s: on a little-endian target, their little-endian wire bytes.
+#[cfg(target_endian = "little")]
+fn f32_memory_bytes(values: &[f32]) -> &[u8] {
+    // SAFETY: f32 has no padding or invalid bit patterns, so reading its bytes is sound.
+    unsafe { std::slice::from_raw_parts(values.as_ptr().cast::<u8>(), std::mem::size_of_val(values)) }
 }
 
 fn depth_header(width: u32, height: u32, encoding: DepthEncoding) -> Vec<u8> {
